@@ -1,0 +1,1 @@
+//! The active-suspension control law of the thesis.

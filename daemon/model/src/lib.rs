@@ -1,0 +1,1 @@
+//! Robot model: floating-base rigid-body dynamics from URDF.

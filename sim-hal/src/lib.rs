@@ -1,0 +1,1 @@
+//! MuJoCo-backed simulated robot (filled by its own issue).
