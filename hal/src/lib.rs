@@ -1,1 +1,63 @@
-//! HAL runtime.
+//! The HAL-side runtime of Chiron, shared by every HAL process (dummy, MuJoCo sim, CAN).
+//!
+//! A HAL owns the control clock. Each period it publishes one [`RobotState`] sample and
+//! notifies, then takes the daemon's [`JointCommand`] whose sequence matches, applies the joint
+//! drive law (`tau = tau_ff + kp (q_ref - q) + kd (qd_ref - qd)`, clamped to each joint's effort
+//! limit) and enforces the command-timeout policy: a missing or stale command → hold the last
+//! one for `hold_cycles` periods → **safe mode** (zero feed-forward, joint damping only) until a
+//! fresh command stream arrives.
+//!
+//! A concrete HAL implements [`RobotBackend`] (read sensors, advance one period under given
+//! set-points) and hands it to [`runtime::run`], which does the ports, pacing, timeout policy,
+//! counters and clean shutdown.
+//!
+//! Modules: [`drive`] (drive law, clamps), [`timeout`] (hold/safe policy, miss accounting),
+//! [`ports`] (iceoryx2 services), [`runtime`] (the cycle), [`robot`] (URDF joint list),
+//! [`clock`] (monotonic clock and absolute sleeps).
+
+pub mod cli;
+pub mod clock;
+pub mod defaults;
+pub mod drive;
+pub mod dummy;
+pub mod ports;
+pub mod robot;
+pub mod rt;
+pub mod runtime;
+pub mod timeout;
+
+pub use chiron_ipc_types as ipc;
+use chiron_ipc_types::{JointInfo, JointSetpoint, RobotState};
+
+/// What a concrete HAL (dummy, simulator, CAN bus) provides to the shared runtime.
+///
+/// The runtime calls, once per control period: [`RobotBackend::read_state`] → publish →
+/// wait for the command → [`RobotBackend::advance`] with the set-points the timeout policy
+/// chose. Implementations must not block longer than a period in either call.
+pub trait RobotBackend {
+    /// Short kind name published in the joint list ("dummy", "sim", "can").
+    fn kind(&self) -> &'static str;
+
+    /// The joints in the order of every state and command sample (names, limits).
+    fn joints(&self) -> &[JointInfo];
+
+    /// Fills joints, IMU, ground truth, `header.flags` (IMU/ground-truth bits) and
+    /// `header.hal_time_s` of `state`. The runtime fills the rest of the header.
+    fn read_state(&mut self, state: &mut RobotState);
+
+    /// Advances the robot by one control period of `period_s` seconds under `setpoints`
+    /// (one per joint, in joint order, already validated: finite values, known modes; a
+    /// joint in safe mode arrives as pure damping). Simulators integrate; hardware HALs send
+    /// the set-points to the drives. Use [`drive::joint_effort`] to evaluate the drive law.
+    fn advance(&mut self, setpoints: &[JointSetpoint], period_s: f64);
+
+    /// HAL-specific counters merged into the published [`chiron_ipc_types::HalStatus`]
+    /// (malformed frames, bus errors, drive faults). Default: nothing to add.
+    fn fill_status(&self, _status: &mut chiron_ipc_types::HalStatus) {}
+
+    /// True when the backend itself requires safe mode (e.g. a drive fault on the bus).
+    /// Default: never.
+    fn requires_safe_mode(&self) -> bool {
+        false
+    }
+}

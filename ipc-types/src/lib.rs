@@ -10,6 +10,8 @@
 //! Frames: `world` is the inertial frame (z up); `base` is the robot's floating-base link
 //! (the pelvis); the IMU values are in the IMU link's own frame.
 
+pub mod service;
+
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the message layout; carried in every header and in every type name.
@@ -96,6 +98,9 @@ pub struct StateHeader {
     pub stamp_ns: u64,
     /// Control period the HAL runs at, ns.
     pub period_ns: u64,
+    /// CLOCK_MONOTONIC time by which the command answering this sample must be published, ns
+    /// (the HAL's next cycle start). Both sides count a command stamped later as a deadline miss.
+    pub deadline_ns: u64,
     /// Bits of [`state_flags`].
     pub flags: u32,
     /// [`HalMode`] as `u32`, after this cycle's command handling.
@@ -584,6 +589,14 @@ impl ServiceNames {
     }
 }
 
+/// The clock of every stamp in the contract: CLOCK_MONOTONIC, ns.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the valid timespec we pass; CLOCK_MONOTONIC always exists.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
 /// A random 64-bit id (HAL epoch, commander id), never 0. Seeded from the OS
 /// (`RandomState`), the process id and the monotonic clock.
 pub fn random_id() -> u64 {
@@ -621,11 +634,11 @@ mod tests {
     #[test]
     fn layout_is_pinned() {
         assert_eq!(SCHEMA_VERSION, 1);
-        assert_eq!(size_of::<StateHeader>(), 64);
+        assert_eq!(size_of::<StateHeader>(), 72);
         assert_eq!(size_of::<JointState>(), 32);
         assert_eq!(size_of::<Imu>(), 80);
         assert_eq!(size_of::<GroundTruth>(), 216);
-        assert_eq!(size_of::<RobotState>(), 64 + 80 + 216 + 32 * MAX_JOINTS);
+        assert_eq!(size_of::<RobotState>(), 72 + 80 + 216 + 32 * MAX_JOINTS);
         assert_eq!(size_of::<CommandHeader>(), 56);
         assert_eq!(size_of::<JointSetpoint>(), 48);
         assert_eq!(size_of::<JointCommand>(), 56 + 48 * MAX_JOINTS);

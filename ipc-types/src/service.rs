@@ -1,0 +1,146 @@
+//! Opening Chiron's iceoryx2 services with the quality-of-service settings both sides agree on.
+//!
+//! iceoryx2 refuses to open a service whose settings differ from those it was created with, so
+//! every process opens every service through these functions and never with its own settings.
+
+use crate::{DaemonStatus, HalStatus, JointCommand, JointList, RobotState, ServiceNames, Telemetry};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+/// The iceoryx2 service flavour Chiron uses: inter-process, shared memory.
+pub type Ipc = ipc::Service;
+/// A publish-subscribe service of payload `T`.
+pub type PubSub<T> = publish_subscribe::PortFactory<Ipc, T, ()>;
+/// An event service.
+pub type Event = event::PortFactory<Ipc>;
+
+/// Error opening a service, with the service name.
+#[derive(Debug)]
+pub struct OpenError {
+    /// The service that failed.
+    pub service: String,
+    /// iceoryx2's reason.
+    pub reason: String,
+}
+
+impl std::fmt::Display for OpenError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "cannot open iceoryx2 service '{}': {}", self.service, self.reason)
+    }
+}
+
+impl std::error::Error for OpenError {}
+
+fn service_name(name: &str) -> Result<ServiceName, OpenError> {
+    ServiceName::new(name).map_err(|e| OpenError { service: name.to_string(), reason: format!("{e:?}") })
+}
+
+fn fail(name: &str, e: impl std::fmt::Debug) -> OpenError {
+    OpenError { service: name.to_string(), reason: format!("{e:?}") }
+}
+
+/// Creates a node with iceoryx2's own signal handling disabled (signal-hook owns SIGINT/SIGTERM).
+/// Creating a node also removes the resources of dead nodes (a killed peer).
+pub fn create_node(name: &str) -> Result<Node<Ipc>, OpenError> {
+    let node_name = NodeName::new(name).map_err(|e| fail(name, e))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(|e| fail(name, e))
+}
+
+/// Robot state, HAL → daemon: one publisher (one HAL), small buffer, safe overflow so a slow
+/// reader never blocks the HAL and always finds the newest samples.
+pub fn state(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<RobotState>, OpenError> {
+    node.service_builder(&service_name(&names.state)?)
+        .publish_subscribe::<RobotState>()
+        .max_publishers(1)
+        .max_subscribers(8)
+        .history_size(0)
+        .subscriber_max_buffer_size(4)
+        .subscriber_max_borrowed_samples(2)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| fail(&names.state, e))
+}
+
+/// Joint commands, daemon → HAL: exactly one publisher (one commander).
+pub fn command(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<JointCommand>, OpenError> {
+    node.service_builder(&service_name(&names.command)?)
+        .publish_subscribe::<JointCommand>()
+        .max_publishers(1)
+        .max_subscribers(4)
+        .history_size(0)
+        .subscriber_max_buffer_size(4)
+        .subscriber_max_borrowed_samples(2)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| fail(&names.command, e))
+}
+
+/// The HAL's joint list, with history 1 so a reader that starts later still gets it.
+pub fn joints(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<JointList>, OpenError> {
+    node.service_builder(&service_name(&names.joints)?)
+        .publish_subscribe::<JointList>()
+        .max_publishers(1)
+        .max_subscribers(8)
+        .history_size(1)
+        .subscriber_max_buffer_size(2)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| fail(&names.joints, e))
+}
+
+/// HAL counters, with history 1.
+pub fn hal_status(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<HalStatus>, OpenError> {
+    node.service_builder(&service_name(&names.hal_status)?)
+        .publish_subscribe::<HalStatus>()
+        .max_publishers(1)
+        .max_subscribers(8)
+        .history_size(1)
+        .subscriber_max_buffer_size(2)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| fail(&names.hal_status, e))
+}
+
+/// Daemon status, with history 1.
+pub fn daemon_status(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<DaemonStatus>, OpenError> {
+    node.service_builder(&service_name(&names.daemon_status)?)
+        .publish_subscribe::<DaemonStatus>()
+        .max_publishers(1)
+        .max_subscribers(8)
+        .history_size(1)
+        .subscriber_max_buffer_size(2)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| fail(&names.daemon_status, e))
+}
+
+/// Control telemetry, one sample per cycle; a recorder that falls behind loses the oldest.
+pub fn telemetry(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<Telemetry>, OpenError> {
+    node.service_builder(&service_name(&names.telemetry)?)
+        .publish_subscribe::<Telemetry>()
+        .max_publishers(1)
+        .max_subscribers(4)
+        .history_size(0)
+        .subscriber_max_buffer_size(1024)
+        .subscriber_max_borrowed_samples(2)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| fail(&names.telemetry, e))
+}
+
+/// An event service (state_event or command_event).
+pub fn event(node: &Node<Ipc>, name: &str) -> Result<Event, OpenError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(4)
+        .max_listeners(8)
+        .open_or_create()
+        .map_err(|e| fail(name, e))
+}
