@@ -1,0 +1,386 @@
+//! `chirond`'s top-level configuration, shaped like the thesis's XBot2 file (appendix A.3):
+//! robot description paths, threads (`sched`, `prio`, `period`, `core_id`), plugins with their
+//! params, plus the watchdog and wait strategy. Every field has a built-in default, so
+//! `chirond` runs with no file at all. Unknown fields are errors; every error names the file,
+//! the line and the field.
+
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// A configuration error: file, line (1-based, 0 if unknown), field path and what is wrong.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("{file}:{line}: {field}: {message}")]
+pub struct ConfigError {
+    /// The file (or `<built-in>`).
+    pub file: String,
+    /// 1-based line, 0 when it cannot be told.
+    pub line: usize,
+    /// Dotted field path, e.g. `plugins.homing.params.duration`.
+    pub field: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+/// Scheduling class of a thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Sched {
+    /// SCHED_FIFO real-time.
+    Fifo,
+    /// SCHED_OTHER (normal).
+    Other,
+}
+
+/// One thread's settings (A.3 `xbotcore_threads` entries).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThreadConfig {
+    /// Scheduling class.
+    pub sched: Sched,
+    /// Priority (1..99 for fifo, ignored for other).
+    #[serde(default)]
+    pub prio: i32,
+    /// Period, s. For the RT thread this is the expected HAL period (the HAL owns the clock).
+    pub period: f64,
+    /// CPU core to pin to; omitted: not pinned.
+    #[serde(default)]
+    pub core_id: Option<usize>,
+}
+
+/// The two threads of `chirond`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Threads {
+    /// The RT control thread.
+    #[serde(default = "default_rt_thread")]
+    pub rt_main: ThreadConfig,
+    /// The non-RT thread (status, telemetry, control service, systemd).
+    #[serde(default = "default_nrt_thread")]
+    pub nrt_main: ThreadConfig,
+}
+
+fn default_rt_thread() -> ThreadConfig {
+    ThreadConfig { sched: Sched::Fifo, prio: 60, period: 0.002, core_id: Some(1) }
+}
+
+fn default_nrt_thread() -> ThreadConfig {
+    ThreadConfig { sched: Sched::Other, prio: 0, period: 0.005, core_id: None }
+}
+
+impl Default for Threads {
+    fn default() -> Self {
+        Threads { rt_main: default_rt_thread(), nrt_main: default_nrt_thread() }
+    }
+}
+
+/// The robot description.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    /// URDF path; omitted: the built-in CENTAURO-like robot.
+    #[serde(default)]
+    pub urdf_path: Option<PathBuf>,
+    /// Joint gains and homing posture (`motor_pd`, `q_init`), CENTAURO-yaml shaped; omitted:
+    /// the built-in robot's.
+    #[serde(default)]
+    pub robot_config_path: Option<PathBuf>,
+}
+
+/// One plugin (A.3 `xbotcore_plugins` entries).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PluginConfig {
+    /// Plugin type (`homing`, …).
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// Thread it runs on (`rt_main`).
+    #[serde(default = "default_thread_name")]
+    pub thread: String,
+    /// Start it as soon as a HAL is there.
+    #[serde(default)]
+    pub autostart: bool,
+    /// Type-specific parameters.
+    #[serde(default)]
+    pub params: serde_yaml::Value,
+}
+
+fn default_thread_name() -> String {
+    "rt_main".to_string()
+}
+
+/// How the RT thread waits for the next state sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WaitStrategy {
+    /// Block on the iceoryx2 state event.
+    Event,
+    /// Sleep until `spin_margin_us` before the next expected sample, then poll.
+    SpinThenWait,
+}
+
+/// Watchdog and wait settings.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WatchdogConfig {
+    /// HAL silent for this many periods → "HAL lost", plugins stopped.
+    #[serde(default = "default_hal_lost_periods")]
+    pub hal_lost_periods: u32,
+    /// Deadline misses within `overrun_window` cycles that escalate to stopping the plugins
+    /// (fault state); 0 disables the escalation.
+    #[serde(default = "default_overrun_limit")]
+    pub overrun_limit: u32,
+    /// Window for `overrun_limit`, cycles.
+    #[serde(default = "default_overrun_window")]
+    pub overrun_window: u32,
+    /// Wait strategy of the RT thread.
+    #[serde(default = "default_wait")]
+    pub wait: WaitStrategy,
+    /// Spin-then-wait: how long before the expected sample to start polling, µs.
+    #[serde(default = "default_spin_margin")]
+    pub spin_margin_us: u32,
+    /// Damping of the safe command the daemon sends (NaN state, no plugin, fault), N·m·s/rad.
+    #[serde(default = "default_safe_damping")]
+    pub safe_damping: f64,
+}
+
+fn default_hal_lost_periods() -> u32 {
+    3
+}
+fn default_overrun_limit() -> u32 {
+    0
+}
+fn default_overrun_window() -> u32 {
+    500
+}
+fn default_wait() -> WaitStrategy {
+    WaitStrategy::Event
+}
+fn default_spin_margin() -> u32 {
+    150
+}
+fn default_safe_damping() -> f64 {
+    20.0
+}
+
+impl Default for WatchdogConfig {
+    fn default() -> Self {
+        WatchdogConfig {
+            hal_lost_periods: default_hal_lost_periods(),
+            overrun_limit: default_overrun_limit(),
+            overrun_window: default_overrun_window(),
+            wait: default_wait(),
+            spin_margin_us: default_spin_margin(),
+            safe_damping: default_safe_damping(),
+        }
+    }
+}
+
+/// The whole file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// Robot description.
+    #[serde(default)]
+    pub robot: RobotConfig,
+    /// Threads.
+    #[serde(default)]
+    pub threads: Threads,
+    /// Plugins by name.
+    #[serde(default = "default_plugins")]
+    pub plugins: BTreeMap<String, PluginConfig>,
+    /// Watchdog.
+    #[serde(default)]
+    pub watchdog: WatchdogConfig,
+    /// Where the file was read from (not a YAML field).
+    #[serde(skip)]
+    pub source: String,
+    /// The file's text (for locating fields in later errors).
+    #[serde(skip)]
+    pub text: String,
+}
+
+fn default_plugins() -> BTreeMap<String, PluginConfig> {
+    let mut m = BTreeMap::new();
+    m.insert(
+        "homing".to_string(),
+        PluginConfig { kind: "homing".into(), thread: "rt_main".into(), autostart: true, params: serde_yaml::Value::Null },
+    );
+    m
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        DaemonConfig {
+            robot: RobotConfig::default(),
+            threads: Threads::default(),
+            plugins: default_plugins(),
+            watchdog: WatchdogConfig::default(),
+            source: "<built-in>".to_string(),
+            text: String::new(),
+        }
+    }
+}
+
+impl DaemonConfig {
+    /// Reads and validates a file. Relative paths inside it are relative to the file's folder.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError { file: file.clone(), line: 0, field: "(file)".into(), message: e.to_string() })?;
+        let mut cfg = Self::parse(&text, &file)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for p in [&mut cfg.robot.urdf_path, &mut cfg.robot.robot_config_path].into_iter().flatten() {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Parses YAML text (no file-system checks; see [`DaemonConfig::validate`]).
+    pub fn parse(text: &str, file: &str) -> Result<Self, ConfigError> {
+        let mut cfg: DaemonConfig = if text.trim().is_empty() {
+            DaemonConfig::default()
+        } else {
+            serde_yaml::from_str(text).map_err(|e| yaml_error(&e, file))?
+        };
+        cfg.source = file.to_string();
+        cfg.text = text.to_string();
+        Ok(cfg)
+    }
+
+    /// An error about `field` (dotted path), located at the line where its last key appears.
+    pub fn error(&self, field: &str, message: impl Into<String>) -> ConfigError {
+        ConfigError { file: self.source.clone(), line: locate(&self.text, field), field: field.to_string(), message: message.into() }
+    }
+
+    /// Checks values and referenced files.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (name, t) in [("rt_main", &self.threads.rt_main), ("nrt_main", &self.threads.nrt_main)] {
+            if !(t.period.is_finite() && t.period > 0.0 && t.period <= 1.0) {
+                return Err(self.error(&format!("threads.{name}.period"), format!("must be in (0, 1] s, got {}", t.period)));
+            }
+            if t.sched == Sched::Fifo && !(1..=99).contains(&t.prio) {
+                return Err(self.error(&format!("threads.{name}.prio"), format!("fifo priority must be 1..99, got {}", t.prio)));
+            }
+        }
+        if self.watchdog.hal_lost_periods == 0 {
+            return Err(self.error("watchdog.hal_lost_periods", "must be at least 1"));
+        }
+        if !(self.watchdog.safe_damping.is_finite() && self.watchdog.safe_damping >= 0.0) {
+            return Err(self.error("watchdog.safe_damping", "must be finite and >= 0"));
+        }
+        for (field, p) in [("robot.urdf_path", &self.robot.urdf_path), ("robot.robot_config_path", &self.robot.robot_config_path)] {
+            if let Some(p) = p
+                && !p.is_file()
+            {
+                return Err(self.error(field, format!("file not found: {}", p.display())));
+            }
+        }
+        for (name, p) in &self.plugins {
+            if p.thread != "rt_main" {
+                return Err(self.error(&format!("plugins.{name}.thread"), format!("unknown thread '{}' (plugins run on rt_main)", p.thread)));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn yaml_error(e: &serde_yaml::Error, file: &str) -> ConfigError {
+    let line = e.location().map(|l| l.line()).unwrap_or(0);
+    let msg = e.to_string();
+    // serde_yaml prefixes the dotted path ("plugins.homing: unknown field ..."); keep it as field.
+    let (field, message) = match msg.split_once(": ") {
+        Some((f, m)) if !f.contains(' ') => (f.to_string(), m.to_string()),
+        _ => ("(document)".to_string(), msg.clone()),
+    };
+    let message = match message.rfind(" at line ") {
+        Some(i) => message[..i].to_string(),
+        None => message,
+    };
+    ConfigError { file: file.to_string(), line, field, message }
+}
+
+/// 1-based line where the dotted `field` path's last key is written (following the nesting),
+/// 0 if not found.
+fn locate(text: &str, field: &str) -> usize {
+    let mut start = 0usize;
+    let mut found = 0usize;
+    for key in field.split('.') {
+        let mut hit = None;
+        for (i, line) in text.lines().enumerate().skip(start) {
+            let t = line.trim_start();
+            if t.starts_with(&format!("{key}:")) || t.starts_with(&format!("\"{key}\":")) {
+                hit = Some(i);
+                break;
+            }
+        }
+        match hit {
+            Some(i) => {
+                start = i + 1;
+                found = i + 1;
+            }
+            None => return found,
+        }
+    }
+    found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_gives_the_built_in_defaults() {
+        let c = DaemonConfig::parse("", "x.yaml").unwrap();
+        assert_eq!(c.threads.rt_main.prio, 60);
+        assert!(c.plugins["homing"].autostart);
+        assert_eq!(c.watchdog.hal_lost_periods, 3);
+    }
+
+    #[test]
+    fn a3_shaped_file_parses() {
+        let text = "threads:\n  rt_main: {sched: fifo, prio: 70, period: 0.002, core_id: 1}\n  nrt_main: {sched: other, prio: 0, period: 0.01}\nplugins:\n  homing:\n    type: homing\n    thread: rt_main\n    params: {duration: 2.0}\n";
+        let c = DaemonConfig::parse(text, "a.yaml").unwrap();
+        assert_eq!(c.threads.rt_main.prio, 70);
+        assert_eq!(c.plugins["homing"].kind, "homing");
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_field_names_file_line_and_field() {
+        let text = "threads:\n  rt_main: {sched: fifo, prio: 60, period: 0.002}\nwatchdog:\n  hal_lost_period: 3\n";
+        let e = DaemonConfig::parse(text, "bad.yaml").unwrap_err();
+        assert_eq!(e.file, "bad.yaml");
+        assert_eq!(e.line, 4);
+        assert_eq!(e.field, "watchdog");
+        assert!(e.message.contains("hal_lost_period"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_names_the_field() {
+        let e = DaemonConfig::parse("threads:\n  rt_main:\n    sched: fifo\n    prio: high\n    period: 0.002\n", "t.yaml").unwrap_err();
+        assert_eq!(e.line, 4);
+        assert!(e.field.contains("threads.rt_main"), "{e}");
+        assert!(e.to_string().starts_with("t.yaml:4:"), "{e}");
+    }
+
+    #[test]
+    fn missing_urdf_is_located() {
+        let text = "robot:\n  urdf_path: /nonexistent/robot.urdf\n";
+        let c = DaemonConfig::parse(text, "m.yaml").unwrap();
+        let e = c.validate().unwrap_err();
+        assert_eq!((e.line, e.field.as_str()), (2, "robot.urdf_path"));
+        assert!(e.message.contains("/nonexistent/robot.urdf"));
+    }
+
+    #[test]
+    fn bad_priority_is_refused() {
+        let c = DaemonConfig::parse("threads:\n  rt_main: {sched: fifo, prio: 150, period: 0.002}\n", "p.yaml").unwrap();
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.field, "threads.rt_main.prio");
+        assert_eq!(e.line, 2);
+    }
+}

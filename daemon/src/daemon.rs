@@ -1,0 +1,298 @@
+//! `chirond run`: builds the robot and plugins from the configuration, starts the RT thread,
+//! and runs the non-RT duties on the main thread — timing histograms, status publishing,
+//! systemd notification, signal handling, event logging.
+
+use crate::config::{DaemonConfig, Sched};
+use crate::notify::Notifier;
+use crate::plugin::{Plugin, PluginState};
+use crate::plugins::homing::{Homing, HomingParams};
+use crate::ports::{NrtPorts, RtPorts};
+use crate::robot::RobotDescription;
+use crate::rt_loop::{LoopConfig, PluginSlot, RtLoop};
+use crate::shared::Shared;
+use crate::stats::TimingHistograms;
+use anyhow::Context;
+use chiron_hal::clock::monotonic_ns;
+use chiron_hal::rt::{self, RtRequest};
+use chiron_ipc_types::{
+    DaemonStatus, HalMode, LoopState, MAX_PLUGINS, PluginStatus, ServiceNames, Zeroed, encode_name, random_id,
+};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// What a daemon run did (printed as JSON at exit).
+#[derive(Debug, Clone)]
+pub struct DaemonSummary {
+    /// This daemon's commander id.
+    pub commander_id: u64,
+    /// Commands published.
+    pub cycles: u64,
+    /// Deadline misses (late commands + unanswered states).
+    pub deadline_misses: u64,
+    /// States skipped.
+    pub skipped_states: u64,
+    /// NaN/inf states rejected.
+    pub rejected_states: u64,
+    /// HAL-lost declarations.
+    pub hal_lost_events: u64,
+    /// HAL epochs served.
+    pub hal_epochs_seen: u64,
+    /// Timing histograms.
+    pub histograms_json: String,
+}
+
+impl DaemonSummary {
+    /// One-line JSON.
+    pub fn to_json(&self) -> String {
+        format!(
+            "{{\"event\":\"daemon_exit\",\"commander_id\":{},\"cycles\":{},\"deadline_misses\":{},\"skipped_states\":{},\"rejected_states\":{},\"hal_lost_events\":{},\"hal_epochs_seen\":{},\"timing\":{}}}",
+            self.commander_id,
+            self.cycles,
+            self.deadline_misses,
+            self.skipped_states,
+            self.rejected_states,
+            self.hal_lost_events,
+            self.hal_epochs_seen,
+            self.histograms_json
+        )
+    }
+}
+
+/// Builds the configured plugins (allocation happens here, before the RT loop starts).
+pub fn build_plugins(cfg: &DaemonConfig, robot: &RobotDescription) -> Result<Vec<PluginSlot>, crate::config::ConfigError> {
+    let mut slots = Vec::new();
+    if cfg.plugins.len() > MAX_PLUGINS {
+        return Err(cfg.error("plugins", format!("at most {MAX_PLUGINS} plugins, got {}", cfg.plugins.len())));
+    }
+    for (name, pc) in &cfg.plugins {
+        let field = format!("plugins.{name}.params");
+        let params_or_default = |v: &serde_yaml::Value| v.is_null();
+        let plugin: Box<dyn Plugin> = match pc.kind.as_str() {
+            "homing" => {
+                let params: HomingParams = if params_or_default(&pc.params) {
+                    HomingParams::default()
+                } else {
+                    serde_yaml::from_value(pc.params.clone()).map_err(|e| cfg.error(&field, e.to_string()))?
+                };
+                params.validate().map_err(|m| cfg.error(&field, m))?;
+                Box::new(Homing::new(robot, params))
+            }
+            other => {
+                return Err(cfg.error(
+                    &format!("plugins.{name}.type"),
+                    format!("unknown plugin type '{other}' (known: homing)"),
+                ));
+            }
+        };
+        if encode_name::<{ chiron_ipc_types::PLUGIN_NAME_LEN }>(name).is_none() {
+            return Err(cfg.error(&format!("plugins.{name}"), "plugin name too long (24 bytes at most)"));
+        }
+        slots.push(PluginSlot { name: name.clone(), plugin, state: PluginState::Stopped, want_running: pc.autostart });
+    }
+    Ok(slots)
+}
+
+/// Runs the daemon until SIGINT/SIGTERM. Errors: bad configuration, robot or ports (e.g. a
+/// second commander) — all before the first cycle.
+pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSummary> {
+    let robot = RobotDescription::load(&cfg)?;
+    let plugins = build_plugins(&cfg, &robot)?;
+    let plugin_names: Vec<String> = plugins.iter().map(|p| p.name.clone()).collect();
+    let missing = robot.joints_without_gains();
+    if !missing.is_empty() {
+        tracing::warn!("joints without motor_pd gains (homing leaves them damped): {}", missing.join(", "));
+    }
+
+    let term = Arc::new(AtomicBool::new(false));
+    let usr1 = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&term))?;
+    }
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&usr1))?;
+
+    let shared = Arc::new(Shared::default());
+    let (producer, mut consumer) = rtrb::RingBuffer::new(8192);
+    let commander_id = random_id();
+    let rt_cfg = &cfg.threads.rt_main;
+    let loop_cfg = LoopConfig {
+        period_ns: (rt_cfg.period * 1e9) as u64,
+        hal_lost_periods: cfg.watchdog.hal_lost_periods,
+        wait: cfg.watchdog.wait,
+        spin_margin_ns: cfg.watchdog.spin_margin_us as u64 * 1000,
+        safe_damping: cfg.watchdog.safe_damping,
+        overrun_limit: cfg.watchdog.overrun_limit,
+        overrun_window: cfg.watchdog.overrun_window,
+        commander_id,
+    };
+    let rt_request = RtRequest {
+        fifo_priority: (rt_cfg.sched == Sched::Fifo).then_some(rt_cfg.prio),
+        core_id: rt_cfg.core_id,
+        lock_memory: true,
+        prefault_stack_bytes: 512 * 1024,
+    };
+
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<Vec<String>, String>>();
+    let rt_shared = Arc::clone(&shared);
+    let rt_names = names.clone();
+    let rt_thread = std::thread::Builder::new()
+        .name("chirond-rt".into())
+        .stack_size(2 * 1024 * 1024)
+        .spawn(move || {
+            let warnings = rt::apply(&rt_request);
+            let ports = match RtPorts::open(&rt_names) {
+                Ok(p) => p,
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e.to_string()));
+                    return;
+                }
+            };
+            let _ = ready_tx.send(Ok(warnings));
+            let mut rt_loop = RtLoop::new(ports, robot, plugins, rt_shared, producer, loop_cfg);
+            rt_loop.run();
+        })
+        .context("cannot start the RT thread")?;
+
+    match ready_rx.recv() {
+        Ok(Ok(warnings)) => {
+            if !warnings.is_empty() {
+                tracing::warn!("real-time set-up incomplete, running on: {}", warnings.join("; "));
+            }
+        }
+        Ok(Err(e)) => {
+            let _ = rt_thread.join();
+            anyhow::bail!(e);
+        }
+        Err(_) => anyhow::bail!("the RT thread ended during start-up"),
+    }
+
+    let nrt_ports = NrtPorts::open(&names)?;
+    let notifier = Notifier::from_env();
+    let watchdog_every = Notifier::watchdog_interval().map(|d| d / 2);
+    let mut hist = TimingHistograms::new();
+    let mut status = DaemonStatus::zeroed();
+    status.commander_id = commander_id;
+    status.plugin_count = plugin_names.len() as u32;
+    for (i, n) in plugin_names.iter().enumerate() {
+        status.plugins[i] = PluginStatus { name: encode_name(n).unwrap_or([0; 24]), state: 0, reserved: 0 };
+    }
+    tracing::info!(
+        commander_id,
+        prefix = %names.state.trim_end_matches("/robot/state"),
+        plugins = %plugin_names.join(","),
+        "chirond started, waiting for a HAL"
+    );
+
+    let nrt_period = Duration::from_secs_f64(cfg.threads.nrt_main.period.clamp(0.001, 0.1));
+    let mut ready_sent = false;
+    let mut last_watchdog = monotonic_ns();
+    let mut last_status = 0u64;
+    let mut last_state = LoopState::WaitingForHal;
+    let mut last_epoch = 0u64;
+    let mut last_lost = 0u64;
+    let mut last_map_error = 0u64;
+    loop {
+        if term.load(Ordering::Relaxed) {
+            shared.stop.store(true, Ordering::Relaxed);
+            break;
+        }
+        while let Ok(t) = consumer.pop() {
+            hist.record(&t);
+        }
+        let now = monotonic_ns();
+        let cycles = shared.cycles.load(Ordering::Relaxed);
+        let state = shared.loop_state();
+        let epoch = shared.hal_epoch.load(Ordering::Relaxed);
+
+        if !ready_sent && cycles > 0 {
+            ready_sent = true;
+            let _ = notifier.notify("READY=1\nSTATUS=running");
+            tracing::info!("first cycle answered; READY");
+        }
+        let healthy = now.saturating_sub(shared.heartbeat_ns.load(Ordering::Relaxed)) < 500_000_000;
+        if let Some(every) = watchdog_every
+            && healthy
+            && now - last_watchdog >= every.as_nanos() as u64
+        {
+            let _ = notifier.notify("WATCHDOG=1");
+            last_watchdog = now;
+        }
+        if epoch != last_epoch && epoch != 0 {
+            tracing::info!(hal_epoch = format!("{epoch:016x}"), "new HAL epoch: plugins re-initialised");
+            last_epoch = epoch;
+        }
+        let lost = shared.hal_lost_events.load(Ordering::Relaxed);
+        if lost != last_lost {
+            let silence = shared.last_hal_silence_ns.load(Ordering::Relaxed) as f64 * 1e-6;
+            tracing::warn!(silence_ms = format!("{silence:.2}"), "HAL lost: plugins stopped, waiting for a HAL");
+            last_lost = lost;
+        }
+        let map_error = shared.map_error.load(Ordering::Relaxed);
+        if map_error != last_map_error && map_error != 0 {
+            let idx = (map_error & 0xffff_ffff) as usize;
+            tracing::error!(
+                "the HAL's joints do not match the robot model ({} index {idx}); answering with safe commands",
+                if map_error >> 32 == 1 { "unknown HAL joint at HAL" } else { "model joint missing from the HAL, model" }
+            );
+        }
+        last_map_error = map_error;
+        if state != last_state {
+            let _ = notifier.notify(&format!("STATUS={}", state.as_str()));
+            last_state = state;
+        }
+        if usr1.swap(false, Ordering::Relaxed) {
+            tracing::info!("timing histograms:\n{}", hist.dump());
+        }
+        if now - last_status >= 100_000_000 {
+            last_status = now;
+            fill_status(&mut status, &shared, &hist, now);
+            if let Ok(sample) = nrt_ports.status.loan_uninit() {
+                let _ = sample.write_payload(status).send();
+            }
+        }
+        std::thread::sleep(nrt_period);
+    }
+
+    let _ = notifier.notify("STOPPING=1");
+    let _ = rt_thread.join();
+    while let Ok(t) = consumer.pop() {
+        hist.record(&t);
+    }
+    fill_status(&mut status, &shared, &hist, monotonic_ns());
+    if let Ok(sample) = nrt_ports.status.loan_uninit() {
+        let _ = sample.write_payload(status).send();
+    }
+    let [w, c, s] = hist.summary();
+    let summary = DaemonSummary {
+        commander_id,
+        cycles: shared.cycles.load(Ordering::Relaxed),
+        deadline_misses: shared.deadline_misses.load(Ordering::Relaxed),
+        skipped_states: shared.skipped_states.load(Ordering::Relaxed),
+        rejected_states: shared.rejected_states.load(Ordering::Relaxed),
+        hal_lost_events: shared.hal_lost_events.load(Ordering::Relaxed),
+        hal_epochs_seen: shared.hal_epochs_seen.load(Ordering::Relaxed),
+        histograms_json: format!("{{\"wake\":{},\"compute\":{},\"state_to_command\":{}}}", w.to_json(), c.to_json(), s.to_json()),
+    };
+    tracing::info!("timing histograms:\n{}", hist.dump());
+    Ok(summary)
+}
+
+fn fill_status(status: &mut DaemonStatus, shared: &Shared, hist: &TimingHistograms, now: u64) {
+    status.stamp_ns = now;
+    status.hal_epoch = shared.hal_epoch.load(Ordering::Relaxed);
+    status.loop_state = shared.loop_state() as u32;
+    status.hal_mode = HalMode::from_u32(shared.hal_mode.load(Ordering::Relaxed)) as u32;
+    status.cycles = shared.cycles.load(Ordering::Relaxed);
+    status.deadline_misses = shared.deadline_misses.load(Ordering::Relaxed);
+    status.skipped_states = shared.skipped_states.load(Ordering::Relaxed);
+    status.rejected_states = shared.rejected_states.load(Ordering::Relaxed);
+    status.hal_lost_events = shared.hal_lost_events.load(Ordering::Relaxed);
+    status.hal_epochs_seen = shared.hal_epochs_seen.load(Ordering::Relaxed);
+    let [w, c, s] = hist.summary();
+    status.wake_us = [w.p50, w.p99, w.max];
+    status.compute_us = [c.p50, c.p99, c.max];
+    status.state_to_command_us = [s.p50, s.p99, s.max];
+    for i in 0..status.plugin_count as usize {
+        status.plugins[i].state = shared.plugin_states[i].load(Ordering::Relaxed);
+    }
+}

@@ -1,0 +1,476 @@
+//! The real-time loop of `chirond`: wait for a state sample → validate → map to model order →
+//! plugins → command → publish, with the daemon-side watchdog.
+//!
+//! Between waking on a sample and publishing its command nothing allocates, locks, blocks or
+//! logs: every buffer is fixed-size and preallocated, counters are atomics in [`Shared`], timing
+//! samples leave through a lock-free ring, events are reported as counters/flags for the non-RT
+//! thread to log.
+
+use crate::config::WaitStrategy;
+use crate::plugin::{CycleInput, Plugin, PluginState};
+use crate::ports::RtPorts;
+use crate::robot::{JointMap, MapError, RobotDescription};
+use crate::shared::Shared;
+use crate::stats::CycleTiming;
+use chiron_hal::clock::{monotonic_ns, sleep_until};
+use chiron_hal::drive::{clamp_effort, safe_setpoint};
+use chiron_ipc_types::{
+    JointCommand, JointList, JointMode, JointSetpoint, LoopState, MAX_JOINTS, RobotState, SCHEMA_VERSION, Zeroed,
+};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+/// Settings of the loop.
+#[derive(Debug, Clone, Copy)]
+pub struct LoopConfig {
+    /// Expected HAL period, ns (the HAL's own announced period wins once known).
+    pub period_ns: u64,
+    /// HAL silent for this many periods → HAL lost.
+    pub hal_lost_periods: u32,
+    /// Wait strategy.
+    pub wait: WaitStrategy,
+    /// Spin-then-wait margin, ns.
+    pub spin_margin_ns: u64,
+    /// Damping of safe commands, N·m·s/rad.
+    pub safe_damping: f64,
+    /// Misses within `overrun_window` cycles that stop the plugins (0: never).
+    pub overrun_limit: u32,
+    /// Window of the escalation, cycles.
+    pub overrun_window: u32,
+    /// Random id of this daemon.
+    pub commander_id: u64,
+}
+
+/// One configured plugin.
+pub struct PluginSlot {
+    /// Instance name (config key).
+    pub name: String,
+    /// The plugin.
+    pub plugin: Box<dyn Plugin>,
+    /// Life-cycle state.
+    pub state: PluginState,
+    /// Start on the next cycle with a mapped HAL.
+    pub want_running: bool,
+}
+
+/// The RT loop and all its preallocated buffers.
+pub struct RtLoop {
+    ports: RtPorts,
+    robot: RobotDescription,
+    plugins: Vec<PluginSlot>,
+    shared: Arc<Shared>,
+    timing: rtrb::Producer<CycleTiming>,
+    cfg: LoopConfig,
+    state: RobotState,
+    command: JointCommand,
+    list: JointList,
+    map: Option<JointMap>,
+    epoch: u64,
+    last_sequence: u64,
+    last_state_wall_ns: u64,
+    last_stamp_ns: u64,
+    period_ns: u64,
+    hal_present: bool,
+    q: [f64; MAX_JOINTS],
+    qd: [f64; MAX_JOINTS],
+    tau: [f64; MAX_JOINTS],
+    out: [JointSetpoint; MAX_JOINTS],
+    recent_misses: [u64; 2],
+    window_start_cycle: u64,
+}
+
+/// Result of waiting for a state sample.
+enum Wait {
+    /// A sample is in `self.state`; the time the thread had it, ns.
+    Sample(u64),
+    /// Nothing arrived before the wait ended.
+    Nothing,
+}
+
+impl RtLoop {
+    /// Builds the loop (allocation happens here, never in [`RtLoop::run`]'s cycles).
+    pub fn new(
+        ports: RtPorts,
+        robot: RobotDescription,
+        plugins: Vec<PluginSlot>,
+        shared: Arc<Shared>,
+        timing: rtrb::Producer<CycleTiming>,
+        cfg: LoopConfig,
+    ) -> Self {
+        RtLoop {
+            ports,
+            robot,
+            plugins,
+            shared,
+            timing,
+            cfg,
+            state: RobotState::zeroed(),
+            command: JointCommand::zeroed(),
+            list: JointList::zeroed(),
+            map: None,
+            epoch: 0,
+            last_sequence: 0,
+            last_state_wall_ns: 0,
+            last_stamp_ns: 0,
+            period_ns: cfg.period_ns,
+            hal_present: false,
+            q: [0.0; MAX_JOINTS],
+            qd: [0.0; MAX_JOINTS],
+            tau: [0.0; MAX_JOINTS],
+            out: [JointSetpoint::OFF; MAX_JOINTS],
+            recent_misses: [0; 2],
+            window_start_cycle: 0,
+        }
+    }
+
+    /// Runs until `shared.stop` is set, then stops the plugins and sends a final safe command.
+    pub fn run(&mut self) {
+        self.shared.set_loop_state(LoopState::WaitingForHal);
+        while !self.shared.stop.load(Ordering::Relaxed) {
+            let now = monotonic_ns();
+            self.shared.heartbeat_ns.store(now, Ordering::Relaxed);
+            match self.wait_for_state() {
+                Wait::Sample(wake_ns) => self.cycle(wake_ns),
+                Wait::Nothing => self.check_hal_silence(),
+            }
+        }
+        self.shutdown();
+    }
+
+    /// Waits for the next state sample (event or spin-then-wait), bounded by the watchdog.
+    fn wait_for_state(&mut self) -> Wait {
+        let now = monotonic_ns();
+        let lost_after = self.period_ns * self.cfg.hal_lost_periods as u64;
+        // Wake at the latest when the HAL would count as lost (or every 50 ms when none is there).
+        let wait_until = if self.hal_present { self.last_state_wall_ns + lost_after + 1 } else { now + 50_000_000 };
+        if let Some(t) = self.take_newest_state() {
+            return Wait::Sample(t);
+        }
+        if self.cfg.wait == WaitStrategy::SpinThenWait && self.hal_present {
+            let expected = self.last_stamp_ns + self.period_ns;
+            let wake = expected.saturating_sub(self.cfg.spin_margin_ns);
+            if wake > now {
+                sleep_until(wake.min(wait_until));
+            }
+            loop {
+                if let Some(t) = self.take_newest_state() {
+                    let _ = self.ports.state_event.try_wait(|_| {});
+                    return Wait::Sample(t);
+                }
+                if monotonic_ns() >= wait_until || self.shared.stop.load(Ordering::Relaxed) {
+                    return Wait::Nothing;
+                }
+                std::hint::spin_loop();
+            }
+        }
+        let timeout = wait_until.saturating_sub(now).max(1_000);
+        let _ = self.ports.state_event.timed_wait(|_| {}, Duration::from_nanos(timeout));
+        match self.take_newest_state() {
+            Some(t) => Wait::Sample(t),
+            None => Wait::Nothing,
+        }
+    }
+
+    /// Drains the state subscriber, keeping the newest sample; returns the time it was taken.
+    fn take_newest_state(&mut self) -> Option<u64> {
+        let mut got = false;
+        while let Ok(Some(sample)) = self.ports.state.receive() {
+            self.state = *sample.payload();
+            got = true;
+        }
+        got.then(monotonic_ns)
+    }
+
+    fn check_hal_silence(&mut self) {
+        if !self.hal_present {
+            return;
+        }
+        let silence = monotonic_ns().saturating_sub(self.last_state_wall_ns);
+        if silence > self.period_ns * self.cfg.hal_lost_periods as u64 {
+            self.hal_present = false;
+            self.shared.hal_lost_events.fetch_add(1, Ordering::Relaxed);
+            self.shared.last_hal_silence_ns.store(silence, Ordering::Relaxed);
+            self.shared.set_loop_state(LoopState::HalLost);
+            // Stop the plugins; those that ran are resumed when a HAL is back.
+            for slot in &mut self.plugins {
+                if slot.state == PluginState::Running {
+                    slot.plugin.stop();
+                    slot.state = PluginState::Stopped;
+                    slot.want_running = true;
+                }
+            }
+            self.publish_plugin_states();
+        }
+    }
+
+    fn cycle(&mut self, wake_ns: u64) {
+        let header = self.state.header;
+        self.last_state_wall_ns = wake_ns;
+        self.last_stamp_ns = header.stamp_ns;
+        if header.period_ns > 0 {
+            self.period_ns = header.period_ns;
+        }
+        self.shared.hal_mode.store(header.hal_mode, Ordering::Relaxed);
+
+        if header.hal_epoch != self.epoch {
+            self.new_epoch(header.hal_epoch);
+        } else if header.sequence > self.last_sequence + 1 && self.last_sequence > 0 {
+            let gap = header.sequence - self.last_sequence - 1;
+            self.shared.skipped_states.fetch_add(gap, Ordering::Relaxed);
+            self.add_misses(gap);
+        } else if header.sequence <= self.last_sequence {
+            // An old or repeated sample (never answered twice).
+            return;
+        }
+        self.last_sequence = header.sequence;
+        if !self.hal_present {
+            self.hal_present = true;
+        }
+        if self.map.is_none() {
+            self.try_map();
+        }
+
+        let n_hal = (header.joint_count as usize).min(MAX_JOINTS);
+        let valid = header.schema_version == SCHEMA_VERSION && state_is_finite(&self.state, n_hal);
+        let mapped = self.map.filter(|m| m.count == n_hal || m.count <= n_hal);
+        match (valid, mapped) {
+            (true, Some(map)) => {
+                if self.shared.loop_state() != LoopState::Fault {
+                    self.shared.set_loop_state(LoopState::Running);
+                }
+                for m in 0..map.count {
+                    let j = &self.state.joints[map.model_to_hal[m] as usize];
+                    self.q[m] = j.position;
+                    self.qd[m] = j.velocity;
+                    self.tau[m] = j.effort;
+                }
+                self.run_plugins(map.count);
+                self.assemble_command(&map);
+            }
+            (false, _) => {
+                self.shared.rejected_states.fetch_add(1, Ordering::Relaxed);
+                self.safe_command(n_hal);
+            }
+            (true, None) => self.safe_command(n_hal),
+        }
+        self.publish(wake_ns);
+    }
+
+    fn new_epoch(&mut self, epoch: u64) {
+        self.epoch = epoch;
+        self.map = None;
+        self.last_sequence = 0;
+        self.shared.hal_epoch.store(epoch, Ordering::Relaxed);
+        self.shared.hal_epochs_seen.fetch_add(1, Ordering::Relaxed);
+        self.shared.map_error.store(0, Ordering::Relaxed);
+        if self.shared.loop_state() != LoopState::Fault {
+            self.shared.set_loop_state(LoopState::WaitingForHal);
+        }
+        for slot in &mut self.plugins {
+            if slot.state == PluginState::Running {
+                slot.plugin.stop();
+                slot.state = PluginState::Stopped;
+                slot.want_running = true;
+            }
+            slot.plugin.reset();
+        }
+    }
+
+    fn try_map(&mut self) {
+        while let Ok(Some(sample)) = self.ports.joints.receive() {
+            self.list = *sample.payload();
+        }
+        if self.list.hal_epoch != self.epoch {
+            return;
+        }
+        match JointMap::build(&self.robot, &self.list) {
+            Ok(map) => {
+                self.map = Some(map);
+                self.shared.map_error.store(0, Ordering::Relaxed);
+            }
+            Err(e) => {
+                let code = match e {
+                    MapError::UnknownHalJoint(i) => (1u64 << 32) | i as u64,
+                    MapError::MissingJoint(i) => (2u64 << 32) | i as u64,
+                };
+                self.shared.map_error.store(code, Ordering::Relaxed);
+                self.shared.set_loop_state(LoopState::Fault);
+            }
+        }
+    }
+
+    fn run_plugins(&mut self, n: usize) {
+        // Idle: every joint damped (the same safe damping as the HAL's safe mode).
+        let idle = safe_setpoint(self.cfg.safe_damping);
+        for sp in &mut self.out[..n] {
+            *sp = idle;
+        }
+        if self.shared.loop_state() == LoopState::Fault {
+            return;
+        }
+        let input = CycleInput {
+            time_s: self.state.header.hal_time_s,
+            period_s: self.period_ns as f64 * 1e-9,
+            q: &self.q[..n],
+            qd: &self.qd[..n],
+            tau: &self.tau[..n],
+            imu: &self.state.imu,
+        };
+        let mut changed = false;
+        for slot in &mut self.plugins {
+            if slot.want_running && slot.state != PluginState::Running {
+                slot.want_running = false;
+                slot.state = match slot.plugin.start(&input) {
+                    Ok(()) => PluginState::Running,
+                    Err(_) => PluginState::Failed,
+                };
+                changed = true;
+            }
+            if slot.state == PluginState::Running
+                && slot.plugin.run(&input, &mut self.out[..n]).is_err()
+            {
+                slot.plugin.stop();
+                slot.state = PluginState::Failed;
+                changed = true;
+            }
+        }
+        if changed {
+            self.publish_plugin_states();
+        }
+    }
+
+    /// Model-order set-points → HAL-order command, with effort and position limits applied.
+    fn assemble_command(&mut self, map: &JointMap) {
+        let n_hal = (self.state.header.joint_count as usize).min(MAX_JOINTS);
+        let safe = safe_setpoint(self.cfg.safe_damping);
+        for sp in &mut self.command.joints[..n_hal] {
+            *sp = safe;
+        }
+        for m in 0..map.count {
+            let info = &self.robot.joints[m];
+            let mut sp = self.out[m];
+            if !sp.is_valid() {
+                sp = safe;
+            }
+            sp.tau_ff = clamp_effort(sp.tau_ff, info.effort_max);
+            if JointMode::from_u32(sp.mode) == Some(JointMode::Impedance) {
+                sp.q_ref = sp.q_ref.clamp(info.position_min, info.position_max);
+            }
+            self.command.joints[map.model_to_hal[m] as usize] = sp;
+        }
+        self.command.header.joint_count = n_hal as u32;
+    }
+
+    fn safe_command(&mut self, n_hal: usize) {
+        let safe = safe_setpoint(self.cfg.safe_damping);
+        for sp in &mut self.command.joints[..n_hal] {
+            *sp = safe;
+        }
+        self.command.header.joint_count = n_hal as u32;
+    }
+
+    fn publish(&mut self, wake_ns: u64) {
+        let h = self.state.header;
+        self.command.header.schema_version = SCHEMA_VERSION;
+        self.command.header.hal_epoch = h.hal_epoch;
+        self.command.header.sequence = h.sequence;
+        self.command.header.state_stamp_ns = h.stamp_ns;
+        self.command.header.commander_id = self.cfg.commander_id;
+        let stamp = monotonic_ns();
+        self.command.header.stamp_ns = stamp;
+        if let Ok(sample) = self.ports.command.loan_uninit() {
+            let _ = sample.write_payload(self.command).send();
+        }
+        let _ = self.ports.command_event.notify();
+        let cycles = self.shared.cycles.fetch_add(1, Ordering::Relaxed) + 1;
+        if stamp > h.deadline_ns {
+            self.add_misses(1);
+        }
+        let t = CycleTiming {
+            wake_ns: wake_ns.saturating_sub(h.stamp_ns),
+            compute_ns: stamp.saturating_sub(wake_ns),
+            state_to_command_ns: stamp.saturating_sub(h.stamp_ns),
+        };
+        if self.timing.push(t).is_err() {
+            self.shared.timing_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+        self.escalate(cycles);
+    }
+
+    fn add_misses(&mut self, n: u64) {
+        self.shared.deadline_misses.fetch_add(n, Ordering::Relaxed);
+        self.recent_misses[1] += n;
+    }
+
+    /// Overrun escalation: too many misses in a window → plugins stopped, fault state.
+    fn escalate(&mut self, cycles: u64) {
+        if self.cfg.overrun_limit == 0 {
+            return;
+        }
+        if cycles - self.window_start_cycle >= self.cfg.overrun_window as u64 {
+            self.window_start_cycle = cycles;
+            self.recent_misses = [self.recent_misses[1], 0];
+        }
+        if self.recent_misses[0] + self.recent_misses[1] > self.cfg.overrun_limit as u64
+            && self.shared.loop_state() != LoopState::Fault
+        {
+            self.shared.set_loop_state(LoopState::Fault);
+            for slot in &mut self.plugins {
+                if slot.state == PluginState::Running {
+                    slot.plugin.stop();
+                    slot.state = PluginState::Stopped;
+                }
+            }
+            self.publish_plugin_states();
+        }
+    }
+
+    fn publish_plugin_states(&self) {
+        for (i, slot) in self.plugins.iter().enumerate().take(self.shared.plugin_states.len()) {
+            self.shared.plugin_states[i].store(slot.state as u32, Ordering::Relaxed);
+        }
+    }
+
+    fn shutdown(&mut self) {
+        self.shared.set_loop_state(LoopState::Stopping);
+        for slot in &mut self.plugins {
+            if slot.state == PluginState::Running {
+                slot.plugin.stop();
+                slot.state = PluginState::Stopped;
+            }
+        }
+        self.publish_plugin_states();
+        // A final safe command for the newest state, so the HAL damps at once instead of holding.
+        if self.hal_present && self.state.header.hal_epoch == self.epoch {
+            let n = (self.state.header.joint_count as usize).min(MAX_JOINTS);
+            let _ = self.take_newest_state();
+            self.safe_command(n);
+            let wake = monotonic_ns();
+            let h = self.state.header;
+            self.command.header.schema_version = SCHEMA_VERSION;
+            self.command.header.hal_epoch = h.hal_epoch;
+            self.command.header.sequence = h.sequence;
+            self.command.header.state_stamp_ns = h.stamp_ns;
+            self.command.header.commander_id = self.cfg.commander_id;
+            self.command.header.stamp_ns = wake;
+            if let Ok(sample) = self.ports.command.loan_uninit() {
+                let _ = sample.write_payload(self.command).send();
+            }
+            let _ = self.ports.command_event.notify();
+        }
+    }
+
+    /// Plugin names and states (non-RT use after the loop ended, or for tests).
+    pub fn plugin_states(&self) -> impl Iterator<Item = (&str, PluginState)> {
+        self.plugins.iter().map(|s| (s.name.as_str(), s.state))
+    }
+}
+
+/// True when every joint value and the IMU reading are finite.
+fn state_is_finite(s: &RobotState, n: usize) -> bool {
+    s.joints[..n].iter().all(|j| j.position.is_finite() && j.velocity.is_finite() && j.effort.is_finite())
+        && s.imu.orientation_xyzw.iter().all(|v| v.is_finite())
+        && s.imu.angular_velocity.iter().all(|v| v.is_finite())
+        && s.imu.linear_acceleration.iter().all(|v| v.is_finite())
+}

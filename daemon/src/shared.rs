@@ -1,0 +1,53 @@
+//! State the RT thread shares with the non-RT threads: plain atomics (no locks). The RT thread
+//! is the only writer of every field except `stop`.
+
+use chiron_ipc_types::{LoopState, MAX_PLUGINS};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+
+/// Counters and flags of the RT loop.
+#[derive(Debug, Default)]
+pub struct Shared {
+    /// Set by the signal handler thread: shut down.
+    pub stop: AtomicBool,
+    /// [`LoopState`] as u32.
+    pub loop_state: AtomicU32,
+    /// Epoch of the HAL being served.
+    pub hal_epoch: AtomicU64,
+    /// Last HAL mode seen in a state sample.
+    pub hal_mode: AtomicU32,
+    /// Commands published.
+    pub cycles: AtomicU64,
+    /// Commands published after their deadline, plus states never answered.
+    pub deadline_misses: AtomicU64,
+    /// Of which: states skipped (sequence gaps).
+    pub skipped_states: AtomicU64,
+    /// States with NaN/inf, answered with a safe command.
+    pub rejected_states: AtomicU64,
+    /// Times the HAL was declared lost.
+    pub hal_lost_events: AtomicU64,
+    /// Silence at the last HAL-lost declaration, ns.
+    pub last_hal_silence_ns: AtomicU64,
+    /// Distinct HAL epochs seen.
+    pub hal_epochs_seen: AtomicU64,
+    /// A joint-map error code for the current epoch (0 none, 1 unknown HAL joint, 2 missing joint)
+    /// and the joint index, for the non-RT thread to describe.
+    pub map_error: AtomicU64,
+    /// CLOCK_MONOTONIC of the RT loop's last iteration (a heartbeat), ns.
+    pub heartbeat_ns: AtomicU64,
+    /// Plugin states (0 stopped, 1 running, 2 failed), by plugin index.
+    pub plugin_states: [AtomicU32; MAX_PLUGINS],
+    /// Timing samples dropped because the non-RT reader fell behind.
+    pub timing_dropped: AtomicU64,
+}
+
+impl Shared {
+    /// Loop state.
+    pub fn loop_state(&self) -> LoopState {
+        LoopState::from_u32(self.loop_state.load(Ordering::Relaxed))
+    }
+
+    /// Sets the loop state.
+    pub fn set_loop_state(&self, s: LoopState) {
+        self.loop_state.store(s as u32, Ordering::Relaxed);
+    }
+}
