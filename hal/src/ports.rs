@@ -122,6 +122,6 @@ impl HalPorts {
 
     /// Waits up to `timeout` for a "command published" event (lockstep). Returns true if one came.
     pub fn wait_command_event(&self, timeout: Duration) -> bool {
-        matches!(self.command_event.timed_wait(|_| {}, timeout), Ok(n) if n > 0)
+        chiron_ipc_types::service::wait_event(&self.command_event, timeout)
     }
 }

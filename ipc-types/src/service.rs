@@ -144,3 +144,24 @@ pub fn event(node: &Node<Ipc>, name: &str) -> Result<Event, OpenError> {
         .open_or_create()
         .map_err(|e| fail(name, e))
 }
+
+/// Waits until `listener` has an event or `timeout` passes, then drains its events; returns
+/// true if any arrived.
+///
+/// iceoryx2 0.10's own `Listener::timed_wait` rounds timeouts up to ~10 ms on this kind of
+/// machine (measured: a 0.5 ms timeout returned after 10.4 ms on average), far too coarse for a
+/// 2 ms watchdog. This polls the listener's file descriptor with `ppoll`, whose timeout is a
+/// high-resolution timer, and uses iceoryx2 only to drain.
+pub fn wait_event(listener: &iceoryx2::port::listener::Listener<Ipc>, timeout: std::time::Duration) -> bool {
+    use iceoryx2::prelude::FileDescriptorBased;
+    // SAFETY: the descriptor belongs to `listener`, which outlives this call; we only poll it.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+    let ts = libc::timespec { tv_sec: timeout.as_secs() as libc::time_t, tv_nsec: timeout.subsec_nanos() as libc::c_long };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+    let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+    if rc <= 0 {
+        return false;
+    }
+    matches!(listener.try_wait(|_| {}), Ok(n) if n > 0)
+}

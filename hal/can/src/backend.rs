@@ -1,0 +1,148 @@
+//! [`CanBackend`]: the CAN bus as a [`chiron_hal::RobotBackend`].
+//!
+//! `read_state` reports the drives' latest TxPDOs in joint units; `advance` evaluates the joint
+//! drive law (`chiron_hal::drive::joint_effort`, clamped to each joint's effort limit) on the
+//! latest measured state and hands the torques to the bus thread, which sends them with the
+//! next SYNC. Nothing here blocks, allocates or locks: the hand-over is a wait-free triple
+//! buffer each way plus `unpark`.
+
+use std::sync::atomic::Ordering;
+use std::time::Instant;
+
+use chiron_hal::RobotBackend;
+use chiron_hal::drive::joint_effort;
+use chiron_ipc_types::{HalStatus, JointInfo, JointMode, JointSetpoint, MAX_JOINTS, RobotState, joint_status};
+
+use crate::mapping::{CanConfig, ResolvedJoint};
+use crate::master::{self, BusCounters, BusFeedback, BusTargets, BusThread, Connector, DrivePhase, MasterSettings};
+use crate::transport::{BusSpec, Role};
+
+/// The CAN HAL backend: joints, the bus thread and the last targets.
+pub struct CanBackend {
+    info: Vec<JointInfo>,
+    joints: Vec<ResolvedJoint>,
+    bus: BusThread,
+    targets: BusTargets,
+    q: [f64; MAX_JOINTS],
+    qd: [f64; MAX_JOINTS],
+    start: Instant,
+}
+
+/// A connector that opens `spec` as the bus master.
+pub fn master_connector(spec: BusSpec) -> Connector {
+    Box::new(move || spec.open(Role::Master))
+}
+
+impl CanBackend {
+    /// Starts the bus thread for `joints` (validated by [`CanConfig::resolve`]).
+    pub fn start(config: &CanConfig, joints: Vec<ResolvedJoint>, connector: Connector) -> std::io::Result<Self> {
+        let info = joints
+            .iter()
+            .map(|j| {
+                JointInfo::new(&j.name, j.position_min, j.position_max, j.velocity_max, j.effort_max)
+                    .expect("names are length-checked by CanConfig::resolve")
+            })
+            .collect();
+        let bus = master::spawn(MasterSettings::from_config(config), &joints, connector)?;
+        Ok(CanBackend {
+            info,
+            joints,
+            bus,
+            targets: BusTargets::default(),
+            q: [0.0; MAX_JOINTS],
+            qd: [0.0; MAX_JOINTS],
+            start: Instant::now(),
+        })
+    }
+
+    /// Asks for a fault reset of every faulted drive (sent as a rising edge of controlword
+    /// bit 7 on the next cycles).
+    pub fn reset_faults(&self) {
+        self.bus.reset_requests.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// The latest bus feedback.
+    pub fn feedback(&mut self) -> &BusFeedback {
+        self.bus.feedback.read()
+    }
+
+    /// The bus counters.
+    pub fn counters(&self) -> &BusCounters {
+        &self.bus.counters
+    }
+
+    /// The mapped joints.
+    pub fn mapping(&self) -> &[ResolvedJoint] {
+        &self.joints
+    }
+}
+
+impl RobotBackend for CanBackend {
+    fn kind(&self) -> &'static str {
+        "can"
+    }
+
+    fn joints(&self) -> &[JointInfo] {
+        &self.info
+    }
+
+    fn read_state(&mut self, state: &mut RobotState) {
+        let fb = self.bus.feedback.read();
+        for (i, d) in fb.drives().iter().enumerate() {
+            let j = &mut state.joints[i];
+            j.position = d.q;
+            j.velocity = d.qd;
+            j.effort = d.tau;
+            j.status = match d.phase {
+                DrivePhase::Enabled => joint_status::ENABLED,
+                DrivePhase::Faulted | DrivePhase::Lost => joint_status::FAULT,
+                _ => 0,
+            };
+            self.q[i] = d.q;
+            self.qd[i] = d.qd;
+        }
+        // no IMU on this bus: the IMU_VALID flag stays clear
+        state.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
+        state.imu.angular_velocity = [0.0; 3];
+        state.imu.linear_acceleration = [0.0; 3];
+        state.header.flags = 0;
+        state.header.hal_time_s = self.start.elapsed().as_secs_f64();
+    }
+
+    fn advance(&mut self, setpoints: &[JointSetpoint], _period_s: f64) {
+        let fb = self.bus.feedback.read();
+        let n = fb.count.min(setpoints.len());
+        for i in 0..n {
+            let (q, qd) = (fb.drives[i].q, fb.drives[i].qd);
+            let sp = &setpoints[i];
+            let t = &mut self.targets.joints[i];
+            t.tau = joint_effort(sp, q, qd, self.joints[i].effort_max);
+            match JointMode::from_u32(sp.mode) {
+                Some(JointMode::Impedance) => {
+                    t.q_ref = sp.q_ref;
+                    t.qd_ref = sp.qd_ref;
+                }
+                _ => {
+                    t.q_ref = q;
+                    t.qd_ref = 0.0;
+                }
+            }
+        }
+        for t in self.targets.joints[n..self.joints.len()].iter_mut() {
+            t.tau = 0.0;
+        }
+        self.targets.seq += 1;
+        self.bus.trigger(&self.targets);
+    }
+
+    fn fill_status(&self, status: &mut HalStatus) {
+        let c = &self.bus.counters;
+        status.malformed_frames = c.malformed_frames.load(Ordering::Relaxed);
+        status.bus_errors = c.bus_errors.load(Ordering::Relaxed);
+        status.drive_faults = c.drive_faults.load(Ordering::Relaxed);
+    }
+
+    fn requires_safe_mode(&self) -> bool {
+        !self.bus.counters.all_enabled.load(Ordering::Relaxed)
+    }
+}

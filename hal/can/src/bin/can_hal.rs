@@ -1,0 +1,83 @@
+//! `chiron-can-hal`: the hardware HAL for CANopen CiA 402 drives, on SocketCAN (`--bus can0`)
+//! or the UDP frame bus (`--bus udp://127.0.0.1:PORT`, e.g. with `chiron-virtual-drives`).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use chiron_can_hal::backend::{CanBackend, master_connector};
+use chiron_can_hal::mapping::{CanConfig, ModelJoint};
+use chiron_can_hal::transport::{BusSpec, Role};
+use chiron_hal::cli::{HalArgs, init_logging, run_backend};
+use chiron_hal::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
+use chiron_hal::robot::{joints_from_urdf_file, joints_from_urdf_str};
+use clap::Parser;
+
+/// CAN HAL: CiA 402 drives, one SYNC per control period.
+#[derive(Debug, Parser)]
+#[command(name = "chiron-can-hal", version)]
+struct Cli {
+    /// HAL configuration and joint mapping (default: the built-in config/hal/can.yaml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Bus, overriding the file's: a SocketCAN interface (can0) or udp://127.0.0.1:PORT.
+    #[arg(long)]
+    bus: Option<String>,
+    /// Robot URDF whose joints the mapping must cover (default: the built-in robot).
+    #[arg(long)]
+    urdf: Option<PathBuf>,
+    #[command(flatten)]
+    hal: HalArgs,
+}
+
+fn main() -> ExitCode {
+    init_logging();
+    let cli = Cli::parse();
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("chiron-can-hal: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: &Cli) -> anyhow::Result<()> {
+    let (mut config, origin) = match &cli.config {
+        Some(p) => (CanConfig::from_file(p)?, p.display().to_string()),
+        None => (CanConfig::builtin(), "<built-in config/hal/can.yaml>".to_string()),
+    };
+    if let Some(b) = &cli.bus {
+        config.bus = b.clone();
+    }
+    let model: Vec<ModelJoint> = match &cli.urdf {
+        Some(p) => joints_from_urdf_file(p)?,
+        None => joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)?,
+    }
+    .iter()
+    .map(ModelJoint::from)
+    .collect();
+    let joints = config.resolve(Some(&model), &origin)?;
+    let spec = BusSpec::parse(&config.bus).map_err(|e| anyhow::anyhow!("--bus: {e}"))?;
+    if config.gather_deadline_us as f64 * 1e-6 >= cli.hal.period {
+        anyhow::bail!(
+            "{origin}: gather_deadline_us ({} µs) must be shorter than the period ({} s)",
+            config.gather_deadline_us,
+            cli.hal.period
+        );
+    }
+    // Say clearly, once, whether the bus opens; a bus that fails later is retried with back-off.
+    match spec.open(Role::Master) {
+        Ok(t) => tracing::info!("bus {} opens ({})", spec, t.describe()),
+        Err(e) => {
+            if let BusSpec::SocketCan(_) = spec {
+                let text = e.to_string();
+                if text.contains("AF_CAN") {
+                    anyhow::bail!("{text}");
+                }
+            }
+            tracing::error!("bus {spec} cannot be opened now: {e}; the HAL stays in safe mode and retries");
+        }
+    }
+    let mut backend = CanBackend::start(&config, joints, master_connector(spec))?;
+    run_backend(&mut backend, &cli.hal)
+}

@@ -1,0 +1,174 @@
+//! `chiron-virtual-drives`: N emulated CiA 402 drives (motor + load model each, the CiA 402
+//! state machine, synchronous PDOs, SDO server, heartbeat, EMCY) on a bus, with faults on
+//! demand — for tests, and to exercise `chiron-can-hal` before the robot arrives.
+//!
+//! The drives are the joints of the HAL mapping (`--config`, default the built-in
+//! config/hal/can.yaml), so units and node ids match the HAL's.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use chiron_can_hal::mapping::{CanConfig, ModelJoint};
+use chiron_can_hal::transport::{BusSpec, Role};
+use chiron_can_hal::virtual_drive::{DriveParams, Injection, VirtualBus};
+use chiron_hal::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
+use chiron_hal::robot::joints_from_urdf_str;
+use clap::Parser;
+
+/// Virtual CiA 402 drives on a SocketCAN interface or the UDP frame bus.
+#[derive(Debug, Parser)]
+#[command(name = "chiron-virtual-drives", version)]
+struct Cli {
+    /// Joint mapping whose drives to emulate (default: the built-in config/hal/can.yaml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Bus, overriding the file's: a SocketCAN interface (can0) or udp://127.0.0.1:PORT.
+    #[arg(long)]
+    bus: Option<String>,
+    /// Emulate only the first N drives of the mapping.
+    #[arg(long)]
+    drives: Option<usize>,
+    /// Load inertia of every drive, kg·m².
+    #[arg(long, default_value_t = 0.2)]
+    inertia: f64,
+    /// Viscous friction of every drive, N·m·s/rad.
+    #[arg(long, default_value_t = 0.5)]
+    damping: f64,
+    /// Time each power-state transition takes, ms (slow drives need seconds).
+    #[arg(long, default_value_t = 0)]
+    transition_delay_ms: u64,
+    /// Time a new mode of operation takes to show in 0x6061, ms.
+    #[arg(long, default_value_t = 0)]
+    mode_switch_delay_ms: u64,
+    /// No SYNC for this long while enabled → drive fault 0x8700, ms.
+    #[arg(long, default_value_t = 50)]
+    sync_watchdog_ms: u64,
+    /// Over-current fault: NODE@MS (node id, ms after start); repeatable.
+    #[arg(long, value_parser = parse_at)]
+    over_current: Vec<(u8, u64)>,
+    /// Lost SYNC: NODE@MS+DURATION_MS, the drive ignores SYNC for that long; repeatable.
+    #[arg(long, value_parser = parse_lose_sync)]
+    lose_sync: Vec<(u8, u64, u64)>,
+    /// Heartbeat stop: NODE@MS; repeatable.
+    #[arg(long, value_parser = parse_at)]
+    stop_heartbeat: Vec<(u8, u64)>,
+    /// Garbage frames and datagrams sent per second (unknown COB-IDs, wrong DLCs, random bytes).
+    #[arg(long, default_value_t = 0.0)]
+    garbage_per_s: f64,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    duration_s: Option<f64>,
+}
+
+fn parse_at(s: &str) -> Result<(u8, u64), String> {
+    let (n, t) = s.split_once('@').ok_or_else(|| format!("`{s}`: expected NODE@MS"))?;
+    Ok((n.parse().map_err(|e| format!("`{s}`: node: {e}"))?, t.parse().map_err(|e| format!("`{s}`: ms: {e}"))?))
+}
+
+fn parse_lose_sync(s: &str) -> Result<(u8, u64, u64), String> {
+    let (head, d) = s.split_once('+').ok_or_else(|| format!("`{s}`: expected NODE@MS+DURATION_MS"))?;
+    let (n, t) = parse_at(head)?;
+    Ok((n, t, d.parse().map_err(|e| format!("`{s}`: duration: {e}"))?))
+}
+
+fn main() -> ExitCode {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let _ = tracing_subscriber::fmt().with_writer(std::io::stderr).with_env_filter(filter).try_init();
+    let cli = Cli::parse();
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("chiron-virtual-drives: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: &Cli) -> anyhow::Result<()> {
+    let (mut config, origin) = match &cli.config {
+        Some(p) => (CanConfig::from_file(p)?, p.display().to_string()),
+        None => (CanConfig::builtin(), "<built-in config/hal/can.yaml>".to_string()),
+    };
+    if let Some(b) = &cli.bus {
+        config.bus = b.clone();
+    }
+    if !(cli.inertia.is_finite() && cli.inertia > 0.0) || !(cli.damping.is_finite() && cli.damping >= 0.0) {
+        anyhow::bail!("--inertia must be > 0 and --damping >= 0");
+    }
+    // limits missing from the mapping come from the built-in robot
+    let model: Vec<ModelJoint> = joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)?.iter().map(ModelJoint::from).collect();
+    let mut joints = config.resolve(None, &origin).or_else(|_| config.resolve(Some(&model), &origin))?;
+    if let Some(n) = cli.drives {
+        if n == 0 || n > joints.len() {
+            anyhow::bail!("--drives must be 1..={}", joints.len());
+        }
+        joints.truncate(n);
+    }
+    let spec = BusSpec::parse(&config.bus).map_err(|e| anyhow::anyhow!("--bus: {e}"))?;
+    let transport = spec.open(Role::Device).map_err(|e| anyhow::anyhow!("bus {spec}: {e}"))?;
+    tracing::info!("{} virtual drives on {}", joints.len(), transport.describe());
+    let params: Vec<DriveParams> = joints
+        .into_iter()
+        .map(|j| {
+            let mut p = DriveParams::for_joint(j);
+            p.inertia = cli.inertia;
+            p.damping = cli.damping;
+            p.transition_delay = Duration::from_millis(cli.transition_delay_ms);
+            p.mode_switch_delay = Duration::from_millis(cli.mode_switch_delay_ms);
+            p.sync_watchdog = Duration::from_millis(cli.sync_watchdog_ms);
+            p
+        })
+        .collect();
+    let bus = VirtualBus::spawn(transport, params);
+
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))?;
+    }
+    let mut schedule: Vec<(u64, Injection)> = Vec::new();
+    for &(n, t) in &cli.over_current {
+        schedule.push((t, Injection::OverCurrent(n)));
+    }
+    for &(n, t, d) in &cli.lose_sync {
+        schedule.push((t, Injection::LoseSync(n, Duration::from_millis(d))));
+    }
+    for &(n, t) in &cli.stop_heartbeat {
+        schedule.push((t, Injection::StopHeartbeat(n)));
+    }
+    schedule.sort_by_key(|(t, _)| *t);
+    let start = Instant::now();
+    let mut next = 0;
+    let mut garbage_due = 0.0f64;
+    let mut last = Instant::now();
+    let mut last_report = Instant::now();
+    while !stop.load(Ordering::Relaxed) && cli.duration_s.is_none_or(|d| start.elapsed().as_secs_f64() < d) {
+        std::thread::sleep(Duration::from_millis(10));
+        let ms = start.elapsed().as_millis() as u64;
+        while next < schedule.len() && schedule[next].0 <= ms {
+            tracing::info!("injecting {:?}", schedule[next].1);
+            bus.inject(schedule[next].1);
+            next += 1;
+        }
+        garbage_due += cli.garbage_per_s * last.elapsed().as_secs_f64();
+        last = Instant::now();
+        if garbage_due >= 1.0 {
+            bus.inject(Injection::Garbage(garbage_due as u32));
+            garbage_due -= garbage_due.floor();
+        }
+        if last_report.elapsed() >= Duration::from_secs(5) {
+            last_report = Instant::now();
+            let s = bus.stats();
+            tracing::info!(
+                syncs = s.syncs.load(Ordering::Relaxed),
+                malformed = s.malformed.load(Ordering::Relaxed),
+                garbage_sent = s.garbage_sent.load(Ordering::Relaxed),
+                "virtual drives running"
+            );
+        }
+    }
+    bus.stop();
+    Ok(())
+}

@@ -1,0 +1,517 @@
+//! Frame transports behind one trait: SocketCAN (a kernel CAN interface such as `can0`) and a
+//! UDP "frame bus" on loopback for machines without CAN.
+//!
+//! ## UDP datagram framing
+//!
+//! One datagram carries 1..=64 classic CAN frames (a burst, e.g. SYNC and all RxPDOs):
+//!
+//! ```text
+//! offset 0   4 bytes  magic "CCAN"
+//!        4   1 byte   version = 1
+//!        5   1 byte   frame count n (1..=64)
+//!        6   2 bytes  reserved, 0
+//!        8   n × 16   frames, each laid out like Linux `struct can_frame`:
+//!                     can_id u32 LE (bits 0–10 the 11-bit id; bit 31 EFF, 30 RTR, 29 ERR flags),
+//!                     len u8 (0..=8), 3 reserved bytes, data[8]
+//! ```
+//!
+//! A datagram whose size, magic or version is wrong counts as one malformed frame; a record
+//! with EFF/RTR set, an id above 0x7FF or a length above 8 counts as one malformed frame; a
+//! record with the ERR flag counts as a bus error (like a SocketCAN error frame).
+//!
+//! Roles: the virtual drives **bind** the address (they are the bus device); the HAL binds
+//! an ephemeral loopback port and **connects** to it. The drives answer the last peer they
+//! heard from, so either side may restart at any time. Both take the same
+//! `--bus udp://127.0.0.1:PORT`.
+
+use std::io;
+use std::net::{SocketAddr, UdpSocket};
+use std::time::Duration;
+
+use crate::frame::CanFrame;
+
+/// Most frames one UDP datagram carries.
+pub const MAX_FRAMES_PER_DATAGRAM: usize = 64;
+/// Size of the datagram header, bytes.
+pub const DATAGRAM_HEADER: usize = 8;
+/// Size of one frame record, bytes.
+pub const FRAME_RECORD: usize = 16;
+/// Magic at the start of every datagram.
+pub const DATAGRAM_MAGIC: [u8; 4] = *b"CCAN";
+/// Largest datagram, bytes.
+pub const MAX_DATAGRAM: usize = DATAGRAM_HEADER + FRAME_RECORD * MAX_FRAMES_PER_DATAGRAM;
+
+const FLAG_EFF: u32 = 1 << 31;
+const FLAG_RTR: u32 = 1 << 30;
+const FLAG_ERR: u32 = 1 << 29;
+
+/// Which bus a `--bus` argument names.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BusSpec {
+    /// A SocketCAN interface name.
+    SocketCan(String),
+    /// The UDP frame bus at this loopback address.
+    Udp(SocketAddr),
+}
+
+impl BusSpec {
+    /// Parses `can0`-style interface names and `udp://127.0.0.1:PORT`. UDP addresses must be
+    /// loopback: the frame bus is for processes on one machine.
+    pub fn parse(text: &str) -> Result<BusSpec, String> {
+        if let Some(rest) = text.strip_prefix("udp://") {
+            let addr: SocketAddr = rest.parse().map_err(|e| format!("`{text}`: not an IP:PORT address ({e})"))?;
+            if !addr.ip().is_loopback() {
+                return Err(format!("`{text}`: the UDP frame bus only runs on loopback (127.0.0.0/8 or ::1)"));
+            }
+            return Ok(BusSpec::Udp(addr));
+        }
+        if text.contains("://") {
+            return Err(format!("`{text}`: unknown bus scheme (use an interface name like can0, or udp://127.0.0.1:PORT)"));
+        }
+        if text.is_empty() || text.len() > 15 || !text.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.') {
+            return Err(format!("`{text}`: not a network interface name"));
+        }
+        Ok(BusSpec::SocketCan(text.to_string()))
+    }
+
+    /// Opens the bus in the given role.
+    pub fn open(&self, role: Role) -> Result<Box<dyn Transport>, TransportError> {
+        match self {
+            BusSpec::SocketCan(name) => Ok(Box::new(SocketCanTransport::open(name)?)),
+            BusSpec::Udp(addr) => Ok(Box::new(match role {
+                Role::Master => UdpTransport::connect(*addr)?,
+                Role::Device => UdpTransport::bind(*addr)?,
+            })),
+        }
+    }
+}
+
+impl std::fmt::Display for BusSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            BusSpec::SocketCan(n) => write!(f, "{n}"),
+            BusSpec::Udp(a) => write!(f, "udp://{a}"),
+        }
+    }
+}
+
+/// The side of the bus a process is on (matters for UDP only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The HAL (CANopen master).
+    Master,
+    /// The (virtual) drives.
+    Device,
+}
+
+/// A transport failure.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// The socket is unusable (interface gone, bus-off, cannot open): reconnect.
+    #[error("bus lost: {0}")]
+    Lost(io::Error),
+    /// A failure of one send (e.g. nobody listening on the UDP port); counted as a bus error.
+    #[error("bus error: {0}")]
+    Transient(io::Error),
+}
+
+/// What one `recv` call produced besides the frames.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RecvStats {
+    /// Frames written to `out`.
+    pub frames: usize,
+    /// Malformed datagrams or records dropped.
+    pub malformed: u64,
+    /// Error frames seen.
+    pub bus_errors: u64,
+}
+
+/// A bidirectional CAN frame transport.
+pub trait Transport: Send {
+    /// Sends frames in order (as one burst where the transport can).
+    fn send(&mut self, frames: &[CanFrame]) -> Result<(), TransportError>;
+    /// Waits up to `timeout` (zero: do not wait) for the next datagram / frame and writes what it
+    /// carried into `out` (give it at least [`MAX_FRAMES_PER_DATAGRAM`] slots).
+    fn recv(&mut self, timeout: Duration, out: &mut [CanFrame]) -> Result<RecvStats, TransportError>;
+    /// Human-readable name for logs.
+    fn describe(&self) -> String;
+    /// Sends raw bytes as one unit where the transport can (UDP: one datagram); used only to
+    /// inject garbage in tests. Default: nothing is sent.
+    fn send_raw(&mut self, _bytes: &[u8]) -> Result<(), TransportError> {
+        Ok(())
+    }
+}
+
+/// Encodes frames into one datagram in `buf`; returns its length. At most
+/// [`MAX_FRAMES_PER_DATAGRAM`] frames are taken.
+pub fn encode_datagram(frames: &[CanFrame], buf: &mut [u8; MAX_DATAGRAM]) -> usize {
+    let n = frames.len().min(MAX_FRAMES_PER_DATAGRAM);
+    buf[..4].copy_from_slice(&DATAGRAM_MAGIC);
+    buf[4] = 1;
+    buf[5] = n as u8;
+    buf[6] = 0;
+    buf[7] = 0;
+    for (i, f) in frames[..n].iter().enumerate() {
+        let o = DATAGRAM_HEADER + i * FRAME_RECORD;
+        buf[o..o + 4].copy_from_slice(&(f.id as u32 & 0x7FF).to_le_bytes());
+        buf[o + 4] = f.len.min(8);
+        buf[o + 5..o + 8].fill(0);
+        buf[o + 8..o + 16].copy_from_slice(&f.data);
+    }
+    DATAGRAM_HEADER + n * FRAME_RECORD
+}
+
+/// Decodes one datagram into `out`. Never panics, for any bytes.
+pub fn decode_datagram(bytes: &[u8], out: &mut [CanFrame]) -> RecvStats {
+    let mut stats = RecvStats::default();
+    if bytes.len() < DATAGRAM_HEADER || bytes[..4] != DATAGRAM_MAGIC || bytes[4] != 1 {
+        stats.malformed = 1;
+        return stats;
+    }
+    let n = bytes[5] as usize;
+    if n == 0 || n > MAX_FRAMES_PER_DATAGRAM || bytes.len() != DATAGRAM_HEADER + n * FRAME_RECORD {
+        stats.malformed = 1;
+        return stats;
+    }
+    for i in 0..n {
+        let o = DATAGRAM_HEADER + i * FRAME_RECORD;
+        let raw_id = u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
+        let len = bytes[o + 4];
+        if raw_id & FLAG_ERR != 0 {
+            stats.bus_errors += 1;
+            continue;
+        }
+        if raw_id & (FLAG_EFF | FLAG_RTR) != 0 || raw_id > 0x7FF || len > 8 {
+            stats.malformed += 1;
+            continue;
+        }
+        if stats.frames >= out.len() {
+            stats.malformed += 1; // no room: dropped and counted
+            continue;
+        }
+        let mut data = [0u8; 8];
+        data[..len as usize].copy_from_slice(&bytes[o + 8..o + 8 + len as usize]);
+        out[stats.frames] = CanFrame { id: raw_id as u16, len, data };
+        stats.frames += 1;
+    }
+    stats
+}
+
+/// The UDP frame bus (see the module documentation for framing and roles).
+pub struct UdpTransport {
+    socket: UdpSocket,
+    /// `Some` for the device role: the last peer heard from.
+    peer: Option<SocketAddr>,
+    connected: bool,
+    local: SocketAddr,
+    target: SocketAddr,
+    timeout: Option<Duration>,
+    buf: Box<[u8; MAX_DATAGRAM]>,
+    rx: Box<[u8; 2048]>,
+}
+
+impl UdpTransport {
+    /// Master role: binds an ephemeral loopback port and sends to `addr`.
+    pub fn connect(addr: SocketAddr) -> Result<Self, TransportError> {
+        let any: SocketAddr = if addr.is_ipv4() { "127.0.0.1:0".parse().expect("literal") } else { "[::1]:0".parse().expect("literal") };
+        let socket = UdpSocket::bind(any).map_err(TransportError::Lost)?;
+        socket.connect(addr).map_err(TransportError::Lost)?;
+        Self::from_socket(socket, addr, true)
+    }
+
+    /// Device role: binds `addr` and answers the last peer heard from.
+    pub fn bind(addr: SocketAddr) -> Result<Self, TransportError> {
+        let socket = UdpSocket::bind(addr).map_err(TransportError::Lost)?;
+        Self::from_socket(socket, addr, false)
+    }
+
+    fn from_socket(socket: UdpSocket, target: SocketAddr, connected: bool) -> Result<Self, TransportError> {
+        let local = socket.local_addr().map_err(TransportError::Lost)?;
+        Ok(UdpTransport {
+            socket,
+            peer: None,
+            connected,
+            local,
+            target,
+            timeout: None,
+            buf: Box::new([0; MAX_DATAGRAM]),
+            rx: Box::new([0; 2048]),
+        })
+    }
+
+    /// The local address (the bound port for the device role).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local
+    }
+
+    fn send_bytes_len(&self, bytes: &[u8], len: usize) -> Result<(), TransportError> {
+        let r = if self.connected {
+            self.socket.send(&bytes[..len])
+        } else if let Some(peer) = self.peer {
+            self.socket.send_to(&bytes[..len], peer)
+        } else {
+            return Ok(()); // no master heard yet: nobody to talk to
+        };
+        match r {
+            Ok(_) => Ok(()),
+            Err(e) => Err(classify(e)),
+        }
+    }
+
+    fn set_timeout(&mut self, timeout: Duration) -> Result<(), TransportError> {
+        let t = if timeout.is_zero() { Duration::from_micros(1) } else { timeout };
+        if self.timeout != Some(t) {
+            self.socket.set_read_timeout(Some(t)).map_err(TransportError::Lost)?;
+            self.timeout = Some(t);
+        }
+        Ok(())
+    }
+}
+
+fn classify(e: io::Error) -> TransportError {
+    match e.kind() {
+        io::ErrorKind::ConnectionRefused | io::ErrorKind::ConnectionReset | io::ErrorKind::WouldBlock => {
+            TransportError::Transient(e)
+        }
+        _ => TransportError::Lost(e),
+    }
+}
+
+impl Transport for UdpTransport {
+    fn send(&mut self, frames: &[CanFrame]) -> Result<(), TransportError> {
+        for chunk in frames.chunks(MAX_FRAMES_PER_DATAGRAM) {
+            let len = encode_datagram(chunk, &mut self.buf);
+            self.send_bytes_len(&self.buf[..], len)?;
+        }
+        Ok(())
+    }
+
+    fn recv(&mut self, timeout: Duration, out: &mut [CanFrame]) -> Result<RecvStats, TransportError> {
+        self.set_timeout(timeout)?;
+        let r = if self.connected {
+            self.socket.recv(&mut self.rx[..]).map(|n| (n, None))
+        } else {
+            self.socket.recv_from(&mut self.rx[..]).map(|(n, a)| (n, Some(a)))
+        };
+        match r {
+            Ok((n, from)) => {
+                if from.is_some() {
+                    self.peer = from;
+                }
+                Ok(decode_datagram(&self.rx[..n], out))
+            }
+            Err(e) if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted) => {
+                Ok(RecvStats::default())
+            }
+            Err(e) => Err(classify(e)),
+        }
+    }
+
+    fn send_raw(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
+        self.send_bytes_len(bytes, bytes.len())
+    }
+
+    fn describe(&self) -> String {
+        if self.connected {
+            format!("udp://{} (from {})", self.target, self.local)
+        } else {
+            format!("udp://{} (bound)", self.local)
+        }
+    }
+}
+
+/// Converts a frame to the `socketcan` crate's classic frame.
+pub fn to_socketcan(frame: &CanFrame) -> socketcan::CanFrame {
+    use socketcan::EmbeddedFrame;
+    let id = socketcan::StandardId::new(frame.id & 0x7FF).unwrap_or(socketcan::StandardId::ZERO);
+    socketcan::CanFrame::new(id, frame.payload()).unwrap_or_else(|| {
+        socketcan::CanFrame::new(socketcan::StandardId::ZERO, &[]).expect("an empty standard frame is valid")
+    })
+}
+
+/// What a SocketCAN frame turned out to be.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SocketCanFrame {
+    /// A standard data frame.
+    Data(CanFrame),
+    /// An extended or remote frame: not part of the protocol here (malformed).
+    Unsupported,
+    /// An error frame (bus-off, error passive, …).
+    Error,
+}
+
+/// Converts a received `socketcan` frame.
+pub fn from_socketcan(frame: &socketcan::CanFrame) -> SocketCanFrame {
+    use socketcan::{EmbeddedFrame, Id};
+    match frame {
+        socketcan::CanFrame::Error(_) => SocketCanFrame::Error,
+        socketcan::CanFrame::Remote(_) => SocketCanFrame::Unsupported,
+        socketcan::CanFrame::Data(d) => match d.id() {
+            Id::Standard(id) => CanFrame::new(id.as_raw(), d.data()).map_or(SocketCanFrame::Unsupported, SocketCanFrame::Data),
+            Id::Extended(_) => SocketCanFrame::Unsupported,
+        },
+    }
+}
+
+/// A kernel CAN interface through the `socketcan` crate.
+pub struct SocketCanTransport {
+    socket: socketcan::CanSocket,
+    name: String,
+}
+
+impl SocketCanTransport {
+    /// Opens interface `name`; the error says so clearly when the kernel has no CAN support
+    /// (no `AF_CAN`) or the interface does not exist.
+    pub fn open(name: &str) -> Result<Self, TransportError> {
+        use socketcan::Socket;
+        match socketcan::CanSocket::open(name) {
+            Ok(socket) => Ok(SocketCanTransport { socket, name: name.to_string() }),
+            Err(e) => {
+                let hint = match e.raw_os_error() {
+                    Some(code) if code == libc_eafnosupport() => {
+                        " (this kernel has no SocketCAN support, AF_CAN; use --bus udp://127.0.0.1:PORT)"
+                    }
+                    _ if e.kind() == io::ErrorKind::NotFound => " (no such interface)",
+                    _ => "",
+                };
+                Err(TransportError::Lost(io::Error::new(e.kind(), format!("cannot open CAN interface `{name}`: {e}{hint}"))))
+            }
+        }
+    }
+}
+
+fn libc_eafnosupport() -> i32 {
+    97 // EAFNOSUPPORT on Linux
+}
+
+impl Transport for SocketCanTransport {
+    fn send(&mut self, frames: &[CanFrame]) -> Result<(), TransportError> {
+        use socketcan::Socket;
+        for f in frames {
+            if let Err(e) = self.socket.write_frame(&to_socketcan(f)) {
+                return Err(match e.kind() {
+                    io::ErrorKind::WouldBlock => TransportError::Transient(e), // tx queue full
+                    _ => TransportError::Lost(e),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn recv(&mut self, timeout: Duration, out: &mut [CanFrame]) -> Result<RecvStats, TransportError> {
+        use socketcan::Socket;
+        let mut stats = RecvStats::default();
+        match self.socket.read_frame_timeout(timeout) {
+            Ok(frame) => match from_socketcan(&frame) {
+                SocketCanFrame::Data(f) if !out.is_empty() => {
+                    out[0] = f;
+                    stats.frames = 1;
+                }
+                SocketCanFrame::Data(_) | SocketCanFrame::Unsupported => stats.malformed = 1,
+                SocketCanFrame::Error => stats.bus_errors = 1,
+            },
+            Err(e) if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted) => {}
+            Err(e) => return Err(TransportError::Lost(e)),
+        }
+        Ok(stats)
+    }
+
+    fn describe(&self) -> String {
+        format!("socketcan {}", self.name)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bus_spec_parses_both_forms_and_refuses_others() {
+        assert_eq!(BusSpec::parse("can0"), Ok(BusSpec::SocketCan("can0".into())));
+        assert_eq!(BusSpec::parse("udp://127.0.0.1:4000"), Ok(BusSpec::Udp("127.0.0.1:4000".parse().unwrap())));
+        assert!(BusSpec::parse("udp://10.0.0.1:4000").unwrap_err().contains("loopback"));
+        assert!(BusSpec::parse("udp://localhost").is_err());
+        assert!(BusSpec::parse("tcp://127.0.0.1:1").is_err());
+        assert!(BusSpec::parse("").is_err());
+    }
+
+    #[test]
+    fn datagram_round_trip_and_malformed_records() {
+        let frames = [CanFrame::new(0x80, &[]).unwrap(), CanFrame::new(0x201, &[1, 2, 3, 4, 5, 6, 7, 8]).unwrap()];
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let n = encode_datagram(&frames, &mut buf);
+        assert_eq!(n, 8 + 32);
+        let mut out = [CanFrame::default(); MAX_FRAMES_PER_DATAGRAM];
+        let s = decode_datagram(&buf[..n], &mut out);
+        assert_eq!((s.frames, s.malformed, s.bus_errors), (2, 0, 0));
+        assert_eq!(&out[..2], &frames);
+        // truncated datagram
+        assert_eq!(decode_datagram(&buf[..n - 1], &mut out).malformed, 1);
+        // bad magic
+        let mut bad = buf;
+        bad[0] = b'X';
+        assert_eq!(decode_datagram(&bad[..n], &mut out).malformed, 1);
+        // one record with RTR, one with ERR
+        let mut flagged = buf;
+        flagged[8 + 3] = 0x40; // RTR on record 0
+        flagged[16 + 8 + 3] = 0x20; // ERR on record 1
+        let s = decode_datagram(&flagged[..n], &mut out);
+        assert_eq!((s.frames, s.malformed, s.bus_errors), (0, 1, 1));
+        // too small an output buffer drops and counts
+        let s = decode_datagram(&buf[..n], &mut out[..1]);
+        assert_eq!((s.frames, s.malformed), (1, 1));
+    }
+
+    #[test]
+    fn udp_frames_flow_both_ways_on_loopback() {
+        let mut dev = UdpTransport::bind("127.0.0.1:0".parse().unwrap()).unwrap();
+        let mut master = UdpTransport::connect(dev.local_addr()).unwrap();
+        let mut out = [CanFrame::default(); MAX_FRAMES_PER_DATAGRAM];
+        // the device knows no peer yet: its send is a silent no-op
+        dev.send(&[CanFrame::new(0x701, &[0]).unwrap()]).unwrap();
+        let many: Vec<CanFrame> = (0..100u16).map(|i| CanFrame::new(0x200 + (i % 127) + 1, &[i as u8]).unwrap()).collect();
+        master.send(&many).unwrap();
+        let mut got = Vec::new();
+        while got.len() < 100 {
+            let s = dev.recv(Duration::from_millis(500), &mut out).unwrap();
+            assert!(s.frames > 0, "timed out after {} frames", got.len());
+            got.extend_from_slice(&out[..s.frames]);
+        }
+        assert_eq!(got, many);
+        dev.send(&[CanFrame::new(0x181, &[1; 8]).unwrap()]).unwrap();
+        let s = master.recv(Duration::from_millis(500), &mut out).unwrap();
+        assert_eq!((s.frames, out[0].id), (1, 0x181));
+        // garbage bytes are counted, not fatal
+        dev.send_raw(b"hello").unwrap();
+        let s = master.recv(Duration::from_millis(500), &mut out).unwrap();
+        assert_eq!((s.frames, s.malformed), (0, 1));
+        assert!(master.recv(Duration::ZERO, &mut out).unwrap().frames == 0);
+    }
+
+    #[test]
+    fn socketcan_frame_conversion() {
+        let f = CanFrame::new(0x181, &[0x27, 0x06, 1, 2, 3, 4, 5, 6]).unwrap();
+        let s = to_socketcan(&f);
+        assert_eq!(from_socketcan(&s), SocketCanFrame::Data(f));
+        let e = CanFrame::new(0x080, &[]).unwrap();
+        assert_eq!(from_socketcan(&to_socketcan(&e)), SocketCanFrame::Data(e));
+        use socketcan::EmbeddedFrame;
+        let ext = socketcan::CanFrame::new(socketcan::ExtendedId::new(0x1234).unwrap(), &[1]).unwrap();
+        assert_eq!(from_socketcan(&ext), SocketCanFrame::Unsupported);
+        let rtr = socketcan::CanFrame::new_remote(socketcan::StandardId::new(0x181).unwrap(), 8).unwrap();
+        assert_eq!(from_socketcan(&rtr), SocketCanFrame::Unsupported);
+    }
+
+    #[test]
+    fn socketcan_open_fails_clearly_without_the_interface() {
+        // On this machine the kernel has no AF_CAN; elsewhere the interface does not exist.
+        match SocketCanTransport::open("chironnone0") {
+            Ok(_) => panic!("an interface named chironnone0 should not exist"),
+            Err(e) => {
+                let text = e.to_string();
+                assert!(text.contains("cannot open CAN interface `chironnone0`"), "{text}");
+                eprintln!("SocketCAN open (expected to fail here): {text}");
+            }
+        }
+    }
+}

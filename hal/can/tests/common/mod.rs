@@ -1,0 +1,110 @@
+//! Shared helpers: a small in-process bus (virtual drives on a UDP port, the CAN backend as
+//! master) and a runtime-like loop that paces cycles at 2 ms.
+
+#![allow(dead_code)]
+
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use chiron_can_hal::backend::{CanBackend, master_connector};
+use chiron_can_hal::mapping::{CanConfig, ResolvedJoint};
+use chiron_can_hal::transport::{BusSpec, UdpTransport};
+use chiron_can_hal::virtual_drive::{DriveParams, VirtualBus};
+use chiron_hal::RobotBackend;
+use chiron_hal::drive::safe_setpoint;
+use chiron_ipc_types::{JointMode, JointSetpoint, RobotState};
+
+/// Period of the test loop, s.
+pub const PERIOD: f64 = 0.002;
+
+/// A config with `n` drives (nodes 1..=n) on `addr`.
+pub fn config(n: usize, addr: SocketAddr, extra: &str) -> (CanConfig, Vec<ResolvedJoint>) {
+    let mut text = format!("bus: udp://{addr}\nmissed_cycles_limit: 5\ngather_deadline_us: 1200\n{extra}joints:\n");
+    for i in 1..=n {
+        text.push_str(&format!(
+            "  - {{ name: j{i}, node_id: {i}, counts_per_rad: 100000, rated_torque_nm: 20, effort_max: 80, velocity_max: 10, \
+             position_min: -3, position_max: 3, direction: {} , offset_rad: {} }}\n",
+            if i % 2 == 0 { -1 } else { 1 },
+            0.01 * i as f64
+        ));
+    }
+    let cfg = CanConfig::from_yaml(&text, "test.yaml").expect("test config parses");
+    let joints = cfg.resolve(None, "test.yaml").expect("test config resolves");
+    (cfg, joints)
+}
+
+/// Binds a device-side UDP transport on a free loopback port.
+pub fn device_transport(addr: &str) -> UdpTransport {
+    UdpTransport::bind(addr.parse().unwrap()).expect("bind a loopback port")
+}
+
+/// Starts virtual drives for `joints` on `transport`.
+pub fn drives(transport: UdpTransport, joints: &[ResolvedJoint]) -> VirtualBus {
+    VirtualBus::spawn(Box::new(transport), joints.iter().cloned().map(DriveParams::for_joint).collect())
+}
+
+/// The backend as master on `addr`.
+pub fn backend(cfg: &CanConfig, joints: Vec<ResolvedJoint>) -> CanBackend {
+    let spec = BusSpec::parse(&cfg.bus).unwrap();
+    CanBackend::start(cfg, joints, master_connector(spec)).expect("start the bus thread")
+}
+
+/// A runtime-like loop: read → set-points → advance, paced at 2 ms.
+pub struct Loop {
+    pub state: RobotState,
+    next: Instant,
+    pub cycles: u64,
+}
+
+impl Loop {
+    pub fn new() -> Self {
+        // SAFETY: RobotState is plain old data (repr(C) numbers); all-zero is a valid value.
+        Loop { state: unsafe { std::mem::zeroed() }, next: Instant::now(), cycles: 0 }
+    }
+
+    /// One cycle; `targets` gives the impedance set-point of each joint (or the safe damping
+    /// set-point when the backend asks for safe mode, as the runtime does). Returns whether the
+    /// backend required safe mode this cycle.
+    pub fn step(&mut self, b: &mut CanBackend, targets: &dyn Fn(usize) -> JointSetpoint) -> bool {
+        b.read_state(&mut self.state);
+        let safe = b.requires_safe_mode();
+        let n = b.joints().len();
+        let sps: Vec<JointSetpoint> = (0..n).map(|i| if safe { safe_setpoint(20.0) } else { targets(i) }).collect();
+        self.next += Duration::from_secs_f64(PERIOD);
+        let now = Instant::now();
+        if self.next > now {
+            std::thread::sleep(self.next - now);
+        } else {
+            self.next = now;
+        }
+        b.advance(&sps, PERIOD);
+        self.cycles += 1;
+        safe
+    }
+
+    /// Runs until `cond` holds (checked after each cycle) or `timeout`; returns the cycles taken.
+    pub fn until(
+        &mut self,
+        b: &mut CanBackend,
+        targets: &dyn Fn(usize) -> JointSetpoint,
+        timeout: Duration,
+        cond: &mut dyn FnMut(&mut CanBackend, &RobotState) -> bool,
+    ) -> Option<u64> {
+        let start = Instant::now();
+        let mut n = 0;
+        while start.elapsed() < timeout {
+            self.step(b, targets);
+            n += 1;
+            b.read_state(&mut self.state);
+            if cond(b, &self.state) {
+                return Some(n);
+            }
+        }
+        None
+    }
+}
+
+/// Joint impedance towards `q_ref`.
+pub fn impedance(q_ref: f64, kp: f64, kd: f64) -> JointSetpoint {
+    JointSetpoint { mode: JointMode::Impedance as u32, reserved: 0, tau_ff: 0.0, q_ref, qd_ref: 0.0, kp, kd }
+}
