@@ -1,0 +1,413 @@
+//! Attitude (roll/pitch) controller of chapter 5 (eq. 5.1–5.7).
+//!
+//! Roll and pitch come from the IMU quaternion; a PD law drives them to zero (eq. 5.1) with
+//! K_v = 2ζ√K_p (eq. 5.2); the commanded angular acceleration is integrated into a command
+//! angle α and rate α̇, which each leg turns into a vertical offset of its contact reference with
+//! the lever arm to its paired leg (eq. 5.3–5.5), summed over roll and pitch (eq. 5.6).
+//!
+//! Where text and equation disagree: eq. 5.4–5.5 print the velocity as `d/2 cos(α) α`; the
+//! time derivative of `d/2 sin(α)` is `d/2 cos(α) α̇`, which is what we use.
+//!
+//! Sign convention (base frame, x forward, y left, z up): a base rolled by θ > 0 has its left
+//! side high; the integrated command α tends to −θ_terrain, and a leg on the +y side of its pair
+//! gets Δz = −(d/2) sin α_roll (its contact moves up towards the base, the left side comes down).
+//! For pitch θ > 0 (nose down) a leg on the +x side of its pair gets Δz = +(d/2) sin α_pitch.
+//! The lever arm d is the distance between the two contacts perpendicular to the rotation axis
+//! (|Δy| for roll, |Δx| for pitch), which is what eq. 5.3's geometry (Fig. 5.1) measures.
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+/// Roll and pitch (rad) of the base in the world frame from its orientation quaternion
+/// (Z-Y-X Euler angles: R = Rz(yaw) Ry(pitch) Rx(roll)).
+pub fn roll_pitch(q: &UnitQuaternion<f64>) -> (f64, f64) {
+    let (roll, pitch, _yaw) = q.euler_angles();
+    (roll, pitch)
+}
+
+/// PD gains of one axis (eq. 5.1–5.2).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AxisGains {
+    /// Proportional gain K_p, 1/s² (rad/s² per rad). ≥ 0.
+    pub kp: f64,
+    /// Damping ratio ζ (unitless), K_v = 2ζ√K_p. ≥ 0.
+    pub zeta: f64,
+}
+
+impl AxisGains {
+    /// K_v = 2ζ√K_p (eq. 5.2), 1/s.
+    pub fn kv(&self) -> f64 {
+        // eq. 5.2
+        2.0 * self.zeta * self.kp.max(0.0).sqrt()
+    }
+
+    /// 1 % settling time t_s = 4.6 / (ζ√K_p) of eq. 5.7, s (infinite when K_p or ζ is 0).
+    pub fn settling_time(&self) -> f64 {
+        // eq. 5.7
+        4.6 / (self.zeta * self.kp.max(0.0).sqrt())
+    }
+
+    /// Checks finite and non-negative gains.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.kp.is_finite() && self.kp >= 0.0) {
+            return Err(format!("gain must be finite and >= 0, got {}", self.kp));
+        }
+        if !(self.zeta.is_finite() && self.zeta >= 0.0) {
+            return Err(format!(
+                "damping_factor must be finite and >= 0, got {}",
+                self.zeta
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Safety limits of appendix A.5's `Safety_limit`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SafetyLimits {
+    /// Largest |roll| or |pitch| measured before the controller trips, rad
+    /// (the file gives degrees; the config layer converts).
+    pub max_angle: f64,
+    /// Largest |α̈_cmd| of eq. 5.1 before the controller trips, rad/s².
+    pub max_control_action: f64,
+}
+
+/// Why the attitude controller tripped; it stays tripped until [`AttitudeController::reset`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum AttitudeTrip {
+    /// |roll| exceeded `max_angle` (value in rad).
+    RollAngle(f64),
+    /// |pitch| exceeded `max_angle` (value in rad).
+    PitchAngle(f64),
+    /// |α̈_cmd| of the roll axis of leg `leg` exceeded `max_control_action` (rad/s²).
+    RollAction { leg: usize, value: f64 },
+    /// |α̈_cmd| of the pitch axis of leg `leg` exceeded `max_control_action` (rad/s²).
+    PitchAction { leg: usize, value: f64 },
+    /// The IMU gave a non-finite value.
+    NonFinite,
+}
+
+/// Per-leg configuration: gains, the paired legs and the limits (one block of appendix A.5).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LegAttitudeConfig {
+    /// Roll axis gains.
+    pub roll: AxisGains,
+    /// Index (0..4) of the leg paired with this one across the roll axis (`relative_leg`).
+    pub roll_pair: usize,
+    /// Pitch axis gains.
+    pub pitch: AxisGains,
+    /// Index (0..4) of the leg paired across the pitch axis.
+    pub pitch_pair: usize,
+    /// Safety limits.
+    pub limits: SafetyLimits,
+}
+
+/// Integrator state of one axis: α, α̇, α̈ (rad, rad/s, rad/s²).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct AxisState {
+    /// Command angle α (rad).
+    pub alpha: f64,
+    /// Command rate α̇ (rad/s).
+    pub alpha_dot: f64,
+    /// Commanded acceleration α̈ of eq. 5.1 (rad/s²).
+    pub alpha_ddot: f64,
+}
+
+/// Vertical reference offset of one leg (eq. 5.6), base frame z.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LegOffset {
+    /// Δz_tot (m).
+    pub dz: f64,
+    /// dΔz_tot/dt (m/s).
+    pub dz_dot: f64,
+    /// d²Δz_tot/dt² (m/s²).
+    pub dz_ddot: f64,
+}
+
+/// Δz, Δż, Δz̈ for one axis (eq. 5.3–5.5): `half_d = d/2` in m.
+pub fn axis_offset(half_d: f64, s: &AxisState) -> LegOffset {
+    let (sa, ca) = s.alpha.sin_cos();
+    LegOffset {
+        // eq. 5.4 / 5.5, first line
+        dz: half_d * sa,
+        // second line, with α̇ (see module doc)
+        dz_dot: half_d * ca * s.alpha_dot,
+        // third line
+        dz_ddot: half_d * (-sa * s.alpha_dot * s.alpha_dot + ca * s.alpha_ddot),
+    }
+}
+
+/// The attitude controller for four legs. Allocation-free after construction.
+#[derive(Clone, Debug)]
+pub struct AttitudeController {
+    legs: [LegAttitudeConfig; 4],
+    roll: [AxisState; 4],
+    pitch: [AxisState; 4],
+    out: [LegOffset; 4],
+    trip: Option<AttitudeTrip>,
+    /// Last measured roll and pitch (rad).
+    pub measured: (f64, f64),
+}
+
+impl AttitudeController {
+    /// Builds the controller; `legs[i]` configures leg i (0-based; thesis Leg1 = index 0).
+    pub fn new(legs: [LegAttitudeConfig; 4]) -> Self {
+        Self {
+            legs,
+            roll: [AxisState::default(); 4],
+            pitch: [AxisState::default(); 4],
+            out: [LegOffset::default(); 4],
+            trip: None,
+            measured: (0.0, 0.0),
+        }
+    }
+
+    /// Configuration of leg `i`.
+    pub fn leg_config(&self, i: usize) -> &LegAttitudeConfig {
+        &self.legs[i]
+    }
+
+    /// Replaces the gains of every leg and axis (e.g. from the control service).
+    pub fn set_gains(&mut self, roll: AxisGains, pitch: AxisGains) {
+        for l in &mut self.legs {
+            l.roll = roll;
+            l.pitch = pitch;
+        }
+    }
+
+    /// Clears integrators, outputs and any trip (call on plugin start).
+    pub fn reset(&mut self) {
+        self.roll = [AxisState::default(); 4];
+        self.pitch = [AxisState::default(); 4];
+        self.out = [LegOffset::default(); 4];
+        self.trip = None;
+    }
+
+    /// The trip, if the safety limits were exceeded since the last reset.
+    pub fn trip(&self) -> Option<AttitudeTrip> {
+        self.trip
+    }
+
+    /// Per-leg offsets computed in the last step.
+    pub fn offsets(&self) -> &[LegOffset; 4] {
+        &self.out
+    }
+
+    /// Integrator states (roll, pitch) of leg `i`.
+    pub fn axis_states(&self, i: usize) -> (AxisState, AxisState) {
+        (self.roll[i], self.pitch[i])
+    }
+
+    /// One control step of period `dt` (s).
+    ///
+    /// * `orientation`: base orientation in the world frame (from the IMU);
+    /// * `omega`: base angular velocity (rad/s) whose x and y components are used as the roll
+    ///   and pitch rates (as the thesis does);
+    /// * `contacts`: current contact positions of the four legs in the base frame (m).
+    ///
+    /// Returns the trip if the safety limits are exceeded; then the offsets keep their last
+    /// value with zero rates and the integrators stop until [`reset`](Self::reset).
+    pub fn step(
+        &mut self,
+        orientation: &UnitQuaternion<f64>,
+        omega: &Vector3<f64>,
+        contacts: &[Vector3<f64>; 4],
+        dt: f64,
+    ) -> Result<&[LegOffset; 4], AttitudeTrip> {
+        if let Some(t) = self.trip {
+            return Err(t);
+        }
+        let (roll, pitch) = roll_pitch(orientation);
+        self.measured = (roll, pitch);
+        if !(roll.is_finite() && pitch.is_finite() && omega.x.is_finite() && omega.y.is_finite()) {
+            return Err(self.trip_with(AttitudeTrip::NonFinite));
+        }
+        for i in 0..4 {
+            let cfg = self.legs[i];
+            if roll.abs() > cfg.limits.max_angle {
+                return Err(self.trip_with(AttitudeTrip::RollAngle(roll)));
+            }
+            if pitch.abs() > cfg.limits.max_angle {
+                return Err(self.trip_with(AttitudeTrip::PitchAngle(pitch)));
+            }
+            // eq. 5.1 with references 0 for angle and rate, K_v from eq. 5.2
+            let a_roll = cfg.roll.kv() * (0.0 - omega.x) + cfg.roll.kp * (0.0 - roll);
+            let a_pitch = cfg.pitch.kv() * (0.0 - omega.y) + cfg.pitch.kp * (0.0 - pitch);
+            if a_roll.abs() > cfg.limits.max_control_action {
+                return Err(self.trip_with(AttitudeTrip::RollAction {
+                    leg: i,
+                    value: a_roll,
+                }));
+            }
+            if a_pitch.abs() > cfg.limits.max_control_action {
+                return Err(self.trip_with(AttitudeTrip::PitchAction {
+                    leg: i,
+                    value: a_pitch,
+                }));
+            }
+            integrate(&mut self.roll[i], a_roll, dt);
+            integrate(&mut self.pitch[i], a_pitch, dt);
+        }
+        for i in 0..4 {
+            let cfg = self.legs[i];
+            let p = contacts[i];
+            let pr = contacts[cfg.roll_pair];
+            let pp = contacts[cfg.pitch_pair];
+            // eq. 5.3: lever arm d/2, sign by the side of the pair the leg is on
+            let half_dr = 0.5 * (p.y - pr.y).abs();
+            let half_dp = 0.5 * (p.x - pp.x).abs();
+            let sr = if p.y >= pr.y { -1.0 } else { 1.0 };
+            let sp = if p.x >= pp.x { 1.0 } else { -1.0 };
+            let r = axis_offset(half_dr, &self.roll[i]);
+            let q = axis_offset(half_dp, &self.pitch[i]);
+            // eq. 5.6
+            self.out[i] = LegOffset {
+                dz: sr * r.dz + sp * q.dz,
+                dz_dot: sr * r.dz_dot + sp * q.dz_dot,
+                dz_ddot: sr * r.dz_ddot + sp * q.dz_ddot,
+            };
+        }
+        Ok(&self.out)
+    }
+
+    fn trip_with(&mut self, t: AttitudeTrip) -> AttitudeTrip {
+        self.trip = Some(t);
+        for o in &mut self.out {
+            o.dz_dot = 0.0;
+            o.dz_ddot = 0.0;
+        }
+        t
+    }
+}
+
+/// Semi-implicit Euler: α̇ += α̈ dt, α += α̇ dt.
+fn integrate(s: &mut AxisState, a: f64, dt: f64) {
+    s.alpha_ddot = a;
+    s.alpha_dot += a * dt;
+    s.alpha += s.alpha_dot * dt;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> [LegAttitudeConfig; 4] {
+        // thesis pairing (0-based): Leg1 ↔ 2 across roll, ↔ 3 across pitch, …
+        let g = AxisGains { kp: 0.8, zeta: 0.7 };
+        let lim = SafetyLimits {
+            max_angle: 20f64.to_radians(),
+            max_control_action: 4.0,
+        };
+        let pairs = [(1, 2), (0, 3), (3, 0), (2, 1)];
+        pairs.map(|(r, p)| LegAttitudeConfig {
+            roll: g,
+            roll_pair: r,
+            pitch: g,
+            pitch_pair: p,
+            limits: lim,
+        })
+    }
+
+    // CENTAURO-like footprint: 1 front-left, 2 front-right, 3 rear-left, 4 rear-right
+    fn contacts() -> [Vector3<f64>; 4] {
+        [
+            Vector3::new(0.35, 0.35, -0.7),
+            Vector3::new(0.35, -0.35, -0.7),
+            Vector3::new(-0.35, 0.35, -0.7),
+            Vector3::new(-0.35, -0.35, -0.7),
+        ]
+    }
+
+    #[test]
+    fn gains_and_settling_time() {
+        let g = AxisGains { kp: 0.8, zeta: 0.7 };
+        // K_v = 2·0.7·√0.8 = 1.252198…
+        assert!((g.kv() - 1.252_198_067_399_035_7).abs() < 1e-12);
+        // t_s = 4.6 / (0.7 √0.8) = 7.3470…
+        assert!((g.settling_time() - 4.6 / (0.7 * 0.8f64.sqrt())).abs() < 1e-12);
+    }
+
+    #[test]
+    fn roll_pitch_from_quaternion() {
+        let q = UnitQuaternion::from_euler_angles(0.1, -0.05, 0.3);
+        let (r, p) = roll_pitch(&q);
+        assert!((r - 0.1).abs() < 1e-12 && (p + 0.05).abs() < 1e-12);
+    }
+
+    #[test]
+    fn axis_offset_for_known_roll() {
+        // d = 0.7 m, α = 0.1 rad, α̇ = 0.2 rad/s, α̈ = −0.5 rad/s²
+        let s = AxisState {
+            alpha: 0.1,
+            alpha_dot: 0.2,
+            alpha_ddot: -0.5,
+        };
+        let o = axis_offset(0.35, &s);
+        assert!((o.dz - 0.35 * 0.1f64.sin()).abs() < 1e-15); // 0.0349416958…
+        assert!((o.dz - 0.034_941_695_826_389_85).abs() < 1e-12);
+        assert!((o.dz_dot - 0.35 * 0.1f64.cos() * 0.2).abs() < 1e-15);
+        let zdd = 0.35 * (-(0.1f64.sin()) * 0.04 + 0.1f64.cos() * -0.5);
+        assert!((o.dz_ddot - zdd).abs() < 1e-15);
+    }
+
+    #[test]
+    fn first_step_for_known_roll() {
+        // roll 0.1 rad, at rest: α̈ = −0.8·0.1 = −0.08; after dt = 0.002:
+        // α̇ = −1.6e-4, α = −3.2e-7; left legs Δz = −(0.35) sin(α) > 0, right legs < 0
+        let mut c = AttitudeController::new(cfg());
+        let q = UnitQuaternion::from_euler_angles(0.1, 0.0, 0.0);
+        let o = *c.step(&q, &Vector3::zeros(), &contacts(), 0.002).unwrap();
+        let alpha = -0.08 * 0.002 * 0.002;
+        let dz = -0.35 * f64::sin(alpha);
+        assert!((o[0].dz - dz).abs() < 1e-15 && o[0].dz > 0.0);
+        assert!((o[2].dz - dz).abs() < 1e-15);
+        assert!((o[1].dz + dz).abs() < 1e-15 && (o[3].dz + dz).abs() < 1e-15);
+        let (r, _) = c.axis_states(0);
+        assert!((r.alpha_ddot + 0.08).abs() < 1e-15);
+    }
+
+    #[test]
+    fn closed_loop_converges_to_minus_terrain_angle() {
+        // base roll = terrain (0.1 rad) + α: the loop must level the base (α → −0.1)
+        let mut c = AttitudeController::new(cfg());
+        let mut alpha_prev = 0.0;
+        for _ in 0..20_000 {
+            let (r, _) = c.axis_states(0);
+            let roll = 0.1 + r.alpha;
+            let rate = (r.alpha - alpha_prev) / 0.002;
+            alpha_prev = r.alpha;
+            let q = UnitQuaternion::from_euler_angles(roll, 0.0, 0.0);
+            c.step(&q, &Vector3::new(rate, 0.0, 0.0), &contacts(), 0.002)
+                .unwrap();
+        }
+        let (r, _) = c.axis_states(0);
+        assert!((r.alpha + 0.1).abs() < 1e-3, "{}", r.alpha);
+        assert!(c.measured.0.abs() < 1e-3);
+    }
+
+    #[test]
+    fn safety_limits_trip_and_latch() {
+        let mut c = AttitudeController::new(cfg());
+        let q = UnitQuaternion::from_euler_angles(0.0, 25f64.to_radians(), 0.0);
+        let e = c
+            .step(&q, &Vector3::zeros(), &contacts(), 0.002)
+            .unwrap_err();
+        assert!(matches!(e, AttitudeTrip::PitchAngle(_)));
+        // latched even when level again
+        let level = UnitQuaternion::identity();
+        assert!(
+            c.step(&level, &Vector3::zeros(), &contacts(), 0.002)
+                .is_err()
+        );
+        c.reset();
+        assert!(
+            c.step(&level, &Vector3::zeros(), &contacts(), 0.002)
+                .is_ok()
+        );
+        // control action: K_v ω = 1.2522·4 > 4 rad/s²
+        let e = c
+            .step(&level, &Vector3::new(4.0, 0.0, 0.0), &contacts(), 0.002)
+            .unwrap_err();
+        assert!(matches!(e, AttitudeTrip::RollAction { leg: 0, .. }));
+        assert_eq!(c.trip(), Some(e));
+    }
+}

@@ -1,0 +1,554 @@
+//! Configuration: the thesis's own files read unchanged (the stack of tasks of appendix A.4,
+//! the attitude file of appendix A.5 with `Safety_limit` and `SettlingTime`) and the project's
+//! top-level suspension file (`config/controllers/suspension.yaml`).
+//!
+//! Every error names the file and the field (and the line where the YAML parser knows it).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use serde_yaml::{Mapping, Value};
+
+use crate::attitude::{AxisGains, LegAttitudeConfig, SafetyLimits};
+use crate::impedance::ImpedanceGains;
+use crate::joint_impedance::JointGainTable;
+use crate::omnisteering::DriveLimits;
+use crate::regularised::Regularisation;
+
+/// A configuration error: the file, the field and what is wrong.
+#[derive(Debug, thiserror::Error)]
+#[error("{file}: field `{field}`: {message}")]
+pub struct ConfigError {
+    /// The file that was read.
+    pub file: PathBuf,
+    /// Dotted path of the field (`Leg1.stiffness`), or `<document>` for syntax errors.
+    pub field: String,
+    /// What is wrong, with the line and column when known.
+    pub message: String,
+}
+
+impl ConfigError {
+    fn new(file: &Path, field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self {
+            file: file.to_path_buf(),
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+}
+
+fn read(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path)
+        .map_err(|e| ConfigError::new(path, "<document>", format!("cannot read: {e}")))
+}
+
+fn yaml_err(path: &Path, field: &str, e: serde_yaml::Error) -> ConfigError {
+    let msg = match e.location() {
+        Some(l) => format!("{e} (line {}, column {})", l.line(), l.column()),
+        None => e.to_string(),
+    };
+    ConfigError::new(path, field, msg)
+}
+
+/// One `type: "Interaction"` task of the stack file (appendix A.4).
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct InteractionTask {
+    /// Always `"Interaction"`.
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// Task name (`leg_1`).
+    pub name: String,
+    /// Whether the task is active.
+    #[serde(default = "yes")]
+    pub active: bool,
+    /// Distal (controlled) frame, `contact_i`.
+    pub distal_link: String,
+    /// Base frame of the task, `base_link`.
+    pub base_link: String,
+    /// CartesI/O orientation gain (read for completeness; unused by the impedance law).
+    #[serde(default)]
+    pub orientation_gain: Option<f64>,
+    /// Stiffness [x, y, z, roll, pitch, yaw] (N/m, N·m/rad).
+    pub stiffness: [f64; 6],
+    /// Damping ratio per direction (unitless).
+    pub damping: [f64; 6],
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl InteractionTask {
+    /// Stiffness and damping ratio as [`ImpedanceGains`].
+    pub fn gains(&self) -> ImpedanceGains {
+        ImpedanceGains {
+            stiffness: self.stiffness.into(),
+            damping_ratio: self.damping.into(),
+        }
+    }
+}
+
+/// The stack-of-tasks file (appendix A.4), e.g. the thesis's `stack_problem.yaml`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StackProblem {
+    /// The file it was read from.
+    pub path: PathBuf,
+    /// `stack`: levels of task names.
+    pub stack: Vec<Vec<String>>,
+    /// `constraints`: constraint task names (recorded, not enforced by the impedance law).
+    pub constraints: Vec<String>,
+    /// Interaction tasks of the first stack level, in stack order: (task key, definition).
+    pub legs: Vec<(String, InteractionTask)>,
+}
+
+impl StackProblem {
+    /// Reads and validates a stack file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        Self::parse(&read(path)?, path)
+    }
+
+    /// Parses stack-file text; `path` is used in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let doc: Mapping =
+            serde_yaml::from_str(text).map_err(|e| yaml_err(path, "<document>", e))?;
+        let get = |k: &str| doc.get(Value::String(k.into()));
+        let stack: Vec<Vec<String>> = match get("stack") {
+            Some(v) => serde_yaml::from_value(v.clone()).map_err(|e| yaml_err(path, "stack", e))?,
+            None => return Err(ConfigError::new(path, "stack", "missing")),
+        };
+        let constraints: Vec<String> = match get("constraints") {
+            Some(v) => {
+                serde_yaml::from_value(v.clone()).map_err(|e| yaml_err(path, "constraints", e))?
+            }
+            None => Vec::new(),
+        };
+        for c in &constraints {
+            if get(c).is_none() {
+                return Err(ConfigError::new(
+                    path,
+                    c,
+                    "constraint named in `constraints` is not defined",
+                ));
+            }
+        }
+        let level = stack
+            .first()
+            .ok_or_else(|| ConfigError::new(path, "stack", "needs at least one level"))?;
+        let mut legs = Vec::new();
+        for key in level {
+            let v = get(key).ok_or_else(|| {
+                ConfigError::new(path, key, "task named in `stack` is not defined")
+            })?;
+            let task: InteractionTask =
+                serde_yaml::from_value(v.clone()).map_err(|e| yaml_err(path, key, e))?;
+            if task.kind != "Interaction" {
+                return Err(ConfigError::new(
+                    path,
+                    format!("{key}.type"),
+                    format!("expected \"Interaction\", got {:?}", task.kind),
+                ));
+            }
+            task.gains()
+                .validate()
+                .map_err(|m| ConfigError::new(path, format!("{key}.stiffness/damping"), m))?;
+            legs.push((key.clone(), task));
+        }
+        if legs.len() != 4 {
+            return Err(ConfigError::new(
+                path,
+                "stack",
+                format!(
+                    "the suspension needs exactly 4 leg tasks in the first level, got {}",
+                    legs.len()
+                ),
+            ));
+        }
+        Ok(Self {
+            path: path.to_path_buf(),
+            stack,
+            constraints,
+            legs,
+        })
+    }
+
+    /// Index of the leg whose distal link is `frame`.
+    pub fn leg_of_frame(&self, frame: &str) -> Option<usize> {
+        self.legs.iter().position(|(_, t)| t.distal_link == frame)
+    }
+}
+
+/// `Roll:` / `Pitch:` block of appendix A.5.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct AxisEntry {
+    /// K_p (1/s²).
+    pub gain: f64,
+    /// Contact frame of the paired leg.
+    pub relative_leg: String,
+    /// ζ (unitless).
+    pub damping_factor: f64,
+}
+
+/// `Safety_limit:` block (present in the thesis's shipped file, not in its printed A.5).
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyEntry {
+    /// Largest base roll or pitch (degrees).
+    pub max_angle: f64,
+    /// Largest commanded angular acceleration α̈ (rad/s²).
+    pub max_control_action: f64,
+}
+
+/// Default safety limits when a file has none: the thesis's shipped values (20°, 4.0 rad/s²).
+pub const DEFAULT_SAFETY: SafetyEntry = SafetyEntry {
+    max_angle: 20.0,
+    max_control_action: 4.0,
+};
+
+/// One leg's block of the attitude file.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct AttitudeLegEntry {
+    /// Roll axis.
+    #[serde(rename = "Roll")]
+    pub roll: AxisEntry,
+    /// Pitch axis.
+    #[serde(rename = "Pitch")]
+    pub pitch: AxisEntry,
+    /// Safety limits.
+    #[serde(rename = "Safety_limit", default)]
+    pub safety_limit: Option<SafetyEntry>,
+    /// Expected settling time of the attitude loop (s); informational (compare eq. 5.7).
+    #[serde(rename = "SettlingTime", default)]
+    pub settling_time: Option<f64>,
+}
+
+/// The attitude controller file (appendix A.5), keyed by task name (`Leg1` …).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AttitudeFile {
+    /// The file it was read from.
+    pub path: PathBuf,
+    /// Blocks by task name.
+    pub legs: BTreeMap<String, AttitudeLegEntry>,
+}
+
+impl AttitudeFile {
+    /// Reads an attitude file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        Self::parse(&read(path)?, path)
+    }
+
+    /// Parses attitude-file text; `path` is used in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let legs: BTreeMap<String, AttitudeLegEntry> =
+            serde_yaml::from_str(text).map_err(|e| yaml_err(path, "<document>", e))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            legs,
+        })
+    }
+
+    /// Resolves the per-leg controller configuration against the stack's leg order
+    /// (task keys and contact frames). Errors name the file and the field.
+    pub fn resolve(&self, stack: &StackProblem) -> Result<[LegAttitudeConfig; 4], ConfigError> {
+        let p = &self.path;
+        let mut out = [LegAttitudeConfig {
+            roll: AxisGains { kp: 0.0, zeta: 0.0 },
+            roll_pair: 0,
+            pitch: AxisGains { kp: 0.0, zeta: 0.0 },
+            pitch_pair: 0,
+            limits: SafetyLimits {
+                max_angle: 0.0,
+                max_control_action: 0.0,
+            },
+        }; 4];
+        for (i, (key, _)) in stack.legs.iter().enumerate() {
+            let e = self
+                .legs
+                .get(key)
+                .ok_or_else(|| ConfigError::new(p, key, "no block for this leg task"))?;
+            let axis = |a: &AxisEntry, name: &str| -> Result<(AxisGains, usize), ConfigError> {
+                let g = AxisGains {
+                    kp: a.gain,
+                    zeta: a.damping_factor,
+                };
+                g.validate()
+                    .map_err(|m| ConfigError::new(p, format!("{key}.{name}"), m))?;
+                let pair = stack.leg_of_frame(&a.relative_leg).ok_or_else(|| {
+                    ConfigError::new(
+                        p,
+                        format!("{key}.{name}.relative_leg"),
+                        format!(
+                            "`{}` is not the distal link of any leg task",
+                            a.relative_leg
+                        ),
+                    )
+                })?;
+                if pair == i {
+                    return Err(ConfigError::new(
+                        p,
+                        format!("{key}.{name}.relative_leg"),
+                        "a leg cannot be paired with itself",
+                    ));
+                }
+                Ok((g, pair))
+            };
+            let (roll, roll_pair) = axis(&e.roll, "Roll")?;
+            let (pitch, pitch_pair) = axis(&e.pitch, "Pitch")?;
+            let s = e.safety_limit.clone().unwrap_or(DEFAULT_SAFETY);
+            if !(s.max_angle.is_finite() && s.max_angle > 0.0 && s.max_angle < 90.0) {
+                return Err(ConfigError::new(
+                    p,
+                    format!("{key}.Safety_limit.max_angle"),
+                    format!("must be in (0, 90) degrees, got {}", s.max_angle),
+                ));
+            }
+            if !(s.max_control_action.is_finite() && s.max_control_action > 0.0) {
+                return Err(ConfigError::new(
+                    p,
+                    format!("{key}.Safety_limit.max_control_action"),
+                    format!("must be > 0, got {}", s.max_control_action),
+                ));
+            }
+            out[i] = LegAttitudeConfig {
+                roll,
+                roll_pair,
+                pitch,
+                pitch_pair,
+                limits: SafetyLimits {
+                    max_angle: s.max_angle.to_radians(),
+                    max_control_action: s.max_control_action,
+                },
+            };
+        }
+        Ok(out)
+    }
+}
+
+/// One steerable wheel of the project's omnisteering block.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct WheelEntry {
+    /// Wheel joint (`j_wheel_1`).
+    pub wheel_joint: String,
+    /// Steering joint (`ankle_yaw_1`).
+    pub steering_joint: String,
+    /// Contact frame whose base-frame position gives the wheel position (`contact_1`).
+    pub contact_frame: String,
+    /// Wheel radius (m).
+    pub radius: f64,
+    /// +1 / −1, see [`crate::omnisteering::WheelGeometry::steering_sign`].
+    #[serde(default = "one")]
+    pub steering_sign: f64,
+    /// +1 / −1, see [`crate::omnisteering::WheelGeometry::wheel_sign`].
+    #[serde(default = "one")]
+    pub wheel_sign: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// The omnisteering block.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct OmnisteeringEntry {
+    /// The wheels.
+    pub wheels: Vec<WheelEntry>,
+    /// m/s².
+    pub max_linear_acc: f64,
+    /// rad/s².
+    pub max_angular_acc: f64,
+    /// rad/s.
+    pub max_steering_speed: f64,
+}
+
+impl OmnisteeringEntry {
+    /// The ramp limits.
+    pub fn limits(&self) -> DriveLimits {
+        DriveLimits {
+            max_linear_acc: self.max_linear_acc,
+            max_angular_acc: self.max_angular_acc,
+            max_steering_speed: self.max_steering_speed,
+            ..DriveLimits::default()
+        }
+    }
+}
+
+/// The project's top-level suspension file (`config/controllers/suspension.yaml`).
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SuspensionFile {
+    /// Stack-of-tasks file, relative to this file (or absolute).
+    pub stack_path: PathBuf,
+    /// Attitude file, relative to this file (or absolute).
+    pub attitude_path: PathBuf,
+    /// Whether the attitude controller runs (the thesis's `stab_control_enable`).
+    pub attitude_enable: bool,
+    /// Control period (s).
+    pub period: f64,
+    /// Parameters of eq. 3.24.
+    #[serde(default)]
+    pub regularisation: Option<Regularisation>,
+    /// First-order filter rate for stiffness/damping changes (1/s).
+    pub gain_filter_rate: f64,
+    /// First-order filter rate for leg reference changes (1/s).
+    pub reference_filter_rate: f64,
+    /// Largest change of any joint torque per cycle (N·m per cycle).
+    pub torque_rate_limit: f64,
+    /// Gains for joints no leg task owns: joint name or glob → [kp N·m/rad, kd N·m·s/rad].
+    pub joint_gains: Mapping,
+    /// Wheel and steering controller.
+    pub omnisteering: OmnisteeringEntry,
+}
+
+/// Everything the suspension controller needs, resolved and validated.
+#[derive(Clone, Debug)]
+pub struct SuspensionConfig {
+    /// The top-level file (or `None` for built-ins).
+    pub file: SuspensionFile,
+    /// The stack of tasks.
+    pub stack: StackProblem,
+    /// The attitude file.
+    pub attitude: AttitudeFile,
+    /// Resolved attitude configuration per leg (stack order).
+    pub attitude_legs: [LegAttitudeConfig; 4],
+    /// Resolved joint gain table.
+    pub joint_gains: JointGainTable,
+}
+
+impl SuspensionFile {
+    /// Reads and validates the top-level file (not the files it refers to).
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = read(path)?;
+        let f: SuspensionFile =
+            serde_yaml::from_str(&text).map_err(|e| yaml_err(path, "<document>", e))?;
+        let pos = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(ConfigError::new(
+                    path,
+                    name,
+                    format!("must be finite and > 0, got {v}"),
+                ))
+            }
+        };
+        pos("period", f.period)?;
+        pos("gain_filter_rate", f.gain_filter_rate)?;
+        pos("reference_filter_rate", f.reference_filter_rate)?;
+        pos("torque_rate_limit", f.torque_rate_limit)?;
+        pos("omnisteering.max_linear_acc", f.omnisteering.max_linear_acc)?;
+        pos(
+            "omnisteering.max_angular_acc",
+            f.omnisteering.max_angular_acc,
+        )?;
+        pos(
+            "omnisteering.max_steering_speed",
+            f.omnisteering.max_steering_speed,
+        )?;
+        for (i, w) in f.omnisteering.wheels.iter().enumerate() {
+            pos(&format!("omnisteering.wheels[{i}].radius"), w.radius)?;
+        }
+        if let Some(r) = &f.regularisation {
+            r.validate()
+                .map_err(|m| ConfigError::new(path, "regularisation", m))?;
+        }
+        Ok(f)
+    }
+}
+
+/// Parses a `motor_pd`-style mapping (`name_or_glob: [kp, kd]`) in file order.
+pub fn gain_table(map: &Mapping, path: &Path, field: &str) -> Result<JointGainTable, ConfigError> {
+    let mut rows = Vec::new();
+    for (k, v) in map {
+        let key = k
+            .as_str()
+            .ok_or_else(|| ConfigError::new(path, field, "keys must be joint names or patterns"))?;
+        let pair: [f64; 2] = serde_yaml::from_value(v.clone())
+            .map_err(|e| yaml_err(path, &format!("{field}.{key}"), e))?;
+        rows.push((key.to_string(), pair[0], pair[1]));
+    }
+    JointGainTable::new(rows).map_err(|m| ConfigError::new(path, field, m))
+}
+
+/// Reads the `motor_pd` table of a robot file like CENTAURO's `centauro.yaml`
+/// (other top-level sections are ignored).
+pub fn load_motor_pd(path: &Path) -> Result<JointGainTable, ConfigError> {
+    let text = read(path)?;
+    let doc: Mapping = serde_yaml::from_str(&text).map_err(|e| yaml_err(path, "<document>", e))?;
+    match doc.get(Value::String("motor_pd".into())) {
+        Some(Value::Mapping(m)) => gain_table(m, path, "motor_pd"),
+        Some(_) => Err(ConfigError::new(path, "motor_pd", "must be a mapping")),
+        None => Err(ConfigError::new(path, "motor_pd", "missing")),
+    }
+}
+
+impl SuspensionConfig {
+    /// Reads the top-level suspension file and the stack and attitude files it names
+    /// (relative paths are taken from the top-level file's folder).
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let file = SuspensionFile::load(path)?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let stack = StackProblem::load(&dir.join(&file.stack_path))?;
+        let attitude = AttitudeFile::load(&dir.join(&file.attitude_path))?;
+        Self::assemble(file, stack, attitude, path)
+    }
+
+    /// Like [`load`](Self::load) but with explicit stack and attitude files (e.g. the
+    /// thesis's own, as the plugin params of appendix A.3 reference them).
+    pub fn load_with(path: &Path, stack: &Path, attitude: &Path) -> Result<Self, ConfigError> {
+        let file = SuspensionFile::load(path)?;
+        Self::assemble(
+            file,
+            StackProblem::load(stack)?,
+            AttitudeFile::load(attitude)?,
+            path,
+        )
+    }
+
+    fn assemble(
+        file: SuspensionFile,
+        stack: StackProblem,
+        attitude: AttitudeFile,
+        path: &Path,
+    ) -> Result<Self, ConfigError> {
+        let attitude_legs = attitude.resolve(&stack)?;
+        let joint_gains = gain_table(&file.joint_gains, path, "joint_gains")?;
+        Ok(Self {
+            file,
+            stack,
+            attitude,
+            attitude_legs,
+            joint_gains,
+        })
+    }
+
+    /// The regularisation of eq. 3.24 (thesis defaults when the file has none).
+    pub fn regularisation(&self) -> Regularisation {
+        self.file.regularisation.unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn errors_name_file_and_field() {
+        let p = Path::new("/x/stack.yaml");
+        let bad = "stack:\n  - [Leg1]\nLeg1:\n  type: Interaction\n  name: l\n  distal_link: c\n  base_link: b\n  stiffness: [1, 2, 3]\n  damping: [1,1,1,1,1,1]\n";
+        let e = StackProblem::parse(bad, p).unwrap_err();
+        assert_eq!(e.field, "Leg1");
+        assert!(e.to_string().contains("/x/stack.yaml"), "{e}");
+        let e = StackProblem::parse("stack: [[Leg9]]\n", p).unwrap_err();
+        assert_eq!(e.field, "Leg9");
+        let e = StackProblem::parse("stack: [[\n", p).unwrap_err();
+        assert!(e.message.contains("line"), "{e}");
+        let att = "Leg1:\n  Roll: {gain: 1, relative_leg: c, damping_factor: 1, extra: 2}\n";
+        let e = AttitudeFile::parse(att, Path::new("a.yaml")).unwrap_err();
+        assert!(e.message.contains("extra"), "{e}");
+    }
+}

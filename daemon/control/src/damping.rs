@@ -1,0 +1,141 @@
+//! Damping design by the generalised eigenproblem (eq. 3.29–3.31, after Albu-Schäffer et al.).
+//!
+//! Given the operational-space inertia Λ (symmetric positive definite) and the stiffness K
+//! (symmetric), find a non-singular Q with Λ = Q Qᵀ and K = Q K_ω Qᵀ, K_ω diagonal; then
+//! D = 2 Q D_ζ √K_ω Qᵀ gives every mode of `Λ ẍ + D ẋ + K x = 0` the damping ratio ζ.
+//!
+//! Solution used: Cholesky Λ = C Cᵀ, symmetric eigen-decomposition
+//! C⁻¹ K C⁻ᵀ = V K_ω Vᵀ, Q = C V (then Q Qᵀ = C V Vᵀ Cᵀ = Λ and Q K_ω Qᵀ = K).
+
+use nalgebra::{Matrix6, Vector6};
+
+/// Result of the damping design: the factor Q, the modal stiffness K_ω and D.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ModalDamping {
+    /// Q of eq. 3.29–3.30 (Λ = Q Qᵀ, K = Q K_ω Qᵀ), 6×6.
+    pub q: Matrix6<f64>,
+    /// Diagonal of K_ω: generalised eigenvalues of (K, Λ), i.e. squared modal natural
+    /// frequencies in (rad/s)². Negative values (indefinite K) are reported as they are.
+    pub k_omega: Vector6<f64>,
+    /// Damping matrix D = 2 Q D_ζ √K_ω Qᵀ (eq. 3.31), in N·s/m (linear) and N·m·s/rad (angular).
+    pub damping: Matrix6<f64>,
+}
+
+const EIGEN_MAX_ITER: usize = 200;
+
+/// Solves the generalised eigenproblem and builds D (eq. 3.29–3.31).
+///
+/// `zeta` holds one damping ratio per Cartesian direction (x, y, z, roll, pitch, yaw). Each mode
+/// takes the ratio of the Cartesian direction that dominates its column of Q, which is exact when
+/// Λ and K are decoupled and reduces to the thesis's D_ζ when all ratios are equal (its Tables
+/// 4.1–4.3 use 0.7 everywhere). Modes with K_ω ≤ 0 get no damping (√ of a negative is taken as 0).
+///
+/// Returns `None` if Λ is not positive definite or the eigen-solver does not converge.
+/// Stack only: no allocation.
+pub fn modal_damping(
+    lambda: &Matrix6<f64>,
+    stiffness: &Matrix6<f64>,
+    zeta: &Vector6<f64>,
+) -> Option<ModalDamping> {
+    // eq. 3.30, first column: Λ = Q Qᵀ — start from the Cholesky factor C of Λ.
+    let chol = lambda.cholesky()?;
+    let c = chol.l();
+    let c_inv = c.solve_lower_triangular(&Matrix6::identity())?;
+    // eq. 3.29 in standard form: A Θ = Θ K_ω with A = C⁻¹ K C⁻ᵀ.
+    let mut a = c_inv * stiffness * c_inv.transpose();
+    a = 0.5 * (a + a.transpose());
+    let eig = a.try_symmetric_eigen(f64::EPSILON, EIGEN_MAX_ITER)?;
+    let q = c * eig.eigenvectors;
+    let k_omega = eig.eigenvalues;
+    // eq. 3.31: D = 2 Q D_ζ √K_ω Qᵀ
+    let mut modal = Vector6::zeros();
+    for j in 0..6 {
+        let col = q.column(j);
+        let mut dom = 0;
+        for i in 1..6 {
+            if col[i].abs() > col[dom].abs() {
+                dom = i;
+            }
+        }
+        modal[j] = 2.0 * zeta[dom] * k_omega[j].max(0.0).sqrt();
+    }
+    let damping = q * Matrix6::from_diagonal(&modal) * q.transpose();
+    Some(ModalDamping {
+        q,
+        k_omega,
+        damping,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spd() -> Matrix6<f64> {
+        // a coupled, symmetric positive definite "inertia"
+        let a = Matrix6::from_fn(|i, j| ((i * 7 + j * 3) % 5) as f64 * 0.3 - 0.4);
+        a * a.transpose() + Matrix6::identity() * 2.0
+    }
+
+    #[test]
+    fn q_factors_lambda_and_stiffness() {
+        let lambda = spd();
+        let k = Matrix6::from_diagonal(&Vector6::new(
+            10000.0, 10000.0, 500.0, 2000.0, 2000.0, 2000.0,
+        ));
+        let m = modal_damping(&lambda, &k, &Vector6::repeat(0.7)).unwrap();
+        // Q Qᵀ = Λ
+        assert!((m.q * m.q.transpose() - lambda).norm() < 1e-8 * lambda.norm());
+        // Q K_ω Qᵀ = K
+        let kk = m.q * Matrix6::from_diagonal(&m.k_omega) * m.q.transpose();
+        assert!((kk - k).norm() < 1e-8 * k.norm(), "{kk}");
+        // every mode has ratio 0.7: Q⁻¹ D Q⁻ᵀ = 2·0.7·√K_ω
+        let qi = m.q.try_inverse().unwrap();
+        let dm = qi * m.damping * qi.transpose();
+        for j in 0..6 {
+            let expect = 2.0 * 0.7 * m.k_omega[j].sqrt();
+            assert!((dm[(j, j)] - expect).abs() < 1e-6 * expect.max(1.0));
+        }
+        // D symmetric positive definite
+        assert!((m.damping - m.damping.transpose()).norm() < 1e-6 * m.damping.norm());
+        assert!(m.damping.symmetric_eigenvalues().min() > 0.0);
+    }
+
+    #[test]
+    fn one_dof_damping_ratio_equals_zeta() {
+        // Decoupled axes: each is a 1-DOF mass-spring-damper. Axis z: m = 4 kg, k = 100 N/m,
+        // ζ = 0.7 → d = 2ζ√(km) = 2·0.7·20 = 28 N·s/m (eq. A.5).
+        let lambda = Matrix6::from_diagonal(&Vector6::new(1.0, 2.0, 4.0, 0.5, 0.5, 0.25));
+        let k = Matrix6::from_diagonal(&Vector6::new(9.0, 50.0, 100.0, 8.0, 2.0, 1.0));
+        let zeta = Vector6::new(0.5, 1.0, 0.7, 0.3, 0.9, 0.2);
+        let m = modal_damping(&lambda, &k, &zeta).unwrap();
+        assert!((m.damping[(2, 2)] - 28.0).abs() < 1e-9, "{}", m.damping);
+        for i in 0..6 {
+            let d = m.damping[(i, i)];
+            let ratio = d / (2.0 * (k[(i, i)] * lambda[(i, i)]).sqrt()); // eq. A.5
+            assert!((ratio - zeta[i]).abs() < 1e-9, "axis {i}: {ratio}");
+            for j in 0..6 {
+                if i != j {
+                    assert!(m.damping[(i, j)].abs() < 1e-9);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn zero_stiffness_gives_zero_damping_in_that_mode() {
+        // the thesis's stack file sets yaw stiffness 0.0
+        let lambda = Matrix6::identity();
+        let k = Matrix6::from_diagonal(&Vector6::new(1.0, 1.0, 1.0, 1.0, 1.0, 0.0));
+        let m = modal_damping(&lambda, &k, &Vector6::repeat(0.7)).unwrap();
+        assert!(m.damping[(5, 5)].abs() < 1e-12);
+        assert!((m.damping[(0, 0)] - 1.4).abs() < 1e-12);
+    }
+
+    #[test]
+    fn indefinite_lambda_is_refused() {
+        let mut lambda = Matrix6::identity();
+        lambda[(3, 3)] = -1.0;
+        assert!(modal_damping(&lambda, &Matrix6::identity(), &Vector6::repeat(0.7)).is_none());
+    }
+}

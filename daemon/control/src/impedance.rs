@@ -1,0 +1,422 @@
+//! Per-leg Cartesian impedance (eq. 3.6–3.20) on preallocated nalgebra buffers.
+//!
+//! One [`CartesianImpedance`] per leg task `base_link → contact_i`. Each cycle:
+//! M⁻¹Jᵀ by the shared Cholesky factor of M ([`MassSolver`]), L = J M⁻¹ Jᵀ, Λ = L† by the
+//! regularised SVD (eq. 3.22–3.24), D by the generalised eigenproblem (eq. 3.29–3.31), the task
+//! errors (eq. 3.33–3.36) and finally `y_i = Jᵀ F` accumulated into the caller's torque vector.
+//!
+//! Signs. Eq. 3.6 defines x̃ = x_desired − x_real, and eq. 3.33–3.34 produce exactly that sign
+//! for the orientation error; eq. 3.20 then writes `−(D dx̃/dt + K x̃)`, which with that x̃ would
+//! push the leg *away* from its reference. We use the physically right restoring wrench
+//! `F = Λ ẍ_d + D dx̃/dt + K x̃ + μ` (a spring that pulls towards x_d). Likewise eq. 3.13 writes
+//! `C_op ẋ = Λ J M⁻¹ C q̇ + Λ J̇ q̇`, but eq. 3.12 (from ẍ = J q̈ + J̇ q̇) gives
+//! `μ = Λ J M⁻¹ C q̇ − Λ J̇ q̇` (Khatib's operational-space bias); we use the latter.
+
+use nalgebra::{Cholesky, DMatrix, DVector, Dyn, Matrix3, Matrix6, Vector3, Vector6};
+use serde::Deserialize;
+
+use crate::ControlError;
+use crate::damping::modal_damping;
+use crate::pose::{TaskError, task_error};
+use crate::regularised::{Regularisation, regularised_inverse};
+
+/// Substitute used for a non-positive pivot of M's Cholesky factor (M is positive definite by
+/// physics; this only guards against rounding in a nearly singular model).
+const CHOLESKY_SUBSTITUTE: f64 = 1e-9;
+
+/// Holds the Cholesky factor of the joint-space inertia M (n_v × n_v, kg and kg·m²) in a
+/// preallocated buffer, so `M⁻¹ X` costs two triangular solves and no allocation.
+#[derive(Debug, Clone)]
+pub struct MassSolver {
+    factor: Option<Cholesky<f64, Dyn>>,
+    n: usize,
+}
+
+impl MassSolver {
+    /// Preallocates for an `n`-dimensional generalised velocity (6 base + actuated joints).
+    pub fn new(n: usize) -> Self {
+        let chol = Cholesky::new_unchecked(DMatrix::identity(n, n));
+        Self {
+            factor: Some(chol),
+            n,
+        }
+    }
+
+    /// Dimension n_v this solver was built for.
+    pub fn dim(&self) -> usize {
+        self.n
+    }
+
+    /// Factorises M (symmetric; only its lower triangle is read) into the preallocated buffer.
+    pub fn factorize(&mut self, m: &DMatrix<f64>) -> Result<(), ControlError> {
+        if m.nrows() != self.n || m.ncols() != self.n {
+            return Err(ControlError::Dimension("mass matrix"));
+        }
+        if !m.iter().all(|v| v.is_finite()) {
+            return Err(ControlError::NonFinite("mass matrix"));
+        }
+        let mut buf = match self.factor.take() {
+            Some(c) => c.unpack_dirty(),
+            None => DMatrix::zeros(self.n, self.n),
+        };
+        buf.copy_from(m);
+        // With a positive substitute this never fails for finite input.
+        self.factor = Cholesky::new_with_substitute(buf, CHOLESKY_SUBSTITUTE);
+        if self.factor.is_none() {
+            return Err(ControlError::NotPositiveDefinite("mass matrix"));
+        }
+        Ok(())
+    }
+
+    /// Overwrites `x` (n_v × k) with M⁻¹ x, using the last factorisation.
+    pub fn solve_mut(&self, x: &mut DMatrix<f64>) -> Result<(), ControlError> {
+        if x.nrows() != self.n {
+            return Err(ControlError::Dimension("M⁻¹ right-hand side"));
+        }
+        match &self.factor {
+            Some(c) => {
+                c.solve_mut(x);
+                Ok(())
+            }
+            None => Err(ControlError::NotPositiveDefinite("mass matrix")),
+        }
+    }
+}
+
+/// Stiffness and damping ratio of one leg task (the columns of the thesis's Tables 4.1–4.3).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ImpedanceGains {
+    /// Diagonal of K: [x, y, z] in N/m, [roll, pitch, yaw] in N·m/rad, base frame. Must be ≥ 0.
+    pub stiffness: Vector6<f64>,
+    /// Damping ratio ζ per direction (unitless), used for D_ζ of eq. 3.31. Must be ≥ 0.
+    pub damping_ratio: Vector6<f64>,
+}
+
+impl ImpedanceGains {
+    /// Checks that every value is finite and non-negative (K ⪰ 0 keeps the spring passive).
+    pub fn validate(&self) -> Result<(), String> {
+        for i in 0..6 {
+            let k = self.stiffness[i];
+            let z = self.damping_ratio[i];
+            if !(k.is_finite() && k >= 0.0) {
+                return Err(format!("stiffness[{i}] must be finite and >= 0, got {k}"));
+            }
+            if !(z.is_finite() && z >= 0.0) {
+                return Err(format!(
+                    "damping ratio[{i}] must be finite and >= 0, got {z}"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Default for ImpedanceGains {
+    /// Table 4.2 (medium): [10000, 10000, 3000, 2000, 2000, 2000], ζ = 0.7.
+    fn default() -> Self {
+        Self {
+            stiffness: Vector6::new(10000.0, 10000.0, 3000.0, 2000.0, 2000.0, 2000.0),
+            damping_ratio: Vector6::repeat(0.7),
+        }
+    }
+}
+
+/// Desired motion of a leg's contact frame in the base frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LegReference {
+    /// Desired contact position p_d (m, base frame).
+    pub position: Vector3<f64>,
+    /// Desired contact orientation R_d (base frame).
+    pub rotation: Matrix3<f64>,
+    /// Desired twist [ṗ_d; ω_d] (m/s; rad/s, base frame).
+    pub velocity: Vector6<f64>,
+    /// Desired acceleration ẍ_d (m/s²; rad/s², base frame), the feed-forward of eq. 3.20.
+    pub acceleration: Vector6<f64>,
+}
+
+impl Default for LegReference {
+    fn default() -> Self {
+        Self {
+            position: Vector3::zeros(),
+            rotation: Matrix3::identity(),
+            velocity: Vector6::zeros(),
+            acceleration: Vector6::zeros(),
+        }
+    }
+}
+
+/// Measured kinematic state of a leg task in the base frame.
+#[derive(Clone, Copy, Debug)]
+pub struct LegKinematics<'a> {
+    /// Contact position p (m, base frame).
+    pub position: &'a Vector3<f64>,
+    /// Contact orientation R (base frame).
+    pub rotation: &'a Matrix3<f64>,
+    /// Relative Jacobian J_i (6 × n_v, rows [linear; angular] in the base frame, zero columns
+    /// for joints outside the chain and for the floating base).
+    pub jacobian: &'a DMatrix<f64>,
+    /// J̇_i q̇ (m/s²; rad/s², base frame).
+    pub jdot_qdot: &'a Vector6<f64>,
+}
+
+/// What one leg computed in its last cycle (for telemetry and tests).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LegOutput {
+    /// Task errors x̃, dx̃/dt (eq. 3.32–3.36).
+    pub error: TaskError,
+    /// Λ = (J M⁻¹ Jᵀ)† (eq. 3.11, 3.22–3.24), kg / kg·m².
+    pub lambda: Matrix6<f64>,
+    /// Diagonal of K_ω (eq. 3.30), (rad/s)².
+    pub k_omega: Vector6<f64>,
+    /// D (eq. 3.31).
+    pub damping: Matrix6<f64>,
+    /// Task wrench F = Λ ẍ_d + D dx̃/dt + K x̃ + μ (N; N·m, base frame) mapped by Jᵀ (eq. 3.20).
+    pub wrench: Vector6<f64>,
+    /// Twist of the contact frame ẋ = J q̇ (m/s; rad/s, base frame).
+    pub twist: Vector6<f64>,
+}
+
+impl Default for LegOutput {
+    fn default() -> Self {
+        Self {
+            error: TaskError::default(),
+            lambda: Matrix6::zeros(),
+            k_omega: Vector6::zeros(),
+            damping: Matrix6::zeros(),
+            wrench: Vector6::zeros(),
+            twist: Vector6::zeros(),
+        }
+    }
+}
+
+/// Cartesian impedance controller of one leg (eq. 3.20) with its preallocated workspace.
+#[derive(Debug, Clone)]
+pub struct CartesianImpedance {
+    /// Current gains (set through a smoothing filter by the caller, see `smoothing`).
+    pub gains: ImpedanceGains,
+    /// Parameters of eq. 3.24.
+    pub regularisation: Regularisation,
+    /// Include the bias term μ = C_op ẋ of eq. 3.13/3.20 (the thesis does).
+    pub use_bias: bool,
+    minv_jt: DMatrix<f64>,
+    out: LegOutput,
+}
+
+impl CartesianImpedance {
+    /// Preallocates the workspace for an `nv`-dimensional generalised velocity.
+    pub fn new(nv: usize, gains: ImpedanceGains, regularisation: Regularisation) -> Self {
+        Self {
+            gains,
+            regularisation,
+            use_bias: true,
+            minv_jt: DMatrix::zeros(nv, 6),
+            out: LegOutput::default(),
+        }
+    }
+
+    /// Last cycle's intermediate results.
+    pub fn output(&self) -> &LegOutput {
+        &self.out
+    }
+
+    /// One control cycle of eq. 3.20: adds `y_i = J_iᵀ F` to `tau` (length n_v).
+    ///
+    /// * `mass`: factorised M of this cycle;
+    /// * `qdot`: generalised velocity q̇ (n_v);
+    /// * `coriolis`: C(q, q̇) q̇ without gravity (n_v, N and N·m).
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute(
+        &mut self,
+        leg: &LegKinematics<'_>,
+        reference: &LegReference,
+        mass: &MassSolver,
+        qdot: &DVector<f64>,
+        coriolis: &DVector<f64>,
+        tau: &mut DVector<f64>,
+    ) -> Result<(), ControlError> {
+        let nv = self.minv_jt.nrows();
+        let j = leg.jacobian;
+        if j.nrows() != 6
+            || j.ncols() != nv
+            || qdot.len() != nv
+            || coriolis.len() != nv
+            || tau.len() != nv
+        {
+            return Err(ControlError::Dimension("leg task"));
+        }
+        // M⁻¹ Jᵀ (n_v × 6)
+        j.transpose_to(&mut self.minv_jt);
+        mass.solve_mut(&mut self.minv_jt)?;
+        // L = J M⁻¹ Jᵀ (eq. 3.11 before inversion)
+        let mut l = Matrix6::zeros();
+        l.gemm(1.0, j, &self.minv_jt, 0.0);
+        l = 0.5 * (l + l.transpose());
+        // eq. 3.22–3.24: Λ = L†
+        let lambda = regularised_inverse(&l, &self.regularisation)
+            .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
+        // eq. 3.29–3.31
+        let k = Matrix6::from_diagonal(&self.gains.stiffness);
+        let modal = modal_damping(&lambda, &k, &self.gains.damping_ratio)
+            .ok_or(ControlError::NotPositiveDefinite("Λ"))?;
+        // ẋ = J q̇ (eq. 3.5)
+        let mut twist = Vector6::zeros();
+        twist.gemv(1.0, j, qdot, 0.0);
+        // eq. 3.32–3.36
+        let err = task_error(
+            &reference.position,
+            &reference.rotation,
+            &reference.velocity,
+            leg.position,
+            leg.rotation,
+            &twist,
+        );
+        // μ = Λ (J M⁻¹ C q̇ − J̇ q̇)  (eq. 3.12–3.13, sign as derived from eq. 3.12)
+        let mut bias = Vector6::zeros();
+        if self.use_bias {
+            let mut jminv_c = Vector6::zeros();
+            jminv_c.gemv_tr(1.0, &self.minv_jt, coriolis, 0.0);
+            bias = lambda * (jminv_c - leg.jdot_qdot);
+        }
+        // eq. 3.20 (restoring sign, see module doc): F = Λ ẍ_d + D dx̃ + K x̃ + μ
+        let wrench =
+            lambda * reference.acceleration + modal.damping * err.velocity + k * err.pose + bias;
+        if !wrench.iter().all(|v| v.is_finite()) {
+            return Err(ControlError::NonFinite("leg wrench"));
+        }
+        // y_i = J_iᵀ F (eq. 3.18/3.20), summed over legs (eq. 3.21)
+        tau.gemv_tr(1.0, j, &wrench, 1.0);
+        self.out = LegOutput {
+            error: err,
+            lambda,
+            k_omega: modal.k_omega,
+            damping: modal.damping,
+            wrench,
+            twist,
+        };
+        Ok(())
+    }
+}
+
+/// Gains as the thesis's stack file or ours gives them (used by the config layer).
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+pub struct GainsArrays {
+    /// Stiffness [x, y, z, roll, pitch, yaw] (N/m, N·m/rad).
+    pub stiffness: [f64; 6],
+    /// Damping ratio per direction (unitless).
+    pub damping: [f64; 6],
+}
+
+impl From<GainsArrays> for ImpedanceGains {
+    fn from(g: GainsArrays) -> Self {
+        Self {
+            stiffness: Vector6::from_column_slice(&g.stiffness),
+            damping_ratio: Vector6::from_column_slice(&g.damping),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 3-joint "leg" whose Jacobian rows are unit vectors: joint k moves contact along axis k.
+    fn toy(nv: usize) -> (DMatrix<f64>, DMatrix<f64>) {
+        let mut j = DMatrix::zeros(6, nv);
+        j[(0, 0)] = 1.0;
+        j[(1, 1)] = 1.0;
+        j[(2, 2)] = 1.0;
+        let m = DMatrix::from_diagonal(&DVector::from_vec(vec![2.0, 2.0, 4.0]));
+        (j, m)
+    }
+
+    #[test]
+    fn mass_solver_solves_and_refuses_bad_input() {
+        let m = DMatrix::from_row_slice(2, 2, &[4.0, 2.0, 2.0, 3.0]);
+        let mut s = MassSolver::new(2);
+        s.factorize(&m).unwrap();
+        let mut x = DMatrix::from_row_slice(2, 1, &[1.0, 0.0]);
+        s.solve_mut(&mut x).unwrap();
+        // inverse of [[4,2],[2,3]] = 1/8 [[3,-2],[-2,4]]
+        assert!((x[0] - 0.375).abs() < 1e-12 && (x[1] + 0.25).abs() < 1e-12);
+        let bad = DMatrix::from_element(2, 2, f64::NAN);
+        assert!(s.factorize(&bad).is_err());
+        assert!(s.factorize(&DMatrix::zeros(3, 3)).is_err());
+    }
+
+    #[test]
+    fn spring_pulls_towards_reference() {
+        // static, decoupled: z error 0.1 m with k_z = 500 N/m → F_z = +50 N, τ_2 = 50 N·m
+        let (j, m) = toy(3);
+        let mut s = MassSolver::new(3);
+        s.factorize(&m).unwrap();
+        let gains = ImpedanceGains {
+            stiffness: Vector6::new(1000.0, 1000.0, 500.0, 0.0, 0.0, 0.0),
+            damping_ratio: Vector6::repeat(0.7),
+        };
+        let mut leg = CartesianImpedance::new(3, gains, Regularisation::default());
+        let p = Vector3::new(0.0, 0.0, -0.6);
+        let r = Matrix3::identity();
+        let jd = Vector6::zeros();
+        let kin = LegKinematics {
+            position: &p,
+            rotation: &r,
+            jacobian: &j,
+            jdot_qdot: &jd,
+        };
+        let reference = LegReference {
+            position: Vector3::new(0.0, 0.0, -0.5),
+            ..Default::default()
+        };
+        let mut tau = DVector::zeros(3);
+        let z = DVector::zeros(3);
+        leg.compute(&kin, &reference, &s, &z, &z, &mut tau).unwrap();
+        assert!((tau[2] - 50.0).abs() < 1e-9, "{tau}");
+        assert!(tau[0].abs() < 1e-12 && tau[1].abs() < 1e-12);
+        // Λ on the moving axes: L = J M⁻¹ Jᵀ has σ = 1/2, 1/2, 1/4 there → f(0.5), f(0.25)
+        let reg = Regularisation::default();
+        let out = leg.output();
+        assert!((out.lambda[(0, 0)] - reg.f(0.5)).abs() < 1e-9);
+        assert!((out.lambda[(2, 2)] - reg.f(0.25)).abs() < 1e-9);
+        assert!((out.lambda[(4, 4)] - 10.0).abs() < 1e-9); // singular direction: f(0) = 10
+    }
+
+    #[test]
+    fn damping_opposes_velocity_with_ratio_zeta() {
+        // moving at +0.2 m/s in z, reference at rest and at the current position:
+        // F_z = −d·0.2 with d = 2ζ√(k Λ_zz)
+        let (j, m) = toy(3);
+        let mut s = MassSolver::new(3);
+        s.factorize(&m).unwrap();
+        let gains = ImpedanceGains {
+            stiffness: Vector6::new(1000.0, 1000.0, 500.0, 0.0, 0.0, 0.0),
+            damping_ratio: Vector6::repeat(0.7),
+        };
+        let mut leg = CartesianImpedance::new(3, gains, Regularisation::default());
+        leg.use_bias = false;
+        let p = Vector3::new(0.0, 0.0, -0.5);
+        let r = Matrix3::identity();
+        let jd = Vector6::zeros();
+        let kin = LegKinematics {
+            position: &p,
+            rotation: &r,
+            jacobian: &j,
+            jdot_qdot: &jd,
+        };
+        let reference = LegReference {
+            position: p,
+            ..Default::default()
+        };
+        let qd = DVector::from_vec(vec![0.0, 0.0, 0.2]);
+        let mut tau = DVector::zeros(3);
+        leg.compute(&kin, &reference, &s, &qd, &DVector::zeros(3), &mut tau)
+            .unwrap();
+        let lam = Regularisation::default().f(0.25);
+        let d = 2.0 * 0.7 * (500.0 * lam).sqrt();
+        assert!(
+            (tau[2] + d * 0.2).abs() < 1e-9,
+            "{} vs {}",
+            tau[2],
+            -d * 0.2
+        );
+    }
+}

@@ -1,0 +1,164 @@
+//! Regularised SVD inverse of the operational-space inertia (eq. 3.22–3.24).
+//!
+//! A CENTAURO leg has five joints between `base_link` and `contact_i` but the task is
+//! six-dimensional, so `L = J M⁻¹ Jᵀ` is singular. The thesis inverts it through its SVD with
+//! every singular value `x` replaced by `f(x) = (x + c) / (ρ + x²)`.
+//!
+//! Text and equation disagree here: the text says `f` "approaches zero as x tends to zero",
+//! but eq. 3.24 gives `f(0) = c / ρ = 10` for the thesis's `c = 0.01`, `ρ = 0.001`. We follow the
+//! equation: a finite positive value in the singular direction keeps Λ positive definite, which
+//! the same paragraph requires and which the Cholesky factor `Λ = Q Qᵀ` of eq. 3.29 needs. A
+//! function that went to zero would make Λ singular there and the damping design impossible.
+
+use nalgebra::Matrix6;
+use serde::Deserialize;
+
+/// Parameters of the regularising function of eq. 3.24, `f(x) = (x + offset) / (rho + x²)`.
+///
+/// `offset` is the thesis's constant 0.01 and `rho` its ρ = 0.001 (both in the units of the
+/// singular values of `J M⁻¹ Jᵀ`, i.e. 1/kg for the linear and 1/(kg·m²) for the angular part).
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Regularisation {
+    /// Additive constant in the numerator of eq. 3.24 (thesis: 0.01).
+    pub offset: f64,
+    /// ρ in the denominator of eq. 3.24 (thesis: 0.001); must be > 0.
+    pub rho: f64,
+}
+
+impl Default for Regularisation {
+    /// The thesis's values: offset 0.01, ρ = 0.001.
+    fn default() -> Self {
+        Self {
+            offset: 0.01,
+            rho: 0.001,
+        }
+    }
+}
+
+impl Regularisation {
+    /// `f(x) = (x + offset) / (ρ + x²)` (eq. 3.24): ≈ 1/x for large x, bounded near x = 0.
+    pub fn f(&self, x: f64) -> f64 {
+        // eq. 3.24
+        (x + self.offset) / (self.rho + x * x)
+    }
+
+    /// Checks the parameters: finite, ρ > 0 and offset ≥ 0 (so f(x) > 0 for every x ≥ 0).
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.rho.is_finite() && self.rho > 0.0) {
+            return Err(format!("rho must be finite and > 0, got {}", self.rho));
+        }
+        if !(self.offset.is_finite() && self.offset >= 0.0) {
+            return Err(format!(
+                "offset must be finite and >= 0, got {}",
+                self.offset
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Maximum eigen-solver iterations before giving up (a non-finite input would never converge).
+const EIG_MAX_ITER: usize = 200;
+
+/// Regularised inverse `L† = V S† Uᵀ` of a symmetric positive semi-definite 6×6 matrix
+/// (eq. 3.22–3.23), each singular value mapped through [`Regularisation::f`]. Used for
+/// Λ = (J M⁻¹ Jᵀ)⁻¹ (eq. 3.11).
+///
+/// For a symmetric PSD `L` the SVD is its eigendecomposition, `U = V` and the singular values
+/// are the eigenvalues (as the thesis notes under eq. 3.22). We compute it with the symmetric
+/// eigensolver so that `U = V` holds in the null space too: a general SVD may choose different
+/// bases for `U` and `V` there, and since `f(0) ≠ 0` that would make Λ unsymmetric or
+/// indefinite. Eigenvalues below zero (rounding) are taken as zero. Only the lower triangle
+/// is read.
+///
+/// Returns `None` when the eigen-solver does not converge (non-finite input). Stack only:
+/// no allocation.
+pub fn regularised_inverse(l: &Matrix6<f64>, reg: &Regularisation) -> Option<Matrix6<f64>> {
+    if !l.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    // eq. 3.22: L = U S Vᵀ with U = V for symmetric L
+    let eig = l.try_symmetric_eigen(f64::EPSILON, EIG_MAX_ITER)?;
+    let u = eig.eigenvectors;
+    // eq. 3.23: L† = V S† Uᵀ with S†_kk = f(S_kk) (eq. 3.24)
+    let mut out = Matrix6::zeros();
+    for k in 0..6 {
+        let s = reg.f(eig.eigenvalues[k].max(0.0));
+        let c = u.column(k);
+        out += s * c * c.transpose();
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Rotation3, Vector3, Vector6};
+
+    #[test]
+    fn f_hand_values() {
+        let r = Regularisation::default();
+        // f(0) = 0.01 / 0.001 = 10
+        assert!((r.f(0.0) - 10.0).abs() < 1e-12);
+        // f(0.1) = 0.11 / 0.011 = 10
+        assert!((r.f(0.1) - 10.0).abs() < 1e-12);
+        // f(1) = 1.01 / 1.001
+        assert!((r.f(1.0) - 1.01 / 1.001).abs() < 1e-12);
+        // f(10) = 10.01 / 100.001 ≈ 0.1000990 (≈ 1/x)
+        assert!((r.f(10.0) - 0.100_099_0).abs() < 1e-7);
+        // configurable
+        let r2 = Regularisation {
+            offset: 0.0,
+            rho: 1.0,
+        };
+        assert!((r2.f(1.0) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn validate_rejects_bad_rho() {
+        assert!(
+            Regularisation {
+                offset: 0.01,
+                rho: 0.0
+            }
+            .validate()
+            .is_err()
+        );
+        assert!(Regularisation::default().validate().is_ok());
+    }
+
+    #[test]
+    fn svd_inverse_of_rotated_singular_matrix() {
+        // L = R diag(2, 0.5, 0, 4, 1, 0) Rᵀ with R a block rotation: L† = R diag(f(σ)) Rᵀ.
+        let rot = Rotation3::from_axis_angle(&Vector3::y_axis(), 0.4).into_inner();
+        let mut r6 = Matrix6::zeros();
+        r6.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
+        r6.fixed_view_mut::<3, 3>(3, 3).copy_from(&rot.transpose());
+        let s = Vector6::new(2.0, 0.5, 0.0, 4.0, 1.0, 0.0);
+        let l = r6 * Matrix6::from_diagonal(&s) * r6.transpose();
+        let reg = Regularisation::default();
+        let inv = regularised_inverse(&l, &reg).unwrap();
+        // hand values: f(2) = 2.01/4.001, f(0.5) = 0.51/0.251, f(0) = 10, f(4) = 4.01/16.001
+        let fs = Vector6::new(
+            2.01 / 4.001,
+            0.51 / 0.251,
+            10.0,
+            4.01 / 16.001,
+            1.01 / 1.001,
+            10.0,
+        );
+        let expect = r6 * Matrix6::from_diagonal(&fs) * r6.transpose();
+        assert!((inv - expect).norm() < 1e-9, "{inv} vs {expect}");
+        // symmetric and positive definite although L is singular
+        assert!((inv - inv.transpose()).norm() < 1e-9);
+        assert!(inv.symmetric_eigenvalues().min() > 0.0);
+    }
+
+    #[test]
+    fn non_finite_input_gives_none() {
+        let mut l = Matrix6::identity();
+        l[(2, 3)] = f64::NAN;
+        assert!(regularised_inverse(&l, &Regularisation::default()).is_none());
+    }
+}
