@@ -1,0 +1,560 @@
+//! The per-cycle workspace [`Data`] and the algorithms that fill it.
+//!
+//! All buffers are allocated by [`Data::new`]; [`Data::update`] and every query after it
+//! allocate nothing, take no lock and log nothing, so they may run on the real-time thread.
+//!
+//! Internally every spatial quantity is expressed in the world frame at the world origin
+//! (the motion subspace of each joint, body twists, accelerations, inertias); with that
+//! choice the composite inertias of the CRBA are plain sums and the RNEA backward pass
+//! needs no transforms. Public frame quantities are converted to the world-aligned frame at
+//! the frame's origin.
+
+use nalgebra::{DMatrix, DVector, Dyn, Matrix3, Matrix3xX, Matrix6, Matrix6xX, OMatrix, U6, UnitQuaternion, Vector3, Vector6};
+use thiserror::Error;
+
+use crate::error::FactorizationError;
+use crate::model::{FrameId, JointKind, Model};
+use crate::spatial::{Force, Motion, Se3, SpatialInertia};
+
+/// Why [`Data::update`] refused a state.
+#[derive(Debug, Error, Clone, Copy, PartialEq)]
+pub enum UpdateError {
+    /// `q` or `v` has the wrong length.
+    #[error("{what} has length {got}, the model needs {expected}")]
+    Dimension {
+        /// `"q"`, `"v"` or `"qdd"`.
+        what: &'static str,
+        /// The model's `nq` or `nv`.
+        expected: usize,
+        /// The length passed.
+        got: usize,
+    },
+    /// The base quaternion is zero or not finite.
+    #[error("the base quaternion is zero or not finite")]
+    BadQuaternion,
+    /// The mass matrix is not positive definite.
+    #[error(transparent)]
+    Factorization(#[from] FactorizationError),
+}
+
+/// The workspace of one model: every per-cycle result and scratch buffer.
+///
+/// Create it once per [`Model`] with [`Data::new`] (allocates), then call
+/// [`Data::update`] each cycle (allocates nothing) and read the results.
+#[derive(Clone, Debug)]
+pub struct Data {
+    // Per body.
+    pose: Vec<Se3>,
+    vel: Vec<Motion>,
+    acc_bias: Vec<Motion>,
+    inertia_world: Vec<SpatialInertia>,
+    composite: Vec<SpatialInertia>,
+    force: Vec<Force>,
+    acc_scratch: Vec<Motion>,
+    // Per DOF.
+    subspace: Vec<Motion>,
+    // Outputs.
+    mass_matrix: DMatrix<f64>,
+    bias: DVector<f64>,
+    gravity: DVector<f64>,
+    com: Vector3<f64>,
+    com_jacobian: Matrix3xX<f64>,
+    ltdl: DMatrix<f64>,
+    factorized: bool,
+    scratch_v6: OMatrix<f64, Dyn, U6>,
+}
+
+impl Data {
+    /// Allocates the workspace for `model`.
+    pub fn new(model: &Model) -> Data {
+        let nb = model.bodies.len();
+        let nv = model.nv;
+        Data {
+            pose: vec![Se3::identity(); nb],
+            vel: vec![Motion::zero(); nb],
+            acc_bias: vec![Motion::zero(); nb],
+            inertia_world: vec![SpatialInertia::zero(); nb],
+            composite: vec![SpatialInertia::zero(); nb],
+            force: vec![Force::zero(); nb],
+            acc_scratch: vec![Motion::zero(); nb],
+            subspace: vec![Motion::zero(); nv],
+            mass_matrix: DMatrix::zeros(nv, nv),
+            bias: DVector::zeros(nv),
+            gravity: DVector::zeros(nv),
+            com: Vector3::zeros(),
+            com_jacobian: Matrix3xX::zeros(nv),
+            ltdl: DMatrix::zeros(nv, nv),
+            factorized: false,
+            scratch_v6: OMatrix::<f64, Dyn, U6>::zeros(nv),
+        }
+    }
+
+    /// The full per-cycle update: [`Data::update_kinematics`], [`Data::update_dynamics`]
+    /// and [`Data::factorize`]. Afterwards every query of this type is valid for `(q, v)`.
+    ///
+    /// `q` and `v` follow the crate's conventions (see the crate docs).
+    ///
+    /// # Errors
+    /// Wrong lengths, a zero base quaternion, or a mass matrix that is not positive definite.
+    pub fn update(&mut self, model: &Model, q: &[f64], v: &[f64]) -> Result<(), UpdateError> {
+        self.update_kinematics(model, q, v)?;
+        self.update_dynamics(model);
+        self.factorize(model)?;
+        Ok(())
+    }
+
+    /// Forward kinematics: body poses, joint motion subspaces, body twists and the bias
+    /// accelerations (zero joint acceleration). Enough for frame poses, Jacobians, twists
+    /// and `J̇q̇`.
+    ///
+    /// # Errors
+    /// Wrong lengths or a zero base quaternion.
+    pub fn update_kinematics(&mut self, model: &Model, q: &[f64], v: &[f64]) -> Result<(), UpdateError> {
+        if q.len() != model.nq {
+            return Err(UpdateError::Dimension {
+                what: "q",
+                expected: model.nq,
+                got: q.len(),
+            });
+        }
+        if v.len() != model.nv {
+            return Err(UpdateError::Dimension {
+                what: "v",
+                expected: model.nv,
+                got: v.len(),
+            });
+        }
+        self.factorized = false;
+        // The base.
+        let base = &model.bodies[0];
+        let base_pose = if model.floating {
+            let quat = nalgebra::Quaternion::new(q[6], q[3], q[4], q[5]);
+            let n = quat.norm();
+            if !(n.is_finite() && n > 1e-12) {
+                return Err(UpdateError::BadQuaternion);
+            }
+            let r = UnitQuaternion::new_unchecked(quat / n).to_rotation_matrix();
+            base.placement.compose(&Se3::new(*r.matrix(), Vector3::new(q[0], q[1], q[2])))
+        } else {
+            base.placement
+        };
+        self.pose[0] = base_pose;
+        let mut v0 = Motion::zero();
+        if model.floating {
+            let r = &base_pose.rotation;
+            let p = &base_pose.translation;
+            for k in 0..3 {
+                let axis: Vector3<f64> = r.column(k).into_owned();
+                self.subspace[k] = Motion::new(axis, Vector3::zeros());
+                self.subspace[3 + k] = Motion::new(p.cross(&axis), axis);
+            }
+            for k in 0..6 {
+                v0.add_scaled(&self.subspace[k], v[k]);
+            }
+        }
+        self.vel[0] = v0;
+        self.acc_bias[0] = Motion::zero();
+
+        for (i, body) in model.bodies.iter().enumerate().skip(1) {
+            let parent = body.parent.unwrap_or(0);
+            let parent_pose = self.pose[parent];
+            let qi = q[body.idx_q];
+            let vi = v[body.idx_v];
+            // Joint frame at zero joint position, in the world.
+            let r0 = parent_pose.rotation * body.placement.rotation;
+            let p0 = parent_pose.translation + parent_pose.rotation * body.placement.translation;
+            let axis_w = r0 * body.axis;
+            let (pose, s) = match body.kind {
+                Some(JointKind::Prismatic) => {
+                    let p = p0 + axis_w * qi;
+                    (Se3::new(r0, p), Motion::new(axis_w, Vector3::zeros()))
+                }
+                _ => {
+                    // Rodrigues: R(a, θ) = 1 + sin θ [a]× + (1 − cos θ) [a]×².
+                    let (sn, cs) = qi.sin_cos();
+                    let rj = Matrix3::identity() + body.axis_skew * sn + body.axis_skew2 * (1.0 - cs);
+                    (Se3::new(r0 * rj, p0), Motion::new(p0.cross(&axis_w), axis_w))
+                }
+            };
+            self.pose[i] = pose;
+            self.subspace[body.idx_v] = s;
+            let sv = s.scaled(vi);
+            let vel = self.vel[parent].plus(&sv);
+            self.vel[i] = vel;
+            // Bias acceleration: a_i = a_λ + v_i × S_i q̇_i (world frame, q̈ = 0).
+            self.acc_bias[i] = self.acc_bias[parent].plus(&vel.cross_motion(&sv));
+        }
+        Ok(())
+    }
+
+    /// Dynamics from the kinematics of [`Data::update_kinematics`]: world inertias,
+    /// composite inertias, the mass matrix (CRBA), gravity forces, centre of mass and its
+    /// Jacobian, and the bias forces `h = C(q, v) v + g(q)` (RNEA with zero acceleration).
+    pub fn update_dynamics(&mut self, model: &Model) {
+        let nb = model.bodies.len();
+        self.factorized = false;
+        for i in 0..nb {
+            let w = model.bodies[i].inertia.transformed(&self.pose[i]);
+            self.inertia_world[i] = w;
+            self.composite[i] = w;
+        }
+        for i in (1..nb).rev() {
+            let p = model.bodies[i].parent.unwrap_or(0);
+            let c = self.composite[i];
+            self.composite[p].add(&c);
+        }
+        // Gravity as an upward acceleration of the world.
+        let a_g = Motion::new(-model.gravity, Vector3::zeros());
+        let total = model.total_mass;
+        // CRBA: M[e, d] = S_e · (Ic_i S_d) for e in the support of body i, d a DOF of i.
+        for (i, body) in model.bodies.iter().enumerate() {
+            let ic = self.composite[i];
+            let f_g = ic.mul_motion(&a_g);
+            for d in body.idx_v..body.idx_v + body.nv {
+                let f = ic.mul_motion(&self.subspace[d]);
+                for &e in &model.support[i] {
+                    let m = self.subspace[e].dot(&f);
+                    self.mass_matrix[(e, d)] = m;
+                    self.mass_matrix[(d, e)] = m;
+                }
+                // Gravity: with v = 0 and q̈ = 0 the whole subtree accelerates with a_g.
+                self.gravity[d] = self.subspace[d].dot(&f_g);
+                // COM Jacobian: subtree momentum per unit joint velocity over total mass.
+                let col = if total > 0.0 { f.lin / total } else { Vector3::zeros() };
+                self.com_jacobian.set_column(d, &col);
+            }
+        }
+        self.com = self.composite[0].com();
+        // RNEA with q̈ = 0: f_i = I_i (a_i + a_g) + v_i ×* I_i v_i, then sum towards the root.
+        for i in 0..nb {
+            let iw = &self.inertia_world[i];
+            let v = &self.vel[i];
+            let a = self.acc_bias[i].plus(&a_g);
+            let mut f = iw.mul_motion(&a);
+            f.add(&v.cross_force(&iw.mul_motion(v)));
+            self.force[i] = f;
+        }
+        for i in (0..nb).rev() {
+            let body = &model.bodies[i];
+            let f = self.force[i];
+            for d in body.idx_v..body.idx_v + body.nv {
+                self.bias[d] = self.subspace[d].dot(&f);
+            }
+            if let Some(p) = body.parent {
+                self.force[p].add(&f);
+            }
+        }
+    }
+
+    /// Factorises the mass matrix as `M = Lᵀ D L` (Featherstone's LTDL), exploiting the tree:
+    /// `L[k, i]` is non-zero only when DOF `i` is an ancestor of DOF `k`, so the work is the
+    /// sum over DOFs of the squared depth instead of `nv³ / 3`. Needed by
+    /// [`Data::solve_minv_in_place`] and [`Data::j_minv_jt`].
+    ///
+    /// # Errors
+    /// A pivot that is not positive (a moving subtree without mass or inertia).
+    pub fn factorize(&mut self, model: &Model) -> Result<(), FactorizationError> {
+        let n = model.nv;
+        self.ltdl.copy_from(&self.mass_matrix);
+        let h = &mut self.ltdl;
+        for k in (0..n).rev() {
+            let hkk = h[(k, k)];
+            if !(hkk > 0.0 && hkk.is_finite()) {
+                self.factorized = false;
+                return Err(FactorizationError { dof: k });
+            }
+            let mut i = model.dof_parent[k];
+            while let Some(ii) = i {
+                let a = h[(k, ii)] / hkk;
+                let mut j = Some(ii);
+                while let Some(jj) = j {
+                    h[(ii, jj)] -= a * h[(k, jj)];
+                    j = model.dof_parent[jj];
+                }
+                h[(k, ii)] = a;
+                i = model.dof_parent[ii];
+            }
+        }
+        self.factorized = true;
+        Ok(())
+    }
+
+    /// Whether the last [`Data::update`] (or [`Data::factorize`]) produced a valid
+    /// factorisation of `M`.
+    pub fn is_factorized(&self) -> bool {
+        self.factorized
+    }
+
+    /// Solves `M x = b` in place (`x` holds `b` on entry), with the factorisation of
+    /// [`Data::factorize`]. Returns `false` and leaves `x` unchanged if `M` is not
+    /// factorised or `x.len() != nv`.
+    pub fn solve_minv_in_place(&self, model: &Model, x: &mut [f64]) -> bool {
+        if !self.factorized || x.len() != model.nv {
+            return false;
+        }
+        let h = &self.ltdl;
+        let n = model.nv;
+        // x ← L⁻ᵀ x
+        for i in (0..n).rev() {
+            let xi = x[i];
+            let mut j = model.dof_parent[i];
+            while let Some(jj) = j {
+                x[jj] -= h[(i, jj)] * xi;
+                j = model.dof_parent[jj];
+            }
+        }
+        // x ← D⁻¹ x
+        for (i, xi) in x.iter_mut().enumerate() {
+            *xi /= h[(i, i)];
+        }
+        // x ← L⁻¹ x
+        for i in 0..n {
+            let mut j = model.dof_parent[i];
+            let mut acc = x[i];
+            while let Some(jj) = j {
+                acc -= h[(i, jj)] * x[jj];
+                j = model.dof_parent[jj];
+            }
+            x[i] = acc;
+        }
+        true
+    }
+
+    /// `J M⁻¹ Jᵀ` for a 6×nv Jacobian (the inverse of the operational-space inertia
+    /// Λ = (J M⁻¹ Jᵀ)⁻¹ of eq. 3.22), computed as `Yᵀ D⁻¹ Y` with `Y = L⁻ᵀ Jᵀ`.
+    /// Returns `false` (and leaves `out` unchanged) if `M` is not factorised or the
+    /// Jacobian does not have nv columns.
+    pub fn j_minv_jt(&mut self, model: &Model, jac: &Matrix6xX<f64>, out: &mut Matrix6<f64>) -> bool {
+        let n = model.nv;
+        if !self.factorized || jac.ncols() != n {
+            return false;
+        }
+        let y = &mut self.scratch_v6;
+        for k in 0..n {
+            for r in 0..6 {
+                y[(k, r)] = jac[(r, k)];
+            }
+        }
+        let h = &self.ltdl;
+        for i in (0..n).rev() {
+            let mut j = model.dof_parent[i];
+            while let Some(jj) = j {
+                let l = h[(i, jj)];
+                for r in 0..6 {
+                    let yi = y[(i, r)];
+                    y[(jj, r)] -= l * yi;
+                }
+                j = model.dof_parent[jj];
+            }
+        }
+        out.fill(0.0);
+        for k in 0..n {
+            let dinv = 1.0 / h[(k, k)];
+            for r in 0..6 {
+                let yr = y[(k, r)] * dinv;
+                if yr == 0.0 {
+                    continue;
+                }
+                for c in 0..6 {
+                    out[(r, c)] += yr * y[(k, c)];
+                }
+            }
+        }
+        true
+    }
+
+    /// Inverse dynamics (RNEA): joint forces `τ = M(q) q̈ + h(q, v)` (N·m, N; the base
+    /// entries are the wrench that would have to act on the base, in the base frame) for the
+    /// state of the last update and the acceleration `qdd` (same layout as `v`; the base
+    /// part is the base frame's spatial acceleration, linear first). Needs
+    /// [`Data::update_kinematics`] and [`Data::update_dynamics`].
+    ///
+    /// # Errors
+    /// Wrong lengths of `qdd` or `tau`.
+    pub fn inverse_dynamics(&mut self, model: &Model, qdd: &[f64], tau: &mut [f64]) -> Result<(), UpdateError> {
+        let nv = model.nv;
+        for (what, len) in [("qdd", qdd.len()), ("tau", tau.len())] {
+            if len != nv {
+                return Err(UpdateError::Dimension {
+                    what,
+                    expected: nv,
+                    got: len,
+                });
+            }
+        }
+        let a_g = Motion::new(-model.gravity, Vector3::zeros());
+        let nb = model.bodies.len();
+        for (i, body) in model.bodies.iter().enumerate() {
+            let mut w = match body.parent {
+                Some(p) => self.acc_scratch[p],
+                None => Motion::zero(),
+            };
+            for d in body.idx_v..body.idx_v + body.nv {
+                w.add_scaled(&self.subspace[d], qdd[d]);
+            }
+            self.acc_scratch[i] = w;
+            let iw = &self.inertia_world[i];
+            let v = &self.vel[i];
+            let a = w.plus(&self.acc_bias[i]).plus(&a_g);
+            let mut f = iw.mul_motion(&a);
+            f.add(&v.cross_force(&iw.mul_motion(v)));
+            self.force[i] = f;
+        }
+        for i in (0..nb).rev() {
+            let body = &model.bodies[i];
+            let f = self.force[i];
+            for d in body.idx_v..body.idx_v + body.nv {
+                tau[d] = self.subspace[d].dot(&f);
+            }
+            if let Some(p) = body.parent {
+                self.force[p].add(&f);
+            }
+        }
+        Ok(())
+    }
+
+    /// Joint-space mass matrix `M(q)` (nv×nv, symmetric positive definite; kg, kg·m, kg·m²).
+    pub fn mass_matrix(&self) -> &DMatrix<f64> {
+        &self.mass_matrix
+    }
+
+    /// Bias forces `h(q, v) = C(q, v) v + g(q)` (N, N·m), the RNEA at zero acceleration.
+    pub fn bias_forces(&self) -> &DVector<f64> {
+        &self.bias
+    }
+
+    /// Gravity forces `g(q)` (N, N·m): the joint forces that hold the robot still.
+    pub fn gravity_forces(&self) -> &DVector<f64> {
+        &self.gravity
+    }
+
+    /// Centre of mass of the whole robot in the world frame, m.
+    pub fn com(&self) -> Vector3<f64> {
+        self.com
+    }
+
+    /// Jacobian of the centre of mass (3×nv, world frame): `ċ = J_com v`.
+    pub fn com_jacobian(&self) -> &Matrix3xX<f64> {
+        &self.com_jacobian
+    }
+
+    /// Kinetic energy `½ Σ_i v_iᵀ I_i v_i` summed body by body, J.
+    pub fn kinetic_energy(&self) -> f64 {
+        0.5 * self
+            .vel
+            .iter()
+            .zip(&self.inertia_world)
+            .map(|(v, i)| v.dot(&i.mul_motion(v)))
+            .sum::<f64>()
+    }
+
+    /// Pose of body `b` (world from body).
+    pub fn body_pose(&self, body: usize) -> Se3 {
+        self.pose[body]
+    }
+
+    /// Pose of a frame in the world (`world_T_frame`).
+    pub fn frame_pose(&self, model: &Model, frame: FrameId) -> Se3 {
+        let f = &model.frames[frame.0];
+        self.pose[f.body].compose(&f.placement)
+    }
+
+    /// World-aligned frame Jacobian (6×nv, linear rows first): the frame origin's linear
+    /// velocity (m/s) and the frame's angular velocity (rad/s), both in world axes, are
+    /// `out * v`. `out` must be 6×nv (see [`Data::new_jacobian`]); every entry is written.
+    pub fn frame_jacobian(&self, model: &Model, frame: FrameId, out: &mut Matrix6xX<f64>) {
+        let f = &model.frames[frame.0];
+        let p = self.frame_pose(model, frame).translation;
+        out.fill(0.0);
+        for &d in &model.support[f.body] {
+            let s = &self.subspace[d];
+            let lin = s.point_velocity(&p);
+            out.fixed_view_mut::<3, 1>(0, d).copy_from(&lin);
+            out.fixed_view_mut::<3, 1>(3, d).copy_from(&s.ang);
+        }
+    }
+
+    /// A zeroed 6×nv matrix to pass to the Jacobian functions (allocates: call once).
+    pub fn new_jacobian(model: &Model) -> Matrix6xX<f64> {
+        Matrix6xX::zeros(model.nv)
+    }
+
+    /// World-aligned twist of a frame: `[linear velocity of its origin (m/s); angular
+    /// velocity (rad/s)]`, world axes.
+    pub fn frame_velocity(&self, model: &Model, frame: FrameId) -> Vector6<f64> {
+        let f = &model.frames[frame.0];
+        let p = self.frame_pose(model, frame).translation;
+        let v = &self.vel[f.body];
+        Motion::new(v.point_velocity(&p), v.ang).to_vector6()
+    }
+
+    /// Classical `J̇ v` of a frame, world-aligned: the frame origin's linear acceleration
+    /// (m/s²) and the angular acceleration (rad/s²) at zero joint acceleration, including the
+    /// centripetal term `ω × ṗ`.
+    pub fn frame_jdot_v(&self, model: &Model, frame: FrameId) -> Vector6<f64> {
+        let f = &model.frames[frame.0];
+        let p = self.frame_pose(model, frame).translation;
+        let v = &self.vel[f.body];
+        let a = &self.acc_bias[f.body];
+        let pdot = v.point_velocity(&p);
+        let lin = a.point_velocity(&p) + v.ang.cross(&pdot);
+        Motion::new(lin, a.ang).to_vector6()
+    }
+
+    /// Pose of frame `b` in frame `a` (`a_T_b`), e.g. a contact frame in the base link.
+    pub fn relative_pose(&self, model: &Model, a: FrameId, b: FrameId) -> Se3 {
+        self.frame_pose(model, a).inverse_compose(&self.frame_pose(model, b))
+    }
+
+    /// Relative Jacobian (6×nv) of frame `b` with respect to frame `a`, expressed in `a`:
+    /// `out * v = [d/dt (ᵃp_b); ᵃω_ab]`, the velocity of b's origin in a's coordinates and
+    /// b's angular velocity relative to a, in a's axes. Columns of DOFs shared by both
+    /// chains (the floating base) are exactly zero. `out` must be 6×nv.
+    pub fn relative_jacobian(&self, model: &Model, a: FrameId, b: FrameId, out: &mut Matrix6xX<f64>) {
+        let fa = &model.frames[a.0];
+        let fb = &model.frames[b.0];
+        let ra_t = self.frame_pose(model, a).rotation.transpose();
+        let pb = self.frame_pose(model, b).translation;
+        out.fill(0.0);
+        // ṗ_rel = R_aᵀ (ṗ_b − ṗ_a − ω_a × (p_b − p_a)): a DOF moving frame a contributes the
+        // velocity of a's body field at p_b, with the opposite sign.
+        let sa = &model.support[fa.body];
+        let sb = &model.support[fb.body];
+        let (mut ia, mut ib) = (0, 0);
+        // Merge the two ascending supports so shared DOFs are skipped exactly.
+        while ia < sa.len() || ib < sb.len() {
+            let da = sa.get(ia).copied().unwrap_or(usize::MAX);
+            let db = sb.get(ib).copied().unwrap_or(usize::MAX);
+            let (d, sign) = if da == db {
+                ia += 1;
+                ib += 1;
+                continue;
+            } else if db < da {
+                ib += 1;
+                (db, 1.0)
+            } else {
+                ia += 1;
+                (da, -1.0)
+            };
+            let s = &self.subspace[d];
+            let lin = ra_t * s.point_velocity(&pb) * sign;
+            let ang = ra_t * s.ang * sign;
+            out.fixed_view_mut::<3, 1>(0, d).copy_from(&lin);
+            out.fixed_view_mut::<3, 1>(3, d).copy_from(&ang);
+        }
+    }
+
+    /// Relative twist of frame `b` with respect to frame `a`, in `a`:
+    /// `[d/dt (ᵃp_b) (m/s); ᵃω_ab (rad/s)]` (equal to the relative Jacobian times `v`).
+    pub fn relative_twist(&self, model: &Model, a: FrameId, b: FrameId) -> Vector6<f64> {
+        let fa = &model.frames[a.0];
+        let fb = &model.frames[b.0];
+        let ra_t = self.frame_pose(model, a).rotation.transpose();
+        let pb = self.frame_pose(model, b).translation;
+        let va = &self.vel[fa.body];
+        let vb = &self.vel[fb.body];
+        let lin = ra_t * (vb.point_velocity(&pb) - va.point_velocity(&pb));
+        let ang = ra_t * (vb.ang - va.ang);
+        Motion::new(lin, ang).to_vector6()
+    }
+}
