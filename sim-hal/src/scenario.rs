@@ -1,0 +1,281 @@
+//! Terrains and disturbances of a simulated experiment (YAML files in `config/scenarios/`,
+//! selected by name; random terrains take a seed).
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+use crate::SimError;
+
+/// One scenario file: a terrain and optional disturbances.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// The ground the robot stands on.
+    pub terrain: Terrain,
+    /// External wrenches on the base.
+    #[serde(default)]
+    pub disturbances: Vec<Disturbance>,
+}
+
+/// The terrain kinds of the thesis's experiments.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, tag = "kind", rename_all = "snake_case")]
+pub enum Terrain {
+    /// A flat ground plane at z = 0.
+    Flat,
+    /// Random boxes on flat ground (thesis §4.2): `count` boxes placed and oriented at random in
+    /// an `area` (x × y, m) starting `x_start` m ahead of the robot, each protruding at most
+    /// `max_protrusion` m (the wheel radius, 0.124 m) above the ground.
+    Rough {
+        /// Number of boxes (thesis: 100).
+        count: usize,
+        /// Area (length along x, width along y), m (thesis: 10 × 4).
+        area: [f64; 2],
+        /// Distance from the world origin to the area's rear edge along x, m.
+        x_start: f64,
+        /// Range of box half sizes (min, max), m.
+        half_size: [f64; 2],
+        /// Maximum height above the ground of any box point, m.
+        max_protrusion: f64,
+        /// Maximum tilt of a box about x and y, rad (yaw is uniform).
+        max_tilt: f64,
+    },
+    /// One box under each wheel whose top follows eq. 4.1,
+    /// g(t) = A sin(2π f t − φ_i) − p (thesis §4.3).
+    MovingBlocks {
+        /// Amplitude A, m.
+        amplitude: f64,
+        /// Frequency f, Hz.
+        frequency: f64,
+        /// Phase offset φ_i per wheel (leg order 1..4), rad.
+        phase: [f64; 4],
+        /// Position offset p, m (g = −p on the sine's zero crossing).
+        offset: f64,
+        /// Half size of each block's top face (x, y), m.
+        half_size: [f64; 2],
+    },
+    /// A raised platform of `height` m under one side (roll step, legs on +y) or under the front
+    /// (pitch step, legs on +x) of the robot (thesis §5.4.1: 0.125 m).
+    Step {
+        /// `roll` (left side raised) or `pitch` (front raised).
+        axis: StepAxis,
+        /// Platform height, m.
+        height: f64,
+    },
+    /// A ramp rising along +x with `slope` rad, starting `x_start` m ahead, `length` m long,
+    /// followed by a flat top.
+    Ramp {
+        /// Slope angle, rad.
+        slope: f64,
+        /// Where the ramp leaves the ground along x, m.
+        x_start: f64,
+        /// Length of the inclined part (along its surface), m.
+        length: f64,
+    },
+}
+
+/// Which side a [`Terrain::Step`] raises.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum StepAxis {
+    /// The +y side (legs on the left) stands on the platform: a roll step.
+    Roll,
+    /// The +x side (front legs) stands on the platform: a pitch step.
+    Pitch,
+}
+
+/// An external wrench on the base, applied at the base's centre of mass in the world frame.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Disturbance {
+    /// Force, world frame, N.
+    #[serde(default)]
+    pub force: [f64; 3],
+    /// Torque, world frame, N·m.
+    #[serde(default)]
+    pub torque: [f64; 3],
+    /// Simulated time at which it starts, s.
+    pub start_s: f64,
+    /// How long it lasts, s.
+    pub duration_s: f64,
+}
+
+impl Disturbance {
+    /// True while the wrench acts at simulated time `t` (s).
+    pub fn active(&self, t: f64) -> bool {
+        t >= self.start_s && t < self.start_s + self.duration_s
+    }
+}
+
+/// One static box of a generated terrain, world frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TerrainBox {
+    /// Centre, m.
+    pub pos: [f64; 3],
+    /// Orientation, unit quaternion (w, x, y, z) — MuJoCo's order.
+    pub quat: [f64; 4],
+    /// Half sizes, m.
+    pub half_size: [f64; 3],
+}
+
+impl Scenario {
+    /// Flat ground, no disturbance (the built-in default).
+    pub fn flat() -> Self {
+        Scenario { terrain: Terrain::Flat, disturbances: Vec::new() }
+    }
+
+    /// Loads `<dir>/<name>.yaml`; an unknown name is an error that lists the known ones.
+    pub fn load(dir: &Path, name: &str) -> Result<Self, SimError> {
+        let valid = !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+        let path = dir.join(format!("{name}.yaml"));
+        if !valid || !path.is_file() {
+            return Err(SimError::UnknownScenario { name: name.to_string(), dir: dir.to_path_buf(), known: Self::list(dir) });
+        }
+        Self::from_file(&path)
+    }
+
+    /// Reads a scenario file.
+    pub fn from_file(path: &Path) -> Result<Self, SimError> {
+        let text = std::fs::read_to_string(path).map_err(|e| SimError::Io(path.to_path_buf(), e))?;
+        serde_yaml::from_str(&text).map_err(|e| SimError::Yaml(path.to_path_buf(), e))
+    }
+
+    /// Names of the scenarios in `dir` (file stems of `*.yaml`), sorted.
+    pub fn list(dir: &Path) -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|e| {
+                let p: PathBuf = e.path();
+                (p.extension().is_some_and(|x| x == "yaml")).then(|| p.file_stem()?.to_str().map(str::to_string)).flatten()
+            })
+            .collect();
+        names.sort();
+        names
+    }
+}
+
+/// The boxes of a rough terrain for `seed`: same seed → same boxes (ChaCha8, portable).
+/// Each box's highest point is at most `max_protrusion` above the ground (thesis §4.2).
+pub fn rough_boxes(terrain: &Terrain, seed: u64) -> Vec<TerrainBox> {
+    let Terrain::Rough { count, area, x_start, half_size, max_protrusion, max_tilt } = *terrain else {
+        return Vec::new();
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (hmin, hmax) = (half_size[0].min(half_size[1]), half_size[0].max(half_size[1]));
+    (0..count)
+        .map(|_| {
+            let hs = [rng.random_range(hmin..=hmax), rng.random_range(hmin..=hmax), rng.random_range(hmin..=hmax)];
+            let x = x_start + rng.random_range(0.0..=area[0]);
+            let y = rng.random_range(-area[1] / 2.0..=area[1] / 2.0);
+            let roll = rng.random_range(-max_tilt..=max_tilt);
+            let pitch = rng.random_range(-max_tilt..=max_tilt);
+            let yaw = rng.random_range(-std::f64::consts::PI..=std::f64::consts::PI);
+            let quat = quat_from_rpy(roll, pitch, yaw);
+            let r = rot_from_quat(&quat);
+            // Vertical half-extent of the rotated box: sum_i |R[2][i]| h_i.
+            let extent: f64 = (0..3).map(|i| r[2][i].abs() * hs[i]).sum();
+            let top = rng.random_range(0.2 * max_protrusion..=max_protrusion);
+            TerrainBox { pos: [x, y, top - extent], quat, half_size: hs }
+        })
+        .collect()
+}
+
+/// Height of a moving block's top at time `t` (s) for phase `phase` (rad), eq. 4.1:
+/// g(t) = A sin(2π f t − φ) − p.
+pub fn block_height(amplitude: f64, frequency: f64, phase: f64, offset: f64, t: f64) -> f64 {
+    amplitude * (2.0 * std::f64::consts::PI * frequency * t - phase).sin() - offset // eq. 4.1
+}
+
+/// Unit quaternion (w, x, y, z) of the rotation Rz(yaw)·Ry(pitch)·Rx(roll).
+pub fn quat_from_rpy(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
+    let (sr, cr) = (roll / 2.0).sin_cos();
+    let (sp, cp) = (pitch / 2.0).sin_cos();
+    let (sy, cy) = (yaw / 2.0).sin_cos();
+    [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+}
+
+/// Rotation matrix (rows) of a unit quaternion (w, x, y, z).
+pub fn rot_from_quat(q: &[f64; 4]) -> [[f64; 3]; 3] {
+    let [w, x, y, z] = *q;
+    [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+    ]
+}
+
+/// Roll, pitch, yaw (rad, ZYX convention) of a unit quaternion (w, x, y, z).
+pub fn rpy_from_quat(q: &[f64; 4]) -> [f64; 3] {
+    let [w, x, y, z] = *q;
+    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
+    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+    [roll, pitch, yaw]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rough() -> Terrain {
+        Terrain::Rough { count: 100, area: [10.0, 4.0], x_start: 1.0, half_size: [0.05, 0.3], max_protrusion: 0.124, max_tilt: 0.3 }
+    }
+
+    #[test]
+    fn rough_boxes_never_protrude_more_than_the_wheel_radius() {
+        let boxes = rough_boxes(&rough(), 7);
+        assert_eq!(boxes.len(), 100);
+        for b in &boxes {
+            let r = rot_from_quat(&b.quat);
+            // Highest corner over all 8 corners.
+            let mut top = f64::MIN;
+            for sx in [-1.0, 1.0] {
+                for sy in [-1.0, 1.0] {
+                    for sz in [-1.0, 1.0] {
+                        let c = [sx * b.half_size[0], sy * b.half_size[1], sz * b.half_size[2]];
+                        top = top.max(b.pos[2] + r[2][0] * c[0] + r[2][1] * c[1] + r[2][2] * c[2]);
+                    }
+                }
+            }
+            assert!(top <= 0.124 + 1e-12, "box top at {top}");
+            assert!(top > 0.0);
+            assert!(b.pos[0] >= 1.0 && b.pos[0] <= 11.0 && b.pos[1].abs() <= 2.0);
+        }
+    }
+
+    #[test]
+    fn same_seed_same_boxes_other_seed_other_boxes() {
+        assert_eq!(rough_boxes(&rough(), 3), rough_boxes(&rough(), 3));
+        assert_ne!(rough_boxes(&rough(), 3), rough_boxes(&rough(), 4));
+    }
+
+    #[test]
+    fn moving_block_spans_ground_to_25cm() {
+        // A = 0.125, p = -0.125, phase pi/2: starts at ground level, peaks at 0.25 m.
+        let g = |t| block_height(0.125, 1.0, std::f64::consts::FRAC_PI_2, -0.125, t);
+        assert!(g(0.0).abs() < 1e-12);
+        assert!((g(0.5) - 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rpy_round_trip() {
+        let q = quat_from_rpy(0.1, -0.2, 0.3);
+        let rpy = rpy_from_quat(&q);
+        assert!((rpy[0] - 0.1).abs() < 1e-12 && (rpy[1] + 0.2).abs() < 1e-12 && (rpy[2] - 0.3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn disturbance_window() {
+        let d = Disturbance { force: [1.0, 0.0, 0.0], torque: [0.0; 3], start_s: 1.0, duration_s: 0.5 };
+        assert!(!d.active(0.99) && d.active(1.0) && d.active(1.49) && !d.active(1.5));
+    }
+}
