@@ -1,1 +1,261 @@
-//! Helpers shared by the system tests: locating binaries, unique service prefixes, process control.
+//! Helpers shared by Chiron's system tests: locating the workspace binaries, unique iceoryx2
+//! service prefixes per test, child processes with captured output, and a monitor that reads
+//! the daemon's and the HAL's status services.
+//!
+//! The binaries must be built first (`cargo build --workspace --bins`; `scripts/test` does it).
+
+use chiron_ipc_types::service::{self, Ipc};
+use chiron_ipc_types::{DaemonStatus, HalStatus, JointCommand, RobotState, ServiceNames};
+use iceoryx2::port::subscriber::Subscriber;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+/// The folder holding the workspace binaries of the profile the tests were built with.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("current_exe");
+    // target/<profile>/deps/<test>-<hash>
+    exe.parent().and_then(Path::parent).expect("test binary lives in target/<profile>/deps").to_path_buf()
+}
+
+/// Path of a workspace binary; panics with the command to run if it was not built.
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(p.is_file(), "{} is missing: run `cargo build --workspace --bins` before the system tests", p.display());
+    p
+}
+
+/// The repository root.
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ has a parent").to_path_buf()
+}
+
+/// The shared reference folder (`../shared` beside the repository), if present.
+pub fn shared_dir() -> Option<PathBuf> {
+    let mut dir = repo_root();
+    loop {
+        let cand = dir.join("shared");
+        if cand.join("reference").is_dir() {
+            return Some(cand);
+        }
+        if !dir.pop() {
+            return None;
+        }
+    }
+}
+
+static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+/// A service prefix no other test (or test run) uses.
+pub fn unique_prefix(test: &str) -> String {
+    format!("chiron_test_{test}_{}_{}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed))
+}
+
+/// A scratch folder for one test, removed on drop.
+pub struct Scratch(pub PathBuf);
+
+impl Scratch {
+    /// Creates `/tmp/chiron-<name>-<pid>-<n>`.
+    pub fn new(name: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("chiron-{name}-{}-{}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed)));
+        std::fs::create_dir_all(&p).expect("scratch dir");
+        Scratch(p)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A child process whose stdout/stderr go to files; killed (SIGKILL) on drop.
+pub struct Proc {
+    /// Name for messages.
+    pub name: String,
+    child: Child,
+    stdout: PathBuf,
+    stderr: PathBuf,
+}
+
+impl Proc {
+    /// Starts `program args` with `CHIRON_SERVICE_PREFIX=prefix` and extra `env`.
+    pub fn start(name: &str, program: &Path, args: &[&str], prefix: &str, env: &[(&str, &str)], dir: &Path) -> Proc {
+        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let stdout = dir.join(format!("{name}-{n}.out"));
+        let stderr = dir.join(format!("{name}-{n}.err"));
+        let mut cmd = Command::new(program);
+        cmd.args(args)
+            .env("CHIRON_SERVICE_PREFIX", prefix)
+            .env("RUST_LOG", "info")
+            .env_remove("NOTIFY_SOCKET")
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&stdout).expect("stdout file"))
+            .stderr(std::fs::File::create(&stderr).expect("stderr file"));
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let child = cmd.spawn().unwrap_or_else(|e| panic!("cannot start {}: {e}", program.display()));
+        Proc { name: name.to_string(), child, stdout, stderr }
+    }
+
+    /// Process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Sends a signal.
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: plain kill(2) on our own child.
+        unsafe { libc::kill(self.child.id() as i32, sig) };
+    }
+
+    /// Waits up to `timeout` for the exit; returns the exit code (None: still running or killed
+    /// by a signal).
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<Option<i32>> {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Some(status.code());
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    /// SIGINT, then wait (SIGKILL after `timeout`). Returns the exit code.
+    pub fn stop(&mut self, timeout: Duration) -> Option<i32> {
+        self.signal(libc::SIGINT);
+        match self.wait_exit(timeout) {
+            Some(code) => code,
+            None => {
+                self.kill9();
+                None
+            }
+        }
+    }
+
+    /// SIGKILL and reap.
+    pub fn kill9(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// Captured stdout so far.
+    pub fn stdout(&self) -> String {
+        std::fs::read_to_string(&self.stdout).unwrap_or_default()
+    }
+
+    /// Captured stderr so far.
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+
+    /// The last JSON line on stdout whose `event` is `event`.
+    pub fn json_event(&self, event: &str) -> Option<serde_json::Value> {
+        self.stdout()
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter(|v| v["event"] == event)
+            .last()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.kill9();
+        }
+    }
+}
+
+/// Reads the daemon's and the HAL's status and the state/command streams from the test process.
+pub struct Monitor {
+    daemon: Subscriber<Ipc, DaemonStatus, ()>,
+    hal: Subscriber<Ipc, HalStatus, ()>,
+    state: Subscriber<Ipc, RobotState, ()>,
+    command: Subscriber<Ipc, JointCommand, ()>,
+    last_daemon: Option<DaemonStatus>,
+    last_hal: Option<HalStatus>,
+    _node: iceoryx2::node::Node<Ipc>,
+}
+
+impl Monitor {
+    /// Opens the services under `prefix` (creating them if nobody has yet).
+    pub fn new(prefix: &str) -> Monitor {
+        let names = ServiceNames::new(prefix);
+        let node = service::create_node("chiron-test-monitor").expect("node");
+        let daemon = service::daemon_status(&node, &names).expect("daemon status").subscriber_builder().create().expect("sub");
+        let hal = service::hal_status(&node, &names).expect("hal status").subscriber_builder().create().expect("sub");
+        let state = service::state(&node, &names).expect("state").subscriber_builder().create().expect("sub");
+        let command = service::command(&node, &names).expect("command").subscriber_builder().create().expect("sub");
+        Monitor { daemon, hal, state, command, last_daemon: None, last_hal: None, _node: node }
+    }
+
+    /// Newest daemon status (None if none yet).
+    pub fn daemon(&mut self) -> Option<DaemonStatus> {
+        while let Ok(Some(s)) = self.daemon.receive() {
+            self.last_daemon = Some(*s.payload());
+        }
+        self.last_daemon
+    }
+
+    /// Newest HAL status.
+    pub fn hal(&mut self) -> Option<HalStatus> {
+        while let Ok(Some(s)) = self.hal.receive() {
+            self.last_hal = Some(*s.payload());
+        }
+        self.last_hal
+    }
+
+    /// Every state sample received since the last call (the service buffers 4).
+    pub fn states(&mut self, out: &mut Vec<RobotState>) {
+        while let Ok(Some(s)) = self.state.receive() {
+            out.push(*s.payload());
+        }
+    }
+
+    /// Every command received since the last call.
+    pub fn commands(&mut self, out: &mut Vec<JointCommand>) {
+        while let Ok(Some(s)) = self.command.receive() {
+            out.push(*s.payload());
+        }
+    }
+
+    /// Polls the daemon status until `pred` holds; returns it, or panics naming `what`.
+    pub fn wait_daemon(&mut self, what: &str, timeout: Duration, pred: impl Fn(&DaemonStatus) -> bool) -> DaemonStatus {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.daemon()
+                && pred(&s)
+            {
+                return s;
+            }
+            assert!(Instant::now() < end, "timed out after {timeout:?} waiting for daemon: {what}; last status: {:?}", self.last_daemon);
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Polls the HAL status until `pred` holds.
+    pub fn wait_hal(&mut self, what: &str, timeout: Duration, pred: impl Fn(&HalStatus) -> bool) -> HalStatus {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.hal()
+                && pred(&s)
+            {
+                return s;
+            }
+            assert!(Instant::now() < end, "timed out after {timeout:?} waiting for HAL: {what}; last status: {:?}", self.last_hal);
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+/// Removes shared-memory resources of dead processes (after a `kill -9`): creating a node
+/// cleans up dead nodes.
+pub fn cleanup_dead_nodes() {
+    if let Ok(node) = service::create_node("chiron-test-cleanup") {
+        drop(node);
+    }
+}

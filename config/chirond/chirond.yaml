@@ -1,0 +1,28 @@
+# chirond's top-level configuration, shaped like the XBot2 file of the thesis (appendix A.3).
+# Every field is optional: omitted fields take these built-in defaults.
+
+robot:
+  # urdf_path: /etc/chiron/robots/centauro/centauro.urdf        # default: built-in robot
+  # robot_config_path: /etc/chiron/robots/centauro/centauro.yaml  # motor_pd gains, q_init homing
+
+threads:
+  rt_main:  {sched: fifo,  prio: 60, period: 0.002, core_id: 1}
+  nrt_main: {sched: other, prio: 0,  period: 0.005}
+
+plugins:
+  homing:
+    type: homing
+    thread: rt_main
+    autostart: true
+    params:
+      duration: 0          # s; 0 = chosen from max_velocity
+      max_velocity: 0.5    # rad/s peak joint speed
+      min_duration: 1.0    # s
+
+watchdog:
+  hal_lost_periods: 3      # HAL silent this many periods -> "HAL lost", plugins stopped
+  overrun_limit: 0         # misses per window that stop the plugins (0 = count only)
+  overrun_window: 500      # cycles
+  wait: event              # event | spin_then_wait
+  spin_margin_us: 150
+  safe_damping: 20.0       # N·m·s/rad, damping of the daemon's safe commands
