@@ -21,7 +21,8 @@ fn find_up(rel: &str) -> Option<PathBuf> {
 }
 
 fn bench_robot(c: &mut Criterion, label: &str, path: PathBuf) {
-    let model = Model::from_urdf_file(&path, &LoadOptions::default()).expect("benchmark URDF loads");
+    let model =
+        Model::from_urdf_file(&path, &LoadOptions::default()).expect("benchmark URDF loads");
     let states: Vec<_> = (0..16).map(|k| random_state(&model, k)).collect();
     let mut fu = FullUpdate::new(&model);
     let mut k = 0usize;
@@ -37,14 +38,20 @@ fn bench_robot(c: &mut Criterion, label: &str, path: PathBuf) {
         b.iter(|| {
             let (q, v) = &states[k % states.len()];
             k += 1;
-            data.update_kinematics(&model, q.as_slice(), v.as_slice()).expect("fk");
+            data.update_kinematics(&model, q.as_slice(), v.as_slice())
+                .expect("fk");
         })
     });
-    c.bench_function(&format!("{label}/dynamics (CRBA+RNEA+com)"), |b| b.iter(|| data.update_dynamics(&model)));
-    c.bench_function(&format!("{label}/ltdl"), |b| b.iter(|| data.factorize(&model).expect("ltdl")));
+    c.bench_function(&format!("{label}/dynamics (CRBA+RNEA+com)"), |b| {
+        b.iter(|| data.update_dynamics(&model))
+    });
+    c.bench_function(&format!("{label}/ltdl"), |b| {
+        b.iter(|| data.factorize(&model).expect("ltdl"))
+    });
     if let Some(&contact) = fu.contacts.first() {
         let (q, v) = &states[0];
-        data.update(&model, q.as_slice(), v.as_slice()).expect("update");
+        data.update(&model, q.as_slice(), v.as_slice())
+            .expect("update");
         let mut jac = Data::new_jacobian(&model);
         data.relative_jacobian(&model, model.base_frame(), contact, &mut jac);
         let mut out = nalgebra::Matrix6::zeros();

@@ -9,7 +9,10 @@
 //! needs no transforms. Public frame quantities are converted to the world-aligned frame at
 //! the frame's origin.
 
-use nalgebra::{DMatrix, DVector, Dyn, Matrix3, Matrix3xX, Matrix6, Matrix6xX, OMatrix, U6, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{
+    DMatrix, DVector, Dyn, Matrix3, Matrix3xX, Matrix6, Matrix6xX, OMatrix, U6, UnitQuaternion,
+    Vector3, Vector6,
+};
 use thiserror::Error;
 
 use crate::error::FactorizationError;
@@ -109,7 +112,12 @@ impl Data {
     ///
     /// # Errors
     /// Wrong lengths or a zero base quaternion.
-    pub fn update_kinematics(&mut self, model: &Model, q: &[f64], v: &[f64]) -> Result<(), UpdateError> {
+    pub fn update_kinematics(
+        &mut self,
+        model: &Model,
+        q: &[f64],
+        v: &[f64],
+    ) -> Result<(), UpdateError> {
         if q.len() != model.nq {
             return Err(UpdateError::Dimension {
                 what: "q",
@@ -134,7 +142,8 @@ impl Data {
                 return Err(UpdateError::BadQuaternion);
             }
             let r = UnitQuaternion::new_unchecked(quat / n).to_rotation_matrix();
-            base.placement.compose(&Se3::new(*r.matrix(), Vector3::new(q[0], q[1], q[2])))
+            base.placement
+                .compose(&Se3::new(*r.matrix(), Vector3::new(q[0], q[1], q[2])))
         } else {
             base.placement
         };
@@ -172,8 +181,12 @@ impl Data {
                 _ => {
                     // Rodrigues: R(a, θ) = 1 + sin θ [a]× + (1 − cos θ) [a]×².
                     let (sn, cs) = qi.sin_cos();
-                    let rj = Matrix3::identity() + body.axis_skew * sn + body.axis_skew2 * (1.0 - cs);
-                    (Se3::new(r0 * rj, p0), Motion::new(p0.cross(&axis_w), axis_w))
+                    let rj =
+                        Matrix3::identity() + body.axis_skew * sn + body.axis_skew2 * (1.0 - cs);
+                    (
+                        Se3::new(r0 * rj, p0),
+                        Motion::new(p0.cross(&axis_w), axis_w),
+                    )
                 }
             };
             self.pose[i] = pose;
@@ -220,7 +233,11 @@ impl Data {
                 // Gravity: with v = 0 and q̈ = 0 the whole subtree accelerates with a_g.
                 self.gravity[d] = self.subspace[d].dot(&f_g);
                 // COM Jacobian: subtree momentum per unit joint velocity over total mass.
-                let col = if total > 0.0 { f.lin / total } else { Vector3::zeros() };
+                let col = if total > 0.0 {
+                    f.lin / total
+                } else {
+                    Vector3::zeros()
+                };
                 self.com_jacobian.set_column(d, &col);
             }
         }
@@ -324,7 +341,12 @@ impl Data {
     /// Λ = (J M⁻¹ Jᵀ)⁻¹ of eq. 3.22), computed as `Yᵀ D⁻¹ Y` with `Y = L⁻ᵀ Jᵀ`.
     /// Returns `false` (and leaves `out` unchanged) if `M` is not factorised or the
     /// Jacobian does not have nv columns.
-    pub fn j_minv_jt(&mut self, model: &Model, jac: &Matrix6xX<f64>, out: &mut Matrix6<f64>) -> bool {
+    pub fn j_minv_jt(
+        &mut self,
+        model: &Model,
+        jac: &Matrix6xX<f64>,
+        out: &mut Matrix6<f64>,
+    ) -> bool {
         let n = model.nv;
         if !self.factorized || jac.ncols() != n {
             return false;
@@ -371,7 +393,12 @@ impl Data {
     ///
     /// # Errors
     /// Wrong lengths of `qdd` or `tau`.
-    pub fn inverse_dynamics(&mut self, model: &Model, qdd: &[f64], tau: &mut [f64]) -> Result<(), UpdateError> {
+    pub fn inverse_dynamics(
+        &mut self,
+        model: &Model,
+        qdd: &[f64],
+        tau: &mut [f64],
+    ) -> Result<(), UpdateError> {
         let nv = model.nv;
         for (what, len) in [("qdd", qdd.len()), ("tau", tau.len())] {
             if len != nv {
@@ -503,14 +530,21 @@ impl Data {
 
     /// Pose of frame `b` in frame `a` (`a_T_b`), e.g. a contact frame in the base link.
     pub fn relative_pose(&self, model: &Model, a: FrameId, b: FrameId) -> Se3 {
-        self.frame_pose(model, a).inverse_compose(&self.frame_pose(model, b))
+        self.frame_pose(model, a)
+            .inverse_compose(&self.frame_pose(model, b))
     }
 
     /// Relative Jacobian (6×nv) of frame `b` with respect to frame `a`, expressed in `a`:
     /// `out * v = [d/dt (ᵃp_b); ᵃω_ab]`, the velocity of b's origin in a's coordinates and
     /// b's angular velocity relative to a, in a's axes. Columns of DOFs shared by both
     /// chains (the floating base) are exactly zero. `out` must be 6×nv.
-    pub fn relative_jacobian(&self, model: &Model, a: FrameId, b: FrameId, out: &mut Matrix6xX<f64>) {
+    pub fn relative_jacobian(
+        &self,
+        model: &Model,
+        a: FrameId,
+        b: FrameId,
+        out: &mut Matrix6xX<f64>,
+    ) {
         let fa = &model.frames[a.0];
         let fb = &model.frames[b.0];
         let ra_t = self.frame_pose(model, a).rotation.transpose();

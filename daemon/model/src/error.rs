@@ -70,7 +70,9 @@ pub enum ModelErrorKind {
     #[error("the description has no link")]
     NoLinks,
     /// A joint type the model does not support (planar, spherical, or an unknown word).
-    #[error("joint `{joint}` has type `{kind}`, which is not supported (revolute, continuous, prismatic, fixed, and one floating root joint are)")]
+    #[error(
+        "joint `{joint}` has type `{kind}`, which is not supported (revolute, continuous, prismatic, fixed, and one floating root joint are)"
+    )]
     UnsupportedJointType {
         /// The joint.
         joint: String,
@@ -78,7 +80,9 @@ pub enum ModelErrorKind {
         kind: String,
     },
     /// A `floating` joint that is not the single joint leaving the root link.
-    #[error("joint `{0}` is floating but is not the only joint of the root link; only a world→base floating joint is supported")]
+    #[error(
+        "joint `{0}` is floating but is not the only joint of the root link; only a world→base floating joint is supported"
+    )]
     MisplacedFloatingJoint(String),
     /// A joint's axis is zero or not finite.
     #[error("joint `{joint}` has an invalid axis {axis:?} (must be a finite non-zero vector)")]

@@ -119,7 +119,11 @@ impl NamedState {
 }
 
 fn rows(m: &nalgebra::DMatrix<f64>) -> Value {
-    Value::Array((0..m.nrows()).map(|r| json!(m.row(r).iter().copied().collect::<Vec<_>>())).collect())
+    Value::Array(
+        (0..m.nrows())
+            .map(|r| json!(m.row(r).iter().copied().collect::<Vec<_>>()))
+            .collect(),
+    )
 }
 
 /// `chirond model inspect`: loads the URDF (floating base), applies the JSON state and
@@ -131,7 +135,11 @@ fn rows(m: &nalgebra::DMatrix<f64>) -> Value {
 ///
 /// # Errors
 /// The URDF cannot be loaded, the state is invalid, a frame is unknown, or `M` is singular.
-pub fn inspect_json(urdf_path: &Path, state_json_text: &str, frame_names: &[String]) -> Result<Value, InspectError> {
+pub fn inspect_json(
+    urdf_path: &Path,
+    state_json_text: &str,
+    frame_names: &[String],
+) -> Result<Value, InspectError> {
     let model = Model::from_urdf_file(urdf_path, &LoadOptions::default())?;
     let state = NamedState::from_json(state_json_text)?;
     inspect_model_json(&model, &state, frame_names)
@@ -141,16 +149,27 @@ pub fn inspect_json(urdf_path: &Path, state_json_text: &str, frame_names: &[Stri
 ///
 /// # Errors
 /// The state is invalid, a frame is unknown, or `M` is singular.
-pub fn inspect_model_json(model: &Model, state: &NamedState, frame_names: &[String]) -> Result<Value, InspectError> {
+pub fn inspect_model_json(
+    model: &Model,
+    state: &NamedState,
+    frame_names: &[String],
+) -> Result<Value, InspectError> {
     let (q, v) = state.to_vectors(model)?;
     let frames: Vec<(String, FrameId)> = frame_names
         .iter()
-        .map(|n| model.frame_id(n).map(|f| (n.clone(), f)).ok_or_else(|| InspectError::UnknownFrame(n.clone())))
+        .map(|n| {
+            model
+                .frame_id(n)
+                .map(|f| (n.clone(), f))
+                .ok_or_else(|| InspectError::UnknownFrame(n.clone()))
+        })
         .collect::<Result<_, _>>()?;
     let mut data = Data::new(model);
     match data.update(model, q.as_slice(), v.as_slice()) {
         Ok(()) => {}
-        Err(UpdateError::Factorization(e)) => return Err(InspectError::Singular(model.v_names()[e.dof].clone())),
+        Err(UpdateError::Factorization(e)) => {
+            return Err(InspectError::Singular(model.v_names()[e.dof].clone()));
+        }
         Err(e) => return Err(InspectError::State(StateError::BadValue(e.to_string()))),
     }
     let mut jac = Data::new_jacobian(model);
@@ -159,8 +178,12 @@ pub fn inspect_model_json(model: &Model, state: &NamedState, frame_names: &[Stri
         let pose = data.frame_pose(model, f);
         data.frame_jacobian(model, f, &mut jac);
         let r = &pose.rotation;
-        let rot: Vec<Vec<f64>> = (0..3).map(|i| (0..3).map(|j| r[(i, j)]).collect()).collect();
-        let jrows: Vec<Vec<f64>> = (0..6).map(|i| jac.row(i).iter().copied().collect()).collect();
+        let rot: Vec<Vec<f64>> = (0..3)
+            .map(|i| (0..3).map(|j| r[(i, j)]).collect())
+            .collect();
+        let jrows: Vec<Vec<f64>> = (0..6)
+            .map(|i| jac.row(i).iter().copied().collect())
+            .collect();
         let jdv: Vector6<f64> = data.frame_jdot_v(model, f);
         out_frames.insert(
             name,
@@ -250,7 +273,8 @@ impl FullUpdate {
         self.data.update(model, q, v)?;
         for (k, &c) in self.contacts.iter().enumerate() {
             self.data.frame_jacobian(model, c, &mut self.jacobians[k]);
-            self.data.relative_jacobian(model, self.base, c, &mut self.relative_jacobians[k]);
+            self.data
+                .relative_jacobian(model, self.base, c, &mut self.relative_jacobians[k]);
             self.jdot_v[k] = self.data.frame_jdot_v(model, c);
         }
         Ok(())
@@ -290,8 +314,16 @@ pub fn random_state(model: &Model, seed: u64) -> (DVector<f64>, DVector<f64>) {
         }
     }
     for j in model.joints() {
-        let lo = if j.lower.is_finite() { j.lower } else { -std::f64::consts::PI };
-        let hi = if j.upper.is_finite() { j.upper } else { std::f64::consts::PI };
+        let lo = if j.lower.is_finite() {
+            j.lower
+        } else {
+            -std::f64::consts::PI
+        };
+        let hi = if j.upper.is_finite() {
+            j.upper
+        } else {
+            std::f64::consts::PI
+        };
         q[j.idx_q] = lo + (hi - lo) * next();
     }
     for k in 0..model.nv() {

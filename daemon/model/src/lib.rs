@@ -54,6 +54,9 @@
 //! Massless links are fine (their inertia tensor, if any, is ignored); a link with mass must
 //! have a physically valid inertia.
 
+// Index loops mirror the equations (rows, DOFs, bodies) and are kept on purpose.
+#![allow(clippy::needless_range_loop)]
+
 mod data;
 mod error;
 mod inspect;
@@ -64,10 +67,12 @@ mod spatial;
 pub use data::{Data, UpdateError};
 pub use error::{FactorizationError, InspectError, ModelError, ModelErrorKind, StateError};
 pub use inspect::{
-    BenchSummary, FullUpdate, NamedJointState, NamedState, bench_full_update, inspect_json, inspect_model_json,
-    random_state, summarize_us,
+    BenchSummary, FullUpdate, NamedJointState, NamedState, bench_full_update, inspect_json,
+    inspect_model_json, random_state, summarize_us,
 };
-pub use model::{BASE_V_NAMES, BaseKind, Frame, FrameId, Joint, JointKind, LoadOptions, Model, STANDARD_GRAVITY};
+pub use model::{
+    BASE_V_NAMES, BaseKind, Frame, FrameId, Joint, JointKind, LoadOptions, Model, STANDARD_GRAVITY,
+};
 pub use spatial::{Se3, skew};
 
 // Re-exported so that users name the same nalgebra version as this crate.

@@ -47,7 +47,10 @@ fn prescan_joint_types(text: &str) -> Result<(), ModelErrorKind> {
                 let mut name = String::new();
                 let mut kind = None;
                 for attr in s.attributes().flatten() {
-                    let value = attr.unescape_value().map(|v| v.into_owned()).unwrap_or_default();
+                    let value = attr
+                        .unescape_value()
+                        .map(|v| v.into_owned())
+                        .unwrap_or_default();
                     match attr.key.as_ref() {
                         b"name" => name = value,
                         b"type" => kind = Some(value),
@@ -56,7 +59,12 @@ fn prescan_joint_types(text: &str) -> Result<(), ModelErrorKind> {
                 }
                 match kind {
                     Some(k) if KNOWN_JOINT_TYPES.contains(&k.as_str()) => {}
-                    Some(k) => return Err(ModelErrorKind::UnsupportedJointType { joint: name, kind: k }),
+                    Some(k) => {
+                        return Err(ModelErrorKind::UnsupportedJointType {
+                            joint: name,
+                            kind: k,
+                        });
+                    }
                     None => {
                         return Err(ModelErrorKind::UnsupportedJointType {
                             joint: name,
@@ -100,7 +108,12 @@ fn validate_inertial(link: &urdf_rs::Link) -> Result<SpatialInertia, ModelErrorK
         return Err(bad("an entry is not finite".to_owned()));
     }
     let origin = &inertial.origin;
-    if origin.xyz.iter().chain(origin.rpy.iter()).any(|x| !x.is_finite()) {
+    if origin
+        .xyz
+        .iter()
+        .chain(origin.rpy.iter())
+        .any(|x| !x.is_finite())
+    {
         return Err(bad("the inertial origin is not finite".to_owned()));
     }
     let eig = SymmetricEigen::new(m).eigenvalues;
@@ -132,7 +145,8 @@ struct UJoint<'a> {
 pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<Model, ModelError> {
     let err = |kind| ModelError::new(source, kind);
     prescan_joint_types(text).map_err(err)?;
-    let robot = urdf_rs::read_from_string(text).map_err(|e| err(ModelErrorKind::Parse(e.to_string())))?;
+    let robot =
+        urdf_rs::read_from_string(text).map_err(|e| err(ModelErrorKind::Parse(e.to_string())))?;
     if robot.links.is_empty() {
         return Err(err(ModelErrorKind::NoLinks));
     }
@@ -169,7 +183,11 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
         let child = lookup(&raw.child.link, "child")?;
         match raw.joint_type {
             JointType::Planar | JointType::Spherical => {
-                let kind = if raw.joint_type == JointType::Planar { "planar" } else { "spherical" };
+                let kind = if raw.joint_type == JointType::Planar {
+                    "planar"
+                } else {
+                    "spherical"
+                };
                 return Err(err(ModelErrorKind::UnsupportedJointType {
                     joint: raw.name.clone(),
                     kind: kind.to_owned(),
@@ -195,7 +213,9 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
     }
 
     // The root, and cycles.
-    let roots: Vec<usize> = (0..robot.links.len()).filter(|&l| parent_joint[l].is_none()).collect();
+    let roots: Vec<usize> = (0..robot.links.len())
+        .filter(|&l| parent_joint[l].is_none())
+        .collect();
     let link_name = |l: usize| robot.links[l].name.clone();
     let find_cycle = |start: usize| -> Vec<String> {
         // Every link has one parent: walking up from a link outside the root's tree must
@@ -226,7 +246,9 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
         [r] => *r,
         many => {
             // Links that only sit on a cycle are not roots, but a detached extra tree is.
-            return Err(err(ModelErrorKind::MultipleRoots(many.iter().map(|&l| link_name(l)).collect())));
+            return Err(err(ModelErrorKind::MultipleRoots(
+                many.iter().map(|&l| link_name(l)).collect(),
+            )));
         }
     };
 
@@ -237,18 +259,18 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
     for (k, j) in joints.iter().enumerate() {
         if j.raw.joint_type == JointType::Floating {
             if j.parent != root || children[root].len() != 1 {
-                return Err(err(ModelErrorKind::MisplacedFloatingJoint(j.raw.name.clone())));
+                return Err(err(ModelErrorKind::MisplacedFloatingJoint(
+                    j.raw.name.clone(),
+                )));
             }
             base_joint = Some(k);
         }
     }
     let floating = options.base == BaseKind::Floating;
-    if let Some(k) = base_joint {
-        if floating {
-            base_link = joints[k].child;
-            let o = &joints[k].raw.origin;
-            base_placement = Se3::from_xyz_rpy(*o.xyz, *o.rpy);
-        }
+    if let (Some(k), true) = (base_joint, floating) {
+        base_link = joints[k].child;
+        let o = &joints[k].raw.origin;
+        base_placement = Se3::from_xyz_rpy(*o.xyz, *o.rpy);
     }
 
     // Depth-first traversal from the base link, merging fixed joints. The stack holds
@@ -265,7 +287,11 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
             joint: usize,
             parent_pose: Se3,
         },
-        Merged { link: usize, body: usize, pose: Se3 },
+        Merged {
+            link: usize,
+            body: usize,
+            pose: Se3,
+        },
     }
     let nq0 = if floating { 7 } else { 0 };
     let nv0 = if floating { 6 } else { 0 };
@@ -273,7 +299,6 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
     bodies.push(Body {
         name: link_name(base_link),
         parent: None,
-        joint: None,
         placement: base_placement,
         axis: Vector3::zeros(),
         axis_skew: Matrix3::zeros(),
@@ -317,8 +342,16 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
                 let (lower, upper) = if kind == JointKind::Continuous {
                     (f64::NEG_INFINITY, f64::INFINITY)
                 } else {
-                    let lo = if raw.limit.lower.is_nan() { f64::NEG_INFINITY } else { raw.limit.lower };
-                    let hi = if raw.limit.upper.is_nan() { f64::INFINITY } else { raw.limit.upper };
+                    let lo = if raw.limit.lower.is_nan() {
+                        f64::NEG_INFINITY
+                    } else {
+                        raw.limit.lower
+                    };
+                    let hi = if raw.limit.upper.is_nan() {
+                        f64::INFINITY
+                    } else {
+                        raw.limit.upper
+                    };
                     (lo, hi)
                 };
                 let ji = out_joints.len();
@@ -340,9 +373,9 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
                 bodies.push(Body {
                     name: link_name(link),
                     parent: Some(parent_body),
-                    joint: Some(ji),
                     // The parent link may itself be welded into the parent body.
-                    placement: parent_pose.compose(&Se3::from_xyz_rpy(*raw.origin.xyz, *raw.origin.rpy)),
+                    placement: parent_pose
+                        .compose(&Se3::from_xyz_rpy(*raw.origin.xyz, *raw.origin.rpy)),
                     axis,
                     axis_skew: s,
                     axis_skew2: s * s,
@@ -410,10 +443,9 @@ fn finish(
     let nv0 = if floating { 6 } else { 0 };
     let nv = nv0 + joints.len();
     let nq = if floating { 7 } else { 0 } + joints.len();
-    let mut dof_body = vec![0usize; nv];
     let mut dof_parent = vec![None; nv];
     let mut support: Vec<Vec<usize>> = Vec::with_capacity(bodies.len());
-    for (b, body) in bodies.iter().enumerate() {
+    for body in &bodies {
         let mut s = match body.parent {
             Some(p) => support[p].clone(),
             None => Vec::new(),
@@ -421,8 +453,11 @@ fn finish(
         let last_ancestor_dof = s.last().copied();
         for k in 0..body.nv {
             let d = body.idx_v + k;
-            dof_body[d] = b;
-            dof_parent[d] = if k == 0 { last_ancestor_dof } else { Some(d - 1) };
+            dof_parent[d] = if k == 0 {
+                last_ancestor_dof
+            } else {
+                Some(d - 1)
+            };
             s.push(d);
         }
         support.push(s);
@@ -432,8 +467,16 @@ fn finish(
         v_names.extend(BASE_V_NAMES.iter().map(|s| (*s).to_owned()));
     }
     v_names.extend(joints.iter().map(|j| j.name.clone()));
-    let frame_index = frames.iter().enumerate().map(|(k, f)| (f.name.clone(), k)).collect();
-    let joint_index = joints.iter().enumerate().map(|(k, j)| (j.name.clone(), k)).collect();
+    let frame_index = frames
+        .iter()
+        .enumerate()
+        .map(|(k, f)| (f.name.clone(), k))
+        .collect();
+    let joint_index = joints
+        .iter()
+        .enumerate()
+        .map(|(k, j)| (j.name.clone(), k))
+        .collect();
     let total_mass = bodies.iter().map(|b| b.inertia.mass).sum();
     Ok(Model {
         source: source.to_owned(),
@@ -447,7 +490,6 @@ fn finish(
         nv,
         total_mass,
         gravity: options.gravity,
-        dof_body,
         dof_parent,
         support,
         v_names,

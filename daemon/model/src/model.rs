@@ -119,8 +119,6 @@ pub(crate) struct Body {
     pub name: String,
     /// Parent body, `None` for the root (base) body.
     pub parent: Option<usize>,
-    /// Actuated joint index (into `Model::joints`), `None` for the root body.
-    pub joint: Option<usize>,
     /// Parent body frame → joint frame at zero joint position (`parent_T_joint(0)`); for the
     /// root body, world → base at the identity base pose.
     pub placement: Se3,
@@ -158,8 +156,6 @@ pub struct Model {
     pub(crate) nv: usize,
     pub(crate) total_mass: f64,
     pub(crate) gravity: Vector3<f64>,
-    /// Body of each degree of freedom.
-    pub(crate) dof_body: Vec<usize>,
     /// Parent degree of freedom (the previous DOF on the path to the root), `None` at the
     /// first DOF. Expanding the 6 base DOFs as a chain gives the tree structure of `M`
     /// that the LTDL factorisation exploits.
@@ -181,7 +177,10 @@ impl Model {
     ///
     /// # Errors
     /// A [`ModelError`] naming the file and the link or joint at fault.
-    pub fn from_urdf_file(path: impl AsRef<Path>, options: &LoadOptions) -> Result<Model, ModelError> {
+    pub fn from_urdf_file(
+        path: impl AsRef<Path>,
+        options: &LoadOptions,
+    ) -> Result<Model, ModelError> {
         let path = path.as_ref();
         let label = path.display().to_string();
         let text = std::fs::read_to_string(path)
@@ -193,7 +192,11 @@ impl Model {
     ///
     /// # Errors
     /// A [`ModelError`] naming `source_name` and the link or joint at fault.
-    pub fn from_urdf_str(text: &str, source_name: &str, options: &LoadOptions) -> Result<Model, ModelError> {
+    pub fn from_urdf_str(
+        text: &str,
+        source_name: &str,
+        options: &LoadOptions,
+    ) -> Result<Model, ModelError> {
         crate::load::build(text, source_name, options)
     }
 
@@ -304,7 +307,9 @@ impl Model {
             q_out[off_q + k] = q[off_q + k] + v[off_v + k] * dt;
         }
         if self.floating {
-            let quat = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[6], q[3], q[4], q[5]));
+            let quat = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                q[6], q[3], q[4], q[5],
+            ));
             let nu = Vector3::new(v[0], v[1], v[2]) * dt;
             let w = Vector3::new(v[3], v[4], v[5]) * dt;
             let th2 = w.norm_squared();

@@ -258,6 +258,7 @@ impl SpatialInertia {
     }
 
     /// Rotational inertia about the centre of mass (kg·m²).
+    #[cfg(test)]
     pub fn inertia_com(&self) -> Matrix3<f64> {
         let c = self.com();
         self.inertia_origin - (Matrix3::identity() * c.dot(&c) - c * c.transpose()) * self.mass
@@ -275,7 +276,8 @@ impl SpatialInertia {
         // moment about B (shift of the reference point by p).
         let pp = p.dot(p);
         let ph = p.dot(&h_rot);
-        let io = i_rot + (Matrix3::identity() * pp - p * p.transpose()) * self.mass
+        let io = i_rot
+            + (Matrix3::identity() * pp - p * p.transpose()) * self.mass
             + Matrix3::identity() * (2.0 * ph)
             - p * h_rot.transpose()
             - h_rot * p.transpose();

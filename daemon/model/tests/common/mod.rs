@@ -12,7 +12,11 @@ pub fn find_up(rel: &str) -> PathBuf {
         if p.exists() {
             return p;
         }
-        assert!(dir.pop(), "{rel} not found above {}", env!("CARGO_MANIFEST_DIR"));
+        assert!(
+            dir.pop(),
+            "{rel} not found above {}",
+            env!("CARGO_MANIFEST_DIR")
+        );
     }
 }
 

@@ -1,0 +1,75 @@
+//! The per-cycle path allocates nothing: a counting global allocator watches this thread
+//! while the full update, the solves, inverse dynamics and the relative quantities run.
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use chiron_model::nalgebra::Matrix6;
+use chiron_model::{FullUpdate, LoadOptions, Model, random_state};
+
+struct Counting;
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    static WATCH: Cell<bool> = const { Cell::new(false) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if WATCH.with(|w| w.get()) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if WATCH.with(|w| w.get()) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn full_update_and_queries_do_not_allocate() {
+    for path in [common::chiron_urdf(), common::reference_urdf()] {
+        let model = Model::from_urdf_file(&path, &LoadOptions::default()).unwrap();
+        let states: Vec<_> = (0..8).map(|k| random_state(&model, k)).collect();
+        let mut fu = FullUpdate::new(&model);
+        assert_eq!(fu.contacts.len(), 4);
+        let mut tau = vec![0.0; model.nv()];
+        let qdd = vec![0.5; model.nv()];
+        let mut x = vec![1.0; model.nv()];
+        let mut lambda_inv = Matrix6::zeros();
+        let base = model.base_frame();
+        WATCH.with(|w| w.set(true));
+        let before = ALLOCS.load(Ordering::Relaxed);
+        for (q, v) in &states {
+            fu.run(&model, q.as_slice(), v.as_slice()).unwrap();
+            fu.data.inverse_dynamics(&model, &qdd, &mut tau).unwrap();
+            assert!(fu.data.solve_minv_in_place(&model, &mut x));
+            let j = &fu.relative_jacobians[0];
+            assert!(fu.data.j_minv_jt(&model, j, &mut lambda_inv));
+            let c = fu.contacts[1];
+            std::hint::black_box(fu.data.relative_twist(&model, base, c));
+            std::hint::black_box(fu.data.relative_pose(&model, base, c));
+            std::hint::black_box(fu.data.kinetic_energy());
+            std::hint::black_box(fu.data.com());
+        }
+        let after = ALLOCS.load(Ordering::Relaxed);
+        WATCH.with(|w| w.set(false));
+        assert_eq!(
+            after - before,
+            0,
+            "{}: the per-cycle path allocated",
+            path.display()
+        );
+    }
+}
