@@ -327,6 +327,35 @@ impl AttitudeFile {
     }
 }
 
+const BUILTIN_SUSPENSION: &str = include_str!("../../../config/controllers/suspension.yaml");
+const BUILTIN_ATTITUDE: &str = include_str!("../../../config/controllers/attitude.yaml");
+const BUILTIN_STACK_LOW: &str = include_str!("../../../config/controllers/stack_problem_low.yaml");
+const BUILTIN_STACK_MEDIUM: &str =
+    include_str!("../../../config/controllers/stack_problem_medium.yaml");
+const BUILTIN_STACK_HIGH: &str =
+    include_str!("../../../config/controllers/stack_problem_high.yaml");
+
+/// The thesis's three stiffness sets (z stiffness 500 / 3000 / 7000 N/m).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stiffness {
+    /// Table 4.1.
+    Low,
+    /// Table 4.2.
+    Medium,
+    /// Table 4.3.
+    High,
+}
+
+impl Stiffness {
+    fn embedded(self) -> (&'static str, &'static str) {
+        match self {
+            Stiffness::Low => ("stack_problem_low.yaml", BUILTIN_STACK_LOW),
+            Stiffness::Medium => ("stack_problem_medium.yaml", BUILTIN_STACK_MEDIUM),
+            Stiffness::High => ("stack_problem_high.yaml", BUILTIN_STACK_HIGH),
+        }
+    }
+}
+
 /// One steerable wheel of the project's omnisteering block.
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -422,9 +451,13 @@ pub struct SuspensionConfig {
 impl SuspensionFile {
     /// Reads and validates the top-level file (not the files it refers to).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = read(path)?;
+        Self::parse(&read(path)?, path)
+    }
+
+    /// Parses top-level text; `path` is used in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let f: SuspensionFile =
-            serde_yaml::from_str(&text).map_err(|e| yaml_err(path, "<document>", e))?;
+            serde_yaml::from_str(text).map_err(|e| yaml_err(path, "<document>", e))?;
         let pos = |name: &str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
@@ -506,6 +539,28 @@ impl SuspensionConfig {
             StackProblem::load(stack)?,
             AttitudeFile::load(attitude)?,
             path,
+        )
+    }
+
+    /// The project's shipped configuration (`config/controllers/suspension.yaml` with the
+    /// medium stack and `attitude.yaml`), embedded at build time so every binary runs without
+    /// files.
+    pub fn builtin() -> Result<Self, ConfigError> {
+        Self::builtin_with_stack(Stiffness::Medium)
+    }
+
+    /// The shipped configuration with one of the thesis's stiffness sets (Tables 4.1–4.3).
+    pub fn builtin_with_stack(set: Stiffness) -> Result<Self, ConfigError> {
+        let (name, text) = set.embedded();
+        let file =
+            SuspensionFile::parse(BUILTIN_SUSPENSION, Path::new("<builtin>/suspension.yaml"))?;
+        let stack = StackProblem::parse(text, &Path::new("<builtin>").join(name))?;
+        let attitude = AttitudeFile::parse(BUILTIN_ATTITUDE, Path::new("<builtin>/attitude.yaml"))?;
+        Self::assemble(
+            file,
+            stack,
+            attitude,
+            Path::new("<builtin>/suspension.yaml"),
         )
     }
 

@@ -12,7 +12,7 @@
 //! `C_op ẋ = Λ J M⁻¹ C q̇ + Λ J̇ q̇`, but eq. 3.12 (from ẍ = J q̈ + J̇ q̇) gives
 //! `μ = Λ J M⁻¹ C q̇ − Λ J̇ q̇` (Khatib's operational-space bias); we use the latter.
 
-use nalgebra::{Cholesky, DMatrix, DVector, Dyn, Matrix3, Matrix6, Vector3, Vector6};
+use nalgebra::{Cholesky, DMatrix, DVector, Dyn, Matrix3, Matrix6, Matrix6xX, Vector3, Vector6};
 use serde::Deserialize;
 
 use crate::ControlError;
@@ -154,7 +154,7 @@ pub struct LegKinematics<'a> {
     pub rotation: &'a Matrix3<f64>,
     /// Relative Jacobian J_i (6 × n_v, rows [linear; angular] in the base frame, zero columns
     /// for joints outside the chain and for the floating base).
-    pub jacobian: &'a DMatrix<f64>,
+    pub jacobian: &'a Matrix6xX<f64>,
     /// J̇_i q̇ (m/s²; rad/s², base frame).
     pub jdot_qdot: &'a Vector6<f64>,
 }
@@ -219,7 +219,8 @@ impl CartesianImpedance {
         &self.out
     }
 
-    /// One control cycle of eq. 3.20: adds `y_i = J_iᵀ F` to `tau` (length n_v).
+    /// One control cycle of eq. 3.20 with a generic mass-matrix solver: computes
+    /// L = J M⁻¹ Jᵀ and J M⁻¹ (C q̇) with `mass`, then calls [`compute_with`](Self::compute_with).
     ///
     /// * `mass`: factorised M of this cycle;
     /// * `qdot`: generalised velocity q̇ (n_v);
@@ -236,12 +237,7 @@ impl CartesianImpedance {
     ) -> Result<(), ControlError> {
         let nv = self.minv_jt.nrows();
         let j = leg.jacobian;
-        if j.nrows() != 6
-            || j.ncols() != nv
-            || qdot.len() != nv
-            || coriolis.len() != nv
-            || tau.len() != nv
-        {
+        if j.ncols() != nv || qdot.len() != nv || coriolis.len() != nv {
             return Err(ControlError::Dimension("leg task"));
         }
         // M⁻¹ Jᵀ (n_v × 6)
@@ -250,7 +246,35 @@ impl CartesianImpedance {
         // L = J M⁻¹ Jᵀ (eq. 3.11 before inversion)
         let mut l = Matrix6::zeros();
         l.gemm(1.0, j, &self.minv_jt, 0.0);
-        l = 0.5 * (l + l.transpose());
+        // J M⁻¹ C q̇ = (M⁻¹ Jᵀ)ᵀ C q̇ (M symmetric)
+        let mut jminv_c = Vector6::zeros();
+        jminv_c.gemv_tr(1.0, &self.minv_jt, coriolis, 0.0);
+        // ẋ = J q̇ (eq. 3.5)
+        let mut twist = Vector6::zeros();
+        twist.gemv(1.0, j, qdot, 0.0);
+        self.compute_with(leg, reference, &l, &jminv_c, &twist, tau.as_mut_slice())
+    }
+
+    /// The law itself (eq. 3.11–3.20), given this cycle's
+    /// * `l` = J M⁻¹ Jᵀ (6×6, e.g. from the model's sparse factorisation),
+    /// * `jminv_c` = J M⁻¹ C(q, q̇) q̇ (6),
+    /// * `twist` = ẋ = J q̇ (m/s; rad/s, base frame);
+    ///
+    /// adds `y_i = J_iᵀ F` to `tau` (length n_v). Allocation-free.
+    pub fn compute_with(
+        &mut self,
+        leg: &LegKinematics<'_>,
+        reference: &LegReference,
+        l: &Matrix6<f64>,
+        jminv_c: &Vector6<f64>,
+        twist: &Vector6<f64>,
+        tau: &mut [f64],
+    ) -> Result<(), ControlError> {
+        let j = leg.jacobian;
+        if j.ncols() != tau.len() {
+            return Err(ControlError::Dimension("leg task torque"));
+        }
+        let l = 0.5 * (l + l.transpose());
         // eq. 3.22–3.24: Λ = L†
         let lambda = regularised_inverse(&l, &self.regularisation)
             .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
@@ -258,9 +282,6 @@ impl CartesianImpedance {
         let k = Matrix6::from_diagonal(&self.gains.stiffness);
         let modal = modal_damping(&lambda, &k, &self.gains.damping_ratio)
             .ok_or(ControlError::NotPositiveDefinite("Λ"))?;
-        // ẋ = J q̇ (eq. 3.5)
-        let mut twist = Vector6::zeros();
-        twist.gemv(1.0, j, qdot, 0.0);
         // eq. 3.32–3.36
         let err = task_error(
             &reference.position,
@@ -268,30 +289,35 @@ impl CartesianImpedance {
             &reference.velocity,
             leg.position,
             leg.rotation,
-            &twist,
+            twist,
         );
         // μ = Λ (J M⁻¹ C q̇ − J̇ q̇)  (eq. 3.12–3.13, sign as derived from eq. 3.12)
-        let mut bias = Vector6::zeros();
-        if self.use_bias {
-            let mut jminv_c = Vector6::zeros();
-            jminv_c.gemv_tr(1.0, &self.minv_jt, coriolis, 0.0);
-            bias = lambda * (jminv_c - leg.jdot_qdot);
-        }
+        let bias = if self.use_bias {
+            lambda * (jminv_c - leg.jdot_qdot)
+        } else {
+            Vector6::zeros()
+        };
         // eq. 3.20 (restoring sign, see module doc): F = Λ ẍ_d + D dx̃ + K x̃ + μ
         let wrench =
             lambda * reference.acceleration + modal.damping * err.velocity + k * err.pose + bias;
         if !wrench.iter().all(|v| v.is_finite()) {
             return Err(ControlError::NonFinite("leg wrench"));
         }
-        // y_i = J_iᵀ F (eq. 3.18/3.20), summed over legs (eq. 3.21)
-        tau.gemv_tr(1.0, j, &wrench, 1.0);
+        // y_i = J_iᵀ F (eq. 3.18/3.20), summed over legs (eq. 3.21); only non-zero columns
+        for (c, t) in tau.iter_mut().enumerate() {
+            let col = j.column(c);
+            if col.iter().all(|v| *v == 0.0) {
+                continue;
+            }
+            *t += col.dot(&wrench);
+        }
         self.out = LegOutput {
             error: err,
             lambda,
             k_omega: modal.k_omega,
             damping: modal.damping,
             wrench,
-            twist,
+            twist: *twist,
         };
         Ok(())
     }
@@ -320,8 +346,8 @@ mod tests {
     use super::*;
 
     /// A 3-joint "leg" whose Jacobian rows are unit vectors: joint k moves contact along axis k.
-    fn toy(nv: usize) -> (DMatrix<f64>, DMatrix<f64>) {
-        let mut j = DMatrix::zeros(6, nv);
+    fn toy(nv: usize) -> (Matrix6xX<f64>, DMatrix<f64>) {
+        let mut j = Matrix6xX::zeros(nv);
         j[(0, 0)] = 1.0;
         j[(1, 1)] = 1.0;
         j[(2, 2)] = 1.0;

@@ -77,6 +77,8 @@ pub struct JointImpedance {
     pub kd: Vec<f64>,
     /// Position reference per owned joint (rad), e.g. the homing posture.
     pub q_ref: Vec<f64>,
+    /// Velocity reference per owned joint (rad/s), e.g. a wheel speed; zero by default.
+    pub qd_ref: Vec<f64>,
 }
 
 impl JointImpedance {
@@ -88,6 +90,7 @@ impl JointImpedance {
             kp: Vec::with_capacity(joints.len()),
             kd: Vec::with_capacity(joints.len()),
             q_ref: vec![0.0; joints.len()],
+            qd_ref: vec![0.0; joints.len()],
         };
         for (idx, name) in joints {
             let (kp, kd) = table
@@ -109,14 +112,14 @@ impl JointImpedance {
         }
     }
 
-    /// Adds the joint-impedance torque of the owned joints to `tau` (actuated, N·m),
-    /// with q̇_ref = 0. Indices outside the slices are skipped.
+    /// Adds the joint-impedance torque `kp (q_ref − q) + kd (q̇_ref − q̇)` of the owned joints
+    /// to `tau` (actuated, N·m). Indices outside the slices are skipped.
     pub fn compute(&self, q: &[f64], qd: &[f64], tau: &mut [f64]) {
         for (k, &j) in self.joints.iter().enumerate() {
             if let (Some(qj), Some(qdj)) = (q.get(j), qd.get(j))
                 && let Some(t) = tau.get_mut(j)
             {
-                *t += self.kp[k] * (self.q_ref[k] - qj) - self.kd[k] * qdj;
+                *t += self.kp[k] * (self.q_ref[k] - qj) + self.kd[k] * (self.qd_ref[k] - qdj);
             }
         }
     }

@@ -7,6 +7,8 @@
 //! no lock, no logging on the real-time path.
 
 pub mod attitude;
+#[cfg(feature = "model")]
+pub mod bench;
 pub mod config;
 pub mod contact;
 pub mod damping;
@@ -16,6 +18,8 @@ pub mod omnisteering;
 pub mod pose;
 pub mod regularised;
 pub mod smoothing;
+#[cfg(feature = "model")]
+pub mod suspension;
 
 /// Errors of the control computations (never raised for normal inputs; all are recoverable).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

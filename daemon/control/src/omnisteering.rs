@@ -111,6 +111,29 @@ impl Omnisteering {
         self.current
     }
 
+    /// Geometry of wheel `i`.
+    pub fn wheel(&self, i: usize) -> Option<WheelGeometry> {
+        self.wheels.get(i).copied()
+    }
+
+    /// Replaces the geometry of wheel `i` (e.g. positions measured at start); a radius that
+    /// is not > 0 is ignored.
+    pub fn set_wheel(&mut self, i: usize, geo: WheelGeometry) {
+        if let Some(w) = self.wheels.get_mut(i)
+            && geo.radius.is_finite()
+            && geo.radius > 0.0
+        {
+            *w = geo;
+            if let Some(h) = self.heading.get_mut(i) {
+                *h = 0.0;
+            }
+            if let Some(o) = self.out.get_mut(i) {
+                o.steering_angle = geo.steering_offset;
+                o.wheel_speed = 0.0;
+            }
+        }
+    }
+
     /// Outputs of the last step.
     pub fn commands(&self) -> &[WheelCommand] {
         &self.out

@@ -1,0 +1,619 @@
+//! The full control cycle on `chiron-model`'s [`Data`]: four leg impedance tasks
+//! (`base_link → contact_i`), contact-force estimate, attitude, joint impedance for every joint
+//! no leg task owns, omnisteering, and the torque assembly of eq. 3.21 — into a preallocated
+//! joint-torque vector with no allocation per cycle.
+//!
+//! Joint ownership: a leg task owns the joints of its chain except the steering joint
+//! (ankle-yaw), which is left to steering as in the thesis (its column of the leg Jacobian is
+//! zeroed, so the leg task is the 4-DOF hip-yaw/hip-pitch/knee/ankle-pitch chain and the yaw of
+//! the contact frame is the steering's). Steering joints, wheel joints and every other joint
+//! (upper body) get joint impedance with gains from the `joint_gains` table, on top of the
+//! gravity torque of eq. 3.21: steering joints track the omnisteering angle, wheels its speed,
+//! the rest hold the posture they had at [`SuspensionController::start`].
+
+use chiron_model::{Data, FrameId, Model};
+use nalgebra::{DVector, Matrix6, Matrix6xX, UnitQuaternion, Vector3, Vector4, Vector6};
+
+use crate::ControlError;
+use crate::attitude::{AttitudeController, AttitudeTrip, AxisGains, LegOffset};
+use crate::config::SuspensionConfig;
+use crate::contact::ContactEstimator;
+use crate::impedance::{CartesianImpedance, ImpedanceGains, LegKinematics, LegReference};
+use crate::joint_impedance::JointImpedance;
+use crate::omnisteering::{Omnisteering, WheelGeometry};
+use crate::smoothing::{FirstOrderFilter, TorqueRateLimiter};
+
+/// Inputs of one cycle besides the model data (which must already be updated at `q`, `v`).
+#[derive(Clone, Copy, Debug)]
+pub struct CycleInput<'a> {
+    /// Configuration q (length nq, model conventions).
+    pub q: &'a [f64],
+    /// Generalised velocity v (length nv, model conventions).
+    pub v: &'a [f64],
+    /// Base orientation in the world from the IMU.
+    pub imu_orientation: UnitQuaternion<f64>,
+    /// Base angular velocity from the IMU (rad/s, base frame).
+    pub imu_angular_velocity: Vector3<f64>,
+}
+
+/// Per-leg telemetry of the last cycle.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LegTelemetry {
+    /// x̃ = x_d − x (m; unitless r sin θ), base frame.
+    pub pose_error: Vector6<f64>,
+    /// Impedance wrench F of eq. 3.20 (N; N·m), base frame.
+    pub wrench: Vector6<f64>,
+    /// Diagonal of K_ω (eq. 3.30), (rad/s)².
+    pub k_omega: Vector6<f64>,
+    /// Estimated vertical contact force F_z (N, world z, positive pushing up).
+    pub contact_fz: f64,
+    /// Attitude offset added to the reference (eq. 5.6).
+    pub attitude: LegOffset,
+    /// Current (filtered) reference position (m, base frame).
+    pub reference: Vector3<f64>,
+}
+
+/// Telemetry of the last cycle.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Telemetry {
+    /// Per leg, in stack order.
+    pub legs: [LegTelemetry; 4],
+    /// Base roll and pitch measured by the attitude controller (rad).
+    pub roll_pitch: (f64, f64),
+    /// Attitude trip, if any.
+    pub attitude_trip: Option<AttitudeTrip>,
+    /// Number of completed cycles since start.
+    pub cycles: u64,
+}
+
+struct Leg {
+    contact: FrameId,
+    steering_v: Option<usize>,
+    imp: CartesianImpedance,
+    jac: Matrix6xX<f64>,
+    target_gains: ImpedanceGains,
+    target_pos: Vector3<f64>,
+    target_rot: UnitQuaternion<f64>,
+    start_pos: Vector3<f64>,
+    cur_pos: Vector3<f64>,
+    cur_rot: UnitQuaternion<f64>,
+}
+
+/// The active-suspension controller: everything of one cycle, preallocated.
+pub struct SuspensionController {
+    base: FrameId,
+    legs: Vec<Leg>,
+    nv: usize,
+    n_act: usize,
+    period: f64,
+    gain_filter: FirstOrderFilter,
+    ref_filter: FirstOrderFilter,
+    y: DVector<f64>,
+    minv_c: DVector<f64>,
+    world_jac: Matrix6xX<f64>,
+    z_rows: nalgebra::DMatrix<f64>,
+    contact: ContactEstimator,
+    attitude: AttitudeController,
+    attitude_enabled: bool,
+    joints: JointImpedance,
+    steering_slot: [Option<usize>; 4],
+    wheel_slot: [Option<usize>; 4],
+    wheel_frames: [Option<(usize, FrameId)>; 4],
+    drive: Omnisteering,
+    limiter: TorqueRateLimiter,
+    unlimited_first: bool,
+    started: bool,
+    telemetry: Telemetry,
+}
+
+fn frame(model: &Model, name: &str) -> Result<FrameId, ControlError> {
+    model
+        .frame_id(name)
+        .ok_or_else(|| ControlError::Model(format!("frame `{name}` is not in the model")))
+}
+
+fn joint_v(model: &Model, name: &str) -> Result<usize, ControlError> {
+    model
+        .joint_index(name)
+        .map(|j| model.joints()[j].idx_v)
+        .ok_or_else(|| ControlError::Model(format!("joint `{name}` is not in the model")))
+}
+
+/// Classical J̇q̇ of frame `b` relative to frame `a`, expressed in `a` (m/s²; rad/s²): the
+/// second time derivative of `ᵃp_b` and the derivative of `ᵃω_ab` at zero acceleration.
+/// Built from the model's world-aligned frame quantities:
+/// `R_aᵀ (r̈ − α_a × r − 2 ω_a × ṙ + ω_a × (ω_a × r))` and `R_aᵀ (α_b − α_a − ω_a × (ω_b − ω_a))`.
+pub fn relative_jdot_v(data: &Data, model: &Model, a: FrameId, b: FrameId) -> Vector6<f64> {
+    let pa = data.frame_pose(model, a);
+    let pb = data.frame_pose(model, b);
+    let va = data.frame_velocity(model, a);
+    let vb = data.frame_velocity(model, b);
+    let aa = data.frame_jdot_v(model, a);
+    let ab = data.frame_jdot_v(model, b);
+    let r = pb.translation - pa.translation;
+    let rd: Vector3<f64> = vb.fixed_rows::<3>(0) - va.fixed_rows::<3>(0);
+    let rdd: Vector3<f64> = ab.fixed_rows::<3>(0) - aa.fixed_rows::<3>(0);
+    let wa: Vector3<f64> = va.fixed_rows::<3>(3).into_owned();
+    let wb: Vector3<f64> = vb.fixed_rows::<3>(3).into_owned();
+    let al_a: Vector3<f64> = aa.fixed_rows::<3>(3).into_owned();
+    let al_b: Vector3<f64> = ab.fixed_rows::<3>(3).into_owned();
+    let rt = pa.rotation.transpose();
+    let lin = rt * (rdd - al_a.cross(&r) - 2.0 * wa.cross(&rd) + wa.cross(&wa.cross(&r)));
+    let ang = rt * (al_b - al_a - wa.cross(&(wb - wa)));
+    let mut out = Vector6::zeros();
+    out.fixed_rows_mut::<3>(0).copy_from(&lin);
+    out.fixed_rows_mut::<3>(3).copy_from(&ang);
+    out
+}
+
+impl SuspensionController {
+    /// Resolves frames and joints against `model` and preallocates every buffer.
+    /// Errors name the missing frame or joint, or the joint no gain rule matches.
+    pub fn new(model: &Model, cfg: &SuspensionConfig) -> Result<Self, ControlError> {
+        if !model.is_floating_base() {
+            return Err(ControlError::Model(
+                "the suspension controller needs a floating-base model".into(),
+            ));
+        }
+        let nv = model.nv();
+        let n_act = nv - 6;
+        let base_name = &cfg.stack.legs[0].1.base_link;
+        let base = frame(model, base_name)?;
+        let reg = cfg.regularisation();
+        // wheels / steering joints by contact frame
+        let mut legs = Vec::with_capacity(4);
+        let mut steering_slot = [None; 4];
+        let mut wheel_slot = [None; 4];
+        let mut wheel_frames = [None; 4];
+        let mut wheels = Vec::with_capacity(4);
+        for (i, (key, task)) in cfg.stack.legs.iter().enumerate() {
+            if &task.base_link != base_name {
+                return Err(ControlError::Model(format!(
+                    "leg task `{key}`: all legs must share base_link `{base_name}`"
+                )));
+            }
+            let contact = frame(model, &task.distal_link)?;
+            let w = cfg
+                .file
+                .omnisteering
+                .wheels
+                .iter()
+                .find(|w| w.contact_frame == task.distal_link);
+            let steering_v = match w {
+                Some(w) => {
+                    let sv = joint_v(model, &w.steering_joint)?;
+                    let wv = joint_v(model, &w.wheel_joint)?;
+                    steering_slot[i] = Some(sv - 6);
+                    wheel_slot[i] = Some(wv - 6);
+                    let j = model.joint_index(&w.wheel_joint).unwrap_or(0);
+                    let child = &model.joints()[j].child_link;
+                    wheel_frames[i] = Some((j, frame(model, child)?));
+                    wheels.push(WheelGeometry {
+                        position: [0.0, 0.0],
+                        radius: w.radius,
+                        steering_offset: 0.0,
+                        steering_sign: w.steering_sign,
+                        wheel_sign: w.wheel_sign,
+                    });
+                    Some(sv)
+                }
+                None => None,
+            };
+            let gains = task.gains();
+            legs.push(Leg {
+                contact,
+                steering_v,
+                imp: CartesianImpedance::new(nv, gains, reg),
+                jac: Matrix6xX::zeros(nv),
+                target_gains: gains,
+                target_pos: Vector3::zeros(),
+                target_rot: UnitQuaternion::identity(),
+                start_pos: Vector3::zeros(),
+                cur_pos: Vector3::zeros(),
+                cur_rot: UnitQuaternion::identity(),
+            });
+        }
+        // leg-owned joints: the chains base → contact (structural non-zero columns)
+        let mut data = Data::new(model);
+        let q0 = model.neutral_configuration();
+        let v0 = DVector::zeros(nv);
+        data.update_kinematics(model, q0.as_slice(), v0.as_slice())
+            .map_err(|e| ControlError::Model(format!("model update: {e}")))?;
+        let mut owned = vec![false; n_act];
+        let mut jac = Matrix6xX::zeros(nv);
+        for leg in &legs {
+            data.relative_jacobian(model, base, leg.contact, &mut jac);
+            for c in 6..nv {
+                if jac.column(c).iter().any(|v| *v != 0.0) && Some(c) != leg.steering_v {
+                    owned[c - 6] = true;
+                }
+            }
+        }
+        let mut joint_list = Vec::new();
+        for (k, j) in model.joints().iter().enumerate() {
+            let a = j.idx_v - 6;
+            if !owned[a] {
+                joint_list.push((a, model.joints()[k].name.as_str()));
+            }
+        }
+        let joints =
+            JointImpedance::new(&joint_list, &cfg.joint_gains).map_err(ControlError::Model)?;
+        // map steering / wheel actuated indices to slots of `joints`
+        let slot_of = |a: usize| joints.joints.iter().position(|&x| x == a);
+        for s in steering_slot.iter_mut().chain(wheel_slot.iter_mut()) {
+            *s = s.and_then(slot_of);
+        }
+        let drive = Omnisteering::new(wheels, cfg.file.omnisteering.limits())
+            .map_err(ControlError::Model)?;
+        let period = cfg.file.period;
+        let mut limiter = TorqueRateLimiter::new(n_act, cfg.file.torque_rate_limit);
+        limiter.reset(&vec![0.0; n_act]);
+        Ok(Self {
+            base,
+            legs,
+            nv,
+            n_act,
+            period,
+            gain_filter: FirstOrderFilter::new(cfg.file.gain_filter_rate, period),
+            ref_filter: FirstOrderFilter::new(cfg.file.reference_filter_rate, period),
+            y: DVector::zeros(nv),
+            minv_c: DVector::zeros(nv),
+            world_jac: Matrix6xX::zeros(nv),
+            z_rows: nalgebra::DMatrix::zeros(4, nv),
+            contact: ContactEstimator::new(),
+            attitude: AttitudeController::new(cfg.attitude_legs),
+            attitude_enabled: cfg.file.attitude_enable,
+            joints,
+            steering_slot,
+            wheel_slot,
+            wheel_frames,
+            drive,
+            limiter,
+            unlimited_first: true,
+            started: false,
+            telemetry: Telemetry::default(),
+        })
+    }
+
+    /// Number of actuated joints (length of the torque vector), model joint order.
+    pub fn n_actuated(&self) -> usize {
+        self.n_act
+    }
+
+    /// Bumpless start. `data` must be updated at the current state `q`. References become the
+    /// current contact poses, held joints hold their current position, the drive stops, the
+    /// attitude integrators clear. `current_tau` (actuated, N·m) is the torque being applied
+    /// now (e.g. the previous plugin's last command); the rate limiter starts from it. With
+    /// `None` the first cycle's torque is taken as it is and limiting starts from there.
+    pub fn start(
+        &mut self,
+        model: &Model,
+        data: &Data,
+        q: &[f64],
+        current_tau: Option<&[f64]>,
+    ) -> Result<(), ControlError> {
+        if q.len() != model.nq() {
+            return Err(ControlError::Dimension("q"));
+        }
+        for leg in &mut self.legs {
+            let p = data.relative_pose(model, self.base, leg.contact);
+            leg.start_pos = p.translation;
+            leg.target_pos = p.translation;
+            leg.cur_pos = p.translation;
+            leg.target_rot = p.quaternion();
+            leg.cur_rot = leg.target_rot;
+        }
+        self.joints.hold(&q[7..]);
+        for v in &mut self.joints.qd_ref {
+            *v = 0.0;
+        }
+        // wheel geometry from the current posture
+        let rb = data.frame_pose(model, self.base).rotation;
+        let mut w = 0;
+        for i in 0..4 {
+            let (Some(slot), Some((j, wf)), Some(sv)) = (
+                self.steering_slot[i],
+                self.wheel_frames[i],
+                self.legs[i].steering_v,
+            ) else {
+                continue;
+            };
+            let leg = &mut self.legs[i];
+            let p = data
+                .relative_pose(model, self.base, leg.contact)
+                .translation;
+            // steering sign: z component (base frame) of the ankle-yaw angular Jacobian column
+            data.relative_jacobian(model, self.base, leg.contact, &mut leg.jac);
+            let steer_sign = if leg.jac[(5, sv)] >= 0.0 { 1.0 } else { -1.0 };
+            // wheel sign: rolling forward along +x needs v = ω a × (r ẑ), i.e. the sign of a_y
+            let axis_world = data.frame_pose(model, wf).rotation * model.joints()[j].axis;
+            let a = rb.transpose() * axis_world;
+            if let Some(mut geo) = self.drive.wheel(w) {
+                geo.position = [p.x, p.y];
+                geo.steering_offset = self.joints.q_ref[slot];
+                geo.steering_sign = steer_sign;
+                geo.wheel_sign = if a.y >= 0.0 { 1.0 } else { -1.0 };
+                self.drive.set_wheel(w, geo);
+            }
+            w += 1;
+        }
+        self.drive.halt();
+        self.attitude.reset();
+        match current_tau {
+            Some(t) => {
+                self.limiter.reset(t);
+                self.unlimited_first = false;
+            }
+            None => self.unlimited_first = true,
+        }
+        self.telemetry = Telemetry::default();
+        self.started = true;
+        Ok(())
+    }
+
+    /// Sets leg `leg`'s target gains (validated; reached through the gain filter).
+    pub fn set_leg_gains(&mut self, leg: usize, gains: ImpedanceGains) -> Result<(), String> {
+        gains.validate()?;
+        let l = self
+            .legs
+            .get_mut(leg)
+            .ok_or_else(|| format!("no leg {leg}"))?;
+        l.target_gains = gains;
+        Ok(())
+    }
+
+    /// Current (filtered) gains of leg `leg`.
+    pub fn leg_gains(&self, leg: usize) -> Option<ImpedanceGains> {
+        self.legs.get(leg).map(|l| l.imp.gains)
+    }
+
+    /// Sets leg `leg`'s target contact position (m, base frame) and optionally orientation;
+    /// reached through the reference filter.
+    pub fn set_leg_reference(
+        &mut self,
+        leg: usize,
+        position: Vector3<f64>,
+        rotation: Option<UnitQuaternion<f64>>,
+    ) -> Result<(), String> {
+        if !position.iter().all(|v| v.is_finite()) {
+            return Err("reference must be finite".into());
+        }
+        let l = self
+            .legs
+            .get_mut(leg)
+            .ok_or_else(|| format!("no leg {leg}"))?;
+        l.target_pos = position;
+        if let Some(r) = rotation {
+            l.target_rot = r;
+        }
+        Ok(())
+    }
+
+    /// Sets leg `leg`'s target as an offset from its start position (m, base frame), e.g.
+    /// `(0, 0, 0.10)` for the thesis's step response.
+    pub fn set_leg_offset(&mut self, leg: usize, offset: Vector3<f64>) -> Result<(), String> {
+        let start = self
+            .legs
+            .get(leg)
+            .ok_or_else(|| format!("no leg {leg}"))?
+            .start_pos;
+        self.set_leg_reference(leg, start + offset, None)
+    }
+
+    /// Enables or disables the attitude controller (the thesis's `stab_control_enable`);
+    /// enabling resets its integrators and trip.
+    pub fn set_attitude_enabled(&mut self, on: bool) {
+        if on && !self.attitude_enabled {
+            self.attitude.reset();
+        }
+        self.attitude_enabled = on;
+    }
+
+    /// Whether the attitude controller runs.
+    pub fn attitude_enabled(&self) -> bool {
+        self.attitude_enabled
+    }
+
+    /// Sets the attitude gains of every leg (validated).
+    pub fn set_attitude_gains(&mut self, roll: AxisGains, pitch: AxisGains) -> Result<(), String> {
+        roll.validate()?;
+        pitch.validate()?;
+        self.attitude.set_gains(roll, pitch);
+        Ok(())
+    }
+
+    /// Sets the omnisteering base velocity command (m/s, m/s, rad/s; base frame).
+    pub fn set_drive_velocity(&mut self, vx: f64, vy: f64, wz: f64) -> Result<(), String> {
+        self.drive.set_velocity(vx, vy, wz)
+    }
+
+    /// Telemetry of the last cycle.
+    pub fn telemetry(&self) -> &Telemetry {
+        &self.telemetry
+    }
+
+    /// The joint-impedance part (joints no leg task owns): indices, gains, references.
+    pub fn joint_impedance(&self) -> &JointImpedance {
+        &self.joints
+    }
+
+    /// Last estimated contact forces F_z (N), stack order.
+    pub fn contact_forces(&self) -> &Vector4<f64> {
+        self.contact.forces()
+    }
+
+    /// One full control cycle. `data` must have been updated (`Data::update`) at
+    /// `input.q`, `input.v`. Writes the joint torques (N·m, actuated joints in model order,
+    /// length [`n_actuated`](Self::n_actuated)) into `tau`. Allocation-free.
+    ///
+    /// An attitude trip does not fail the cycle: the attitude offsets freeze and
+    /// `telemetry().attitude_trip` reports it (the caller decides the safe state).
+    pub fn cycle(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        input: &CycleInput<'_>,
+        tau: &mut [f64],
+    ) -> Result<&Telemetry, ControlError> {
+        if !self.started {
+            return Err(ControlError::Model("cycle before start".into()));
+        }
+        let nv = self.nv;
+        if tau.len() != self.n_act || input.v.len() != nv || input.q.len() != model.nq() {
+            return Err(ControlError::Dimension("cycle input/output"));
+        }
+        // C q̇ = h − g, and M⁻¹ C q̇ (one sparse solve shared by the four legs)
+        let h = data.bias_forces();
+        let g = data.gravity_forces();
+        for i in 0..nv {
+            self.minv_c[i] = h[i] - g[i];
+        }
+        if !data.solve_minv_in_place(model, self.minv_c.as_mut_slice()) {
+            return Err(ControlError::NotPositiveDefinite(
+                "mass matrix (not factorised)",
+            ));
+        }
+        // attitude (eq. 5.1–5.6)
+        let mut contacts = [Vector3::zeros(); 4];
+        for (i, leg) in self.legs.iter().enumerate() {
+            contacts[i] = data
+                .relative_pose(model, self.base, leg.contact)
+                .translation;
+        }
+        let mut offsets = [LegOffset::default(); 4];
+        if self.attitude_enabled {
+            match self.attitude.step(
+                &input.imu_orientation,
+                &input.imu_angular_velocity,
+                &contacts,
+                self.period,
+            ) {
+                Ok(o) => offsets = *o,
+                Err(t) => {
+                    offsets = *self.attitude.offsets();
+                    self.telemetry.attitude_trip = Some(t);
+                }
+            }
+            self.telemetry.roll_pitch = self.attitude.measured;
+        }
+        // legs (eq. 3.20)
+        self.y.fill(0.0);
+        for (i, leg) in self.legs.iter_mut().enumerate() {
+            // smoothing of gains and references
+            let gf = self.gain_filter;
+            for k in 0..6 {
+                leg.imp.gains.stiffness[k] =
+                    gf.step(leg.imp.gains.stiffness[k], leg.target_gains.stiffness[k]);
+                leg.imp.gains.damping_ratio[k] = gf.step(
+                    leg.imp.gains.damping_ratio[k],
+                    leg.target_gains.damping_ratio[k],
+                );
+            }
+            let rf = self.ref_filter;
+            for k in 0..3 {
+                leg.cur_pos[k] = rf.step(leg.cur_pos[k], leg.target_pos[k]);
+            }
+            leg.cur_rot = leg
+                .cur_rot
+                .try_slerp(&leg.target_rot, rf.alpha(), 1e-12)
+                .unwrap_or(leg.target_rot);
+
+            data.relative_jacobian(model, self.base, leg.contact, &mut leg.jac);
+            if let Some(sv) = leg.steering_v {
+                leg.jac.column_mut(sv).fill(0.0);
+            }
+            let mut l = Matrix6::zeros();
+            if !data.j_minv_jt(model, &leg.jac, &mut l) {
+                return Err(ControlError::NotPositiveDefinite(
+                    "mass matrix (not factorised)",
+                ));
+            }
+            let mut jminv_c = Vector6::zeros();
+            jminv_c.gemv(1.0, &leg.jac, &self.minv_c, 0.0);
+            let mut twist = Vector6::zeros();
+            for c in 6..nv {
+                let vc = input.v[c];
+                if vc != 0.0 {
+                    twist += leg.jac.column(c) * vc;
+                }
+            }
+            let pose = data.relative_pose(model, self.base, leg.contact);
+            // J̇q̇ of the full chain; the steering joint's column is zeroed in J but its rate
+            // still enters here (small: the ankle-yaw axis passes close to the contact point)
+            let jd = relative_jdot_v(data, model, self.base, leg.contact);
+            let off = offsets[i];
+            let mut reference = LegReference {
+                position: leg.cur_pos,
+                rotation: leg.cur_rot.to_rotation_matrix().into_inner(),
+                velocity: Vector6::zeros(),
+                acceleration: Vector6::zeros(),
+            };
+            reference.position.z += off.dz;
+            reference.velocity[2] = off.dz_dot;
+            reference.acceleration[2] = off.dz_ddot;
+            let kin = LegKinematics {
+                position: &pose.translation,
+                rotation: &pose.rotation,
+                jacobian: &leg.jac,
+                jdot_qdot: &jd,
+            };
+            leg.imp.compute_with(
+                &kin,
+                &reference,
+                &l,
+                &jminv_c,
+                &twist,
+                self.y.as_mut_slice(),
+            )?;
+            let out = leg.imp.output();
+            let t = &mut self.telemetry.legs[i];
+            t.pose_error = out.error.pose;
+            t.wrench = out.wrench;
+            t.k_omega = out.k_omega;
+            t.attitude = off;
+            t.reference = reference.position;
+        }
+        // contact estimate (eq. 3.25–3.28) and its torque (eq. 3.21)
+        for (i, leg) in self.legs.iter().enumerate() {
+            data.frame_jacobian(model, leg.contact, &mut self.world_jac);
+            for c in 0..nv {
+                self.z_rows[(i, c)] = self.world_jac[(2, c)];
+            }
+        }
+        let g = data.gravity_forces();
+        let g_fb = Vector6::from_iterator(g.iter().take(6).copied());
+        self.contact.estimate(&g_fb, &self.z_rows)?;
+        self.contact.add_contact_torque(&self.z_rows, &mut self.y)?;
+        for i in 0..4 {
+            self.telemetry.legs[i].contact_fz = self.contact.forces()[i];
+        }
+        // omnisteering → joint references of steering and wheel joints
+        let cmds = self.drive.step(self.period);
+        let mut w = 0;
+        for i in 0..4 {
+            if let (Some(s), Some(wh)) = (self.steering_slot[i], self.wheel_slot[i])
+                && let Some(c) = cmds.get(w)
+            {
+                self.joints.q_ref[s] = c.steering_angle;
+                self.joints.qd_ref[wh] = c.wheel_speed;
+                w += 1;
+            }
+        }
+        // eq. 3.21: τ = g − J_cᵀ F_c + Σ y_i (actuated rows) + joint impedance
+        for a in 0..self.n_act {
+            tau[a] = g[6 + a] + self.y[6 + a];
+        }
+        self.joints.compute(&input.q[7..], &input.v[6..], tau);
+        if self.unlimited_first {
+            self.limiter.reset(tau);
+            self.unlimited_first = false;
+        } else {
+            self.limiter.limit(tau);
+        }
+        if !tau.iter().all(|t| t.is_finite()) {
+            return Err(ControlError::NonFinite("joint torque"));
+        }
+        self.telemetry.cycles += 1;
+        Ok(&self.telemetry)
+    }
+}

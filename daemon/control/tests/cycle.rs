@@ -1,0 +1,280 @@
+//! The full control cycle on the project's robot model.
+
+mod common;
+
+use chiron_control::bench::{bench_cycle, builtin_homing, homing_configuration, percentile};
+use chiron_control::config::SuspensionConfig;
+use chiron_control::suspension::{CycleInput, SuspensionController, relative_jdot_v};
+use chiron_model::{Data, LoadOptions, Model};
+use nalgebra::{DVector, UnitQuaternion, Vector3};
+
+struct Rig {
+    model: Model,
+    data: Data,
+    ctrl: SuspensionController,
+    q: DVector<f64>,
+    v: DVector<f64>,
+    tau: Vec<f64>,
+}
+
+fn rig() -> Rig {
+    let model = Model::from_urdf_file(common::project_urdf(), &LoadOptions::default()).unwrap();
+    let cfg = SuspensionConfig::builtin().unwrap();
+    let ctrl = SuspensionController::new(&model, &cfg).unwrap();
+    let mut data = Data::new(&model);
+    let q = homing_configuration(&model, &builtin_homing());
+    let v = DVector::zeros(model.nv());
+    data.update(&model, q.as_slice(), v.as_slice()).unwrap();
+    let tau = vec![0.0; ctrl.n_actuated()];
+    let mut r = Rig {
+        model,
+        data,
+        ctrl,
+        q,
+        v,
+        tau,
+    };
+    r.ctrl
+        .start(&r.model, &r.data, r.q.as_slice(), None)
+        .unwrap();
+    r
+}
+
+fn cycle(r: &mut Rig, imu: UnitQuaternion<f64>) {
+    r.data
+        .update(&r.model, r.q.as_slice(), r.v.as_slice())
+        .unwrap();
+    let input = CycleInput {
+        q: r.q.as_slice(),
+        v: r.v.as_slice(),
+        imu_orientation: imu,
+        imu_angular_velocity: Vector3::zeros(),
+    };
+    r.ctrl
+        .cycle(&r.model, &mut r.data, &input, &mut r.tau)
+        .unwrap();
+}
+
+#[test]
+fn contact_forces_at_homing_sum_to_weight_and_favour_legs_near_the_com() {
+    let mut r = rig();
+    cycle(&mut r, UnitQuaternion::identity());
+    let f = *r.ctrl.contact_forces();
+    let mg = r.model.total_mass() * 9.81;
+    assert!((f.sum() - mg).abs() < 1e-6 * mg, "{f} vs {mg}");
+    // horizontal distance of each contact to the COM
+    let com = r.data.com();
+    let mut d = [0.0; 4];
+    for (i, name) in ["contact_1", "contact_2", "contact_3", "contact_4"]
+        .iter()
+        .enumerate()
+    {
+        let id = r.model.frame_id(name).unwrap();
+        let p = r.data.frame_pose(&r.model, id).translation;
+        d[i] = ((p.x - com.x).powi(2) + (p.y - com.y).powi(2)).sqrt();
+        assert!(f[i] > 0.0, "leg {i} must push: {f}");
+    }
+    for i in 0..4 {
+        for j in 0..4 {
+            if d[i] < d[j] - 1e-4 {
+                assert!(
+                    f[i] > f[j],
+                    "leg {i} (d {}) nearer than leg {j} (d {}) but {f}",
+                    d[i],
+                    d[j]
+                );
+            }
+        }
+    }
+    // the COM is forward of the pelvis: the front legs (1, 2) carry more
+    assert!(f[0] > f[2] && f[1] > f[3], "{f}");
+}
+
+#[test]
+fn static_torques_balance_gravity_with_the_estimated_contacts() {
+    // at rest on the references, eq. 3.21 gives τ = g_a − J_c,aᵀ F_c; the whole static
+    // equation g = [0; τ] + J_cᵀ F_c (eq. 3.25) must then hold on every row
+    let mut r = rig();
+    cycle(&mut r, UnitQuaternion::identity());
+    let nv = r.model.nv();
+    let g = r.data.gravity_forces().clone();
+    let f = *r.ctrl.contact_forces();
+    let mut jac = Data::new_jacobian(&r.model);
+    let mut resid = g.clone();
+    for a in 0..r.tau.len() {
+        resid[6 + a] -= r.tau[a];
+    }
+    for (i, name) in ["contact_1", "contact_2", "contact_3", "contact_4"]
+        .iter()
+        .enumerate()
+    {
+        let id = r.model.frame_id(name).unwrap();
+        r.data.frame_jacobian(&r.model, id, &mut jac);
+        for c in 0..nv {
+            resid[c] -= jac[(2, c)] * f[i];
+        }
+    }
+    assert!(resid.norm() < 1e-6 * g.norm(), "residual {resid}");
+    // and the legs really are loaded: knee torques are far from zero
+    let knee = r.model.joints()[r.model.joint_index("knee_pitch_1").unwrap()].idx_v - 6;
+    assert!(r.tau[knee].abs() > 10.0, "{}", r.tau[knee]);
+}
+
+#[test]
+fn relative_jdot_v_matches_finite_difference() {
+    let model = Model::from_urdf_file(common::project_urdf(), &LoadOptions::default()).unwrap();
+    let mut data = Data::new(&model);
+    let mut q = homing_configuration(&model, &builtin_homing());
+    q[3] = 0.05; // tilted, rotating base too
+    let mut v = DVector::zeros(model.nv());
+    for i in 0..model.nv() {
+        v[i] = 0.3 * ((i as f64) * 0.7).sin();
+    }
+    let base = model.frame_id("base_link").unwrap();
+    let c = model.frame_id("contact_2").unwrap();
+    data.update(&model, q.as_slice(), v.as_slice()).unwrap();
+    let an = relative_jdot_v(&data, &model, base, c);
+    let dt = 1e-6;
+    let mut jac = Data::new_jacobian(&model);
+    let mut qp = q.clone();
+    let mut qm = q.clone();
+    assert!(model.integrate(q.as_slice(), v.as_slice(), dt, qp.as_mut_slice()));
+    assert!(model.integrate(q.as_slice(), v.as_slice(), -dt, qm.as_mut_slice()));
+    data.update_kinematics(&model, qp.as_slice(), v.as_slice())
+        .unwrap();
+    data.relative_jacobian(&model, base, c, &mut jac);
+    let xp = &jac * &v;
+    data.update_kinematics(&model, qm.as_slice(), v.as_slice())
+        .unwrap();
+    data.relative_jacobian(&model, base, c, &mut jac);
+    let xm = &jac * &v;
+    let fd = (xp - xm) / (2.0 * dt);
+    assert!(
+        (fd - an).norm() < 1e-5 * an.norm().max(1.0),
+        "fd {fd} vs {an}"
+    );
+}
+
+#[test]
+fn step_reference_is_filtered_and_the_spring_pulls_towards_it() {
+    let mut r = rig();
+    cycle(&mut r, UnitQuaternion::identity());
+    let before = r.ctrl.telemetry().legs[0];
+    assert!(before.pose_error.norm() < 1e-9, "{}", before.pose_error);
+    // the thesis's step: +0.10 m in z
+    r.ctrl
+        .set_leg_offset(0, Vector3::new(0.0, 0.0, 0.10))
+        .unwrap();
+    cycle(&mut r, UnitQuaternion::identity());
+    let t = r.ctrl.telemetry().legs[0];
+    // reference filter: rate 10/s, dt 2 ms → α = 1 − e^−0.02
+    let alpha = 1.0 - (-0.02f64).exp();
+    assert!(
+        (t.pose_error[2] - alpha * 0.10).abs() < 1e-9,
+        "{}",
+        t.pose_error
+    );
+    // F_z = k_z x̃_z (at rest, no bias): 3000 N/m · α · 0.1 m
+    assert!(
+        (t.wrench[2] - 3000.0 * alpha * 0.10).abs() < 1e-6,
+        "{}",
+        t.wrench
+    );
+    assert!(r.ctrl.telemetry().legs[1].pose_error.norm() < 1e-9);
+}
+
+#[test]
+fn gain_changes_are_filtered_and_invalid_gains_refused() {
+    let mut r = rig();
+    let mut g = r.ctrl.leg_gains(2).unwrap();
+    let k0 = g.stiffness[2];
+    g.stiffness[2] = 7000.0;
+    r.ctrl.set_leg_gains(2, g).unwrap();
+    cycle(&mut r, UnitQuaternion::identity());
+    let alpha = 1.0 - (-0.01f64).exp(); // gain filter rate 5/s
+    let k1 = r.ctrl.leg_gains(2).unwrap().stiffness[2];
+    assert!((k1 - (k0 + alpha * (7000.0 - k0))).abs() < 1e-9, "{k1}");
+    let mut bad = g;
+    bad.stiffness[0] = f64::NAN;
+    assert!(r.ctrl.set_leg_gains(2, bad).is_err());
+    bad.stiffness[0] = -1.0;
+    assert!(r.ctrl.set_leg_gains(2, bad).is_err());
+    assert!(r.ctrl.set_leg_gains(7, g).is_err());
+}
+
+#[test]
+fn torque_rate_is_limited_after_the_first_cycle() {
+    let mut r = rig();
+    cycle(&mut r, UnitQuaternion::identity());
+    let t0 = r.tau.clone();
+    r.ctrl
+        .set_leg_reference(0, Vector3::new(0.0, 0.0, 5.0), None)
+        .unwrap();
+    for _ in 0..3 {
+        let prev = r.tau.clone();
+        cycle(&mut r, UnitQuaternion::identity());
+        for a in 0..r.tau.len() {
+            assert!((r.tau[a] - prev[a]).abs() <= 1.0 + 1e-12, "joint {a}");
+        }
+    }
+    assert!(r.tau.iter().zip(&t0).any(|(a, b)| (a - b).abs() > 0.5));
+}
+
+#[test]
+fn attitude_moves_references_and_trips_on_the_safety_limit() {
+    let mut r = rig();
+    r.ctrl.set_attitude_enabled(true);
+    // base rolled 0.1 rad (left side up): left legs' (1, 3) contacts rise, right legs' sink
+    for _ in 0..50 {
+        cycle(&mut r, UnitQuaternion::from_euler_angles(0.1, 0.0, 0.0));
+    }
+    let t = *r.ctrl.telemetry();
+    assert!(t.attitude_trip.is_none());
+    assert!((t.roll_pitch.0 - 0.1).abs() < 1e-12);
+    assert!(
+        t.legs[0].attitude.dz > 0.0 && t.legs[2].attitude.dz > 0.0,
+        "{:?}",
+        t.legs[0].attitude
+    );
+    assert!(t.legs[1].attitude.dz < 0.0 && t.legs[3].attitude.dz < 0.0);
+    // 25° > 20°: trip, offsets freeze
+    cycle(
+        &mut r,
+        UnitQuaternion::from_euler_angles(25f64.to_radians(), 0.0, 0.0),
+    );
+    let t2 = *r.ctrl.telemetry();
+    assert!(t2.attitude_trip.is_some());
+    assert_eq!(t2.legs[0].attitude.dz, t.legs[0].attitude.dz);
+    assert_eq!(t2.legs[0].attitude.dz_dot, 0.0);
+}
+
+#[test]
+fn driving_sets_wheel_speeds_and_steering() {
+    let mut r = rig();
+    r.ctrl.set_drive_velocity(0.3, 0.0, 0.0).unwrap();
+    for _ in 0..400 {
+        cycle(&mut r, UnitQuaternion::identity());
+    }
+    let ji = r.ctrl.joint_impedance();
+    let wheel = r.model.joints()[r.model.joint_index("j_wheel_1").unwrap()].idx_v - 6;
+    let k = ji.joints.iter().position(|&j| j == wheel).unwrap();
+    // 0.5 m/s² ramp reached 0.3 m/s after 0.6 s: 0.3 / 0.124 rad/s
+    assert!(
+        (ji.qd_ref[k].abs() - 0.3 / 0.124).abs() < 1e-9,
+        "{}",
+        ji.qd_ref[k]
+    );
+    assert!(r.ctrl.set_drive_velocity(f64::INFINITY, 0.0, 0.0).is_err());
+}
+
+#[test]
+fn bench_cycle_runs_on_both_robots() {
+    let us = bench_cycle(common::project_urdf(), 20).unwrap();
+    assert_eq!(us.len(), 20);
+    assert!(us.iter().all(|t| *t > 0.0 && t.is_finite()));
+    let real = common::shared().join("reference/centauro/centauro.urdf");
+    let us = bench_cycle(&real, 5).unwrap();
+    assert_eq!(us.len(), 5);
+    assert!(percentile(&us, 99.0) >= percentile(&us, 50.0));
+    assert!(bench_cycle("/nonexistent.urdf", 1).is_err());
+}
