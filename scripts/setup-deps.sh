@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Installs what Chiron needs beyond the Rust toolchain, idempotently:
+#   * Debian packages: systemd (for `systemd-analyze verify` in the tests), python3-pip
+#     (to fetch the MuJoCo wheel) — only when missing, only as root;
+#   * the MuJoCo 3.17.0 library (scripts/setup-mujoco.sh).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+
+need=()
+command -v systemd-analyze >/dev/null 2>&1 || need+=(systemd)
+python3 -m pip --version >/dev/null 2>&1 || need+=(python3-pip)
+if ((${#need[@]})); then
+    if [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null 2>&1; then
+        echo "setup-deps: installing Debian packages: ${need[*]}"
+        apt-get update -qq >/dev/null
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
+    else
+        echo "setup-deps: ERROR: missing ${need[*]}; install them (apt-get install ${need[*]}) or run as root" >&2
+        exit 1
+    fi
+fi
+"$ROOT/scripts/setup-mujoco.sh"
