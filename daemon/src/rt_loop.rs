@@ -165,7 +165,7 @@ impl RtLoop {
             }
         }
         let timeout = wait_until.saturating_sub(now).max(1_000);
-        let _ = self.ports.state_event.timed_wait(|_| {}, Duration::from_nanos(timeout));
+        chiron_ipc_types::service::wait_event(&self.ports.state_event, Duration::from_nanos(timeout));
         match self.take_newest_state() {
             Some(t) => Wait::Sample(t),
             None => Wait::Nothing,
