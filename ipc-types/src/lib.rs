@@ -10,6 +10,7 @@
 //! Frames: `world` is the inertial frame (z up); `base` is the robot's floating-base link
 //! (the pelvis); the IMU values are in the IMU link's own frame.
 
+pub mod control;
 pub mod service;
 
 use iceoryx2::prelude::ZeroCopySend;

@@ -165,3 +165,24 @@ pub fn wait_event(listener: &iceoryx2::port::listener::Listener<Ipc>, timeout: s
     }
     matches!(listener.try_wait(|_| {}), Ok(n) if n > 0)
 }
+
+/// The control service: request-response, one server (the daemon), a few clients.
+pub type Control = iceoryx2::service::port_factory::request_response::PortFactory<
+    Ipc,
+    crate::control::ControlRequest,
+    (),
+    crate::control::ControlResponse,
+    (),
+>;
+
+/// Opens the control service.
+pub fn control(node: &Node<Ipc>, names: &ServiceNames) -> Result<Control, OpenError> {
+    node.service_builder(&service_name(&names.control)?)
+        .request_response::<crate::control::ControlRequest, crate::control::ControlResponse>()
+        .max_servers(1)
+        .max_clients(8)
+        .max_active_requests_per_client(2)
+        .max_response_buffer_size(2)
+        .open_or_create()
+        .map_err(|e| fail(&names.control, e))
+}

@@ -1,0 +1,113 @@
+//! The control service (iceoryx2 request-response): `chironctl`, the experiment runner and
+//! monitors ask `chirond` to start/stop plugins, change gains, references and the drive
+//! command. Requests are validated by the daemon's non-RT thread, handed to the RT thread
+//! through a lock-free queue and answered once the RT thread has applied (or refused) them.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Maximum bytes of the text in a [`ControlResponse`].
+pub const RESPONSE_TEXT_LEN: usize = 1024;
+
+/// What a [`ControlRequest`] asks for (`kind`).
+pub mod request_kind {
+    /// List plugins and their states (response text: JSON).
+    pub const LIST_PLUGINS: u32 = 1;
+    /// Start the plugin `name`.
+    pub const START_PLUGIN: u32 = 2;
+    /// Stop the plugin `name`.
+    pub const STOP_PLUGIN: u32 = 3;
+    /// Set leg `leg` (0..3)'s Cartesian stiffness: `values[0..6]` = x, y, z (N/m), roll, pitch,
+    /// yaw (N·m/rad), base frame.
+    pub const SET_STIFFNESS: u32 = 4;
+    /// Set leg `leg`'s damping ratios ζ: `values[0..6]` (dimensionless, > 0).
+    pub const SET_DAMPING: u32 = 5;
+    /// Set the attitude gains: `values` = [K_p roll, ζ roll, K_p pitch, ζ pitch].
+    pub const SET_ATTITUDE_GAINS: u32 = 6;
+    /// Set the base velocity command: `values` = [vx m/s, vy m/s, ωz rad/s] (base frame).
+    pub const SET_DRIVE: u32 = 7;
+    /// Offset leg `leg`'s position reference from its start pose: `values` = [dx, dy, dz] m
+    /// (base frame), reached through the reference filter.
+    pub const SET_REFERENCE_OFFSET: u32 = 8;
+    /// Enable (`values[0]` = 1) or disable (0) the attitude controller.
+    pub const SET_ATTITUDE_ENABLED: u32 = 9;
+    /// Daemon status (response text: JSON with epoch, mode, counters, plugins, timing).
+    pub const STATUS: u32 = 10;
+}
+
+/// A request to `chirond`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("chiron::ControlRequest_v1")]
+pub struct ControlRequest {
+    /// One of [`request_kind`].
+    pub kind: u32,
+    /// Leg index 0..3 (legs 1..4 of the robot) where the request concerns one leg.
+    pub leg: u32,
+    /// Plugin name, NUL-padded, where the request concerns a plugin.
+    pub name: [u8; crate::PLUGIN_NAME_LEN],
+    /// Numeric arguments (see [`request_kind`]); unused ones are 0.
+    pub values: [f64; 8],
+}
+
+/// The answer to a [`ControlRequest`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("chiron::ControlResponse_v1")]
+pub struct ControlResponse {
+    /// 1 = done, 0 = refused.
+    pub ok: u32,
+    /// Bytes used in `text`.
+    pub text_len: u32,
+    /// The refusal's reason, or the requested data (JSON), UTF-8.
+    pub text: [u8; RESPONSE_TEXT_LEN],
+}
+
+impl ControlRequest {
+    /// A request of `kind` with no arguments.
+    pub fn new(kind: u32) -> Self {
+        ControlRequest { kind, leg: 0, name: [0; crate::PLUGIN_NAME_LEN], values: [0.0; 8] }
+    }
+
+    /// The plugin name.
+    pub fn name(&self) -> &str {
+        crate::decode_name(&self.name)
+    }
+}
+
+impl ControlResponse {
+    /// A response with `text` (cut at [`RESPONSE_TEXT_LEN`] bytes on a character boundary).
+    pub fn new(ok: bool, text: &str) -> Self {
+        let mut end = text.len().min(RESPONSE_TEXT_LEN);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut buf = [0u8; RESPONSE_TEXT_LEN];
+        buf[..end].copy_from_slice(&text.as_bytes()[..end]);
+        ControlResponse { ok: ok as u32, text_len: end as u32, text: buf }
+    }
+
+    /// The text.
+    pub fn text(&self) -> &str {
+        std::str::from_utf8(&self.text[..(self.text_len as usize).min(RESPONSE_TEXT_LEN)]).unwrap_or("")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn response_text_is_cut_on_a_char_boundary() {
+        let long = "é".repeat(RESPONSE_TEXT_LEN);
+        let r = ControlResponse::new(false, &long);
+        assert!(r.text().len() <= RESPONSE_TEXT_LEN);
+        assert!(r.text().chars().all(|c| c == 'é'));
+        assert_eq!(ControlResponse::new(true, "ok").text(), "ok");
+    }
+
+    #[test]
+    fn layout_is_pinned() {
+        assert_eq!(std::mem::size_of::<ControlRequest>(), 8 + 24 + 64);
+        assert_eq!(std::mem::size_of::<ControlResponse>(), 8 + RESPONSE_TEXT_LEN);
+    }
+}
