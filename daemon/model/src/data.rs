@@ -273,23 +273,24 @@ impl Data {
     pub fn factorize(&mut self, model: &Model) -> Result<(), FactorizationError> {
         let n = model.nv;
         self.ltdl.copy_from(&self.mass_matrix);
-        let h = &mut self.ltdl;
+        // Column-major storage: entry (r, c) at c * n + r. The factor is kept in the upper
+        // triangle (entry (i, k) holds L[k, i]) so each DOF's row of L is a contiguous
+        // column here.
+        let h = self.ltdl.as_mut_slice();
         for k in (0..n).rev() {
-            let hkk = h[(k, k)];
+            let hkk = h[k * n + k];
             if !(hkk > 0.0 && hkk.is_finite()) {
                 self.factorized = false;
                 return Err(FactorizationError { dof: k });
             }
-            let mut i = model.dof_parent[k];
-            while let Some(ii) = i {
-                let a = h[(k, ii)] / hkk;
-                let mut j = Some(ii);
-                while let Some(jj) = j {
-                    h[(ii, jj)] -= a * h[(k, jj)];
-                    j = model.dof_parent[jj];
+            let anc = &model.dof_ancestors[k];
+            for (idx, &i) in anc.iter().enumerate() {
+                let a = h[k * n + i] / hkk;
+                for &j in &anc[idx..] {
+                    // H[i, j] -= a H[k, j]  (j ≤ i, both ancestors of k; upper storage)
+                    h[i * n + j] -= a * h[k * n + j];
                 }
-                h[(k, ii)] = a;
-                i = model.dof_parent[ii];
+                h[k * n + i] = a;
             }
         }
         self.factorized = true;
@@ -309,36 +310,33 @@ impl Data {
         if !self.factorized || x.len() != model.nv {
             return false;
         }
-        let h = &self.ltdl;
         let n = model.nv;
+        let h = self.ltdl.as_slice();
         // x ← L⁻ᵀ x
         for i in (0..n).rev() {
             let xi = x[i];
-            let mut j = model.dof_parent[i];
-            while let Some(jj) = j {
-                x[jj] -= h[(i, jj)] * xi;
-                j = model.dof_parent[jj];
+            for &j in &model.dof_ancestors[i] {
+                x[j] -= h[i * n + j] * xi;
             }
         }
         // x ← D⁻¹ x
         for (i, xi) in x.iter_mut().enumerate() {
-            *xi /= h[(i, i)];
+            *xi /= h[i * n + i];
         }
         // x ← L⁻¹ x
         for i in 0..n {
-            let mut j = model.dof_parent[i];
             let mut acc = x[i];
-            while let Some(jj) = j {
-                acc -= h[(i, jj)] * x[jj];
-                j = model.dof_parent[jj];
+            for &j in &model.dof_ancestors[i] {
+                acc -= h[i * n + j] * x[j];
             }
             x[i] = acc;
         }
         true
     }
 
-    /// `J M⁻¹ Jᵀ` for a 6×nv Jacobian (the inverse of the operational-space inertia
-    /// Λ = (J M⁻¹ Jᵀ)⁻¹ of eq. 3.22), computed as `Yᵀ D⁻¹ Y` with `Y = L⁻ᵀ Jᵀ`.
+    /// `J M⁻¹ Jᵀ` for a 6×nv Jacobian: the inverse of the operational-space inertia
+    /// Λ = (J M⁻¹ Jᵀ)⁻¹ of eq. 3.11 (the controller inverts it with the regularised SVD of
+    /// eq. 3.22–3.24), computed as `Yᵀ D⁻¹ Y` with `Y = L⁻ᵀ Jᵀ`, never forming `M⁻¹`.
     /// Returns `false` (and leaves `out` unchanged) if `M` is not factorised or the
     /// Jacobian does not have nv columns.
     pub fn j_minv_jt(
@@ -351,34 +349,34 @@ impl Data {
         if !self.factorized || jac.ncols() != n {
             return false;
         }
-        let y = &mut self.scratch_v6;
-        for k in 0..n {
-            for r in 0..6 {
-                y[(k, r)] = jac[(r, k)];
+        // Y = Jᵀ, stored as 6 contiguous columns of length nv.
+        let y = self.scratch_v6.as_mut_slice();
+        for r in 0..6 {
+            for k in 0..n {
+                y[r * n + k] = jac[(r, k)];
             }
         }
-        let h = &self.ltdl;
+        let h = self.ltdl.as_slice();
+        // Y ← L⁻ᵀ Y
         for i in (0..n).rev() {
-            let mut j = model.dof_parent[i];
-            while let Some(jj) = j {
-                let l = h[(i, jj)];
+            for &j in &model.dof_ancestors[i] {
+                let l = h[i * n + j];
                 for r in 0..6 {
-                    let yi = y[(i, r)];
-                    y[(jj, r)] -= l * yi;
+                    y[r * n + j] -= l * y[r * n + i];
                 }
-                j = model.dof_parent[jj];
             }
         }
+        // out = Yᵀ D⁻¹ Y
         out.fill(0.0);
         for k in 0..n {
-            let dinv = 1.0 / h[(k, k)];
+            let dinv = 1.0 / h[k * n + k];
             for r in 0..6 {
-                let yr = y[(k, r)] * dinv;
+                let yr = y[r * n + k] * dinv;
                 if yr == 0.0 {
                     continue;
                 }
                 for c in 0..6 {
-                    out[(r, c)] += yr * y[(k, c)];
+                    out[(r, c)] += yr * y[c * n + k];
                 }
             }
         }
@@ -440,7 +438,8 @@ impl Data {
         Ok(())
     }
 
-    /// Joint-space mass matrix `M(q)` (nv×nv, symmetric positive definite; kg, kg·m, kg·m²).
+    /// Joint-space mass matrix `M(q)` of the equation of motion (eq. 2.2–2.3; nv×nv,
+    /// symmetric positive definite; kg, kg·m, kg·m²).
     pub fn mass_matrix(&self) -> &DMatrix<f64> {
         &self.mass_matrix
     }
@@ -515,7 +514,8 @@ impl Data {
         Motion::new(v.point_velocity(&p), v.ang).to_vector6()
     }
 
-    /// Classical `J̇ v` of a frame, world-aligned: the frame origin's linear acceleration
+    /// Classical `J̇ v` of a frame (the `J̇ q̇` of eq. 2.7 and 3.5), world-aligned: the frame
+    /// origin's linear acceleration
     /// (m/s²) and the angular acceleration (rad/s²) at zero joint acceleration, including the
     /// centripetal term `ω × ṗ`.
     pub fn frame_jdot_v(&self, model: &Model, frame: FrameId) -> Vector6<f64> {
@@ -534,7 +534,8 @@ impl Data {
             .inverse_compose(&self.frame_pose(model, b))
     }
 
-    /// Relative Jacobian (6×nv) of frame `b` with respect to frame `a`, expressed in `a`:
+    /// Relative Jacobian `J_i` of eq. 3.5 (`ẋ_i = J_i q̇`, base link → contact): the 6×nv
+    /// Jacobian of frame `b` with respect to frame `a`, expressed in `a`:
     /// `out * v = [d/dt (ᵃp_b); ᵃω_ab]`, the velocity of b's origin in a's coordinates and
     /// b's angular velocity relative to a, in a's axes. Columns of DOFs shared by both
     /// chains (the floating base) are exactly zero. `out` must be 6×nv.

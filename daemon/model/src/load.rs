@@ -462,6 +462,17 @@ fn finish(
         }
         support.push(s);
     }
+    let dof_ancestors: Vec<Vec<usize>> = (0..nv)
+        .map(|k| {
+            let mut a = Vec::new();
+            let mut i = dof_parent[k];
+            while let Some(ii) = i {
+                a.push(ii);
+                i = dof_parent[ii];
+            }
+            a
+        })
+        .collect();
     let mut v_names: Vec<String> = Vec::with_capacity(nv);
     if floating {
         v_names.extend(BASE_V_NAMES.iter().map(|s| (*s).to_owned()));
@@ -490,7 +501,7 @@ fn finish(
         nv,
         total_mass,
         gravity: options.gravity,
-        dof_parent,
+        dof_ancestors,
         support,
         v_names,
     })

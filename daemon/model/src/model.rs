@@ -156,10 +156,10 @@ pub struct Model {
     pub(crate) nv: usize,
     pub(crate) total_mass: f64,
     pub(crate) gravity: Vector3<f64>,
-    /// Parent degree of freedom (the previous DOF on the path to the root), `None` at the
-    /// first DOF. Expanding the 6 base DOFs as a chain gives the tree structure of `M`
-    /// that the LTDL factorisation exploits.
-    pub(crate) dof_parent: Vec<Option<usize>>,
+    /// For each DOF, its ancestor DOFs (excluding itself), nearest first: the non-zero
+    /// pattern of its row of the LTDL factor. The 6 base DOFs count as a chain, which gives
+    /// `M` the tree structure the factorisation exploits.
+    pub(crate) dof_ancestors: Vec<Vec<usize>>,
     /// For each body, the DOFs of the body and of its ancestors, ascending.
     pub(crate) support: Vec<Vec<usize>>,
     /// Velocity names, the order of every vector and matrix.
