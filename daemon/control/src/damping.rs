@@ -41,11 +41,22 @@ pub fn modal_damping(
     let chol = lambda.cholesky()?;
     let c = chol.l();
     let c_inv = c.solve_lower_triangular(&Matrix6::identity())?;
+    modal_damping_factored(&c, &c_inv, stiffness, zeta)
+}
+
+/// [`modal_damping`] from any square-root factor `C` of Λ (Λ = C Cᵀ) and its inverse, e.g.
+/// the one [`crate::regularised::regularised_inverse_factored`] returns with Λ.
+pub fn modal_damping_factored(
+    c: &Matrix6<f64>,
+    c_inv: &Matrix6<f64>,
+    stiffness: &Matrix6<f64>,
+    zeta: &Vector6<f64>,
+) -> Option<ModalDamping> {
     // eq. 3.29 in standard form: A Θ = Θ K_ω with A = C⁻¹ K C⁻ᵀ.
     let mut a = c_inv * stiffness * c_inv.transpose();
     a = 0.5 * (a + a.transpose());
     let eig = a.try_symmetric_eigen(f64::EPSILON, EIGEN_MAX_ITER)?;
-    let q = c * eig.eigenvectors;
+    let q = *c * eig.eigenvectors;
     let k_omega = eig.eigenvalues;
     // eq. 3.31: D = 2 Q D_ζ √K_ω Qᵀ
     let mut modal = Vector6::zeros();
@@ -130,6 +141,24 @@ mod tests {
         let m = modal_damping(&lambda, &k, &Vector6::repeat(0.7)).unwrap();
         assert!(m.damping[(5, 5)].abs() < 1e-12);
         assert!((m.damping[(0, 0)] - 1.4).abs() < 1e-12);
+    }
+
+    #[test]
+    fn factored_entry_point_agrees() {
+        let lambda = spd();
+        let k = Matrix6::from_diagonal(&Vector6::new(9.0, 50.0, 100.0, 8.0, 2.0, 1.0));
+        let z = Vector6::repeat(0.7);
+        let a = modal_damping(&lambda, &k, &z).unwrap();
+        // a non-triangular factor: C = U √S from the eigen-decomposition
+        let e = lambda.symmetric_eigen();
+        let mut c = e.eigenvectors;
+        for j in 0..6 {
+            c.column_mut(j).scale_mut(e.eigenvalues[j].sqrt());
+        }
+        let ci = c.try_inverse().unwrap();
+        let b = modal_damping_factored(&c, &ci, &k, &z).unwrap();
+        assert!((a.damping - b.damping).norm() < 1e-8 * a.damping.norm());
+        assert!((b.q * b.q.transpose() - lambda).norm() < 1e-8 * lambda.norm());
     }
 
     #[test]

@@ -16,9 +16,9 @@ use nalgebra::{Cholesky, DMatrix, DVector, Dyn, Matrix3, Matrix6, Matrix6xX, Vec
 use serde::Deserialize;
 
 use crate::ControlError;
-use crate::damping::modal_damping;
+use crate::damping::modal_damping_factored;
 use crate::pose::{TaskError, task_error};
-use crate::regularised::{Regularisation, regularised_inverse};
+use crate::regularised::{Regularisation, regularised_inverse_factored};
 
 /// Substitute used for a non-positive pivot of M's Cholesky factor (M is positive definite by
 /// physics; this only guards against rounding in a nearly singular model).
@@ -275,12 +275,12 @@ impl CartesianImpedance {
             return Err(ControlError::Dimension("leg task torque"));
         }
         let l = 0.5 * (l + l.transpose());
-        // eq. 3.22–3.24: Λ = L†
-        let lambda = regularised_inverse(&l, &self.regularisation)
+        // eq. 3.22–3.24: Λ = L† = C Cᵀ (one eigendecomposition gives Λ and its factor)
+        let (lambda, c, c_inv) = regularised_inverse_factored(&l, &self.regularisation)
             .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
         // eq. 3.29–3.31
         let k = Matrix6::from_diagonal(&self.gains.stiffness);
-        let modal = modal_damping(&lambda, &k, &self.gains.damping_ratio)
+        let modal = modal_damping_factored(&c, &c_inv, &k, &self.gains.damping_ratio)
             .ok_or(ControlError::NotPositiveDefinite("Λ"))?;
         // eq. 3.32–3.36
         let err = task_error(

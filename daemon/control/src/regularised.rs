@@ -91,6 +91,36 @@ pub fn regularised_inverse(l: &Matrix6<f64>, reg: &Regularisation) -> Option<Mat
     Some(out)
 }
 
+/// Λ = L† (eq. 3.22–3.24) together with a square-root factor of it: `Λ = C Cᵀ` with
+/// `C = U √S†`, and `C⁻¹ = √S†⁻¹ Uᵀ`. The damping design (eq. 3.29–3.31) needs exactly such a
+/// factor, so one eigendecomposition serves both (instead of an extra Cholesky). Returns
+/// `(Λ, C, C⁻¹)`; `None` for non-finite input. Stack only: no allocation.
+pub fn regularised_inverse_factored(
+    l: &Matrix6<f64>,
+    reg: &Regularisation,
+) -> Option<(Matrix6<f64>, Matrix6<f64>, Matrix6<f64>)> {
+    if !l.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let eig = l.try_symmetric_eigen(f64::EPSILON, EIG_MAX_ITER)?;
+    let u = eig.eigenvectors;
+    let mut c = u;
+    let mut c_inv_t = u;
+    for k in 0..6 {
+        // eq. 3.24; f > 0 for x ≥ 0 with offset ≥ 0 and ρ > 0
+        let s = reg.f(eig.eigenvalues[k].max(0.0));
+        if !(s > 0.0 && s.is_finite()) {
+            return None;
+        }
+        let r = s.sqrt();
+        c.column_mut(k).scale_mut(r);
+        c_inv_t.column_mut(k).scale_mut(1.0 / r);
+    }
+    // eq. 3.23: Λ = V S† Uᵀ = C Cᵀ
+    let lambda = c * c.transpose();
+    Some((lambda, c, c_inv_t.transpose()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -153,6 +183,25 @@ mod tests {
         // symmetric and positive definite although L is singular
         assert!((inv - inv.transpose()).norm() < 1e-9);
         assert!(inv.symmetric_eigenvalues().min() > 0.0);
+    }
+
+    #[test]
+    fn factored_form_agrees() {
+        let a = Matrix6::from_fn(|i, j| ((i * 5 + j * 2) % 7) as f64 * 0.1 - 0.2);
+        let mut l = a * a.transpose();
+        l[(5, 5)] = 0.0;
+        for k in 0..6 {
+            l[(5, k)] = 0.0;
+            l[(k, 5)] = 0.0;
+        }
+        let reg = Regularisation::default();
+        let (lam, c, ci) = regularised_inverse_factored(&l, &reg).unwrap();
+        let direct = regularised_inverse(&l, &reg).unwrap();
+        assert!((lam - direct).norm() < 1e-9 * direct.norm());
+        assert!((c * c.transpose() - lam).norm() < 1e-9 * lam.norm());
+        assert!((ci * c - Matrix6::identity()).norm() < 1e-9);
+        // the zero row/column gives the eigenvalue f(0) = 10 on axis 5
+        assert!((lam[(5, 5)] - 10.0).abs() < 1e-9);
     }
 
     #[test]

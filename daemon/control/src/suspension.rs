@@ -405,6 +405,7 @@ impl SuspensionController {
     pub fn set_attitude_enabled(&mut self, on: bool) {
         if on && !self.attitude_enabled {
             self.attitude.reset();
+            self.telemetry.attitude_trip = None;
         }
         self.attitude_enabled = on;
     }

@@ -213,8 +213,8 @@ fn torque_rate_is_limited_after_the_first_cycle() {
     for _ in 0..3 {
         let prev = r.tau.clone();
         cycle(&mut r, UnitQuaternion::identity());
-        for a in 0..r.tau.len() {
-            assert!((r.tau[a] - prev[a]).abs() <= 1.0 + 1e-12, "joint {a}");
+        for (a, (now, before)) in r.tau.iter().zip(&prev).enumerate() {
+            assert!((now - before).abs() <= 1.0 + 1e-12, "joint {a}");
         }
     }
     assert!(r.tau.iter().zip(&t0).any(|(a, b)| (a - b).abs() > 0.5));

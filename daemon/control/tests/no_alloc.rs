@@ -1,0 +1,94 @@
+//! A counting global allocator: a thousand full control cycles (model update, four legs,
+//! contact estimate, attitude, joint impedance, omnisteering, torque assembly) allocate nothing.
+//! Its own test binary so no other test's allocations are counted.
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use chiron_control::bench::{builtin_homing, homing_configuration};
+use chiron_control::config::SuspensionConfig;
+use chiron_control::suspension::{CycleInput, SuspensionController};
+use chiron_model::{Data, LoadOptions, Model};
+use nalgebra::{DVector, UnitQuaternion, Vector3};
+
+struct Counting;
+
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn thousand_full_cycles_allocate_nothing() {
+    let model = Model::from_urdf_file(common::project_urdf(), &LoadOptions::default()).unwrap();
+    let cfg = SuspensionConfig::builtin().unwrap();
+    let mut ctrl = SuspensionController::new(&model, &cfg).unwrap();
+    ctrl.set_attitude_enabled(true);
+    let mut data = Data::new(&model);
+    let q0 = homing_configuration(&model, &builtin_homing());
+    let mut q = q0.clone();
+    let mut v = DVector::zeros(model.nv());
+    data.update(&model, q.as_slice(), v.as_slice()).unwrap();
+    ctrl.start(&model, &data, q.as_slice(), None).unwrap();
+    ctrl.set_leg_offset(0, Vector3::new(0.0, 0.0, 0.05))
+        .unwrap();
+    ctrl.set_drive_velocity(0.2, 0.1, 0.1).unwrap();
+    let mut tau = vec![0.0; ctrl.n_actuated()];
+    // sanity: the counter counts
+    COUNTING.store(true, Ordering::SeqCst);
+    let probe = vec![1u8; 16];
+    COUNTING.store(false, Ordering::SeqCst);
+    assert!(ALLOCS.load(Ordering::SeqCst) >= 1);
+    drop(probe);
+    ALLOCS.store(0, Ordering::SeqCst);
+
+    let mut ok = 0usize;
+    COUNTING.store(true, Ordering::SeqCst);
+    for k in 0..1000 {
+        let s = (k as f64 * 0.01).sin();
+        for i in 7..q.len() {
+            q[i] = q0[i] + 1e-3 * s;
+        }
+        for i in 6..v.len() {
+            v[i] = 1e-2 * s;
+        }
+        let input = CycleInput {
+            q: q.as_slice(),
+            v: v.as_slice(),
+            imu_orientation: UnitQuaternion::from_euler_angles(0.02 * s, -0.02 * s, 0.0),
+            imu_angular_velocity: Vector3::new(0.01 * s, -0.01 * s, 0.0),
+        };
+        if data.update(&model, q.as_slice(), v.as_slice()).is_ok()
+            && ctrl.cycle(&model, &mut data, &input, &mut tau).is_ok()
+        {
+            ok += 1;
+        }
+    }
+    COUNTING.store(false, Ordering::SeqCst);
+    let n = ALLOCS.load(Ordering::SeqCst);
+    assert_eq!(ok, 1000, "every cycle must succeed");
+    assert_eq!(n, 0, "{n} allocations in 1000 cycles");
+    assert!(ctrl.telemetry().attitude_trip.is_none());
+    assert!(tau.iter().all(|t| t.is_finite()));
+}
