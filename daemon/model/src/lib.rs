@@ -50,12 +50,22 @@
 //! * **Base forces**: the base entries of `M q̈ + h` are the wrench on the base expressed in
 //!   the base frame (force first).
 //!
+//! # Verification
+//!
+//! `tests/pinocchio_agreement.rs` checks M, h, g, RNEA torques, COM and its Jacobian,
+//! kinetic energy, frame poses, Jacobians, twists and `J̇q̇` to 1e-9 against fixtures that
+//! `tools/pinocchio_fixture.py` writes with Pinocchio (`pip install pin`; rerun it after
+//! changing `config/robots/centauro/`). `tests/properties.rs` holds the proptest
+//! properties, `tests/no_alloc.rs` proves the per-cycle path allocation-free, and
+//! `benches/model.rs` times the full update (`cargo bench -p chiron-model`).
+//!
 //! Mesh files are never opened; mimic tags are ignored (mimic joints are independent).
 //! Massless links are fine (their inertia tensor, if any, is ignored); a link with mass must
 //! have a physically valid inertia.
 
 // Index loops mirror the equations (rows, DOFs, bodies) and are kept on purpose.
 #![allow(clippy::needless_range_loop)]
+#![warn(missing_docs)]
 
 mod data;
 mod error;
