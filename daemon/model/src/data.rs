@@ -283,14 +283,19 @@ impl Data {
                 self.factorized = false;
                 return Err(FactorizationError { dof: k });
             }
-            let anc = &model.dof_ancestors[k];
-            for (idx, &i) in anc.iter().enumerate() {
-                let a = h[k * n + i] / hkk;
-                for &j in &anc[idx..] {
-                    // H[i, j] -= a H[k, j]  (j ≤ i, both ancestors of k; upper storage)
-                    h[i * n + j] -= a * h[k * n + j];
+            // Columns i < k and k are disjoint: split so both can be borrowed.
+            let (left, right) = h.split_at_mut(k * n);
+            let col_k = &mut right[..n];
+            for &i in &model.dof_ancestors[k] {
+                let a = col_k[i] / hkk;
+                let col_i = &mut left[i * n..(i + 1) * n];
+                // H[i, j] -= a H[k, j] for j = i and every ancestor of i (upper storage).
+                for &(lo, hi) in &model.dof_self_ancestor_ranges[i] {
+                    for (hij, hkj) in col_i[lo..hi].iter_mut().zip(&col_k[lo..hi]) {
+                        *hij -= a * hkj;
+                    }
                 }
-                h[k * n + i] = a;
+                col_k[i] = a;
             }
         }
         self.factorized = true;
@@ -315,8 +320,11 @@ impl Data {
         // x ← L⁻ᵀ x
         for i in (0..n).rev() {
             let xi = x[i];
-            for &j in &model.dof_ancestors[i] {
-                x[j] -= h[i * n + j] * xi;
+            let col = &h[i * n..(i + 1) * n];
+            for &(lo, hi) in &model.dof_ancestor_ranges[i] {
+                for (xj, l) in x[lo..hi].iter_mut().zip(&col[lo..hi]) {
+                    *xj -= l * xi;
+                }
             }
         }
         // x ← D⁻¹ x
@@ -325,9 +333,14 @@ impl Data {
         }
         // x ← L⁻¹ x
         for i in 0..n {
+            let col = &h[i * n..(i + 1) * n];
             let mut acc = x[i];
-            for &j in &model.dof_ancestors[i] {
-                acc -= h[i * n + j] * x[j];
+            for &(lo, hi) in &model.dof_ancestor_ranges[i] {
+                acc -= x[lo..hi]
+                    .iter()
+                    .zip(&col[lo..hi])
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>();
             }
             x[i] = acc;
         }
@@ -359,10 +372,17 @@ impl Data {
         let h = self.ltdl.as_slice();
         // Y ← L⁻ᵀ Y
         for i in (0..n).rev() {
-            for &j in &model.dof_ancestors[i] {
-                let l = h[i * n + j];
-                for r in 0..6 {
-                    y[r * n + j] -= l * y[r * n + i];
+            let col = &h[i * n..(i + 1) * n];
+            for r in 0..6 {
+                let yr = &mut y[r * n..(r + 1) * n];
+                let yi = yr[i];
+                if yi == 0.0 {
+                    continue;
+                }
+                for &(lo, hi) in &model.dof_ancestor_ranges[i] {
+                    for (yj, l) in yr[lo..hi].iter_mut().zip(&col[lo..hi]) {
+                        *yj -= l * yi;
+                    }
                 }
             }
         }

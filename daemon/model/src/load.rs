@@ -473,6 +473,28 @@ fn finish(
             a
         })
         .collect();
+    let ranges = |mut idx: Vec<usize>| -> Vec<(usize, usize)> {
+        idx.sort_unstable();
+        let mut out: Vec<(usize, usize)> = Vec::new();
+        for i in idx {
+            match out.last_mut() {
+                Some(r) if r.1 == i => r.1 = i + 1,
+                _ => out.push((i, i + 1)),
+            }
+        }
+        out
+    };
+    let dof_ancestor_ranges: Vec<Vec<(usize, usize)>> =
+        dof_ancestors.iter().map(|a| ranges(a.clone())).collect();
+    let dof_self_ancestor_ranges: Vec<Vec<(usize, usize)>> = dof_ancestors
+        .iter()
+        .enumerate()
+        .map(|(k, a)| {
+            let mut v = a.clone();
+            v.push(k);
+            ranges(v)
+        })
+        .collect();
     let mut v_names: Vec<String> = Vec::with_capacity(nv);
     if floating {
         v_names.extend(BASE_V_NAMES.iter().map(|s| (*s).to_owned()));
@@ -502,6 +524,8 @@ fn finish(
         total_mass,
         gravity: options.gravity,
         dof_ancestors,
+        dof_ancestor_ranges,
+        dof_self_ancestor_ranges,
         support,
         v_names,
     })

@@ -160,6 +160,11 @@ pub struct Model {
     /// pattern of its row of the LTDL factor. The 6 base DOFs count as a chain, which gives
     /// `M` the tree structure the factorisation exploits.
     pub(crate) dof_ancestors: Vec<Vec<usize>>,
+    /// `dof_ancestors[k]` as ascending contiguous index ranges `[lo, hi)` (the base chain and
+    /// each branch are contiguous in depth-first order), for vectorisable sparse loops.
+    pub(crate) dof_ancestor_ranges: Vec<Vec<(usize, usize)>>,
+    /// The same ranges with the DOF itself included.
+    pub(crate) dof_self_ancestor_ranges: Vec<Vec<(usize, usize)>>,
     /// For each body, the DOFs of the body and of its ancestors, ascending.
     pub(crate) support: Vec<Vec<usize>>,
     /// Velocity names, the order of every vector and matrix.
