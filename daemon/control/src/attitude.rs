@@ -79,9 +79,19 @@ pub enum AttitudeTrip {
     /// |pitch| exceeded `max_angle` (value in rad).
     PitchAngle(f64),
     /// |α̈_cmd| of the roll axis of leg `leg` exceeded `max_control_action` (rad/s²).
-    RollAction { leg: usize, value: f64 },
+    RollAction {
+        /// Leg index (0-based, stack order).
+        leg: usize,
+        /// The commanded acceleration (rad/s²).
+        value: f64,
+    },
     /// |α̈_cmd| of the pitch axis of leg `leg` exceeded `max_control_action` (rad/s²).
-    PitchAction { leg: usize, value: f64 },
+    PitchAction {
+        /// Leg index (0-based, stack order).
+        leg: usize,
+        /// The commanded acceleration (rad/s²).
+        value: f64,
+    },
     /// The IMU gave a non-finite value.
     NonFinite,
 }

@@ -13,7 +13,6 @@
 //! `μ = Λ J M⁻¹ C q̇ − Λ J̇ q̇` (Khatib's operational-space bias); we use the latter.
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, Matrix3, Matrix6, Matrix6xX, Vector3, Vector6};
-use serde::Deserialize;
 
 use crate::ControlError;
 use crate::damping::modal_damping_factored;
@@ -320,24 +319,6 @@ impl CartesianImpedance {
             twist: *twist,
         };
         Ok(())
-    }
-}
-
-/// Gains as the thesis's stack file or ours gives them (used by the config layer).
-#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
-pub struct GainsArrays {
-    /// Stiffness [x, y, z, roll, pitch, yaw] (N/m, N·m/rad).
-    pub stiffness: [f64; 6],
-    /// Damping ratio per direction (unitless).
-    pub damping: [f64; 6],
-}
-
-impl From<GainsArrays> for ImpedanceGains {
-    fn from(g: GainsArrays) -> Self {
-        Self {
-            stiffness: Vector6::from_column_slice(&g.stiffness),
-            damping_ratio: Vector6::from_column_slice(&g.damping),
-        }
     }
 }
 

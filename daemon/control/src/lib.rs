@@ -6,6 +6,8 @@
 //! Everything that runs per cycle works on buffers allocated at construction: no allocation,
 //! no lock, no logging on the real-time path.
 
+#![warn(missing_docs)]
+
 pub mod attitude;
 #[cfg(feature = "model")]
 pub mod bench;
