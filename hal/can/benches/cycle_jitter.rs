@@ -14,23 +14,43 @@ use chiron_ipc_types::{JointMode, JointSetpoint, RobotState};
 use hdrhistogram::Histogram;
 
 fn main() {
-    let secs: f64 = std::env::var("CHIRON_BENCH_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(5.0);
+    let secs: f64 = std::env::var("CHIRON_BENCH_SECONDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(5.0);
     let dev = UdpTransport::bind("127.0.0.1:0".parse().unwrap()).unwrap();
     let addr = dev.local_addr();
     let mut cfg = CanConfig::builtin();
     cfg.bus = format!("udp://{addr}");
-    let model: Vec<_> = chiron_hal::robot::joints_from_urdf_str(chiron_hal::defaults::DEFAULT_URDF, "built-in")
-        .unwrap()
-        .iter()
-        .map(chiron_can_hal::mapping::ModelJoint::from)
-        .collect();
+    let model: Vec<_> =
+        chiron_hal::robot::joints_from_urdf_str(chiron_hal::defaults::DEFAULT_URDF, "built-in")
+            .unwrap()
+            .iter()
+            .map(chiron_can_hal::mapping::ModelJoint::from)
+            .collect();
     let joints = cfg.resolve(Some(&model), "built-in").unwrap();
     let n = joints.len();
-    let _vbus = VirtualBus::spawn(Box::new(dev), joints.iter().cloned().map(DriveParams::for_joint).collect());
-    let mut b = CanBackend::start(&cfg, joints, master_connector(BusSpec::parse(&cfg.bus).unwrap())).unwrap();
+    let _vbus = VirtualBus::spawn(
+        Box::new(dev),
+        joints.iter().cloned().map(DriveParams::for_joint).collect(),
+    );
+    let mut b = CanBackend::start(
+        &cfg,
+        joints,
+        master_connector(BusSpec::parse(&cfg.bus).unwrap()),
+    )
+    .unwrap();
     // SAFETY: RobotState is plain old data; all-zero is valid.
     let mut state: RobotState = unsafe { std::mem::zeroed() };
-    let sp = JointSetpoint { mode: JointMode::Impedance as u32, reserved: 0, tau_ff: 0.0, q_ref: 0.0, qd_ref: 0.0, kp: 50.0, kd: 5.0 };
+    let sp = JointSetpoint {
+        mode: JointMode::Impedance as u32,
+        reserved: 0,
+        tau_ff: 0.0,
+        q_ref: 0.0,
+        qd_ref: 0.0,
+        kp: 50.0,
+        kd: 5.0,
+    };
     let sps = vec![sp; n];
     let period = Duration::from_millis(2);
     let mut jitter = Histogram::<u64>::new_with_bounds(1, 100_000_000, 3).unwrap();
@@ -70,7 +90,10 @@ fn main() {
     }
     let us = |h: &Histogram<u64>, q: f64| h.value_at_quantile(q) as f64 / 1000.0;
     println!("CAN HAL over UDP, {n} virtual drives, period 2 ms, {measured} cycles measured");
-    for (name, h) in [("cycle start jitter", &jitter), ("SYNC -> last TxPDO", &latency)] {
+    for (name, h) in [
+        ("cycle start jitter", &jitter),
+        ("SYNC -> last TxPDO", &latency),
+    ] {
         println!(
             "{name:>20}: p50 {:8.1} us  p90 {:8.1} us  p99 {:8.1} us  p99.9 {:8.1} us  max {:8.1} us",
             us(h, 0.5),
@@ -81,5 +104,10 @@ fn main() {
         );
     }
     println!("cycles whose TxPDOs missed the 1 ms gather deadline: {incomplete}");
-    println!("malformed frames: {}", b.counters().malformed_frames.load(std::sync::atomic::Ordering::Relaxed));
+    println!(
+        "malformed frames: {}",
+        b.counters()
+            .malformed_frames
+            .load(std::sync::atomic::Ordering::Relaxed)
+    );
 }

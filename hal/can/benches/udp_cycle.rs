@@ -14,7 +14,8 @@ use criterion::{Criterion, criterion_group, criterion_main};
 fn setup(n: usize) -> (VirtualBus, Master) {
     let dev = UdpTransport::bind("127.0.0.1:0".parse().unwrap()).unwrap();
     let addr = dev.local_addr();
-    let mut text = format!("bus: udp://{addr}\ngather_deadline_us: 5000\nmissed_cycles_limit: 50\njoints:\n");
+    let mut text =
+        format!("bus: udp://{addr}\ngather_deadline_us: 5000\nmissed_cycles_limit: 50\njoints:\n");
     for i in 1..=n {
         text.push_str(&format!(
             "  - {{ name: j{i}, node_id: {i}, counts_per_rad: 100000, rated_torque_nm: 20, effort_max: 80, velocity_max: 10, position_min: -3, position_max: 3 }}\n"
@@ -22,7 +23,10 @@ fn setup(n: usize) -> (VirtualBus, Master) {
     }
     let cfg = CanConfig::from_yaml(&text, "bench").unwrap();
     let joints = cfg.resolve(None, "bench").unwrap();
-    let vbus = VirtualBus::spawn(Box::new(dev), joints.iter().cloned().map(DriveParams::for_joint).collect());
+    let vbus = VirtualBus::spawn(
+        Box::new(dev),
+        joints.iter().cloned().map(DriveParams::for_joint).collect(),
+    );
     let spec = BusSpec::parse(&cfg.bus).unwrap();
     let mut m = Master::new(
         MasterSettings::from_config(&cfg),
@@ -32,8 +36,16 @@ fn setup(n: usize) -> (VirtualBus, Master) {
     );
     let t = BusTargets::default();
     let start = Instant::now();
-    while !m.feedback().drives().iter().all(|d| d.phase == DrivePhase::Enabled) {
-        assert!(start.elapsed() < Duration::from_secs(10), "drives not enabled");
+    while !m
+        .feedback()
+        .drives()
+        .iter()
+        .all(|d| d.phase == DrivePhase::Enabled)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "drives not enabled"
+        );
         m.cycle(&t, 0);
         std::thread::sleep(Duration::from_millis(2));
     }

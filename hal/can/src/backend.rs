@@ -11,10 +11,14 @@ use std::time::Instant;
 
 use chiron_hal::RobotBackend;
 use chiron_hal::drive::joint_effort;
-use chiron_ipc_types::{HalStatus, JointInfo, JointMode, JointSetpoint, MAX_JOINTS, RobotState, joint_status};
+use chiron_ipc_types::{
+    HalStatus, JointInfo, JointMode, JointSetpoint, MAX_JOINTS, RobotState, joint_status,
+};
 
 use crate::mapping::{CanConfig, ResolvedJoint};
-use crate::master::{self, BusCounters, BusFeedback, BusTargets, BusThread, Connector, DrivePhase, MasterSettings};
+use crate::master::{
+    self, BusCounters, BusFeedback, BusTargets, BusThread, Connector, DrivePhase, MasterSettings,
+};
 use crate::transport::{BusSpec, Role};
 
 /// The CAN HAL backend: joints, the bus thread and the last targets.
@@ -35,12 +39,22 @@ pub fn master_connector(spec: BusSpec) -> Connector {
 
 impl CanBackend {
     /// Starts the bus thread for `joints` (validated by [`CanConfig::resolve`]).
-    pub fn start(config: &CanConfig, joints: Vec<ResolvedJoint>, connector: Connector) -> std::io::Result<Self> {
+    pub fn start(
+        config: &CanConfig,
+        joints: Vec<ResolvedJoint>,
+        connector: Connector,
+    ) -> std::io::Result<Self> {
         let info = joints
             .iter()
             .map(|j| {
-                JointInfo::new(&j.name, j.position_min, j.position_max, j.velocity_max, j.effort_max)
-                    .expect("names are length-checked by CanConfig::resolve")
+                JointInfo::new(
+                    &j.name,
+                    j.position_min,
+                    j.position_max,
+                    j.velocity_max,
+                    j.effort_max,
+                )
+                .expect("names are length-checked by CanConfig::resolve")
             })
             .collect();
         let bus = master::spawn(MasterSettings::from_config(config), &joints, connector)?;
@@ -112,9 +126,8 @@ impl RobotBackend for CanBackend {
     fn advance(&mut self, setpoints: &[JointSetpoint], _period_s: f64) {
         let fb = self.bus.feedback.read();
         let n = fb.count.min(setpoints.len());
-        for i in 0..n {
+        for (i, sp) in setpoints.iter().enumerate().take(n) {
             let (q, qd) = (fb.drives[i].q, fb.drives[i].qd);
-            let sp = &setpoints[i];
             let t = &mut self.targets.joints[i];
             t.tau = joint_effort(sp, q, qd, self.joints[i].effort_max);
             match JointMode::from_u32(sp.mode) {

@@ -141,7 +141,10 @@ impl Default for DeviceStateMachine {
 impl DeviceStateMachine {
     /// A drive just after power-up, already through its self-test: switch on disabled.
     pub fn new() -> Self {
-        DeviceStateMachine { state: State::SwitchOnDisabled, last_controlword: 0 }
+        DeviceStateMachine {
+            state: State::SwitchOnDisabled,
+            last_controlword: 0,
+        }
     }
 
     /// The current state.
@@ -192,18 +195,18 @@ impl DeviceStateMachine {
             (S::NotReadyToSwitchOn | S::FaultReactionActive | S::Fault, _) => self.state,
             (S::SwitchOnDisabled, C::Shutdown) => S::ReadyToSwitchOn, // 2
             (S::SwitchOnDisabled, _) => S::SwitchOnDisabled,
-            (S::ReadyToSwitchOn, C::SwitchOn) => S::SwitchedOn,                   // 3
-            (S::ReadyToSwitchOn, C::EnableOperation) => S::OperationEnabled,      // 3 + 4
+            (S::ReadyToSwitchOn, C::SwitchOn) => S::SwitchedOn, // 3
+            (S::ReadyToSwitchOn, C::EnableOperation) => S::OperationEnabled, // 3 + 4
             (S::ReadyToSwitchOn, C::DisableVoltage | C::QuickStop) => S::SwitchOnDisabled, // 7
             (S::ReadyToSwitchOn, C::Shutdown) => S::ReadyToSwitchOn,
             (S::SwitchedOn, C::EnableOperation) => S::OperationEnabled, // 4
             (S::SwitchedOn, C::Shutdown) => S::ReadyToSwitchOn,         // 6
             (S::SwitchedOn, C::DisableVoltage | C::QuickStop) => S::SwitchOnDisabled, // 10
             (S::SwitchedOn, C::SwitchOn) => S::SwitchedOn,
-            (S::OperationEnabled, C::SwitchOn) => S::SwitchedOn,          // 5
-            (S::OperationEnabled, C::Shutdown) => S::ReadyToSwitchOn,     // 8
+            (S::OperationEnabled, C::SwitchOn) => S::SwitchedOn, // 5
+            (S::OperationEnabled, C::Shutdown) => S::ReadyToSwitchOn, // 8
             (S::OperationEnabled, C::DisableVoltage) => S::SwitchOnDisabled, // 9
-            (S::OperationEnabled, C::QuickStop) => S::QuickStopActive,    // 11
+            (S::OperationEnabled, C::QuickStop) => S::QuickStopActive, // 11
             (S::OperationEnabled, C::EnableOperation) => S::OperationEnabled,
             (S::QuickStopActive, C::DisableVoltage) => S::SwitchOnDisabled, // 12
             (S::QuickStopActive, C::EnableOperation) => S::OperationEnabled, // 16
@@ -299,7 +302,10 @@ mod tests {
     #[test]
     fn statusword_round_trips_every_state() {
         for s in ALL {
-            assert_eq!(State::from_statusword(s.statusword_bits() | SW_REMOTE | SW_WARNING), Some(s));
+            assert_eq!(
+                State::from_statusword(s.statusword_bits() | SW_REMOTE | SW_WARNING),
+                Some(s)
+            );
         }
         assert_eq!(State::from_statusword(0x0021 & !0x20), None);
     }
@@ -316,7 +322,15 @@ mod tests {
                 seen.push(dev.state());
             }
         }
-        assert_eq!(seen, [State::SwitchOnDisabled, State::ReadyToSwitchOn, State::SwitchedOn, State::OperationEnabled]);
+        assert_eq!(
+            seen,
+            [
+                State::SwitchOnDisabled,
+                State::ReadyToSwitchOn,
+                State::SwitchedOn,
+                State::OperationEnabled
+            ]
+        );
     }
 
     #[test]
@@ -336,14 +350,26 @@ mod tests {
         // the host produces low-then-high when its last word had bit 7 set
         let mut host = HostStateMachine::new();
         host.request_fault_reset();
-        assert_eq!(host.controlword(Some(State::Fault), Target::Enabled), CW_FAULT_RESET);
+        assert_eq!(
+            host.controlword(Some(State::Fault), Target::Enabled),
+            CW_FAULT_RESET
+        );
         host.request_fault_reset();
-        assert_eq!(host.controlword(Some(State::Fault), Target::Enabled), CW_DISABLE_VOLTAGE);
+        assert_eq!(
+            host.controlword(Some(State::Fault), Target::Enabled),
+            CW_DISABLE_VOLTAGE
+        );
         assert!(host.fault_reset_pending());
-        assert_eq!(host.controlword(Some(State::Fault), Target::Enabled), CW_FAULT_RESET);
+        assert_eq!(
+            host.controlword(Some(State::Fault), Target::Enabled),
+            CW_FAULT_RESET
+        );
         assert!(!host.fault_reset_pending());
         // without a request, a faulted drive only gets "disable voltage"
-        assert_eq!(host.controlword(Some(State::Fault), Target::Enabled), CW_DISABLE_VOLTAGE);
+        assert_eq!(
+            host.controlword(Some(State::Fault), Target::Enabled),
+            CW_DISABLE_VOLTAGE
+        );
     }
 
     #[test]

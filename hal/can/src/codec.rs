@@ -293,7 +293,10 @@ fn expect_len(frame: &CanFrame, len: u8) -> Result<&[u8], DecodeError> {
     if frame.len == len {
         Ok(frame.payload())
     } else {
-        Err(DecodeError::BadLength { id: frame.id, len: frame.len })
+        Err(DecodeError::BadLength {
+            id: frame.id,
+            len: frame.len,
+        })
     }
 }
 
@@ -303,7 +306,11 @@ fn expedited_size(cmd: u8) -> u8 {
 }
 
 fn masked(value: u32, size: u8) -> u32 {
-    if size >= 4 { value } else { value & ((1u32 << (8 * size as u32)) - 1) }
+    if size >= 4 {
+        value
+    } else {
+        value & ((1u32 << (8 * size as u32)) - 1)
+    }
 }
 
 /// Decodes one frame. Never panics, for any id, length and data.
@@ -317,11 +324,20 @@ pub fn decode(frame: &CanFrame) -> Result<Message, DecodeError> {
     match (base, node) {
         (COB_NMT, 0) => {
             let d = expect_len(frame, 2)?;
-            let command = NmtCommand::from_u8(d[0]).ok_or(DecodeError::BadContent { id, what: "NMT command" })?;
+            let command = NmtCommand::from_u8(d[0]).ok_or(DecodeError::BadContent {
+                id,
+                what: "NMT command",
+            })?;
             if d[1] > MAX_NODE_ID {
-                return Err(DecodeError::BadContent { id, what: "NMT node id" });
+                return Err(DecodeError::BadContent {
+                    id,
+                    what: "NMT node id",
+                });
             }
-            Ok(Message::Nmt { command, node: d[1] })
+            Ok(Message::Nmt {
+                command,
+                node: d[1],
+            })
         }
         (0x080, 0) => {
             if frame.len <= 1 {
@@ -335,7 +351,12 @@ pub fn decode(frame: &CanFrame) -> Result<Message, DecodeError> {
             let d = expect_len(frame, 8)?;
             let mut vendor = [0u8; 5];
             vendor.copy_from_slice(&d[3..8]);
-            Ok(Message::Emcy { node, code: u16_at(d, 0), register: d[2], vendor })
+            Ok(Message::Emcy {
+                node,
+                code: u16_at(d, 0),
+                register: d[2],
+                vendor,
+            })
         }
         (COB_TPDO1, _) => {
             let d = expect_len(frame, 8)?;
@@ -357,23 +378,45 @@ pub fn decode(frame: &CanFrame) -> Result<Message, DecodeError> {
         }
         (COB_TPDO2, _) => {
             let d = expect_len(frame, 7)?;
-            Ok(Message::TxPdo2 { node, velocity: u32_at(d, 0) as i32, error_code: u16_at(d, 4), mode_display: d[6] as i8 })
+            Ok(Message::TxPdo2 {
+                node,
+                velocity: u32_at(d, 0) as i32,
+                error_code: u16_at(d, 4),
+                mode_display: d[6] as i8,
+            })
         }
         (COB_RPDO2, _) => {
             let d = expect_len(frame, 4)?;
-            Ok(Message::RxPdo2 { node, target_velocity: u32_at(d, 0) as i32 })
+            Ok(Message::RxPdo2 {
+                node,
+                target_velocity: u32_at(d, 0) as i32,
+            })
         }
         (COB_SDO_TX, _) => {
             let d = expect_len(frame, 8)?;
             let (cmd, index, sub, value) = (d[0], u16_at(d, 1), d[3], u32_at(d, 4));
             let response = match cmd {
                 0x60 => SdoResponse::Downloaded { index, sub },
-                0x80 => SdoResponse::Abort { index, sub, code: value },
+                0x80 => SdoResponse::Abort {
+                    index,
+                    sub,
+                    code: value,
+                },
                 c if c & 0xE3 == 0x43 => {
                     let size = expedited_size(c);
-                    SdoResponse::Uploaded { index, sub, value: masked(value, size), size }
+                    SdoResponse::Uploaded {
+                        index,
+                        sub,
+                        value: masked(value, size),
+                        size,
+                    }
                 }
-                _ => return Err(DecodeError::BadContent { id, what: "SDO response command (only expedited)" }),
+                _ => {
+                    return Err(DecodeError::BadContent {
+                        id,
+                        what: "SDO response command (only expedited)",
+                    });
+                }
             };
             Ok(Message::SdoResponse { node, response })
         }
@@ -382,18 +425,35 @@ pub fn decode(frame: &CanFrame) -> Result<Message, DecodeError> {
             let (cmd, index, sub, value) = (d[0], u16_at(d, 1), d[3], u32_at(d, 4));
             let request = match cmd {
                 0x40 => SdoRequest::Upload { index, sub },
-                0x80 => SdoRequest::Abort { index, sub, code: value },
+                0x80 => SdoRequest::Abort {
+                    index,
+                    sub,
+                    code: value,
+                },
                 c if c & 0xE3 == 0x23 => {
                     let size = expedited_size(c);
-                    SdoRequest::Download { index, sub, value: masked(value, size), size }
+                    SdoRequest::Download {
+                        index,
+                        sub,
+                        value: masked(value, size),
+                        size,
+                    }
                 }
-                _ => return Err(DecodeError::BadContent { id, what: "SDO request command (only expedited)" }),
+                _ => {
+                    return Err(DecodeError::BadContent {
+                        id,
+                        what: "SDO request command (only expedited)",
+                    });
+                }
             };
             Ok(Message::SdoRequest { node, request })
         }
         (COB_HEARTBEAT, _) => {
             let d = expect_len(frame, 1)?;
-            let state = NmtState::from_u8(d[0]).ok_or(DecodeError::BadContent { id, what: "heartbeat state" })?;
+            let state = NmtState::from_u8(d[0]).ok_or(DecodeError::BadContent {
+                id,
+                what: "heartbeat state",
+            })?;
             Ok(Message::Heartbeat { node, state })
         }
         _ => Err(DecodeError::UnknownCobId(id)),
@@ -401,7 +461,11 @@ pub fn decode(frame: &CanFrame) -> Result<Message, DecodeError> {
 }
 
 fn frame(id: u16, data: &[u8]) -> CanFrame {
-    let mut f = CanFrame { id: id & 0x7FF, len: data.len().min(8) as u8, data: [0; 8] };
+    let mut f = CanFrame {
+        id: id & 0x7FF,
+        len: data.len().min(8) as u8,
+        data: [0; 8],
+    };
     let n = data.len().min(8);
     f.data[..n].copy_from_slice(&data[..n]);
     f
@@ -429,33 +493,78 @@ impl Message {
         match *self {
             Message::Nmt { command, node } => frame(COB_NMT, &[command as u8, node & 0x7F]),
             Message::Sync => frame(COB_SYNC, &[]),
-            Message::Emcy { node, code, register, vendor } => {
+            Message::Emcy {
+                node,
+                code,
+                register,
+                vendor,
+            } => {
                 let c = code.to_le_bytes();
-                frame(node_id(COB_EMCY, node), &[c[0], c[1], register, vendor[0], vendor[1], vendor[2], vendor[3], vendor[4]])
+                frame(
+                    node_id(COB_EMCY, node),
+                    &[
+                        c[0], c[1], register, vendor[0], vendor[1], vendor[2], vendor[3], vendor[4],
+                    ],
+                )
             }
-            Message::TxPdo1 { node, statusword, position, torque } => {
+            Message::TxPdo1 {
+                node,
+                statusword,
+                position,
+                torque,
+            } => {
                 let s = statusword.to_le_bytes();
                 let p = position.to_le_bytes();
                 let t = torque.to_le_bytes();
-                frame(node_id(COB_TPDO1, node), &[s[0], s[1], p[0], p[1], p[2], p[3], t[0], t[1]])
+                frame(
+                    node_id(COB_TPDO1, node),
+                    &[s[0], s[1], p[0], p[1], p[2], p[3], t[0], t[1]],
+                )
             }
-            Message::RxPdo1 { node, controlword, target_torque, target_position } => {
+            Message::RxPdo1 {
+                node,
+                controlword,
+                target_torque,
+                target_position,
+            } => {
                 let c = controlword.to_le_bytes();
                 let t = target_torque.to_le_bytes();
                 let p = target_position.to_le_bytes();
-                frame(node_id(COB_RPDO1, node), &[c[0], c[1], t[0], t[1], p[0], p[1], p[2], p[3]])
+                frame(
+                    node_id(COB_RPDO1, node),
+                    &[c[0], c[1], t[0], t[1], p[0], p[1], p[2], p[3]],
+                )
             }
-            Message::TxPdo2 { node, velocity, error_code, mode_display } => {
+            Message::TxPdo2 {
+                node,
+                velocity,
+                error_code,
+                mode_display,
+            } => {
                 let v = velocity.to_le_bytes();
                 let e = error_code.to_le_bytes();
-                frame(node_id(COB_TPDO2, node), &[v[0], v[1], v[2], v[3], e[0], e[1], mode_display as u8])
+                frame(
+                    node_id(COB_TPDO2, node),
+                    &[v[0], v[1], v[2], v[3], e[0], e[1], mode_display as u8],
+                )
             }
-            Message::RxPdo2 { node, target_velocity } => frame(node_id(COB_RPDO2, node), &target_velocity.to_le_bytes()),
+            Message::RxPdo2 {
+                node,
+                target_velocity,
+            } => frame(node_id(COB_RPDO2, node), &target_velocity.to_le_bytes()),
             Message::SdoRequest { node, request } => {
                 let d = match request {
-                    SdoRequest::Download { index, sub, value, size } => {
-                        sdo_bytes(0x23 | size_bits(size), index, sub, masked(value, size.clamp(1, 4)))
-                    }
+                    SdoRequest::Download {
+                        index,
+                        sub,
+                        value,
+                        size,
+                    } => sdo_bytes(
+                        0x23 | size_bits(size),
+                        index,
+                        sub,
+                        masked(value, size.clamp(1, 4)),
+                    ),
                     SdoRequest::Upload { index, sub } => sdo_bytes(0x40, index, sub, 0),
                     SdoRequest::Abort { index, sub, code } => sdo_bytes(0x80, index, sub, code),
                 };
@@ -464,14 +573,24 @@ impl Message {
             Message::SdoResponse { node, response } => {
                 let d = match response {
                     SdoResponse::Downloaded { index, sub } => sdo_bytes(0x60, index, sub, 0),
-                    SdoResponse::Uploaded { index, sub, value, size } => {
-                        sdo_bytes(0x43 | size_bits(size), index, sub, masked(value, size.clamp(1, 4)))
-                    }
+                    SdoResponse::Uploaded {
+                        index,
+                        sub,
+                        value,
+                        size,
+                    } => sdo_bytes(
+                        0x43 | size_bits(size),
+                        index,
+                        sub,
+                        masked(value, size.clamp(1, 4)),
+                    ),
                     SdoResponse::Abort { index, sub, code } => sdo_bytes(0x80, index, sub, code),
                 };
                 frame(node_id(COB_SDO_TX, node), &d)
             }
-            Message::Heartbeat { node, state } => frame(node_id(COB_HEARTBEAT, node), &[state as u8]),
+            Message::Heartbeat { node, state } => {
+                frame(node_id(COB_HEARTBEAT, node), &[state as u8])
+            }
         }
     }
 }
@@ -488,67 +607,171 @@ mod tests {
 
     #[test]
     fn nmt_frames() {
-        let f = round_trip(Message::Nmt { command: NmtCommand::Start, node: 5 });
+        let f = round_trip(Message::Nmt {
+            command: NmtCommand::Start,
+            node: 5,
+        });
         assert_eq!((f.id, f.payload()), (0x000, &[0x01, 5][..]));
-        let f = round_trip(Message::Nmt { command: NmtCommand::PreOperational, node: 0 });
+        let f = round_trip(Message::Nmt {
+            command: NmtCommand::PreOperational,
+            node: 0,
+        });
         assert_eq!(f.payload(), &[0x80, 0]);
-        for c in [NmtCommand::Stop, NmtCommand::ResetNode, NmtCommand::ResetCommunication] {
-            round_trip(Message::Nmt { command: c, node: 127 });
+        for c in [
+            NmtCommand::Stop,
+            NmtCommand::ResetNode,
+            NmtCommand::ResetCommunication,
+        ] {
+            round_trip(Message::Nmt {
+                command: c,
+                node: 127,
+            });
         }
-        assert!(matches!(decode(&CanFrame::new(0, &[0x03, 1]).unwrap()), Err(DecodeError::BadContent { .. })));
-        assert!(matches!(decode(&CanFrame::new(0, &[0x01, 200]).unwrap()), Err(DecodeError::BadContent { .. })));
-        assert!(matches!(decode(&CanFrame::new(0, &[0x01]).unwrap()), Err(DecodeError::BadLength { .. })));
+        assert!(matches!(
+            decode(&CanFrame::new(0, &[0x03, 1]).unwrap()),
+            Err(DecodeError::BadContent { .. })
+        ));
+        assert!(matches!(
+            decode(&CanFrame::new(0, &[0x01, 200]).unwrap()),
+            Err(DecodeError::BadContent { .. })
+        ));
+        assert!(matches!(
+            decode(&CanFrame::new(0, &[0x01]).unwrap()),
+            Err(DecodeError::BadLength { .. })
+        ));
     }
 
     #[test]
     fn sync_frame() {
         let f = round_trip(Message::Sync);
         assert_eq!((f.id, f.len), (0x080, 0));
-        assert_eq!(decode(&CanFrame::new(0x80, &[7]).unwrap()), Ok(Message::Sync));
+        assert_eq!(
+            decode(&CanFrame::new(0x80, &[7]).unwrap()),
+            Ok(Message::Sync)
+        );
         assert!(decode(&CanFrame::new(0x80, &[7, 8]).unwrap()).is_err());
     }
 
     #[test]
     fn emcy_frame() {
-        let f = round_trip(Message::Emcy { node: 3, code: 0x2310, register: 0x03, vendor: [1, 2, 3, 4, 5] });
+        let f = round_trip(Message::Emcy {
+            node: 3,
+            code: 0x2310,
+            register: 0x03,
+            vendor: [1, 2, 3, 4, 5],
+        });
         assert_eq!(f.id, 0x083);
         assert_eq!(f.payload(), &[0x10, 0x23, 0x03, 1, 2, 3, 4, 5]);
     }
 
     #[test]
     fn pdo_frames_have_the_documented_layout() {
-        let f = round_trip(Message::TxPdo1 { node: 1, statusword: 0x0627, position: -2, torque: -300 });
+        let f = round_trip(Message::TxPdo1 {
+            node: 1,
+            statusword: 0x0627,
+            position: -2,
+            torque: -300,
+        });
         assert_eq!(f.id, 0x181);
-        assert_eq!(f.payload(), &[0x27, 0x06, 0xFE, 0xFF, 0xFF, 0xFF, 0xD4, 0xFE]);
-        let f = round_trip(Message::RxPdo1 { node: 0x10, controlword: 0x000F, target_torque: 1000, target_position: 0x01020304 });
+        assert_eq!(
+            f.payload(),
+            &[0x27, 0x06, 0xFE, 0xFF, 0xFF, 0xFF, 0xD4, 0xFE]
+        );
+        let f = round_trip(Message::RxPdo1 {
+            node: 0x10,
+            controlword: 0x000F,
+            target_torque: 1000,
+            target_position: 0x01020304,
+        });
         assert_eq!(f.id, 0x210);
         assert_eq!(f.payload(), &[0x0F, 0x00, 0xE8, 0x03, 4, 3, 2, 1]);
-        let f = round_trip(Message::TxPdo2 { node: 127, velocity: 100_000, error_code: 0x8700, mode_display: 10 });
+        let f = round_trip(Message::TxPdo2 {
+            node: 127,
+            velocity: 100_000,
+            error_code: 0x8700,
+            mode_display: 10,
+        });
         assert_eq!((f.id, f.len), (0x2FF, 7));
-        let f = round_trip(Message::RxPdo2 { node: 2, target_velocity: -5 });
+        let f = round_trip(Message::RxPdo2 {
+            node: 2,
+            target_velocity: -5,
+        });
         assert_eq!((f.id, f.len), (0x302, 4));
         // wrong DLC on each PDO is rejected
         for id in [0x181u16, 0x201, 0x281, 0x301] {
             let bad = CanFrame::new(id, &[0; 3]).unwrap();
-            assert!(matches!(decode(&bad), Err(DecodeError::BadLength { .. })), "id {id:#x}");
+            assert!(
+                matches!(decode(&bad), Err(DecodeError::BadLength { .. })),
+                "id {id:#x}"
+            );
         }
     }
 
     #[test]
     fn sdo_expedited_download_and_upload() {
         for (size, cmd) in [(1u8, 0x2F), (2, 0x2B), (3, 0x27), (4, 0x23)] {
-            let value = 0xA1B2C3D4u32 & if size == 4 { u32::MAX } else { (1 << (8 * size)) - 1 };
-            let f = round_trip(Message::SdoRequest { node: 7, request: SdoRequest::Download { index: 0x6060, sub: 0, value, size } });
-            assert_eq!((f.id, f.data[0], f.data[1], f.data[2], f.data[3]), (0x607, cmd, 0x60, 0x60, 0));
-            let f = round_trip(Message::SdoResponse { node: 7, response: SdoResponse::Uploaded { index: 0x1017, sub: 0, value, size } });
+            let value = 0xA1B2C3D4u32
+                & if size == 4 {
+                    u32::MAX
+                } else {
+                    (1 << (8 * size)) - 1
+                };
+            let f = round_trip(Message::SdoRequest {
+                node: 7,
+                request: SdoRequest::Download {
+                    index: 0x6060,
+                    sub: 0,
+                    value,
+                    size,
+                },
+            });
+            assert_eq!(
+                (f.id, f.data[0], f.data[1], f.data[2], f.data[3]),
+                (0x607, cmd, 0x60, 0x60, 0)
+            );
+            let f = round_trip(Message::SdoResponse {
+                node: 7,
+                response: SdoResponse::Uploaded {
+                    index: 0x1017,
+                    sub: 0,
+                    value,
+                    size,
+                },
+            });
             assert_eq!((f.id, f.data[0]), (0x587, cmd + 0x20));
         }
-        let f = round_trip(Message::SdoRequest { node: 7, request: SdoRequest::Upload { index: 0x6041, sub: 0 } });
+        let f = round_trip(Message::SdoRequest {
+            node: 7,
+            request: SdoRequest::Upload {
+                index: 0x6041,
+                sub: 0,
+            },
+        });
         assert_eq!(f.data[0], 0x40);
-        let f = round_trip(Message::SdoResponse { node: 7, response: SdoResponse::Downloaded { index: 0x6060, sub: 0 } });
+        let f = round_trip(Message::SdoResponse {
+            node: 7,
+            response: SdoResponse::Downloaded {
+                index: 0x6060,
+                sub: 0,
+            },
+        });
         assert_eq!(f.data[0], 0x60);
-        round_trip(Message::SdoResponse { node: 7, response: SdoResponse::Abort { index: 0x1234, sub: 1, code: SDO_ABORT_NO_OBJECT } });
-        round_trip(Message::SdoRequest { node: 7, request: SdoRequest::Abort { index: 0x1234, sub: 1, code: SDO_ABORT_BAD_COMMAND } });
+        round_trip(Message::SdoResponse {
+            node: 7,
+            response: SdoResponse::Abort {
+                index: 0x1234,
+                sub: 1,
+                code: SDO_ABORT_NO_OBJECT,
+            },
+        });
+        round_trip(Message::SdoRequest {
+            node: 7,
+            request: SdoRequest::Abort {
+                index: 0x1234,
+                sub: 1,
+                code: SDO_ABORT_BAD_COMMAND,
+            },
+        });
         // a segmented-transfer initiate is not supported and says so
         let seg = CanFrame::new(0x607, &[0x21, 0, 0x10, 0, 0, 0, 0, 0]).unwrap();
         assert!(matches!(decode(&seg), Err(DecodeError::BadContent { .. })));
@@ -556,22 +779,36 @@ mod tests {
 
     #[test]
     fn heartbeat_frames() {
-        for s in [NmtState::BootUp, NmtState::Stopped, NmtState::Operational, NmtState::PreOperational] {
+        for s in [
+            NmtState::BootUp,
+            NmtState::Stopped,
+            NmtState::Operational,
+            NmtState::PreOperational,
+        ] {
             let f = round_trip(Message::Heartbeat { node: 9, state: s });
             assert_eq!((f.id, f.len), (0x709, 1));
         }
         // toggle bit ignored
         assert_eq!(
             decode(&CanFrame::new(0x709, &[0x85]).unwrap()),
-            Ok(Message::Heartbeat { node: 9, state: NmtState::Operational })
+            Ok(Message::Heartbeat {
+                node: 9,
+                state: NmtState::Operational
+            })
         );
         assert!(decode(&CanFrame::new(0x709, &[0x33]).unwrap()).is_err());
     }
 
     #[test]
     fn unknown_cob_ids_are_rejected() {
-        for id in [0x001u16, 0x100, 0x180, 0x381, 0x401, 0x481, 0x501, 0x681, 0x781, 0x7FF] {
-            assert_eq!(decode(&CanFrame::new(id, &[0; 8]).unwrap()), Err(DecodeError::UnknownCobId(id)), "id {id:#x}");
+        for id in [
+            0x001u16, 0x100, 0x180, 0x381, 0x401, 0x481, 0x501, 0x681, 0x781, 0x7FF,
+        ] {
+            assert_eq!(
+                decode(&CanFrame::new(id, &[0; 8]).unwrap()),
+                Err(DecodeError::UnknownCobId(id)),
+                "id {id:#x}"
+            );
         }
     }
 }

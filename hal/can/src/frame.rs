@@ -24,7 +24,11 @@ impl CanFrame {
         if id > MAX_STD_ID || data.len() > 8 {
             return None;
         }
-        let mut frame = CanFrame { id, len: data.len() as u8, data: [0; 8] };
+        let mut frame = CanFrame {
+            id,
+            len: data.len() as u8,
+            data: [0; 8],
+        };
         frame.data[..data.len()].copy_from_slice(data);
         Some(frame)
     }

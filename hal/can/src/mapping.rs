@@ -217,8 +217,10 @@ impl From<&chiron_ipc_types::JointInfo> for ModelJoint {
 
 /// Reads the actuated (revolute, continuous, prismatic) joints of a URDF file.
 pub fn model_joints_from_urdf(path: &Path) -> Result<Vec<ModelJoint>, ConfigError> {
-    let robot = urdf_rs::read_file(path)
-        .map_err(|e| ConfigError { file: path.display().to_string(), message: format!("cannot read URDF: {e}") })?;
+    let robot = urdf_rs::read_file(path).map_err(|e| ConfigError {
+        file: path.display().to_string(),
+        message: format!("cannot read URDF: {e}"),
+    })?;
     let mut out = Vec::new();
     for j in &robot.joints {
         use urdf_rs::JointType as T;
@@ -287,37 +289,58 @@ impl ResolvedJoint {
     /// Joint torque, N·m → drive torque units (saturated to i16).
     pub fn units_from_torque(&self, tau: f64) -> i16 {
         let u = (tau * 1000.0 / self.rated_torque_nm * self.direction).round();
-        if u.is_nan() { 0 } else { u.clamp(i16::MIN as f64, i16::MAX as f64) as i16 }
+        if u.is_nan() {
+            0
+        } else {
+            u.clamp(i16::MIN as f64, i16::MAX as f64) as i16
+        }
     }
 }
 
 fn sat_i32(v: f64) -> i32 {
-    if v.is_nan() { 0 } else { v.clamp(i32::MIN as f64, i32::MAX as f64) as i32 }
+    if v.is_nan() {
+        0
+    } else {
+        v.clamp(i32::MIN as f64, i32::MAX as f64) as i32
+    }
 }
 
 impl CanConfig {
     /// Parses YAML text; `file` names the source in errors.
     pub fn from_yaml(text: &str, file: &str) -> Result<Self, ConfigError> {
-        serde_yaml::from_str(text).map_err(|e| ConfigError { file: file.to_string(), message: e.to_string() })
+        serde_yaml::from_str(text).map_err(|e| ConfigError {
+            file: file.to_string(),
+            message: e.to_string(),
+        })
     }
 
     /// Reads and parses a file.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ConfigError { file: path.display().to_string(), message: format!("cannot read: {e}") })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: path.display().to_string(),
+            message: format!("cannot read: {e}"),
+        })?;
         Self::from_yaml(&text, &path.display().to_string())
     }
 
     /// The built-in CENTAURO configuration.
     pub fn builtin() -> Self {
-        Self::from_yaml(DEFAULT_CONFIG_YAML, "<built-in config/hal/can.yaml>").expect("the embedded config parses (tested)")
+        Self::from_yaml(DEFAULT_CONFIG_YAML, "<built-in config/hal/can.yaml>")
+            .expect("the embedded config parses (tested)")
     }
 
     /// Checks the mapping (ids, duplicates, units, timing) and, when `model` is given, that
     /// every model joint is mapped or ignored and every mapped joint exists in the model;
     /// limits missing in the file are taken from the model. `file` names the source in errors.
-    pub fn resolve(&self, model: Option<&[ModelJoint]>, file: &str) -> Result<Vec<ResolvedJoint>, ConfigError> {
-        let err = |message: String| ConfigError { file: file.to_string(), message };
+    pub fn resolve(
+        &self,
+        model: Option<&[ModelJoint]>,
+        file: &str,
+    ) -> Result<Vec<ResolvedJoint>, ConfigError> {
+        let err = |message: String| ConfigError {
+            file: file.to_string(),
+            message,
+        };
         BusSpec::parse(&self.bus).map_err(|e| err(format!("field `bus`: {e}")))?;
         if self.missed_cycles_limit == 0 {
             return Err(err("field `missed_cycles_limit`: must be at least 1".into()));
@@ -326,10 +349,17 @@ impl CanConfig {
             return Err(err("field `joints`: no joint mapped".into()));
         }
         if self.joints.len() > chiron_ipc_types::MAX_JOINTS {
-            return Err(err(format!("field `joints`: {} joints, at most {}", self.joints.len(), chiron_ipc_types::MAX_JOINTS)));
+            return Err(err(format!(
+                "field `joints`: {} joints, at most {}",
+                self.joints.len(),
+                chiron_ipc_types::MAX_JOINTS
+            )));
         }
-        let model_by_name: HashMap<&str, &ModelJoint> =
-            model.unwrap_or(&[]).iter().map(|j| (j.name.as_str(), j)).collect();
+        let model_by_name: HashMap<&str, &ModelJoint> = model
+            .unwrap_or(&[])
+            .iter()
+            .map(|j| (j.name.as_str(), j))
+            .collect();
         let mut ids: HashMap<u8, &str> = HashMap::new();
         let mut names: HashSet<&str> = HashSet::new();
         let mut out = Vec::with_capacity(self.joints.len());
@@ -339,7 +369,10 @@ impl CanConfig {
                 return Err(err(format!("{at}: node_id {} outside 1..=127", j.node_id)));
             }
             if let Some(other) = ids.insert(j.node_id, &j.name) {
-                return Err(err(format!("{at}: node_id {} already used by joint `{other}`", j.node_id)));
+                return Err(err(format!(
+                    "{at}: node_id {} already used by joint `{other}`",
+                    j.node_id
+                )));
             }
             if !names.insert(&j.name) {
                 return Err(err(format!("{at}: joint mapped twice")));
@@ -351,17 +384,30 @@ impl CanConfig {
                 return Err(err(format!("{at}: rated_torque_nm must be > 0")));
             }
             if j.direction != 1 && j.direction != -1 {
-                return Err(err(format!("{at}: direction must be 1 or -1, not {}", j.direction)));
+                return Err(err(format!(
+                    "{at}: direction must be 1 or -1, not {}",
+                    j.direction
+                )));
             }
             if chiron_ipc_types::JointInfo::new(&j.name, 0.0, 0.0, 0.0, 0.0).is_none() {
-                return Err(err(format!("{at}: name longer than {} bytes", chiron_ipc_types::JOINT_NAME_LEN)));
+                return Err(err(format!(
+                    "{at}: name longer than {} bytes",
+                    chiron_ipc_types::JOINT_NAME_LEN
+                )));
             }
             let m = model_by_name.get(j.name.as_str());
             if model.is_some() && m.is_none() {
                 return Err(err(format!("{at}: no such joint in the robot model")));
             }
-            let pick = |v: Option<f64>, from_model: Option<f64>, field: &str| -> Result<f64, ConfigError> {
-                v.or(from_model).ok_or_else(|| err(format!("{at}: `{field}` not given and no robot model to take it from")))
+            let pick = |v: Option<f64>,
+                        from_model: Option<f64>,
+                        field: &str|
+             -> Result<f64, ConfigError> {
+                v.or(from_model).ok_or_else(|| {
+                    err(format!(
+                        "{at}: `{field}` not given and no robot model to take it from"
+                    ))
+                })
             };
             let r = ResolvedJoint {
                 name: j.name.clone(),
@@ -375,14 +421,20 @@ impl CanConfig {
                 velocity_max: pick(j.velocity_max, m.map(|m| m.velocity_max), "velocity_max")?,
                 effort_max: pick(j.effort_max, m.map(|m| m.effort_max), "effort_max")?,
             };
-            if r.position_min.is_nan() || r.position_max.is_nan() || r.position_min > r.position_max {
+            if r.position_min.is_nan() || r.position_max.is_nan() || r.position_min > r.position_max
+            {
                 return Err(err(format!("{at}: position_min > position_max")));
             }
-            if !(r.effort_max.is_finite() && r.effort_max > 0.0) || !(r.velocity_max > 0.0) {
-                return Err(err(format!("{at}: effort_max and velocity_max must be > 0")));
+            let limits_ok = r.effort_max.is_finite() && r.effort_max > 0.0 && r.velocity_max > 0.0;
+            if !limits_ok {
+                return Err(err(format!(
+                    "{at}: effort_max and velocity_max must be > 0"
+                )));
             }
             if r.effort_max * 1000.0 / r.rated_torque_nm > i16::MAX as f64 {
-                return Err(err(format!("{at}: effort_max does not fit the drive's torque range (32.767 × rated)")));
+                return Err(err(format!(
+                    "{at}: effort_max does not fit the drive's torque range (32.767 × rated)"
+                )));
             }
             out.push(r);
         }
@@ -401,7 +453,9 @@ impl CanConfig {
             }
             for n in &self.ignore_joints {
                 if !model_by_name.contains_key(n.as_str()) {
-                    return Err(err(format!("field `ignore_joints`: `{n}` is not a joint of the robot model")));
+                    return Err(err(format!(
+                        "field `ignore_joints`: `{n}` is not a joint of the robot model"
+                    )));
                 }
             }
         }
@@ -447,45 +501,101 @@ mod tests {
         let cfg = CanConfig::builtin();
         let joints = cfg.resolve(Some(&model), "builtin").unwrap();
         assert!(joints.len() >= 37, "{} joints", joints.len());
-        for name in ["hip_yaw_1", "knee_pitch_4", "j_wheel_2", "torso_yaw", "j_arm2_6"] {
+        for name in [
+            "hip_yaw_1",
+            "knee_pitch_4",
+            "j_wheel_2",
+            "torso_yaw",
+            "j_arm2_6",
+        ] {
             assert!(joints.iter().any(|j| j.name == name), "{name}");
         }
         let knee = joints.iter().find(|j| j.name == "knee_pitch_1").unwrap();
         let m = model.iter().find(|j| j.name == "knee_pitch_1").unwrap();
         assert_eq!(knee.effort_max, m.effort_max);
-        assert!(joints.iter().find(|j| j.name == "j_wheel_1").unwrap().position_max.is_infinite());
+        assert!(
+            joints
+                .iter()
+                .find(|j| j.name == "j_wheel_1")
+                .unwrap()
+                .position_max
+                .is_infinite()
+        );
     }
 
     #[test]
     fn duplicated_and_invalid_ids_are_named() {
-        let text = tiny("  - { name: b, node_id: 1, counts_per_rad: 1000, rated_torque_nm: 10, effort_max: 1, velocity_max: 1, position_min: 0, position_max: 1 }");
-        let e = CanConfig::from_yaml(&text, "x.yaml").unwrap().resolve(None, "x.yaml").unwrap_err().to_string();
-        assert!(e.contains("x.yaml") && e.contains("`b`") && e.contains("already used by joint `a`"), "{e}");
-        let text = tiny("  - { name: b, node_id: 128, counts_per_rad: 1000, rated_torque_nm: 10, effort_max: 1, velocity_max: 1, position_min: 0, position_max: 1 }");
-        let e = CanConfig::from_yaml(&text, "x.yaml").unwrap().resolve(None, "x.yaml").unwrap_err().to_string();
+        let text = tiny(
+            "  - { name: b, node_id: 1, counts_per_rad: 1000, rated_torque_nm: 10, effort_max: 1, velocity_max: 1, position_min: 0, position_max: 1 }",
+        );
+        let e = CanConfig::from_yaml(&text, "x.yaml")
+            .unwrap()
+            .resolve(None, "x.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("x.yaml") && e.contains("`b`") && e.contains("already used by joint `a`"),
+            "{e}"
+        );
+        let text = tiny(
+            "  - { name: b, node_id: 128, counts_per_rad: 1000, rated_torque_nm: 10, effort_max: 1, velocity_max: 1, position_min: 0, position_max: 1 }",
+        );
+        let e = CanConfig::from_yaml(&text, "x.yaml")
+            .unwrap()
+            .resolve(None, "x.yaml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("node_id 128"), "{e}");
-        let text = tiny("  - { name: a, node_id: 2, counts_per_rad: 1000, rated_torque_nm: 10, effort_max: 1, velocity_max: 1, position_min: 0, position_max: 1 }");
-        let e = CanConfig::from_yaml(&text, "x.yaml").unwrap().resolve(None, "x.yaml").unwrap_err().to_string();
+        let text = tiny(
+            "  - { name: a, node_id: 2, counts_per_rad: 1000, rated_torque_nm: 10, effort_max: 1, velocity_max: 1, position_min: 0, position_max: 1 }",
+        );
+        let e = CanConfig::from_yaml(&text, "x.yaml")
+            .unwrap()
+            .resolve(None, "x.yaml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("mapped twice"), "{e}");
     }
 
     #[test]
     fn unknown_fields_and_bad_values_are_named() {
-        let e = CanConfig::from_yaml(&tiny("bogus: 3\n"), "y.yaml").unwrap_err().to_string();
+        let e = CanConfig::from_yaml(&tiny("bogus: 3\n"), "y.yaml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("y.yaml") && e.contains("bogus"), "{e}");
         let text = tiny("").replace("counts_per_rad: 1000", "counts_per_rad: -5");
-        let e = CanConfig::from_yaml(&text, "y.yaml").unwrap().resolve(None, "y.yaml").unwrap_err().to_string();
+        let e = CanConfig::from_yaml(&text, "y.yaml")
+            .unwrap()
+            .resolve(None, "y.yaml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("counts_per_rad"), "{e}");
         let text = tiny("").replace("udp://127.0.0.1:1", "tcp://x");
-        let e = CanConfig::from_yaml(&text, "y.yaml").unwrap().resolve(None, "y.yaml").unwrap_err().to_string();
+        let e = CanConfig::from_yaml(&text, "y.yaml")
+            .unwrap()
+            .resolve(None, "y.yaml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("bus"), "{e}");
     }
 
     #[test]
     fn unmapped_and_unknown_model_joints_are_named() {
         let model = vec![
-            ModelJoint { name: "a".into(), position_min: -1.0, position_max: 1.0, velocity_max: 1.0, effort_max: 5.0 },
-            ModelJoint { name: "c".into(), position_min: -1.0, position_max: 1.0, velocity_max: 1.0, effort_max: 5.0 },
+            ModelJoint {
+                name: "a".into(),
+                position_min: -1.0,
+                position_max: 1.0,
+                velocity_max: 1.0,
+                effort_max: 5.0,
+            },
+            ModelJoint {
+                name: "c".into(),
+                position_min: -1.0,
+                position_max: 1.0,
+                velocity_max: 1.0,
+                effort_max: 5.0,
+            },
         ];
         let cfg = CanConfig::from_yaml(&tiny(""), "z.yaml").unwrap();
         let e = cfg.resolve(Some(&model), "z.yaml").unwrap_err().to_string();

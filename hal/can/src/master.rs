@@ -159,7 +159,10 @@ pub struct BusTargets {
 
 impl Default for BusTargets {
     fn default() -> Self {
-        BusTargets { seq: 0, joints: [JointTarget::default(); MAX_JOINTS] }
+        BusTargets {
+            seq: 0,
+            joints: [JointTarget::default(); MAX_JOINTS],
+        }
     }
 }
 
@@ -232,7 +235,10 @@ impl MasterSettings {
             sdo_retries: c.sdo_retries,
             heartbeat_ms: c.heartbeat_producer_ms,
             heartbeat_timeout: Duration::from_millis(c.heartbeat_timeout_ms),
-            backoff: (Duration::from_millis(c.reconnect_backoff_min_ms.max(1)), Duration::from_millis(c.reconnect_backoff_max_ms.max(1))),
+            backoff: (
+                Duration::from_millis(c.reconnect_backoff_min_ms.max(1)),
+                Duration::from_millis(c.reconnect_backoff_max_ms.max(1)),
+            ),
             fault_reset: c.fault_reset,
             auto_reset_delay: Duration::from_millis(c.auto_fault_reset_delay_ms),
             lost_retry: Duration::from_millis(300),
@@ -261,7 +267,13 @@ struct Drive {
 }
 
 impl Drive {
-    fn set_phase(&mut self, phase: DrivePhase, issue: DriveIssue, now: Instant, counters: &BusCounters) {
+    fn set_phase(
+        &mut self,
+        phase: DrivePhase,
+        issue: DriveIssue,
+        now: Instant,
+        counters: &BusCounters,
+    ) {
         if matches!(phase, DrivePhase::Faulted | DrivePhase::Lost)
             && !matches!(self.fb.phase, DrivePhase::Faulted | DrivePhase::Lost)
         {
@@ -299,7 +311,12 @@ const NO_DRIVE: u8 = u8::MAX;
 
 impl Master {
     /// A master for `joints` (validated: ids unique and in range) that opens its bus with `connector`.
-    pub fn new(s: MasterSettings, joints: &[ResolvedJoint], connector: Connector, counters: Arc<BusCounters>) -> Self {
+    pub fn new(
+        s: MasterSettings,
+        joints: &[ResolvedJoint],
+        connector: Connector,
+        counters: Arc<BusCounters>,
+    ) -> Self {
         let now = Instant::now();
         let mut by_node = [NO_DRIVE; 128];
         let drives = joints
@@ -307,8 +324,14 @@ impl Master {
             .enumerate()
             .map(|(i, j)| {
                 by_node[(j.node_id & 0x7F) as usize] = i as u8;
-                let mut writes = [SdoWrite { index: 0, sub: 0, value: 0, size: 1 }; MAX_WRITES];
-                let n_writes = sdo_config::configuration(j.node_id, s.mode, s.heartbeat_ms, &mut writes);
+                let mut writes = [SdoWrite {
+                    index: 0,
+                    sub: 0,
+                    value: 0,
+                    size: 1,
+                }; MAX_WRITES];
+                let n_writes =
+                    sdo_config::configuration(j.node_id, s.mode, s.heartbeat_ms, &mut writes);
                 Drive {
                     joint: j.clone(),
                     host: HostStateMachine::new(),
@@ -396,7 +419,9 @@ impl Master {
     }
 
     fn send_now(&mut self, frames_from_batch_start: usize, now: Instant) {
-        let Some(t) = self.transport.as_mut() else { return };
+        let Some(t) = self.transport.as_mut() else {
+            return;
+        };
         if let Err(e) = t.send(&self.batch[frames_from_batch_start..]) {
             match e {
                 TransportError::Transient(_) => {
@@ -410,7 +435,9 @@ impl Master {
     /// Receives one datagram/frame (waiting up to `timeout`) and processes it; returns false
     /// when nothing came.
     fn receive(&mut self, timeout: Duration, sync_at: Option<Instant>) -> bool {
-        let Some(t) = self.transport.as_mut() else { return false };
+        let Some(t) = self.transport.as_mut() else {
+            return false;
+        };
         let r = match t.recv(timeout, &mut self.rx) {
             Ok(r) => r,
             Err(TransportError::Transient(_)) => {
@@ -422,8 +449,12 @@ impl Master {
                 return false;
             }
         };
-        self.counters.malformed_frames.fetch_add(r.malformed, Ordering::Relaxed);
-        self.counters.bus_errors.fetch_add(r.bus_errors, Ordering::Relaxed);
+        self.counters
+            .malformed_frames
+            .fetch_add(r.malformed, Ordering::Relaxed);
+        self.counters
+            .bus_errors
+            .fetch_add(r.bus_errors, Ordering::Relaxed);
         let now = Instant::now();
         for i in 0..r.frames {
             let f = self.rx[i];
@@ -436,7 +467,9 @@ impl Master {
         let msg = match codec::decode(f) {
             Ok(m) => m,
             Err(_) => {
-                self.counters.malformed_frames.fetch_add(1, Ordering::Relaxed);
+                self.counters
+                    .malformed_frames
+                    .fetch_add(1, Ordering::Relaxed);
                 return;
             }
         };
@@ -453,20 +486,32 @@ impl Master {
         };
         let idx = self.by_node[(node & 0x7F) as usize];
         if idx == NO_DRIVE {
-            self.counters.malformed_frames.fetch_add(1, Ordering::Relaxed); // unknown node id
+            self.counters
+                .malformed_frames
+                .fetch_add(1, Ordering::Relaxed); // unknown node id
             return;
         }
         let mut advance_config = false;
         let d = &mut self.drives[idx as usize];
         match msg {
-            Message::TxPdo1 { statusword, position, torque, .. } => {
+            Message::TxPdo1 {
+                statusword,
+                position,
+                torque,
+                ..
+            } => {
                 d.fb.statusword = statusword;
                 d.fb.state = State::from_statusword(statusword);
                 d.fb.q = d.joint.position_from_counts(position);
                 d.fb.tau = d.joint.torque_from_units(torque);
                 d.got1 = true;
             }
-            Message::TxPdo2 { velocity, error_code, mode_display, .. } => {
+            Message::TxPdo2 {
+                velocity,
+                error_code,
+                mode_display,
+                ..
+            } => {
                 d.fb.qd = d.joint.velocity_from_counts(velocity);
                 if error_code != 0 {
                     d.fb.error_code = error_code;
@@ -474,12 +519,15 @@ impl Master {
                 d.mode_display = mode_display;
                 d.got2 = true;
             }
-            Message::Emcy { code, .. } => {
-                if code != 0 {
-                    d.fb.error_code = code;
-                    if matches!(d.fb.phase, DrivePhase::Enabled | DrivePhase::Enabling) {
-                        d.set_phase(DrivePhase::Faulted, DriveIssue::DriveFault(code), now, &self.counters);
-                    }
+            Message::Emcy { code, .. } if code != 0 => {
+                d.fb.error_code = code;
+                if matches!(d.fb.phase, DrivePhase::Enabled | DrivePhase::Enabling) {
+                    d.set_phase(
+                        DrivePhase::Faulted,
+                        DriveIssue::DriveFault(code),
+                        now,
+                        &self.counters,
+                    );
                 }
             }
             Message::Heartbeat { .. } => {
@@ -500,8 +548,18 @@ impl Master {
                     }
                     SdoResponse::Abort { code, .. } => {
                         self.counters.sdo_aborts.fetch_add(1, Ordering::Relaxed);
-                        tracing::warn!(joint = d.joint.name.as_str(), "SDO write {:04X}:{} aborted ({code:08X})", w.index, w.sub);
-                        d.set_phase(DrivePhase::Lost, DriveIssue::SdoAbort(code), now, &self.counters);
+                        tracing::warn!(
+                            joint = d.joint.name.as_str(),
+                            "SDO write {:04X}:{} aborted ({code:08X})",
+                            w.index,
+                            w.sub
+                        );
+                        d.set_phase(
+                            DrivePhase::Lost,
+                            DriveIssue::SdoAbort(code),
+                            now,
+                            &self.counters,
+                        );
                     }
                     _ => {}
                 }
@@ -509,7 +567,10 @@ impl Master {
             _ => {}
         }
         if let (Some(t0), true) = (sync_at, d.got1 && d.got2 && d.expected) {
-            self.fb.sync_to_last_txpdo_ns = self.fb.sync_to_last_txpdo_ns.max(now.duration_since(t0).as_nanos() as u64);
+            self.fb.sync_to_last_txpdo_ns = self
+                .fb
+                .sync_to_last_txpdo_ns
+                .max(now.duration_since(t0).as_nanos() as u64);
         }
         if advance_config {
             // answer at once: configuration runs at the bus round-trip rate, not once per cycle
@@ -530,13 +591,24 @@ impl Master {
             self.batch.push(
                 Message::SdoRequest {
                     node: d.joint.node_id,
-                    request: codec::SdoRequest::Download { index: w.index, sub: w.sub, value: w.value, size: w.size },
+                    request: codec::SdoRequest::Download {
+                        index: w.index,
+                        sub: w.sub,
+                        value: w.value,
+                        size: w.size,
+                    },
                 }
                 .encode(),
             );
             d.sdo_sent = Some(now);
         } else {
-            self.batch.push(Message::Nmt { command: NmtCommand::Start, node: d.joint.node_id }.encode());
+            self.batch.push(
+                Message::Nmt {
+                    command: NmtCommand::Start,
+                    node: d.joint.node_id,
+                }
+                .encode(),
+            );
             d.set_phase(DrivePhase::Enabling, DriveIssue::None, now, &self.counters);
             d.last_heartbeat = Some(now);
             d.fb.missed_cycles = 0;
@@ -545,7 +617,12 @@ impl Master {
 
     fn start_configuring(&mut self, i: usize, now: Instant) {
         let d = &mut self.drives[i];
-        d.set_phase(DrivePhase::Configuring, DriveIssue::None, now, &self.counters);
+        d.set_phase(
+            DrivePhase::Configuring,
+            DriveIssue::None,
+            now,
+            &self.counters,
+        );
         d.step = 0;
         d.sdo_tries = 0;
         d.sdo_sent = None;
@@ -578,7 +655,8 @@ impl Master {
             d.expected = false;
             let age = now.duration_since(d.since);
             let hb_dead = s.heartbeat_ms > 0
-                && d.last_heartbeat.is_none_or(|t| now.duration_since(t) > s.heartbeat_timeout);
+                && d.last_heartbeat
+                    .is_none_or(|t| now.duration_since(t) > s.heartbeat_timeout);
             match d.fb.phase {
                 DrivePhase::Unconfigured if connected => self.start_configuring(i, now),
                 // a lost drive is tried again when it sends a heartbeat (boot-up included) or,
@@ -588,7 +666,8 @@ impl Master {
                         && age >= s.lost_retry
                         && (d.heartbeat_since_loss
                             || s.heartbeat_ms == 0
-                            || (d.fb.issue != DriveIssue::HeartbeatLost && age >= 4 * s.lost_retry)) =>
+                            || (d.fb.issue != DriveIssue::HeartbeatLost
+                                && age >= 4 * s.lost_retry)) =>
                 {
                     self.start_configuring(i, now)
                 }
@@ -598,16 +677,30 @@ impl Master {
                     {
                         d.sdo_tries += 1;
                         if d.sdo_tries > s.sdo_retries {
-                            d.set_phase(DrivePhase::Lost, DriveIssue::SdoTimeout, now, &self.counters);
+                            d.set_phase(
+                                DrivePhase::Lost,
+                                DriveIssue::SdoTimeout,
+                                now,
+                                &self.counters,
+                            );
                         } else {
                             self.next_config_frame(i, now);
                         }
                     }
                 }
                 DrivePhase::Enabling | DrivePhase::Enabled | DrivePhase::Faulted if hb_dead => {
-                    d.set_phase(DrivePhase::Lost, DriveIssue::HeartbeatLost, now, &self.counters);
+                    d.set_phase(
+                        DrivePhase::Lost,
+                        DriveIssue::HeartbeatLost,
+                        now,
+                        &self.counters,
+                    );
                 }
-                DrivePhase::Faulted if new_reset || (s.fault_reset == FaultResetPolicy::Auto && age >= s.auto_reset_delay) => {
+                DrivePhase::Faulted
+                    if new_reset
+                        || (s.fault_reset == FaultResetPolicy::Auto
+                            && age >= s.auto_reset_delay) =>
+                {
                     if matches!(d.fb.state, Some(State::Fault | State::FaultReactionActive)) {
                         if !d.host.fault_reset_pending() {
                             d.host.request_fault_reset();
@@ -621,16 +714,26 @@ impl Master {
                 _ => {}
             }
             let d = &mut self.drives[i];
-            if matches!(d.fb.phase, DrivePhase::Enabling | DrivePhase::Enabled | DrivePhase::Faulted | DrivePhase::Lost) {
+            if matches!(
+                d.fb.phase,
+                DrivePhase::Enabling | DrivePhase::Enabled | DrivePhase::Faulted | DrivePhase::Lost
+            ) {
                 let (cw, tau) = match d.fb.phase {
                     DrivePhase::Enabling => (d.host.controlword(d.fb.state, Target::Enabled), 0.0),
-                    DrivePhase::Enabled => (d.host.controlword(d.fb.state, Target::Enabled), targets.joints[i].tau),
+                    DrivePhase::Enabled => (
+                        d.host.controlword(d.fb.state, Target::Enabled),
+                        targets.joints[i].tau,
+                    ),
                     DrivePhase::Faulted => (d.host.controlword(d.fb.state, Target::Disabled), 0.0),
                     _ => (CW_DISABLE_VOLTAGE, 0.0),
                 };
                 let t = &targets.joints[i];
                 let j = &d.joint;
-                let (q_ref, qd_ref) = if d.fb.phase == DrivePhase::Enabled { (t.q_ref, t.qd_ref) } else { (d.fb.q, 0.0) };
+                let (q_ref, qd_ref) = if d.fb.phase == DrivePhase::Enabled {
+                    (t.q_ref, t.qd_ref)
+                } else {
+                    (d.fb.q, 0.0)
+                };
                 self.batch.push(
                     Message::RxPdo1 {
                         node: j.node_id,
@@ -640,7 +743,13 @@ impl Master {
                     }
                     .encode(),
                 );
-                self.batch.push(Message::RxPdo2 { node: j.node_id, target_velocity: j.counts_from_velocity(qd_ref) }.encode());
+                self.batch.push(
+                    Message::RxPdo2 {
+                        node: j.node_id,
+                        target_velocity: j.counts_from_velocity(qd_ref),
+                    }
+                    .encode(),
+                );
                 d.expected = d.fb.phase != DrivePhase::Lost;
                 d.got1 = false;
                 d.got2 = false;
@@ -657,7 +766,11 @@ impl Master {
         self.fb.sync_to_last_txpdo_ns = 0;
         let deadline = sync_at + s.gather_deadline;
         loop {
-            if self.drives.iter().all(|d| !d.expected || (d.got1 && d.got2)) {
+            if self
+                .drives
+                .iter()
+                .all(|d| !d.expected || (d.got1 && d.got2))
+            {
                 break;
             }
             let now = Instant::now();
@@ -679,7 +792,12 @@ impl Master {
                 d.fb.missed_cycles += 1;
                 self.counters.missed_pdos.fetch_add(1, Ordering::Relaxed);
                 if d.fb.missed_cycles >= s.missed_cycles_limit {
-                    d.set_phase(DrivePhase::Lost, DriveIssue::MissedPdos, now, &self.counters);
+                    d.set_phase(
+                        DrivePhase::Lost,
+                        DriveIssue::MissedPdos,
+                        now,
+                        &self.counters,
+                    );
                     continue;
                 }
             }
@@ -692,32 +810,57 @@ impl Master {
                         d.host.request_fault_reset();
                     } else if d.fb.state == Some(State::Fault) && !d.host.fault_reset_pending() {
                         let code = d.fb.error_code;
-                        d.set_phase(DrivePhase::Faulted, DriveIssue::DriveFault(code), now, &self.counters);
-                    } else if d.fb.state == Some(State::OperationEnabled) && d.mode_display == s.mode {
+                        d.set_phase(
+                            DrivePhase::Faulted,
+                            DriveIssue::DriveFault(code),
+                            now,
+                            &self.counters,
+                        );
+                    } else if d.fb.state == Some(State::OperationEnabled)
+                        && d.mode_display == s.mode
+                    {
                         d.set_phase(DrivePhase::Enabled, DriveIssue::None, now, &self.counters);
                         d.fb.error_code = 0;
                         d.reset_on_enable = false;
                     } else if d.mode_display != s.mode && age > s.mode_switch_timeout {
-                        d.set_phase(DrivePhase::Faulted, DriveIssue::ModeSwitchTimeout, now, &self.counters);
-                    } else if d.fb.state != Some(State::OperationEnabled) && age > s.state_transition_timeout {
-                        d.set_phase(DrivePhase::Faulted, DriveIssue::EnableTimeout, now, &self.counters);
+                        d.set_phase(
+                            DrivePhase::Faulted,
+                            DriveIssue::ModeSwitchTimeout,
+                            now,
+                            &self.counters,
+                        );
+                    } else if d.fb.state != Some(State::OperationEnabled)
+                        && age > s.state_transition_timeout
+                    {
+                        d.set_phase(
+                            DrivePhase::Faulted,
+                            DriveIssue::EnableTimeout,
+                            now,
+                            &self.counters,
+                        );
                     }
                 }
                 DrivePhase::Enabled => match d.fb.state {
                     Some(State::Fault | State::FaultReactionActive) => {
                         let code = d.fb.error_code;
-                        d.set_phase(DrivePhase::Faulted, DriveIssue::DriveFault(code), now, &self.counters);
+                        d.set_phase(
+                            DrivePhase::Faulted,
+                            DriveIssue::DriveFault(code),
+                            now,
+                            &self.counters,
+                        );
                     }
                     Some(State::OperationEnabled) => {}
                     _ => d.set_phase(DrivePhase::Enabling, DriveIssue::None, now, &self.counters),
                 },
-                DrivePhase::Faulted => {
+                DrivePhase::Faulted
                     if d.reset_issued
                         && !d.host.fault_reset_pending()
-                        && d.fb.state.is_some_and(|st| st != State::Fault && st != State::FaultReactionActive)
-                    {
-                        d.set_phase(DrivePhase::Enabling, DriveIssue::None, now, &self.counters);
-                    }
+                        && d.fb.state.is_some_and(|st| {
+                            st != State::Fault && st != State::FaultReactionActive
+                        }) =>
+                {
+                    d.set_phase(DrivePhase::Enabling, DriveIssue::None, now, &self.counters);
                 }
                 _ => {}
             }
@@ -741,7 +884,9 @@ impl Master {
             all_enabled &= d.fb.phase == DrivePhase::Enabled;
         }
         self.counters.drive_faults.store(faults, Ordering::Relaxed);
-        self.counters.all_enabled.store(all_enabled, Ordering::Relaxed);
+        self.counters
+            .all_enabled
+            .store(all_enabled, Ordering::Relaxed);
     }
 
     /// Best-effort goodbye: every drive to "disable voltage", then NMT pre-operational.
@@ -750,11 +895,23 @@ impl Master {
         self.batch.clear();
         for d in &self.drives {
             self.batch.push(
-                Message::RxPdo1 { node: d.joint.node_id, controlword: CW_DISABLE_VOLTAGE, target_torque: 0, target_position: 0 }.encode(),
+                Message::RxPdo1 {
+                    node: d.joint.node_id,
+                    controlword: CW_DISABLE_VOLTAGE,
+                    target_torque: 0,
+                    target_position: 0,
+                }
+                .encode(),
             );
         }
         self.batch.push(Message::Sync.encode());
-        self.batch.push(Message::Nmt { command: NmtCommand::PreOperational, node: 0 }.encode());
+        self.batch.push(
+            Message::Nmt {
+                command: NmtCommand::PreOperational,
+                node: 0,
+            }
+            .encode(),
+        );
         self.send_now(0, now);
     }
 }
@@ -800,7 +957,11 @@ impl Drop for BusThread {
 }
 
 /// Starts the bus thread for `joints`.
-pub fn spawn(s: MasterSettings, joints: &[ResolvedJoint], connector: Connector) -> std::io::Result<BusThread> {
+pub fn spawn(
+    s: MasterSettings,
+    joints: &[ResolvedJoint],
+    connector: Connector,
+) -> std::io::Result<BusThread> {
     let counters = Arc::new(BusCounters::default());
     let reset_requests = Arc::new(AtomicU64::new(0));
     let stop = Arc::new(AtomicBool::new(false));
@@ -808,22 +969,31 @@ pub fn spawn(s: MasterSettings, joints: &[ResolvedJoint], connector: Connector) 
     let (mut f_in, f_out) = triple_buffer::triple_buffer(&BusFeedback::new(joints.len()));
     let mut master = Master::new(s, joints, connector, counters.clone());
     let (stop2, resets2) = (stop.clone(), reset_requests.clone());
-    let thread = std::thread::Builder::new().name("can-bus".into()).spawn(move || {
-        let mut last_seq = 0u64;
-        loop {
-            if stop2.load(Ordering::Relaxed) {
-                master.shutdown();
-                break;
+    let thread = std::thread::Builder::new()
+        .name("can-bus".into())
+        .spawn(move || {
+            let mut last_seq = 0u64;
+            loop {
+                if stop2.load(Ordering::Relaxed) {
+                    master.shutdown();
+                    break;
+                }
+                std::thread::park_timeout(Duration::from_millis(20));
+                let t = *t_out.read();
+                if t.seq != last_seq {
+                    last_seq = t.seq;
+                    master.cycle(&t, resets2.load(Ordering::Relaxed));
+                    *f_in.input_buffer_mut() = master.fb;
+                    f_in.publish();
+                }
             }
-            std::thread::park_timeout(Duration::from_millis(20));
-            let t = *t_out.read();
-            if t.seq != last_seq {
-                last_seq = t.seq;
-                master.cycle(&t, resets2.load(Ordering::Relaxed));
-                *f_in.input_buffer_mut() = master.fb;
-                f_in.publish();
-            }
-        }
-    })?;
-    Ok(BusThread { targets: t_in, feedback: f_out, counters, reset_requests, stop, thread: Some(thread) })
+        })?;
+    Ok(BusThread {
+        targets: t_in,
+        feedback: f_out,
+        counters,
+        reset_requests,
+        stop,
+        thread: Some(thread),
+    })
 }

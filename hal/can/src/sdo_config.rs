@@ -51,10 +51,20 @@ pub const PDOS: [(u16, u16, u16, &[u32]); 4] = [
 pub const MAX_WRITES: usize = 40;
 
 /// The configuration writes for drive `node`, in order, into `out`; returns how many.
-pub fn configuration(node: u8, mode: i8, heartbeat_ms: u16, out: &mut [SdoWrite; MAX_WRITES]) -> usize {
+pub fn configuration(
+    node: u8,
+    mode: i8,
+    heartbeat_ms: u16,
+    out: &mut [SdoWrite; MAX_WRITES],
+) -> usize {
     let mut n = 0;
     let mut push = |index: u16, sub: u8, value: u32, size: u8| {
-        out[n] = SdoWrite { index, sub, value, size };
+        out[n] = SdoWrite {
+            index,
+            sub,
+            value,
+            size,
+        };
         n += 1;
     };
     push(OD_MODE, 0, mode as u8 as u32, 1);
@@ -79,13 +89,37 @@ mod tests {
 
     #[test]
     fn sequence_disables_maps_and_enables_each_pdo() {
-        let mut w = [SdoWrite { index: 0, sub: 0, value: 0, size: 0 }; MAX_WRITES];
+        let mut w = [SdoWrite {
+            index: 0,
+            sub: 0,
+            value: 0,
+            size: 0,
+        }; MAX_WRITES];
         let n = configuration(5, 10, 100, &mut w);
         let w = &w[..n];
-        assert_eq!(w[0], SdoWrite { index: 0x6060, sub: 0, value: 10, size: 1 });
-        assert_eq!(w[1], SdoWrite { index: 0x1017, sub: 0, value: 100, size: 2 });
+        assert_eq!(
+            w[0],
+            SdoWrite {
+                index: 0x6060,
+                sub: 0,
+                value: 10,
+                size: 1
+            }
+        );
+        assert_eq!(
+            w[1],
+            SdoWrite {
+                index: 0x1017,
+                sub: 0,
+                value: 100,
+                size: 2
+            }
+        );
         // TxPDO1: disable, clear, 3 entries, count, type, enable
-        let t1: Vec<_> = w.iter().filter(|x| x.index == 0x1800 || x.index == 0x1A00).collect();
+        let t1: Vec<_> = w
+            .iter()
+            .filter(|x| x.index == 0x1800 || x.index == 0x1A00)
+            .collect();
         assert_eq!(t1.len(), 8);
         assert_eq!(t1[0].value, 0x8000_0185);
         assert_eq!(t1[7].value, 0x185);

@@ -59,16 +59,27 @@ impl BusSpec {
     /// loopback: the frame bus is for processes on one machine.
     pub fn parse(text: &str) -> Result<BusSpec, String> {
         if let Some(rest) = text.strip_prefix("udp://") {
-            let addr: SocketAddr = rest.parse().map_err(|e| format!("`{text}`: not an IP:PORT address ({e})"))?;
+            let addr: SocketAddr = rest
+                .parse()
+                .map_err(|e| format!("`{text}`: not an IP:PORT address ({e})"))?;
             if !addr.ip().is_loopback() {
-                return Err(format!("`{text}`: the UDP frame bus only runs on loopback (127.0.0.0/8 or ::1)"));
+                return Err(format!(
+                    "`{text}`: the UDP frame bus only runs on loopback (127.0.0.0/8 or ::1)"
+                ));
             }
             return Ok(BusSpec::Udp(addr));
         }
         if text.contains("://") {
-            return Err(format!("`{text}`: unknown bus scheme (use an interface name like can0, or udp://127.0.0.1:PORT)"));
+            return Err(format!(
+                "`{text}`: unknown bus scheme (use an interface name like can0, or udp://127.0.0.1:PORT)"
+            ));
         }
-        if text.is_empty() || text.len() > 15 || !text.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.') {
+        if text.is_empty()
+            || text.len() > 15
+            || !text
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.')
+        {
             return Err(format!("`{text}`: not a network interface name"));
         }
         Ok(BusSpec::SocketCan(text.to_string()))
@@ -132,7 +143,11 @@ pub trait Transport: Send {
     fn send(&mut self, frames: &[CanFrame]) -> Result<(), TransportError>;
     /// Waits up to `timeout` (zero: do not wait) for the next datagram / frame and writes what it
     /// carried into `out` (give it at least [`MAX_FRAMES_PER_DATAGRAM`] slots).
-    fn recv(&mut self, timeout: Duration, out: &mut [CanFrame]) -> Result<RecvStats, TransportError>;
+    fn recv(
+        &mut self,
+        timeout: Duration,
+        out: &mut [CanFrame],
+    ) -> Result<RecvStats, TransportError>;
     /// Human-readable name for logs.
     fn describe(&self) -> String;
     /// Sends raw bytes as one unit where the transport can (UDP: one datagram); used only to
@@ -191,7 +206,11 @@ pub fn decode_datagram(bytes: &[u8], out: &mut [CanFrame]) -> RecvStats {
         }
         let mut data = [0u8; 8];
         data[..len as usize].copy_from_slice(&bytes[o + 8..o + 8 + len as usize]);
-        out[stats.frames] = CanFrame { id: raw_id as u16, len, data };
+        out[stats.frames] = CanFrame {
+            id: raw_id as u16,
+            len,
+            data,
+        };
         stats.frames += 1;
     }
     stats
@@ -205,7 +224,6 @@ pub struct UdpTransport {
     connected: bool,
     local: SocketAddr,
     target: SocketAddr,
-    timeout: Option<Duration>,
     buf: Box<[u8; MAX_DATAGRAM]>,
     rx: Box<[u8; 2048]>,
 }
@@ -213,7 +231,11 @@ pub struct UdpTransport {
 impl UdpTransport {
     /// Master role: binds an ephemeral loopback port and sends to `addr`.
     pub fn connect(addr: SocketAddr) -> Result<Self, TransportError> {
-        let any: SocketAddr = if addr.is_ipv4() { "127.0.0.1:0".parse().expect("literal") } else { "[::1]:0".parse().expect("literal") };
+        let any: SocketAddr = if addr.is_ipv4() {
+            "127.0.0.1:0".parse().expect("literal")
+        } else {
+            "[::1]:0".parse().expect("literal")
+        };
         let socket = UdpSocket::bind(any).map_err(TransportError::Lost)?;
         socket.connect(addr).map_err(TransportError::Lost)?;
         Self::from_socket(socket, addr, true)
@@ -225,15 +247,21 @@ impl UdpTransport {
         Self::from_socket(socket, addr, false)
     }
 
-    fn from_socket(socket: UdpSocket, target: SocketAddr, connected: bool) -> Result<Self, TransportError> {
+    fn from_socket(
+        socket: UdpSocket,
+        target: SocketAddr,
+        connected: bool,
+    ) -> Result<Self, TransportError> {
         let local = socket.local_addr().map_err(TransportError::Lost)?;
+        // Non-blocking, waits by ppoll: SO_RCVTIMEO rounds up to the kernel tick (~4 ms), far
+        // too coarse for a gather deadline inside a 2 ms cycle.
+        socket.set_nonblocking(true).map_err(TransportError::Lost)?;
         Ok(UdpTransport {
             socket,
             peer: None,
             connected,
             local,
             target,
-            timeout: None,
             buf: Box::new([0; MAX_DATAGRAM]),
             rx: Box::new([0; 2048]),
         })
@@ -258,21 +286,47 @@ impl UdpTransport {
         }
     }
 
-    fn set_timeout(&mut self, timeout: Duration) -> Result<(), TransportError> {
-        let t = if timeout.is_zero() { Duration::from_micros(1) } else { timeout };
-        if self.timeout != Some(t) {
-            self.socket.set_read_timeout(Some(t)).map_err(TransportError::Lost)?;
-            self.timeout = Some(t);
+    fn try_recv(&mut self) -> io::Result<(usize, Option<SocketAddr>)> {
+        if self.connected {
+            self.socket.recv(&mut self.rx[..]).map(|n| (n, None))
+        } else {
+            self.socket
+                .recv_from(&mut self.rx[..])
+                .map(|(n, a)| (n, Some(a)))
         }
-        Ok(())
     }
+}
+
+/// Waits until `fd` is readable or `timeout` passes (ns-resolution `ppoll`); true if readable.
+pub fn wait_readable(fd: std::os::fd::RawFd, timeout: Duration) -> io::Result<bool> {
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: `pfd` and `ts` are valid for the duration of the call; one descriptor is passed;
+    // a null signal mask leaves the mask unchanged.
+    let r = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+    if r < 0 {
+        let e = io::Error::last_os_error();
+        return if e.kind() == io::ErrorKind::Interrupted {
+            Ok(false)
+        } else {
+            Err(e)
+        };
+    }
+    Ok(r > 0)
 }
 
 fn classify(e: io::Error) -> TransportError {
     match e.kind() {
-        io::ErrorKind::ConnectionRefused | io::ErrorKind::ConnectionReset | io::ErrorKind::WouldBlock => {
-            TransportError::Transient(e)
-        }
+        io::ErrorKind::ConnectionRefused
+        | io::ErrorKind::ConnectionReset
+        | io::ErrorKind::WouldBlock => TransportError::Transient(e),
         _ => TransportError::Lost(e),
     }
 }
@@ -286,13 +340,20 @@ impl Transport for UdpTransport {
         Ok(())
     }
 
-    fn recv(&mut self, timeout: Duration, out: &mut [CanFrame]) -> Result<RecvStats, TransportError> {
-        self.set_timeout(timeout)?;
-        let r = if self.connected {
-            self.socket.recv(&mut self.rx[..]).map(|n| (n, None))
-        } else {
-            self.socket.recv_from(&mut self.rx[..]).map(|(n, a)| (n, Some(a)))
-        };
+    fn recv(
+        &mut self,
+        timeout: Duration,
+        out: &mut [CanFrame],
+    ) -> Result<RecvStats, TransportError> {
+        use std::os::fd::AsRawFd;
+        let mut r = self.try_recv();
+        if matches!(&r, Err(e) if e.kind() == io::ErrorKind::WouldBlock) && !timeout.is_zero() {
+            match wait_readable(self.socket.as_raw_fd(), timeout) {
+                Ok(true) => r = self.try_recv(),
+                Ok(false) => return Ok(RecvStats::default()),
+                Err(e) => return Err(TransportError::Lost(e)),
+            }
+        }
         match r {
             Ok((n, from)) => {
                 if from.is_some() {
@@ -300,7 +361,14 @@ impl Transport for UdpTransport {
                 }
                 Ok(decode_datagram(&self.rx[..n], out))
             }
-            Err(e) if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted) => {
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock
+                        | io::ErrorKind::TimedOut
+                        | io::ErrorKind::Interrupted
+                ) =>
+            {
                 Ok(RecvStats::default())
             }
             Err(e) => Err(classify(e)),
@@ -325,7 +393,8 @@ pub fn to_socketcan(frame: &CanFrame) -> socketcan::CanFrame {
     use socketcan::EmbeddedFrame;
     let id = socketcan::StandardId::new(frame.id & 0x7FF).unwrap_or(socketcan::StandardId::ZERO);
     socketcan::CanFrame::new(id, frame.payload()).unwrap_or_else(|| {
-        socketcan::CanFrame::new(socketcan::StandardId::ZERO, &[]).expect("an empty standard frame is valid")
+        socketcan::CanFrame::new(socketcan::StandardId::ZERO, &[])
+            .expect("an empty standard frame is valid")
     })
 }
 
@@ -347,7 +416,8 @@ pub fn from_socketcan(frame: &socketcan::CanFrame) -> SocketCanFrame {
         socketcan::CanFrame::Error(_) => SocketCanFrame::Error,
         socketcan::CanFrame::Remote(_) => SocketCanFrame::Unsupported,
         socketcan::CanFrame::Data(d) => match d.id() {
-            Id::Standard(id) => CanFrame::new(id.as_raw(), d.data()).map_or(SocketCanFrame::Unsupported, SocketCanFrame::Data),
+            Id::Standard(id) => CanFrame::new(id.as_raw(), d.data())
+                .map_or(SocketCanFrame::Unsupported, SocketCanFrame::Data),
             Id::Extended(_) => SocketCanFrame::Unsupported,
         },
     }
@@ -365,7 +435,13 @@ impl SocketCanTransport {
     pub fn open(name: &str) -> Result<Self, TransportError> {
         use socketcan::Socket;
         match socketcan::CanSocket::open(name) {
-            Ok(socket) => Ok(SocketCanTransport { socket, name: name.to_string() }),
+            Ok(socket) => {
+                socket.set_nonblocking(true).map_err(TransportError::Lost)?;
+                Ok(SocketCanTransport {
+                    socket,
+                    name: name.to_string(),
+                })
+            }
             Err(e) => {
                 let hint = match e.raw_os_error() {
                     Some(code) if code == libc_eafnosupport() => {
@@ -374,7 +450,10 @@ impl SocketCanTransport {
                     _ if e.kind() == io::ErrorKind::NotFound => " (no such interface)",
                     _ => "",
                 };
-                Err(TransportError::Lost(io::Error::new(e.kind(), format!("cannot open CAN interface `{name}`: {e}{hint}"))))
+                Err(TransportError::Lost(io::Error::new(
+                    e.kind(),
+                    format!("cannot open CAN interface `{name}`: {e}{hint}"),
+                )))
             }
         }
     }
@@ -398,10 +477,20 @@ impl Transport for SocketCanTransport {
         Ok(())
     }
 
-    fn recv(&mut self, timeout: Duration, out: &mut [CanFrame]) -> Result<RecvStats, TransportError> {
+    fn recv(
+        &mut self,
+        timeout: Duration,
+        out: &mut [CanFrame],
+    ) -> Result<RecvStats, TransportError> {
         use socketcan::Socket;
+        use std::os::fd::AsRawFd;
         let mut stats = RecvStats::default();
-        match self.socket.read_frame_timeout(timeout) {
+        if !timeout.is_zero()
+            && !wait_readable(self.socket.as_raw_fd(), timeout).map_err(TransportError::Lost)?
+        {
+            return Ok(stats);
+        }
+        match self.socket.read_frame() {
             Ok(frame) => match from_socketcan(&frame) {
                 SocketCanFrame::Data(f) if !out.is_empty() => {
                     out[0] = f;
@@ -410,7 +499,13 @@ impl Transport for SocketCanTransport {
                 SocketCanFrame::Data(_) | SocketCanFrame::Unsupported => stats.malformed = 1,
                 SocketCanFrame::Error => stats.bus_errors = 1,
             },
-            Err(e) if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted) => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock
+                        | io::ErrorKind::TimedOut
+                        | io::ErrorKind::Interrupted
+                ) => {}
             Err(e) => return Err(TransportError::Lost(e)),
         }
         Ok(stats)
@@ -427,9 +522,19 @@ mod tests {
 
     #[test]
     fn bus_spec_parses_both_forms_and_refuses_others() {
-        assert_eq!(BusSpec::parse("can0"), Ok(BusSpec::SocketCan("can0".into())));
-        assert_eq!(BusSpec::parse("udp://127.0.0.1:4000"), Ok(BusSpec::Udp("127.0.0.1:4000".parse().unwrap())));
-        assert!(BusSpec::parse("udp://10.0.0.1:4000").unwrap_err().contains("loopback"));
+        assert_eq!(
+            BusSpec::parse("can0"),
+            Ok(BusSpec::SocketCan("can0".into()))
+        );
+        assert_eq!(
+            BusSpec::parse("udp://127.0.0.1:4000"),
+            Ok(BusSpec::Udp("127.0.0.1:4000".parse().unwrap()))
+        );
+        assert!(
+            BusSpec::parse("udp://10.0.0.1:4000")
+                .unwrap_err()
+                .contains("loopback")
+        );
         assert!(BusSpec::parse("udp://localhost").is_err());
         assert!(BusSpec::parse("tcp://127.0.0.1:1").is_err());
         assert!(BusSpec::parse("").is_err());
@@ -437,7 +542,10 @@ mod tests {
 
     #[test]
     fn datagram_round_trip_and_malformed_records() {
-        let frames = [CanFrame::new(0x80, &[]).unwrap(), CanFrame::new(0x201, &[1, 2, 3, 4, 5, 6, 7, 8]).unwrap()];
+        let frames = [
+            CanFrame::new(0x80, &[]).unwrap(),
+            CanFrame::new(0x201, &[1, 2, 3, 4, 5, 6, 7, 8]).unwrap(),
+        ];
         let mut buf = [0u8; MAX_DATAGRAM];
         let n = encode_datagram(&frames, &mut buf);
         assert_eq!(n, 8 + 32);
@@ -469,7 +577,9 @@ mod tests {
         let mut out = [CanFrame::default(); MAX_FRAMES_PER_DATAGRAM];
         // the device knows no peer yet: its send is a silent no-op
         dev.send(&[CanFrame::new(0x701, &[0]).unwrap()]).unwrap();
-        let many: Vec<CanFrame> = (0..100u16).map(|i| CanFrame::new(0x200 + (i % 127) + 1, &[i as u8]).unwrap()).collect();
+        let many: Vec<CanFrame> = (0..100u16)
+            .map(|i| CanFrame::new(0x200 + (i % 127) + 1, &[i as u8]).unwrap())
+            .collect();
         master.send(&many).unwrap();
         let mut got = Vec::new();
         while got.len() < 100 {
@@ -496,9 +606,11 @@ mod tests {
         let e = CanFrame::new(0x080, &[]).unwrap();
         assert_eq!(from_socketcan(&to_socketcan(&e)), SocketCanFrame::Data(e));
         use socketcan::EmbeddedFrame;
-        let ext = socketcan::CanFrame::new(socketcan::ExtendedId::new(0x1234).unwrap(), &[1]).unwrap();
+        let ext =
+            socketcan::CanFrame::new(socketcan::ExtendedId::new(0x1234).unwrap(), &[1]).unwrap();
         assert_eq!(from_socketcan(&ext), SocketCanFrame::Unsupported);
-        let rtr = socketcan::CanFrame::new_remote(socketcan::StandardId::new(0x181).unwrap(), 8).unwrap();
+        let rtr =
+            socketcan::CanFrame::new_remote(socketcan::StandardId::new(0x181).unwrap(), 8).unwrap();
         assert_eq!(from_socketcan(&rtr), SocketCanFrame::Unsupported);
     }
 
@@ -509,7 +621,10 @@ mod tests {
             Ok(_) => panic!("an interface named chironnone0 should not exist"),
             Err(e) => {
                 let text = e.to_string();
-                assert!(text.contains("cannot open CAN interface `chironnone0`"), "{text}");
+                assert!(
+                    text.contains("cannot open CAN interface `chironnone0`"),
+                    "{text}"
+                );
                 eprintln!("SocketCAN open (expected to fail here): {text}");
             }
         }

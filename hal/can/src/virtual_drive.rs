@@ -18,7 +18,9 @@ use crate::cia402::{DeviceStateMachine, State};
 use crate::codec::{self, Message, NmtCommand, NmtState, SdoRequest, SdoResponse};
 use crate::frame::CanFrame;
 use crate::mapping::ResolvedJoint;
-use crate::sdo_config::{OD_ERROR_CODE, OD_HEARTBEAT, OD_MODE, OD_MODE_DISPLAY, OD_STATUSWORD, PDO_DISABLED, PDOS};
+use crate::sdo_config::{
+    OD_ERROR_CODE, OD_HEARTBEAT, OD_MODE, OD_MODE_DISPLAY, OD_STATUSWORD, PDO_DISABLED, PDOS,
+};
 use crate::transport::{MAX_FRAMES_PER_DATAGRAM, Transport};
 
 /// EMCY / 0x603F code: over-current (CiA 402: short circuit / earth leakage group 0x23xx).
@@ -169,7 +171,15 @@ impl VirtualDrive {
         self.error_code = code;
         self.sm.fault();
         let register = if code & 0xF000 == 0x2000 { 0x03 } else { 0x11 };
-        out.push(Message::Emcy { node: self.node, code, register, vendor: [0; 5] }.encode());
+        out.push(
+            Message::Emcy {
+                node: self.node,
+                code,
+                register,
+                vendor: [0; 5],
+            }
+            .encode(),
+        );
     }
 
     /// Applies an injection addressed to this drive.
@@ -204,12 +214,21 @@ impl VirtualDrive {
             Message::SdoRequest { node, request } if node == self.node => {
                 if matches!(self.nmt, NmtState::PreOperational | NmtState::Operational) {
                     let response = self.sdo(request, now);
-                    out.push(Message::SdoResponse { node: self.node, response }.encode());
+                    out.push(
+                        Message::SdoResponse {
+                            node: self.node,
+                            response,
+                        }
+                        .encode(),
+                    );
                 }
             }
-            Message::RxPdo1 { node, controlword, target_torque, target_position }
-                if node == self.node && self.nmt == NmtState::Operational && self.pdo_enabled[0] =>
-            {
+            Message::RxPdo1 {
+                node,
+                controlword,
+                target_torque,
+                target_position,
+            } if node == self.node && self.nmt == NmtState::Operational && self.pdo_enabled[0] => {
                 match self.pending_cw {
                     Some((cw, _)) if cw == controlword => {}
                     _ if controlword == self.applied_cw => self.pending_cw = None,
@@ -218,7 +237,10 @@ impl VirtualDrive {
                 self.target_torque = target_torque;
                 self.target_position = target_position;
             }
-            Message::RxPdo2 { node, target_velocity } if node == self.node && self.nmt == NmtState::Operational && self.pdo_enabled[1] => {
+            Message::RxPdo2 {
+                node,
+                target_velocity,
+            } if node == self.node && self.nmt == NmtState::Operational && self.pdo_enabled[1] => {
                 self.target_velocity = target_velocity;
             }
             Message::Sync => self.on_sync(now, out),
@@ -233,7 +255,9 @@ impl VirtualDrive {
             }
             self.ignore_sync_until = None;
         }
-        let dt = self.last_sync.map_or(0.0, |t| now.duration_since(t).as_secs_f64().min(0.05));
+        let dt = self
+            .last_sync
+            .map_or(0.0, |t| now.duration_since(t).as_secs_f64().min(0.05));
         self.last_sync = Some(now);
         self.integrate(dt);
         if self.nmt != NmtState::Operational {
@@ -247,7 +271,15 @@ impl VirtualDrive {
             self.applied_cw = cw;
             if self.sm.apply_controlword(cw, true) {
                 self.error_code = 0;
-                out.push(Message::Emcy { node: self.node, code: 0, register: 0, vendor: [0; 5] }.encode());
+                out.push(
+                    Message::Emcy {
+                        node: self.node,
+                        code: 0,
+                        register: 0,
+                        vendor: [0; 5],
+                    }
+                    .encode(),
+                );
             }
         }
         self.sm.finish_fault_reaction();
@@ -255,7 +287,11 @@ impl VirtualDrive {
         if self.sm.state() == State::OperationEnabled && cmd.abs() > self.p.over_current_nm {
             self.trip(ERR_OVER_CURRENT, out);
         }
-        self.tau = if self.sm.state().torque_enabled() { cmd.clamp(-self.p.over_current_nm, self.p.over_current_nm) } else { 0.0 };
+        self.tau = if self.sm.state().torque_enabled() {
+            cmd.clamp(-self.p.over_current_nm, self.p.over_current_nm)
+        } else {
+            0.0
+        };
         if self.pdo_enabled[2] {
             out.push(
                 Message::TxPdo1 {
@@ -314,16 +350,29 @@ impl VirtualDrive {
     /// Time-driven behaviour: boot-up, heartbeats, SYNC watchdog, mode display.
     pub fn tick(&mut self, now: Instant, out: &mut Vec<CanFrame>) {
         if self.nmt == NmtState::BootUp {
-            out.push(Message::Heartbeat { node: self.node, state: NmtState::BootUp }.encode());
+            out.push(
+                Message::Heartbeat {
+                    node: self.node,
+                    state: NmtState::BootUp,
+                }
+                .encode(),
+            );
             self.nmt = NmtState::PreOperational;
             self.last_heartbeat = now;
         }
         if self.heartbeat_ms > 0
             && !self.heartbeat_stopped
-            && now.duration_since(self.last_heartbeat) >= Duration::from_millis(self.heartbeat_ms as u64)
+            && now.duration_since(self.last_heartbeat)
+                >= Duration::from_millis(self.heartbeat_ms as u64)
         {
             self.last_heartbeat = now;
-            out.push(Message::Heartbeat { node: self.node, state: self.nmt }.encode());
+            out.push(
+                Message::Heartbeat {
+                    node: self.node,
+                    state: self.nmt,
+                }
+                .encode(),
+            );
         }
         if let Some(at) = self.mode_switch_at
             && now >= at
@@ -352,11 +401,22 @@ impl VirtualDrive {
                     _ => self.od.get(&(index, sub)).map(|v| (*v, 4)),
                 };
                 match value {
-                    Some((value, size)) => SdoResponse::Uploaded { index, sub, value, size },
-                    None => SdoResponse::Abort { index, sub, code: codec::SDO_ABORT_NO_OBJECT },
+                    Some((value, size)) => SdoResponse::Uploaded {
+                        index,
+                        sub,
+                        value,
+                        size,
+                    },
+                    None => SdoResponse::Abort {
+                        index,
+                        sub,
+                        code: codec::SDO_ABORT_NO_OBJECT,
+                    },
                 }
             }
-            SdoRequest::Download { index, sub, value, .. } => match self.download(index, sub, value, now) {
+            SdoRequest::Download {
+                index, sub, value, ..
+            } => match self.download(index, sub, value, now) {
                 Ok(()) => SdoResponse::Downloaded { index, sub },
                 Err(code) => SdoResponse::Abort { index, sub, code },
             },
@@ -389,7 +449,10 @@ impl VirtualDrive {
                             }
                             let count = self.od.get(&(*map, 0)).copied().unwrap_or(0) as usize;
                             let ok = count == entries.len()
-                                && entries.iter().enumerate().all(|(i, e)| self.od.get(&(*map, i as u8 + 1)) == Some(e));
+                                && entries
+                                    .iter()
+                                    .enumerate()
+                                    .all(|(i, e)| self.od.get(&(*map, i as u8 + 1)) == Some(e));
                             if !ok {
                                 return Err(codec::SDO_ABORT_BAD_MAPPING);
                             }
@@ -449,7 +512,10 @@ impl VirtualBus {
             .name("virtual-drives".into())
             .spawn(move || {
                 let now = Instant::now();
-                let mut drives: Vec<VirtualDrive> = drives.into_iter().map(|p| VirtualDrive::new(p, now)).collect();
+                let mut drives: Vec<VirtualDrive> = drives
+                    .into_iter()
+                    .map(|p| VirtualDrive::new(p, now))
+                    .collect();
                 let mut buf = [CanFrame::default(); MAX_FRAMES_PER_DATAGRAM];
                 let mut out: Vec<CanFrame> = Vec::with_capacity(4 * MAX_FRAMES_PER_DATAGRAM);
                 let mut rng = 0x9E37_79B9_7F4A_7C15u64;
@@ -523,7 +589,12 @@ impl VirtualBus {
                 }
             })
             .expect("spawn the virtual drive thread");
-        VirtualBus { tx, stop, stats, thread: Some(thread) }
+        VirtualBus {
+            tx,
+            stop,
+            stats,
+            thread: Some(thread),
+        }
     }
 
     /// Injects a fault or event.

@@ -3,7 +3,9 @@
 
 use chiron_can_hal::codec::decode;
 use chiron_can_hal::frame::CanFrame;
-use chiron_can_hal::transport::{MAX_FRAMES_PER_DATAGRAM, decode_datagram, encode_datagram, MAX_DATAGRAM};
+use chiron_can_hal::transport::{
+    MAX_DATAGRAM, MAX_FRAMES_PER_DATAGRAM, decode_datagram, encode_datagram,
+};
 use proptest::prelude::*;
 
 proptest! {

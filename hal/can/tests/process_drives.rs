@@ -18,12 +18,21 @@ use common::*;
 const N: usize = 4;
 
 fn free_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 fn spawn_drives(port: u16, extra: &[&str]) -> Child {
     Command::new(env!("CARGO_BIN_EXE_chiron-virtual-drives"))
-        .args(["--bus", &format!("udp://127.0.0.1:{port}"), "--drives", &N.to_string()])
+        .args([
+            "--bus",
+            &format!("udp://127.0.0.1:{port}"),
+            "--drives",
+            &N.to_string(),
+        ])
         .args(extra)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -39,59 +48,116 @@ impl Drop for Kill {
     }
 }
 
-fn backend_for(port: u16) -> (CanConfig, CanBackend) {
+fn backend_for(port: u16, k: u32) -> (CanConfig, CanBackend) {
     let mut cfg = CanConfig::builtin();
+    cfg.missed_cycles_limit = k;
     cfg.bus = format!("udp://127.0.0.1:{port}");
-    let model: Vec<ModelJoint> = chiron_hal::robot::joints_from_urdf_str(chiron_hal::defaults::DEFAULT_URDF, "built-in")
-        .unwrap()
-        .iter()
-        .map(ModelJoint::from)
-        .collect();
+    let model: Vec<ModelJoint> =
+        chiron_hal::robot::joints_from_urdf_str(chiron_hal::defaults::DEFAULT_URDF, "built-in")
+            .unwrap()
+            .iter()
+            .map(ModelJoint::from)
+            .collect();
     let mut joints = cfg.resolve(Some(&model), "built-in").unwrap();
     joints.truncate(N);
-    let b = CanBackend::start(&cfg, joints, master_connector(BusSpec::parse(&cfg.bus).unwrap())).unwrap();
+    let b = CanBackend::start(
+        &cfg,
+        joints,
+        master_connector(BusSpec::parse(&cfg.bus).unwrap()),
+    )
+    .unwrap();
     (cfg, b)
 }
 
 fn enabled(b: &mut CanBackend) -> bool {
-    !b.requires_safe_mode() && b.feedback().drives().iter().all(|d| d.phase == DrivePhase::Enabled)
+    !b.requires_safe_mode()
+        && b.feedback()
+            .drives()
+            .iter()
+            .all(|d| d.phase == DrivePhase::Enabled)
 }
 
 #[test]
 fn killed_drive_process_makes_the_hal_safe_and_a_new_one_brings_it_back() {
     let port = free_port();
     let mut child = Kill(spawn_drives(port, &[]));
-    let (cfg, mut b) = backend_for(port);
+    let (cfg, mut b) = backend_for(port, 5);
     let k = cfg.missed_cycles_limit as u64;
     let targets = [0.2, -0.3, 0.5, -0.4];
     let home = |i: usize| impedance(targets[i], 300.0, 30.0);
     let mut l = Loop::new();
-    assert!(l.until(&mut b, &home, Duration::from_secs(10), &mut |b, _| enabled(b)).is_some(), "{:?}", b.feedback().drives());
+    assert!(
+        l.until(&mut b, &home, Duration::from_secs(10), &mut |b, _| enabled(
+            b
+        ))
+        .is_some(),
+        "{:?}",
+        b.feedback().drives()
+    );
     let reached = l.until(&mut b, &home, Duration::from_secs(5), &mut |_, s| {
         (0..N).all(|i| (s.joints[i].position - targets[i]).abs() < 0.01)
     });
-    assert!(reached.is_some(), "not homed: {:?}", (0..N).map(|i| l.state.joints[i].position).collect::<Vec<_>>());
+    assert!(
+        reached.is_some(),
+        "not homed: {:?}",
+        (0..N)
+            .map(|i| l.state.joints[i].position)
+            .collect::<Vec<_>>()
+    );
 
     child.0.kill().unwrap();
     child.0.wait().unwrap();
-    let cycles = l.until(&mut b, &home, Duration::from_secs(2), &mut |b, _| b.requires_safe_mode()).expect("never safe");
-    assert!(cycles <= k + 1, "safe after {cycles} cycles, K = {k}");
+    // K counts bus cycles (on a loaded machine the bus thread may coalesce two periods)
+    let c0 = b.feedback().cycle;
+    l.until(&mut b, &home, Duration::from_secs(2), &mut |b, _| {
+        b.requires_safe_mode()
+    })
+    .expect("never safe");
+    let cycles = b.feedback().cycle - c0;
+    assert!(cycles <= k + 1, "safe after {cycles} bus cycles, K = {k}");
 
     let _child2 = Kill(spawn_drives(port, &[]));
-    assert!(l.until(&mut b, &home, Duration::from_secs(10), &mut |b, _| enabled(b)).is_some(), "{:?}", b.feedback().drives());
+    assert!(
+        l.until(&mut b, &home, Duration::from_secs(10), &mut |b, _| enabled(
+            b
+        ))
+        .is_some(),
+        "{:?}",
+        b.feedback().drives()
+    );
 }
 
 #[test]
 fn garbage_from_the_drive_process_is_counted_without_faults() {
     let port = free_port();
     let _child = Kill(spawn_drives(port, &["--garbage-per-s", "400"]));
-    let (_cfg, mut b) = backend_for(port);
+    // a generous K: this test is about garbage, not about CPU starvation on a loaded machine
+    let (_cfg, mut b) = backend_for(port, 50);
     let hold = |_: usize| impedance(0.0, 100.0, 10.0);
     let mut l = Loop::new();
-    assert!(l.until(&mut b, &hold, Duration::from_secs(10), &mut |b, _| enabled(b)).is_some());
-    let before = b.counters().malformed_frames.load(std::sync::atomic::Ordering::Relaxed);
+    assert!(
+        l.until(&mut b, &hold, Duration::from_secs(10), &mut |b, _| enabled(
+            b
+        ))
+        .is_some()
+    );
+    let before = b
+        .counters()
+        .malformed_frames
+        .load(std::sync::atomic::Ordering::Relaxed);
     l.until(&mut b, &hold, Duration::from_millis(500), &mut |_, _| false);
-    let after = b.counters().malformed_frames.load(std::sync::atomic::Ordering::Relaxed);
-    assert!(after - before >= 100, "only {} malformed frames counted in 0.5 s at 400/s", after - before);
-    assert!(enabled(&mut b), "garbage disturbed the drives: {:?}", b.feedback().drives());
+    let after = b
+        .counters()
+        .malformed_frames
+        .load(std::sync::atomic::Ordering::Relaxed);
+    assert!(
+        after - before >= 100,
+        "only {} malformed frames counted in 0.5 s at 400/s",
+        after - before
+    );
+    assert!(
+        enabled(&mut b),
+        "garbage disturbed the drives: {:?}",
+        b.feedback().drives()
+    );
 }

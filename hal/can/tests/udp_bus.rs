@@ -20,7 +20,11 @@ fn home(i: usize) -> chiron_ipc_types::JointSetpoint {
 }
 
 fn all_enabled(b: &mut chiron_can_hal::CanBackend) -> bool {
-    !b.requires_safe_mode() && b.feedback().drives().iter().all(|d| d.phase == DrivePhase::Enabled)
+    !b.requires_safe_mode()
+        && b.feedback()
+            .drives()
+            .iter()
+            .all(|d| d.phase == DrivePhase::Enabled)
 }
 
 fn status(b: &chiron_can_hal::CanBackend) -> HalStatus {
@@ -38,15 +42,32 @@ fn drives_are_configured_enabled_and_homed() {
     let mut b = backend(&cfg, joints);
     let mut l = Loop::new();
     assert!(b.requires_safe_mode(), "safe until every drive is enabled");
-    let took = l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| all_enabled(b));
-    assert!(took.is_some(), "drives not enabled in 5 s: {:?}", b.feedback().drives());
+    let took = l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
+        all_enabled(b)
+    });
+    assert!(
+        took.is_some(),
+        "drives not enabled in 5 s: {:?}",
+        b.feedback().drives()
+    );
     // homing: every joint reaches its target
     let reached = l.until(&mut b, &home, Duration::from_secs(5), &mut |_, s| {
-        (0..N).all(|i| (s.joints[i].position - Q_REF[i]).abs() < 0.01 && s.joints[i].velocity.abs() < 0.05)
+        (0..N).all(|i| {
+            (s.joints[i].position - Q_REF[i]).abs() < 0.01 && s.joints[i].velocity.abs() < 0.05
+        })
     });
-    assert!(reached.is_some(), "targets not reached: {:?}", (0..N).map(|i| l.state.joints[i].position).collect::<Vec<_>>());
+    assert!(
+        reached.is_some(),
+        "targets not reached: {:?}",
+        (0..N)
+            .map(|i| l.state.joints[i].position)
+            .collect::<Vec<_>>()
+    );
     for i in 0..N {
-        assert_eq!(l.state.joints[i].status & joint_status::ENABLED, joint_status::ENABLED);
+        assert_eq!(
+            l.state.joints[i].status & joint_status::ENABLED,
+            joint_status::ENABLED
+        );
     }
     let s = status(&b);
     assert_eq!((s.malformed_frames, s.drive_faults), (0, 0));
@@ -61,26 +82,50 @@ fn vanished_drives_make_the_hal_safe_within_k_cycles_and_it_recovers() {
     let vbus = drives(dev, &joints);
     let mut b = backend(&cfg, joints.clone());
     let mut l = Loop::new();
-    assert!(l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| all_enabled(b)).is_some());
+    assert!(
+        l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some()
+    );
     l.until(&mut b, &home, Duration::from_millis(200), &mut |_, _| false);
 
     vbus.stop(); // like killing the process: no goodbye
-    let cycles = l.until(&mut b, &home, Duration::from_secs(2), &mut |b, _| b.requires_safe_mode());
-    let cycles = cycles.expect("HAL never became safe");
-    assert!(cycles <= k + 1, "safe only after {cycles} cycles (K = {k})");
+    // K counts bus cycles (on a loaded machine the bus thread may coalesce two periods)
+    let c0 = b.feedback().cycle;
+    let loops = l.until(&mut b, &home, Duration::from_secs(2), &mut |b, _| {
+        b.requires_safe_mode()
+    });
+    assert!(loops.is_some(), "HAL never became safe");
+    let cycles = b.feedback().cycle - c0;
+    assert!(
+        cycles <= k + 1,
+        "safe only after {cycles} bus cycles (K = {k})"
+    );
     l.step(&mut b, &home);
     b.read_state(&mut l.state);
     for i in 0..N {
-        assert_eq!(l.state.joints[i].status & joint_status::FAULT, joint_status::FAULT, "joint {i}");
+        assert_eq!(
+            l.state.joints[i].status & joint_status::FAULT,
+            joint_status::FAULT,
+            "joint {i}"
+        );
         assert_eq!(l.state.joints[i].status & joint_status::ENABLED, 0);
     }
-    assert!(b.feedback().drives().iter().all(|d| d.phase == DrivePhase::Lost && d.issue == DriveIssue::MissedPdos));
+    assert!(
+        b.feedback()
+            .drives()
+            .iter()
+            .all(|d| d.phase == DrivePhase::Lost && d.issue == DriveIssue::MissedPdos)
+    );
     assert_eq!(status(&b).drive_faults, N as u64);
 
     // they come back on the same port: boot-up → reconfiguration → enabled again
     let dev = device_transport(&addr.to_string());
     let _vbus = drives(dev, &joints);
-    let back = l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| all_enabled(b));
+    let back = l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
+        all_enabled(b)
+    });
     assert!(back.is_some(), "no recovery: {:?}", b.feedback().drives());
     assert_eq!(status(&b).drive_faults, 0);
 }
@@ -92,44 +137,84 @@ fn an_injected_drive_fault_disables_that_joint_and_is_reported() {
     let vbus = drives(dev, &joints);
     let mut b = backend(&cfg, joints);
     let mut l = Loop::new();
-    assert!(l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| all_enabled(b)).is_some());
+    assert!(
+        l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some()
+    );
 
     vbus.inject(Injection::OverCurrent(2)); // joint index 1
-    let took = l.until(&mut b, &home, Duration::from_secs(1), &mut |b, _| b.requires_safe_mode());
+    let took = l.until(&mut b, &home, Duration::from_secs(1), &mut |b, _| {
+        b.requires_safe_mode()
+    });
     assert!(took.is_some_and(|c| c <= 5), "fault not seen: {took:?}");
     l.until(&mut b, &home, Duration::from_millis(20), &mut |_, _| false);
     b.read_state(&mut l.state);
     assert_eq!(l.state.joints[1].status, joint_status::FAULT);
     for i in [0, 2, 3] {
-        assert_eq!(l.state.joints[i].status, joint_status::ENABLED, "joint {i} must stay enabled");
+        assert_eq!(
+            l.state.joints[i].status,
+            joint_status::ENABLED,
+            "joint {i} must stay enabled"
+        );
     }
     let d = b.feedback().drives()[1];
-    assert_eq!((d.phase, d.issue, d.error_code), (DrivePhase::Faulted, DriveIssue::DriveFault(ERR_OVER_CURRENT), ERR_OVER_CURRENT));
+    assert_eq!(
+        (d.phase, d.issue, d.error_code),
+        (
+            DrivePhase::Faulted,
+            DriveIssue::DriveFault(ERR_OVER_CURRENT),
+            ERR_OVER_CURRENT
+        )
+    );
     assert_eq!(status(&b).drive_faults, 1);
     // manual policy: the fault stays until a reset is asked for
     l.until(&mut b, &home, Duration::from_millis(300), &mut |_, _| false);
     assert!(b.requires_safe_mode());
     b.reset_faults();
-    let back = l.until(&mut b, &home, Duration::from_secs(3), &mut |b, _| all_enabled(b));
-    assert!(back.is_some(), "fault reset did not recover: {:?}", b.feedback().drives()[1]);
+    let back = l.until(&mut b, &home, Duration::from_secs(3), &mut |b, _| {
+        all_enabled(b)
+    });
+    assert!(
+        back.is_some(),
+        "fault reset did not recover: {:?}",
+        b.feedback().drives()[1]
+    );
 }
 
 #[test]
 fn garbage_frames_are_counted_and_dropped() {
     let dev = device_transport("127.0.0.1:0");
-    let (cfg, joints) = config(N, dev.local_addr(), "");
+    // a generous K: this test is about garbage, not about CPU starvation on a loaded machine
+    let (cfg, joints) = config(N, dev.local_addr(), "missed_cycles_limit: 50\n");
     let vbus = drives(dev, &joints);
     let mut b = backend(&cfg, joints);
     let mut l = Loop::new();
-    assert!(l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| all_enabled(b)).is_some());
+    assert!(
+        l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some()
+    );
     for _ in 0..4 {
         vbus.inject(Injection::Garbage(50));
         l.until(&mut b, &home, Duration::from_millis(40), &mut |_, _| false);
     }
-    let counted = l.until(&mut b, &home, Duration::from_secs(2), &mut |b, _| status(b).malformed_frames >= 200);
-    assert!(counted.is_some(), "malformed counted: {}", status(&b).malformed_frames);
+    let counted = l.until(&mut b, &home, Duration::from_secs(2), &mut |b, _| {
+        status(b).malformed_frames >= 200
+    });
+    assert!(
+        counted.is_some(),
+        "malformed counted: {}",
+        status(&b).malformed_frames
+    );
     assert_eq!(vbus.stats().garbage_sent.load(Ordering::Relaxed), 200);
-    assert_eq!(status(&b).malformed_frames, 200, "exactly the garbage, nothing else");
+    assert_eq!(
+        status(&b).malformed_frames,
+        200,
+        "exactly the garbage, nothing else"
+    );
     assert!(all_enabled(&mut b), "garbage must not disturb the drives");
 }
 
@@ -140,17 +225,39 @@ fn lost_heartbeat_and_lost_sync_are_detected() {
     let vbus = drives(dev, &joints);
     let mut b = backend(&cfg, joints);
     let mut l = Loop::new();
-    assert!(l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| all_enabled(b)).is_some());
+    assert!(
+        l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some()
+    );
     vbus.inject(Injection::StopHeartbeat(3));
-    let t = l.until(&mut b, &home, Duration::from_secs(2), &mut |b, _| b.feedback().drives()[2].phase == DrivePhase::Lost);
+    let t = l.until(&mut b, &home, Duration::from_secs(2), &mut |b, _| {
+        b.feedback().drives()[2].phase == DrivePhase::Lost
+    });
     assert!(t.is_some());
     assert_eq!(b.feedback().drives()[2].issue, DriveIssue::HeartbeatLost);
     vbus.inject(Injection::ResumeHeartbeat(3));
-    assert!(l.until(&mut b, &home, Duration::from_secs(3), &mut |b, _| all_enabled(b)).is_some(), "no recovery after heartbeat");
+    assert!(
+        l.until(&mut b, &home, Duration::from_secs(3), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some(),
+        "no recovery after heartbeat"
+    );
 
     vbus.inject(Injection::LoseSync(4, Duration::from_millis(200)));
-    let t = l.until(&mut b, &home, Duration::from_secs(1), &mut |b, _| b.feedback().drives()[3].phase == DrivePhase::Lost);
+    let t = l.until(&mut b, &home, Duration::from_secs(1), &mut |b, _| {
+        b.feedback().drives()[3].phase == DrivePhase::Lost
+    });
     assert!(t.is_some_and(|c| c <= 6), "{t:?}");
     // the drive's own SYNC watchdog faulted it meanwhile; the HAL resets that once it is back
-    assert!(l.until(&mut b, &home, Duration::from_secs(4), &mut |b, _| all_enabled(b)).is_some(), "{:?}", b.feedback().drives()[3]);
+    assert!(
+        l.until(&mut b, &home, Duration::from_secs(4), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some(),
+        "{:?}",
+        b.feedback().drives()[3]
+    );
 }

@@ -44,7 +44,10 @@ fn main() -> ExitCode {
 fn run(cli: &Cli) -> anyhow::Result<()> {
     let (mut config, origin) = match &cli.config {
         Some(p) => (CanConfig::from_file(p)?, p.display().to_string()),
-        None => (CanConfig::builtin(), "<built-in config/hal/can.yaml>".to_string()),
+        None => (
+            CanConfig::builtin(),
+            "<built-in config/hal/can.yaml>".to_string(),
+        ),
     };
     if let Some(b) = &cli.bus {
         config.bus = b.clone();
@@ -75,7 +78,9 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                     anyhow::bail!("{text}");
                 }
             }
-            tracing::error!("bus {spec} cannot be opened now: {e}; the HAL stays in safe mode and retries");
+            tracing::error!(
+                "bus {spec} cannot be opened now: {e}; the HAL stays in safe mode and retries"
+            );
         }
     }
     let mut backend = CanBackend::start(&config, joints, master_connector(spec))?;

@@ -64,19 +64,34 @@ struct Cli {
 }
 
 fn parse_at(s: &str) -> Result<(u8, u64), String> {
-    let (n, t) = s.split_once('@').ok_or_else(|| format!("`{s}`: expected NODE@MS"))?;
-    Ok((n.parse().map_err(|e| format!("`{s}`: node: {e}"))?, t.parse().map_err(|e| format!("`{s}`: ms: {e}"))?))
+    let (n, t) = s
+        .split_once('@')
+        .ok_or_else(|| format!("`{s}`: expected NODE@MS"))?;
+    Ok((
+        n.parse().map_err(|e| format!("`{s}`: node: {e}"))?,
+        t.parse().map_err(|e| format!("`{s}`: ms: {e}"))?,
+    ))
 }
 
 fn parse_lose_sync(s: &str) -> Result<(u8, u64, u64), String> {
-    let (head, d) = s.split_once('+').ok_or_else(|| format!("`{s}`: expected NODE@MS+DURATION_MS"))?;
+    let (head, d) = s
+        .split_once('+')
+        .ok_or_else(|| format!("`{s}`: expected NODE@MS+DURATION_MS"))?;
     let (n, t) = parse_at(head)?;
-    Ok((n, t, d.parse().map_err(|e| format!("`{s}`: duration: {e}"))?))
+    Ok((
+        n,
+        t,
+        d.parse().map_err(|e| format!("`{s}`: duration: {e}"))?,
+    ))
 }
 
 fn main() -> ExitCode {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    let _ = tracing_subscriber::fmt().with_writer(std::io::stderr).with_env_filter(filter).try_init();
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(filter)
+        .try_init();
     let cli = Cli::parse();
     match run(&cli) {
         Ok(()) => ExitCode::SUCCESS,
@@ -90,17 +105,29 @@ fn main() -> ExitCode {
 fn run(cli: &Cli) -> anyhow::Result<()> {
     let (mut config, origin) = match &cli.config {
         Some(p) => (CanConfig::from_file(p)?, p.display().to_string()),
-        None => (CanConfig::builtin(), "<built-in config/hal/can.yaml>".to_string()),
+        None => (
+            CanConfig::builtin(),
+            "<built-in config/hal/can.yaml>".to_string(),
+        ),
     };
     if let Some(b) = &cli.bus {
         config.bus = b.clone();
     }
-    if !(cli.inertia.is_finite() && cli.inertia > 0.0) || !(cli.damping.is_finite() && cli.damping >= 0.0) {
+    let model_ok = cli.inertia.is_finite()
+        && cli.inertia > 0.0
+        && cli.damping.is_finite()
+        && cli.damping >= 0.0;
+    if !model_ok {
         anyhow::bail!("--inertia must be > 0 and --damping >= 0");
     }
     // limits missing from the mapping come from the built-in robot
-    let model: Vec<ModelJoint> = joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)?.iter().map(ModelJoint::from).collect();
-    let mut joints = config.resolve(None, &origin).or_else(|_| config.resolve(Some(&model), &origin))?;
+    let model: Vec<ModelJoint> = joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)?
+        .iter()
+        .map(ModelJoint::from)
+        .collect();
+    let mut joints = config
+        .resolve(None, &origin)
+        .or_else(|_| config.resolve(Some(&model), &origin))?;
     if let Some(n) = cli.drives {
         if n == 0 || n > joints.len() {
             anyhow::bail!("--drives must be 1..={}", joints.len());
@@ -108,8 +135,14 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         joints.truncate(n);
     }
     let spec = BusSpec::parse(&config.bus).map_err(|e| anyhow::anyhow!("--bus: {e}"))?;
-    let transport = spec.open(Role::Device).map_err(|e| anyhow::anyhow!("bus {spec}: {e}"))?;
-    tracing::info!("{} virtual drives on {}", joints.len(), transport.describe());
+    let transport = spec
+        .open(Role::Device)
+        .map_err(|e| anyhow::anyhow!("bus {spec}: {e}"))?;
+    tracing::info!(
+        "{} virtual drives on {}",
+        joints.len(),
+        transport.describe()
+    );
     let params: Vec<DriveParams> = joints
         .into_iter()
         .map(|j| {
@@ -144,7 +177,11 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     let mut garbage_due = 0.0f64;
     let mut last = Instant::now();
     let mut last_report = Instant::now();
-    while !stop.load(Ordering::Relaxed) && cli.duration_s.is_none_or(|d| start.elapsed().as_secs_f64() < d) {
+    while !stop.load(Ordering::Relaxed)
+        && cli
+            .duration_s
+            .is_none_or(|d| start.elapsed().as_secs_f64() < d)
+    {
         std::thread::sleep(Duration::from_millis(10));
         let ms = start.elapsed().as_millis() as u64;
         while next < schedule.len() && schedule[next].0 <= ms {

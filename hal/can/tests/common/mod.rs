@@ -19,7 +19,12 @@ pub const PERIOD: f64 = 0.002;
 
 /// A config with `n` drives (nodes 1..=n) on `addr`.
 pub fn config(n: usize, addr: SocketAddr, extra: &str) -> (CanConfig, Vec<ResolvedJoint>) {
-    let mut text = format!("bus: udp://{addr}\nmissed_cycles_limit: 5\ngather_deadline_us: 1200\n{extra}joints:\n");
+    let k = if extra.contains("missed_cycles_limit") {
+        ""
+    } else {
+        "missed_cycles_limit: 5\n"
+    };
+    let mut text = format!("bus: udp://{addr}\n{k}gather_deadline_us: 1200\n{extra}joints:\n");
     for i in 1..=n {
         text.push_str(&format!(
             "  - {{ name: j{i}, node_id: {i}, counts_per_rad: 100000, rated_torque_nm: 20, effort_max: 80, velocity_max: 10, \
@@ -29,7 +34,9 @@ pub fn config(n: usize, addr: SocketAddr, extra: &str) -> (CanConfig, Vec<Resolv
         ));
     }
     let cfg = CanConfig::from_yaml(&text, "test.yaml").expect("test config parses");
-    let joints = cfg.resolve(None, "test.yaml").expect("test config resolves");
+    let joints = cfg
+        .resolve(None, "test.yaml")
+        .expect("test config resolves");
     (cfg, joints)
 }
 
@@ -40,7 +47,10 @@ pub fn device_transport(addr: &str) -> UdpTransport {
 
 /// Starts virtual drives for `joints` on `transport`.
 pub fn drives(transport: UdpTransport, joints: &[ResolvedJoint]) -> VirtualBus {
-    VirtualBus::spawn(Box::new(transport), joints.iter().cloned().map(DriveParams::for_joint).collect())
+    VirtualBus::spawn(
+        Box::new(transport),
+        joints.iter().cloned().map(DriveParams::for_joint).collect(),
+    )
 }
 
 /// The backend as master on `addr`.
@@ -59,7 +69,11 @@ pub struct Loop {
 impl Loop {
     pub fn new() -> Self {
         // SAFETY: RobotState is plain old data (repr(C) numbers); all-zero is a valid value.
-        Loop { state: unsafe { std::mem::zeroed() }, next: Instant::now(), cycles: 0 }
+        Loop {
+            state: unsafe { std::mem::zeroed() },
+            next: Instant::now(),
+            cycles: 0,
+        }
     }
 
     /// One cycle; `targets` gives the impedance set-point of each joint (or the safe damping
@@ -69,7 +83,15 @@ impl Loop {
         b.read_state(&mut self.state);
         let safe = b.requires_safe_mode();
         let n = b.joints().len();
-        let sps: Vec<JointSetpoint> = (0..n).map(|i| if safe { safe_setpoint(20.0) } else { targets(i) }).collect();
+        let sps: Vec<JointSetpoint> = (0..n)
+            .map(|i| {
+                if safe {
+                    safe_setpoint(20.0)
+                } else {
+                    targets(i)
+                }
+            })
+            .collect();
         self.next += Duration::from_secs_f64(PERIOD);
         let now = Instant::now();
         if self.next > now {
@@ -106,5 +128,13 @@ impl Loop {
 
 /// Joint impedance towards `q_ref`.
 pub fn impedance(q_ref: f64, kp: f64, kd: f64) -> JointSetpoint {
-    JointSetpoint { mode: JointMode::Impedance as u32, reserved: 0, tau_ff: 0.0, q_ref, qd_ref: 0.0, kp, kd }
+    JointSetpoint {
+        mode: JointMode::Impedance as u32,
+        reserved: 0,
+        tau_ff: 0.0,
+        q_ref,
+        qd_ref: 0.0,
+        kp,
+        kd,
+    }
 }
