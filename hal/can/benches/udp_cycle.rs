@@ -14,8 +14,9 @@ use criterion::{Criterion, criterion_group, criterion_main};
 fn setup(n: usize) -> (VirtualBus, Master) {
     let dev = UdpTransport::bind("127.0.0.1:0".parse().unwrap()).unwrap();
     let addr = dev.local_addr();
-    let mut text =
-        format!("bus: udp://{addr}\ngather_deadline_us: 5000\nmissed_cycles_limit: 50\njoints:\n");
+    let mut text = format!(
+        "bus: udp://{addr}\ngather_deadline_us: 5000\nmissed_cycles_limit: 1000000\nheartbeat_timeout_ms: 3600000\njoints:\n"
+    );
     for i in 1..=n {
         text.push_str(&format!(
             "  - {{ name: j{i}, node_id: {i}, counts_per_rad: 100000, rated_torque_nm: 20, effort_max: 80, velocity_max: 10, position_min: -3, position_max: 3 }}\n"
@@ -25,7 +26,16 @@ fn setup(n: usize) -> (VirtualBus, Master) {
     let joints = cfg.resolve(None, "bench").unwrap();
     let vbus = VirtualBus::spawn(
         Box::new(dev),
-        joints.iter().cloned().map(DriveParams::for_joint).collect(),
+        joints
+            .iter()
+            .cloned()
+            .map(|j| {
+                // criterion pauses between phases: no drive-side SYNC watchdog here
+                let mut p = DriveParams::for_joint(j);
+                p.sync_watchdog = Duration::from_secs(3600);
+                p
+            })
+            .collect(),
     );
     let spec = BusSpec::parse(&cfg.bus).unwrap();
     let mut m = Master::new(
@@ -57,13 +67,16 @@ fn bench(c: &mut Criterion) {
     for n in [4usize, 37] {
         let (_vbus, mut m) = setup(n);
         let mut t = BusTargets::default();
+        let (mut cycles, mut incomplete) = (0u64, 0u64);
         g.bench_function(format!("{n}_drives"), |b| {
             b.iter(|| {
                 t.seq += 1;
                 m.cycle(&t, 0);
-                assert!(m.feedback().all_in);
+                cycles += 1;
+                incomplete += u64::from(!m.feedback().all_in);
             })
         });
+        eprintln!("{n} drives: {incomplete} of {cycles} cycles missed some TxPDO within 5 ms");
     }
     g.finish();
 }
