@@ -5,10 +5,12 @@
 use crate::config::{DaemonConfig, Sched};
 use crate::notify::Notifier;
 use crate::plugin::{Plugin, PluginState};
+use crate::control::ControlServer;
 use crate::plugins::homing::{Homing, HomingParams};
+use crate::plugins::impedance::{ImpedanceControl, ImpedanceParams};
 use crate::ports::{NrtPorts, RtPorts};
 use crate::robot::RobotDescription;
-use crate::rt_loop::{LoopConfig, PluginSlot, RtLoop};
+use crate::rt_loop::{LoopConfig, PluginSlot, RtChannels, RtLoop};
 use crate::shared::Shared;
 use crate::stats::TimingHistograms;
 use anyhow::Context;
@@ -78,10 +80,21 @@ pub fn build_plugins(cfg: &DaemonConfig, robot: &RobotDescription) -> Result<Vec
                 params.validate().map_err(|m| cfg.error(&field, m))?;
                 Box::new(Homing::new(robot, params))
             }
+            "impedance_control" => {
+                let params: ImpedanceParams = if params_or_default(&pc.params) {
+                    ImpedanceParams::default()
+                } else {
+                    serde_yaml::from_value(pc.params.clone()).map_err(|e| cfg.error(&field, e.to_string()))?
+                };
+                let base_dir = std::path::Path::new(&cfg.source).parent().unwrap_or(std::path::Path::new("."));
+                let sc = params.load(base_dir).map_err(|m| cfg.error(&field, m))?;
+                let attitude = params.stab_control_enable.map(|v| v != 0);
+                Box::new(ImpedanceControl::new(&robot.model, &sc, attitude).map_err(|m| cfg.error(&field, m))?)
+            }
             other => {
                 return Err(cfg.error(
                     &format!("plugins.{name}.type"),
-                    format!("unknown plugin type '{other}' (known: homing)"),
+                    format!("unknown plugin type '{other}' (known: homing, impedance_control)"),
                 ));
             }
         };
@@ -99,6 +112,8 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
     let robot = RobotDescription::load(&cfg)?;
     let plugins = build_plugins(&cfg, &robot)?;
     let plugin_names: Vec<String> = plugins.iter().map(|p| p.name.clone()).collect();
+    let plugin_kinds: Vec<(String, String)> =
+        plugins.iter().map(|p| (p.name.clone(), p.plugin.kind().to_string())).collect();
     let missing = robot.joints_without_gains();
     if !missing.is_empty() {
         tracing::warn!("joints without motor_pd gains (homing leaves them damped): {}", missing.join(", "));
@@ -113,6 +128,10 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
 
     let shared = Arc::new(Shared::default());
     let (producer, mut consumer) = rtrb::RingBuffer::new(8192);
+    let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::new(2048);
+    let (command_tx, command_rx) = rtrb::RingBuffer::new(64);
+    let (ack_tx, ack_rx) = rtrb::RingBuffer::new(64);
+    let channels = RtChannels { timing: producer, telemetry: telemetry_tx, commands: command_rx, acks: ack_tx };
     let commander_id = random_id();
     let rt_cfg = &cfg.threads.rt_main;
     let loop_cfg = LoopConfig {
@@ -148,7 +167,7 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
                 }
             };
             let _ = ready_tx.send(Ok(warnings));
-            let mut rt_loop = RtLoop::new(ports, robot, plugins, rt_shared, producer, loop_cfg);
+            let mut rt_loop = RtLoop::new(ports, robot, plugins, rt_shared, channels, loop_cfg);
             rt_loop.run();
         })
         .context("cannot start the RT thread")?;
@@ -167,6 +186,7 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
     }
 
     let nrt_ports = NrtPorts::open(&names)?;
+    let mut control = ControlServer::open(&names, plugin_kinds, command_tx, ack_rx)?;
     let notifier = Notifier::from_env();
     let watchdog_every = Notifier::watchdog_interval().map(|d| d / 2);
     let mut hist = TimingHistograms::new();
@@ -199,6 +219,12 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
         while let Ok(t) = consumer.pop() {
             hist.record(&t);
         }
+        while let Ok(t) = telemetry_rx.pop() {
+            if let Ok(sample) = nrt_ports.telemetry.loan_uninit() {
+                let _ = sample.write_payload(t).send();
+            }
+        }
+        control.poll(&shared, &hist);
         let now = monotonic_ns();
         let cycles = shared.cycles.load(Ordering::Relaxed);
         let state = shared.loop_state();

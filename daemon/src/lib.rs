@@ -8,6 +8,7 @@
 //! [`robot`]; iceoryx2 ports: [`ports`]; RT/non-RT shared counters: [`shared`].
 
 pub mod config;
+pub mod control;
 pub mod daemon;
 pub mod notify;
 pub mod plugin;

@@ -9,6 +9,8 @@ use chiron_ipc_types::{JointInfo, JointList, MAX_JOINTS};
 /// Joints, gains and homing posture of the robot the daemon controls.
 #[derive(Debug, Clone)]
 pub struct RobotDescription {
+    /// The rigid-body model (floating base).
+    pub model: chiron_model::Model,
     /// URDF text.
     pub urdf: String,
     /// Where it came from.
@@ -32,8 +34,9 @@ impl RobotDescription {
             ),
             None => (DEFAULT_URDF.to_string(), DEFAULT_URDF_ORIGIN.to_string()),
         };
-        let joints = chiron_hal::robot::joints_from_urdf_str(&urdf, &origin)
+        let model = chiron_model::Model::from_urdf_str(&urdf, &origin, &chiron_model::LoadOptions::default())
             .map_err(|e| cfg.error("robot.urdf_path", e.to_string()))?;
+        let joints = model_joints(&model).map_err(|m| cfg.error("robot.urdf_path", m))?;
         let (yaml, yaml_origin) = match &cfg.robot.robot_config_path {
             Some(p) => (
                 std::fs::read_to_string(p)
@@ -43,7 +46,7 @@ impl RobotDescription {
             None => (DEFAULT_ROBOT_YAML.to_string(), "<built-in config/robots/centauro/centauro.yaml>".to_string()),
         };
         let (gains, homing) = parse_robot_yaml(&yaml, &yaml_origin, &joints)?;
-        Ok(RobotDescription { urdf, urdf_origin: origin, joints, gains, homing })
+        Ok(RobotDescription { model, urdf, urdf_origin: origin, joints, gains, homing })
     }
 
     /// Joint names, model order.
@@ -60,6 +63,28 @@ impl RobotDescription {
     pub fn joints_without_gains(&self) -> Vec<&str> {
         self.joints.iter().zip(&self.gains).filter(|(_, g)| **g == (0.0, 0.0)).map(|(j, _)| j.name()).collect()
     }
+}
+
+/// The model's actuated joints in model (velocity) order, as the joint list entries the HAL's
+/// must match. Model joint `m` has velocity index `6 + m`.
+pub fn model_joints(model: &chiron_model::Model) -> Result<Vec<JointInfo>, String> {
+    let mut joints: Vec<&chiron_model::Joint> = model.joints().iter().collect();
+    joints.sort_by_key(|j| j.idx_v);
+    if joints.len() > MAX_JOINTS {
+        return Err(format!("{} actuated joints; the message format carries at most {MAX_JOINTS}", joints.len()));
+    }
+    joints
+        .iter()
+        .enumerate()
+        .map(|(m, j)| {
+            if j.idx_v != 6 + m {
+                return Err(format!("joint '{}' has velocity index {}, expected {}", j.name, j.idx_v, 6 + m));
+            }
+            let vel = if j.velocity > 0.0 { j.velocity } else { f64::INFINITY };
+            JointInfo::new(&j.name, j.lower, j.upper, vel, j.effort)
+                .ok_or_else(|| format!("joint name '{}' is too long for the message format", j.name))
+        })
+        .collect()
 }
 
 fn yaml_err(origin: &str, field: &str, message: impl Into<String>) -> ConfigError {

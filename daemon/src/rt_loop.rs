@@ -7,7 +7,7 @@
 //! thread to log.
 
 use crate::config::WaitStrategy;
-use crate::plugin::{CycleInput, Plugin, PluginState};
+use crate::plugin::{CycleInput, Dynamics, Plugin, PluginRequest, PluginState, RunError};
 use crate::ports::RtPorts;
 use crate::robot::{JointMap, MapError, RobotDescription};
 use crate::shared::Shared;
@@ -15,7 +15,8 @@ use crate::stats::CycleTiming;
 use chiron_hal::clock::{monotonic_ns, sleep_until};
 use chiron_hal::drive::{clamp_effort, safe_setpoint};
 use chiron_ipc_types::{
-    JointCommand, JointList, JointMode, JointSetpoint, LoopState, MAX_JOINTS, RobotState, SCHEMA_VERSION, Zeroed,
+    JointCommand, JointList, JointMode, JointSetpoint, LoopState, MAX_JOINTS, RobotState, SCHEMA_VERSION, Telemetry,
+    Zeroed,
 };
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -42,6 +43,38 @@ pub struct LoopConfig {
     pub commander_id: u64,
 }
 
+/// A request from the non-RT control service to the RT thread.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RtCommand {
+    /// Start plugin (index in configuration order) on the next cycle.
+    Start(usize),
+    /// Stop plugin now.
+    Stop(usize),
+    /// A run-time request for the plugins.
+    Plugin(PluginRequest),
+}
+
+/// The RT thread's answer to an [`RtCommand`] with the same id.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RtAck {
+    /// Id of the command.
+    pub id: u64,
+    /// Outcome (a static reason when refused).
+    pub result: Result<(), &'static str>,
+}
+
+/// The lock-free queues between the RT thread and the non-RT threads.
+pub struct RtChannels {
+    /// Timing samples out.
+    pub timing: rtrb::Producer<CycleTiming>,
+    /// Telemetry samples out.
+    pub telemetry: rtrb::Producer<Telemetry>,
+    /// Control commands in (id, command).
+    pub commands: rtrb::Consumer<(u64, RtCommand)>,
+    /// Acknowledgements out.
+    pub acks: rtrb::Producer<RtAck>,
+}
+
 /// One configured plugin.
 pub struct PluginSlot {
     /// Instance name (config key).
@@ -60,8 +93,11 @@ pub struct RtLoop {
     robot: RobotDescription,
     plugins: Vec<PluginSlot>,
     shared: Arc<Shared>,
-    timing: rtrb::Producer<CycleTiming>,
+    channels: RtChannels,
     cfg: LoopConfig,
+    dynamics: Dynamics,
+    telemetry: Telemetry,
+    restart_running: bool,
     state: RobotState,
     command: JointCommand,
     list: JointList,
@@ -95,16 +131,20 @@ impl RtLoop {
         robot: RobotDescription,
         plugins: Vec<PluginSlot>,
         shared: Arc<Shared>,
-        timing: rtrb::Producer<CycleTiming>,
+        channels: RtChannels,
         cfg: LoopConfig,
     ) -> Self {
+        let dynamics = Dynamics::new(robot.model.clone());
         RtLoop {
             ports,
             robot,
             plugins,
             shared,
-            timing,
+            channels,
             cfg,
+            dynamics,
+            telemetry: Telemetry::zeroed(),
+            restart_running: false,
             state: RobotState::zeroed(),
             command: JointCommand::zeroed(),
             list: JointList::zeroed(),
@@ -128,14 +168,21 @@ impl RtLoop {
     pub fn run(&mut self) {
         self.shared.set_loop_state(LoopState::WaitingForHal);
         while !self.shared.stop.load(Ordering::Relaxed) {
-            let now = monotonic_ns();
-            self.shared.heartbeat_ns.store(now, Ordering::Relaxed);
-            match self.wait_for_state() {
-                Wait::Sample(wake_ns) => self.cycle(wake_ns),
-                Wait::Nothing => self.check_hal_silence(),
-            }
+            self.step();
         }
         self.shutdown();
+    }
+
+    /// One iteration of the loop: apply control commands, wait for a state sample (bounded by
+    /// the watchdog), answer it or check the HAL's silence. This is the RT path: it allocates
+    /// nothing, takes no lock and logs nothing (see `tests/rt_no_alloc.rs`).
+    pub fn step(&mut self) {
+        self.shared.heartbeat_ns.store(monotonic_ns(), Ordering::Relaxed);
+        self.apply_commands();
+        match self.wait_for_state() {
+            Wait::Sample(wake_ns) => self.cycle(wake_ns),
+            Wait::Nothing => self.check_hal_silence(),
+        }
     }
 
     /// Waits for the next state sample (event or spin-then-wait), bounded by the watchdog.
@@ -317,27 +364,117 @@ impl RtLoop {
             tau: &self.tau[..n],
             imu: &self.state.imu,
         };
+        let wants_dynamics = self
+            .plugins
+            .iter()
+            .any(|s| (s.state == PluginState::Running || s.want_running) && s.plugin.needs_dynamics());
+        if wants_dynamics && !self.dynamics.update(&input) {
+            // The model cannot be evaluated at this state: nothing runs this cycle (idle damping).
+            self.shared.rejected_states.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
         let mut changed = false;
+        let mut trip = false;
+        let restart = std::mem::take(&mut self.restart_running);
         for slot in &mut self.plugins {
-            if slot.want_running && slot.state != PluginState::Running {
+            let restart_this = restart && slot.state == PluginState::Running;
+            if (slot.want_running && slot.state != PluginState::Running) || restart_this {
                 slot.want_running = false;
-                slot.state = match slot.plugin.start(&input) {
+                slot.state = match slot.plugin.start(&input, &mut self.dynamics) {
                     Ok(()) => PluginState::Running,
                     Err(_) => PluginState::Failed,
                 };
                 changed = true;
             }
-            if slot.state == PluginState::Running
-                && slot.plugin.run(&input, &mut self.out[..n]).is_err()
-            {
-                slot.plugin.stop();
-                slot.state = PluginState::Failed;
-                changed = true;
+            if slot.state == PluginState::Running {
+                match slot.plugin.run(&input, &mut self.dynamics, &mut self.out[..n]) {
+                    Ok(()) => slot.plugin.telemetry(&mut self.telemetry),
+                    Err(RunError::Failed(_)) => {
+                        slot.plugin.stop();
+                        slot.state = PluginState::Failed;
+                        changed = true;
+                    }
+                    Err(RunError::SafetyTrip(_)) => {
+                        slot.plugin.stop();
+                        slot.state = PluginState::Failed;
+                        trip = true;
+                        changed = true;
+                    }
+                }
             }
+        }
+        if trip {
+            // Defined safe state: every plugin stopped, safe damping on every joint.
+            for slot in &mut self.plugins {
+                if slot.state == PluginState::Running {
+                    slot.plugin.stop();
+                    slot.state = PluginState::Stopped;
+                }
+            }
+            for sp in &mut self.out[..n] {
+                *sp = idle;
+            }
+            self.shared.safety_trips.fetch_add(1, Ordering::Relaxed);
+            self.shared.set_loop_state(LoopState::Fault);
         }
         if changed {
             self.publish_plugin_states();
         }
+    }
+
+    /// Applies the control service's commands (start/stop/requests) and acknowledges them.
+    fn apply_commands(&mut self) {
+        while let Ok((id, cmd)) = self.channels.commands.pop() {
+            let result = match cmd {
+                RtCommand::Start(i) => match self.plugins.get_mut(i) {
+                    Some(slot) if slot.state == PluginState::Running => Ok(()),
+                    Some(slot) => {
+                        slot.want_running = true;
+                        if self.shared.loop_state() == LoopState::Fault {
+                            self.shared.set_loop_state(if self.hal_present { LoopState::Running } else { LoopState::WaitingForHal });
+                        }
+                        Ok(())
+                    }
+                    None => Err("no such plugin"),
+                },
+                RtCommand::Stop(i) => match self.plugins.get_mut(i) {
+                    Some(slot) => {
+                        slot.want_running = false;
+                        if slot.state == PluginState::Running {
+                            slot.plugin.stop();
+                            slot.state = PluginState::Stopped;
+                            // The plugins still running take over from the current posture.
+                            self.restart_running = true;
+                        }
+                        Ok(())
+                    }
+                    None => Err("no such plugin"),
+                },
+                RtCommand::Plugin(req) => {
+                    let mut result = Err("no configured plugin accepts this request");
+                    for slot in &mut self.plugins {
+                        if let Some(r) = slot.plugin.handle(&req) {
+                            result = r;
+                            if r.is_ok() {
+                                break;
+                            }
+                        }
+                    }
+                    result
+                }
+            };
+            self.publish_plugin_states();
+            let _ = self.channels.acks.push(RtAck { id, result });
+        }
+    }
+
+    fn push_telemetry(&mut self, wake_ns: u64, publish_ns: u64) {
+        let h = &self.state.header;
+        self.telemetry.sequence = h.sequence;
+        self.telemetry.hal_time_s = h.hal_time_s;
+        self.telemetry.wake_us = wake_ns.saturating_sub(h.stamp_ns) as f64 * 1e-3;
+        self.telemetry.compute_us = publish_ns.saturating_sub(wake_ns) as f64 * 1e-3;
+        let _ = self.channels.telemetry.push(self.telemetry);
     }
 
     /// Model-order set-points → HAL-order command, with effort and position limits applied.
@@ -392,9 +529,10 @@ impl RtLoop {
             compute_ns: stamp.saturating_sub(wake_ns),
             state_to_command_ns: stamp.saturating_sub(h.stamp_ns),
         };
-        if self.timing.push(t).is_err() {
+        if self.channels.timing.push(t).is_err() {
             self.shared.timing_dropped.fetch_add(1, Ordering::Relaxed);
         }
+        self.push_telemetry(wake_ns, stamp);
         self.escalate(cycles);
     }
 

@@ -36,6 +36,8 @@ pub struct Shared {
     pub heartbeat_ns: AtomicU64,
     /// Plugin states (0 stopped, 1 running, 2 failed), by plugin index.
     pub plugin_states: [AtomicU32; MAX_PLUGINS],
+    /// Safety trips (e.g. attitude limits) that put the daemon in its fault state.
+    pub safety_trips: AtomicU64,
     /// Timing samples dropped because the non-RT reader fell behind.
     pub timing_dropped: AtomicU64,
 }

@@ -42,6 +42,9 @@ fn fail(name: &str, e: impl std::fmt::Debug) -> OpenError {
 /// Creates a node with iceoryx2's own signal handling disabled (signal-hook owns SIGINT/SIGTERM).
 /// Creating a node also removes the resources of dead nodes (a killed peer).
 pub fn create_node(name: &str) -> Result<Node<Ipc>, OpenError> {
+    // iceoryx2 warns on every start that it runs on its built-in defaults (Chiron ships no
+    // iceoryx2.toml on purpose); keep its log to errors unless IOX2_LOG_LEVEL says otherwise.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let node_name = NodeName::new(name).map_err(|e| fail(name, e))?;
     NodeBuilder::new()
         .name(&node_name)

@@ -27,6 +27,87 @@ enum Command {
     Run,
     /// Validate the configuration and the robot description, then exit.
     CheckConfig,
+    /// Robot model tools.
+    #[command(subcommand)]
+    Model(ModelCmd),
+    /// Benchmarks of the real-time computations.
+    #[command(subcommand)]
+    Bench(BenchCmd),
+}
+
+#[derive(Debug, Subcommand)]
+enum ModelCmd {
+    /// Print M, h, g, the centre of mass and frame poses/Jacobians at a state, as JSON.
+    Inspect {
+        /// URDF file.
+        #[arg(long)]
+        urdf: PathBuf,
+        /// State file (JSON: base_position, base_quaternion_xyzw, base_twist_local, joints).
+        #[arg(long)]
+        state: PathBuf,
+        /// Frames to report (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        frames: Vec<String>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCmd {
+    /// One full model update (FK + 4 contact Jacobians + relative Jacobians + CRBA + RNEA + J̇q̇ + factorisation).
+    Model(BenchArgs),
+    /// One full control cycle (model update + 4 legs + contact estimate + attitude + command).
+    Cycle(BenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct BenchArgs {
+    /// URDF file (default: the built-in robot).
+    #[arg(long)]
+    urdf: Option<PathBuf>,
+    /// Iterations.
+    #[arg(long, default_value_t = 20_000)]
+    iterations: usize,
+    /// JSON output (keys n, p50_us, p99_us, max_us).
+    #[arg(long)]
+    json: bool,
+}
+
+fn bench_urdf(args: &BenchArgs) -> anyhow::Result<(PathBuf, Option<tempfile_path::TempUrdf>)> {
+    match &args.urdf {
+        Some(p) => Ok((p.clone(), None)),
+        None => {
+            let t = tempfile_path::TempUrdf::write(chiron_hal::defaults::DEFAULT_URDF)?;
+            Ok((t.path.clone(), Some(t)))
+        }
+    }
+}
+
+mod tempfile_path {
+    //! The built-in URDF written to a temporary file for the benches that take a path.
+    pub struct TempUrdf {
+        pub path: std::path::PathBuf,
+    }
+    impl TempUrdf {
+        pub fn write(text: &str) -> std::io::Result<Self> {
+            let path = std::env::temp_dir().join(format!("chiron-bench-{}.urdf", std::process::id()));
+            std::fs::write(&path, text)?;
+            Ok(TempUrdf { path })
+        }
+    }
+    impl Drop for TempUrdf {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
+
+fn print_bench(name: &str, urdf: &std::path::Path, samples: &[f64], json: bool) {
+    let s = chiron_model::summarize_us(samples);
+    if json {
+        println!("{}", serde_json::json!({"n": s.n, "p50_us": s.p50_us, "p99_us": s.p99_us, "max_us": s.max_us}));
+    } else {
+        println!("{name} on {}: n={} p50={:.2} µs p99={:.2} µs max={:.2} µs", urdf.display(), s.n, s.p50_us, s.p99_us, s.max_us);
+    }
 }
 
 fn main() -> ExitCode {
@@ -61,6 +142,25 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let robot = chiron_daemon::robot::RobotDescription::load(&cfg)?;
             chiron_daemon::daemon::build_plugins(&cfg, &robot)?;
             println!("{}: ok ({} joints, {} plugins)", cfg.source, robot.joints.len(), cfg.plugins.len());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Model(ModelCmd::Inspect { urdf, state, frames }) => {
+            let text = std::fs::read_to_string(&state).map_err(|e| anyhow::anyhow!("{}: {e}", state.display()))?;
+            let v = chiron_model::inspect_json(&urdf, &text, &frames)?;
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(BenchCmd::Model(args)) => {
+            let (urdf, _tmp) = bench_urdf(&args)?;
+            let model = chiron_model::Model::from_urdf_file(&urdf, &chiron_model::LoadOptions::default())?;
+            let samples = chiron_model::bench_full_update(&model, args.iterations)?;
+            print_bench("full model update", &urdf, &samples, args.json);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(BenchCmd::Cycle(args)) => {
+            let (urdf, _tmp) = bench_urdf(&args)?;
+            let samples = chiron_control::bench::bench_cycle(&urdf, args.iterations)?;
+            print_bench("full control cycle", &urdf, &samples, args.json);
             Ok(ExitCode::SUCCESS)
         }
     }

@@ -3,7 +3,7 @@
 //! homing value hold the position they had at start; joints with zero stiffness (the wheels)
 //! are held at zero velocity.
 
-use crate::plugin::{CycleInput, Plugin};
+use crate::plugin::{CycleInput, Dynamics, Plugin, RunError};
 use crate::robot::RobotDescription;
 use chiron_ipc_types::{JointMode, JointSetpoint, MAX_JOINTS};
 use serde::Deserialize;
@@ -94,7 +94,7 @@ impl Plugin for Homing {
         "homing"
     }
 
-    fn start(&mut self, input: &CycleInput) -> Result<(), &'static str> {
+    fn start(&mut self, input: &CycleInput, _dynamics: &mut Dynamics) -> Result<(), &'static str> {
         let n = self.n.min(input.q.len());
         let mut max_delta: f64 = 0.0;
         for i in 0..n {
@@ -111,7 +111,7 @@ impl Plugin for Homing {
         Ok(())
     }
 
-    fn run(&mut self, input: &CycleInput, out: &mut [JointSetpoint]) -> Result<(), &'static str> {
+    fn run(&mut self, input: &CycleInput, _dynamics: &mut Dynamics, out: &mut [JointSetpoint]) -> Result<(), RunError> {
         let s = ((input.time_s - self.start_time) / self.duration.max(1e-6)).clamp(0.0, 1.0);
         let (p, v) = quintic(s);
         for (i, sp) in out.iter_mut().enumerate().take(self.n) {
@@ -158,15 +158,16 @@ mod tests {
         let q = vec![0.0; n];
         let imu = Imu { orientation_xyzw: [0.0, 0.0, 0.0, 1.0], angular_velocity: [0.0; 3], linear_acceleration: [0.0; 3] };
         let input = |t| CycleInput { time_s: t, period_s: 0.002, q: &q, qd: &q, tau: &q, imu: &imu };
-        h.start(&input(10.0)).unwrap();
+        let mut dy = Dynamics::new(robot.model.clone());
+        h.start(&input(10.0), &mut dy).unwrap();
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         let knee = robot.index_of("knee_pitch_1").unwrap();
         let goal = robot.homing[knee].unwrap();
-        h.run(&input(10.0), &mut out).unwrap();
+        h.run(&input(10.0), &mut dy, &mut out).unwrap();
         assert_eq!(out[knee].q_ref, 0.0);
-        h.run(&input(11.0), &mut out).unwrap();
+        h.run(&input(11.0), &mut dy, &mut out).unwrap();
         assert!((out[knee].q_ref - goal * 0.5).abs() < 1e-12);
-        h.run(&input(13.0), &mut out).unwrap();
+        h.run(&input(13.0), &mut dy, &mut out).unwrap();
         assert_eq!(out[knee].q_ref, goal);
         assert_eq!(out[knee].qd_ref, 0.0);
         assert_eq!(out[knee].kp, 3000.0);
@@ -180,7 +181,8 @@ mod tests {
         let mut h = Homing::new(&robot, HomingParams::default());
         let q = vec![0.0; robot.joints.len()];
         let imu = Imu { orientation_xyzw: [0.0, 0.0, 0.0, 1.0], angular_velocity: [0.0; 3], linear_acceleration: [0.0; 3] };
-        h.start(&CycleInput { time_s: 0.0, period_s: 0.002, q: &q, qd: &q, tau: &q, imu: &imu }).unwrap();
+        let mut dy = Dynamics::new(robot.model.clone());
+        h.start(&CycleInput { time_s: 0.0, period_s: 0.002, q: &q, qd: &q, tau: &q, imu: &imu }, &mut dy).unwrap();
         let max_delta = robot.homing.iter().flatten().fold(0.0f64, |a, &b| a.max(b.abs()));
         assert!((h.duration() - (1.875 * max_delta / 0.5).max(1.0)).abs() < 1e-9);
     }

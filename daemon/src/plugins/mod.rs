@@ -1,1 +1,2 @@
 pub mod homing;
+pub mod impedance;

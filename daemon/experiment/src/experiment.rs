@@ -1,0 +1,310 @@
+//! The thesis's experiments (chapters 4 and 5) as data: for each, the runs (controller
+//! configuration, scenario, drive profile, reference step, duration) with the thesis's
+//! parameters. Runners and reports read these; nothing here starts a process.
+
+/// The stiffness sets of the thesis's Tables 4.1–4.3 (per leg, base frame).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stiffness {
+    /// Table 4.1: Z 500 N/m.
+    Low,
+    /// Table 4.2: Z 3000 N/m.
+    Medium,
+    /// Table 4.3: Z 7000 N/m.
+    High,
+}
+
+impl Stiffness {
+    /// All three, low to high.
+    pub const ALL: [Stiffness; 3] = [Stiffness::Low, Stiffness::Medium, Stiffness::High];
+
+    /// `low`, `medium` or `high` (the daemon's parameter value).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Stiffness::Low => "low",
+            Stiffness::Medium => "medium",
+            Stiffness::High => "high",
+        }
+    }
+
+    /// Diagonal stiffness [x, y, z N/m, roll, pitch, yaw N·m/rad] of Tables 4.1–4.3.
+    pub fn values(self) -> [f64; 6] {
+        let z = match self {
+            Stiffness::Low => 500.0,
+            Stiffness::Medium => 3000.0,
+            Stiffness::High => 7000.0,
+        };
+        [10000.0, 10000.0, z, 2000.0, 2000.0, 2000.0]
+    }
+
+    /// Damping ratio of every direction in Tables 4.1–4.3 (dimensionless).
+    pub const DAMPING_RATIO: f64 = 0.7;
+}
+
+/// Attitude controller gains (eq. 5.1–5.2): K_p (1/s²) and ζ for roll and pitch alike.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeGains {
+    /// Proportional gain K_p, 1/s².
+    pub kp: f64,
+    /// Damping ratio ζ (K_v = 2 ζ √K_p, eq. 5.2).
+    pub zeta: f64,
+}
+
+/// What controls the legs in a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Controller {
+    /// The rigid baseline: legs held by joint impedance, wheels and steering by `omnisteering`.
+    Rigid,
+    /// The thesis's Cartesian impedance (`impedance_control`) with a stiffness set, and the
+    /// attitude controller when gains are given.
+    Impedance {
+        /// Tables 4.1–4.3.
+        stiffness: Stiffness,
+        /// Attitude controller on with these gains; `None`: off.
+        attitude: Option<AttitudeGains>,
+    },
+}
+
+impl Controller {
+    /// The daemon plugin that runs this controller.
+    pub fn plugin(&self) -> &'static str {
+        match self {
+            Controller::Rigid => "omnisteering",
+            Controller::Impedance { .. } => "impedance_control",
+        }
+    }
+}
+
+/// Where a scenario file lives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ScenarioDir {
+    /// The simulator's own `config/scenarios`.
+    Sim,
+    /// This runner's `config/experiments/scenarios`.
+    Experiments,
+}
+
+/// A step of one leg's position reference.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferenceStep {
+    /// Leg index 0..3 (0 = front left, leg 1).
+    pub leg: u32,
+    /// Offset [dx, dy, dz] from the start pose, m, base frame.
+    pub offset_m: [f64; 3],
+    /// Simulation time of the step after the controller started, s.
+    pub at_s: f64,
+}
+
+/// A forward velocity ramp (the thesis's joystick ramp to the 1 m/s maximum).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveRamp {
+    /// Time after the controller started when the ramp begins, s.
+    pub start_s: f64,
+    /// Ramp length, s.
+    pub ramp_s: f64,
+    /// Final forward speed, m/s (base frame x).
+    pub speed_m_s: f64,
+    /// Stop the run when the base reaches this world x, m (the end of the terrain).
+    pub goal_x_m: f64,
+}
+
+/// One run of an experiment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSpec {
+    /// Short label used in file names and the summary (`rigid`, `low`, `low-zeta0.7-roll`…).
+    pub config: String,
+    /// Controller configuration.
+    pub controller: Controller,
+    /// Scenario name (a `<name>.yaml` file).
+    pub scenario: String,
+    /// Which folder the scenario is in.
+    pub scenario_dir: ScenarioDir,
+    /// Simulation time allowed for homing before the controller starts, s.
+    pub settle_s: f64,
+    /// Simulation time the controller runs, s.
+    pub duration_s: f64,
+    /// Forward drive, if any.
+    pub drive: Option<DriveRamp>,
+    /// Reference step, if any.
+    pub step: Option<ReferenceStep>,
+    /// Start the attitude controller this long after the controller (attitude-step), s.
+    pub attitude_on_at_s: Option<f64>,
+    /// Stop the run early when |roll| or |pitch| exceeds this, rad (a fall).
+    pub fall_limit_rad: f64,
+}
+
+/// One experiment: its thesis section, its runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Experiment {
+    /// Name on the command line.
+    pub name: &'static str,
+    /// Thesis section and figures.
+    pub thesis: &'static str,
+    /// One-line description.
+    pub description: &'static str,
+    /// The runs, in order.
+    pub runs: Vec<RunSpec>,
+}
+
+/// Names of every experiment, in the thesis's order, plus `demo`.
+pub const NAMES: [&str; 7] =
+    ["step-lifted", "step-ground", "rough-terrain", "moving-blocks", "attitude-step", "attitude-slopes", "demo"];
+
+/// Tilt beyond which the robot counts as fallen, rad (60°).
+pub const FALL_LIMIT_RAD: f64 = 1.05;
+
+/// The thesis's attitude gains of §5.4: K_p 0.8.
+pub const ATTITUDE_KP: f64 = 0.8;
+
+fn run(config: impl Into<String>, controller: Controller, scenario: &str, dir: ScenarioDir) -> RunSpec {
+    RunSpec {
+        config: config.into(),
+        controller,
+        scenario: scenario.to_string(),
+        scenario_dir: dir,
+        settle_s: 3.0,
+        duration_s: 10.0,
+        drive: None,
+        step: None,
+        attitude_on_at_s: None,
+        fall_limit_rad: FALL_LIMIT_RAD,
+    }
+}
+
+fn imp(stiffness: Stiffness) -> Controller {
+    Controller::Impedance { stiffness, attitude: None }
+}
+
+/// The experiment called `name`, full length or shortened for tests (`short`); `None` for an
+/// unknown name.
+pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
+    let scale = |full: f64, s: f64| if short { s } else { full };
+    let exp = match name {
+        "step-lifted" | "step-ground" => {
+            let lifted = name == "step-lifted";
+            let runs = Stiffness::ALL
+                .iter()
+                .map(|&s| {
+                    let mut r = run(s.as_str(), imp(s), if lifted { "lifted" } else { "flat" }, ScenarioDir::Experiments);
+                    r.settle_s = scale(3.0, 1.5);
+                    r.duration_s = scale(6.0, 3.0);
+                    // §4.1: a Z reference change of about 10 cm on the front-left leg.
+                    r.step = Some(ReferenceStep { leg: 0, offset_m: [0.0, 0.0, 0.10], at_s: 0.5 });
+                    r
+                })
+                .collect();
+            Experiment {
+                name: if lifted { "step-lifted" } else { "step-ground" },
+                thesis: if lifted { "§4.1, Fig. 4.1" } else { "§4.1, Fig. 4.2" },
+                description: if lifted {
+                    "Fixed base, +10 cm Z reference step on the front-left leg, Tables 4.1-4.3"
+                } else {
+                    "On the ground, +10 cm Z reference step on the front-left leg, Tables 4.1-4.3"
+                },
+                runs,
+            }
+        }
+        "rough-terrain" | "demo" => {
+            let mut configs = vec![("rigid".to_string(), Controller::Rigid)];
+            let sets: &[Stiffness] = if name == "demo" { &[Stiffness::Low] } else { &Stiffness::ALL };
+            configs.extend(sets.iter().map(|&s| (s.as_str().to_string(), imp(s))));
+            let runs = configs
+                .into_iter()
+                .map(|(c, ctrl)| {
+                    let mut r = run(c, ctrl, "rough", ScenarioDir::Sim);
+                    r.settle_s = scale(3.0, 1.5);
+                    // §4.2: 10 m field starting 1 m ahead; ramp to the 1 m/s maximum.
+                    r.duration_s = scale(25.0, 5.0);
+                    r.drive = Some(DriveRamp {
+                        start_s: 0.5,
+                        ramp_s: scale(3.0, 1.0),
+                        speed_m_s: 1.0,
+                        goal_x_m: scale(11.5, 3.0),
+                    });
+                    r
+                })
+                .collect();
+            Experiment {
+                name: if name == "demo" { "demo" } else { "rough-terrain" },
+                thesis: "§4.2, Fig. 4.4-4.5",
+                description: if name == "demo" {
+                    "Rough-terrain crossing: default low stiffness (Table 4.1) against the rigid baseline"
+                } else {
+                    "Rough-terrain crossing, velocity ramp to 1 m/s: rigid baseline, low/medium/high stiffness"
+                },
+                runs,
+            }
+        }
+        "moving-blocks" => {
+            let mut runs = Vec::new();
+            // §4.3 eq. 4.1: A = 0.125 m, 0..0.25 m; the thesis's 10 Hz, then lower frequencies.
+            for (scenario, tag) in [("blocks_10hz", "10hz"), ("blocks_1hz", "1hz"), ("blocks_0_25hz", "0.25hz")] {
+                let mut configs = vec![("rigid".to_string(), Controller::Rigid)];
+                configs.extend(Stiffness::ALL.iter().map(|&s| (s.as_str().to_string(), imp(s))));
+                for (c, ctrl) in configs {
+                    let mut r = run(format!("{c}-{tag}"), ctrl, scenario, ScenarioDir::Experiments);
+                    r.settle_s = scale(3.0, 1.5);
+                    r.duration_s = scale(20.0, 3.0);
+                    runs.push(r);
+                }
+            }
+            Experiment {
+                name: "moving-blocks",
+                thesis: "§4.3, eq. 4.1, Fig. 4.6",
+                description: "Sinusoidal blocks under the wheels (A 0.125 m) at 10, 1 and 0.25 Hz, every configuration",
+                runs,
+            }
+        }
+        "attitude-step" => {
+            let mut runs = Vec::new();
+            for (scenario, axis) in [("step_roll", "roll"), ("step_pitch", "pitch")] {
+                for zeta in [0.7, 1.0] {
+                    for s in Stiffness::ALL {
+                        let g = AttitudeGains { kp: ATTITUDE_KP, zeta };
+                        let mut r = run(
+                            format!("{}-zeta{zeta:.1}-{axis}", s.as_str()),
+                            Controller::Impedance { stiffness: s, attitude: Some(g) },
+                            scenario,
+                            ScenarioDir::Sim,
+                        );
+                        r.settle_s = scale(3.0, 1.5);
+                        r.duration_s = scale(15.0, 3.0);
+                        r.attitude_on_at_s = Some(0.5);
+                        runs.push(r);
+                    }
+                }
+            }
+            Experiment {
+                name: "attitude-step",
+                thesis: "§5.4.1, Fig. 5.3-5.5",
+                description: "One side (roll), then the front (pitch) on a 0.125 m platform; K_p 0.8, zeta 0.7 and 1.0, Tables 4.1-4.3",
+                runs,
+            }
+        }
+        "attitude-slopes" => {
+            let g = AttitudeGains { kp: ATTITUDE_KP, zeta: 0.7 };
+            let groups = [
+                ("group1-low", Controller::Impedance { stiffness: Stiffness::Low, attitude: None }),
+                ("group2-medium", Controller::Impedance { stiffness: Stiffness::Medium, attitude: None }),
+                ("group3-medium-att", Controller::Impedance { stiffness: Stiffness::Medium, attitude: Some(g) }),
+                ("group4-high-att", Controller::Impedance { stiffness: Stiffness::High, attitude: Some(g) }),
+            ];
+            let runs = groups
+                .into_iter()
+                .map(|(c, ctrl)| {
+                    let mut r = run(c, ctrl, "slopes", ScenarioDir::Experiments);
+                    r.settle_s = scale(3.0, 1.5);
+                    r.duration_s = scale(20.0, 3.0);
+                    r
+                })
+                .collect();
+            Experiment {
+                name: "attitude-slopes",
+                thesis: "§5.4.2, Fig. 5.6",
+                description: "Groups 1-4 of Fig. 5.6 on the moving-block slopes (K_p 0.8, zeta 0.7)",
+                runs,
+            }
+        }
+        _ => return None,
+    };
+    Some(exp)
+}

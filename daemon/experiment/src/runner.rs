@@ -1,0 +1,481 @@
+//! Runs an experiment's runs against real processes: `chirond` and `chiron-sim-hal` are
+//! started per run under a unique iceoryx2 service prefix, plugins, gains, references and the
+//! drive command go through the control service, and the daemon's telemetry is recorded while
+//! the simulator writes its ground-truth CSV.
+
+use crate::analysis::RunRecord;
+use crate::experiment::{Controller, RunSpec, ScenarioDir, Stiffness};
+use crate::record::{DaemonSample, SimTrace};
+use chiron_ipc_types::control::{ControlRequest, ControlResponse, request_kind};
+use chiron_ipc_types::service::{self, Ipc};
+use chiron_ipc_types::{ServiceNames, Telemetry};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Control period of the simulated HAL, s.
+pub const PERIOD_S: f64 = 0.002;
+
+/// Where the runner finds the repository and the two binaries.
+#[derive(Debug, Clone)]
+pub struct Setup {
+    /// Repository root (holds `config/`).
+    pub repo: PathBuf,
+    /// The `chirond` binary.
+    pub chirond: PathBuf,
+    /// The `chiron-sim-hal` binary.
+    pub sim_hal: PathBuf,
+    /// Run the simulator in lockstep with the daemon (default) instead of real time.
+    pub lockstep: bool,
+    /// Seed of the random terrain parts.
+    pub seed: u64,
+    /// Fault injection for tests: kill `chirond` (SIGKILL) once the simulation time of a run
+    /// passes this many seconds (`CHIRON_EXPERIMENT_KILL_DAEMON_AT`), to prove a daemon that
+    /// dies mid-run gives a clear error and a partial report.
+    pub kill_daemon_at_s: Option<f64>,
+}
+
+/// Walks up from `start` to the folder holding `config/scenarios` and `Cargo.toml`.
+pub fn find_repo_root(start: &Path) -> Option<PathBuf> {
+    start.ancestors().find(|d| d.join("config/scenarios").is_dir() && d.join("Cargo.toml").is_file()).map(Path::to_path_buf)
+}
+
+/// Finds binary `name`: the environment variable `env` if set, else beside this executable,
+/// else in the repository's `target/{release,debug}`, else on `PATH`. The error names every
+/// place looked at.
+pub fn find_binary(name: &str, env: &str, repo: &Path) -> anyhow::Result<PathBuf> {
+    if let Ok(p) = std::env::var(env)
+        && !p.is_empty()
+    {
+        let p = PathBuf::from(p);
+        return if p.is_file() { Ok(p) } else { anyhow::bail!("{env}={} is not a file", p.display()) };
+    }
+    let mut tried = Vec::new();
+    let mut candidates = Vec::new();
+    if let Ok(exe) = std::env::current_exe()
+        && let Some(dir) = exe.parent()
+    {
+        candidates.push(dir.join(name));
+        if let Some(up) = dir.parent() {
+            candidates.push(up.join(name)); // tests run from target/<profile>/deps
+        }
+    }
+    for profile in ["release", "debug"] {
+        candidates.push(repo.join("target").join(profile).join(name));
+    }
+    if let Some(path) = std::env::var_os("PATH") {
+        candidates.extend(std::env::split_paths(&path).map(|d| d.join(name)));
+    }
+    for c in candidates {
+        if c.is_file() {
+            return Ok(c);
+        }
+        tried.push(c.display().to_string());
+    }
+    anyhow::bail!(
+        "cannot find the '{name}' binary (build it with `cargo build --release -p {}` or set {env}); looked at: {}",
+        if name == "chirond" { "chiron-daemon" } else { "chiron-sim-hal" },
+        tried.join(", ")
+    )
+}
+
+/// Why a run stopped short.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// `chirond` exited while the run was going on.
+    #[error("chirond died mid-run ({status}) at simulation time {time_s:.3} s; last log lines:\n{log}")]
+    DaemonDied {
+        /// Exit status text.
+        status: String,
+        /// Last simulation time seen, s.
+        time_s: f64,
+        /// Tail of chirond's log.
+        log: String,
+    },
+    /// `chiron-sim-hal` exited early.
+    #[error("chiron-sim-hal exited early ({status}) at simulation time {time_s:.3} s; last log lines:\n{log}")]
+    SimDied {
+        /// Exit status text.
+        status: String,
+        /// Last simulation time seen, s.
+        time_s: f64,
+        /// Tail of the simulator's log.
+        log: String,
+    },
+    /// The daemon refused a control request or did not answer.
+    #[error("control request {what} failed: {reason}")]
+    Control {
+        /// The request.
+        what: String,
+        /// Refusal text or timeout.
+        reason: String,
+    },
+    /// Anything else (start-up, files).
+    #[error("{0:#}")]
+    Other(#[from] anyhow::Error),
+}
+
+/// A running child process, killed (SIGTERM, then SIGKILL) when dropped.
+struct Proc {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    fn spawn(mut cmd: Command, log: &Path, stdout: &Path) -> anyhow::Result<Proc> {
+        let err = std::fs::File::create(log).map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", log.display()))?;
+        let out = std::fs::File::create(stdout).map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", stdout.display()))?;
+        let prog = cmd.get_program().to_string_lossy().to_string();
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .map_err(|e| anyhow::anyhow!("cannot start {prog}: {e}"))?;
+        Ok(Proc { child, log: log.to_path_buf() })
+    }
+
+    fn exited(&mut self) -> Option<String> {
+        match self.child.try_wait() {
+            Ok(Some(s)) => Some(s.to_string()),
+            Ok(None) => None,
+            Err(e) => Some(format!("wait failed: {e}")),
+        }
+    }
+
+    fn log_tail(&self) -> String {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        lines[lines.len().saturating_sub(12)..].join("\n")
+    }
+
+    /// SIGTERM, wait up to `grace`, then SIGKILL.
+    fn stop(&mut self, grace: Duration) {
+        if self.child.try_wait().ok().flatten().is_some() {
+            return;
+        }
+        // SAFETY: kill(2) on our own child's pid with SIGTERM; no memory is touched.
+        unsafe { libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM) };
+        let t0 = Instant::now();
+        while t0.elapsed() < grace {
+            if self.child.try_wait().ok().flatten().is_some() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.stop(Duration::from_secs(3));
+    }
+}
+
+type ControlClientPort = iceoryx2::port::client::Client<Ipc, ControlRequest, (), ControlResponse, ()>;
+type TelemetrySub = iceoryx2::port::subscriber::Subscriber<Ipc, Telemetry, ()>;
+
+/// The runner's side of the daemon's services: control client and telemetry recorder.
+struct Link {
+    _node: iceoryx2::node::Node<Ipc>,
+    client: ControlClientPort,
+    telemetry: TelemetrySub,
+    samples: Vec<DaemonSample>,
+    last_seq: Option<u64>,
+    lost: u64,
+}
+
+fn err(what: &str, e: impl std::fmt::Debug) -> anyhow::Error {
+    anyhow::anyhow!("{what}: {e:?}")
+}
+
+impl Link {
+    fn open(names: &ServiceNames, node_name: &str) -> anyhow::Result<Link> {
+        let node = service::create_node(node_name)?;
+        let client = service::control(&node, names)?.client_builder().create().map_err(|e| err("control client", e))?;
+        let telemetry = service::telemetry(&node, names)?.subscriber_builder().create().map_err(|e| err("telemetry subscriber", e))?;
+        Ok(Link { _node: node, client, telemetry, samples: Vec::new(), last_seq: None, lost: 0 })
+    }
+
+    /// Drains the telemetry queue; returns the newest HAL time seen, s.
+    fn drain(&mut self) -> anyhow::Result<Option<f64>> {
+        loop {
+            match self.telemetry.receive().map_err(|e| err("telemetry receive", e))? {
+                Some(s) => {
+                    let t: &Telemetry = s.payload();
+                    if let Some(prev) = self.last_seq
+                        && t.sequence > prev + 1
+                    {
+                        self.lost += t.sequence - prev - 1;
+                    }
+                    self.last_seq = Some(t.sequence);
+                    self.samples.push(DaemonSample::from(t));
+                }
+                None => return Ok(self.samples.last().map(|s| s.time_s)),
+            }
+        }
+    }
+
+    /// Sends `req` and waits up to `timeout` for the answer; a refusal is an error with the
+    /// daemon's reason.
+    fn request(&mut self, what: &str, req: ControlRequest, timeout: Duration) -> Result<String, RunError> {
+        let fail = |reason: String| RunError::Control { what: what.to_string(), reason };
+        let pending = self.client.send_copy(req).map_err(|e| fail(format!("send: {e:?}")))?;
+        let t0 = Instant::now();
+        loop {
+            if let Some(r) = pending.receive().map_err(|e| fail(format!("receive: {e:?}")))? {
+                let r: &ControlResponse = r.payload();
+                return if r.ok == 1 { Ok(r.text().to_string()) } else { Err(fail(format!("refused: {}", r.text()))) };
+            }
+            if t0.elapsed() > timeout {
+                return Err(fail(format!("no answer within {:.1} s", timeout.as_secs_f64())));
+            }
+            self.drain().map_err(RunError::Other)?;
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+}
+
+fn req(kind: u32) -> ControlRequest {
+    ControlRequest::new(kind)
+}
+
+fn plugin_req(kind: u32, name: &str) -> ControlRequest {
+    let mut r = req(kind);
+    r.name = chiron_ipc_types::encode_name(name).unwrap_or([0; chiron_ipc_types::PLUGIN_NAME_LEN]);
+    r
+}
+
+fn values_req(kind: u32, leg: u32, v: &[f64]) -> ControlRequest {
+    let mut r = req(kind);
+    r.leg = leg;
+    r.values[..v.len()].copy_from_slice(v);
+    r
+}
+
+/// The daemon configuration of a run: `config/experiments/chirond.yaml` with `{stiffness}`
+/// and `{attitude}` filled in.
+pub fn daemon_config(repo: &Path, spec: &RunSpec) -> anyhow::Result<String> {
+    let path = repo.join("config/experiments/chirond.yaml");
+    let text = std::fs::read_to_string(&path).map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
+    let (stiffness, attitude) = match spec.controller {
+        Controller::Rigid => (Stiffness::Low, false),
+        Controller::Impedance { stiffness, attitude } => (stiffness, attitude.is_some() && spec.attitude_on_at_s.is_none()),
+    };
+    Ok(text.replace("{stiffness}", stiffness.as_str()).replace("{attitude}", if attitude { "1" } else { "0" }))
+}
+
+/// The scenario folder of a run.
+pub fn scenario_dir(repo: &Path, spec: &RunSpec) -> PathBuf {
+    match spec.scenario_dir {
+        ScenarioDir::Sim => repo.join("config/scenarios"),
+        ScenarioDir::Experiments => repo.join("config/experiments/scenarios"),
+    }
+}
+
+/// Checks that the simulator accepts a run's scenario (`chiron-sim-hal --check`); the error
+/// carries the simulator's own message.
+pub fn check_scenario(setup: &Setup, spec: &RunSpec) -> anyhow::Result<()> {
+    let out = Command::new(&setup.sim_hal)
+        .args(["--check", "--scenario", &spec.scenario, "--seed", &setup.seed.to_string()])
+        .arg("--scenarios-dir")
+        .arg(scenario_dir(&setup.repo, spec))
+        .current_dir(&setup.repo)
+        .output()
+        .map_err(|e| anyhow::anyhow!("cannot start {}: {e}", setup.sim_hal.display()))?;
+    if !out.status.success() {
+        anyhow::bail!(
+            "run '{}': chiron-sim-hal rejects scenario '{}': {}",
+            spec.config,
+            spec.scenario,
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    Ok(())
+}
+
+/// Runs one run, writing its files into `dir`; `progress` gets the simulation time (s) since
+/// the run started. On error the partial record (what was recorded until then) comes back with
+/// the error.
+pub fn run_one(setup: &Setup, spec: &RunSpec, dir: &Path, progress: &mut dyn FnMut(f64)) -> (RunRecord, Option<RunError>) {
+    let mut rec = RunRecord {
+        spec: spec.clone(),
+        t_ctrl_s: spec.settle_s,
+        sim: SimTrace::default(),
+        daemon: Vec::new(),
+        telemetry_lost: 0,
+        complete: false,
+    };
+    let sim_csv = dir.join("sim.csv");
+    let result = drive(setup, spec, dir, &sim_csv, &mut rec, progress);
+    // The simulator has exited (or was stopped) by now: its CSV is complete up to that point.
+    match SimTrace::load(&sim_csv) {
+        Ok(t) => rec.sim = t,
+        Err(e) if result.is_ok() => return (rec, Some(RunError::Other(e))),
+        Err(_) => {}
+    }
+    let _ = crate::record::write_daemon_csv(&dir.join("daemon.csv"), &rec.daemon);
+    match result {
+        Ok(()) => {
+            rec.complete = true;
+            (rec, None)
+        }
+        Err(e) => (rec, Some(e)),
+    }
+}
+
+fn drive(setup: &Setup, spec: &RunSpec, dir: &Path, sim_csv: &Path, rec: &mut RunRecord, progress: &mut dyn FnMut(f64)) -> Result<(), RunError> {
+    let prefix = format!("chiron_exp_{}_{}", std::process::id(), chiron_ipc_types::random_id() % 1_000_000_000);
+    let names = ServiceNames::new(&prefix);
+    let cfg_path = dir.join("chirond.yaml");
+    let cfg = daemon_config(&setup.repo, spec)?;
+    std::fs::write(&cfg_path, cfg).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", cfg_path.display()))?;
+
+    let mut d = Command::new(&setup.chirond);
+    d.arg("--config").arg(&cfg_path).arg("--service-prefix").arg(&prefix).current_dir(&setup.repo);
+    let mut daemon = Proc::spawn(d, &dir.join("chirond.log"), &dir.join("chirond.stdout"))?;
+    let mut link = Link::open(&names, &format!("exp_{}", std::process::id()))?;
+
+    // Wait for the daemon's control service.
+    let t0 = Instant::now();
+    loop {
+        if let Some(status) = daemon.exited() {
+            return Err(RunError::DaemonDied { status, time_s: 0.0, log: daemon.log_tail() });
+        }
+        match link.request("STATUS", req(request_kind::STATUS), Duration::from_millis(300)) {
+            Ok(_) => break,
+            Err(e) if t0.elapsed() > Duration::from_secs(20) => {
+                return Err(RunError::Other(anyhow::anyhow!("chirond did not answer the control service within 20 s: {e}")));
+            }
+            Err(_) => {}
+        }
+    }
+
+    let total_s = spec.settle_s + spec.duration_s;
+    let max_cycles = ((total_s + 0.5) / PERIOD_S).ceil() as u64;
+    let mut s = Command::new(&setup.sim_hal);
+    s.args(["--scenario", &spec.scenario, "--seed", &setup.seed.to_string(), "--max-cycles", &max_cycles.to_string()])
+        .arg("--scenarios-dir")
+        .arg(scenario_dir(&setup.repo, spec))
+        .arg("--telemetry")
+        .arg(sim_csv)
+        .arg("--service-prefix")
+        .arg(&prefix)
+        .current_dir(&setup.repo);
+    if setup.lockstep {
+        s.args(["--lockstep", "--lockstep-timeout", "0.5"]);
+    }
+    let mut sim = Proc::spawn(s, &dir.join("sim-hal.log"), &dir.join("sim-hal.stdout"))?;
+
+    let result = control_loop(setup, spec, &mut link, &mut daemon, &mut sim, rec, progress);
+    let _ = link.request("SET_DRIVE", values_req(request_kind::SET_DRIVE, 0, &[0.0, 0.0, 0.0]), Duration::from_millis(300));
+    sim.stop(Duration::from_secs(5));
+    let _ = link.drain();
+    daemon.stop(Duration::from_secs(5));
+    rec.daemon = std::mem::take(&mut link.samples);
+    rec.telemetry_lost = link.lost;
+    result
+}
+
+fn control_loop(
+    setup: &Setup,
+    spec: &RunSpec,
+    link: &mut Link,
+    daemon: &mut Proc,
+    sim: &mut Proc,
+    rec: &mut RunRecord,
+    progress: &mut dyn FnMut(f64),
+) -> Result<(), RunError> {
+    let mut now = 0.0f64;
+    let mut last_new = Instant::now();
+    let mut started = false;
+    let mut t_ctrl = spec.settle_s;
+    let mut step_done = spec.step.is_none();
+    let mut att_done = spec.attitude_on_at_s.is_none();
+    let mut next_drive = 0.0f64;
+    let end = spec.settle_s + spec.duration_s;
+    loop {
+        if let Some(status) = daemon.exited() {
+            return Err(RunError::DaemonDied { status, time_s: now, log: daemon.log_tail() });
+        }
+        if let Some(t) = link.drain()? {
+            if t > now {
+                last_new = Instant::now();
+            }
+            now = now.max(t);
+        }
+        if let Some(status) = sim.exited() {
+            if now + 0.1 >= end {
+                return Ok(());
+            }
+            return Err(RunError::SimDied { status, time_s: now, log: sim.log_tail() });
+        }
+        if last_new.elapsed() > Duration::from_secs(20) {
+            return Err(RunError::Other(anyhow::anyhow!(
+                "no telemetry from chirond for 20 s (last simulation time {now:.3} s); chirond log:\n{}",
+                daemon.log_tail()
+            )));
+        }
+        progress(now);
+        if let Some(k) = setup.kill_daemon_at_s
+            && now >= k
+        {
+            let _ = daemon.child.kill();
+        }
+        if !started && now >= spec.settle_s {
+            start_controller(spec, link)?;
+            started = true;
+            t_ctrl = now;
+            rec.t_ctrl_s = now;
+        }
+        if started {
+            let tc = now - t_ctrl;
+            if !step_done && let Some(st) = &spec.step && tc >= st.at_s {
+                link.request("SET_REFERENCE_OFFSET", values_req(request_kind::SET_REFERENCE_OFFSET, st.leg, &st.offset_m), Duration::from_secs(2))?;
+                step_done = true;
+            }
+            if !att_done && let Some(on) = spec.attitude_on_at_s && tc >= on {
+                link.request("SET_ATTITUDE_ENABLED", values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[1.0]), Duration::from_secs(2))?;
+                att_done = true;
+            }
+            if let Some(dr) = &spec.drive && tc >= next_drive {
+                let v = if tc < dr.start_s { 0.0 } else { dr.speed_m_s * ((tc - dr.start_s) / dr.ramp_s).min(1.0) };
+                link.request("SET_DRIVE", values_req(request_kind::SET_DRIVE, 0, &[v, 0.0, 0.0]), Duration::from_secs(2))?;
+                next_drive = tc + 0.05;
+            }
+            if let Some(last) = link.samples.last()
+                && (last.roll_pitch[0].abs() > spec.fall_limit_rad || last.roll_pitch[1].abs() > spec.fall_limit_rad)
+            {
+                return Ok(()); // fell: nothing more to learn from this run
+            }
+            if tc >= spec.duration_s {
+                return Ok(());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+fn start_controller(spec: &RunSpec, link: &mut Link) -> Result<(), RunError> {
+    let t = Duration::from_secs(3);
+    // Homing may have stopped by itself; a refusal here is not an error.
+    let _ = link.request("STOP_PLUGIN homing", plugin_req(request_kind::STOP_PLUGIN, "homing"), t);
+    let plugin = spec.controller.plugin();
+    link.request(&format!("START_PLUGIN {plugin}"), plugin_req(request_kind::START_PLUGIN, plugin), t)?;
+    if let Controller::Impedance { stiffness, attitude } = spec.controller {
+        for leg in 0..4 {
+            link.request("SET_STIFFNESS", values_req(request_kind::SET_STIFFNESS, leg, &stiffness.values()), t)?;
+            link.request("SET_DAMPING", values_req(request_kind::SET_DAMPING, leg, &[Stiffness::DAMPING_RATIO; 6]), t)?;
+        }
+        if let Some(g) = attitude {
+            link.request("SET_ATTITUDE_GAINS", values_req(request_kind::SET_ATTITUDE_GAINS, 0, &[g.kp, g.zeta, g.kp, g.zeta]), t)?;
+            let on = if spec.attitude_on_at_s.is_none() { 1.0 } else { 0.0 };
+            link.request("SET_ATTITUDE_ENABLED", values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[on]), t)?;
+        } else {
+            link.request("SET_ATTITUDE_ENABLED", values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[0.0]), t)?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,147 @@
+//! Report writing and findings on synthetic recordings (no processes).
+
+use chiron_experiment::analysis::{self, RunRecord};
+use chiron_experiment::experiment;
+use chiron_experiment::record::{DaemonSample, SimTrace};
+use chiron_experiment::report;
+use std::path::PathBuf;
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("chiron-exp-test-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A synthetic rough-terrain run: roll amplitude `amp` rad, `drops` contact losses on leg 1,
+/// driving at 1 m/s from t = 1 s.
+fn record(spec: &experiment::RunSpec, amp: f64, drops: usize) -> RunRecord {
+    let n = 5000;
+    let mut sim = SimTrace::default();
+    let mut daemon = Vec::new();
+    for i in 0..n {
+        let t = i as f64 * 0.002;
+        sim.time_s.push(t);
+        sim.base_x.push((t - 1.0).max(0.0));
+        sim.base_z.push(0.8);
+        sim.roll.push(amp * (3.0 * t).sin());
+        sim.pitch.push(0.5 * amp * (2.0 * t).cos());
+        sim.roll_rate.push(3.0 * amp * (3.0 * t).cos());
+        sim.pitch_rate.push(-amp * (2.0 * t).sin());
+        for leg in 0..4 {
+            // Leg 1 loses contact for 20 ms at `drops` evenly spaced times after t = 1 s.
+            let off = leg == 0 && drops > 0 && t > 1.0 && ((t - 1.0) * drops as f64 / 8.9).fract() < 0.002;
+            sim.fz[leg].push(if off { 0.0 } else { 600.0 + 50.0 * (7.0 * t).sin() });
+        }
+        daemon.push(DaemonSample { time_s: t, compute_us: 20.0 + (i % 10) as f64, wake_us: 30.0, ..Default::default() });
+    }
+    RunRecord { spec: spec.clone(), t_ctrl_s: 0.5, sim, daemon, telemetry_lost: 0, complete: true }
+}
+
+#[test]
+fn rough_terrain_report_files_shape_and_findings() {
+    let exp = experiment::by_name("rough-terrain", true).unwrap();
+    let amps = [0.10, 0.02, 0.05, 0.095];
+    let drops = [6, 0, 2, 4];
+    let recs: Vec<RunRecord> = exp.runs.iter().zip(amps).zip(drops).map(|((s, a), d)| record(s, a, d)).collect();
+    let dir = temp_dir("rough");
+    report::prepare_out_dir(&dir).unwrap();
+    let r = report::write_report(&dir, &exp, 7, &recs, None).unwrap();
+    assert!(r.complete);
+    for f in ["summary.json", "summary.md", "metrics.csv", "roll_box.svg", "roll_box.png", "roll_rate_box.svg", "fz_rigid.png"] {
+        assert!(dir.join(f).is_file(), "{f} missing; plot errors: {:?}", r.plot_errors);
+    }
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(json["experiment"], "rough-terrain");
+    assert_eq!(json["seed"], 7);
+    let runs = json["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 4);
+    assert_eq!(runs[1]["config"], "low");
+    // IQR of a sine of amplitude A sampled evenly over whole periods ≈ 2 A sin(π/4) = 1.414 A.
+    let low_iqr = runs[1]["metrics"]["roll_iqr_rad"].as_f64().unwrap();
+    assert!((low_iqr - 0.02 * std::f64::consts::SQRT_2).abs() < 0.002, "{low_iqr}");
+    assert_eq!(runs[0]["metrics"]["contact_losses"].as_f64(), Some(6.0));
+    assert_eq!(runs[1]["metrics"]["contact_losses"].as_f64(), Some(0.0));
+    assert_eq!(runs[0]["metrics"]["fell"], false);
+    // Crossing 3.0 m at 1 m/s from x = 0 at t = 1 s; the drive starts at 0.5 + 0.5 s.
+    let ct = runs[0]["metrics"]["cross_time_s"].as_f64().unwrap();
+    assert!((ct - 3.0).abs() < 0.01, "{ct}");
+    let p99 = runs[0]["metrics"]["cycle_p99_us"].as_f64().unwrap();
+    assert!((28.0..=29.0).contains(&p99), "{p99}");
+    let findings = json["findings"].as_array().unwrap();
+    assert!(findings.len() >= 4);
+    for f in findings {
+        assert!(f["claim"].is_string() && f["agrees"].is_boolean() && f["evidence"].is_string());
+    }
+    // Low has the narrowest spread and no losses: those claims agree. High (0.095) vs rigid
+    // (0.10): roll range differs by 2 × 0.005 = 0.01 rad ≤ 0.03: agrees too.
+    let verdict = |needle: &str| findings.iter().find(|f| f["claim"].as_str().unwrap().contains(needle)).unwrap()["agrees"].as_bool();
+    assert_eq!(verdict("narrowest roll-rate"), Some(true));
+    assert_eq!(verdict("loses contact least"), Some(true));
+    assert_eq!(verdict("less often than the rigid"), Some(true));
+    assert_eq!(verdict("close to the rigid"), Some(true));
+    let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
+    assert!(md.contains("| roll_iqr_rad |") && md.contains("Status: **complete**"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn disagreement_is_reported() {
+    // The rigid baseline has the narrowest spread here: the thesis's claim must come out false.
+    let exp = experiment::by_name("demo", true).unwrap();
+    let recs: Vec<RunRecord> = exp.runs.iter().zip([0.01, 0.08]).map(|(s, a)| record(s, a, 0)).collect();
+    let pairs: Vec<_> = recs.iter().map(|r| (r.spec.config.clone(), analysis::run_metrics("demo", r))).collect();
+    let f = analysis::findings("demo", &pairs);
+    let roll = f.iter().find(|f| f.claim.contains("narrowest roll spread")).unwrap();
+    assert!(!roll.agrees, "{roll:?}");
+    assert!(roll.evidence.contains("rigid roll_iqr_rad=0.0141"), "{}", roll.evidence);
+}
+
+#[test]
+fn partial_report_is_marked_incomplete() {
+    let exp = experiment::by_name("rough-terrain", true).unwrap();
+    let mut first = record(&exp.runs[0], 0.05, 1);
+    first.complete = false;
+    let dir = temp_dir("partial");
+    report::prepare_out_dir(&dir).unwrap();
+    let r = report::write_report(&dir, &exp, 1, &[first], Some("chirond died mid-run (signal 9)")).unwrap();
+    assert!(!r.complete);
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(json["complete"], false);
+    assert!(json["error"].as_str().unwrap().contains("chirond died"));
+    assert_eq!(json["runs"].as_array().unwrap().len(), 1);
+    assert_eq!(json["runs"][0]["metrics"]["complete"], false);
+    assert!(std::fs::read_to_string(dir.join("summary.md")).unwrap().contains("INCOMPLETE"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn step_metrics_from_daemon_telemetry() {
+    let exp = experiment::by_name("step-ground", true).unwrap();
+    let spec = &exp.runs[0];
+    let step_at = 0.5 + spec.step.unwrap().at_s; // controller at 0.5 s, step 0.5 s later
+    let mut daemon = Vec::new();
+    let mut sim = SimTrace::default();
+    for i in 0..3000 {
+        let t = i as f64 * 0.002;
+        // First-order response with τ = 0.2 s to 90 % of the 0.1 m step: 1 cm steady error.
+        let z = -0.6 + if t < step_at { 0.0 } else { 0.09 * (1.0 - (-(t - step_at) / 0.2).exp()) };
+        let mut s = DaemonSample { time_s: t, compute_us: 15.0, ..Default::default() };
+        s.z_actual[0] = z;
+        s.z_reference[0] = if t < step_at { -0.6 } else { -0.5 };
+        daemon.push(s);
+        sim.time_s.push(t);
+        for v in [&mut sim.base_x, &mut sim.base_z, &mut sim.roll, &mut sim.pitch, &mut sim.roll_rate, &mut sim.pitch_rate] {
+            v.push(0.0);
+        }
+        for l in 0..4 {
+            sim.fz[l].push(500.0);
+        }
+    }
+    let rec = RunRecord { spec: spec.clone(), t_ctrl_s: 0.5, sim, daemon, telemetry_lost: 0, complete: true };
+    let m = analysis::run_metrics("step-ground", &rec);
+    let g = |k: &str| m.get(k).map(|v| v.as_f64());
+    assert!((g("steady_error_m").unwrap() - 0.01).abs() < 1e-4, "{m:?}");
+    // 10 % of the commanded step (0.01 m) at τ ln(0.09/0.08) = 0.0236 s; 90 % (0.09 m) is never reached.
+    assert_eq!(g("rise_time_s"), None);
+    assert_eq!(m.get("settled").map(|v| v.as_f64()), Some(0.0));
+}

@@ -1,0 +1,236 @@
+//! `chironctl`: the command line over `chirond`'s control service — plugins, gains, leg
+//! references, drive commands, status, timing, and telemetry recording to CSV.
+
+use chiron_ipc_types::control::{ControlRequest, request_kind as k};
+use chiron_ipc_types::service;
+use chiron_ipc_types::{DEFAULT_PREFIX, MAX_LEGS, PREFIX_ENV, ServiceNames, encode_name};
+use clap::{Parser, Subcommand};
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Control a running chirond.
+#[derive(Debug, Parser)]
+#[command(name = "chironctl", version, allow_negative_numbers = true)]
+struct Cli {
+    /// iceoryx2 service prefix of the daemon (also CHIRON_SERVICE_PREFIX).
+    #[arg(long, global = true, env = PREFIX_ENV, default_value = DEFAULT_PREFIX)]
+    service_prefix: String,
+    /// Print machine-readable JSON.
+    #[arg(long, global = true)]
+    json: bool,
+    /// Seconds to wait for the daemon's answer.
+    #[arg(long, global = true, default_value_t = 2.0)]
+    timeout: f64,
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// HAL epoch and mode, loop state, counters, plugins, timing.
+    Status,
+    /// Plugins and their states.
+    Plugins,
+    /// Start a plugin.
+    Start { name: String },
+    /// Stop a plugin.
+    Stop { name: String },
+    /// Set a leg's Cartesian stiffness (legs 1..4): x y z (N/m) roll pitch yaw (N·m/rad).
+    Stiffness { leg: u32, x: f64, y: f64, z: f64, roll: f64, pitch: f64, yaw: f64 },
+    /// Set a leg's damping ratios ζ for x y z roll pitch yaw.
+    Damping { leg: u32, x: f64, y: f64, z: f64, roll: f64, pitch: f64, yaw: f64 },
+    /// Offset a leg's position reference from its start pose: dx dy dz (m, base frame).
+    Reference { leg: u32, dx: f64, dy: f64, dz: f64 },
+    /// Base velocity command: vx vy (m/s) wz (rad/s).
+    Drive { vx: f64, vy: f64, wz: f64 },
+    /// Attitude controller on or off.
+    Attitude { state: OnOff },
+    /// Attitude gains: K_p and ζ for roll, then for pitch.
+    AttitudeGains { kp_roll: f64, zeta_roll: f64, kp_pitch: f64, zeta_pitch: f64 },
+    /// Record the control telemetry to a CSV file (until Ctrl-C or --seconds).
+    Record {
+        file: PathBuf,
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+    /// Latency histograms of the RT loop (p50 / p99 / max, µs).
+    Stats,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum OnOff {
+    On,
+    Off,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(&cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("chironctl: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn leg_index(leg: u32) -> anyhow::Result<u32> {
+    anyhow::ensure!((1..=MAX_LEGS as u32).contains(&leg), "leg must be 1..{MAX_LEGS}, got {leg}");
+    Ok(leg - 1)
+}
+
+fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
+    let names = ServiceNames::new(&cli.service_prefix);
+    let mut req = ControlRequest::new(0);
+    match &cli.command {
+        Cmd::Record { file, seconds } => return record(&names, file, *seconds),
+        Cmd::Status | Cmd::Stats => req.kind = k::STATUS,
+        Cmd::Plugins => req.kind = k::LIST_PLUGINS,
+        Cmd::Start { name } | Cmd::Stop { name } => {
+            req.kind = if matches!(cli.command, Cmd::Start { .. }) { k::START_PLUGIN } else { k::STOP_PLUGIN };
+            req.name = encode_name(name).ok_or_else(|| anyhow::anyhow!("plugin name '{name}' is too long"))?;
+        }
+        Cmd::Stiffness { leg, x, y, z, roll, pitch, yaw } | Cmd::Damping { leg, x, y, z, roll, pitch, yaw } => {
+            req.kind = if matches!(cli.command, Cmd::Stiffness { .. }) { k::SET_STIFFNESS } else { k::SET_DAMPING };
+            req.leg = leg_index(*leg)?;
+            req.values[..6].copy_from_slice(&[*x, *y, *z, *roll, *pitch, *yaw]);
+        }
+        Cmd::Reference { leg, dx, dy, dz } => {
+            req.kind = k::SET_REFERENCE_OFFSET;
+            req.leg = leg_index(*leg)?;
+            req.values[..3].copy_from_slice(&[*dx, *dy, *dz]);
+        }
+        Cmd::Drive { vx, vy, wz } => {
+            req.kind = k::SET_DRIVE;
+            req.values[..3].copy_from_slice(&[*vx, *vy, *wz]);
+        }
+        Cmd::Attitude { state } => {
+            req.kind = k::SET_ATTITUDE_ENABLED;
+            req.values[0] = matches!(state, OnOff::On) as u8 as f64;
+        }
+        Cmd::AttitudeGains { kp_roll, zeta_roll, kp_pitch, zeta_pitch } => {
+            req.kind = k::SET_ATTITUDE_GAINS;
+            req.values[..4].copy_from_slice(&[*kp_roll, *zeta_roll, *kp_pitch, *zeta_pitch]);
+        }
+    }
+    let (ok, text) = request(&names, &req, Duration::from_secs_f64(cli.timeout.max(0.1)))?;
+    if !ok {
+        if cli.json {
+            println!("{}", serde_json::json!({"ok": false, "reason": text}));
+        } else {
+            eprintln!("chironctl: refused: {text}");
+        }
+        return Ok(ExitCode::from(1));
+    }
+    print_answer(cli, &text);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_answer(cli: &Cli, text: &str) {
+    let v: serde_json::Value = serde_json::from_str(text).unwrap_or(serde_json::Value::String(text.to_string()));
+    if cli.json {
+        println!("{}", if v.is_string() { serde_json::json!({"ok": true}) } else { v });
+        return;
+    }
+    match &cli.command {
+        Cmd::Status => {
+            println!("loop {}  HAL epoch {} mode {}", v["loop_state"], v["hal_epoch"], v["hal_mode"]);
+            println!(
+                "cycles {}  deadline misses {}  skipped {}  rejected states {}  HAL lost {}  safety trips {}",
+                v["cycles"], v["deadline_misses"], v["skipped_states"], v["rejected_states"], v["hal_lost_events"], v["safety_trips"]
+            );
+            for p in v["plugins"].as_array().into_iter().flatten() {
+                println!("  plugin {:<20} {:<18} {}", p["name"].as_str().unwrap_or(""), p["type"].as_str().unwrap_or(""), p["state"].as_str().unwrap_or(""));
+            }
+        }
+        Cmd::Plugins => {
+            for p in v.as_array().into_iter().flatten() {
+                println!("{:<20} {:<18} {}", p["name"].as_str().unwrap_or(""), p["type"].as_str().unwrap_or(""), p["state"].as_str().unwrap_or(""));
+            }
+        }
+        Cmd::Stats => {
+            for name in ["wake", "compute", "state_to_command"] {
+                let t = &v["timing_us"][name];
+                println!("{name:<18} p50 {:>8.1} µs  p99 {:>8.1} µs  max {:>8.1} µs", t["p50"].as_f64().unwrap_or(0.0), t["p99"].as_f64().unwrap_or(0.0), t["max"].as_f64().unwrap_or(0.0));
+            }
+        }
+        _ => println!("ok"),
+    }
+}
+
+fn request(names: &ServiceNames, req: &ControlRequest, timeout: Duration) -> anyhow::Result<(bool, String)> {
+    let node = service::create_node("chironctl")?;
+    let client = service::control(&node, names)?.client_builder().create().map_err(|e| anyhow::anyhow!("cannot create a client: {e:?}"))?;
+    let end = Instant::now() + timeout;
+    // The first request may be sent before the server's connection is seen: retry until answered.
+    while Instant::now() < end {
+        let pending = client.send_copy(*req).map_err(|e| anyhow::anyhow!("cannot send the request: {e:?}"))?;
+        let attempt_end = (Instant::now() + Duration::from_millis(700)).min(end);
+        while Instant::now() < attempt_end {
+            if let Ok(Some(resp)) = pending.receive() {
+                let r = resp.payload();
+                return Ok((r.ok == 1, r.text().to_string()));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    anyhow::bail!("no answer from chirond on '{}' within {:?} (is it running with this service prefix?)", names.control, timeout)
+}
+
+fn record(names: &ServiceNames, file: &PathBuf, seconds: Option<f64>) -> anyhow::Result<ExitCode> {
+    let node = service::create_node("chironctl-record")?;
+    let sub = service::telemetry(&node, names)?.subscriber_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let out = std::fs::File::create(file).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", file.display()))?;
+    let mut w = std::io::BufWriter::new(out);
+    let mut header = vec!["sequence".to_string(), "hal_time_s".into(), "roll".into(), "pitch".into(), "attitude_roll_cmd".into(), "attitude_pitch_cmd".into(), "wake_us".into(), "compute_us".into()];
+    for leg in 1..=MAX_LEGS {
+        for (prefix, comps) in [("err", ["x", "y", "z", "rx", "ry", "rz"]), ("wrench", ["fx", "fy", "fz", "mx", "my", "mz"]), ("k_omega", ["0", "1", "2", "3", "4", "5"])] {
+            for c in comps {
+                header.push(format!("leg{leg}_{prefix}_{c}"));
+            }
+        }
+        for c in ["contact_fz", "attitude_dz", "z_ref", "z_act"] {
+            header.push(format!("leg{leg}_{c}"));
+        }
+    }
+    writeln!(w, "{}", header.join(","))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))?;
+    }
+    let start = Instant::now();
+    let mut rows = 0u64;
+    while !stop.load(Ordering::Relaxed) && seconds.is_none_or(|s| start.elapsed().as_secs_f64() < s) {
+        let mut got = false;
+        while let Ok(Some(sample)) = sub.receive() {
+            got = true;
+            let t = sample.payload();
+            let mut row: Vec<String> = vec![
+                t.sequence.to_string(),
+                format!("{:.6}", t.hal_time_s),
+                format!("{:.6}", t.base_roll_pitch[0]),
+                format!("{:.6}", t.base_roll_pitch[1]),
+                format!("{:.6}", t.attitude_command[0]),
+                format!("{:.6}", t.attitude_command[1]),
+                format!("{:.2}", t.wake_us),
+                format!("{:.2}", t.compute_us),
+            ];
+            for l in &t.legs {
+                row.extend(l.pose_error.iter().chain(&l.impedance_wrench).chain(&l.stiffness_eigen).map(|v| format!("{v:.6}")));
+                row.extend([l.contact_fz, l.attitude_dz, l.z_reference, l.z_actual].iter().map(|v| format!("{v:.6}")));
+            }
+            writeln!(w, "{}", row.join(","))?;
+            rows += 1;
+        }
+        if !got {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    w.flush()?;
+    eprintln!("chironctl: {rows} telemetry rows written to {}", file.display());
+    Ok(ExitCode::SUCCESS)
+}

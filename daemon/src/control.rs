@@ -1,0 +1,287 @@
+//! The control service (non-RT): answers `chironctl` and other clients over iceoryx2
+//! request-response. Every request is validated here — finite, within bounds, positive where
+//! it must be — and refused with a reason; accepted ones go to the RT thread through a
+//! lock-free queue and are answered with the RT thread's acknowledgement.
+
+use crate::plugin::{PluginRequest, PluginState};
+use crate::rt_loop::{RtAck, RtCommand};
+use crate::shared::Shared;
+use crate::stats::TimingHistograms;
+use chiron_ipc_types::control::{ControlRequest, ControlResponse, request_kind as k};
+use chiron_ipc_types::service::{self, Ipc};
+use chiron_ipc_types::{HalMode, MAX_LEGS, ServiceNames};
+use iceoryx2::port::server::Server;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+/// Bounds every request is checked against.
+#[derive(Debug, Clone, Copy)]
+pub struct RequestBounds {
+    /// Largest translational stiffness, N/m.
+    pub max_linear_stiffness: f64,
+    /// Largest rotational stiffness, N·m/rad.
+    pub max_angular_stiffness: f64,
+    /// Largest damping ratio.
+    pub max_damping_ratio: f64,
+    /// Largest attitude K_p, 1/s².
+    pub max_attitude_kp: f64,
+    /// Largest |vx|, |vy|, m/s.
+    pub max_speed: f64,
+    /// Largest |ωz|, rad/s.
+    pub max_yaw_rate: f64,
+    /// Largest reference offset per axis, m.
+    pub max_offset: f64,
+}
+
+impl Default for RequestBounds {
+    fn default() -> Self {
+        RequestBounds {
+            max_linear_stiffness: 1.0e5,
+            max_angular_stiffness: 1.0e4,
+            max_damping_ratio: 5.0,
+            max_attitude_kp: 100.0,
+            max_speed: 2.0,
+            max_yaw_rate: 2.0,
+            max_offset: 0.3,
+        }
+    }
+}
+
+/// Checks a request and turns it into an RT command; the error is the refusal's reason.
+pub fn validate(req: &ControlRequest, plugins: &[(String, String)], b: &RequestBounds) -> Result<RtCommand, String> {
+    let leg = req.leg as usize;
+    let check_leg = || if leg < MAX_LEGS { Ok(()) } else { Err(format!("leg must be 0..{} (legs 1..{}), got {leg}", MAX_LEGS - 1, MAX_LEGS)) };
+    let finite = |vals: &[f64], what: &str| {
+        if let Some(v) = vals.iter().find(|v| !v.is_finite()) {
+            Err(format!("{what}: every value must be finite, got {v}"))
+        } else {
+            Ok(())
+        }
+    };
+    let plugin_index = || {
+        let name = req.name();
+        plugins.iter().position(|(n, _)| n == name).ok_or_else(|| {
+            let known: Vec<&str> = plugins.iter().map(|(n, _)| n.as_str()).collect();
+            format!("unknown plugin '{name}' (configured: {})", known.join(", "))
+        })
+    };
+    match req.kind {
+        k::START_PLUGIN => Ok(RtCommand::Start(plugin_index()?)),
+        k::STOP_PLUGIN => Ok(RtCommand::Stop(plugin_index()?)),
+        k::SET_STIFFNESS => {
+            check_leg()?;
+            let v = &req.values[..6];
+            finite(v, "stiffness")?;
+            for (i, &x) in v.iter().enumerate() {
+                let max = if i < 3 { b.max_linear_stiffness } else { b.max_angular_stiffness };
+                if !(0.0..=max).contains(&x) {
+                    let unit = if i < 3 { "N/m" } else { "N·m/rad" };
+                    return Err(format!("stiffness[{i}] = {x} {unit} is outside [0, {max}] (K must be positive semi-definite and bounded)"));
+                }
+            }
+            Ok(RtCommand::Plugin(PluginRequest::SetStiffness { leg, values: [v[0], v[1], v[2], v[3], v[4], v[5]] }))
+        }
+        k::SET_DAMPING => {
+            check_leg()?;
+            let v = &req.values[..6];
+            finite(v, "damping")?;
+            if let Some((i, x)) = v.iter().enumerate().find(|(_, x)| !(**x > 0.0 && **x <= b.max_damping_ratio)) {
+                return Err(format!("damping ratio[{i}] = {x} is outside (0, {}]", b.max_damping_ratio));
+            }
+            Ok(RtCommand::Plugin(PluginRequest::SetDamping { leg, values: [v[0], v[1], v[2], v[3], v[4], v[5]] }))
+        }
+        k::SET_ATTITUDE_GAINS => {
+            let v = &req.values[..4];
+            finite(v, "attitude gains")?;
+            for (name, kp, zeta) in [("roll", v[0], v[1]), ("pitch", v[2], v[3])] {
+                if !(0.0..=b.max_attitude_kp).contains(&kp) {
+                    return Err(format!("{name} K_p = {kp} is outside [0, {}]", b.max_attitude_kp));
+                }
+                if !(0.0..=b.max_damping_ratio).contains(&zeta) {
+                    return Err(format!("{name} ζ = {zeta} is outside [0, {}]", b.max_damping_ratio));
+                }
+            }
+            Ok(RtCommand::Plugin(PluginRequest::SetAttitudeGains { values: [v[0], v[1], v[2], v[3]] }))
+        }
+        k::SET_DRIVE => {
+            let v = &req.values[..3];
+            finite(v, "velocity")?;
+            if v[0].abs() > b.max_speed || v[1].abs() > b.max_speed {
+                return Err(format!("|vx|, |vy| must be <= {} m/s", b.max_speed));
+            }
+            if v[2].abs() > b.max_yaw_rate {
+                return Err(format!("|wz| must be <= {} rad/s", b.max_yaw_rate));
+            }
+            Ok(RtCommand::Plugin(PluginRequest::SetDrive { values: [v[0], v[1], v[2]] }))
+        }
+        k::SET_REFERENCE_OFFSET => {
+            check_leg()?;
+            let v = &req.values[..3];
+            finite(v, "reference offset")?;
+            if v.iter().any(|x| x.abs() > b.max_offset) {
+                return Err(format!("reference offsets must be within ±{} m", b.max_offset));
+            }
+            Ok(RtCommand::Plugin(PluginRequest::SetReferenceOffset { leg, values: [v[0], v[1], v[2]] }))
+        }
+        k::SET_ATTITUDE_ENABLED => match req.values[0] {
+            0.0 => Ok(RtCommand::Plugin(PluginRequest::SetAttitudeEnabled(false))),
+            1.0 => Ok(RtCommand::Plugin(PluginRequest::SetAttitudeEnabled(true))),
+            v => Err(format!("attitude enable must be 0 or 1, got {v}")),
+        },
+        other => Err(format!("unknown request kind {other}")),
+    }
+}
+
+/// The control service of one daemon.
+pub struct ControlServer {
+    server: Server<Ipc, ControlRequest, (), ControlResponse, ()>,
+    plugins: Vec<(String, String)>,
+    bounds: RequestBounds,
+    commands: rtrb::Producer<(u64, RtCommand)>,
+    acks: rtrb::Consumer<RtAck>,
+    next_id: u64,
+    _node: iceoryx2::node::Node<Ipc>,
+}
+
+impl ControlServer {
+    /// Opens the service. `plugins` are (name, type) in configuration order.
+    pub fn open(
+        names: &ServiceNames,
+        plugins: Vec<(String, String)>,
+        commands: rtrb::Producer<(u64, RtCommand)>,
+        acks: rtrb::Consumer<RtAck>,
+    ) -> anyhow::Result<Self> {
+        let node = service::create_node("chirond-control")?;
+        let server = service::control(&node, names)?
+            .server_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("cannot serve '{}': {e:?} (is another chirond serving it?)", names.control))?;
+        Ok(ControlServer { server, plugins, bounds: RequestBounds::default(), commands, acks, next_id: 1, _node: node })
+    }
+
+    /// Answers every pending request. Called from the non-RT loop.
+    pub fn poll(&mut self, shared: &Shared, hist: &TimingHistograms) {
+        while let Ok(Some(active)) = self.server.receive() {
+            let req = *active.payload();
+            let resp = self.answer(&req, shared, hist);
+            let _ = active.send_copy(resp);
+        }
+    }
+
+    fn answer(&mut self, req: &ControlRequest, shared: &Shared, hist: &TimingHistograms) -> ControlResponse {
+        match req.kind {
+            k::LIST_PLUGINS => ControlResponse::new(true, &self.plugins_json(shared)),
+            k::STATUS => ControlResponse::new(true, &status_json(shared, hist, &self.plugins_json(shared))),
+            _ => match validate(req, &self.plugins, &self.bounds) {
+                Err(reason) => ControlResponse::new(false, &reason),
+                Ok(cmd) => match self.send(cmd) {
+                    Ok(()) => ControlResponse::new(true, "ok"),
+                    Err(reason) => ControlResponse::new(false, &reason),
+                },
+            },
+        }
+    }
+
+    fn send(&mut self, cmd: RtCommand) -> Result<(), String> {
+        let id = self.next_id;
+        self.next_id += 1;
+        self.commands.push((id, cmd)).map_err(|_| "the RT thread's request queue is full".to_string())?;
+        let end = Instant::now() + Duration::from_millis(500);
+        while Instant::now() < end {
+            while let Ok(ack) = self.acks.pop() {
+                if ack.id == id {
+                    return ack.result.map_err(|r| r.to_string());
+                }
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        Err("the RT thread did not acknowledge within 500 ms".into())
+    }
+
+    fn plugins_json(&self, shared: &Shared) -> String {
+        let list: Vec<serde_json::Value> = self
+            .plugins
+            .iter()
+            .enumerate()
+            .map(|(i, (name, kind))| {
+                let st = PluginState::from_u32(shared.plugin_states[i].load(Ordering::Relaxed));
+                serde_json::json!({"name": name, "type": kind, "state": st.as_str()})
+            })
+            .collect();
+        serde_json::Value::Array(list).to_string()
+    }
+}
+
+/// The daemon's status as JSON (what `chironctl status --json` prints).
+pub fn status_json(shared: &Shared, hist: &TimingHistograms, plugins_json: &str) -> String {
+    let [w, c, s] = hist.summary();
+    let plugins: serde_json::Value = serde_json::from_str(plugins_json).unwrap_or_default();
+    serde_json::json!({
+        "hal_epoch": format!("{:016x}", shared.hal_epoch.load(Ordering::Relaxed)),
+        "hal_mode": HalMode::from_u32(shared.hal_mode.load(Ordering::Relaxed)).as_str(),
+        "loop_state": shared.loop_state().as_str(),
+        "cycles": shared.cycles.load(Ordering::Relaxed),
+        "deadline_misses": shared.deadline_misses.load(Ordering::Relaxed),
+        "skipped_states": shared.skipped_states.load(Ordering::Relaxed),
+        "rejected_states": shared.rejected_states.load(Ordering::Relaxed),
+        "hal_lost_events": shared.hal_lost_events.load(Ordering::Relaxed),
+        "safety_trips": shared.safety_trips.load(Ordering::Relaxed),
+        "plugins": plugins,
+        "timing_us": {
+            "wake": {"p50": w.p50, "p99": w.p99, "max": w.max},
+            "compute": {"p50": c.p50, "p99": c.p99, "max": c.max},
+            "state_to_command": {"p50": s.p50, "p99": s.p99, "max": s.max},
+        },
+    })
+    .to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use chiron_ipc_types::encode_name;
+
+    fn plugins() -> Vec<(String, String)> {
+        vec![("homing".into(), "homing".into()), ("impedance_control".into(), "impedance_control".into())]
+    }
+
+    fn req(kind: u32, leg: u32, values: &[f64]) -> ControlRequest {
+        let mut r = ControlRequest::new(kind);
+        r.leg = leg;
+        r.values[..values.len()].copy_from_slice(values);
+        r
+    }
+
+    #[test]
+    fn valid_requests_become_rt_commands() {
+        let b = RequestBounds::default();
+        let mut r = ControlRequest::new(k::START_PLUGIN);
+        r.name = encode_name("impedance_control").unwrap();
+        assert_eq!(validate(&r, &plugins(), &b), Ok(RtCommand::Start(1)));
+        let s = validate(&req(k::SET_STIFFNESS, 0, &[1e4, 1e4, 500.0, 2e3, 2e3, 0.0]), &plugins(), &b).unwrap();
+        assert!(matches!(s, RtCommand::Plugin(PluginRequest::SetStiffness { leg: 0, .. })));
+        assert!(validate(&req(k::SET_DRIVE, 0, &[0.5, 0.0, 0.1]), &plugins(), &b).is_ok());
+    }
+
+    #[test]
+    fn invalid_requests_are_refused_with_a_reason() {
+        let b = RequestBounds::default();
+        let e = validate(&req(k::SET_STIFFNESS, 0, &[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]), &plugins(), &b).unwrap_err();
+        assert!(e.contains("finite"), "{e}");
+        let e = validate(&req(k::SET_STIFFNESS, 0, &[-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]), &plugins(), &b).unwrap_err();
+        assert!(e.contains("stiffness[0]"), "{e}");
+        let e = validate(&req(k::SET_STIFFNESS, 7, &[0.0; 6]), &plugins(), &b).unwrap_err();
+        assert!(e.contains("leg"), "{e}");
+        let e = validate(&req(k::SET_DAMPING, 1, &[0.7, 0.7, 0.0, 0.7, 0.7, 0.7]), &plugins(), &b).unwrap_err();
+        assert!(e.contains("damping ratio[2]"), "{e}");
+        let e = validate(&req(k::SET_DRIVE, 0, &[5.0, 0.0, 0.0]), &plugins(), &b).unwrap_err();
+        assert!(e.contains("m/s"), "{e}");
+        let e = validate(&req(k::SET_REFERENCE_OFFSET, 0, &[0.0, 0.0, 1.0]), &plugins(), &b).unwrap_err();
+        assert!(e.contains("±0.3"), "{e}");
+        let mut r = ControlRequest::new(k::STOP_PLUGIN);
+        r.name = encode_name("warp").unwrap();
+        let e = validate(&r, &plugins(), &b).unwrap_err();
+        assert!(e.contains("unknown plugin 'warp'") && e.contains("homing"), "{e}");
+        assert!(validate(&ControlRequest::new(99), &plugins(), &b).unwrap_err().contains("unknown request"));
+    }
+}
