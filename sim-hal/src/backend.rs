@@ -1,1 +1,101 @@
-pub fn x(){}
+//! [`SimRobot`]: the MuJoCo robot as a [`RobotBackend`] for the shared HAL runtime
+//! ([`chiron_hal::runtime::run`]), which owns ports, pacing (real time or lockstep), the
+//! command-timeout policy and shutdown.
+
+use chiron_hal::RobotBackend;
+use chiron_ipc_types::{
+    HalStatus, JointInfo, JointSetpoint, RobotState, joint_status, state_flags,
+};
+
+use crate::sim::Simulation;
+use crate::telemetry::TelemetryWriter;
+
+/// The simulated robot behind the HAL runtime.
+pub struct SimRobot {
+    sim: Simulation,
+    telemetry: Option<TelemetryWriter>,
+    /// Physics steps run so far.
+    steps: u64,
+}
+
+impl SimRobot {
+    /// Wraps a simulation; `telemetry` (if any) gets one CSV row per control period.
+    pub fn new(sim: Simulation, telemetry: Option<TelemetryWriter>) -> Self {
+        SimRobot {
+            sim,
+            telemetry,
+            steps: 0,
+        }
+    }
+
+    /// The simulation (for inspection).
+    pub fn sim(&self) -> &Simulation {
+        &self.sim
+    }
+
+    /// The simulation, mutable (e.g. to set a base wrench).
+    pub fn sim_mut(&mut self) -> &mut Simulation {
+        &mut self.sim
+    }
+
+    /// Physics steps run so far.
+    pub fn physics_steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Flushes the telemetry file, if any.
+    pub fn flush_telemetry(&mut self) -> Result<(), crate::SimError> {
+        match &mut self.telemetry {
+            Some(t) => t.flush(),
+            None => Ok(()),
+        }
+    }
+}
+
+impl RobotBackend for SimRobot {
+    fn kind(&self) -> &'static str {
+        "sim"
+    }
+
+    fn joints(&self) -> &[JointInfo] {
+        self.sim.joints()
+    }
+
+    fn read_state(&mut self, state: &mut RobotState) {
+        let n = self.sim.joints().len().min(state.joints.len());
+        for (i, js) in state.joints[..n].iter_mut().enumerate() {
+            let (q, qd, tau) = self.sim.joint_state(i);
+            js.position = q;
+            js.velocity = qd;
+            js.effort = tau;
+            js.status = joint_status::ENABLED;
+            js.reserved = 0;
+        }
+        let m = self.sim.measure();
+        state.imu.orientation_xyzw = m.imu_orientation_xyzw;
+        state.imu.angular_velocity = m.imu_gyro;
+        state.imu.linear_acceleration = m.imu_accel;
+        let gt = &mut state.ground_truth;
+        gt.base_position = m.base_position;
+        gt.base_orientation_xyzw = m.base_orientation_xyzw;
+        gt.base_twist_local = m.base_twist_local;
+        gt.contact_force = m.contact_force;
+        gt.in_contact = m.in_contact.map(u32::from);
+        state.header.flags = state_flags::IMU_VALID | state_flags::GROUND_TRUTH_VALID;
+        state.header.hal_time_s = m.time_s;
+    }
+
+    /// Runs the configured number of physics substeps (the period is fixed at construction:
+    /// `timestep × substeps`; `period_s` is the runtime's value of the same period).
+    fn advance(&mut self, setpoints: &[JointSetpoint], _period_s: f64) {
+        self.sim.step_period(setpoints);
+        self.steps += self.sim.substeps() as u64;
+        if let Some(t) = &mut self.telemetry {
+            let m = self.sim.measure();
+            let sim = &self.sim;
+            t.row(&m, (0..sim.joints().len()).map(|i| sim.joint_state(i).2));
+        }
+    }
+
+    fn fill_status(&self, _status: &mut HalStatus) {}
+}

@@ -69,7 +69,11 @@ impl Default for SimConfig {
             wheel_radius: 0.124,
             wheel_width: 0.06,
             imu_link: "imu_link".into(),
-            body_boxes: vec![BodyBox { link: "pelvis".into(), half_size: [0.30, 0.20, 0.10], pos: [0.0, 0.0, 0.05] }],
+            body_boxes: vec![BodyBox {
+                link: "pelvis".into(),
+                half_size: [0.30, 0.20, 0.10],
+                pos: [0.0, 0.0, 0.05],
+            }],
             joint_damping: 1.0,
             joint_friction: 0.0,
             joint_armature: 0.05,
@@ -86,8 +90,10 @@ impl Default for SimConfig {
 impl SimConfig {
     /// Reads a config file; relative paths in it resolve against the file's folder.
     pub fn from_file(path: &Path) -> Result<Self, SimError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SimError::Io(path.to_path_buf(), e))?;
-        let mut cfg: SimConfig = serde_yaml::from_str(&text).map_err(|e| SimError::Yaml(path.to_path_buf(), e))?;
+        let text =
+            std::fs::read_to_string(path).map_err(|e| SimError::Io(path.to_path_buf(), e))?;
+        let mut cfg: SimConfig =
+            serde_yaml::from_str(&text).map_err(|e| SimError::Yaml(path.to_path_buf(), e))?;
         let dir = path.parent().unwrap_or(Path::new("."));
         cfg.resolve_paths(dir);
         Ok(cfg)
@@ -130,8 +136,10 @@ pub struct RobotYaml {
 impl RobotYaml {
     /// Reads the robot YAML (unknown top-level keys are allowed: the file is shared with other tools).
     pub fn from_file(path: &Path) -> Result<Self, SimError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SimError::Io(path.to_path_buf(), e))?;
-        let y: RobotYaml = serde_yaml::from_str(&text).map_err(|e| SimError::Yaml(path.to_path_buf(), e))?;
+        let text =
+            std::fs::read_to_string(path).map_err(|e| SimError::Io(path.to_path_buf(), e))?;
+        let y: RobotYaml =
+            serde_yaml::from_str(&text).map_err(|e| SimError::Yaml(path.to_path_buf(), e))?;
         for (pattern, gains) in &y.motor_pd {
             if gains.len() != 2 || gains.iter().any(|g| !g.is_finite() || *g < 0.0) {
                 return Err(SimError::Config(format!(

@@ -123,22 +123,33 @@ pub struct TerrainBox {
 impl Scenario {
     /// Flat ground, no disturbance (the built-in default).
     pub fn flat() -> Self {
-        Scenario { terrain: Terrain::Flat, disturbances: Vec::new() }
+        Scenario {
+            terrain: Terrain::Flat,
+            disturbances: Vec::new(),
+        }
     }
 
     /// Loads `<dir>/<name>.yaml`; an unknown name is an error that lists the known ones.
     pub fn load(dir: &Path, name: &str) -> Result<Self, SimError> {
-        let valid = !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+        let valid = !name.is_empty()
+            && name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
         let path = dir.join(format!("{name}.yaml"));
         if !valid || !path.is_file() {
-            return Err(SimError::UnknownScenario { name: name.to_string(), dir: dir.to_path_buf(), known: Self::list(dir) });
+            return Err(SimError::UnknownScenario {
+                name: name.to_string(),
+                dir: dir.to_path_buf(),
+                known: Self::list(dir),
+            });
         }
         Self::from_file(&path)
     }
 
     /// Reads a scenario file.
     pub fn from_file(path: &Path) -> Result<Self, SimError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SimError::Io(path.to_path_buf(), e))?;
+        let text =
+            std::fs::read_to_string(path).map_err(|e| SimError::Io(path.to_path_buf(), e))?;
         serde_yaml::from_str(&text).map_err(|e| SimError::Yaml(path.to_path_buf(), e))
     }
 
@@ -150,7 +161,9 @@ impl Scenario {
             .flatten()
             .filter_map(|e| {
                 let p: PathBuf = e.path();
-                (p.extension().is_some_and(|x| x == "yaml")).then(|| p.file_stem()?.to_str().map(str::to_string)).flatten()
+                (p.extension().is_some_and(|x| x == "yaml"))
+                    .then(|| p.file_stem()?.to_str().map(str::to_string))
+                    .flatten()
             })
             .collect();
         names.sort();
@@ -161,14 +174,29 @@ impl Scenario {
 /// The boxes of a rough terrain for `seed`: same seed → same boxes (ChaCha8, portable).
 /// Each box's highest point is at most `max_protrusion` above the ground (thesis §4.2).
 pub fn rough_boxes(terrain: &Terrain, seed: u64) -> Vec<TerrainBox> {
-    let Terrain::Rough { count, area, x_start, half_size, max_protrusion, max_tilt } = *terrain else {
+    let Terrain::Rough {
+        count,
+        area,
+        x_start,
+        half_size,
+        max_protrusion,
+        max_tilt,
+    } = *terrain
+    else {
         return Vec::new();
     };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (hmin, hmax) = (half_size[0].min(half_size[1]), half_size[0].max(half_size[1]));
+    let (hmin, hmax) = (
+        half_size[0].min(half_size[1]),
+        half_size[0].max(half_size[1]),
+    );
     (0..count)
         .map(|_| {
-            let hs = [rng.random_range(hmin..=hmax), rng.random_range(hmin..=hmax), rng.random_range(hmin..=hmax)];
+            let hs = [
+                rng.random_range(hmin..=hmax),
+                rng.random_range(hmin..=hmax),
+                rng.random_range(hmin..=hmax),
+            ];
             let x = x_start + rng.random_range(0.0..=area[0]);
             let y = rng.random_range(-area[1] / 2.0..=area[1] / 2.0);
             let roll = rng.random_range(-max_tilt..=max_tilt);
@@ -179,7 +207,11 @@ pub fn rough_boxes(terrain: &Terrain, seed: u64) -> Vec<TerrainBox> {
             // Vertical half-extent of the rotated box: sum_i |R[2][i]| h_i.
             let extent: f64 = (0..3).map(|i| r[2][i].abs() * hs[i]).sum();
             let top = rng.random_range(0.2 * max_protrusion..=max_protrusion);
-            TerrainBox { pos: [x, y, top - extent], quat, half_size: hs }
+            TerrainBox {
+                pos: [x, y, top - extent],
+                quat,
+                half_size: hs,
+            }
         })
         .collect()
 }
@@ -207,9 +239,21 @@ pub fn quat_from_rpy(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
 pub fn rot_from_quat(q: &[f64; 4]) -> [[f64; 3]; 3] {
     let [w, x, y, z] = *q;
     [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+        ],
+        [
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+        ],
+        [
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
     ]
 }
 
@@ -227,7 +271,14 @@ mod tests {
     use super::*;
 
     fn rough() -> Terrain {
-        Terrain::Rough { count: 100, area: [10.0, 4.0], x_start: 1.0, half_size: [0.05, 0.3], max_protrusion: 0.124, max_tilt: 0.3 }
+        Terrain::Rough {
+            count: 100,
+            area: [10.0, 4.0],
+            x_start: 1.0,
+            half_size: [0.05, 0.3],
+            max_protrusion: 0.124,
+            max_tilt: 0.3,
+        }
     }
 
     #[test]
@@ -241,7 +292,11 @@ mod tests {
             for sx in [-1.0, 1.0] {
                 for sy in [-1.0, 1.0] {
                     for sz in [-1.0, 1.0] {
-                        let c = [sx * b.half_size[0], sy * b.half_size[1], sz * b.half_size[2]];
+                        let c = [
+                            sx * b.half_size[0],
+                            sy * b.half_size[1],
+                            sz * b.half_size[2],
+                        ];
                         top = top.max(b.pos[2] + r[2][0] * c[0] + r[2][1] * c[1] + r[2][2] * c[2]);
                     }
                 }
@@ -270,12 +325,21 @@ mod tests {
     fn rpy_round_trip() {
         let q = quat_from_rpy(0.1, -0.2, 0.3);
         let rpy = rpy_from_quat(&q);
-        assert!((rpy[0] - 0.1).abs() < 1e-12 && (rpy[1] + 0.2).abs() < 1e-12 && (rpy[2] - 0.3).abs() < 1e-12);
+        assert!(
+            (rpy[0] - 0.1).abs() < 1e-12
+                && (rpy[1] + 0.2).abs() < 1e-12
+                && (rpy[2] - 0.3).abs() < 1e-12
+        );
     }
 
     #[test]
     fn disturbance_window() {
-        let d = Disturbance { force: [1.0, 0.0, 0.0], torque: [0.0; 3], start_s: 1.0, duration_s: 0.5 };
+        let d = Disturbance {
+            force: [1.0, 0.0, 0.0],
+            torque: [0.0; 3],
+            start_s: 1.0,
+            duration_s: 0.5,
+        };
         assert!(!d.active(0.99) && d.active(1.0) && d.active(1.49) && !d.active(1.5));
     }
 }

@@ -8,10 +8,12 @@ use chiron_ipc_types::{JointInfo, JointSetpoint, MAX_JOINTS, MAX_LEGS};
 use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::mj_editing::MjsBody;
 
+use crate::SimError;
 use crate::config::{RobotYaml, SimConfig};
 use crate::drive;
-use crate::scenario::{Disturbance, Scenario, StepAxis, Terrain, block_height, rot_from_quat, rough_boxes};
-use crate::SimError;
+use crate::scenario::{
+    Disturbance, Scenario, StepAxis, Terrain, block_height, rot_from_quat, rough_boxes,
+};
 
 /// Collision bits: robot geoms touch terrain geoms only (no self-collision, like the lab's
 /// exclusion list but for every pair).
@@ -97,7 +99,10 @@ impl Simulation {
     pub fn new(cfg: &SimConfig, scenario: &Scenario, seed: u64) -> Result<Self, SimError> {
         let urdf = &cfg.urdf;
         if !urdf.is_file() {
-            return Err(SimError::Config(format!("robot URDF {} does not exist", urdf.display())));
+            return Err(SimError::Config(format!(
+                "robot URDF {} does not exist",
+                urdf.display()
+            )));
         }
         if cfg.wheel_joints.len() != MAX_LEGS {
             return Err(SimError::Config(format!(
@@ -105,22 +110,33 @@ impl Simulation {
                 cfg.wheel_joints
             )));
         }
-        if !(cfg.timestep_s > 0.0 && cfg.timestep_s.is_finite()) || !(cfg.wheel_radius > 0.0) || !(cfg.wheel_width > 0.0) {
-            return Err(SimError::Config("timestep_s, wheel_radius and wheel_width must be positive".into()));
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !(positive(cfg.timestep_s) && positive(cfg.wheel_radius) && positive(cfg.wheel_width)) {
+            return Err(SimError::Config(
+                "timestep_s, wheel_radius and wheel_width must be positive".into(),
+            ));
         }
         let robot_yaml = match &cfg.robot_yaml {
             Some(p) if p.is_file() => RobotYaml::from_file(p)?,
-            Some(p) => return Err(SimError::Config(format!("robot YAML {} does not exist", p.display()))),
+            Some(p) => {
+                return Err(SimError::Config(format!(
+                    "robot YAML {} does not exist",
+                    p.display()
+                )));
+            }
             None => RobotYaml::default(),
         };
 
-        let mut spec = MjSpec::from_xml(urdf).map_err(|e| SimError::Model(format!("{}: {e}", urdf.display())))?;
+        let mut spec = MjSpec::from_xml(urdf)
+            .map_err(|e| SimError::Model(format!("{}: {e}", urdf.display())))?;
         spec.compiler_mut().set_fusestatic(false);
         spec.compiler_mut().set_balanceinertia(true);
         strip_meshes(&mut spec)?;
 
         // A first compile tells joint → body and axes, to find wheels and check names.
-        let probe = spec.compile().map_err(|e| SimError::Model(format!("{}: {e}", urdf.display())))?;
+        let probe = spec
+            .compile()
+            .map_err(|e| SimError::Model(format!("{}: {e}", urdf.display())))?;
         let mut wheel_axes = Vec::new();
         let mut wheel_body_names = Vec::new();
         for name in &cfg.wheel_joints {
@@ -132,12 +148,28 @@ impl Simulation {
             };
             let b = probe.jnt_bodyid()[j] as usize;
             wheel_axes.push(probe.jnt_axis()[j]);
-            wheel_body_names.push(probe.id_to_name(MjtObjBase::mjOBJ_BODY, b).unwrap_or("").to_string());
+            wheel_body_names.push(
+                probe
+                    .id_to_name(MjtObjBase::mjOBJ_BODY, b)
+                    .unwrap_or("")
+                    .to_string(),
+            );
         }
-        if probe.name_to_id(MjtObjBase::mjOBJ_BODY, &cfg.imu_link).is_none() {
-            return Err(SimError::Config(format!("IMU link '{}' is not a link of {}", cfg.imu_link, urdf.display())));
+        if probe
+            .name_to_id(MjtObjBase::mjOBJ_BODY, &cfg.imu_link)
+            .is_none()
+        {
+            return Err(SimError::Config(format!(
+                "IMU link '{}' is not a link of {}",
+                cfg.imu_link,
+                urdf.display()
+            )));
         }
-        let free_joints = probe.jnt_type().iter().filter(|t| **t == MjtJoint::mjJNT_FREE).count();
+        let free_joints = probe
+            .jnt_type()
+            .iter()
+            .filter(|t| **t == MjtJoint::mjJNT_FREE)
+            .count();
         if free_joints != 1 {
             return Err(SimError::Config(format!(
                 "{} must have exactly one floating joint to the world (found {free_joints})",
@@ -154,7 +186,9 @@ impl Simulation {
         }
         // Wheels: one cylinder of the configured radius along the joint axis.
         for (body_name, axis) in wheel_body_names.iter().zip(&wheel_axes) {
-            let body = spec.body_mut(body_name).ok_or_else(|| SimError::Model(format!("wheel body {body_name} vanished")))?;
+            let body = spec
+                .body_mut(body_name)
+                .ok_or_else(|| SimError::Model(format!("wheel body {body_name} vanished")))?;
             while let Some(g) = body.geom_iter_mut(false).next() {
                 unsafe { g.delete() }.map_err(|e| edit_err("deleting a wheel geom", e))?;
             }
@@ -162,7 +196,14 @@ impl Simulation {
             body.add_geom()
                 .with_type(MjtGeomBase::mjGEOM_CYLINDER)
                 .with_size([cfg.wheel_radius, 0.0, 0.0])
-                .with_fromto([-h * axis[0], -h * axis[1], -h * axis[2], h * axis[0], h * axis[1], h * axis[2]])
+                .with_fromto([
+                    -h * axis[0],
+                    -h * axis[1],
+                    -h * axis[2],
+                    h * axis[0],
+                    h * axis[1],
+                    h * axis[2],
+                ])
                 .with_friction([cfg.ground_friction, 0.005, 0.0001])
                 .with_contype(ROBOT_CONTYPE)
                 .with_conaffinity(ROBOT_CONAFFINITY)
@@ -171,9 +212,13 @@ impl Simulation {
                 .map_err(|e| edit_err("naming a wheel geom", e))?;
         }
         for bb in &cfg.body_boxes {
-            let body = spec
-                .body_mut(&bb.link)
-                .ok_or_else(|| SimError::Config(format!("body_boxes: link '{}' is not a link of {}", bb.link, urdf.display())))?;
+            let body = spec.body_mut(&bb.link).ok_or_else(|| {
+                SimError::Config(format!(
+                    "body_boxes: link '{}' is not a link of {}",
+                    bb.link,
+                    urdf.display()
+                ))
+            })?;
             body.add_geom()
                 .with_type(MjtGeomBase::mjGEOM_BOX)
                 .with_size(bb.half_size)
@@ -184,16 +229,25 @@ impl Simulation {
         }
         // IMU: site + accelerometer, gyro, orientation.
         {
-            let body = spec.body_mut(&cfg.imu_link).ok_or_else(|| SimError::Model("IMU link vanished".into()))?;
-            body.add_site().set_name(IMU_SITE).map_err(|e| edit_err("naming the IMU site", e))?;
+            let body = spec
+                .body_mut(&cfg.imu_link)
+                .ok_or_else(|| SimError::Model("IMU link vanished".into()))?;
+            body.add_site()
+                .set_name(IMU_SITE)
+                .map_err(|e| edit_err("naming the IMU site", e))?;
         }
         for (ty, name) in [
             (MjtSensor::mjSENS_ACCELEROMETER, "chiron_imu_acc"),
             (MjtSensor::mjSENS_GYRO, "chiron_imu_gyro"),
             (MjtSensor::mjSENS_FRAMEQUAT, "chiron_imu_quat"),
         ] {
-            let s = spec.add_sensor().with_type(ty).with_objtype(MjtObjBase::mjOBJ_SITE).with_objname(IMU_SITE);
-            s.set_name(name).map_err(|e| edit_err("naming a sensor", e))?;
+            let s = spec
+                .add_sensor()
+                .with_type(ty)
+                .with_objtype(MjtObjBase::mjOBJ_SITE)
+                .with_objname(IMU_SITE);
+            s.set_name(name)
+                .map_err(|e| edit_err("naming a sensor", e))?;
         }
         // Joint damping / friction / armature (the drives' mechanics).
         for j in spec.joint_iter_mut() {
@@ -217,7 +271,9 @@ impl Simulation {
             opt.cone = MjtCone::mjCONE_ELLIPTIC as i32;
         }
 
-        let model = spec.compile().map_err(|e| SimError::Model(format!("{}: {e}", urdf.display())))?;
+        let model = spec
+            .compile()
+            .map_err(|e| SimError::Model(format!("{}: {e}", urdf.display())))?;
         let model = Box::new(model);
 
         // Index joints.
@@ -235,7 +291,10 @@ impl Simulation {
             if ty != MjtJoint::mjJNT_HINGE && ty != MjtJoint::mjJNT_SLIDE {
                 continue;
             }
-            let name = model.id_to_name(MjtObjBase::mjOBJ_JOINT, j).unwrap_or("").to_string();
+            let name = model
+                .id_to_name(MjtObjBase::mjOBJ_JOINT, j)
+                .unwrap_or("")
+                .to_string();
             let effort_max = if model.jnt_actfrclimited()[j] {
                 let r = model.jnt_actfrcrange()[j];
                 r[1].abs().max(r[0].abs())
@@ -248,8 +307,12 @@ impl Simulation {
             } else {
                 (f64::NEG_INFINITY, f64::INFINITY)
             };
-            let info = JointInfo::new(&name, lo, hi, f64::INFINITY, effort_max)
-                .ok_or_else(|| SimError::Config(format!("joint name '{name}' is longer than the message allows")))?;
+            let info =
+                JointInfo::new(&name, lo, hi, f64::INFINITY, effort_max).ok_or_else(|| {
+                    SimError::Config(format!(
+                        "joint name '{name}' is longer than the message allows"
+                    ))
+                })?;
             let q0 = robot_yaml.q_init.get(&name).copied().unwrap_or(0.0);
             let (kp, kd) = robot_yaml.gains(&name).unwrap_or((0.0, 0.0));
             homing.push(JointSetpoint {
@@ -266,6 +329,19 @@ impl Simulation {
             });
             infos.push(info);
         }
+        // Effort and velocity limits as the other HALs read them (urdf-rs); MuJoCo's own values
+        // stay where urdf-rs cannot read the file or lacks the joint.
+        if let Ok(urdf_joints) = chiron_hal::robot::joints_from_urdf_file(urdf) {
+            for (info, sj) in infos.iter_mut().zip(joints.iter_mut()) {
+                if let Some(u) = urdf_joints.iter().find(|u| u.name() == info.name()) {
+                    info.velocity_max = u.velocity_max;
+                    if u.effort_max > 0.0 && u.effort_max.is_finite() {
+                        info.effort_max = u.effort_max;
+                        sj.effort_max = u.effort_max;
+                    }
+                }
+            }
+        }
         if joints.len() > MAX_JOINTS {
             return Err(SimError::Config(format!(
                 "{} has {} actuated joints; the messages carry at most {MAX_JOINTS}",
@@ -277,26 +353,46 @@ impl Simulation {
         for (i, name) in wheel_body_names.iter().enumerate() {
             wheel_bodies[i] = model
                 .name_to_id(MjtObjBase::mjOBJ_BODY, name)
-                .ok_or_else(|| SimError::Model(format!("wheel body {name} missing after compile")))?;
+                .ok_or_else(|| {
+                    SimError::Model(format!("wheel body {name} missing after compile"))
+                })?;
         }
         let sensor = |n: &str| -> Result<usize, SimError> {
-            let id = model.name_to_id(MjtObjBase::mjOBJ_SENSOR, n).ok_or_else(|| SimError::Model(format!("sensor {n} missing")))?;
+            let id = model
+                .name_to_id(MjtObjBase::mjOBJ_SENSOR, n)
+                .ok_or_else(|| SimError::Model(format!("sensor {n} missing")))?;
             Ok(model.sensor_adr()[id] as usize)
         };
-        let (sensor_acc, sensor_gyro, sensor_quat) = (sensor("chiron_imu_acc")?, sensor("chiron_imu_gyro")?, sensor("chiron_imu_quat")?);
+        let (sensor_acc, sensor_gyro, sensor_quat) = (
+            sensor("chiron_imu_acc")?,
+            sensor("chiron_imu_gyro")?,
+            sensor("chiron_imu_quat")?,
+        );
         let robot_mass = model.body_subtreemass()[base_body];
 
         let mut blocks = Vec::new();
         for (i, (name, half_height)) in block_specs.iter().enumerate() {
-            let b = model.name_to_id(MjtObjBase::mjOBJ_BODY, name).ok_or_else(|| SimError::Model(format!("block {name} missing")))?;
+            let b = model
+                .name_to_id(MjtObjBase::mjOBJ_BODY, name)
+                .ok_or_else(|| SimError::Model(format!("block {name} missing")))?;
             let phase = match &scenario.terrain {
                 Terrain::MovingBlocks { phase, .. } => phase[i],
                 _ => 0.0,
             };
-            blocks.push(MovingBlock { mocap: model.body_mocapid()[b] as usize, xy: [0.0, 0.0], half_height: *half_height, phase });
+            blocks.push(MovingBlock {
+                mocap: model.body_mocapid()[b] as usize,
+                xy: [0.0, 0.0],
+                half_height: *half_height,
+                phase,
+            });
         }
         let block_params = match scenario.terrain {
-            Terrain::MovingBlocks { amplitude, frequency, offset, .. } => Some((amplitude, frequency, offset)),
+            Terrain::MovingBlocks {
+                amplitude,
+                frequency,
+                offset,
+                ..
+            } => Some((amplitude, frequency, offset)),
             _ => None,
         };
 
@@ -327,7 +423,8 @@ impl Simulation {
     /// Puts the joints at the homing posture, the base level at the origin with the lowest wheel
     /// just above the ground, and the moving blocks (if any) under the wheels.
     fn place_at_homing(&mut self, cfg: &SimConfig) {
-        let qfree = self.data.model().jnt_qposadr()[self.data.model().body_jntadr()[self.base_body] as usize] as usize;
+        let qfree = self.data.model().jnt_qposadr()
+            [self.data.model().body_jntadr()[self.base_body] as usize] as usize;
         {
             let qpos = self.data.qpos_mut();
             qpos[qfree..qfree + 7].copy_from_slice(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
@@ -336,15 +433,27 @@ impl Simulation {
             self.data.qpos_mut()[j.qadr] = sp.q_ref;
         }
         self.data.forward_kinematics();
-        let lowest = self.wheel_bodies.iter().map(|&b| self.data.xpos()[b][2]).fold(f64::INFINITY, f64::min);
+        let lowest = self
+            .wheel_bodies
+            .iter()
+            .map(|&b| self.data.xpos()[b][2])
+            .fold(f64::INFINITY, f64::min);
         let mut ground = 0.0;
         // Wheels that stand on a step platform or a block start on its top.
-        let xy: Vec<[f64; 2]> = self.wheel_bodies.iter().map(|&b| [self.data.xpos()[b][0], self.data.xpos()[b][1]]).collect();
+        let xy: Vec<[f64; 2]> = self
+            .wheel_bodies
+            .iter()
+            .map(|&b| [self.data.xpos()[b][0], self.data.xpos()[b][1]])
+            .collect();
         for (i, blk) in self.blocks.iter_mut().enumerate() {
             blk.xy = xy[i];
         }
         if let Some((a, f, p)) = self.block_params {
-            ground = self.blocks.iter().map(|b| block_height(a, f, b.phase, p, 0.0)).fold(0.0, f64::max);
+            ground = self
+                .blocks
+                .iter()
+                .map(|b| block_height(a, f, b.phase, p, 0.0))
+                .fold(0.0, f64::max);
         }
         let z0 = -lowest + cfg.wheel_radius + cfg.spawn_clearance + ground;
         self.data.qpos_mut()[qfree + 2] = z0;
@@ -354,7 +463,9 @@ impl Simulation {
 
     /// Moves the moving blocks to their eq. 4.1 height at the current time.
     fn update_blocks(&mut self) {
-        let Some((a, f, p)) = self.block_params else { return };
+        let Some((a, f, p)) = self.block_params else {
+            return;
+        };
         let t = self.data.ffi().time;
         for i in 0..self.blocks.len() {
             let b = self.blocks[i];
@@ -401,7 +512,11 @@ impl Simulation {
     /// Joint positions (rad), velocities (rad/s) and last applied efforts (N·m), per joint.
     pub fn joint_state(&self, i: usize) -> (f64, f64, f64) {
         let j = &self.joints[i];
-        (self.data.qpos()[j.qadr], self.data.qvel()[j.dadr], self.efforts[i])
+        (
+            self.data.qpos()[j.qadr],
+            self.data.qvel()[j.dadr],
+            self.efforts[i],
+        )
     }
 
     /// Advances one control period (`substeps` physics steps) under `setpoints` (one per joint,
@@ -445,14 +560,27 @@ impl Simulation {
         let d = &self.data;
         let m = d.model();
         let s = d.sensordata();
-        let acc = [s[self.sensor_acc], s[self.sensor_acc + 1], s[self.sensor_acc + 2]];
-        let gyro = [s[self.sensor_gyro], s[self.sensor_gyro + 1], s[self.sensor_gyro + 2]];
+        let acc = [
+            s[self.sensor_acc],
+            s[self.sensor_acc + 1],
+            s[self.sensor_acc + 2],
+        ];
+        let gyro = [
+            s[self.sensor_gyro],
+            s[self.sensor_gyro + 1],
+            s[self.sensor_gyro + 2],
+        ];
         let qs = &s[self.sensor_quat..self.sensor_quat + 4];
         let qfree = m.jnt_qposadr()[m.body_jntadr()[self.base_body] as usize] as usize;
         let vfree = m.jnt_dofadr()[m.body_jntadr()[self.base_body] as usize] as usize;
         let qpos = d.qpos();
         let qvel = d.qvel();
-        let bq = [qpos[qfree + 3], qpos[qfree + 4], qpos[qfree + 5], qpos[qfree + 6]];
+        let bq = [
+            qpos[qfree + 3],
+            qpos[qfree + 4],
+            qpos[qfree + 5],
+            qpos[qfree + 6],
+        ];
         let r = rot_from_quat(&bq);
         // Free joint: linear velocity in world, angular velocity in the body frame.
         let vw = [qvel[vfree], qvel[vfree + 1], qvel[vfree + 2]];
@@ -472,8 +600,9 @@ impl Simulation {
                     // Contact frame rows: normal (geom1 → geom2), then tangents; the force acts
                     // on geom2, the opposite on geom1.
                     let sign = if side == 1 { 1.0 } else { -1.0 };
-                    for k in 0..3 {
-                        contact_force[leg][k] += sign * (c.frame[k] * f[0] + c.frame[3 + k] * f[1] + c.frame[6 + k] * f[2]);
+                    for (k, fk) in contact_force[leg].iter_mut().enumerate() {
+                        *fk += sign
+                            * (c.frame[k] * f[0] + c.frame[3 + k] * f[1] + c.frame[6 + k] * f[2]);
                     }
                     in_contact[leg] = true;
                 }
@@ -486,7 +615,14 @@ impl Simulation {
             imu_accel: acc,
             base_position: [qpos[qfree], qpos[qfree + 1], qpos[qfree + 2]],
             base_orientation_xyzw: [bq[1], bq[2], bq[3], bq[0]],
-            base_twist_local: [vl[0], vl[1], vl[2], qvel[vfree + 3], qvel[vfree + 4], qvel[vfree + 5]],
+            base_twist_local: [
+                vl[0],
+                vl[1],
+                vl[2],
+                qvel[vfree + 3],
+                qvel[vfree + 4],
+                qvel[vfree + 5],
+            ],
             contact_force,
             in_contact,
         }
@@ -500,7 +636,10 @@ impl Simulation {
 
 /// Deletes every mesh geom and mesh asset (MuJoCo parses URDF meshes by name only).
 fn strip_meshes(spec: &mut MjSpec) -> Result<(), SimError> {
-    while let Some(g) = spec.geom_iter_mut().find(|g| g.type_() == MjtGeomBase::mjGEOM_MESH) {
+    while let Some(g) = spec
+        .geom_iter_mut()
+        .find(|g| g.type_() == MjtGeomBase::mjGEOM_MESH)
+    {
         unsafe { g.delete() }.map_err(|e| edit_err("deleting a mesh geom", e))?;
     }
     while let Some(m) = spec.mesh_iter_mut().next() {
@@ -549,14 +688,26 @@ fn add_terrain(
                 terrain_geom(world, b.half_size, b.pos, b.quat, mu);
             }
         }
-        Terrain::MovingBlocks { half_size, amplitude, offset, .. } => {
+        Terrain::MovingBlocks {
+            half_size,
+            amplitude,
+            offset,
+            ..
+        } => {
             // Tall enough to reach below the ground at the lowest point of eq. 4.1.
             let half_height = ((amplitude.abs() + offset.abs()) / 2.0 + 0.1).max(0.1);
             for i in 0..MAX_LEGS {
                 let name = format!("chiron_block_{}", i + 1);
                 let body = world.add_body().with_mocap(true);
-                body.set_name(&name).map_err(|e| edit_err("naming a block", e))?;
-                terrain_geom(body, [half_size[0], half_size[1], half_height], [0.0; 3], id, mu);
+                body.set_name(&name)
+                    .map_err(|e| edit_err("naming a block", e))?;
+                terrain_geom(
+                    body,
+                    [half_size[0], half_size[1], half_height],
+                    [0.0; 3],
+                    id,
+                    mu,
+                );
                 blocks.push((name, half_height));
             }
         }
@@ -568,7 +719,11 @@ fn add_terrain(
             };
             terrain_geom(world, half, pos, id, mu);
         }
-        Terrain::Ramp { slope, x_start, length } => {
+        Terrain::Ramp {
+            slope,
+            x_start,
+            length,
+        } => {
             let thick = 0.05;
             let (s, c) = slope.sin_cos();
             // Box whose top face starts at (x_start, 0) and rises with `slope`.
@@ -577,7 +732,13 @@ fn add_terrain(
             let q = [(-slope / 2.0).cos(), 0.0, (-slope / 2.0).sin(), 0.0];
             terrain_geom(world, [length / 2.0, 2.0, thick], pos, q, mu);
             let top = s * length;
-            terrain_geom(world, [2.0, 2.0, top / 2.0], [x_start + c * length + 2.0, 0.0, top / 2.0], id, mu);
+            terrain_geom(
+                world,
+                [2.0, 2.0, top / 2.0],
+                [x_start + c * length + 2.0, 0.0, top / 2.0],
+                id,
+                mu,
+            );
         }
     }
     Ok(())

@@ -3,6 +3,7 @@
 
 use chiron_sim_hal::SimError;
 use chiron_sim_hal::config::SimConfig;
+use chiron_sim_hal::scenario::Terrain;
 use chiron_sim_hal::scenario::{Scenario, rpy_from_quat};
 use chiron_sim_hal::sim::Simulation;
 use std::path::{Path, PathBuf};
@@ -49,15 +50,247 @@ fn project_robot_stands_at_homing_on_flat_ground() {
     let z0 = sim.measure().base_position[2];
     let (zmin, zmax, tilt) = stand(&mut sim, 3.0);
     let m = sim.measure();
-    eprintln!("z0 {z0:.4} zmin {zmin:.4} zmax {zmax:.4} tilt {tilt:.4} fz {:?}", m.contact_force.map(|f| f[2]));
+    eprintln!(
+        "z0 {z0:.4} zmin {zmin:.4} zmax {zmax:.4} tilt {tilt:.4} fz {:?}",
+        m.contact_force.map(|f| f[2])
+    );
     // Stands: the base stays within 5 cm of its spawn height and within 3 degrees of level.
-    assert!(zmin > z0 - 0.05 && zmax < z0 + 0.02, "base height {zmin}..{zmax}, spawn {z0}");
+    assert!(
+        zmin > z0 - 0.05 && zmax < z0 + 0.02,
+        "base height {zmin}..{zmax}, spawn {z0}"
+    );
     assert!(tilt < 3f64.to_radians(), "tilt {tilt} rad");
     // All four wheels carry the weight.
     let total: f64 = m.contact_force.iter().map(|f| f[2]).sum();
     let weight = sim.robot_mass() * 9.81;
-    assert!(m.in_contact.iter().all(|c| *c), "contacts {:?}", m.in_contact);
-    assert!((total - weight).abs() < 0.05 * weight, "sum fz {total} vs weight {weight}");
+    assert!(
+        m.in_contact.iter().all(|c| *c),
+        "contacts {:?}",
+        m.in_contact
+    );
+    assert!(
+        (total - weight).abs() < 0.05 * weight,
+        "sum fz {total} vs weight {weight}"
+    );
     // At rest the IMU reads +g along its z axis.
-    assert!((m.imu_accel[2] - 9.81).abs() < 0.3, "imu acc {:?}", m.imu_accel);
+    assert!(
+        (m.imu_accel[2] - 9.81).abs() < 0.3,
+        "imu acc {:?}",
+        m.imu_accel
+    );
+}
+
+fn shared_reference() -> Option<PathBuf> {
+    let mut dir = repo_root();
+    loop {
+        let p = dir.join("shared").join("reference").join("centauro");
+        if p.join("centauro.urdf").is_file() {
+            return Some(p);
+        }
+        if !dir.pop() {
+            return None;
+        }
+    }
+}
+
+#[test]
+fn real_centauro_urdf_stands_too() {
+    let Some(reference) = shared_reference() else {
+        panic!("shared/reference/centauro not found beside the repository");
+    };
+    let mut cfg = default_config();
+    cfg.urdf = reference.join("centauro.urdf");
+    cfg.robot_yaml = Some(reference.join("centauro.yaml"));
+    let mut sim = Simulation::new(&cfg, &Scenario::flat(), 0).expect("reference robot loads");
+    assert_eq!(sim.joints().len(), 39);
+    assert!(
+        (sim.robot_mass() - 117.0).abs() < 2.0,
+        "mass {}",
+        sim.robot_mass()
+    );
+    let z0 = sim.measure().base_position[2];
+    let (zmin, zmax, tilt) = stand(&mut sim, 2.0);
+    assert!(
+        zmin > z0 - 0.05 && zmax < z0 + 0.02,
+        "base height {zmin}..{zmax}, spawn {z0}"
+    );
+    assert!(tilt < 3f64.to_radians(), "tilt {tilt} rad");
+}
+
+/// Same seed → bit-identical trajectory; another seed → another rough terrain → another one.
+#[test]
+fn lockstep_core_is_deterministic() {
+    let cfg = default_config();
+    let scenario = Scenario::load(&scenarios(), "rough").unwrap();
+    let run = |seed: u64| {
+        let mut sim = Simulation::new(&cfg, &scenario, seed).unwrap();
+        let mut sp = sim.homing_setpoints().to_vec();
+        // Drive the wheels forward a little so the robot meets the boxes' region.
+        for (i, j) in sim.joints().iter().enumerate() {
+            if j.name().starts_with("j_wheel") {
+                sp[i].qd_ref = if j.name().ends_with('2') || j.name().ends_with('3') {
+                    -2.0
+                } else {
+                    2.0
+                };
+            }
+        }
+        let mut trace = Vec::new();
+        for _ in 0..500 {
+            sim.step_period(&sp);
+            let m = sim.measure();
+            trace.push((m.base_position, m.imu_accel, m.contact_force));
+        }
+        (trace, sim.qpos_qvel())
+    };
+    let a = run(11);
+    let b = run(11);
+    assert!(a == b, "two runs with seed 11 differ");
+    let scenario_flat = Scenario::flat();
+    let c = {
+        let mut sim = Simulation::new(&cfg, &scenario_flat, 11).unwrap();
+        let sp = sim.homing_setpoints().to_vec();
+        for _ in 0..10 {
+            sim.step_period(&sp);
+        }
+        sim.qpos_qvel()
+    };
+    assert!(c != a.1, "a different terrain gives a different state");
+}
+
+#[test]
+fn every_shipped_scenario_loads_and_builds() {
+    let cfg = default_config();
+    let names = Scenario::list(&scenarios());
+    for required in [
+        "flat",
+        "rough",
+        "moving_blocks",
+        "step_roll",
+        "step_pitch",
+        "ramp",
+        "push",
+    ] {
+        assert!(
+            names.iter().any(|n| n == required),
+            "missing scenario {required}: {names:?}"
+        );
+    }
+    for name in names {
+        let sc = Scenario::load(&scenarios(), &name).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let mut sim = Simulation::new(&cfg, &sc, 5).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let sp = sim.homing_setpoints().to_vec();
+        for _ in 0..50 {
+            sim.step_period(&sp);
+        }
+        let m = sim.measure();
+        assert!(
+            m.base_position.iter().all(|v| v.is_finite()),
+            "{name}: {:?}",
+            m.base_position
+        );
+    }
+}
+
+#[test]
+fn moving_blocks_lift_the_wheels() {
+    let cfg = default_config();
+    let sc = Scenario::load(&scenarios(), "moving_blocks").unwrap();
+    let Terrain::MovingBlocks { frequency, .. } = sc.terrain else {
+        panic!("not moving blocks")
+    };
+    let mut sim = Simulation::new(&cfg, &sc, 0).unwrap();
+    let sp = sim.homing_setpoints().to_vec();
+    // Over one full period of eq. 4.1 the blocks (0..0.25 m, phase-shifted) heave the base.
+    let periods = (1.0 / frequency / 0.002) as usize;
+    let (mut zmin, mut zmax) = (f64::MAX, f64::MIN);
+    for k in 0..periods {
+        sim.step_period(&sp);
+        if k > 100 {
+            let z = sim.measure().base_position[2];
+            zmin = zmin.min(z);
+            zmax = zmax.max(z);
+        }
+    }
+    assert!(zmax - zmin > 0.05, "base height only ranged {zmin}..{zmax}");
+}
+
+#[test]
+fn push_disturbance_moves_the_base_sideways() {
+    let cfg = default_config();
+    let sc = Scenario::load(&scenarios(), "push").unwrap();
+    let mut sim = Simulation::new(&cfg, &sc, 0).unwrap();
+    let sp = sim.homing_setpoints().to_vec();
+    let mut vy_max = 0.0f64;
+    for _ in 0..1250 {
+        sim.step_period(&sp);
+        let m = sim.measure();
+        vy_max = vy_max.max(m.base_twist_local[1]);
+    }
+    assert!(vy_max > 0.05, "base y velocity peaked at {vy_max} m/s");
+}
+
+#[test]
+fn unknown_scenario_is_a_clear_error() {
+    let err = Scenario::load(&scenarios(), "lunar_surface").unwrap_err();
+    let msg = err.to_string();
+    assert!(matches!(err, SimError::UnknownScenario { .. }));
+    assert!(
+        msg.contains("lunar_surface") && msg.contains("rough"),
+        "{msg}"
+    );
+    assert!(Scenario::load(&scenarios(), "../flat").is_err());
+}
+
+#[test]
+fn urdf_without_the_configured_wheels_is_a_clear_error() {
+    let dir = std::env::temp_dir().join(format!("chiron-sim-hal-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let urdf = dir.join("no_wheels.urdf");
+    std::fs::write(
+        &urdf,
+        r#"<robot name="nowheels">
+  <link name="world"/>
+  <link name="base"><inertial><mass value="10"/><inertia ixx="1" iyy="1" izz="1" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="float" type="floating"><parent link="world"/><child link="base"/></joint>
+  <link name="imu_link"/>
+  <joint name="imu_joint" type="fixed"><parent link="base"/><child link="imu_link"/></joint>
+  <link name="leg"><inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="hip" type="revolute"><parent link="base"/><child link="leg"/><axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="10" velocity="1"/></joint>
+</robot>"#,
+    )
+    .unwrap();
+    let mut cfg = default_config();
+    cfg.urdf = urdf.clone();
+    cfg.robot_yaml = None;
+    cfg.body_boxes.clear();
+    let err = Simulation::new(&cfg, &Scenario::flat(), 0)
+        .err()
+        .expect("must fail");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("j_wheel_1") && msg.contains("no_wheels.urdf"),
+        "{msg}"
+    );
+    cfg.wheel_joints = vec!["hip".into()];
+    let msg = Simulation::new(&cfg, &Scenario::flat(), 0)
+        .err()
+        .expect("must fail")
+        .to_string();
+    assert!(msg.contains("wheel_joints"), "{msg}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn malformed_scenario_names_the_file() {
+    let dir = std::env::temp_dir().join(format!("chiron-sim-hal-scn-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("bad.yaml"),
+        "terrain:\n  kind: rough\n  count: 3\n",
+    )
+    .unwrap();
+    let msg = Scenario::load(&dir, "bad").unwrap_err().to_string();
+    assert!(msg.contains("bad.yaml"), "{msg}");
+    std::fs::remove_dir_all(&dir).ok();
 }
