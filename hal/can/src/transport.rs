@@ -443,12 +443,14 @@ impl SocketCanTransport {
                 })
             }
             Err(e) => {
-                let hint = match e.raw_os_error() {
-                    Some(code) if code == libc_eafnosupport() => {
-                        " (this kernel has no SocketCAN support, AF_CAN; use --bus udp://127.0.0.1:PORT)"
-                    }
-                    _ if e.kind() == io::ErrorKind::NotFound => " (no such interface)",
-                    _ => "",
+                let hint = if !kernel_has_af_can() {
+                    " (this kernel has no SocketCAN support, AF_CAN; use --bus udp://127.0.0.1:PORT)"
+                } else if e.raw_os_error() == Some(libc::ENODEV)
+                    || e.kind() == io::ErrorKind::NotFound
+                {
+                    " (no such interface; `ip link add dev vcan0 type vcan` creates a virtual one)"
+                } else {
+                    ""
                 };
                 Err(TransportError::Lost(io::Error::new(
                     e.kind(),
@@ -459,8 +461,16 @@ impl SocketCanTransport {
     }
 }
 
-fn libc_eafnosupport() -> i32 {
-    97 // EAFNOSUPPORT on Linux
+/// True when the kernel can create SocketCAN (`AF_CAN`) sockets at all.
+pub fn kernel_has_af_can() -> bool {
+    // SAFETY: plain socket(2) call; the descriptor, if any, is closed right away.
+    let fd = unsafe { libc::socket(libc::AF_CAN, libc::SOCK_RAW, libc::CAN_RAW) };
+    if fd >= 0 {
+        // SAFETY: `fd` is a descriptor this function just opened and owns.
+        unsafe { libc::close(fd) };
+        return true;
+    }
+    io::Error::last_os_error().raw_os_error() != Some(libc::EAFNOSUPPORT)
 }
 
 impl Transport for SocketCanTransport {
