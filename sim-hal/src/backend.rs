@@ -96,6 +96,4 @@ impl RobotBackend for SimRobot {
             t.row(&m, (0..sim.joints().len()).map(|i| sim.joint_state(i).2));
         }
     }
-
-    fn fill_status(&self, _status: &mut HalStatus) {}
 }

@@ -294,3 +294,57 @@ fn malformed_scenario_names_the_file() {
     assert!(msg.contains("bad.yaml"), "{msg}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn backend_fills_state_and_writes_telemetry() {
+    use chiron_hal::RobotBackend;
+    use chiron_ipc_types::{RobotState, Zeroed, state_flags};
+    use chiron_sim_hal::backend::SimRobot;
+    use chiron_sim_hal::telemetry::TelemetryWriter;
+
+    let cfg = default_config();
+    let sim = Simulation::new(&cfg, &Scenario::flat(), 0).unwrap();
+    let sp = sim.homing_setpoints().to_vec();
+    let names: Vec<String> = sim.joints().iter().map(|j| j.name().to_string()).collect();
+    let path = std::env::temp_dir().join(format!("chiron-sim-hal-tel-{}.csv", std::process::id()));
+    let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+    let tel = TelemetryWriter::create(&path, &refs).unwrap();
+    let mut robot = SimRobot::new(sim, Some(tel));
+    for _ in 0..100 {
+        robot.advance(&sp, 0.002);
+    }
+    let mut state = RobotState::zeroed();
+    robot.read_state(&mut state);
+    assert_eq!(
+        state.header.flags,
+        state_flags::IMU_VALID | state_flags::GROUND_TRUTH_VALID
+    );
+    assert!(
+        (state.header.hal_time_s - 0.2).abs() < 1e-9,
+        "hal time {}",
+        state.header.hal_time_s
+    );
+    let n = robot.joints().len();
+    assert!(
+        state.joints[..n]
+            .iter()
+            .all(|j| j.position.is_finite() && j.effort.is_finite())
+    );
+    let w = state.imu.orientation_xyzw[3];
+    assert!(w > 0.99, "IMU orientation {:?}", state.imu.orientation_xyzw);
+    assert!(state.ground_truth.in_contact.iter().all(|c| *c == 1));
+    assert!(state.ground_truth.base_position[2] > 0.5);
+    robot.flush_telemetry().unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    assert!(header.starts_with(
+        "time_s,base_x,base_y,base_z,roll,pitch,yaw,roll_rate,pitch_rate,fz_1,fz_2,fz_3,fz_4,contact_1,contact_2,contact_3,contact_4,tau_"
+    ));
+    assert!(header.contains("tau_hip_yaw_1"));
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 100);
+    let cols = header.split(',').count();
+    assert!(rows.iter().all(|r| r.split(',').count() == cols));
+    std::fs::remove_file(&path).ok();
+}
