@@ -3,9 +3,7 @@
 //! command-timeout policy and shutdown.
 
 use chiron_hal::RobotBackend;
-use chiron_ipc_types::{
-    HalStatus, JointInfo, JointSetpoint, RobotState, joint_status, state_flags,
-};
+use chiron_ipc_types::{JointInfo, JointSetpoint, RobotState, joint_status, state_flags};
 
 use crate::sim::Simulation;
 use crate::telemetry::TelemetryWriter;
