@@ -98,6 +98,11 @@ pub struct RtLoop {
     dynamics: Dynamics,
     telemetry: Telemetry,
     restart_running: bool,
+    /// Fault state (safety trip, overrun escalation): sticky across HAL loss and new epochs
+    /// until a plugin is started explicitly.
+    fault: bool,
+    /// The current HAL's joints do not match the model (cleared by a new epoch).
+    map_fault: bool,
     state: RobotState,
     command: JointCommand,
     list: JointList,
@@ -145,6 +150,8 @@ impl RtLoop {
             dynamics,
             telemetry: Telemetry::zeroed(),
             restart_running: false,
+            fault: false,
+            map_fault: false,
             state: RobotState::zeroed(),
             command: JointCommand::zeroed(),
             list: JointList::zeroed(),
@@ -162,6 +169,12 @@ impl RtLoop {
             recent_misses: [0; 2],
             window_start_cycle: 0,
         }
+    }
+
+    /// Publishes `state` unless a fault overrides it.
+    fn set_state(&self, state: LoopState) {
+        let s = if self.fault || self.map_fault { LoopState::Fault } else { state };
+        self.shared.set_loop_state(s);
     }
 
     /// Runs until `shared.stop` is set, then stops the plugins and sends a final safe command.
@@ -238,7 +251,7 @@ impl RtLoop {
             self.hal_present = false;
             self.shared.hal_lost_events.fetch_add(1, Ordering::Relaxed);
             self.shared.last_hal_silence_ns.store(silence, Ordering::Relaxed);
-            self.shared.set_loop_state(LoopState::HalLost);
+            self.set_state(LoopState::HalLost);
             // Stop the plugins; those that ran are resumed when a HAL is back.
             for slot in &mut self.plugins {
                 if slot.state == PluginState::Running {
@@ -283,9 +296,7 @@ impl RtLoop {
         let mapped = self.map.filter(|m| m.count == n_hal || m.count <= n_hal);
         match (valid, mapped) {
             (true, Some(map)) => {
-                if self.shared.loop_state() != LoopState::Fault {
-                    self.shared.set_loop_state(LoopState::Running);
-                }
+                self.set_state(LoopState::Running);
                 for m in 0..map.count {
                     let j = &self.state.joints[map.model_to_hal[m] as usize];
                     self.q[m] = j.position;
@@ -311,9 +322,8 @@ impl RtLoop {
         self.shared.hal_epoch.store(epoch, Ordering::Relaxed);
         self.shared.hal_epochs_seen.fetch_add(1, Ordering::Relaxed);
         self.shared.map_error.store(0, Ordering::Relaxed);
-        if self.shared.loop_state() != LoopState::Fault {
-            self.shared.set_loop_state(LoopState::WaitingForHal);
-        }
+        self.map_fault = false;
+        self.set_state(LoopState::WaitingForHal);
         for slot in &mut self.plugins {
             if slot.state == PluginState::Running {
                 slot.plugin.stop();
@@ -342,7 +352,8 @@ impl RtLoop {
                     MapError::MissingJoint(i) => (2u64 << 32) | i as u64,
                 };
                 self.shared.map_error.store(code, Ordering::Relaxed);
-                self.shared.set_loop_state(LoopState::Fault);
+                self.map_fault = true;
+                self.set_state(LoopState::Fault);
             }
         }
     }
@@ -353,7 +364,7 @@ impl RtLoop {
         for sp in &mut self.out[..n] {
             *sp = idle;
         }
-        if self.shared.loop_state() == LoopState::Fault {
+        if self.fault || self.map_fault {
             return;
         }
         let input = CycleInput {
@@ -415,7 +426,8 @@ impl RtLoop {
                 *sp = idle;
             }
             self.shared.safety_trips.fetch_add(1, Ordering::Relaxed);
-            self.shared.set_loop_state(LoopState::Fault);
+            self.fault = true;
+            self.set_state(LoopState::Fault);
         }
         if changed {
             self.publish_plugin_states();
@@ -430,8 +442,9 @@ impl RtLoop {
                     Some(slot) if slot.state == PluginState::Running => Ok(()),
                     Some(slot) => {
                         slot.want_running = true;
-                        if self.shared.loop_state() == LoopState::Fault {
-                            self.shared.set_loop_state(if self.hal_present { LoopState::Running } else { LoopState::WaitingForHal });
+                        if self.fault {
+                            self.fault = false;
+                            self.set_state(if self.hal_present { LoopState::Running } else { LoopState::WaitingForHal });
                         }
                         Ok(())
                     }
@@ -550,10 +563,9 @@ impl RtLoop {
             self.window_start_cycle = cycles;
             self.recent_misses = [self.recent_misses[1], 0];
         }
-        if self.recent_misses[0] + self.recent_misses[1] > self.cfg.overrun_limit as u64
-            && self.shared.loop_state() != LoopState::Fault
-        {
-            self.shared.set_loop_state(LoopState::Fault);
+        if self.recent_misses[0] + self.recent_misses[1] > self.cfg.overrun_limit as u64 && !self.fault {
+            self.fault = true;
+            self.set_state(LoopState::Fault);
             for slot in &mut self.plugins {
                 if slot.state == PluginState::Running {
                     slot.plugin.stop();

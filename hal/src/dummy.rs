@@ -19,11 +19,13 @@ pub struct DummyConfig {
     pub substeps: u32,
     /// Cycles (1-based sequence numbers) whose state sample gets a NaN joint position.
     pub nan_state_cycles: Vec<u64>,
+    /// Constant roll of the IMU (a robot standing on a side slope), rad.
+    pub imu_roll: f64,
 }
 
 impl Default for DummyConfig {
     fn default() -> Self {
-        DummyConfig { inertia: 0.1, friction: 1.0, substeps: 4, nan_state_cycles: Vec::new() }
+        DummyConfig { inertia: 0.1, friction: 1.0, substeps: 4, nan_state_cycles: Vec::new(), imu_roll: 0.0 }
     }
 }
 
@@ -80,9 +82,12 @@ impl RobotBackend for DummyRobot {
         if self.config.nan_state_cycles.contains(&self.cycle) && !self.joints.is_empty() {
             state.joints[0].position = f64::NAN;
         }
-        state.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
+        let (s, c) = (0.5 * self.config.imu_roll).sin_cos();
+        state.imu.orientation_xyzw = [s, 0.0, 0.0, c];
         state.imu.angular_velocity = [0.0; 3];
-        state.imu.linear_acceleration = [0.0, 0.0, 9.81];
+        // Specific force of gravity seen in the rolled IMU frame.
+        let (sr, cr) = self.config.imu_roll.sin_cos();
+        state.imu.linear_acceleration = [0.0, 9.81 * sr, 9.81 * cr];
         state.header.flags = state_flags::IMU_VALID;
         state.header.hal_time_s = self.time_s;
     }

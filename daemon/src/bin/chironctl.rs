@@ -40,16 +40,21 @@ enum Cmd {
     /// Stop a plugin.
     Stop { name: String },
     /// Set a leg's Cartesian stiffness (legs 1..4): x y z (N/m) roll pitch yaw (N·m/rad).
+    #[command(allow_negative_numbers = true)]
     Stiffness { leg: u32, x: f64, y: f64, z: f64, roll: f64, pitch: f64, yaw: f64 },
     /// Set a leg's damping ratios ζ for x y z roll pitch yaw.
+    #[command(allow_negative_numbers = true)]
     Damping { leg: u32, x: f64, y: f64, z: f64, roll: f64, pitch: f64, yaw: f64 },
     /// Offset a leg's position reference from its start pose: dx dy dz (m, base frame).
+    #[command(allow_negative_numbers = true)]
     Reference { leg: u32, dx: f64, dy: f64, dz: f64 },
     /// Base velocity command: vx vy (m/s) wz (rad/s).
+    #[command(allow_negative_numbers = true)]
     Drive { vx: f64, vy: f64, wz: f64 },
     /// Attitude controller on or off.
     Attitude { state: OnOff },
     /// Attitude gains: K_p and ζ for roll, then for pitch.
+    #[command(allow_negative_numbers = true)]
     AttitudeGains { kp_roll: f64, zeta_roll: f64, kp_pitch: f64, zeta_pitch: f64 },
     /// Record the control telemetry to a CSV file (until Ctrl-C or --seconds).
     Record {

@@ -25,6 +25,9 @@ struct Cli {
     /// Fault injection: cycle numbers whose state sample carries a NaN joint position.
     #[arg(long, value_delimiter = ',')]
     nan_state_at: Vec<u64>,
+    /// Constant IMU roll (a robot on a side slope), degrees.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    imu_roll_deg: f64,
     #[command(flatten)]
     hal: HalArgs,
 }
@@ -45,6 +48,9 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     if !(cli.inertia.is_finite() && cli.inertia > 0.0) {
         anyhow::bail!("--inertia must be > 0 kg·m², got {}", cli.inertia);
     }
+    if !(cli.imu_roll_deg.is_finite() && cli.imu_roll_deg.abs() <= 90.0) {
+        anyhow::bail!("--imu-roll-deg must be within ±90, got {}", cli.imu_roll_deg);
+    }
     if !(cli.friction.is_finite() && cli.friction >= 0.0) {
         anyhow::bail!("--friction must be >= 0 N·m·s/rad, got {}", cli.friction);
     }
@@ -52,7 +58,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         Some(p) => joints_from_urdf_file(p)?,
         None => joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)?,
     };
-    let config = DummyConfig { inertia: cli.inertia, friction: cli.friction, substeps: 4, nan_state_cycles: cli.nan_state_at.clone() };
+    let config = DummyConfig { inertia: cli.inertia, friction: cli.friction, substeps: 4, nan_state_cycles: cli.nan_state_at.clone(), imu_roll: cli.imu_roll_deg.to_radians() };
     let mut robot = DummyRobot::new(joints, config);
     run_backend(&mut robot, &cli.hal)
 }
