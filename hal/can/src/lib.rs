@@ -9,6 +9,8 @@
 //! [`master`] (the bus thread), [`backend`] (the [`chiron_hal::RobotBackend`]),
 //! [`virtual_drive`] (emulated drives with fault injection).
 
+#![warn(missing_docs)]
+
 pub mod backend;
 pub mod cia402;
 pub mod codec;

@@ -1,15 +1,20 @@
 //! `chiron-can-hal`: the hardware HAL for CANopen CiA 402 drives, on SocketCAN (`--bus can0`)
 //! or the UDP frame bus (`--bus udp://127.0.0.1:PORT`, e.g. with `chiron-virtual-drives`).
+//! SIGUSR1 asks for a fault reset of every faulted drive.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use chiron_can_hal::backend::{CanBackend, master_connector};
 use chiron_can_hal::mapping::{CanConfig, ModelJoint};
 use chiron_can_hal::transport::{BusSpec, Role};
+use chiron_hal::RobotBackend;
 use chiron_hal::cli::{HalArgs, init_logging, run_backend};
 use chiron_hal::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
 use chiron_hal::robot::{joints_from_urdf_file, joints_from_urdf_str};
+use chiron_ipc_types::{HalStatus, JointInfo, JointSetpoint, RobotState};
 use clap::Parser;
 
 /// CAN HAL: CiA 402 drives, one SYNC per control period.
@@ -83,6 +88,38 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             );
         }
     }
-    let mut backend = CanBackend::start(&config, joints, master_connector(spec))?;
-    run_backend(&mut backend, &cli.hal)
+    let reset = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&reset))?;
+    let inner = CanBackend::start(&config, joints, master_connector(spec))?;
+    run_backend(&mut WithResetSignal { inner, reset }, &cli.hal)
+}
+
+/// The CAN backend plus a fault-reset request raised by SIGUSR1 (an atomic flag, no lock).
+struct WithResetSignal {
+    inner: CanBackend,
+    reset: Arc<AtomicBool>,
+}
+
+impl RobotBackend for WithResetSignal {
+    fn kind(&self) -> &'static str {
+        self.inner.kind()
+    }
+    fn joints(&self) -> &[JointInfo] {
+        self.inner.joints()
+    }
+    fn read_state(&mut self, state: &mut RobotState) {
+        self.inner.read_state(state)
+    }
+    fn advance(&mut self, setpoints: &[JointSetpoint], period_s: f64) {
+        if self.reset.swap(false, Ordering::Relaxed) {
+            self.inner.reset_faults();
+        }
+        self.inner.advance(setpoints, period_s)
+    }
+    fn fill_status(&self, status: &mut HalStatus) {
+        self.inner.fill_status(status)
+    }
+    fn requires_safe_mode(&self) -> bool {
+        self.inner.requires_safe_mode()
+    }
 }
