@@ -3,19 +3,20 @@
 //! `read_state` reports the drives' latest TxPDOs in joint units; `advance` evaluates the joint
 //! drive law (`chiron_hal::drive::joint_effort`, clamped to each joint's effort limit) on the
 //! latest measured state and hands the torques to the bus thread, which sends them with the
-//! next SYNC. Nothing here blocks, allocates or locks: the hand-over is a wait-free triple
+//! next SYNC (torque mode). In position / velocity mode the drive tracks `q_ref` / `qd_ref` with
+//! its own gains and only `tau_ff` is sent, as torque offset. Nothing here blocks, allocates or locks: the hand-over is a wait-free triple
 //! buffer each way plus `unpark`.
 
 use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 use chiron_hal::RobotBackend;
-use chiron_hal::drive::joint_effort;
+use chiron_hal::drive::{clamp_effort, joint_effort};
 use chiron_ipc_types::{
     HalStatus, JointInfo, JointMode, JointSetpoint, MAX_JOINTS, RobotState, joint_status,
 };
 
-use crate::mapping::{CanConfig, ResolvedJoint};
+use crate::mapping::{CanConfig, OperationMode, ResolvedJoint};
 use crate::master::{
     self, BusCounters, BusFeedback, BusTargets, BusThread, Connector, DrivePhase, MasterSettings,
 };
@@ -30,6 +31,7 @@ pub struct CanBackend {
     q: [f64; MAX_JOINTS],
     qd: [f64; MAX_JOINTS],
     start: Instant,
+    mode: OperationMode,
 }
 
 /// A connector that opens `spec` as the bus master.
@@ -66,6 +68,7 @@ impl CanBackend {
             q: [0.0; MAX_JOINTS],
             qd: [0.0; MAX_JOINTS],
             start: Instant::now(),
+            mode: config.mode,
         })
     }
 
@@ -129,9 +132,22 @@ impl RobotBackend for CanBackend {
         for (i, sp) in setpoints.iter().enumerate().take(n) {
             let (q, qd) = (fb.drives[i].q, fb.drives[i].qd);
             let t = &mut self.targets.joints[i];
-            t.tau = joint_effort(sp, q, qd, self.joints[i].effort_max);
+            t.tau = match self.mode {
+                // torque mode: the HAL runs the joint impedance law and sends the torque
+                OperationMode::Torque => joint_effort(sp, q, qd, self.joints[i].effort_max),
+                // position / velocity mode: the drive closes its own loop; only the
+                // feed-forward travels as torque offset (drive-side gains are not mapped)
+                OperationMode::Position | OperationMode::Velocity => {
+                    match JointMode::from_u32(sp.mode) {
+                        Some(JointMode::Off) | None => 0.0,
+                        Some(_) => clamp_effort(sp.tau_ff, self.joints[i].effort_max),
+                    }
+                }
+            };
+            // a set-point without stiffness (safe-mode damping, pure torque) holds the measured
+            // position in position mode instead of pulling the joint towards q_ref
             match JointMode::from_u32(sp.mode) {
-                Some(JointMode::Impedance) => {
+                Some(JointMode::Impedance) if self.mode == OperationMode::Torque || sp.kp > 0.0 => {
                     t.q_ref = sp.q_ref;
                     t.qd_ref = sp.qd_ref;
                 }

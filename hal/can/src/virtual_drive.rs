@@ -283,9 +283,15 @@ impl VirtualDrive {
             }
         }
         self.sm.finish_fault_reaction();
-        let cmd = self.motor_torque();
-        if self.sm.state() == State::OperationEnabled && cmd.abs() > self.p.over_current_nm {
-            self.trip(ERR_OVER_CURRENT, out);
+        let mut cmd = self.motor_torque();
+        if self.mode_display == 10 {
+            // torque mode: a commanded torque beyond the current limit trips the drive
+            if self.sm.state() == State::OperationEnabled && cmd.abs() > self.p.over_current_nm {
+                self.trip(ERR_OVER_CURRENT, out);
+            }
+        } else {
+            // position / velocity mode: the drive's own loop saturates at the joint's effort limit
+            cmd = cmd.clamp(-self.p.joint.effort_max, self.p.joint.effort_max);
         }
         self.tau = if self.sm.state().torque_enabled() {
             cmd.clamp(-self.p.over_current_nm, self.p.over_current_nm)

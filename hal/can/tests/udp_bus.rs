@@ -261,3 +261,31 @@ fn lost_heartbeat_and_lost_sync_are_detected() {
         b.feedback().drives()[3]
     );
 }
+
+#[test]
+fn position_mode_drives_track_q_ref_with_their_own_loop() {
+    let dev = device_transport("127.0.0.1:0");
+    let (cfg, joints) = config(N, dev.local_addr(), "mode: position\n");
+    let _drives = drives(dev, &joints);
+    let mut b = backend(&cfg, joints);
+    let mut l = Loop::new();
+    // kp/kd of the command are not sent in position mode (the drive's own gains act); a
+    // positive kp only says "track q_ref"
+    let target = |i: usize| impedance(Q_REF[i], 1.0, 0.0);
+    assert!(
+        l.until(&mut b, &target, Duration::from_secs(5), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some()
+    );
+    let reached = l.until(&mut b, &target, Duration::from_secs(5), &mut |_, s| {
+        (0..N).all(|i| (s.joints[i].position - Q_REF[i]).abs() < 0.01)
+    });
+    assert!(
+        reached.is_some(),
+        "{:?}",
+        (0..N)
+            .map(|i| l.state.joints[i].position)
+            .collect::<Vec<_>>()
+    );
+}
