@@ -87,7 +87,11 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     let s = &rec.spec;
     m.insert("samples".into(), Metric::Num(sim.len() as f64));
     m.insert("complete".into(), Metric::Bool(rec.complete));
-    put(&mut m, "duration_s", sim.time_s.last().map(|l| l - rec.t_ctrl_s));
+    put(
+        &mut m,
+        "duration_s",
+        sim.time_s.last().map(|l| l - rec.t_ctrl_s),
+    );
 
     // Falls: ground-truth tilt beyond the limit.
     let fall = metrics::fall_index(&sim.roll, &sim.pitch, s.fall_limit_rad);
@@ -101,8 +105,16 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     let pitch = &sim.pitch[..upto];
     put(&mut m, "roll_iqr_rad", metrics::iqr(roll));
     put(&mut m, "pitch_iqr_rad", metrics::iqr(pitch));
-    put(&mut m, "roll_rate_iqr_rad_s", metrics::iqr(&sim.roll_rate[..upto]));
-    put(&mut m, "pitch_rate_iqr_rad_s", metrics::iqr(&sim.pitch_rate[..upto]));
+    put(
+        &mut m,
+        "roll_rate_iqr_rad_s",
+        metrics::iqr(&sim.roll_rate[..upto]),
+    );
+    put(
+        &mut m,
+        "pitch_rate_iqr_rad_s",
+        metrics::iqr(&sim.pitch_rate[..upto]),
+    );
     if let (Some(a), Some(b)) = (metrics::BoxStats::of(roll), metrics::BoxStats::of(pitch)) {
         put(&mut m, "roll_range_rad", Some(a.max - a.min));
         put(&mut m, "roll_median_rad", Some(a.median));
@@ -116,12 +128,24 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     let mut loss_time = 0.0;
     let mut peak_fz = 0.0f64;
     for leg in 0..4 {
-        let ev = metrics::contact_losses(&sim.time_s[..upto], &sim.fz[leg][..upto], CONTACT_THRESHOLD_N);
+        let ev = metrics::contact_losses(
+            &sim.time_s[..upto],
+            &sim.fz[leg][..upto],
+            CONTACT_THRESHOLD_N,
+        );
         let lt: f64 = ev.iter().map(|e| e.duration_s).sum();
-        put(&mut m, &format!("contact_losses_leg{}", leg + 1), Some(ev.len() as f64));
+        put(
+            &mut m,
+            &format!("contact_losses_leg{}", leg + 1),
+            Some(ev.len() as f64),
+        );
         losses += ev.len();
         loss_time += lt;
-        peak_fz = sim.fz[leg][..upto].iter().copied().filter(|v| v.is_finite()).fold(peak_fz, f64::max);
+        peak_fz = sim.fz[leg][..upto]
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .fold(peak_fz, f64::max);
     }
     if !sim.is_empty() {
         put(&mut m, "contact_losses", Some(losses as f64));
@@ -130,16 +154,30 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     }
 
     // Daemon timing.
-    let d: Vec<&DaemonSample> = rec.daemon.iter().filter(|x| x.time_s >= rec.t_ctrl_s).collect();
+    let d: Vec<&DaemonSample> = rec
+        .daemon
+        .iter()
+        .filter(|x| x.time_s >= rec.t_ctrl_s)
+        .collect();
     let compute: Vec<f64> = d.iter().map(|x| x.compute_us).collect();
     let wake: Vec<f64> = d.iter().map(|x| x.wake_us).collect();
     put(&mut m, "cycle_p99_us", metrics::quantile(&compute, 0.99));
-    put(&mut m, "cycle_max_us", compute.iter().copied().reduce(f64::max));
+    put(
+        &mut m,
+        "cycle_max_us",
+        compute.iter().copied().reduce(f64::max),
+    );
     put(&mut m, "wake_p99_us", metrics::quantile(&wake, 0.99));
-    m.insert("telemetry_lost".into(), Metric::Num(rec.telemetry_lost as f64));
+    m.insert(
+        "telemetry_lost".into(),
+        Metric::Num(rec.telemetry_lost as f64),
+    );
 
     // Leg z tracking (reference vs actual, every leg).
-    let err: Vec<f64> = d.iter().flat_map(|x| (0..4).map(move |l| x.z_reference[l] - x.z_actual[l])).collect();
+    let err: Vec<f64> = d
+        .iter()
+        .flat_map(|x| (0..4).map(move |l| x.z_reference[l] - x.z_actual[l]))
+        .collect();
     put(&mut m, "z_track_rms_m", metrics::rms(&err));
 
     if let Some(step) = &s.step {
@@ -147,10 +185,21 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         let t: Vec<f64> = d.iter().map(|x| x.time_s).collect();
         let z: Vec<f64> = d.iter().map(|x| x.z_actual[leg]).collect();
         let t_step = rec.t_ctrl_s + step.at_s;
-        let before: Vec<f64> = d.iter().filter(|x| x.time_s < t_step).map(|x| x.z_actual[leg]).collect();
+        let before: Vec<f64> = d
+            .iter()
+            .filter(|x| x.time_s < t_step)
+            .map(|x| x.z_actual[leg])
+            .collect();
         let initial = before.last().copied().or(z.first().copied());
         if let Some(initial) = initial
-            && let Some(r) = metrics::step_response(&t, &z, t_step, initial, initial + step.offset_m[2], STEP_BAND)
+            && let Some(r) = metrics::step_response(
+                &t,
+                &z,
+                t_step,
+                initial,
+                initial + step.offset_m[2],
+                STEP_BAND,
+            )
         {
             put(&mut m, "rise_time_s", r.rise_time_s);
             put(&mut m, "overshoot_pct", Some(r.overshoot_pct));
@@ -165,7 +214,13 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
             let ct = metrics::cross_time(&sim.time_s[..upto], &sim.base_x[..upto], t0, dr.goal_x_m);
             m.insert("crossed".into(), Metric::Bool(ct.is_some()));
             put(&mut m, "cross_time_s", ct);
-            put(&mut m, "distance_m", sim.base_x[..upto].last().map(|x| x - sim.base_x.first().copied().unwrap_or(0.0)));
+            put(
+                &mut m,
+                "distance_m",
+                sim.base_x[..upto]
+                    .last()
+                    .map(|x| x - sim.base_x.first().copied().unwrap_or(0.0)),
+            );
         }
     }
     if let Some(on) = s.attitude_on_at_s {
@@ -177,7 +232,10 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
             m.insert("settled".into(), Metric::Bool(r.settling_time_s.is_some()));
             put(&mut m, "overshoot_pct", Some(r.overshoot_pct));
             put(&mut m, "final_peak_rad", Some(r.final_peak));
-            m.insert("diverged".into(), Metric::Bool(r.diverged || fall.is_some()));
+            m.insert(
+                "diverged".into(),
+                Metric::Bool(r.diverged || fall.is_some()),
+            );
         }
     }
     m
@@ -195,7 +253,10 @@ pub struct Finding {
 }
 
 fn get(runs: &[(String, Metrics)], config: &str, name: &str) -> Option<f64> {
-    runs.iter().find(|(c, _)| c == config).and_then(|(_, m)| m.get(name)).map(Metric::as_f64)
+    runs.iter()
+        .find(|(c, _)| c == config)
+        .and_then(|(_, m)| m.get(name))
+        .map(Metric::as_f64)
 }
 
 fn fmt_opt(v: Option<f64>) -> String {
@@ -203,7 +264,11 @@ fn fmt_opt(v: Option<f64>) -> String {
 }
 
 fn evidence(runs: &[(String, Metrics)], configs: &[&str], name: &str) -> String {
-    configs.iter().map(|c| format!("{c} {name}={}", fmt_opt(get(runs, c, name)))).collect::<Vec<_>>().join(", ")
+    configs
+        .iter()
+        .map(|c| format!("{c} {name}={}", fmt_opt(get(runs, c, name))))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// `a < b` when both are known; unknown compares as "does not hold".
@@ -212,21 +277,54 @@ fn lt(a: Option<f64>, b: Option<f64>) -> bool {
 }
 
 /// A claim that `name` strictly decreases (or increases with `increasing`) along `configs`.
-fn monotone(runs: &[(String, Metrics)], configs: &[&str], name: &str, increasing: bool, claim: &str) -> Finding {
+fn monotone(
+    runs: &[(String, Metrics)],
+    configs: &[&str],
+    name: &str,
+    increasing: bool,
+    claim: &str,
+) -> Finding {
     let vals: Vec<Option<f64>> = configs.iter().map(|c| get(runs, c, name)).collect();
-    let agrees = vals.windows(2).all(|w| if increasing { lt(w[0], w[1]) } else { lt(w[1], w[0]) });
-    Finding { claim: claim.into(), agrees, evidence: evidence(runs, configs, name) }
+    let agrees = vals.windows(2).all(|w| {
+        if increasing {
+            lt(w[0], w[1])
+        } else {
+            lt(w[1], w[0])
+        }
+    });
+    Finding {
+        claim: claim.into(),
+        agrees,
+        evidence: evidence(runs, configs, name),
+    }
 }
 
 /// A claim that config `best` has the smallest `name` of `configs`.
-fn smallest(runs: &[(String, Metrics)], configs: &[&str], best: &str, name: &str, claim: &str) -> Finding {
+fn smallest(
+    runs: &[(String, Metrics)],
+    configs: &[&str],
+    best: &str,
+    name: &str,
+    claim: &str,
+) -> Finding {
     let b = get(runs, best, name);
-    let agrees = b.is_some() && configs.iter().filter(|c| **c != best).all(|c| get(runs, c, name).is_none_or(|v| b.is_some_and(|b| b <= v)));
-    Finding { claim: claim.into(), agrees, evidence: evidence(runs, configs, name) }
+    let agrees = b.is_some()
+        && configs
+            .iter()
+            .filter(|c| **c != best)
+            .all(|c| get(runs, c, name).is_none_or(|v| b.is_some_and(|b| b <= v)));
+    Finding {
+        claim: claim.into(),
+        agrees,
+        evidence: evidence(runs, configs, name),
+    }
 }
 
 fn flag(runs: &[(String, Metrics)], config: &str, name: &str) -> Option<bool> {
-    runs.iter().find(|(c, _)| c == config).and_then(|(_, m)| m.get(name)).map(|v| v.as_f64() != 0.0)
+    runs.iter()
+        .find(|(c, _)| c == config)
+        .and_then(|(_, m)| m.get(name))
+        .map(|v| v.as_f64() != 0.0)
 }
 
 /// The thesis's findings for experiment `exp`, checked on the metrics of its runs
@@ -249,7 +347,10 @@ pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                 false,
                 "§4.1/A.2: a higher Z stiffness gives a quicker rise",
             ));
-            let o: Vec<Option<f64>> = ["low", "medium", "high"].iter().map(|c| get(runs, c, "overshoot_pct")).collect();
+            let o: Vec<Option<f64>> = ["low", "medium", "high"]
+                .iter()
+                .map(|c| get(runs, c, "overshoot_pct"))
+                .collect();
             out.push(Finding {
                 claim: "§4.1: the non-critical damping (ζ 0.7) causes some oscillation (overshoot > 0) before steady state".into(),
                 agrees: o.iter().all(|v| v.is_some_and(|v| v > 0.0)),
@@ -264,7 +365,9 @@ pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                 false,
                 "§4.1/Fig. 4.2b: on the ground the steady-state error grows as the stiffness decreases (eq. 3.6)",
             ));
-            let settled = ["low", "medium", "high"].iter().all(|c| flag(runs, c, "settled") == Some(true));
+            let settled = ["low", "medium", "high"]
+                .iter()
+                .all(|c| flag(runs, c, "settled") == Some(true));
             out.push(Finding {
                 claim: "§4.1: the complete system is stable on the ground (every stiffness set settles)".into(),
                 agrees: settled,
@@ -280,7 +383,13 @@ pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                 "roll_rate_iqr_rad_s",
                 "§4.2/Fig. 4.5b: the lowest Z stiffness gives the narrowest roll-rate spread",
             ));
-            out.push(smallest(runs, &all, "low", "roll_iqr_rad", "§4.2/Fig. 4.5a: the lowest Z stiffness gives the narrowest roll spread"));
+            out.push(smallest(
+                runs,
+                &all,
+                "low",
+                "roll_iqr_rad",
+                "§4.2/Fig. 4.5a: the lowest Z stiffness gives the narrowest roll spread",
+            ));
             out.push(smallest(
                 runs,
                 &all,
@@ -291,12 +400,18 @@ pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
             let ctrl: Vec<&str> = all.iter().copied().filter(|c| *c != "rigid").collect();
             let r = get(runs, "rigid", "contact_losses");
             out.push(Finding {
-                claim: "§4.2: every impedance setting loses contact less often than the rigid baseline".into(),
-                agrees: !ctrl.is_empty() && ctrl.iter().all(|c| lt(get(runs, c, "contact_losses"), r)),
+                claim:
+                    "§4.2: every impedance setting loses contact less often than the rigid baseline"
+                        .into(),
+                agrees: !ctrl.is_empty()
+                    && ctrl.iter().all(|c| lt(get(runs, c, "contact_losses"), r)),
                 evidence: evidence(runs, &all, "contact_losses"),
             });
             if all.contains(&"high") {
-                let d = match (get(runs, "high", "roll_range_rad"), get(runs, "rigid", "roll_range_rad")) {
+                let d = match (
+                    get(runs, "high", "roll_range_rad"),
+                    get(runs, "rigid", "roll_range_rad"),
+                ) {
                     (Some(a), Some(b)) => Some((a - b).abs()),
                     _ => None,
                 };
@@ -315,12 +430,22 @@ pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                 evidence: format!("rigid-10hz fell={:?}, time_to_fall_s={}", fell("rigid-10hz"), fmt_opt(get(runs, "rigid-10hz", "time_to_fall_s"))),
             });
             for tag in ["10hz", "1hz", "0.25hz"] {
-                let cs: Vec<String> = ["rigid", "low", "medium", "high"].iter().map(|c| format!("{c}-{tag}")).collect();
+                let cs: Vec<String> = ["rigid", "low", "medium", "high"]
+                    .iter()
+                    .map(|c| format!("{c}-{tag}"))
+                    .collect();
                 let csr: Vec<&str> = cs.iter().map(String::as_str).collect();
                 // "Better adaptability": low falls no sooner than the others and tilts least.
-                let survive = |c: &str| if fell(c) == Some(true) { get(runs, c, "time_to_fall_s").unwrap_or(0.0) } else { f64::INFINITY };
+                let survive = |c: &str| {
+                    if fell(c) == Some(true) {
+                        get(runs, c, "time_to_fall_s").unwrap_or(0.0)
+                    } else {
+                        f64::INFINITY
+                    }
+                };
                 let low = survive(csr[1]);
-                let agrees = csr.iter().all(|c| survive(c) <= low) && smallest(runs, &csr, csr[1], "tilt_p95_rad", "").agrees;
+                let agrees = csr.iter().all(|c| survive(c) <= low)
+                    && smallest(runs, &csr, csr[1], "tilt_p95_rad", "").agrees;
                 out.push(Finding {
                     claim: format!("§4.3 ({tag}): low stiffness adapts best: it falls no sooner than any other setting and tilts least"),
                     agrees,
@@ -338,10 +463,14 @@ pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                     evidence: format!("{} diverged={:?}, {} diverged={:?}", low[0], d[0], low[1], d[1]),
                 });
                 let best = format!("high-zeta0.7-{axis}");
-                let cs: Vec<String> =
-                    runs.iter().map(|(c, _)| c.clone()).filter(|c| c.ends_with(&format!("-{axis}"))).collect();
+                let cs: Vec<String> = runs
+                    .iter()
+                    .map(|(c, _)| c.clone())
+                    .filter(|c| c.ends_with(&format!("-{axis}")))
+                    .collect();
                 let csr: Vec<&str> = cs.iter().map(String::as_str).collect();
-                let settled = flag(runs, &best, "settled") == Some(true) && flag(runs, &best, "diverged") == Some(false);
+                let settled = flag(runs, &best, "settled") == Some(true)
+                    && flag(runs, &best, "diverged") == Some(false);
                 out.push(Finding {
                     claim: format!(
                         "§5.4.1: high stiffness with ζ 0.7 gives the most stable {axis} response (settles, smallest overshoot)"
@@ -361,7 +490,11 @@ pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
             for name in ["roll_iqr_rad", "pitch_iqr_rad"] {
                 let with = ["group3-medium-att", "group4-high-att"];
                 let without = ["group1-low", "group2-medium"];
-                let agrees = with.iter().all(|w| without.iter().all(|o| lt(get(runs, w, name), get(runs, o, name))));
+                let agrees = with.iter().all(|w| {
+                    without
+                        .iter()
+                        .all(|o| lt(get(runs, w, name), get(runs, o, name)))
+                });
                 out.push(Finding {
                     claim: format!(
                         "§5.4.2/Fig. 5.6: with the attitude controller (groups 3, 4) the {} spread is smaller than without (groups 1, 2)",
@@ -371,10 +504,15 @@ pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                     evidence: evidence(runs, &["group1-low", "group2-medium", "group3-medium-att", "group4-high-att"], name),
                 });
             }
-            let f: Vec<String> = ["group3-medium-att", "group4-high-att"].iter().map(|c| format!("{c} fell={:?}", flag(runs, c, "fell"))).collect();
+            let f: Vec<String> = ["group3-medium-att", "group4-high-att"]
+                .iter()
+                .map(|c| format!("{c} fell={:?}", flag(runs, c, "fell")))
+                .collect();
             out.push(Finding {
                 claim: "§5.4.2: with the attitude controller the robot does not tumble".into(),
-                agrees: ["group3-medium-att", "group4-high-att"].iter().all(|c| flag(runs, c, "fell") == Some(false)),
+                agrees: ["group3-medium-att", "group4-high-att"]
+                    .iter()
+                    .all(|c| flag(runs, c, "fell") == Some(false)),
                 evidence: f.join(", "),
             });
         }
@@ -387,8 +525,18 @@ pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
 pub fn controller_label(c: &Controller) -> String {
     match c {
         Controller::Rigid => "rigid (omnisteering, joint impedance)".into(),
-        Controller::Impedance { stiffness, attitude: None } => format!("impedance {} (Table 4.{})", stiffness.as_str(), *stiffness as u8 + 1),
-        Controller::Impedance { stiffness, attitude: Some(g) } => format!(
+        Controller::Impedance {
+            stiffness,
+            attitude: None,
+        } => format!(
+            "impedance {} (Table 4.{})",
+            stiffness.as_str(),
+            *stiffness as u8 + 1
+        ),
+        Controller::Impedance {
+            stiffness,
+            attitude: Some(g),
+        } => format!(
             "impedance {} (Table 4.{}) + attitude K_p {} ζ {}",
             stiffness.as_str(),
             *stiffness as u8 + 1,

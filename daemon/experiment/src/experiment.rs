@@ -146,8 +146,15 @@ pub struct Experiment {
 }
 
 /// Names of every experiment, in the thesis's order, plus `demo`.
-pub const NAMES: [&str; 7] =
-    ["step-lifted", "step-ground", "rough-terrain", "moving-blocks", "attitude-step", "attitude-slopes", "demo"];
+pub const NAMES: [&str; 7] = [
+    "step-lifted",
+    "step-ground",
+    "rough-terrain",
+    "moving-blocks",
+    "attitude-step",
+    "attitude-slopes",
+    "demo",
+];
 
 /// Tilt beyond which the robot counts as fallen, rad (60°).
 pub const FALL_LIMIT_RAD: f64 = 1.05;
@@ -155,7 +162,12 @@ pub const FALL_LIMIT_RAD: f64 = 1.05;
 /// The thesis's attitude gains of §5.4: K_p 0.8.
 pub const ATTITUDE_KP: f64 = 0.8;
 
-fn run(config: impl Into<String>, controller: Controller, scenario: &str, dir: ScenarioDir) -> RunSpec {
+fn run(
+    config: impl Into<String>,
+    controller: Controller,
+    scenario: &str,
+    dir: ScenarioDir,
+) -> RunSpec {
     RunSpec {
         config: config.into(),
         controller,
@@ -171,7 +183,10 @@ fn run(config: impl Into<String>, controller: Controller, scenario: &str, dir: S
 }
 
 fn imp(stiffness: Stiffness) -> Controller {
-    Controller::Impedance { stiffness, attitude: None }
+    Controller::Impedance {
+        stiffness,
+        attitude: None,
+    }
 }
 
 /// The experiment called `name`, full length or shortened for tests (`short`); `None` for an
@@ -184,17 +199,30 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
             let runs = Stiffness::ALL
                 .iter()
                 .map(|&s| {
-                    let mut r = run(s.as_str(), imp(s), if lifted { "lifted" } else { "flat" }, ScenarioDir::Experiments);
+                    let mut r = run(
+                        s.as_str(),
+                        imp(s),
+                        if lifted { "lifted" } else { "flat" },
+                        ScenarioDir::Experiments,
+                    );
                     r.settle_s = scale(3.0, 1.5);
                     r.duration_s = scale(6.0, 3.0);
                     // §4.1: a Z reference change of about 10 cm on the front-left leg.
-                    r.step = Some(ReferenceStep { leg: 0, offset_m: [0.0, 0.0, 0.10], at_s: 0.5 });
+                    r.step = Some(ReferenceStep {
+                        leg: 0,
+                        offset_m: [0.0, 0.0, 0.10],
+                        at_s: 0.5,
+                    });
                     r
                 })
                 .collect();
             Experiment {
                 name: if lifted { "step-lifted" } else { "step-ground" },
-                thesis: if lifted { "§4.1, Fig. 4.1" } else { "§4.1, Fig. 4.2" },
+                thesis: if lifted {
+                    "§4.1, Fig. 4.1"
+                } else {
+                    "§4.1, Fig. 4.2"
+                },
                 description: if lifted {
                     "Fixed base, +10 cm Z reference step on the front-left leg, Tables 4.1-4.3"
                 } else {
@@ -205,7 +233,11 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
         }
         "rough-terrain" | "demo" => {
             let mut configs = vec![("rigid".to_string(), Controller::Rigid)];
-            let sets: &[Stiffness] = if name == "demo" { &[Stiffness::Low] } else { &Stiffness::ALL };
+            let sets: &[Stiffness] = if name == "demo" {
+                &[Stiffness::Low]
+            } else {
+                &Stiffness::ALL
+            };
             configs.extend(sets.iter().map(|&s| (s.as_str().to_string(), imp(s))));
             let runs = configs
                 .into_iter()
@@ -224,7 +256,11 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                 })
                 .collect();
             Experiment {
-                name: if name == "demo" { "demo" } else { "rough-terrain" },
+                name: if name == "demo" {
+                    "demo"
+                } else {
+                    "rough-terrain"
+                },
                 thesis: "§4.2, Fig. 4.4-4.5",
                 description: if name == "demo" {
                     "Rough-terrain crossing: default low stiffness (Table 4.1) against the rigid baseline"
@@ -237,11 +273,24 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
         "moving-blocks" => {
             let mut runs = Vec::new();
             // §4.3 eq. 4.1: A = 0.125 m, 0..0.25 m; the thesis's 10 Hz, then lower frequencies.
-            for (scenario, tag) in [("blocks_10hz", "10hz"), ("blocks_1hz", "1hz"), ("blocks_0_25hz", "0.25hz")] {
+            for (scenario, tag) in [
+                ("blocks_10hz", "10hz"),
+                ("blocks_1hz", "1hz"),
+                ("blocks_0_25hz", "0.25hz"),
+            ] {
                 let mut configs = vec![("rigid".to_string(), Controller::Rigid)];
-                configs.extend(Stiffness::ALL.iter().map(|&s| (s.as_str().to_string(), imp(s))));
+                configs.extend(
+                    Stiffness::ALL
+                        .iter()
+                        .map(|&s| (s.as_str().to_string(), imp(s))),
+                );
                 for (c, ctrl) in configs {
-                    let mut r = run(format!("{c}-{tag}"), ctrl, scenario, ScenarioDir::Experiments);
+                    let mut r = run(
+                        format!("{c}-{tag}"),
+                        ctrl,
+                        scenario,
+                        ScenarioDir::Experiments,
+                    );
                     r.settle_s = scale(3.0, 1.5);
                     r.duration_s = scale(20.0, 3.0);
                     runs.push(r);
@@ -259,10 +308,16 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
             for (scenario, axis) in [("step_roll", "roll"), ("step_pitch", "pitch")] {
                 for zeta in [0.7, 1.0] {
                     for s in Stiffness::ALL {
-                        let g = AttitudeGains { kp: ATTITUDE_KP, zeta };
+                        let g = AttitudeGains {
+                            kp: ATTITUDE_KP,
+                            zeta,
+                        };
                         let mut r = run(
                             format!("{}-zeta{zeta:.1}-{axis}", s.as_str()),
-                            Controller::Impedance { stiffness: s, attitude: Some(g) },
+                            Controller::Impedance {
+                                stiffness: s,
+                                attitude: Some(g),
+                            },
                             scenario,
                             ScenarioDir::Sim,
                         );
@@ -281,12 +336,39 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
             }
         }
         "attitude-slopes" => {
-            let g = AttitudeGains { kp: ATTITUDE_KP, zeta: 0.7 };
+            let g = AttitudeGains {
+                kp: ATTITUDE_KP,
+                zeta: 0.7,
+            };
             let groups = [
-                ("group1-low", Controller::Impedance { stiffness: Stiffness::Low, attitude: None }),
-                ("group2-medium", Controller::Impedance { stiffness: Stiffness::Medium, attitude: None }),
-                ("group3-medium-att", Controller::Impedance { stiffness: Stiffness::Medium, attitude: Some(g) }),
-                ("group4-high-att", Controller::Impedance { stiffness: Stiffness::High, attitude: Some(g) }),
+                (
+                    "group1-low",
+                    Controller::Impedance {
+                        stiffness: Stiffness::Low,
+                        attitude: None,
+                    },
+                ),
+                (
+                    "group2-medium",
+                    Controller::Impedance {
+                        stiffness: Stiffness::Medium,
+                        attitude: None,
+                    },
+                ),
+                (
+                    "group3-medium-att",
+                    Controller::Impedance {
+                        stiffness: Stiffness::Medium,
+                        attitude: Some(g),
+                    },
+                ),
+                (
+                    "group4-high-att",
+                    Controller::Impedance {
+                        stiffness: Stiffness::High,
+                        attitude: Some(g),
+                    },
+                ),
             ];
             let runs = groups
                 .into_iter()

@@ -47,11 +47,18 @@ pub fn run_experiment(
             let (rec, err) = runner::run_one(setup, spec, &dir, &mut |t| progress(i, t));
             records.push(rec);
             if let Some(e) = err {
-                failure = Some(anyhow::anyhow!("run '{}' ({}): {e}", spec.config, spec.scenario));
+                failure = Some(anyhow::anyhow!(
+                    "run '{}' ({}): {e}",
+                    spec.config,
+                    spec.scenario
+                ));
                 break;
             }
         }
     }
     let msg = failure.as_ref().map(|e| format!("{e:#}"));
-    (report::write_report(out, exp, setup.seed, &records, msg.as_deref()), failure)
+    (
+        report::write_report(out, exp, setup.seed, &records, msg.as_deref()),
+        failure,
+    )
 }

@@ -47,20 +47,40 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     if cli.list {
         for n in NAMES {
-            let e = experiment::by_name(n, false).ok_or_else(|| anyhow::anyhow!("internal: {n} has no definition"))?;
-            println!("{:16} {:24} {} run(s): {}", e.name, e.thesis, e.runs.len(), e.description);
+            let e = experiment::by_name(n, false)
+                .ok_or_else(|| anyhow::anyhow!("internal: {n} has no definition"))?;
+            println!(
+                "{:16} {:24} {} run(s): {}",
+                e.name,
+                e.thesis,
+                e.runs.len(),
+                e.description
+            );
         }
         return Ok(ExitCode::SUCCESS);
     }
-    let name = cli.name.ok_or_else(|| anyhow::anyhow!("no experiment named; one of: {} (or --list)", NAMES.join(", ")))?;
-    let exp = experiment::by_name(&name, cli.short)
-        .ok_or_else(|| anyhow::anyhow!("unknown experiment '{name}'; known: {}", NAMES.join(", ")))?;
-    let out = cli.out.unwrap_or_else(|| PathBuf::from("experiments").join(format!("{}-seed{}", exp.name, cli.seed)));
+    let name = cli.name.ok_or_else(|| {
+        anyhow::anyhow!(
+            "no experiment named; one of: {} (or --list)",
+            NAMES.join(", ")
+        )
+    })?;
+    let exp = experiment::by_name(&name, cli.short).ok_or_else(|| {
+        anyhow::anyhow!("unknown experiment '{name}'; known: {}", NAMES.join(", "))
+    })?;
+    let out = cli.out.unwrap_or_else(|| {
+        PathBuf::from("experiments").join(format!("{}-seed{}", exp.name, cli.seed))
+    });
     report::prepare_out_dir(&out)?;
     let cwd = std::env::current_dir()?;
     let repo = runner::find_repo_root(&cwd)
         .or_else(|| runner::find_repo_root(std::path::Path::new(env!("CARGO_MANIFEST_DIR"))))
-        .ok_or_else(|| anyhow::anyhow!("cannot find the Chiron repository (a folder with config/scenarios) above {}", cwd.display()))?;
+        .ok_or_else(|| {
+            anyhow::anyhow!(
+                "cannot find the Chiron repository (a folder with config/scenarios) above {}",
+                cwd.display()
+            )
+        })?;
     let setup = runner::Setup {
         chirond: runner::find_binary("chirond", "CHIROND", &repo)?,
         sim_hal: runner::find_binary("chiron-sim-hal", "CHIRON_SIM_HAL", &repo)?,
@@ -68,44 +88,70 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         lockstep: !cli.real_time,
         seed: cli.seed,
         kill_daemon_at_s: match std::env::var("CHIRON_EXPERIMENT_KILL_DAEMON_AT") {
-            Ok(v) => Some(v.parse::<f64>().map_err(|e| anyhow::anyhow!("CHIRON_EXPERIMENT_KILL_DAEMON_AT='{v}': {e}"))?),
+            Ok(v) => Some(
+                v.parse::<f64>()
+                    .map_err(|e| anyhow::anyhow!("CHIRON_EXPERIMENT_KILL_DAEMON_AT='{v}': {e}"))?,
+            ),
             Err(_) => None,
         },
     };
     let total: f64 = exp.runs.iter().map(|r| r.settle_s + r.duration_s).sum();
-    let starts: Vec<f64> = exp.runs.iter().scan(0.0, |acc, r| {
-        let s = *acc;
-        *acc += r.settle_s + r.duration_s;
-        Some(s)
-    }).collect();
+    let starts: Vec<f64> = exp
+        .runs
+        .iter()
+        .scan(0.0, |acc, r| {
+            let s = *acc;
+            *acc += r.settle_s + r.duration_s;
+            Some(s)
+        })
+        .collect();
     let bar = ProgressBar::new((total * 10.0) as u64);
     bar.set_style(
-        ProgressStyle::with_template("{spinner} {msg:28} [{bar:40}] {pos}/{len} x0.1 s sim ({elapsed})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "{spinner} {msg:28} [{bar:40}] {pos}/{len} x0.1 s sim ({elapsed})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
     );
     let mut last_run = usize::MAX;
     let (report, failure) = chiron_experiment::run_experiment(&setup, &exp, &out, &mut |i, t| {
         if i != last_run {
-            bar.set_message(format!("{} ({}/{})", exp.runs[i].config, i + 1, exp.runs.len()));
+            bar.set_message(format!(
+                "{} ({}/{})",
+                exp.runs[i].config,
+                i + 1,
+                exp.runs.len()
+            ));
             last_run = i;
         }
-        bar.set_position(((starts[i] + t.min(exp.runs[i].settle_s + exp.runs[i].duration_s)) * 10.0) as u64);
+        bar.set_position(
+            ((starts[i] + t.min(exp.runs[i].settle_s + exp.runs[i].duration_s)) * 10.0) as u64,
+        );
     });
     bar.finish_and_clear();
     let report = report?;
     print_summary(&report, exp.name);
     if let Some(e) = failure {
         eprintln!("chiron-experiment: error: {e:#}");
-        eprintln!("chiron-experiment: the partial report in {} is marked incomplete", out.display());
+        eprintln!(
+            "chiron-experiment: the partial report in {} is marked incomplete",
+            out.display()
+        );
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
 }
 
 fn print_summary(r: &report::Report, name: &str) {
-    let show = |v: Option<f64>, unit: &str| v.map(|v| format!("{v:.4} {unit}")).unwrap_or_else(|| "n/a".into());
-    println!("experiment {name} (seed {}): {}", r.seed, if r.complete { "complete" } else { "INCOMPLETE" });
+    let show = |v: Option<f64>, unit: &str| {
+        v.map(|v| format!("{v:.4} {unit}"))
+            .unwrap_or_else(|| "n/a".into())
+    };
+    println!(
+        "experiment {name} (seed {}): {}",
+        r.seed,
+        if r.complete { "complete" } else { "INCOMPLETE" }
+    );
     for run in &r.runs {
         let m = |k: &str| r.metric(&run.config, k);
         println!(
@@ -113,17 +159,34 @@ fn print_summary(r: &report::Report, name: &str) {
             run.config,
             show(m("roll_iqr_rad"), "rad"),
             show(m("roll_rate_iqr_rad_s"), "rad/s"),
-            m("contact_losses").map(|v| format!("{v:.0}")).unwrap_or_else(|| "n/a".into()),
+            m("contact_losses")
+                .map(|v| format!("{v:.0}"))
+                .unwrap_or_else(|| "n/a".into()),
             show(m("cross_time_s"), "s"),
-            m("fell").map(|v| (v != 0.0).to_string()).unwrap_or_else(|| "n/a".into()),
+            m("fell")
+                .map(|v| (v != 0.0).to_string())
+                .unwrap_or_else(|| "n/a".into()),
             show(m("cycle_p99_us"), "µs"),
         );
     }
     for f in &r.findings {
-        println!("  [{}] {} — {}", if f.agrees { "agrees" } else { "DISAGREES" }, f.claim, f.evidence);
+        println!(
+            "  [{}] {} — {}",
+            if f.agrees { "agrees" } else { "DISAGREES" },
+            f.claim,
+            f.evidence
+        );
     }
-    println!("report: {}/summary.md, summary.json, metrics.csv", r.dir.display());
-    let svgs: Vec<String> = r.plots.iter().filter(|p| p.extension().is_some_and(|e| e == "svg")).map(|p| p.display().to_string()).collect();
+    println!(
+        "report: {}/summary.md, summary.json, metrics.csv",
+        r.dir.display()
+    );
+    let svgs: Vec<String> = r
+        .plots
+        .iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "svg"))
+        .map(|p| p.display().to_string())
+        .collect();
     println!("plots ({} SVG + PNG): {}", svgs.len(), svgs.join(", "));
     for e in &r.plot_errors {
         println!("plot not drawn: {e}");

@@ -59,7 +59,12 @@ impl BoxStats {
         let q3 = quantile_sorted(&v, 0.75);
         let fence = 1.5 * (q3 - q1);
         let whisker_lo = v.iter().copied().find(|&x| x >= q1 - fence).unwrap_or(q1);
-        let whisker_hi = v.iter().rev().copied().find(|&x| x <= q3 + fence).unwrap_or(q3);
+        let whisker_hi = v
+            .iter()
+            .rev()
+            .copied()
+            .find(|&x| x <= q3 + fence)
+            .unwrap_or(q3);
         Some(BoxStats {
             min: v[0],
             q1,
@@ -95,14 +100,20 @@ pub fn contact_losses(time_s: &[f64], fz: &[f64], threshold_n: f64) -> Vec<Conta
         match (below, start) {
             (true, None) => start = Some(time_s[i]),
             (false, Some(s)) => {
-                out.push(ContactLoss { start_s: s, duration_s: time_s[i] - s });
+                out.push(ContactLoss {
+                    start_s: s,
+                    duration_s: time_s[i] - s,
+                });
                 start = None;
             }
             _ => {}
         }
     }
     if let Some(s) = start {
-        out.push(ContactLoss { start_s: s, duration_s: time_s[n - 1] - s });
+        out.push(ContactLoss {
+            start_s: s,
+            duration_s: time_s[n - 1] - s,
+        });
     }
     out
 }
@@ -125,9 +136,18 @@ pub struct StepMetrics {
 /// Step-response figures of `y(t)` after a step at `t_step` from `initial` to `target`;
 /// the settling band is `band` × |target − initial| (the thesis's A.2 uses 2 %: 0.02).
 /// `None` when there are fewer than two samples after the step or the step size is 0.
-pub fn step_response(t: &[f64], y: &[f64], t_step: f64, initial: f64, target: f64, band: f64) -> Option<StepMetrics> {
+pub fn step_response(
+    t: &[f64],
+    y: &[f64],
+    t_step: f64,
+    initial: f64,
+    target: f64,
+    band: f64,
+) -> Option<StepMetrics> {
     let n = t.len().min(y.len());
-    let idx: Vec<usize> = (0..n).filter(|&i| t[i] >= t_step && y[i].is_finite()).collect();
+    let idx: Vec<usize> = (0..n)
+        .filter(|&i| t[i] >= t_step && y[i].is_finite())
+        .collect();
     let size = target - initial;
     if idx.len() < 2 || size == 0.0 || !size.is_finite() {
         return None;
@@ -140,7 +160,10 @@ pub fn step_response(t: &[f64], y: &[f64], t_step: f64, initial: f64, target: f6
         (Some(a), Some(b)) => Some(b - a),
         _ => None,
     };
-    let max_prog = idx.iter().map(|&i| prog(i)).fold(f64::NEG_INFINITY, f64::max);
+    let max_prog = idx
+        .iter()
+        .map(|&i| prog(i))
+        .fold(f64::NEG_INFINITY, f64::max);
     let overshoot_pct = ((max_prog - 1.0) * 100.0).max(0.0);
     let tol = band * size.abs();
     let last_out = idx.iter().rposition(|&i| (y[i] - target).abs() > tol);
@@ -151,7 +174,12 @@ pub fn step_response(t: &[f64], y: &[f64], t_step: f64, initial: f64, target: f6
     };
     let tail = (idx.len() / 10).max(1);
     let tail_mean = idx[idx.len() - tail..].iter().map(|&i| y[i]).sum::<f64>() / tail as f64;
-    Some(StepMetrics { rise_time_s, overshoot_pct, settling_time_s, steady_error: (target - tail_mean).abs() })
+    Some(StepMetrics {
+        rise_time_s,
+        overshoot_pct,
+        settling_time_s,
+        steady_error: (target - tail_mean).abs(),
+    })
 }
 
 /// Regulation of an angle toward zero from its value at `t_start` (attitude step): settling
@@ -176,7 +204,9 @@ pub struct RegulationMetrics {
 /// `None` with fewer than three samples after `t_start` or a zero initial error.
 pub fn regulation(t: &[f64], e: &[f64], t_start: f64, band: f64) -> Option<RegulationMetrics> {
     let n = t.len().min(e.len());
-    let idx: Vec<usize> = (0..n).filter(|&i| t[i] >= t_start && e[i].is_finite()).collect();
+    let idx: Vec<usize> = (0..n)
+        .filter(|&i| t[i] >= t_start && e[i].is_finite())
+        .collect();
     if idx.len() < 3 {
         return None;
     }
@@ -192,25 +222,39 @@ pub fn regulation(t: &[f64], e: &[f64], t_start: f64, band: f64) -> Option<Regul
         Some(k) if k + 1 < idx.len() => Some(t[idx[k + 1]] - t_start),
         Some(_) => None,
     };
-    let past_zero = idx.iter().map(|&i| -e[i] * e0.signum()).fold(0.0f64, f64::max);
+    let past_zero = idx
+        .iter()
+        .map(|&i| -e[i] * e0.signum())
+        .fold(0.0f64, f64::max);
     let third = idx.len() / 3;
     let peak = |s: &[usize]| s.iter().map(|&i| e[i].abs()).fold(0.0f64, f64::max);
     let first_peak = peak(&idx[..third.max(1)]);
     let final_peak = peak(&idx[idx.len() - third.max(1)..]);
     let max_all = peak(&idx);
     let diverged = max_all > 1.5 * a0 || (final_peak > first_peak && final_peak > tol);
-    Some(RegulationMetrics { initial_error: a0, settling_time_s, overshoot_pct: past_zero / a0 * 100.0, final_peak, diverged })
+    Some(RegulationMetrics {
+        initial_error: a0,
+        settling_time_s,
+        overshoot_pct: past_zero / a0 * 100.0,
+        final_peak,
+        diverged,
+    })
 }
 
 /// Index of the first sample whose tilt exceeds `limit_rad` (|roll| or |pitch|, rad): the
 /// robot has fallen. `None` if it never does.
 pub fn fall_index(roll: &[f64], pitch: &[f64], limit_rad: f64) -> Option<usize> {
-    roll.iter().zip(pitch).position(|(r, p)| r.abs() > limit_rad || p.abs() > limit_rad || !r.is_finite() || !p.is_finite())
+    roll.iter().zip(pitch).position(|(r, p)| {
+        r.abs() > limit_rad || p.abs() > limit_rad || !r.is_finite() || !p.is_finite()
+    })
 }
 
 /// Time (s) from `t_start` until `x` (m, world) first reaches `x_goal`; `None` if never.
 pub fn cross_time(t: &[f64], x: &[f64], t_start: f64, x_goal: f64) -> Option<f64> {
-    t.iter().zip(x).find(|(ti, xi)| **ti >= t_start && **xi >= x_goal).map(|(ti, _)| ti - t_start)
+    t.iter()
+        .zip(x)
+        .find(|(ti, xi)| **ti >= t_start && **xi >= x_goal)
+        .map(|(ti, _)| ti - t_start)
 }
 
 /// Root-mean-square of `values`; `None` when empty.

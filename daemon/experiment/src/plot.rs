@@ -32,7 +32,10 @@ pub fn ensure_font() -> Result<(), String> {
             }
             tried.push(p.to_string());
         }
-        Err(format!("no usable TrueType font for the plots (set CHIRON_PLOT_FONT); tried {}", tried.join(", ")))
+        Err(format!(
+            "no usable TrueType font for the plots (set CHIRON_PLOT_FONT); tried {}",
+            tried.join(", ")
+        ))
     })
     .clone()
 }
@@ -64,7 +67,13 @@ fn bounds(series: &[Series]) -> ((f64, f64), (f64, f64)) {
     (fix(x), fix(y))
 }
 
-fn lines_on<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, xl: &str, yl: &str, series: &[Series]) -> Result<(), String> {
+fn lines_on<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    xl: &str,
+    yl: &str,
+    series: &[Series],
+) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("{e:?}");
     root.fill(&WHITE).map_err(e)?;
     let ((x0, x1), (y0, y1)) = bounds(series);
@@ -75,25 +84,54 @@ fn lines_on<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, xl: &
         .y_label_area_size(70)
         .build_cartesian_2d(x0..x1, y0..y1)
         .map_err(e)?;
-    chart.configure_mesh().x_desc(xl).y_desc(yl).draw().map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc(xl)
+        .y_desc(yl)
+        .draw()
+        .map_err(e)?;
     for (i, (name, pts)) in series.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
         chart
-            .draw_series(LineSeries::new(pts.iter().copied().filter(|(a, b)| a.is_finite() && b.is_finite()), color.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                pts.iter()
+                    .copied()
+                    .filter(|(a, b)| a.is_finite() && b.is_finite()),
+                color.stroke_width(2),
+            ))
             .map_err(e)?
             .label(name.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(e)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
     root.present().map_err(e)
 }
 
-fn boxes_on<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, yl: &str, boxes: &[(String, BoxStats)]) -> Result<(), String> {
+fn boxes_on<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    yl: &str,
+    boxes: &[(String, BoxStats)],
+) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("{e:?}");
     root.fill(&WHITE).map_err(e)?;
     let lo = boxes.iter().map(|b| b.1.min).fold(f64::INFINITY, f64::min);
-    let hi = boxes.iter().map(|b| b.1.max).fold(f64::NEG_INFINITY, f64::max);
-    let (lo, hi) = if lo.is_finite() && hi - lo > 1e-12 { (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)) } else { (-1.0, 1.0) };
+    let hi = boxes
+        .iter()
+        .map(|b| b.1.max)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if lo.is_finite() && hi - lo > 1e-12 {
+        (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+    } else {
+        (-1.0, 1.0)
+    };
     let n = boxes.len().max(1);
     let names: Vec<String> = boxes.iter().map(|b| b.0.clone()).collect();
     let mut chart = ChartBuilder::on(&root)
@@ -105,16 +143,38 @@ fn boxes_on<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, yl: &
         .map_err(e)?;
     let fmt = move |x: &f64| {
         let k = x.round();
-        if (x - k).abs() < 1e-6 && k >= 0.0 { names.get(k as usize).cloned().unwrap_or_default() } else { String::new() }
+        if (x - k).abs() < 1e-6 && k >= 0.0 {
+            names.get(k as usize).cloned().unwrap_or_default()
+        } else {
+            String::new()
+        }
     };
-    chart.configure_mesh().disable_x_mesh().x_labels(n + 1).x_label_formatter(&fmt).y_desc(yl).draw().map_err(e)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(n + 1)
+        .x_label_formatter(&fmt)
+        .y_desc(yl)
+        .draw()
+        .map_err(e)?;
     for (i, (_, b)) in boxes.iter().enumerate() {
         let x = i as f64;
         let color = Palette99::pick(i).to_rgba();
         let w = 0.3;
-        chart.draw_series(std::iter::once(Rectangle::new([(x - w, b.q1), (x + w, b.q3)], color.mix(0.3).filled()))).map_err(e)?;
-        chart.draw_series(std::iter::once(Rectangle::new([(x - w, b.q1), (x + w, b.q3)], color.stroke_width(2)))).map_err(e)?;
-        let seg = |a: (f64, f64), c: (f64, f64)| PathElement::new(vec![a, c], BLACK.stroke_width(2));
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(x - w, b.q1), (x + w, b.q3)],
+                color.mix(0.3).filled(),
+            )))
+            .map_err(e)?;
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(x - w, b.q1), (x + w, b.q3)],
+                color.stroke_width(2),
+            )))
+            .map_err(e)?;
+        let seg =
+            |a: (f64, f64), c: (f64, f64)| PathElement::new(vec![a, c], BLACK.stroke_width(2));
         chart
             .draw_series([
                 seg((x - w, b.median), (x + w, b.median)),
@@ -125,8 +185,14 @@ fn boxes_on<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, yl: &
             ])
             .map_err(e)?;
         // Outliers beyond the whiskers: only the extremes are kept (min and max).
-        let outl: Vec<(f64, f64)> = [b.min, b.max].into_iter().filter(|v| *v < b.whisker_lo || *v > b.whisker_hi).map(|v| (x, v)).collect();
-        chart.draw_series(outl.into_iter().map(|p| Circle::new(p, 3, BLACK.filled()))).map_err(e)?;
+        let outl: Vec<(f64, f64)> = [b.min, b.max]
+            .into_iter()
+            .filter(|v| *v < b.whisker_lo || *v > b.whisker_hi)
+            .map(|v| (x, v))
+            .collect();
+        chart
+            .draw_series(outl.into_iter().map(|p| Circle::new(p, 3, BLACK.filled())))
+            .map_err(e)?;
     }
     root.present().map_err(e)
 }
@@ -134,22 +200,59 @@ fn boxes_on<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, title: &str, yl: &
 const SIZE: (u32, u32) = (960, 540);
 
 /// Writes a line plot as `<stem>.svg` and `<stem>.png`; returns the two paths.
-pub fn line_plot(stem: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<Vec<PathBuf>, String> {
+pub fn line_plot(
+    stem: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<Vec<PathBuf>, String> {
     ensure_font()?;
     let svg = stem.with_extension("svg");
     let png = stem.with_extension("png");
-    lines_on(SVGBackend::new(&svg, SIZE).into_drawing_area(), title, x_label, y_label, series).map_err(|e| format!("{}: {e}", svg.display()))?;
-    lines_on(BitMapBackend::new(&png, SIZE).into_drawing_area(), title, x_label, y_label, series).map_err(|e| format!("{}: {e}", png.display()))?;
+    lines_on(
+        SVGBackend::new(&svg, SIZE).into_drawing_area(),
+        title,
+        x_label,
+        y_label,
+        series,
+    )
+    .map_err(|e| format!("{}: {e}", svg.display()))?;
+    lines_on(
+        BitMapBackend::new(&png, SIZE).into_drawing_area(),
+        title,
+        x_label,
+        y_label,
+        series,
+    )
+    .map_err(|e| format!("{}: {e}", png.display()))?;
     Ok(vec![svg, png])
 }
 
 /// Writes a box plot (one box per named distribution) as `<stem>.svg` and `<stem>.png`.
-pub fn box_plot(stem: &Path, title: &str, y_label: &str, boxes: &[(String, BoxStats)]) -> Result<Vec<PathBuf>, String> {
+pub fn box_plot(
+    stem: &Path,
+    title: &str,
+    y_label: &str,
+    boxes: &[(String, BoxStats)],
+) -> Result<Vec<PathBuf>, String> {
     ensure_font()?;
     let svg = stem.with_extension("svg");
     let png = stem.with_extension("png");
-    boxes_on(SVGBackend::new(&svg, SIZE).into_drawing_area(), title, y_label, boxes).map_err(|e| format!("{}: {e}", svg.display()))?;
-    boxes_on(BitMapBackend::new(&png, SIZE).into_drawing_area(), title, y_label, boxes).map_err(|e| format!("{}: {e}", png.display()))?;
+    boxes_on(
+        SVGBackend::new(&svg, SIZE).into_drawing_area(),
+        title,
+        y_label,
+        boxes,
+    )
+    .map_err(|e| format!("{}: {e}", svg.display()))?;
+    boxes_on(
+        BitMapBackend::new(&png, SIZE).into_drawing_area(),
+        title,
+        y_label,
+        boxes,
+    )
+    .map_err(|e| format!("{}: {e}", png.display()))?;
     Ok(vec![svg, png])
 }
 

@@ -27,8 +27,19 @@ pub struct SimTrace {
 }
 
 /// The columns [`SimTrace`] reads, in its field order.
-pub const SIM_COLUMNS: [&str; 11] =
-    ["time_s", "base_x", "base_z", "roll", "pitch", "roll_rate", "pitch_rate", "fz_1", "fz_2", "fz_3", "fz_4"];
+pub const SIM_COLUMNS: [&str; 11] = [
+    "time_s",
+    "base_x",
+    "base_z",
+    "roll",
+    "pitch",
+    "roll_rate",
+    "pitch_rate",
+    "fz_1",
+    "fz_2",
+    "fz_3",
+    "fz_4",
+];
 
 impl SimTrace {
     /// Parses a `chiron-sim-hal --telemetry` CSV. A missing column or a bad number is an error
@@ -36,14 +47,15 @@ impl SimTrace {
     /// killed mid-write) is dropped.
     pub fn parse(path: &Path, text: &str) -> anyhow::Result<SimTrace> {
         let mut lines = text.lines();
-        let header = lines.next().ok_or_else(|| anyhow::anyhow!("{}: empty telemetry file (no header)", path.display()))?;
+        let header = lines.next().ok_or_else(|| {
+            anyhow::anyhow!("{}: empty telemetry file (no header)", path.display())
+        })?;
         let cols: Vec<&str> = header.split(',').map(str::trim).collect();
         let mut idx = [0usize; 11];
         for (k, name) in SIM_COLUMNS.iter().enumerate() {
-            idx[k] = cols
-                .iter()
-                .position(|c| c == name)
-                .ok_or_else(|| anyhow::anyhow!("{}:1: header has no column '{name}'", path.display()))?;
+            idx[k] = cols.iter().position(|c| c == name).ok_or_else(|| {
+                anyhow::anyhow!("{}:1: header has no column '{name}'", path.display())
+            })?;
         }
         let all: Vec<&str> = lines.collect();
         let mut t = SimTrace::default();
@@ -59,7 +71,12 @@ impl SimTrace {
                 row[k] = match f.parse::<f64>() {
                     Ok(v) => v,
                     Err(_) if last => return Ok(t),
-                    Err(_) => anyhow::bail!("{}:{}: column '{}': not a number: '{f}'", path.display(), n + 2, SIM_COLUMNS[k]),
+                    Err(_) => anyhow::bail!(
+                        "{}:{}: column '{}': not a number: '{f}'",
+                        path.display(),
+                        n + 2,
+                        SIM_COLUMNS[k]
+                    ),
                 };
             }
             t.time_s.push(row[0]);
@@ -78,13 +95,18 @@ impl SimTrace {
 
     /// Reads and parses `path`.
     pub fn load(path: &Path) -> anyhow::Result<SimTrace> {
-        let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
         Self::parse(path, &text)
     }
 
     /// The samples at and after simulation time `t0` (s), as a new trace.
     pub fn after(&self, t0: f64) -> SimTrace {
-        let k = self.time_s.iter().position(|&t| t >= t0).unwrap_or(self.time_s.len());
+        let k = self
+            .time_s
+            .iter()
+            .position(|&t| t >= t0)
+            .unwrap_or(self.time_s.len());
         let cut = |v: &Vec<f64>| v[k.min(v.len())..].to_vec();
         SimTrace {
             time_s: cut(&self.time_s),
@@ -94,7 +116,12 @@ impl SimTrace {
             pitch: cut(&self.pitch),
             roll_rate: cut(&self.roll_rate),
             pitch_rate: cut(&self.pitch_rate),
-            fz: [cut(&self.fz[0]), cut(&self.fz[1]), cut(&self.fz[2]), cut(&self.fz[3])],
+            fz: [
+                cut(&self.fz[0]),
+                cut(&self.fz[1]),
+                cut(&self.fz[2]),
+                cut(&self.fz[3]),
+            ],
         }
     }
 
@@ -134,7 +161,9 @@ pub struct DaemonSample {
 
 impl From<&chiron_ipc_types::Telemetry> for DaemonSample {
     fn from(t: &chiron_ipc_types::Telemetry) -> Self {
-        let leg = |f: &dyn Fn(&chiron_ipc_types::LegTelemetry) -> f64| [f(&t.legs[0]), f(&t.legs[1]), f(&t.legs[2]), f(&t.legs[3])];
+        let leg = |f: &dyn Fn(&chiron_ipc_types::LegTelemetry) -> f64| {
+            [f(&t.legs[0]), f(&t.legs[1]), f(&t.legs[2]), f(&t.legs[3])]
+        };
         DaemonSample {
             time_s: t.hal_time_s,
             roll_pitch: t.base_roll_pitch,
@@ -155,7 +184,8 @@ fz_est_1,fz_est_2,fz_est_3,fz_est_4,z_ref_1,z_ref_2,z_ref_3,z_ref_4,z_1,z_2,z_3,
 
 /// Writes daemon samples as CSV (header [`DAEMON_CSV_HEADER`]; SI units, rad, µs).
 pub fn write_daemon_csv(path: &Path, samples: &[DaemonSample]) -> anyhow::Result<()> {
-    let f = std::fs::File::create(path).map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", path.display()))?;
+    let f = std::fs::File::create(path)
+        .map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", path.display()))?;
     let mut w = std::io::BufWriter::new(f);
     let io = |e: std::io::Error| anyhow::anyhow!("{}: write failed: {e}", path.display());
     writeln!(w, "{DAEMON_CSV_HEADER}").map_err(io)?;
@@ -163,7 +193,13 @@ pub fn write_daemon_csv(path: &Path, samples: &[DaemonSample]) -> anyhow::Result
         write!(
             w,
             "{},{},{},{},{},{},{}",
-            s.time_s, s.roll_pitch[0], s.roll_pitch[1], s.attitude_command[0], s.attitude_command[1], s.wake_us, s.compute_us
+            s.time_s,
+            s.roll_pitch[0],
+            s.roll_pitch[1],
+            s.attitude_command[0],
+            s.attitude_command[1],
+            s.wake_us,
+            s.compute_us
         )
         .map_err(io)?;
         for arr in [&s.contact_fz, &s.z_reference, &s.z_actual, &s.attitude_dz] {

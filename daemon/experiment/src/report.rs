@@ -14,9 +14,11 @@ use std::path::{Path, PathBuf};
 /// Creates `dir` (and parents) and proves it writable by creating and removing a probe file;
 /// the error names the folder and the reason.
 pub fn prepare_out_dir(dir: &Path) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("output folder {}: cannot create: {e}", dir.display()))?;
+    std::fs::create_dir_all(dir)
+        .map_err(|e| anyhow::anyhow!("output folder {}: cannot create: {e}", dir.display()))?;
     let probe = dir.join(".chiron-write-probe");
-    std::fs::write(&probe, b"probe").map_err(|e| anyhow::anyhow!("output folder {}: not writable: {e}", dir.display()))?;
+    std::fs::write(&probe, b"probe")
+        .map_err(|e| anyhow::anyhow!("output folder {}: not writable: {e}", dir.display()))?;
     let _ = std::fs::remove_file(&probe);
     Ok(())
 }
@@ -82,7 +84,11 @@ impl Report {
 
     /// A run's metric as a number.
     pub fn metric(&self, config: &str, name: &str) -> Option<f64> {
-        self.runs.iter().find(|r| r.config == config).and_then(|r| r.metrics.get(name)).map(|m| m.as_f64())
+        self.runs
+            .iter()
+            .find(|r| r.config == config)
+            .and_then(|r| r.metrics.get(name))
+            .map(|m| m.as_f64())
     }
 }
 
@@ -92,7 +98,13 @@ fn io(path: &Path, e: std::io::Error) -> anyhow::Error {
 
 /// Computes metrics and findings from `records` and writes the report into `dir`. `error` is
 /// the reason the experiment stopped early (the report is then marked incomplete).
-pub fn write_report(dir: &Path, exp: &Experiment, seed: u64, records: &[RunRecord], error: Option<&str>) -> anyhow::Result<Report> {
+pub fn write_report(
+    dir: &Path,
+    exp: &Experiment,
+    seed: u64,
+    records: &[RunRecord],
+    error: Option<&str>,
+) -> anyhow::Result<Report> {
     let runs: Vec<RunSummary> = records
         .iter()
         .map(|r| RunSummary {
@@ -102,15 +114,21 @@ pub fn write_report(dir: &Path, exp: &Experiment, seed: u64, records: &[RunRecor
             metrics: analysis::run_metrics(exp.name, r),
         })
         .collect();
-    let pairs: Vec<(String, Metrics)> = runs.iter().map(|r| (r.config.clone(), r.metrics.clone())).collect();
-    let complete = error.is_none() && records.len() == exp.runs.len() && records.iter().all(|r| r.complete);
+    let pairs: Vec<(String, Metrics)> = runs
+        .iter()
+        .map(|r| (r.config.clone(), r.metrics.clone()))
+        .collect();
+    let complete =
+        error.is_none() && records.len() == exp.runs.len() && records.iter().all(|r| r.complete);
     let mut report = Report {
         experiment: exp.name.to_string(),
         seed,
         runs,
         findings: analysis::findings(exp.name, &pairs),
         complete,
-        error: error.map(str::to_string).or_else(|| (!complete).then(|| "not every run finished".to_string())),
+        error: error
+            .map(str::to_string)
+            .or_else(|| (!complete).then(|| "not every run finished".to_string())),
         plots: Vec::new(),
         plot_errors: Vec::new(),
         dir: dir.to_path_buf(),
@@ -138,7 +156,8 @@ pub fn write_report(dir: &Path, exp: &Experiment, seed: u64, records: &[RunRecor
     std::fs::write(&p, csv).map_err(|e| io(&p, e))?;
 
     let p = dir.join("summary.json");
-    let json = serde_json::to_string_pretty(&report.to_json()).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+    let json = serde_json::to_string_pretty(&report.to_json())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
     std::fs::write(&p, json + "\n").map_err(|e| io(&p, e))?;
     let p = dir.join("summary.md");
     std::fs::write(&p, markdown(exp, &report, &names)).map_err(|e| io(&p, e))?;
@@ -149,14 +168,30 @@ fn markdown(exp: &Experiment, r: &Report, names: &BTreeSet<&String>) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# Experiment `{}` ({})\n", exp.name, exp.thesis);
     let _ = writeln!(s, "{}\n", exp.description);
-    let _ = writeln!(s, "Seed {}. Status: **{}**", r.seed, if r.complete { "complete" } else { "INCOMPLETE" });
+    let _ = writeln!(
+        s,
+        "Seed {}. Status: **{}**",
+        r.seed,
+        if r.complete { "complete" } else { "INCOMPLETE" }
+    );
     if let Some(e) = &r.error {
-        let _ = writeln!(s, "\n> The experiment stopped early: {}\n", e.lines().next().unwrap_or(""));
+        let _ = writeln!(
+            s,
+            "\n> The experiment stopped early: {}\n",
+            e.lines().next().unwrap_or("")
+        );
         let _ = writeln!(s, "```\n{e}\n```");
     }
-    let _ = writeln!(s, "\n## Runs\n\n| config | controller | scenario |\n| --- | --- | --- |");
+    let _ = writeln!(
+        s,
+        "\n## Runs\n\n| config | controller | scenario |\n| --- | --- | --- |"
+    );
     for run in &r.runs {
-        let _ = writeln!(s, "| {} | {} | {} |", run.config, run.controller, run.scenario);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} |",
+            run.config, run.controller, run.scenario
+        );
     }
     let _ = writeln!(s, "\n## Metrics\n");
     let _ = write!(s, "| metric |");
@@ -171,17 +206,40 @@ fn markdown(exp: &Experiment, r: &Report, names: &BTreeSet<&String>) -> String {
     for n in names {
         let _ = write!(s, "| {n} |");
         for run in &r.runs {
-            let _ = write!(s, " {} |", run.metrics.get(*n).map(|m| m.display()).unwrap_or_else(|| "–".into()));
+            let _ = write!(
+                s,
+                " {} |",
+                run.metrics
+                    .get(*n)
+                    .map(|m| m.display())
+                    .unwrap_or_else(|| "–".into())
+            );
         }
         s.push('\n');
     }
-    let _ = writeln!(s, "\n## Thesis findings\n\n| claim | agrees | evidence |\n| --- | --- | --- |");
+    let _ = writeln!(
+        s,
+        "\n## Thesis findings\n\n| claim | agrees | evidence |\n| --- | --- | --- |"
+    );
     for f in &r.findings {
-        let _ = writeln!(s, "| {} | {} | {} |", f.claim, if f.agrees { "yes" } else { "**no**" }, f.evidence);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} |",
+            f.claim,
+            if f.agrees { "yes" } else { "**no**" },
+            f.evidence
+        );
     }
     let _ = writeln!(s, "\n## Plots\n");
-    for p in r.plots.iter().filter(|p| p.extension().is_some_and(|e| e == "svg")) {
-        let name = p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    for p in r
+        .plots
+        .iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "svg"))
+    {
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
         let _ = writeln!(s, "![{name}]({name})");
     }
     for e in &r.plot_errors {
@@ -194,7 +252,10 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
     let mut out: Vec<Result<Vec<PathBuf>, String>> = Vec::new();
     let after = |r: &RunRecord| r.sim.after(r.t_ctrl_s);
     let boxes = |f: &dyn Fn(&crate::record::SimTrace) -> Vec<f64>| -> Vec<(String, BoxStats)> {
-        records.iter().filter_map(|r| BoxStats::of(&f(&after(r))).map(|b| (r.spec.config.clone(), b))).collect()
+        records
+            .iter()
+            .filter_map(|r| BoxStats::of(&f(&after(r))).map(|b| (r.spec.config.clone(), b)))
+            .collect()
     };
     let rel_t = |r: &RunRecord, t: &[f64]| t.iter().map(|x| x - r.t_ctrl_s).collect::<Vec<f64>>();
     match exp.name {
@@ -209,18 +270,47 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
                     (r.spec.config.clone(), plot::decimate(&t, &z, 2000))
                 })
                 .collect();
-            out.push(plot::line_plot(&dir.join("step_response"), &format!("{}: front-left leg Z step", exp.name), "time since controller start (s)", "z - z0 (m)", &series));
+            out.push(plot::line_plot(
+                &dir.join("step_response"),
+                &format!("{}: front-left leg Z step", exp.name),
+                "time since controller start (s)",
+                "z - z0 (m)",
+                &series,
+            ));
         }
         "rough-terrain" | "demo" | "moving-blocks" | "attitude-slopes" => {
-            out.push(plot::box_plot(&dir.join("roll_box"), &format!("{}: roll angle", exp.name), "roll (rad)", &boxes(&|s| s.roll.clone())));
-            out.push(plot::box_plot(&dir.join("roll_rate_box"), &format!("{}: roll rate", exp.name), "roll rate (rad/s)", &boxes(&|s| s.roll_rate.clone())));
-            out.push(plot::box_plot(&dir.join("pitch_box"), &format!("{}: pitch angle", exp.name), "pitch (rad)", &boxes(&|s| s.pitch.clone())));
+            out.push(plot::box_plot(
+                &dir.join("roll_box"),
+                &format!("{}: roll angle", exp.name),
+                "roll (rad)",
+                &boxes(&|s| s.roll.clone()),
+            ));
+            out.push(plot::box_plot(
+                &dir.join("roll_rate_box"),
+                &format!("{}: roll rate", exp.name),
+                "roll rate (rad/s)",
+                &boxes(&|s| s.roll_rate.clone()),
+            ));
+            out.push(plot::box_plot(
+                &dir.join("pitch_box"),
+                &format!("{}: pitch angle", exp.name),
+                "pitch (rad)",
+                &boxes(&|s| s.pitch.clone()),
+            ));
             // Fig. 4.4: vertical contact forces, first and second configuration (rigid vs low).
             for r in records.iter().take(2) {
                 let a = after(r);
                 let t = rel_t(r, &a.time_s);
-                let series: Vec<plot::Series> = (0..4).map(|l| (format!("leg {}", l + 1), plot::decimate(&t, &a.fz[l], 3000))).collect();
-                out.push(plot::line_plot(&dir.join(format!("fz_{}", r.spec.config)), &format!("{}: contact Fz ({})", exp.name, r.spec.config), "time (s)", "Fz (N)", &series));
+                let series: Vec<plot::Series> = (0..4)
+                    .map(|l| (format!("leg {}", l + 1), plot::decimate(&t, &a.fz[l], 3000)))
+                    .collect();
+                out.push(plot::line_plot(
+                    &dir.join(format!("fz_{}", r.spec.config)),
+                    &format!("{}: contact Fz ({})", exp.name, r.spec.config),
+                    "time (s)",
+                    "Fz (N)",
+                    &series,
+                ));
             }
         }
         "attitude-step" => {
@@ -231,10 +321,19 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
                     .map(|r| {
                         let a = after(r);
                         let y = if axis == "roll" { &a.roll } else { &a.pitch };
-                        (r.spec.config.clone(), plot::decimate(&rel_t(r, &a.time_s), y, 2000))
+                        (
+                            r.spec.config.clone(),
+                            plot::decimate(&rel_t(r, &a.time_s), y, 2000),
+                        )
                     })
                     .collect();
-                out.push(plot::line_plot(&dir.join(format!("attitude_{axis}")), &format!("attitude step: {axis}"), "time (s)", &format!("{axis} (rad)"), &series));
+                out.push(plot::line_plot(
+                    &dir.join(format!("attitude_{axis}")),
+                    &format!("attitude step: {axis}"),
+                    "time (s)",
+                    &format!("{axis} (rad)"),
+                    &series,
+                ));
             }
             // Fig. 5.5: leg z reference vs actual, low and high stiffness (ζ 0.7, roll).
             for cfg in ["low-zeta0.7-roll", "high-zeta0.7-roll"] {
@@ -243,10 +342,30 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
                     let t: Vec<f64> = d.iter().map(|x| x.time_s - r.t_ctrl_s).collect();
                     let mut series = Vec::new();
                     for l in 0..4 {
-                        series.push((format!("leg {} ref", l + 1), plot::decimate(&t, &d.iter().map(|x| x.z_reference[l]).collect::<Vec<_>>(), 1500)));
-                        series.push((format!("leg {} actual", l + 1), plot::decimate(&t, &d.iter().map(|x| x.z_actual[l]).collect::<Vec<_>>(), 1500)));
+                        series.push((
+                            format!("leg {} ref", l + 1),
+                            plot::decimate(
+                                &t,
+                                &d.iter().map(|x| x.z_reference[l]).collect::<Vec<_>>(),
+                                1500,
+                            ),
+                        ));
+                        series.push((
+                            format!("leg {} actual", l + 1),
+                            plot::decimate(
+                                &t,
+                                &d.iter().map(|x| x.z_actual[l]).collect::<Vec<_>>(),
+                                1500,
+                            ),
+                        ));
                     }
-                    out.push(plot::line_plot(&dir.join(format!("z_tracking_{cfg}")), &format!("leg z reference vs actual ({cfg})"), "time (s)", "z (m, base frame)", &series));
+                    out.push(plot::line_plot(
+                        &dir.join(format!("z_tracking_{cfg}")),
+                        &format!("leg z reference vs actual ({cfg})"),
+                        "time (s)",
+                        "z (m, base frame)",
+                        &series,
+                    ));
                 }
             }
         }

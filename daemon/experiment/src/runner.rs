@@ -37,7 +37,10 @@ pub struct Setup {
 
 /// Walks up from `start` to the folder holding `config/scenarios` and `Cargo.toml`.
 pub fn find_repo_root(start: &Path) -> Option<PathBuf> {
-    start.ancestors().find(|d| d.join("config/scenarios").is_dir() && d.join("Cargo.toml").is_file()).map(Path::to_path_buf)
+    start
+        .ancestors()
+        .find(|d| d.join("config/scenarios").is_dir() && d.join("Cargo.toml").is_file())
+        .map(Path::to_path_buf)
 }
 
 /// Finds binary `name`: the environment variable `env` if set, else beside this executable,
@@ -48,7 +51,11 @@ pub fn find_binary(name: &str, env: &str, repo: &Path) -> anyhow::Result<PathBuf
         && !p.is_empty()
     {
         let p = PathBuf::from(p);
-        return if p.is_file() { Ok(p) } else { anyhow::bail!("{env}={} is not a file", p.display()) };
+        return if p.is_file() {
+            Ok(p)
+        } else {
+            anyhow::bail!("{env}={} is not a file", p.display())
+        };
     }
     let mut tried = Vec::new();
     let mut candidates = Vec::new();
@@ -74,7 +81,11 @@ pub fn find_binary(name: &str, env: &str, repo: &Path) -> anyhow::Result<PathBuf
     }
     anyhow::bail!(
         "cannot find the '{name}' binary (build it with `cargo build --release -p {}` or set {env}); looked at: {}",
-        if name == "chirond" { "chiron-daemon" } else { "chiron-sim-hal" },
+        if name == "chirond" {
+            "chiron-daemon"
+        } else {
+            "chiron-sim-hal"
+        },
         tried.join(", ")
     )
 }
@@ -83,7 +94,9 @@ pub fn find_binary(name: &str, env: &str, repo: &Path) -> anyhow::Result<PathBuf
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     /// `chirond` exited while the run was going on.
-    #[error("chirond died mid-run ({status}) at simulation time {time_s:.3} s; last log lines:\n{log}")]
+    #[error(
+        "chirond died mid-run ({status}) at simulation time {time_s:.3} s; last log lines:\n{log}"
+    )]
     DaemonDied {
         /// Exit status text.
         status: String,
@@ -93,7 +106,9 @@ pub enum RunError {
         log: String,
     },
     /// `chiron-sim-hal` exited early.
-    #[error("chiron-sim-hal exited early ({status}) at simulation time {time_s:.3} s; last log lines:\n{log}")]
+    #[error(
+        "chiron-sim-hal exited early ({status}) at simulation time {time_s:.3} s; last log lines:\n{log}"
+    )]
     SimDied {
         /// Exit status text.
         status: String,
@@ -123,8 +138,10 @@ struct Proc {
 
 impl Proc {
     fn spawn(mut cmd: Command, log: &Path, stdout: &Path) -> anyhow::Result<Proc> {
-        let err = std::fs::File::create(log).map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", log.display()))?;
-        let out = std::fs::File::create(stdout).map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", stdout.display()))?;
+        let err = std::fs::File::create(log)
+            .map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", log.display()))?;
+        let out = std::fs::File::create(stdout)
+            .map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", stdout.display()))?;
         let prog = cmd.get_program().to_string_lossy().to_string();
         let child = cmd
             .stdin(Stdio::null())
@@ -132,7 +149,10 @@ impl Proc {
             .stderr(err)
             .spawn()
             .map_err(|e| anyhow::anyhow!("cannot start {prog}: {e}"))?;
-        Ok(Proc { child, log: log.to_path_buf() })
+        Ok(Proc {
+            child,
+            log: log.to_path_buf(),
+        })
     }
 
     fn exited(&mut self) -> Option<String> {
@@ -174,7 +194,8 @@ impl Drop for Proc {
     }
 }
 
-type ControlClientPort = iceoryx2::port::client::Client<Ipc, ControlRequest, (), ControlResponse, ()>;
+type ControlClientPort =
+    iceoryx2::port::client::Client<Ipc, ControlRequest, (), ControlResponse, ()>;
 type TelemetrySub = iceoryx2::port::subscriber::Subscriber<Ipc, Telemetry, ()>;
 
 /// The runner's side of the daemon's services: control client and telemetry recorder.
@@ -194,15 +215,32 @@ fn err(what: &str, e: impl std::fmt::Debug) -> anyhow::Error {
 impl Link {
     fn open(names: &ServiceNames, node_name: &str) -> anyhow::Result<Link> {
         let node = service::create_node(node_name)?;
-        let client = service::control(&node, names)?.client_builder().create().map_err(|e| err("control client", e))?;
-        let telemetry = service::telemetry(&node, names)?.subscriber_builder().create().map_err(|e| err("telemetry subscriber", e))?;
-        Ok(Link { _node: node, client, telemetry, samples: Vec::new(), last_seq: None, lost: 0 })
+        let client = service::control(&node, names)?
+            .client_builder()
+            .create()
+            .map_err(|e| err("control client", e))?;
+        let telemetry = service::telemetry(&node, names)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err("telemetry subscriber", e))?;
+        Ok(Link {
+            _node: node,
+            client,
+            telemetry,
+            samples: Vec::new(),
+            last_seq: None,
+            lost: 0,
+        })
     }
 
     /// Drains the telemetry queue; returns the newest HAL time seen, s.
     fn drain(&mut self) -> anyhow::Result<Option<f64>> {
         loop {
-            match self.telemetry.receive().map_err(|e| err("telemetry receive", e))? {
+            match self
+                .telemetry
+                .receive()
+                .map_err(|e| err("telemetry receive", e))?
+            {
                 Some(s) => {
                     let t: &Telemetry = s.payload();
                     if let Some(prev) = self.last_seq
@@ -220,17 +258,38 @@ impl Link {
 
     /// Sends `req` and waits up to `timeout` for the answer; a refusal is an error with the
     /// daemon's reason.
-    fn request(&mut self, what: &str, req: ControlRequest, timeout: Duration) -> Result<String, RunError> {
-        let fail = |reason: String| RunError::Control { what: what.to_string(), reason };
-        let pending = self.client.send_copy(req).map_err(|e| fail(format!("send: {e:?}")))?;
+    fn request(
+        &mut self,
+        what: &str,
+        req: ControlRequest,
+        timeout: Duration,
+    ) -> Result<String, RunError> {
+        let fail = |reason: String| RunError::Control {
+            what: what.to_string(),
+            reason,
+        };
+        let pending = self
+            .client
+            .send_copy(req)
+            .map_err(|e| fail(format!("send: {e:?}")))?;
         let t0 = Instant::now();
         loop {
-            if let Some(r) = pending.receive().map_err(|e| fail(format!("receive: {e:?}")))? {
+            if let Some(r) = pending
+                .receive()
+                .map_err(|e| fail(format!("receive: {e:?}")))?
+            {
                 let r: &ControlResponse = r.payload();
-                return if r.ok == 1 { Ok(r.text().to_string()) } else { Err(fail(format!("refused: {}", r.text()))) };
+                return if r.ok == 1 {
+                    Ok(r.text().to_string())
+                } else {
+                    Err(fail(format!("refused: {}", r.text())))
+                };
             }
             if t0.elapsed() > timeout {
-                return Err(fail(format!("no answer within {:.1} s", timeout.as_secs_f64())));
+                return Err(fail(format!(
+                    "no answer within {:.1} s",
+                    timeout.as_secs_f64()
+                )));
             }
             self.drain().map_err(RunError::Other)?;
             std::thread::sleep(Duration::from_micros(500));
@@ -259,12 +318,21 @@ fn values_req(kind: u32, leg: u32, v: &[f64]) -> ControlRequest {
 /// and `{attitude}` filled in.
 pub fn daemon_config(repo: &Path, spec: &RunSpec) -> anyhow::Result<String> {
     let path = repo.join("config/experiments/chirond.yaml");
-    let text = std::fs::read_to_string(&path).map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
     let (stiffness, attitude) = match spec.controller {
         Controller::Rigid => (Stiffness::Low, false),
-        Controller::Impedance { stiffness, attitude } => (stiffness, attitude.is_some() && spec.attitude_on_at_s.is_none()),
+        Controller::Impedance {
+            stiffness,
+            attitude,
+        } => (
+            stiffness,
+            attitude.is_some() && spec.attitude_on_at_s.is_none(),
+        ),
     };
-    Ok(text.replace("{stiffness}", stiffness.as_str()).replace("{attitude}", if attitude { "1" } else { "0" }))
+    Ok(text
+        .replace("{stiffness}", stiffness.as_str())
+        .replace("{attitude}", if attitude { "1" } else { "0" }))
 }
 
 /// The scenario folder of a run.
@@ -279,7 +347,13 @@ pub fn scenario_dir(repo: &Path, spec: &RunSpec) -> PathBuf {
 /// carries the simulator's own message.
 pub fn check_scenario(setup: &Setup, spec: &RunSpec) -> anyhow::Result<()> {
     let out = Command::new(&setup.sim_hal)
-        .args(["--check", "--scenario", &spec.scenario, "--seed", &setup.seed.to_string()])
+        .args([
+            "--check",
+            "--scenario",
+            &spec.scenario,
+            "--seed",
+            &setup.seed.to_string(),
+        ])
         .arg("--scenarios-dir")
         .arg(scenario_dir(&setup.repo, spec))
         .current_dir(&setup.repo)
@@ -299,7 +373,12 @@ pub fn check_scenario(setup: &Setup, spec: &RunSpec) -> anyhow::Result<()> {
 /// Runs one run, writing its files into `dir`; `progress` gets the simulation time (s) since
 /// the run started. On error the partial record (what was recorded until then) comes back with
 /// the error.
-pub fn run_one(setup: &Setup, spec: &RunSpec, dir: &Path, progress: &mut dyn FnMut(f64)) -> (RunRecord, Option<RunError>) {
+pub fn run_one(
+    setup: &Setup,
+    spec: &RunSpec,
+    dir: &Path,
+    progress: &mut dyn FnMut(f64),
+) -> (RunRecord, Option<RunError>) {
     let mut rec = RunRecord {
         spec: spec.clone(),
         t_ctrl_s: spec.settle_s,
@@ -326,15 +405,31 @@ pub fn run_one(setup: &Setup, spec: &RunSpec, dir: &Path, progress: &mut dyn FnM
     }
 }
 
-fn drive(setup: &Setup, spec: &RunSpec, dir: &Path, sim_csv: &Path, rec: &mut RunRecord, progress: &mut dyn FnMut(f64)) -> Result<(), RunError> {
-    let prefix = format!("chiron_exp_{}_{}", std::process::id(), chiron_ipc_types::random_id() % 1_000_000_000);
+fn drive(
+    setup: &Setup,
+    spec: &RunSpec,
+    dir: &Path,
+    sim_csv: &Path,
+    rec: &mut RunRecord,
+    progress: &mut dyn FnMut(f64),
+) -> Result<(), RunError> {
+    let prefix = format!(
+        "chiron_exp_{}_{}",
+        std::process::id(),
+        chiron_ipc_types::random_id() % 1_000_000_000
+    );
     let names = ServiceNames::new(&prefix);
     let cfg_path = dir.join("chirond.yaml");
     let cfg = daemon_config(&setup.repo, spec)?;
-    std::fs::write(&cfg_path, cfg).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", cfg_path.display()))?;
+    std::fs::write(&cfg_path, cfg)
+        .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", cfg_path.display()))?;
 
     let mut d = Command::new(&setup.chirond);
-    d.arg("--config").arg(&cfg_path).arg("--service-prefix").arg(&prefix).current_dir(&setup.repo);
+    d.arg("--config")
+        .arg(&cfg_path)
+        .arg("--service-prefix")
+        .arg(&prefix)
+        .current_dir(&setup.repo);
     let mut daemon = Proc::spawn(d, &dir.join("chirond.log"), &dir.join("chirond.stdout"))?;
     let mut link = Link::open(&names, &format!("exp_{}", std::process::id()))?;
 
@@ -342,12 +437,22 @@ fn drive(setup: &Setup, spec: &RunSpec, dir: &Path, sim_csv: &Path, rec: &mut Ru
     let t0 = Instant::now();
     loop {
         if let Some(status) = daemon.exited() {
-            return Err(RunError::DaemonDied { status, time_s: 0.0, log: daemon.log_tail() });
+            return Err(RunError::DaemonDied {
+                status,
+                time_s: 0.0,
+                log: daemon.log_tail(),
+            });
         }
-        match link.request("STATUS", req(request_kind::STATUS), Duration::from_millis(300)) {
+        match link.request(
+            "STATUS",
+            req(request_kind::STATUS),
+            Duration::from_millis(300),
+        ) {
             Ok(_) => break,
             Err(e) if t0.elapsed() > Duration::from_secs(20) => {
-                return Err(RunError::Other(anyhow::anyhow!("chirond did not answer the control service within 20 s: {e}")));
+                return Err(RunError::Other(anyhow::anyhow!(
+                    "chirond did not answer the control service within 20 s: {e}"
+                )));
             }
             Err(_) => {}
         }
@@ -356,21 +461,32 @@ fn drive(setup: &Setup, spec: &RunSpec, dir: &Path, sim_csv: &Path, rec: &mut Ru
     let total_s = spec.settle_s + spec.duration_s;
     let max_cycles = ((total_s + 0.5) / PERIOD_S).ceil() as u64;
     let mut s = Command::new(&setup.sim_hal);
-    s.args(["--scenario", &spec.scenario, "--seed", &setup.seed.to_string(), "--max-cycles", &max_cycles.to_string()])
-        .arg("--scenarios-dir")
-        .arg(scenario_dir(&setup.repo, spec))
-        .arg("--telemetry")
-        .arg(sim_csv)
-        .arg("--service-prefix")
-        .arg(&prefix)
-        .current_dir(&setup.repo);
+    s.args([
+        "--scenario",
+        &spec.scenario,
+        "--seed",
+        &setup.seed.to_string(),
+        "--max-cycles",
+        &max_cycles.to_string(),
+    ])
+    .arg("--scenarios-dir")
+    .arg(scenario_dir(&setup.repo, spec))
+    .arg("--telemetry")
+    .arg(sim_csv)
+    .arg("--service-prefix")
+    .arg(&prefix)
+    .current_dir(&setup.repo);
     if setup.lockstep {
         s.args(["--lockstep", "--lockstep-timeout", "0.5"]);
     }
     let mut sim = Proc::spawn(s, &dir.join("sim-hal.log"), &dir.join("sim-hal.stdout"))?;
 
     let result = control_loop(setup, spec, &mut link, &mut daemon, &mut sim, rec, progress);
-    let _ = link.request("SET_DRIVE", values_req(request_kind::SET_DRIVE, 0, &[0.0, 0.0, 0.0]), Duration::from_millis(300));
+    let _ = link.request(
+        "SET_DRIVE",
+        values_req(request_kind::SET_DRIVE, 0, &[0.0, 0.0, 0.0]),
+        Duration::from_millis(300),
+    );
     sim.stop(Duration::from_secs(5));
     let _ = link.drain();
     daemon.stop(Duration::from_secs(5));
@@ -398,7 +514,11 @@ fn control_loop(
     let end = spec.settle_s + spec.duration_s;
     loop {
         if let Some(status) = daemon.exited() {
-            return Err(RunError::DaemonDied { status, time_s: now, log: daemon.log_tail() });
+            return Err(RunError::DaemonDied {
+                status,
+                time_s: now,
+                log: daemon.log_tail(),
+            });
         }
         if let Some(t) = link.drain()? {
             if t > now {
@@ -410,7 +530,11 @@ fn control_loop(
             if now + 0.1 >= end {
                 return Ok(());
             }
-            return Err(RunError::SimDied { status, time_s: now, log: sim.log_tail() });
+            return Err(RunError::SimDied {
+                status,
+                time_s: now,
+                log: sim.log_tail(),
+            });
         }
         if last_new.elapsed() > Duration::from_secs(20) {
             return Err(RunError::Other(anyhow::anyhow!(
@@ -432,21 +556,46 @@ fn control_loop(
         }
         if started {
             let tc = now - t_ctrl;
-            if !step_done && let Some(st) = &spec.step && tc >= st.at_s {
-                link.request("SET_REFERENCE_OFFSET", values_req(request_kind::SET_REFERENCE_OFFSET, st.leg, &st.offset_m), Duration::from_secs(2))?;
+            if !step_done
+                && let Some(st) = &spec.step
+                && tc >= st.at_s
+            {
+                link.request(
+                    "SET_REFERENCE_OFFSET",
+                    values_req(request_kind::SET_REFERENCE_OFFSET, st.leg, &st.offset_m),
+                    Duration::from_secs(2),
+                )?;
                 step_done = true;
             }
-            if !att_done && let Some(on) = spec.attitude_on_at_s && tc >= on {
-                link.request("SET_ATTITUDE_ENABLED", values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[1.0]), Duration::from_secs(2))?;
+            if !att_done
+                && let Some(on) = spec.attitude_on_at_s
+                && tc >= on
+            {
+                link.request(
+                    "SET_ATTITUDE_ENABLED",
+                    values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[1.0]),
+                    Duration::from_secs(2),
+                )?;
                 att_done = true;
             }
-            if let Some(dr) = &spec.drive && tc >= next_drive {
-                let v = if tc < dr.start_s { 0.0 } else { dr.speed_m_s * ((tc - dr.start_s) / dr.ramp_s).min(1.0) };
-                link.request("SET_DRIVE", values_req(request_kind::SET_DRIVE, 0, &[v, 0.0, 0.0]), Duration::from_secs(2))?;
+            if let Some(dr) = &spec.drive
+                && tc >= next_drive
+            {
+                let v = if tc < dr.start_s {
+                    0.0
+                } else {
+                    dr.speed_m_s * ((tc - dr.start_s) / dr.ramp_s).min(1.0)
+                };
+                link.request(
+                    "SET_DRIVE",
+                    values_req(request_kind::SET_DRIVE, 0, &[v, 0.0, 0.0]),
+                    Duration::from_secs(2),
+                )?;
                 next_drive = tc + 0.05;
             }
             if let Some(last) = link.samples.last()
-                && (last.roll_pitch[0].abs() > spec.fall_limit_rad || last.roll_pitch[1].abs() > spec.fall_limit_rad)
+                && (last.roll_pitch[0].abs() > spec.fall_limit_rad
+                    || last.roll_pitch[1].abs() > spec.fall_limit_rad)
             {
                 return Ok(()); // fell: nothing more to learn from this run
             }
@@ -461,20 +610,64 @@ fn control_loop(
 fn start_controller(spec: &RunSpec, link: &mut Link) -> Result<(), RunError> {
     let t = Duration::from_secs(3);
     // Homing may have stopped by itself; a refusal here is not an error.
-    let _ = link.request("STOP_PLUGIN homing", plugin_req(request_kind::STOP_PLUGIN, "homing"), t);
+    let _ = link.request(
+        "STOP_PLUGIN homing",
+        plugin_req(request_kind::STOP_PLUGIN, "homing"),
+        t,
+    );
     let plugin = spec.controller.plugin();
-    link.request(&format!("START_PLUGIN {plugin}"), plugin_req(request_kind::START_PLUGIN, plugin), t)?;
-    if let Controller::Impedance { stiffness, attitude } = spec.controller {
+    link.request(
+        &format!("START_PLUGIN {plugin}"),
+        plugin_req(request_kind::START_PLUGIN, plugin),
+        t,
+    )?;
+    if let Controller::Impedance {
+        stiffness,
+        attitude,
+    } = spec.controller
+    {
         for leg in 0..4 {
-            link.request("SET_STIFFNESS", values_req(request_kind::SET_STIFFNESS, leg, &stiffness.values()), t)?;
-            link.request("SET_DAMPING", values_req(request_kind::SET_DAMPING, leg, &[Stiffness::DAMPING_RATIO; 6]), t)?;
+            link.request(
+                "SET_STIFFNESS",
+                values_req(request_kind::SET_STIFFNESS, leg, &stiffness.values()),
+                t,
+            )?;
+            link.request(
+                "SET_DAMPING",
+                values_req(
+                    request_kind::SET_DAMPING,
+                    leg,
+                    &[Stiffness::DAMPING_RATIO; 6],
+                ),
+                t,
+            )?;
         }
         if let Some(g) = attitude {
-            link.request("SET_ATTITUDE_GAINS", values_req(request_kind::SET_ATTITUDE_GAINS, 0, &[g.kp, g.zeta, g.kp, g.zeta]), t)?;
-            let on = if spec.attitude_on_at_s.is_none() { 1.0 } else { 0.0 };
-            link.request("SET_ATTITUDE_ENABLED", values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[on]), t)?;
+            link.request(
+                "SET_ATTITUDE_GAINS",
+                values_req(
+                    request_kind::SET_ATTITUDE_GAINS,
+                    0,
+                    &[g.kp, g.zeta, g.kp, g.zeta],
+                ),
+                t,
+            )?;
+            let on = if spec.attitude_on_at_s.is_none() {
+                1.0
+            } else {
+                0.0
+            };
+            link.request(
+                "SET_ATTITUDE_ENABLED",
+                values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[on]),
+                t,
+            )?;
         } else {
-            link.request("SET_ATTITUDE_ENABLED", values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[0.0]), t)?;
+            link.request(
+                "SET_ATTITUDE_ENABLED",
+                values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[0.0]),
+                t,
+            )?;
         }
     }
     Ok(())

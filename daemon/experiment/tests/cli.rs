@@ -8,11 +8,21 @@ fn exe() -> Command {
 
 #[test]
 fn unknown_experiment_is_named_with_the_known_ones() {
-    let out = exe().args(["no-such-experiment", "--out"]).arg(std::env::temp_dir().join("chiron-exp-unknown")).output().unwrap();
+    let out = exe()
+        .args(["no-such-experiment", "--out"])
+        .arg(std::env::temp_dir().join("chiron-exp-unknown"))
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("unknown experiment 'no-such-experiment'"), "{err}");
-    assert!(err.contains("rough-terrain") && err.contains("attitude-slopes"), "{err}");
+    assert!(
+        err.contains("unknown experiment 'no-such-experiment'"),
+        "{err}"
+    );
+    assert!(
+        err.contains("rough-terrain") && err.contains("attitude-slopes"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -28,11 +38,18 @@ fn unwritable_output_folder_is_an_error_naming_it() {
     let file = std::env::temp_dir().join(format!("chiron-exp-file-{}", std::process::id()));
     std::fs::write(&file, b"x").unwrap();
     let out_dir = file.join("report");
-    let out = exe().args(["rough-terrain", "--short", "--out"]).arg(&out_dir).output().unwrap();
+    let out = exe()
+        .args(["rough-terrain", "--short", "--out"])
+        .arg(&out_dir)
+        .output()
+        .unwrap();
     let _ = std::fs::remove_file(&file);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("output folder") && err.contains(&out_dir.display().to_string()), "{err}");
+    assert!(
+        err.contains("output folder") && err.contains(&out_dir.display().to_string()),
+        "{err}"
+    );
 }
 
 #[test]
@@ -40,7 +57,18 @@ fn list_shows_every_experiment() {
     let out = exe().arg("--list").output().unwrap();
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    for n in ["step-lifted", "step-ground", "rough-terrain", "moving-blocks", "attitude-step", "attitude-slopes", "demo"] {
-        assert!(text.lines().any(|l| l.starts_with(n)), "{n} not listed:\n{text}");
+    for n in [
+        "step-lifted",
+        "step-ground",
+        "rough-terrain",
+        "moving-blocks",
+        "attitude-step",
+        "attitude-slopes",
+        "demo",
+    ] {
+        assert!(
+            text.lines().any(|l| l.starts_with(n)),
+            "{n} not listed:\n{text}"
+        );
     }
 }

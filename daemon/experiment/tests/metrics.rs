@@ -23,7 +23,10 @@ fn quantiles_and_iqr_by_linear_interpolation() {
 fn box_stats_use_tukey_whiskers() {
     // Q1 2, Q3 4, IQR 2, fences -1 and 7: 100 is an outlier, the upper whisker is 4.
     let b = BoxStats::of(&[1.0, 2.0, 3.0, 4.0, 100.0]).unwrap();
-    assert_eq!((b.min, b.q1, b.median, b.q3, b.max), (1.0, 2.0, 3.0, 4.0, 100.0));
+    assert_eq!(
+        (b.min, b.q1, b.median, b.q3, b.max),
+        (1.0, 2.0, 3.0, 4.0, 100.0)
+    );
     assert_eq!((b.whisker_lo, b.whisker_hi), (1.0, 4.0));
     assert!(BoxStats::of(&[]).is_none());
 }
@@ -46,7 +49,16 @@ fn contact_loss_events_and_durations() {
 
 fn first_order(tau: f64, t_step: f64, y0: f64, dy: f64) -> (Vec<f64>, Vec<f64>) {
     let t: Vec<f64> = (0..=12_000).map(|i| i as f64 * 0.001).collect();
-    let y = t.iter().map(|&ti| if ti < t_step { y0 } else { y0 + dy * (1.0 - (-(ti - t_step) / tau).exp()) }).collect();
+    let y = t
+        .iter()
+        .map(|&ti| {
+            if ti < t_step {
+                y0
+            } else {
+                y0 + dy * (1.0 - (-(ti - t_step) / tau).exp())
+            }
+        })
+        .collect();
     (t, y)
 }
 
@@ -68,11 +80,18 @@ fn underdamped_step_overshoot_matches_the_formula() {
     let (z, w) = (0.5f64, 1.0f64);
     let wd = w * (1.0 - z * z).sqrt();
     let t: Vec<f64> = (0..=30_000).map(|i| i as f64 * 0.001).collect();
-    let y: Vec<f64> =
-        t.iter().map(|&t| 1.0 - (-z * w * t).exp() * ((wd * t).cos() + z / (1.0 - z * z).sqrt() * (wd * t).sin())).collect();
+    let y: Vec<f64> = t
+        .iter()
+        .map(|&t| {
+            1.0 - (-z * w * t).exp() * ((wd * t).cos() + z / (1.0 - z * z).sqrt() * (wd * t).sin())
+        })
+        .collect();
     let m = step_response(&t, &y, 0.0, 0.0, 1.0, 0.02).unwrap();
     assert!(close(m.overshoot_pct, 16.30, 0.02), "{m:?}");
-    assert!(m.settling_time_s.unwrap() > 5.0 && m.settling_time_s.unwrap() < 9.0, "{m:?}");
+    assert!(
+        m.settling_time_s.unwrap() > 5.0 && m.settling_time_s.unwrap() < 9.0,
+        "{m:?}"
+    );
 }
 
 #[test]
@@ -82,7 +101,10 @@ fn step_that_never_arrives_has_no_rise_or_settling() {
     assert_eq!(m.rise_time_s, None);
     assert_eq!(m.settling_time_s, None);
     assert!(close(m.steady_error, 0.5, 1e-3));
-    assert!(step_response(&t, &y, 0.0, 1.0, 1.0, 0.02).is_none(), "zero step");
+    assert!(
+        step_response(&t, &y, 0.0, 1.0, 1.0, 0.02).is_none(),
+        "zero step"
+    );
 }
 
 #[test]
@@ -94,7 +116,10 @@ fn regulation_settles_or_diverges() {
     assert!(close(r.settling_time_s.unwrap(), 20f64.ln(), 2e-3), "{r:?}");
     assert!(!r.diverged && r.overshoot_pct == 0.0);
     // Growing oscillation: 0.1 cos(2t) e^(0.3 t).
-    let e: Vec<f64> = t.iter().map(|t| 0.1 * (2.0 * t).cos() * (0.3 * t).exp()).collect();
+    let e: Vec<f64> = t
+        .iter()
+        .map(|t| 0.1 * (2.0 * t).cos() * (0.3 * t).exp())
+        .collect();
     let r = regulation(&t, &e, 0.0, 0.05).unwrap();
     assert!(r.diverged && r.settling_time_s.is_none(), "{r:?}");
     assert!(r.overshoot_pct > 100.0);

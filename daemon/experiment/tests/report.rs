@@ -29,12 +29,28 @@ fn record(spec: &experiment::RunSpec, amp: f64, drops: usize) -> RunRecord {
         sim.pitch_rate.push(-amp * (2.0 * t).sin());
         for leg in 0..4 {
             // Leg 1 loses contact for 20 ms at `drops` evenly spaced times after t = 1 s.
-            let off = leg == 0 && drops > 0 && t > 1.0 && ((t - 1.0) * drops as f64 / 8.9).fract() < 0.002;
-            sim.fz[leg].push(if off { 0.0 } else { 600.0 + 50.0 * (7.0 * t).sin() });
+            let off = leg == 0 && (0..drops).any(|j| (1000 + j * 500..1010 + j * 500).contains(&i));
+            sim.fz[leg].push(if off {
+                0.0
+            } else {
+                600.0 + 50.0 * (7.0 * t).sin()
+            });
         }
-        daemon.push(DaemonSample { time_s: t, compute_us: 20.0 + (i % 10) as f64, wake_us: 30.0, ..Default::default() });
+        daemon.push(DaemonSample {
+            time_s: t,
+            compute_us: 20.0 + (i % 10) as f64,
+            wake_us: 30.0,
+            ..Default::default()
+        });
     }
-    RunRecord { spec: spec.clone(), t_ctrl_s: 0.5, sim, daemon, telemetry_lost: 0, complete: true }
+    RunRecord {
+        spec: spec.clone(),
+        t_ctrl_s: 0.5,
+        sim,
+        daemon,
+        telemetry_lost: 0,
+        complete: true,
+    }
 }
 
 #[test]
@@ -42,15 +58,34 @@ fn rough_terrain_report_files_shape_and_findings() {
     let exp = experiment::by_name("rough-terrain", true).unwrap();
     let amps = [0.10, 0.02, 0.05, 0.095];
     let drops = [6, 0, 2, 4];
-    let recs: Vec<RunRecord> = exp.runs.iter().zip(amps).zip(drops).map(|((s, a), d)| record(s, a, d)).collect();
+    let recs: Vec<RunRecord> = exp
+        .runs
+        .iter()
+        .zip(amps)
+        .zip(drops)
+        .map(|((s, a), d)| record(s, a, d))
+        .collect();
     let dir = temp_dir("rough");
     report::prepare_out_dir(&dir).unwrap();
     let r = report::write_report(&dir, &exp, 7, &recs, None).unwrap();
     assert!(r.complete);
-    for f in ["summary.json", "summary.md", "metrics.csv", "roll_box.svg", "roll_box.png", "roll_rate_box.svg", "fz_rigid.png"] {
-        assert!(dir.join(f).is_file(), "{f} missing; plot errors: {:?}", r.plot_errors);
+    for f in [
+        "summary.json",
+        "summary.md",
+        "metrics.csv",
+        "roll_box.svg",
+        "roll_box.png",
+        "roll_rate_box.svg",
+        "fz_rigid.png",
+    ] {
+        assert!(
+            dir.join(f).is_file(),
+            "{f} missing; plot errors: {:?}",
+            r.plot_errors
+        );
     }
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(json["experiment"], "rough-terrain");
     assert_eq!(json["seed"], 7);
     let runs = json["runs"].as_array().unwrap();
@@ -58,7 +93,10 @@ fn rough_terrain_report_files_shape_and_findings() {
     assert_eq!(runs[1]["config"], "low");
     // IQR of a sine of amplitude A sampled evenly over whole periods ≈ 2 A sin(π/4) = 1.414 A.
     let low_iqr = runs[1]["metrics"]["roll_iqr_rad"].as_f64().unwrap();
-    assert!((low_iqr - 0.02 * std::f64::consts::SQRT_2).abs() < 0.002, "{low_iqr}");
+    assert!(
+        (low_iqr - 0.02 * std::f64::consts::SQRT_2).abs() < 0.002,
+        "{low_iqr}"
+    );
     assert_eq!(runs[0]["metrics"]["contact_losses"].as_f64(), Some(6.0));
     assert_eq!(runs[1]["metrics"]["contact_losses"].as_f64(), Some(0.0));
     assert_eq!(runs[0]["metrics"]["fell"], false);
@@ -74,7 +112,13 @@ fn rough_terrain_report_files_shape_and_findings() {
     }
     // Low has the narrowest spread and no losses: those claims agree. High (0.095) vs rigid
     // (0.10): roll range differs by 2 × 0.005 = 0.01 rad ≤ 0.03: agrees too.
-    let verdict = |needle: &str| findings.iter().find(|f| f["claim"].as_str().unwrap().contains(needle)).unwrap()["agrees"].as_bool();
+    let verdict = |needle: &str| {
+        findings
+            .iter()
+            .find(|f| f["claim"].as_str().unwrap().contains(needle))
+            .unwrap()["agrees"]
+            .as_bool()
+    };
     assert_eq!(verdict("narrowest roll-rate"), Some(true));
     assert_eq!(verdict("loses contact least"), Some(true));
     assert_eq!(verdict("less often than the rigid"), Some(true));
@@ -88,12 +132,28 @@ fn rough_terrain_report_files_shape_and_findings() {
 fn disagreement_is_reported() {
     // The rigid baseline has the narrowest spread here: the thesis's claim must come out false.
     let exp = experiment::by_name("demo", true).unwrap();
-    let recs: Vec<RunRecord> = exp.runs.iter().zip([0.01, 0.08]).map(|(s, a)| record(s, a, 0)).collect();
-    let pairs: Vec<_> = recs.iter().map(|r| (r.spec.config.clone(), analysis::run_metrics("demo", r))).collect();
+    let recs: Vec<RunRecord> = exp
+        .runs
+        .iter()
+        .zip([0.01, 0.08])
+        .map(|(s, a)| record(s, a, 0))
+        .collect();
+    let pairs: Vec<_> = recs
+        .iter()
+        .map(|r| (r.spec.config.clone(), analysis::run_metrics("demo", r)))
+        .collect();
     let f = analysis::findings("demo", &pairs);
-    let roll = f.iter().find(|f| f.claim.contains("narrowest roll spread")).unwrap();
+    let roll = f
+        .iter()
+        .find(|f| f.claim.contains("narrowest roll spread"))
+        .unwrap();
     assert!(!roll.agrees, "{roll:?}");
-    assert!(roll.evidence.contains("rigid roll_iqr_rad=0.0141"), "{}", roll.evidence);
+    assert!(
+        roll.evidence.contains("rigid roll_iqr_rad=0.014")
+            && roll.evidence.contains("low roll_iqr_rad=0.11"),
+        "{}",
+        roll.evidence
+    );
 }
 
 #[test]
@@ -103,14 +163,26 @@ fn partial_report_is_marked_incomplete() {
     first.complete = false;
     let dir = temp_dir("partial");
     report::prepare_out_dir(&dir).unwrap();
-    let r = report::write_report(&dir, &exp, 1, &[first], Some("chirond died mid-run (signal 9)")).unwrap();
+    let r = report::write_report(
+        &dir,
+        &exp,
+        1,
+        &[first],
+        Some("chirond died mid-run (signal 9)"),
+    )
+    .unwrap();
     assert!(!r.complete);
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(json["complete"], false);
     assert!(json["error"].as_str().unwrap().contains("chirond died"));
     assert_eq!(json["runs"].as_array().unwrap().len(), 1);
     assert_eq!(json["runs"][0]["metrics"]["complete"], false);
-    assert!(std::fs::read_to_string(dir.join("summary.md")).unwrap().contains("INCOMPLETE"));
+    assert!(
+        std::fs::read_to_string(dir.join("summary.md"))
+            .unwrap()
+            .contains("INCOMPLETE")
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -124,20 +196,43 @@ fn step_metrics_from_daemon_telemetry() {
     for i in 0..3000 {
         let t = i as f64 * 0.002;
         // First-order response with τ = 0.2 s to 90 % of the 0.1 m step: 1 cm steady error.
-        let z = -0.6 + if t < step_at { 0.0 } else { 0.09 * (1.0 - (-(t - step_at) / 0.2).exp()) };
-        let mut s = DaemonSample { time_s: t, compute_us: 15.0, ..Default::default() };
+        let z = -0.6
+            + if t < step_at {
+                0.0
+            } else {
+                0.09 * (1.0 - (-(t - step_at) / 0.2).exp())
+            };
+        let mut s = DaemonSample {
+            time_s: t,
+            compute_us: 15.0,
+            ..Default::default()
+        };
         s.z_actual[0] = z;
         s.z_reference[0] = if t < step_at { -0.6 } else { -0.5 };
         daemon.push(s);
         sim.time_s.push(t);
-        for v in [&mut sim.base_x, &mut sim.base_z, &mut sim.roll, &mut sim.pitch, &mut sim.roll_rate, &mut sim.pitch_rate] {
+        for v in [
+            &mut sim.base_x,
+            &mut sim.base_z,
+            &mut sim.roll,
+            &mut sim.pitch,
+            &mut sim.roll_rate,
+            &mut sim.pitch_rate,
+        ] {
             v.push(0.0);
         }
         for l in 0..4 {
             sim.fz[l].push(500.0);
         }
     }
-    let rec = RunRecord { spec: spec.clone(), t_ctrl_s: 0.5, sim, daemon, telemetry_lost: 0, complete: true };
+    let rec = RunRecord {
+        spec: spec.clone(),
+        t_ctrl_s: 0.5,
+        sim,
+        daemon,
+        telemetry_lost: 0,
+        complete: true,
+    };
     let m = analysis::run_metrics("step-ground", &rec);
     let g = |k: &str| m.get(k).map(|v| v.as_f64());
     assert!((g("steady_error_m").unwrap() - 0.01).abs() < 1e-4, "{m:?}");

@@ -15,18 +15,30 @@ use std::sync::Mutex;
 static SERIAL: Mutex<()> = Mutex::new(());
 
 fn repo() -> PathBuf {
-    runner::find_repo_root(Path::new(env!("CARGO_MANIFEST_DIR"))).expect("repository root above the crate")
+    runner::find_repo_root(Path::new(env!("CARGO_MANIFEST_DIR")))
+        .expect("repository root above the crate")
 }
 
 /// What is missing for experiment `name` to run end to end (empty: nothing).
 fn missing_pieces(name: &str) -> Vec<String> {
     let repo = repo();
     let mut missing = Vec::new();
-    let chirond = runner::find_binary("chirond", "CHIROND", &repo).map_err(|e| missing.push(e.to_string())).ok();
-    let sim_hal = runner::find_binary("chiron-sim-hal", "CHIRON_SIM_HAL", &repo).map_err(|e| missing.push(e.to_string())).ok();
+    let chirond = runner::find_binary("chirond", "CHIROND", &repo)
+        .map_err(|e| missing.push(e.to_string()))
+        .ok();
+    let sim_hal = runner::find_binary("chiron-sim-hal", "CHIRON_SIM_HAL", &repo)
+        .map_err(|e| missing.push(e.to_string()))
+        .ok();
     let exp = experiment::by_name(name, true).expect("known experiment");
     if let Some(sim_hal) = &sim_hal {
-        let setup = Setup { repo: repo.clone(), chirond: PathBuf::new(), sim_hal: sim_hal.clone(), lockstep: true, seed: 1, kill_daemon_at_s: None };
+        let setup = Setup {
+            repo: repo.clone(),
+            chirond: PathBuf::new(),
+            sim_hal: sim_hal.clone(),
+            lockstep: true,
+            seed: 1,
+            kill_daemon_at_s: None,
+        };
         let mut seen = std::collections::BTreeSet::new();
         for spec in exp.runs.iter().filter(|s| seen.insert(s.scenario.clone())) {
             if let Err(e) = runner::check_scenario(&setup, spec) {
@@ -39,7 +51,13 @@ fn missing_pieces(name: &str) -> Vec<String> {
         std::fs::create_dir_all(&dir).unwrap();
         let cfg = dir.join("chirond.yaml");
         std::fs::write(&cfg, runner::daemon_config(&repo, &exp.runs[0]).unwrap()).unwrap();
-        let out = Command::new(chirond).arg("check-config").arg("--config").arg(&cfg).current_dir(&repo).output().unwrap();
+        let out = Command::new(chirond)
+            .arg("check-config")
+            .arg("--config")
+            .arg(&cfg)
+            .current_dir(&repo)
+            .output()
+            .unwrap();
         if !out.status.success() {
             missing.push(format!(
                 "chirond rejects the experiment's daemon configuration (config/experiments/chirond.yaml: plugins impedance_control, omnisteering): {}",
@@ -52,11 +70,18 @@ fn missing_pieces(name: &str) -> Vec<String> {
 
 fn run_short(name: &str, extra_env: &[(&str, &str)]) -> (std::process::Output, PathBuf) {
     let missing = missing_pieces(name);
-    assert!(missing.is_empty(), "experiment '{name}' cannot run end to end; missing:\n  - {}", missing.join("\n  - "));
-    let out_dir = std::env::temp_dir().join(format!("chiron-exp-system-{name}-{}", std::process::id()));
+    assert!(
+        missing.is_empty(),
+        "experiment '{name}' cannot run end to end; missing:\n  - {}",
+        missing.join("\n  - ")
+    );
+    let out_dir =
+        std::env::temp_dir().join(format!("chiron-exp-system-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out_dir);
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_chiron-experiment"));
-    cmd.args([name, "--short", "--seed", "3", "--out"]).arg(&out_dir).current_dir(repo());
+    cmd.args([name, "--short", "--seed", "3", "--out"])
+        .arg(&out_dir)
+        .current_dir(repo());
     for (k, v) in extra_env {
         cmd.env(k, v);
     }
@@ -69,9 +94,13 @@ fn in_bounds(name: &str, v: f64) -> bool {
         return false;
     }
     match name {
-        n if n.ends_with("_rad") => (0.0..=std::f64::consts::PI).contains(&v.abs()) && (!n.contains("iqr") || v >= 0.0),
+        n if n.ends_with("_rad") => {
+            (0.0..=std::f64::consts::PI).contains(&v.abs()) && (!n.contains("iqr") || v >= 0.0)
+        }
         n if n.ends_with("_rad_s") => (0.0..=100.0).contains(&v),
-        n if n.starts_with("contact_losses") || n == "samples" || n == "telemetry_lost" => v >= 0.0 && v.fract() == 0.0,
+        n if n.starts_with("contact_losses") || n == "samples" || n == "telemetry_lost" => {
+            v >= 0.0 && v.fract() == 0.0
+        }
         "peak_fz_n" => (0.0..=1e5).contains(&v),
         n if n.ends_with("_us") => v > 0.0 && v <= 2000.0,
         n if n.ends_with("_s") => (0.0..=600.0).contains(&v),
@@ -83,35 +112,77 @@ fn in_bounds(name: &str, v: f64) -> bool {
 
 fn check_report(name: &str, out: &std::process::Output, dir: &Path) {
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "chiron-experiment {name} --short failed ({}):\n{stderr}", out.status);
+    assert!(
+        out.status.success(),
+        "chiron-experiment {name} --short failed ({}):\n{stderr}",
+        out.status
+    );
     for f in ["summary.json", "summary.md", "metrics.csv"] {
-        assert!(dir.join(f).is_file(), "{name}: {f} missing in {}", dir.display());
+        assert!(
+            dir.join(f).is_file(),
+            "{name}: {f} missing in {}",
+            dir.display()
+        );
     }
-    let svg = std::fs::read_dir(dir).unwrap().filter_map(|e| e.ok()).filter(|e| e.path().extension().is_some_and(|x| x == "svg")).count();
-    let png = std::fs::read_dir(dir).unwrap().filter_map(|e| e.ok()).filter(|e| e.path().extension().is_some_and(|x| x == "png")).count();
-    assert!(svg > 0 && svg == png, "{name}: {svg} SVG and {png} PNG plots");
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let svg = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().extension().is_some_and(|x| x == "svg"))
+        .count();
+    let png = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().extension().is_some_and(|x| x == "png"))
+        .count();
+    assert!(
+        svg > 0 && svg == png,
+        "{name}: {svg} SVG and {png} PNG plots"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(json["experiment"], name);
-    assert_eq!(json["complete"], true, "{name}: report not complete: {}", json["error"]);
+    assert_eq!(
+        json["complete"], true,
+        "{name}: report not complete: {}",
+        json["error"]
+    );
     let exp = experiment::by_name(name, true).unwrap();
     let runs = json["runs"].as_array().unwrap();
     assert_eq!(runs.len(), exp.runs.len());
     for r in runs {
         let m = r["metrics"].as_object().unwrap();
-        assert!(m["samples"].as_f64().unwrap() > 100.0, "{name}/{}: too few samples", r["config"]);
-        assert!(m.contains_key("cycle_p99_us"), "{name}/{}: no daemon telemetry", r["config"]);
+        assert!(
+            m["samples"].as_f64().unwrap() > 100.0,
+            "{name}/{}: too few samples",
+            r["config"]
+        );
+        assert!(
+            m.contains_key("cycle_p99_us"),
+            "{name}/{}: no daemon telemetry",
+            r["config"]
+        );
         for (k, v) in m {
             match v {
                 serde_json::Value::Bool(_) => {}
                 serde_json::Value::Number(n) => {
                     let x = n.as_f64().unwrap();
-                    assert!(in_bounds(k, x), "{name}/{}: {k} = {x} is outside physical bounds", r["config"]);
+                    assert!(
+                        in_bounds(k, x),
+                        "{name}/{}: {k} = {x} is outside physical bounds",
+                        r["config"]
+                    );
                 }
-                other => panic!("{name}/{}: {k} is neither a number nor a bool: {other}", r["config"]),
+                other => panic!(
+                    "{name}/{}: {k} is neither a number nor a bool: {other}",
+                    r["config"]
+                ),
             }
         }
     }
-    assert!(!json["findings"].as_array().unwrap().is_empty(), "{name}: no findings");
+    assert!(
+        !json["findings"].as_array().unwrap().is_empty(),
+        "{name}: no findings"
+    );
     let _ = std::fs::remove_dir_all(dir);
 }
 
@@ -161,15 +232,27 @@ fn daemon_dying_mid_run_gives_a_clear_error_and_an_incomplete_report() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     // Killed 0.5 s of simulation time after the controller starts in the first run.
     let at = experiment::by_name("demo", true).unwrap().runs[0].settle_s + 0.5;
-    let (out, dir) = run_short("demo", &[("CHIRON_EXPERIMENT_KILL_DAEMON_AT", &at.to_string())]);
+    let (out, dir) = run_short(
+        "demo",
+        &[("CHIRON_EXPERIMENT_KILL_DAEMON_AT", &at.to_string())],
+    );
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("chirond died mid-run"), "{stderr}");
     assert!(stderr.contains("marked incomplete"), "{stderr}");
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(json["complete"], false);
     assert!(json["error"].as_str().unwrap().contains("chirond died"));
-    assert_eq!(json["runs"].as_array().unwrap().len(), 1, "the partial first run is kept");
-    assert!(std::fs::read_to_string(dir.join("summary.md")).unwrap().contains("INCOMPLETE"));
+    assert_eq!(
+        json["runs"].as_array().unwrap().len(),
+        1,
+        "the partial first run is kept"
+    );
+    assert!(
+        std::fs::read_to_string(dir.join("summary.md"))
+            .unwrap()
+            .contains("INCOMPLETE")
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
