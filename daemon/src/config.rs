@@ -133,6 +133,10 @@ pub struct WatchdogConfig {
     /// Window for `overrun_limit`, cycles.
     #[serde(default = "default_overrun_window")]
     pub overrun_window: u32,
+    /// A lockstep HAL (simulator waiting for each command) may pause between samples for as
+    /// long as its physics takes; it counts as lost only after this much silence, s.
+    #[serde(default = "default_lockstep_hal_lost")]
+    pub lockstep_hal_lost_s: f64,
     /// Wait strategy of the RT thread.
     #[serde(default = "default_wait")]
     pub wait: WaitStrategy,
@@ -153,6 +157,9 @@ fn default_overrun_limit() -> u32 {
 fn default_overrun_window() -> u32 {
     500
 }
+fn default_lockstep_hal_lost() -> f64 {
+    0.5
+}
 fn default_wait() -> WaitStrategy {
     WaitStrategy::Event
 }
@@ -167,6 +174,7 @@ impl Default for WatchdogConfig {
     fn default() -> Self {
         WatchdogConfig {
             hal_lost_periods: default_hal_lost_periods(),
+            lockstep_hal_lost_s: default_lockstep_hal_lost(),
             overrun_limit: default_overrun_limit(),
             overrun_window: default_overrun_window(),
             wait: default_wait(),
@@ -268,6 +276,9 @@ impl DaemonConfig {
         }
         if self.watchdog.hal_lost_periods == 0 {
             return Err(self.error("watchdog.hal_lost_periods", "must be at least 1"));
+        }
+        if !(self.watchdog.lockstep_hal_lost_s.is_finite() && self.watchdog.lockstep_hal_lost_s > 0.0) {
+            return Err(self.error("watchdog.lockstep_hal_lost_s", "must be > 0 s"));
         }
         if !(self.watchdog.safe_damping.is_finite() && self.watchdog.safe_damping >= 0.0) {
             return Err(self.error("watchdog.safe_damping", "must be finite and >= 0"));

@@ -8,6 +8,7 @@ use crate::plugin::{Plugin, PluginState};
 use crate::control::ControlServer;
 use crate::plugins::homing::{Homing, HomingParams};
 use crate::plugins::impedance::{ImpedanceControl, ImpedanceParams};
+use crate::plugins::omnisteering::OmniSteering;
 use crate::ports::{NrtPorts, RtPorts};
 use crate::robot::RobotDescription;
 use crate::rt_loop::{LoopConfig, PluginSlot, RtChannels, RtLoop};
@@ -91,10 +92,20 @@ pub fn build_plugins(cfg: &DaemonConfig, robot: &RobotDescription) -> Result<Vec
                 let attitude = params.stab_control_enable.map(|v| v != 0);
                 Box::new(ImpedanceControl::new(&robot.model, &sc, attitude).map_err(|m| cfg.error(&field, m))?)
             }
+            "omnisteering" => {
+                let params: ImpedanceParams = if params_or_default(&pc.params) {
+                    ImpedanceParams::default()
+                } else {
+                    serde_yaml::from_value(pc.params.clone()).map_err(|e| cfg.error(&field, e.to_string()))?
+                };
+                let base_dir = std::path::Path::new(&cfg.source).parent().unwrap_or(std::path::Path::new("."));
+                let sc = params.load(base_dir).map_err(|m| cfg.error(&field, m))?;
+                Box::new(OmniSteering::new(robot, &sc).map_err(|m| cfg.error(&field, m))?)
+            }
             other => {
                 return Err(cfg.error(
                     &format!("plugins.{name}.type"),
-                    format!("unknown plugin type '{other}' (known: homing, impedance_control)"),
+                    format!("unknown plugin type '{other}' (known: homing, impedance_control, omnisteering)"),
                 ));
             }
         };
@@ -114,6 +125,8 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
     let plugin_names: Vec<String> = plugins.iter().map(|p| p.name.clone()).collect();
     let plugin_kinds: Vec<(String, String)> =
         plugins.iter().map(|p| (p.name.clone(), p.plugin.kind().to_string())).collect();
+    let model_joint_names: Vec<String> = robot.names().map(str::to_string).collect();
+    let robot_origin = robot.urdf_origin.clone();
     let missing = robot.joints_without_gains();
     if !missing.is_empty() {
         tracing::warn!("joints without motor_pd gains (homing leaves them damped): {}", missing.join(", "));
@@ -137,6 +150,7 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
     let loop_cfg = LoopConfig {
         period_ns: (rt_cfg.period * 1e9) as u64,
         hal_lost_periods: cfg.watchdog.hal_lost_periods,
+        lockstep_hal_lost_ns: (cfg.watchdog.lockstep_hal_lost_s * 1e9) as u64,
         wait: cfg.watchdog.wait,
         spin_margin_ns: cfg.watchdog.spin_margin_us as u64 * 1000,
         safe_damping: cfg.watchdog.safe_damping,
@@ -256,10 +270,18 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
         let map_error = shared.map_error.load(Ordering::Relaxed);
         if map_error != last_map_error && map_error != 0 {
             let idx = (map_error & 0xffff_ffff) as usize;
-            tracing::error!(
-                "the HAL's joints do not match the robot model ({} index {idx}); answering with safe commands",
-                if map_error >> 32 == 1 { "unknown HAL joint at HAL" } else { "model joint missing from the HAL, model" }
-            );
+            let mut list = None;
+            while let Ok(Some(sample)) = nrt_ports.joints.receive() {
+                list = Some(*sample.payload());
+            }
+            let what = if map_error >> 32 == 1 {
+                let name = list.as_ref().and_then(|l| l.joints().get(idx).map(|j| j.name().to_string())).unwrap_or_else(|| format!("#{idx}"));
+                format!("the HAL publishes joint '{name}', which the model ({robot_origin}) does not have")
+            } else {
+                let name = model_joint_names.get(idx).cloned().unwrap_or_else(|| format!("#{idx}"));
+                format!("the model ({robot_origin}) has joint '{name}', which the HAL does not publish")
+            };
+            tracing::error!("joint mismatch: {what}; answering with safe commands until a matching HAL appears");
         }
         last_map_error = map_error;
         if state != last_state {

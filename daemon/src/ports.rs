@@ -82,6 +82,8 @@ pub struct NrtPorts {
     pub telemetry: Publisher<Ipc, Telemetry, ()>,
     /// HAL status in.
     pub hal_status: Subscriber<Ipc, HalStatus, ()>,
+    /// The HAL's joint list (to name joints in error messages).
+    pub joints: Subscriber<Ipc, JointList, ()>,
     _node: Node<Ipc>,
 }
 
@@ -103,6 +105,7 @@ impl NrtPorts {
             .map_err(|e| port_err(&names.telemetry, e))?;
         let hal_status =
             service::hal_status(&node, names)?.subscriber_builder().create().map_err(|e| port_err(&names.hal_status, e))?;
-        Ok(NrtPorts { status, telemetry, hal_status, _node: node })
+        let joints = service::joints(&node, names)?.subscriber_builder().create().map_err(|e| port_err(&names.joints, e))?;
+        Ok(NrtPorts { status, telemetry, hal_status, joints, _node: node })
     }
 }

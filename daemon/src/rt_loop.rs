@@ -29,6 +29,8 @@ pub struct LoopConfig {
     pub period_ns: u64,
     /// HAL silent for this many periods → HAL lost.
     pub hal_lost_periods: u32,
+    /// Silence after which a lockstep HAL counts as lost, ns.
+    pub lockstep_hal_lost_ns: u64,
     /// Wait strategy.
     pub wait: WaitStrategy,
     /// Spin-then-wait margin, ns.
@@ -199,9 +201,19 @@ impl RtLoop {
     }
 
     /// Waits for the next state sample (event or spin-then-wait), bounded by the watchdog.
+    /// Silence after which the current HAL counts as lost, ns.
+    fn lost_after_ns(&self) -> u64 {
+        let periods = self.period_ns * self.cfg.hal_lost_periods as u64;
+        if self.state.header.flags & chiron_ipc_types::state_flags::LOCKSTEP != 0 {
+            periods.max(self.cfg.lockstep_hal_lost_ns)
+        } else {
+            periods
+        }
+    }
+
     fn wait_for_state(&mut self) -> Wait {
         let now = monotonic_ns();
-        let lost_after = self.period_ns * self.cfg.hal_lost_periods as u64;
+        let lost_after = self.lost_after_ns();
         // Wake at the latest when the HAL would count as lost (or every 50 ms when none is there).
         let wait_until = if self.hal_present { self.last_state_wall_ns + lost_after + 1 } else { now + 50_000_000 };
         if let Some(t) = self.take_newest_state() {
@@ -247,7 +259,7 @@ impl RtLoop {
             return;
         }
         let silence = monotonic_ns().saturating_sub(self.last_state_wall_ns);
-        if silence > self.period_ns * self.cfg.hal_lost_periods as u64 {
+        if silence > self.lost_after_ns() {
             self.hal_present = false;
             self.shared.hal_lost_events.fetch_add(1, Ordering::Relaxed);
             self.shared.last_hal_silence_ns.store(silence, Ordering::Relaxed);
@@ -335,8 +347,19 @@ impl RtLoop {
     }
 
     fn try_map(&mut self) {
-        while let Ok(Some(sample)) = self.ports.joints.receive() {
-            self.list = *sample.payload();
+        // A lockstep HAL waits for our answer, so waiting a little for its joint list (published
+        // just before its first state) makes the first cycles, and so the whole run,
+        // deterministic. Only at a new epoch; never in steady state.
+        let lockstep = self.state.header.flags & chiron_ipc_types::state_flags::LOCKSTEP != 0;
+        let give_up = monotonic_ns() + if lockstep { 200_000_000 } else { 0 };
+        loop {
+            while let Ok(Some(sample)) = self.ports.joints.receive() {
+                self.list = *sample.payload();
+            }
+            if self.list.hal_epoch == self.epoch || monotonic_ns() >= give_up {
+                break;
+            }
+            sleep_until(monotonic_ns() + 100_000);
         }
         if self.list.hal_epoch != self.epoch {
             return;
@@ -464,13 +487,14 @@ impl RtLoop {
                     None => Err("no such plugin"),
                 },
                 RtCommand::Plugin(req) => {
+                    // Every plugin that understands the request gets it (a stopped one keeps it
+                    // for when it starts); it is accepted when any of them accepts it.
                     let mut result = Err("no configured plugin accepts this request");
                     for slot in &mut self.plugins {
-                        if let Some(r) = slot.plugin.handle(&req) {
-                            result = r;
-                            if r.is_ok() {
-                                break;
-                            }
+                        match (slot.plugin.handle(&req), result) {
+                            (Some(Ok(())), _) => result = Ok(()),
+                            (Some(Err(e)), Err(_)) => result = Err(e),
+                            _ => {}
                         }
                     }
                     result

@@ -1,2 +1,3 @@
 pub mod homing;
 pub mod impedance;
+pub mod omnisteering;
