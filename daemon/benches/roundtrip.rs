@@ -17,7 +17,8 @@ use chiron_hal::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
 use chiron_hal::ports::HalPorts;
 use chiron_hal::rt::{RtRequest, apply};
 use chiron_ipc_types::{
-    JointCommand, JointList, MAX_JOINTS, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed, encode_name, random_id,
+    JointCommand, JointList, MAX_JOINTS, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed,
+    encode_name, random_id,
 };
 use hdrhistogram::Histogram;
 use std::os::unix::net::UnixDatagram;
@@ -52,13 +53,21 @@ fn state_json(s: &RobotState, n: usize) -> String {
 
 /// Echo peer for the socket baselines: answers each state with a command (damping) for it.
 fn peer(mode: &str, path: &str) {
-    let _ = apply(&RtRequest { fifo_priority: Some(60), lock_memory: true, ..Default::default() });
+    let _ = apply(&RtRequest {
+        fifo_priority: Some(60),
+        lock_memory: true,
+        ..Default::default()
+    });
     let _ = std::fs::remove_file(path);
     let sock = UnixDatagram::bind(path).expect("peer bind");
     let mut buf = vec![0u8; 65536];
     loop {
-        let Ok((len, from)) = sock.recv_from(&mut buf) else { return };
-        let Some(reply_to) = from.as_pathname() else { continue };
+        let Ok((len, from)) = sock.recv_from(&mut buf) else {
+            return;
+        };
+        let Some(reply_to) = from.as_pathname() else {
+            continue;
+        };
         if mode == "raw" {
             let s: RobotState = from_bytes(&buf[..len]);
             let mut c = JointCommand::zeroed();
@@ -102,8 +111,14 @@ fn pct(h: &Histogram<u64>, q: f64) -> f64 {
 
 fn run_socket(mode: &str, count: usize, paced: bool, joints: usize) -> Histogram<u64> {
     let dir = std::env::temp_dir();
-    let peer_path = dir.join(format!("chiron-bench-peer-{}-{mode}.sock", std::process::id()));
-    let me_path = dir.join(format!("chiron-bench-hal-{}-{mode}.sock", std::process::id()));
+    let peer_path = dir.join(format!(
+        "chiron-bench-peer-{}-{mode}.sock",
+        std::process::id()
+    ));
+    let me_path = dir.join(format!(
+        "chiron-bench-hal-{}-{mode}.sock",
+        std::process::id()
+    ));
     let _ = std::fs::remove_file(&me_path);
     let mut child = Command::new(std::env::current_exe().unwrap())
         .args(["--peer", mode, peer_path.to_str().unwrap()])
@@ -111,7 +126,8 @@ fn run_socket(mode: &str, count: usize, paced: bool, joints: usize) -> Histogram
         .spawn()
         .expect("spawn peer");
     let sock = UnixDatagram::bind(&me_path).unwrap();
-    sock.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
     while !peer_path.exists() {
         std::thread::sleep(Duration::from_millis(5));
     }
@@ -160,13 +176,19 @@ fn run_iceoryx2(count: usize, paced: bool) -> Histogram<u64> {
     std::fs::write(&cfg, "plugins: {}\n").unwrap();
     let ports = HalPorts::open(&names, "chiron-bench-hal").expect("HAL ports");
     let mut daemon = Command::new(env!("CARGO_BIN_EXE_chirond"))
-        .args(["--config", cfg.to_str().unwrap(), "--service-prefix", &prefix])
+        .args([
+            "--config",
+            cfg.to_str().unwrap(),
+            "--service-prefix",
+            &prefix,
+        ])
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
         .expect("spawn chirond");
-    let joints = chiron_hal::robot::joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN).unwrap();
+    let joints =
+        chiron_hal::robot::joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN).unwrap();
     let epoch = random_id();
     let mut list = JointList::zeroed();
     list.schema_version = SCHEMA_VERSION;
@@ -233,17 +255,38 @@ fn main() {
         .and_then(|i| args.get(i + 1))
         .and_then(|v| v.parse().ok())
         .unwrap_or(3000usize);
-    let warnings = apply(&RtRequest { fifo_priority: Some(70), lock_memory: true, prefault_stack_bytes: 256 * 1024, ..Default::default() });
+    let warnings = apply(&RtRequest {
+        fifo_priority: Some(70),
+        lock_memory: true,
+        prefault_stack_bytes: 256 * 1024,
+        ..Default::default()
+    });
     for w in &warnings {
         eprintln!("warning: {w}");
     }
-    let joints = chiron_hal::robot::joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN).unwrap().len().min(MAX_JOINTS);
+    let joints = chiron_hal::robot::joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)
+        .unwrap()
+        .len()
+        .min(MAX_JOINTS);
     let mut variants = Vec::new();
     for paced in [false, true] {
-        let tag = if paced { "paced 2 ms" } else { "as fast as possible" };
-        variants.push(Variant { name: format!("iceoryx2 chirond, {tag}"), hist: run_iceoryx2(count, paced) });
-        variants.push(Variant { name: format!("unix datagram raw, {tag}"), hist: run_socket("raw", count, paced, joints) });
-        variants.push(Variant { name: format!("unix datagram JSON, {tag}"), hist: run_socket("json", count, paced, joints) });
+        let tag = if paced {
+            "paced 2 ms"
+        } else {
+            "as fast as possible"
+        };
+        variants.push(Variant {
+            name: format!("iceoryx2 chirond, {tag}"),
+            hist: run_iceoryx2(count, paced),
+        });
+        variants.push(Variant {
+            name: format!("unix datagram raw, {tag}"),
+            hist: run_socket("raw", count, paced, joints),
+        });
+        variants.push(Variant {
+            name: format!("unix datagram JSON, {tag}"),
+            hist: run_socket("json", count, paced, joints),
+        });
     }
     if json {
         let rows: Vec<_> = variants
@@ -255,8 +298,15 @@ fn main() {
             .collect();
         println!("{}", serde_json::to_string_pretty(&rows).unwrap());
     } else {
-        println!("round trip HAL -> peer -> HAL, µs ({} state bytes, {} command bytes, {joints} joints)", std::mem::size_of::<RobotState>(), std::mem::size_of::<JointCommand>());
-        println!("{:<42} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8}", "variant", "count", "p50", "p90", "p99", "p99.9", "max");
+        println!(
+            "round trip HAL -> peer -> HAL, µs ({} state bytes, {} command bytes, {joints} joints)",
+            std::mem::size_of::<RobotState>(),
+            std::mem::size_of::<JointCommand>()
+        );
+        println!(
+            "{:<42} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8}",
+            "variant", "count", "p50", "p90", "p99", "p99.9", "max"
+        );
         for v in &variants {
             println!(
                 "{:<42} {:>6} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",

@@ -61,16 +61,29 @@ pub struct Threads {
 }
 
 fn default_rt_thread() -> ThreadConfig {
-    ThreadConfig { sched: Sched::Fifo, prio: 60, period: 0.002, core_id: Some(1) }
+    ThreadConfig {
+        sched: Sched::Fifo,
+        prio: 60,
+        period: 0.002,
+        core_id: Some(1),
+    }
 }
 
 fn default_nrt_thread() -> ThreadConfig {
-    ThreadConfig { sched: Sched::Other, prio: 0, period: 0.005, core_id: None }
+    ThreadConfig {
+        sched: Sched::Other,
+        prio: 0,
+        period: 0.005,
+        core_id: None,
+    }
 }
 
 impl Default for Threads {
     fn default() -> Self {
-        Threads { rt_main: default_rt_thread(), nrt_main: default_nrt_thread() }
+        Threads {
+            rt_main: default_rt_thread(),
+            nrt_main: default_nrt_thread(),
+        }
     }
 }
 
@@ -212,7 +225,12 @@ fn default_plugins() -> BTreeMap<String, PluginConfig> {
     let mut m = BTreeMap::new();
     m.insert(
         "homing".to_string(),
-        PluginConfig { kind: "homing".into(), thread: "rt_main".into(), autostart: true, params: serde_yaml::Value::Null },
+        PluginConfig {
+            kind: "homing".into(),
+            thread: "rt_main".into(),
+            autostart: true,
+            params: serde_yaml::Value::Null,
+        },
     );
     m
 }
@@ -234,11 +252,18 @@ impl DaemonConfig {
     /// Reads and validates a file. Relative paths inside it are relative to the file's folder.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ConfigError { file: file.clone(), line: 0, field: "(file)".into(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: file.clone(),
+            line: 0,
+            field: "(file)".into(),
+            message: e.to_string(),
+        })?;
         let mut cfg = Self::parse(&text, &file)?;
         let base = path.parent().unwrap_or(Path::new("."));
-        for p in [&mut cfg.robot.urdf_path, &mut cfg.robot.robot_config_path].into_iter().flatten() {
+        for p in [&mut cfg.robot.urdf_path, &mut cfg.robot.robot_config_path]
+            .into_iter()
+            .flatten()
+        {
             if p.is_relative() {
                 *p = base.join(&*p);
             }
@@ -261,29 +286,48 @@ impl DaemonConfig {
 
     /// An error about `field` (dotted path), located at the line where its last key appears.
     pub fn error(&self, field: &str, message: impl Into<String>) -> ConfigError {
-        ConfigError { file: self.source.clone(), line: locate(&self.text, field), field: field.to_string(), message: message.into() }
+        ConfigError {
+            file: self.source.clone(),
+            line: locate(&self.text, field),
+            field: field.to_string(),
+            message: message.into(),
+        }
     }
 
     /// Checks values and referenced files.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        for (name, t) in [("rt_main", &self.threads.rt_main), ("nrt_main", &self.threads.nrt_main)] {
+        for (name, t) in [
+            ("rt_main", &self.threads.rt_main),
+            ("nrt_main", &self.threads.nrt_main),
+        ] {
             if !(t.period.is_finite() && t.period > 0.0 && t.period <= 1.0) {
-                return Err(self.error(&format!("threads.{name}.period"), format!("must be in (0, 1] s, got {}", t.period)));
+                return Err(self.error(
+                    &format!("threads.{name}.period"),
+                    format!("must be in (0, 1] s, got {}", t.period),
+                ));
             }
             if t.sched == Sched::Fifo && !(1..=99).contains(&t.prio) {
-                return Err(self.error(&format!("threads.{name}.prio"), format!("fifo priority must be 1..99, got {}", t.prio)));
+                return Err(self.error(
+                    &format!("threads.{name}.prio"),
+                    format!("fifo priority must be 1..99, got {}", t.prio),
+                ));
             }
         }
         if self.watchdog.hal_lost_periods == 0 {
             return Err(self.error("watchdog.hal_lost_periods", "must be at least 1"));
         }
-        if !(self.watchdog.lockstep_hal_lost_s.is_finite() && self.watchdog.lockstep_hal_lost_s > 0.0) {
+        if !(self.watchdog.lockstep_hal_lost_s.is_finite()
+            && self.watchdog.lockstep_hal_lost_s > 0.0)
+        {
             return Err(self.error("watchdog.lockstep_hal_lost_s", "must be > 0 s"));
         }
         if !(self.watchdog.safe_damping.is_finite() && self.watchdog.safe_damping >= 0.0) {
             return Err(self.error("watchdog.safe_damping", "must be finite and >= 0"));
         }
-        for (field, p) in [("robot.urdf_path", &self.robot.urdf_path), ("robot.robot_config_path", &self.robot.robot_config_path)] {
+        for (field, p) in [
+            ("robot.urdf_path", &self.robot.urdf_path),
+            ("robot.robot_config_path", &self.robot.robot_config_path),
+        ] {
             if let Some(p) = p
                 && !p.is_file()
             {
@@ -292,7 +336,10 @@ impl DaemonConfig {
         }
         for (name, p) in &self.plugins {
             if p.thread != "rt_main" {
-                return Err(self.error(&format!("plugins.{name}.thread"), format!("unknown thread '{}' (plugins run on rt_main)", p.thread)));
+                return Err(self.error(
+                    &format!("plugins.{name}.thread"),
+                    format!("unknown thread '{}' (plugins run on rt_main)", p.thread),
+                ));
             }
         }
         Ok(())
@@ -311,7 +358,12 @@ fn yaml_error(e: &serde_yaml::Error, file: &str) -> ConfigError {
         Some(i) => message[..i].to_string(),
         None => message,
     };
-    ConfigError { file: file.to_string(), line, field, message }
+    ConfigError {
+        file: file.to_string(),
+        line,
+        field,
+        message,
+    }
 }
 
 /// 1-based line where the dotted `field` path's last key is written (following the nesting),
@@ -372,7 +424,11 @@ mod tests {
 
     #[test]
     fn wrong_type_names_the_field() {
-        let e = DaemonConfig::parse("threads:\n  rt_main:\n    sched: fifo\n    prio: high\n    period: 0.002\n", "t.yaml").unwrap_err();
+        let e = DaemonConfig::parse(
+            "threads:\n  rt_main:\n    sched: fifo\n    prio: high\n    period: 0.002\n",
+            "t.yaml",
+        )
+        .unwrap_err();
         assert_eq!(e.line, 4);
         assert!(e.field.contains("threads.rt_main"), "{e}");
         assert!(e.to_string().starts_with("t.yaml:4:"), "{e}");
@@ -389,7 +445,11 @@ mod tests {
 
     #[test]
     fn bad_priority_is_refused() {
-        let c = DaemonConfig::parse("threads:\n  rt_main: {sched: fifo, prio: 150, period: 0.002}\n", "p.yaml").unwrap();
+        let c = DaemonConfig::parse(
+            "threads:\n  rt_main: {sched: fifo, prio: 150, period: 0.002}\n",
+            "p.yaml",
+        )
+        .unwrap();
         let e = c.validate().unwrap_err();
         assert_eq!(e.field, "threads.rt_main.prio");
         assert_eq!(e.line, 2);

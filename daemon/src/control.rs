@@ -48,9 +48,23 @@ impl Default for RequestBounds {
 }
 
 /// Checks a request and turns it into an RT command; the error is the refusal's reason.
-pub fn validate(req: &ControlRequest, plugins: &[(String, String)], b: &RequestBounds) -> Result<RtCommand, String> {
+pub fn validate(
+    req: &ControlRequest,
+    plugins: &[(String, String)],
+    b: &RequestBounds,
+) -> Result<RtCommand, String> {
     let leg = req.leg as usize;
-    let check_leg = || if leg < MAX_LEGS { Ok(()) } else { Err(format!("leg must be 0..{} (legs 1..{}), got {leg}", MAX_LEGS - 1, MAX_LEGS)) };
+    let check_leg = || {
+        if leg < MAX_LEGS {
+            Ok(())
+        } else {
+            Err(format!(
+                "leg must be 0..{} (legs 1..{}), got {leg}",
+                MAX_LEGS - 1,
+                MAX_LEGS
+            ))
+        }
+    };
     let finite = |vals: &[f64], what: &str| {
         if let Some(v) = vals.iter().find(|v| !v.is_finite()) {
             Err(format!("{what}: every value must be finite, got {v}"))
@@ -73,35 +87,62 @@ pub fn validate(req: &ControlRequest, plugins: &[(String, String)], b: &RequestB
             let v = &req.values[..6];
             finite(v, "stiffness")?;
             for (i, &x) in v.iter().enumerate() {
-                let max = if i < 3 { b.max_linear_stiffness } else { b.max_angular_stiffness };
+                let max = if i < 3 {
+                    b.max_linear_stiffness
+                } else {
+                    b.max_angular_stiffness
+                };
                 if !(0.0..=max).contains(&x) {
                     let unit = if i < 3 { "N/m" } else { "N·m/rad" };
-                    return Err(format!("stiffness[{i}] = {x} {unit} is outside [0, {max}] (K must be positive semi-definite and bounded)"));
+                    return Err(format!(
+                        "stiffness[{i}] = {x} {unit} is outside [0, {max}] (K must be positive semi-definite and bounded)"
+                    ));
                 }
             }
-            Ok(RtCommand::Plugin(PluginRequest::SetStiffness { leg, values: [v[0], v[1], v[2], v[3], v[4], v[5]] }))
+            Ok(RtCommand::Plugin(PluginRequest::SetStiffness {
+                leg,
+                values: [v[0], v[1], v[2], v[3], v[4], v[5]],
+            }))
         }
         k::SET_DAMPING => {
             check_leg()?;
             let v = &req.values[..6];
             finite(v, "damping")?;
-            if let Some((i, x)) = v.iter().enumerate().find(|(_, x)| !(**x > 0.0 && **x <= b.max_damping_ratio)) {
-                return Err(format!("damping ratio[{i}] = {x} is outside (0, {}]", b.max_damping_ratio));
+            if let Some((i, x)) = v
+                .iter()
+                .enumerate()
+                .find(|(_, x)| !(**x > 0.0 && **x <= b.max_damping_ratio))
+            {
+                return Err(format!(
+                    "damping ratio[{i}] = {x} is outside (0, {}]",
+                    b.max_damping_ratio
+                ));
             }
-            Ok(RtCommand::Plugin(PluginRequest::SetDamping { leg, values: [v[0], v[1], v[2], v[3], v[4], v[5]] }))
+            Ok(RtCommand::Plugin(PluginRequest::SetDamping {
+                leg,
+                values: [v[0], v[1], v[2], v[3], v[4], v[5]],
+            }))
         }
         k::SET_ATTITUDE_GAINS => {
             let v = &req.values[..4];
             finite(v, "attitude gains")?;
             for (name, kp, zeta) in [("roll", v[0], v[1]), ("pitch", v[2], v[3])] {
                 if !(0.0..=b.max_attitude_kp).contains(&kp) {
-                    return Err(format!("{name} K_p = {kp} is outside [0, {}]", b.max_attitude_kp));
+                    return Err(format!(
+                        "{name} K_p = {kp} is outside [0, {}]",
+                        b.max_attitude_kp
+                    ));
                 }
                 if !(0.0..=b.max_damping_ratio).contains(&zeta) {
-                    return Err(format!("{name} ζ = {zeta} is outside [0, {}]", b.max_damping_ratio));
+                    return Err(format!(
+                        "{name} ζ = {zeta} is outside [0, {}]",
+                        b.max_damping_ratio
+                    ));
                 }
             }
-            Ok(RtCommand::Plugin(PluginRequest::SetAttitudeGains { values: [v[0], v[1], v[2], v[3]] }))
+            Ok(RtCommand::Plugin(PluginRequest::SetAttitudeGains {
+                values: [v[0], v[1], v[2], v[3]],
+            }))
         }
         k::SET_DRIVE => {
             let v = &req.values[..3];
@@ -112,16 +153,24 @@ pub fn validate(req: &ControlRequest, plugins: &[(String, String)], b: &RequestB
             if v[2].abs() > b.max_yaw_rate {
                 return Err(format!("|wz| must be <= {} rad/s", b.max_yaw_rate));
             }
-            Ok(RtCommand::Plugin(PluginRequest::SetDrive { values: [v[0], v[1], v[2]] }))
+            Ok(RtCommand::Plugin(PluginRequest::SetDrive {
+                values: [v[0], v[1], v[2]],
+            }))
         }
         k::SET_REFERENCE_OFFSET => {
             check_leg()?;
             let v = &req.values[..3];
             finite(v, "reference offset")?;
             if v.iter().any(|x| x.abs() > b.max_offset) {
-                return Err(format!("reference offsets must be within ±{} m", b.max_offset));
+                return Err(format!(
+                    "reference offsets must be within ±{} m",
+                    b.max_offset
+                ));
             }
-            Ok(RtCommand::Plugin(PluginRequest::SetReferenceOffset { leg, values: [v[0], v[1], v[2]] }))
+            Ok(RtCommand::Plugin(PluginRequest::SetReferenceOffset {
+                leg,
+                values: [v[0], v[1], v[2]],
+            }))
         }
         k::SET_ATTITUDE_ENABLED => match req.values[0] {
             0.0 => Ok(RtCommand::Plugin(PluginRequest::SetAttitudeEnabled(false))),
@@ -155,8 +204,21 @@ impl ControlServer {
         let server = service::control(&node, names)?
             .server_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("cannot serve '{}': {e:?} (is another chirond serving it?)", names.control))?;
-        Ok(ControlServer { server, plugins, bounds: RequestBounds::default(), commands, acks, next_id: 1, _node: node })
+            .map_err(|e| {
+                anyhow::anyhow!(
+                    "cannot serve '{}': {e:?} (is another chirond serving it?)",
+                    names.control
+                )
+            })?;
+        Ok(ControlServer {
+            server,
+            plugins,
+            bounds: RequestBounds::default(),
+            commands,
+            acks,
+            next_id: 1,
+            _node: node,
+        })
     }
 
     /// Answers every pending request. Called from the non-RT loop.
@@ -168,10 +230,17 @@ impl ControlServer {
         }
     }
 
-    fn answer(&mut self, req: &ControlRequest, shared: &Shared, hist: &TimingHistograms) -> ControlResponse {
+    fn answer(
+        &mut self,
+        req: &ControlRequest,
+        shared: &Shared,
+        hist: &TimingHistograms,
+    ) -> ControlResponse {
         match req.kind {
             k::LIST_PLUGINS => ControlResponse::new(true, &self.plugins_json(shared)),
-            k::STATUS => ControlResponse::new(true, &status_json(shared, hist, &self.plugins_json(shared))),
+            k::STATUS => {
+                ControlResponse::new(true, &status_json(shared, hist, &self.plugins_json(shared)))
+            }
             _ => match validate(req, &self.plugins, &self.bounds) {
                 Err(reason) => ControlResponse::new(false, &reason),
                 Ok(cmd) => match self.send(cmd) {
@@ -185,7 +254,9 @@ impl ControlServer {
     fn send(&mut self, cmd: RtCommand) -> Result<(), String> {
         let id = self.next_id;
         self.next_id += 1;
-        self.commands.push((id, cmd)).map_err(|_| "the RT thread's request queue is full".to_string())?;
+        self.commands
+            .push((id, cmd))
+            .map_err(|_| "the RT thread's request queue is full".to_string())?;
         let end = Instant::now() + Duration::from_millis(500);
         while Instant::now() < end {
             while let Ok(ack) = self.acks.pop() {
@@ -242,7 +313,10 @@ mod tests {
     use chiron_ipc_types::encode_name;
 
     fn plugins() -> Vec<(String, String)> {
-        vec![("homing".into(), "homing".into()), ("impedance_control".into(), "impedance_control".into())]
+        vec![
+            ("homing".into(), "homing".into()),
+            ("impedance_control".into(), "impedance_control".into()),
+        ]
     }
 
     fn req(kind: u32, leg: u32, values: &[f64]) -> ControlRequest {
@@ -258,30 +332,65 @@ mod tests {
         let mut r = ControlRequest::new(k::START_PLUGIN);
         r.name = encode_name("impedance_control").unwrap();
         assert_eq!(validate(&r, &plugins(), &b), Ok(RtCommand::Start(1)));
-        let s = validate(&req(k::SET_STIFFNESS, 0, &[1e4, 1e4, 500.0, 2e3, 2e3, 0.0]), &plugins(), &b).unwrap();
-        assert!(matches!(s, RtCommand::Plugin(PluginRequest::SetStiffness { leg: 0, .. })));
+        let s = validate(
+            &req(k::SET_STIFFNESS, 0, &[1e4, 1e4, 500.0, 2e3, 2e3, 0.0]),
+            &plugins(),
+            &b,
+        )
+        .unwrap();
+        assert!(matches!(
+            s,
+            RtCommand::Plugin(PluginRequest::SetStiffness { leg: 0, .. })
+        ));
         assert!(validate(&req(k::SET_DRIVE, 0, &[0.5, 0.0, 0.1]), &plugins(), &b).is_ok());
     }
 
     #[test]
     fn invalid_requests_are_refused_with_a_reason() {
         let b = RequestBounds::default();
-        let e = validate(&req(k::SET_STIFFNESS, 0, &[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]), &plugins(), &b).unwrap_err();
+        let e = validate(
+            &req(k::SET_STIFFNESS, 0, &[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            &plugins(),
+            &b,
+        )
+        .unwrap_err();
         assert!(e.contains("finite"), "{e}");
-        let e = validate(&req(k::SET_STIFFNESS, 0, &[-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]), &plugins(), &b).unwrap_err();
+        let e = validate(
+            &req(k::SET_STIFFNESS, 0, &[-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            &plugins(),
+            &b,
+        )
+        .unwrap_err();
         assert!(e.contains("stiffness[0]"), "{e}");
         let e = validate(&req(k::SET_STIFFNESS, 7, &[0.0; 6]), &plugins(), &b).unwrap_err();
         assert!(e.contains("leg"), "{e}");
-        let e = validate(&req(k::SET_DAMPING, 1, &[0.7, 0.7, 0.0, 0.7, 0.7, 0.7]), &plugins(), &b).unwrap_err();
+        let e = validate(
+            &req(k::SET_DAMPING, 1, &[0.7, 0.7, 0.0, 0.7, 0.7, 0.7]),
+            &plugins(),
+            &b,
+        )
+        .unwrap_err();
         assert!(e.contains("damping ratio[2]"), "{e}");
         let e = validate(&req(k::SET_DRIVE, 0, &[5.0, 0.0, 0.0]), &plugins(), &b).unwrap_err();
         assert!(e.contains("m/s"), "{e}");
-        let e = validate(&req(k::SET_REFERENCE_OFFSET, 0, &[0.0, 0.0, 1.0]), &plugins(), &b).unwrap_err();
+        let e = validate(
+            &req(k::SET_REFERENCE_OFFSET, 0, &[0.0, 0.0, 1.0]),
+            &plugins(),
+            &b,
+        )
+        .unwrap_err();
         assert!(e.contains("±0.3"), "{e}");
         let mut r = ControlRequest::new(k::STOP_PLUGIN);
         r.name = encode_name("warp").unwrap();
         let e = validate(&r, &plugins(), &b).unwrap_err();
-        assert!(e.contains("unknown plugin 'warp'") && e.contains("homing"), "{e}");
-        assert!(validate(&ControlRequest::new(99), &plugins(), &b).unwrap_err().contains("unknown request"));
+        assert!(
+            e.contains("unknown plugin 'warp'") && e.contains("homing"),
+            "{e}"
+        );
+        assert!(
+            validate(&ControlRequest::new(99), &plugins(), &b)
+                .unwrap_err()
+                .contains("unknown request")
+        );
     }
 }

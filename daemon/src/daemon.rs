@@ -3,9 +3,9 @@
 //! systemd notification, signal handling, event logging.
 
 use crate::config::{DaemonConfig, Sched};
+use crate::control::ControlServer;
 use crate::notify::Notifier;
 use crate::plugin::{Plugin, PluginState};
-use crate::control::ControlServer;
 use crate::plugins::homing::{Homing, HomingParams};
 use crate::plugins::impedance::{ImpedanceControl, ImpedanceParams};
 use crate::plugins::omnisteering::OmniSteering;
@@ -18,7 +18,8 @@ use anyhow::Context;
 use chiron_hal::clock::monotonic_ns;
 use chiron_hal::rt::{self, RtRequest};
 use chiron_ipc_types::{
-    DaemonStatus, HalMode, LoopState, MAX_PLUGINS, PluginStatus, ServiceNames, Zeroed, encode_name, random_id,
+    DaemonStatus, HalMode, LoopState, MAX_PLUGINS, PluginStatus, ServiceNames, Zeroed, encode_name,
+    random_id,
 };
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -63,10 +64,16 @@ impl DaemonSummary {
 }
 
 /// Builds the configured plugins (allocation happens here, before the RT loop starts).
-pub fn build_plugins(cfg: &DaemonConfig, robot: &RobotDescription) -> Result<Vec<PluginSlot>, crate::config::ConfigError> {
+pub fn build_plugins(
+    cfg: &DaemonConfig,
+    robot: &RobotDescription,
+) -> Result<Vec<PluginSlot>, crate::config::ConfigError> {
     let mut slots = Vec::new();
     if cfg.plugins.len() > MAX_PLUGINS {
-        return Err(cfg.error("plugins", format!("at most {MAX_PLUGINS} plugins, got {}", cfg.plugins.len())));
+        return Err(cfg.error(
+            "plugins",
+            format!("at most {MAX_PLUGINS} plugins, got {}", cfg.plugins.len()),
+        ));
     }
     for (name, pc) in &cfg.plugins {
         let field = format!("plugins.{name}.params");
@@ -76,7 +83,8 @@ pub fn build_plugins(cfg: &DaemonConfig, robot: &RobotDescription) -> Result<Vec
                 let params: HomingParams = if params_or_default(&pc.params) {
                     HomingParams::default()
                 } else {
-                    serde_yaml::from_value(pc.params.clone()).map_err(|e| cfg.error(&field, e.to_string()))?
+                    serde_yaml::from_value(pc.params.clone())
+                        .map_err(|e| cfg.error(&field, e.to_string()))?
                 };
                 params.validate().map_err(|m| cfg.error(&field, m))?;
                 Box::new(Homing::new(robot, params))
@@ -85,20 +93,29 @@ pub fn build_plugins(cfg: &DaemonConfig, robot: &RobotDescription) -> Result<Vec
                 let params: ImpedanceParams = if params_or_default(&pc.params) {
                     ImpedanceParams::default()
                 } else {
-                    serde_yaml::from_value(pc.params.clone()).map_err(|e| cfg.error(&field, e.to_string()))?
+                    serde_yaml::from_value(pc.params.clone())
+                        .map_err(|e| cfg.error(&field, e.to_string()))?
                 };
-                let base_dir = std::path::Path::new(&cfg.source).parent().unwrap_or(std::path::Path::new("."));
+                let base_dir = std::path::Path::new(&cfg.source)
+                    .parent()
+                    .unwrap_or(std::path::Path::new("."));
                 let sc = params.load(base_dir).map_err(|m| cfg.error(&field, m))?;
                 let attitude = params.stab_control_enable.map(|v| v != 0);
-                Box::new(ImpedanceControl::new(&robot.model, &sc, attitude).map_err(|m| cfg.error(&field, m))?)
+                Box::new(
+                    ImpedanceControl::new(&robot.model, &sc, attitude)
+                        .map_err(|m| cfg.error(&field, m))?,
+                )
             }
             "omnisteering" => {
                 let params: ImpedanceParams = if params_or_default(&pc.params) {
                     ImpedanceParams::default()
                 } else {
-                    serde_yaml::from_value(pc.params.clone()).map_err(|e| cfg.error(&field, e.to_string()))?
+                    serde_yaml::from_value(pc.params.clone())
+                        .map_err(|e| cfg.error(&field, e.to_string()))?
                 };
-                let base_dir = std::path::Path::new(&cfg.source).parent().unwrap_or(std::path::Path::new("."));
+                let base_dir = std::path::Path::new(&cfg.source)
+                    .parent()
+                    .unwrap_or(std::path::Path::new("."));
                 let sc = params.load(base_dir).map_err(|m| cfg.error(&field, m))?;
                 Box::new(OmniSteering::new(robot, &sc).map_err(|m| cfg.error(&field, m))?)
             }
@@ -110,9 +127,17 @@ pub fn build_plugins(cfg: &DaemonConfig, robot: &RobotDescription) -> Result<Vec
             }
         };
         if encode_name::<{ chiron_ipc_types::PLUGIN_NAME_LEN }>(name).is_none() {
-            return Err(cfg.error(&format!("plugins.{name}"), "plugin name too long (24 bytes at most)"));
+            return Err(cfg.error(
+                &format!("plugins.{name}"),
+                "plugin name too long (24 bytes at most)",
+            ));
         }
-        slots.push(PluginSlot { name: name.clone(), plugin, state: PluginState::Stopped, want_running: pc.autostart });
+        slots.push(PluginSlot {
+            name: name.clone(),
+            plugin,
+            state: PluginState::Stopped,
+            want_running: pc.autostart,
+        });
     }
     Ok(slots)
 }
@@ -123,13 +148,18 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
     let robot = RobotDescription::load(&cfg)?;
     let plugins = build_plugins(&cfg, &robot)?;
     let plugin_names: Vec<String> = plugins.iter().map(|p| p.name.clone()).collect();
-    let plugin_kinds: Vec<(String, String)> =
-        plugins.iter().map(|p| (p.name.clone(), p.plugin.kind().to_string())).collect();
+    let plugin_kinds: Vec<(String, String)> = plugins
+        .iter()
+        .map(|p| (p.name.clone(), p.plugin.kind().to_string()))
+        .collect();
     let model_joint_names: Vec<String> = robot.names().map(str::to_string).collect();
     let robot_origin = robot.urdf_origin.clone();
     let missing = robot.joints_without_gains();
     if !missing.is_empty() {
-        tracing::warn!("joints without motor_pd gains (homing leaves them damped): {}", missing.join(", "));
+        tracing::warn!(
+            "joints without motor_pd gains (homing leaves them damped): {}",
+            missing.join(", ")
+        );
     }
 
     let term = Arc::new(AtomicBool::new(false));
@@ -144,7 +174,12 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
     let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::new(2048);
     let (command_tx, command_rx) = rtrb::RingBuffer::new(64);
     let (ack_tx, ack_rx) = rtrb::RingBuffer::new(64);
-    let channels = RtChannels { timing: producer, telemetry: telemetry_tx, commands: command_rx, acks: ack_tx };
+    let channels = RtChannels {
+        timing: producer,
+        telemetry: telemetry_tx,
+        commands: command_rx,
+        acks: ack_tx,
+    };
     let commander_id = random_id();
     let rt_cfg = &cfg.threads.rt_main;
     let loop_cfg = LoopConfig {
@@ -189,7 +224,10 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
     match ready_rx.recv() {
         Ok(Ok(warnings)) => {
             if !warnings.is_empty() {
-                tracing::warn!("real-time set-up incomplete, running on: {}", warnings.join("; "));
+                tracing::warn!(
+                    "real-time set-up incomplete, running on: {}",
+                    warnings.join("; ")
+                );
             }
         }
         Ok(Err(e)) => {
@@ -208,7 +246,11 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
     status.commander_id = commander_id;
     status.plugin_count = plugin_names.len() as u32;
     for (i, n) in plugin_names.iter().enumerate() {
-        status.plugins[i] = PluginStatus { name: encode_name(n).unwrap_or([0; 24]), state: 0, reserved: 0 };
+        status.plugins[i] = PluginStatus {
+            name: encode_name(n).unwrap_or([0; 24]),
+            state: 0,
+            reserved: 0,
+        };
     }
     tracing::info!(
         commander_id,
@@ -258,13 +300,19 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
             last_watchdog = now;
         }
         if epoch != last_epoch && epoch != 0 {
-            tracing::info!(hal_epoch = format!("{epoch:016x}"), "new HAL epoch: plugins re-initialised");
+            tracing::info!(
+                hal_epoch = format!("{epoch:016x}"),
+                "new HAL epoch: plugins re-initialised"
+            );
             last_epoch = epoch;
         }
         let lost = shared.hal_lost_events.load(Ordering::Relaxed);
         if lost != last_lost {
             let silence = shared.last_hal_silence_ns.load(Ordering::Relaxed) as f64 * 1e-6;
-            tracing::warn!(silence_ms = format!("{silence:.2}"), "HAL lost: plugins stopped, waiting for a HAL");
+            tracing::warn!(
+                silence_ms = format!("{silence:.2}"),
+                "HAL lost: plugins stopped, waiting for a HAL"
+            );
             last_lost = lost;
         }
         let map_error = shared.map_error.load(Ordering::Relaxed);
@@ -275,13 +323,25 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
                 list = Some(*sample.payload());
             }
             let what = if map_error >> 32 == 1 {
-                let name = list.as_ref().and_then(|l| l.joints().get(idx).map(|j| j.name().to_string())).unwrap_or_else(|| format!("#{idx}"));
-                format!("the HAL publishes joint '{name}', which the model ({robot_origin}) does not have")
+                let name = list
+                    .as_ref()
+                    .and_then(|l| l.joints().get(idx).map(|j| j.name().to_string()))
+                    .unwrap_or_else(|| format!("#{idx}"));
+                format!(
+                    "the HAL publishes joint '{name}', which the model ({robot_origin}) does not have"
+                )
             } else {
-                let name = model_joint_names.get(idx).cloned().unwrap_or_else(|| format!("#{idx}"));
-                format!("the model ({robot_origin}) has joint '{name}', which the HAL does not publish")
+                let name = model_joint_names
+                    .get(idx)
+                    .cloned()
+                    .unwrap_or_else(|| format!("#{idx}"));
+                format!(
+                    "the model ({robot_origin}) has joint '{name}', which the HAL does not publish"
+                )
             };
-            tracing::error!("joint mismatch: {what}; answering with safe commands until a matching HAL appears");
+            tracing::error!(
+                "joint mismatch: {what}; answering with safe commands until a matching HAL appears"
+            );
         }
         last_map_error = map_error;
         if state != last_state {
@@ -319,7 +379,12 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
         rejected_states: shared.rejected_states.load(Ordering::Relaxed),
         hal_lost_events: shared.hal_lost_events.load(Ordering::Relaxed),
         hal_epochs_seen: shared.hal_epochs_seen.load(Ordering::Relaxed),
-        histograms_json: format!("{{\"wake\":{},\"compute\":{},\"state_to_command\":{}}}", w.to_json(), c.to_json(), s.to_json()),
+        histograms_json: format!(
+            "{{\"wake\":{},\"compute\":{},\"state_to_command\":{}}}",
+            w.to_json(),
+            c.to_json(),
+            s.to_json()
+        ),
     };
     tracing::info!("timing histograms:\n{}", hist.dump());
     Ok(summary)

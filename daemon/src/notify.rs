@@ -11,10 +11,13 @@ pub struct Notifier {
 impl Notifier {
     /// Reads `$NOTIFY_SOCKET`; without it every call does nothing.
     pub fn from_env() -> Self {
-        let socket = std::env::var("NOTIFY_SOCKET").ok().filter(|s| !s.is_empty()).and_then(|path| {
-            let sock = UnixDatagram::unbound().ok()?;
-            Some((sock, path))
-        });
+        let socket = std::env::var("NOTIFY_SOCKET")
+            .ok()
+            .filter(|s| !s.is_empty())
+            .and_then(|path| {
+                let sock = UnixDatagram::unbound().ok()?;
+                Some((sock, path))
+            });
         Notifier { socket }
     }
 
@@ -25,7 +28,9 @@ impl Notifier {
 
     /// Sends one notification (e.g. `READY=1`, `WATCHDOG=1`, `STATUS=...`).
     pub fn notify(&self, message: &str) -> std::io::Result<()> {
-        let Some((sock, path)) = &self.socket else { return Ok(()) };
+        let Some((sock, path)) = &self.socket else {
+            return Ok(());
+        };
         if let Some(name) = path.strip_prefix('@') {
             use std::os::linux::net::SocketAddrExt;
             let addr = std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes())?;
@@ -56,7 +61,9 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("chiron-notify-test-{}", std::process::id()));
         let _ = std::fs::remove_file(&dir);
         let server = UnixDatagram::bind(&dir).unwrap();
-        let n = Notifier { socket: Some((UnixDatagram::unbound().unwrap(), dir.display().to_string())) };
+        let n = Notifier {
+            socket: Some((UnixDatagram::unbound().unwrap(), dir.display().to_string())),
+        };
         n.notify("READY=1").unwrap();
         let mut buf = [0u8; 64];
         let len = server.recv(&mut buf).unwrap();

@@ -77,7 +77,9 @@ impl Dynamics {
             self.q[q0 + m] = input.q[m];
             self.v[v0 + m] = input.qd[m];
         }
-        self.data.update(&self.model, self.q.as_slice(), self.v.as_slice()).is_ok()
+        self.data
+            .update(&self.model, self.q.as_slice(), self.v.as_slice())
+            .is_ok()
     }
 }
 
@@ -159,7 +161,12 @@ pub trait Plugin: Send {
 
     /// One control cycle: writes the set-points of the joints it commands into `out`
     /// (model order).
-    fn run(&mut self, input: &CycleInput, dynamics: &mut Dynamics, out: &mut [JointSetpoint]) -> Result<(), RunError>;
+    fn run(
+        &mut self,
+        input: &CycleInput,
+        dynamics: &mut Dynamics,
+        out: &mut [JointSetpoint],
+    ) -> Result<(), RunError>;
 
     /// Stops; its joints fall back to the next plugin's (or the idle damping).
     fn stop(&mut self) {}

@@ -1,7 +1,9 @@
 //! The daemon's iceoryx2 ports.
 
 use chiron_ipc_types::service::{self, Ipc, OpenError};
-use chiron_ipc_types::{DaemonStatus, HalStatus, JointCommand, JointList, RobotState, ServiceNames, Telemetry};
+use chiron_ipc_types::{
+    DaemonStatus, HalStatus, JointCommand, JointList, RobotState, ServiceNames, Telemetry,
+};
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -16,7 +18,9 @@ pub enum PortsError {
     #[error(transparent)]
     Open(#[from] OpenError),
     /// Another process already publishes commands.
-    #[error("another commander already publishes joint commands on '{0}': exactly one chirond may command a robot (stop the other one first)")]
+    #[error(
+        "another commander already publishes joint commands on '{0}': exactly one chirond may command a robot (stop the other one first)"
+    )]
     AnotherCommander(String),
     /// A port could not be created.
     #[error("cannot create a port on '{service}': {reason}")]
@@ -29,7 +33,10 @@ pub enum PortsError {
 }
 
 fn port_err(service: &str, e: impl std::fmt::Debug) -> PortsError {
-    PortsError::Port { service: service.to_string(), reason: format!("{e:?}") }
+    PortsError::Port {
+        service: service.to_string(),
+        reason: format!("{e:?}"),
+    }
 }
 
 /// Ports of the RT thread.
@@ -51,7 +58,10 @@ impl RtPorts {
     /// Opens the RT ports. The command publisher is the single commander slot.
     pub fn open(names: &ServiceNames) -> Result<Self, PortsError> {
         let node = service::create_node("chirond-rt")?;
-        let state = service::state(&node, names)?.subscriber_builder().create().map_err(|e| port_err(&names.state, e))?;
+        let state = service::state(&node, names)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_err(&names.state, e))?;
         let state_event = service::event(&node, &names.state_event)?
             .listener_builder()
             .create()
@@ -62,15 +72,27 @@ impl RtPorts {
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| match e {
-                PublisherCreateError::ExceedsMaxSupportedPublishers => PortsError::AnotherCommander(names.command.clone()),
+                PublisherCreateError::ExceedsMaxSupportedPublishers => {
+                    PortsError::AnotherCommander(names.command.clone())
+                }
                 e => port_err(&names.command, e),
             })?;
         let command_event = service::event(&node, &names.command_event)?
             .notifier_builder()
             .create()
             .map_err(|e| port_err(&names.command_event, e))?;
-        let joints = service::joints(&node, names)?.subscriber_builder().create().map_err(|e| port_err(&names.joints, e))?;
-        Ok(RtPorts { state, state_event, command, command_event, joints, _node: node })
+        let joints = service::joints(&node, names)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_err(&names.joints, e))?;
+        Ok(RtPorts {
+            state,
+            state_event,
+            command,
+            command_event,
+            joints,
+            _node: node,
+        })
     }
 }
 
@@ -103,9 +125,20 @@ impl NrtPorts {
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| port_err(&names.telemetry, e))?;
-        let hal_status =
-            service::hal_status(&node, names)?.subscriber_builder().create().map_err(|e| port_err(&names.hal_status, e))?;
-        let joints = service::joints(&node, names)?.subscriber_builder().create().map_err(|e| port_err(&names.joints, e))?;
-        Ok(NrtPorts { status, telemetry, hal_status, joints, _node: node })
+        let hal_status = service::hal_status(&node, names)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_err(&names.hal_status, e))?;
+        let joints = service::joints(&node, names)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_err(&names.joints, e))?;
+        Ok(NrtPorts {
+            status,
+            telemetry,
+            hal_status,
+            joints,
+            _node: node,
+        })
     }
 }

@@ -29,24 +29,40 @@ impl RobotDescription {
     pub fn load(cfg: &DaemonConfig) -> Result<Self, ConfigError> {
         let (urdf, origin) = match &cfg.robot.urdf_path {
             Some(p) => (
-                std::fs::read_to_string(p).map_err(|e| cfg.error("robot.urdf_path", format!("{}: {e}", p.display())))?,
+                std::fs::read_to_string(p)
+                    .map_err(|e| cfg.error("robot.urdf_path", format!("{}: {e}", p.display())))?,
                 p.display().to_string(),
             ),
             None => (DEFAULT_URDF.to_string(), DEFAULT_URDF_ORIGIN.to_string()),
         };
-        let model = chiron_model::Model::from_urdf_str(&urdf, &origin, &chiron_model::LoadOptions::default())
-            .map_err(|e| cfg.error("robot.urdf_path", e.to_string()))?;
+        let model = chiron_model::Model::from_urdf_str(
+            &urdf,
+            &origin,
+            &chiron_model::LoadOptions::default(),
+        )
+        .map_err(|e| cfg.error("robot.urdf_path", e.to_string()))?;
         let joints = model_joints(&model).map_err(|m| cfg.error("robot.urdf_path", m))?;
         let (yaml, yaml_origin) = match &cfg.robot.robot_config_path {
             Some(p) => (
-                std::fs::read_to_string(p)
-                    .map_err(|e| cfg.error("robot.robot_config_path", format!("{}: {e}", p.display())))?,
+                std::fs::read_to_string(p).map_err(|e| {
+                    cfg.error("robot.robot_config_path", format!("{}: {e}", p.display()))
+                })?,
                 p.display().to_string(),
             ),
-            None => (DEFAULT_ROBOT_YAML.to_string(), "<built-in config/robots/centauro/centauro.yaml>".to_string()),
+            None => (
+                DEFAULT_ROBOT_YAML.to_string(),
+                "<built-in config/robots/centauro/centauro.yaml>".to_string(),
+            ),
         };
         let (gains, homing) = parse_robot_yaml(&yaml, &yaml_origin, &joints)?;
-        Ok(RobotDescription { model, urdf, urdf_origin: origin, joints, gains, homing })
+        Ok(RobotDescription {
+            model,
+            urdf,
+            urdf_origin: origin,
+            joints,
+            gains,
+            homing,
+        })
     }
 
     /// Joint names, model order.
@@ -61,7 +77,12 @@ impl RobotDescription {
 
     /// Joints that have no `motor_pd` entry.
     pub fn joints_without_gains(&self) -> Vec<&str> {
-        self.joints.iter().zip(&self.gains).filter(|(_, g)| **g == (0.0, 0.0)).map(|(j, _)| j.name()).collect()
+        self.joints
+            .iter()
+            .zip(&self.gains)
+            .filter(|(_, g)| **g == (0.0, 0.0))
+            .map(|(j, _)| j.name())
+            .collect()
     }
 }
 
@@ -71,28 +92,53 @@ pub fn model_joints(model: &chiron_model::Model) -> Result<Vec<JointInfo>, Strin
     let mut joints: Vec<&chiron_model::Joint> = model.joints().iter().collect();
     joints.sort_by_key(|j| j.idx_v);
     if joints.len() > MAX_JOINTS {
-        return Err(format!("{} actuated joints; the message format carries at most {MAX_JOINTS}", joints.len()));
+        return Err(format!(
+            "{} actuated joints; the message format carries at most {MAX_JOINTS}",
+            joints.len()
+        ));
     }
     joints
         .iter()
         .enumerate()
         .map(|(m, j)| {
             if j.idx_v != 6 + m {
-                return Err(format!("joint '{}' has velocity index {}, expected {}", j.name, j.idx_v, 6 + m));
+                return Err(format!(
+                    "joint '{}' has velocity index {}, expected {}",
+                    j.name,
+                    j.idx_v,
+                    6 + m
+                ));
             }
-            let vel = if j.velocity > 0.0 { j.velocity } else { f64::INFINITY };
-            JointInfo::new(&j.name, j.lower, j.upper, vel, j.effort)
-                .ok_or_else(|| format!("joint name '{}' is too long for the message format", j.name))
+            let vel = if j.velocity > 0.0 {
+                j.velocity
+            } else {
+                f64::INFINITY
+            };
+            JointInfo::new(&j.name, j.lower, j.upper, vel, j.effort).ok_or_else(|| {
+                format!("joint name '{}' is too long for the message format", j.name)
+            })
         })
         .collect()
 }
 
 fn yaml_err(origin: &str, field: &str, message: impl Into<String>) -> ConfigError {
-    ConfigError { file: origin.to_string(), line: 0, field: field.to_string(), message: message.into() }
+    ConfigError {
+        file: origin.to_string(),
+        line: 0,
+        field: field.to_string(),
+        message: message.into(),
+    }
 }
 
+/// Per joint: (kp N·m/rad, kd N·m·s/rad) gains and the homing position (rad), if any.
+pub type GainsAndHoming = (Vec<(f64, f64)>, Vec<Option<f64>>);
+
 /// Parses `motor_pd` (glob → [kp, kd]) and `q_init` (name → rad) for `joints`.
-pub fn parse_robot_yaml(text: &str, origin: &str, joints: &[JointInfo]) -> Result<(Vec<(f64, f64)>, Vec<Option<f64>>), ConfigError> {
+pub fn parse_robot_yaml(
+    text: &str,
+    origin: &str,
+    joints: &[JointInfo],
+) -> Result<GainsAndHoming, ConfigError> {
     let doc: serde_yaml::Value = serde_yaml::from_str(text).map_err(|e| ConfigError {
         file: origin.to_string(),
         line: e.location().map(|l| l.line()).unwrap_or(0),
@@ -102,20 +148,37 @@ pub fn parse_robot_yaml(text: &str, origin: &str, joints: &[JointInfo]) -> Resul
     let mut rows = Vec::new();
     if let Some(map) = doc.get("motor_pd").and_then(|v| v.as_mapping()) {
         for (k, v) in map {
-            let key = k.as_str().ok_or_else(|| yaml_err(origin, "motor_pd", "keys must be joint names or patterns"))?;
-            let pair = v.as_sequence().filter(|s| s.len() == 2).ok_or_else(|| {
-                yaml_err(origin, &format!("motor_pd.{key}"), "expected [kp, kd]")
+            let key = k.as_str().ok_or_else(|| {
+                yaml_err(origin, "motor_pd", "keys must be joint names or patterns")
             })?;
-            let kp = pair[0].as_f64().ok_or_else(|| yaml_err(origin, &format!("motor_pd.{key}"), "kp must be a number"))?;
-            let kd = pair[1].as_f64().ok_or_else(|| yaml_err(origin, &format!("motor_pd.{key}"), "kd must be a number"))?;
+            let pair = v
+                .as_sequence()
+                .filter(|s| s.len() == 2)
+                .ok_or_else(|| yaml_err(origin, &format!("motor_pd.{key}"), "expected [kp, kd]"))?;
+            let kp = pair[0].as_f64().ok_or_else(|| {
+                yaml_err(origin, &format!("motor_pd.{key}"), "kp must be a number")
+            })?;
+            let kd = pair[1].as_f64().ok_or_else(|| {
+                yaml_err(origin, &format!("motor_pd.{key}"), "kd must be a number")
+            })?;
             rows.push((key.to_string(), kp, kd));
         }
     }
     let mut patterns = Vec::with_capacity(rows.len());
     for (key, kp, kd) in rows {
-        let pattern = glob::Pattern::new(&key).map_err(|e| yaml_err(origin, &format!("motor_pd.{key}"), format!("bad pattern: {e}")))?;
+        let pattern = glob::Pattern::new(&key).map_err(|e| {
+            yaml_err(
+                origin,
+                &format!("motor_pd.{key}"),
+                format!("bad pattern: {e}"),
+            )
+        })?;
         if !(kp.is_finite() && kp >= 0.0 && kd.is_finite() && kd >= 0.0) {
-            return Err(yaml_err(origin, &format!("motor_pd.{key}"), "gains must be finite and >= 0"));
+            return Err(yaml_err(
+                origin,
+                &format!("motor_pd.{key}"),
+                "gains must be finite and >= 0",
+            ));
         }
         patterns.push((key, pattern, kp, kd));
     }
@@ -134,13 +197,27 @@ pub fn parse_robot_yaml(text: &str, origin: &str, joints: &[JointInfo]) -> Resul
     let mut homing = vec![None; joints.len()];
     if let Some(map) = doc.get("q_init").and_then(|v| v.as_mapping()) {
         for (k, v) in map {
-            let name = k.as_str().ok_or_else(|| yaml_err(origin, "q_init", "keys must be joint names"))?;
+            let name = k
+                .as_str()
+                .ok_or_else(|| yaml_err(origin, "q_init", "keys must be joint names"))?;
             let q = v.as_f64().filter(|q| q.is_finite()).ok_or_else(|| {
-                yaml_err(origin, &format!("q_init.{name}"), "must be a finite number (rad)")
+                yaml_err(
+                    origin,
+                    &format!("q_init.{name}"),
+                    "must be a finite number (rad)",
+                )
             })?;
             match joints.iter().position(|j| j.name() == name) {
-                Some(i) => homing[i] = Some(q.clamp(joints[i].position_min, joints[i].position_max)),
-                None => return Err(yaml_err(origin, &format!("q_init.{name}"), "no such joint in the URDF")),
+                Some(i) => {
+                    homing[i] = Some(q.clamp(joints[i].position_min, joints[i].position_max))
+                }
+                None => {
+                    return Err(yaml_err(
+                        origin,
+                        &format!("q_init.{name}"),
+                        "no such joint in the URDF",
+                    ));
+                }
             }
         }
     }
@@ -172,7 +249,11 @@ impl JointMap {
     /// Maps `list` onto `robot` by name. No allocation.
     pub fn build(robot: &RobotDescription, list: &JointList) -> Result<JointMap, MapError> {
         let hal = list.joints();
-        let mut map = JointMap { model_to_hal: [0; MAX_JOINTS], count: robot.joints.len(), epoch: list.hal_epoch };
+        let mut map = JointMap {
+            model_to_hal: [0; MAX_JOINTS],
+            count: robot.joints.len(),
+            epoch: list.hal_epoch,
+        };
         for (h, hj) in hal.iter().enumerate() {
             if !robot.joints.iter().any(|mj| mj.name() == hj.name()) {
                 return Err(MapError::UnknownHalJoint(h));
@@ -219,7 +300,11 @@ mod tests {
         let hip = r.index_of("hip_pitch_1").unwrap();
         assert_eq!(r.gains[hip], (3000.0, 30.0));
         assert!(r.homing[hip].is_some());
-        assert!(r.joints_without_gains().is_empty(), "{:?}", r.joints_without_gains());
+        assert!(
+            r.joints_without_gains().is_empty(),
+            "{:?}",
+            r.joints_without_gains()
+        );
     }
 
     #[test]

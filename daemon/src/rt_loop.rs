@@ -15,8 +15,8 @@ use crate::stats::CycleTiming;
 use chiron_hal::clock::{monotonic_ns, sleep_until};
 use chiron_hal::drive::{clamp_effort, safe_setpoint};
 use chiron_ipc_types::{
-    JointCommand, JointList, JointMode, JointSetpoint, LoopState, MAX_JOINTS, RobotState, SCHEMA_VERSION, Telemetry,
-    Zeroed,
+    JointCommand, JointList, JointMode, JointSetpoint, LoopState, MAX_JOINTS, RobotState,
+    SCHEMA_VERSION, Telemetry, Zeroed,
 };
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -175,7 +175,11 @@ impl RtLoop {
 
     /// Publishes `state` unless a fault overrides it.
     fn set_state(&self, state: LoopState) {
-        let s = if self.fault || self.map_fault { LoopState::Fault } else { state };
+        let s = if self.fault || self.map_fault {
+            LoopState::Fault
+        } else {
+            state
+        };
         self.shared.set_loop_state(s);
     }
 
@@ -192,7 +196,9 @@ impl RtLoop {
     /// the watchdog), answer it or check the HAL's silence. This is the RT path: it allocates
     /// nothing, takes no lock and logs nothing (see `tests/rt_no_alloc.rs`).
     pub fn step(&mut self) {
-        self.shared.heartbeat_ns.store(monotonic_ns(), Ordering::Relaxed);
+        self.shared
+            .heartbeat_ns
+            .store(monotonic_ns(), Ordering::Relaxed);
         self.apply_commands();
         match self.wait_for_state() {
             Wait::Sample(wake_ns) => self.cycle(wake_ns),
@@ -215,7 +221,11 @@ impl RtLoop {
         let now = monotonic_ns();
         let lost_after = self.lost_after_ns();
         // Wake at the latest when the HAL would count as lost (or every 50 ms when none is there).
-        let wait_until = if self.hal_present { self.last_state_wall_ns + lost_after + 1 } else { now + 50_000_000 };
+        let wait_until = if self.hal_present {
+            self.last_state_wall_ns + lost_after + 1
+        } else {
+            now + 50_000_000
+        };
         if let Some(t) = self.take_newest_state() {
             return Wait::Sample(t);
         }
@@ -237,7 +247,10 @@ impl RtLoop {
             }
         }
         let timeout = wait_until.saturating_sub(now).max(1_000);
-        chiron_ipc_types::service::wait_event(&self.ports.state_event, Duration::from_nanos(timeout));
+        chiron_ipc_types::service::wait_event(
+            &self.ports.state_event,
+            Duration::from_nanos(timeout),
+        );
         match self.take_newest_state() {
             Some(t) => Wait::Sample(t),
             None => Wait::Nothing,
@@ -262,7 +275,9 @@ impl RtLoop {
         if silence > self.lost_after_ns() {
             self.hal_present = false;
             self.shared.hal_lost_events.fetch_add(1, Ordering::Relaxed);
-            self.shared.last_hal_silence_ns.store(silence, Ordering::Relaxed);
+            self.shared
+                .last_hal_silence_ns
+                .store(silence, Ordering::Relaxed);
             self.set_state(LoopState::HalLost);
             // Stop the plugins; those that ran are resumed when a HAL is back.
             for slot in &mut self.plugins {
@@ -283,7 +298,9 @@ impl RtLoop {
         if header.period_ns > 0 {
             self.period_ns = header.period_ns;
         }
-        self.shared.hal_mode.store(header.hal_mode, Ordering::Relaxed);
+        self.shared
+            .hal_mode
+            .store(header.hal_mode, Ordering::Relaxed);
 
         if header.hal_epoch != self.epoch {
             self.new_epoch(header.hal_epoch);
@@ -398,10 +415,9 @@ impl RtLoop {
             tau: &self.tau[..n],
             imu: &self.state.imu,
         };
-        let wants_dynamics = self
-            .plugins
-            .iter()
-            .any(|s| (s.state == PluginState::Running || s.want_running) && s.plugin.needs_dynamics());
+        let wants_dynamics = self.plugins.iter().any(|s| {
+            (s.state == PluginState::Running || s.want_running) && s.plugin.needs_dynamics()
+        });
         if wants_dynamics && !self.dynamics.update(&input) {
             // The model cannot be evaluated at this state: nothing runs this cycle (idle damping).
             self.shared.rejected_states.fetch_add(1, Ordering::Relaxed);
@@ -421,7 +437,10 @@ impl RtLoop {
                 changed = true;
             }
             if slot.state == PluginState::Running {
-                match slot.plugin.run(&input, &mut self.dynamics, &mut self.out[..n]) {
+                match slot
+                    .plugin
+                    .run(&input, &mut self.dynamics, &mut self.out[..n])
+                {
                     Ok(()) => slot.plugin.telemetry(&mut self.telemetry),
                     Err(RunError::Failed(_)) => {
                         slot.plugin.stop();
@@ -467,7 +486,11 @@ impl RtLoop {
                         slot.want_running = true;
                         if self.fault {
                             self.fault = false;
-                            self.set_state(if self.hal_present { LoopState::Running } else { LoopState::WaitingForHal });
+                            self.set_state(if self.hal_present {
+                                LoopState::Running
+                            } else {
+                                LoopState::WaitingForHal
+                            });
                         }
                         Ok(())
                     }
@@ -587,7 +610,9 @@ impl RtLoop {
             self.window_start_cycle = cycles;
             self.recent_misses = [self.recent_misses[1], 0];
         }
-        if self.recent_misses[0] + self.recent_misses[1] > self.cfg.overrun_limit as u64 && !self.fault {
+        if self.recent_misses[0] + self.recent_misses[1] > self.cfg.overrun_limit as u64
+            && !self.fault
+        {
             self.fault = true;
             self.set_state(LoopState::Fault);
             for slot in &mut self.plugins {
@@ -601,7 +626,12 @@ impl RtLoop {
     }
 
     fn publish_plugin_states(&self) {
-        for (i, slot) in self.plugins.iter().enumerate().take(self.shared.plugin_states.len()) {
+        for (i, slot) in self
+            .plugins
+            .iter()
+            .enumerate()
+            .take(self.shared.plugin_states.len())
+        {
             self.shared.plugin_states[i].store(slot.state as u32, Ordering::Relaxed);
         }
     }
@@ -643,7 +673,9 @@ impl RtLoop {
 
 /// True when every joint value and the IMU reading are finite.
 fn state_is_finite(s: &RobotState, n: usize) -> bool {
-    s.joints[..n].iter().all(|j| j.position.is_finite() && j.velocity.is_finite() && j.effort.is_finite())
+    s.joints[..n]
+        .iter()
+        .all(|j| j.position.is_finite() && j.velocity.is_finite() && j.effort.is_finite())
         && s.imu.orientation_xyzw.iter().all(|v| v.is_finite())
         && s.imu.angular_velocity.iter().all(|v| v.is_finite())
         && s.imu.linear_acceleration.iter().all(|v| v.is_finite())

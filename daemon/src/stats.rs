@@ -75,20 +75,32 @@ impl Default for TimingHistograms {
 impl TimingHistograms {
     /// Empty histograms; values recorded in units of 0.1 µs.
     pub fn new() -> Self {
-        let h = || Histogram::new_with_bounds(1, 100_000_000, 3).expect("static histogram bounds are valid");
-        TimingHistograms { wake: h(), compute: h(), state_to_command: h() }
+        let h = || {
+            Histogram::new_with_bounds(1, 100_000_000, 3)
+                .expect("static histogram bounds are valid")
+        };
+        TimingHistograms {
+            wake: h(),
+            compute: h(),
+            state_to_command: h(),
+        }
     }
 
     /// Records one cycle.
     pub fn record(&mut self, t: &CycleTiming) {
         self.wake.saturating_record((t.wake_ns / 100).max(1));
         self.compute.saturating_record((t.compute_ns / 100).max(1));
-        self.state_to_command.saturating_record((t.state_to_command_ns / 100).max(1));
+        self.state_to_command
+            .saturating_record((t.state_to_command_ns / 100).max(1));
     }
 
     /// (wake, compute, state→command) percentiles, µs.
     pub fn summary(&self) -> [Percentiles; 3] {
-        [Percentiles::of(&self.wake, 10.0), Percentiles::of(&self.compute, 10.0), Percentiles::of(&self.state_to_command, 10.0)]
+        [
+            Percentiles::of(&self.wake, 10.0),
+            Percentiles::of(&self.compute, 10.0),
+            Percentiles::of(&self.state_to_command, 10.0),
+        ]
     }
 
     /// Multi-line text for the log (SIGUSR1).
@@ -100,7 +112,12 @@ impl TimingHistograms {
                 p.count, p.p50, p.p90, p.p99, p.p999, p.max
             )
         };
-        format!("{}\n{}\n{}", line("wake-up", &w), line("compute", &c), line("state->command", &s))
+        format!(
+            "{}\n{}\n{}",
+            line("wake-up", &w),
+            line("compute", &c),
+            line("state->command", &s)
+        )
     }
 }
 
@@ -112,7 +129,11 @@ mod tests {
     fn percentiles_are_in_microseconds() {
         let mut h = TimingHistograms::new();
         for i in 1..=100u64 {
-            h.record(&CycleTiming { wake_ns: i * 1000, compute_ns: 5000, state_to_command_ns: 50_000 });
+            h.record(&CycleTiming {
+                wake_ns: i * 1000,
+                compute_ns: 5000,
+                state_to_command_ns: 50_000,
+            });
         }
         let [w, c, s] = h.summary();
         assert_eq!(w.count, 100);

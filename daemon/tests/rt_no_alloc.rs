@@ -10,14 +10,16 @@
 
 use chiron_daemon::config::DaemonConfig;
 use chiron_daemon::daemon::build_plugins;
+use chiron_daemon::plugin::PluginRequest;
 use chiron_daemon::ports::RtPorts;
 use chiron_daemon::robot::RobotDescription;
 use chiron_daemon::rt_loop::{LoopConfig, RtChannels, RtCommand, RtLoop};
-use chiron_daemon::plugin::PluginRequest;
 use chiron_daemon::shared::Shared;
 use chiron_hal::clock::monotonic_ns;
 use chiron_hal::ports::HalPorts;
-use chiron_ipc_types::{JointList, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed, encode_name, state_flags};
+use chiron_ipc_types::{
+    JointList, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed, encode_name, state_flags,
+};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -71,6 +73,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     let loop_cfg = LoopConfig {
         period_ns: 2_000_000,
         hal_lost_periods: 1000,
+        lockstep_hal_lost_ns: 500_000_000,
         wait: chiron_daemon::config::WaitStrategy::Event,
         spin_margin_ns: 0,
         safe_damping: 20.0,
@@ -80,7 +83,19 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     };
     let joints = robot.joints.clone();
     let homing: Vec<f64> = robot.homing.iter().map(|h| h.unwrap_or(0.0)).collect();
-    let mut rt = RtLoop::new(rt_ports, robot, plugins, Arc::clone(&shared), RtChannels { timing, telemetry, commands, acks }, loop_cfg);
+    let mut rt = RtLoop::new(
+        rt_ports,
+        robot,
+        plugins,
+        Arc::clone(&shared),
+        RtChannels {
+            timing,
+            telemetry,
+            commands,
+            acks,
+        },
+        loop_cfg,
+    );
 
     // The HAL side: joint list (in reverse order, so the mapping is exercised) and states.
     let epoch = 42;
@@ -135,15 +150,43 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     for seq in 1..=300 {
         cycle(&mut rt, seq, false);
     }
-    let plugin_states: Vec<_> = rt.plugin_states().map(|(n, s)| (n.to_string(), s)).collect();
-    assert!(plugin_states.iter().all(|(_, s)| *s == chiron_daemon::plugin::PluginState::Running), "{plugin_states:?}");
+    let plugin_states: Vec<_> = rt
+        .plugin_states()
+        .map(|(n, s)| (n.to_string(), s))
+        .collect();
+    assert!(
+        plugin_states
+            .iter()
+            .all(|(_, s)| *s == chiron_daemon::plugin::PluginState::Running),
+        "{plugin_states:?}"
+    );
     ALLOCATIONS.store(0, Ordering::SeqCst);
     for seq in 301..=1300 {
         if seq == 700 {
             // Requests applied by the RT thread are part of the counted path too.
-            command_tx.push((1, RtCommand::Plugin(PluginRequest::SetDrive { values: [0.2, 0.0, 0.0] }))).unwrap();
-            command_tx.push((2, RtCommand::Plugin(PluginRequest::SetAttitudeEnabled(true)))).unwrap();
-            command_tx.push((3, RtCommand::Plugin(PluginRequest::SetStiffness { leg: 0, values: [1e4, 1e4, 800.0, 2e3, 2e3, 0.0] }))).unwrap();
+            command_tx
+                .push((
+                    1,
+                    RtCommand::Plugin(PluginRequest::SetDrive {
+                        values: [0.2, 0.0, 0.0],
+                    }),
+                ))
+                .unwrap();
+            command_tx
+                .push((
+                    2,
+                    RtCommand::Plugin(PluginRequest::SetAttitudeEnabled(true)),
+                ))
+                .unwrap();
+            command_tx
+                .push((
+                    3,
+                    RtCommand::Plugin(PluginRequest::SetStiffness {
+                        leg: 0,
+                        values: [1e4, 1e4, 800.0, 2e3, 2e3, 0.0],
+                    }),
+                ))
+                .unwrap();
         }
         cycle(&mut rt, seq, true);
     }
@@ -159,11 +202,16 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     }
     COUNTING.store(false, Ordering::SeqCst);
     let per_publish = ALLOCATIONS.load(Ordering::SeqCst);
-    assert!(per_publish <= 1000, "a bare iceoryx2 publish allocated {per_publish} times in 1000");
+    assert!(
+        per_publish <= 1000,
+        "a bare iceoryx2 publish allocated {per_publish} times in 1000"
+    );
     assert_eq!(
         allocations, per_publish,
         "1000 RT cycles allocated {allocations} times; iceoryx2's publish alone accounts for {per_publish}: Chiron's RT code must add none"
     );
-    eprintln!("1000 RT cycles: {allocations} allocations, all inside iceoryx2's loan (1000 bare publishes: {per_publish})");
+    eprintln!(
+        "1000 RT cycles: {allocations} allocations, all inside iceoryx2's loan (1000 bare publishes: {per_publish})"
+    );
     assert_eq!(shared.cycles.load(Ordering::Relaxed), 1300);
 }

@@ -21,7 +21,11 @@ fn main() {
                 worst = worst.max(d);
                 sum += d;
             }
-            println!("{name:<20} timeout {us:>5} µs: mean {:>6} µs, worst {:>6} µs", sum / 20_000, worst / 1000);
+            println!(
+                "{name:<20} timeout {us:>5} µs: mean {:>6} µs, worst {:>6} µs",
+                sum / 20_000,
+                worst / 1000
+            );
         }
     }
 }

@@ -47,7 +47,10 @@ impl HalArgs {
             anyhow::bail!("--period must be in (0, 1] s, got {}", self.period);
         }
         if !(self.safe_damping.is_finite() && self.safe_damping >= 0.0) {
-            anyhow::bail!("--safe-damping must be finite and >= 0, got {}", self.safe_damping);
+            anyhow::bail!(
+                "--safe-damping must be finite and >= 0, got {}",
+                self.safe_damping
+            );
         }
         if let Some(p) = self.prio
             && !(1..=99).contains(&p)
@@ -59,7 +62,10 @@ impl HalArgs {
             period_s: self.period,
             lockstep: self.lockstep,
             lockstep_timeout_s: self.lockstep_timeout,
-            timeout: TimeoutConfig { hold_cycles: self.hold_cycles, safe_damping: self.safe_damping },
+            timeout: TimeoutConfig {
+                hold_cycles: self.hold_cycles,
+                safe_damping: self.safe_damping,
+            },
             rt: RtRequest {
                 fifo_priority: self.prio,
                 core_id: self.core,
@@ -74,7 +80,8 @@ impl HalArgs {
 
 /// Installs logging to stderr (`RUST_LOG`, default info).
 pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
     use std::io::IsTerminal;
     let _ = tracing_subscriber::fmt()
         .with_writer(std::io::stderr)

@@ -20,7 +20,7 @@ pub fn joint_effort(sp: &JointSetpoint, q: f64, qd: f64, effort_max: f64) -> f64
 /// Clamps `tau` to ±`effort_max` (a non-positive or non-finite limit means "no effort at all");
 /// NaN becomes 0.
 pub fn clamp_effort(tau: f64, effort_max: f64) -> f64 {
-    if !tau.is_finite() || !(effort_max > 0.0) {
+    if !tau.is_finite() || effort_max.is_nan() || effort_max <= 0.0 {
         return 0.0;
     }
     tau.clamp(-effort_max, effort_max)
@@ -29,7 +29,11 @@ pub fn clamp_effort(tau: f64, effort_max: f64) -> f64 {
 /// The safe-mode set-point: zero feed-forward, zero stiffness, damping `kd` (N·m·s/rad) towards
 /// zero velocity.
 pub fn safe_setpoint(kd: f64) -> JointSetpoint {
-    JointSetpoint { mode: JointMode::Impedance as u32, kd, ..JointSetpoint::OFF }
+    JointSetpoint {
+        mode: JointMode::Impedance as u32,
+        kd,
+        ..JointSetpoint::OFF
+    }
 }
 
 #[cfg(test)]
@@ -37,19 +41,36 @@ mod tests {
     use super::*;
 
     fn imp(tau_ff: f64, q_ref: f64, qd_ref: f64, kp: f64, kd: f64) -> JointSetpoint {
-        JointSetpoint { mode: JointMode::Impedance as u32, reserved: 0, tau_ff, q_ref, qd_ref, kp, kd }
+        JointSetpoint {
+            mode: JointMode::Impedance as u32,
+            reserved: 0,
+            tau_ff,
+            q_ref,
+            qd_ref,
+            kp,
+            kd,
+        }
     }
 
     #[test]
     fn impedance_law_matches_hand_computation() {
         // 1 + 100 (0.5 - 0.25) + 10 (0 - 2) = 1 + 25 - 20 = 6
-        assert_eq!(joint_effort(&imp(1.0, 0.5, 0.0, 100.0, 10.0), 0.25, 2.0, 50.0), 6.0);
+        assert_eq!(
+            joint_effort(&imp(1.0, 0.5, 0.0, 100.0, 10.0), 0.25, 2.0, 50.0),
+            6.0
+        );
     }
 
     #[test]
     fn effort_is_clamped_both_ways() {
-        assert_eq!(joint_effort(&imp(0.0, 10.0, 0.0, 1000.0, 0.0), 0.0, 0.0, 80.0), 80.0);
-        assert_eq!(joint_effort(&imp(-500.0, 0.0, 0.0, 0.0, 0.0), 0.0, 0.0, 80.0), -80.0);
+        assert_eq!(
+            joint_effort(&imp(0.0, 10.0, 0.0, 1000.0, 0.0), 0.0, 0.0, 80.0),
+            80.0
+        );
+        assert_eq!(
+            joint_effort(&imp(-500.0, 0.0, 0.0, 0.0, 0.0), 0.0, 0.0, 80.0),
+            -80.0
+        );
     }
 
     #[test]
@@ -65,9 +86,18 @@ mod tests {
 
     #[test]
     fn nan_never_reaches_a_drive() {
-        assert_eq!(joint_effort(&imp(f64::NAN, 0.0, 0.0, 0.0, 0.0), 0.0, 0.0, 10.0), 0.0);
-        assert_eq!(joint_effort(&imp(0.0, 0.0, 0.0, 10.0, 0.0), f64::NAN, 0.0, 10.0), 0.0);
-        assert_eq!(joint_effort(&imp(0.0, 0.0, 0.0, 0.0, 1.0), 0.0, f64::INFINITY, 10.0), 0.0);
+        assert_eq!(
+            joint_effort(&imp(f64::NAN, 0.0, 0.0, 0.0, 0.0), 0.0, 0.0, 10.0),
+            0.0
+        );
+        assert_eq!(
+            joint_effort(&imp(0.0, 0.0, 0.0, 10.0, 0.0), f64::NAN, 0.0, 10.0),
+            0.0
+        );
+        assert_eq!(
+            joint_effort(&imp(0.0, 0.0, 0.0, 0.0, 1.0), 0.0, f64::INFINITY, 10.0),
+            0.0
+        );
         assert_eq!(clamp_effort(5.0, f64::NAN), 0.0);
     }
 

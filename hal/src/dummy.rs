@@ -25,7 +25,13 @@ pub struct DummyConfig {
 
 impl Default for DummyConfig {
     fn default() -> Self {
-        DummyConfig { inertia: 0.1, friction: 1.0, substeps: 4, nan_state_cycles: Vec::new(), imu_roll: 0.0 }
+        DummyConfig {
+            inertia: 0.1,
+            friction: 1.0,
+            substeps: 4,
+            nan_state_cycles: Vec::new(),
+            imu_roll: 0.0,
+        }
     }
 }
 
@@ -44,8 +50,19 @@ impl DummyRobot {
     /// A dummy robot with these joints, all at position 0 (clamped into their limits).
     pub fn new(joints: Vec<JointInfo>, config: DummyConfig) -> Self {
         let n = joints.len();
-        let q = joints.iter().map(|j| 0.0f64.clamp(j.position_min, j.position_max)).collect();
-        DummyRobot { joints, q, qd: vec![0.0; n], tau: vec![0.0; n], config, time_s: 0.0, cycle: 0 }
+        let q = joints
+            .iter()
+            .map(|j| 0.0f64.clamp(j.position_min, j.position_max))
+            .collect();
+        DummyRobot {
+            joints,
+            q,
+            qd: vec![0.0; n],
+            tau: vec![0.0; n],
+            config,
+            time_s: 0.0,
+            cycle: 0,
+        }
     }
 
     /// Joint positions, rad.
@@ -133,17 +150,31 @@ mod tests {
     #[test]
     fn impedance_drives_the_joint_to_its_reference() {
         let mut r = robot();
-        let sp = JointSetpoint { mode: JointMode::Impedance as u32, q_ref: 0.5, kp: 300.0, kd: 10.0, ..JointSetpoint::OFF };
+        let sp = JointSetpoint {
+            mode: JointMode::Impedance as u32,
+            q_ref: 0.5,
+            kp: 300.0,
+            kd: 10.0,
+            ..JointSetpoint::OFF
+        };
         for _ in 0..2000 {
             r.advance(&[sp], 0.002);
         }
-        assert!((r.positions()[0] - 0.5).abs() < 1e-3, "{}", r.positions()[0]);
+        assert!(
+            (r.positions()[0] - 0.5).abs() < 1e-3,
+            "{}",
+            r.positions()[0]
+        );
     }
 
     #[test]
     fn position_limits_are_hard_stops() {
         let mut r = robot();
-        let sp = JointSetpoint { mode: JointMode::Torque as u32, tau_ff: 100.0, ..JointSetpoint::OFF };
+        let sp = JointSetpoint {
+            mode: JointMode::Torque as u32,
+            tau_ff: 100.0,
+            ..JointSetpoint::OFF
+        };
         for _ in 0..500 {
             r.advance(&[sp], 0.002);
         }
@@ -154,7 +185,10 @@ mod tests {
     fn nan_injection_hits_the_requested_cycle_only() {
         let mut r = DummyRobot::new(
             vec![JointInfo::new("a", -1.0, 1.0, 10.0, 100.0).unwrap()],
-            DummyConfig { nan_state_cycles: vec![2], ..Default::default() },
+            DummyConfig {
+                nan_state_cycles: vec![2],
+                ..Default::default()
+            },
         );
         let mut s = RobotState::zeroed();
         r.read_state(&mut s);

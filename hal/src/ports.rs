@@ -42,7 +42,10 @@ pub struct HalPorts {
 }
 
 fn port_err(service: &str, e: impl std::fmt::Debug) -> PortsError {
-    PortsError::Port { service: service.to_string(), reason: format!("{e:?}") }
+    PortsError::Port {
+        service: service.to_string(),
+        reason: format!("{e:?}"),
+    }
 }
 
 impl HalPorts {
@@ -85,7 +88,15 @@ impl HalPorts {
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| port_err(&names.hal_status, e))?;
-        Ok(HalPorts { state, state_event, command, command_event, joints, status, _node: node })
+        Ok(HalPorts {
+            state,
+            state_event,
+            command,
+            command_event,
+            joints,
+            status,
+            _node: node,
+        })
     }
 
     /// Publishes one state sample (a copy into shared memory) and notifies the daemon.

@@ -15,7 +15,9 @@ pub enum RobotError {
         reason: String,
     },
     /// A joint type the HAL cannot drive.
-    #[error("{path}: joint '{joint}' has type {kind}, which a HAL cannot drive (revolute, continuous, prismatic, fixed and one floating root are supported)")]
+    #[error(
+        "{path}: joint '{joint}' has type {kind}, which a HAL cannot drive (revolute, continuous, prismatic, fixed and one floating root are supported)"
+    )]
     UnsupportedJoint {
         /// File.
         path: String,
@@ -37,12 +39,17 @@ pub enum RobotError {
 /// The actuated joints of a URDF, in file order: revolute, continuous (unbounded) and
 /// prismatic; fixed joints and the floating root joint are skipped.
 pub fn joints_from_urdf_str(urdf: &str, origin: &str) -> Result<Vec<JointInfo>, RobotError> {
-    let robot = urdf_rs::read_from_string(urdf).map_err(|e| RobotError::Urdf { path: origin.to_string(), reason: e.to_string() })?;
+    let robot = urdf_rs::read_from_string(urdf).map_err(|e| RobotError::Urdf {
+        path: origin.to_string(),
+        reason: e.to_string(),
+    })?;
     let mut out = Vec::new();
     for j in &robot.joints {
         let (lo, hi) = match j.joint_type {
             urdf_rs::JointType::Fixed | urdf_rs::JointType::Floating => continue,
-            urdf_rs::JointType::Revolute | urdf_rs::JointType::Prismatic => (j.limit.lower, j.limit.upper),
+            urdf_rs::JointType::Revolute | urdf_rs::JointType::Prismatic => {
+                (j.limit.lower, j.limit.upper)
+            }
             urdf_rs::JointType::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
             ref other => {
                 return Err(RobotError::UnsupportedJoint {
@@ -55,20 +62,32 @@ pub fn joints_from_urdf_str(urdf: &str, origin: &str) -> Result<Vec<JointInfo>, 
         if j.name.len() > JOINT_NAME_LEN {
             return Err(RobotError::Capacity {
                 path: origin.to_string(),
-                reason: format!("joint name '{}' is longer than {JOINT_NAME_LEN} bytes", j.name),
+                reason: format!(
+                    "joint name '{}' is longer than {JOINT_NAME_LEN} bytes",
+                    j.name
+                ),
             });
         }
-        let velocity = if j.limit.velocity > 0.0 { j.limit.velocity } else { f64::INFINITY };
-        let info = JointInfo::new(&j.name, lo, hi, velocity, j.limit.effort).ok_or_else(|| RobotError::Capacity {
-            path: origin.to_string(),
-            reason: format!("joint name '{}' cannot be encoded", j.name),
+        let velocity = if j.limit.velocity > 0.0 {
+            j.limit.velocity
+        } else {
+            f64::INFINITY
+        };
+        let info = JointInfo::new(&j.name, lo, hi, velocity, j.limit.effort).ok_or_else(|| {
+            RobotError::Capacity {
+                path: origin.to_string(),
+                reason: format!("joint name '{}' cannot be encoded", j.name),
+            }
         })?;
         out.push(info);
     }
     if out.len() > MAX_JOINTS {
         return Err(RobotError::Capacity {
             path: origin.to_string(),
-            reason: format!("{} actuated joints, the message format carries at most {MAX_JOINTS}", out.len()),
+            reason: format!(
+                "{} actuated joints, the message format carries at most {MAX_JOINTS}",
+                out.len()
+            ),
         });
     }
     Ok(out)
@@ -76,8 +95,10 @@ pub fn joints_from_urdf_str(urdf: &str, origin: &str) -> Result<Vec<JointInfo>, 
 
 /// [`joints_from_urdf_str`] on a file.
 pub fn joints_from_urdf_file(path: &Path) -> Result<Vec<JointInfo>, RobotError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| RobotError::Urdf { path: path.display().to_string(), reason: e.to_string() })?;
+    let text = std::fs::read_to_string(path).map_err(|e| RobotError::Urdf {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
     joints_from_urdf_str(&text, &path.display().to_string())
 }
 
@@ -97,7 +118,10 @@ mod tests {
         let j = joints_from_urdf_str(URDF, "t.urdf").unwrap();
         assert_eq!(j.len(), 2);
         assert_eq!(j[0].name(), "j1");
-        assert_eq!((j[0].position_min, j[0].position_max, j[0].effort_max), (-1.0, 2.0, 30.0));
+        assert_eq!(
+            (j[0].position_min, j[0].position_max, j[0].effort_max),
+            (-1.0, 2.0, 30.0)
+        );
         assert_eq!(j[1].name(), "wheel");
         assert!(j[1].position_max.is_infinite());
     }
@@ -105,13 +129,17 @@ mod tests {
     #[test]
     fn unsupported_joint_is_named() {
         let bad = URDF.replace("type=\"continuous\"", "type=\"planar\"");
-        let e = joints_from_urdf_str(&bad, "t.urdf").unwrap_err().to_string();
+        let e = joints_from_urdf_str(&bad, "t.urdf")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("wheel") && e.contains("t.urdf"), "{e}");
     }
 
     #[test]
     fn malformed_xml_names_the_file() {
-        let e = joints_from_urdf_str("<robot name=", "bad.urdf").unwrap_err().to_string();
+        let e = joints_from_urdf_str("<robot name=", "bad.urdf")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("bad.urdf"), "{e}");
     }
 }

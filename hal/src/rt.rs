@@ -22,7 +22,10 @@ pub fn apply(req: &RtRequest) -> Vec<String> {
         // SAFETY: plain syscall with constant flags.
         let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
         if rc != 0 {
-            warnings.push(format!("mlockall failed ({}); page faults may delay cycles", std::io::Error::last_os_error()));
+            warnings.push(format!(
+                "mlockall failed ({}); page faults may delay cycles",
+                std::io::Error::last_os_error()
+            ));
         }
     }
     if let Some(core) = req.core_id {
@@ -33,13 +36,18 @@ pub fn apply(req: &RtRequest) -> Vec<String> {
                     warnings.push(format!("cannot pin the thread to core {core}"));
                 }
             }
-            None => warnings.push(format!("core {core} does not exist here; thread not pinned")),
+            None => warnings.push(format!(
+                "core {core} does not exist here; thread not pinned"
+            )),
         }
     }
     if let Some(prio) = req.fifo_priority {
-        let param = libc::sched_param { sched_priority: prio };
+        let param = libc::sched_param {
+            sched_priority: prio,
+        };
         // SAFETY: pthread_self is always valid; param is a valid sched_param.
-        let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+        let rc =
+            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
         if rc != 0 {
             warnings.push(format!(
                 "cannot set SCHED_FIFO priority {prio} ({}); running with normal scheduling",
@@ -81,7 +89,11 @@ mod tests {
 
     #[test]
     fn bad_core_is_a_warning_not_a_failure() {
-        let w = apply(&RtRequest { core_id: Some(10_000), prefault_stack_bytes: 64 * 1024, ..Default::default() });
+        let w = apply(&RtRequest {
+            core_id: Some(10_000),
+            prefault_stack_bytes: 64 * 1024,
+            ..Default::default()
+        });
         assert_eq!(w.len(), 1);
         assert!(w[0].contains("core 10000"));
     }
@@ -89,7 +101,10 @@ mod tests {
     #[test]
     fn fifo_priority_is_applied_or_reported() {
         let handle = std::thread::spawn(|| {
-            let w = apply(&RtRequest { fifo_priority: Some(10), ..Default::default() });
+            let w = apply(&RtRequest {
+                fifo_priority: Some(10),
+                ..Default::default()
+            });
             let (policy, prio) = current_policy();
             (w, policy, prio)
         });

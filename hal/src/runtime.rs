@@ -1,14 +1,14 @@
 //! The HAL cycle shared by every HAL: publish state → wait for the command → timeout policy →
 //! advance the robot, paced by absolute sleeps (real time) or by the daemon (lockstep).
 
+use crate::RobotBackend;
 use crate::clock::{monotonic_ns, sleep_until};
 use crate::ports::{HalPorts, PortsError};
 use crate::rt::{self, RtRequest};
 use crate::timeout::{CommandTimeout, TimeoutConfig, TimeoutCounters};
-use crate::RobotBackend;
 use chiron_ipc_types::{
-    HalMode, HalStatus, JointCommand, JointList, JointSetpoint, MAX_JOINTS, RobotState, SCHEMA_VERSION, ServiceNames,
-    Zeroed, encode_name, random_id, state_flags,
+    HalMode, HalStatus, JointCommand, JointList, JointSetpoint, MAX_JOINTS, RobotState,
+    SCHEMA_VERSION, ServiceNames, Zeroed, encode_name, random_id, state_flags,
 };
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -88,7 +88,11 @@ impl HalSummary {
 /// Runs the HAL until `stop` is set (SIGINT/SIGTERM) or `max_cycles` is reached.
 ///
 /// Returns an error only if the ports cannot be opened (e.g. another HAL already runs).
-pub fn run<B: RobotBackend>(backend: &mut B, opts: &HalOptions, stop: Arc<AtomicBool>) -> Result<HalSummary, PortsError> {
+pub fn run<B: RobotBackend>(
+    backend: &mut B,
+    opts: &HalOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<HalSummary, PortsError> {
     let epoch = random_id();
     let ports = HalPorts::open(&opts.names, &format!("chiron-hal-{}", backend.kind()))?;
     for w in rt::apply(&opts.rt) {
@@ -128,9 +132,16 @@ pub fn run<B: RobotBackend>(backend: &mut B, opts: &HalOptions, stop: Arc<Atomic
         let flags = state.header.flags & (state_flags::IMU_VALID | state_flags::GROUND_TRUTH_VALID);
         let hal_time_s = state.header.hal_time_s;
         let now = monotonic_ns();
-        let deadline_ns = if opts.lockstep { now + period_ns } else { cycle_start + period_ns };
+        let deadline_ns = if opts.lockstep {
+            now + period_ns
+        } else {
+            cycle_start + period_ns
+        };
         let joint_flags = policy.joint_flags();
-        for (j, f) in state.joints[..joint_count].iter_mut().zip(joint_flags.iter()) {
+        for (j, f) in state.joints[..joint_count]
+            .iter_mut()
+            .zip(joint_flags.iter())
+        {
             j.status |= f;
         }
         state.header = chiron_ipc_types::StateHeader {
@@ -141,7 +152,12 @@ pub fn run<B: RobotBackend>(backend: &mut B, opts: &HalOptions, stop: Arc<Atomic
             stamp_ns: now,
             period_ns,
             deadline_ns,
-            flags: flags | if opts.lockstep { state_flags::LOCKSTEP } else { 0 },
+            flags: flags
+                | if opts.lockstep {
+                    state_flags::LOCKSTEP
+                } else {
+                    0
+                },
             hal_mode: policy.mode() as u32,
             missed_commands: policy.counters().missed,
             hal_time_s,
@@ -150,15 +166,16 @@ pub fn run<B: RobotBackend>(backend: &mut B, opts: &HalOptions, stop: Arc<Atomic
 
         // Wait for the answer: the daemon (lockstep) or the clock (real time).
         let mut fresh: Option<JointCommand> = None;
-        let take = |c: &JointCommand, fresh: &mut Option<JointCommand>, policy: &mut CommandTimeout| {
-            if c.header.hal_epoch != epoch {
-                return;
-            }
-            policy.observe_late_arrival(c);
-            if c.header.sequence == sequence {
-                *fresh = Some(*c);
-            }
-        };
+        let take =
+            |c: &JointCommand, fresh: &mut Option<JointCommand>, policy: &mut CommandTimeout| {
+                if c.header.hal_epoch != epoch {
+                    return;
+                }
+                policy.observe_late_arrival(c);
+                if c.header.sequence == sequence {
+                    *fresh = Some(*c);
+                }
+            };
         if opts.lockstep {
             let give_up = monotonic_ns() + lockstep_timeout.as_nanos() as u64;
             loop {
@@ -177,7 +194,14 @@ pub fn run<B: RobotBackend>(backend: &mut B, opts: &HalOptions, stop: Arc<Atomic
             ports.drain_commands(|c| take(c, &mut fresh, &mut policy));
         }
 
-        policy.on_cycle(sequence, deadline_ns, fresh.as_ref(), joint_count, backend.requires_safe_mode(), &mut setpoints);
+        policy.on_cycle(
+            sequence,
+            deadline_ns,
+            fresh.as_ref(),
+            joint_count,
+            backend.requires_safe_mode(),
+            &mut setpoints,
+        );
         backend.advance(&setpoints[..joint_count], opts.period_s);
 
         if opts.lockstep {
@@ -192,11 +216,12 @@ pub fn run<B: RobotBackend>(backend: &mut B, opts: &HalOptions, stop: Arc<Atomic
             }
         }
 
-        if sequence % status_every == 0 {
+        if sequence.is_multiple_of(status_every) {
             let wall = monotonic_ns();
             let hal_time = state.header.hal_time_s;
             fill_status(&mut status, &policy, sequence, overruns);
-            status.real_time_factor = (hal_time - last_status_hal_time) / ((wall - last_status_wall) as f64 * 1e-9).max(1e-9);
+            status.real_time_factor = (hal_time - last_status_hal_time)
+                / ((wall - last_status_wall) as f64 * 1e-9).max(1e-9);
             backend.fill_status(&mut status);
             ports.publish_status(&status);
             ports.publish_joints(&list);
@@ -224,7 +249,11 @@ pub fn run<B: RobotBackend>(backend: &mut B, opts: &HalOptions, stop: Arc<Atomic
         counters: policy.counters(),
         overruns,
         final_mode: policy.mode(),
-        real_time_factor: if wall_s > 0.0 { state.header.hal_time_s / wall_s } else { 0.0 },
+        real_time_factor: if wall_s > 0.0 {
+            state.header.hal_time_s / wall_s
+        } else {
+            0.0
+        },
     })
 }
 

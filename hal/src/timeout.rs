@@ -26,7 +26,10 @@ pub struct TimeoutConfig {
 
 impl Default for TimeoutConfig {
     fn default() -> Self {
-        TimeoutConfig { hold_cycles: 2, safe_damping: 20.0 }
+        TimeoutConfig {
+            hold_cycles: 2,
+            safe_damping: 20.0,
+        }
     }
 }
 
@@ -142,7 +145,7 @@ impl CommandTimeout {
                 self.cycles_without_command = 0;
                 self.has_last = true;
                 self.mode = HalMode::Normal;
-                for i in 0..n {
+                for (i, o) in out.iter_mut().enumerate().take(n) {
                     let sp = cmd.joints[i];
                     if sp.is_valid() {
                         self.last[i] = sp;
@@ -152,11 +155,14 @@ impl CommandTimeout {
                         self.last[i] = safe_setpoint(self.config.safe_damping);
                         self.joint_flags[i] = joint_status::COMMAND_REJECTED | joint_status::SAFE;
                     }
-                    out[i] = self.last[i];
+                    *o = self.last[i];
                 }
             }
             None => {
-                self.pending = Some(Pending { sequence, deadline_ns });
+                self.pending = Some(Pending {
+                    sequence,
+                    deadline_ns,
+                });
                 self.no_command(n, out);
             }
         }
@@ -192,9 +198,9 @@ impl CommandTimeout {
         }
         self.mode = HalMode::Safe;
         let safe = safe_setpoint(self.config.safe_damping);
-        for i in 0..n {
-            out[i] = safe;
-            self.joint_flags[i] |= joint_status::SAFE;
+        for (o, f) in out.iter_mut().zip(self.joint_flags.iter_mut()).take(n) {
+            *o = safe;
+            *f |= joint_status::SAFE;
         }
     }
 }
@@ -210,16 +216,26 @@ mod tests {
         c.header.stamp_ns = stamp;
         c.header.joint_count = n;
         for j in 0..n as usize {
-            c.joints[j] = JointSetpoint { mode: JointMode::Torque as u32, tau_ff: tau, ..JointSetpoint::OFF };
+            c.joints[j] = JointSetpoint {
+                mode: JointMode::Torque as u32,
+                tau_ff: tau,
+                ..JointSetpoint::OFF
+            };
         }
         c
     }
 
     #[test]
     fn hold_then_safe_then_resume() {
-        let mut p = CommandTimeout::new(TimeoutConfig { hold_cycles: 2, safe_damping: 5.0 });
+        let mut p = CommandTimeout::new(TimeoutConfig {
+            hold_cycles: 2,
+            safe_damping: 5.0,
+        });
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        assert_eq!(p.on_cycle(1, 100, Some(&cmd(1, 50, 3, 7.0)), 3, false, &mut out), HalMode::Normal);
+        assert_eq!(
+            p.on_cycle(1, 100, Some(&cmd(1, 50, 3, 7.0)), 3, false, &mut out),
+            HalMode::Normal
+        );
         assert_eq!(out[2].tau_ff, 7.0);
         assert_eq!(p.on_cycle(2, 200, None, 3, false, &mut out), HalMode::Hold);
         assert_eq!(out[2].tau_ff, 7.0);
@@ -227,7 +243,10 @@ mod tests {
         assert_eq!(p.on_cycle(4, 400, None, 3, false, &mut out), HalMode::Safe);
         assert_eq!((out[0].tau_ff, out[0].kp, out[0].kd), (0.0, 0.0, 5.0));
         assert_eq!(p.on_cycle(5, 500, None, 3, false, &mut out), HalMode::Safe);
-        assert_eq!(p.on_cycle(6, 600, Some(&cmd(6, 550, 3, 1.0)), 3, false, &mut out), HalMode::Normal);
+        assert_eq!(
+            p.on_cycle(6, 600, Some(&cmd(6, 550, 3, 1.0)), 3, false, &mut out),
+            HalMode::Normal
+        );
         assert_eq!(out[1].tau_ff, 1.0);
         let c = p.counters();
         assert_eq!((c.applied, c.missed, c.safe_entries), (2, 4, 1));
@@ -245,14 +264,20 @@ mod tests {
         let mut p = CommandTimeout::new(TimeoutConfig::default());
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         p.on_cycle(1, 100, Some(&cmd(1, 50, 1, 1.0)), 1, false, &mut out);
-        assert_eq!(p.on_cycle(2, 200, Some(&cmd(1, 50, 1, 1.0)), 1, false, &mut out), HalMode::Hold);
+        assert_eq!(
+            p.on_cycle(2, 200, Some(&cmd(1, 50, 1, 1.0)), 1, false, &mut out),
+            HalMode::Hold
+        );
     }
 
     #[test]
     fn late_stamp_is_a_miss_but_applied() {
         let mut p = CommandTimeout::new(TimeoutConfig::default());
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        assert_eq!(p.on_cycle(1, 100, Some(&cmd(1, 150, 1, 2.0)), 1, false, &mut out), HalMode::Normal);
+        assert_eq!(
+            p.on_cycle(1, 100, Some(&cmd(1, 150, 1, 2.0)), 1, false, &mut out),
+            HalMode::Normal
+        );
         assert_eq!(p.counters().missed, 1);
         assert_eq!(out[0].tau_ff, 2.0);
     }
@@ -273,7 +298,10 @@ mod tests {
 
     #[test]
     fn nan_joint_is_replaced_by_damping_others_apply() {
-        let mut p = CommandTimeout::new(TimeoutConfig { hold_cycles: 2, safe_damping: 3.0 });
+        let mut p = CommandTimeout::new(TimeoutConfig {
+            hold_cycles: 2,
+            safe_damping: 3.0,
+        });
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         let mut c = cmd(1, 0, 2, 4.0);
         c.joints[1].tau_ff = f64::NAN;
@@ -288,7 +316,10 @@ mod tests {
     fn wrong_joint_count_is_rejected_whole() {
         let mut p = CommandTimeout::new(TimeoutConfig::default());
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        assert_eq!(p.on_cycle(1, 100, Some(&cmd(1, 0, 5, 1.0)), 3, false, &mut out), HalMode::Safe);
+        assert_eq!(
+            p.on_cycle(1, 100, Some(&cmd(1, 0, 5, 1.0)), 3, false, &mut out),
+            HalMode::Safe
+        );
         assert_eq!(p.counters().rejected, 1);
     }
 
@@ -296,7 +327,10 @@ mod tests {
     fn force_safe_overrides_a_fresh_command() {
         let mut p = CommandTimeout::new(TimeoutConfig::default());
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        assert_eq!(p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 9.0)), 1, true, &mut out), HalMode::Safe);
+        assert_eq!(
+            p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 9.0)), 1, true, &mut out),
+            HalMode::Safe
+        );
         assert_eq!(out[0].tau_ff, 0.0);
     }
 }

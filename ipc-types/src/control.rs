@@ -65,7 +65,12 @@ pub struct ControlResponse {
 impl ControlRequest {
     /// A request of `kind` with no arguments.
     pub fn new(kind: u32) -> Self {
-        ControlRequest { kind, leg: 0, name: [0; crate::PLUGIN_NAME_LEN], values: [0.0; 8] }
+        ControlRequest {
+            kind,
+            leg: 0,
+            name: [0; crate::PLUGIN_NAME_LEN],
+            values: [0.0; 8],
+        }
     }
 
     /// The plugin name.
@@ -83,12 +88,17 @@ impl ControlResponse {
         }
         let mut buf = [0u8; RESPONSE_TEXT_LEN];
         buf[..end].copy_from_slice(&text.as_bytes()[..end]);
-        ControlResponse { ok: ok as u32, text_len: end as u32, text: buf }
+        ControlResponse {
+            ok: ok as u32,
+            text_len: end as u32,
+            text: buf,
+        }
     }
 
     /// The text.
     pub fn text(&self) -> &str {
-        std::str::from_utf8(&self.text[..(self.text_len as usize).min(RESPONSE_TEXT_LEN)]).unwrap_or("")
+        std::str::from_utf8(&self.text[..(self.text_len as usize).min(RESPONSE_TEXT_LEN)])
+            .unwrap_or("")
     }
 }
 
@@ -108,6 +118,9 @@ mod tests {
     #[test]
     fn layout_is_pinned() {
         assert_eq!(std::mem::size_of::<ControlRequest>(), 8 + 24 + 64);
-        assert_eq!(std::mem::size_of::<ControlResponse>(), 8 + RESPONSE_TEXT_LEN);
+        assert_eq!(
+            std::mem::size_of::<ControlResponse>(),
+            8 + RESPONSE_TEXT_LEN
+        );
     }
 }

@@ -300,7 +300,13 @@ pub struct JointInfo {
 
 impl JointInfo {
     /// Builds an entry; `None` if the name is longer than [`JOINT_NAME_LEN`] bytes.
-    pub fn new(name: &str, position_min: f64, position_max: f64, velocity_max: f64, effort_max: f64) -> Option<Self> {
+    pub fn new(
+        name: &str,
+        position_min: f64,
+        position_max: f64,
+        velocity_max: f64,
+        effort_max: f64,
+    ) -> Option<Self> {
         Some(JointInfo {
             name: encode_name(name)?,
             position_min,
@@ -592,7 +598,10 @@ impl ServiceNames {
 
 /// The clock of every stamp in the contract: CLOCK_MONOTONIC, ns.
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: clock_gettime writes into the valid timespec we pass; CLOCK_MONOTONIC always exists.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
@@ -604,7 +613,12 @@ pub fn random_id() -> u64 {
     use std::hash::{BuildHasher, Hasher};
     let mut h = std::collections::hash_map::RandomState::new().build_hasher();
     h.write_u32(std::process::id());
-    h.write_u128(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0));
+    h.write_u128(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0),
+    );
     h.finish().max(1)
 }
 
@@ -680,7 +694,12 @@ mod tests {
 
     #[test]
     fn setpoint_validation_rejects_non_finite_and_negative_gains() {
-        let mut sp = JointSetpoint { mode: JointMode::Impedance as u32, kp: 10.0, kd: 1.0, ..JointSetpoint::OFF };
+        let mut sp = JointSetpoint {
+            mode: JointMode::Impedance as u32,
+            kp: 10.0,
+            kd: 1.0,
+            ..JointSetpoint::OFF
+        };
         assert!(sp.is_valid());
         sp.tau_ff = f64::NAN;
         assert!(!sp.is_valid());

@@ -3,7 +3,9 @@
 //! iceoryx2 refuses to open a service whose settings differ from those it was created with, so
 //! every process opens every service through these functions and never with its own settings.
 
-use crate::{DaemonStatus, HalStatus, JointCommand, JointList, RobotState, ServiceNames, Telemetry};
+use crate::{
+    DaemonStatus, HalStatus, JointCommand, JointList, RobotState, ServiceNames, Telemetry,
+};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
@@ -25,18 +27,28 @@ pub struct OpenError {
 
 impl std::fmt::Display for OpenError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "cannot open iceoryx2 service '{}': {}", self.service, self.reason)
+        write!(
+            f,
+            "cannot open iceoryx2 service '{}': {}",
+            self.service, self.reason
+        )
     }
 }
 
 impl std::error::Error for OpenError {}
 
 fn service_name(name: &str) -> Result<ServiceName, OpenError> {
-    ServiceName::new(name).map_err(|e| OpenError { service: name.to_string(), reason: format!("{e:?}") })
+    ServiceName::new(name).map_err(|e| OpenError {
+        service: name.to_string(),
+        reason: format!("{e:?}"),
+    })
 }
 
 fn fail(name: &str, e: impl std::fmt::Debug) -> OpenError {
-    OpenError { service: name.to_string(), reason: format!("{e:?}") }
+    OpenError {
+        service: name.to_string(),
+        reason: format!("{e:?}"),
+    }
 }
 
 /// Creates a node with iceoryx2's own signal handling disabled (signal-hook owns SIGINT/SIGTERM).
@@ -111,7 +123,10 @@ pub fn hal_status(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<HalSt
 }
 
 /// Daemon status, with history 1.
-pub fn daemon_status(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<DaemonStatus>, OpenError> {
+pub fn daemon_status(
+    node: &Node<Ipc>,
+    names: &ServiceNames,
+) -> Result<PubSub<DaemonStatus>, OpenError> {
     node.service_builder(&service_name(&names.daemon_status)?)
         .publish_subscribe::<DaemonStatus>()
         .max_publishers(1)
@@ -155,12 +170,22 @@ pub fn event(node: &Node<Ipc>, name: &str) -> Result<Event, OpenError> {
 /// machine (measured: a 0.5 ms timeout returned after 10.4 ms on average), far too coarse for a
 /// 2 ms watchdog. This polls the listener's file descriptor with `ppoll`, whose timeout is a
 /// high-resolution timer, and uses iceoryx2 only to drain.
-pub fn wait_event(listener: &iceoryx2::port::listener::Listener<Ipc>, timeout: std::time::Duration) -> bool {
+pub fn wait_event(
+    listener: &iceoryx2::port::listener::Listener<Ipc>,
+    timeout: std::time::Duration,
+) -> bool {
     use iceoryx2::prelude::FileDescriptorBased;
     // SAFETY: the descriptor belongs to `listener`, which outlives this call; we only poll it.
     let fd = unsafe { listener.file_descriptor().native_handle() };
-    let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
-    let ts = libc::timespec { tv_sec: timeout.as_secs() as libc::time_t, tv_nsec: timeout.subsec_nanos() as libc::c_long };
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
     // SAFETY: one valid pollfd, a valid timespec, no signal mask.
     let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
     if rc <= 0 {

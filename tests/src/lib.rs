@@ -16,19 +16,29 @@ use std::time::{Duration, Instant};
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("current_exe");
     // target/<profile>/deps/<test>-<hash>
-    exe.parent().and_then(Path::parent).expect("test binary lives in target/<profile>/deps").to_path_buf()
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("test binary lives in target/<profile>/deps")
+        .to_path_buf()
 }
 
 /// Path of a workspace binary; panics with the command to run if it was not built.
 pub fn bin(name: &str) -> PathBuf {
     let p = bin_dir().join(name);
-    assert!(p.is_file(), "{} is missing: run `cargo build --workspace --bins` before the system tests", p.display());
+    assert!(
+        p.is_file(),
+        "{} is missing: run `cargo build --workspace --bins` before the system tests",
+        p.display()
+    );
     p
 }
 
 /// The repository root.
 pub fn repo_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ has a parent").to_path_buf()
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
 }
 
 /// The shared reference folder (`../shared` beside the repository), if present.
@@ -49,7 +59,11 @@ static COUNTER: AtomicU32 = AtomicU32::new(0);
 
 /// A service prefix no other test (or test run) uses.
 pub fn unique_prefix(test: &str) -> String {
-    format!("chiron_test_{test}_{}_{}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed))
+    format!(
+        "chiron_test_{test}_{}_{}",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
 }
 
 /// A scratch folder for one test, removed on drop.
@@ -58,7 +72,11 @@ pub struct Scratch(pub PathBuf);
 impl Scratch {
     /// Creates `/tmp/chiron-<name>-<pid>-<n>`.
     pub fn new(name: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("chiron-{name}-{}-{}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed)));
+        let p = std::env::temp_dir().join(format!(
+            "chiron-{name}-{}-{}",
+            std::process::id(),
+            COUNTER.fetch_add(1, Ordering::Relaxed)
+        ));
         std::fs::create_dir_all(&p).expect("scratch dir");
         Scratch(p)
     }
@@ -81,7 +99,14 @@ pub struct Proc {
 
 impl Proc {
     /// Starts `program args` with `CHIRON_SERVICE_PREFIX=prefix` and extra `env`.
-    pub fn start(name: &str, program: &Path, args: &[&str], prefix: &str, env: &[(&str, &str)], dir: &Path) -> Proc {
+    pub fn start(
+        name: &str,
+        program: &Path,
+        args: &[&str],
+        prefix: &str,
+        env: &[(&str, &str)],
+        dir: &Path,
+    ) -> Proc {
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
         let stdout = dir.join(format!("{name}-{n}.out"));
         let stderr = dir.join(format!("{name}-{n}.err"));
@@ -96,8 +121,15 @@ impl Proc {
         for (k, v) in env {
             cmd.env(k, v);
         }
-        let child = cmd.spawn().unwrap_or_else(|e| panic!("cannot start {}: {e}", program.display()));
-        Proc { name: name.to_string(), child, stdout, stderr }
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {}: {e}", program.display()));
+        Proc {
+            name: name.to_string(),
+            child,
+            stdout,
+            stderr,
+        }
     }
 
     /// Process id.
@@ -156,9 +188,9 @@ impl Proc {
     pub fn json_event(&self, event: &str) -> Option<serde_json::Value> {
         self.stdout()
             .lines()
+            .rev()
             .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-            .filter(|v| v["event"] == event)
-            .last()
+            .find(|v| v["event"] == event)
     }
 }
 
@@ -186,11 +218,35 @@ impl Monitor {
     pub fn new(prefix: &str) -> Monitor {
         let names = ServiceNames::new(prefix);
         let node = service::create_node("chiron-test-monitor").expect("node");
-        let daemon = service::daemon_status(&node, &names).expect("daemon status").subscriber_builder().create().expect("sub");
-        let hal = service::hal_status(&node, &names).expect("hal status").subscriber_builder().create().expect("sub");
-        let state = service::state(&node, &names).expect("state").subscriber_builder().create().expect("sub");
-        let command = service::command(&node, &names).expect("command").subscriber_builder().create().expect("sub");
-        Monitor { daemon, hal, state, command, last_daemon: None, last_hal: None, _node: node }
+        let daemon = service::daemon_status(&node, &names)
+            .expect("daemon status")
+            .subscriber_builder()
+            .create()
+            .expect("sub");
+        let hal = service::hal_status(&node, &names)
+            .expect("hal status")
+            .subscriber_builder()
+            .create()
+            .expect("sub");
+        let state = service::state(&node, &names)
+            .expect("state")
+            .subscriber_builder()
+            .create()
+            .expect("sub");
+        let command = service::command(&node, &names)
+            .expect("command")
+            .subscriber_builder()
+            .create()
+            .expect("sub");
+        Monitor {
+            daemon,
+            hal,
+            state,
+            command,
+            last_daemon: None,
+            last_hal: None,
+            _node: node,
+        }
     }
 
     /// Newest daemon status (None if none yet).
@@ -224,7 +280,12 @@ impl Monitor {
     }
 
     /// Polls the daemon status until `pred` holds; returns it, or panics naming `what`.
-    pub fn wait_daemon(&mut self, what: &str, timeout: Duration, pred: impl Fn(&DaemonStatus) -> bool) -> DaemonStatus {
+    pub fn wait_daemon(
+        &mut self,
+        what: &str,
+        timeout: Duration,
+        pred: impl Fn(&DaemonStatus) -> bool,
+    ) -> DaemonStatus {
         let end = Instant::now() + timeout;
         loop {
             if let Some(s) = self.daemon()
@@ -232,13 +293,22 @@ impl Monitor {
             {
                 return s;
             }
-            assert!(Instant::now() < end, "timed out after {timeout:?} waiting for daemon: {what}; last status: {:?}", self.last_daemon);
+            assert!(
+                Instant::now() < end,
+                "timed out after {timeout:?} waiting for daemon: {what}; last status: {:?}",
+                self.last_daemon
+            );
             std::thread::sleep(Duration::from_millis(10));
         }
     }
 
     /// Polls the HAL status until `pred` holds.
-    pub fn wait_hal(&mut self, what: &str, timeout: Duration, pred: impl Fn(&HalStatus) -> bool) -> HalStatus {
+    pub fn wait_hal(
+        &mut self,
+        what: &str,
+        timeout: Duration,
+        pred: impl Fn(&HalStatus) -> bool,
+    ) -> HalStatus {
         let end = Instant::now() + timeout;
         loop {
             if let Some(s) = self.hal()
@@ -246,7 +316,11 @@ impl Monitor {
             {
                 return s;
             }
-            assert!(Instant::now() < end, "timed out after {timeout:?} waiting for HAL: {what}; last status: {:?}", self.last_hal);
+            assert!(
+                Instant::now() < end,
+                "timed out after {timeout:?} waiting for HAL: {what}; last status: {:?}",
+                self.last_hal
+            );
             std::thread::sleep(Duration::from_millis(10));
         }
     }

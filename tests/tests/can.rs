@@ -9,7 +9,11 @@ use std::time::{Duration, Instant};
 const SECOND: Duration = Duration::from_secs(1);
 
 fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 struct Rig {
@@ -26,21 +30,61 @@ fn rig(name: &str, drive_args: &[&str]) -> (Rig, Proc) {
     let dir = Scratch::new(name);
     let bus = format!("udp://127.0.0.1:{}", free_udp_port());
     let cfg = dir.0.join("chirond.yaml");
-    std::fs::write(&cfg, "plugins:\n  homing: {type: homing, autostart: true, params: {duration: 2.0}}\n").unwrap();
+    std::fs::write(
+        &cfg,
+        "plugins:\n  homing: {type: homing, autostart: true, params: {duration: 2.0}}\n",
+    )
+    .unwrap();
     let mon = Monitor::new(&prefix);
     let mut args = vec!["--bus", bus.as_str()];
     args.extend_from_slice(drive_args);
-    let drives = Proc::start("drives", &bin("chiron-virtual-drives"), &args, &prefix, &[], &dir.0);
-    let daemon = Proc::start("chirond", &bin("chirond"), &["--config", cfg.to_str().unwrap()], &prefix, &[], &dir.0);
-    let hal = Proc::start("can-hal", &bin("chiron-can-hal"), &["--bus", &bus, "--prio", "70"], &prefix, &[], &dir.0);
-    (Rig { prefix, dir, bus, mon, daemon, hal }, drives)
+    let drives = Proc::start(
+        "drives",
+        &bin("chiron-virtual-drives"),
+        &args,
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    let daemon = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &["--config", cfg.to_str().unwrap()],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    let hal = Proc::start(
+        "can-hal",
+        &bin("chiron-can-hal"),
+        &["--bus", &bus, "--prio", "70"],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    (
+        Rig {
+            prefix,
+            dir,
+            bus,
+            mon,
+            daemon,
+            hal,
+        },
+        drives,
+    )
 }
 
 #[test]
 fn the_can_hal_homes_the_robot_and_recovers_when_the_drives_return() {
     let (mut r, mut drives) = rig("canhome", &[]);
-    r.mon.wait_hal("drives enabled, commands applied", 15 * SECOND, |s| s.mode == HalMode::Normal as u32 && s.commands_applied > 100);
-    r.mon.wait_daemon("homing running", 5 * SECOND, |s| s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1);
+    r.mon
+        .wait_hal("drives enabled, commands applied", 15 * SECOND, |s| {
+            s.mode == HalMode::Normal as u32 && s.commands_applied > 100
+        });
+    r.mon.wait_daemon("homing running", 5 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
+    });
     // Homing takes 2 s: after 4 s the knees are at their homing angle.
     std::thread::sleep(4 * SECOND);
     let mut states = Vec::new();
@@ -50,27 +94,53 @@ fn the_can_hal_homes_the_robot_and_recovers_when_the_drives_return() {
     let s = states.last().expect("state samples");
     let n = s.header.joint_count as usize;
     assert_eq!(n, 37);
-    let enabled = s.joints[..n].iter().filter(|j| j.status & joint_status::ENABLED != 0).count();
+    let enabled = s.joints[..n]
+        .iter()
+        .filter(|j| j.status & joint_status::ENABLED != 0)
+        .count();
     assert_eq!(enabled, n, "every drive enabled");
     // The homing posture of the built-in robot has |q| up to ~1.56 rad (knees): positions moved there.
-    let max_q = s.joints[..n].iter().map(|j| j.position.abs()).fold(0.0, f64::max);
-    assert!(max_q > 1.2, "joints did not move towards homing (max |q| {max_q})");
+    let max_q = s.joints[..n]
+        .iter()
+        .map(|j| j.position.abs())
+        .fold(0.0, f64::max);
+    assert!(
+        max_q > 1.2,
+        "joints did not move towards homing (max |q| {max_q})"
+    );
 
     // The drives vanish: the HAL is safe within its K missed cycles (5) plus slack.
     drives.kill9();
     let t0 = Instant::now();
-    r.mon.wait_hal("safe after the drives vanish", 5 * SECOND, |s| s.mode == HalMode::Safe as u32 || s.drive_faults > 0);
+    r.mon
+        .wait_hal("safe after the drives vanish", 5 * SECOND, |s| {
+            s.mode == HalMode::Safe as u32 || s.drive_faults > 0
+        });
     eprintln!("safe {:?} after the drives were killed", t0.elapsed());
     let mut states = Vec::new();
     r.mon.states(&mut states);
     std::thread::sleep(Duration::from_millis(100));
     r.mon.states(&mut states);
-    assert!(states.last().map(|s| s.header.hal_mode == HalMode::Safe as u32).unwrap_or(false));
+    assert!(
+        states
+            .last()
+            .map(|s| s.header.hal_mode == HalMode::Safe as u32)
+            .unwrap_or(false)
+    );
 
     // They come back on the same bus: the HAL re-enables them and leaves safe mode.
-    let mut drives2 = Proc::start("drives", &bin("chiron-virtual-drives"), &["--bus", &r.bus], &r.prefix, &[], &r.dir.0);
+    let mut drives2 = Proc::start(
+        "drives",
+        &bin("chiron-virtual-drives"),
+        &["--bus", &r.bus],
+        &r.prefix,
+        &[],
+        &r.dir.0,
+    );
     let before = r.mon.hal().unwrap().commands_applied;
-    r.mon.wait_hal("normal again", 20 * SECOND, |s| s.mode == HalMode::Normal as u32 && s.drive_faults == 0 && s.commands_applied > before + 100);
+    r.mon.wait_hal("normal again", 20 * SECOND, |s| {
+        s.mode == HalMode::Normal as u32 && s.drive_faults == 0 && s.commands_applied > before + 100
+    });
     r.hal.stop(5 * SECOND);
     drives2.stop(5 * SECOND);
     assert_eq!(r.daemon.stop(5 * SECOND), Some(0));
@@ -79,20 +149,33 @@ fn the_can_hal_homes_the_robot_and_recovers_when_the_drives_return() {
 #[test]
 fn a_drive_fault_disables_that_joint_puts_the_hal_in_safe_mode_and_garbage_is_counted() {
     // Node 13 is knee_pitch_1 (config/hal/can.yaml); over-current 3 s after start.
-    let (mut r, mut drives) = rig("canfault", &["--over-current", "13@3000", "--garbage-per-s", "200"]);
-    r.mon.wait_hal("running", 15 * SECOND, |s| s.mode == HalMode::Normal as u32 && s.commands_applied > 100);
-    let st = r.mon.wait_hal("fault reported", 10 * SECOND, |s| s.drive_faults >= 1 && s.mode == HalMode::Safe as u32);
+    let (mut r, mut drives) = rig(
+        "canfault",
+        &["--over-current", "13@3000", "--garbage-per-s", "200"],
+    );
+    r.mon.wait_hal("running", 15 * SECOND, |s| {
+        s.mode == HalMode::Normal as u32 && s.commands_applied > 100
+    });
+    let st = r.mon.wait_hal("fault reported", 10 * SECOND, |s| {
+        s.drive_faults >= 1 && s.mode == HalMode::Safe as u32
+    });
     assert!(st.malformed_frames > 0, "garbage frames counted: {st:?}");
     let mut states = Vec::new();
     r.mon.states(&mut states);
     std::thread::sleep(Duration::from_millis(100));
     r.mon.states(&mut states);
     let s = states.last().expect("states keep flowing");
-    let faulted: Vec<usize> = (0..s.header.joint_count as usize).filter(|&j| s.joints[j].status & joint_status::FAULT != 0).collect();
+    let faulted: Vec<usize> = (0..s.header.joint_count as usize)
+        .filter(|&j| s.joints[j].status & joint_status::FAULT != 0)
+        .collect();
     assert_eq!(faulted.len(), 1, "exactly one joint faulted: {faulted:?}");
     assert_eq!(s.header.hal_mode, HalMode::Safe as u32);
     // The HAL process survived the garbage and the fault.
-    assert!(r.hal.wait_exit(Duration::from_millis(10)).is_none(), "HAL died: {}", r.hal.stderr());
+    assert!(
+        r.hal.wait_exit(Duration::from_millis(10)).is_none(),
+        "HAL died: {}",
+        r.hal.stderr()
+    );
     assert!(r.hal.stderr().to_lowercase().contains("fault") || st.drive_faults >= 1);
     r.hal.stop(5 * SECOND);
     drives.stop(5 * SECOND);

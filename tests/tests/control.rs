@@ -17,11 +17,23 @@ fn ctl(prefix: &str, args: &[&str]) -> (i32, serde_json::Value, String) {
         .expect("run chironctl");
     let stdout = String::from_utf8_lossy(&out.stdout).to_string();
     let v = serde_json::from_str(stdout.trim()).unwrap_or(serde_json::Value::Null);
-    (out.status.code().unwrap_or(-1), v, String::from_utf8_lossy(&out.stderr).to_string())
+    (
+        out.status.code().unwrap_or(-1),
+        v,
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
 }
 
 fn plugin_state(status: &serde_json::Value, name: &str) -> String {
-    status["plugins"].as_array().unwrap().iter().find(|p| p["name"] == name).unwrap()["state"].as_str().unwrap().to_string()
+    status["plugins"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == name)
+        .unwrap()["state"]
+        .as_str()
+        .unwrap()
+        .to_string()
 }
 
 fn config(dir: &Scratch, attitude: bool) -> String {
@@ -43,9 +55,25 @@ fn plugins_start_stop_and_switch_while_the_loop_runs() {
     let dir = Scratch::new("lifecycle");
     let cfg = config(&dir, false);
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start("chirond", &bin("chirond"), &["--config", &cfg], &prefix, &[], &dir.0);
-    let mut h = Proc::start("dummy-hal", &bin("chiron-dummy-hal"), &["--prio", "70"], &prefix, &[], &dir.0);
-    mon.wait_daemon("homing running", 10 * SECOND, |s| s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1);
+    let mut d = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &["--config", &cfg],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    let mut h = Proc::start(
+        "dummy-hal",
+        &bin("chiron-dummy-hal"),
+        &["--prio", "70"],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    mon.wait_daemon("homing running", 10 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
+    });
 
     let (code, _, err) = ctl(&prefix, &["start", "impedance_control"]);
     assert_eq!(code, 0, "{err}");
@@ -59,7 +87,11 @@ fn plugins_start_stop_and_switch_while_the_loop_runs() {
     std::thread::sleep(Duration::from_millis(50));
     mon.commands(&mut cmds);
     let c = cmds.last().expect("commands flow");
-    assert!(c.joints[..c.header.joint_count as usize].iter().all(|sp| sp.mode == JointMode::Torque as u32 && sp.tau_ff.is_finite()));
+    assert!(
+        c.joints[..c.header.joint_count as usize]
+            .iter()
+            .all(|sp| sp.mode == JointMode::Torque as u32 && sp.tau_ff.is_finite())
+    );
 
     let (code, status, _) = ctl(&prefix, &["status"]);
     assert_eq!(code, 0);
@@ -70,7 +102,9 @@ fn plugins_start_stop_and_switch_while_the_loop_runs() {
 
     let (code, _, err) = ctl(&prefix, &["stop", "impedance_control"]);
     assert_eq!(code, 0, "{err}");
-    mon.wait_daemon("impedance stopped, homing holds", 5 * SECOND, |s| s.plugins[1].state == 0 && s.plugins[0].state == 1);
+    mon.wait_daemon("impedance stopped, homing holds", 5 * SECOND, |s| {
+        s.plugins[1].state == 0 && s.plugins[0].state == 1
+    });
     std::thread::sleep(Duration::from_millis(100));
     cmds.clear();
     mon.commands(&mut cmds);
@@ -78,16 +112,31 @@ fn plugins_start_stop_and_switch_while_the_loop_runs() {
     std::thread::sleep(Duration::from_millis(50));
     mon.commands(&mut cmds);
     let c = cmds.last().expect("commands flow");
-    assert!(c.joints[..c.header.joint_count as usize].iter().all(|sp| sp.mode == JointMode::Impedance as u32), "homing's joint impedance is back");
+    assert!(
+        c.joints[..c.header.joint_count as usize]
+            .iter()
+            .all(|sp| sp.mode == JointMode::Impedance as u32),
+        "homing's joint impedance is back"
+    );
 
     // Switch back and forth.
     assert_eq!(ctl(&prefix, &["start", "impedance_control"]).0, 0);
-    mon.wait_daemon("impedance running again", 5 * SECOND, |s| s.plugins[1].state == 1);
+    mon.wait_daemon("impedance running again", 5 * SECOND, |s| {
+        s.plugins[1].state == 1
+    });
     assert_eq!(ctl(&prefix, &["stop", "homing"]).0, 0);
-    mon.wait_daemon("homing stopped", 5 * SECOND, |s| s.plugins[0].state == 0 && s.plugins[1].state == 1);
+    mon.wait_daemon("homing stopped", 5 * SECOND, |s| {
+        s.plugins[0].state == 0 && s.plugins[1].state == 1
+    });
     let (code, v, _) = ctl(&prefix, &["start", "no_such_plugin"]);
     assert_eq!(code, 1);
-    assert!(v["reason"].as_str().unwrap_or("").contains("unknown plugin 'no_such_plugin'"), "{v}");
+    assert!(
+        v["reason"]
+            .as_str()
+            .unwrap_or("")
+            .contains("unknown plugin 'no_such_plugin'"),
+        "{v}"
+    );
     h.stop(5 * SECOND);
     assert_eq!(d.stop(5 * SECOND), Some(0));
 }
@@ -98,30 +147,71 @@ fn invalid_gains_are_refused_with_a_reason_and_change_nothing() {
     let dir = Scratch::new("badgains");
     let cfg = config(&dir, false);
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start("chirond", &bin("chirond"), &["--config", &cfg], &prefix, &[], &dir.0);
-    let mut h = Proc::start("dummy-hal", &bin("chiron-dummy-hal"), &["--prio", "70"], &prefix, &[], &dir.0);
-    mon.wait_daemon("running", 10 * SECOND, |s| s.loop_state == LoopState::Running as u32);
+    let mut d = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &["--config", &cfg],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    let mut h = Proc::start(
+        "dummy-hal",
+        &bin("chiron-dummy-hal"),
+        &["--prio", "70"],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    mon.wait_daemon("running", 10 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32
+    });
     assert_eq!(ctl(&prefix, &["start", "impedance_control"]).0, 0);
     mon.wait_daemon("impedance running", 5 * SECOND, |s| s.plugins[1].state == 1);
     for (args, reason) in [
-        (vec!["stiffness", "1", "nan", "1e4", "500", "2e3", "2e3", "0"], "finite"),
-        (vec!["stiffness", "2", "-5", "1e4", "500", "2e3", "2e3", "0"], "stiffness[0]"),
-        (vec!["stiffness", "3", "1e9", "1e4", "500", "2e3", "2e3", "0"], "outside"),
-        (vec!["damping", "1", "0.7", "0.7", "0", "0.7", "0.7", "0.7"], "damping ratio[2]"),
+        (
+            vec!["stiffness", "1", "nan", "1e4", "500", "2e3", "2e3", "0"],
+            "finite",
+        ),
+        (
+            vec!["stiffness", "2", "-5", "1e4", "500", "2e3", "2e3", "0"],
+            "stiffness[0]",
+        ),
+        (
+            vec!["stiffness", "3", "1e9", "1e4", "500", "2e3", "2e3", "0"],
+            "outside",
+        ),
+        (
+            vec!["damping", "1", "0.7", "0.7", "0", "0.7", "0.7", "0.7"],
+            "damping ratio[2]",
+        ),
         (vec!["drive", "9", "0", "0"], "m/s"),
         (vec!["reference", "1", "0", "0", "2"], "±0.3"),
-        (vec!["attitude-gains", "-1", "0.7", "0.8", "0.7"], "roll K_p"),
+        (
+            vec!["attitude-gains", "-1", "0.7", "0.8", "0.7"],
+            "roll K_p",
+        ),
     ] {
         let (code, v, _) = ctl(&prefix, &args);
         assert_eq!(code, 1, "{args:?} must be refused");
         assert_eq!(v["ok"], false);
-        assert!(v["reason"].as_str().unwrap().contains(reason), "{args:?}: {v}");
+        assert!(
+            v["reason"].as_str().unwrap().contains(reason),
+            "{args:?}: {v}"
+        );
     }
     // Nothing changed: the plugin still runs, no fault, and valid requests are accepted.
     let (_, status, _) = ctl(&prefix, &["status"]);
     assert_eq!(plugin_state(&status, "impedance_control"), "running");
     assert_eq!(status["loop_state"], "running");
-    assert_eq!(ctl(&prefix, &["stiffness", "1", "1e4", "1e4", "800", "2e3", "2e3", "0"]).0, 0);
+    assert_eq!(
+        ctl(
+            &prefix,
+            &["stiffness", "1", "1e4", "1e4", "800", "2e3", "2e3", "0"]
+        )
+        .0,
+        0
+    );
     assert_eq!(ctl(&prefix, &["reference", "1", "0", "0", "0.1"]).0, 0);
     assert_eq!(ctl(&prefix, &["drive", "0.3", "0", "-0.1"]).0, 0);
     h.stop(5 * SECOND);
@@ -134,12 +224,30 @@ fn the_attitude_safety_limit_leads_to_the_safe_state() {
     let dir = Scratch::new("attitudetrip");
     let cfg = config(&dir, true);
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start("chirond", &bin("chirond"), &["--config", &cfg], &prefix, &[], &dir.0);
+    let mut d = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &["--config", &cfg],
+        &prefix,
+        &[],
+        &dir.0,
+    );
     // The base rolled 30° (the thesis's files limit it to 20°).
-    let mut h = Proc::start("dummy-hal", &bin("chiron-dummy-hal"), &["--prio", "70", "--imu-roll-deg", "30"], &prefix, &[], &dir.0);
-    mon.wait_daemon("running", 10 * SECOND, |s| s.loop_state == LoopState::Running as u32);
+    let mut h = Proc::start(
+        "dummy-hal",
+        &bin("chiron-dummy-hal"),
+        &["--prio", "70", "--imu-roll-deg", "30"],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    mon.wait_daemon("running", 10 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32
+    });
     assert_eq!(ctl(&prefix, &["start", "impedance_control"]).0, 0);
-    let s = mon.wait_daemon("fault after the trip", 5 * SECOND, |s| s.loop_state == LoopState::Fault as u32);
+    let s = mon.wait_daemon("fault after the trip", 5 * SECOND, |s| {
+        s.loop_state == LoopState::Fault as u32
+    });
     assert_eq!(s.plugins[1].state, 2, "impedance_control failed");
     assert_eq!(s.plugins[0].state, 0, "every plugin stopped");
     let (_, status, _) = ctl(&prefix, &["status"]);
@@ -151,11 +259,19 @@ fn the_attitude_safety_limit_leads_to_the_safe_state() {
     cmds.clear();
     std::thread::sleep(Duration::from_millis(50));
     mon.commands(&mut cmds);
-    let c = cmds.last().expect("commands keep flowing in the safe state");
-    assert!(c.joints[..c.header.joint_count as usize].iter().all(|sp| sp.kp == 0.0 && sp.tau_ff == 0.0 && sp.kd > 0.0));
+    let c = cmds
+        .last()
+        .expect("commands keep flowing in the safe state");
+    assert!(
+        c.joints[..c.header.joint_count as usize]
+            .iter()
+            .all(|sp| sp.kp == 0.0 && sp.tau_ff == 0.0 && sp.kd > 0.0)
+    );
     // An explicit start leaves the fault state (the operator's decision).
     assert_eq!(ctl(&prefix, &["start", "homing"]).0, 0);
-    mon.wait_daemon("homing after the fault", 5 * SECOND, |s| s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1);
+    mon.wait_daemon("homing after the fault", 5 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
+    });
     h.stop(5 * SECOND);
     assert_eq!(d.stop(5 * SECOND), Some(0));
 }

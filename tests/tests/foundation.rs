@@ -2,7 +2,9 @@
 //! shared memory (each test under its own service prefix).
 
 use chiron_ipc_types::{HalMode, LoopState, joint_status};
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, cleanup_dead_nodes, repo_root, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, bin, cleanup_dead_nodes, repo_root, unique_prefix,
+};
 use std::time::{Duration, Instant};
 
 const SECOND: Duration = Duration::from_secs(1);
@@ -12,7 +14,14 @@ fn daemon(prefix: &str, dir: &Scratch, extra: &[&str], env: &[(&str, &str)]) -> 
 }
 
 fn dummy_hal(prefix: &str, dir: &Scratch, extra: &[&str]) -> Proc {
-    Proc::start("dummy-hal", &bin("chiron-dummy-hal"), extra, prefix, &[], &dir.0)
+    Proc::start(
+        "dummy-hal",
+        &bin("chiron-dummy-hal"),
+        extra,
+        prefix,
+        &[],
+        &dir.0,
+    )
 }
 
 #[test]
@@ -34,9 +43,18 @@ fn ten_seconds_at_2ms_commands_echo_states_and_both_sides_count_the_same_misses(
     }
     mon.states(&mut states);
     mon.commands(&mut commands);
-    let hal = h.json_event("hal_exit").unwrap_or_else(|| panic!("no HAL summary: {}", h.stderr()));
-    assert_eq!(d.stop(5 * SECOND), Some(0), "daemon exit; stderr: {}", d.stderr());
-    let dm = d.json_event("daemon_exit").unwrap_or_else(|| panic!("no daemon summary: {}", d.stderr()));
+    let hal = h
+        .json_event("hal_exit")
+        .unwrap_or_else(|| panic!("no HAL summary: {}", h.stderr()));
+    assert_eq!(
+        d.stop(5 * SECOND),
+        Some(0),
+        "daemon exit; stderr: {}",
+        d.stderr()
+    );
+    let dm = d
+        .json_event("daemon_exit")
+        .unwrap_or_else(|| panic!("no daemon summary: {}", d.stderr()));
 
     assert_eq!(hal["cycles"], 5000);
     // Every command answers exactly one state of this HAL, in order, echoing its sequence.
@@ -46,16 +64,32 @@ fn ten_seconds_at_2ms_commands_echo_states_and_both_sides_count_the_same_misses(
         assert_eq!(c.header.hal_epoch, epoch);
         assert!(c.header.sequence > last, "command sequences must increase");
         last = c.header.sequence;
-        if let Some(s) = states.iter().find(|s| s.header.sequence == c.header.sequence) {
-            assert_eq!(c.header.state_stamp_ns, s.header.stamp_ns, "command must echo its state's stamp");
+        if let Some(s) = states
+            .iter()
+            .find(|s| s.header.sequence == c.header.sequence)
+        {
+            assert_eq!(
+                c.header.state_stamp_ns, s.header.stamp_ns,
+                "command must echo its state's stamp"
+            );
         }
     }
-    assert!(commands.len() > 2500, "monitor saw only {} commands", commands.len());
+    assert!(
+        commands.len() > 2500,
+        "monitor saw only {} commands",
+        commands.len()
+    );
     // Both watchdogs count the same misses (late or never answered); the VM may miss some.
-    assert_eq!(hal["missed_commands"], dm["deadline_misses"], "HAL {hal} vs daemon {dm}");
+    assert_eq!(
+        hal["missed_commands"], dm["deadline_misses"],
+        "HAL {hal} vs daemon {dm}"
+    );
     let applied = hal["commands_applied"].as_u64().unwrap();
     let missed = hal["missed_commands"].as_u64().unwrap();
-    assert!(applied + missed >= 4999, "every cycle is either applied or counted missed: {hal}");
+    assert!(
+        applied + missed >= 4999,
+        "every cycle is either applied or counted missed: {hal}"
+    );
     assert!(dm["cycles"].as_u64().unwrap() >= applied);
     eprintln!("10 s run: HAL {hal}\ndaemon {dm}");
 }
@@ -73,7 +107,10 @@ fn hal_killed_is_reported_lost_within_three_periods_and_a_new_hal_is_picked_up()
     h1.kill9();
     let lost = mon.wait_daemon("HAL lost", 5 * SECOND, |s| s.hal_lost_events >= 1);
     assert_eq!(lost.loop_state, LoopState::HalLost as u32);
-    assert_eq!(lost.plugins[0].state, 0, "plugins are stopped while the HAL is lost");
+    assert_eq!(
+        lost.plugins[0].state, 0,
+        "plugins are stopped while the HAL is lost"
+    );
     // The daemon declares the HAL lost after 3 silent periods (6 ms); allow 2 ms wake-up jitter.
     let log = d.stderr();
     let silence_ms: f64 = log
@@ -83,14 +120,22 @@ fn hal_killed_is_reported_lost_within_three_periods_and_a_new_hal_is_picked_up()
         .and_then(|r| r.split('"').next())
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("no HAL-lost line with silence in the daemon log:\n{log}"));
-    assert!(silence_ms >= 6.0 && silence_ms < 8.0, "HAL declared lost after {silence_ms} ms of silence");
+    assert!(
+        (6.0..8.0).contains(&silence_ms),
+        "HAL declared lost after {silence_ms} ms of silence"
+    );
 
     cleanup_dead_nodes();
     let mut h2 = dummy_hal(&prefix, &dir, &["--prio", "70"]);
     let s2 = mon.wait_daemon("running on the second HAL", 10 * SECOND, |s| {
-        s.loop_state == LoopState::Running as u32 && s.hal_epoch != s1.hal_epoch && s.plugins[0].state == 1
+        s.loop_state == LoopState::Running as u32
+            && s.hal_epoch != s1.hal_epoch
+            && s.plugins[0].state == 1
     });
-    assert_eq!(s2.commander_id, s1.commander_id, "the same daemon process serves the new HAL");
+    assert_eq!(
+        s2.commander_id, s1.commander_id,
+        "the same daemon process serves the new HAL"
+    );
     assert_eq!(s2.hal_epochs_seen, 2);
     let c0 = s2.cycles;
     mon.wait_daemon("cycles continue", 5 * SECOND, |s| s.cycles > c0 + 200);
@@ -105,7 +150,9 @@ fn daemon_killed_puts_the_hal_in_safe_mode_and_a_restarted_daemon_takes_over() {
     let mut mon = Monitor::new(&prefix);
     let mut h = dummy_hal(&prefix, &dir, &["--prio", "70", "--hold-cycles", "2"]);
     let mut d1 = daemon(&prefix, &dir, &[], &[]);
-    mon.wait_hal("normal mode", 10 * SECOND, |s| s.mode == HalMode::Normal as u32 && s.commands_applied > 100);
+    mon.wait_hal("normal mode", 10 * SECOND, |s| {
+        s.mode == HalMode::Normal as u32 && s.commands_applied > 100
+    });
     let mut states = Vec::new();
     mon.states(&mut states);
     states.clear();
@@ -115,18 +162,34 @@ fn daemon_killed_puts_the_hal_in_safe_mode_and_a_restarted_daemon_takes_over() {
     let mut safe_at = None;
     while safe_at.is_none() && Instant::now() < end {
         mon.states(&mut states);
-        safe_at = states.iter().position(|s| s.header.hal_mode == HalMode::Safe as u32);
+        safe_at = states
+            .iter()
+            .position(|s| s.header.hal_mode == HalMode::Safe as u32);
         std::thread::sleep(Duration::from_micros(500));
     }
-    let safe_at = safe_at.unwrap_or_else(|| panic!("HAL never reported safe mode after the daemon died"));
+    let safe_at =
+        safe_at.unwrap_or_else(|| panic!("HAL never reported safe mode after the daemon died"));
     let safe = &states[safe_at];
-    assert_ne!(safe.joints[0].status & joint_status::SAFE, 0, "joints flagged safe");
+    assert_ne!(
+        safe.joints[0].status & joint_status::SAFE,
+        0,
+        "joints flagged safe"
+    );
     // Hold 2 cycles, then safe: the mode is in the next sample, so at most 4 cycles after the last command.
-    let last_normal = states[..safe_at].iter().rev().find(|s| s.header.hal_mode == HalMode::Normal as u32);
+    let last_normal = states[..safe_at]
+        .iter()
+        .rev()
+        .find(|s| s.header.hal_mode == HalMode::Normal as u32);
     if let Some(n) = last_normal {
-        assert!(safe.header.sequence - n.header.sequence <= 4, "safe {} cycles after normal", safe.header.sequence - n.header.sequence);
+        assert!(
+            safe.header.sequence - n.header.sequence <= 4,
+            "safe {} cycles after normal",
+            safe.header.sequence - n.header.sequence
+        );
     }
-    let before = mon.wait_hal("safe entry counted", 3 * SECOND, |s| s.safe_mode_entries >= 1);
+    let before = mon.wait_hal("safe entry counted", 3 * SECOND, |s| {
+        s.safe_mode_entries >= 1
+    });
 
     cleanup_dead_nodes();
     let mut d2 = daemon(&prefix, &dir, &[], &[]);
@@ -157,7 +220,11 @@ fn nan_state_samples_never_produce_a_nan_torque() {
     let dir = Scratch::new("nanstate");
     let mut mon = Monitor::new(&prefix);
     let mut d = daemon(&prefix, &dir, &[], &[]);
-    let mut h = dummy_hal(&prefix, &dir, &["--nan-state-at", "300,301,302,900", "--max-cycles", "1200"]);
+    let mut h = dummy_hal(
+        &prefix,
+        &dir,
+        &["--nan-state-at", "300,301,302,900", "--max-cycles", "1200"],
+    );
     let mut commands = Vec::new();
     while h.wait_exit(Duration::from_micros(300)).is_none() {
         mon.commands(&mut commands);
@@ -167,15 +234,26 @@ fn nan_state_samples_never_produce_a_nan_torque() {
     assert_eq!(d.stop(5 * SECOND), Some(0));
     let dm = d.json_event("daemon_exit").expect("daemon summary");
     assert_eq!(dm["rejected_states"], 4, "{dm}");
-    assert_eq!(hal["rejected_commands"], 0, "the daemon never sent a non-finite set-point: {hal}");
+    assert_eq!(
+        hal["rejected_commands"], 0,
+        "the daemon never sent a non-finite set-point: {hal}"
+    );
     for c in &commands {
         for sp in &c.joints[..c.header.joint_count as usize] {
-            assert!(sp.is_valid(), "command {} has a non-finite set-point", c.header.sequence);
+            assert!(
+                sp.is_valid(),
+                "command {} has a non-finite set-point",
+                c.header.sequence
+            );
         }
     }
     // The answer to a NaN sample is a safe command: damping only.
     if let Some(c) = commands.iter().find(|c| c.header.sequence == 301) {
-        assert!(c.joints[..c.header.joint_count as usize].iter().all(|sp| sp.kp == 0.0 && sp.tau_ff == 0.0 && sp.kd > 0.0));
+        assert!(
+            c.joints[..c.header.joint_count as usize]
+                .iter()
+                .all(|sp| sp.kp == 0.0 && sp.tau_ff == 0.0 && sp.kd > 0.0)
+        );
     }
 }
 
@@ -185,8 +263,17 @@ fn under_systemd_notify_socket_the_daemon_sends_ready_and_watchdog() {
     let dir = Scratch::new("sdnotify");
     let sock_path = dir.0.join("notify.sock");
     let sock = std::os::unix::net::UnixDatagram::bind(&sock_path).expect("bind notify socket");
-    sock.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
-    let mut d = daemon(&prefix, &dir, &[], &[("NOTIFY_SOCKET", sock_path.to_str().unwrap()), ("WATCHDOG_USEC", "200000")]);
+    sock.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let mut d = daemon(
+        &prefix,
+        &dir,
+        &[],
+        &[
+            ("NOTIFY_SOCKET", sock_path.to_str().unwrap()),
+            ("WATCHDOG_USEC", "200000"),
+        ],
+    );
     // Before a HAL answers there is no READY.
     let mut got = Vec::new();
     let mut buf = [0u8; 512];
@@ -196,10 +283,16 @@ fn under_systemd_notify_socket_the_daemon_sends_ready_and_watchdog() {
             got.push(String::from_utf8_lossy(&buf[..n]).to_string());
         }
     }
-    assert!(!got.iter().any(|m| m.contains("READY=1")), "READY before the first cycle: {got:?}");
+    assert!(
+        !got.iter().any(|m| m.contains("READY=1")),
+        "READY before the first cycle: {got:?}"
+    );
     let mut h = dummy_hal(&prefix, &dir, &[]);
     let end = Instant::now() + 10 * SECOND;
-    while Instant::now() < end && !(got.iter().any(|m| m.contains("READY=1")) && got.iter().any(|m| m.contains("WATCHDOG=1"))) {
+    while Instant::now() < end
+        && !(got.iter().any(|m| m.contains("READY=1"))
+            && got.iter().any(|m| m.contains("WATCHDOG=1")))
+    {
         if let Ok(n) = sock.recv(&mut buf) {
             got.push(String::from_utf8_lossy(&buf[..n]).to_string());
         }
@@ -225,12 +318,18 @@ fn systemd_analyze_verify_accepts_the_unit_files() {
         for b in ["chiron-sim-hal", "chiron-can-hal"] {
             if !bins.join(b).exists() {
                 // Not built in this profile yet: point at the dummy HAL so only the unit is checked.
-                text = text.replace(&format!("{}/{b}", bins.display()), &format!("{}/chiron-dummy-hal", bins.display()));
+                text = text.replace(
+                    &format!("{}/{b}", bins.display()),
+                    &format!("{}/chiron-dummy-hal", bins.display()),
+                );
             }
         }
         std::fs::write(dir.0.join(p.file_name().unwrap()), text).unwrap();
     }
-    let units: Vec<_> = std::fs::read_dir(&dir.0).unwrap().map(|e| e.unwrap().path()).collect();
+    let units: Vec<_> = std::fs::read_dir(&dir.0)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     assert_eq!(units.len(), 5, "chirond, three HALs and the target");
     let out = std::process::Command::new("systemd-analyze")
         .arg("verify")
@@ -240,18 +339,46 @@ fn systemd_analyze_verify_accepts_the_unit_files() {
         .expect("systemd-analyze must be installed (Debian package systemd)");
     let stderr = String::from_utf8_lossy(&out.stderr);
     let ours: Vec<&str> = stderr.lines().filter(|l| l.contains("chiron")).collect();
-    assert!(out.status.success() && ours.is_empty(), "systemd-analyze verify failed:\n{stderr}");
+    assert!(
+        out.status.success() && ours.is_empty(),
+        "systemd-analyze verify failed:\n{stderr}"
+    );
 }
 
 #[test]
 fn bad_configuration_exits_non_zero_naming_file_line_and_field() {
     let dir = Scratch::new("badconfig");
     let cases = [
-        ("unknown.yaml", "watchdog:\n  hal_lost_period: 3\n", ":2:", "hal_lost_period"),
-        ("wrongtype.yaml", "threads:\n  rt_main:\n    sched: fifo\n    prio: high\n    period: 0.002\n", ":4:", "threads.rt_main"),
-        ("nourdf.yaml", "robot:\n  urdf_path: does/not/exist.urdf\n", ":2:", "robot.urdf_path"),
-        ("badplugin.yaml", "plugins:\n  homing:\n    type: homing\n    params: {duration: -1}\n", ":4:", "plugins.homing.params"),
-        ("unknownplugin.yaml", "plugins:\n  foo:\n    type: warp_drive\n", ":3:", "plugins.foo.type"),
+        (
+            "unknown.yaml",
+            "watchdog:\n  hal_lost_period: 3\n",
+            ":2:",
+            "hal_lost_period",
+        ),
+        (
+            "wrongtype.yaml",
+            "threads:\n  rt_main:\n    sched: fifo\n    prio: high\n    period: 0.002\n",
+            ":4:",
+            "threads.rt_main",
+        ),
+        (
+            "nourdf.yaml",
+            "robot:\n  urdf_path: does/not/exist.urdf\n",
+            ":2:",
+            "robot.urdf_path",
+        ),
+        (
+            "badplugin.yaml",
+            "plugins:\n  homing:\n    type: homing\n    params: {duration: -1}\n",
+            ":4:",
+            "plugins.homing.params",
+        ),
+        (
+            "unknownplugin.yaml",
+            "plugins:\n  foo:\n    type: warp_drive\n",
+            ":3:",
+            "plugins.foo.type",
+        ),
     ];
     for (file, text, line, field) in cases {
         let path = dir.0.join(file);
@@ -264,8 +391,14 @@ fn bad_configuration_exits_non_zero_naming_file_line_and_field() {
                 .unwrap();
             let err = String::from_utf8_lossy(&out.stderr);
             assert_eq!(out.status.code(), Some(2), "{file} {sub}: {err}");
-            assert!(err.contains(&format!("{}{line}", path.display())), "{file}: no file:line in: {err}");
-            assert!(err.contains(field), "{file}: field {field} not named in: {err}");
+            assert!(
+                err.contains(&format!("{}{line}", path.display())),
+                "{file}: no file:line in: {err}"
+            );
+            assert!(
+                err.contains(field),
+                "{file}: field {field} not named in: {err}"
+            );
         }
     }
 }

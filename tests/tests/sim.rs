@@ -20,28 +20,72 @@ fn read_csv(path: &std::path::Path) -> Vec<HashMap<String, f64>> {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().expect("header row").split(',').collect();
-    lines.map(|l| header.iter().zip(l.split(',')).map(|(h, v)| (h.to_string(), v.parse().unwrap_or(f64::NAN))).collect()).collect()
+    lines
+        .map(|l| {
+            header
+                .iter()
+                .zip(l.split(','))
+                .map(|(h, v)| (h.to_string(), v.parse().unwrap_or(f64::NAN)))
+                .collect()
+        })
+        .collect()
 }
 
 fn ctl(prefix: &str, args: &[&str]) {
-    let out = std::process::Command::new(bin("chironctl")).args(args).env("CHIRON_SERVICE_PREFIX", prefix).output().unwrap();
-    assert!(out.status.success(), "chironctl {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    let out = std::process::Command::new(bin("chironctl"))
+        .args(args)
+        .env("CHIRON_SERVICE_PREFIX", prefix)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "chironctl {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// Runs chirond + a lockstep sim for `cycles`; `before` runs once the daemon serves the sim.
-fn lockstep_run(name: &str, plugins: &str, sim_args: &[&str], cycles: u64, before: impl FnOnce(&str)) -> (Scratch, Vec<HashMap<String, f64>>, serde_json::Value) {
+fn lockstep_run(
+    name: &str,
+    plugins: &str,
+    sim_args: &[&str],
+    cycles: u64,
+    before: impl FnOnce(&str),
+) -> (Scratch, Vec<HashMap<String, f64>>, serde_json::Value) {
     let prefix = unique_prefix(name);
     let dir = Scratch::new(name);
     let cfg = write_config(&dir, plugins);
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start("chirond", &bin("chirond"), &["--config", &cfg], &prefix, &[], &dir.0);
+    let mut d = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &["--config", &cfg],
+        &prefix,
+        &[],
+        &dir.0,
+    );
     mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
     let csv = dir.0.join("sim.csv");
     let max = cycles.to_string();
-    let mut args = vec!["--lockstep", "--max-cycles", &max, "--telemetry", csv.to_str().unwrap()];
+    let mut args = vec![
+        "--lockstep",
+        "--max-cycles",
+        &max,
+        "--telemetry",
+        csv.to_str().unwrap(),
+    ];
     args.extend_from_slice(sim_args);
-    let mut h = Proc::start("sim-hal", &bin("chiron-sim-hal"), &args, &prefix, &[], &dir.0);
-    mon.wait_daemon("running on the simulator", 20 * SECOND, |s| s.loop_state == LoopState::Running as u32 && s.cycles > 10);
+    let mut h = Proc::start(
+        "sim-hal",
+        &bin("chiron-sim-hal"),
+        &args,
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    mon.wait_daemon("running on the simulator", 20 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32 && s.cycles > 10
+    });
     before(&prefix);
     let code = h.wait_exit(300 * SECOND).expect("sim finishes");
     assert_eq!(code, Some(0), "sim-hal: {}", h.stderr());
@@ -54,36 +98,72 @@ fn lockstep_run(name: &str, plugins: &str, sim_args: &[&str], cycles: u64, befor
 
 #[test]
 fn homing_stands_ten_seconds_on_flat_ground() {
-    let (_d, rows, hal) = lockstep_run("stand", "  homing: {type: homing, autostart: true}\n", &[], 5000, |_| {});
+    let (_d, rows, hal) = lockstep_run(
+        "stand",
+        "  homing: {type: homing, autostart: true}\n",
+        &[],
+        5000,
+        |_| {},
+    );
     assert_eq!(hal["missed_commands"], 0, "{hal}");
     let z0 = rows[250]["base_z"];
     for r in &rows[250..] {
         // Stated bounds: base within 2 cm of its height at 0.5 s, tilt under 1°.
-        assert!((r["base_z"] - z0).abs() < 0.02, "t={} z={} (z0 {z0})", r["time_s"], r["base_z"]);
-        assert!(r["roll"].abs() < 1f64.to_radians() && r["pitch"].abs() < 1f64.to_radians(), "t={} tilt", r["time_s"]);
+        assert!(
+            (r["base_z"] - z0).abs() < 0.02,
+            "t={} z={} (z0 {z0})",
+            r["time_s"],
+            r["base_z"]
+        );
+        assert!(
+            r["roll"].abs() < 1f64.to_radians() && r["pitch"].abs() < 1f64.to_radians(),
+            "t={} tilt",
+            r["time_s"]
+        );
     }
     let last = rows.last().unwrap();
-    assert!(last["base_z"] > 0.7 && last["base_z"] < 0.9, "standing height {}", last["base_z"]);
+    assert!(
+        last["base_z"] > 0.7 && last["base_z"] < 0.9,
+        "standing height {}",
+        last["base_z"]
+    );
     let fz: f64 = (1..=4).map(|i| last[&format!("fz_{i}")]).sum();
-    assert!((fz - WEIGHT_N).abs() < 0.05 * WEIGHT_N, "wheels carry {fz} N of {WEIGHT_N}");
+    assert!(
+        (fz - WEIGHT_N).abs() < 0.05 * WEIGHT_N,
+        "wheels carry {fz} N of {WEIGHT_N}"
+    );
     assert!((1..=4).all(|i| last[&format!("contact_{i}")] == 1.0));
 }
 
 #[test]
 fn omnisteering_drives_five_metres_straight_at_half_a_metre_per_second() {
-    let plugins = "  homing: {type: homing, autostart: true}\n  omnisteering: {type: omnisteering}\n";
+    let plugins =
+        "  homing: {type: homing, autostart: true}\n  omnisteering: {type: omnisteering}\n";
     let (_d, rows, _) = lockstep_run("drive", plugins, &[], 7000, |p| {
         ctl(p, &["start", "omnisteering"]);
         ctl(p, &["drive", "0.5", "0", "0"]);
     });
     let last = rows.last().unwrap();
-    assert!(last["base_x"] >= 5.0, "drove only {} m in {} s", last["base_x"], last["time_s"]);
-    assert!(last["base_y"].abs() < 0.05 && last["yaw"].abs() < 0.02, "not straight: y {} yaw {}", last["base_y"], last["yaw"]);
+    assert!(
+        last["base_x"] >= 5.0,
+        "drove only {} m in {} s",
+        last["base_x"],
+        last["time_s"]
+    );
+    assert!(
+        last["base_y"].abs() < 0.05 && last["yaw"].abs() < 0.02,
+        "not straight: y {} yaw {}",
+        last["base_y"],
+        last["yaw"]
+    );
     // Speed over the last 5 s (after the 0.5 m/s² ramp).
     let i = rows.len() - 2500;
     let v = (last["base_x"] - rows[i]["base_x"]) / (last["time_s"] - rows[i]["time_s"]);
     assert!((v - 0.5).abs() < 0.05, "cruise speed {v} m/s");
-    eprintln!("drove {:.2} m, cruise {v:.3} m/s, lateral drift {:.4} m", last["base_x"], last["base_y"]);
+    eprintln!(
+        "drove {:.2} m, cruise {v:.3} m/s, lateral drift {:.4} m",
+        last["base_x"], last["base_y"]
+    );
 }
 
 #[test]
@@ -93,17 +173,35 @@ fn impedance_control_low_stiffness_holds_the_base_on_flat_ground() {
     assert_eq!(hal["safe_mode_entries"], 0, "{hal}");
     let z0 = rows[0]["base_z"];
     let settled = &rows[1000..];
-    let zmin = settled.iter().map(|r| r["base_z"]).fold(f64::INFINITY, f64::min);
-    let zmax = settled.iter().map(|r| r["base_z"]).fold(f64::NEG_INFINITY, f64::max);
+    let zmin = settled
+        .iter()
+        .map(|r| r["base_z"])
+        .fold(f64::INFINITY, f64::min);
+    let zmax = settled
+        .iter()
+        .map(|r| r["base_z"])
+        .fold(f64::NEG_INFINITY, f64::max);
     eprintln!("impedance (low): spawn z {z0:.4}, settled z in [{zmin:.4}, {zmax:.4}]");
     // Stated bound: after 2 s the base stays within 5 cm of its spawn height and moves < 1 cm.
-    assert!((zmin - z0).abs() < 0.05 && (zmax - z0).abs() < 0.05, "z {zmin}..{zmax} vs {z0}");
+    assert!(
+        (zmin - z0).abs() < 0.05 && (zmax - z0).abs() < 0.05,
+        "z {zmin}..{zmax} vs {z0}"
+    );
     assert!(zmax - zmin < 0.01, "base height wanders {} m", zmax - zmin);
     for r in settled {
-        assert!(r["roll"].abs() < 2f64.to_radians() && r["pitch"].abs() < 2f64.to_radians(), "tilt at t={}", r["time_s"]);
+        assert!(
+            r["roll"].abs() < 2f64.to_radians() && r["pitch"].abs() < 2f64.to_radians(),
+            "tilt at t={}",
+            r["time_s"]
+        );
     }
-    let fz: f64 = (1..=4).map(|i| settled.last().unwrap()[&format!("fz_{i}")]).sum();
-    assert!((fz - WEIGHT_N).abs() < 0.05 * WEIGHT_N, "wheels carry {fz} N");
+    let fz: f64 = (1..=4)
+        .map(|i| settled.last().unwrap()[&format!("fz_{i}")])
+        .sum();
+    assert!(
+        (fz - WEIGHT_N).abs() < 0.05 * WEIGHT_N,
+        "wheels carry {fz} N"
+    );
 }
 
 #[test]
@@ -116,7 +214,10 @@ fn lockstep_runs_with_the_same_seed_are_identical() {
     let b = std::fs::read(d2.0.join("sim.csv")).unwrap();
     if a != b {
         let first = r1.iter().zip(&r2).position(|(x, y)| x != y).unwrap_or(0);
-        panic!("runs differ from row {first} (t = {} s)", r1[first]["time_s"]);
+        panic!(
+            "runs differ from row {first} (t = {} s)",
+            r1[first]["time_s"]
+        );
     }
 }
 
@@ -126,13 +227,32 @@ fn swapping_the_dummy_hal_for_the_simulator_under_one_running_daemon() {
     let dir = Scratch::new("swap");
     let mut mon = Monitor::new(&prefix);
     let mut d = Proc::start("chirond", &bin("chirond"), &[], &prefix, &[], &dir.0);
-    let mut dummy = Proc::start("dummy-hal", &bin("chiron-dummy-hal"), &["--prio", "70"], &prefix, &[], &dir.0);
-    let s1 = mon.wait_daemon("running on the dummy", 10 * SECOND, |s| s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1);
+    let mut dummy = Proc::start(
+        "dummy-hal",
+        &bin("chiron-dummy-hal"),
+        &["--prio", "70"],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    let s1 = mon.wait_daemon("running on the dummy", 10 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
+    });
     assert_eq!(dummy.stop(5 * SECOND), Some(0));
     mon.wait_daemon("HAL lost", 5 * SECOND, |s| s.hal_lost_events >= 1);
-    let mut sim = Proc::start("sim-hal", &bin("chiron-sim-hal"), &["--lockstep"], &prefix, &[], &dir.0);
+    let mut sim = Proc::start(
+        "sim-hal",
+        &bin("chiron-sim-hal"),
+        &["--lockstep"],
+        &prefix,
+        &[],
+        &dir.0,
+    );
     let s2 = mon.wait_daemon("running on the simulator", 20 * SECOND, |s| {
-        s.loop_state == LoopState::Running as u32 && s.hal_epoch != s1.hal_epoch && s.plugins[0].state == 1 && s.cycles > s1.cycles + 500
+        s.loop_state == LoopState::Running as u32
+            && s.hal_epoch != s1.hal_epoch
+            && s.plugins[0].state == 1
+            && s.cycles > s1.cycles + 500
     });
     assert_eq!(s2.commander_id, s1.commander_id, "same daemon process");
     assert_eq!(s2.hal_epochs_seen, 2, "re-initialised on the new epoch");
@@ -143,35 +263,68 @@ fn swapping_the_dummy_hal_for_the_simulator_under_one_running_daemon() {
 #[test]
 fn bad_simulator_input_is_a_clear_error() {
     let dir = Scratch::new("simbad");
-    let out = std::process::Command::new(bin("chiron-sim-hal")).args(["--scenario", "lunar_surface", "--check"]).output().unwrap();
+    let out = std::process::Command::new(bin("chiron-sim-hal"))
+        .args(["--scenario", "lunar_surface", "--check"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("lunar_surface"), "{err}");
-    let out = std::process::Command::new(bin("chiron-sim-hal")).args(["--wheel-joints", "a,b,c,d", "--check"]).output().unwrap();
+    let out = std::process::Command::new(bin("chiron-sim-hal"))
+        .args(["--wheel-joints", "a,b,c,d", "--check"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("'a'") || err.contains("`a`") || err.contains(" a "), "wheel joint not named: {err}");
+    assert!(
+        err.contains("'a'") || err.contains("`a`") || err.contains(" a "),
+        "wheel joint not named: {err}"
+    );
     drop(dir);
 }
 
 #[test]
 fn a_model_joint_the_simulated_robot_lacks_is_named_and_answered_safely() {
-    let shared = shared_dir().expect("../shared/reference is needed for this test (CI copies it beside the clone)");
+    let shared = shared_dir()
+        .expect("../shared/reference is needed for this test (CI copies it beside the clone)");
     let prefix = unique_prefix("mismatch");
     let dir = Scratch::new("mismatch");
     // The daemon controls the real CENTAURO (with neck joints); the simulator runs our robot.
     let urdf = shared.join("reference/centauro/centauro.urdf");
     let path = dir.0.join("chirond.yaml");
-    std::fs::write(&path, format!("robot:\n  urdf_path: {}\nplugins: {{}}\n", urdf.display())).unwrap();
+    std::fs::write(
+        &path,
+        format!("robot:\n  urdf_path: {}\nplugins: {{}}\n", urdf.display()),
+    )
+    .unwrap();
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start("chirond", &bin("chirond"), &["--config", path.to_str().unwrap()], &prefix, &[], &dir.0);
-    let mut sim = Proc::start("sim-hal", &bin("chiron-sim-hal"), &["--lockstep", "--max-cycles", "300"], &prefix, &[], &dir.0);
-    let s = mon.wait_daemon("fault on the mismatch", 20 * SECOND, |s| s.loop_state == LoopState::Fault as u32);
+    let mut d = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &["--config", path.to_str().unwrap()],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    let mut sim = Proc::start(
+        "sim-hal",
+        &bin("chiron-sim-hal"),
+        &["--lockstep", "--max-cycles", "300"],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    let s = mon.wait_daemon("fault on the mismatch", 20 * SECOND, |s| {
+        s.loop_state == LoopState::Fault as u32
+    });
     assert!(s.cycles > 0, "the daemon still answers (safe commands)");
     sim.wait_exit(60 * SECOND);
     let hal = sim.json_event("hal_exit").expect("HAL summary");
     assert_eq!(hal["rejected_commands"], 0);
     assert_eq!(d.stop(5 * SECOND), Some(0));
     let log = d.stderr();
-    assert!(log.contains("velodyne_joint") || log.contains("d435_head_joint"), "the missing joint is named:\n{log}");
+    assert!(
+        log.contains("velodyne_joint") || log.contains("d435_head_joint"),
+        "the missing joint is named:\n{log}"
+    );
 }

@@ -23,9 +23,16 @@ struct Cli {
 }
 
 fn sibling(name: &str) -> anyhow::Result<PathBuf> {
-    let dir = std::env::current_exe()?.parent().map(|p| p.to_path_buf()).unwrap_or_default();
+    let dir = std::env::current_exe()?
+        .parent()
+        .map(|p| p.to_path_buf())
+        .unwrap_or_default();
     let p = dir.join(name);
-    anyhow::ensure!(p.is_file(), "{} not found next to chiron-demo (build the workspace binaries)", p.display());
+    anyhow::ensure!(
+        p.is_file(),
+        "{} not found next to chiron-demo (build the workspace binaries)",
+        p.display()
+    );
     Ok(p)
 }
 
@@ -51,10 +58,19 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     let prefix = format!("chiron_demo_{}", std::process::id());
     let names = ServiceNames::new(&prefix);
-    println!("chiron-demo: chirond + {} for {:.0} s (service prefix {prefix})", cli.hal, cli.seconds);
+    println!(
+        "chiron-demo: chirond + {} for {:.0} s (service prefix {prefix})",
+        cli.hal, cli.seconds
+    );
     let node = service::create_node("chiron-demo")?;
-    let status = service::daemon_status(&node, &names)?.subscriber_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let hal_status = service::hal_status(&node, &names)?.subscriber_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let status = service::daemon_status(&node, &names)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let hal_status = service::hal_status(&node, &names)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let mut daemon = Command::new(sibling("chirond")?)
         .env("CHIRON_SERVICE_PREFIX", &prefix)
         .env("RUST_LOG", "warn")

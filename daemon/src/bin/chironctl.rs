@@ -41,10 +41,26 @@ enum Cmd {
     Stop { name: String },
     /// Set a leg's Cartesian stiffness (legs 1..4): x y z (N/m) roll pitch yaw (N·m/rad).
     #[command(allow_negative_numbers = true)]
-    Stiffness { leg: u32, x: f64, y: f64, z: f64, roll: f64, pitch: f64, yaw: f64 },
+    Stiffness {
+        leg: u32,
+        x: f64,
+        y: f64,
+        z: f64,
+        roll: f64,
+        pitch: f64,
+        yaw: f64,
+    },
     /// Set a leg's damping ratios ζ for x y z roll pitch yaw.
     #[command(allow_negative_numbers = true)]
-    Damping { leg: u32, x: f64, y: f64, z: f64, roll: f64, pitch: f64, yaw: f64 },
+    Damping {
+        leg: u32,
+        x: f64,
+        y: f64,
+        z: f64,
+        roll: f64,
+        pitch: f64,
+        yaw: f64,
+    },
     /// Offset a leg's position reference from its start pose: dx dy dz (m, base frame).
     #[command(allow_negative_numbers = true)]
     Reference { leg: u32, dx: f64, dy: f64, dz: f64 },
@@ -55,7 +71,12 @@ enum Cmd {
     Attitude { state: OnOff },
     /// Attitude gains: K_p and ζ for roll, then for pitch.
     #[command(allow_negative_numbers = true)]
-    AttitudeGains { kp_roll: f64, zeta_roll: f64, kp_pitch: f64, zeta_pitch: f64 },
+    AttitudeGains {
+        kp_roll: f64,
+        zeta_roll: f64,
+        kp_pitch: f64,
+        zeta_pitch: f64,
+    },
     /// Record the control telemetry to a CSV file (until Ctrl-C or --seconds).
     Record {
         file: PathBuf,
@@ -84,7 +105,10 @@ fn main() -> ExitCode {
 }
 
 fn leg_index(leg: u32) -> anyhow::Result<u32> {
-    anyhow::ensure!((1..=MAX_LEGS as u32).contains(&leg), "leg must be 1..{MAX_LEGS}, got {leg}");
+    anyhow::ensure!(
+        (1..=MAX_LEGS as u32).contains(&leg),
+        "leg must be 1..{MAX_LEGS}, got {leg}"
+    );
     Ok(leg - 1)
 }
 
@@ -96,11 +120,37 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
         Cmd::Status | Cmd::Stats => req.kind = k::STATUS,
         Cmd::Plugins => req.kind = k::LIST_PLUGINS,
         Cmd::Start { name } | Cmd::Stop { name } => {
-            req.kind = if matches!(cli.command, Cmd::Start { .. }) { k::START_PLUGIN } else { k::STOP_PLUGIN };
-            req.name = encode_name(name).ok_or_else(|| anyhow::anyhow!("plugin name '{name}' is too long"))?;
+            req.kind = if matches!(cli.command, Cmd::Start { .. }) {
+                k::START_PLUGIN
+            } else {
+                k::STOP_PLUGIN
+            };
+            req.name = encode_name(name)
+                .ok_or_else(|| anyhow::anyhow!("plugin name '{name}' is too long"))?;
         }
-        Cmd::Stiffness { leg, x, y, z, roll, pitch, yaw } | Cmd::Damping { leg, x, y, z, roll, pitch, yaw } => {
-            req.kind = if matches!(cli.command, Cmd::Stiffness { .. }) { k::SET_STIFFNESS } else { k::SET_DAMPING };
+        Cmd::Stiffness {
+            leg,
+            x,
+            y,
+            z,
+            roll,
+            pitch,
+            yaw,
+        }
+        | Cmd::Damping {
+            leg,
+            x,
+            y,
+            z,
+            roll,
+            pitch,
+            yaw,
+        } => {
+            req.kind = if matches!(cli.command, Cmd::Stiffness { .. }) {
+                k::SET_STIFFNESS
+            } else {
+                k::SET_DAMPING
+            };
             req.leg = leg_index(*leg)?;
             req.values[..6].copy_from_slice(&[*x, *y, *z, *roll, *pitch, *yaw]);
         }
@@ -117,7 +167,12 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
             req.kind = k::SET_ATTITUDE_ENABLED;
             req.values[0] = matches!(state, OnOff::On) as u8 as f64;
         }
-        Cmd::AttitudeGains { kp_roll, zeta_roll, kp_pitch, zeta_pitch } => {
+        Cmd::AttitudeGains {
+            kp_roll,
+            zeta_roll,
+            kp_pitch,
+            zeta_pitch,
+        } => {
             req.kind = k::SET_ATTITUDE_GAINS;
             req.values[..4].copy_from_slice(&[*kp_roll, *zeta_roll, *kp_pitch, *zeta_pitch]);
         }
@@ -136,44 +191,84 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
 }
 
 fn print_answer(cli: &Cli, text: &str) {
-    let v: serde_json::Value = serde_json::from_str(text).unwrap_or(serde_json::Value::String(text.to_string()));
+    let v: serde_json::Value =
+        serde_json::from_str(text).unwrap_or(serde_json::Value::String(text.to_string()));
     if cli.json {
-        println!("{}", if v.is_string() { serde_json::json!({"ok": true}) } else { v });
+        println!(
+            "{}",
+            if v.is_string() {
+                serde_json::json!({"ok": true})
+            } else {
+                v
+            }
+        );
         return;
     }
     match &cli.command {
         Cmd::Status => {
-            println!("loop {}  HAL epoch {} mode {}", v["loop_state"], v["hal_epoch"], v["hal_mode"]);
+            println!(
+                "loop {}  HAL epoch {} mode {}",
+                v["loop_state"], v["hal_epoch"], v["hal_mode"]
+            );
             println!(
                 "cycles {}  deadline misses {}  skipped {}  rejected states {}  HAL lost {}  safety trips {}",
-                v["cycles"], v["deadline_misses"], v["skipped_states"], v["rejected_states"], v["hal_lost_events"], v["safety_trips"]
+                v["cycles"],
+                v["deadline_misses"],
+                v["skipped_states"],
+                v["rejected_states"],
+                v["hal_lost_events"],
+                v["safety_trips"]
             );
             for p in v["plugins"].as_array().into_iter().flatten() {
-                println!("  plugin {:<20} {:<18} {}", p["name"].as_str().unwrap_or(""), p["type"].as_str().unwrap_or(""), p["state"].as_str().unwrap_or(""));
+                println!(
+                    "  plugin {:<20} {:<18} {}",
+                    p["name"].as_str().unwrap_or(""),
+                    p["type"].as_str().unwrap_or(""),
+                    p["state"].as_str().unwrap_or("")
+                );
             }
         }
         Cmd::Plugins => {
             for p in v.as_array().into_iter().flatten() {
-                println!("{:<20} {:<18} {}", p["name"].as_str().unwrap_or(""), p["type"].as_str().unwrap_or(""), p["state"].as_str().unwrap_or(""));
+                println!(
+                    "{:<20} {:<18} {}",
+                    p["name"].as_str().unwrap_or(""),
+                    p["type"].as_str().unwrap_or(""),
+                    p["state"].as_str().unwrap_or("")
+                );
             }
         }
         Cmd::Stats => {
             for name in ["wake", "compute", "state_to_command"] {
                 let t = &v["timing_us"][name];
-                println!("{name:<18} p50 {:>8.1} µs  p99 {:>8.1} µs  max {:>8.1} µs", t["p50"].as_f64().unwrap_or(0.0), t["p99"].as_f64().unwrap_or(0.0), t["max"].as_f64().unwrap_or(0.0));
+                println!(
+                    "{name:<18} p50 {:>8.1} µs  p99 {:>8.1} µs  max {:>8.1} µs",
+                    t["p50"].as_f64().unwrap_or(0.0),
+                    t["p99"].as_f64().unwrap_or(0.0),
+                    t["max"].as_f64().unwrap_or(0.0)
+                );
             }
         }
         _ => println!("ok"),
     }
 }
 
-fn request(names: &ServiceNames, req: &ControlRequest, timeout: Duration) -> anyhow::Result<(bool, String)> {
+fn request(
+    names: &ServiceNames,
+    req: &ControlRequest,
+    timeout: Duration,
+) -> anyhow::Result<(bool, String)> {
     let node = service::create_node("chironctl")?;
-    let client = service::control(&node, names)?.client_builder().create().map_err(|e| anyhow::anyhow!("cannot create a client: {e:?}"))?;
+    let client = service::control(&node, names)?
+        .client_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot create a client: {e:?}"))?;
     let end = Instant::now() + timeout;
     // The first request may be sent before the server's connection is seen: retry until answered.
     while Instant::now() < end {
-        let pending = client.send_copy(*req).map_err(|e| anyhow::anyhow!("cannot send the request: {e:?}"))?;
+        let pending = client
+            .send_copy(*req)
+            .map_err(|e| anyhow::anyhow!("cannot send the request: {e:?}"))?;
         let attempt_end = (Instant::now() + Duration::from_millis(700)).min(end);
         while Instant::now() < attempt_end {
             if let Ok(Some(resp)) = pending.receive() {
@@ -183,17 +278,38 @@ fn request(names: &ServiceNames, req: &ControlRequest, timeout: Duration) -> any
             std::thread::sleep(Duration::from_millis(1));
         }
     }
-    anyhow::bail!("no answer from chirond on '{}' within {:?} (is it running with this service prefix?)", names.control, timeout)
+    anyhow::bail!(
+        "no answer from chirond on '{}' within {:?} (is it running with this service prefix?)",
+        names.control,
+        timeout
+    )
 }
 
 fn record(names: &ServiceNames, file: &PathBuf, seconds: Option<f64>) -> anyhow::Result<ExitCode> {
     let node = service::create_node("chironctl-record")?;
-    let sub = service::telemetry(&node, names)?.subscriber_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let out = std::fs::File::create(file).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", file.display()))?;
+    let sub = service::telemetry(&node, names)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let out = std::fs::File::create(file)
+        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", file.display()))?;
     let mut w = std::io::BufWriter::new(out);
-    let mut header = vec!["sequence".to_string(), "hal_time_s".into(), "roll".into(), "pitch".into(), "attitude_roll_cmd".into(), "attitude_pitch_cmd".into(), "wake_us".into(), "compute_us".into()];
+    let mut header = vec![
+        "sequence".to_string(),
+        "hal_time_s".into(),
+        "roll".into(),
+        "pitch".into(),
+        "attitude_roll_cmd".into(),
+        "attitude_pitch_cmd".into(),
+        "wake_us".into(),
+        "compute_us".into(),
+    ];
     for leg in 1..=MAX_LEGS {
-        for (prefix, comps) in [("err", ["x", "y", "z", "rx", "ry", "rz"]), ("wrench", ["fx", "fy", "fz", "mx", "my", "mz"]), ("k_omega", ["0", "1", "2", "3", "4", "5"])] {
+        for (prefix, comps) in [
+            ("err", ["x", "y", "z", "rx", "ry", "rz"]),
+            ("wrench", ["fx", "fy", "fz", "mx", "my", "mz"]),
+            ("k_omega", ["0", "1", "2", "3", "4", "5"]),
+        ] {
             for c in comps {
                 header.push(format!("leg{leg}_{prefix}_{c}"));
             }
@@ -209,7 +325,8 @@ fn record(names: &ServiceNames, file: &PathBuf, seconds: Option<f64>) -> anyhow:
     }
     let start = Instant::now();
     let mut rows = 0u64;
-    while !stop.load(Ordering::Relaxed) && seconds.is_none_or(|s| start.elapsed().as_secs_f64() < s) {
+    while !stop.load(Ordering::Relaxed) && seconds.is_none_or(|s| start.elapsed().as_secs_f64() < s)
+    {
         let mut got = false;
         while let Ok(Some(sample)) = sub.receive() {
             got = true;
@@ -225,8 +342,18 @@ fn record(names: &ServiceNames, file: &PathBuf, seconds: Option<f64>) -> anyhow:
                 format!("{:.2}", t.compute_us),
             ];
             for l in &t.legs {
-                row.extend(l.pose_error.iter().chain(&l.impedance_wrench).chain(&l.stiffness_eigen).map(|v| format!("{v:.6}")));
-                row.extend([l.contact_fz, l.attitude_dz, l.z_reference, l.z_actual].iter().map(|v| format!("{v:.6}")));
+                row.extend(
+                    l.pose_error
+                        .iter()
+                        .chain(&l.impedance_wrench)
+                        .chain(&l.stiffness_eigen)
+                        .map(|v| format!("{v:.6}")),
+                );
+                row.extend(
+                    [l.contact_fz, l.attitude_dz, l.z_reference, l.z_actual]
+                        .iter()
+                        .map(|v| format!("{v:.6}")),
+                );
             }
             writeln!(w, "{}", row.join(","))?;
             rows += 1;
@@ -236,6 +363,9 @@ fn record(names: &ServiceNames, file: &PathBuf, seconds: Option<f64>) -> anyhow:
         }
     }
     w.flush()?;
-    eprintln!("chironctl: {rows} telemetry rows written to {}", file.display());
+    eprintln!(
+        "chironctl: {rows} telemetry rows written to {}",
+        file.display()
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -89,7 +89,8 @@ mod tempfile_path {
     }
     impl TempUrdf {
         pub fn write(text: &str) -> std::io::Result<Self> {
-            let path = std::env::temp_dir().join(format!("chiron-bench-{}.urdf", std::process::id()));
+            let path =
+                std::env::temp_dir().join(format!("chiron-bench-{}.urdf", std::process::id()));
             std::fs::write(&path, text)?;
             Ok(TempUrdf { path })
         }
@@ -104,9 +105,19 @@ mod tempfile_path {
 fn print_bench(name: &str, urdf: &std::path::Path, samples: &[f64], json: bool) {
     let s = chiron_model::summarize_us(samples);
     if json {
-        println!("{}", serde_json::json!({"n": s.n, "p50_us": s.p50_us, "p99_us": s.p99_us, "max_us": s.max_us}));
+        println!(
+            "{}",
+            serde_json::json!({"n": s.n, "p50_us": s.p50_us, "p99_us": s.p99_us, "max_us": s.max_us})
+        );
     } else {
-        println!("{name} on {}: n={} p50={:.2} µs p99={:.2} µs max={:.2} µs", urdf.display(), s.n, s.p50_us, s.p99_us, s.max_us);
+        println!(
+            "{name} on {}: n={} p50={:.2} µs p99={:.2} µs max={:.2} µs",
+            urdf.display(),
+            s.n,
+            s.p50_us,
+            s.p99_us,
+            s.max_us
+        );
     }
 }
 
@@ -141,18 +152,29 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let cfg = load_config(&cli.config)?;
             let robot = chiron_daemon::robot::RobotDescription::load(&cfg)?;
             chiron_daemon::daemon::build_plugins(&cfg, &robot)?;
-            println!("{}: ok ({} joints, {} plugins)", cfg.source, robot.joints.len(), cfg.plugins.len());
+            println!(
+                "{}: ok ({} joints, {} plugins)",
+                cfg.source,
+                robot.joints.len(),
+                cfg.plugins.len()
+            );
             Ok(ExitCode::SUCCESS)
         }
-        Command::Model(ModelCmd::Inspect { urdf, state, frames }) => {
-            let text = std::fs::read_to_string(&state).map_err(|e| anyhow::anyhow!("{}: {e}", state.display()))?;
+        Command::Model(ModelCmd::Inspect {
+            urdf,
+            state,
+            frames,
+        }) => {
+            let text = std::fs::read_to_string(&state)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", state.display()))?;
             let v = chiron_model::inspect_json(&urdf, &text, &frames)?;
             println!("{}", serde_json::to_string_pretty(&v)?);
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(BenchCmd::Model(args)) => {
             let (urdf, _tmp) = bench_urdf(&args)?;
-            let model = chiron_model::Model::from_urdf_file(&urdf, &chiron_model::LoadOptions::default())?;
+            let model =
+                chiron_model::Model::from_urdf_file(&urdf, &chiron_model::LoadOptions::default())?;
             let samples = chiron_model::bench_full_update(&model, args.iterations)?;
             print_bench("full model update", &urdf, &samples, args.json);
             Ok(ExitCode::SUCCESS)

@@ -32,7 +32,11 @@ fn default_min_duration() -> f64 {
 
 impl Default for HomingParams {
     fn default() -> Self {
-        HomingParams { duration: 0.0, max_velocity: default_max_velocity(), min_duration: default_min_duration() }
+        HomingParams {
+            duration: 0.0,
+            max_velocity: default_max_velocity(),
+            min_duration: default_min_duration(),
+        }
     }
 }
 
@@ -43,10 +47,16 @@ impl HomingParams {
             return Err(format!("duration must be >= 0 s, got {}", self.duration));
         }
         if !(self.max_velocity.is_finite() && self.max_velocity > 0.0) {
-            return Err(format!("max_velocity must be > 0 rad/s, got {}", self.max_velocity));
+            return Err(format!(
+                "max_velocity must be > 0 rad/s, got {}",
+                self.max_velocity
+            ));
         }
         if !(self.min_duration.is_finite() && self.min_duration >= 0.0) {
-            return Err(format!("min_duration must be >= 0 s, got {}", self.min_duration));
+            return Err(format!(
+                "min_duration must be >= 0 s, got {}",
+                self.min_duration
+            ));
         }
         Ok(())
     }
@@ -80,7 +90,16 @@ impl Homing {
         let mut target = [None; MAX_JOINTS];
         gains[..n].copy_from_slice(&robot.gains[..n]);
         target[..n].copy_from_slice(&robot.homing[..n]);
-        Homing { params, n, gains, target, start_q: [0.0; MAX_JOINTS], goal_q: [0.0; MAX_JOINTS], start_time: 0.0, duration: 1.0 }
+        Homing {
+            params,
+            n,
+            gains,
+            target,
+            start_q: [0.0; MAX_JOINTS],
+            goal_q: [0.0; MAX_JOINTS],
+            start_time: 0.0,
+            duration: 1.0,
+        }
     }
 
     /// Trajectory duration chosen at the last start, s.
@@ -106,12 +125,21 @@ impl Plugin for Homing {
         }
         // Peak speed of the quintic is 1.875 Δ/T.
         let auto = 1.875 * max_delta / self.params.max_velocity;
-        self.duration = if self.params.duration > 0.0 { self.params.duration } else { auto.max(self.params.min_duration) };
+        self.duration = if self.params.duration > 0.0 {
+            self.params.duration
+        } else {
+            auto.max(self.params.min_duration)
+        };
         self.start_time = input.time_s;
         Ok(())
     }
 
-    fn run(&mut self, input: &CycleInput, _dynamics: &mut Dynamics, out: &mut [JointSetpoint]) -> Result<(), RunError> {
+    fn run(
+        &mut self,
+        input: &CycleInput,
+        _dynamics: &mut Dynamics,
+        out: &mut [JointSetpoint],
+    ) -> Result<(), RunError> {
         let s = ((input.time_s - self.start_time) / self.duration.max(1e-6)).clamp(0.0, 1.0);
         let (p, v) = quintic(s);
         for (i, sp) in out.iter_mut().enumerate().take(self.n) {
@@ -128,7 +156,15 @@ impl Plugin for Homing {
                     kd,
                 }
             } else {
-                JointSetpoint { mode: JointMode::Impedance as u32, reserved: 0, tau_ff: 0.0, q_ref: input.q[i], qd_ref: 0.0, kp: 0.0, kd }
+                JointSetpoint {
+                    mode: JointMode::Impedance as u32,
+                    reserved: 0,
+                    tau_ff: 0.0,
+                    q_ref: input.q[i],
+                    qd_ref: 0.0,
+                    kp: 0.0,
+                    kd,
+                }
             };
         }
         Ok(())
@@ -153,11 +189,28 @@ mod tests {
     #[test]
     fn reference_moves_from_start_to_homing() {
         let robot = RobotDescription::load(&DaemonConfig::default()).unwrap();
-        let mut h = Homing::new(&robot, HomingParams { duration: 2.0, ..Default::default() });
+        let mut h = Homing::new(
+            &robot,
+            HomingParams {
+                duration: 2.0,
+                ..Default::default()
+            },
+        );
         let n = robot.joints.len();
         let q = vec![0.0; n];
-        let imu = Imu { orientation_xyzw: [0.0, 0.0, 0.0, 1.0], angular_velocity: [0.0; 3], linear_acceleration: [0.0; 3] };
-        let input = |t| CycleInput { time_s: t, period_s: 0.002, q: &q, qd: &q, tau: &q, imu: &imu };
+        let imu = Imu {
+            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            angular_velocity: [0.0; 3],
+            linear_acceleration: [0.0; 3],
+        };
+        let input = |t| CycleInput {
+            time_s: t,
+            period_s: 0.002,
+            q: &q,
+            qd: &q,
+            tau: &q,
+            imu: &imu,
+        };
         let mut dy = Dynamics::new(robot.model.clone());
         h.start(&input(10.0), &mut dy).unwrap();
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
@@ -180,10 +233,29 @@ mod tests {
         let robot = RobotDescription::load(&DaemonConfig::default()).unwrap();
         let mut h = Homing::new(&robot, HomingParams::default());
         let q = vec![0.0; robot.joints.len()];
-        let imu = Imu { orientation_xyzw: [0.0, 0.0, 0.0, 1.0], angular_velocity: [0.0; 3], linear_acceleration: [0.0; 3] };
+        let imu = Imu {
+            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            angular_velocity: [0.0; 3],
+            linear_acceleration: [0.0; 3],
+        };
         let mut dy = Dynamics::new(robot.model.clone());
-        h.start(&CycleInput { time_s: 0.0, period_s: 0.002, q: &q, qd: &q, tau: &q, imu: &imu }, &mut dy).unwrap();
-        let max_delta = robot.homing.iter().flatten().fold(0.0f64, |a, &b| a.max(b.abs()));
+        h.start(
+            &CycleInput {
+                time_s: 0.0,
+                period_s: 0.002,
+                q: &q,
+                qd: &q,
+                tau: &q,
+                imu: &imu,
+            },
+            &mut dy,
+        )
+        .unwrap();
+        let max_delta = robot
+            .homing
+            .iter()
+            .flatten()
+            .fold(0.0f64, |a, &b| a.max(b.abs()));
         assert!((h.duration() - (1.875 * max_delta / 0.5).max(1.0)).abs() < 1e-9);
     }
 }

@@ -47,33 +47,57 @@ impl ImpedanceParams {
     /// Resolves the controller configuration; relative paths are taken from `base_dir` (the
     /// daemon configuration's folder). Errors name the file and field.
     pub fn load(&self, base_dir: &Path) -> Result<SuspensionConfig, String> {
-        let abs = |p: &PathBuf| if p.is_relative() { base_dir.join(p) } else { p.clone() };
+        let abs = |p: &PathBuf| {
+            if p.is_relative() {
+                base_dir.join(p)
+            } else {
+                p.clone()
+            }
+        };
         let cfg = match (&self.config, &self.stack_path, &self.stab_controller_path) {
             (None, None, None) => {
                 let set = match self.stiffness.as_deref().unwrap_or("low") {
                     "low" => Stiffness::Low,
                     "medium" => Stiffness::Medium,
                     "high" => Stiffness::High,
-                    other => return Err(format!("stiffness: unknown set '{other}' (low, medium, high)")),
+                    other => {
+                        return Err(format!(
+                            "stiffness: unknown set '{other}' (low, medium, high)"
+                        ));
+                    }
                 };
                 SuspensionConfig::builtin_with_stack(set).map_err(|e| e.to_string())?
             }
-            (None, _, _) => return Err("stack_path / stab_controller_path need `config` (the suspension file)".into()),
+            (None, _, _) => {
+                return Err(
+                    "stack_path / stab_controller_path need `config` (the suspension file)".into(),
+                );
+            }
             (Some(c), stack, att) => {
                 let c = abs(c);
                 if stack.is_none() && att.is_none() {
                     SuspensionConfig::load(&c).map_err(|e| e.to_string())?
                 } else {
-                    let file = chiron_control::config::SuspensionFile::load(&c).map_err(|e| e.to_string())?;
+                    let file = chiron_control::config::SuspensionFile::load(&c)
+                        .map_err(|e| e.to_string())?;
                     let dir = c.parent().unwrap_or(Path::new("."));
-                    let stack = stack.as_ref().map(&abs).unwrap_or_else(|| dir.join(&file.stack_path));
-                    let att = att.as_ref().map(&abs).unwrap_or_else(|| dir.join(&file.attitude_path));
+                    let stack = stack
+                        .as_ref()
+                        .map(&abs)
+                        .unwrap_or_else(|| dir.join(&file.stack_path));
+                    let att = att
+                        .as_ref()
+                        .map(&abs)
+                        .unwrap_or_else(|| dir.join(&file.attitude_path));
                     SuspensionConfig::load_with(&c, &stack, &att).map_err(|e| e.to_string())?
                 }
             }
         };
         if self.stiffness.is_some() && (self.config.is_some() || self.stack_path.is_some()) {
-            return Err("stiffness selects a built-in stack; give either stiffness or config/stack_path".into());
+            return Err(
+                "stiffness selects a built-in stack; give either stiffness or config/stack_path"
+                    .into(),
+            );
         }
         Ok(cfg)
     }
@@ -89,11 +113,20 @@ pub struct ImpedanceControl {
 
 impl ImpedanceControl {
     /// Initialises (allocates) the controller for `model`.
-    pub fn new(model: &Model, cfg: &SuspensionConfig, attitude: Option<bool>) -> Result<Self, String> {
+    pub fn new(
+        model: &Model,
+        cfg: &SuspensionConfig,
+        attitude: Option<bool>,
+    ) -> Result<Self, String> {
         let ctrl = SuspensionController::new(model, cfg).map_err(|e| e.to_string())?;
         let n = ctrl.n_actuated();
         let attitude_enabled = attitude.unwrap_or(cfg.file.attitude_enable);
-        let mut p = ImpedanceControl { ctrl, attitude_enabled, tau: vec![0.0; n], start_tau: vec![0.0; n] };
+        let mut p = ImpedanceControl {
+            ctrl,
+            attitude_enabled,
+            tau: vec![0.0; n],
+            start_tau: vec![0.0; n],
+        };
         p.ctrl.set_attitude_enabled(attitude_enabled);
         Ok(p)
     }
@@ -122,7 +155,12 @@ impl Plugin for ImpedanceControl {
             .map_err(|_| "the suspension controller could not start at this state")
     }
 
-    fn run(&mut self, input: &CycleInput, dy: &mut Dynamics, out: &mut [JointSetpoint]) -> Result<(), RunError> {
+    fn run(
+        &mut self,
+        input: &CycleInput,
+        dy: &mut Dynamics,
+        out: &mut [JointSetpoint],
+    ) -> Result<(), RunError> {
         let o = input.imu.orientation_xyzw;
         let imu = UnitQuaternion::from_quaternion(Quaternion::new(o[3], o[0], o[1], o[2]));
         let w = input.imu.angular_velocity;
@@ -132,7 +170,10 @@ impl Plugin for ImpedanceControl {
             imu_orientation: imu,
             imu_angular_velocity: Vector3::new(w[0], w[1], w[2]),
         };
-        let trip = match self.ctrl.cycle(&dy.model, &mut dy.data, &cin, &mut self.tau) {
+        let trip = match self
+            .ctrl
+            .cycle(&dy.model, &mut dy.data, &cin, &mut self.tau)
+        {
             Ok(t) => t.attitude_trip.is_some(),
             Err(_) => return Err(RunError::Failed("suspension control cycle failed")),
         };
@@ -140,7 +181,11 @@ impl Plugin for ImpedanceControl {
             return Err(RunError::SafetyTrip("attitude safety limit tripped"));
         }
         for (sp, &t) in out.iter_mut().zip(&self.tau) {
-            *sp = JointSetpoint { mode: JointMode::Torque as u32, tau_ff: t, ..JointSetpoint::OFF };
+            *sp = JointSetpoint {
+                mode: JointMode::Torque as u32,
+                tau_ff: t,
+                ..JointSetpoint::OFF
+            };
         }
         Ok(())
     }
@@ -149,29 +194,43 @@ impl Plugin for ImpedanceControl {
         let r = match *request {
             PluginRequest::SetStiffness { leg, values } => match self.ctrl.leg_gains(leg) {
                 Some(mut g) => {
-                    for k in 0..6 {
-                        g.stiffness[k] = values[k];
+                    for (k, v) in values.iter().enumerate() {
+                        g.stiffness[k] = *v;
                     }
-                    self.ctrl.set_leg_gains(leg, g).map_err(|_| "invalid stiffness")
+                    self.ctrl
+                        .set_leg_gains(leg, g)
+                        .map_err(|_| "invalid stiffness")
                 }
                 None => Err("no such leg"),
             },
             PluginRequest::SetDamping { leg, values } => match self.ctrl.leg_gains(leg) {
                 Some(mut g) => {
-                    for k in 0..6 {
-                        g.damping_ratio[k] = values[k];
+                    for (k, v) in values.iter().enumerate() {
+                        g.damping_ratio[k] = *v;
                     }
-                    self.ctrl.set_leg_gains(leg, g).map_err(|_| "invalid damping ratio")
+                    self.ctrl
+                        .set_leg_gains(leg, g)
+                        .map_err(|_| "invalid damping ratio")
                 }
                 None => Err("no such leg"),
             },
             PluginRequest::SetAttitudeGains { values } => self
                 .ctrl
-                .set_attitude_gains(AxisGains { kp: values[0], zeta: values[1] }, AxisGains { kp: values[2], zeta: values[3] })
+                .set_attitude_gains(
+                    AxisGains {
+                        kp: values[0],
+                        zeta: values[1],
+                    },
+                    AxisGains {
+                        kp: values[2],
+                        zeta: values[3],
+                    },
+                )
                 .map_err(|_| "invalid attitude gains"),
-            PluginRequest::SetDrive { values } => {
-                self.ctrl.set_drive_velocity(values[0], values[1], values[2]).map_err(|_| "invalid velocity")
-            }
+            PluginRequest::SetDrive { values } => self
+                .ctrl
+                .set_drive_velocity(values[0], values[1], values[2])
+                .map_err(|_| "invalid velocity"),
             PluginRequest::SetReferenceOffset { leg, values } => self
                 .ctrl
                 .set_leg_offset(leg, Vector3::new(values[0], values[1], values[2]))

@@ -38,12 +38,25 @@ impl OmniSteering {
     pub fn new(robot: &RobotDescription, cfg: &SuspensionConfig) -> Result<Self, String> {
         let model = &robot.model;
         let om = &cfg.file.omnisteering;
-        let index = |name: &str| robot.index_of(name).ok_or_else(|| format!("omnisteering: joint '{name}' is not in the model"));
-        let frame = |name: &str| model.frame_id(name).ok_or_else(|| format!("omnisteering: frame '{name}' is not in the model"));
+        let index = |name: &str| {
+            robot
+                .index_of(name)
+                .ok_or_else(|| format!("omnisteering: joint '{name}' is not in the model"))
+        };
+        let frame = |name: &str| {
+            model
+                .frame_id(name)
+                .ok_or_else(|| format!("omnisteering: frame '{name}' is not in the model"))
+        };
         let mut wheels = Vec::new();
         let mut geos = Vec::new();
         for w in &om.wheels {
-            let wheel_model_joint = model.joint_index(&w.wheel_joint).ok_or_else(|| format!("omnisteering: joint '{}' is not in the model", w.wheel_joint))?;
+            let wheel_model_joint = model.joint_index(&w.wheel_joint).ok_or_else(|| {
+                format!(
+                    "omnisteering: joint '{}' is not in the model",
+                    w.wheel_joint
+                )
+            })?;
             wheels.push(Wheel {
                 steering: index(&w.steering_joint)?,
                 wheel: index(&w.wheel_joint)?,
@@ -51,13 +64,27 @@ impl OmniSteering {
                 wheel_frame: frame(&model.joints()[wheel_model_joint].child_link)?,
                 contact: frame(&w.contact_frame)?,
             });
-            geos.push(WheelGeometry { position: [0.0, 0.0], radius: w.radius, steering_offset: 0.0, steering_sign: w.steering_sign, wheel_sign: w.wheel_sign });
+            geos.push(WheelGeometry {
+                position: [0.0, 0.0],
+                radius: w.radius,
+                steering_offset: 0.0,
+                steering_sign: w.steering_sign,
+                wheel_sign: w.wheel_sign,
+            });
         }
         let drive = Omnisteering::new(geos, om.limits())?;
         let n = robot.joints.len().min(MAX_JOINTS);
         let mut gains = [(0.0, 0.0); MAX_JOINTS];
         gains[..n].copy_from_slice(&robot.gains[..n]);
-        Ok(OmniSteering { drive, wheels, base: model.base_frame(), jac: Data::new_jacobian(model), n, gains, hold: [0.0; MAX_JOINTS] })
+        Ok(OmniSteering {
+            drive,
+            wheels,
+            base: model.base_frame(),
+            jac: Data::new_jacobian(model),
+            n,
+            gains,
+            hold: [0.0; MAX_JOINTS],
+        })
     }
 }
 
@@ -75,13 +102,24 @@ impl Plugin for OmniSteering {
         self.hold[..n].copy_from_slice(&input.q[..n]);
         let rb = dy.data.frame_pose(&dy.model, self.base).rotation;
         for (i, w) in self.wheels.iter().enumerate() {
-            let p = dy.data.relative_pose(&dy.model, self.base, w.contact).translation;
-            dy.data.relative_jacobian(&dy.model, self.base, w.contact, &mut self.jac);
+            let p = dy
+                .data
+                .relative_pose(&dy.model, self.base, w.contact)
+                .translation;
+            dy.data
+                .relative_jacobian(&dy.model, self.base, w.contact, &mut self.jac);
             let steer_col = 6 + w.steering;
-            let steering_sign = if self.jac[(5, steer_col)] >= 0.0 { 1.0 } else { -1.0 };
-            let axis_world = dy.data.frame_pose(&dy.model, w.wheel_frame).rotation * dy.model.joints()[w.wheel_model_joint].axis;
+            let steering_sign = if self.jac[(5, steer_col)] >= 0.0 {
+                1.0
+            } else {
+                -1.0
+            };
+            let axis_world = dy.data.frame_pose(&dy.model, w.wheel_frame).rotation
+                * dy.model.joints()[w.wheel_model_joint].axis;
             let a = rb.transpose() * axis_world;
-            let Some(mut geo) = self.drive.wheel(i) else { return Err("omnisteering: wheel table changed") };
+            let Some(mut geo) = self.drive.wheel(i) else {
+                return Err("omnisteering: wheel table changed");
+            };
             geo.position = [p.x, p.y];
             geo.steering_offset = input.q[w.steering];
             geo.steering_sign = steering_sign;
@@ -92,10 +130,21 @@ impl Plugin for OmniSteering {
         Ok(())
     }
 
-    fn run(&mut self, input: &CycleInput, _dy: &mut Dynamics, out: &mut [JointSetpoint]) -> Result<(), RunError> {
+    fn run(
+        &mut self,
+        input: &CycleInput,
+        _dy: &mut Dynamics,
+        out: &mut [JointSetpoint],
+    ) -> Result<(), RunError> {
         for (j, sp) in out.iter_mut().enumerate().take(self.n) {
             let (kp, kd) = self.gains[j];
-            *sp = JointSetpoint { mode: JointMode::Impedance as u32, q_ref: self.hold[j], kp, kd, ..JointSetpoint::OFF };
+            *sp = JointSetpoint {
+                mode: JointMode::Impedance as u32,
+                q_ref: self.hold[j],
+                kp,
+                kd,
+                ..JointSetpoint::OFF
+            };
         }
         let cmds = self.drive.step(input.period_s);
         for (w, c) in self.wheels.iter().zip(cmds) {
@@ -110,9 +159,11 @@ impl Plugin for OmniSteering {
 
     fn handle(&mut self, request: &PluginRequest) -> Option<Result<(), &'static str>> {
         match *request {
-            PluginRequest::SetDrive { values } => {
-                Some(self.drive.set_velocity(values[0], values[1], values[2]).map_err(|_| "invalid velocity"))
-            }
+            PluginRequest::SetDrive { values } => Some(
+                self.drive
+                    .set_velocity(values[0], values[1], values[2])
+                    .map_err(|_| "invalid velocity"),
+            ),
             _ => None,
         }
     }

@@ -49,7 +49,10 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         anyhow::bail!("--inertia must be > 0 kg·m², got {}", cli.inertia);
     }
     if !(cli.imu_roll_deg.is_finite() && cli.imu_roll_deg.abs() <= 90.0) {
-        anyhow::bail!("--imu-roll-deg must be within ±90, got {}", cli.imu_roll_deg);
+        anyhow::bail!(
+            "--imu-roll-deg must be within ±90, got {}",
+            cli.imu_roll_deg
+        );
     }
     if !(cli.friction.is_finite() && cli.friction >= 0.0) {
         anyhow::bail!("--friction must be >= 0 N·m·s/rad, got {}", cli.friction);
@@ -58,7 +61,13 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         Some(p) => joints_from_urdf_file(p)?,
         None => joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)?,
     };
-    let config = DummyConfig { inertia: cli.inertia, friction: cli.friction, substeps: 4, nan_state_cycles: cli.nan_state_at.clone(), imu_roll: cli.imu_roll_deg.to_radians() };
+    let config = DummyConfig {
+        inertia: cli.inertia,
+        friction: cli.friction,
+        substeps: 4,
+        nan_state_cycles: cli.nan_state_at.clone(),
+        imu_roll: cli.imu_roll_deg.to_radians(),
+    };
     let mut robot = DummyRobot::new(joints, config);
     run_backend(&mut robot, &cli.hal)
 }
