@@ -16,7 +16,7 @@ plugins:
     params:
       duration: 0
       max_velocity: 0.5
-      min_duration: 1.0
+      min_duration: 0.3    # s: the simulated robot spawns in its homing posture
   impedance_control:
     type: impedance_control
     thread: rt_main

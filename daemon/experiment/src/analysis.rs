@@ -72,6 +72,12 @@ pub struct RunRecord {
     pub complete: bool,
 }
 
+/// True when the sample carries leg `leg`'s height telemetry (a plugin without a leg task,
+/// like the rigid baseline or homing, leaves it at zero).
+pub fn has_leg(x: &DaemonSample, leg: usize) -> bool {
+    x.z_reference[leg] != 0.0 || x.z_actual[leg] != 0.0
+}
+
 fn put(m: &mut Metrics, name: &str, v: Option<f64>) {
     if let Some(v) = v
         && v.is_finite()
@@ -153,6 +159,21 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         put(&mut m, "peak_fz_n", Some(peak_fz));
     }
 
+    // A fall before the controller started (during homing) says nothing about the controller.
+    let before = rec
+        .sim
+        .time_s
+        .iter()
+        .position(|&t| t >= rec.t_ctrl_s)
+        .unwrap_or(rec.sim.len());
+    let fell_early = metrics::fall_index(
+        &rec.sim.roll[..before],
+        &rec.sim.pitch[..before],
+        s.fall_limit_rad,
+    )
+    .is_some();
+    m.insert("fell_before_controller".into(), Metric::Bool(fell_early));
+
     // Daemon timing.
     let d: Vec<&DaemonSample> = rec
         .daemon
@@ -172,16 +193,25 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         "telemetry_lost".into(),
         Metric::Num(rec.telemetry_lost as f64),
     );
+    if fell_early {
+        // Nothing after this point would describe the controller.
+        return m;
+    }
 
     // Leg z tracking (reference vs actual, every leg).
     let err: Vec<f64> = d
         .iter()
-        .flat_map(|x| (0..4).map(move |l| x.z_reference[l] - x.z_actual[l]))
+        .flat_map(|x| {
+            (0..4)
+                .filter(|&l| has_leg(x, l))
+                .map(move |l| x.z_reference[l] - x.z_actual[l])
+        })
         .collect();
     put(&mut m, "z_track_rms_m", metrics::rms(&err));
 
     if let Some(step) = &s.step {
         let leg = step.leg as usize;
+        let d: Vec<&DaemonSample> = d.iter().copied().filter(|x| has_leg(x, leg)).collect();
         let t: Vec<f64> = d.iter().map(|x| x.time_s).collect();
         let z: Vec<f64> = d.iter().map(|x| x.z_actual[leg]).collect();
         let t_step = rec.t_ctrl_s + step.at_s;
@@ -208,20 +238,20 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
             put(&mut m, "steady_error_m", Some(r.steady_error));
         }
     }
-    if exp == "rough-terrain" || exp == "demo" {
-        if let Some(dr) = &s.drive {
-            let t0 = rec.t_ctrl_s + dr.start_s;
-            let ct = metrics::cross_time(&sim.time_s[..upto], &sim.base_x[..upto], t0, dr.goal_x_m);
-            m.insert("crossed".into(), Metric::Bool(ct.is_some()));
-            put(&mut m, "cross_time_s", ct);
-            put(
-                &mut m,
-                "distance_m",
-                sim.base_x[..upto]
-                    .last()
-                    .map(|x| x - sim.base_x.first().copied().unwrap_or(0.0)),
-            );
-        }
+    if (exp == "rough-terrain" || exp == "demo")
+        && let Some(dr) = s.drive.as_ref()
+    {
+        let t0 = rec.t_ctrl_s + dr.start_s;
+        let ct = metrics::cross_time(&sim.time_s[..upto], &sim.base_x[..upto], t0, dr.goal_x_m);
+        m.insert("crossed".into(), Metric::Bool(ct.is_some()));
+        put(&mut m, "cross_time_s", ct);
+        put(
+            &mut m,
+            "distance_m",
+            sim.base_x[..upto]
+                .last()
+                .map(|x| x - sim.base_x.first().copied().unwrap_or(0.0)),
+        );
     }
     if let Some(on) = s.attitude_on_at_s {
         let use_roll = s.scenario.contains("roll");
@@ -330,6 +360,25 @@ fn flag(runs: &[(String, Metrics)], config: &str, name: &str) -> Option<bool> {
 /// The thesis's findings for experiment `exp`, checked on the metrics of its runs
 /// (`(config, metrics)` in run order).
 pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
+    let mut out = raw_findings(exp, runs);
+    for f in &mut out {
+        let values: Vec<&str> = f.evidence.split('=').skip(1).collect();
+        if !values.is_empty()
+            && values
+                .iter()
+                .all(|v| v.starts_with("n/a") || v.starts_with("None"))
+        {
+            f.agrees = false;
+            f.evidence = format!(
+                "NOT MEASURED (no data for this claim in this run): {}",
+                f.evidence
+            );
+        }
+    }
+    out
+}
+
+fn raw_findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
     let mut out = Vec::new();
     match exp {
         "step-lifted" => {
@@ -459,7 +508,7 @@ pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                 let d: Vec<Option<bool>> = low.iter().map(|c| flag(runs, c, "diverged")).collect();
                 out.push(Finding {
                     claim: format!("§5.4.1/Fig. 5.4: with low stiffness the attitude controller diverges ({axis} step)"),
-                    agrees: d.iter().any(|v| *v == Some(true)),
+                    agrees: d.contains(&Some(true)),
                     evidence: format!("{} diverged={:?}, {} diverged={:?}", low[0], d[0], low[1], d[1]),
                 });
                 let best = format!("high-zeta0.7-{axis}");

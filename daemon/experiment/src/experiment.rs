@@ -159,6 +159,10 @@ pub const NAMES: [&str; 7] = [
 /// Tilt beyond which the robot counts as fallen, rad (60°).
 pub const FALL_LIMIT_RAD: f64 = 1.05;
 
+/// Homing time before the controller starts on the moving blocks, s (they move from t = 0 and
+/// the robot spawns in its homing posture; `config/experiments/chirond.yaml` homes in 0.3 s).
+pub const BLOCKS_SETTLE_S: f64 = 0.5;
+
 /// The thesis's attitude gains of §5.4: K_p 0.8.
 pub const ATTITUDE_KP: f64 = 0.8;
 
@@ -250,7 +254,7 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                         start_s: 0.5,
                         ramp_s: scale(3.0, 1.0),
                         speed_m_s: 1.0,
-                        goal_x_m: scale(11.5, 3.0),
+                        goal_x_m: scale(11.5, 2.0),
                     });
                     r
                 })
@@ -291,7 +295,8 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                         scenario,
                         ScenarioDir::Experiments,
                     );
-                    r.settle_s = scale(3.0, 1.5);
+                    // The blocks move from t = 0: start the controller right after homing.
+                    r.settle_s = BLOCKS_SETTLE_S;
                     r.duration_s = scale(20.0, 3.0);
                     runs.push(r);
                 }
@@ -374,7 +379,7 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                 .into_iter()
                 .map(|(c, ctrl)| {
                     let mut r = run(c, ctrl, "slopes", ScenarioDir::Experiments);
-                    r.settle_s = scale(3.0, 1.5);
+                    r.settle_s = BLOCKS_SETTLE_S;
                     r.duration_s = scale(20.0, 3.0);
                     r
                 })

@@ -260,21 +260,35 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
     let rel_t = |r: &RunRecord, t: &[f64]| t.iter().map(|x| x - r.t_ctrl_s).collect::<Vec<f64>>();
     match exp.name {
         "step-lifted" | "step-ground" => {
-            let series: Vec<plot::Series> = records
-                .iter()
-                .map(|r| {
-                    let d: Vec<_> = r.daemon.iter().filter(|x| x.time_s >= r.t_ctrl_s).collect();
-                    let t: Vec<f64> = d.iter().map(|x| x.time_s - r.t_ctrl_s).collect();
-                    let z0 = d.first().map(|x| x.z_actual[0]).unwrap_or(0.0);
-                    let z: Vec<f64> = d.iter().map(|x| x.z_actual[0] - z0).collect();
-                    (r.spec.config.clone(), plot::decimate(&t, &z, 2000))
-                })
-                .collect();
+            let mut series: Vec<plot::Series> = Vec::new();
+            for r in records {
+                let d: Vec<_> = r
+                    .daemon
+                    .iter()
+                    .filter(|x| x.time_s >= r.t_ctrl_s && analysis::has_leg(x, 0))
+                    .collect();
+                let t: Vec<f64> = d.iter().map(|x| x.time_s - r.t_ctrl_s).collect();
+                let at = r.spec.step.map(|s| s.at_s).unwrap_or(0.0);
+                let z0 = d
+                    .iter()
+                    .rev()
+                    .find(|x| x.time_s - r.t_ctrl_s < at)
+                    .or(d.first())
+                    .map(|x| x.z_actual[0])
+                    .unwrap_or(0.0);
+                let z: Vec<f64> = d.iter().map(|x| x.z_actual[0] - z0).collect();
+                let zr: Vec<f64> = d.iter().map(|x| x.z_reference[0] - z0).collect();
+                series.push((r.spec.config.clone(), plot::decimate(&t, &z, 2000)));
+                series.push((
+                    format!("{} reference", r.spec.config),
+                    plot::decimate(&t, &zr, 2000),
+                ));
+            }
             out.push(plot::line_plot(
                 &dir.join("step_response"),
                 &format!("{}: front-left leg Z step", exp.name),
                 "time since controller start (s)",
-                "z - z0 (m)",
+                "z - z(step) (m, base frame)",
                 &series,
             ));
         }
