@@ -9,6 +9,9 @@ use std::collections::BTreeMap;
 /// Vertical contact force below which a wheel counts as off the ground, N (world z).
 pub const CONTACT_THRESHOLD_N: f64 = 20.0;
 
+/// Where the rough field begins along world x, m (config/scenarios/rough.yaml `x_start`).
+pub const TERRAIN_X_START_M: f64 = 1.0;
+
 /// Settling band of the leg step response: 2 % of the step (thesis appendix A.2).
 pub const STEP_BAND: f64 = 0.02;
 
@@ -107,19 +110,25 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     }
     // Distributions up to the fall (after it the numbers describe a robot on its side).
     let upto = fall.unwrap_or(sim.len());
-    let roll = &sim.roll[..upto];
-    let pitch = &sim.pitch[..upto];
+    // Distributions and contacts: up to a fall and, when driving across a terrain, only while
+    // the base is over it (§4.2's box plots describe the crossing, not the flat run-up).
+    let win = {
+        let mut w = sim.clone();
+        w.truncate(upto);
+        match &s.drive {
+            Some(dr) => w.select(|x| (TERRAIN_X_START_M..=dr.goal_x_m).contains(&x)),
+            None => w,
+        }
+    };
+    let roll = &win.roll;
+    let pitch = &win.pitch;
     put(&mut m, "roll_iqr_rad", metrics::iqr(roll));
     put(&mut m, "pitch_iqr_rad", metrics::iqr(pitch));
-    put(
-        &mut m,
-        "roll_rate_iqr_rad_s",
-        metrics::iqr(&sim.roll_rate[..upto]),
-    );
+    put(&mut m, "roll_rate_iqr_rad_s", metrics::iqr(&win.roll_rate));
     put(
         &mut m,
         "pitch_rate_iqr_rad_s",
-        metrics::iqr(&sim.pitch_rate[..upto]),
+        metrics::iqr(&win.pitch_rate),
     );
     if let (Some(a), Some(b)) = (metrics::BoxStats::of(roll), metrics::BoxStats::of(pitch)) {
         put(&mut m, "roll_range_rad", Some(a.max - a.min));
@@ -134,11 +143,7 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     let mut loss_time = 0.0;
     let mut peak_fz = 0.0f64;
     for leg in 0..4 {
-        let ev = metrics::contact_losses(
-            &sim.time_s[..upto],
-            &sim.fz[leg][..upto],
-            CONTACT_THRESHOLD_N,
-        );
+        let ev = metrics::contact_losses(&win.time_s, &win.fz[leg], CONTACT_THRESHOLD_N);
         let lt: f64 = ev.iter().map(|e| e.duration_s).sum();
         put(
             &mut m,
@@ -147,13 +152,13 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         );
         losses += ev.len();
         loss_time += lt;
-        peak_fz = sim.fz[leg][..upto]
+        peak_fz = win.fz[leg]
             .iter()
             .copied()
             .filter(|v| v.is_finite())
             .fold(peak_fz, f64::max);
     }
-    if !sim.is_empty() {
+    if !win.is_empty() {
         put(&mut m, "contact_losses", Some(losses as f64));
         put(&mut m, "contact_loss_time_s", Some(loss_time));
         put(&mut m, "peak_fz_n", Some(peak_fz));

@@ -8,6 +8,8 @@
 //! * [`analysis`]: a run's named metrics and the thesis's findings.
 //! * [`report`], [`plot`]: the report folder.
 
+#![deny(missing_docs)]
+
 pub mod analysis;
 pub mod experiment;
 pub mod metrics;

@@ -125,6 +125,45 @@ impl SimTrace {
         }
     }
 
+    /// Keeps the first `n` samples.
+    pub fn truncate(&mut self, n: usize) {
+        for v in [
+            &mut self.time_s,
+            &mut self.base_x,
+            &mut self.base_z,
+            &mut self.roll,
+            &mut self.pitch,
+            &mut self.roll_rate,
+            &mut self.pitch_rate,
+        ] {
+            v.truncate(n);
+        }
+        for v in &mut self.fz {
+            v.truncate(n);
+        }
+    }
+
+    /// The samples whose base x (m, world) satisfies `keep`, as a new trace.
+    pub fn select(&self, keep: impl Fn(f64) -> bool) -> SimTrace {
+        let idx: Vec<usize> = (0..self.len()).filter(|&i| keep(self.base_x[i])).collect();
+        let pick = |v: &Vec<f64>| idx.iter().map(|&i| v[i]).collect::<Vec<f64>>();
+        SimTrace {
+            time_s: pick(&self.time_s),
+            base_x: pick(&self.base_x),
+            base_z: pick(&self.base_z),
+            roll: pick(&self.roll),
+            pitch: pick(&self.pitch),
+            roll_rate: pick(&self.roll_rate),
+            pitch_rate: pick(&self.pitch_rate),
+            fz: [
+                pick(&self.fz[0]),
+                pick(&self.fz[1]),
+                pick(&self.fz[2]),
+                pick(&self.fz[3]),
+            ],
+        }
+    }
+
     /// Number of samples.
     pub fn len(&self) -> usize {
         self.time_s.len()

@@ -251,10 +251,18 @@ fn markdown(exp: &Experiment, r: &Report, names: &BTreeSet<&String>) -> String {
 fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut Report) {
     let mut out: Vec<Result<Vec<PathBuf>, String>> = Vec::new();
     let after = |r: &RunRecord| r.sim.after(r.t_ctrl_s);
+    // Box plots cover what the metrics cover: the terrain crossing when driving.
+    let window = |r: &RunRecord| {
+        let a = r.sim.after(r.t_ctrl_s);
+        match &r.spec.drive {
+            Some(dr) => a.select(|x| (analysis::TERRAIN_X_START_M..=dr.goal_x_m).contains(&x)),
+            None => a,
+        }
+    };
     let boxes = |f: &dyn Fn(&crate::record::SimTrace) -> Vec<f64>| -> Vec<(String, BoxStats)> {
         records
             .iter()
-            .filter_map(|r| BoxStats::of(&f(&after(r))).map(|b| (r.spec.config.clone(), b)))
+            .filter_map(|r| BoxStats::of(&f(&window(r))).map(|b| (r.spec.config.clone(), b)))
             .collect()
     };
     let rel_t = |r: &RunRecord, t: &[f64]| t.iter().map(|x| x - r.t_ctrl_s).collect::<Vec<f64>>();

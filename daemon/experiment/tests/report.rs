@@ -21,7 +21,7 @@ fn record(spec: &experiment::RunSpec, amp: f64, drops: usize) -> RunRecord {
     for i in 0..n {
         let t = i as f64 * 0.002;
         sim.time_s.push(t);
-        sim.base_x.push((t - 1.0).max(0.0));
+        sim.base_x.push(1.0 + 0.11 * t); // over the field (x ≥ 1 m) from the start
         sim.base_z.push(0.8);
         sim.roll.push(amp * (3.0 * t).sin());
         sim.pitch.push(0.5 * amp * (2.0 * t).cos());
@@ -100,9 +100,9 @@ fn rough_terrain_report_files_shape_and_findings() {
     assert_eq!(runs[0]["metrics"]["contact_losses"].as_f64(), Some(6.0));
     assert_eq!(runs[1]["metrics"]["contact_losses"].as_f64(), Some(0.0));
     assert_eq!(runs[0]["metrics"]["fell"], false);
-    // Crossing 3.0 m at 1 m/s from x = 0 at t = 1 s; the drive starts at 0.5 + 0.5 s.
+    // The short goal x = 2.0 m is reached at t = 1/0.11 = 9.0909 s; the drive starts at 0.5 + 0.5 s.
     let ct = runs[0]["metrics"]["cross_time_s"].as_f64().unwrap();
-    assert!((ct - 3.0).abs() < 0.01, "{ct}");
+    assert!((ct - 8.0909).abs() < 0.01, "{ct}");
     let p99 = runs[0]["metrics"]["cycle_p99_us"].as_f64().unwrap();
     assert!((28.0..=29.0).contains(&p99), "{p99}");
     let findings = json["findings"].as_array().unwrap();

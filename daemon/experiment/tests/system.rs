@@ -102,7 +102,9 @@ fn in_bounds(name: &str, v: f64) -> bool {
             v >= 0.0 && v.fract() == 0.0
         }
         "peak_fz_n" => (0.0..=1e5).contains(&v),
-        n if n.ends_with("_us") => v > 0.0 && v <= 2000.0,
+        // A working 2 ms loop answers 99 % of its cycles within the period.
+        "cycle_p99_us" => v > 0.0 && v <= 2000.0,
+        n if n.ends_with("_us") => v > 0.0 && v <= 1e6,
         n if n.ends_with("_s") => (0.0..=600.0).contains(&v),
         n if n.ends_with("_pct") => (0.0..=1e4).contains(&v),
         n if n.ends_with("_m") => v.abs() <= 100.0,
