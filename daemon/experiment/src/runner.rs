@@ -495,7 +495,42 @@ fn drive(
     result
 }
 
+/// [`control_loop_inner`], but a failure while `chirond` is gone is reported as its death
+/// (a request to a dead daemon times out before the loop sees the exit).
 fn control_loop(
+    setup: &Setup,
+    spec: &RunSpec,
+    link: &mut Link,
+    daemon: &mut Proc,
+    sim: &mut Proc,
+    rec: &mut RunRecord,
+    progress: &mut dyn FnMut(f64),
+) -> Result<(), RunError> {
+    let r = control_loop_inner(setup, spec, link, daemon, sim, rec, progress);
+    if let Err(e) = &r
+        && !matches!(e, RunError::DaemonDied { .. })
+    {
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_millis(500) {
+            if let Some(status) = daemon.exited() {
+                let time_s = link.samples.last().map(|x| x.time_s).unwrap_or(0.0);
+                return Err(RunError::DaemonDied {
+                    status,
+                    time_s,
+                    log: format!(
+                        "{}
+(while: {e})",
+                        daemon.log_tail()
+                    ),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    r
+}
+
+fn control_loop_inner(
     setup: &Setup,
     spec: &RunSpec,
     link: &mut Link,
