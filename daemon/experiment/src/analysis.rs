@@ -12,6 +12,10 @@ pub const CONTACT_THRESHOLD_N: f64 = 20.0;
 /// Where the rough field begins along world x, m (config/scenarios/rough.yaml `x_start`).
 pub const TERRAIN_X_START_M: f64 = 1.0;
 
+/// Shortest contact loss counted as an event, s: 5 control cycles. Shorter dips are contact
+/// chatter of a wheel rolling over an edge, not the wheel leaving the ground.
+pub const MIN_CONTACT_LOSS_S: f64 = 0.01;
+
 /// Settling band of the leg step response: 2 % of the step (thesis appendix A.2).
 pub const STEP_BAND: f64 = 0.02;
 
@@ -143,7 +147,8 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     let mut loss_time = 0.0;
     let mut peak_fz = 0.0f64;
     for leg in 0..4 {
-        let ev = metrics::contact_losses(&win.time_s, &win.fz[leg], CONTACT_THRESHOLD_N);
+        let mut ev = metrics::contact_losses(&win.time_s, &win.fz[leg], CONTACT_THRESHOLD_N);
+        ev.retain(|e| e.duration_s >= MIN_CONTACT_LOSS_S);
         let lt: f64 = ev.iter().map(|e| e.duration_s).sum();
         put(
             &mut m,

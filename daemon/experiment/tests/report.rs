@@ -30,6 +30,8 @@ fn record(spec: &experiment::RunSpec, amp: f64, drops: usize) -> RunRecord {
         for leg in 0..4 {
             // Leg 1 loses contact for 20 ms at `drops` evenly spaced times after t = 1 s.
             let off = leg == 0 && (0..drops).any(|j| (1000 + j * 500..1010 + j * 500).contains(&i));
+            // A 4 ms dip on every leg (chatter, shorter than MIN_CONTACT_LOSS_S): never counted.
+            let off = off || (300..302).contains(&i);
             sim.fz[leg].push(if off {
                 0.0
             } else {
