@@ -156,8 +156,10 @@ pub const NAMES: [&str; 7] = [
     "demo",
 ];
 
-/// Tilt beyond which the robot counts as fallen, rad (60°).
-pub const FALL_LIMIT_RAD: f64 = 1.05;
+/// Tilt beyond which the robot counts as fallen, rad (about 34°): past it the base is tipping
+/// over (the 0.125 m platform of §5.4.1 tilts it by about 0.18 rad), and what follows describes
+/// a tumble, not the suspension.
+pub const FALL_LIMIT_RAD: f64 = 0.6;
 
 /// Homing time before the controller starts on the moving blocks, s (they move from t = 0 and
 /// the robot spawns in its homing posture; `config/experiments/chirond.yaml` homes in 0.3 s).

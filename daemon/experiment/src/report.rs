@@ -251,9 +251,13 @@ fn markdown(exp: &Experiment, r: &Report, names: &BTreeSet<&String>) -> String {
 fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut Report) {
     let mut out: Vec<Result<Vec<PathBuf>, String>> = Vec::new();
     let after = |r: &RunRecord| r.sim.after(r.t_ctrl_s);
-    // Box plots cover what the metrics cover: the terrain crossing when driving.
+    // Box plots cover what the metrics cover: up to a fall, the terrain crossing when driving.
     let window = |r: &RunRecord| {
-        let a = r.sim.after(r.t_ctrl_s);
+        let mut a = r.sim.after(r.t_ctrl_s);
+        // Up to a fall, like the metrics.
+        if let Some(i) = crate::metrics::fall_index(&a.roll, &a.pitch, r.spec.fall_limit_rad) {
+            a.truncate(i);
+        }
         match &r.spec.drive {
             Some(dr) => a.select(|x| (analysis::TERRAIN_X_START_M..=dr.goal_x_m).contains(&x)),
             None => a,
