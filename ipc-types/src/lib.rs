@@ -524,6 +524,22 @@ pub struct Telemetry {
     pub legs: [LegTelemetry; MAX_LEGS],
 }
 
+/// An external wrench on the simulated robot's base, requested at run time (`chironctl push`);
+/// applied by `chiron-sim-hal` from the moment it reads it, for `duration_s`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("chiron::SimDisturbance_v1")]
+pub struct SimDisturbance {
+    /// Force on the base, world frame, N.
+    pub force: [f64; 3],
+    /// Torque on the base, world frame, N·m.
+    pub torque: [f64; 3],
+    /// How long it lasts, s (simulated time).
+    pub duration_s: f64,
+}
+
+impl Zeroed for SimDisturbance {}
+
 /// Encodes a name into a fixed NUL-padded buffer; `None` if it does not fit.
 pub fn encode_name<const N: usize>(name: &str) -> Option<[u8; N]> {
     let bytes = name.as_bytes();
@@ -563,6 +579,8 @@ pub struct ServiceNames {
     pub telemetry: String,
     /// Control requests (request-response).
     pub control: String,
+    /// Run-time disturbances for a simulated robot (publish-subscribe).
+    pub sim_disturbance: String,
 }
 
 /// Default service prefix.
@@ -584,6 +602,7 @@ impl ServiceNames {
             daemon_status: format!("{p}/daemon/status"),
             telemetry: format!("{p}/daemon/telemetry"),
             control: format!("{p}/daemon/control"),
+            sim_disturbance: format!("{p}/sim/disturbance"),
         }
     }
 

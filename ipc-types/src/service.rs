@@ -4,7 +4,8 @@
 //! every process opens every service through these functions and never with its own settings.
 
 use crate::{
-    DaemonStatus, HalStatus, JointCommand, JointList, RobotState, ServiceNames, Telemetry,
+    DaemonStatus, HalStatus, JointCommand, JointList, RobotState, ServiceNames, SimDisturbance,
+    Telemetry,
 };
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
@@ -213,4 +214,21 @@ pub fn control(node: &Node<Ipc>, names: &ServiceNames) -> Result<Control, OpenEr
         .max_response_buffer_size(2)
         .open_or_create()
         .map_err(|e| fail(&names.control, e))
+}
+
+/// Run-time disturbances for the simulator (`chironctl push` → `chiron-sim-hal`).
+pub fn sim_disturbance(
+    node: &Node<Ipc>,
+    names: &ServiceNames,
+) -> Result<PubSub<SimDisturbance>, OpenError> {
+    node.service_builder(&service_name(&names.sim_disturbance)?)
+        .publish_subscribe::<SimDisturbance>()
+        .max_publishers(4)
+        .max_subscribers(2)
+        .history_size(0)
+        .subscriber_max_buffer_size(4)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| fail(&names.sim_disturbance, e))
 }

@@ -14,15 +14,47 @@ pub struct SimRobot {
     telemetry: Option<TelemetryWriter>,
     /// Physics steps run so far.
     steps: u64,
+    /// Run-time disturbance requests (`chironctl push`), when listening.
+    disturbances: Option<DisturbanceInput>,
+}
+
+/// The subscriber of run-time disturbance requests, with its node.
+pub struct DisturbanceInput {
+    sub: iceoryx2::port::subscriber::Subscriber<
+        chiron_ipc_types::service::Ipc,
+        chiron_ipc_types::SimDisturbance,
+        (),
+    >,
+    _node: iceoryx2::node::Node<chiron_ipc_types::service::Ipc>,
+}
+
+impl DisturbanceInput {
+    /// Listens on the disturbance service under `names`.
+    pub fn open(names: &chiron_ipc_types::ServiceNames) -> anyhow::Result<Self> {
+        let node = chiron_ipc_types::service::create_node("chiron-sim-disturbance")?;
+        let sub = chiron_ipc_types::service::sim_disturbance(&node, names)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| {
+                anyhow::anyhow!("cannot subscribe to '{}': {e:?}", names.sim_disturbance)
+            })?;
+        Ok(DisturbanceInput { sub, _node: node })
+    }
 }
 
 impl SimRobot {
+    /// Applies run-time disturbance requests from `input` (see [`DisturbanceInput`]).
+    pub fn listen_for_disturbances(&mut self, input: DisturbanceInput) {
+        self.disturbances = Some(input);
+    }
+
     /// Wraps a simulation; `telemetry` (if any) gets one CSV row per control period.
     pub fn new(sim: Simulation, telemetry: Option<TelemetryWriter>) -> Self {
         SimRobot {
             sim,
             telemetry,
             steps: 0,
+            disturbances: None,
         }
     }
 
@@ -86,6 +118,22 @@ impl RobotBackend for SimRobot {
     /// Runs the configured number of physics substeps (the period is fixed at construction:
     /// `timestep × substeps`; `period_s` is the runtime's value of the same period).
     fn advance(&mut self, setpoints: &[JointSetpoint], _period_s: f64) {
+        if let Some(input) = &self.disturbances {
+            while let Ok(Some(d)) = input.sub.receive() {
+                let d = *d.payload();
+                let valid = d.force.iter().chain(&d.torque).all(|v| v.is_finite())
+                    && d.duration_s.is_finite()
+                    && d.duration_s > 0.0;
+                if valid {
+                    self.sim.set_wrench(Some(crate::scenario::Disturbance {
+                        force: d.force,
+                        torque: d.torque,
+                        start_s: self.sim.time(),
+                        duration_s: d.duration_s,
+                    }));
+                }
+            }
+        }
         self.sim.step_period(setpoints);
         self.steps += self.sim.substeps() as u64;
         if let Some(t) = &mut self.telemetry {

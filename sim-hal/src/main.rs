@@ -143,6 +143,9 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         None => None,
     };
     let mut robot = SimRobot::new(sim, telemetry);
+    robot.listen_for_disturbances(chiron_sim_hal::backend::DisturbanceInput::open(
+        &chiron_ipc_types::ServiceNames::new(&cli.hal.service_prefix),
+    )?);
     let wall = Instant::now();
     let result = run_backend(&mut robot, &cli.hal);
     let wall_s = wall.elapsed().as_secs_f64();

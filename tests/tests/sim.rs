@@ -328,3 +328,33 @@ fn a_model_joint_the_simulated_robot_lacks_is_named_and_answered_safely() {
         "the missing joint is named:\n{log}"
     );
 }
+
+#[test]
+fn a_push_requested_at_run_time_moves_the_simulated_robot() {
+    let plugins = "  homing: {type: homing, autostart: true}\n";
+    let (_d, quiet, _) = lockstep_run("nopush", plugins, &[], 2500, |_| {});
+    // 2000 N down on the base for 1 s (simulated): the joint-impedance legs give way.
+    let (_d2, pushed, _) = lockstep_run("push", plugins, &[], 8000, |p| {
+        ctl(p, &["push", "0", "0", "-2000", "--duration", "1.0"])
+    });
+    let zmin = |rows: &[HashMap<String, f64>]| {
+        rows.iter()
+            .map(|r| r["base_z"])
+            .fold(f64::INFINITY, f64::min)
+    };
+    eprintln!(
+        "lowest base: quiet {:.4} m, pushed {:.4} m",
+        zmin(&quiet),
+        zmin(&pushed)
+    );
+    assert!(
+        zmin(&pushed) < zmin(&quiet) - 0.005,
+        "the push had no visible effect"
+    );
+    // It ends: the base comes back up once the push is over.
+    let last = pushed.last().unwrap()["base_z"];
+    assert!(
+        last > zmin(&pushed) + 0.005,
+        "the base stays down after the push ({last})"
+    );
+}

@@ -85,6 +85,20 @@ enum Cmd {
     },
     /// Latency histograms of the RT loop (p50 / p99 / max, µs).
     Stats,
+    /// Push the simulated robot: a force (N) and torque (N·m) on the base, world frame, for a
+    /// duration (chiron-sim-hal only).
+    #[command(allow_negative_numbers = true)]
+    Push {
+        fx: f64,
+        fy: f64,
+        fz: f64,
+        /// Torque on the base, N·m: tx ty tz.
+        #[arg(long, num_args = 3, default_values_t = [0.0, 0.0, 0.0], allow_negative_numbers = true)]
+        torque: Vec<f64>,
+        /// Seconds of simulated time.
+        #[arg(long, default_value_t = 0.2)]
+        duration: f64,
+    },
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -117,6 +131,13 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
     let mut req = ControlRequest::new(0);
     match &cli.command {
         Cmd::Record { file, seconds } => return record(&names, file, *seconds),
+        Cmd::Push {
+            fx,
+            fy,
+            fz,
+            torque,
+            duration,
+        } => return push(&names, [*fx, *fy, *fz], torque, *duration),
         Cmd::Status | Cmd::Stats => req.kind = k::STATUS,
         Cmd::Plugins => req.kind = k::LIST_PLUGINS,
         Cmd::Start { name } | Cmd::Stop { name } => {
@@ -282,6 +303,52 @@ fn request(
         "no answer from chirond on '{}' within {:?} (is it running with this service prefix?)",
         names.control,
         timeout
+    )
+}
+
+fn push(
+    names: &ServiceNames,
+    force: [f64; 3],
+    torque: &[f64],
+    duration: f64,
+) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(
+        force.iter().chain(torque).all(|v| v.is_finite()),
+        "force and torque must be finite"
+    );
+    anyhow::ensure!(
+        duration.is_finite() && duration > 0.0 && duration <= 10.0,
+        "--duration must be in (0, 10] s"
+    );
+    let node = service::create_node("chironctl-push")?;
+    let publisher = service::sim_disturbance(&node, names)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot publish on '{}': {e:?}", names.sim_disturbance))?;
+    let d = chiron_ipc_types::SimDisturbance {
+        force,
+        torque: [torque[0], torque[1], torque[2]],
+        duration_s: duration,
+    };
+    // The subscriber's connection is made lazily: send until one simulator has it.
+    let end = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < end {
+        if publisher
+            .send_copy(d)
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?
+            > 0
+        {
+            // The sample lives in this process's shared memory: stay until the simulator has
+            // surely taken it (it reads every control period).
+            std::thread::sleep(Duration::from_millis(300));
+            println!("ok");
+            return Ok(ExitCode::SUCCESS);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    anyhow::bail!(
+        "no simulator listens on '{}' (is chiron-sim-hal running with this prefix?)",
+        names.sim_disturbance
     )
 }
 
