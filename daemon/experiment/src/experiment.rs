@@ -250,8 +250,9 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                 .map(|(c, ctrl)| {
                     let mut r = run(c, ctrl, "rough", ScenarioDir::Sim);
                     r.settle_s = scale(3.0, 1.5);
-                    // §4.2: 10 m field starting 1 m ahead; ramp to the 1 m/s maximum.
-                    r.duration_s = scale(25.0, 5.0);
+                    // §4.2: 10 m field starting 1 m ahead; ramp to the 1 m/s maximum; 35 s leaves time
+                    // for a crossing slowed by the terrain.
+                    r.duration_s = scale(35.0, 5.0);
                     r.drive = Some(DriveRamp {
                         start_s: 0.5,
                         ramp_s: scale(3.0, 1.0),
