@@ -102,7 +102,15 @@ mod tempfile_path {
     }
 }
 
-fn print_bench(name: &str, urdf: &std::path::Path, samples: &[f64], json: bool) {
+/// The robot's name for the bench output.
+fn label(args: &BenchArgs, urdf: &std::path::Path) -> String {
+    match args.urdf {
+        Some(_) => urdf.display().to_string(),
+        None => chiron_hal::defaults::DEFAULT_URDF_ORIGIN.to_string(),
+    }
+}
+
+fn print_bench(name: &str, urdf: &str, samples: &[f64], json: bool) {
     let s = chiron_model::summarize_us(samples);
     if json {
         println!(
@@ -112,11 +120,7 @@ fn print_bench(name: &str, urdf: &std::path::Path, samples: &[f64], json: bool) 
     } else {
         println!(
             "{name} on {}: n={} p50={:.2} µs p99={:.2} µs max={:.2} µs",
-            urdf.display(),
-            s.n,
-            s.p50_us,
-            s.p99_us,
-            s.max_us
+            urdf, s.n, s.p50_us, s.p99_us, s.max_us
         );
     }
 }
@@ -176,13 +180,23 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let model =
                 chiron_model::Model::from_urdf_file(&urdf, &chiron_model::LoadOptions::default())?;
             let samples = chiron_model::bench_full_update(&model, args.iterations)?;
-            print_bench("full model update", &urdf, &samples, args.json);
+            print_bench(
+                "full model update",
+                &label(&args, &urdf),
+                &samples,
+                args.json,
+            );
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(BenchCmd::Cycle(args)) => {
             let (urdf, _tmp) = bench_urdf(&args)?;
             let samples = chiron_control::bench::bench_cycle(&urdf, args.iterations)?;
-            print_bench("full control cycle", &urdf, &samples, args.json);
+            print_bench(
+                "full control cycle",
+                &label(&args, &urdf),
+                &samples,
+                args.json,
+            );
             Ok(ExitCode::SUCCESS)
         }
     }
