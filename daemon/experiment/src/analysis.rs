@@ -165,6 +165,16 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     }
     if !win.is_empty() {
         put(&mut m, "contact_losses", Some(losses as f64));
+        // Per second over the window: runs that fall early have less time to lose contact.
+        let span = match (win.time_s.first(), win.time_s.last()) {
+            (Some(a), Some(b)) if b > a => Some(b - a),
+            _ => None,
+        };
+        put(
+            &mut m,
+            "contact_losses_per_s",
+            span.map(|d| losses as f64 / d),
+        );
         put(&mut m, "contact_loss_time_s", Some(loss_time));
         put(&mut m, "peak_fz_n", Some(peak_fz));
     }
@@ -453,18 +463,18 @@ fn raw_findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                 runs,
                 &all,
                 "low",
-                "contact_losses",
-                "§4.2/Fig. 4.4: the lowest Z stiffness loses contact least often (fewest contact-loss events)",
+                "contact_losses_per_s",
+                "§4.2/Fig. 4.4: the lowest Z stiffness loses contact least often (fewest contact-loss events per second on the field)",
             ));
             let ctrl: Vec<&str> = all.iter().copied().filter(|c| *c != "rigid").collect();
-            let r = get(runs, "rigid", "contact_losses");
+            let r = get(runs, "rigid", "contact_losses_per_s");
             out.push(Finding {
                 claim:
-                    "§4.2: every impedance setting loses contact less often than the rigid baseline"
+                    "§4.2: every impedance setting loses contact less often (per second on the field) than the rigid baseline"
                         .into(),
                 agrees: !ctrl.is_empty()
-                    && ctrl.iter().all(|c| lt(get(runs, c, "contact_losses"), r)),
-                evidence: evidence(runs, &all, "contact_losses"),
+                    && ctrl.iter().all(|c| lt(get(runs, c, "contact_losses_per_s"), r)),
+                evidence: evidence(runs, &all, "contact_losses_per_s"),
             });
             if all.contains(&"high") {
                 let d = match (

@@ -101,6 +101,9 @@ fn rough_terrain_report_files_shape_and_findings() {
     );
     assert_eq!(runs[0]["metrics"]["contact_losses"].as_f64(), Some(6.0));
     assert_eq!(runs[1]["metrics"]["contact_losses"].as_f64(), Some(0.0));
+    // 6 losses over the window on the field: t = 0.5 s (controller) to 9.09 s (x = 2.0 m).
+    let per_s = runs[0]["metrics"]["contact_losses_per_s"].as_f64().unwrap();
+    assert!((per_s - 6.0 / 8.59).abs() < 0.01, "{per_s}");
     assert_eq!(runs[0]["metrics"]["fell"], false);
     // The short goal x = 2.0 m is reached at t = 1/0.11 = 9.0909 s; the drive starts at 0.5 + 0.5 s.
     let ct = runs[0]["metrics"]["cross_time_s"].as_f64().unwrap();
@@ -123,7 +126,7 @@ fn rough_terrain_report_files_shape_and_findings() {
     };
     assert_eq!(verdict("narrowest roll-rate"), Some(true));
     assert_eq!(verdict("loses contact least"), Some(true));
-    assert_eq!(verdict("less often than the rigid"), Some(true));
+    assert_eq!(verdict("than the rigid baseline"), Some(true));
     assert_eq!(verdict("close to the rigid"), Some(true));
     let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
     assert!(md.contains("| roll_iqr_rad |") && md.contains("Status: **complete**"));
