@@ -17,6 +17,17 @@ pub struct Scenario {
     /// External wrenches on the base.
     #[serde(default)]
     pub disturbances: Vec<Disturbance>,
+    /// Lift the robot and lock its base in the air (thesis §4.1, Fig. 4.1a: "robot lifted"):
+    /// the base is held at its spawn pose raised by `lift_height`, the legs move freely.
+    #[serde(default)]
+    pub fixed_base: bool,
+    /// Height the base is raised by when `fixed_base`, m.
+    #[serde(default = "default_lift")]
+    pub lift_height: f64,
+}
+
+fn default_lift() -> f64 {
+    0.4
 }
 
 /// The terrain kinds of the thesis's experiments.
@@ -126,6 +137,8 @@ impl Scenario {
         Scenario {
             terrain: Terrain::Flat,
             disturbances: Vec::new(),
+            fixed_base: false,
+            lift_height: default_lift(),
         }
     }
 

@@ -74,6 +74,8 @@ pub struct Simulation {
     /// Drive effort applied at the last substep, per joint, N·m.
     efforts: Vec<f64>,
     base_body: usize,
+    /// Base pose (qpos of the free joint) held every step when the scenario fixes the base.
+    locked_base: Option<[f64; 7]>,
     wheel_bodies: [usize; MAX_LEGS],
     sensor_acc: usize,
     sensor_gyro: usize,
@@ -404,6 +406,7 @@ impl Simulation {
             homing,
             efforts: vec![0.0; n],
             base_body,
+            locked_base: None,
             wheel_bodies,
             sensor_acc,
             sensor_gyro,
@@ -417,6 +420,20 @@ impl Simulation {
             robot_mass,
         };
         sim.place_at_homing(cfg);
+        if scenario.fixed_base {
+            if !(scenario.lift_height.is_finite() && scenario.lift_height >= 0.0) {
+                return Err(SimError::Config(format!(
+                    "lift_height must be >= 0 m, got {}",
+                    scenario.lift_height
+                )));
+            }
+            let qfree = sim.base_qpos_adr();
+            sim.data.qpos_mut()[qfree + 2] += scenario.lift_height;
+            let mut pose = [0.0; 7];
+            pose.copy_from_slice(&sim.data.qpos()[qfree..qfree + 7]);
+            sim.locked_base = Some(pose);
+            sim.data.forward();
+        }
         Ok(sim)
     }
 
@@ -553,6 +570,22 @@ impl Simulation {
         self.data.xfrc_applied_mut()[self.base_body] = w;
         self.update_blocks();
         self.data.step();
+        if let Some(pose) = self.locked_base {
+            // Fixed base: the free joint is held at its pose with zero velocity after every step.
+            let qfree = self.base_qpos_adr();
+            let vfree = self.data.model().jnt_dofadr()
+                [self.data.model().body_jntadr()[self.base_body] as usize]
+                as usize;
+            self.data.qpos_mut()[qfree..qfree + 7].copy_from_slice(&pose);
+            for v in &mut self.data.qvel_mut()[vfree..vfree + 6] {
+                *v = 0.0;
+            }
+        }
+    }
+
+    fn base_qpos_adr(&self) -> usize {
+        self.data.model().jnt_qposadr()[self.data.model().body_jntadr()[self.base_body] as usize]
+            as usize
     }
 
     /// Reads the IMU, the base ground truth and the wheel contact forces.

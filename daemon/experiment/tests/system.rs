@@ -98,6 +98,8 @@ fn in_bounds(name: &str, v: f64) -> bool {
             (0.0..=std::f64::consts::PI).contains(&v.abs()) && (!n.contains("iqr") || v >= 0.0)
         }
         n if n.ends_with("_rad_s") => (0.0..=100.0).contains(&v),
+        // Rates (events per second of driving): at most one event per 2 ms cycle.
+        n if n.ends_with("_per_s") => (0.0..=500.0).contains(&v),
         n if n.starts_with("contact_losses") || n == "samples" || n == "telemetry_lost" => {
             v >= 0.0 && v.fract() == 0.0
         }
