@@ -66,61 +66,93 @@ pub fn create_node(name: &str) -> Result<Node<Ipc>, OpenError> {
         .map_err(|e| fail(name, e))
 }
 
+/// Quality of service of a publish-subscribe service (always with safe overflow: a slow or
+/// dead reader never blocks a writer, and readers find the newest samples).
+#[derive(Debug, Clone, Copy)]
+struct Qos {
+    publishers: usize,
+    subscribers: usize,
+    history: usize,
+    buffer: usize,
+    borrowed: usize,
+}
+
+fn pubsub<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+    node: &Node<Ipc>,
+    name: &str,
+    q: Qos,
+) -> Result<PubSub<T>, OpenError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .max_publishers(q.publishers)
+        .max_subscribers(q.subscribers)
+        .history_size(q.history)
+        .subscriber_max_buffer_size(q.buffer)
+        .subscriber_max_borrowed_samples(q.borrowed)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| fail(name, e))
+}
+
 /// Robot state, HAL → daemon: one publisher (one HAL), small buffer, safe overflow so a slow
 /// reader never blocks the HAL and always finds the newest samples.
 pub fn state(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<RobotState>, OpenError> {
-    node.service_builder(&service_name(&names.state)?)
-        .publish_subscribe::<RobotState>()
-        .max_publishers(1)
-        .max_subscribers(8)
-        .history_size(0)
-        .subscriber_max_buffer_size(4)
-        .subscriber_max_borrowed_samples(2)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| fail(&names.state, e))
+    pubsub(
+        node,
+        &names.state,
+        Qos {
+            publishers: 1,
+            subscribers: 8,
+            history: 0,
+            buffer: 4,
+            borrowed: 2,
+        },
+    )
 }
 
 /// Joint commands, daemon → HAL: exactly one publisher (one commander).
 pub fn command(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<JointCommand>, OpenError> {
-    node.service_builder(&service_name(&names.command)?)
-        .publish_subscribe::<JointCommand>()
-        .max_publishers(1)
-        .max_subscribers(4)
-        .history_size(0)
-        .subscriber_max_buffer_size(4)
-        .subscriber_max_borrowed_samples(2)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| fail(&names.command, e))
+    pubsub(
+        node,
+        &names.command,
+        Qos {
+            publishers: 1,
+            subscribers: 4,
+            history: 0,
+            buffer: 4,
+            borrowed: 2,
+        },
+    )
 }
 
 /// The HAL's joint list, with history 1 so a reader that starts later still gets it.
 pub fn joints(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<JointList>, OpenError> {
-    node.service_builder(&service_name(&names.joints)?)
-        .publish_subscribe::<JointList>()
-        .max_publishers(1)
-        .max_subscribers(8)
-        .history_size(1)
-        .subscriber_max_buffer_size(2)
-        .subscriber_max_borrowed_samples(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| fail(&names.joints, e))
+    pubsub(
+        node,
+        &names.joints,
+        Qos {
+            publishers: 1,
+            subscribers: 8,
+            history: 1,
+            buffer: 2,
+            borrowed: 1,
+        },
+    )
 }
 
 /// HAL counters, with history 1.
 pub fn hal_status(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<HalStatus>, OpenError> {
-    node.service_builder(&service_name(&names.hal_status)?)
-        .publish_subscribe::<HalStatus>()
-        .max_publishers(1)
-        .max_subscribers(8)
-        .history_size(1)
-        .subscriber_max_buffer_size(2)
-        .subscriber_max_borrowed_samples(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| fail(&names.hal_status, e))
+    pubsub(
+        node,
+        &names.hal_status,
+        Qos {
+            publishers: 1,
+            subscribers: 8,
+            history: 1,
+            buffer: 2,
+            borrowed: 1,
+        },
+    )
 }
 
 /// Daemon status, with history 1.
@@ -128,30 +160,32 @@ pub fn daemon_status(
     node: &Node<Ipc>,
     names: &ServiceNames,
 ) -> Result<PubSub<DaemonStatus>, OpenError> {
-    node.service_builder(&service_name(&names.daemon_status)?)
-        .publish_subscribe::<DaemonStatus>()
-        .max_publishers(1)
-        .max_subscribers(8)
-        .history_size(1)
-        .subscriber_max_buffer_size(2)
-        .subscriber_max_borrowed_samples(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| fail(&names.daemon_status, e))
+    pubsub(
+        node,
+        &names.daemon_status,
+        Qos {
+            publishers: 1,
+            subscribers: 8,
+            history: 1,
+            buffer: 2,
+            borrowed: 1,
+        },
+    )
 }
 
 /// Control telemetry, one sample per cycle; a recorder that falls behind loses the oldest.
 pub fn telemetry(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<Telemetry>, OpenError> {
-    node.service_builder(&service_name(&names.telemetry)?)
-        .publish_subscribe::<Telemetry>()
-        .max_publishers(1)
-        .max_subscribers(4)
-        .history_size(0)
-        .subscriber_max_buffer_size(1024)
-        .subscriber_max_borrowed_samples(2)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| fail(&names.telemetry, e))
+    pubsub(
+        node,
+        &names.telemetry,
+        Qos {
+            publishers: 1,
+            subscribers: 4,
+            history: 0,
+            buffer: 1024,
+            borrowed: 2,
+        },
+    )
 }
 
 /// An event service (state_event or command_event).
@@ -221,14 +255,15 @@ pub fn sim_disturbance(
     node: &Node<Ipc>,
     names: &ServiceNames,
 ) -> Result<PubSub<SimDisturbance>, OpenError> {
-    node.service_builder(&service_name(&names.sim_disturbance)?)
-        .publish_subscribe::<SimDisturbance>()
-        .max_publishers(4)
-        .max_subscribers(2)
-        .history_size(0)
-        .subscriber_max_buffer_size(4)
-        .subscriber_max_borrowed_samples(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| fail(&names.sim_disturbance, e))
+    pubsub(
+        node,
+        &names.sim_disturbance,
+        Qos {
+            publishers: 4,
+            subscribers: 2,
+            history: 0,
+            buffer: 4,
+            borrowed: 1,
+        },
+    )
 }

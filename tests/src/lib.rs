@@ -279,6 +279,17 @@ impl Monitor {
         }
     }
 
+    /// The newest command after letting 100 ms of older ones drain (what the daemon sends now).
+    pub fn latest_command(&mut self) -> Option<JointCommand> {
+        let mut cmds = Vec::new();
+        std::thread::sleep(Duration::from_millis(100));
+        self.commands(&mut cmds);
+        cmds.clear();
+        std::thread::sleep(Duration::from_millis(50));
+        self.commands(&mut cmds);
+        cmds.last().copied()
+    }
+
     /// Polls the daemon status until `pred` holds; returns it, or panics naming `what`.
     pub fn wait_daemon(
         &mut self,

@@ -80,13 +80,7 @@ fn plugins_start_stop_and_switch_while_the_loop_runs() {
     let s = mon.wait_daemon("impedance running", 5 * SECOND, |s| s.plugins[1].state == 1);
     assert_eq!(s.plugins[0].state, 1, "homing keeps running underneath");
     // impedance_control owns every joint now: pure torque commands.
-    let mut cmds = Vec::new();
-    std::thread::sleep(Duration::from_millis(100));
-    mon.commands(&mut cmds);
-    cmds.clear();
-    std::thread::sleep(Duration::from_millis(50));
-    mon.commands(&mut cmds);
-    let c = cmds.last().expect("commands flow");
+    let c = mon.latest_command().expect("commands flow");
     assert!(
         c.joints[..c.header.joint_count as usize]
             .iter()
@@ -105,13 +99,7 @@ fn plugins_start_stop_and_switch_while_the_loop_runs() {
     mon.wait_daemon("impedance stopped, homing holds", 5 * SECOND, |s| {
         s.plugins[1].state == 0 && s.plugins[0].state == 1
     });
-    std::thread::sleep(Duration::from_millis(100));
-    cmds.clear();
-    mon.commands(&mut cmds);
-    cmds.clear();
-    std::thread::sleep(Duration::from_millis(50));
-    mon.commands(&mut cmds);
-    let c = cmds.last().expect("commands flow");
+    let c = mon.latest_command().expect("commands flow");
     assert!(
         c.joints[..c.header.joint_count as usize]
             .iter()
@@ -253,14 +241,8 @@ fn the_attitude_safety_limit_leads_to_the_safe_state() {
     let (_, status, _) = ctl(&prefix, &["status"]);
     assert_eq!(status["safety_trips"], 1);
     // The safe state: damping only on every joint.
-    let mut cmds = Vec::new();
-    std::thread::sleep(Duration::from_millis(100));
-    mon.commands(&mut cmds);
-    cmds.clear();
-    std::thread::sleep(Duration::from_millis(50));
-    mon.commands(&mut cmds);
-    let c = cmds
-        .last()
+    let c = mon
+        .latest_command()
         .expect("commands keep flowing in the safe state");
     assert!(
         c.joints[..c.header.joint_count as usize]

@@ -105,7 +105,10 @@ fn homing_stands_ten_seconds_on_flat_ground() {
         5000,
         |_| {},
     );
-    assert_eq!(hal["missed_commands"], 0, "{hal}");
+    // Lockstep: every cycle is stepped with its own command (wall-clock lateness is counted
+    // but does not matter here).
+    assert_eq!(hal["commands_applied"], hal["cycles"], "{hal}");
+    assert_eq!(hal["safe_mode_entries"], 0, "{hal}");
     let z0 = rows[250]["base_z"];
     for r in &rows[250..] {
         // Stated bounds: base within 2 cm of its height at 0.5 s, tilt under 1°.
