@@ -63,6 +63,24 @@ impl DaemonSummary {
     }
 }
 
+/// A plugin's `params` (null or absent: the defaults); the error is serde's message.
+fn parse_params<T: Default + serde::de::DeserializeOwned>(
+    params: &serde_yaml::Value,
+) -> Result<T, String> {
+    if params.is_null() {
+        Ok(T::default())
+    } else {
+        serde_yaml::from_value(params.clone()).map_err(|e| e.to_string())
+    }
+}
+
+/// The folder relative paths in the configuration are taken from.
+fn config_dir(cfg: &DaemonConfig) -> &std::path::Path {
+    std::path::Path::new(&cfg.source)
+        .parent()
+        .unwrap_or(std::path::Path::new("."))
+}
+
 /// Builds the configured plugins (allocation happens here, before the RT loop starts).
 pub fn build_plugins(
     cfg: &DaemonConfig,
@@ -77,47 +95,23 @@ pub fn build_plugins(
     }
     for (name, pc) in &cfg.plugins {
         let field = format!("plugins.{name}.params");
-        let params_or_default = |v: &serde_yaml::Value| v.is_null();
+        let err = |m: String| cfg.error(&field, m);
         let plugin: Box<dyn Plugin> = match pc.kind.as_str() {
             "homing" => {
-                let params: HomingParams = if params_or_default(&pc.params) {
-                    HomingParams::default()
-                } else {
-                    serde_yaml::from_value(pc.params.clone())
-                        .map_err(|e| cfg.error(&field, e.to_string()))?
-                };
-                params.validate().map_err(|m| cfg.error(&field, m))?;
+                let params: HomingParams = parse_params(&pc.params).map_err(err)?;
+                params.validate().map_err(err)?;
                 Box::new(Homing::new(robot, params))
             }
             "impedance_control" => {
-                let params: ImpedanceParams = if params_or_default(&pc.params) {
-                    ImpedanceParams::default()
-                } else {
-                    serde_yaml::from_value(pc.params.clone())
-                        .map_err(|e| cfg.error(&field, e.to_string()))?
-                };
-                let base_dir = std::path::Path::new(&cfg.source)
-                    .parent()
-                    .unwrap_or(std::path::Path::new("."));
-                let sc = params.load(base_dir).map_err(|m| cfg.error(&field, m))?;
+                let params: ImpedanceParams = parse_params(&pc.params).map_err(err)?;
+                let sc = params.load(config_dir(cfg)).map_err(err)?;
                 let attitude = params.stab_control_enable.map(|v| v != 0);
-                Box::new(
-                    ImpedanceControl::new(&robot.model, &sc, attitude)
-                        .map_err(|m| cfg.error(&field, m))?,
-                )
+                Box::new(ImpedanceControl::new(&robot.model, &sc, attitude).map_err(err)?)
             }
             "omnisteering" => {
-                let params: ImpedanceParams = if params_or_default(&pc.params) {
-                    ImpedanceParams::default()
-                } else {
-                    serde_yaml::from_value(pc.params.clone())
-                        .map_err(|e| cfg.error(&field, e.to_string()))?
-                };
-                let base_dir = std::path::Path::new(&cfg.source)
-                    .parent()
-                    .unwrap_or(std::path::Path::new("."));
-                let sc = params.load(base_dir).map_err(|m| cfg.error(&field, m))?;
-                Box::new(OmniSteering::new(robot, &sc).map_err(|m| cfg.error(&field, m))?)
+                let params: ImpedanceParams = parse_params(&pc.params).map_err(err)?;
+                let sc = params.load(config_dir(cfg)).map_err(err)?;
+                Box::new(OmniSteering::new(robot, &sc).map_err(err)?)
             }
             other => {
                 return Err(cfg.error(

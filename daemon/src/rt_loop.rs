@@ -280,14 +280,7 @@ impl RtLoop {
                 .store(silence, Ordering::Relaxed);
             self.set_state(LoopState::HalLost);
             // Stop the plugins; those that ran are resumed when a HAL is back.
-            for slot in &mut self.plugins {
-                if slot.state == PluginState::Running {
-                    slot.plugin.stop();
-                    slot.state = PluginState::Stopped;
-                    slot.want_running = true;
-                }
-            }
-            self.publish_plugin_states();
+            self.stop_running(true);
         }
     }
 
@@ -353,12 +346,8 @@ impl RtLoop {
         self.shared.map_error.store(0, Ordering::Relaxed);
         self.map_fault = false;
         self.set_state(LoopState::WaitingForHal);
+        self.stop_running(true);
         for slot in &mut self.plugins {
-            if slot.state == PluginState::Running {
-                slot.plugin.stop();
-                slot.state = PluginState::Stopped;
-                slot.want_running = true;
-            }
             slot.plugin.reset();
         }
     }
@@ -458,12 +447,7 @@ impl RtLoop {
         }
         if trip {
             // Defined safe state: every plugin stopped, safe damping on every joint.
-            for slot in &mut self.plugins {
-                if slot.state == PluginState::Running {
-                    slot.plugin.stop();
-                    slot.state = PluginState::Stopped;
-                }
-            }
+            self.stop_running(false);
             for sp in &mut self.out[..n] {
                 *sp = idle;
             }
@@ -569,17 +553,7 @@ impl RtLoop {
 
     fn publish(&mut self, wake_ns: u64) {
         let h = self.state.header;
-        self.command.header.schema_version = SCHEMA_VERSION;
-        self.command.header.hal_epoch = h.hal_epoch;
-        self.command.header.sequence = h.sequence;
-        self.command.header.state_stamp_ns = h.stamp_ns;
-        self.command.header.commander_id = self.cfg.commander_id;
-        let stamp = monotonic_ns();
-        self.command.header.stamp_ns = stamp;
-        if let Ok(sample) = self.ports.command.loan_uninit() {
-            let _ = sample.write_payload(self.command).send();
-        }
-        let _ = self.ports.command_event.notify();
+        let stamp = self.send_command();
         let cycles = self.shared.cycles.fetch_add(1, Ordering::Relaxed) + 1;
         if stamp > h.deadline_ns {
             self.add_misses(1);
@@ -615,13 +589,7 @@ impl RtLoop {
         {
             self.fault = true;
             self.set_state(LoopState::Fault);
-            for slot in &mut self.plugins {
-                if slot.state == PluginState::Running {
-                    slot.plugin.stop();
-                    slot.state = PluginState::Stopped;
-                }
-            }
-            self.publish_plugin_states();
+            self.stop_running(false);
         }
     }
 
@@ -638,31 +606,44 @@ impl RtLoop {
 
     fn shutdown(&mut self) {
         self.shared.set_loop_state(LoopState::Stopping);
+        self.stop_running(false);
+        // A final safe command for the newest state, so the HAL damps at once instead of holding.
+        if self.hal_present && self.state.header.hal_epoch == self.epoch {
+            let _ = self.take_newest_state();
+            let n = (self.state.header.joint_count as usize).min(MAX_JOINTS);
+            self.safe_command(n);
+            self.send_command();
+        }
+    }
+
+    /// Stops every running plugin (`resume`: start them again on the next cycle with a HAL).
+    fn stop_running(&mut self, resume: bool) {
         for slot in &mut self.plugins {
             if slot.state == PluginState::Running {
                 slot.plugin.stop();
                 slot.state = PluginState::Stopped;
+                slot.want_running = resume;
             }
         }
         self.publish_plugin_states();
-        // A final safe command for the newest state, so the HAL damps at once instead of holding.
-        if self.hal_present && self.state.header.hal_epoch == self.epoch {
-            let n = (self.state.header.joint_count as usize).min(MAX_JOINTS);
-            let _ = self.take_newest_state();
-            self.safe_command(n);
-            let wake = monotonic_ns();
-            let h = self.state.header;
-            self.command.header.schema_version = SCHEMA_VERSION;
-            self.command.header.hal_epoch = h.hal_epoch;
-            self.command.header.sequence = h.sequence;
-            self.command.header.state_stamp_ns = h.stamp_ns;
-            self.command.header.commander_id = self.cfg.commander_id;
-            self.command.header.stamp_ns = wake;
-            if let Ok(sample) = self.ports.command.loan_uninit() {
-                let _ = sample.write_payload(self.command).send();
-            }
-            let _ = self.ports.command_event.notify();
+    }
+
+    /// Stamps `self.command` as the answer to `self.state`, publishes it and notifies the
+    /// HAL. Returns the publish stamp, ns.
+    fn send_command(&mut self) -> u64 {
+        let h = self.state.header;
+        self.command.header.schema_version = SCHEMA_VERSION;
+        self.command.header.hal_epoch = h.hal_epoch;
+        self.command.header.sequence = h.sequence;
+        self.command.header.state_stamp_ns = h.stamp_ns;
+        self.command.header.commander_id = self.cfg.commander_id;
+        let stamp = monotonic_ns();
+        self.command.header.stamp_ns = stamp;
+        if let Ok(sample) = self.ports.command.loan_uninit() {
+            let _ = sample.write_payload(self.command).send();
         }
+        let _ = self.ports.command_event.notify();
+        stamp
     }
 
     /// Plugin names and states (non-RT use after the loop ended, or for tests).
