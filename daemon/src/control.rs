@@ -1,15 +1,19 @@
 //! The control service (non-RT): answers `chironctl` and other clients over iceoryx2
 //! request-response. Every request is validated here — finite, within bounds, positive where
 //! it must be — and refused with a reason; accepted ones go to the RT thread through a
-//! lock-free queue and are answered with the RT thread's acknowledgement.
+//! lock-free queue and are answered with the RT thread's acknowledgement. The server never
+//! blocks on the RT thread: a request waits, with its iceoryx2 active request, in a list until
+//! its acknowledgement comes (at once for immediate requests, at its HAL time for scheduled
+//! ones), so queries and other clients are answered meanwhile.
 
 use crate::plugin::{PluginRequest, PluginState};
-use crate::rt_loop::{RtAck, RtCommand};
+use crate::rt_loop::{ControlItem, RtAck, RtCommand};
 use crate::shared::Shared;
 use crate::stats::TimingHistograms;
 use chiron_ipc_types::control::{ControlRequest, ControlResponse, request_kind as k};
 use chiron_ipc_types::service::{self, Ipc};
 use chiron_ipc_types::{HalMode, MAX_LEGS, ServiceNames};
+use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::server::Server;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -181,13 +185,28 @@ pub fn validate(
     }
 }
 
+/// How long an immediate request may wait for the RT thread's acknowledgement.
+const ACK_TIMEOUT: Duration = Duration::from_millis(500);
+
+type ControlActiveRequest = ActiveRequest<Ipc, ControlRequest, (), ControlResponse, ()>;
+
+/// A request handed to the RT thread, waiting for its acknowledgement.
+struct InFlight {
+    id: u64,
+    request: ControlActiveRequest,
+    /// Refused as unanswered after this (immediate requests only: a scheduled one waits for its
+    /// HAL time, however long the HAL takes to get there).
+    deadline: Option<Instant>,
+}
+
 /// The control service of one daemon.
 pub struct ControlServer {
     server: Server<Ipc, ControlRequest, (), ControlResponse, ()>,
     plugins: Vec<(String, String)>,
     bounds: RequestBounds,
-    commands: rtrb::Producer<(u64, RtCommand)>,
+    commands: rtrb::Producer<ControlItem>,
     acks: rtrb::Consumer<RtAck>,
+    in_flight: Vec<InFlight>,
     next_id: u64,
     _node: iceoryx2::node::Node<Ipc>,
 }
@@ -197,7 +216,7 @@ impl ControlServer {
     pub fn open(
         names: &ServiceNames,
         plugins: Vec<(String, String)>,
-        commands: rtrb::Producer<(u64, RtCommand)>,
+        commands: rtrb::Producer<ControlItem>,
         acks: rtrb::Consumer<RtAck>,
     ) -> anyhow::Result<Self> {
         let node = service::create_node("chirond-control")?;
@@ -216,57 +235,93 @@ impl ControlServer {
             bounds: RequestBounds::default(),
             commands,
             acks,
+            in_flight: Vec::new(),
             next_id: 1,
             _node: node,
         })
     }
 
-    /// Answers every pending request. Called from the non-RT loop.
+    /// Takes new requests (queries are answered at once, the others go to the RT thread) and
+    /// answers those the RT thread has acknowledged. Called from the non-RT loop.
     pub fn poll(&mut self, shared: &Shared, hist: &TimingHistograms) {
         while let Ok(Some(active)) = self.server.receive() {
             let req = *active.payload();
-            let resp = self.answer(&req, shared, hist);
-            let _ = active.send_copy(resp);
-        }
-    }
-
-    fn answer(
-        &mut self,
-        req: &ControlRequest,
-        shared: &Shared,
-        hist: &TimingHistograms,
-    ) -> ControlResponse {
-        match req.kind {
-            k::LIST_PLUGINS => ControlResponse::new(true, &self.plugins_json(shared)),
-            k::STATUS => {
-                ControlResponse::new(true, &status_json(shared, hist, &self.plugins_json(shared)))
+            match self.take(&req, shared, hist) {
+                Taken::Answer(resp) => {
+                    let _ = active.send_copy(*resp);
+                }
+                Taken::Sent(id) => self.in_flight.push(InFlight {
+                    id,
+                    request: active,
+                    deadline: (req.apply_at_s <= 0.0).then(|| Instant::now() + ACK_TIMEOUT),
+                }),
             }
-            _ => match validate(req, &self.plugins, &self.bounds) {
-                Err(reason) => ControlResponse::new(false, &reason),
-                Ok(cmd) => match self.send(cmd) {
+        }
+        while let Ok(ack) = self.acks.pop() {
+            if let Some(i) = self.in_flight.iter().position(|f| f.id == ack.id) {
+                let f = self.in_flight.swap_remove(i);
+                let mut resp = match ack.result {
                     Ok(()) => ControlResponse::new(true, "ok"),
-                    Err(reason) => ControlResponse::new(false, &reason),
-                },
-            },
+                    Err(reason) => ControlResponse::new(false, reason),
+                };
+                resp.applied_at_s = ack.applied_at_s;
+                let _ = f.request.send_copy(resp);
+            }
+        }
+        let now = Instant::now();
+        let mut i = 0;
+        while i < self.in_flight.len() {
+            if self.in_flight[i].deadline.is_some_and(|d| now > d) {
+                let f = self.in_flight.swap_remove(i);
+                let _ = f.request.send_copy(ControlResponse::new(
+                    false,
+                    "the RT thread did not acknowledge within 500 ms",
+                ));
+            } else {
+                i += 1;
+            }
         }
     }
 
-    fn send(&mut self, cmd: RtCommand) -> Result<(), String> {
-        let id = self.next_id;
-        self.next_id += 1;
-        self.commands
-            .push((id, cmd))
-            .map_err(|_| "the RT thread's request queue is full".to_string())?;
-        let end = Instant::now() + Duration::from_millis(500);
-        while Instant::now() < end {
-            while let Ok(ack) = self.acks.pop() {
-                if ack.id == id {
-                    return ack.result.map_err(|r| r.to_string());
+    /// Requests waiting for the RT thread (scheduled or not yet acknowledged).
+    pub fn in_flight(&self) -> usize {
+        self.in_flight.len()
+    }
+
+    fn take(&mut self, req: &ControlRequest, shared: &Shared, hist: &TimingHistograms) -> Taken {
+        match req.kind {
+            k::LIST_PLUGINS => Taken::answer(true, &self.plugins_json(shared)),
+            k::STATUS => {
+                Taken::answer(true, &status_json(shared, hist, &self.plugins_json(shared)))
+            }
+            _ => {
+                if !req.apply_at_s.is_finite() || req.apply_at_s < 0.0 {
+                    return Taken::answer(
+                        false,
+                        &format!(
+                            "apply_at_s must be a HAL time >= 0 s (0 = at once), got {}",
+                            req.apply_at_s
+                        ),
+                    );
+                }
+                match validate(req, &self.plugins, &self.bounds) {
+                    Err(reason) => Taken::answer(false, &reason),
+                    Ok(cmd) => {
+                        let id = self.next_id;
+                        self.next_id += 1;
+                        let item = ControlItem {
+                            id,
+                            cmd,
+                            apply_at_s: req.apply_at_s,
+                        };
+                        match self.commands.push(item) {
+                            Ok(()) => Taken::Sent(id),
+                            Err(_) => Taken::answer(false, "the RT thread's request queue is full"),
+                        }
+                    }
                 }
             }
-            std::thread::sleep(Duration::from_micros(200));
         }
-        Err("the RT thread did not acknowledge within 500 ms".into())
     }
 
     fn plugins_json(&self, shared: &Shared) -> String {
@@ -280,6 +335,20 @@ impl ControlServer {
             })
             .collect();
         serde_json::Value::Array(list).to_string()
+    }
+}
+
+/// What [`ControlServer::poll`] did with a request.
+enum Taken {
+    /// Answered here (a query, or refused).
+    Answer(Box<ControlResponse>),
+    /// Handed to the RT thread under this id.
+    Sent(u64),
+}
+
+impl Taken {
+    fn answer(ok: bool, text: &str) -> Taken {
+        Taken::Answer(Box::new(ControlResponse::new(ok, text)))
     }
 }
 

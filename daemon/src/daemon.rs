@@ -166,8 +166,8 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
     let shared = Arc::new(Shared::default());
     let (producer, mut consumer) = rtrb::RingBuffer::new(8192);
     let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::new(2048);
-    let (command_tx, command_rx) = rtrb::RingBuffer::new(64);
-    let (ack_tx, ack_rx) = rtrb::RingBuffer::new(64);
+    let (command_tx, command_rx) = rtrb::RingBuffer::new(512);
+    let (ack_tx, ack_rx) = rtrb::RingBuffer::new(512);
     let channels = RtChannels {
         timing: producer,
         telemetry: telemetry_tx,

@@ -56,6 +56,32 @@ pub enum RtCommand {
     Plugin(PluginRequest),
 }
 
+/// A command on its way to the RT thread, with its id and when it takes effect.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlItem {
+    /// Id the acknowledgement carries back.
+    pub id: u64,
+    /// What to do.
+    pub cmd: RtCommand,
+    /// HAL time (s) from which it applies; 0 or a past time = at once
+    /// (see `chiron_ipc_types::control::ControlRequest::apply_at_s`).
+    pub apply_at_s: f64,
+}
+
+impl ControlItem {
+    /// An item applied as soon as the RT thread sees it.
+    pub fn now(id: u64, cmd: RtCommand) -> Self {
+        ControlItem {
+            id,
+            cmd,
+            apply_at_s: 0.0,
+        }
+    }
+}
+
+/// Scheduled items the RT thread holds at once (fixed storage: the RT path never allocates).
+pub const MAX_SCHEDULED: usize = chiron_ipc_types::service::MAX_PENDING_CONTROL_REQUESTS;
+
 /// The RT thread's answer to an [`RtCommand`] with the same id.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RtAck {
@@ -63,6 +89,9 @@ pub struct RtAck {
     pub id: u64,
     /// Outcome (a static reason when refused).
     pub result: Result<(), &'static str>,
+    /// HAL time (s) of the state before whose cycle it was applied (the last answered state for
+    /// one applied between cycles); 0 when refused before being applied.
+    pub applied_at_s: f64,
 }
 
 /// The lock-free queues between the RT thread and the non-RT threads.
@@ -71,8 +100,8 @@ pub struct RtChannels {
     pub timing: rtrb::Producer<CycleTiming>,
     /// Telemetry samples out.
     pub telemetry: rtrb::Producer<Telemetry>,
-    /// Control commands in (id, command).
-    pub commands: rtrb::Consumer<(u64, RtCommand)>,
+    /// Control commands in.
+    pub commands: rtrb::Consumer<ControlItem>,
     /// Acknowledgements out.
     pub acks: rtrb::Producer<RtAck>,
 }
@@ -121,6 +150,8 @@ pub struct RtLoop {
     out: [JointSetpoint; MAX_JOINTS],
     recent_misses: [u64; 2],
     window_start_cycle: u64,
+    /// Items waiting for their HAL time (`None` = free slot).
+    scheduled: [Option<ControlItem>; MAX_SCHEDULED],
 }
 
 /// Result of waiting for a state sample.
@@ -152,6 +183,7 @@ impl RtLoop {
             dynamics,
             telemetry: Telemetry::zeroed(),
             restart_running: false,
+            scheduled: [None; MAX_SCHEDULED],
             fault: false,
             map_fault: false,
             state: RobotState::zeroed(),
@@ -306,6 +338,7 @@ impl RtLoop {
             return;
         }
         self.last_sequence = header.sequence;
+        self.apply_due(header.hal_time_s);
         if !self.hal_present {
             self.hal_present = true;
         }
@@ -338,6 +371,10 @@ impl RtLoop {
     }
 
     fn new_epoch(&mut self, epoch: u64) {
+        // The first HAL's clock is the one scheduled requests were written against.
+        if self.epoch != 0 {
+            self.drop_scheduled();
+        }
         self.epoch = epoch;
         self.map = None;
         self.last_sequence = 0;
@@ -460,56 +497,119 @@ impl RtLoop {
         }
     }
 
-    /// Applies the control service's commands (start/stop/requests) and acknowledges them.
+    /// Takes the control service's commands: applies those due now (start/stop/requests) and
+    /// acknowledges them; keeps scheduled ones for [`RtLoop::apply_due`].
     fn apply_commands(&mut self) {
-        while let Ok((id, cmd)) = self.channels.commands.pop() {
-            let result = match cmd {
-                RtCommand::Start(i) => match self.plugins.get_mut(i) {
-                    Some(slot) if slot.state == PluginState::Running => Ok(()),
-                    Some(slot) => {
-                        slot.want_running = true;
-                        if self.fault {
-                            self.fault = false;
-                            self.set_state(if self.hal_present {
-                                LoopState::Running
-                            } else {
-                                LoopState::WaitingForHal
-                            });
-                        }
-                        Ok(())
-                    }
-                    None => Err("no such plugin"),
-                },
-                RtCommand::Stop(i) => match self.plugins.get_mut(i) {
-                    Some(slot) => {
-                        slot.want_running = false;
-                        if slot.state == PluginState::Running {
-                            slot.plugin.stop();
-                            slot.state = PluginState::Stopped;
-                            // The plugins still running take over from the current posture.
-                            self.restart_running = true;
-                        }
-                        Ok(())
-                    }
-                    None => Err("no such plugin"),
-                },
-                RtCommand::Plugin(req) => {
-                    // Every plugin that understands the request gets it (a stopped one keeps it
-                    // for when it starts); it is accepted when any of them accepts it.
-                    let mut result = Err("no configured plugin accepts this request");
-                    for slot in &mut self.plugins {
-                        match (slot.plugin.handle(&req), result) {
-                            (Some(Ok(())), _) => result = Ok(()),
-                            (Some(Err(e)), Err(_)) => result = Err(e),
-                            _ => {}
-                        }
-                    }
-                    result
+        let now_s = self.state.header.hal_time_s;
+        while let Ok(item) = self.channels.commands.pop() {
+            if item.apply_at_s > 0.0 && !self.is_due(item.apply_at_s, now_s) {
+                match self.scheduled.iter_mut().find(|s| s.is_none()) {
+                    Some(slot) => *slot = Some(item),
+                    None => self.ack(item.id, Err("too many scheduled requests"), 0.0),
                 }
-            };
-            self.publish_plugin_states();
-            let _ = self.channels.acks.push(RtAck { id, result });
+                continue;
+            }
+            let result = self.execute(item.cmd);
+            self.ack(item.id, result, now_s);
         }
+    }
+
+    /// Whether an item for HAL time `at_s` applies to the state of HAL time `now_s`: within a
+    /// quarter period, so a time the HAL reaches by summing periods is not missed by rounding.
+    fn is_due(&self, at_s: f64, now_s: f64) -> bool {
+        at_s <= now_s + 0.25e-9 * self.period_ns as f64
+    }
+
+    /// Applies the scheduled items due at HAL time `now_s`, earliest first and, at equal times,
+    /// in the order they were sent (ids grow).
+    fn apply_due(&mut self, now_s: f64) {
+        loop {
+            let mut next: Option<(usize, f64, u64)> = None;
+            for (i, slot) in self.scheduled.iter().enumerate() {
+                if let Some(item) = slot
+                    && self.is_due(item.apply_at_s, now_s)
+                    && next.is_none_or(|(_, at, id)| (item.apply_at_s, item.id) < (at, id))
+                {
+                    next = Some((i, item.apply_at_s, item.id));
+                }
+            }
+            let Some((i, _, _)) = next else { return };
+            if let Some(item) = self.scheduled[i].take() {
+                let result = self.execute(item.cmd);
+                self.ack(item.id, result, now_s);
+            }
+        }
+    }
+
+    /// Refuses every scheduled item (a new HAL restarts its clock: their times mean nothing).
+    fn drop_scheduled(&mut self) {
+        for i in 0..MAX_SCHEDULED {
+            if let Some(item) = self.scheduled[i].take() {
+                self.ack(
+                    item.id,
+                    Err("a new HAL started before the request's time"),
+                    0.0,
+                );
+            }
+        }
+    }
+
+    fn ack(&mut self, id: u64, result: Result<(), &'static str>, applied_at_s: f64) {
+        let _ = self.channels.acks.push(RtAck {
+            id,
+            result,
+            applied_at_s: if result.is_ok() { applied_at_s } else { 0.0 },
+        });
+    }
+
+    /// Carries out one command.
+    fn execute(&mut self, cmd: RtCommand) -> Result<(), &'static str> {
+        let result = match cmd {
+            RtCommand::Start(i) => match self.plugins.get_mut(i) {
+                Some(slot) if slot.state == PluginState::Running => Ok(()),
+                Some(slot) => {
+                    slot.want_running = true;
+                    if self.fault {
+                        self.fault = false;
+                        self.set_state(if self.hal_present {
+                            LoopState::Running
+                        } else {
+                            LoopState::WaitingForHal
+                        });
+                    }
+                    Ok(())
+                }
+                None => Err("no such plugin"),
+            },
+            RtCommand::Stop(i) => match self.plugins.get_mut(i) {
+                Some(slot) => {
+                    slot.want_running = false;
+                    if slot.state == PluginState::Running {
+                        slot.plugin.stop();
+                        slot.state = PluginState::Stopped;
+                        // The plugins still running take over from the current posture.
+                        self.restart_running = true;
+                    }
+                    Ok(())
+                }
+                None => Err("no such plugin"),
+            },
+            RtCommand::Plugin(req) => {
+                // Every plugin that understands the request gets it (a stopped one keeps it
+                // for when it starts); it is accepted when any of them accepts it.
+                let mut result = Err("no configured plugin accepts this request");
+                for slot in &mut self.plugins {
+                    match (slot.plugin.handle(&req), result) {
+                        (Some(Ok(())), _) => result = Ok(()),
+                        (Some(Err(e)), Err(_)) => result = Err(e),
+                        _ => {}
+                    }
+                }
+                result
+            }
+        };
+        self.publish_plugin_states();
+        result
     }
 
     fn push_telemetry(&mut self, wake_ns: u64, publish_ns: u64) {

@@ -13,7 +13,7 @@ use chiron_daemon::daemon::build_plugins;
 use chiron_daemon::plugin::PluginRequest;
 use chiron_daemon::ports::RtPorts;
 use chiron_daemon::robot::RobotDescription;
-use chiron_daemon::rt_loop::{LoopConfig, RtChannels, RtCommand, RtLoop};
+use chiron_daemon::rt_loop::{ControlItem, LoopConfig, RtAck, RtChannels, RtCommand, RtLoop};
 use chiron_daemon::shared::Shared;
 use chiron_hal::clock::monotonic_ns;
 use chiron_hal::ports::HalPorts;
@@ -114,6 +114,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     state.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
     state.imu.linear_acceleration = [0.0, 0.0, 9.81];
     let mut answered = 0usize;
+    let mut acks: Vec<RtAck> = Vec::new();
     let mut cycle = |rt: &mut RtLoop, seq: u64, count: bool| {
         for (h, m) in (0..n).rev().enumerate() {
             state.joints[h].position = homing[m] + 1e-3 * ((seq as f64) * 0.01).sin();
@@ -145,7 +146,9 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         });
         while timing_rx.pop().is_ok() {}
         while telemetry_rx.pop().is_ok() {}
-        while ack_rx.pop().is_ok() {}
+        while let Ok(a) = ack_rx.pop() {
+            acks.push(a); // not counted: COUNTING is off here
+        }
     };
     for seq in 1..=300 {
         cycle(&mut rt, seq, false);
@@ -165,7 +168,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         if seq == 700 {
             // Requests applied by the RT thread are part of the counted path too.
             command_tx
-                .push((
+                .push(ControlItem::now(
                     1,
                     RtCommand::Plugin(PluginRequest::SetDrive {
                         values: [0.2, 0.0, 0.0],
@@ -173,13 +176,13 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
                 ))
                 .unwrap();
             command_tx
-                .push((
+                .push(ControlItem::now(
                     2,
                     RtCommand::Plugin(PluginRequest::SetAttitudeEnabled(true)),
                 ))
                 .unwrap();
             command_tx
-                .push((
+                .push(ControlItem::now(
                     3,
                     RtCommand::Plugin(PluginRequest::SetStiffness {
                         leg: 0,
@@ -187,11 +190,45 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
                     }),
                 ))
                 .unwrap();
+            // Scheduled ones: held (in fixed storage) until their HAL time, earliest first,
+            // equal times in the order sent.
+            let drive = |vx| {
+                RtCommand::Plugin(PluginRequest::SetDrive {
+                    values: [vx, 0.0, 0.0],
+                })
+            };
+            for (id, seq_at) in [(4, 730u64), (5, 720), (6, 720)] {
+                command_tx
+                    .push(ControlItem {
+                        id,
+                        cmd: drive(0.1),
+                        apply_at_s: seq_at as f64 * 0.002,
+                    })
+                    .unwrap();
+            }
         }
         cycle(&mut rt, seq, true);
     }
     let allocations = ALLOCATIONS.load(Ordering::SeqCst);
     assert_eq!(answered, 1300, "every state answered");
+    let order: Vec<(u64, bool, f64)> = acks
+        .iter()
+        .map(|a| (a.id, a.result.is_ok(), a.applied_at_s))
+        .collect();
+    assert_eq!(order.len(), 6, "{order:?}");
+    assert!(order[..3].iter().all(|&(_, ok, _)| ok), "{order:?}");
+    let scheduled: Vec<(u64, bool, f64)> = order[3..].to_vec();
+    assert_eq!(
+        scheduled
+            .iter()
+            .map(|&(id, ok, _)| (id, ok))
+            .collect::<Vec<_>>(),
+        vec![(5, true), (6, true), (4, true)],
+        "{order:?}"
+    );
+    for (&(_, _, at), seq) in scheduled.iter().zip([720u64, 720, 730]) {
+        assert!((at - seq as f64 * 0.002).abs() < 1e-12, "{order:?}");
+    }
 
     // iceoryx2's own cost of publishing one sample (loan + send), measured on the HAL's state
     // publisher: the only allocation the RT loop is allowed.

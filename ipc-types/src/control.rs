@@ -2,6 +2,13 @@
 //! monitors ask `chirond` to start/stop plugins, change gains, references and the drive
 //! command. Requests are validated by the daemon's non-RT thread, handed to the RT thread
 //! through a lock-free queue and answered once the RT thread has applied (or refused) them.
+//!
+//! A request may be **scheduled**: with [`ControlRequest::apply_at_s`] > 0 the RT thread holds
+//! it until the first state sample whose HAL time reaches that value and applies it before
+//! computing that cycle's command, so a script (the experiment runner) gets the same result on
+//! every run however fast it sends. Requests due at the same time apply in the order they
+//! were sent. The answer comes when the request has been applied, with the HAL time it took
+//! effect at ([`ControlResponse::applied_at_s`]).
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -37,7 +44,7 @@ pub mod request_kind {
 /// A request to `chirond`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("chiron::ControlRequest_v1")]
+#[type_name("chiron::ControlRequest_v2")]
 pub struct ControlRequest {
     /// One of [`request_kind`].
     pub kind: u32,
@@ -47,17 +54,24 @@ pub struct ControlRequest {
     pub name: [u8; crate::PLUGIN_NAME_LEN],
     /// Numeric arguments (see [`request_kind`]); unused ones are 0.
     pub values: [f64; 8],
+    /// HAL time (s, [`crate::StateHeader::hal_time_s`]: simulated time for simulators) at
+    /// which the request takes effect; 0 (or a time already past) = at once. Ignored by
+    /// `LIST_PLUGINS` and `STATUS`.
+    pub apply_at_s: f64,
 }
 
 /// The answer to a [`ControlRequest`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("chiron::ControlResponse_v1")]
+#[type_name("chiron::ControlResponse_v2")]
 pub struct ControlResponse {
     /// 1 = done, 0 = refused.
     pub ok: u32,
     /// Bytes used in `text`.
     pub text_len: u32,
+    /// HAL time (s) of the state sample before whose cycle the request was applied; 0 when it
+    /// was not applied by the RT thread (refused, or a query).
+    pub applied_at_s: f64,
     /// The refusal's reason, or the requested data (JSON), UTF-8.
     pub text: [u8; RESPONSE_TEXT_LEN],
 }
@@ -70,7 +84,14 @@ impl ControlRequest {
             leg: 0,
             name: [0; crate::PLUGIN_NAME_LEN],
             values: [0.0; 8],
+            apply_at_s: 0.0,
         }
+    }
+
+    /// The same request, scheduled for HAL time `t_s` (s).
+    pub fn at(mut self, t_s: f64) -> Self {
+        self.apply_at_s = t_s;
+        self
     }
 
     /// The plugin name.
@@ -91,6 +112,7 @@ impl ControlResponse {
         ControlResponse {
             ok: ok as u32,
             text_len: end as u32,
+            applied_at_s: 0.0,
             text: buf,
         }
     }
@@ -117,10 +139,10 @@ mod tests {
 
     #[test]
     fn layout_is_pinned() {
-        assert_eq!(std::mem::size_of::<ControlRequest>(), 8 + 24 + 64);
+        assert_eq!(std::mem::size_of::<ControlRequest>(), 8 + 24 + 64 + 8);
         assert_eq!(
             std::mem::size_of::<ControlResponse>(),
-            8 + RESPONSE_TEXT_LEN
+            8 + 8 + RESPONSE_TEXT_LEN
         );
     }
 }

@@ -229,6 +229,11 @@ pub fn wait_event(
     matches!(listener.try_wait(|_| {}), Ok(n) if n > 0)
 }
 
+/// Requests one client may have waiting for their answer at a time: a script schedules its
+/// requests ahead of time ([`crate::control::ControlRequest::apply_at_s`]) and each stays
+/// outstanding until the RT thread applies it. The daemon's RT thread holds as many.
+pub const MAX_PENDING_CONTROL_REQUESTS: usize = 64;
+
 /// The control service: request-response, one server (the daemon), a few clients.
 pub type Control = iceoryx2::service::port_factory::request_response::PortFactory<
     Ipc,
@@ -244,7 +249,7 @@ pub fn control(node: &Node<Ipc>, names: &ServiceNames) -> Result<Control, OpenEr
         .request_response::<crate::control::ControlRequest, crate::control::ControlResponse>()
         .max_servers(1)
         .max_clients(8)
-        .max_active_requests_per_client(2)
+        .max_active_requests_per_client(MAX_PENDING_CONTROL_REQUESTS)
         .max_response_buffer_size(2)
         .open_or_create()
         .map_err(|e| fail(&names.control, e))

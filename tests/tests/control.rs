@@ -2,7 +2,7 @@
 //! time through `chironctl`, invalid requests refused without effect, the attitude safety limit
 //! leading to the daemon's safe state.
 
-use chiron_ipc_types::{JointMode, LoopState};
+use chiron_ipc_types::{JointMode, LoopState, RobotState};
 use chiron_system_tests::{Monitor, Proc, Scratch, bin, unique_prefix};
 use std::time::Duration;
 
@@ -125,6 +125,91 @@ fn plugins_start_stop_and_switch_while_the_loop_runs() {
             .contains("unknown plugin 'no_such_plugin'"),
         "{v}"
     );
+    h.stop(5 * SECOND);
+    assert_eq!(d.stop(5 * SECOND), Some(0));
+}
+
+#[test]
+fn a_scheduled_request_applies_at_its_hal_time_and_blocks_nobody() {
+    let prefix = unique_prefix("scheduled");
+    let dir = Scratch::new("scheduled");
+    let cfg = config(&dir, false);
+    let mut mon = Monitor::new(&prefix);
+    let mut d = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &["--config", &cfg],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    let mut h = Proc::start(
+        "dummy-hal",
+        &bin("chiron-dummy-hal"),
+        &["--prio", "70"],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    mon.wait_daemon("homing running", 10 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
+    });
+    let mut states = Vec::new();
+    let hal_time = |mon: &mut Monitor, states: &mut Vec<RobotState>| {
+        states.clear();
+        mon.states(states);
+        states.last().map(|s| s.header.hal_time_s)
+    };
+    let t0 = (0..200)
+        .find_map(|_| {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+            hal_time(&mut mon, &mut states)
+        })
+        .expect("states flow");
+    let at = t0 + 1.5;
+
+    // Scheduled start, sent now, answered only when applied.
+    let sched = std::process::Command::new(bin("chironctl"))
+        .args(["--json", "--timeout", "10", "--at", &format!("{at}")])
+        .args(["start", "impedance_control"])
+        .env("CHIRON_SERVICE_PREFIX", &prefix)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run chironctl");
+    // Meanwhile the service answers others, and nothing has changed yet.
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let (code, status, err) = ctl(&prefix, &["status"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(plugin_state(&status, "impedance_control"), "stopped");
+    let before = hal_time(&mut mon, &mut states).unwrap();
+    assert!(
+        before < at,
+        "the test itself was too slow ({before} >= {at})"
+    );
+
+    let out = sched.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let applied = v["applied_at_s"].as_f64().unwrap();
+    assert!(
+        applied >= at - 0.0005 && applied < at + 0.002 + 1e-9,
+        "asked for {at} s, applied at {applied} s"
+    );
+    let (_, status, _) = ctl(&prefix, &["status"]);
+    assert_eq!(plugin_state(&status, "impedance_control"), "running");
+
+    // A time already past applies at once; a bad time is refused.
+    let (code, v, err) = ctl(&prefix, &["--at", "0.001", "stop", "impedance_control"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(v["applied_at_s"].as_f64().unwrap() > at, "{v}");
+    let (code, _, err) = ctl(&prefix, &["--at", "-1", "stop", "impedance_control"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("--at must be a HAL time"), "{err}");
     h.stop(5 * SECOND);
     assert_eq!(d.stop(5 * SECOND), Some(0));
 }

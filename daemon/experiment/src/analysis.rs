@@ -75,6 +75,9 @@ pub struct RunRecord {
     pub daemon: Vec<DaemonSample>,
     /// Telemetry samples lost (sequence gaps seen by the recorder).
     pub telemetry_lost: u64,
+    /// Scheduled control requests the daemon applied after their time (0 for a run that
+    /// commanded exactly what its plan says, when it says).
+    pub late_requests: u64,
     /// The run ended as planned (false: cut short by an error).
     pub complete: bool,
 }
@@ -96,10 +99,22 @@ fn put(m: &mut Metrics, name: &str, v: Option<f64>) {
 /// Computes every metric that applies to `rec` (experiment `exp`).
 pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     let mut m = Metrics::new();
-    let sim = rec.sim.after(rec.t_ctrl_s);
     let s = &rec.spec;
+    // The run's window: controller start to its planned end (the simulator runs on for a
+    // moment while the runner stops it; those samples are not part of the run).
+    let sim = {
+        let mut w = rec.sim.after(rec.t_ctrl_s);
+        let end = rec.t_ctrl_s + s.duration_s + 1e-9;
+        let n = w.time_s.iter().position(|&t| t > end).unwrap_or(w.len());
+        w.truncate(n);
+        w
+    };
     m.insert("samples".into(), Metric::Num(sim.len() as f64));
     m.insert("complete".into(), Metric::Bool(rec.complete));
+    m.insert(
+        "late_control_requests".into(),
+        Metric::Num(rec.late_requests as f64),
+    );
     put(
         &mut m,
         "duration_s",
@@ -198,7 +213,7 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     let d: Vec<&DaemonSample> = rec
         .daemon
         .iter()
-        .filter(|x| x.time_s >= rec.t_ctrl_s)
+        .filter(|x| x.time_s >= rec.t_ctrl_s && x.time_s <= rec.t_ctrl_s + s.duration_s + 1e-9)
         .collect();
     let compute: Vec<f64> = d.iter().map(|x| x.compute_us).collect();
     let wake: Vec<f64> = d.iter().map(|x| x.wake_us).collect();

@@ -196,6 +196,39 @@ impl Drop for Proc {
 
 type ControlClientPort =
     iceoryx2::port::client::Client<Ipc, ControlRequest, (), ControlResponse, ()>;
+type PendingControl =
+    iceoryx2::pending_response::PendingResponse<Ipc, ControlRequest, (), ControlResponse, ()>;
+
+/// Simulation time ahead of its HAL time at which a scheduled request is sent, s: the daemon
+/// holds it and applies it exactly at its time, so the runner's own pace never matters.
+pub const SCHEDULE_LEAD_S: f64 = 1.0;
+
+/// Scheduled requests the runner keeps waiting for their answer at most (below the control
+/// service's per-client limit).
+const MAX_OUTSTANDING: usize = chiron_ipc_types::service::MAX_PENDING_CONTROL_REQUESTS - 8;
+
+/// Period of the drive ramp's velocity updates, s of simulation time.
+pub const DRIVE_UPDATE_S: f64 = 0.05;
+
+/// One request of a run's plan: what it is called in errors, when it applies.
+#[derive(Debug, Clone)]
+pub struct PlannedRequest {
+    /// Name in errors (`SET_STIFFNESS leg 2`, …).
+    pub what: String,
+    /// HAL (simulation) time at which it applies, s.
+    pub at_s: f64,
+    /// The request (its `apply_at_s` is `at_s`).
+    pub req: ControlRequest,
+    /// A refusal is expected and harmless (stopping homing that has stopped by itself).
+    pub may_refuse: bool,
+}
+
+/// A planned request sent and waiting for its answer.
+struct Outstanding {
+    plan: PlannedRequest,
+    pending: PendingControl,
+    sent: Instant,
+}
 type TelemetrySub = iceoryx2::port::subscriber::Subscriber<Ipc, Telemetry, ()>;
 
 /// The runner's side of the daemon's services: control client and telemetry recorder.
@@ -206,6 +239,9 @@ struct Link {
     samples: Vec<DaemonSample>,
     last_seq: Option<u64>,
     lost: u64,
+    outstanding: Vec<Outstanding>,
+    /// Scheduled requests applied later than their time (the runner sent them too late).
+    late: u64,
 }
 
 fn err(what: &str, e: impl std::fmt::Debug) -> anyhow::Error {
@@ -230,6 +266,8 @@ impl Link {
             samples: Vec::new(),
             last_seq: None,
             lost: 0,
+            outstanding: Vec::new(),
+            late: 0,
         })
     }
 
@@ -294,6 +332,64 @@ impl Link {
             self.drain().map_err(RunError::Other)?;
             std::thread::sleep(Duration::from_micros(500));
         }
+    }
+}
+
+impl Link {
+    /// Sends a planned request without waiting; its answer is checked by [`Link::collect`].
+    fn send_planned(&mut self, plan: PlannedRequest) -> Result<(), RunError> {
+        let pending =
+            self.client
+                .send_copy(plan.req.at(plan.at_s))
+                .map_err(|e| RunError::Control {
+                    what: plan.what.clone(),
+                    reason: format!("send: {e:?}"),
+                })?;
+        self.outstanding.push(Outstanding {
+            plan,
+            pending,
+            sent: Instant::now(),
+        });
+        Ok(())
+    }
+
+    /// Checks the answers of sent planned requests: a refusal (unless harmless) or a request
+    /// unanswered for `timeout` is an error; one applied after its time counts as late.
+    fn collect(&mut self, timeout: Duration) -> Result<(), RunError> {
+        let mut i = 0;
+        while i < self.outstanding.len() {
+            let o = &self.outstanding[i];
+            let answer = o.pending.receive().map_err(|e| RunError::Control {
+                what: o.plan.what.clone(),
+                reason: format!("receive: {e:?}"),
+            })?;
+            match answer {
+                Some(r) => {
+                    let r: &ControlResponse = r.payload();
+                    if r.ok != 1 && !o.plan.may_refuse {
+                        return Err(RunError::Control {
+                            what: format!("{} at {:.3} s", o.plan.what, o.plan.at_s),
+                            reason: format!("refused: {}", r.text()),
+                        });
+                    }
+                    if r.ok == 1 && r.applied_at_s > o.plan.at_s + 0.5 * PERIOD_S {
+                        self.late += 1;
+                    }
+                    self.outstanding.swap_remove(i);
+                }
+                None if o.sent.elapsed() > timeout => {
+                    return Err(RunError::Control {
+                        what: format!("{} at {:.3} s", o.plan.what, o.plan.at_s),
+                        reason: format!(
+                            "no answer within {:.1} s of wall time",
+                            timeout.as_secs_f64()
+                        ),
+                    });
+                }
+                None => i += 1,
+            }
+        }
+        Ok(())
     }
 }
 
@@ -385,6 +481,7 @@ pub fn run_one(
         sim: SimTrace::default(),
         daemon: Vec::new(),
         telemetry_lost: 0,
+        late_requests: 0,
         complete: false,
     };
     let sim_csv = dir.join("sim.csv");
@@ -541,11 +638,12 @@ fn control_loop_inner(
 ) -> Result<(), RunError> {
     let mut now = 0.0f64;
     let mut last_new = Instant::now();
-    let mut started = false;
-    let mut t_ctrl = spec.settle_s;
-    let mut step_done = spec.step.is_none();
-    let mut att_done = spec.attitude_on_at_s.is_none();
-    let mut next_drive = 0.0f64;
+    // Every request of the run, at its simulation time: sent ahead, applied by the daemon at
+    // exactly that time, so two runs with the same seed command the same thing on the same
+    // cycle.
+    let plan = run_plan(spec);
+    let mut next = 0usize;
+    rec.t_ctrl_s = spec.settle_s;
     let end = spec.settle_s + spec.duration_s;
     loop {
         if let Some(status) = daemon.exited() {
@@ -583,58 +681,23 @@ fn control_loop_inner(
         {
             let _ = daemon.child.kill();
         }
-        if !started && now >= spec.settle_s {
-            start_controller(spec, link)?;
-            started = true;
-            t_ctrl = now;
-            rec.t_ctrl_s = now;
+        while next < plan.len()
+            && plan[next].at_s <= now + SCHEDULE_LEAD_S
+            && link.outstanding.len() < MAX_OUTSTANDING
+        {
+            link.send_planned(plan[next].clone())?;
+            next += 1;
         }
-        if started {
-            let tc = now - t_ctrl;
-            if !step_done
-                && let Some(st) = &spec.step
-                && tc >= st.at_s
-            {
-                link.request(
-                    "SET_REFERENCE_OFFSET",
-                    values_req(request_kind::SET_REFERENCE_OFFSET, st.leg, &st.offset_m),
-                    Duration::from_secs(2),
-                )?;
-                step_done = true;
-            }
-            if !att_done
-                && let Some(on) = spec.attitude_on_at_s
-                && tc >= on
-            {
-                link.request(
-                    "SET_ATTITUDE_ENABLED",
-                    values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[1.0]),
-                    Duration::from_secs(2),
-                )?;
-                att_done = true;
-            }
-            if let Some(dr) = &spec.drive
-                && tc >= next_drive
-            {
-                let v = if tc < dr.start_s {
-                    0.0
-                } else {
-                    dr.speed_m_s * ((tc - dr.start_s) / dr.ramp_s).min(1.0)
-                };
-                link.request(
-                    "SET_DRIVE",
-                    values_req(request_kind::SET_DRIVE, 0, &[v, 0.0, 0.0]),
-                    Duration::from_secs(2),
-                )?;
-                next_drive = tc + 0.05;
-            }
+        link.collect(Duration::from_secs(20))?;
+        rec.late_requests = link.late;
+        if now >= spec.settle_s {
             if let Some(last) = link.samples.last()
                 && (last.roll_pitch[0].abs() > spec.fall_limit_rad
                     || last.roll_pitch[1].abs() > spec.fall_limit_rad)
             {
                 return Ok(()); // fell: nothing more to learn from this run
             }
-            if tc >= spec.duration_s {
+            if now >= end {
                 return Ok(());
             }
         }
@@ -642,68 +705,119 @@ fn control_loop_inner(
     }
 }
 
-fn start_controller(spec: &RunSpec, link: &mut Link) -> Result<(), RunError> {
-    let t = Duration::from_secs(3);
-    // Homing may have stopped by itself; a refusal here is not an error.
-    let _ = link.request(
-        "STOP_PLUGIN homing",
+/// Every control request of a run with its simulation time, in time order (equal times in
+/// the order they must apply): the controller's start and gains at the end of homing, the
+/// reference step, the attitude switch and the drive ramp's velocity updates.
+pub fn run_plan(spec: &RunSpec) -> Vec<PlannedRequest> {
+    let t_ctrl = spec.settle_s;
+    let mut plan: Vec<PlannedRequest> = controller_requests(spec)
+        .into_iter()
+        .map(|(what, req, may_refuse)| PlannedRequest {
+            what,
+            at_s: t_ctrl,
+            req,
+            may_refuse,
+        })
+        .collect();
+    if let Some(st) = &spec.step {
+        plan.push(PlannedRequest {
+            what: "SET_REFERENCE_OFFSET".into(),
+            at_s: t_ctrl + st.at_s,
+            req: values_req(request_kind::SET_REFERENCE_OFFSET, st.leg, &st.offset_m),
+            may_refuse: false,
+        });
+    }
+    if let Some(on) = spec.attitude_on_at_s {
+        plan.push(PlannedRequest {
+            what: "SET_ATTITUDE_ENABLED".into(),
+            at_s: t_ctrl + on,
+            req: values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[1.0]),
+            may_refuse: false,
+        });
+    }
+    if let Some(dr) = &spec.drive {
+        let updates = (spec.duration_s / DRIVE_UPDATE_S).floor() as usize;
+        for k in 0..=updates {
+            let tc = k as f64 * DRIVE_UPDATE_S;
+            let v = if tc < dr.start_s {
+                0.0
+            } else {
+                dr.speed_m_s * ((tc - dr.start_s) / dr.ramp_s).min(1.0)
+            };
+            plan.push(PlannedRequest {
+                what: format!("SET_DRIVE {v:.3} m/s"),
+                // At tc = 0 this follows the controller's start: equal times keep plan order.
+                at_s: t_ctrl + tc,
+                req: values_req(request_kind::SET_DRIVE, 0, &[v, 0.0, 0.0]),
+                may_refuse: false,
+            });
+        }
+    }
+    // Stable: requests of equal time keep the order above.
+    plan.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    plan
+}
+
+/// The requests that start a run's controller: stop homing, start the plugin, set the
+/// stiffness and damping of Tables 4.1–4.3 on every leg and the attitude gains and switch.
+fn controller_requests(spec: &RunSpec) -> Vec<(String, ControlRequest, bool)> {
+    let mut out = vec![(
+        "STOP_PLUGIN homing".to_string(),
         plugin_req(request_kind::STOP_PLUGIN, "homing"),
-        t,
-    );
+        // Homing may have stopped by itself.
+        true,
+    )];
     let plugin = spec.controller.plugin();
-    link.request(
-        &format!("START_PLUGIN {plugin}"),
+    out.push((
+        format!("START_PLUGIN {plugin}"),
         plugin_req(request_kind::START_PLUGIN, plugin),
-        t,
-    )?;
+        false,
+    ));
     if let Controller::Impedance {
         stiffness,
         attitude,
     } = spec.controller
     {
         for leg in 0..4 {
-            link.request(
-                "SET_STIFFNESS",
+            out.push((
+                format!("SET_STIFFNESS leg {leg}"),
                 values_req(request_kind::SET_STIFFNESS, leg, &stiffness.values()),
-                t,
-            )?;
-            link.request(
-                "SET_DAMPING",
+                false,
+            ));
+            out.push((
+                format!("SET_DAMPING leg {leg}"),
                 values_req(
                     request_kind::SET_DAMPING,
                     leg,
                     &[Stiffness::DAMPING_RATIO; 6],
                 ),
-                t,
-            )?;
+                false,
+            ));
         }
-        if let Some(g) = attitude {
-            link.request(
-                "SET_ATTITUDE_GAINS",
-                values_req(
-                    request_kind::SET_ATTITUDE_GAINS,
-                    0,
-                    &[g.kp, g.zeta, g.kp, g.zeta],
-                ),
-                t,
-            )?;
-            let on = if spec.attitude_on_at_s.is_none() {
-                1.0
-            } else {
-                0.0
-            };
-            link.request(
-                "SET_ATTITUDE_ENABLED",
-                values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[on]),
-                t,
-            )?;
-        } else {
-            link.request(
-                "SET_ATTITUDE_ENABLED",
-                values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[0.0]),
-                t,
-            )?;
-        }
+        let on = match attitude {
+            Some(g) => {
+                out.push((
+                    "SET_ATTITUDE_GAINS".to_string(),
+                    values_req(
+                        request_kind::SET_ATTITUDE_GAINS,
+                        0,
+                        &[g.kp, g.zeta, g.kp, g.zeta],
+                    ),
+                    false,
+                ));
+                spec.attitude_on_at_s.is_none()
+            }
+            None => false,
+        };
+        out.push((
+            "SET_ATTITUDE_ENABLED".to_string(),
+            values_req(
+                request_kind::SET_ATTITUDE_ENABLED,
+                0,
+                &[if on { 1.0 } else { 0.0 }],
+            ),
+            false,
+        ));
     }
-    Ok(())
+    out
 }

@@ -16,6 +16,9 @@ fn temp_dir(tag: &str) -> PathBuf {
 /// driving at 1 m/s from t = 1 s.
 fn record(spec: &experiment::RunSpec, amp: f64, drops: usize) -> RunRecord {
     let n = 5000;
+    // The run's window covers every synthetic sample (controller from 0.5 s).
+    let mut spec = spec.clone();
+    spec.duration_s = n as f64 * 0.002 - 0.5;
     let mut sim = SimTrace::default();
     let mut daemon = Vec::new();
     for i in 0..n {
@@ -51,6 +54,7 @@ fn record(spec: &experiment::RunSpec, amp: f64, drops: usize) -> RunRecord {
         sim,
         daemon,
         telemetry_lost: 0,
+        late_requests: 0,
         complete: true,
     }
 }
@@ -236,6 +240,7 @@ fn step_metrics_from_daemon_telemetry() {
         sim,
         daemon,
         telemetry_lost: 0,
+        late_requests: 0,
         complete: true,
     };
     let m = analysis::run_metrics("step-ground", &rec);

@@ -69,14 +69,24 @@ fn missing_pieces(name: &str) -> Vec<String> {
 }
 
 fn run_short(name: &str, extra_env: &[(&str, &str)]) -> (std::process::Output, PathBuf) {
+    run_short_tagged(name, extra_env, "")
+}
+
+fn run_short_tagged(
+    name: &str,
+    extra_env: &[(&str, &str)],
+    tag: &str,
+) -> (std::process::Output, PathBuf) {
     let missing = missing_pieces(name);
     assert!(
         missing.is_empty(),
         "experiment '{name}' cannot run end to end; missing:\n  - {}",
         missing.join("\n  - ")
     );
-    let out_dir =
-        std::env::temp_dir().join(format!("chiron-exp-system-{name}-{}", std::process::id()));
+    let out_dir = std::env::temp_dir().join(format!(
+        "chiron-exp-system-{name}{tag}-{}",
+        std::process::id()
+    ));
     let _ = std::fs::remove_dir_all(&out_dir);
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_chiron-experiment"));
     cmd.args([name, "--short", "--seed", "3", "--out"])
@@ -100,7 +110,11 @@ fn in_bounds(name: &str, v: f64) -> bool {
         n if n.ends_with("_rad_s") => (0.0..=100.0).contains(&v),
         // Rates (events per second of driving): at most one event per 2 ms cycle.
         n if n.ends_with("_per_s") => (0.0..=500.0).contains(&v),
-        n if n.starts_with("contact_losses") || n == "samples" || n == "telemetry_lost" => {
+        n if n.starts_with("contact_losses")
+            || n == "samples"
+            || n == "telemetry_lost"
+            || n == "late_control_requests" =>
+        {
             v >= 0.0 && v.fract() == 0.0
         }
         "peak_fz_n" => (0.0..=1e5).contains(&v),
@@ -229,6 +243,50 @@ fn attitude_slopes_short() {
 #[test]
 fn demo_short() {
     system("demo");
+}
+
+/// Metrics of every run of a report, without the wall-clock timing ones (those measure this
+/// machine, not the robot).
+fn physical_metrics(dir: &Path) -> Vec<(String, serde_json::Map<String, serde_json::Value>)> {
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    json["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            let mut m = r["metrics"].as_object().unwrap().clone();
+            m.retain(|k, _| !k.ends_with("_us"));
+            (r["config"].as_str().unwrap().to_string(), m)
+        })
+        .collect()
+}
+
+#[test]
+fn the_same_seed_gives_the_same_numbers() {
+    // Control requests are scheduled at simulation times and the simulator runs in lockstep:
+    // two runs with one seed must command the same thing on the same cycle and measure the
+    // same robot, to the last digit.
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (out_a, dir_a) = run_short_tagged("step-ground", &[], "-a");
+    let (out_b, dir_b) = run_short_tagged("step-ground", &[], "-b");
+    for out in [&out_a, &out_b] {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let (a, b) = (physical_metrics(&dir_a), physical_metrics(&dir_b));
+    assert_eq!(a.len(), 3);
+    for ((ca, ma), (cb, mb)) in a.iter().zip(&b) {
+        assert_eq!(ca, cb);
+        assert_eq!(ma["late_control_requests"], 0.0, "{ca}: {ma:?}");
+        assert!(ma.contains_key("steady_error_m"), "{ca}: {ma:?}");
+        assert_eq!(ma, mb, "run {ca}: same seed, different numbers");
+    }
+    let _ = std::fs::remove_dir_all(&dir_a);
+    let _ = std::fs::remove_dir_all(&dir_b);
 }
 
 #[test]

@@ -25,6 +25,10 @@ struct Cli {
     /// Seconds to wait for the daemon's answer.
     #[arg(long, global = true, default_value_t = 2.0)]
     timeout: f64,
+    /// Apply the request at this HAL time, s (simulated time under a simulator); the answer
+    /// comes when it has been applied, so give `--timeout` room for the wait. 0: at once.
+    #[arg(long, global = true, default_value_t = 0.0)]
+    at: f64,
     #[command(subcommand)]
     command: Cmd,
 }
@@ -198,7 +202,14 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
             req.values[..4].copy_from_slice(&[*kp_roll, *zeta_roll, *kp_pitch, *zeta_pitch]);
         }
     }
-    let (ok, text) = request(&names, &req, Duration::from_secs_f64(cli.timeout.max(0.1)))?;
+    anyhow::ensure!(
+        cli.at.is_finite() && cli.at >= 0.0,
+        "--at must be a HAL time >= 0 s, got {}",
+        cli.at
+    );
+    req.apply_at_s = cli.at;
+    let (ok, text, applied_at_s) =
+        request(&names, &req, Duration::from_secs_f64(cli.timeout.max(0.1)))?;
     if !ok {
         if cli.json {
             println!("{}", serde_json::json!({"ok": false, "reason": text}));
@@ -207,22 +218,26 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
         }
         return Ok(ExitCode::from(1));
     }
-    print_answer(cli, &text);
+    print_answer(cli, &text, applied_at_s);
     Ok(ExitCode::SUCCESS)
 }
 
-fn print_answer(cli: &Cli, text: &str) {
+fn print_answer(cli: &Cli, text: &str, applied_at_s: f64) {
     let v: serde_json::Value =
         serde_json::from_str(text).unwrap_or(serde_json::Value::String(text.to_string()));
     if cli.json {
         println!(
             "{}",
             if v.is_string() {
-                serde_json::json!({"ok": true})
+                serde_json::json!({"ok": true, "applied_at_s": applied_at_s})
             } else {
                 v
             }
         );
+        return;
+    }
+    if v.is_string() && cli.at > 0.0 {
+        println!("ok: applied at HAL time {applied_at_s:.3} s");
         return;
     }
     match &cli.command {
@@ -278,23 +293,28 @@ fn request(
     names: &ServiceNames,
     req: &ControlRequest,
     timeout: Duration,
-) -> anyhow::Result<(bool, String)> {
+) -> anyhow::Result<(bool, String, f64)> {
     let node = service::create_node("chironctl")?;
     let client = service::control(&node, names)?
         .client_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("cannot create a client: {e:?}"))?;
     let end = Instant::now() + timeout;
-    // The first request may be sent before the server's connection is seen: retry until answered.
+    // The first request may be sent before the server's connection is seen: retry until
+    // answered. A scheduled request is answered only at its time, so it is sent once.
     while Instant::now() < end {
         let pending = client
             .send_copy(*req)
             .map_err(|e| anyhow::anyhow!("cannot send the request: {e:?}"))?;
-        let attempt_end = (Instant::now() + Duration::from_millis(700)).min(end);
+        let attempt_end = if req.apply_at_s > 0.0 {
+            end
+        } else {
+            (Instant::now() + Duration::from_millis(700)).min(end)
+        };
         while Instant::now() < attempt_end {
             if let Ok(Some(resp)) = pending.receive() {
                 let r = resp.payload();
-                return Ok((r.ok == 1, r.text().to_string()));
+                return Ok((r.ok == 1, r.text().to_string(), r.applied_at_s));
             }
             std::thread::sleep(Duration::from_millis(1));
         }
