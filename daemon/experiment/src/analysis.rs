@@ -513,6 +513,26 @@ fn raw_findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                 agrees: fell("rigid-10hz") == Some(true),
                 evidence: format!("rigid-10hz fell={:?}, time_to_fall_s={}", fell("rigid-10hz"), fmt_opt(get(runs, "rigid-10hz", "time_to_fall_s"))),
             });
+            let slow: Vec<String> = ["1hz", "0.25hz"]
+                .iter()
+                .flat_map(|tag| {
+                    ["low", "medium", "high"]
+                        .iter()
+                        .map(move |c| format!("{c}-{tag}"))
+                })
+                .filter(|c| runs.iter().any(|(r, _)| r == c))
+                .collect();
+            if !slow.is_empty() {
+                out.push(Finding {
+                    claim: "§4.3: at other settings of eq. 4.1 (lower frequencies) the impedance controller adapts at first but the robot eventually falls as the disturbance persists".into(),
+                    agrees: slow.iter().all(|c| fell(c) == Some(true)),
+                    evidence: slow
+                        .iter()
+                        .map(|c| format!("{c} fell={:?} time_to_fall_s={}", fell(c), fmt_opt(get(runs, c, "time_to_fall_s"))))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                });
+            }
             for tag in ["10hz", "1hz", "0.25hz"] {
                 let cs: Vec<String> = ["rigid", "low", "medium", "high"]
                     .iter()
