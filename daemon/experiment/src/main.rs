@@ -1,6 +1,7 @@
 //! `chiron-experiment NAME [--seed N] [--out DIR] [--list] [--short] [--real-time]`: runs one of
 //! the thesis's experiments (or `demo`) against `chiron-sim-hal` + `chirond` and writes the
-//! report folder.
+//! report folder. `all` runs the six experiments one after the other into `DIR/<name>` and
+//! writes `DIR/summary.md` with every run's key metrics and every finding.
 
 use chiron_experiment::experiment::{self, NAMES};
 use chiron_experiment::{report, runner};
@@ -14,7 +15,7 @@ use std::process::ExitCode;
 #[command(name = "chiron-experiment", version)]
 struct Cli {
     /// Experiment: step-lifted, step-ground, rough-terrain, moving-blocks, attitude-step,
-    /// attitude-slopes, or demo.
+    /// attitude-slopes, demo, or all (the six, one after the other).
     name: Option<String>,
     /// Seed of the random terrain parts.
     #[arg(long, default_value_t = 1)]
@@ -59,19 +60,72 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
-    let name = cli.name.ok_or_else(|| {
+    let name = cli.name.clone().ok_or_else(|| {
         anyhow::anyhow!(
             "no experiment named; one of: {} (or --list)",
             NAMES.join(", ")
         )
     })?;
+    if name == "all" {
+        return run_all(&cli);
+    }
     let exp = experiment::by_name(&name, cli.short).ok_or_else(|| {
-        anyhow::anyhow!("unknown experiment '{name}'; known: {}", NAMES.join(", "))
+        anyhow::anyhow!(
+            "unknown experiment '{name}'; known: {}, all",
+            NAMES.join(", ")
+        )
     })?;
-    let out = cli.out.unwrap_or_else(|| {
+    let out = cli.out.clone().unwrap_or_else(|| {
         PathBuf::from("experiments").join(format!("{}-seed{}", exp.name, cli.seed))
     });
+    let (_, failed) = run_one(&cli, &exp, &out)?;
+    Ok(if failed {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// The six experiments in the thesis's order, each into `OUT/<name>`, then `OUT/summary.md`.
+fn run_all(cli: &Cli) -> anyhow::Result<ExitCode> {
+    let out = cli
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("experiments").join(format!("all-seed{}", cli.seed)));
     report::prepare_out_dir(&out)?;
+    let mut reports = Vec::new();
+    let mut failed = Vec::new();
+    for name in NAMES.iter().filter(|n| **n != "demo") {
+        let exp = experiment::by_name(name, cli.short)
+            .ok_or_else(|| anyhow::anyhow!("internal: {name} has no definition"))?;
+        let (report, f) = run_one(cli, &exp, &out.join(name))?;
+        if f {
+            failed.push(*name);
+        }
+        reports.push(report);
+    }
+    let path = out.join("summary.md");
+    std::fs::write(&path, report::combined_markdown(&reports))
+        .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))?;
+    println!("all experiments: {}", path.display());
+    if failed.is_empty() {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        eprintln!(
+            "chiron-experiment: incomplete: {} (their reports are marked so)",
+            failed.join(", ")
+        );
+        Ok(ExitCode::from(1))
+    }
+}
+
+/// Runs one experiment into `out`, prints its summary; `true` when it was cut short.
+fn run_one(
+    cli: &Cli,
+    exp: &experiment::Experiment,
+    out: &std::path::Path,
+) -> anyhow::Result<(report::Report, bool)> {
+    report::prepare_out_dir(out)?;
     let cwd = std::env::current_dir()?;
     let repo = runner::find_repo_root(&cwd)
         .or_else(|| runner::find_repo_root(std::path::Path::new(env!("CARGO_MANIFEST_DIR"))))
@@ -114,7 +168,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         .progress_chars("=> "),
     );
     let mut last_run = usize::MAX;
-    let (report, failure) = chiron_experiment::run_experiment(&setup, &exp, &out, &mut |i, t| {
+    let (report, failure) = chiron_experiment::run_experiment(&setup, exp, out, &mut |i, t| {
         if i != last_run {
             bar.set_message(format!(
                 "{} ({}/{})",
@@ -131,15 +185,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     bar.finish_and_clear();
     let report = report?;
     print_summary(&report, exp.name);
-    if let Some(e) = failure {
+    if let Some(e) = &failure {
         eprintln!("chiron-experiment: error: {e:#}");
         eprintln!(
             "chiron-experiment: the partial report in {} is marked incomplete",
             out.display()
         );
-        return Ok(ExitCode::from(1));
     }
-    Ok(ExitCode::SUCCESS)
+    Ok((report, failure.is_some()))
 }
 
 fn print_summary(r: &report::Report, name: &str) {

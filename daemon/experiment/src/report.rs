@@ -404,3 +404,83 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
         }
     }
 }
+
+/// Columns of the combined table of [`combined_markdown`]: (metric, header).
+const COMBINED_COLUMNS: [(&str, &str); 14] = [
+    ("fell", "fell"),
+    ("time_to_fall_s", "fall at s"),
+    ("roll_iqr_rad", "roll IQR rad"),
+    ("roll_rate_iqr_rad_s", "roll-rate IQR rad/s"),
+    ("pitch_iqr_rad", "pitch IQR rad"),
+    ("contact_losses", "contact losses"),
+    ("cross_time_s", "cross s"),
+    ("rise_time_s", "rise s"),
+    ("overshoot_pct", "overshoot %"),
+    ("settling_time_s", "settling s"),
+    ("steady_error_m", "steady error m"),
+    ("z_track_rms_m", "z track RMS m"),
+    ("peak_fz_n", "peak Fz N"),
+    ("cycle_p99_us", "cycle p99 µs"),
+];
+
+/// One markdown document with the key metrics of every run of several experiments (one table
+/// per experiment, only the columns it measured) and every finding with its verdict.
+pub fn combined_markdown(reports: &[Report]) -> String {
+    use std::fmt::Write;
+    let mut md = String::from("# Chiron: the thesis's experiments, one run\n\n");
+    let agreed: usize = reports
+        .iter()
+        .map(|r| r.findings.iter().filter(|f| f.agrees).count())
+        .sum();
+    let total: usize = reports.iter().map(|r| r.findings.len()).sum();
+    let _ = writeln!(
+        md,
+        "{agreed} of {total} thesis findings reproduced; seed {}.\n",
+        reports.first().map(|r| r.seed).unwrap_or(0)
+    );
+    for r in reports {
+        let _ = writeln!(
+            md,
+            "## {}{}\n",
+            r.experiment,
+            if r.complete { "" } else { " (INCOMPLETE)" }
+        );
+        if let Some(e) = &r.error {
+            let _ = writeln!(md, "Error: {}\n", e.lines().next().unwrap_or(""));
+        }
+        let cols: Vec<(&str, &str)> = COMBINED_COLUMNS
+            .iter()
+            .copied()
+            .filter(|(k, _)| r.runs.iter().any(|run| run.metrics.contains_key(*k)))
+            .collect();
+        let _ = writeln!(
+            md,
+            "| config | {} |",
+            cols.iter().map(|c| c.1).collect::<Vec<_>>().join(" | ")
+        );
+        let _ = writeln!(md, "|---|{}", "---|".repeat(cols.len()));
+        for run in &r.runs {
+            let cells: Vec<String> = cols
+                .iter()
+                .map(|(k, _)| match run.metrics.get(*k) {
+                    Some(crate::analysis::Metric::Bool(b)) => (if *b { "yes" } else { "no" }).into(),
+                    Some(crate::analysis::Metric::Num(v)) => format!("{v:.4}"),
+                    None => "–".into(),
+                })
+                .collect();
+            let _ = writeln!(md, "| {} | {} |", run.config, cells.join(" | "));
+        }
+        md.push('\n');
+        for f in &r.findings {
+            let _ = writeln!(
+                md,
+                "- **{}** {} — {}",
+                if f.agrees { "agrees" } else { "DISAGREES" },
+                f.claim,
+                f.evidence
+            );
+        }
+        md.push('\n');
+    }
+    md
+}
