@@ -119,22 +119,28 @@ pub fn contact_losses(time_s: &[f64], fz: &[f64], threshold_n: f64) -> Vec<Conta
 }
 
 /// Figures of a step response of a signal `y` toward `target` from `initial` (same unit as
-/// `y`), times in s measured from the step.
+/// `y`), times in s measured from the step. Rise, overshoot and settling are measured against
+/// the response's own final value, as in the usual definition (MATLAB's `stepinfo`): a
+/// compliant leg that stops short of its reference (the steady error of eq. 3.6 on the
+/// ground) still has a rise and a settling time; how far short it stops is `steady_error`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepMetrics {
-    /// Time from 10 % to 90 % of the step (s); `None` if 90 % was never reached.
+    /// Time from 10 % to 90 % of the way to the final value (s); `None` if the response never
+    /// moved (final value within 5 % of the step of the start) or never got to 90 %.
     pub rise_time_s: Option<f64>,
-    /// Largest excursion beyond the target, in % of the step size (0 when never beyond).
+    /// Largest excursion beyond the final value, in % of the distance start → final value
+    /// (0 when never beyond, or when the response never moved).
     pub overshoot_pct: f64,
-    /// Time after the step from which `y` stays within the band around the target for good
-    /// (s); `None` if it is outside the band at the last sample.
+    /// Time after the step from which `y` stays within the band around the final value for
+    /// good (s); `None` if it is outside the band at the last sample or never moved.
     pub settling_time_s: Option<f64>,
-    /// |target − mean of y over the last 10 % of the window| (unit of y).
+    /// |target − final value| (unit of y); the final value is the mean of y over the last
+    /// 10 % of the window.
     pub steady_error: f64,
 }
 
 /// Step-response figures of `y(t)` after a step at `t_step` from `initial` to `target`;
-/// the settling band is `band` × |target − initial| (the thesis's A.2 uses 2 %: 0.02).
+/// the settling band is `band` × |final − initial| (the thesis's A.2 uses 2 %: 0.02).
 /// `None` when there are fewer than two samples after the step or the step size is 0.
 pub fn step_response(
     t: &[f64],
@@ -152,8 +158,21 @@ pub fn step_response(
     if idx.len() < 2 || size == 0.0 || !size.is_finite() {
         return None;
     }
-    // Normalised progress: 0 at the start, 1 at the target.
-    let prog = |i: usize| (y[i] - initial) / size;
+    let tail = (idx.len() / 10).max(1);
+    let final_value = idx[idx.len() - tail..].iter().map(|&i| y[i]).sum::<f64>() / tail as f64;
+    let steady_error = (target - final_value).abs();
+    let moved = final_value - initial;
+    // The response went the commanded way by a measurable part of the step.
+    if !(moved / size >= 0.05) {
+        return Some(StepMetrics {
+            rise_time_s: None,
+            overshoot_pct: 0.0,
+            settling_time_s: None,
+            steady_error,
+        });
+    }
+    // Normalised progress: 0 at the start, 1 at the final value.
+    let prog = |i: usize| (y[i] - initial) / moved;
     let t10 = idx.iter().find(|&&i| prog(i) >= 0.1).map(|&i| t[i]);
     let t90 = idx.iter().find(|&&i| prog(i) >= 0.9).map(|&i| t[i]);
     let rise_time_s = match (t10, t90) {
@@ -165,20 +184,20 @@ pub fn step_response(
         .map(|&i| prog(i))
         .fold(f64::NEG_INFINITY, f64::max);
     let overshoot_pct = ((max_prog - 1.0) * 100.0).max(0.0);
-    let tol = band * size.abs();
-    let last_out = idx.iter().rposition(|&i| (y[i] - target).abs() > tol);
+    let tol = band * moved.abs();
+    let last_out = idx
+        .iter()
+        .rposition(|&i| (y[i] - final_value).abs() > tol);
     let settling_time_s = match last_out {
         None => Some(0.0),
         Some(k) if k + 1 < idx.len() => Some(t[idx[k + 1]] - t_step),
         Some(_) => None,
     };
-    let tail = (idx.len() / 10).max(1);
-    let tail_mean = idx[idx.len() - tail..].iter().map(|&i| y[i]).sum::<f64>() / tail as f64;
     Some(StepMetrics {
         rise_time_s,
         overshoot_pct,
         settling_time_s,
-        steady_error: (target - tail_mean).abs(),
+        steady_error,
     })
 }
 

@@ -69,7 +69,8 @@ fn first_order_step_rise_and_settling() {
     let m = step_response(&t, &y, 1.0, 0.5, 0.6, 0.02).unwrap();
     assert!(close(m.rise_time_s.unwrap(), 9f64.ln(), 2e-3), "{m:?}");
     assert!(close(m.settling_time_s.unwrap(), 50f64.ln(), 2e-3), "{m:?}");
-    assert_eq!(m.overshoot_pct, 0.0);
+    // The final value is the tail's mean, a hair under the tail's last samples.
+    assert!(m.overshoot_pct < 0.01, "{m:?}");
     // Last 10 % of the window (t ≥ 9.9 s after... about 9.9–11 s): error ≈ 0.1 e^(−10) ≈ 5e-6 m.
     assert!(m.steady_error < 1e-4, "{m:?}");
 }
@@ -95,15 +96,37 @@ fn underdamped_step_overshoot_matches_the_formula() {
 }
 
 #[test]
-fn step_that_never_arrives_has_no_rise_or_settling() {
-    let (t, y) = first_order(1.0, 0.0, 0.0, 0.5); // reaches only half the commanded step
+fn a_step_that_stops_short_is_measured_against_its_final_value() {
+    // Reaches only half the commanded step (a compliant leg's steady error): rise and settling
+    // are those of the first-order response toward where it ends, the error is the other half.
+    let (t, y) = first_order(1.0, 0.0, 0.0, 0.5);
     let m = step_response(&t, &y, 0.0, 0.0, 1.0, 0.02).unwrap();
-    assert_eq!(m.rise_time_s, None);
-    assert_eq!(m.settling_time_s, None);
+    assert!(close(m.rise_time_s.unwrap(), 9f64.ln(), 2e-3), "{m:?}");
+    assert!(close(m.settling_time_s.unwrap(), 50f64.ln(), 2e-3), "{m:?}");
+    assert!(m.overshoot_pct < 0.01, "{m:?}");
     assert!(close(m.steady_error, 0.5, 1e-3));
     assert!(
         step_response(&t, &y, 0.0, 1.0, 1.0, 0.02).is_none(),
         "zero step"
+    );
+}
+
+#[test]
+fn a_response_that_never_moves_has_no_rise_or_settling() {
+    let t: Vec<f64> = (0..1000).map(|i| i as f64 * 0.002).collect();
+    let y: Vec<f64> = t.iter().map(|&t| 0.01 * (5.0 * t).sin()).collect();
+    let m = step_response(&t, &y, 0.0, 0.0, 1.0, 0.02).unwrap();
+    assert_eq!(m.rise_time_s, None);
+    assert_eq!(m.settling_time_s, None);
+    assert_eq!(m.overshoot_pct, 0.0);
+    assert!(m.steady_error > 0.98, "{m:?}");
+    // Moving the wrong way is not a response either.
+    let down: Vec<f64> = t.iter().map(|&t| -0.3 * t).collect();
+    assert_eq!(
+        step_response(&t, &down, 0.0, 0.0, 1.0, 0.02)
+            .unwrap()
+            .rise_time_s,
+        None
     );
 }
 

@@ -246,7 +246,10 @@ fn step_metrics_from_daemon_telemetry() {
     let m = analysis::run_metrics("step-ground", &rec);
     let g = |k: &str| m.get(k).map(|v| v.as_f64());
     assert!((g("steady_error_m").unwrap() - 0.01).abs() < 1e-4, "{m:?}");
-    // 10 % of the commanded step (0.01 m) at τ ln(0.09/0.08) = 0.0236 s; 90 % (0.09 m) is never reached.
-    assert_eq!(g("rise_time_s"), None);
-    assert_eq!(m.get("settled").map(|v| v.as_f64()), Some(0.0));
+    // Against the final value (0.09 m of the 0.1 m step): 10–90 % in τ ln 9 = 0.439 s,
+    // 2 % settling τ ln 50 = 0.782 s after the step, no overshoot.
+    assert!((g("rise_time_s").unwrap() - 0.2 * 9f64.ln()).abs() < 4e-3, "{m:?}");
+    assert!((g("settling_time_s").unwrap() - 0.2 * 50f64.ln()).abs() < 1e-2, "{m:?}");
+    assert_eq!(m.get("settled").map(|v| v.as_f64()), Some(1.0));
+    assert!(g("overshoot_pct").unwrap() < 0.05, "{m:?}");
 }
