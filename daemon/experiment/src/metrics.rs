@@ -163,7 +163,8 @@ pub fn step_response(
     let steady_error = (target - final_value).abs();
     let moved = final_value - initial;
     // The response went the commanded way by a measurable part of the step.
-    if !(moved / size >= 0.05) {
+    let moved_fraction = moved / size;
+    if moved_fraction.is_nan() || moved_fraction < 0.05 {
         return Some(StepMetrics {
             rise_time_s: None,
             overshoot_pct: 0.0,
