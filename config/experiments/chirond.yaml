@@ -1,5 +1,5 @@
-# chirond configuration of one experiment run (chiron-experiment fills in {stiffness} and
-# {attitude} per run and writes the result into the run's report folder). Homing starts by
+# chirond configuration of one experiment run (chiron-experiment fills in {stiffness},
+# {attitude} and {contact} per run and writes the result into the run's report folder). Homing starts by
 # itself; the runner then stops it and starts `impedance_control` (the thesis's Cartesian
 # impedance + contact estimate + attitude) or `omnisteering` (the rigid baseline: legs held by
 # joint impedance, wheels and steering driven) through the control service, and sets the
@@ -24,6 +24,7 @@ plugins:
     params:
       stiffness: {stiffness}          # low | medium | high: Tables 4.1-4.3
       stab_control_enable: {attitude} # attitude controller (chapter 5) on at start
+      contact_estimate_enable: {contact} # eq. 3.25-3.28/3.21; false for the fixed base (§4.1)
   omnisteering:
     type: omnisteering
     thread: rt_main

@@ -130,6 +130,9 @@ pub struct RunSpec {
     pub attitude_on_at_s: Option<f64>,
     /// Stop the run early when |roll| or |pitch| exceeds this, rad (a fall).
     pub fall_limit_rad: f64,
+    /// The contact-force estimate (eq. 3.25–3.28) and its torque (eq. 3.21) are on; off for
+    /// the fixed base in the air (§4.1, Fig. 4.1a), where no ground carries the robot.
+    pub contact_estimate: bool,
 }
 
 /// One experiment: its thesis section, its runs.
@@ -185,6 +188,7 @@ fn run(
         step: None,
         attitude_on_at_s: None,
         fall_limit_rad: FALL_LIMIT_RAD,
+        contact_estimate: true,
     }
 }
 
@@ -213,6 +217,8 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                     );
                     r.settle_s = scale(3.0, 1.5);
                     r.duration_s = scale(6.0, 3.0);
+                    // In the air no ground carries the weight (§4.1, Fig. 4.1a).
+                    r.contact_estimate = !lifted;
                     // §4.1: a Z reference change of about 10 cm on the front-left leg.
                     r.step = Some(ReferenceStep {
                         leg: 0,

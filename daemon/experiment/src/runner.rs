@@ -410,8 +410,8 @@ fn values_req(kind: u32, leg: u32, v: &[f64]) -> ControlRequest {
     r
 }
 
-/// The daemon configuration of a run: `config/experiments/chirond.yaml` with `{stiffness}`
-/// and `{attitude}` filled in.
+/// The daemon configuration of a run: `config/experiments/chirond.yaml` with `{stiffness}`,
+/// `{attitude}` and `{contact}` filled in.
 pub fn daemon_config(repo: &Path, spec: &RunSpec) -> anyhow::Result<String> {
     let path = repo.join("config/experiments/chirond.yaml");
     let text = std::fs::read_to_string(&path)
@@ -428,7 +428,15 @@ pub fn daemon_config(repo: &Path, spec: &RunSpec) -> anyhow::Result<String> {
     };
     Ok(text
         .replace("{stiffness}", stiffness.as_str())
-        .replace("{attitude}", if attitude { "1" } else { "0" }))
+        .replace("{attitude}", if attitude { "1" } else { "0" })
+        .replace(
+            "{contact}",
+            if spec.contact_estimate {
+                "true"
+            } else {
+                "false"
+            },
+        ))
 }
 
 /// The scenario folder of a run.
