@@ -105,8 +105,7 @@ pub fn build_plugins(
             "impedance_control" => {
                 let params: ImpedanceParams = parse_params(&pc.params).map_err(err)?;
                 let sc = params.load(config_dir(cfg)).map_err(err)?;
-                let attitude = params.stab_control_enable.map(|v| v != 0);
-                Box::new(ImpedanceControl::new(&robot.model, &sc, attitude).map_err(err)?)
+                Box::new(ImpedanceControl::from_params(&robot.model, &sc, &params).map_err(err)?)
             }
             "omnisteering" => {
                 let params: ImpedanceParams = parse_params(&pc.params).map_err(err)?;
@@ -401,5 +400,59 @@ fn fill_status(status: &mut DaemonStatus, shared: &Shared, hist: &TimingHistogra
     status.state_to_command_us = [s.p50, s.p99, s.max];
     for i in 0..status.plugin_count as usize {
         status.plugins[i].state = shared.plugin_states[i].load(Ordering::Relaxed);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plugins::impedance::{ImpedanceControl, ImpedanceParams};
+
+    fn impedance_cfg(params: &str) -> DaemonConfig {
+        DaemonConfig::parse(
+            &format!(
+                "plugins:\n  impedance_control: {{type: impedance_control, params: {params}}}\n"
+            ),
+            "t.yaml",
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn contact_estimate_enable_is_parsed_and_defaults_to_on() {
+        let cfg = impedance_cfg("{stiffness: low}");
+        let robot = RobotDescription::load(&cfg).unwrap();
+        for (text, want) in [
+            ("{stiffness: low}", true),
+            ("{stiffness: low, contact_estimate_enable: true}", true),
+            ("{stiffness: low, contact_estimate_enable: false}", false),
+        ] {
+            let cfg = impedance_cfg(text);
+            assert_eq!(build_plugins(&cfg, &robot).unwrap().len(), 1, "{text}");
+            let params: ImpedanceParams =
+                parse_params(&cfg.plugins["impedance_control"].params).unwrap();
+            let sc = params.load(config_dir(&cfg)).unwrap();
+            let p = ImpedanceControl::from_params(&robot.model, &sc, &params).unwrap();
+            assert_eq!(p.controller().contact_estimate_enabled(), want, "{text}");
+        }
+    }
+
+    #[test]
+    fn bad_contact_estimate_enable_is_refused_with_the_field_named() {
+        let cfg = impedance_cfg("{stiffness: low}");
+        let robot = RobotDescription::load(&cfg).unwrap();
+        for bad in ["yes", "2", "'false'", "[true]"] {
+            let cfg = impedance_cfg(&format!("{{contact_estimate_enable: {bad}}}"));
+            let e = match build_plugins(&cfg, &robot) {
+                Ok(_) => panic!("{bad} accepted"),
+                Err(e) => e.to_string(),
+            };
+            assert!(
+                e.contains("plugins.impedance_control.params")
+                    && e.contains("contact_estimate_enable")
+                    && e.contains("boolean"),
+                "{bad}: {e}"
+            );
+        }
     }
 }

@@ -42,6 +42,13 @@ impl ContactEstimator {
         &self.fz
     }
 
+    /// Sets the estimate to zero (no contact assumed): [`add_contact_torque`] then adds nothing.
+    ///
+    /// [`add_contact_torque`]: Self::add_contact_torque
+    pub fn clear(&mut self) {
+        self.fz = Vector4::zeros();
+    }
+
     /// Solves eq. 3.27–3.28 for F_z.
     ///
     /// * `g_fb`: the six floating-base rows of the generalised gravity g(q) (N; N·m);

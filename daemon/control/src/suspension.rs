@@ -93,6 +93,7 @@ pub struct SuspensionController {
     world_jac: Matrix6xX<f64>,
     z_rows: nalgebra::DMatrix<f64>,
     contact: ContactEstimator,
+    contact_enabled: bool,
     attitude: AttitudeController,
     attitude_enabled: bool,
     joints: JointImpedance,
@@ -261,6 +262,7 @@ impl SuspensionController {
             world_jac: Matrix6xX::zeros(nv),
             z_rows: nalgebra::DMatrix::zeros(4, nv),
             contact: ContactEstimator::new(),
+            contact_enabled: true,
             attitude: AttitudeController::new(cfg.attitude_legs),
             attitude_enabled: cfg.file.attitude_enable,
             joints,
@@ -410,6 +412,20 @@ impl SuspensionController {
         self.attitude_enabled = on;
     }
 
+    /// Enables or disables the contact-force estimate and its torque (eq. 3.25–3.28, the
+    /// −J_cᵀ F_c term of eq. 3.21); on by default. Off, the torque is gravity + impedance +
+    /// joint impedance only, and the reported contact forces are zero: the right law for a
+    /// fixed base in the air (thesis §4.1, Fig. 4.1a), where no ground carries the weight
+    /// and the estimated forces would push the legs down into nothing.
+    pub fn set_contact_estimate_enabled(&mut self, on: bool) {
+        self.contact_enabled = on;
+    }
+
+    /// Whether the contact-force estimate and its torque are applied.
+    pub fn contact_estimate_enabled(&self) -> bool {
+        self.contact_enabled
+    }
+
     /// Whether the attitude controller runs.
     pub fn attitude_enabled(&self) -> bool {
         self.attitude_enabled
@@ -438,7 +454,8 @@ impl SuspensionController {
         &self.joints
     }
 
-    /// Last estimated contact forces F_z (N), stack order.
+    /// Last estimated contact forces F_z (N, world z up), stack order; zero while the
+    /// estimate is off ([`set_contact_estimate_enabled`](Self::set_contact_estimate_enabled)).
     pub fn contact_forces(&self) -> &Vector4<f64> {
         self.contact.forces()
     }
@@ -574,17 +591,21 @@ impl SuspensionController {
             t.attitude = off;
             t.reference = reference.position;
         }
-        // contact estimate (eq. 3.25–3.28) and its torque (eq. 3.21)
-        for (i, leg) in self.legs.iter().enumerate() {
-            data.frame_jacobian(model, leg.contact, &mut self.world_jac);
-            for c in 0..nv {
-                self.z_rows[(i, c)] = self.world_jac[(2, c)];
-            }
-        }
+        // contact estimate (eq. 3.25–3.28) and its torque (eq. 3.21), unless switched off
         let g = data.gravity_forces();
-        let g_fb = Vector6::from_iterator(g.iter().take(6).copied());
-        self.contact.estimate(&g_fb, &self.z_rows)?;
-        self.contact.add_contact_torque(&self.z_rows, &mut self.y)?;
+        if self.contact_enabled {
+            for (i, leg) in self.legs.iter().enumerate() {
+                data.frame_jacobian(model, leg.contact, &mut self.world_jac);
+                for c in 0..nv {
+                    self.z_rows[(i, c)] = self.world_jac[(2, c)];
+                }
+            }
+            let g_fb = Vector6::from_iterator(g.iter().take(6).copied());
+            self.contact.estimate(&g_fb, &self.z_rows)?;
+            self.contact.add_contact_torque(&self.z_rows, &mut self.y)?;
+        } else {
+            self.contact.clear();
+        }
         for i in 0..4 {
             self.telemetry.legs[i].contact_fz = self.contact.forces()[i];
         }

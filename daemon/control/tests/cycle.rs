@@ -278,3 +278,52 @@ fn bench_cycle_runs_on_both_robots() {
     assert!(percentile(&us, 99.0) >= percentile(&us, 50.0));
     assert!(bench_cycle("/nonexistent.urdf", 1).is_err());
 }
+
+#[test]
+fn contact_estimate_off_gives_gravity_only_torque_at_rest() {
+    // fixed base in the air (thesis §4.1, Fig. 4.1a): no ground, so no −J_cᵀ F_c term; at rest
+    // on the references (no error, no velocity) eq. 3.21 reduces to τ = g_a
+    let mut on = rig();
+    cycle(&mut on, UnitQuaternion::identity());
+    let tau_on = on.tau.clone();
+    assert!(on.ctrl.contact_estimate_enabled());
+
+    let mut off = rig();
+    off.ctrl.set_contact_estimate_enabled(false);
+    assert!(!off.ctrl.contact_estimate_enabled());
+    cycle(&mut off, UnitQuaternion::identity());
+    let g = off.data.gravity_forces().clone();
+    for a in 0..off.tau.len() {
+        assert!(
+            (off.tau[a] - g[6 + a]).abs() < 1e-9,
+            "joint {a}: τ {} vs g {}",
+            off.tau[a],
+            g[6 + a]
+        );
+    }
+    assert_eq!(*off.ctrl.contact_forces(), nalgebra::Vector4::zeros());
+    assert!(
+        off.ctrl
+            .telemetry()
+            .legs
+            .iter()
+            .all(|l| l.contact_fz == 0.0)
+    );
+    // with the estimate on, the knees carry the weight: far from the gravity-only torque
+    let knee = on.model.joints()[on.model.joint_index("knee_pitch_1").unwrap()].idx_v - 6;
+    assert!(
+        (tau_on[knee] - off.tau[knee]).abs() > 10.0,
+        "on {} off {}",
+        tau_on[knee],
+        off.tau[knee]
+    );
+
+    // switching it back on restores the full law (through the torque rate limiter)
+    off.ctrl.set_contact_estimate_enabled(true);
+    for _ in 0..300 {
+        cycle(&mut off, UnitQuaternion::identity());
+    }
+    for a in 0..off.tau.len() {
+        assert!((off.tau[a] - tau_on[a]).abs() < 1e-6 * (1.0 + tau_on[a].abs()));
+    }
+}

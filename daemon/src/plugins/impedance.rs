@@ -7,7 +7,9 @@
 //! Parameters follow the thesis's plugin params (appendix A.3): `stack_path`,
 //! `stab_controller_path` and `stab_control_enable` name the thesis's own files, read unchanged;
 //! `config` is the project's suspension file (filters, limits, joint gains, omnisteering);
-//! `stiffness` picks one of the shipped stiffness sets (Tables 4.1–4.3) when no `stack_path`.
+//! `stiffness` picks one of the shipped stiffness sets (Tables 4.1–4.3) when no `stack_path`;
+//! `contact_estimate_enable` (`true` by default) switches the contact-force estimate and its
+//! torque (eq. 3.25–3.28, 3.21) off for a fixed base in the air (§4.1, Fig. 4.1a).
 //!
 //! An attitude safety-limit trip is a [`RunError::SafetyTrip`]: the daemon stops every plugin
 //! and answers with safe damping commands (its fault state).
@@ -41,6 +43,25 @@ pub struct ImpedanceParams {
     /// `low`, `medium` or `high` (Tables 4.1–4.3) for the built-in configuration.
     #[serde(default)]
     pub stiffness: Option<String>,
+    /// Contact-force estimate and its torque (eq. 3.25–3.28, 3.21) on (`true`, the default)
+    /// or off (`false`: gravity compensation only, for a fixed base in the air, §4.1).
+    #[serde(default, deserialize_with = "contact_estimate_flag")]
+    pub contact_estimate_enable: Option<bool>,
+}
+
+/// `contact_estimate_enable`: `true` or `false` only, with the field named in the error.
+fn contact_estimate_flag<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<bool>, D::Error> {
+    match serde_yaml::Value::deserialize(d)? {
+        serde_yaml::Value::Bool(b) => Ok(Some(b)),
+        serde_yaml::Value::Null => Ok(None),
+        other => {
+            let shown = serde_yaml::to_string(&other).unwrap_or_default();
+            Err(serde::de::Error::custom(format!(
+                "contact_estimate_enable: expected a boolean (true or false), got `{}`",
+                shown.trim()
+            )))
+        }
+    }
 }
 
 impl ImpedanceParams {
@@ -129,6 +150,26 @@ impl ImpedanceControl {
         };
         p.ctrl.set_attitude_enabled(attitude_enabled);
         Ok(p)
+    }
+
+    /// Initialises the controller from the plugin's parameters: `cfg` is what
+    /// [`ImpedanceParams::load`] resolved, `stab_control_enable` and `contact_estimate_enable`
+    /// are applied on top.
+    pub fn from_params(
+        model: &Model,
+        cfg: &SuspensionConfig,
+        params: &ImpedanceParams,
+    ) -> Result<Self, String> {
+        let attitude = params.stab_control_enable.map(|v| v != 0);
+        let mut p = Self::new(model, cfg, attitude)?;
+        p.set_contact_estimate_enabled(params.contact_estimate_enable.unwrap_or(true));
+        Ok(p)
+    }
+
+    /// Contact-force estimate and its torque on or off (see
+    /// [`SuspensionController::set_contact_estimate_enabled`]).
+    pub fn set_contact_estimate_enabled(&mut self, on: bool) {
+        self.ctrl.set_contact_estimate_enabled(on);
     }
 
     /// The controller (for tests and benches).
