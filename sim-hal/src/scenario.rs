@@ -18,7 +18,8 @@ pub struct Scenario {
     #[serde(default)]
     pub disturbances: Vec<Disturbance>,
     /// Lift the robot and lock its base in the air (thesis §4.1, Fig. 4.1a: "robot lifted"):
-    /// the base is held at its spawn pose raised by `lift_height`, the legs move freely.
+    /// the base is welded to the world at its spawn pose raised by `lift_height` (a MuJoCo weld
+    /// equality), the legs move freely.
     #[serde(default)]
     pub fixed_base: bool,
     /// Height the base is raised by when `fixed_base`, m.

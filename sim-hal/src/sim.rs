@@ -74,8 +74,6 @@ pub struct Simulation {
     /// Drive effort applied at the last substep, per joint, N·m.
     efforts: Vec<f64>,
     base_body: usize,
-    /// Base pose (qpos of the free joint) held every step when the scenario fixes the base.
-    locked_base: Option<[f64; 7]>,
     wheel_bodies: [usize; MAX_LEGS],
     sensor_acc: usize,
     sensor_gyro: usize,
@@ -89,6 +87,9 @@ pub struct Simulation {
     /// Mass of the whole robot, kg.
     robot_mass: f64,
 }
+
+/// Name of the weld equality that fixes the base to the world in fixed-base scenarios.
+const FIXED_BASE_WELD: &str = "chiron_fixed_base";
 
 fn edit_err(what: &str, e: impl std::fmt::Display) -> SimError {
     SimError::Model(format!("{what}: {e}"))
@@ -178,6 +179,13 @@ impl Simulation {
                 urdf.display()
             )));
         }
+        let base_name = probe
+            .jnt_type()
+            .iter()
+            .position(|t| *t == MjtJoint::mjJNT_FREE)
+            .and_then(|j| probe.id_to_name(MjtObjBase::mjOBJ_BODY, probe.jnt_bodyid()[j] as usize))
+            .unwrap_or("")
+            .to_string();
         drop(probe);
 
         // Robot geoms: collide with terrain only.
@@ -259,6 +267,24 @@ impl Simulation {
             j.damping_mut()[0] = cfg.joint_damping;
             j.set_frictionloss(cfg.joint_friction);
             j.set_armature(cfg.joint_armature);
+        }
+
+        // Fixed base (§4.1, Fig. 4.1a): a weld of the base to the world, so the base does not
+        // accelerate within a step. Resetting the free joint after each step alone would let
+        // the whole robot free-fall during the step: the legs would feel no gravity relative to
+        // the base and a gravity-compensating controller would lift them. The weld's pose is set
+        // once the spawn pose is known (`lock_base`).
+        if scenario.fixed_base {
+            if base_name.is_empty() {
+                return Err(SimError::Model("the floating base body has no name".into()));
+            }
+            let eq = spec
+                .add_equality()
+                .with_type(MjtEq::mjEQ_WELD)
+                .with_objtype(MjtObjBase::mjOBJ_BODY);
+            eq.set_name1(&base_name);
+            eq.set_name(FIXED_BASE_WELD)
+                .map_err(|e| edit_err("naming the fixed-base weld", e))?;
         }
 
         // Terrain.
@@ -406,7 +432,6 @@ impl Simulation {
             homing,
             efforts: vec![0.0; n],
             base_body,
-            locked_base: None,
             wheel_bodies,
             sensor_acc,
             sensor_gyro,
@@ -431,10 +456,30 @@ impl Simulation {
             sim.data.qpos_mut()[qfree + 2] += scenario.lift_height;
             let mut pose = [0.0; 7];
             pose.copy_from_slice(&sim.data.qpos()[qfree..qfree + 7]);
-            sim.locked_base = Some(pose);
+            sim.lock_base(&pose)?;
             sim.data.forward();
         }
         Ok(sim)
+    }
+
+    /// Sets the fixed-base weld to hold the base at `pose` (free-joint qpos: position m, then
+    /// quaternion w, x, y, z; world frame). MuJoCo's weld (body 1 = base, body 2 = world) asks
+    /// `x_base + R_base · relpos = R_world · anchor + x_world` and `q_world⁻¹ q_base relquat = 1`,
+    /// so anchor = the base position, relpos = 0, relquat = the base quaternion's conjugate.
+    fn lock_base(&mut self, pose: &[f64; 7]) -> Result<(), SimError> {
+        let id = self
+            .data
+            .model()
+            .name_to_id(MjtObjBase::mjOBJ_EQUALITY, FIXED_BASE_WELD)
+            .ok_or_else(|| SimError::Model("fixed-base weld missing after compile".into()))?;
+        // SAFETY: only the numeric data of an existing equality is written, no ids or sizes.
+        let data = unsafe { self.data.model_mut().eq_data_mut() };
+        let d = &mut data[id];
+        d[..3].copy_from_slice(&pose[..3]);
+        d[3..6].copy_from_slice(&[0.0; 3]);
+        d[6..10].copy_from_slice(&[pose[3], -pose[4], -pose[5], -pose[6]]);
+        d[10] = 1.0; // torquescale
+        Ok(())
     }
 
     /// Puts the joints at the homing posture, the base level at the origin with the lowest wheel
@@ -570,17 +615,6 @@ impl Simulation {
         self.data.xfrc_applied_mut()[self.base_body] = w;
         self.update_blocks();
         self.data.step();
-        if let Some(pose) = self.locked_base {
-            // Fixed base: the free joint is held at its pose with zero velocity after every step.
-            let qfree = self.base_qpos_adr();
-            let vfree = self.data.model().jnt_dofadr()
-                [self.data.model().body_jntadr()[self.base_body] as usize]
-                as usize;
-            self.data.qpos_mut()[qfree..qfree + 7].copy_from_slice(&pose);
-            for v in &mut self.data.qvel_mut()[vfree..vfree + 6] {
-                *v = 0.0;
-            }
-        }
     }
 
     fn base_qpos_adr(&self) -> usize {

@@ -348,3 +348,49 @@ fn backend_fills_state_and_writes_telemetry() {
     assert!(rows.iter().all(|r| r.split(',').count() == cols));
     std::fs::remove_file(&path).ok();
 }
+
+/// The fixed base of §4.1 is a real constraint, not a base that free-falls during each step and
+/// is put back: unpowered legs must swing down under gravity relative to the held base (in free
+/// fall they would not move), and the base stays where it was locked.
+#[test]
+fn fixed_base_holds_the_base_and_gravity_acts_on_the_legs() {
+    let cfg = default_config();
+    let sc = Scenario::load(&repo_root().join("config/experiments/scenarios"), "lifted").unwrap();
+    assert!(sc.fixed_base);
+    let mut sim = Simulation::new(&cfg, &sc, 1).unwrap();
+    let p0 = sim.measure().base_position;
+    let off = vec![chiron_ipc_types::JointSetpoint::OFF; sim.joints().len()];
+    let knees: Vec<usize> = sim
+        .joints()
+        .iter()
+        .enumerate()
+        .filter(|(_, j)| j.name().starts_with("knee_pitch"))
+        .map(|(i, _)| i)
+        .collect();
+    assert_eq!(knees.len(), 4);
+    let q0: Vec<f64> = knees.iter().map(|&i| sim.joint_state(i).0).collect();
+    let periods = (0.3 / (sim.timestep() * sim.substeps() as f64)).round() as usize;
+    for _ in 0..periods {
+        sim.step_period(&off);
+    }
+    let m = sim.measure();
+    for (k, &i) in knees.iter().enumerate() {
+        let dq = (sim.joint_state(i).0 - q0[k]).abs();
+        assert!(
+            dq > 0.05,
+            "knee {i} moved only {dq} rad in 0.3 s without torque"
+        );
+    }
+    for k in 0..3 {
+        assert!(
+            (m.base_position[k] - p0[k]).abs() < 1e-3,
+            "base moved: {:?} vs {p0:?}",
+            m.base_position
+        );
+    }
+    assert!(
+        m.imu_accel[2] > 9.0,
+        "a held base's IMU reads +g up, got {:?}",
+        m.imu_accel
+    );
+}
