@@ -75,6 +75,10 @@ pub struct Simulation {
     efforts: Vec<f64>,
     base_body: usize,
     wheel_bodies: [usize; MAX_LEGS],
+    /// Wheel rolling axes in their bodies' frames (unit), leg order.
+    wheel_axes: [[f64; 3]; MAX_LEGS],
+    /// The scenario's step platform (which side, height m), if any.
+    step: Option<(StepAxis, f64)>,
     sensor_acc: usize,
     sensor_gyro: usize,
     sensor_quat: usize,
@@ -433,6 +437,11 @@ impl Simulation {
             efforts: vec![0.0; n],
             base_body,
             wheel_bodies,
+            wheel_axes: std::array::from_fn(|i| wheel_axes[i]),
+            step: match scenario.terrain {
+                Terrain::Step { axis, height } => Some((axis, height)),
+                _ => None,
+            },
             sensor_acc,
             sensor_gyro,
             sensor_quat,
@@ -519,8 +528,72 @@ impl Simulation {
         }
         let z0 = -lowest + cfg.wheel_radius + cfg.spawn_clearance + ground;
         self.data.qpos_mut()[qfree + 2] = z0;
+        if let Some((axis, height)) = self.step {
+            self.place_on_step(cfg, qfree, axis, height, &xy);
+        }
         self.update_blocks();
         self.data.forward();
+    }
+
+    /// §5.4.1: spawns the robot with the wheels over the platform on its top, not inside it.
+    /// The base is tilted about the step's axis so that the raised wheels are `height` m above
+    /// the others — roll φ = asin(h / Δy) (+y side up), pitch θ = −asin(h / Δx) (front up),
+    /// Δ the mean spacing of the raised and low wheels at the level homing posture `xy` — and
+    /// then set at the height where the wheel nearest its surface clears it by
+    /// `spawn_clearance`. MuJoCo would otherwise push wheels spawned inside the platform out
+    /// sideways and tip the robot before any controller runs.
+    fn place_on_step(
+        &mut self,
+        cfg: &SimConfig,
+        qfree: usize,
+        axis: StepAxis,
+        height: f64,
+        xy: &[[f64; 2]],
+    ) {
+        let k = match axis {
+            StepAxis::Roll => 1,
+            StepAxis::Pitch => 0,
+        };
+        let raised = |p: &[f64; 2]| p[k] > 0.0; // the platform's edge is on x = 0 or y = 0
+        let mean = |up: bool| {
+            let v: Vec<f64> = xy
+                .iter()
+                .filter(|p| raised(p) == up)
+                .map(|p| p[k])
+                .collect();
+            if v.is_empty() {
+                0.0
+            } else {
+                v.iter().sum::<f64>() / v.len() as f64
+            }
+        };
+        let spacing = mean(true) - mean(false);
+        if !(spacing > height) {
+            return; // all wheels on one side: the level placement above already holds
+        }
+        let angle = (height / spacing).asin();
+        let half = 0.5 * angle;
+        let quat = match axis {
+            StepAxis::Roll => [half.cos(), half.sin(), 0.0, 0.0],
+            StepAxis::Pitch => [half.cos(), 0.0, -half.sin(), 0.0],
+        };
+        self.data.qpos_mut()[qfree + 3..qfree + 7].copy_from_slice(&quat);
+        self.data.forward_kinematics();
+        // lowest point of each wheel cylinder (radius r, width w, world axis a):
+        // centre z − r √(1 − a_z²) − (w/2) |a_z|
+        let mut lift = f64::NEG_INFINITY;
+        for (i, &b) in self.wheel_bodies.iter().enumerate() {
+            let m = self.data.xmat()[b];
+            let a = self.wheel_axes[i];
+            let az = m[6] * a[0] + m[7] * a[1] + m[8] * a[2];
+            let low = self.data.xpos()[b][2]
+                - cfg.wheel_radius * (1.0 - az * az).max(0.0).sqrt()
+                - 0.5 * cfg.wheel_width * az.abs();
+            let p = self.data.xpos()[b];
+            let surface = if raised(&[p[0], p[1]]) { height } else { 0.0 };
+            lift = lift.max(surface + cfg.spawn_clearance - low);
+        }
+        self.data.qpos_mut()[qfree + 2] += lift;
     }
 
     /// Moves the moving blocks to their eq. 4.1 height at the current time.

@@ -394,3 +394,49 @@ fn fixed_base_holds_the_base_and_gravity_acts_on_the_legs() {
         m.imu_accel
     );
 }
+
+/// §5.4.1: with one side (roll) or the front (pitch) on the 0.125 m platform the robot stands
+/// under its homing set-points, tilted by the platform, on all four wheels, and does not tip.
+#[test]
+fn robot_stands_with_one_side_on_the_step_platform() {
+    let cfg = default_config();
+    for (name, axis) in [("step_roll", 0usize), ("step_pitch", 1usize)] {
+        let sc = Scenario::load(&scenarios(), name).unwrap();
+        let mut sim = Simulation::new(&cfg, &sc, 1).unwrap();
+        let m0 = sim.measure();
+        let sp = sim.homing_setpoints().to_vec();
+        let periods = (3.0 / (sim.timestep() * sim.substeps() as f64)).round() as usize;
+        let mut worst = [0.0f64; 2];
+        for _ in 0..periods {
+            sim.step_period(&sp);
+            let q = sim.measure().base_orientation_xyzw;
+            let rpy = rpy_from_quat(&[q[3], q[0], q[1], q[2]]);
+            worst[0] = worst[0].max(rpy[0].abs());
+            worst[1] = worst[1].max(rpy[1].abs());
+        }
+        let m = sim.measure();
+        let q = m.base_orientation_xyzw;
+        let rpy = rpy_from_quat(&[q[3], q[0], q[1], q[2]]);
+        eprintln!(
+            "{name}: spawn z {:.3}, final rpy {:.3} {:.3}, worst {:.3} {:.3}, contacts {:?}, fz {:?}",
+            m0.base_position[2],
+            rpy[0],
+            rpy[1],
+            worst[0],
+            worst[1],
+            m.in_contact,
+            m.contact_force.map(|f| f[2].round())
+        );
+        // the platform tilts the base by about atan(0.125 / track) on its axis, never more
+        // than 0.3 rad on the way; the other axis stays level
+        let tilt = rpy[axis].abs();
+        assert!(tilt > 0.08 && tilt < 0.3, "{name}: tilt {tilt} rad");
+        assert!(worst[axis] < 0.3, "{name}: tipped to {} rad", worst[axis]);
+        assert!(rpy[1 - axis].abs() < 0.05, "{name}: rpy {rpy:?}");
+        assert!(
+            m.in_contact.iter().all(|c| *c),
+            "{name}: {:?}",
+            m.in_contact
+        );
+    }
+}
