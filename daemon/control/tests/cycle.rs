@@ -206,18 +206,22 @@ fn gain_changes_are_filtered_and_invalid_gains_refused() {
 fn torque_rate_is_limited_after_the_first_cycle() {
     let mut r = rig();
     cycle(&mut r, UnitQuaternion::identity());
+    let limit = SuspensionConfig::builtin().unwrap().file.torque_rate_limit;
     let t0 = r.tau.clone();
     r.ctrl
-        .set_leg_reference(0, Vector3::new(0.0, 0.0, 5.0), None)
+        .set_leg_reference(0, Vector3::new(0.0, 0.0, 50.0), None)
         .unwrap();
+    let mut hit = false;
     for _ in 0..3 {
         let prev = r.tau.clone();
         cycle(&mut r, UnitQuaternion::identity());
         for (a, (now, before)) in r.tau.iter().zip(&prev).enumerate() {
-            assert!((now - before).abs() <= 1.0 + 1e-12, "joint {a}");
+            assert!((now - before).abs() <= limit + 1e-9, "joint {a}");
+            hit |= (now - before).abs() > limit - 1e-9;
         }
     }
-    assert!(r.tau.iter().zip(&t0).any(|(a, b)| (a - b).abs() > 0.5));
+    assert!(hit, "a 50 m reference jump must reach the limit of {limit} N·m per cycle");
+    assert!(r.tau.iter().zip(&t0).any(|(a, b)| (a - b).abs() > 0.5 * limit));
 }
 
 #[test]
