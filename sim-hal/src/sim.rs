@@ -568,7 +568,7 @@ impl Simulation {
             }
         };
         let spacing = mean(true) - mean(false);
-        if !(spacing > height) {
+        if spacing.is_nan() || spacing <= height {
             return; // all wheels on one side: the level placement above already holds
         }
         let angle = (height / spacing).asin();

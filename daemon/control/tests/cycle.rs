@@ -220,8 +220,16 @@ fn torque_rate_is_limited_after_the_first_cycle() {
             hit |= (now - before).abs() > limit - 1e-9;
         }
     }
-    assert!(hit, "a 50 m reference jump must reach the limit of {limit} N·m per cycle");
-    assert!(r.tau.iter().zip(&t0).any(|(a, b)| (a - b).abs() > 0.5 * limit));
+    assert!(
+        hit,
+        "a 50 m reference jump must reach the limit of {limit} N·m per cycle"
+    );
+    assert!(
+        r.tau
+            .iter()
+            .zip(&t0)
+            .any(|(a, b)| (a - b).abs() > 0.5 * limit)
+    );
 }
 
 #[test]
@@ -327,7 +335,7 @@ fn contact_estimate_off_gives_gravity_only_torque_at_rest() {
     for _ in 0..300 {
         cycle(&mut off, UnitQuaternion::identity());
     }
-    for a in 0..off.tau.len() {
-        assert!((off.tau[a] - tau_on[a]).abs() < 1e-6 * (1.0 + tau_on[a].abs()));
+    for (a, (now, on)) in off.tau.iter().zip(&tau_on).enumerate() {
+        assert!((now - on).abs() < 1e-6 * (1.0 + on.abs()), "joint {a}");
     }
 }
