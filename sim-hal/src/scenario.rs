@@ -67,6 +67,11 @@ pub enum Terrain {
         offset: f64,
         /// Half size of each block's top face (x, y), m.
         half_size: [f64; 2],
+        /// Simulation time at which eq. 4.1's clock starts, s (0 by default): before it every
+        /// block rests at ground level, so the robot is put down and homed on still blocks and
+        /// the controller can be running when they start to move (§4.3).
+        #[serde(default)]
+        start: f64,
     },
     /// A raised platform of `height` m under one side (roll step, legs on +y) or under the front
     /// (pitch step, legs on +x) of the robot (thesis §5.4.1: 0.125 m).
@@ -231,9 +236,16 @@ pub fn rough_boxes(terrain: &Terrain, seed: u64) -> Vec<TerrainBox> {
 }
 
 /// Height of a moving block's top at time `t` (s) for phase `phase` (rad), eq. 4.1:
-/// g(t) = A sin(2π f t − φ) − p.
+/// g(t) = A sin(2π f t − φ) − p, m. §4.3: "the motion starts from the ground level" and "the
+/// phase offset is used to singularly delay the motion of each box": a block rests at its
+/// lowest point (−A − p) until 2π f t − φ reaches −π/2, then follows the sine from there. So
+/// every block is at ground level when the robot is put down, and a larger phase starts later.
 pub fn block_height(amplitude: f64, frequency: f64, phase: f64, offset: f64, t: f64) -> f64 {
-    amplitude * (2.0 * std::f64::consts::PI * frequency * t - phase).sin() - offset // eq. 4.1
+    let theta = 2.0 * std::f64::consts::PI * frequency * t - phase;
+    if theta < -std::f64::consts::FRAC_PI_2 {
+        return -amplitude - offset; // not started yet: resting at the trough
+    }
+    amplitude * theta.sin() - offset // eq. 4.1
 }
 
 /// Unit quaternion (w, x, y, z) of the rotation Rz(yaw)·Ry(pitch)·Rx(roll).
@@ -333,6 +345,22 @@ mod tests {
         let g = |t| block_height(0.125, 1.0, std::f64::consts::FRAC_PI_2, -0.125, t);
         assert!(g(0.0).abs() < 1e-12);
         assert!((g(0.5) - 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_later_phase_delays_a_block_that_rests_at_ground_level() {
+        // φ = π: the block waits a quarter period (0.25 s at 1 Hz) at ground level, then rises
+        // like the φ = π/2 block did from t = 0; it never dips below ground.
+        use std::f64::consts::{FRAC_PI_2, PI};
+        let late = |t| block_height(0.125, 1.0, PI, -0.125, t);
+        let first = |t| block_height(0.125, 1.0, FRAC_PI_2, -0.125, t);
+        for t in [0.0, 0.1, 0.2, 0.25] {
+            assert!(late(t).abs() < 1e-12, "t = {t}: {}", late(t));
+        }
+        for t in [0.3, 0.5, 0.75, 1.1] {
+            assert!((late(t) - first(t - 0.25)).abs() < 1e-12, "t = {t}");
+        }
+        assert!((0..2000).all(|i| late(i as f64 * 1e-3) >= -1e-12));
     }
 
     #[test]

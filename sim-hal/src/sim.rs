@@ -83,7 +83,8 @@ pub struct Simulation {
     sensor_gyro: usize,
     sensor_quat: usize,
     blocks: Vec<MovingBlock>,
-    block_params: Option<(f64, f64, f64)>,
+    /// Moving blocks: amplitude A (m), frequency f (Hz), offset p (m), start time (s).
+    block_params: Option<(f64, f64, f64, f64)>,
     disturbances: Vec<Disturbance>,
     extra_wrench: Option<Disturbance>,
     substeps: u32,
@@ -423,8 +424,9 @@ impl Simulation {
                 amplitude,
                 frequency,
                 offset,
+                start,
                 ..
-            } => Some((amplitude, frequency, offset)),
+            } => Some((amplitude, frequency, offset, start)),
             _ => None,
         };
 
@@ -519,11 +521,11 @@ impl Simulation {
         for (i, blk) in self.blocks.iter_mut().enumerate() {
             blk.xy = xy[i];
         }
-        if let Some((a, f, p)) = self.block_params {
+        if let Some((a, f, p, start)) = self.block_params {
             ground = self
                 .blocks
                 .iter()
-                .map(|b| block_height(a, f, b.phase, p, 0.0))
+                .map(|b| block_height(a, f, b.phase, p, -start))
                 .fold(0.0, f64::max);
         }
         let z0 = -lowest + cfg.wheel_radius + cfg.spawn_clearance + ground;
@@ -598,10 +600,10 @@ impl Simulation {
 
     /// Moves the moving blocks to their eq. 4.1 height at the current time.
     fn update_blocks(&mut self) {
-        let Some((a, f, p)) = self.block_params else {
+        let Some((a, f, p, start)) = self.block_params else {
             return;
         };
-        let t = self.data.ffi().time;
+        let t = self.data.ffi().time - start;
         for i in 0..self.blocks.len() {
             let b = self.blocks[i];
             let top = block_height(a, f, b.phase, p, t); // eq. 4.1

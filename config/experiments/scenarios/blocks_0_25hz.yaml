@@ -7,3 +7,5 @@ terrain:
   phase: [1.5707963267948966, 2.356194490192345, 3.141592653589793, 3.9269908169872414]
   offset: -0.125
   half_size: [0.2, 0.2]
+  start: 3.0          # s: the blocks rest at ground level while the robot is homed; the
+                      # experiment starts the controller at this time too

@@ -12,6 +12,17 @@ pub const CONTACT_THRESHOLD_N: f64 = 20.0;
 /// Where the rough field begins along world x, m (config/scenarios/rough.yaml `x_start`).
 pub const TERRAIN_X_START_M: f64 = 1.0;
 
+/// Half size of the moving blocks' top faces in x and y, m (`half_size` of
+/// `config/experiments/scenarios/blocks_*.yaml` and `slopes.yaml`; a test keeps them equal).
+/// The blocks are placed under the wheels where the robot is put down: once the base has moved
+/// this far from there, a wheel is off its block and the run no longer measures the blocks.
+pub const BLOCK_HALF_SIZE_M: f64 = 0.2;
+
+/// Whether a scenario is one of the moving-block terrains (§4.3, §5.4.2).
+pub fn is_block_scenario(scenario: &str) -> bool {
+    scenario.starts_with("blocks") || scenario == "slopes" || scenario == "moving_blocks"
+}
+
 /// Shortest contact loss counted as an event, s: 5 control cycles. Shorter dips are contact
 /// chatter of a wheel rolling over an edge, not the wheel leaving the ground.
 pub const MIN_CONTACT_LOSS_S: f64 = 0.01;
@@ -127,8 +138,34 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     if let Some(i) = fall {
         put(&mut m, "time_to_fall_s", Some(sim.time_s[i] - rec.t_ctrl_s));
     }
-    // Distributions up to the fall (after it the numbers describe a robot on its side).
-    let upto = fall.unwrap_or(sim.len());
+    // On the moving blocks: when a wheel leaves its block (the base moved half a block from
+    // where the robot was put down), the run stops measuring the blocks.
+    let off_blocks = if is_block_scenario(&s.scenario) {
+        let (x0, y0) = (
+            rec.sim.base_x.first().copied().unwrap_or(0.0),
+            rec.sim.base_y.first().copied().unwrap_or(0.0),
+        );
+        let i = (0..sim.len()).find(|&i| {
+            (sim.base_x[i] - x0).abs() > BLOCK_HALF_SIZE_M
+                || (sim.base_y[i] - y0).abs() > BLOCK_HALF_SIZE_M
+        });
+        m.insert("left_blocks".into(), Metric::Bool(i.is_some()));
+        if let Some(i) = i {
+            put(
+                &mut m,
+                "left_blocks_at_s",
+                Some(sim.time_s[i] - rec.t_ctrl_s),
+            );
+        }
+        i
+    } else {
+        None
+    };
+    // Distributions up to the fall (after it the numbers describe a robot on its side) and,
+    // on the blocks, up to leaving them.
+    let upto = fall
+        .unwrap_or(sim.len())
+        .min(off_blocks.unwrap_or(sim.len()));
     // Distributions and contacts: up to a fall and, when driving across a terrain, only while
     // the base is over it (§4.2's box plots describe the crossing, not the flat run-up).
     let win = {
@@ -511,7 +548,12 @@ fn raw_findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
             out.push(Finding {
                 claim: "§4.3: without the controller (rigid) the robot falls at the thesis's amplitude and frequency (10 Hz)".into(),
                 agrees: fell("rigid-10hz") == Some(true),
-                evidence: format!("rigid-10hz fell={:?}, time_to_fall_s={}", fell("rigid-10hz"), fmt_opt(get(runs, "rigid-10hz", "time_to_fall_s"))),
+                evidence: format!(
+                    "rigid-10hz fell={:?}, time_to_fall_s={}, left_blocks_at_s={}",
+                    fell("rigid-10hz"),
+                    fmt_opt(get(runs, "rigid-10hz", "time_to_fall_s")),
+                    fmt_opt(get(runs, "rigid-10hz", "left_blocks_at_s"))
+                ),
             });
             let slow: Vec<String> = ["1hz", "0.25hz"]
                 .iter()
@@ -553,7 +595,12 @@ fn raw_findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                 out.push(Finding {
                     claim: format!("§4.3 ({tag}): low stiffness adapts best: it falls no sooner than any other setting and tilts least"),
                     agrees,
-                    evidence: format!("{}; {}", evidence(runs, &csr, "time_to_fall_s"), evidence(runs, &csr, "tilt_p95_rad")),
+                    evidence: format!(
+                        "{}; {}; {}",
+                        evidence(runs, &csr, "time_to_fall_s"),
+                        evidence(runs, &csr, "tilt_p95_rad"),
+                        evidence(runs, &csr, "left_blocks_at_s")
+                    ),
                 });
             }
         }

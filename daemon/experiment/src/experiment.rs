@@ -164,9 +164,10 @@ pub const NAMES: [&str; 7] = [
 /// a tumble, not the suspension.
 pub const FALL_LIMIT_RAD: f64 = 0.6;
 
-/// Homing time before the controller starts on the moving blocks, s (they move from t = 0 and
-/// the robot spawns in its homing posture; `config/experiments/chirond.yaml` homes in 0.3 s).
-pub const BLOCKS_SETTLE_S: f64 = 0.5;
+/// Homing time before the controller starts on the moving blocks, s: the blocks rest at ground
+/// level until then (`start: 3.0` in `config/experiments/scenarios/blocks_*.yaml` and
+/// `slopes.yaml`) and start to move when the controller starts, as in §4.3.
+pub const BLOCKS_SETTLE_S: f64 = 3.0;
 
 /// The thesis's attitude gains of §5.4: K_p 0.8.
 pub const ATTITUDE_KP: f64 = 0.8;
@@ -304,7 +305,7 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                         scenario,
                         ScenarioDir::Experiments,
                     );
-                    // The blocks move from t = 0: start the controller right after homing.
+                    // The blocks start to move when the controller starts.
                     r.settle_s = BLOCKS_SETTLE_S;
                     r.duration_s = scale(20.0, 3.0);
                     runs.push(r);

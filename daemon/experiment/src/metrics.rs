@@ -186,9 +186,7 @@ pub fn step_response(
         .fold(f64::NEG_INFINITY, f64::max);
     let overshoot_pct = ((max_prog - 1.0) * 100.0).max(0.0);
     let tol = band * moved.abs();
-    let last_out = idx
-        .iter()
-        .rposition(|&i| (y[i] - final_value).abs() > tol);
+    let last_out = idx.iter().rposition(|&i| (y[i] - final_value).abs() > tol);
     let settling_time_s = match last_out {
         None => Some(0.0),
         Some(k) if k + 1 < idx.len() => Some(t[idx[k + 1]] - t_step),

@@ -12,6 +12,8 @@ pub struct SimTrace {
     pub time_s: Vec<f64>,
     /// Base position x, m (world).
     pub base_x: Vec<f64>,
+    /// Base position y, m (world).
+    pub base_y: Vec<f64>,
     /// Base position z, m (world).
     pub base_z: Vec<f64>,
     /// Base roll, rad (ZYX, world).
@@ -27,7 +29,7 @@ pub struct SimTrace {
 }
 
 /// The columns [`SimTrace`] reads, in its field order.
-pub const SIM_COLUMNS: [&str; 11] = [
+pub const SIM_COLUMNS: [&str; 12] = [
     "time_s",
     "base_x",
     "base_z",
@@ -39,6 +41,7 @@ pub const SIM_COLUMNS: [&str; 11] = [
     "fz_2",
     "fz_3",
     "fz_4",
+    "base_y",
 ];
 
 impl SimTrace {
@@ -51,7 +54,7 @@ impl SimTrace {
             anyhow::anyhow!("{}: empty telemetry file (no header)", path.display())
         })?;
         let cols: Vec<&str> = header.split(',').map(str::trim).collect();
-        let mut idx = [0usize; 11];
+        let mut idx = [0usize; SIM_COLUMNS.len()];
         for (k, name) in SIM_COLUMNS.iter().enumerate() {
             idx[k] = cols.iter().position(|c| c == name).ok_or_else(|| {
                 anyhow::anyhow!("{}:1: header has no column '{name}'", path.display())
@@ -65,7 +68,7 @@ impl SimTrace {
             if fields.len() < cols.len() && last {
                 break;
             }
-            let mut row = [0.0f64; 11];
+            let mut row = [0.0f64; SIM_COLUMNS.len()];
             for (k, &i) in idx.iter().enumerate() {
                 let f = fields.get(i).map(|s| s.trim()).unwrap_or("");
                 row[k] = match f.parse::<f64>() {
@@ -89,6 +92,7 @@ impl SimTrace {
             for leg in 0..4 {
                 t.fz[leg].push(row[7 + leg]);
             }
+            t.base_y.push(row[11]);
         }
         Ok(t)
     }
@@ -111,6 +115,7 @@ impl SimTrace {
         SimTrace {
             time_s: cut(&self.time_s),
             base_x: cut(&self.base_x),
+            base_y: cut(&self.base_y),
             base_z: cut(&self.base_z),
             roll: cut(&self.roll),
             pitch: cut(&self.pitch),
@@ -130,6 +135,7 @@ impl SimTrace {
         for v in [
             &mut self.time_s,
             &mut self.base_x,
+            &mut self.base_y,
             &mut self.base_z,
             &mut self.roll,
             &mut self.pitch,
@@ -150,6 +156,7 @@ impl SimTrace {
         SimTrace {
             time_s: pick(&self.time_s),
             base_x: pick(&self.base_x),
+            base_y: pick(&self.base_y),
             base_z: pick(&self.base_z),
             roll: pick(&self.roll),
             pitch: pick(&self.pitch),

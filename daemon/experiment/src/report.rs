@@ -463,7 +463,9 @@ pub fn combined_markdown(reports: &[Report]) -> String {
             let cells: Vec<String> = cols
                 .iter()
                 .map(|(k, _)| match run.metrics.get(*k) {
-                    Some(crate::analysis::Metric::Bool(b)) => (if *b { "yes" } else { "no" }).into(),
+                    Some(crate::analysis::Metric::Bool(b)) => {
+                        (if *b { "yes" } else { "no" }).into()
+                    }
                     Some(crate::analysis::Metric::Num(v)) => format!("{v:.4}"),
                     None => "–".into(),
                 })

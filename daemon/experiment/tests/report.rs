@@ -25,6 +25,7 @@ fn record(spec: &experiment::RunSpec, amp: f64, drops: usize) -> RunRecord {
         let t = i as f64 * 0.002;
         sim.time_s.push(t);
         sim.base_x.push(1.0 + 0.11 * t); // over the field (x ≥ 1 m) from the start
+        sim.base_y.push(0.0);
         sim.base_z.push(0.8);
         sim.roll.push(amp * (3.0 * t).sin());
         sim.pitch.push(0.5 * amp * (2.0 * t).cos());
@@ -222,6 +223,7 @@ fn step_metrics_from_daemon_telemetry() {
         sim.time_s.push(t);
         for v in [
             &mut sim.base_x,
+            &mut sim.base_y,
             &mut sim.base_z,
             &mut sim.roll,
             &mut sim.pitch,
@@ -248,8 +250,72 @@ fn step_metrics_from_daemon_telemetry() {
     assert!((g("steady_error_m").unwrap() - 0.01).abs() < 1e-4, "{m:?}");
     // Against the final value (0.09 m of the 0.1 m step): 10–90 % in τ ln 9 = 0.439 s,
     // 2 % settling τ ln 50 = 0.782 s after the step, no overshoot.
-    assert!((g("rise_time_s").unwrap() - 0.2 * 9f64.ln()).abs() < 4e-3, "{m:?}");
-    assert!((g("settling_time_s").unwrap() - 0.2 * 50f64.ln()).abs() < 1e-2, "{m:?}");
+    assert!(
+        (g("rise_time_s").unwrap() - 0.2 * 9f64.ln()).abs() < 4e-3,
+        "{m:?}"
+    );
+    assert!(
+        (g("settling_time_s").unwrap() - 0.2 * 50f64.ln()).abs() < 1e-2,
+        "{m:?}"
+    );
     assert_eq!(m.get("settled").map(|v| v.as_f64()), Some(1.0));
     assert!(g("overshoot_pct").unwrap() < 0.05, "{m:?}");
+}
+
+#[test]
+fn the_block_size_and_start_the_experiments_assume_are_the_scenarios_ones() {
+    let repo =
+        chiron_experiment::runner::find_repo_root(std::path::Path::new(env!("CARGO_MANIFEST_DIR")))
+            .unwrap();
+    let dir = repo.join("config/experiments/scenarios");
+    let mut seen = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let path = e.unwrap().path();
+        let name = path.file_stem().unwrap().to_string_lossy().to_string();
+        if !analysis::is_block_scenario(&name) {
+            continue;
+        }
+        let v: serde_yaml::Value =
+            serde_yaml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let hs = &v["terrain"]["half_size"];
+        for k in 0..2 {
+            assert_eq!(
+                hs[k].as_f64(),
+                Some(analysis::BLOCK_HALF_SIZE_M),
+                "{}",
+                path.display()
+            );
+        }
+        // The blocks start to move when the experiment starts the controller.
+        assert_eq!(
+            v["terrain"]["start"].as_f64(),
+            Some(experiment::BLOCKS_SETTLE_S),
+            "{}",
+            path.display()
+        );
+        seen += 1;
+    }
+    assert_eq!(seen, 4, "blocks_10hz, blocks_1hz, blocks_0_25hz, slopes");
+}
+
+#[test]
+fn leaving_the_moving_blocks_is_measured_and_ends_the_distributions() {
+    let exp = experiment::by_name("moving-blocks", true).unwrap();
+    // The synthetic base drives +x at 0.11 m/s from where it was put down: half a block
+    // (0.2 m) away at 1.818 s, 1.318 s after the controller started at 0.5 s.
+    let rec = record(&exp.runs[0], 0.05, 0);
+    let m = analysis::run_metrics("moving-blocks", &rec);
+    let g = |k: &str| m.get(k).map(|v| v.as_f64());
+    assert_eq!(g("left_blocks"), Some(1.0));
+    let at = g("left_blocks_at_s").unwrap();
+    assert!((at - (0.2 / 0.11 - 0.5)).abs() < 0.003, "{at}");
+    // The tilt distribution covers only the time on the blocks: the synthetic roll is
+    // 0.05 sin(3t), whose p95 over 0.5..1.82 s is below its p95 over the whole run.
+    let mut flat = rec.clone();
+    flat.spec.scenario = "flat".into();
+    let whole = analysis::run_metrics("moving-blocks", &flat);
+    assert!(g("samples") == whole["samples"].as_f64().into());
+    assert!(g("tilt_p95_rad").unwrap() != whole["tilt_p95_rad"].as_f64());
+    // Not a block scenario: no such metric.
+    assert!(!whole.contains_key("left_blocks"));
 }
