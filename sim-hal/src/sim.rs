@@ -63,6 +63,8 @@ pub struct Measurements {
     pub contact_force: [[f64; 3]; MAX_LEGS],
     /// Whether each wheel touches anything.
     pub in_contact: [bool; MAX_LEGS],
+    /// Centre of each wheel (leg order), world, m.
+    pub wheel_position: [[f64; 3]; MAX_LEGS],
 }
 
 /// The MuJoCo robot and its world.
@@ -765,6 +767,7 @@ impl Simulation {
             ],
             contact_force,
             in_contact,
+            wheel_position: self.wheel_bodies.map(|b| d.xpos()[b]),
         }
     }
 

@@ -1,7 +1,8 @@
 //! Per-period CSV telemetry of the simulated robot (`--telemetry FILE`): one header row, then one
 //! row per control period. Columns (SI units, rad): `time_s, base_x, base_y, base_z, roll, pitch,
 //! yaw, roll_rate, pitch_rate, fz_1..fz_4, contact_1..contact_4`, then `tau_<joint>` (N·m) per
-//! joint. Base pose is world frame (roll/pitch/yaw ZYX), rates are base-frame angular velocity,
+//! joint, then `yaw_rate` (rad/s, base frame), `fx_i, fy_i` (world x/y contact force on wheel
+//! i, N) and `wheel_x_i, wheel_y_i, wheel_z_i` (wheel i's centre, world, m) for i = 1..4. Base pose is world frame (roll/pitch/yaw ZYX), rates are base-frame angular velocity,
 //! `fz_i` the world-z contact force on wheel i, N.
 
 use std::fs::File;
@@ -31,6 +32,15 @@ impl TelemetryWriter {
         for n in joint_names {
             header.push_str(",tau_");
             header.push_str(n);
+        }
+        header.push_str(",yaw_rate");
+        for axis in ["fx", "fy"] {
+            for i in 1..=4 {
+                header.push_str(&format!(",{axis}_{i}"));
+            }
+        }
+        for i in 1..=4 {
+            header.push_str(&format!(",wheel_x_{i},wheel_y_{i},wheel_z_{i}"));
         }
         writeln!(out, "{header}").map_err(|e| SimError::Io(path.to_path_buf(), e))?;
         Ok(TelemetryWriter {
@@ -76,6 +86,21 @@ impl TelemetryWriter {
         for tau in efforts {
             if r.is_ok() {
                 r = write!(self.out, ",{tau}");
+            }
+        }
+        if r.is_ok() {
+            r = write!(self.out, ",{}", w[5]);
+        }
+        for k in 0..2 {
+            for fl in &f {
+                if r.is_ok() {
+                    r = write!(self.out, ",{}", fl[k]);
+                }
+            }
+        }
+        for wp in &m.wheel_position {
+            if r.is_ok() {
+                r = write!(self.out, ",{},{},{}", wp[0], wp[1], wp[2]);
             }
         }
         if r.is_ok() {
