@@ -102,6 +102,10 @@ pub struct SuspensionController {
     wheel_frames: [Option<(usize, FrameId)>; 4],
     drive: Omnisteering,
     limiter: TorqueRateLimiter,
+    /// Effort limit of each actuated joint (N·m or N, model order; `+inf` if the URDF gives
+    /// none): the torque is clamped to it before the rate limiter, so the limiter's memory is
+    /// a torque the drive can apply (no wind-up beyond the limit the HAL clamps to).
+    effort_max: DVector<f64>,
     unlimited_first: bool,
     started: bool,
     telemetry: Telemetry,
@@ -249,6 +253,12 @@ impl SuspensionController {
         let period = cfg.file.period;
         let mut limiter = TorqueRateLimiter::new(n_act, cfg.file.torque_rate_limit);
         limiter.reset(&vec![0.0; n_act]);
+        let mut effort_max = DVector::from_element(n_act, f64::INFINITY);
+        for j in model.joints() {
+            if j.idx_v >= 6 && j.effort.is_finite() && j.effort > 0.0 {
+                effort_max[j.idx_v - 6] = j.effort;
+            }
+        }
         Ok(Self {
             base,
             legs,
@@ -271,6 +281,7 @@ impl SuspensionController {
             wheel_frames,
             drive,
             limiter,
+            effort_max,
             unlimited_first: true,
             started: false,
             telemetry: Telemetry::default(),
@@ -626,6 +637,12 @@ impl SuspensionController {
             tau[a] = g[6 + a] + self.y[6 + a];
         }
         self.joints.compute(&input.q[7..], &input.v[6..], tau);
+        // the drives cannot exceed their effort limits: clamp first, so that the rate limiter
+        // starts from the applied torque and reverses a saturated joint without first unwinding
+        // an excess it never applied
+        for (t, m) in tau.iter_mut().zip(self.effort_max.iter()) {
+            *t = t.clamp(-*m, *m);
+        }
         if self.unlimited_first {
             self.limiter.reset(tau);
             self.unlimited_first = false;

@@ -339,3 +339,65 @@ fn contact_estimate_off_gives_gravity_only_torque_at_rest() {
         assert!((now - on).abs() < 1e-6 * (1.0 + on.abs()), "joint {a}");
     }
 }
+
+#[test]
+fn torques_stay_within_effort_limits_and_reverse_without_wind_up() {
+    let mut r = rig();
+    cycle(&mut r, UnitQuaternion::identity());
+    let rate = SuspensionConfig::builtin().unwrap().file.torque_rate_limit;
+    let mut effort = vec![f64::INFINITY; r.tau.len()];
+    for j in r.model.joints() {
+        effort[j.idx_v - 6] = j.effort;
+    }
+    let within = |tau: &[f64]| {
+        tau.iter()
+            .zip(&effort)
+            .all(|(t, e)| !e.is_finite() || t.abs() <= *e + 1e-9)
+    };
+    // a 50 m reference jump asks for far more than any drive gives, for 200 cycles
+    r.ctrl
+        .set_leg_offset(0, Vector3::new(0.0, 0.0, 50.0))
+        .unwrap();
+    for _ in 0..200 {
+        cycle(&mut r, UnitQuaternion::identity());
+        assert!(within(&r.tau), "{:?}", r.tau);
+    }
+    let sat: Vec<usize> = (0..r.tau.len())
+        .filter(|&a| effort[a].is_finite() && (r.tau[a].abs() - effort[a]).abs() < 1e-9)
+        .collect();
+    assert!(
+        !sat.is_empty(),
+        "the jump must saturate a joint: {:?}",
+        r.tau
+    );
+    let signs: Vec<f64> = sat.iter().map(|&a| r.tau[a].signum()).collect();
+    // reverse: once the (filtered) reference has crossed back, each saturated joint must reach
+    // its opposite limit within 2·effort/rate cycles, not first unwind a torque it never applied
+    r.ctrl
+        .set_leg_offset(0, Vector3::new(0.0, 0.0, -50.0))
+        .unwrap();
+    let mut reached = vec![None; sat.len()];
+    let mut left = vec![None; sat.len()];
+    for k in 0..400 {
+        cycle(&mut r, UnitQuaternion::identity());
+        assert!(within(&r.tau), "{:?}", r.tau);
+        for (i, &a) in sat.iter().enumerate() {
+            if left[i].is_none() && r.tau[a] * signs[i] < effort[a] - 1e-9 {
+                left[i] = Some(k);
+            }
+            if reached[i].is_none() && (r.tau[a] + signs[i] * effort[a]).abs() < 1e-9 {
+                reached[i] = Some(k);
+            }
+        }
+    }
+    for (i, &a) in sat.iter().enumerate() {
+        let (Some(l), Some(e)) = (left[i], reached[i]) else {
+            panic!(
+                "joint {a} did not reverse: left {:?} reached {:?}",
+                left[i], reached[i]
+            );
+        };
+        let bound = (2.0 * effort[a] / rate).ceil() as usize + 1;
+        assert!(e - l <= bound, "joint {a}: {} cycles > {bound}", e - l);
+    }
+}
