@@ -39,6 +39,11 @@ omnisteering:
   max_linear_acc: 0.5     # m/s^2
   max_angular_acc: 0.5    # rad/s^2
   max_steering_speed: 3.0 # rad/s
+  # Heading hold (not in the thesis: there a human on a joystick corrected the heading).
+  # While no yaw rate is commanded, the drive holds the measured yaw with
+  # wz += gain * (yaw_ref - yaw), at most heading_hold_max_rate. 0 = off (open-loop command).
+  heading_hold_gain: 0.0      # 1/s
+  heading_hold_max_rate: 0.5  # rad/s
   wheels:
     - {wheel_joint: j_wheel_1, steering_joint: ankle_yaw_1, contact_frame: contact_1, radius: 0.124}
     - {wheel_joint: j_wheel_2, steering_joint: ankle_yaw_2, contact_frame: contact_2, radius: 0.124}

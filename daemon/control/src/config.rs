@@ -392,6 +392,18 @@ pub struct OmnisteeringEntry {
     pub max_angular_acc: f64,
     /// rad/s.
     pub max_steering_speed: f64,
+    /// Heading-hold gain (1/s): while no yaw rate is commanded the drive holds the measured
+    /// heading (an operator's correction; the thesis had a human on a joystick). 0, the
+    /// default, is off — the thesis's open-loop drive command.
+    #[serde(default)]
+    pub heading_hold_gain: f64,
+    /// Largest yaw rate the heading hold adds (rad/s).
+    #[serde(default = "default_heading_hold_max_rate")]
+    pub heading_hold_max_rate: f64,
+}
+
+fn default_heading_hold_max_rate() -> f64 {
+    0.5
 }
 
 impl OmnisteeringEntry {
@@ -401,6 +413,8 @@ impl OmnisteeringEntry {
             max_linear_acc: self.max_linear_acc,
             max_angular_acc: self.max_angular_acc,
             max_steering_speed: self.max_steering_speed,
+            heading_hold_gain: self.heading_hold_gain,
+            heading_hold_max_rate: self.heading_hold_max_rate,
             ..DriveLimits::default()
         }
     }
@@ -481,6 +495,18 @@ impl SuspensionFile {
         pos(
             "omnisteering.max_steering_speed",
             f.omnisteering.max_steering_speed,
+        )?;
+        let hold = f.omnisteering.heading_hold_gain;
+        if !(hold.is_finite() && hold >= 0.0) {
+            return Err(ConfigError::new(
+                path,
+                "omnisteering.heading_hold_gain",
+                format!("must be finite and >= 0 (0 = off), got {hold}"),
+            ));
+        }
+        pos(
+            "omnisteering.heading_hold_max_rate",
+            f.omnisteering.heading_hold_max_rate,
         )?;
         for (i, w) in f.omnisteering.wheels.iter().enumerate() {
             pos(&format!("omnisteering.wheels[{i}].radius"), w.radius)?;

@@ -6,6 +6,12 @@
 //! spun at |v_i| / r_i. Headings are kept within ±90° of the rest heading by reversing the
 //! wheel instead (no 180° swings). The base velocity command is ramped by acceleration
 //! limits and the steering angle by a steering-speed limit.
+//!
+//! Optional heading hold (off by default; not part of the thesis's setup, where a human on a
+//! joystick corrected the heading): while the commanded ωz is zero and a linear velocity is
+//! commanded, the yaw measured when that began is held by adding
+//! ωz_hold = k_ψ · wrap(ψ_ref − ψ), clamped to ±ωz_hold,max, to the ramped yaw rate — what an
+//! operator does when a wheel meeting an obstacle turns the robot.
 
 use nalgebra::Vector3;
 use std::f64::consts::{FRAC_PI_2, PI};
@@ -37,6 +43,10 @@ pub struct DriveLimits {
     pub max_steering_speed: f64,
     /// Below this wheel ground speed (m/s) the steering angle is held instead of recomputed.
     pub min_speed_for_steering: f64,
+    /// Heading-hold gain k_ψ (1/s); 0 (the default) switches the heading hold off.
+    pub heading_hold_gain: f64,
+    /// Largest heading-hold yaw rate ωz_hold,max (rad/s).
+    pub heading_hold_max_rate: f64,
 }
 
 impl Default for DriveLimits {
@@ -46,6 +56,8 @@ impl Default for DriveLimits {
             max_angular_acc: 0.5,
             max_steering_speed: 3.0,
             min_speed_for_steering: 1e-3,
+            heading_hold_gain: 0.0,
+            heading_hold_max_rate: 0.5,
         }
     }
 }
@@ -68,6 +80,10 @@ pub struct Omnisteering {
     current: Vector3<f64>,
     heading: Vec<f64>,
     out: Vec<WheelCommand>,
+    /// Yaw held by the heading hold (rad, world), while it holds one.
+    heading_ref: Option<f64>,
+    /// Yaw rate the heading hold added in the last step (rad/s).
+    hold_rate: f64,
 }
 
 impl Omnisteering {
@@ -93,6 +109,8 @@ impl Omnisteering {
             current: Vector3::zeros(),
             heading: vec![0.0; n],
             out,
+            heading_ref: None,
+            hold_rate: 0.0,
         })
     }
 
@@ -139,17 +157,51 @@ impl Omnisteering {
         &self.out
     }
 
-    /// Stops at once (no ramp): zero velocity, steering held.
+    /// Yaw rate (rad/s) the heading hold added in the last step (0 when off or not holding).
+    pub fn heading_hold_rate(&self) -> f64 {
+        self.hold_rate
+    }
+
+    /// Stops at once (no ramp): zero velocity, steering held, heading hold released.
     pub fn halt(&mut self) {
         self.target = Vector3::zeros();
         self.current = Vector3::zeros();
+        self.heading_ref = None;
+        self.hold_rate = 0.0;
         for o in &mut self.out {
             o.wheel_speed = 0.0;
         }
     }
 
     /// One step of period `dt` (s): ramps the velocity, then computes each wheel's command.
+    /// No heading hold (see [`step_with_yaw`](Self::step_with_yaw)).
     pub fn step(&mut self, dt: f64) -> &[WheelCommand] {
+        self.hold_rate = 0.0;
+        self.step_inner(dt)
+    }
+
+    /// As [`step`](Self::step), with the base's measured yaw ψ (rad, world, about +z) for the
+    /// heading hold. With `heading_hold_gain` 0, or a non-finite ψ, this is `step`.
+    pub fn step_with_yaw(&mut self, dt: f64, yaw: f64) -> &[WheelCommand] {
+        self.hold_rate = 0.0;
+        let k = self.limits.heading_hold_gain;
+        if k > 0.0 && yaw.is_finite() {
+            let driving = self.target.x != 0.0 || self.target.y != 0.0;
+            if self.target.z != 0.0 || !driving {
+                // the operator turns (or stands): follow the heading, hold none
+                self.heading_ref = None;
+            } else {
+                let r = *self.heading_ref.get_or_insert(yaw);
+                let mut e = r - yaw;
+                e = (e + PI).rem_euclid(2.0 * PI) - PI;
+                let m = self.limits.heading_hold_max_rate;
+                self.hold_rate = (k * e).clamp(-m, m);
+            }
+        }
+        self.step_inner(dt)
+    }
+
+    fn step_inner(&mut self, dt: f64) -> &[WheelCommand] {
         let dv = self.limits.max_linear_acc * dt;
         let dw = self.limits.max_angular_acc * dt;
         let mut lin = self.target.xy() - self.current.xy();
@@ -159,7 +211,11 @@ impl Omnisteering {
         self.current.x += lin.x;
         self.current.y += lin.y;
         self.current.z += (self.target.z - self.current.z).clamp(-dw, dw);
-        let (vx, vy, wz) = (self.current.x, self.current.y, self.current.z);
+        let (vx, vy, wz) = (
+            self.current.x,
+            self.current.y,
+            self.current.z + self.hold_rate,
+        );
         let max_steer = self.limits.max_steering_speed * dt;
         for i in 0..self.wheels.len() {
             let w = self.wheels[i];
@@ -219,7 +275,57 @@ mod tests {
             max_angular_acc: 1e6,
             max_steering_speed: 1e6,
             min_speed_for_steering: 1e-3,
+            ..DriveLimits::default()
         }
+    }
+
+    #[test]
+    fn heading_hold_is_off_by_default() {
+        let mut a = Omnisteering::new(wheels(), fast()).unwrap();
+        let mut b = a.clone();
+        a.set_velocity(0.5, 0.0, 0.0).unwrap();
+        b.set_velocity(0.5, 0.0, 0.0).unwrap();
+        a.step_with_yaw(0.002, 0.0);
+        assert_eq!(a.step_with_yaw(0.002, -0.3), b.step(0.002));
+        assert_eq!(a.heading_hold_rate(), 0.0);
+    }
+
+    #[test]
+    fn heading_hold_turns_back_to_the_held_yaw() {
+        let lim = DriveLimits {
+            heading_hold_gain: 2.0,
+            heading_hold_max_rate: 0.5,
+            ..fast()
+        };
+        let mut o = Omnisteering::new(wheels(), lim).unwrap();
+        o.set_velocity(1.0, 0.0, 0.0).unwrap();
+        o.step_with_yaw(0.002, 0.1); // holds ψ = 0.1 rad
+        // a box turned the robot right by 0.05 rad: ωz = 2 · 0.05 = 0.1 rad/s to the left
+        o.step_with_yaw(0.002, 0.05);
+        assert!((o.heading_hold_rate() - 0.1).abs() < 1e-12);
+        // left wheels (y > 0) roll slower than right ones: v_i = (vx − ωz·y_i, ωz·x_i)
+        let c = o.commands();
+        let v = |y: f64| (1.0 - 0.1 * y).hypot(0.1 * 0.35);
+        assert!((c[0].wheel_speed * 0.124 - v(0.35)).abs() < 1e-9, "{c:?}");
+        assert!((c[1].wheel_speed * 0.124 - v(-0.35)).abs() < 1e-9, "{c:?}");
+        // large errors are clamped, and wrap across ±π
+        o.step_with_yaw(0.002, 0.1 - 1.0);
+        assert!((o.heading_hold_rate() - 0.5).abs() < 1e-12);
+        o.step_with_yaw(0.002, 0.1 + 2.0 * PI + 0.01);
+        assert!((o.heading_hold_rate() + 0.02).abs() < 1e-9);
+        // a commanded turn releases the hold; going straight again holds the new heading
+        o.set_velocity(1.0, 0.0, 0.3).unwrap();
+        o.step_with_yaw(0.002, 0.7);
+        assert_eq!(o.heading_hold_rate(), 0.0);
+        o.set_velocity(1.0, 0.0, 0.0).unwrap();
+        o.step_with_yaw(0.002, 0.8);
+        assert_eq!(o.heading_hold_rate(), 0.0);
+        o.step_with_yaw(0.002, 0.75);
+        assert!((o.heading_hold_rate() - 0.1).abs() < 1e-12);
+        // standing still holds nothing
+        o.halt();
+        o.step_with_yaw(0.002, 0.0);
+        assert_eq!(o.heading_hold_rate(), 0.0);
     }
 
     #[test]
@@ -258,6 +364,7 @@ mod tests {
             max_angular_acc: 0.5,
             max_steering_speed: 3.0,
             min_speed_for_steering: 1e-3,
+            ..DriveLimits::default()
         };
         let mut o = Omnisteering::new(wheels(), lim).unwrap();
         o.set_velocity(1.0, 0.0, 0.0).unwrap();

@@ -621,7 +621,9 @@ impl SuspensionController {
             self.telemetry.legs[i].contact_fz = self.contact.forces()[i];
         }
         // omnisteering → joint references of steering and wheel joints
-        let cmds = self.drive.step(self.period);
+        let cmds = self
+            .drive
+            .step_with_yaw(self.period, input.imu_orientation.euler_angles().2);
         let mut w = 0;
         for i in 0..4 {
             if let (Some(s), Some(wh)) = (self.steering_slot[i], self.wheel_slot[i])

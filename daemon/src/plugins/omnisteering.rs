@@ -146,7 +146,10 @@ impl Plugin for OmniSteering {
                 ..JointSetpoint::OFF
             };
         }
-        let cmds = self.drive.step(input.period_s);
+        let o = input.imu.orientation_xyzw;
+        let (x, y, z, w) = (o[0], o[1], o[2], o[3]);
+        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        let cmds = self.drive.step_with_yaw(input.period_s, yaw);
         for (w, c) in self.wheels.iter().zip(cmds) {
             out[w.steering].q_ref = c.steering_angle;
             let wheel = &mut out[w.wheel];
