@@ -438,6 +438,37 @@ mod tests {
     }
 
     #[test]
+    fn heading_hold_gain_overrides_the_suspension_file_and_is_checked() {
+        let cfg = impedance_cfg("{stiffness: low}");
+        let robot = RobotDescription::load(&cfg).unwrap();
+        let gain = |text: &str| {
+            let cfg = impedance_cfg(text);
+            let params: ImpedanceParams =
+                parse_params(&cfg.plugins["impedance_control"].params).unwrap();
+            params
+                .load(config_dir(&cfg))
+                .map(|sc| sc.file.omnisteering.heading_hold_gain)
+        };
+        assert_eq!(gain("{stiffness: low}"), Ok(0.0), "off by default");
+        assert_eq!(gain("{stiffness: low, heading_hold_gain: 2.0}"), Ok(2.0));
+        for bad in ["-1.0", ".nan", ".inf"] {
+            let e = gain(&format!("{{heading_hold_gain: {bad}}}")).unwrap_err();
+            assert!(e.contains("heading_hold_gain"), "{bad}: {e}");
+        }
+        // The rigid baseline's plugin reads the same parameter.
+        let cfg = DaemonConfig::parse(
+            "plugins:\n  omnisteering: {type: omnisteering, params: {heading_hold_gain: -3}}\n",
+            "t.yaml",
+        )
+        .unwrap();
+        let e = build_plugins(&cfg, &robot).err().unwrap().to_string();
+        assert!(
+            e.contains("plugins.omnisteering.params") && e.contains("heading_hold_gain"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn bad_contact_estimate_enable_is_refused_with_the_field_named() {
         let cfg = impedance_cfg("{stiffness: low}");
         let robot = RobotDescription::load(&cfg).unwrap();

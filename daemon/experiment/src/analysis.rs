@@ -12,6 +12,10 @@ pub const CONTACT_THRESHOLD_N: f64 = 20.0;
 /// Where the rough field begins along world x, m (config/scenarios/rough.yaml `x_start`).
 pub const TERRAIN_X_START_M: f64 = 1.0;
 
+/// Half width of the rough field across the driving direction, m (`area: [10.0, 4.0]` of
+/// `config/scenarios/rough.yaml`, centred on the robot's start; a test keeps them equal).
+pub const FIELD_HALF_WIDTH_M: f64 = 2.0;
+
 /// Half size of the moving blocks' top faces in x and y, m (`half_size` of
 /// `config/experiments/scenarios/blocks_*.yaml` and `slopes.yaml`; a test keeps them equal).
 /// The blocks are placed under the wheels where the robot is put down: once the base has moved
@@ -315,6 +319,24 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     {
         let t0 = rec.t_ctrl_s + dr.start_s;
         let ct = metrics::cross_time(&sim.time_s[..upto], &sim.base_x[..upto], t0, dr.goal_x_m);
+        // Crossing means over the field to its far end: a robot that veered out of the 4 m
+        // wide field on the way drove around part of it.
+        let reached = match ct {
+            Some(c) => sim.time_s[..upto]
+                .iter()
+                .position(|&t| t >= t0 + c)
+                .unwrap_or(upto),
+            None => upto,
+        };
+        let y0 = sim.base_y.first().copied().unwrap_or(0.0);
+        let max_side = sim.base_y[..reached]
+            .iter()
+            .map(|y| (y - y0).abs())
+            .fold(0.0, f64::max);
+        put(&mut m, "max_lateral_offset_m", Some(max_side));
+        let left_field = max_side > FIELD_HALF_WIDTH_M;
+        m.insert("left_field".into(), Metric::Bool(left_field));
+        let ct = ct.filter(|_| !left_field);
         m.insert("crossed".into(), Metric::Bool(ct.is_some()));
         put(&mut m, "cross_time_s", ct);
         put(

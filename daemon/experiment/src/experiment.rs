@@ -133,6 +133,10 @@ pub struct RunSpec {
     /// The contact-force estimate (eq. 3.25–3.28) and its torque (eq. 3.21) are on; off for
     /// the fixed base in the air (§4.1, Fig. 4.1a), where no ground carries the robot.
     pub contact_estimate: bool,
+    /// Heading hold of the drive, 1/s (0 = off): on the rough field it stands in for the
+    /// thesis's operator, who kept the heading with the joystick while the boxes yawed the
+    /// robot (`heading_hold_gain` of the plugins).
+    pub heading_hold_gain: f64,
 }
 
 /// One experiment: its thesis section, its runs.
@@ -169,6 +173,11 @@ pub const FALL_LIMIT_RAD: f64 = 0.6;
 /// `slopes.yaml`) and start to move when the controller starts, as in §4.3.
 pub const BLOCKS_SETTLE_S: f64 = 3.0;
 
+/// Heading-hold gain standing in for the thesis's joystick operator on the rough field, 1/s
+/// (§4.2: the robot was driven by hand; a pure forward command lets boxes that block a wheel
+/// yaw it off the field).
+pub const OPERATOR_HEADING_GAIN: f64 = 2.0;
+
 /// The thesis's attitude gains of §5.4: K_p 0.8.
 pub const ATTITUDE_KP: f64 = 0.8;
 
@@ -190,6 +199,7 @@ fn run(
         attitude_on_at_s: None,
         fall_limit_rad: FALL_LIMIT_RAD,
         contact_estimate: true,
+        heading_hold_gain: 0.0,
     }
 }
 
@@ -260,6 +270,7 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                     // §4.2: 10 m field starting 1 m ahead; ramp to the 1 m/s maximum; 35 s leaves time
                     // for a crossing slowed by the terrain.
                     r.duration_s = scale(35.0, 5.0);
+                    r.heading_hold_gain = OPERATOR_HEADING_GAIN;
                     r.drive = Some(DriveRamp {
                         start_s: 0.5,
                         ramp_s: scale(3.0, 1.0),

@@ -411,7 +411,7 @@ fn values_req(kind: u32, leg: u32, v: &[f64]) -> ControlRequest {
 }
 
 /// The daemon configuration of a run: `config/experiments/chirond.yaml` with `{stiffness}`,
-/// `{attitude}` and `{contact}` filled in.
+/// `{attitude}`, `{contact}` and `{heading_hold}` filled in.
 pub fn daemon_config(repo: &Path, spec: &RunSpec) -> anyhow::Result<String> {
     let path = repo.join("config/experiments/chirond.yaml");
     let text = std::fs::read_to_string(&path)
@@ -436,7 +436,8 @@ pub fn daemon_config(repo: &Path, spec: &RunSpec) -> anyhow::Result<String> {
             } else {
                 "false"
             },
-        ))
+        )
+        .replace("{heading_hold}", &format!("{:?}", spec.heading_hold_gain)))
 }
 
 /// The scenario folder of a run.

@@ -319,3 +319,40 @@ fn leaving_the_moving_blocks_is_measured_and_ends_the_distributions() {
     // Not a block scenario: no such metric.
     assert!(!whole.contains_key("left_blocks"));
 }
+
+#[test]
+fn the_field_width_the_analysis_assumes_is_the_rough_scenarios_one() {
+    let repo =
+        chiron_experiment::runner::find_repo_root(std::path::Path::new(env!("CARGO_MANIFEST_DIR")))
+            .unwrap();
+    let path = repo.join("config/scenarios/rough.yaml");
+    let v: serde_yaml::Value =
+        serde_yaml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert_eq!(
+        v["terrain"]["area"][1].as_f64().map(|w| w / 2.0),
+        Some(analysis::FIELD_HALF_WIDTH_M)
+    );
+}
+
+#[test]
+fn a_robot_that_veers_out_of_the_field_has_not_crossed_it() {
+    let exp = experiment::by_name("rough-terrain", true).unwrap();
+    let spec = &exp.runs[1];
+    let mut rec = record(spec, 0.02, 0);
+    // Over the goal x half-way through either way; in the second case 2.7 m sideways by then.
+    let n = rec.sim.len();
+    for (i, x) in rec.sim.base_x.iter_mut().enumerate() {
+        *x = 0.0 + 4.0 * i as f64 / n as f64;
+    }
+    let m = analysis::run_metrics("rough-terrain", &rec);
+    assert_eq!(m["crossed"].as_f64(), 1.0, "{m:?}");
+    assert_eq!(m["left_field"].as_f64(), 0.0);
+    for (i, y) in rec.sim.base_y.iter_mut().enumerate() {
+        *y = 6.0 * i as f64 / n as f64;
+    }
+    let m = analysis::run_metrics("rough-terrain", &rec);
+    assert_eq!(m["left_field"].as_f64(), 1.0, "{m:?}");
+    assert_eq!(m["crossed"].as_f64(), 0.0, "{m:?}");
+    assert!(!m.contains_key("cross_time_s"));
+    assert!(m["max_lateral_offset_m"].as_f64() > 2.0);
+}

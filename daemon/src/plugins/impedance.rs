@@ -9,7 +9,9 @@
 //! `config` is the project's suspension file (filters, limits, joint gains, omnisteering);
 //! `stiffness` picks one of the shipped stiffness sets (Tables 4.1–4.3) when no `stack_path`;
 //! `contact_estimate_enable` (`true` by default) switches the contact-force estimate and its
-//! torque (eq. 3.25–3.28, 3.21) off for a fixed base in the air (§4.1, Fig. 4.1a).
+//! torque (eq. 3.25–3.28, 3.21) off for a fixed base in the air (§4.1, Fig. 4.1a);
+//! `heading_hold_gain` (1/s) overrides the drive's heading hold (0 = off). The `omnisteering`
+//! plugin reads the same parameters.
 //!
 //! An attitude safety-limit trip is a [`RunError::SafetyTrip`]: the daemon stops every plugin
 //! and answers with safe damping commands (its fault state).
@@ -47,6 +49,11 @@ pub struct ImpedanceParams {
     /// or off (`false`: gravity compensation only, for a fixed base in the air, §4.1).
     #[serde(default, deserialize_with = "contact_estimate_flag")]
     pub contact_estimate_enable: Option<bool>,
+    /// Heading hold of the drive, 1/s (`omnisteering.heading_hold_gain` of the suspension
+    /// file, overridden here): 0 = off, the thesis's open-loop drive; > 0 stands in for the
+    /// operator who kept the heading with the joystick (the experiments' rough-terrain drive).
+    #[serde(default)]
+    pub heading_hold_gain: Option<f64>,
 }
 
 /// `contact_estimate_enable`: `true` or `false` only, with the field named in the error.
@@ -119,6 +126,15 @@ impl ImpedanceParams {
                 "stiffness selects a built-in stack; give either stiffness or config/stack_path"
                     .into(),
             );
+        }
+        let mut cfg = cfg;
+        if let Some(k) = self.heading_hold_gain {
+            if !(k.is_finite() && k >= 0.0) {
+                return Err(format!(
+                    "heading_hold_gain: must be finite and >= 0 1/s (0 = off), got {k}"
+                ));
+            }
+            cfg.file.omnisteering.heading_hold_gain = k;
         }
         Ok(cfg)
     }
