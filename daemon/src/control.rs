@@ -171,9 +171,19 @@ pub fn validate(
                     b.max_offset
                 ));
             }
+            let step = match req.values[3] {
+                0.0 => false,
+                1.0 => true,
+                other => {
+                    return Err(format!(
+                        "reference offset mode (values[3]) must be 0 (filtered) or 1 (step), got {other}"
+                    ));
+                }
+            };
             Ok(RtCommand::Plugin(PluginRequest::SetReferenceOffset {
                 leg,
                 values: [v[0], v[1], v[2]],
+                step,
             }))
         }
         k::SET_ATTITUDE_ENABLED => match req.values[0] {
@@ -449,6 +459,25 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.contains("±0.3"), "{e}");
+        assert_eq!(
+            validate(
+                &req(k::SET_REFERENCE_OFFSET, 0, &[0.0, 0.0, 0.1, 1.0]),
+                &plugins(),
+                &b
+            ),
+            Ok(RtCommand::Plugin(PluginRequest::SetReferenceOffset {
+                leg: 0,
+                values: [0.0, 0.0, 0.1],
+                step: true
+            }))
+        );
+        let e = validate(
+            &req(k::SET_REFERENCE_OFFSET, 0, &[0.0, 0.0, 0.1, 0.5]),
+            &plugins(),
+            &b,
+        )
+        .unwrap_err();
+        assert!(e.contains("values[3]"), "{e}");
         let mut r = ControlRequest::new(k::STOP_PLUGIN);
         r.name = encode_name("warp").unwrap();
         let e = validate(&r, &plugins(), &b).unwrap_err();

@@ -95,7 +95,14 @@ pub enum PluginRequest {
     /// Base velocity command vx, vy (m/s), ωz (rad/s), base frame.
     SetDrive { values: [f64; 3] },
     /// Leg position reference offset from its start pose, m (base frame).
-    SetReferenceOffset { leg: usize, values: [f64; 3] },
+    SetReferenceOffset {
+        /// Leg index 0..3.
+        leg: usize,
+        /// [dx, dy, dz], m, base frame.
+        values: [f64; 3],
+        /// Jump to it at once (a step) instead of through the reference filter.
+        step: bool,
+    },
     /// Attitude controller on/off.
     SetAttitudeEnabled(bool),
 }

@@ -33,7 +33,8 @@ pub mod request_kind {
     /// Set the base velocity command: `values` = [vx m/s, vy m/s, ωz rad/s] (base frame).
     pub const SET_DRIVE: u32 = 7;
     /// Offset leg `leg`'s position reference from its start pose: `values` = [dx, dy, dz] m
-    /// (base frame), reached through the reference filter.
+    /// (base frame), reached through the reference filter; `values[3]` = 1 applies it as a
+    /// step instead (the reference jumps: a step-response test, §4.1).
     pub const SET_REFERENCE_OFFSET: u32 = 8;
     /// Enable (`values[0]` = 1) or disable (0) the attitude controller.
     pub const SET_ATTITUDE_ENABLED: u32 = 9;

@@ -413,6 +413,16 @@ impl SuspensionController {
         self.set_leg_reference(leg, start + offset, None)
     }
 
+    /// Like [`SuspensionController::set_leg_offset`], but the reference jumps there at once
+    /// instead of through the reference filter: the step of a step-response test (§4.1,
+    /// Fig. 4.1–4.2).
+    pub fn step_leg_offset(&mut self, leg: usize, offset: Vector3<f64>) -> Result<(), String> {
+        self.set_leg_offset(leg, offset)?;
+        let l = &mut self.legs[leg];
+        l.cur_pos = l.target_pos;
+        Ok(())
+    }
+
     /// Enables or disables the attitude controller (the thesis's `stab_control_enable`);
     /// enabling resets its integrators and trip.
     pub fn set_attitude_enabled(&mut self, on: bool) {

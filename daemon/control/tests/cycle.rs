@@ -184,6 +184,21 @@ fn step_reference_is_filtered_and_the_spring_pulls_towards_it() {
 }
 
 #[test]
+fn a_stepped_reference_jumps_at_once() {
+    let mut r = rig();
+    cycle(&mut r, UnitQuaternion::identity());
+    r.ctrl
+        .step_leg_offset(0, Vector3::new(0.0, 0.0, 0.10))
+        .unwrap();
+    cycle(&mut r, UnitQuaternion::identity());
+    let t = r.ctrl.telemetry().legs[0];
+    // the whole 0.10 m in the first cycle, so F_z = k_z · 0.1 m at rest
+    assert!((t.pose_error[2] - 0.10).abs() < 1e-9, "{}", t.pose_error);
+    assert!((t.wrench[2] - 3000.0 * 0.10).abs() < 1e-6, "{}", t.wrench);
+    assert!(r.ctrl.step_leg_offset(7, Vector3::zeros()).is_err());
+}
+
+#[test]
 fn gain_changes_are_filtered_and_invalid_gains_refused() {
     let mut r = rig();
     let mut g = r.ctrl.leg_gains(2).unwrap();

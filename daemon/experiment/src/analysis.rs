@@ -644,12 +644,26 @@ fn raw_findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                 let csr: Vec<&str> = cs.iter().map(String::as_str).collect();
                 let settled = flag(runs, &best, "settled") == Some(true)
                     && flag(runs, &best, "diverged") == Some(false);
+                // "Settling into a steady state", "fewer oscillations and a cleaner response":
+                // the configuration that reaches its steady state (5 % band) first. Not the
+                // smallest overshoot: ζ 1.0 always overshoots less than ζ 0.7, and the thesis
+                // still calls ζ 0.7 the more stable choice.
+                let soonest = csr.iter().all(|c| {
+                    *c == best
+                        || get(runs, c, "settling_time_s").is_none_or(|v| {
+                            get(runs, &best, "settling_time_s").is_some_and(|b| b <= v)
+                        })
+                });
                 out.push(Finding {
                     claim: format!(
-                        "§5.4.1: high stiffness with ζ 0.7 gives the most stable {axis} response (settles, smallest overshoot)"
+                        "§5.4.1: high stiffness with ζ 0.7 gives the most stable {axis} response (reaches its steady state first of all settings)"
                     ),
-                    agrees: settled && smallest(runs, &csr, &best, "overshoot_pct", "").agrees,
-                    evidence: format!("{}; {}", evidence(runs, &csr, "overshoot_pct"), evidence(runs, &[best.as_str()], "settling_time_s")),
+                    agrees: settled && soonest,
+                    evidence: format!(
+                        "{}; {}",
+                        evidence(runs, &csr, "settling_time_s"),
+                        evidence(runs, &csr, "overshoot_pct")
+                    ),
                 });
                 let high = format!("high-zeta0.7-{axis}");
                 out.push(Finding {

@@ -732,7 +732,12 @@ pub fn run_plan(spec: &RunSpec) -> Vec<PlannedRequest> {
         plan.push(PlannedRequest {
             what: "SET_REFERENCE_OFFSET".into(),
             at_s: t_ctrl + st.at_s,
-            req: values_req(request_kind::SET_REFERENCE_OFFSET, st.leg, &st.offset_m),
+            // A true step (§4.1): the reference jumps, not through the reference filter.
+            req: values_req(
+                request_kind::SET_REFERENCE_OFFSET,
+                st.leg,
+                &[st.offset_m[0], st.offset_m[1], st.offset_m[2], 1.0],
+            ),
             may_refuse: false,
         });
     }

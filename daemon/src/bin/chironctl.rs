@@ -67,7 +67,16 @@ enum Cmd {
     },
     /// Offset a leg's position reference from its start pose: dx dy dz (m, base frame).
     #[command(allow_negative_numbers = true)]
-    Reference { leg: u32, dx: f64, dy: f64, dz: f64 },
+    Reference {
+        leg: u32,
+        dx: f64,
+        dy: f64,
+        dz: f64,
+        /// Jump to the new reference at once (a step-response test) instead of through the
+        /// reference filter.
+        #[arg(long)]
+        step: bool,
+    },
     /// Base velocity command: vx vy (m/s) wz (rad/s).
     #[command(allow_negative_numbers = true)]
     Drive { vx: f64, vy: f64, wz: f64 },
@@ -179,10 +188,16 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
             req.leg = leg_index(*leg)?;
             req.values[..6].copy_from_slice(&[*x, *y, *z, *roll, *pitch, *yaw]);
         }
-        Cmd::Reference { leg, dx, dy, dz } => {
+        Cmd::Reference {
+            leg,
+            dx,
+            dy,
+            dz,
+            step,
+        } => {
             req.kind = k::SET_REFERENCE_OFFSET;
             req.leg = leg_index(*leg)?;
-            req.values[..3].copy_from_slice(&[*dx, *dy, *dz]);
+            req.values[..4].copy_from_slice(&[*dx, *dy, *dz, *step as u8 as f64]);
         }
         Cmd::Drive { vx, vy, wz } => {
             req.kind = k::SET_DRIVE;

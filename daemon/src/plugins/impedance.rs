@@ -288,10 +288,15 @@ impl Plugin for ImpedanceControl {
                 .ctrl
                 .set_drive_velocity(values[0], values[1], values[2])
                 .map_err(|_| "invalid velocity"),
-            PluginRequest::SetReferenceOffset { leg, values } => self
-                .ctrl
-                .set_leg_offset(leg, Vector3::new(values[0], values[1], values[2]))
-                .map_err(|_| "invalid reference offset"),
+            PluginRequest::SetReferenceOffset { leg, values, step } => {
+                let offset = Vector3::new(values[0], values[1], values[2]);
+                if step {
+                    self.ctrl.step_leg_offset(leg, offset)
+                } else {
+                    self.ctrl.set_leg_offset(leg, offset)
+                }
+                .map_err(|_| "invalid reference offset")
+            }
             PluginRequest::SetAttitudeEnabled(on) => {
                 self.attitude_enabled = on;
                 self.ctrl.set_attitude_enabled(on);
