@@ -313,6 +313,42 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
             m.insert("settled".into(), Metric::Bool(r.settling_time_s.is_some()));
             put(&mut m, "steady_error_m", Some(r.steady_error));
         }
+        // Whether the oscillation after the step dies out: after the rise (from the first time
+        // the response is 90 % of the way to its final value), peak-to-peak of the second half
+        // over that of the first half (< 1: decaying; no value if it never rose).
+        let after: Vec<(f64, f64)> = t
+            .iter()
+            .zip(&z)
+            .filter(|(ti, _)| **ti >= t_step)
+            .map(|(ti, zi)| (*ti, *zi))
+            .collect();
+        if let Some(initial) = initial.filter(|_| !after.is_empty()) {
+            let tail = (after.len() / 10).max(1);
+            let final_value =
+                after[after.len() - tail..].iter().map(|p| p.1).sum::<f64>() / tail as f64;
+            let moved = final_value - initial;
+            let risen = after
+                .iter()
+                .position(|&(_, zi)| moved != 0.0 && (zi - initial) / moved >= 0.9);
+            if let Some(k) = risen {
+                let post: Vec<f64> = after[k..].iter().map(|p| p.1).collect();
+                let half = post.len() / 2;
+                if half >= 2 {
+                    let p2p = |v: &[f64]| {
+                        v.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                            - v.iter().copied().fold(f64::INFINITY, f64::min)
+                    };
+                    let first = p2p(&post[..half]);
+                    if first > 0.0 {
+                        put(
+                            &mut m,
+                            "oscillation_decay_ratio",
+                            Some(p2p(&post[half..]) / first),
+                        );
+                    }
+                }
+            }
+        }
     }
     if (exp == "rough-terrain" || exp == "demo")
         && let Some(dr) = s.drive.as_ref()
@@ -508,13 +544,29 @@ fn raw_findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                 false,
                 "§4.1/Fig. 4.2b: on the ground the steady-state error grows as the stiffness decreases (eq. 3.6)",
             ));
-            let settled = ["low", "medium", "high"]
-                .iter()
-                .all(|c| flag(runs, c, "settled") == Some(true));
+            // "The observed oscillations … Still, these tests demonstrate the stability of the
+            // complete system": stable = the oscillation decays and the robot stays up; the 2 %
+            // settling time is reported beside it.
+            let stable = ["low", "medium", "high"].iter().all(|c| {
+                flag(runs, c, "fell") == Some(false)
+                    && get(runs, c, "oscillation_decay_ratio").is_some_and(|r| r < 1.0)
+            });
             out.push(Finding {
-                claim: "§4.1: the complete system is stable on the ground (every stiffness set settles)".into(),
-                agrees: settled,
-                evidence: evidence(runs, &["low", "medium", "high"], "settling_time_s"),
+                claim: "§4.1/Fig. 4.2b: the complete system is stable on the ground (the oscillation after the step decays, no fall)".into(),
+                agrees: stable,
+                evidence: format!(
+                    "{}; {}",
+                    evidence(runs, &["low", "medium", "high"], "oscillation_decay_ratio"),
+                    evidence(runs, &["low", "medium", "high"], "settling_time_s")
+                ),
+            });
+            let osc = ["low", "medium", "high"]
+                .iter()
+                .all(|c| get(runs, c, "overshoot_pct").is_some_and(|o| o > 0.0));
+            out.push(Finding {
+                claim: "§4.1/Fig. 4.2b: on the ground the base's inertia, which the per-leg controller neglects, makes the responses oscillate (overshoot > 0)".into(),
+                agrees: osc,
+                evidence: evidence(runs, &["low", "medium", "high"], "overshoot_pct"),
             });
         }
         "rough-terrain" | "demo" => {

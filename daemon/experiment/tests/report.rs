@@ -260,6 +260,8 @@ fn step_metrics_from_daemon_telemetry() {
     );
     assert_eq!(m.get("settled").map(|v| v.as_f64()), Some(1.0));
     assert!(g("overshoot_pct").unwrap() < 0.05, "{m:?}");
+    // A first-order approach: almost all of the motion is in the first third after the step.
+    assert!(g("oscillation_decay_ratio").unwrap() < 0.01, "{m:?}");
 }
 
 #[test]

@@ -124,6 +124,7 @@ fn in_bounds(name: &str, v: f64) -> bool {
         n if n.ends_with("_s") => (0.0..=600.0).contains(&v),
         n if n.ends_with("_pct") => (0.0..=1e4).contains(&v),
         n if n.ends_with("_m") => v.abs() <= 100.0,
+        n if n.ends_with("_ratio") => (0.0..=1e3).contains(&v),
         _ => true,
     }
 }
