@@ -24,7 +24,7 @@ pub const BLOCK_HALF_SIZE_M: f64 = 0.2;
 
 /// Whether a scenario is one of the moving-block terrains (§4.3, §5.4.2).
 pub fn is_block_scenario(scenario: &str) -> bool {
-    scenario.starts_with("blocks") || scenario == "slopes" || scenario == "moving_blocks"
+    scenario.starts_with("blocks") || scenario.starts_with("slopes") || scenario == "moving_blocks"
 }
 
 /// Shortest contact loss counted as an event, s: 5 control cycles. Shorter dips are contact
@@ -747,6 +747,18 @@ fn raw_findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
                 .iter()
                 .map(|c| format!("{c} fell={:?}", flag(runs, c, "fell")))
                 .collect();
+            let fast = ["group3-medium-att-fast", "group4-high-att-fast"];
+            if fast.iter().all(|c| runs.iter().any(|(r, _)| r == c)) {
+                out.push(Finding {
+                    claim: "§5.4.2: at higher frequencies of eq. 4.1 (0.2 Hz) the attitude controller still keeps the robot from tumbling".into(),
+                    agrees: fast.iter().all(|c| flag(runs, c, "fell") == Some(false)),
+                    evidence: fast
+                        .iter()
+                        .map(|c| format!("{c} fell={:?} tilt_p95_rad={}", flag(runs, c, "fell"), fmt_opt(get(runs, c, "tilt_p95_rad"))))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                });
+            }
             out.push(Finding {
                 claim: "§5.4.2: with the attitude controller the robot does not tumble".into(),
                 agrees: ["group3-medium-att", "group4-high-att"]

@@ -396,19 +396,32 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                     },
                 ),
             ];
-            let runs = groups
-                .into_iter()
+            // Two periods of the 0.05 Hz slopes; then groups 3 and 4 on the 0.2 Hz slopes ("higher
+            // frequencies", where the thesis checks only that the robot does not tumble).
+            let mut runs: Vec<RunSpec> = groups
+                .iter()
                 .map(|(c, ctrl)| {
-                    let mut r = run(c, ctrl, "slopes", ScenarioDir::Experiments);
+                    let mut r = run(*c, *ctrl, "slopes", ScenarioDir::Experiments);
                     r.settle_s = BLOCKS_SETTLE_S;
-                    r.duration_s = scale(20.0, 3.0);
+                    r.duration_s = scale(40.0, 3.0);
                     r
                 })
                 .collect();
+            runs.extend(groups[2..].iter().map(|(c, ctrl)| {
+                let mut r = run(
+                    format!("{c}-fast"),
+                    *ctrl,
+                    "slopes_fast",
+                    ScenarioDir::Experiments,
+                );
+                r.settle_s = BLOCKS_SETTLE_S;
+                r.duration_s = scale(20.0, 3.0);
+                r
+            }));
             Experiment {
                 name: "attitude-slopes",
                 thesis: "§5.4.2, Fig. 5.6",
-                description: "Groups 1-4 of Fig. 5.6 on the moving-block slopes (K_p 0.8, zeta 0.7)",
+                description: "Groups 1-4 of Fig. 5.6 on the moving-block slopes at 0.05 Hz, groups 3-4 at 0.2 Hz (K_p 0.8, zeta 0.7)",
                 runs,
             }
         }

@@ -297,7 +297,10 @@ fn the_block_size_and_start_the_experiments_assume_are_the_scenarios_ones() {
         );
         seen += 1;
     }
-    assert_eq!(seen, 4, "blocks_10hz, blocks_1hz, blocks_0_25hz, slopes");
+    assert_eq!(
+        seen, 5,
+        "blocks_10hz, blocks_1hz, blocks_0_25hz, slopes, slopes_fast"
+    );
 }
 
 #[test]
