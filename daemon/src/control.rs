@@ -57,6 +57,12 @@ pub fn validate(
     plugins: &[(String, String)],
     b: &RequestBounds,
 ) -> Result<RtCommand, String> {
+    if !req.apply_at_s.is_finite() || req.apply_at_s < 0.0 {
+        return Err(format!(
+            "apply_at_s must be a HAL time >= 0 s (0 = at once), got {}",
+            req.apply_at_s
+        ));
+    }
     let leg = req.leg as usize;
     let check_leg = || {
         if leg < MAX_LEGS {
@@ -304,33 +310,22 @@ impl ControlServer {
             k::STATUS => {
                 Taken::answer(true, &status_json(shared, hist, &self.plugins_json(shared)))
             }
-            _ => {
-                if !req.apply_at_s.is_finite() || req.apply_at_s < 0.0 {
-                    return Taken::answer(
-                        false,
-                        &format!(
-                            "apply_at_s must be a HAL time >= 0 s (0 = at once), got {}",
-                            req.apply_at_s
-                        ),
-                    );
-                }
-                match validate(req, &self.plugins, &self.bounds) {
-                    Err(reason) => Taken::answer(false, &reason),
-                    Ok(cmd) => {
-                        let id = self.next_id;
-                        self.next_id += 1;
-                        let item = ControlItem {
-                            id,
-                            cmd,
-                            apply_at_s: req.apply_at_s,
-                        };
-                        match self.commands.push(item) {
-                            Ok(()) => Taken::Sent(id),
-                            Err(_) => Taken::answer(false, "the RT thread's request queue is full"),
-                        }
+            _ => match validate(req, &self.plugins, &self.bounds) {
+                Err(reason) => Taken::answer(false, &reason),
+                Ok(cmd) => {
+                    let id = self.next_id;
+                    self.next_id += 1;
+                    let item = ControlItem {
+                        id,
+                        cmd,
+                        apply_at_s: req.apply_at_s,
+                    };
+                    match self.commands.push(item) {
+                        Ok(()) => Taken::Sent(id),
+                        Err(_) => Taken::answer(false, "the RT thread's request queue is full"),
                     }
                 }
-            }
+            },
         }
     }
 
@@ -478,6 +473,15 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.contains("values[3]"), "{e}");
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            let e = validate(
+                &req(k::SET_DRIVE, 0, &[0.1, 0.0, 0.0]).at(bad),
+                &plugins(),
+                &b,
+            )
+            .unwrap_err();
+            assert!(e.contains("apply_at_s"), "{bad}: {e}");
+        }
         let mut r = ControlRequest::new(k::STOP_PLUGIN);
         r.name = encode_name("warp").unwrap();
         let e = validate(&r, &plugins(), &b).unwrap_err();

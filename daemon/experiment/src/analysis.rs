@@ -312,42 +312,7 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
             put(&mut m, "settling_time_s", r.settling_time_s);
             m.insert("settled".into(), Metric::Bool(r.settling_time_s.is_some()));
             put(&mut m, "steady_error_m", Some(r.steady_error));
-        }
-        // Whether the oscillation after the step dies out: after the rise (from the first time
-        // the response is 90 % of the way to its final value), peak-to-peak of the second half
-        // over that of the first half (< 1: decaying; no value if it never rose).
-        let after: Vec<(f64, f64)> = t
-            .iter()
-            .zip(&z)
-            .filter(|(ti, _)| **ti >= t_step)
-            .map(|(ti, zi)| (*ti, *zi))
-            .collect();
-        if let Some(initial) = initial.filter(|_| !after.is_empty()) {
-            let tail = (after.len() / 10).max(1);
-            let final_value =
-                after[after.len() - tail..].iter().map(|p| p.1).sum::<f64>() / tail as f64;
-            let moved = final_value - initial;
-            let risen = after
-                .iter()
-                .position(|&(_, zi)| moved != 0.0 && (zi - initial) / moved >= 0.9);
-            if let Some(k) = risen {
-                let post: Vec<f64> = after[k..].iter().map(|p| p.1).collect();
-                let half = post.len() / 2;
-                if half >= 2 {
-                    let p2p = |v: &[f64]| {
-                        v.iter().copied().fold(f64::NEG_INFINITY, f64::max)
-                            - v.iter().copied().fold(f64::INFINITY, f64::min)
-                    };
-                    let first = p2p(&post[..half]);
-                    if first > 0.0 {
-                        put(
-                            &mut m,
-                            "oscillation_decay_ratio",
-                            Some(p2p(&post[half..]) / first),
-                        );
-                    }
-                }
-            }
+            put(&mut m, "oscillation_decay_ratio", r.oscillation_decay_ratio);
         }
     }
     if (exp == "rough-terrain" || exp == "demo")

@@ -137,6 +137,10 @@ pub struct StepMetrics {
     /// |target − final value| (unit of y); the final value is the mean of y over the last
     /// 10 % of the window.
     pub steady_error: f64,
+    /// Whether the oscillation after the rise dies out: from the first time y is 90 % of the
+    /// way to its final value, the peak-to-peak of the second half over that of the first half
+    /// (< 1: decaying); `None` if it never rose or was flat after the rise.
+    pub oscillation_decay_ratio: Option<f64>,
 }
 
 /// Step-response figures of `y(t)` after a step at `t_step` from `initial` to `target`;
@@ -170,12 +174,14 @@ pub fn step_response(
             overshoot_pct: 0.0,
             settling_time_s: None,
             steady_error,
+            oscillation_decay_ratio: None,
         });
     }
     // Normalised progress: 0 at the start, 1 at the final value.
     let prog = |i: usize| (y[i] - initial) / moved;
     let t10 = idx.iter().find(|&&i| prog(i) >= 0.1).map(|&i| t[i]);
-    let t90 = idx.iter().find(|&&i| prog(i) >= 0.9).map(|&i| t[i]);
+    let k90 = idx.iter().position(|&i| prog(i) >= 0.9);
+    let t90 = k90.map(|k| t[idx[k]]);
     let rise_time_s = match (t10, t90) {
         (Some(a), Some(b)) => Some(b - a),
         _ => None,
@@ -192,11 +198,22 @@ pub fn step_response(
         Some(k) if k + 1 < idx.len() => Some(t[idx[k + 1]] - t_step),
         Some(_) => None,
     };
+    let oscillation_decay_ratio = k90.and_then(|k| {
+        let post: Vec<f64> = idx[k..].iter().map(|&i| y[i]).collect();
+        let half = post.len() / 2;
+        let p2p = |v: &[f64]| {
+            v.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                - v.iter().copied().fold(f64::INFINITY, f64::min)
+        };
+        let first = p2p(&post[..half]);
+        (half >= 2 && first > 0.0).then(|| p2p(&post[half..]) / first)
+    });
     Some(StepMetrics {
         rise_time_s,
         overshoot_pct,
         settling_time_s,
         steady_error,
+        oscillation_decay_ratio,
     })
 }
 

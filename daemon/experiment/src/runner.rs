@@ -598,6 +598,7 @@ fn drive(
     daemon.stop(Duration::from_secs(5));
     rec.daemon = std::mem::take(&mut link.samples);
     rec.telemetry_lost = link.lost;
+    rec.late_requests = link.late;
     result
 }
 
@@ -698,7 +699,6 @@ fn control_loop_inner(
             next += 1;
         }
         link.collect(Duration::from_secs(20))?;
-        rec.late_requests = link.late;
         if now >= spec.settle_s {
             if let Some(last) = link.samples.last()
                 && (last.roll_pitch[0].abs() > spec.fall_limit_rad

@@ -264,11 +264,14 @@ fn step_metrics_from_daemon_telemetry() {
     assert!(g("oscillation_decay_ratio").unwrap() < 0.01, "{m:?}");
 }
 
+fn repo() -> std::path::PathBuf {
+    chiron_experiment::runner::find_repo_root(std::path::Path::new(env!("CARGO_MANIFEST_DIR")))
+        .unwrap()
+}
+
 #[test]
 fn the_block_size_and_start_the_experiments_assume_are_the_scenarios_ones() {
-    let repo =
-        chiron_experiment::runner::find_repo_root(std::path::Path::new(env!("CARGO_MANIFEST_DIR")))
-            .unwrap();
+    let repo = repo();
     let dir = repo.join("config/experiments/scenarios");
     let mut seen = 0;
     for e in std::fs::read_dir(&dir).unwrap() {
@@ -327,9 +330,7 @@ fn leaving_the_moving_blocks_is_measured_and_ends_the_distributions() {
 
 #[test]
 fn the_field_width_the_analysis_assumes_is_the_rough_scenarios_one() {
-    let repo =
-        chiron_experiment::runner::find_repo_root(std::path::Path::new(env!("CARGO_MANIFEST_DIR")))
-            .unwrap();
+    let repo = repo();
     let path = repo.join("config/scenarios/rough.yaml");
     let v: serde_yaml::Value =
         serde_yaml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
