@@ -16,7 +16,7 @@ pub mod service;
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the message layout; carried in every header and in every type name.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 /// Maximum number of joints any message can carry (CENTAURO has 39 actuated joints).
 pub const MAX_JOINTS: usize = 64;
 /// Maximum bytes of a joint name, UTF-8, NUL-padded.
@@ -48,6 +48,9 @@ pub mod joint_status {
     pub const SAFE: u32 = 1 << 2;
     /// The last command for this joint was rejected (non-finite value) and replaced by damping.
     pub const COMMAND_REJECTED: u32 = 1 << 3;
+    /// No fresh feedback from this joint's drive for the HAL's configured number of cycles: the
+    /// position, velocity and effort are the last ones received, not a measurement of this cycle.
+    pub const STALE: u32 = 1 << 4;
 }
 
 /// The HAL's command-timeout state, published in every state sample and in [`HalStatus`].
@@ -56,19 +59,27 @@ pub mod joint_status {
 pub enum HalMode {
     /// Commands arrive on time and are applied.
     Normal = 0,
-    /// The command for the last cycle(s) is missing or stale; the last command is held.
+    /// The command for the last cycle(s) is missing or stale; the last command is held (at most
+    /// `hold_cycles` cycles).
     Hold = 1,
-    /// No fresh command for longer than the hold budget: zero feed-forward, joint damping only.
+    /// HAL hold, the HAL's safe state: no fresh command for longer than the hold budget, or a
+    /// non-finite command. Every joint holds the posture measured at entry with the robot's
+    /// position-hold gains, ramped in from the applied torque (DESIGN.md, "Safety model").
     Safe = 2,
+    /// HAL damp, the last resort: joint damping only (a controlled descent), after HAL hold
+    /// has lasted past its time limit under policy `damp`, or where no hold gains are known.
+    Damp = 3,
 }
 
 impl HalMode {
-    /// Decodes the wire value; unknown values read as [`HalMode::Safe`] (fail safe).
+    /// Decodes the wire value; unknown values read as [`HalMode::Damp`] (the most conservative
+    /// reading: the HAL's state is not known to hold the robot).
     pub fn from_u32(value: u32) -> Self {
         match value {
             0 => HalMode::Normal,
             1 => HalMode::Hold,
-            _ => HalMode::Safe,
+            2 => HalMode::Safe,
+            _ => HalMode::Damp,
         }
     }
 
@@ -78,6 +89,7 @@ impl HalMode {
             HalMode::Normal => "normal",
             HalMode::Hold => "hold",
             HalMode::Safe => "safe",
+            HalMode::Damp => "damp",
         }
     }
 }
@@ -115,7 +127,7 @@ pub struct StateHeader {
 /// One joint's measured state.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("chiron::JointState_v1")]
+#[type_name("chiron::JointState_v2")]
 pub struct JointState {
     /// Position, rad (revolute) or m (prismatic).
     pub position: f64,
@@ -123,6 +135,10 @@ pub struct JointState {
     pub velocity: f64,
     /// Measured (or applied, for simulators) effort, N·m or N.
     pub effort: f64,
+    /// Effort the HAL applied (or demanded from the drive) in its last cycle, after its own
+    /// drive law, hold/safe handling and effort clamp, N·m or N. The daemon starts every torque
+    /// ramp from this value, so a change of who commands the joint is bumpless.
+    pub applied_effort: f64,
     /// Bits of [`joint_status`].
     pub status: u32,
     /// Padding, always 0.
@@ -163,7 +179,7 @@ pub struct GroundTruth {
 /// One state sample, published by the HAL once per control period.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("chiron::RobotState_v1")]
+#[type_name("chiron::RobotState_v2")]
 pub struct RobotState {
     /// Sequence, stamps and flags.
     pub header: StateHeader,
@@ -664,15 +680,15 @@ mod tests {
     use std::mem::{align_of, size_of};
 
     /// Pins the layout: changing any of these numbers is a schema change and must bump
-    /// SCHEMA_VERSION and the `_v1` type names.
+    /// SCHEMA_VERSION and the `_vN` type names of the changed types.
     #[test]
     fn layout_is_pinned() {
-        assert_eq!(SCHEMA_VERSION, 1);
+        assert_eq!(SCHEMA_VERSION, 2);
         assert_eq!(size_of::<StateHeader>(), 72);
-        assert_eq!(size_of::<JointState>(), 32);
+        assert_eq!(size_of::<JointState>(), 40);
         assert_eq!(size_of::<Imu>(), 80);
         assert_eq!(size_of::<GroundTruth>(), 216);
-        assert_eq!(size_of::<RobotState>(), 72 + 80 + 216 + 32 * MAX_JOINTS);
+        assert_eq!(size_of::<RobotState>(), 72 + 80 + 216 + 40 * MAX_JOINTS);
         assert_eq!(size_of::<CommandHeader>(), 56);
         assert_eq!(size_of::<JointSetpoint>(), 48);
         assert_eq!(size_of::<JointCommand>(), 56 + 48 * MAX_JOINTS);
@@ -706,7 +722,7 @@ mod tests {
 
     #[test]
     fn unknown_wire_values_fail_safe() {
-        assert_eq!(HalMode::from_u32(7), HalMode::Safe);
+        assert_eq!(HalMode::from_u32(7), HalMode::Damp);
         assert_eq!(JointMode::from_u32(7), None);
         assert_eq!(LoopState::from_u32(99), LoopState::Fault);
     }
