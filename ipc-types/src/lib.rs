@@ -44,9 +44,11 @@ pub mod joint_status {
     pub const ENABLED: u32 = 1 << 0;
     /// The drive reports a fault (the joint is disabled).
     pub const FAULT: u32 = 1 << 1;
-    /// The joint is in the HAL's safe mode (damping only).
+    /// The joint is in one of the HAL's safe states: HAL hold (position hold at the posture
+    /// measured at entry) or HAL damp (damping only); [`HalStatus::mode`] says which.
     pub const SAFE: u32 = 1 << 2;
-    /// The last command for this joint was rejected (non-finite value) and replaced by damping.
+    /// The last command for this joint was rejected (non-finite value, unknown mode, negative
+    /// gain); the HAL entered HAL hold instead of applying the command.
     pub const COMMAND_REJECTED: u32 = 1 << 3;
     /// No fresh feedback from this joint's drive for the HAL's configured number of cycles: the
     /// position, velocity and effort are the last ones received, not a measurement of this cycle.
@@ -62,9 +64,10 @@ pub enum HalMode {
     /// The command for the last cycle(s) is missing or stale; the last command is held (at most
     /// `hold_cycles` cycles).
     Hold = 1,
-    /// HAL hold, the HAL's safe state: no fresh command for longer than the hold budget, or a
-    /// non-finite command. Every joint holds the posture measured at entry with the robot's
-    /// position-hold gains, ramped in from the applied torque (DESIGN.md, "Safety model").
+    /// HAL hold, the HAL's safe state: no fresh command for longer than the hold budget, a
+    /// non-finite command, or a drive fault ([`HalStatus::cause`] says which). Every joint
+    /// holds the posture measured at entry with the robot's position-hold gains, ramped in from
+    /// the applied torque (DESIGN.md, "Safety model"); a joint without hold gains is damped.
     Safe = 2,
     /// HAL damp, the last resort: joint damping only (a controlled descent), after HAL hold
     /// has lasted past its time limit under policy `damp`, or where no hold gains are known.
@@ -90,6 +93,113 @@ impl HalMode {
             HalMode::Hold => "hold",
             HalMode::Safe => "safe",
             HalMode::Damp => "damp",
+        }
+    }
+}
+
+/// Why the HAL left normal operation ([`HalStatus::cause`], [`HalStatus::last_cause`]).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HalCause {
+    /// Normal operation: commands arrive on time and are applied.
+    None = 0,
+    /// The HAL has not received a single command since it started (no daemon yet).
+    NoCommandYet = 1,
+    /// No fresh command for longer than `hold_cycles` periods: the daemon died, stalled or
+    /// missed its deadlines.
+    DaemonSilent = 2,
+    /// A command carried a non-finite value, an unknown mode or a negative gain.
+    NonFiniteCommand = 3,
+    /// A command for another joint count (another robot): never applied.
+    WrongJointCount = 4,
+    /// The HAL's own hardware asked for its safe state (a drive fault, a drive or bus lost).
+    DriveFault = 5,
+}
+
+impl HalCause {
+    /// Decodes the wire value; unknown values read as [`HalCause::DriveFault`] (a cause the HAL
+    /// cannot clear by itself).
+    pub fn from_u32(value: u32) -> Self {
+        match value {
+            0 => HalCause::None,
+            1 => HalCause::NoCommandYet,
+            2 => HalCause::DaemonSilent,
+            3 => HalCause::NonFiniteCommand,
+            4 => HalCause::WrongJointCount,
+            _ => HalCause::DriveFault,
+        }
+    }
+
+    /// Lower-case name for logs and JSON.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            HalCause::None => "none",
+            HalCause::NoCommandYet => "no_command_yet",
+            HalCause::DaemonSilent => "daemon_silent",
+            HalCause::NonFiniteCommand => "non_finite_command",
+            HalCause::WrongJointCount => "wrong_joint_count",
+            HalCause::DriveFault => "drive_fault",
+        }
+    }
+}
+
+/// Why the HAL is in [`HalMode::Damp`] rather than [`HalMode::Safe`] ([`HalStatus::damp_reason`]).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HalDampReason {
+    /// Not damping (or damping not chosen over hold).
+    None = 0,
+    /// HAL hold lasted `safe_hold_s` under policy `damp`: a controlled descent.
+    HoldTimeout = 1,
+    /// No joint of this HAL has position-hold gains (no robot gains file matches).
+    NoHoldGains = 2,
+}
+
+impl HalDampReason {
+    /// Decodes the wire value; unknown values read as [`HalDampReason::NoHoldGains`].
+    pub fn from_u32(value: u32) -> Self {
+        match value {
+            0 => HalDampReason::None,
+            1 => HalDampReason::HoldTimeout,
+            _ => HalDampReason::NoHoldGains,
+        }
+    }
+
+    /// Lower-case name for logs and JSON.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            HalDampReason::None => "none",
+            HalDampReason::HoldTimeout => "hold_timeout",
+            HalDampReason::NoHoldGains => "no_hold_gains",
+        }
+    }
+}
+
+/// What the HAL does once HAL hold has lasted `safe_hold_s` without any daemon
+/// ([`HalStatus::safe_policy`], the HAL's `--safe-policy`).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HalSafePolicy {
+    /// Keep holding the posture (the default).
+    Hold = 0,
+    /// Ramp down to damping only ([`HalMode::Damp`]): a controlled descent.
+    Damp = 1,
+}
+
+impl HalSafePolicy {
+    /// Decodes the wire value; unknown values read as [`HalSafePolicy::Damp`].
+    pub fn from_u32(value: u32) -> Self {
+        match value {
+            0 => HalSafePolicy::Hold,
+            _ => HalSafePolicy::Damp,
+        }
+    }
+
+    /// Lower-case name for logs, JSON and the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            HalSafePolicy::Hold => "hold",
+            HalSafePolicy::Damp => "damp",
         }
     }
 }
@@ -369,10 +479,10 @@ impl JointList {
     }
 }
 
-/// HAL counters, published by the HAL once per second-ish (non-RT readers).
+/// HAL state and counters, published by the HAL every few hundred ms (non-RT readers).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("chiron::HalStatus_v1")]
+#[type_name("chiron::HalStatus_v2")]
 pub struct HalStatus {
     /// HAL epoch.
     pub hal_epoch: u64,
@@ -380,15 +490,17 @@ pub struct HalStatus {
     pub hal_kind: [u8; 16],
     /// [`HalMode`] as `u32`.
     pub mode: u32,
-    /// Padding.
-    pub reserved: u32,
+    /// [`HalCause`] as `u32`: why the HAL is not in normal operation now ([`HalCause::None`]
+    /// in [`HalMode::Normal`]).
+    pub cause: u32,
     /// State samples published.
     pub cycles: u64,
     /// Commands applied on time.
     pub commands_applied: u64,
     /// Cycles whose command was missing or stale (deadline misses seen by the HAL).
     pub missed_commands: u64,
-    /// Times the HAL entered safe mode.
+    /// Times the HAL entered one of its safe states (HAL hold or, directly, HAL damp) from
+    /// normal operation or from holding the last command.
     pub safe_mode_entries: u64,
     /// Commands rejected for non-finite values or unknown modes.
     pub rejected_commands: u64,
@@ -402,6 +514,25 @@ pub struct HalStatus {
     pub drive_faults: u64,
     /// Real-time factor (simulated time / wall time) over the last report interval.
     pub real_time_factor: f64,
+    /// [`HalDampReason`] as `u32`: why the HAL damps instead of holding ([`HalDampReason::None`]
+    /// unless [`HalStatus::mode`] is [`HalMode::Damp`]).
+    pub damp_reason: u32,
+    /// [`HalSafePolicy`] as `u32`: what the HAL does after `safe_hold_s` of hold.
+    pub safe_policy: u32,
+    /// [`HalCause`] as `u32` of the most recent departure from normal operation; kept after
+    /// the HAL returns to normal so a status reader sees what happened.
+    pub last_cause: u32,
+    /// Joints that have position-hold gains (the others get damping only in HAL hold).
+    pub hold_joints: u32,
+    /// Time spent in the current safe episode (HAL hold, then possibly HAL damp), s of HAL
+    /// time (control periods × period); 0 in normal operation.
+    pub safe_elapsed_s: f64,
+    /// Configured time of HAL hold without any daemon before `safe_policy` applies, s.
+    pub safe_hold_s: f64,
+    /// Configured ramp from the applied torque into hold (and from hold down to damping), s.
+    pub hold_ramp_s: f64,
+    /// Times the HAL entered HAL damp.
+    pub damp_entries: u64,
 }
 
 /// State of the daemon's RT loop, in [`DaemonStatus::loop_state`].
@@ -694,7 +825,7 @@ mod tests {
         assert_eq!(size_of::<JointCommand>(), 56 + 48 * MAX_JOINTS);
         assert_eq!(size_of::<JointInfo>(), 80);
         assert_eq!(size_of::<JointList>(), 40 + 80 * MAX_JOINTS);
-        assert_eq!(size_of::<HalStatus>(), 112);
+        assert_eq!(size_of::<HalStatus>(), 160);
         assert_eq!(size_of::<PluginStatus>(), 32);
         assert_eq!(size_of::<DaemonStatus>(), 160 + 32 * MAX_PLUGINS);
         assert_eq!(size_of::<LegTelemetry>(), 176);
@@ -723,6 +854,12 @@ mod tests {
     #[test]
     fn unknown_wire_values_fail_safe() {
         assert_eq!(HalMode::from_u32(7), HalMode::Damp);
+        assert_eq!(HalCause::from_u32(99), HalCause::DriveFault);
+        assert_eq!(HalDampReason::from_u32(99), HalDampReason::NoHoldGains);
+        assert_eq!(HalSafePolicy::from_u32(99), HalSafePolicy::Damp);
+        for c in 0..6 {
+            assert_eq!(HalCause::from_u32(c) as u32, c);
+        }
         assert_eq!(JointMode::from_u32(7), None);
         assert_eq!(LoopState::from_u32(99), LoopState::Fault);
     }
