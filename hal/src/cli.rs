@@ -3,8 +3,10 @@
 use crate::RobotBackend;
 use crate::rt::RtRequest;
 use crate::runtime::{self, HalOptions};
-use crate::timeout::TimeoutConfig;
-use chiron_ipc_types::{DEFAULT_PREFIX, PREFIX_ENV, ServiceNames};
+use crate::defaults::DEFAULT_ROBOT_YAML;
+use crate::robot::hold_gains_from_yaml;
+use crate::timeout::{HoldFeedforward, HoldGains, TimeoutConfig};
+use chiron_ipc_types::{DEFAULT_PREFIX, HalSafePolicy, JointInfo, PREFIX_ENV, ServiceNames};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
@@ -20,12 +22,31 @@ pub struct HalArgs {
     /// Lockstep: seconds to wait for a command before the cycle counts as missed.
     #[arg(long, default_value_t = 0.05)]
     pub lockstep_timeout: f64,
-    /// Cycles to hold the last command before safe mode.
+    /// Cycles to hold the last command before HAL hold.
     #[arg(long, default_value_t = 2)]
     pub hold_cycles: u32,
-    /// Safe-mode joint damping, N·m·s/rad.
+    /// Joint damping of HAL damp (and of joints without hold gains), N·m·s/rad.
     #[arg(long, default_value_t = 20.0)]
     pub safe_damping: f64,
+    /// Ramp from the applied torque into HAL hold (and from hold down to damping), s.
+    #[arg(long, default_value_t = 0.3)]
+    pub hold_ramp_s: f64,
+    /// HAL hold without any daemon before --safe-policy applies, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub safe_hold_s: f64,
+    /// After --safe-hold-s of HAL hold: keep holding (`hold`) or ramp down to damping only,
+    /// a controlled descent (`damp`).
+    #[arg(long, default_value = "hold", value_parser = ["hold", "damp"])]
+    pub safe_policy: String,
+    /// Feed-forward kept in HAL hold: the torque applied at entry (`applied`, the load the joint
+    /// carried) or none (`none`: pure drive impedance, the robot sags by load / kp).
+    #[arg(long, default_value = "applied", value_parser = ["applied", "none"])]
+    pub hold_feedforward: String,
+    /// Robot gains file whose `motor_pd` gives the position-hold gains of HAL hold (`builtin`:
+    /// the built-in config/robots/centauro/centauro.yaml; `none`: damping only). Default: the
+    /// HAL's own robot file (built-in for the dummy and CAN HALs, the simulator's robot YAML).
+    #[arg(long)]
+    pub hold_gains: Option<String>,
     /// SCHED_FIFO priority of the HAL thread (1..99); omitted: normal scheduling.
     #[arg(long)]
     pub prio: Option<i32>,
@@ -52,6 +73,29 @@ impl HalArgs {
                 self.safe_damping
             );
         }
+        if !(self.hold_ramp_s.is_finite() && self.hold_ramp_s > 0.0 && self.hold_ramp_s <= 10.0) {
+            anyhow::bail!(
+                "--hold-ramp-s must be in (0, 10] s, got {}",
+                self.hold_ramp_s
+            );
+        }
+        if !(self.safe_hold_s.is_finite() && self.safe_hold_s >= 0.0) {
+            anyhow::bail!(
+                "--safe-hold-s must be finite and >= 0 s, got {}",
+                self.safe_hold_s
+            );
+        }
+        let safe_policy = match self.safe_policy.as_str() {
+            "hold" => HalSafePolicy::Hold,
+            "damp" => HalSafePolicy::Damp,
+            other => anyhow::bail!("--safe-policy must be hold or damp, got '{other}'"),
+        };
+        let hold_feedforward = HoldFeedforward::parse(&self.hold_feedforward).ok_or_else(|| {
+            anyhow::anyhow!(
+                "--hold-feedforward must be applied or none, got '{}'",
+                self.hold_feedforward
+            )
+        })?;
         if let Some(p) = self.prio
             && !(1..=99).contains(&p)
         {
@@ -65,7 +109,12 @@ impl HalArgs {
             timeout: TimeoutConfig {
                 hold_cycles: self.hold_cycles,
                 safe_damping: self.safe_damping,
+                hold_ramp_s: self.hold_ramp_s,
+                safe_hold_s: self.safe_hold_s,
+                safe_policy,
+                hold_feedforward,
             },
+            hold_gains: Vec::new(),
             rt: RtRequest {
                 fifo_priority: self.prio,
                 core_id: self.core,
@@ -75,6 +124,27 @@ impl HalArgs {
             max_cycles: self.max_cycles,
             status_interval_s: 0.2,
         })
+    }
+}
+
+/// The position-hold gains of `joints` named by `--hold-gains` (`builtin`, `none` or a file;
+/// `None`: the built-in robot file). Errors name the file and the field.
+pub fn load_hold_gains(
+    spec: Option<&str>,
+    joints: &[JointInfo],
+) -> anyhow::Result<Vec<Option<HoldGains>>> {
+    match spec.unwrap_or("builtin") {
+        "none" => Ok(vec![None; joints.len()]),
+        "builtin" => Ok(hold_gains_from_yaml(
+            DEFAULT_ROBOT_YAML,
+            "<built-in config/robots/centauro/centauro.yaml>",
+            joints,
+        )?),
+        path => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| anyhow::anyhow!("--hold-gains {path}: {e}"))?;
+            Ok(hold_gains_from_yaml(&text, path, joints)?)
+        }
     }
 }
 
@@ -102,13 +172,31 @@ pub fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
 /// Runs `backend` under the shared runtime until a signal, then prints the JSON summary on
 /// stdout. The process exit code is 0 on a clean stop.
 pub fn run_backend<B: RobotBackend>(backend: &mut B, args: &HalArgs) -> anyhow::Result<()> {
-    let opts = args.options()?;
+    let mut opts = args.options()?;
+    opts.hold_gains = load_hold_gains(args.hold_gains.as_deref(), backend.joints())?;
+    let without: Vec<&str> = backend
+        .joints()
+        .iter()
+        .zip(&opts.hold_gains)
+        .filter(|(_, g)| g.is_none())
+        .map(|(j, _)| j.name())
+        .collect();
+    if !without.is_empty() {
+        tracing::warn!(
+            "joints without position-hold gains (damping only in HAL hold): {}",
+            without.join(", ")
+        );
+    }
     let stop = stop_flag()?;
     tracing::info!(
         kind = backend.kind(),
         joints = backend.joints().len(),
         period_s = opts.period_s,
         lockstep = opts.lockstep,
+        hold_ramp_s = opts.timeout.hold_ramp_s,
+        safe_hold_s = opts.timeout.safe_hold_s,
+        safe_policy = opts.timeout.safe_policy.as_str(),
+        hold_feedforward = opts.timeout.hold_feedforward.as_str(),
         prefix = %args.service_prefix,
         "HAL starting"
     );

@@ -94,6 +94,7 @@ impl RobotBackend for DummyRobot {
             js.position = self.q[i];
             js.velocity = self.qd[i];
             js.effort = self.tau[i];
+            js.applied_effort = self.tau[i];
             js.status = joint_status::ENABLED;
         }
         if self.config.nan_state_cycles.contains(&self.cycle) && !self.joints.is_empty() {

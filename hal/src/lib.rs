@@ -4,14 +4,16 @@
 //! notifies, then takes the daemon's [`JointCommand`] whose sequence matches, applies the joint
 //! drive law (`tau = tau_ff + kp (q_ref - q) + kd (qd_ref - qd)`, clamped to each joint's effort
 //! limit) and enforces the command-timeout policy: a missing or stale command → hold the last
-//! one for `hold_cycles` periods → **safe mode** (zero feed-forward, joint damping only) until a
-//! fresh command stream arrives.
+//! one for `hold_cycles` periods → **HAL hold** (position hold at the posture measured at entry
+//! with the robot's hold gains, ramped in from the applied torque; also entered at once on a
+//! non-finite command or a drive fault) → after `safe_hold_s`, under policy `damp`, **HAL damp**
+//! (damping only) — until a fresh command arrives ([`timeout`]).
 //!
 //! A concrete HAL implements [`RobotBackend`] (read sensors, advance one period under given
 //! set-points) and hands it to [`runtime::run`], which does the ports, pacing, timeout policy,
 //! counters and clean shutdown.
 //!
-//! Modules: [`drive`] (drive law, clamps), [`timeout`] (hold/safe policy, miss accounting),
+//! Modules: [`drive`] (drive law, clamps), [`timeout`] (hold/safe states, miss accounting),
 //! [`ports`] (iceoryx2 services), [`runtime`] (the cycle), [`robot`] (URDF joint list),
 //! [`clock`] (monotonic clock and absolute sleeps).
 
@@ -42,12 +44,16 @@ pub trait RobotBackend {
     fn joints(&self) -> &[JointInfo];
 
     /// Fills joints, IMU, ground truth, `header.flags` (IMU/ground-truth bits) and
-    /// `header.hal_time_s` of `state`. The runtime fills the rest of the header.
+    /// `header.hal_time_s` of `state`. The runtime fills the rest of the header. Every joint's
+    /// `applied_effort` must be the effort applied (or demanded from the drive) in the last
+    /// period after the drive law and effort clamp: HAL hold ramps in from it, and the daemon
+    /// starts its ramps from it.
     fn read_state(&mut self, state: &mut RobotState);
 
     /// Advances the robot by one control period of `period_s` seconds under `setpoints`
-    /// (one per joint, in joint order, already validated: finite values, known modes; a
-    /// joint in safe mode arrives as pure damping). Simulators integrate; hardware HALs send
+    /// (one per joint, in joint order, already validated: finite values, known modes; in HAL
+    /// hold and HAL damp they are the hold/damping impedance set-points). Simulators integrate;
+    /// hardware HALs send
     /// the set-points to the drives. Use [`drive::joint_effort`] to evaluate the drive law.
     fn advance(&mut self, setpoints: &[JointSetpoint], period_s: f64);
 
@@ -55,8 +61,8 @@ pub trait RobotBackend {
     /// (malformed frames, bus errors, drive faults). Default: nothing to add.
     fn fill_status(&self, _status: &mut chiron_ipc_types::HalStatus) {}
 
-    /// True when the backend itself requires safe mode (e.g. a drive fault on the bus).
-    /// Default: never.
+    /// True when the backend itself requires the safe state (e.g. a drive fault on the bus):
+    /// HAL hold with cause [`chiron_ipc_types::HalCause::DriveFault`]. Default: never.
     fn requires_safe_mode(&self) -> bool {
         false
     }

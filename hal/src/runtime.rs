@@ -5,10 +5,11 @@ use crate::RobotBackend;
 use crate::clock::{monotonic_ns, sleep_until};
 use crate::ports::{HalPorts, PortsError};
 use crate::rt::{self, RtRequest};
-use crate::timeout::{CommandTimeout, TimeoutConfig, TimeoutCounters};
+use crate::timeout::{CommandTimeout, HoldGains, TimeoutConfig, TimeoutCounters};
 use chiron_ipc_types::{
-    HalMode, HalStatus, JointCommand, JointList, JointSetpoint, MAX_JOINTS, RobotState,
-    SCHEMA_VERSION, ServiceNames, Zeroed, encode_name, random_id, state_flags,
+    HalCause, HalDampReason, HalMode, HalStatus, JointCommand, JointList, JointSetpoint,
+    MAX_JOINTS, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed, encode_name, random_id,
+    state_flags,
 };
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -27,6 +28,9 @@ pub struct HalOptions {
     pub lockstep_timeout_s: f64,
     /// Hold/safe policy.
     pub timeout: TimeoutConfig,
+    /// Position-hold gains of HAL hold per joint (backend joint order); missing or `None`
+    /// entries are damped only. Empty: no gains known, HAL damp is the only safe state.
+    pub hold_gains: Vec<Option<HoldGains>>,
     /// Real-time set-up of the HAL thread.
     pub rt: RtRequest,
     /// Stop after this many cycles (None: until `stop` is set).
@@ -43,6 +47,7 @@ impl Default for HalOptions {
             lockstep: false,
             lockstep_timeout_s: 0.05,
             timeout: TimeoutConfig::default(),
+            hold_gains: Vec::new(),
             rt: RtRequest::default(),
             max_cycles: None,
             status_interval_s: 0.2,
@@ -63,6 +68,18 @@ pub struct HalSummary {
     pub overruns: u64,
     /// Mode at exit.
     pub final_mode: HalMode,
+    /// Why the HAL was not in normal operation at exit.
+    pub final_cause: HalCause,
+    /// Cause of the last departure from normal operation.
+    pub last_cause: HalCause,
+    /// Why the HAL damped instead of holding at exit.
+    pub damp_reason: HalDampReason,
+    /// Time in the safe episode at exit, s.
+    pub safe_elapsed_s: f64,
+    /// Joints with position-hold gains.
+    pub hold_joints: u32,
+    /// The policy's configuration.
+    pub timeout: TimeoutConfig,
     /// Simulated (or HAL) time over wall time for the whole run.
     pub real_time_factor: f64,
 }
@@ -71,15 +88,25 @@ impl HalSummary {
     /// One-line JSON for logs and tests.
     pub fn to_json(&self) -> String {
         format!(
-            "{{\"event\":\"hal_exit\",\"epoch\":{},\"cycles\":{},\"commands_applied\":{},\"missed_commands\":{},\"safe_mode_entries\":{},\"rejected_commands\":{},\"overruns\":{},\"final_mode\":\"{}\",\"real_time_factor\":{:.3}}}",
+            "{{\"event\":\"hal_exit\",\"epoch\":{},\"cycles\":{},\"commands_applied\":{},\"missed_commands\":{},\"safe_mode_entries\":{},\"damp_entries\":{},\"rejected_commands\":{},\"overruns\":{},\"final_mode\":\"{}\",\"final_cause\":\"{}\",\"last_cause\":\"{}\",\"damp_reason\":\"{}\",\"safe_elapsed_s\":{:.3},\"hold_joints\":{},\"safe_policy\":\"{}\",\"safe_hold_s\":{},\"hold_ramp_s\":{},\"hold_feedforward\":\"{}\",\"real_time_factor\":{:.3}}}",
             self.epoch,
             self.cycles,
             self.counters.applied,
             self.counters.missed,
             self.counters.safe_entries,
+            self.counters.damp_entries,
             self.counters.rejected,
             self.overruns,
             self.final_mode.as_str(),
+            self.final_cause.as_str(),
+            self.last_cause.as_str(),
+            self.damp_reason.as_str(),
+            self.safe_elapsed_s,
+            self.hold_joints,
+            self.timeout.safe_policy.as_str(),
+            self.timeout.safe_hold_s,
+            self.timeout.hold_ramp_s,
+            self.timeout.hold_feedforward.as_str(),
             self.real_time_factor
         )
     }
@@ -110,7 +137,7 @@ pub fn run<B: RobotBackend>(
     list.joints[..joint_count].copy_from_slice(&backend.joints()[..joint_count]);
     ports.publish_joints(&list);
 
-    let mut policy = CommandTimeout::new(opts.timeout);
+    let mut policy = CommandTimeout::new(opts.timeout, opts.period_s, &opts.hold_gains);
     let mut state = RobotState::zeroed();
     let mut setpoints = [JointSetpoint::OFF; MAX_JOINTS];
     let mut status = HalStatus::zeroed();
@@ -198,7 +225,7 @@ pub fn run<B: RobotBackend>(
             sequence,
             deadline_ns,
             fresh.as_ref(),
-            joint_count,
+            &state.joints[..joint_count],
             backend.requires_safe_mode(),
             &mut setpoints,
         );
@@ -249,6 +276,12 @@ pub fn run<B: RobotBackend>(
         counters: policy.counters(),
         overruns,
         final_mode: policy.mode(),
+        final_cause: policy.cause(),
+        last_cause: policy.last_cause(),
+        damp_reason: policy.damp_reason(),
+        safe_elapsed_s: policy.safe_elapsed_s(),
+        hold_joints: policy.hold_joints(),
+        timeout: opts.timeout,
         real_time_factor: if wall_s > 0.0 {
             state.header.hal_time_s / wall_s
         } else {
@@ -260,6 +293,15 @@ pub fn run<B: RobotBackend>(
 fn fill_status(status: &mut HalStatus, policy: &CommandTimeout, cycles: u64, overruns: u64) {
     let c = policy.counters();
     status.mode = policy.mode() as u32;
+    status.cause = policy.cause() as u32;
+    status.last_cause = policy.last_cause() as u32;
+    status.damp_reason = policy.damp_reason() as u32;
+    status.safe_policy = policy.config().safe_policy as u32;
+    status.hold_joints = policy.hold_joints();
+    status.safe_elapsed_s = policy.safe_elapsed_s();
+    status.safe_hold_s = policy.config().safe_hold_s;
+    status.hold_ramp_s = policy.config().hold_ramp_s;
+    status.damp_entries = c.damp_entries;
     status.cycles = cycles;
     status.commands_applied = c.applied;
     status.missed_commands = c.missed;

@@ -1,10 +1,26 @@
-//! The HAL's command-timeout policy and its deadline-miss accounting.
+//! The HAL's command-timeout policy, its safe states, and its deadline-miss accounting.
 //!
-//! Policy, per cycle: a fresh command (the one answering this cycle's state) is applied joint by
-//! joint — a joint whose set-point is not finite (or has an unknown mode, or negative gains) is
-//! replaced by damping and counted as rejected. Without a fresh command the last applied command
-//! is held for `hold_cycles` cycles ([`HalMode::Hold`]); after that every joint goes to
-//! [`HalMode::Safe`]: zero feed-forward, damping only, until a fresh command arrives.
+//! Policy, per cycle (DESIGN.md, "Safety model"):
+//! * A fresh, valid command (the one answering this cycle's state) is applied:
+//!   [`HalMode::Normal`]. A fresh command returns the HAL to normal from any state; the daemon
+//!   is responsible for ramping in from the torque the HAL reports as applied.
+//! * Without a fresh command the last applied command is held for `hold_cycles` cycles
+//!   ([`HalMode::Hold`]).
+//! * After that, or at once for a command with a non-finite value (unknown mode, negative gain),
+//!   or when the backend reports a drive fault, the HAL enters **HAL hold** ([`HalMode::Safe`]):
+//!   every joint holds the posture `q_hold` measured at entry with the robot's position-hold
+//!   gains, the drive's own joint impedance `tau = tau_ff + kp (q_hold - q) - kd qd`. The gains
+//!   are ramped in from the torque applied at entry `tau_0` over `hold_ramp_s`: with
+//!   `s = min(1, k / N)` (k cycles since entry, N = ramp cycles) the set-point is
+//!   `tau_ff = tau_0` (feed-forward [`HoldFeedforward::Applied`], the load the joint carried at
+//!   entry) or `(1 - s) tau_0` ([`HoldFeedforward::None`]), stiffness `s kp`, damping `s kd`.
+//!   At `s = 0` this is exactly `tau_0`: the entry is bumpless. Joints whose stiffness is 0
+//!   (velocity-driven wheels) and joints without hold gains always ramp their feed-forward out;
+//!   a joint without hold gains gets damping `s · safe_damping`.
+//! * After `safe_hold_s` of HAL hold, policy [`HalSafePolicy::Damp`] ramps (again over
+//!   `hold_ramp_s`) down to **HAL damp** ([`HalMode::Damp`]): zero feed-forward, zero stiffness,
+//!   damping `safe_damping` — a controlled descent. Policy [`HalSafePolicy::Hold`] keeps holding.
+//!   A HAL whose joints have no hold gains at all is in HAL damp from the start.
 //!
 //! Accounting: cycle k's command is *on time* when a command echoing sequence k, with a publish
 //! stamp no later than the state's `deadline_ns`, is seen by the HAL — at cycle k's check or, for
@@ -13,15 +29,66 @@
 //! (plus the states it never answered), so both sides count identical misses.
 
 use crate::drive::safe_setpoint;
-use chiron_ipc_types::{HalMode, JointCommand, JointSetpoint, MAX_JOINTS, joint_status};
+use chiron_ipc_types::{
+    HalCause, HalDampReason, HalMode, HalSafePolicy, JointCommand, JointMode, JointSetpoint,
+    JointState, MAX_JOINTS, joint_status,
+};
+
+/// What HAL hold keeps as feed-forward torque.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HoldFeedforward {
+    /// The torque applied at entry stays as feed-forward (the load the joint carried then: the
+    /// HAL has no model, this is its estimate of gravity and contact load at the held posture).
+    /// Joints with zero stiffness (wheels) still ramp it out.
+    Applied,
+    /// The feed-forward ramps out with the gains ramping in: pure drive impedance
+    /// `tau = kp (q_hold - q) - kd qd` once the ramp is done (the robot sags by load / kp).
+    None,
+}
+
+impl HoldFeedforward {
+    /// Parses `applied` or `none`.
+    pub fn parse(text: &str) -> Option<Self> {
+        match text {
+            "applied" => Some(HoldFeedforward::Applied),
+            "none" => Some(HoldFeedforward::None),
+            _ => None,
+        }
+    }
+
+    /// Lower-case name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            HoldFeedforward::Applied => "applied",
+            HoldFeedforward::None => "none",
+        }
+    }
+}
+
+/// Position-hold gains of one joint (the drive's joint impedance).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HoldGains {
+    /// Stiffness, N·m/rad (N/m for prismatic joints).
+    pub kp: f64,
+    /// Damping, N·m·s/rad (N·s/m).
+    pub kd: f64,
+}
 
 /// Settings of the policy.
 #[derive(Debug, Clone, Copy)]
 pub struct TimeoutConfig {
-    /// Cycles the last command is held before safe mode (default 2).
+    /// Cycles the last command is held before HAL hold (default 2).
     pub hold_cycles: u32,
-    /// Damping applied to every joint in safe mode, N·m·s/rad.
+    /// Damping of HAL damp and of joints without hold gains, N·m·s/rad (default 20).
     pub safe_damping: f64,
+    /// Ramp from the applied torque into hold, and from hold down to damping, s (default 0.3).
+    pub hold_ramp_s: f64,
+    /// HAL hold without any daemon before `safe_policy` applies, s (default 10).
+    pub safe_hold_s: f64,
+    /// What happens after `safe_hold_s` (default: keep holding).
+    pub safe_policy: HalSafePolicy,
+    /// Feed-forward kept in hold (default: the applied torque).
+    pub hold_feedforward: HoldFeedforward,
 }
 
 impl Default for TimeoutConfig {
@@ -29,6 +96,10 @@ impl Default for TimeoutConfig {
         TimeoutConfig {
             hold_cycles: 2,
             safe_damping: 20.0,
+            hold_ramp_s: 0.3,
+            safe_hold_s: 10.0,
+            safe_policy: HalSafePolicy::Hold,
+            hold_feedforward: HoldFeedforward::Applied,
         }
     }
 }
@@ -40,8 +111,10 @@ pub struct TimeoutCounters {
     pub applied: u64,
     /// Cycles counted as deadline misses (missing or late command).
     pub missed: u64,
-    /// Entries into safe mode.
+    /// Entries into a safe state (HAL hold, or HAL damp directly) from normal or hold-last.
     pub safe_entries: u64,
+    /// Entries into HAL damp.
+    pub damp_entries: u64,
     /// Joint set-points rejected (non-finite, unknown mode, negative gain) or whole commands
     /// rejected (wrong joint count).
     pub rejected: u64,
@@ -59,32 +132,130 @@ struct Pending {
 pub struct CommandTimeout {
     config: TimeoutConfig,
     mode: HalMode,
+    cause: HalCause,
+    last_cause: HalCause,
+    damp_reason: HalDampReason,
     cycles_without_command: u32,
     has_last: bool,
     last: [JointSetpoint; MAX_JOINTS],
     joint_flags: [u32; MAX_JOINTS],
     pending: Option<Pending>,
     counters: TimeoutCounters,
+    /// Per joint: hold gains, if known.
+    gains: [Option<HoldGains>; MAX_JOINTS],
+    hold_joints: u32,
+    /// Ramp length and hold time-out in cycles.
+    ramp_cycles: u64,
+    safe_hold_cycles: u64,
+    period_s: f64,
+    /// The current safe episode: started (hold posture captured) yet?
+    episode_started: bool,
+    /// Cycles since the episode started.
+    episode_cycles: u64,
+    /// Cycle of the episode at which the ramp down to damping began, if it has.
+    damp_since: Option<u64>,
+    q_hold: [f64; MAX_JOINTS],
+    tau_entry: [f64; MAX_JOINTS],
 }
 
 impl CommandTimeout {
-    /// A policy that starts in safe mode (no command has ever been seen).
-    pub fn new(config: TimeoutConfig) -> Self {
-        CommandTimeout {
+    /// A policy for a HAL running at `period_s` (s) whose joints have the hold gains `gains`
+    /// (joint order; missing or `None` entries: damping only). It starts in its safe state
+    /// (no command has ever been seen): HAL hold of the posture measured at the first cycle.
+    pub fn new(config: TimeoutConfig, period_s: f64, gains: &[Option<HoldGains>]) -> Self {
+        let mut g = [None; MAX_JOINTS];
+        for (dst, src) in g.iter_mut().zip(gains) {
+            *dst = src.filter(|h| h.kp.is_finite() && h.kd.is_finite() && h.kp >= 0.0 && h.kd >= 0.0);
+        }
+        let hold_joints = g.iter().filter(|x| x.is_some()).count() as u32;
+        let period_s = if period_s.is_finite() && period_s > 0.0 {
+            period_s
+        } else {
+            0.002
+        };
+        let cycles = |s: f64| {
+            if s.is_finite() && s > 0.0 {
+                (s / period_s).round().max(1.0) as u64
+            } else {
+                1
+            }
+        };
+        let mut p = CommandTimeout {
             config,
             mode: HalMode::Safe,
+            cause: HalCause::NoCommandYet,
+            last_cause: HalCause::NoCommandYet,
+            damp_reason: HalDampReason::None,
             cycles_without_command: u32::MAX,
             has_last: false,
             last: [JointSetpoint::OFF; MAX_JOINTS],
             joint_flags: [0; MAX_JOINTS],
             pending: None,
             counters: TimeoutCounters::default(),
+            gains: g,
+            hold_joints,
+            ramp_cycles: cycles(config.hold_ramp_s),
+            safe_hold_cycles: if config.safe_hold_s.is_finite() {
+                cycles(config.safe_hold_s)
+            } else {
+                u64::MAX
+            },
+            period_s,
+            episode_started: false,
+            episode_cycles: 0,
+            damp_since: None,
+            q_hold: [0.0; MAX_JOINTS],
+            tau_entry: [0.0; MAX_JOINTS],
+        };
+        if hold_joints == 0 {
+            p.mode = HalMode::Damp;
+            p.damp_reason = HalDampReason::NoHoldGains;
         }
+        p
     }
 
     /// Current mode.
     pub fn mode(&self) -> HalMode {
         self.mode
+    }
+
+    /// Why the HAL is not in normal operation ([`HalCause::None`] in normal).
+    pub fn cause(&self) -> HalCause {
+        self.cause
+    }
+
+    /// Cause of the most recent departure from normal operation (kept after recovery).
+    pub fn last_cause(&self) -> HalCause {
+        self.last_cause
+    }
+
+    /// Why the HAL damps instead of holding ([`HalDampReason::None`] unless in HAL damp).
+    pub fn damp_reason(&self) -> HalDampReason {
+        self.damp_reason
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TimeoutConfig {
+        &self.config
+    }
+
+    /// Joints with hold gains.
+    pub fn hold_joints(&self) -> u32 {
+        self.hold_joints
+    }
+
+    /// Time in the current safe episode, s (0 outside one).
+    pub fn safe_elapsed_s(&self) -> f64 {
+        if matches!(self.mode, HalMode::Safe | HalMode::Damp) && self.episode_started {
+            self.episode_cycles as f64 * self.period_s
+        } else {
+            0.0
+        }
+    }
+
+    /// The posture held in the current safe episode, rad (joint order; meaningful in hold).
+    pub fn hold_posture(&self) -> &[f64; MAX_JOINTS] {
+        &self.q_hold
     }
 
     /// Counters so far.
@@ -113,49 +284,68 @@ impl CommandTimeout {
 
     /// Runs the policy for cycle `sequence` (its state had deadline `deadline_ns`) with the
     /// command answering it, if one was seen, and writes the set-points to apply into `out`
-    /// (first `joint_count` entries). `force_safe` puts every joint in safe mode (e.g. a drive
-    /// fault). Returns the mode.
+    /// (one per entry of `measured`, the joint states published this cycle: positions,
+    /// velocities and `applied_effort`, the torque applied last cycle). `force_safe` (a drive
+    /// fault) puts the HAL in hold even under a fresh command. Returns the mode.
     pub fn on_cycle(
         &mut self,
         sequence: u64,
         deadline_ns: u64,
         fresh: Option<&JointCommand>,
-        joint_count: usize,
+        measured: &[JointState],
         force_safe: bool,
         out: &mut [JointSetpoint],
     ) -> HalMode {
+        let joint_count = measured.len();
         let n = joint_count.min(MAX_JOINTS).min(out.len());
         // A previous cycle still unresolved now is final: its command never came in time.
         if self.pending.take().is_some() {
             self.counters.missed += 1;
         }
         let fresh = fresh.filter(|c| c.header.sequence == sequence);
+        // The cause of a safe state entered this cycle, if any.
+        let mut safe_cause = None;
         match fresh {
             Some(cmd) if cmd.header.joint_count as usize != joint_count => {
                 // A command for another robot: never applied.
                 self.counters.rejected += 1;
                 self.counters.missed += 1;
-                self.no_command(n, out);
+                safe_cause = self.no_command(n, out, HalCause::WrongJointCount);
             }
             Some(cmd) => {
                 if cmd.header.stamp_ns > deadline_ns {
                     self.counters.missed += 1;
                 }
-                self.counters.applied += 1;
-                self.cycles_without_command = 0;
-                self.has_last = true;
-                self.mode = HalMode::Normal;
-                for (i, o) in out.iter_mut().enumerate().take(n) {
-                    let sp = cmd.joints[i];
-                    if sp.is_valid() {
-                        self.last[i] = sp;
+                let mut valid = true;
+                for i in 0..n {
+                    if cmd.joints[i].is_valid() {
                         self.joint_flags[i] = 0;
                     } else {
                         self.counters.rejected += 1;
-                        self.last[i] = safe_setpoint(self.config.safe_damping);
-                        self.joint_flags[i] = joint_status::COMMAND_REJECTED | joint_status::SAFE;
+                        self.joint_flags[i] = joint_status::COMMAND_REJECTED;
+                        valid = false;
                     }
-                    *o = self.last[i];
+                }
+                if valid && force_safe {
+                    // The daemon is alive, but the hardware asks for the safe state: the
+                    // command is not applied (nor kept to be held).
+                    self.cycles_without_command = 0;
+                    self.has_last = false;
+                } else if valid {
+                    self.counters.applied += 1;
+                    self.cycles_without_command = 0;
+                    self.has_last = true;
+                    self.mode = HalMode::Normal;
+                    self.cause = HalCause::None;
+                    self.damp_reason = HalDampReason::None;
+                    self.episode_started = false;
+                    out[..n].copy_from_slice(&cmd.joints[..n]);
+                    self.last[..n].copy_from_slice(&cmd.joints[..n]);
+                } else {
+                    // Not applied: the last valid command is not held either (the daemon is
+                    // producing garbage); hold the posture.
+                    self.has_last = false;
+                    safe_cause = Some(HalCause::NonFiniteCommand);
                 }
             }
             None => {
@@ -163,11 +353,19 @@ impl CommandTimeout {
                     sequence,
                     deadline_ns,
                 });
-                self.no_command(n, out);
+                let cause = if self.counters.applied == 0 {
+                    HalCause::NoCommandYet
+                } else {
+                    HalCause::DaemonSilent
+                };
+                safe_cause = self.no_command(n, out, cause);
             }
         }
         if force_safe {
-            self.enter_safe(n, out);
+            safe_cause = Some(HalCause::DriveFault);
+        }
+        if let Some(cause) = safe_cause {
+            self.safe_cycle(cause, measured, n, out);
         }
         self.mode
     }
@@ -182,25 +380,121 @@ impl CommandTimeout {
         self.pending = None;
     }
 
-    fn no_command(&mut self, n: usize, out: &mut [JointSetpoint]) {
+    /// No usable command this cycle: hold the last one within the budget (returns `None`),
+    /// else the cause of the safe state.
+    fn no_command(
+        &mut self,
+        n: usize,
+        out: &mut [JointSetpoint],
+        cause: HalCause,
+    ) -> Option<HalCause> {
         self.cycles_without_command = self.cycles_without_command.saturating_add(1);
-        if self.has_last && self.cycles_without_command <= self.config.hold_cycles {
+        if self.has_last
+            && self.cycles_without_command <= self.config.hold_cycles
+            && self.mode != HalMode::Safe
+            && self.mode != HalMode::Damp
+        {
             self.mode = HalMode::Hold;
             out[..n].copy_from_slice(&self.last[..n]);
+            for f in self.joint_flags[..n].iter_mut() {
+                *f &= !joint_status::SAFE;
+            }
+            None
         } else {
-            self.enter_safe(n, out);
+            Some(cause)
         }
     }
 
-    fn enter_safe(&mut self, n: usize, out: &mut [JointSetpoint]) {
-        if self.mode != HalMode::Safe {
+    /// One cycle of the safe state (HAL hold, the ramp down, HAL damp) for `cause`.
+    fn safe_cycle(
+        &mut self,
+        cause: HalCause,
+        measured: &[JointState],
+        n: usize,
+        out: &mut [JointSetpoint],
+    ) {
+        let entering = !matches!(self.mode, HalMode::Safe | HalMode::Damp);
+        if entering {
             self.counters.safe_entries += 1;
         }
-        self.mode = HalMode::Safe;
-        let safe = safe_setpoint(self.config.safe_damping);
-        for (o, f) in out.iter_mut().zip(self.joint_flags.iter_mut()).take(n) {
-            *o = safe;
-            *f |= joint_status::SAFE;
+        if entering || !self.episode_started {
+            // Capture the posture and the applied torque: the start of the ramp.
+            self.episode_started = true;
+            self.episode_cycles = 0;
+            self.damp_since = None;
+            for i in 0..n {
+                let m = &measured[i];
+                self.q_hold[i] = m.position;
+                self.tau_entry[i] = if m.applied_effort.is_finite() {
+                    m.applied_effort
+                } else {
+                    0.0
+                };
+            }
+            if self.hold_joints == 0 {
+                self.damp_reason = HalDampReason::NoHoldGains;
+                if entering {
+                    self.counters.damp_entries += 1;
+                }
+                self.mode = HalMode::Damp;
+            } else {
+                self.damp_reason = HalDampReason::None;
+                self.mode = HalMode::Safe;
+            }
+        }
+        self.cause = cause;
+        self.last_cause = cause;
+        self.episode_cycles = self.episode_cycles.saturating_add(1);
+        if self.mode == HalMode::Safe
+            && self.config.safe_policy == HalSafePolicy::Damp
+            && self.damp_since.is_none()
+            && self.episode_cycles > self.safe_hold_cycles
+        {
+            self.damp_since = Some(self.episode_cycles);
+            self.mode = HalMode::Damp;
+            self.damp_reason = HalDampReason::HoldTimeout;
+            self.counters.damp_entries += 1;
+        }
+        let ramp = self.ramp_cycles as f64;
+        let s_in = (self.episode_cycles as f64 / ramp).min(1.0);
+        // Ramp down to damping (policy damp after safe_hold_s); without any hold gains the
+        // "hold" below is itself damping and its ramp-in is the descent's.
+        let s_down = match self.damp_since {
+            Some(k) => ((self.episode_cycles - k + 1) as f64 / ramp).min(1.0),
+            None => 0.0,
+        };
+        let damp = self.config.safe_damping;
+        for i in 0..n {
+            let tau0 = self.tau_entry[i];
+            let q_hold = self.q_hold[i];
+            let hold = match self.gains[i] {
+                Some(g) if q_hold.is_finite() && self.hold_joints > 0 => {
+                    let keep_ff =
+                        self.config.hold_feedforward == HoldFeedforward::Applied && g.kp > 0.0;
+                    JointSetpoint {
+                        mode: JointMode::Impedance as u32,
+                        reserved: 0,
+                        tau_ff: if keep_ff { tau0 } else { (1.0 - s_in) * tau0 },
+                        q_ref: q_hold,
+                        qd_ref: 0.0,
+                        kp: s_in * g.kp,
+                        kd: s_in * g.kd,
+                    }
+                }
+                _ => JointSetpoint {
+                    tau_ff: (1.0 - s_in) * tau0,
+                    q_ref: if q_hold.is_finite() { q_hold } else { 0.0 },
+                    kd: s_in * self.config.safe_damping,
+                    ..safe_setpoint(0.0)
+                },
+            };
+            out[i] = JointSetpoint {
+                tau_ff: (1.0 - s_down) * hold.tau_ff,
+                kp: (1.0 - s_down) * hold.kp,
+                kd: (1.0 - s_down) * hold.kd + s_down * damp,
+                ..hold
+            };
+            self.joint_flags[i] |= joint_status::SAFE;
         }
     }
 }
@@ -208,6 +502,7 @@ impl CommandTimeout {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::drive::joint_effort;
     use chiron_ipc_types::{JointMode, Zeroed};
 
     fn cmd(seq: u64, stamp: u64, n: u32, tau: f64) -> JointCommand {
@@ -225,57 +520,300 @@ mod tests {
         c
     }
 
+    fn js(n: usize, q: f64, applied: f64) -> Vec<JointState> {
+        (0..n)
+            .map(|_| JointState {
+                position: q,
+                velocity: 0.0,
+                effort: applied,
+                applied_effort: applied,
+                status: 0,
+                reserved: 0,
+            })
+            .collect()
+    }
+
+    const G: Option<HoldGains> = Some(HoldGains {
+        kp: 3000.0,
+        kd: 30.0,
+    });
+
+    fn cfg(hold_cycles: u32, safe_damping: f64) -> TimeoutConfig {
+        TimeoutConfig {
+            hold_cycles,
+            safe_damping,
+            ..TimeoutConfig::default()
+        }
+    }
+
     #[test]
     fn hold_then_safe_then_resume() {
-        let mut p = CommandTimeout::new(TimeoutConfig {
-            hold_cycles: 2,
-            safe_damping: 5.0,
-        });
+        let mut p = CommandTimeout::new(cfg(2, 5.0), 0.002, &[G; 3]);
+        let m = js(3, 0.1, 7.0);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         assert_eq!(
-            p.on_cycle(1, 100, Some(&cmd(1, 50, 3, 7.0)), 3, false, &mut out),
+            p.on_cycle(1, 100, Some(&cmd(1, 50, 3, 7.0)), &m, false, &mut out),
             HalMode::Normal
         );
         assert_eq!(out[2].tau_ff, 7.0);
-        assert_eq!(p.on_cycle(2, 200, None, 3, false, &mut out), HalMode::Hold);
+        assert_eq!(p.cause(), HalCause::None);
+        assert_eq!(p.on_cycle(2, 200, None, &m, false, &mut out), HalMode::Hold);
         assert_eq!(out[2].tau_ff, 7.0);
-        assert_eq!(p.on_cycle(3, 300, None, 3, false, &mut out), HalMode::Hold);
-        assert_eq!(p.on_cycle(4, 400, None, 3, false, &mut out), HalMode::Safe);
-        assert_eq!((out[0].tau_ff, out[0].kp, out[0].kd), (0.0, 0.0, 5.0));
-        assert_eq!(p.on_cycle(5, 500, None, 3, false, &mut out), HalMode::Safe);
+        assert_eq!(p.on_cycle(3, 300, None, &m, false, &mut out), HalMode::Hold);
+        assert_eq!(p.on_cycle(4, 400, None, &m, false, &mut out), HalMode::Safe);
+        assert_eq!(p.cause(), HalCause::DaemonSilent);
+        // Hold: impedance at the measured posture, feed-forward = the applied torque.
+        assert_eq!(out[0].mode, JointMode::Impedance as u32);
+        assert_eq!((out[0].q_ref, out[0].tau_ff), (0.1, 7.0));
+        assert_ne!(p.joint_flags()[0] & joint_status::SAFE, 0);
+        assert_eq!(p.on_cycle(5, 500, None, &m, false, &mut out), HalMode::Safe);
         assert_eq!(
-            p.on_cycle(6, 600, Some(&cmd(6, 550, 3, 1.0)), 3, false, &mut out),
+            p.on_cycle(6, 600, Some(&cmd(6, 550, 3, 1.0)), &m, false, &mut out),
             HalMode::Normal
         );
         assert_eq!(out[1].tau_ff, 1.0);
+        assert_eq!(p.cause(), HalCause::None);
+        assert_eq!(p.last_cause(), HalCause::DaemonSilent);
+        assert_eq!(p.joint_flags()[0] & joint_status::SAFE, 0);
         let c = p.counters();
         assert_eq!((c.applied, c.missed, c.safe_entries), (2, 4, 1));
     }
 
     #[test]
-    fn starts_safe_without_any_command() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default());
+    fn starts_in_hold_without_any_command() {
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G; 2]);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        assert_eq!(p.on_cycle(1, 100, None, 2, false, &mut out), HalMode::Safe);
+        assert_eq!(
+            p.on_cycle(1, 100, None, &js(2, 0.3, 0.0), false, &mut out),
+            HalMode::Safe
+        );
+        assert_eq!(p.cause(), HalCause::NoCommandYet);
+        assert_eq!(out[1].q_ref, 0.3);
+        assert_eq!(p.counters().safe_entries, 0, "the start is not an entry");
+    }
+
+    #[test]
+    fn no_hold_gains_means_damping_only() {
+        let mut p = CommandTimeout::new(cfg(2, 4.0), 0.002, &[]);
+        assert_eq!(p.mode(), HalMode::Damp);
+        assert_eq!(p.damp_reason(), HalDampReason::NoHoldGains);
+        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let m = js(1, 0.5, 10.0);
+        p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 10.0)), &m, false, &mut out);
+        for k in 2..400 {
+            assert_eq!(p.on_cycle(k, 100 * k, None, &m, false, &mut out), if k <= 3 {
+                HalMode::Hold
+            } else {
+                HalMode::Damp
+            });
+        }
+        // Ramp finished: pure damping.
+        assert_eq!((out[0].tau_ff, out[0].kp, out[0].kd), (0.0, 0.0, 4.0));
+        assert_eq!(p.counters().damp_entries, 1);
+    }
+
+    /// Simulates one joint (inertia + gravity-like constant load) under the policy, applying the
+    /// drive law once per cycle, and returns the applied torques.
+    fn run_joint(
+        p: &mut CommandTimeout,
+        commanded_until: u64,
+        cycles: u64,
+        load: f64,
+        inertia: f64,
+    ) -> (Vec<f64>, Vec<HalMode>, f64) {
+        let (mut q, mut qd, mut applied) = (0.2, 0.0, load);
+        let dt = 0.002;
+        let mut torques = Vec::new();
+        let mut modes = Vec::new();
+        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        for k in 1..=cycles {
+            let m = [JointState {
+                position: q,
+                velocity: qd,
+                effort: applied,
+                applied_effort: applied,
+                status: 0,
+                reserved: 0,
+            }];
+            // The "daemon": joint impedance at 0.2 rad plus the load compensation.
+            let mut c = cmd(k, 0, 1, load);
+            c.joints[0] = JointSetpoint {
+                mode: JointMode::Impedance as u32,
+                reserved: 0,
+                tau_ff: load,
+                q_ref: 0.2,
+                qd_ref: 0.0,
+                kp: 500.0,
+                kd: 20.0,
+            };
+            let fresh = (k <= commanded_until).then_some(&c);
+            modes.push(p.on_cycle(k, 0, fresh, &m, false, &mut out));
+            applied = joint_effort(&out[0], q, qd, 1000.0);
+            torques.push(applied);
+            let qdd = (applied - load) / inertia;
+            qd += qdd * dt;
+            q += qd * dt;
+        }
+        (torques, modes, q)
+    }
+
+    fn max_step(t: &[f64]) -> f64 {
+        t.windows(2).map(|w| (w[1] - w[0]).abs()).fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn hold_entry_is_continuous_and_holds_the_posture() {
+        // Load 150 N·m (gravity on a knee): the daemon carried it; then it goes silent.
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
+        let (t, modes, q) = run_joint(&mut p, 500, 3000, 150.0, 2.0);
+        assert_eq!(modes[499], HalMode::Normal);
+        assert_eq!(modes[2999], HalMode::Safe);
+        let step = max_step(&t[490..]);
+        assert!(step < 0.5, "largest per-cycle step {step} N·m");
+        assert!((q - 0.2).abs() < 0.005, "posture drifted to {q}");
+    }
+
+    #[test]
+    fn hold_without_feedforward_ramps_continuously_and_sags_by_load_over_kp() {
+        let mut p = CommandTimeout::new(
+            TimeoutConfig {
+                hold_feedforward: HoldFeedforward::None,
+                ..TimeoutConfig::default()
+            },
+            0.002,
+            &[G],
+        );
+        let (_, _, q) = run_joint(&mut p, 500, 3000, 150.0, 2.0);
+        // Steady state: kp (q_hold - q) = load → q = 0.2 - 150/3000. (The closed-loop torque
+        // steps of this toy joint, lightly damped at kp 3000 / 2 kg·m², include its own
+        // oscillation; the ramp's bound is checked at a frozen state below.)
+        assert!((q - (0.2 - 0.05)).abs() < 0.005, "q {q}");
+    }
+
+    /// Applies the policy at a frozen joint state and returns the drive-law torque per cycle.
+    fn frozen_torques(p: &mut CommandTimeout, q: f64, qd: f64, tau0: f64, cycles: u64) -> Vec<f64> {
+        let m = [JointState {
+            position: q,
+            velocity: qd,
+            effort: tau0,
+            applied_effort: tau0,
+            status: 0,
+            reserved: 0,
+        }];
+        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let mut t = vec![tau0];
+        p.on_cycle(1, 0, Some(&cmd(1, 0, 1, tau0)), &m, false, &mut out);
+        for k in 2..=cycles {
+            p.on_cycle(k, 0, None, &m, false, &mut out);
+            t.push(joint_effort(&out[0], q, qd, 1000.0));
+        }
+        t
+    }
+
+    #[test]
+    fn every_ramp_moves_the_torque_by_at_most_its_span_over_the_ramp_cycles() {
+        // 0.3 s at 2 ms = 150 cycles; at a frozen state the hold target is
+        // tau_ff - kd qd, the damp target -safe_damping qd.
+        let (q, qd, tau0) = (0.2, 0.5, 150.0);
+        for ff in [HoldFeedforward::Applied, HoldFeedforward::None] {
+            let config = TimeoutConfig {
+                hold_feedforward: ff,
+                safe_hold_s: 1.0,
+                safe_policy: HalSafePolicy::Damp,
+                ..TimeoutConfig::default()
+            };
+            let mut p = CommandTimeout::new(config, 0.002, &[G]);
+            let t = frozen_torques(&mut p, q, qd, tau0, 2000);
+            let hold_target = if ff == HoldFeedforward::Applied { tau0 } else { 0.0 } - 30.0 * qd;
+            let damp_target = -20.0 * qd;
+            let bound = ((hold_target - tau0).abs().max((damp_target - hold_target).abs())) / 150.0;
+            let step = max_step(&t);
+            assert!(step <= bound + 1e-9, "{ff:?}: step {step} N·m > {bound}");
+            assert!((t[400] - hold_target).abs() < 1e-9, "{ff:?}: held {}", t[400]);
+            assert!((t[1999] - damp_target).abs() < 1e-9, "{ff:?}: damped {}", t[1999]);
+        }
+    }
+
+    #[test]
+    fn policy_damp_ramps_down_to_damping_after_safe_hold_s() {
+        let mut p = CommandTimeout::new(
+            TimeoutConfig {
+                safe_hold_s: 1.0,
+                safe_policy: HalSafePolicy::Damp,
+                ..TimeoutConfig::default()
+            },
+            0.002,
+            &[G],
+        );
+        // Commanded 1 s, silent 3 s (hold for 1 s, then the ramp down, then damping).
+        let (t, modes, _) = run_joint(&mut p, 500, 2500, 0.0, 2.0);
+        let hold_start = modes.iter().position(|m| *m == HalMode::Safe).unwrap();
+        assert_eq!(hold_start, 502, "2 cycles of hold-last, then HAL hold");
+        let damp_start = modes.iter().position(|m| *m == HalMode::Damp).unwrap();
+        assert_eq!(damp_start - hold_start, 500, "1 s of hold at 2 ms");
+        assert_eq!(modes[2499], HalMode::Damp);
+        assert_eq!(p.damp_reason(), HalDampReason::HoldTimeout);
+        assert_eq!(p.cause(), HalCause::DaemonSilent);
+        assert!(max_step(&t[490..]) < 0.5);
+        assert_eq!(p.counters().damp_entries, 1);
+    }
+
+    #[test]
+    fn policy_damp_with_a_load_gives_way_after_the_hold() {
+        let mut p = CommandTimeout::new(
+            TimeoutConfig {
+                safe_hold_s: 1.0,
+                safe_policy: HalSafePolicy::Damp,
+                ..TimeoutConfig::default()
+            },
+            0.002,
+            &[G],
+        );
+        let (t, modes, q) = run_joint(&mut p, 500, 2500, 150.0, 20.0);
+        // The hold itself (before the ramp down) stays continuous: the joint does not move.
+        let damp_start = modes.iter().position(|m| *m == HalMode::Damp).unwrap();
+        let step = max_step(&t[490..damp_start]);
+        assert!(step < 0.5, "largest per-cycle step in hold {step} N·m");
+        // Damping only under a 150 N·m load: the joint gives way (a controlled descent).
+        assert!(q < 0.0, "q {q}");
+    }
+
+    #[test]
+    fn policy_hold_keeps_holding_past_safe_hold_s() {
+        let mut p = CommandTimeout::new(
+            TimeoutConfig {
+                safe_hold_s: 1.0,
+                safe_policy: HalSafePolicy::Hold,
+                ..TimeoutConfig::default()
+            },
+            0.002,
+            &[G],
+        );
+        let (_, modes, q) = run_joint(&mut p, 500, 3000, 150.0, 2.0);
+        assert!(modes[600..].iter().all(|m| *m == HalMode::Safe));
+        assert!((q - 0.2).abs() < 0.005, "q {q}");
+        assert!(p.safe_elapsed_s() > 4.9, "{}", p.safe_elapsed_s());
+        assert_eq!(p.counters().damp_entries, 0);
     }
 
     #[test]
     fn stale_sequence_is_not_fresh() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default());
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        p.on_cycle(1, 100, Some(&cmd(1, 50, 1, 1.0)), 1, false, &mut out);
+        let m = js(1, 0.0, 0.0);
+        p.on_cycle(1, 100, Some(&cmd(1, 50, 1, 1.0)), &m, false, &mut out);
         assert_eq!(
-            p.on_cycle(2, 200, Some(&cmd(1, 50, 1, 1.0)), 1, false, &mut out),
+            p.on_cycle(2, 200, Some(&cmd(1, 50, 1, 1.0)), &m, false, &mut out),
             HalMode::Hold
         );
     }
 
     #[test]
     fn late_stamp_is_a_miss_but_applied() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default());
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         assert_eq!(
-            p.on_cycle(1, 100, Some(&cmd(1, 150, 1, 2.0)), 1, false, &mut out),
+            p.on_cycle(1, 100, Some(&cmd(1, 150, 1, 2.0)), &js(1, 0.0, 0.0), false, &mut out),
             HalMode::Normal
         );
         assert_eq!(p.counters().missed, 1);
@@ -284,53 +822,111 @@ mod tests {
 
     #[test]
     fn in_time_command_seen_one_check_late_is_not_a_miss() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default());
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        p.on_cycle(1, 100, None, 1, false, &mut out);
+        let m = js(1, 0.0, 0.0);
+        p.on_cycle(1, 100, None, &m, false, &mut out);
         p.observe_late_arrival(&cmd(1, 99, 1, 0.0));
-        p.on_cycle(2, 200, Some(&cmd(2, 150, 1, 0.0)), 1, false, &mut out);
+        p.on_cycle(2, 200, Some(&cmd(2, 150, 1, 0.0)), &m, false, &mut out);
         assert_eq!(p.counters().missed, 0);
         // Never answered: final at the next check.
-        p.on_cycle(3, 300, None, 1, false, &mut out);
-        p.on_cycle(4, 400, Some(&cmd(4, 350, 1, 0.0)), 1, false, &mut out);
+        p.on_cycle(3, 300, None, &m, false, &mut out);
+        p.on_cycle(4, 400, Some(&cmd(4, 350, 1, 0.0)), &m, false, &mut out);
         assert_eq!(p.counters().missed, 1);
     }
 
     #[test]
-    fn nan_joint_is_replaced_by_damping_others_apply() {
-        let mut p = CommandTimeout::new(TimeoutConfig {
-            hold_cycles: 2,
-            safe_damping: 3.0,
-        });
+    fn non_finite_command_enters_hold_at_once_and_a_fresh_one_returns_to_normal() {
+        let mut p = CommandTimeout::new(cfg(2, 3.0), 0.002, &[G; 2]);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        let mut c = cmd(1, 0, 2, 4.0);
+        let m = js(2, 0.4, 4.0);
+        p.on_cycle(1, 100, Some(&cmd(1, 0, 2, 4.0)), &m, false, &mut out);
+        let mut c = cmd(2, 0, 2, 4.0);
         c.joints[1].tau_ff = f64::NAN;
-        p.on_cycle(1, 100, Some(&c), 2, false, &mut out);
-        assert_eq!(out[0].tau_ff, 4.0);
-        assert_eq!((out[1].tau_ff, out[1].kd), (0.0, 3.0));
+        assert_eq!(p.on_cycle(2, 200, Some(&c), &m, false, &mut out), HalMode::Safe);
+        assert_eq!(p.cause(), HalCause::NonFiniteCommand);
+        // Every joint holds (not only the bad one), starting from the applied torque.
+        for o in &out[..2] {
+            assert_eq!((o.q_ref, o.tau_ff), (0.4, 4.0));
+            assert!(o.tau_ff.is_finite() && o.kp.is_finite());
+        }
         assert_ne!(p.joint_flags()[1] & joint_status::COMMAND_REJECTED, 0);
         assert_eq!(p.counters().rejected, 1);
+        assert_eq!(p.counters().applied, 1);
+        // A burst of bad commands stays in the same episode (the posture is not re-captured).
+        let m2 = js(2, 0.45, 5.0);
+        c.header.sequence = 3;
+        p.on_cycle(3, 300, Some(&c), &m2, false, &mut out);
+        assert_eq!(out[0].q_ref, 0.4);
+        assert_eq!(
+            p.on_cycle(4, 400, Some(&cmd(4, 0, 2, 1.0)), &m2, false, &mut out),
+            HalMode::Normal
+        );
+        assert_eq!(out[1].tau_ff, 1.0);
+        assert_eq!(p.last_cause(), HalCause::NonFiniteCommand);
     }
 
     #[test]
     fn wrong_joint_count_is_rejected_whole() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default());
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G; 3]);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         assert_eq!(
-            p.on_cycle(1, 100, Some(&cmd(1, 0, 5, 1.0)), 3, false, &mut out),
+            p.on_cycle(1, 100, Some(&cmd(1, 0, 5, 1.0)), &js(3, 0.0, 0.0), false, &mut out),
             HalMode::Safe
         );
+        assert_eq!(p.cause(), HalCause::WrongJointCount);
         assert_eq!(p.counters().rejected, 1);
     }
 
     #[test]
     fn force_safe_overrides_a_fresh_command() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default());
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let m = js(1, 0.0, 0.0);
+        p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 9.0)), &m, false, &mut out);
         assert_eq!(
-            p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 9.0)), 1, true, &mut out),
+            p.on_cycle(2, 200, Some(&cmd(2, 0, 1, 9.0)), &js(1, 0.0, 9.0), true, &mut out),
             HalMode::Safe
         );
-        assert_eq!(out[0].tau_ff, 0.0);
+        assert_eq!(p.cause(), HalCause::DriveFault);
+        // Bumpless: the first hold cycle applies the torque applied before.
+        assert_eq!(joint_effort(&out[0], 0.0, 0.0, 100.0), 9.0);
+    }
+
+    #[test]
+    fn a_drive_fault_under_a_fresh_command_stream_is_one_hold_episode() {
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
+        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 9.0)), &js(1, 0.1, 9.0), false, &mut out);
+        for k in 2..50 {
+            let m = js(1, 0.1 + 0.001 * k as f64, 9.0);
+            assert_eq!(
+                p.on_cycle(k, 0, Some(&cmd(k, 0, 1, 1.0)), &m, true, &mut out),
+                HalMode::Safe
+            );
+            // Captured once, at entry (k = 2).
+            assert_eq!(out[0].q_ref, 0.1 + 0.002, "posture captured once");
+        }
+        assert_eq!(p.counters().safe_entries, 1);
+        assert_eq!(p.counters().applied, 1);
+        // The drive recovers: the next fresh command is applied.
+        assert_eq!(
+            p.on_cycle(50, 0, Some(&cmd(50, 0, 1, 1.0)), &js(1, 0.1, 9.0), false, &mut out),
+            HalMode::Normal
+        );
+        assert_eq!(out[0].tau_ff, 1.0);
+    }
+
+    #[test]
+    fn wheels_without_stiffness_ramp_their_torque_out() {
+        let wheel = Some(HoldGains { kp: 0.0, kd: 30.0 });
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[wheel]);
+        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let m = js(1, 0.0, 12.0);
+        p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 12.0)), &m, false, &mut out);
+        for k in 2..400 {
+            p.on_cycle(k, 0, None, &m, false, &mut out);
+        }
+        assert_eq!((out[0].tau_ff, out[0].kp, out[0].kd), (0.0, 0.0, 30.0));
     }
 }

@@ -98,6 +98,9 @@ impl RobotBackend for SimRobot {
             js.position = q;
             js.velocity = qd;
             js.effort = tau;
+            // The drive law runs at every substep: the last substep's effort is what was
+            // applied at the end of the last period (after the hold handling and the clamp).
+            js.applied_effort = tau;
             js.status = joint_status::ENABLED;
             js.reserved = 0;
         }

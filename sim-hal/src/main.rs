@@ -146,8 +146,16 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     robot.listen_for_disturbances(chiron_sim_hal::backend::DisturbanceInput::open(
         &chiron_ipc_types::ServiceNames::new(&cli.hal.service_prefix),
     )?);
+    // HAL hold uses the gains of the simulated robot's own file unless --hold-gains says.
+    let mut hal_args = cli.hal.clone();
+    if hal_args.hold_gains.is_none() {
+        hal_args.hold_gains = Some(match &cfg.robot_yaml {
+            Some(p) => p.display().to_string(),
+            None => "none".to_string(),
+        });
+    }
     let wall = Instant::now();
-    let result = run_backend(&mut robot, &cli.hal);
+    let result = run_backend(&mut robot, &hal_args);
     let wall_s = wall.elapsed().as_secs_f64();
     robot.flush_telemetry()?;
     let sim_s = robot.sim().time();

@@ -95,10 +95,11 @@ fn main() -> anyhow::Result<()> {
         }
         if let (Some(s), Some(h)) = (last, last_hal) {
             println!(
-                "  t={:>4.1}s  loop={:<8} hal={:<6} cycles={:<6} misses={:<4} state->command p50 {:>6.1} µs p99 {:>6.1} µs",
+                "  t={:>4.1}s  loop={:<8} hal={:<6} ({}) cycles={:<6} misses={:<4} state->command p50 {:>6.1} µs p99 {:>6.1} µs",
                 start.elapsed().as_secs_f64(),
                 LoopState::from_u32(s.loop_state).as_str(),
                 HalMode::from_u32(h.mode).as_str(),
+                chiron_ipc_types::HalCause::from_u32(h.cause).as_str(),
                 s.cycles,
                 s.deadline_misses,
                 s.state_to_command_us[0],

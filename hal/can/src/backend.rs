@@ -110,6 +110,12 @@ impl RobotBackend for CanBackend {
             j.position = d.q;
             j.velocity = d.qd;
             j.effort = d.tau;
+            // Torque mode: the torque this HAL demanded last cycle; position / velocity mode:
+            // the drive closes its own loop, its measured torque is the best value known.
+            j.applied_effort = match self.mode {
+                OperationMode::Torque => self.targets.joints[i].tau,
+                OperationMode::Position | OperationMode::Velocity => d.tau,
+            };
             j.status = match d.phase {
                 DrivePhase::Enabled => joint_status::ENABLED,
                 DrivePhase::Faulted | DrivePhase::Lost => joint_status::FAULT,
