@@ -1,10 +1,10 @@
 //! Command-line flags and `main` plumbing every HAL binary shares (`#[command(flatten)]`).
 
 use crate::RobotBackend;
-use crate::rt::RtRequest;
-use crate::runtime::{self, HalOptions};
 use crate::defaults::DEFAULT_ROBOT_YAML;
 use crate::robot::hold_gains_from_yaml;
+use crate::rt::RtRequest;
+use crate::runtime::{self, HalOptions};
 use crate::timeout::{HoldFeedforward, HoldGains, TimeoutConfig};
 use chiron_ipc_types::{DEFAULT_PREFIX, HalSafePolicy, JointInfo, PREFIX_ENV, ServiceNames};
 use std::sync::Arc;
@@ -38,9 +38,10 @@ pub struct HalArgs {
     /// a controlled descent (`damp`).
     #[arg(long, default_value = "hold", value_parser = ["hold", "damp"])]
     pub safe_policy: String,
-    /// Feed-forward kept in HAL hold: the torque applied at entry (`applied`, the load the joint
-    /// carried) or none (`none`: pure drive impedance, the robot sags by load / kp).
-    #[arg(long, default_value = "applied", value_parser = ["applied", "none"])]
+    /// Feed-forward kept in HAL hold: none (`none`: pure drive impedance once ramped in, the
+    /// robot sags by load / kp) or the torque applied at entry (`applied`, the load the joint
+    /// carried then; wheels and other joints without stiffness still ramp it out).
+    #[arg(long, default_value = "none", value_parser = ["none", "applied"])]
     pub hold_feedforward: String,
     /// Robot gains file whose `motor_pd` gives the position-hold gains of HAL hold (`builtin`:
     /// the built-in config/robots/centauro/centauro.yaml; `none`: damping only). Default: the

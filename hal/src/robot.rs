@@ -137,9 +137,9 @@ pub fn hold_gains_from_yaml(
         None => {}
         Some(serde_yaml::Value::Mapping(map)) => {
             for (k, v) in map {
-                let key = k
-                    .as_str()
-                    .ok_or_else(|| err("motor_pd", "keys must be joint names or patterns".into()))?;
+                let key = k.as_str().ok_or_else(|| {
+                    err("motor_pd", "keys must be joint names or patterns".into())
+                })?;
                 let field = format!("motor_pd.{key}");
                 let pair = v
                     .as_sequence()
@@ -243,13 +243,28 @@ mod tests {
 
     #[test]
     fn hold_gains_of_the_built_in_robot() {
-        let joints =
-            joints_from_urdf_str(crate::defaults::DEFAULT_URDF, "centauro.urdf").unwrap();
-        let g = hold_gains_from_yaml(crate::defaults::DEFAULT_ROBOT_YAML, "centauro.yaml", &joints)
-            .unwrap();
+        let joints = joints_from_urdf_str(crate::defaults::DEFAULT_URDF, "centauro.urdf").unwrap();
+        let g = hold_gains_from_yaml(
+            crate::defaults::DEFAULT_ROBOT_YAML,
+            "centauro.yaml",
+            &joints,
+        )
+        .unwrap();
         let by = |n: &str| g[joints.iter().position(|j| j.name() == n).unwrap()];
-        assert_eq!(by("knee_pitch_2"), Some(HoldGains { kp: 3000.0, kd: 30.0 }));
-        assert_eq!(by("ankle_yaw_4"), Some(HoldGains { kp: 300.0, kd: 10.0 }));
+        assert_eq!(
+            by("knee_pitch_2"),
+            Some(HoldGains {
+                kp: 3000.0,
+                kd: 30.0
+            })
+        );
+        assert_eq!(
+            by("ankle_yaw_4"),
+            Some(HoldGains {
+                kp: 300.0,
+                kd: 10.0
+            })
+        );
         assert_eq!(by("j_wheel_1"), Some(HoldGains { kp: 0.0, kd: 30.0 }));
         assert_eq!(by("j_arm2_6"), Some(HoldGains { kp: 100.0, kd: 5.0 }));
         assert!(g.iter().all(Option::is_some), "every joint has hold gains");

@@ -12,9 +12,11 @@
 //!   gains, the drive's own joint impedance `tau = tau_ff + kp (q_hold - q) - kd qd`. The gains
 //!   are ramped in from the torque applied at entry `tau_0` over `hold_ramp_s`: with
 //!   `s = min(1, k / N)` (k cycles since entry, N = ramp cycles) the set-point is
-//!   `tau_ff = tau_0` (feed-forward [`HoldFeedforward::Applied`], the load the joint carried at
-//!   entry) or `(1 - s) tau_0` ([`HoldFeedforward::None`]), stiffness `s kp`, damping `s kd`.
-//!   At `s = 0` this is exactly `tau_0`: the entry is bumpless. Joints whose stiffness is 0
+//!   `tau_ff = (1 - s) tau_0` ([`HoldFeedforward::None`], the default: pure drive impedance
+//!   once ramped in) or `tau_0` ([`HoldFeedforward::Applied`]: the load the joint carried at
+//!   entry stays as feed-forward), stiffness `s kp`, damping `s kd`. At `s = 0` this is exactly
+//!   `tau_0`: the entry is bumpless, and each cycle moves the torque (at a frozen state) by at
+//!   most `|tau_hold - tau_0| / N`. Joints whose stiffness is 0
 //!   (velocity-driven wheels) and joints without hold gains always ramp their feed-forward out;
 //!   a joint without hold gains gets damping `s · safe_damping`.
 //! * After `safe_hold_s` of HAL hold, policy [`HalSafePolicy::Damp`] ramps (again over
@@ -87,7 +89,7 @@ pub struct TimeoutConfig {
     pub safe_hold_s: f64,
     /// What happens after `safe_hold_s` (default: keep holding).
     pub safe_policy: HalSafePolicy,
-    /// Feed-forward kept in hold (default: the applied torque).
+    /// Feed-forward kept in hold (default: none, the drive impedance of the contract).
     pub hold_feedforward: HoldFeedforward,
 }
 
@@ -99,7 +101,7 @@ impl Default for TimeoutConfig {
             hold_ramp_s: 0.3,
             safe_hold_s: 10.0,
             safe_policy: HalSafePolicy::Hold,
-            hold_feedforward: HoldFeedforward::Applied,
+            hold_feedforward: HoldFeedforward::None,
         }
     }
 }
@@ -165,7 +167,8 @@ impl CommandTimeout {
     pub fn new(config: TimeoutConfig, period_s: f64, gains: &[Option<HoldGains>]) -> Self {
         let mut g = [None; MAX_JOINTS];
         for (dst, src) in g.iter_mut().zip(gains) {
-            *dst = src.filter(|h| h.kp.is_finite() && h.kd.is_finite() && h.kp >= 0.0 && h.kd >= 0.0);
+            *dst =
+                src.filter(|h| h.kp.is_finite() && h.kd.is_finite() && h.kp >= 0.0 && h.kd >= 0.0);
         }
         let hold_joints = g.iter().filter(|x| x.is_some()).count() as u32;
         let period_s = if period_s.is_finite() && period_s > 0.0 {
@@ -562,9 +565,10 @@ mod tests {
         assert_eq!(p.on_cycle(3, 300, None, &m, false, &mut out), HalMode::Hold);
         assert_eq!(p.on_cycle(4, 400, None, &m, false, &mut out), HalMode::Safe);
         assert_eq!(p.cause(), HalCause::DaemonSilent);
-        // Hold: impedance at the measured posture, feed-forward = the applied torque.
+        // Hold: impedance at the measured posture, starting from the applied torque.
         assert_eq!(out[0].mode, JointMode::Impedance as u32);
-        assert_eq!((out[0].q_ref, out[0].tau_ff), (0.1, 7.0));
+        assert_eq!(out[0].q_ref, 0.1);
+        assert!((joint_effort(&out[0], 0.1, 0.0, 100.0) - 7.0).abs() <= 7.0 / 150.0 + 1e-12);
         assert_ne!(p.joint_flags()[0] & joint_status::SAFE, 0);
         assert_eq!(p.on_cycle(5, 500, None, &m, false, &mut out), HalMode::Safe);
         assert_eq!(
@@ -601,11 +605,10 @@ mod tests {
         let m = js(1, 0.5, 10.0);
         p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 10.0)), &m, false, &mut out);
         for k in 2..400 {
-            assert_eq!(p.on_cycle(k, 100 * k, None, &m, false, &mut out), if k <= 3 {
-                HalMode::Hold
-            } else {
-                HalMode::Damp
-            });
+            assert_eq!(
+                p.on_cycle(k, 100 * k, None, &m, false, &mut out),
+                if k <= 3 { HalMode::Hold } else { HalMode::Damp }
+            );
         }
         // Ramp finished: pure damping.
         assert_eq!((out[0].tau_ff, out[0].kp, out[0].kd), (0.0, 0.0, 4.0));
@@ -658,13 +661,19 @@ mod tests {
     }
 
     fn max_step(t: &[f64]) -> f64 {
-        t.windows(2).map(|w| (w[1] - w[0]).abs()).fold(0.0, f64::max)
+        t.windows(2)
+            .map(|w| (w[1] - w[0]).abs())
+            .fold(0.0, f64::max)
     }
 
     #[test]
     fn hold_entry_is_continuous_and_holds_the_posture() {
         // Load 150 N·m (gravity on a knee): the daemon carried it; then it goes silent.
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
+        let applied = TimeoutConfig {
+            hold_feedforward: HoldFeedforward::Applied,
+            ..TimeoutConfig::default()
+        };
+        let mut p = CommandTimeout::new(applied, 0.002, &[G]);
         let (t, modes, q) = run_joint(&mut p, 500, 3000, 150.0, 2.0);
         assert_eq!(modes[499], HalMode::Normal);
         assert_eq!(modes[2999], HalMode::Safe);
@@ -724,13 +733,28 @@ mod tests {
             };
             let mut p = CommandTimeout::new(config, 0.002, &[G]);
             let t = frozen_torques(&mut p, q, qd, tau0, 2000);
-            let hold_target = if ff == HoldFeedforward::Applied { tau0 } else { 0.0 } - 30.0 * qd;
+            let hold_target = if ff == HoldFeedforward::Applied {
+                tau0
+            } else {
+                0.0
+            } - 30.0 * qd;
             let damp_target = -20.0 * qd;
-            let bound = ((hold_target - tau0).abs().max((damp_target - hold_target).abs())) / 150.0;
+            let bound = ((hold_target - tau0)
+                .abs()
+                .max((damp_target - hold_target).abs()))
+                / 150.0;
             let step = max_step(&t);
             assert!(step <= bound + 1e-9, "{ff:?}: step {step} N·m > {bound}");
-            assert!((t[400] - hold_target).abs() < 1e-9, "{ff:?}: held {}", t[400]);
-            assert!((t[1999] - damp_target).abs() < 1e-9, "{ff:?}: damped {}", t[1999]);
+            assert!(
+                (t[400] - hold_target).abs() < 1e-9,
+                "{ff:?}: held {}",
+                t[400]
+            );
+            assert!(
+                (t[1999] - damp_target).abs() < 1e-9,
+                "{ff:?}: damped {}",
+                t[1999]
+            );
         }
     }
 
@@ -762,6 +786,7 @@ mod tests {
     fn policy_damp_with_a_load_gives_way_after_the_hold() {
         let mut p = CommandTimeout::new(
             TimeoutConfig {
+                hold_feedforward: HoldFeedforward::Applied,
                 safe_hold_s: 1.0,
                 safe_policy: HalSafePolicy::Damp,
                 ..TimeoutConfig::default()
@@ -782,6 +807,7 @@ mod tests {
     fn policy_hold_keeps_holding_past_safe_hold_s() {
         let mut p = CommandTimeout::new(
             TimeoutConfig {
+                hold_feedforward: HoldFeedforward::Applied,
                 safe_hold_s: 1.0,
                 safe_policy: HalSafePolicy::Hold,
                 ..TimeoutConfig::default()
@@ -813,7 +839,14 @@ mod tests {
         let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         assert_eq!(
-            p.on_cycle(1, 100, Some(&cmd(1, 150, 1, 2.0)), &js(1, 0.0, 0.0), false, &mut out),
+            p.on_cycle(
+                1,
+                100,
+                Some(&cmd(1, 150, 1, 2.0)),
+                &js(1, 0.0, 0.0),
+                false,
+                &mut out
+            ),
             HalMode::Normal
         );
         assert_eq!(p.counters().missed, 1);
@@ -843,12 +876,15 @@ mod tests {
         p.on_cycle(1, 100, Some(&cmd(1, 0, 2, 4.0)), &m, false, &mut out);
         let mut c = cmd(2, 0, 2, 4.0);
         c.joints[1].tau_ff = f64::NAN;
-        assert_eq!(p.on_cycle(2, 200, Some(&c), &m, false, &mut out), HalMode::Safe);
+        assert_eq!(
+            p.on_cycle(2, 200, Some(&c), &m, false, &mut out),
+            HalMode::Safe
+        );
         assert_eq!(p.cause(), HalCause::NonFiniteCommand);
         // Every joint holds (not only the bad one), starting from the applied torque.
         for o in &out[..2] {
-            assert_eq!((o.q_ref, o.tau_ff), (0.4, 4.0));
-            assert!(o.tau_ff.is_finite() && o.kp.is_finite());
+            assert_eq!(o.q_ref, 0.4);
+            assert!((joint_effort(o, 0.4, 0.0, 100.0) - 4.0).abs() <= 4.0 / 150.0 + 1e-12);
         }
         assert_ne!(p.joint_flags()[1] & joint_status::COMMAND_REJECTED, 0);
         assert_eq!(p.counters().rejected, 1);
@@ -871,7 +907,14 @@ mod tests {
         let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G; 3]);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         assert_eq!(
-            p.on_cycle(1, 100, Some(&cmd(1, 0, 5, 1.0)), &js(3, 0.0, 0.0), false, &mut out),
+            p.on_cycle(
+                1,
+                100,
+                Some(&cmd(1, 0, 5, 1.0)),
+                &js(3, 0.0, 0.0),
+                false,
+                &mut out
+            ),
             HalMode::Safe
         );
         assert_eq!(p.cause(), HalCause::WrongJointCount);
@@ -885,19 +928,33 @@ mod tests {
         let m = js(1, 0.0, 0.0);
         p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 9.0)), &m, false, &mut out);
         assert_eq!(
-            p.on_cycle(2, 200, Some(&cmd(2, 0, 1, 9.0)), &js(1, 0.0, 9.0), true, &mut out),
+            p.on_cycle(
+                2,
+                200,
+                Some(&cmd(2, 0, 1, 9.0)),
+                &js(1, 0.0, 9.0),
+                true,
+                &mut out
+            ),
             HalMode::Safe
         );
         assert_eq!(p.cause(), HalCause::DriveFault);
-        // Bumpless: the first hold cycle applies the torque applied before.
-        assert_eq!(joint_effort(&out[0], 0.0, 0.0, 100.0), 9.0);
+        // Bumpless: the first hold cycle applies the torque applied before, less 1/150 of it.
+        assert!((joint_effort(&out[0], 0.0, 0.0, 100.0) - 9.0).abs() <= 9.0 / 150.0 + 1e-12);
     }
 
     #[test]
     fn a_drive_fault_under_a_fresh_command_stream_is_one_hold_episode() {
         let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 9.0)), &js(1, 0.1, 9.0), false, &mut out);
+        p.on_cycle(
+            1,
+            100,
+            Some(&cmd(1, 0, 1, 9.0)),
+            &js(1, 0.1, 9.0),
+            false,
+            &mut out,
+        );
         for k in 2..50 {
             let m = js(1, 0.1 + 0.001 * k as f64, 9.0);
             assert_eq!(
@@ -911,7 +968,14 @@ mod tests {
         assert_eq!(p.counters().applied, 1);
         // The drive recovers: the next fresh command is applied.
         assert_eq!(
-            p.on_cycle(50, 0, Some(&cmd(50, 0, 1, 1.0)), &js(1, 0.1, 9.0), false, &mut out),
+            p.on_cycle(
+                50,
+                0,
+                Some(&cmd(50, 0, 1, 1.0)),
+                &js(1, 0.1, 9.0),
+                false,
+                &mut out
+            ),
             HalMode::Normal
         );
         assert_eq!(out[0].tau_ff, 1.0);

@@ -4,6 +4,7 @@
 //! after the fault within 3 cm of its height before it) and the applied torque of every joint
 //! must change by at most [`MAX_STEP_NM`] per cycle while the HAL holds. Under
 //! `--safe-policy damp` the HAL ramps down to damping after `--safe-hold-s`: a controlled descent.
+//! Hold is run with the default (pure drive impedance) and with `--hold-feedforward applied`.
 //!
 //! The figures (heights, largest per-cycle torque step, the joint it happened on) are printed.
 
@@ -34,7 +35,11 @@ fn read_csv(path: &std::path::Path) -> (Vec<String>, Vec<Vec<f64>>) {
         .map(str::to_string)
         .collect();
     let rows = lines
-        .map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect())
+        .map(|l| {
+            l.split(',')
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
         .filter(|r: &Vec<f64>| r.len() == header.len())
         .collect();
     (header, rows)
@@ -47,20 +52,54 @@ enum Fault {
 }
 
 struct Outcome {
-    z_before: f64,
-    z_after_2s: f64,
-    /// Largest per-cycle applied-torque change while holding, N·m, and the joint.
-    max_step: f64,
-    max_step_joint: String,
-    /// Same figure over the 0.5 s of normal standing before the fault, for comparison.
-    max_step_before: f64,
+    /// HAL time of the fault and of the resume (SIGCONT), s.
+    fault_t: f64,
+    resume_t: Option<f64>,
+    /// Per telemetry row: time s, base z m, largest |Δ applied torque| over the joints since
+    /// the previous row (N·m per cycle) and that joint's column.
+    rows: Vec<(f64, f64, f64, usize)>,
+    header: Vec<String>,
     hal_exit: serde_json::Value,
-    /// Largest step in the 0.5 s after the daemon resumed (SIGCONT), the daemon's ramp.
-    max_step_after_resume: Option<f64>,
 }
 
+impl Outcome {
+    /// Index of the last row at or before `time` (rows are stamped after their period).
+    fn at(&self, time: f64) -> usize {
+        self.rows
+            .iter()
+            .rposition(|r| r.0 <= time + 1e-9)
+            .unwrap_or_else(|| panic!("no telemetry at t={time}"))
+    }
+
+    /// Base height at HAL time `time`, m.
+    fn z(&self, time: f64) -> f64 {
+        self.rows[self.at(time)].1
+    }
+
+    /// Largest per-cycle applied-torque change in (from, to], N·m, and the joint.
+    fn max_step(&self, from: f64, to: f64) -> (f64, String) {
+        let (a, b) = (self.at(from) + 1, self.at(to));
+        self.rows[a.min(b)..=b]
+            .iter()
+            .map(|r| (r.2, r.3))
+            .fold((0.0, 0), |m, x| if x.0 > m.0 { x } else { m })
+            .pipe(|(v, c)| (v, self.header[c].clone()))
+    }
+
+    fn end_t(&self) -> f64 {
+        self.rows.last().map(|r| r.0).unwrap_or(0.0)
+    }
+}
+
+trait Pipe: Sized {
+    fn pipe<R>(self, f: impl FnOnce(Self) -> R) -> R {
+        f(self)
+    }
+}
+impl<T> Pipe for T {}
+
 /// Runs the sim (real time) + chirond homing, injects `fault` once the robot stands, and
-/// measures. `hal_extra`: extra HAL flags. `hold_s`: how long after the fault to keep the HAL.
+/// records. `hal_extra`: extra HAL flags. `hold_s`: how long after the fault to keep the HAL.
 fn run(name: &str, fault: Fault, hal_extra: &[&str], hold_s: f64) -> Outcome {
     let _one = ONE_SIM.lock().unwrap_or_else(|e| e.into_inner());
     let prefix = unique_prefix(name);
@@ -81,11 +120,17 @@ fn run(name: &str, fault: Fault, hal_extra: &[&str], hold_s: f64) -> Outcome {
     mon.wait_daemon("homing running on the simulator", 30 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
     });
-    mon.wait_hal("HAL normal", 10 * SECOND, |s| s.mode == HalMode::Normal as u32);
+    mon.wait_hal("HAL normal", 10 * SECOND, |s| {
+        s.mode == HalMode::Normal as u32
+    });
     // Homing takes 2 s; stand 4 s more.
     std::thread::sleep(6 * SECOND);
     let h = mon.hal().expect("HAL status");
-    assert_eq!(h.mode, HalMode::Normal as u32, "standing under the daemon: {h:?}");
+    assert_eq!(
+        h.mode,
+        HalMode::Normal as u32,
+        "standing under the daemon: {h:?}"
+    );
     let mut states = Vec::new();
     mon.states(&mut states);
     states.clear();
@@ -102,7 +147,7 @@ fn run(name: &str, fault: Fault, hal_extra: &[&str], hold_s: f64) -> Outcome {
         s.mode == HalMode::Safe as u32 || s.mode == HalMode::Damp as u32
     });
     eprintln!(
-        "{name}: HAL mode {} cause {} {:?} after the fault",
+        "{name}: HAL status says mode {} cause {} {:?} after the fault",
         HalMode::from_u32(held.mode).as_str(),
         HalCause::from_u32(held.cause).as_str(),
         t0.elapsed()
@@ -127,69 +172,58 @@ fn run(name: &str, fault: Fault, hal_extra: &[&str], hold_s: f64) -> Outcome {
     drop(d);
     cleanup_dead_nodes();
 
-    let (header, rows) = read_csv(&csv);
+    let (header, data) = read_csv(&csv);
     let col = |n: &str| header.iter().position(|h| h == n).expect(n);
     let (t, z) = (col("time_s"), col("base_z"));
     let taus: Vec<usize> = (0..header.len())
         .filter(|&i| header[i].starts_with("tau_"))
         .collect();
-    // Rows are stamped after their period: the last row at or before a time.
-    let at = |time: f64| {
-        rows.iter()
-            .rposition(|r| r[t] <= time + 1e-9)
-            .unwrap_or_else(|| panic!("no telemetry at t={time}"))
-    };
-    let i_fault = at(fault_t);
-    let i_2s = at(fault_t + 2.0);
-    assert!(
-        rows[i_2s][t] > fault_t + 1.9,
-        "the simulation ran at least 2 s past the fault (rows to t={})",
-        rows.last().unwrap()[t]
-    );
-    let z_before = rows[i_fault][z];
-    let z_after_2s = rows[i_2s][z];
-    let max_step_in = |a: usize, b: usize| {
-        let mut best = (0.0, String::new());
-        for k in a.max(1)..=b.min(rows.len() - 1) {
+    let mut rows = Vec::with_capacity(data.len());
+    for k in 0..data.len() {
+        let (mut step, mut at) = (0.0, taus[0]);
+        if k > 0 {
             for &c in &taus {
-                let s = (rows[k][c] - rows[k - 1][c]).abs();
-                if s > best.0 {
-                    best = (s, header[c].clone());
+                let s = (data[k][c] - data[k - 1][c]).abs();
+                assert!(s.is_finite(), "{} at row {k} is not finite", header[c]);
+                if s > step {
+                    (step, at) = (s, c);
                 }
             }
         }
-        best
-    };
-    // While the HAL holds: from the fault to the resume (SIGCONT) or to the end.
-    let i_end = match resume_t {
-        Some(rt) => at(rt),
-        None => rows.len() - 1,
-    };
-    let (max_step, max_step_joint) = max_step_in(i_fault, i_end);
-    let (max_step_before, _) = max_step_in(at(fault_t - 0.5), i_fault);
-    let max_step_after_resume = resume_t.map(|rt| max_step_in(at(rt), at(rt + 0.5)).0);
-    Outcome {
-        z_before,
-        z_after_2s,
-        max_step,
-        max_step_joint,
-        max_step_before,
-        hal_exit,
-        max_step_after_resume,
+        rows.push((data[k][t], data[k][z], step, at));
     }
+    let o = Outcome {
+        fault_t,
+        resume_t,
+        rows,
+        header,
+        hal_exit,
+    };
+    assert!(
+        o.end_t() > fault_t + 1.9,
+        "the simulation ran at least 2 s past the fault (rows to t={})",
+        o.end_t()
+    );
+    o
 }
 
-fn report(name: &str, o: &Outcome) {
+fn report(name: &str, o: &Outcome, hold_until: f64) {
+    let (z0, z2) = (o.z(o.fault_t), o.z(o.fault_t + 2.0));
+    let (step, joint) = o.max_step(o.fault_t, hold_until);
+    let (before, _) = o.max_step(o.fault_t - 0.5, o.fault_t);
     eprintln!(
-        "{name}: base z before {:.4} m, 2 s after {:.4} m (change {:+.4} m); largest applied-torque step while holding {:.3} N·m/cycle ({}); standing before: {:.3}; after resume: {:?}",
-        o.z_before,
-        o.z_after_2s,
-        o.z_after_2s - o.z_before,
-        o.max_step,
-        o.max_step_joint,
-        o.max_step_before,
-        o.max_step_after_resume
+        "{name}: base z at the fault {z0:.4} m, 2 s after {z2:.4} m (change {:+.4} m), at the end {:.4} m; \
+         largest applied-torque step fault..+{:.2} s {step:.2e} N·m/cycle ({joint}); standing before {before:.2e}",
+        z2 - z0,
+        o.rows.last().unwrap().1,
+        hold_until - o.fault_t,
     );
+    if let Some(rt) = o.resume_t {
+        let (s, j) = o.max_step(rt, rt + 0.5);
+        eprintln!(
+            "{name}: after the resume (the daemon's ramp, not the HAL's): {s:.2e} N·m/cycle ({j})"
+        );
+    }
     eprintln!("{name}: HAL exit {}", o.hal_exit);
 }
 
@@ -197,52 +231,77 @@ fn report(name: &str, o: &Outcome) {
 fn the_hal_holds_the_robot_up_when_the_daemon_dies_or_stalls() {
     // (a) kill -9: the HAL holds (policy hold, the default) until it is stopped 3 s later.
     let o = run("holdkill", Fault::Kill9, &[], 3.0);
-    report("kill -9", &o);
+    report("kill -9", &o, o.end_t());
     assert_eq!(o.hal_exit["final_mode"], "safe", "{}", o.hal_exit);
     assert_eq!(o.hal_exit["final_cause"], "daemon_silent", "{}", o.hal_exit);
+    let (z0, z2) = (o.z(o.fault_t), o.z(o.fault_t + 2.0));
     assert!(
-        (o.z_after_2s - o.z_before).abs() <= MAX_SINK_M,
-        "kill -9: base z {} → {} m",
-        o.z_before,
-        o.z_after_2s
+        (z2 - z0).abs() <= MAX_SINK_M,
+        "kill -9: base z {z0} → {z2} m"
     );
+    let (step, joint) = o.max_step(o.fault_t, o.end_t());
     assert!(
-        o.max_step <= MAX_STEP_NM,
-        "kill -9: applied torque stepped {} N·m in one cycle ({})",
-        o.max_step,
-        o.max_step_joint
+        step <= MAX_STEP_NM,
+        "kill -9: applied torque stepped {step} N·m in one cycle ({joint})"
+    );
+
+    // (a') kill -9 with the torque applied at entry kept as feed-forward.
+    let o = run(
+        "holdkillff",
+        Fault::Kill9,
+        &["--hold-feedforward", "applied"],
+        3.0,
+    );
+    report("kill -9, feed-forward applied", &o, o.end_t());
+    assert_eq!(o.hal_exit["hold_feedforward"], "applied", "{}", o.hal_exit);
+    let (z0, z2) = (o.z(o.fault_t), o.z(o.fault_t + 2.0));
+    assert!(
+        (z2 - z0).abs() <= MAX_SINK_M,
+        "kill -9 (ff): base z {z0} → {z2} m"
+    );
+    let (step, joint) = o.max_step(o.fault_t, o.end_t());
+    assert!(
+        step <= MAX_STEP_NM,
+        "kill -9 (ff): applied torque stepped {step} N·m in one cycle ({joint})"
     );
 
     // (b) SIGSTOP for 2 s, then SIGCONT: hold, then the daemon's commands return the HAL to
     // normal.
     let o = run("holdstop", Fault::Stop2s, &[], 4.0);
-    report("SIGSTOP 2 s", &o);
+    let resume = o.resume_t.expect("resume time");
+    report("SIGSTOP 2 s", &o, resume);
     assert_eq!(o.hal_exit["last_cause"], "daemon_silent", "{}", o.hal_exit);
+    assert_eq!(o.hal_exit["final_mode"], "normal", "{}", o.hal_exit);
     assert!(o.hal_exit["safe_mode_entries"].as_u64().unwrap() >= 1);
+    let (z0, z2) = (o.z(o.fault_t), o.z(o.fault_t + 2.0));
     assert!(
-        (o.z_after_2s - o.z_before).abs() <= MAX_SINK_M,
-        "SIGSTOP: base z {} → {} m",
-        o.z_before,
-        o.z_after_2s
+        (z2 - z0).abs() <= MAX_SINK_M,
+        "SIGSTOP: base z {z0} → {z2} m"
     );
+    let (step, joint) = o.max_step(o.fault_t, resume);
     assert!(
-        o.max_step <= MAX_STEP_NM,
-        "SIGSTOP: applied torque stepped {} N·m in one cycle ({})",
-        o.max_step,
-        o.max_step_joint
+        step <= MAX_STEP_NM,
+        "SIGSTOP: applied torque stepped {step} N·m in one cycle ({joint})"
     );
 }
 
 #[test]
 fn under_policy_damp_the_hal_descends_after_safe_hold_s() {
-    // Hold 1 s, then ramp down to damping: the robot sinks (a controlled descent), no step.
+    // Hold 1 s, then ramp (0.3 s) down to damping: the robot sinks (a controlled descent).
     let o = run(
         "holddamp",
         Fault::Kill9,
         &["--safe-policy", "damp", "--safe-hold-s", "1"],
         4.0,
     );
-    report("kill -9, policy damp", &o);
+    // The switches: hold entry, 1 s of hold, the 0.3 s ramp down, plus 0.1 s. After that the
+    // joints carry only -kd qd, which follows the descent's own motion (its stop included).
+    let switches_end = o.fault_t + 1.0 + 0.3 + 0.1;
+    report("kill -9, policy damp", &o, switches_end);
+    let (whole, joint) = o.max_step(o.fault_t, o.end_t());
+    eprintln!(
+        "kill -9, policy damp: largest step over the whole descent {whole:.2} N·m/cycle ({joint})"
+    );
     assert_eq!(o.hal_exit["final_mode"], "damp", "{}", o.hal_exit);
     assert_eq!(
         o.hal_exit["damp_reason"],
@@ -251,16 +310,18 @@ fn under_policy_damp_the_hal_descends_after_safe_hold_s() {
         o.hal_exit
     );
     assert_eq!(o.hal_exit["damp_entries"], 1, "{}", o.hal_exit);
+    let (step, joint) = o.max_step(o.fault_t, switches_end);
     assert!(
-        o.max_step <= MAX_STEP_NM,
-        "policy damp: applied torque stepped {} N·m in one cycle ({})",
-        o.max_step,
-        o.max_step_joint
+        step <= MAX_STEP_NM,
+        "policy damp: applied torque stepped {step} N·m in one cycle ({joint})"
+    );
+    let (z0, z09, z2) = (o.z(o.fault_t), o.z(o.fault_t + 0.9), o.z(o.fault_t + 2.0));
+    assert!(
+        (z09 - z0).abs() <= MAX_SINK_M,
+        "held for the first second: {z0} → {z09} m"
     );
     assert!(
-        o.z_after_2s < o.z_before - MAX_SINK_M,
-        "damping only lets the robot down: base z {} → {} m",
-        o.z_before,
-        o.z_after_2s
+        z2 < z0 - MAX_SINK_M,
+        "damping only lets the robot down: base z {z0} → {z2} m"
     );
 }
