@@ -12,12 +12,8 @@ regularisation: {offset: 0.01, rho: 0.001}
 # first-order filter rates (1/s) for stiffness/damping and for leg-reference changes
 gain_filter_rate: 5.0
 reference_filter_rate: 10.0
-# largest change of any joint torque per cycle, N*m per cycle (15000 N*m/s at 2 ms): a guard
-# against discontinuities only, above what the leg impedance loop needs (a wheel meeting a box
-# at 1 m/s against 10000 N/m asks several N*m per cycle). At 1.0 (500 N*m/s) the limiter sat
-# inside the loop and made it limit-cycle: triangle-wave torques on the fixed-base step
-# (step-lifted) and falls on the rough field and the moving blocks.
-torque_rate_limit: 30.0
+# (the torque rate limit is chirond's: `safety.torque_rate` in N*m/s, applied to its final
+# command from the torque the HAL reports as applied, for every plugin and the daemon hold)
 # joint impedance for joints no leg task owns (upper body held at its homing posture):
 # name or glob -> [kp N*m/rad, kd N*m*s/rad], first match wins, exact names before patterns
 joint_gains:

@@ -197,6 +197,69 @@ impl Default for WatchdogConfig {
     }
 }
 
+/// The daemon's safe state and final torque-rate limit (DESIGN.md, "Safety model").
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Largest rate of change of every joint's applied torque, N·m/s, on the daemon's final
+    /// command (plugins and hold alike), counted from the torque the HAL reports as applied.
+    #[serde(default = "default_torque_rate")]
+    pub torque_rate: f64,
+    /// Per-joint overrides of `torque_rate`: exact joint name → N·m/s.
+    #[serde(default)]
+    pub torque_rate_joints: BTreeMap<String, f64>,
+    /// Daemon hold: time to blend from the applied torque into the hold law, s.
+    #[serde(default = "default_hold_ramp")]
+    pub hold_ramp_s: f64,
+    /// Daemon hold: deceleration of the wheels (velocity-driven joints), rad/s².
+    #[serde(default = "default_wheel_deceleration")]
+    pub wheel_deceleration: f64,
+    /// Daemon hold: add the contact-force (weight-support) feed-forward to gravity.
+    #[serde(default = "default_true")]
+    pub weight_support: bool,
+    /// States missed in a row (a sequence gap) after which the daemon counts itself stalled:
+    /// the HAL held the robot meanwhile, so the plugins stop and the daemon holds.
+    #[serde(default = "default_stall_cycles")]
+    pub stall_cycles: u32,
+    /// The RT thread silent for this long (or ended) is a fatal fault: the daemon stops
+    /// sending `WATCHDOG=1` and exits non-zero, s.
+    #[serde(default = "default_rt_stall")]
+    pub rt_stall_s: f64,
+}
+
+fn default_torque_rate() -> f64 {
+    crate::safety::DEFAULT_TORQUE_RATE
+}
+fn default_hold_ramp() -> f64 {
+    0.3
+}
+fn default_wheel_deceleration() -> f64 {
+    4.0
+}
+fn default_true() -> bool {
+    true
+}
+fn default_stall_cycles() -> u32 {
+    8
+}
+fn default_rt_stall() -> f64 {
+    1.0
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        SafetyConfig {
+            torque_rate: default_torque_rate(),
+            torque_rate_joints: BTreeMap::new(),
+            hold_ramp_s: default_hold_ramp(),
+            wheel_deceleration: default_wheel_deceleration(),
+            weight_support: true,
+            stall_cycles: default_stall_cycles(),
+            rt_stall_s: default_rt_stall(),
+        }
+    }
+}
+
 /// The whole file.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -213,6 +276,9 @@ pub struct DaemonConfig {
     /// Watchdog.
     #[serde(default)]
     pub watchdog: WatchdogConfig,
+    /// Safe state and torque-rate limit.
+    #[serde(default)]
+    pub safety: SafetyConfig,
     /// Where the file was read from (not a YAML field).
     #[serde(skip)]
     pub source: String,
@@ -242,6 +308,7 @@ impl Default for DaemonConfig {
             threads: Threads::default(),
             plugins: default_plugins(),
             watchdog: WatchdogConfig::default(),
+            safety: SafetyConfig::default(),
             source: "<built-in>".to_string(),
             text: String::new(),
         }
@@ -323,6 +390,46 @@ impl DaemonConfig {
         }
         if !(self.watchdog.safe_damping.is_finite() && self.watchdog.safe_damping >= 0.0) {
             return Err(self.error("watchdog.safe_damping", "must be finite and >= 0"));
+        }
+        let sf = &self.safety;
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !positive(sf.torque_rate) {
+            return Err(self.error(
+                "safety.torque_rate",
+                format!("must be finite and > 0 N·m/s, got {}", sf.torque_rate),
+            ));
+        }
+        for (name, r) in &sf.torque_rate_joints {
+            if !positive(*r) {
+                return Err(self.error(
+                    &format!("safety.torque_rate_joints.{name}"),
+                    format!("must be finite and > 0 N·m/s, got {r}"),
+                ));
+            }
+        }
+        if !(sf.hold_ramp_s.is_finite() && (0.0..=10.0).contains(&sf.hold_ramp_s)) {
+            return Err(self.error(
+                "safety.hold_ramp_s",
+                format!("must be in [0, 10] s, got {}", sf.hold_ramp_s),
+            ));
+        }
+        if !positive(sf.wheel_deceleration) {
+            return Err(self.error(
+                "safety.wheel_deceleration",
+                format!(
+                    "must be finite and > 0 rad/s², got {}",
+                    sf.wheel_deceleration
+                ),
+            ));
+        }
+        if sf.stall_cycles == 0 {
+            return Err(self.error("safety.stall_cycles", "must be at least 1"));
+        }
+        if !(sf.rt_stall_s.is_finite() && sf.rt_stall_s >= 0.1) {
+            return Err(self.error(
+                "safety.rt_stall_s",
+                format!("must be >= 0.1 s, got {}", sf.rt_stall_s),
+            ));
         }
         for (field, p) in [
             ("robot.urdf_path", &self.robot.urdf_path),
@@ -441,6 +548,36 @@ mod tests {
         let e = c.validate().unwrap_err();
         assert_eq!((e.line, e.field.as_str()), (2, "robot.urdf_path"));
         assert!(e.message.contains("/nonexistent/robot.urdf"));
+    }
+
+    #[test]
+    fn safety_settings_parse_and_bad_values_name_the_field() {
+        let c = DaemonConfig::parse(
+            "safety:\n  torque_rate: 3000\n  torque_rate_joints: {knee_pitch_1: 2000}\n  hold_ramp_s: 0.5\n",
+            "s.yaml",
+        )
+        .unwrap();
+        c.validate().unwrap();
+        assert_eq!(c.safety.torque_rate, 3000.0);
+        assert_eq!(c.safety.torque_rate_joints["knee_pitch_1"], 2000.0);
+        assert_eq!(c.safety.stall_cycles, 8);
+        for (text, field) in [
+            ("safety:\n  torque_rate: -1\n", "safety.torque_rate"),
+            ("safety:\n  torque_rate: .nan\n", "safety.torque_rate"),
+            (
+                "safety:\n  torque_rate_joints: {knee_pitch_1: 0}\n",
+                "safety.torque_rate_joints.knee_pitch_1",
+            ),
+            ("safety:\n  hold_ramp_s: 20\n", "safety.hold_ramp_s"),
+            ("safety:\n  stall_cycles: 0\n", "safety.stall_cycles"),
+        ] {
+            let e = DaemonConfig::parse(text, "s.yaml")
+                .unwrap()
+                .validate()
+                .unwrap_err();
+            assert_eq!(e.field, field, "{text}: {e}");
+            assert_eq!(e.line, 2, "{text}: {e}");
+        }
     }
 
     #[test]

@@ -12,7 +12,7 @@ use crate::shared::Shared;
 use crate::stats::TimingHistograms;
 use chiron_ipc_types::control::{ControlRequest, ControlResponse, request_kind as k};
 use chiron_ipc_types::service::{self, Ipc};
-use chiron_ipc_types::{HalMode, MAX_LEGS, ServiceNames};
+use chiron_ipc_types::{HalMode, HoldCause, LoopState, MAX_LEGS, ServiceNames};
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::server::Server;
 use std::sync::atomic::Ordering;
@@ -192,6 +192,23 @@ pub fn validate(
                 step,
             }))
         }
+        k::RESET => Ok(RtCommand::Reset),
+        k::INJECT_FAULT => {
+            let kind = req.values[0];
+            let cycles = req.values[1];
+            if !(kind.is_finite() && kind >= 1.0 && kind <= 4.0 && kind.fract() == 0.0) {
+                return Err(format!("fault kind (values[0]) must be 1..4, got {kind}"));
+            }
+            if !(cycles.is_finite() && (0.0..=100_000.0).contains(&cycles)) {
+                return Err(format!(
+                    "fault cycles (values[1]) must be in [0, 100000], got {cycles}"
+                ));
+            }
+            Ok(RtCommand::InjectFault {
+                kind: kind as u32,
+                cycles: cycles as u32,
+            })
+        }
         k::SET_ATTITUDE_ENABLED => match req.values[0] {
             0.0 => Ok(RtCommand::Plugin(PluginRequest::SetAttitudeEnabled(false))),
             1.0 => Ok(RtCommand::Plugin(PluginRequest::SetAttitudeEnabled(true))),
@@ -361,10 +378,25 @@ impl Taken {
 pub fn status_json(shared: &Shared, hist: &TimingHistograms, plugins_json: &str) -> String {
     let [w, c, s] = hist.summary();
     let plugins: serde_json::Value = serde_json::from_str(plugins_json).unwrap_or_default();
+    let cause = HoldCause::from_u32(shared.hold_cause.load(Ordering::Relaxed));
+    let joint = shared.hold_joint.load(Ordering::Relaxed);
+    let loop_state = shared.loop_state();
+    // what commands the joints: the plugins, or the daemon hold (with its cause)
+    let state = match (loop_state, cause) {
+        (LoopState::Running, HoldCause::None) => "running",
+        (LoopState::Running, HoldCause::Idle) => "idle",
+        (LoopState::Hold, _) => "hold",
+        (other, _) => other.as_str(),
+    };
     serde_json::json!({
+        "state": state,
+        "cause": cause.as_str(),
+        "cause_joint": (joint != u32::MAX).then_some(joint),
+        "hold_since_s": f64::from_bits(shared.hold_since_s.load(Ordering::Relaxed)),
+        "hold_entries": shared.hold_entries.load(Ordering::Relaxed),
         "hal_epoch": format!("{:016x}", shared.hal_epoch.load(Ordering::Relaxed)),
         "hal_mode": HalMode::from_u32(shared.hal_mode.load(Ordering::Relaxed)).as_str(),
-        "loop_state": shared.loop_state().as_str(),
+        "loop_state": loop_state.as_str(),
         "cycles": shared.cycles.load(Ordering::Relaxed),
         "deadline_misses": shared.deadline_misses.load(Ordering::Relaxed),
         "skipped_states": shared.skipped_states.load(Ordering::Relaxed),
@@ -494,5 +526,28 @@ mod tests {
                 .unwrap_err()
                 .contains("unknown request")
         );
+        assert_eq!(
+            validate(&ControlRequest::new(k::RESET), &plugins(), &b),
+            Ok(RtCommand::Reset)
+        );
+        assert_eq!(
+            validate(&req(k::INJECT_FAULT, 0, &[1.0, 10.0]), &plugins(), &b),
+            Ok(RtCommand::InjectFault {
+                kind: 1,
+                cycles: 10
+            })
+        );
+        for bad in [
+            [0.0, 1.0],
+            [5.0, 1.0],
+            [1.5, 1.0],
+            [1.0, -1.0],
+            [1.0, f64::NAN],
+        ] {
+            assert!(
+                validate(&req(k::INJECT_FAULT, 0, &bad), &plugins(), &b).is_err(),
+                "{bad:?}"
+            );
+        }
     }
 }

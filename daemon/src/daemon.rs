@@ -12,14 +12,15 @@ use crate::plugins::omnisteering::OmniSteering;
 use crate::ports::{NrtPorts, RtPorts};
 use crate::robot::RobotDescription;
 use crate::rt_loop::{LoopConfig, PluginSlot, RtChannels, RtLoop};
+use crate::safety::SafetySettings;
 use crate::shared::Shared;
 use crate::stats::TimingHistograms;
 use anyhow::Context;
 use chiron_hal::clock::monotonic_ns;
 use chiron_hal::rt::{self, RtRequest};
 use chiron_ipc_types::{
-    DaemonStatus, HalMode, LoopState, MAX_PLUGINS, PluginStatus, ServiceNames, Zeroed, encode_name,
-    random_id,
+    DaemonStatus, HalMode, HoldCause, LoopState, MAX_PLUGINS, PluginStatus, ServiceNames, Zeroed,
+    encode_name, random_id,
 };
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -130,15 +131,53 @@ pub fn build_plugins(
             plugin,
             state: PluginState::Stopped,
             want_running: pc.autostart,
+            autostart: pc.autostart,
         });
     }
     Ok(slots)
 }
 
+/// The hold and torque-rate settings of `cfg`, resolved per model joint; an override naming a
+/// joint the model lacks is an error naming it.
+pub fn safety_settings(
+    cfg: &DaemonConfig,
+    robot: &RobotDescription,
+) -> Result<SafetySettings, crate::config::ConfigError> {
+    let sf = &cfg.safety;
+    let mut s = SafetySettings::defaults();
+    s.torque_rate = [sf.torque_rate; chiron_ipc_types::MAX_JOINTS];
+    for (name, rate) in &sf.torque_rate_joints {
+        match robot.index_of(name) {
+            Some(m) if m < s.torque_rate.len() => s.torque_rate[m] = *rate,
+            _ => {
+                return Err(cfg.error(
+                    &format!("safety.torque_rate_joints.{name}"),
+                    format!("the model has no joint '{name}'"),
+                ));
+            }
+        }
+    }
+    s.hold_ramp_s = sf.hold_ramp_s;
+    s.wheel_deceleration = sf.wheel_deceleration;
+    s.weight_support = sf.weight_support;
+    s.hold_damping = cfg.watchdog.safe_damping;
+    Ok(s)
+}
+
+/// Environment variable that enables the test-only fault-injection request.
+pub const FAULT_INJECTION_ENV: &str = "CHIRON_FAULT_INJECTION";
+
 /// Runs the daemon until SIGINT/SIGTERM. Errors: bad configuration, robot or ports (e.g. a
-/// second commander) — all before the first cycle.
+/// second commander) — all before the first cycle — and a dead or stalled RT thread (the
+/// daemon then stops sending `WATCHDOG=1` and returns the error, so `chirond` exits
+/// non-zero and systemd restarts it).
 pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSummary> {
     let robot = RobotDescription::load(&cfg)?;
+    let safety = safety_settings(&cfg, &robot)?;
+    let fault_injection = std::env::var(FAULT_INJECTION_ENV).is_ok_and(|v| v == "1");
+    if fault_injection {
+        tracing::warn!("{FAULT_INJECTION_ENV}=1: test-only fault injection enabled");
+    }
     let plugins = build_plugins(&cfg, &robot)?;
     let plugin_names: Vec<String> = plugins.iter().map(|p| p.name.clone()).collect();
     let plugin_kinds: Vec<(String, String)> = plugins
@@ -147,6 +186,12 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
         .collect();
     let model_joint_names: Vec<String> = robot.names().map(str::to_string).collect();
     let robot_origin = robot.urdf_origin.clone();
+    if !crate::safety::DaemonHold::new(safety, &robot.gains, &robot.model).has_contacts() {
+        tracing::warn!(
+            "the model lacks the contact frames {:?}: the daemon hold uses gravity feed-forward only (no weight support)",
+            crate::safety::CONTACT_FRAMES
+        );
+    }
     let missing = robot.joints_without_gains();
     if !missing.is_empty() {
         tracing::warn!(
@@ -185,6 +230,9 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
         overrun_limit: cfg.watchdog.overrun_limit,
         overrun_window: cfg.watchdog.overrun_window,
         commander_id,
+        safety,
+        stall_cycles: cfg.safety.stall_cycles,
+        fault_injection,
     };
     let rt_request = RtRequest {
         fifo_priority: (rt_cfg.sched == Sched::Fifo).then_some(rt_cfg.prio),
@@ -260,9 +308,40 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
     let mut last_epoch = 0u64;
     let mut last_lost = 0u64;
     let mut last_map_error = 0u64;
+    let mut last_iteration = monotonic_ns();
+    let mut last_cause = 0u32;
+    let rt_stall_ns = (cfg.safety.rt_stall_s * 1e9) as u64;
+    let mut rt_error: Option<String> = None;
     loop {
         if term.load(Ordering::Relaxed) {
             shared.stop.store(true, Ordering::Relaxed);
+            break;
+        }
+        // The RT thread is watched: ended (a panic) or silent past rt_stall_s is fatal. A gap in
+        // this thread's own iterations (the whole process was stopped) defers the check.
+        let now = monotonic_ns();
+        let own_gap = now.saturating_sub(last_iteration);
+        last_iteration = now;
+        let heartbeat_age = now.saturating_sub(shared.heartbeat_ns.load(Ordering::Relaxed));
+        if rt_thread.is_finished() {
+            rt_error = Some("the RT thread ended (panicked)".to_string());
+        } else if own_gap < rt_stall_ns / 4 && heartbeat_age > rt_stall_ns {
+            rt_error = Some(format!(
+                "the RT thread stopped cycling ({:.0} ms without a heartbeat)",
+                heartbeat_age as f64 * 1e-6
+            ));
+        }
+        if let Some(e) = &rt_error {
+            shared.rt_dead.store(true, Ordering::Relaxed);
+            shared.set_loop_state(LoopState::Fault);
+            tracing::error!(
+                "{e}: fault; no more WATCHDOG=1, exiting non-zero (the HAL holds the robot)"
+            );
+            let _ = notifier.notify(&format!("STATUS=fault: {e}"));
+            fill_status(&mut status, &shared, &hist, now);
+            if let Ok(sample) = nrt_ports.status.loan_uninit() {
+                let _ = sample.write_payload(status).send();
+            }
             break;
         }
         while let Ok(t) = consumer.pop() {
@@ -274,7 +353,6 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
             }
         }
         control.poll(&shared, &hist);
-        let now = monotonic_ns();
         let cycles = shared.cycles.load(Ordering::Relaxed);
         let state = shared.loop_state();
         let epoch = shared.hal_epoch.load(Ordering::Relaxed);
@@ -337,6 +415,23 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
             );
         }
         last_map_error = map_error;
+        let cause = shared.hold_cause.load(Ordering::Relaxed);
+        if cause != last_cause {
+            let c = HoldCause::from_u32(cause);
+            if c.is_fault() {
+                let joint = shared.hold_joint.load(Ordering::Relaxed) as usize;
+                let joint = (c == HoldCause::JointFault || c == HoldCause::JointStale)
+                    .then(|| format!(" (HAL joint #{joint})"))
+                    .unwrap_or_default();
+                tracing::warn!(
+                    "daemon hold: {}{joint}; every plugin stopped, the robot held at its posture until `chironctl start` or `chironctl reset`",
+                    c.as_str()
+                );
+            } else if HoldCause::from_u32(last_cause).is_fault() {
+                tracing::info!("daemon hold left ({})", c.as_str());
+            }
+            last_cause = cause;
+        }
         if state != last_state {
             let _ = notifier.notify(&format!("STATUS={}", state.as_str()));
             last_state = state;
@@ -354,6 +449,10 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
         std::thread::sleep(nrt_period);
     }
 
+    if let Some(e) = rt_error {
+        // Not joined: a stalled thread would never return. The process exit ends it.
+        anyhow::bail!("{e}");
+    }
     let _ = notifier.notify("STOPPING=1");
     let _ = rt_thread.join();
     while let Ok(t) = consumer.pop() {
@@ -394,6 +493,10 @@ fn fill_status(status: &mut DaemonStatus, shared: &Shared, hist: &TimingHistogra
     status.rejected_states = shared.rejected_states.load(Ordering::Relaxed);
     status.hal_lost_events = shared.hal_lost_events.load(Ordering::Relaxed);
     status.hal_epochs_seen = shared.hal_epochs_seen.load(Ordering::Relaxed);
+    status.hold_cause = shared.hold_cause.load(Ordering::Relaxed);
+    status.hold_joint = shared.hold_joint.load(Ordering::Relaxed);
+    status.hold_entries = shared.hold_entries.load(Ordering::Relaxed);
+    status.hold_since_s = f64::from_bits(shared.hold_since_s.load(Ordering::Relaxed));
     let [w, c, s] = hist.summary();
     status.wake_us = [w.p50, w.p99, w.max];
     status.compute_us = [c.p50, c.p99, c.max];

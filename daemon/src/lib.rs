@@ -5,7 +5,8 @@
 //! and publishes one command echoing the state's sequence. The main thread ([`daemon`]) does
 //! everything that may block or allocate: histograms ([`stats`]), status, systemd
 //! ([`notify`]), signals and logs. Configuration: [`config`]; robot and joint mapping:
-//! [`robot`]; iceoryx2 ports: [`ports`]; RT/non-RT shared counters: [`shared`].
+//! [`robot`]; iceoryx2 ports: [`ports`]; RT/non-RT shared counters: [`shared`]; the daemon
+//! hold and the final torque-rate limit: [`safety`].
 
 pub mod config;
 pub mod control;
@@ -16,5 +17,6 @@ pub mod plugins;
 pub mod ports;
 pub mod robot;
 pub mod rt_loop;
+pub mod safety;
 pub mod shared;
 pub mod stats;

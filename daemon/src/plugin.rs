@@ -141,10 +141,11 @@ impl PluginState {
 /// Why a running plugin stopped itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RunError {
-    /// A recoverable problem: the plugin is stopped and marked failed; the others go on.
+    /// The controller failed its cycle: the plugin is marked failed, every plugin stops and
+    /// the daemon holds (cause `controller_error`) until a start or reset request.
     Failed(&'static str),
-    /// A safety limit tripped: every plugin stops and the daemon enters its fault state
-    /// (safe damping commands) until a plugin is started again.
+    /// A safety limit tripped: every plugin stops and the daemon holds (daemon hold, cause
+    /// `attitude_trip`) until a start or reset request.
     SafetyTrip(&'static str),
 }
 
@@ -156,6 +157,13 @@ pub trait Plugin: Send {
     /// True when `run` needs [`Dynamics`] updated each cycle.
     fn needs_dynamics(&self) -> bool {
         false
+    }
+
+    /// True when `run` needs a valid IMU reading: the daemon holds (cause `imu_invalid`) when
+    /// the HAL's IMU becomes invalid while such a plugin runs. Default: the plugins that need
+    /// dynamics (the floating base is estimated from the IMU).
+    fn needs_imu(&self) -> bool {
+        self.needs_dynamics()
     }
 
     /// A new HAL appeared (new epoch): forget anything tied to the old one. No allocation.

@@ -5,18 +5,27 @@
 //! logs: every buffer is fixed-size and preallocated, counters are atomics in [`Shared`], timing
 //! samples leave through a lock-free ring, events are reported as counters/flags for the non-RT
 //! thread to log.
+//!
+//! Safety (DESIGN.md, "Safety model"): whenever no plugin commands the joints — before the
+//! first start, after a fault, after the last plugin stopped — the daemon holds the robot
+//! ([`crate::safety::DaemonHold`]); every fault stops every plugin, and only a start or reset
+//! request leaves a fault hold. Every command, whoever produced it, passes one torque-rate
+//! limiter ([`crate::safety::RateLimiter`]) that starts from the torque the HAL reports as
+//! applied, so every change of who commands a joint is bumpless.
 
 use crate::config::WaitStrategy;
 use crate::plugin::{CycleInput, Dynamics, Plugin, PluginRequest, PluginState, RunError};
 use crate::ports::RtPorts;
 use crate::robot::{JointMap, MapError, RobotDescription};
+use crate::safety::{DaemonHold, RateLimiter, SafetySettings};
 use crate::shared::Shared;
 use crate::stats::CycleTiming;
 use chiron_hal::clock::{monotonic_ns, sleep_until};
 use chiron_hal::drive::{clamp_effort, safe_setpoint};
+use chiron_ipc_types::control::fault_kind;
 use chiron_ipc_types::{
-    JointCommand, JointList, JointMode, JointSetpoint, LoopState, MAX_JOINTS, RobotState,
-    SCHEMA_VERSION, Telemetry, Zeroed,
+    HalMode, HoldCause, JointCommand, JointList, JointMode, JointSetpoint, LoopState, MAX_JOINTS,
+    RobotState, SCHEMA_VERSION, Telemetry, Zeroed, joint_status, state_flags,
 };
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -43,6 +52,13 @@ pub struct LoopConfig {
     pub overrun_window: u32,
     /// Random id of this daemon.
     pub commander_id: u64,
+    /// Hold and torque-rate settings.
+    pub safety: SafetySettings,
+    /// A sequence gap of this many states while plugins run: the daemon stalled (the HAL held
+    /// the robot meanwhile) → the plugins stop and the daemon holds.
+    pub stall_cycles: u32,
+    /// Accept [`RtCommand::InjectFault`] (tests only: `CHIRON_FAULT_INJECTION=1`).
+    pub fault_injection: bool,
 }
 
 /// A request from the non-RT control service to the RT thread.
@@ -54,6 +70,17 @@ pub enum RtCommand {
     Stop(usize),
     /// A run-time request for the plugins.
     Plugin(PluginRequest),
+    /// Leave a fault hold without starting a plugin: the daemon keeps holding (cause idle) and
+    /// the autostart plugins start.
+    Reset,
+    /// Test-only fault injection (one of `chiron_ipc_types::control::fault_kind`, for
+    /// `cycles` cycles); refused unless [`LoopConfig::fault_injection`].
+    InjectFault {
+        /// The fault kind.
+        kind: u32,
+        /// How many cycles (NaN burst, controller error).
+        cycles: u32,
+    },
 }
 
 /// A command on its way to the RT thread, with its id and when it takes effect.
@@ -116,6 +143,8 @@ pub struct PluginSlot {
     pub state: PluginState,
     /// Start on the next cycle with a mapped HAL.
     pub want_running: bool,
+    /// Started by itself on every new HAL epoch (and after a reset).
+    pub autostart: bool,
 }
 
 /// The RT loop and all its preallocated buffers.
@@ -128,10 +157,21 @@ pub struct RtLoop {
     cfg: LoopConfig,
     dynamics: Dynamics,
     telemetry: Telemetry,
-    restart_running: bool,
-    /// Fault state (safety trip, overrun escalation): sticky across HAL loss and new epochs
-    /// until a plugin is started explicitly.
-    fault: bool,
+    /// The daemon hold (active whenever no plugin commands the joints).
+    hold: DaemonHold,
+    /// The final torque-rate limiter.
+    limiter: RateLimiter,
+    /// The cause the next hold entry takes when no plugin runs (a fault seen while no state
+    /// was at hand, or the last plugin stopped); `Idle` otherwise.
+    next_cause: HoldCause,
+    /// Joint (HAL order) of `next_cause`, `u32::MAX` if none.
+    next_joint: u32,
+    /// The HAL applied our commands (mode normal) at least once in this epoch.
+    hal_normal_seen: bool,
+    /// A valid state has been mapped in this epoch (`q`, `qd`, `applied` hold its values).
+    have_posture: bool,
+    /// Injected: panic (1) or stall (2) at the next iteration.
+    armed_rt_fault: u8,
     /// The current HAL's joints do not match the model (cleared by a new epoch).
     map_fault: bool,
     state: RobotState,
@@ -147,6 +187,9 @@ pub struct RtLoop {
     q: [f64; MAX_JOINTS],
     qd: [f64; MAX_JOINTS],
     tau: [f64; MAX_JOINTS],
+    /// Torque the HAL applied last cycle (its `applied_effort`, or the measured effort from a
+    /// HAL that reports no applied efforts), model order, N·m.
+    applied: [f64; MAX_JOINTS],
     out: [JointSetpoint; MAX_JOINTS],
     recent_misses: [u64; 2],
     window_start_cycle: u64,
@@ -173,6 +216,8 @@ impl RtLoop {
         cfg: LoopConfig,
     ) -> Self {
         let dynamics = Dynamics::new(robot.model.clone());
+        let hold = DaemonHold::new(cfg.safety, &robot.gains, &robot.model);
+        let limiter = RateLimiter::new(&cfg.safety);
         RtLoop {
             ports,
             robot,
@@ -182,9 +227,14 @@ impl RtLoop {
             cfg,
             dynamics,
             telemetry: Telemetry::zeroed(),
-            restart_running: false,
+            hold,
+            limiter,
+            next_cause: HoldCause::Idle,
+            next_joint: u32::MAX,
+            hal_normal_seen: false,
+            have_posture: false,
+            armed_rt_fault: 0,
             scheduled: [None; MAX_SCHEDULED],
-            fault: false,
             map_fault: false,
             state: RobotState::zeroed(),
             command: JointCommand::zeroed(),
@@ -199,23 +249,98 @@ impl RtLoop {
             q: [0.0; MAX_JOINTS],
             qd: [0.0; MAX_JOINTS],
             tau: [0.0; MAX_JOINTS],
+            applied: [0.0; MAX_JOINTS],
             out: [JointSetpoint::OFF; MAX_JOINTS],
             recent_misses: [0; 2],
             window_start_cycle: 0,
         }
     }
 
-    /// Publishes `state` unless a fault overrides it.
+    /// Whether a fault is pending or held (the daemon stays in hold until a request).
+    fn faulted(&self) -> bool {
+        self.hold.cause().is_fault() || self.next_cause.is_fault()
+    }
+
+    /// Publishes `state` unless a fault overrides it, and the hold's cause.
     fn set_state(&self, state: LoopState) {
-        let s = if self.fault || self.map_fault {
+        let s = if self.map_fault {
             LoopState::Fault
+        } else if self.faulted() && !matches!(state, LoopState::Stopping | LoopState::HalLost) {
+            LoopState::Hold
         } else {
             state
         };
         self.shared.set_loop_state(s);
+        let (cause, joint) = if self.hold.active() {
+            (self.hold.cause(), self.hold.joint())
+        } else if self.next_cause.is_fault() {
+            (self.next_cause, self.next_joint)
+        } else {
+            (HoldCause::None, u32::MAX)
+        };
+        self.shared
+            .hold_cause
+            .store(cause as u32, Ordering::Relaxed);
+        self.shared.hold_joint.store(joint, Ordering::Relaxed);
+        self.shared
+            .hold_since_s
+            .store(self.hold.since_s().to_bits(), Ordering::Relaxed);
     }
 
-    /// Runs until `shared.stop` is set, then stops the plugins and sends a final safe command.
+    /// Whether any plugin runs or is about to start.
+    fn any_plugin_active(&self) -> bool {
+        self.plugins
+            .iter()
+            .any(|s| s.state == PluginState::Running || s.want_running)
+    }
+
+    /// A fault: every plugin stops (nothing resumes by itself) and the daemon holds, entering
+    /// the hold at the current state in this cycle's final stage (or relabelling an idle hold).
+    fn fault(&mut self, cause: HoldCause, joint: u32) {
+        for slot in &mut self.plugins {
+            slot.want_running = false;
+        }
+        self.stop_running();
+        if self.hold.active() {
+            if self.hold.escalate(cause, joint) {
+                self.shared.hold_entries.fetch_add(1, Ordering::Relaxed);
+            }
+        } else if !self.next_cause.is_fault() {
+            self.next_cause = cause;
+            self.next_joint = joint;
+        }
+        self.set_state(LoopState::Hold);
+    }
+
+    /// Enters the hold at the current state (`q`, `qd`, `applied` of the first `n` joints),
+    /// with `next_cause`; the model feed-forward is computed when `use_model`.
+    fn enter_hold(&mut self, n: usize, use_model: bool) {
+        let input = CycleInput {
+            time_s: self.state.header.hal_time_s,
+            period_s: self.period_ns as f64 * 1e-9,
+            q: &self.q[..n],
+            qd: &self.qd[..n],
+            tau: &self.tau[..n],
+            imu: &self.state.imu,
+        };
+        let model_ok = use_model && self.dynamics.update(&input);
+        let cause = self.next_cause;
+        self.hold.enter(
+            cause,
+            self.next_joint,
+            &input,
+            &self.applied[..n],
+            model_ok.then_some(&self.dynamics),
+        );
+        if cause.is_fault() {
+            self.shared.hold_entries.fetch_add(1, Ordering::Relaxed);
+        }
+        self.next_cause = HoldCause::Idle;
+        self.next_joint = u32::MAX;
+    }
+
+    /// Runs until `shared.stop` is set, then stops the plugins (the HAL's own hold takes over
+    /// when the commands stop).
     pub fn run(&mut self) {
         self.shared.set_loop_state(LoopState::WaitingForHal);
         while !self.shared.stop.load(Ordering::Relaxed) {
@@ -228,6 +353,14 @@ impl RtLoop {
     /// the watchdog), answer it or check the HAL's silence. This is the RT path: it allocates
     /// nothing, takes no lock and logs nothing (see `tests/rt_no_alloc.rs`).
     pub fn step(&mut self) {
+        match self.armed_rt_fault {
+            1 => panic!("injected RT thread panic (fault-injection test)"),
+            2 => loop {
+                // injected stall: the RT thread stops cycling (the main thread must notice)
+                std::thread::sleep(Duration::from_secs(1));
+            },
+            _ => {}
+        }
         self.shared
             .heartbeat_ns
             .store(monotonic_ns(), Ordering::Relaxed);
@@ -241,7 +374,9 @@ impl RtLoop {
     /// Waits for the next state sample (event or spin-then-wait), bounded by the watchdog.
     /// Silence after which the current HAL counts as lost, ns.
     fn lost_after_ns(&self) -> u64 {
-        let periods = self.period_ns * self.cfg.hal_lost_periods as u64;
+        let periods = self
+            .period_ns
+            .saturating_mul(self.cfg.hal_lost_periods as u64);
         if self.state.header.flags & chiron_ipc_types::state_flags::LOCKSTEP != 0 {
             periods.max(self.cfg.lockstep_hal_lost_ns)
         } else {
@@ -254,7 +389,10 @@ impl RtLoop {
         let lost_after = self.lost_after_ns();
         // Wake at the latest when the HAL would count as lost (or every 50 ms when none is there).
         let wait_until = if self.hal_present {
-            self.last_state_wall_ns + lost_after + 1
+            self.last_state_wall_ns
+                .saturating_add(lost_after)
+                .saturating_add(1)
+                .min(now + 100_000_000)
         } else {
             now + 50_000_000
         };
@@ -262,7 +400,7 @@ impl RtLoop {
             return Wait::Sample(t);
         }
         if self.cfg.wait == WaitStrategy::SpinThenWait && self.hal_present {
-            let expected = self.last_stamp_ns + self.period_ns;
+            let expected = self.last_stamp_ns.saturating_add(self.period_ns);
             let wake = expected.saturating_sub(self.cfg.spin_margin_ns);
             if wake > now {
                 sleep_until(wake.min(wait_until));
@@ -310,9 +448,20 @@ impl RtLoop {
             self.shared
                 .last_hal_silence_ns
                 .store(silence, Ordering::Relaxed);
+            // Nothing resumes by itself: the plugins stop, and the daemon holds (re-anchored
+            // at the state it sees when the HAL is back) until a request.
+            let cause = if self.hold.cause().is_fault() {
+                self.hold.cause()
+            } else if self.next_cause.is_fault() {
+                self.next_cause
+            } else {
+                HoldCause::HalLost
+            };
+            let joint = self.hold.joint();
+            self.hold.release();
+            self.next_cause = HoldCause::Idle;
+            self.fault(cause, joint);
             self.set_state(LoopState::HalLost);
-            // Stop the plugins; those that ran are resumed when a HAL is back.
-            self.stop_running(true);
         }
     }
 
@@ -327,18 +476,28 @@ impl RtLoop {
             .hal_mode
             .store(header.hal_mode, Ordering::Relaxed);
 
+        let mut stalled = false;
         if header.hal_epoch != self.epoch {
             self.new_epoch(header.hal_epoch);
-        } else if header.sequence > self.last_sequence + 1 && self.last_sequence > 0 {
-            let gap = header.sequence - self.last_sequence - 1;
-            self.shared.skipped_states.fetch_add(gap, Ordering::Relaxed);
-            self.add_misses(gap);
         } else if header.sequence <= self.last_sequence {
             // An old or repeated sample (never answered twice).
             return;
+        } else if self.last_sequence > 0 {
+            // never overflows: sequence > last_sequence here
+            let gap = header.sequence - self.last_sequence - 1;
+            if gap > 0 {
+                self.shared.skipped_states.fetch_add(gap, Ordering::Relaxed);
+                self.add_misses(gap);
+                stalled = gap >= self.cfg.stall_cycles as u64;
+            }
         }
         self.last_sequence = header.sequence;
-        self.apply_due(header.hal_time_s);
+        let now_s = if header.hal_time_s.is_finite() {
+            header.hal_time_s
+        } else {
+            0.0
+        };
+        self.apply_due(now_s);
         if !self.hal_present {
             self.hal_present = true;
         }
@@ -348,18 +507,42 @@ impl RtLoop {
 
         let n_hal = (header.joint_count as usize).min(MAX_JOINTS);
         let valid = header.schema_version == SCHEMA_VERSION && state_is_finite(&self.state, n_hal);
-        let mapped = self.map.filter(|m| m.count == n_hal || m.count <= n_hal);
+        let mapped = self.map.filter(|m| m.count <= n_hal);
         match (valid, mapped) {
             (true, Some(map)) => {
                 self.set_state(LoopState::Running);
+                let mut any_applied = false;
+                for m in 0..map.count {
+                    let j = &self.state.joints[map.model_to_hal[m] as usize];
+                    any_applied |= j.applied_effort != 0.0;
+                }
                 for m in 0..map.count {
                     let j = &self.state.joints[map.model_to_hal[m] as usize];
                     self.q[m] = j.position;
                     self.qd[m] = j.velocity;
                     self.tau[m] = j.effort;
+                    // a HAL that reports no applied efforts at all: its measured effort
+                    self.applied[m] = if any_applied {
+                        j.applied_effort
+                    } else {
+                        j.effort
+                    };
                 }
+                self.have_posture = true;
+                let mode = HalMode::from_u32(header.hal_mode);
+                if mode == HalMode::Normal {
+                    self.hal_normal_seen = true;
+                }
+                self.safety_checks(&map, stalled, mode);
                 self.run_plugins(map.count);
-                self.assemble_command(&map);
+                self.final_stage(&map, true);
+            }
+            (false, Some(map)) if self.have_posture => {
+                // A NaN/inf sample: a fault. Hold at the last valid posture (the HAL applies the
+                // hold's joint impedance with its own measurement).
+                self.shared.rejected_states.fetch_add(1, Ordering::Relaxed);
+                self.fault(HoldCause::NonFiniteState, u32::MAX);
+                self.final_stage(&map, false);
             }
             (false, _) => {
                 self.shared.rejected_states.fetch_add(1, Ordering::Relaxed);
@@ -370,6 +553,67 @@ impl RtLoop {
         self.publish(wake_ns);
     }
 
+    /// Faults the state itself reports: a joint FAULT/STALE, the IMU lost under a plugin that
+    /// needs it, the HAL having held the robot while the daemon stalled (a sequence gap of
+    /// `stall_cycles`), or the HAL in damping while the daemon commands.
+    fn safety_checks(&mut self, map: &JointMap, stalled: bool, mode: HalMode) {
+        for m in 0..map.count {
+            let h = map.model_to_hal[m] as usize;
+            let status = self.state.joints[h].status;
+            if status & joint_status::FAULT != 0 {
+                self.fault(HoldCause::JointFault, h as u32);
+                return;
+            }
+            if status & joint_status::STALE != 0 {
+                self.fault(HoldCause::JointStale, h as u32);
+                return;
+            }
+        }
+        let running = self.plugins.iter().any(|s| s.state == PluginState::Running);
+        if !running {
+            return;
+        }
+        let imu_valid = self.state.header.flags & state_flags::IMU_VALID != 0;
+        if !imu_valid
+            && self
+                .plugins
+                .iter()
+                .any(|s| s.state == PluginState::Running && s.plugin.needs_imu())
+        {
+            self.fault(HoldCause::ImuInvalid, u32::MAX);
+        } else if stalled || (self.hal_normal_seen && mode == HalMode::Damp) {
+            self.fault(HoldCause::HalTookOver, u32::MAX);
+        }
+    }
+
+    /// The final stage of every answered cycle: a non-finite set-point is a fault; when no
+    /// plugin runs the daemon holds; the rate limit (from the applied torque) and the effort
+    /// and position limits apply to whatever commands; model order → HAL order.
+    fn final_stage(&mut self, map: &JointMap, measured: bool) {
+        let n = map.count;
+        if !self.hold.active() && self.out[..n].iter().any(|sp| !sp.is_valid()) {
+            // a NaN anywhere in the torque path: never masked, never replaced by an old value
+            self.fault(HoldCause::NonFiniteCommand, u32::MAX);
+        }
+        let plugins_run = self.plugins.iter().any(|s| s.state == PluginState::Running);
+        if plugins_run && self.hold.active() {
+            self.hold.release();
+        }
+        if !plugins_run && !self.hold.active() {
+            let imu_valid = self.state.header.flags & state_flags::IMU_VALID != 0;
+            self.enter_hold(n, measured && imu_valid);
+        }
+        if self.hold.active() {
+            self.hold.output(
+                self.period_ns as f64 * 1e-9,
+                &self.q[..n],
+                &mut self.out[..n],
+            );
+        }
+        self.set_state(LoopState::Running);
+        self.assemble_command(map);
+    }
+
     fn new_epoch(&mut self, epoch: u64) {
         // The first HAL's clock is the one scheduled requests were written against.
         if self.epoch != 0 {
@@ -378,15 +622,23 @@ impl RtLoop {
         self.epoch = epoch;
         self.map = None;
         self.last_sequence = 0;
+        self.hal_normal_seen = false;
+        self.have_posture = false;
+        // A new HAL is a new robot session: its faults are not ours to keep, nothing that ran
+        // before resumes, the autostart plugins start.
+        self.hold.release();
+        self.next_cause = HoldCause::Idle;
+        self.next_joint = u32::MAX;
         self.shared.hal_epoch.store(epoch, Ordering::Relaxed);
         self.shared.hal_epochs_seen.fetch_add(1, Ordering::Relaxed);
         self.shared.map_error.store(0, Ordering::Relaxed);
         self.map_fault = false;
-        self.set_state(LoopState::WaitingForHal);
-        self.stop_running(true);
+        self.stop_running();
         for slot in &mut self.plugins {
             slot.plugin.reset();
+            slot.want_running = slot.autostart;
         }
+        self.set_state(LoopState::WaitingForHal);
     }
 
     fn try_map(&mut self) {
@@ -425,12 +677,17 @@ impl RtLoop {
     }
 
     fn run_plugins(&mut self, n: usize) {
-        // Idle: every joint damped (the same safe damping as the HAL's safe mode).
+        // Joints no running plugin writes are damped (the same safe damping as the HAL's).
         let idle = safe_setpoint(self.cfg.safe_damping);
         for sp in &mut self.out[..n] {
             *sp = idle;
         }
-        if self.fault || self.map_fault {
+        // test-only injections (armed only through `RtCommand::InjectFault`): a burst runs
+        // down one per answered cycle, and hits the plugins' output when one runs
+        let mut nan = [0.0];
+        let inject_nan = chiron_control::fault_injection::corrupt_torque(&mut nan);
+        let inject_error = chiron_control::fault_injection::take_controller_error();
+        if self.map_fault || !self.any_plugin_active() {
             return;
         }
         let input = CycleInput {
@@ -445,20 +702,23 @@ impl RtLoop {
             (s.state == PluginState::Running || s.want_running) && s.plugin.needs_dynamics()
         });
         if wants_dynamics && !self.dynamics.update(&input) {
-            // The model cannot be evaluated at this state: nothing runs this cycle (idle damping).
+            // The model cannot be evaluated at this state: a controller error.
             self.shared.rejected_states.fetch_add(1, Ordering::Relaxed);
+            self.fault(HoldCause::ControllerError, u32::MAX);
             return;
         }
         let mut changed = false;
         let mut trip = false;
-        let restart = std::mem::take(&mut self.restart_running);
+        let mut failed = false;
         for slot in &mut self.plugins {
-            let restart_this = restart && slot.state == PluginState::Running;
-            if (slot.want_running && slot.state != PluginState::Running) || restart_this {
+            if slot.want_running && slot.state != PluginState::Running {
                 slot.want_running = false;
                 slot.state = match slot.plugin.start(&input, &mut self.dynamics) {
                     Ok(()) => PluginState::Running,
-                    Err(_) => PluginState::Failed,
+                    Err(_) => {
+                        failed = true;
+                        PluginState::Failed
+                    }
                 };
                 changed = true;
             }
@@ -471,6 +731,7 @@ impl RtLoop {
                     Err(RunError::Failed(_)) => {
                         slot.plugin.stop();
                         slot.state = PluginState::Failed;
+                        failed = true;
                         changed = true;
                     }
                     Err(RunError::SafetyTrip(_)) => {
@@ -482,15 +743,19 @@ impl RtLoop {
                 }
             }
         }
+        let ran = self.plugins.iter().any(|s| s.state == PluginState::Running);
+        if ran && inject_error {
+            failed = true;
+        }
+        if ran && inject_nan && n > 0 {
+            self.out[0].tau_ff = nan[0];
+        }
         if trip {
-            // Defined safe state: every plugin stopped, safe damping on every joint.
-            self.stop_running(false);
-            for sp in &mut self.out[..n] {
-                *sp = idle;
-            }
+            // Defined safe state: every plugin stopped, daemon hold.
             self.shared.safety_trips.fetch_add(1, Ordering::Relaxed);
-            self.fault = true;
-            self.set_state(LoopState::Fault);
+            self.fault(HoldCause::AttitudeTrip, u32::MAX);
+        } else if failed {
+            self.fault(HoldCause::ControllerError, u32::MAX);
         }
         if changed {
             self.publish_plugin_states();
@@ -500,7 +765,8 @@ impl RtLoop {
     /// Takes the control service's commands: applies those due now (start/stop/requests) and
     /// acknowledges them; keeps scheduled ones for [`RtLoop::apply_due`].
     fn apply_commands(&mut self) {
-        let now_s = self.state.header.hal_time_s;
+        let t = self.state.header.hal_time_s;
+        let now_s = if t.is_finite() { t } else { 0.0 };
         while let Ok(item) = self.channels.commands.pop() {
             if item.apply_at_s > 0.0 && !self.is_due(item.apply_at_s, now_s) {
                 match self.scheduled.iter_mut().find(|s| s.is_none()) {
@@ -568,15 +834,17 @@ impl RtLoop {
             RtCommand::Start(i) => match self.plugins.get_mut(i) {
                 Some(slot) if slot.state == PluginState::Running => Ok(()),
                 Some(slot) => {
+                    // the operator's decision: leaves any hold (the plugin starts from the
+                    // current posture, the rate limiter from the applied torque)
                     slot.want_running = true;
-                    if self.fault {
-                        self.fault = false;
-                        self.set_state(if self.hal_present {
-                            LoopState::Running
-                        } else {
-                            LoopState::WaitingForHal
-                        });
-                    }
+                    self.next_cause = HoldCause::Idle;
+                    self.next_joint = u32::MAX;
+                    self.hold.clear_fault();
+                    self.set_state(if self.hal_present {
+                        LoopState::Running
+                    } else {
+                        LoopState::WaitingForHal
+                    });
                     Ok(())
                 }
                 None => Err("no such plugin"),
@@ -587,13 +855,59 @@ impl RtLoop {
                     if slot.state == PluginState::Running {
                         slot.plugin.stop();
                         slot.state = PluginState::Stopped;
-                        // The plugins still running take over from the current posture.
-                        self.restart_running = true;
+                        // The others go on untouched (not restarted, not re-anchored); with
+                        // none left the daemon holds.
+                        if !self.any_plugin_active() {
+                            self.fault(HoldCause::LastPluginStopped, u32::MAX);
+                        }
                     }
                     Ok(())
                 }
                 None => Err("no such plugin"),
             },
+            RtCommand::Reset => {
+                self.next_cause = HoldCause::Idle;
+                self.next_joint = u32::MAX;
+                self.hold.clear_fault();
+                for slot in &mut self.plugins {
+                    if slot.autostart && slot.state != PluginState::Running {
+                        slot.want_running = true;
+                    }
+                }
+                self.set_state(if self.hal_present {
+                    LoopState::Running
+                } else {
+                    LoopState::WaitingForHal
+                });
+                Ok(())
+            }
+            RtCommand::InjectFault { kind, cycles } => {
+                if !self.cfg.fault_injection {
+                    Err(
+                        "fault injection is off (chirond must start with CHIRON_FAULT_INJECTION=1; tests only)",
+                    )
+                } else {
+                    match kind {
+                        fault_kind::NAN_TORQUE => {
+                            chiron_control::fault_injection::inject_nan(cycles);
+                            Ok(())
+                        }
+                        fault_kind::CONTROLLER_ERROR => {
+                            chiron_control::fault_injection::inject_controller_error(cycles);
+                            Ok(())
+                        }
+                        fault_kind::RT_PANIC => {
+                            self.armed_rt_fault = 1;
+                            Ok(())
+                        }
+                        fault_kind::RT_STALL => {
+                            self.armed_rt_fault = 2;
+                            Ok(())
+                        }
+                        _ => Err("unknown fault kind"),
+                    }
+                }
+            }
             RtCommand::Plugin(req) => {
                 // Every plugin that understands the request gets it (a stopped one keeps it
                 // for when it starts); it is accepted when any of them accepts it.
@@ -628,15 +942,36 @@ impl RtLoop {
         for sp in &mut self.command.joints[..n_hal] {
             *sp = safe;
         }
+        let period_s = self.period_ns as f64 * 1e-9;
+        self.limiter.begin_cycle();
         for m in 0..map.count {
             let info = &self.robot.joints[m];
             let mut sp = self.out[m];
             if !sp.is_valid() {
+                // only reachable through a hold output bug: never send it
                 sp = safe;
             }
-            sp.tau_ff = clamp_effort(sp.tau_ff, info.effort_max);
-            if JointMode::from_u32(sp.mode) == Some(JointMode::Impedance) {
+            let mode = JointMode::from_u32(sp.mode);
+            if mode == Some(JointMode::Impedance)
+                && info.position_min <= info.position_max
+                && sp.q_ref.is_finite()
+            {
                 sp.q_ref = sp.q_ref.clamp(info.position_min, info.position_max);
+            }
+            if mode == Some(JointMode::Torque) {
+                sp.tau_ff = clamp_effort(sp.tau_ff, info.effort_max);
+            }
+            self.limiter.limit(
+                m,
+                &mut sp,
+                self.q[m],
+                self.qd[m],
+                self.applied[m],
+                info.effort_max,
+                period_s,
+            );
+            if !sp.is_valid() {
+                sp = safe;
             }
             self.command.joints[map.model_to_hal[m] as usize] = sp;
         }
@@ -672,7 +1007,7 @@ impl RtLoop {
 
     fn add_misses(&mut self, n: u64) {
         self.shared.deadline_misses.fetch_add(n, Ordering::Relaxed);
-        self.recent_misses[1] += n;
+        self.recent_misses[1] = self.recent_misses[1].saturating_add(n);
     }
 
     /// Overrun escalation: too many misses in a window → plugins stopped, fault state.
@@ -684,12 +1019,11 @@ impl RtLoop {
             self.window_start_cycle = cycles;
             self.recent_misses = [self.recent_misses[1], 0];
         }
-        if self.recent_misses[0] + self.recent_misses[1] > self.cfg.overrun_limit as u64
-            && !self.fault
+        if self.recent_misses[0].saturating_add(self.recent_misses[1])
+            > self.cfg.overrun_limit as u64
+            && !self.faulted()
         {
-            self.fault = true;
-            self.set_state(LoopState::Fault);
-            self.stop_running(false);
+            self.fault(HoldCause::OverrunEscalation, u32::MAX);
         }
     }
 
@@ -706,23 +1040,17 @@ impl RtLoop {
 
     fn shutdown(&mut self) {
         self.shared.set_loop_state(LoopState::Stopping);
-        self.stop_running(false);
-        // A final safe command for the newest state, so the HAL damps at once instead of holding.
-        if self.hal_present && self.state.header.hal_epoch == self.epoch {
-            let _ = self.take_newest_state();
-            let n = (self.state.header.joint_count as usize).min(MAX_JOINTS);
-            self.safe_command(n);
-            self.send_command();
-        }
+        self.stop_running();
+        // No final command: a damping-only command would let the robot sink. The HAL holds
+        // the last command for its hold budget, then holds the posture (HAL hold).
     }
 
-    /// Stops every running plugin (`resume`: start them again on the next cycle with a HAL).
-    fn stop_running(&mut self, resume: bool) {
+    /// Stops every running plugin; none restarts by itself.
+    fn stop_running(&mut self) {
         for slot in &mut self.plugins {
             if slot.state == PluginState::Running {
                 slot.plugin.stop();
                 slot.state = PluginState::Stopped;
-                slot.want_running = resume;
             }
         }
         self.publish_plugin_states();
@@ -750,13 +1078,31 @@ impl RtLoop {
     pub fn plugin_states(&self) -> impl Iterator<Item = (&str, PluginState)> {
         self.plugins.iter().map(|s| (s.name.as_str(), s.state))
     }
+
+    /// The cause of the current hold ([`HoldCause::None`] while plugins command; a pending
+    /// fault when the hold has not been entered yet).
+    pub fn hold_cause(&self) -> HoldCause {
+        if self.hold.active() {
+            self.hold.cause()
+        } else if self.next_cause.is_fault() {
+            self.next_cause
+        } else {
+            HoldCause::None
+        }
+    }
+
+    /// The command published last (HAL order; for tests).
+    pub fn last_command(&self) -> &JointCommand {
+        &self.command
+    }
 }
 
-/// True when every joint value and the IMU reading are finite.
+/// True when every joint value, the IMU reading and the HAL time are finite.
 fn state_is_finite(s: &RobotState, n: usize) -> bool {
-    s.joints[..n]
-        .iter()
-        .all(|j| j.position.is_finite() && j.velocity.is_finite() && j.effort.is_finite())
+    s.header.hal_time_s.is_finite()
+        && s.joints[..n]
+            .iter()
+            .all(|j| j.position.is_finite() && j.velocity.is_finite() && j.effort.is_finite())
         && s.imu.orientation_xyzw.iter().all(|v| v.is_finite())
         && s.imu.angular_velocity.iter().all(|v| v.is_finite())
         && s.imu.linear_acceleration.iter().all(|v| v.is_finite())

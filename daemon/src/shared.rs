@@ -40,6 +40,16 @@ pub struct Shared {
     pub safety_trips: AtomicU64,
     /// Timing samples dropped because the non-RT reader fell behind.
     pub timing_dropped: AtomicU64,
+    /// [`chiron_ipc_types::HoldCause`] of the daemon hold (0: not holding).
+    pub hold_cause: AtomicU32,
+    /// HAL joint index of a joint cause, `u32::MAX` otherwise.
+    pub hold_joint: AtomicU32,
+    /// Fault holds entered.
+    pub hold_entries: AtomicU64,
+    /// HAL time at which the current hold began, s, as `f64::to_bits`.
+    pub hold_since_s: AtomicU64,
+    /// Set by the main thread when the RT thread died or stopped cycling.
+    pub rt_dead: AtomicBool,
 }
 
 impl Shared {

@@ -1,7 +1,9 @@
 //! The RT path allocates nothing of its own: a counting global allocator around a thousand full
 //! cycles of the real RT loop — iceoryx2 receive, state validation, model update, homing +
 //! `impedance_control` (four legs, contact estimate, attitude), command assembly, publish,
-//! timing and telemetry hand-off — and the control requests it applies.
+//! timing and telemetry hand-off — and the control requests it applies; then a thousand more
+//! through entering and leaving the daemon hold (an injected NaN in the torque path, a start,
+//! the last plugin stopped, a reset).
 //!
 //! One allocation per cycle is not ours: iceoryx2 0.10's `Publisher::loan_uninit` allocates a
 //! 48-byte `Rc` for the loaned sample's bookkeeping (freed when the sample is sent). The test
@@ -18,7 +20,8 @@ use chiron_daemon::shared::Shared;
 use chiron_hal::clock::monotonic_ns;
 use chiron_hal::ports::HalPorts;
 use chiron_ipc_types::{
-    JointList, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed, encode_name, state_flags,
+    HoldCause, JointList, JointMode, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed, encode_name,
+    state_flags,
 };
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Arc;
@@ -80,6 +83,9 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         overrun_limit: 0,
         overrun_window: 500,
         commander_id: 1,
+        safety: chiron_daemon::safety::SafetySettings::defaults(),
+        stall_cycles: 8,
+        fault_injection: true,
     };
     let joints = robot.joints.clone();
     let homing: Vec<f64> = robot.homing.iter().map(|h| h.unwrap_or(0.0)).collect();
@@ -115,7 +121,8 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     state.imu.linear_acceleration = [0.0, 0.0, 9.81];
     let mut answered = 0usize;
     let mut acks: Vec<RtAck> = Vec::new();
-    let mut cycle = |rt: &mut RtLoop, seq: u64, count: bool| {
+    let mut cycle = |rt: &mut RtLoop, seq: u64, count: bool| -> usize {
+        let mut held_legs = 0usize;
         for (h, m) in (0..n).rev().enumerate() {
             state.joints[h].position = homing[m] + 1e-3 * ((seq as f64) * 0.01).sin();
             state.joints[h].velocity = 1e-2 * ((seq as f64) * 0.01).cos();
@@ -142,6 +149,10 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
             if c.header.sequence == seq {
                 answered += 1;
                 assert!(c.joints[..n].iter().all(|sp| sp.is_valid()));
+                held_legs = c.joints[..n]
+                    .iter()
+                    .filter(|sp| sp.mode == JointMode::Impedance as u32 && sp.kp > 0.0)
+                    .count();
             }
         });
         while timing_rx.pop().is_ok() {}
@@ -149,6 +160,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         while let Ok(a) = ack_rx.pop() {
             acks.push(a); // not counted: COUNTING is off here
         }
+        held_legs
     };
     for seq in 1..=300 {
         cycle(&mut rt, seq, false);
@@ -210,11 +222,64 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         cycle(&mut rt, seq, true);
     }
     let allocations = ALLOCATIONS.load(Ordering::SeqCst);
-    assert_eq!(answered, 1300, "every state answered");
+    assert_eq!(rt.hold_cause(), HoldCause::None, "the plugins command");
+
+    // Entering and leaving the daemon hold, counted too.
+    ALLOCATIONS.store(0, Ordering::SeqCst);
+    let inject = RtCommand::InjectFault {
+        kind: chiron_ipc_types::control::fault_kind::NAN_TORQUE,
+        cycles: 10,
+    };
+    let mut causes = Vec::new();
+    for seq in 1301..=2300 {
+        let cmd = match seq {
+            1400 => Some(inject),
+            1600 => Some(RtCommand::Start(1)),
+            1800 => Some(RtCommand::Stop(1)),
+            1801 => Some(RtCommand::Stop(0)),
+            2000 => Some(RtCommand::Reset),
+            _ => None,
+        };
+        if let Some(cmd) = cmd {
+            command_tx.push(ControlItem::now(100 + seq, cmd)).unwrap();
+        }
+        let held_legs = cycle(&mut rt, seq, true);
+        if matches!(seq, 1399 | 1401 | 1599 | 1601 | 1799 | 1802 | 1999 | 2001) {
+            causes.push((seq, rt.hold_cause(), held_legs));
+        }
+    }
+    let hold_allocations = ALLOCATIONS.load(Ordering::SeqCst);
+    let running = causes[0].2;
+    assert_eq!(
+        causes.iter().map(|&(s, c, _)| (s, c)).collect::<Vec<_>>(),
+        vec![
+            (1399, HoldCause::None),
+            (1401, HoldCause::NonFiniteCommand),
+            (1599, HoldCause::NonFiniteCommand),
+            (1601, HoldCause::None),
+            (1799, HoldCause::None),
+            (1802, HoldCause::LastPluginStopped),
+            (1999, HoldCause::LastPluginStopped),
+            (2001, HoldCause::None),
+        ],
+        "hold entered on the NaN, left by the start, entered when the last plugin stopped, left by the reset (homing autostarts)"
+    );
+    assert!(
+        causes[1].2 > running,
+        "in hold every stiff joint is held by joint impedance: {causes:?}"
+    );
+    let plugin_states: Vec<_> = rt.plugin_states().map(|(_, s)| s).collect();
+    assert_eq!(
+        plugin_states,
+        vec![chiron_daemon::plugin::PluginState::Running; 2],
+        "after the reset the autostart plugins run"
+    );
+    assert_eq!(answered, 2300, "every state answered");
     let order: Vec<(u64, bool, f64)> = acks
         .iter()
         .map(|a| (a.id, a.result.is_ok(), a.applied_at_s))
         .collect();
+    let order: Vec<(u64, bool, f64)> = order.into_iter().filter(|o| o.0 < 100).collect();
     assert_eq!(order.len(), 6, "{order:?}");
     assert!(order[..3].iter().all(|&(_, ok, _)| ok), "{order:?}");
     let scheduled: Vec<(u64, bool, f64)> = order[3..].to_vec();
@@ -247,8 +312,12 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         allocations, per_publish,
         "1000 RT cycles allocated {allocations} times; iceoryx2's publish alone accounts for {per_publish}: Chiron's RT code must add none"
     );
+    assert_eq!(
+        hold_allocations, per_publish,
+        "1000 RT cycles through daemon hold allocated {hold_allocations} times; iceoryx2's publish alone accounts for {per_publish}"
+    );
     eprintln!(
         "1000 RT cycles: {allocations} allocations, all inside iceoryx2's loan (1000 bare publishes: {per_publish})"
     );
-    assert_eq!(shared.cycles.load(Ordering::Relaxed), 1300);
+    assert_eq!(shared.cycles.load(Ordering::Relaxed), 2300);
 }

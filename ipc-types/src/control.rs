@@ -40,6 +40,26 @@ pub mod request_kind {
     pub const SET_ATTITUDE_ENABLED: u32 = 9;
     /// Daemon status (response text: JSON with epoch, mode, counters, plugins, timing).
     pub const STATUS: u32 = 10;
+    /// Leave daemon hold without starting a plugin: the fault is cleared, the daemon keeps
+    /// holding the posture (cause `idle`) and the autostart plugins start as on a new HAL
+    /// epoch. Nothing that ran before resumes.
+    pub const RESET: u32 = 11;
+    /// Test-only fault injection, refused unless the daemon was started with the environment
+    /// variable `CHIRON_FAULT_INJECTION=1`: `values[0]` = one of [`super::fault_kind`],
+    /// `values[1]` = how many cycles (NaN burst, controller error).
+    pub const INJECT_FAULT: u32 = 12;
+}
+
+/// What an [`request_kind::INJECT_FAULT`] request injects (`values[0]`).
+pub mod fault_kind {
+    /// NaN in the torque path (the running plugins' set-points) for `values[1]` cycles.
+    pub const NAN_TORQUE: u32 = 1;
+    /// The running controller fails its cycle (a controller error) for `values[1]` cycles.
+    pub const CONTROLLER_ERROR: u32 = 2;
+    /// The RT thread panics at its next iteration.
+    pub const RT_PANIC: u32 = 3;
+    /// The RT thread stops cycling (sleeps forever) at its next iteration.
+    pub const RT_STALL: u32 = 4;
 }
 
 /// A request to `chirond`.

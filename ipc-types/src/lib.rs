@@ -416,8 +416,15 @@ pub enum LoopState {
     HalLost = 2,
     /// Shutting down.
     Stopping = 3,
-    /// A fault stopped the plugins (e.g. an attitude safety limit); safe commands only.
+    /// A fault the daemon cannot hold the robot through: the HAL's joints do not match the
+    /// model, or the RT thread died; safe (damping) commands, or none.
     Fault = 4,
+    /// Daemon hold: a fault stopped the plugins (attitude trip, controller error, non-finite
+    /// torque, overrun escalation, last plugin stopped, joint FAULT/STALE, IMU lost, HAL took
+    /// over); every joint holds the posture measured at entry with gravity and weight-support
+    /// feed-forward. The cause is [`DaemonStatus::hold_cause`]; left only by a start or reset
+    /// request (DESIGN.md, "Safety model").
+    Hold = 5,
 }
 
 impl LoopState {
@@ -428,6 +435,7 @@ impl LoopState {
             1 => LoopState::Running,
             2 => LoopState::HalLost,
             3 => LoopState::Stopping,
+            5 => LoopState::Hold,
             _ => LoopState::Fault,
         }
     }
@@ -440,7 +448,88 @@ impl LoopState {
             LoopState::HalLost => "hal_lost",
             LoopState::Stopping => "stopping",
             LoopState::Fault => "fault",
+            LoopState::Hold => "hold",
         }
+    }
+}
+
+/// Why the daemon holds the robot ([`DaemonStatus::hold_cause`]): the fault that put it into
+/// daemon hold, or [`HoldCause::Idle`] when no plugin has been started (the daemon holds the
+/// posture instead of letting the robot sink).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HoldCause {
+    /// Not holding: plugins command the joints.
+    None = 0,
+    /// No plugin runs and none has faulted (daemon start, new HAL epoch, after a reset).
+    Idle = 1,
+    /// The attitude controller's safety limit tripped.
+    AttitudeTrip = 2,
+    /// A running controller failed its cycle (singular matrix, model error, refused start).
+    ControllerError = 3,
+    /// A non-finite value in the torque path (a plugin's set-point).
+    NonFiniteCommand = 4,
+    /// Too many deadline misses within the overrun window.
+    OverrunEscalation = 5,
+    /// The last running plugin was stopped by a request.
+    LastPluginStopped = 6,
+    /// A joint reported FAULT ([`DaemonStatus::hold_joint`] names it, HAL order).
+    JointFault = 7,
+    /// A joint reported STALE feedback ([`DaemonStatus::hold_joint`]).
+    JointStale = 8,
+    /// The IMU reading became invalid while a plugin that needs it ran.
+    ImuInvalid = 9,
+    /// A state sample with NaN/inf values (joint, IMU or HAL time).
+    NonFiniteState = 10,
+    /// The HAL entered its own hold or damping while the daemon commanded (the daemon stalled
+    /// or its commands were lost).
+    HalTookOver = 11,
+    /// The HAL was silent past the watchdog.
+    HalLost = 12,
+}
+
+impl HoldCause {
+    /// Decodes the wire value; unknown values read as [`HoldCause::ControllerError`].
+    pub fn from_u32(value: u32) -> Self {
+        match value {
+            0 => HoldCause::None,
+            1 => HoldCause::Idle,
+            2 => HoldCause::AttitudeTrip,
+            4 => HoldCause::NonFiniteCommand,
+            5 => HoldCause::OverrunEscalation,
+            6 => HoldCause::LastPluginStopped,
+            7 => HoldCause::JointFault,
+            8 => HoldCause::JointStale,
+            9 => HoldCause::ImuInvalid,
+            10 => HoldCause::NonFiniteState,
+            11 => HoldCause::HalTookOver,
+            12 => HoldCause::HalLost,
+            _ => HoldCause::ControllerError,
+        }
+    }
+
+    /// Lower-case name for logs and JSON.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            HoldCause::None => "none",
+            HoldCause::Idle => "idle",
+            HoldCause::AttitudeTrip => "attitude_trip",
+            HoldCause::ControllerError => "controller_error",
+            HoldCause::NonFiniteCommand => "non_finite_command",
+            HoldCause::OverrunEscalation => "overrun_escalation",
+            HoldCause::LastPluginStopped => "last_plugin_stopped",
+            HoldCause::JointFault => "joint_fault",
+            HoldCause::JointStale => "joint_stale",
+            HoldCause::ImuInvalid => "imu_invalid",
+            HoldCause::NonFiniteState => "non_finite_state",
+            HoldCause::HalTookOver => "hal_took_over",
+            HoldCause::HalLost => "hal_lost",
+        }
+    }
+
+    /// True for a fault (everything but `None` and `Idle`).
+    pub fn is_fault(self) -> bool {
+        !matches!(self, HoldCause::None | HoldCause::Idle)
     }
 }
 
@@ -460,7 +549,7 @@ pub struct PluginStatus {
 /// Daemon status, published by a non-RT thread of `chirond` (about 10 Hz).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("chiron::DaemonStatus_v1")]
+#[type_name("chiron::DaemonStatus_v2")]
 pub struct DaemonStatus {
     /// CLOCK_MONOTONIC time of publication, ns.
     pub stamp_ns: u64,
@@ -484,6 +573,14 @@ pub struct DaemonStatus {
     pub hal_lost_events: u64,
     /// HAL epochs seen (re-initialisations).
     pub hal_epochs_seen: u64,
+    /// [`HoldCause`] as `u32`: why the daemon holds the robot (0 = it does not).
+    pub hold_cause: u32,
+    /// The joint (HAL order) a joint FAULT/STALE cause concerns; `u32::MAX` otherwise.
+    pub hold_joint: u32,
+    /// Times the daemon entered hold for a fault (idle holds not counted).
+    pub hold_entries: u64,
+    /// HAL time (s) at which the current hold began; 0 when not holding.
+    pub hold_since_s: f64,
     /// Wake-up latency after the state stamp, p50 / p99 / max, µs.
     pub wake_us: [f64; 3],
     /// Compute time, p50 / p99 / max, µs.
@@ -696,7 +793,7 @@ mod tests {
         assert_eq!(size_of::<JointList>(), 40 + 80 * MAX_JOINTS);
         assert_eq!(size_of::<HalStatus>(), 112);
         assert_eq!(size_of::<PluginStatus>(), 32);
-        assert_eq!(size_of::<DaemonStatus>(), 160 + 32 * MAX_PLUGINS);
+        assert_eq!(size_of::<DaemonStatus>(), 184 + 32 * MAX_PLUGINS);
         assert_eq!(size_of::<LegTelemetry>(), 176);
         assert_eq!(size_of::<Telemetry>(), 64 + 176 * MAX_LEGS);
         for align in [
@@ -725,6 +822,11 @@ mod tests {
         assert_eq!(HalMode::from_u32(7), HalMode::Damp);
         assert_eq!(JointMode::from_u32(7), None);
         assert_eq!(LoopState::from_u32(99), LoopState::Fault);
+        assert_eq!(LoopState::from_u32(5), LoopState::Hold);
+        assert_eq!(HoldCause::from_u32(99), HoldCause::ControllerError);
+        for v in 0..=12 {
+            assert_eq!(HoldCause::from_u32(v) as u32, v);
+        }
     }
 
     #[test]

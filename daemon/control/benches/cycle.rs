@@ -60,7 +60,7 @@ fn cycle_bench(c: &mut Criterion) {
         let q = homing_configuration(&model, &builtin_homing());
         let v = DVector::from_element(model.nv(), 0.01);
         if data.update(&model, q.as_slice(), v.as_slice()).is_err()
-            || ctrl.start(&model, &data, q.as_slice(), None).is_err()
+            || ctrl.start(&model, &data, q.as_slice()).is_err()
         {
             continue;
         }

@@ -69,7 +69,7 @@ pub fn homing_configuration(model: &Model, homing: &[(String, f64)]) -> DVector<
 /// configuration at the homing posture (slightly perturbed each cycle, with non-zero joint
 /// velocities and the attitude controller on) and returns each cycle's duration in µs:
 /// `Data::update` + [`SuspensionController::cycle`] (4 legs, contact estimate, attitude,
-/// joint impedance, omnisteering, torque assembly and rate limiting).
+/// joint impedance, omnisteering, torque assembly and effort clamp).
 pub fn bench_cycle(urdf_path: impl AsRef<Path>, iterations: usize) -> Result<Vec<f64>, BenchError> {
     let model = Model::from_urdf_file(urdf_path.as_ref(), &LoadOptions::default())?;
     let cfg = SuspensionConfig::builtin()?;
@@ -81,7 +81,7 @@ pub fn bench_cycle(urdf_path: impl AsRef<Path>, iterations: usize) -> Result<Vec
     let mut v = DVector::zeros(model.nv());
     data.update(&model, q.as_slice(), v.as_slice())
         .map_err(|e| BenchError::Update(e.to_string()))?;
-    ctrl.start(&model, &data, q.as_slice(), None)?;
+    ctrl.start(&model, &data, q.as_slice())?;
     let mut tau = vec![0.0; ctrl.n_actuated()];
     let mut out = Vec::with_capacity(iterations);
     for k in 0..iterations {

@@ -439,8 +439,6 @@ pub struct SuspensionFile {
     pub gain_filter_rate: f64,
     /// First-order filter rate for leg reference changes (1/s).
     pub reference_filter_rate: f64,
-    /// Largest change of any joint torque per cycle (N·m per cycle).
-    pub torque_rate_limit: f64,
     /// Gains for joints no leg task owns: joint name or glob → [kp N·m/rad, kd N·m·s/rad].
     pub joint_gains: Mapping,
     /// Wheel and steering controller.
@@ -486,7 +484,6 @@ impl SuspensionFile {
         pos("period", f.period)?;
         pos("gain_filter_rate", f.gain_filter_rate)?;
         pos("reference_filter_rate", f.reference_filter_rate)?;
-        pos("torque_rate_limit", f.torque_rate_limit)?;
         pos("omnisteering.max_linear_acc", f.omnisteering.max_linear_acc)?;
         pos(
             "omnisteering.max_angular_acc",

@@ -21,7 +21,7 @@ use crate::contact::ContactEstimator;
 use crate::impedance::{CartesianImpedance, ImpedanceGains, LegKinematics, LegReference};
 use crate::joint_impedance::JointImpedance;
 use crate::omnisteering::{Omnisteering, WheelGeometry};
-use crate::smoothing::{FirstOrderFilter, TorqueRateLimiter};
+use crate::smoothing::FirstOrderFilter;
 
 /// Inputs of one cycle besides the model data (which must already be updated at `q`, `v`).
 #[derive(Clone, Copy, Debug)]
@@ -101,12 +101,11 @@ pub struct SuspensionController {
     wheel_slot: [Option<usize>; 4],
     wheel_frames: [Option<(usize, FrameId)>; 4],
     drive: Omnisteering,
-    limiter: TorqueRateLimiter,
     /// Effort limit of each actuated joint (N·m or N, model order; `+inf` if the URDF gives
-    /// none): the torque is clamped to it before the rate limiter, so the limiter's memory is
-    /// a torque the drive can apply (no wind-up beyond the limit the HAL clamps to).
+    /// none): the torque is clamped to it, the torque the drive can apply. The rate of change
+    /// is limited by the daemon on its final command, from the torque the HAL reports as
+    /// applied (`chirond`'s `safety.torque_rate`), not here.
     effort_max: DVector<f64>,
-    unlimited_first: bool,
     started: bool,
     telemetry: Telemetry,
 }
@@ -251,8 +250,6 @@ impl SuspensionController {
         let drive = Omnisteering::new(wheels, cfg.file.omnisteering.limits())
             .map_err(ControlError::Model)?;
         let period = cfg.file.period;
-        let mut limiter = TorqueRateLimiter::new(n_act, cfg.file.torque_rate_limit);
-        limiter.reset(&vec![0.0; n_act]);
         let mut effort_max = DVector::from_element(n_act, f64::INFINITY);
         for j in model.joints() {
             if j.idx_v >= 6 && j.effort.is_finite() && j.effort > 0.0 {
@@ -280,9 +277,7 @@ impl SuspensionController {
             wheel_slot,
             wheel_frames,
             drive,
-            limiter,
             effort_max,
-            unlimited_first: true,
             started: false,
             telemetry: Telemetry::default(),
         })
@@ -295,16 +290,9 @@ impl SuspensionController {
 
     /// Bumpless start. `data` must be updated at the current state `q`. References become the
     /// current contact poses, held joints hold their current position, the drive stops, the
-    /// attitude integrators clear. `current_tau` (actuated, N·m) is the torque being applied
-    /// now (e.g. the previous plugin's last command); the rate limiter starts from it. With
-    /// `None` the first cycle's torque is taken as it is and limiting starts from there.
-    pub fn start(
-        &mut self,
-        model: &Model,
-        data: &Data,
-        q: &[f64],
-        current_tau: Option<&[f64]>,
-    ) -> Result<(), ControlError> {
+    /// attitude integrators clear. The torque stays continuous across the start because the
+    /// daemon rate-limits its final command from the torque the HAL reports as applied.
+    pub fn start(&mut self, model: &Model, data: &Data, q: &[f64]) -> Result<(), ControlError> {
         if q.len() != model.nq() {
             return Err(ControlError::Dimension("q"));
         }
@@ -352,13 +340,6 @@ impl SuspensionController {
         }
         self.drive.halt();
         self.attitude.reset();
-        match current_tau {
-            Some(t) => {
-                self.limiter.reset(t);
-                self.unlimited_first = false;
-            }
-            None => self.unlimited_first = true,
-        }
         self.telemetry = Telemetry::default();
         self.started = true;
         Ok(())
@@ -649,17 +630,10 @@ impl SuspensionController {
             tau[a] = g[6 + a] + self.y[6 + a];
         }
         self.joints.compute(&input.q[7..], &input.v[6..], tau);
-        // the drives cannot exceed their effort limits: clamp first, so that the rate limiter
-        // starts from the applied torque and reverses a saturated joint without first unwinding
-        // an excess it never applied
+        // the drives cannot exceed their effort limits (a NaN stays NaN and fails the cycle
+        // below: it is never replaced by an earlier value)
         for (t, m) in tau.iter_mut().zip(self.effort_max.iter()) {
             *t = t.clamp(-*m, *m);
-        }
-        if self.unlimited_first {
-            self.limiter.reset(tau);
-            self.unlimited_first = false;
-        } else {
-            self.limiter.limit(tau);
         }
         if !tau.iter().all(|t| t.is_finite()) {
             return Err(ControlError::NonFinite("joint torque"));

@@ -34,9 +34,7 @@ fn rig() -> Rig {
         v,
         tau,
     };
-    r.ctrl
-        .start(&r.model, &r.data, r.q.as_slice(), None)
-        .unwrap();
+    r.ctrl.start(&r.model, &r.data, r.q.as_slice()).unwrap();
     r
 }
 
@@ -218,36 +216,6 @@ fn gain_changes_are_filtered_and_invalid_gains_refused() {
 }
 
 #[test]
-fn torque_rate_is_limited_after_the_first_cycle() {
-    let mut r = rig();
-    cycle(&mut r, UnitQuaternion::identity());
-    let limit = SuspensionConfig::builtin().unwrap().file.torque_rate_limit;
-    let t0 = r.tau.clone();
-    r.ctrl
-        .set_leg_reference(0, Vector3::new(0.0, 0.0, 50.0), None)
-        .unwrap();
-    let mut hit = false;
-    for _ in 0..3 {
-        let prev = r.tau.clone();
-        cycle(&mut r, UnitQuaternion::identity());
-        for (a, (now, before)) in r.tau.iter().zip(&prev).enumerate() {
-            assert!((now - before).abs() <= limit + 1e-9, "joint {a}");
-            hit |= (now - before).abs() > limit - 1e-9;
-        }
-    }
-    assert!(
-        hit,
-        "a 50 m reference jump must reach the limit of {limit} N·m per cycle"
-    );
-    assert!(
-        r.tau
-            .iter()
-            .zip(&t0)
-            .any(|(a, b)| (a - b).abs() > 0.5 * limit)
-    );
-}
-
-#[test]
 fn attitude_moves_references_and_trips_on_the_safety_limit() {
     let mut r = rig();
     r.ctrl.set_attitude_enabled(true);
@@ -345,7 +313,7 @@ fn contact_estimate_off_gives_gravity_only_torque_at_rest() {
         off.tau[knee]
     );
 
-    // switching it back on restores the full law (through the torque rate limiter)
+    // switching it back on restores the full law
     off.ctrl.set_contact_estimate_enabled(true);
     for _ in 0..300 {
         cycle(&mut off, UnitQuaternion::identity());
@@ -359,7 +327,6 @@ fn contact_estimate_off_gives_gravity_only_torque_at_rest() {
 fn torques_stay_within_effort_limits_and_reverse_without_wind_up() {
     let mut r = rig();
     cycle(&mut r, UnitQuaternion::identity());
-    let rate = SuspensionConfig::builtin().unwrap().file.torque_rate_limit;
     let mut effort = vec![f64::INFINITY; r.tau.len()];
     for j in r.model.joints() {
         effort[j.idx_v - 6] = j.effort;
@@ -387,7 +354,8 @@ fn torques_stay_within_effort_limits_and_reverse_without_wind_up() {
     );
     let signs: Vec<f64> = sat.iter().map(|&a| r.tau[a].signum()).collect();
     // reverse: once the (filtered) reference has crossed back, each saturated joint must reach
-    // its opposite limit within 2·effort/rate cycles, not first unwind a torque it never applied
+    // its opposite limit at once (the controller keeps no torque memory: the rate limit is
+    // the daemon's, from the applied torque), not first unwind a torque it never applied
     r.ctrl
         .set_leg_offset(0, Vector3::new(0.0, 0.0, -50.0))
         .unwrap();
@@ -412,7 +380,9 @@ fn torques_stay_within_effort_limits_and_reverse_without_wind_up() {
                 left[i], reached[i]
             );
         };
-        let bound = (2.0 * effort[a] / rate).ceil() as usize + 1;
+        // the reference filter (rate 10/s at 2 ms) moves the reference ~2 % per cycle toward
+        // -50 m: a few cycles from leaving one limit to reaching the other
+        let bound = 5;
         assert!(e - l <= bound, "joint {a}: {} cycles > {bound}", e - l);
     }
 }

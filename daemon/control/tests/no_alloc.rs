@@ -50,7 +50,7 @@ fn thousand_full_cycles_allocate_nothing() {
     let mut q = q0.clone();
     let mut v = DVector::zeros(model.nv());
     data.update(&model, q.as_slice(), v.as_slice()).unwrap();
-    ctrl.start(&model, &data, q.as_slice(), None).unwrap();
+    ctrl.start(&model, &data, q.as_slice()).unwrap();
     ctrl.set_leg_offset(0, Vector3::new(0.0, 0.0, 0.05))
         .unwrap();
     ctrl.set_drive_velocity(0.2, 0.1, 0.1).unwrap();

@@ -43,6 +43,17 @@ enum Cmd {
     Start { name: String },
     /// Stop a plugin.
     Stop { name: String },
+    /// Leave daemon hold without starting a plugin: the fault is cleared, the robot stays
+    /// held at its posture and the autostart plugins (homing) start.
+    Reset,
+    /// Test-only: inject a fault (refused unless chirond runs with CHIRON_FAULT_INJECTION=1).
+    #[command(hide = true)]
+    InjectFault {
+        kind: FaultKind,
+        /// Cycles (NaN burst, controller error).
+        #[arg(long, default_value_t = 10)]
+        cycles: u32,
+    },
     /// Set a leg's Cartesian stiffness (legs 1..4): x y z (N/m) roll pitch yaw (N·m/rad).
     #[command(allow_negative_numbers = true)]
     Stiffness {
@@ -115,6 +126,18 @@ enum Cmd {
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum FaultKind {
+    /// NaN in the torque path.
+    Nan,
+    /// A failing controller cycle.
+    ControllerError,
+    /// The RT thread panics.
+    RtPanic,
+    /// The RT thread stops cycling.
+    RtStall,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
 enum OnOff {
     On,
     Off,
@@ -153,6 +176,18 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
         } => return push(&names, [*fx, *fy, *fz], torque, *duration),
         Cmd::Status | Cmd::Stats => req.kind = k::STATUS,
         Cmd::Plugins => req.kind = k::LIST_PLUGINS,
+        Cmd::Reset => req.kind = k::RESET,
+        Cmd::InjectFault { kind, cycles } => {
+            use chiron_ipc_types::control::fault_kind as f;
+            req.kind = k::INJECT_FAULT;
+            req.values[0] = match kind {
+                FaultKind::Nan => f::NAN_TORQUE,
+                FaultKind::ControllerError => f::CONTROLLER_ERROR,
+                FaultKind::RtPanic => f::RT_PANIC,
+                FaultKind::RtStall => f::RT_STALL,
+            } as f64;
+            req.values[1] = *cycles as f64;
+        }
         Cmd::Start { name } | Cmd::Stop { name } => {
             req.kind = if matches!(cli.command, Cmd::Start { .. }) {
                 k::START_PLUGIN
@@ -258,8 +293,8 @@ fn print_answer(cli: &Cli, text: &str, applied_at_s: f64) {
     match &cli.command {
         Cmd::Status => {
             println!(
-                "loop {}  HAL epoch {} mode {}",
-                v["loop_state"], v["hal_epoch"], v["hal_mode"]
+                "state {}  cause {}  loop {}  HAL epoch {} mode {}",
+                v["state"], v["cause"], v["loop_state"], v["hal_epoch"], v["hal_mode"]
             );
             println!(
                 "cycles {}  deadline misses {}  skipped {}  rejected states {}  HAL lost {}  safety trips {}",

@@ -14,7 +14,7 @@
 //! plugin reads the same parameters.
 //!
 //! An attitude safety-limit trip is a [`RunError::SafetyTrip`]: the daemon stops every plugin
-//! and answers with safe damping commands (its fault state).
+//! and holds the robot (daemon hold, cause `attitude_trip`).
 
 use crate::plugin::{CycleInput, Dynamics, Plugin, PluginRequest, RunError};
 use chiron_control::attitude::AxisGains;
@@ -145,7 +145,6 @@ pub struct ImpedanceControl {
     ctrl: SuspensionController,
     attitude_enabled: bool,
     tau: Vec<f64>,
-    start_tau: Vec<f64>,
 }
 
 impl ImpedanceControl {
@@ -162,7 +161,6 @@ impl ImpedanceControl {
             ctrl,
             attitude_enabled,
             tau: vec![0.0; n],
-            start_tau: vec![0.0; n],
         };
         p.ctrl.set_attitude_enabled(attitude_enabled);
         Ok(p)
@@ -203,12 +201,11 @@ impl Plugin for ImpedanceControl {
         true
     }
 
-    fn start(&mut self, input: &CycleInput, dy: &mut Dynamics) -> Result<(), &'static str> {
-        let n = self.start_tau.len().min(input.tau.len());
-        self.start_tau[..n].copy_from_slice(&input.tau[..n]);
+    fn start(&mut self, _input: &CycleInput, dy: &mut Dynamics) -> Result<(), &'static str> {
         self.ctrl.set_attitude_enabled(self.attitude_enabled);
+        // bumpless through the daemon's final rate limit (from the applied torque)
         self.ctrl
-            .start(&dy.model, &dy.data, dy.q.as_slice(), Some(&self.start_tau))
+            .start(&dy.model, &dy.data, dy.q.as_slice())
             .map_err(|_| "the suspension controller could not start at this state")
     }
 
