@@ -196,8 +196,8 @@ pub fn validate(
         k::INJECT_FAULT => {
             let kind = req.values[0];
             let cycles = req.values[1];
-            if !(kind.is_finite() && kind >= 1.0 && kind <= 4.0 && kind.fract() == 0.0) {
-                return Err(format!("fault kind (values[0]) must be 1..4, got {kind}"));
+            if !(kind.is_finite() && (1.0..=5.0).contains(&kind) && kind.fract() == 0.0) {
+                return Err(format!("fault kind (values[0]) must be 1..5, got {kind}"));
             }
             if !(cycles.is_finite() && (0.0..=100_000.0).contains(&cycles)) {
                 return Err(format!(
@@ -324,9 +324,15 @@ impl ControlServer {
     fn take(&mut self, req: &ControlRequest, shared: &Shared, hist: &TimingHistograms) -> Taken {
         match req.kind {
             k::LIST_PLUGINS => Taken::answer(true, &self.plugins_json(shared)),
-            k::STATUS => {
-                Taken::answer(true, &status_json(shared, hist, &self.plugins_json(shared)))
-            }
+            k::STATUS => Taken::answer(
+                true,
+                &status_json(
+                    shared,
+                    hist,
+                    &self.plugins_json(shared),
+                    self.in_flight.len(),
+                ),
+            ),
             _ => match validate(req, &self.plugins, &self.bounds) {
                 Err(reason) => Taken::answer(false, &reason),
                 Ok(cmd) => {
@@ -374,8 +380,14 @@ impl Taken {
     }
 }
 
-/// The daemon's status as JSON (what `chironctl status --json` prints).
-pub fn status_json(shared: &Shared, hist: &TimingHistograms, plugins_json: &str) -> String {
+/// The daemon's status as JSON (what `chironctl status --json` prints); `pending` requests
+/// wait for their HAL time or acknowledgement.
+pub fn status_json(
+    shared: &Shared,
+    hist: &TimingHistograms,
+    plugins_json: &str,
+    pending: usize,
+) -> String {
     let [w, c, s] = hist.summary();
     let plugins: serde_json::Value = serde_json::from_str(plugins_json).unwrap_or_default();
     let cause = HoldCause::from_u32(shared.hold_cause.load(Ordering::Relaxed));
@@ -394,6 +406,7 @@ pub fn status_json(shared: &Shared, hist: &TimingHistograms, plugins_json: &str)
         "cause_joint": (joint != u32::MAX).then_some(joint),
         "hold_since_s": f64::from_bits(shared.hold_since_s.load(Ordering::Relaxed)),
         "hold_entries": shared.hold_entries.load(Ordering::Relaxed),
+        "pending_requests": pending,
         "hal_epoch": format!("{:016x}", shared.hal_epoch.load(Ordering::Relaxed)),
         "hal_mode": HalMode::from_u32(shared.hal_mode.load(Ordering::Relaxed)).as_str(),
         "loop_state": loop_state.as_str(),
@@ -539,7 +552,7 @@ mod tests {
         );
         for bad in [
             [0.0, 1.0],
-            [5.0, 1.0],
+            [6.0, 1.0],
             [1.5, 1.0],
             [1.0, -1.0],
             [1.0, f64::NAN],

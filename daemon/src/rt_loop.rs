@@ -687,6 +687,7 @@ impl RtLoop {
         let mut nan = [0.0];
         let inject_nan = chiron_control::fault_injection::corrupt_torque(&mut nan);
         let inject_error = chiron_control::fault_injection::take_controller_error();
+        let inject_trip = chiron_control::fault_injection::take_safety_trip();
         if self.map_fault || !self.any_plugin_active() {
             return;
         }
@@ -746,6 +747,9 @@ impl RtLoop {
         let ran = self.plugins.iter().any(|s| s.state == PluginState::Running);
         if ran && inject_error {
             failed = true;
+        }
+        if ran && inject_trip {
+            trip = true;
         }
         if ran && inject_nan && n > 0 {
             self.out[0].tau_ff = nan[0];
@@ -902,6 +906,10 @@ impl RtLoop {
                         }
                         fault_kind::RT_STALL => {
                             self.armed_rt_fault = 2;
+                            Ok(())
+                        }
+                        fault_kind::SAFETY_TRIP => {
+                            chiron_control::fault_injection::inject_safety_trip(cycles);
                             Ok(())
                         }
                         _ => Err("unknown fault kind"),

@@ -60,6 +60,9 @@ pub mod fault_kind {
     pub const RT_PANIC: u32 = 3;
     /// The RT thread stops cycling (sleeps forever) at its next iteration.
     pub const RT_STALL: u32 = 4;
+    /// The running plugins raise a safety trip (the attitude limit's path) for `values[1]`
+    /// cycles.
+    pub const SAFETY_TRIP: u32 = 5;
 }
 
 /// A request to `chirond`.

@@ -318,21 +318,32 @@ fn the_attitude_safety_limit_leads_to_the_safe_state() {
         s.loop_state == LoopState::Running as u32
     });
     assert_eq!(ctl(&prefix, &["start", "impedance_control"]).0, 0);
-    let s = mon.wait_daemon("fault after the trip", 5 * SECOND, |s| {
-        s.loop_state == LoopState::Fault as u32
+    let s = mon.wait_daemon("daemon hold after the trip", 5 * SECOND, |s| {
+        s.loop_state == LoopState::Hold as u32
     });
+    assert_eq!(
+        s.hold_cause,
+        chiron_ipc_types::HoldCause::AttitudeTrip as u32
+    );
     assert_eq!(s.plugins[1].state, 2, "impedance_control failed");
     assert_eq!(s.plugins[0].state, 0, "every plugin stopped");
     let (_, status, _) = ctl(&prefix, &["status"]);
     assert_eq!(status["safety_trips"], 1);
-    // The safe state: damping only on every joint.
+    assert_eq!(status["state"], "hold");
+    assert_eq!(status["cause"], "attitude_trip");
+    // The safe state is the daemon hold: joint impedance at the posture, not damping only.
     let c = mon
         .latest_command()
         .expect("commands keep flowing in the safe state");
+    let joints = &c.joints[..c.header.joint_count as usize];
     assert!(
-        c.joints[..c.header.joint_count as usize]
+        joints
             .iter()
-            .all(|sp| sp.kp == 0.0 && sp.tau_ff == 0.0 && sp.kd > 0.0)
+            .all(|sp| sp.mode == JointMode::Impedance as u32)
+    );
+    assert!(
+        joints.iter().filter(|sp| sp.kp > 0.0).count() > joints.len() / 2,
+        "the stiff joints hold their posture"
     );
     // An explicit start leaves the fault state (the operator's decision).
     assert_eq!(ctl(&prefix, &["start", "homing"]).0, 0);

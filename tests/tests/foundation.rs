@@ -247,12 +247,13 @@ fn nan_state_samples_never_produce_a_nan_torque() {
             );
         }
     }
-    // The answer to a NaN sample is a safe command: damping only.
+    // The answer to a NaN sample is the daemon hold at the last valid posture (a fault): joint
+    // impedance, finite, on every joint.
     if let Some(c) = commands.iter().find(|c| c.header.sequence == 301) {
         assert!(
             c.joints[..c.header.joint_count as usize]
                 .iter()
-                .all(|sp| sp.kp == 0.0 && sp.tau_ff == 0.0 && sp.kd > 0.0)
+                .all(|sp| sp.mode == chiron_ipc_types::JointMode::Impedance as u32)
         );
     }
 }

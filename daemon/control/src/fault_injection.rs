@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 
 static NAN_CYCLES: AtomicU32 = AtomicU32::new(0);
 static ERROR_CYCLES: AtomicU32 = AtomicU32::new(0);
+static TRIP_CYCLES: AtomicU32 = AtomicU32::new(0);
 
 /// Arms a NaN in the torque path for the next `cycles` control cycles.
 pub fn inject_nan(cycles: u32) {
@@ -19,6 +20,16 @@ pub fn inject_nan(cycles: u32) {
 /// Arms a controller error (a failed cycle) for the next `cycles` control cycles.
 pub fn inject_controller_error(cycles: u32) {
     ERROR_CYCLES.store(cycles, Ordering::Relaxed);
+}
+
+/// Arms a safety trip (what an attitude limit raises) for the next `cycles` control cycles.
+pub fn inject_safety_trip(cycles: u32) {
+    TRIP_CYCLES.store(cycles, Ordering::Relaxed);
+}
+
+/// Consumes one armed safety-trip cycle; `true` when the cycle must trip.
+pub fn take_safety_trip() -> bool {
+    take(&TRIP_CYCLES)
 }
 
 fn take(counter: &AtomicU32) -> bool {
@@ -65,5 +76,8 @@ mod tests {
         inject_controller_error(1);
         assert!(take_controller_error());
         assert!(!take_controller_error());
+        inject_safety_trip(1);
+        assert!(take_safety_trip());
+        assert!(!take_safety_trip());
     }
 }

@@ -135,6 +135,8 @@ enum FaultKind {
     RtPanic,
     /// The RT thread stops cycling.
     RtStall,
+    /// The running plugins raise a safety trip (the attitude limit's path).
+    SafetyTrip,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -185,6 +187,7 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
                 FaultKind::ControllerError => f::CONTROLLER_ERROR,
                 FaultKind::RtPanic => f::RT_PANIC,
                 FaultKind::RtStall => f::RT_STALL,
+                FaultKind::SafetyTrip => f::SAFETY_TRIP,
             } as f64;
             req.values[1] = *cycles as f64;
         }
