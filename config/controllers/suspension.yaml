@@ -49,3 +49,31 @@ omnisteering:
     - {wheel_joint: j_wheel_2, steering_joint: ankle_yaw_2, contact_frame: contact_2, radius: 0.124}
     - {wheel_joint: j_wheel_3, steering_joint: ankle_yaw_3, contact_frame: contact_3, radius: 0.124}
     - {wheel_joint: j_wheel_4, steering_joint: ankle_yaw_4, contact_frame: contact_4, radius: 0.124}
+# contact detector and contact-force estimate limits (issue 11; eq. 3.25-3.28 solved with
+# non-negative forces over the legs in contact). A leg in contact is lifted when its contact
+# hangs below its reference by more than clamp(lift_ratio * F_z / K_z, lift_error_min,
+# lift_error_max) m; a lifted leg gets no weight-support push until the ground pushes it
+# touch_error m above its reference. Applied forces change by at most force_rate N/s.
+contact:
+  lift_ratio: 0.8
+  lift_error_min: 0.03     # m
+  lift_error_max: 0.25     # m
+  touch_error: 0.005       # m
+  force_rate: 3000.0       # N/s
+# soft joint limits in torque mode, on when the stack lists JointLimits / VelocityLimits:
+# a zone of `margin` before each URDF position limit where the push towards it fades out and
+# a spring (full effort at the limit) with damping (damping_time s) repels; above
+# velocity_ratio * the URDF velocity limit the motion is damped (full effort 10 % above).
+joint_limits:
+  margin: 0.1              # rad (m for prismatic joints), at most a quarter of the range
+  damping_time: 0.05       # s
+  velocity_ratio: 0.9
+# attitude command limits (eq. 5.1-5.6). max_offset (m, per leg |dz|) and max_alpha (deg)
+# default from the legs' workspace at start when omitted (see chiron-control
+# config::AttitudeLimitsEntry); |alpha rate| <= max_offset_rate / (d/2); switching the
+# controller off ramps the offsets out in ramp_out_time; a leg whose z tracking error exceeds
+# saturation_error (m) holds the integration that way (anti-windup).
+attitude_limits:
+  max_offset_rate: 0.2     # m/s
+  ramp_out_time: 3.0       # s
+  saturation_error: 0.05   # m

@@ -14,6 +14,16 @@
 //! For pitch θ > 0 (nose down) a leg on the +x side of its pair gets Δz = +(d/2) sin α_pitch.
 //! The lever arm d is the distance between the two contacts perpendicular to the rotation axis
 //! (|Δy| for roll, |Δx| for pitch), which is what eq. 5.3's geometry (Fig. 5.1) measures.
+//!
+//! Limits the thesis leaves out (issue 11, [`AttitudeLimits`]): |α| and |α̇| are clamped, and
+//! each leg's total offset |Δz_tot| (eq. 5.6) is clamped to what the leg can reach. Anti-windup
+//! by conditional integration: an axis whose next integration step would move some leg's
+//! offset further in a direction that leg cannot go (its Δz at the clamp, or the leg reported
+//! saturated by [`AttitudeController::set_leg_saturated`]: a joint in its limit zone, a
+//! tracking error the leg cannot close) is not integrated that step (α̇ = α̈ = 0), so α does
+//! not wind up while the legs are saturated. Switching the controller off does not step the
+//! offsets to 0: [`AttitudeController::start_ramp_out`] takes α (and every offset with it) to
+//! 0 along a quintic in `ramp_out_time`, starting with the current α̇.
 
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -111,6 +121,59 @@ pub struct LegAttitudeConfig {
     pub limits: SafetyLimits,
 }
 
+/// Limits on the command of eq. 5.1–5.6 (see the module doc).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AttitudeLimits {
+    /// Largest |α| per axis, rad.
+    pub max_alpha: f64,
+    /// Largest |α̇| per axis, rad/s.
+    pub max_alpha_rate: f64,
+    /// Largest |Δz_tot| per leg (eq. 5.6), m.
+    pub max_offset: f64,
+    /// Duration of the ramp that takes the offsets out when the controller is switched off, s.
+    pub ramp_out_time: f64,
+}
+
+impl Default for AttitudeLimits {
+    /// Unlimited (the thesis's law as printed) with a 3 s ramp-out.
+    fn default() -> Self {
+        Self {
+            max_alpha: f64::INFINITY,
+            max_alpha_rate: f64::INFINITY,
+            max_offset: f64::INFINITY,
+            ramp_out_time: 3.0,
+        }
+    }
+}
+
+impl AttitudeLimits {
+    /// Checks positive (possibly infinite) limits and a finite positive ramp time.
+    pub fn validate(&self) -> Result<(), String> {
+        for (v, n) in [
+            (self.max_alpha, "max_alpha"),
+            (self.max_alpha_rate, "max_alpha_rate"),
+            (self.max_offset, "max_offset"),
+        ] {
+            if !(v > 0.0) {
+                return Err(format!("attitude_limits.{n}: must be > 0, got {v}"));
+            }
+        }
+        if !(self.ramp_out_time.is_finite() && self.ramp_out_time > 0.0) {
+            return Err(format!(
+                "attitude_limits.ramp_out_time: must be finite and > 0 s, got {}",
+                self.ramp_out_time
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct RampOut {
+    t: f64,
+    start: [[(f64, f64); 2]; 4],
+}
+
 /// Integrator state of one axis: α, α̇, α̈ (rad, rad/s, rad/s²).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct AxisState {
@@ -154,6 +217,14 @@ pub struct AttitudeController {
     pitch: [AxisState; 4],
     out: [LegOffset; 4],
     trip: Option<AttitudeTrip>,
+    limits: AttitudeLimits,
+    /// Leg i cannot move its contact further up ([i][0]) / down ([i][1]) (external report).
+    leg_saturated: [[bool; 2]; 4],
+    /// Leg i's offset is at its clamp upwards / downwards (from the last step).
+    offset_clamped: [[bool; 2]; 4],
+    /// Axis (roll, pitch) held by the anti-windup in the last step.
+    frozen: [bool; 2],
+    ramp: Option<RampOut>,
     /// Last measured roll and pitch (rad).
     pub measured: (f64, f64),
 }
@@ -167,8 +238,123 @@ impl AttitudeController {
             pitch: [AxisState::default(); 4],
             out: [LegOffset::default(); 4],
             trip: None,
+            limits: AttitudeLimits::default(),
+            leg_saturated: [[false; 2]; 4],
+            offset_clamped: [[false; 2]; 4],
+            frozen: [false; 2],
+            ramp: None,
             measured: (0.0, 0.0),
         }
+    }
+
+    /// Sets the limits (validated).
+    pub fn set_limits(&mut self, limits: AttitudeLimits) -> Result<(), String> {
+        limits.validate()?;
+        self.limits = limits;
+        Ok(())
+    }
+
+    /// The limits in use.
+    pub fn limits(&self) -> &AttitudeLimits {
+        &self.limits
+    }
+
+    /// Reports that leg `i` cannot move its contact further up (`up`) or down (`down`) in
+    /// the base frame — a joint of it in its limit zone, or a tracking error it cannot close.
+    /// The anti-windup then holds every axis that would push that leg further that way.
+    pub fn set_leg_saturated(&mut self, i: usize, up: bool, down: bool) {
+        if let Some(s) = self.leg_saturated.get_mut(i) {
+            *s = [up, down];
+        }
+    }
+
+    /// Axes (roll, pitch) the anti-windup held in the last step.
+    pub fn frozen_axes(&self) -> [bool; 2] {
+        self.frozen
+    }
+
+    /// Legs whose offset was at its clamp after the last step (up, down).
+    pub fn clamped_offsets(&self) -> [[bool; 2]; 4] {
+        self.offset_clamped
+    }
+
+    /// Whether a ramp-out is in progress.
+    pub fn ramping_out(&self) -> bool {
+        self.ramp.is_some()
+    }
+
+    /// Whether α and α̇ of every leg and axis are zero (nothing left to ramp out).
+    pub fn is_at_rest(&self) -> bool {
+        self.roll
+            .iter()
+            .chain(self.pitch.iter())
+            .all(|s| s.alpha == 0.0 && s.alpha_dot == 0.0)
+    }
+
+    /// Starts taking every α (and with it every offset) to 0 over `ramp_out_time`, from the
+    /// current α and α̇ (continuous offsets and offset rates). Clears a trip: the ramp is the
+    /// way out of the frozen offsets too. Nothing to do when already at rest.
+    pub fn start_ramp_out(&mut self) {
+        self.trip = None;
+        if self.is_at_rest() {
+            self.ramp = None;
+            return;
+        }
+        let mut start = [[(0.0, 0.0); 2]; 4];
+        for (i, st) in start.iter_mut().enumerate() {
+            st[0] = (self.roll[i].alpha, self.roll[i].alpha_dot);
+            st[1] = (self.pitch[i].alpha, self.pitch[i].alpha_dot);
+        }
+        self.ramp = Some(RampOut { t: 0.0, start });
+    }
+
+    /// Stops a ramp-out and keeps α, α̇ where they are (the controller switched on again
+    /// mid-ramp continues from there: no offset step).
+    pub fn cancel_ramp_out(&mut self) {
+        self.ramp = None;
+    }
+
+    /// One step of the ramp-out of period `dt` (s) with the current `contacts` (base frame,
+    /// m): the offsets follow α(t) = (α₀ + α̇₀ t) s(t/T) with the quintic
+    /// s(u) = 1 − (10u³ − 15u⁴ + 6u⁵), so α, α̇ start where they were and end at 0 with zero
+    /// rate and acceleration. Returns `true` once the ramp is over (offsets exactly 0).
+    pub fn step_ramp_out(&mut self, contacts: &[Vector3<f64>; 4], dt: f64) -> bool {
+        let Some(mut r) = self.ramp else {
+            if self.is_at_rest() {
+                self.out = [LegOffset::default(); 4];
+                return true;
+            }
+            self.start_ramp_out();
+            return self.step_ramp_out(contacts, dt);
+        };
+        r.t += dt;
+        let tt = self.limits.ramp_out_time;
+        let done = r.t >= tt;
+        let u = (r.t / tt).min(1.0);
+        let s = 1.0 - u * u * u * (10.0 - 15.0 * u + 6.0 * u * u);
+        let sd = -30.0 * u * u * (1.0 - u) * (1.0 - u) / tt;
+        let sdd = -60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (tt * tt);
+        for i in 0..4 {
+            for (ax, st) in [&mut self.roll[i], &mut self.pitch[i]].into_iter().enumerate() {
+                let (a0, ad0) = r.start[i][ax];
+                if done {
+                    *st = AxisState::default();
+                } else {
+                    let p = a0 + ad0 * r.t;
+                    st.alpha = p * s;
+                    st.alpha_dot = ad0 * s + p * sd;
+                    st.alpha_ddot = 2.0 * ad0 * sd + p * sdd;
+                }
+            }
+        }
+        self.ramp = if done { None } else { Some(r) };
+        self.frozen = [false; 2];
+        self.compute_offsets(contacts);
+        if done {
+            self.out = [LegOffset::default(); 4];
+            self.offset_clamped = [[false; 2]; 4];
+        }
+        done
     }
 
     /// Configuration of leg `i`.
@@ -184,12 +370,17 @@ impl AttitudeController {
         }
     }
 
-    /// Clears integrators, outputs and any trip (call on plugin start).
+    /// Clears integrators, outputs, saturation flags, a ramp-out and any trip (call on plugin
+    /// start).
     pub fn reset(&mut self) {
         self.roll = [AxisState::default(); 4];
         self.pitch = [AxisState::default(); 4];
         self.out = [LegOffset::default(); 4];
         self.trip = None;
+        self.leg_saturated = [[false; 2]; 4];
+        self.offset_clamped = [[false; 2]; 4];
+        self.frozen = [false; 2];
+        self.ramp = None;
     }
 
     /// The trip, if the safety limits were exceeded since the last reset.
@@ -215,7 +406,9 @@ impl AttitudeController {
     /// * `contacts`: current contact positions of the four legs in the base frame (m).
     ///
     /// Returns the trip if the safety limits are exceeded; then the offsets keep their last
-    /// value with zero rates and the integrators stop until [`reset`](Self::reset).
+    /// value with zero rates and the integrators stop until [`reset`](Self::reset) (or a
+    /// ramp-out, [`start_ramp_out`](Self::start_ramp_out)). The limits of
+    /// [`AttitudeLimits`] and the anti-windup apply (module doc).
     pub fn step(
         &mut self,
         orientation: &UnitQuaternion<f64>,
@@ -231,6 +424,24 @@ impl AttitudeController {
         if !(roll.is_finite() && pitch.is_finite() && omega.x.is_finite() && omega.y.is_finite()) {
             return Err(self.trip_with(AttitudeTrip::NonFinite));
         }
+        self.ramp = None;
+        // the direction each axis moves each leg's offset: Δz = s_r (d/2) sin α_r + s_p …
+        let mut sign = [[0.0; 2]; 4];
+        for (i, sg) in sign.iter_mut().enumerate() {
+            let cfg = self.legs[i];
+            let p = contacts[i];
+            sg[0] = if p.y >= contacts[cfg.roll_pair].y {
+                -1.0
+            } else {
+                1.0
+            };
+            sg[1] = if p.x >= contacts[cfg.pitch_pair].x {
+                1.0
+            } else {
+                -1.0
+            };
+        }
+        let mut acc = [[0.0; 2]; 4];
         for i in 0..4 {
             let cfg = self.legs[i];
             if roll.abs() > cfg.limits.max_angle {
@@ -254,9 +465,42 @@ impl AttitudeController {
                     value: a_pitch,
                 }));
             }
-            integrate(&mut self.roll[i], a_roll, dt);
-            integrate(&mut self.pitch[i], a_pitch, dt);
+            acc[i] = [a_roll, a_pitch];
         }
+        // anti-windup (conditional integration): hold an axis whose step would move some leg
+        // further in a direction it cannot go
+        let lim = self.limits;
+        let mut frozen = [false; 2];
+        for (ax, fr) in frozen.iter_mut().enumerate() {
+            for i in 0..4 {
+                let st = if ax == 0 { &self.roll[i] } else { &self.pitch[i] };
+                let rate = (st.alpha_dot + acc[i][ax] * dt).clamp(-lim.max_alpha_rate, lim.max_alpha_rate);
+                let dir = sign[i][ax] * rate;
+                let blocked_up = self.leg_saturated[i][0] || self.offset_clamped[i][0];
+                let blocked_down = self.leg_saturated[i][1] || self.offset_clamped[i][1];
+                if (dir > 0.0 && blocked_up) || (dir < 0.0 && blocked_down) {
+                    *fr = true;
+                }
+            }
+        }
+        self.frozen = frozen;
+        for i in 0..4 {
+            for (ax, st) in [&mut self.roll[i], &mut self.pitch[i]].into_iter().enumerate() {
+                if frozen[ax] {
+                    st.alpha_dot = 0.0;
+                    st.alpha_ddot = 0.0;
+                } else {
+                    integrate(st, acc[i][ax], dt, &lim);
+                }
+            }
+        }
+        self.compute_offsets(contacts);
+        Ok(&self.out)
+    }
+
+    /// Eq. 5.3–5.6 from the axis states, with the |Δz_tot| clamp (rates 0 at the clamp).
+    fn compute_offsets(&mut self, contacts: &[Vector3<f64>; 4]) {
+        let max = self.limits.max_offset;
         for i in 0..4 {
             let cfg = self.legs[i];
             let p = contacts[i];
@@ -270,13 +514,29 @@ impl AttitudeController {
             let r = axis_offset(half_dr, &self.roll[i]);
             let q = axis_offset(half_dp, &self.pitch[i]);
             // eq. 5.6
-            self.out[i] = LegOffset {
+            let mut o = LegOffset {
                 dz: sr * r.dz + sp * q.dz,
                 dz_dot: sr * r.dz_dot + sp * q.dz_dot,
                 dz_ddot: sr * r.dz_ddot + sp * q.dz_ddot,
             };
+            self.offset_clamped[i] = [false; 2];
+            if o.dz >= max {
+                o = LegOffset {
+                    dz: max,
+                    dz_dot: 0.0,
+                    dz_ddot: 0.0,
+                };
+                self.offset_clamped[i][0] = true;
+            } else if o.dz <= -max {
+                o = LegOffset {
+                    dz: -max,
+                    dz_dot: 0.0,
+                    dz_ddot: 0.0,
+                };
+                self.offset_clamped[i][1] = true;
+            }
+            self.out[i] = o;
         }
-        Ok(&self.out)
     }
 
     fn trip_with(&mut self, t: AttitudeTrip) -> AttitudeTrip {
@@ -289,11 +549,26 @@ impl AttitudeController {
     }
 }
 
-/// Semi-implicit Euler: α̇ += α̈ dt, α += α̇ dt.
-fn integrate(s: &mut AxisState, a: f64, dt: f64) {
+/// Semi-implicit Euler, α̇ += α̈ dt, α += α̇ dt, with |α̇| ≤ `max_alpha_rate` and
+/// |α| ≤ `max_alpha` (at the α clamp the outward rate and acceleration are zeroed).
+fn integrate(s: &mut AxisState, a: f64, dt: f64, lim: &AttitudeLimits) {
     s.alpha_ddot = a;
-    s.alpha_dot += a * dt;
+    let rate = s.alpha_dot + a * dt;
+    let clamped = rate.clamp(-lim.max_alpha_rate, lim.max_alpha_rate);
+    if clamped != rate {
+        s.alpha_ddot = 0.0;
+    }
+    s.alpha_dot = clamped;
     s.alpha += s.alpha_dot * dt;
+    if s.alpha.abs() >= lim.max_alpha {
+        s.alpha = s.alpha.clamp(-lim.max_alpha, lim.max_alpha);
+        if s.alpha_dot * s.alpha > 0.0 {
+            s.alpha_dot = 0.0;
+        }
+        if s.alpha_ddot * s.alpha > 0.0 {
+            s.alpha_ddot = 0.0;
+        }
+    }
 }
 
 #[cfg(test)]

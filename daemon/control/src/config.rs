@@ -11,6 +11,8 @@ use serde::Deserialize;
 use serde_yaml::{Mapping, Value};
 
 use crate::attitude::{AxisGains, LegAttitudeConfig, SafetyLimits};
+use crate::contact::ContactParams;
+use crate::limits::JointLimitParams;
 use crate::impedance::ImpedanceGains;
 use crate::joint_impedance::JointGainTable;
 use crate::omnisteering::DriveLimits;
@@ -97,8 +99,12 @@ pub struct StackProblem {
     pub path: PathBuf,
     /// `stack`: levels of task names.
     pub stack: Vec<Vec<String>>,
-    /// `constraints`: constraint task names (recorded, not enforced by the impedance law).
+    /// `constraints`: constraint task names. Those of `type: "JointLimits"` and
+    /// `type: "VelocityLimits"` switch on the soft joint limits of [`crate::limits`]
+    /// ([`StackProblem::joint_limits`], [`StackProblem::velocity_limits`]); others are recorded.
     pub constraints: Vec<String>,
+    /// The `type` of each constraint, same order as `constraints`.
+    pub constraint_types: Vec<String>,
     /// Interaction tasks of the first stack level, in stack order: (task key, definition).
     pub legs: Vec<(String, InteractionTask)>,
 }
@@ -124,14 +130,20 @@ impl StackProblem {
             }
             None => Vec::new(),
         };
+        let mut constraint_types = Vec::with_capacity(constraints.len());
         for c in &constraints {
-            if get(c).is_none() {
+            let Some(def) = get(c) else {
                 return Err(ConfigError::new(
                     path,
                     c,
                     "constraint named in `constraints` is not defined",
                 ));
-            }
+            };
+            let kind = def
+                .get(Value::String("type".into()))
+                .and_then(|v| v.as_str())
+                .ok_or_else(|| ConfigError::new(path, format!("{c}.type"), "missing"))?;
+            constraint_types.push(kind.to_string());
         }
         let level = stack
             .first()
@@ -169,8 +181,19 @@ impl StackProblem {
             path: path.to_path_buf(),
             stack,
             constraints,
+            constraint_types,
             legs,
         })
+    }
+
+    /// Whether a `JointLimits` constraint is listed: soft position limits on.
+    pub fn joint_limits(&self) -> bool {
+        self.constraint_types.iter().any(|t| t == "JointLimits")
+    }
+
+    /// Whether a `VelocityLimits` constraint is listed: soft velocity limits on.
+    pub fn velocity_limits(&self) -> bool {
+        self.constraint_types.iter().any(|t| t == "VelocityLimits")
     }
 
     /// Index of the leg whose distal link is `frame`.
@@ -445,6 +468,77 @@ pub struct SuspensionFile {
     pub joint_gains: Mapping,
     /// Wheel and steering controller.
     pub omnisteering: OmnisteeringEntry,
+    /// Contact detector and force rate of the contact estimate (defaults:
+    /// [`ContactParams::default`]).
+    #[serde(default)]
+    pub contact: ContactParams,
+    /// Soft joint limits (defaults: [`JointLimitParams::default`]).
+    #[serde(default)]
+    pub joint_limits: JointLimitParams,
+    /// Limits of the attitude command (defaults: [`AttitudeLimitsEntry::default`]).
+    #[serde(default)]
+    pub attitude_limits: AttitudeLimitsEntry,
+}
+
+/// `attitude_limits:` block of the suspension file: the clamps on α, α̇ and Δz of
+/// [`crate::attitude::AttitudeLimits`] as configured. Omitted values come from the legs'
+/// workspace when the controller starts (see [`crate::suspension`]).
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct AttitudeLimitsEntry {
+    /// Largest |Δz_tot| per leg, m; `None`: 90 % of the smallest room a leg has to stretch
+    /// below its start position (reach of its hip-pitch → contact chain minus its length at
+    /// start), at most 0.25 m.
+    pub max_offset: Option<f64>,
+    /// Largest |α| per axis, degrees; `None`: the smaller of the attitude file's
+    /// `Safety_limit.max_angle` and asin(max_offset / (d/2)) with the largest half lever arm.
+    pub max_alpha: Option<f64>,
+    /// Largest vertical speed of a leg's offset, m/s: |α̇| ≤ this / (d/2) (largest d/2).
+    pub max_offset_rate: f64,
+    /// Time the offsets take to ramp out when the controller is switched off, s.
+    pub ramp_out_time: f64,
+    /// A leg whose z tracking error exceeds this (m) is reported saturated to the
+    /// anti-windup (it cannot follow its offset that way).
+    pub saturation_error: f64,
+}
+
+impl Default for AttitudeLimitsEntry {
+    fn default() -> Self {
+        Self {
+            max_offset: None,
+            max_alpha: None,
+            max_offset_rate: 0.2,
+            ramp_out_time: 3.0,
+            saturation_error: 0.05,
+        }
+    }
+}
+
+impl AttitudeLimitsEntry {
+    /// Checks finite positive values; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = |v: f64, n: &str| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("attitude_limits.{n}: must be finite and > 0, got {v}"))
+            }
+        };
+        if let Some(v) = self.max_offset {
+            pos(v, "max_offset")?;
+        }
+        if let Some(v) = self.max_alpha {
+            pos(v, "max_alpha")?;
+            if v >= 90.0 {
+                return Err(format!(
+                    "attitude_limits.max_alpha: must be below 90 degrees, got {v}"
+                ));
+            }
+        }
+        pos(self.max_offset_rate, "max_offset_rate")?;
+        pos(self.ramp_out_time, "ramp_out_time")?;
+        pos(self.saturation_error, "saturation_error")
+    }
 }
 
 /// Everything the suspension controller needs, resolved and validated.
@@ -515,6 +609,15 @@ impl SuspensionFile {
             r.validate()
                 .map_err(|m| ConfigError::new(path, "regularisation", m))?;
         }
+        f.contact
+            .validate()
+            .map_err(|m| ConfigError::new(path, "contact", m))?;
+        f.joint_limits
+            .validate()
+            .map_err(|m| ConfigError::new(path, "joint_limits", m))?;
+        f.attitude_limits
+            .validate()
+            .map_err(|m| ConfigError::new(path, "attitude_limits", m))?;
         Ok(f)
     }
 }

@@ -14,8 +14,18 @@
 //! is the one consistent with eq. 3.25. The result does not depend on how the model
 //! parameterises the base velocity (world- or base-aligned), since the system is consistent and
 //! the minimum-norm solution is invariant to an invertible change of the six base rows.
+//!
+//! Limits the thesis leaves out (issue 11): the ground can only push, so the forces are
+//! non-negative — eq. 3.28 is solved over the legs in contact and a leg whose share comes out
+//! negative is dropped and the system solved again (an active-set non-negative least squares
+//! over at most four legs, allocation-free); and a leg that is not in contact (the
+//! [`ContactDetector`]: estimated from its force and its tracking error) is left out, so it
+//! carries no weight-support push. The force applied to each leg moves towards the new
+//! estimate at a bounded rate (N/s), so a leg leaving or regaining contact does not step the
+//! torques.
 
 use nalgebra::{DMatrix, DVector, Matrix6x4, Vector4, Vector6};
+use serde::Deserialize;
 
 use crate::ControlError;
 
@@ -25,10 +35,151 @@ const SVD_MAX_ITER: usize = 200;
 const PINV_RELATIVE_EPS: f64 = 1e-9;
 
 /// Estimates the four vertical contact forces and adds their torque (eq. 3.25–3.28, 3.21).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct ContactEstimator {
     a: Matrix6x4<f64>,
     fz: Vector4<f64>,
+    target: Vector4<f64>,
+    rate: f64,
+    primed: bool,
+}
+
+impl Default for ContactEstimator {
+    fn default() -> Self {
+        Self {
+            a: Matrix6x4::zeros(),
+            fz: Vector4::zeros(),
+            target: Vector4::zeros(),
+            rate: f64::INFINITY,
+            primed: false,
+        }
+    }
+}
+
+/// Thresholds of the contact detector (`contact:` block of the suspension file).
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContactParams {
+    /// A leg in contact is declared lifted when its contact has gone below its reference by
+    /// more than `lift_ratio · F_z / K_z` (m): that fraction of the stretch its own
+    /// weight-support push F_z would give against the leg stiffness K_z if nothing held the
+    /// wheel. On the ground the ground holds it and the stretch stays far smaller. Unitless.
+    pub lift_ratio: f64,
+    /// … and by at least this much (m): terrain a wheel reaches into is not a lift.
+    pub lift_error_min: f64,
+    /// … and at most this much (m): a leg stretched this far below its reference is lifted
+    /// whatever its force and stiffness.
+    pub lift_error_max: f64,
+    /// A lifted leg is back in contact when the ground pushes its contact above its reference
+    /// by this much (m).
+    pub touch_error: f64,
+    /// Largest rate of change of each applied contact force, N/s (a leg lifting or landing
+    /// hands its load over without a torque step).
+    pub force_rate: f64,
+}
+
+impl Default for ContactParams {
+    fn default() -> Self {
+        Self {
+            lift_ratio: 0.8,
+            lift_error_min: 0.03,
+            lift_error_max: 0.25,
+            touch_error: 0.005,
+            force_rate: 3000.0,
+        }
+    }
+}
+
+impl ContactParams {
+    /// Checks finite, positive and ordered values; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let pos = |v: f64, n: &str| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("contact.{n}: must be finite and > 0, got {v}"))
+            }
+        };
+        pos(self.lift_ratio, "lift_ratio")?;
+        pos(self.lift_error_min, "lift_error_min")?;
+        pos(self.lift_error_max, "lift_error_max")?;
+        pos(self.touch_error, "touch_error")?;
+        if !(self.force_rate > 0.0) {
+            return Err(format!(
+                "contact.force_rate: must be > 0 N/s, got {}",
+                self.force_rate
+            ));
+        }
+        if self.lift_error_max < self.lift_error_min {
+            return Err(format!(
+                "contact.lift_error_max ({}) is below contact.lift_error_min ({})",
+                self.lift_error_max, self.lift_error_min
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Per-leg contact state from the leg's force and tracking error, with hysteresis.
+///
+/// A leg in contact that the weight-support push stretches below its reference by more
+/// than `clamp(lift_ratio · F_z / K_z, lift_error_min, lift_error_max)` is lifted (nothing
+/// holds the wheel: the robot was lifted, or the ground fell away deeper than the leg's push
+/// reaches); a lifted leg gets no push, goes back to its reference, and is in contact again
+/// once the ground pushes it `touch_error` above its reference. The tracking error is the
+/// impedance error x̃_z = z_ref − z in the base frame (positive: the contact is below its
+/// reference).
+#[derive(Clone, Copy, Debug)]
+pub struct ContactDetector {
+    /// Thresholds.
+    pub params: ContactParams,
+    in_contact: [bool; 4],
+}
+
+impl ContactDetector {
+    /// Every leg starts in contact.
+    pub fn new(params: ContactParams) -> Self {
+        Self {
+            params,
+            in_contact: [true; 4],
+        }
+    }
+
+    /// Every leg in contact again (plugin start).
+    pub fn reset(&mut self) {
+        self.in_contact = [true; 4];
+    }
+
+    /// Current state per leg (`true`: in contact, carries its share of the weight).
+    pub fn in_contact(&self) -> [bool; 4] {
+        self.in_contact
+    }
+
+    /// Updates the state from each leg's applied force `fz` (N), tracking error `err_z` (m,
+    /// z_ref − z) and z stiffness `kz` (N/m). Non-finite inputs leave a leg's state as it is.
+    pub fn update(&mut self, fz: &Vector4<f64>, err_z: &[f64; 4], kz: &[f64; 4]) -> [bool; 4] {
+        let p = self.params;
+        for i in 0..4 {
+            let (f, e, k) = (fz[i], err_z[i], kz[i]);
+            if !(f.is_finite() && e.is_finite() && k.is_finite()) {
+                continue;
+            }
+            if self.in_contact[i] {
+                let stretch = if k > 0.0 {
+                    p.lift_ratio * f.max(0.0) / k
+                } else {
+                    p.lift_error_max
+                };
+                let threshold = stretch.max(p.lift_error_min).min(p.lift_error_max);
+                if e > threshold {
+                    self.in_contact[i] = false;
+                }
+            } else if e < -p.touch_error {
+                self.in_contact[i] = true;
+            }
+        }
+        self.in_contact
+    }
 }
 
 impl ContactEstimator {
@@ -47,6 +198,95 @@ impl ContactEstimator {
     /// [`add_contact_torque`]: Self::add_contact_torque
     pub fn clear(&mut self) {
         self.fz = Vector4::zeros();
+        self.target = Vector4::zeros();
+        self.primed = false;
+    }
+
+    /// Sets the largest rate of change of each applied force (N/s; `inf`: none) for
+    /// [`estimate_in_contact`](Self::estimate_in_contact) with a period.
+    pub fn set_force_rate(&mut self, rate: f64) {
+        self.rate = if rate > 0.0 { rate } else { f64::INFINITY };
+    }
+
+    /// The unconstrained target of the last [`estimate_in_contact`](Self::estimate_in_contact)
+    /// (N; before the rate limit).
+    pub fn target(&self) -> &Vector4<f64> {
+        &self.target
+    }
+
+    /// Eq. 3.27–3.28 over the legs with `in_contact[i]`, with non-negative forces: a leg
+    /// whose force comes out negative is dropped and the rest solved again (at most four
+    /// passes); legs not in contact get 0. The applied forces ([`forces`](Self::forces)) then
+    /// move towards that target by at most `force_rate · dt` (N) per call (the first call
+    /// after [`clear`](Self::clear) takes the target as it is). Arguments as
+    /// [`estimate`](Self::estimate). Allocation-free.
+    pub fn estimate_in_contact(
+        &mut self,
+        g_fb: &Vector6<f64>,
+        z_rows: &DMatrix<f64>,
+        in_contact: [bool; 4],
+        dt: f64,
+    ) -> Result<&Vector4<f64>, ControlError> {
+        if z_rows.nrows() != 4 || z_rows.ncols() < 6 {
+            return Err(ControlError::Dimension("contact z rows"));
+        }
+        let mut active = in_contact;
+        let mut f = Vector4::zeros();
+        for _pass in 0..4 {
+            if !active.iter().any(|a| *a) {
+                f = Vector4::zeros();
+                break;
+            }
+            // eq. 3.27 with the columns of the legs out of the set zeroed
+            for i in 0..4 {
+                for r in 0..6 {
+                    self.a[(r, i)] = if active[i] { z_rows[(i, r)] } else { 0.0 };
+                }
+            }
+            // eq. 3.28 (a zero column gets a zero force from the pseudo-inverse)
+            let svd = self
+                .a
+                .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
+                .ok_or(ControlError::NonFinite("contact Jacobian"))?;
+            let smax = svd.singular_values.max();
+            if !(smax > 0.0) {
+                f = Vector4::zeros();
+                break;
+            }
+            let pinv = svd
+                .pseudo_inverse(smax * PINV_RELATIVE_EPS)
+                .map_err(|_| ControlError::NonFinite("contact Jacobian"))?;
+            f = pinv * g_fb;
+            if !f.iter().all(|v| v.is_finite()) {
+                return Err(ControlError::NonFinite("contact forces"));
+            }
+            // drop the most negative leg and solve again; done when none is negative
+            let mut worst = None;
+            for i in 0..4 {
+                if active[i] && f[i] < 0.0 && worst.is_none_or(|w: usize| f[i] < f[w]) {
+                    worst = Some(i);
+                }
+            }
+            match worst {
+                Some(w) => active[w] = false,
+                None => break,
+            }
+        }
+        for i in 0..4 {
+            // the ground only pushes; legs out of the set carry nothing
+            f[i] = if active[i] { f[i].max(0.0) } else { 0.0 };
+        }
+        self.target = f;
+        if !self.primed || !(dt > 0.0) || !self.rate.is_finite() {
+            self.fz = f;
+            self.primed = true;
+        } else {
+            let step = self.rate * dt;
+            for i in 0..4 {
+                self.fz[i] += (f[i] - self.fz[i]).clamp(-step, step);
+            }
+        }
+        Ok(&self.fz)
     }
 
     /// Solves eq. 3.27–3.28 for F_z.
@@ -162,6 +402,96 @@ mod tests {
         e.add_contact_torque(&z, &mut tau).unwrap();
         // F_z = 10 N each; joint 6 needs −0.5·10 = −5 N·m
         assert!((tau[6] + 5.0).abs() < 1e-9, "{tau}");
+    }
+
+    #[test]
+    fn forces_are_never_negative() {
+        // COM far outside the front edge (x = 0.6 m > 0.35 m): the unconstrained split asks
+        // the rear legs to pull; constrained, they carry 0 and the front legs everything
+        // they can (the moment about the front edge cannot be balanced by pushing alone)
+        let (gfb, z) = quad((0.6, 0.0), 100.0);
+        let mut e = ContactEstimator::new();
+        let free = *e.estimate(&gfb, &z).unwrap();
+        assert!(free[2] < 0.0 && free[3] < 0.0, "{free}");
+        let f = *e.estimate_in_contact(&gfb, &z, [true; 4], 0.002).unwrap();
+        assert!(f.iter().all(|v| *v >= 0.0), "{f}");
+        assert_eq!((f[2], f[3]), (0.0, 0.0));
+        assert!(f[0] > 0.0 && (f[0] - f[1]).abs() < 1e-9, "{f}");
+        // inside the support polygon the constrained solution is the thesis's
+        let (gfb, z) = quad((0.07, 0.0), 100.0);
+        let mut e2 = ContactEstimator::new();
+        let a = *e2.estimate(&gfb, &z).unwrap();
+        let b = *e2.estimate_in_contact(&gfb, &z, [true; 4], 0.002).unwrap();
+        assert!((a - b).norm() < 1e-9, "{a} vs {b}");
+    }
+
+    #[test]
+    fn a_leg_out_of_contact_carries_nothing_and_the_rest_carry_the_weight() {
+        let (gfb, z) = quad((0.0, 0.0), 100.0);
+        let mut e = ContactEstimator::new();
+        e.set_force_rate(f64::INFINITY);
+        let f = *e
+            .estimate_in_contact(&gfb, &z, [true, false, true, true], 0.002)
+            .unwrap();
+        assert_eq!(f[1], 0.0);
+        // legs 0, 2, 3 with the COM centred, i.e. on the 0–3 diagonal: force and both
+        // moments balance only with legs 0 and 3 at m g / 2 each and leg 2 at 0
+        assert!((f[0] - 490.5).abs() < 1e-6 && (f[3] - 490.5).abs() < 1e-6, "{f}");
+        assert!(f[2].abs() < 1e-6, "{f}");
+        // nobody in contact: no force at all
+        let f = *e.estimate_in_contact(&gfb, &z, [false; 4], 0.002).unwrap();
+        assert_eq!(f, Vector4::zeros());
+    }
+
+    #[test]
+    fn applied_forces_move_at_the_configured_rate() {
+        let (gfb, z) = quad((0.0, 0.0), 100.0);
+        let mut e = ContactEstimator::new();
+        e.set_force_rate(1000.0); // N/s: 2 N per 2 ms
+        let f0 = *e.estimate_in_contact(&gfb, &z, [true; 4], 0.002).unwrap();
+        assert!((f0[0] - 245.25).abs() < 1e-9); // first call: the target as it is
+        let f1 = *e
+            .estimate_in_contact(&gfb, &z, [false, true, true, true], 0.002)
+            .unwrap();
+        assert!((f1[0] - 243.25).abs() < 1e-9, "{f1}");
+        for _ in 0..200 {
+            e.estimate_in_contact(&gfb, &z, [false, true, true, true], 0.002)
+                .unwrap();
+        }
+        assert_eq!(e.forces()[0], 0.0);
+    }
+
+    #[test]
+    fn detector_lifts_on_stretch_and_lands_on_compression() {
+        let mut d = ContactDetector::new(ContactParams::default());
+        let f = Vector4::new(287.0, 287.0, 287.0, 287.0);
+        let kz = [500.0; 4];
+        // on the ground: small errors either way keep contact
+        assert_eq!(d.update(&f, &[0.02, -0.01, 0.0, 0.1], &kz), [true; 4]);
+        // low stiffness: 0.8·287/500 = 0.459 m, capped at lift_error_max = 0.25 m
+        assert_eq!(d.update(&f, &[0.2, 0.0, 0.0, 0.0], &kz), [true; 4]);
+        assert_eq!(
+            d.update(&f, &[0.26, 0.0, 0.0, 0.0], &kz),
+            [false, true, true, true]
+        );
+        // stiff leg: 0.8·287/7000 = 0.0328 m
+        let kz_hi = [7000.0; 4];
+        assert_eq!(
+            d.update(&f, &[0.0, 0.034, 0.031, 0.0], &kz_hi),
+            [false, false, true, true]
+        );
+        // back at the reference: still lifted (no ground felt) …
+        assert!(!d.update(&f, &[0.0, 0.0, 0.0, 0.0], &kz)[0]);
+        // … until the ground pushes the contact above its reference
+        assert!(d.update(&f, &[-0.006, 0.0, 0.0, 0.0], &kz)[0]);
+        d.reset();
+        assert_eq!(d.in_contact(), [true; 4]);
+        assert!(ContactParams::default().validate().is_ok());
+        let bad = ContactParams {
+            lift_error_max: 0.01,
+            ..ContactParams::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("lift_error_max"));
     }
 
     #[test]

@@ -16,6 +16,7 @@ pub mod contact;
 pub mod damping;
 pub mod impedance;
 pub mod joint_impedance;
+pub mod limits;
 pub mod omnisteering;
 pub mod pose;
 pub mod regularised;

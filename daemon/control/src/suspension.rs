@@ -10,14 +10,23 @@
 //! (upper body) get joint impedance with gains from the `joint_gains` table, on top of the
 //! gravity torque of eq. 3.21: steering joints track the omnisteering angle, wheels its speed,
 //! the rest hold the posture they had at [`SuspensionController::start`].
+//!
+//! The limits the thesis's law leaves out (issue 11): the contact estimate is non-negative and
+//! skips legs the [`ContactDetector`] finds lifted; the stack's `JointLimits` /
+//! `VelocityLimits` constraints are soft limits in torque mode ([`JointLimitGuard`]); the
+//! attitude command is clamped with anti-windup and ramps out when switched off
+//! ([`crate::attitude`]); and each leg's orientation reference turns with its steering joint,
+//! so steering does not load the hip through the yaw stiffness (the steering joint is not part
+//! of the leg task, so its rotation is not an error of it).
 
 use chiron_model::{Data, FrameId, Model};
 use nalgebra::{DVector, Matrix6, Matrix6xX, UnitQuaternion, Vector3, Vector4, Vector6};
 
 use crate::ControlError;
-use crate::attitude::{AttitudeController, AttitudeTrip, AxisGains, LegOffset};
-use crate::config::SuspensionConfig;
-use crate::contact::ContactEstimator;
+use crate::attitude::{AttitudeController, AttitudeLimits, AttitudeTrip, AxisGains, LegOffset};
+use crate::config::{AttitudeLimitsEntry, SuspensionConfig};
+use crate::contact::{ContactDetector, ContactEstimator};
+use crate::limits::{JointBounds, JointLimitGuard};
 use crate::impedance::{CartesianImpedance, ImpedanceGains, LegKinematics, LegReference};
 use crate::joint_impedance::JointImpedance;
 use crate::omnisteering::{Omnisteering, WheelGeometry};
@@ -51,6 +60,8 @@ pub struct LegTelemetry {
     pub attitude: LegOffset,
     /// Current (filtered) reference position (m, base frame).
     pub reference: Vector3<f64>,
+    /// Whether the contact detector has the leg in contact (it carries weight-support push).
+    pub in_contact: bool,
 }
 
 /// Telemetry of the last cycle.
@@ -60,8 +71,15 @@ pub struct Telemetry {
     pub legs: [LegTelemetry; 4],
     /// Base roll and pitch measured by the attitude controller (rad).
     pub roll_pitch: (f64, f64),
-    /// Attitude trip, if any.
+    /// Attitude trip, if any. It latches until the attitude controller is reset (plugin
+    /// start) or switched off (its offsets then ramp out); the daemon's safe state keys on it.
     pub attitude_trip: Option<AttitudeTrip>,
+    /// Attitude axes (roll, pitch) held by the anti-windup this cycle.
+    pub attitude_frozen: [bool; 2],
+    /// The attitude offsets are ramping out (controller switched off).
+    pub attitude_ramping_out: bool,
+    /// Number of actuated joints inside a soft position or velocity limit zone this cycle.
+    pub joints_in_limit_zone: u32,
     /// Number of completed cycles since start.
     pub cycles: u64,
 }
@@ -69,6 +87,13 @@ pub struct Telemetry {
 struct Leg {
     contact: FrameId,
     steering_v: Option<usize>,
+    /// q index of the steering joint.
+    steering_q: Option<usize>,
+    /// Steering axis in the contact frame, and the steering angle at start (rad).
+    steer_axis: Vector3<f64>,
+    steer_q0: f64,
+    /// Actuated indices of the joints the leg task owns, chain order, and their child frames.
+    chain: Vec<(usize, FrameId)>,
     imp: CartesianImpedance,
     jac: Matrix6xX<f64>,
     target_gains: ImpedanceGains,
@@ -93,9 +118,14 @@ pub struct SuspensionController {
     world_jac: Matrix6xX<f64>,
     z_rows: nalgebra::DMatrix<f64>,
     contact: ContactEstimator,
+    detector: ContactDetector,
     contact_enabled: bool,
     attitude: AttitudeController,
     attitude_enabled: bool,
+    attitude_cfg: AttitudeLimitsEntry,
+    safety_max_angle: f64,
+    guard: JointLimitGuard,
+    follow_steering: bool,
     joints: JointImpedance,
     steering_slot: [Option<usize>; 4],
     wheel_slot: [Option<usize>; 4],
@@ -184,8 +214,12 @@ impl SuspensionController {
                 .wheels
                 .iter()
                 .find(|w| w.contact_frame == task.distal_link);
+            let mut steering_q = None;
             let steering_v = match w {
                 Some(w) => {
+                    steering_q = model
+                        .joint_index(&w.steering_joint)
+                        .map(|j| model.joints()[j].idx_q);
                     let sv = joint_v(model, &w.steering_joint)?;
                     let wv = joint_v(model, &w.wheel_joint)?;
                     steering_slot[i] = Some(sv - 6);
@@ -208,6 +242,10 @@ impl SuspensionController {
             legs.push(Leg {
                 contact,
                 steering_v,
+                steering_q,
+                steer_axis: Vector3::z(),
+                steer_q0: 0.0,
+                chain: Vec::new(),
                 imp: CartesianImpedance::new(nv, gains, reg),
                 jac: Matrix6xX::zeros(nv),
                 target_gains: gains,
@@ -226,11 +264,14 @@ impl SuspensionController {
             .map_err(|e| ControlError::Model(format!("model update: {e}")))?;
         let mut owned = vec![false; n_act];
         let mut jac = Matrix6xX::zeros(nv);
-        for leg in &legs {
+        for leg in &mut legs {
             data.relative_jacobian(model, base, leg.contact, &mut jac);
             for c in 6..nv {
                 if jac.column(c).iter().any(|v| *v != 0.0) && Some(c) != leg.steering_v {
                     owned[c - 6] = true;
+                    if let Some(j) = model.joints().iter().find(|j| j.idx_v == c) {
+                        leg.chain.push((c - 6, frame(model, &j.child_link)?));
+                    }
                 }
             }
         }
@@ -254,11 +295,42 @@ impl SuspensionController {
         let mut limiter = TorqueRateLimiter::new(n_act, cfg.file.torque_rate_limit);
         limiter.reset(&vec![0.0; n_act]);
         let mut effort_max = DVector::from_element(n_act, f64::INFINITY);
+        let mut bounds = vec![
+            JointBounds {
+                lower: f64::NEG_INFINITY,
+                upper: f64::INFINITY,
+                velocity: f64::INFINITY,
+                effort: 0.0,
+            };
+            n_act
+        ];
         for j in model.joints() {
             if j.idx_v >= 6 && j.effort.is_finite() && j.effort > 0.0 {
                 effort_max[j.idx_v - 6] = j.effort;
             }
+            if j.idx_v >= 6 {
+                bounds[j.idx_v - 6] = JointBounds {
+                    lower: j.lower,
+                    upper: j.upper,
+                    velocity: j.velocity,
+                    effort: j.effort,
+                };
+            }
         }
+        let guard = JointLimitGuard::new(
+            &bounds,
+            cfg.file.joint_limits,
+            cfg.stack.joint_limits(),
+            cfg.stack.velocity_limits(),
+        )
+        .map_err(ControlError::Model)?;
+        let mut contact = ContactEstimator::new();
+        contact.set_force_rate(cfg.file.contact.force_rate);
+        let safety_max_angle = cfg
+            .attitude_legs
+            .iter()
+            .map(|l| l.limits.max_angle)
+            .fold(f64::INFINITY, f64::min);
         Ok(Self {
             base,
             legs,
@@ -271,10 +343,15 @@ impl SuspensionController {
             minv_c: DVector::zeros(nv),
             world_jac: Matrix6xX::zeros(nv),
             z_rows: nalgebra::DMatrix::zeros(4, nv),
-            contact: ContactEstimator::new(),
+            contact,
+            detector: ContactDetector::new(cfg.file.contact),
             contact_enabled: true,
             attitude: AttitudeController::new(cfg.attitude_legs),
             attitude_enabled: cfg.file.attitude_enable,
+            attitude_cfg: cfg.file.attitude_limits,
+            safety_max_angle,
+            guard,
+            follow_steering: true,
             joints,
             steering_slot,
             wheel_slot,
@@ -308,6 +385,7 @@ impl SuspensionController {
         if q.len() != model.nq() {
             return Err(ControlError::Dimension("q"));
         }
+        let mut room = f64::INFINITY;
         for leg in &mut self.legs {
             let p = data.relative_pose(model, self.base, leg.contact);
             leg.start_pos = p.translation;
@@ -315,7 +393,38 @@ impl SuspensionController {
             leg.cur_pos = p.translation;
             leg.target_rot = p.quaternion();
             leg.cur_rot = leg.target_rot;
+            // the steering axis in the contact frame (constant: the contact is fixed below the
+            // steering joint) and the steering angle the reference orientation was taken at
+            if let (Some(sq), Some(sv)) = (leg.steering_q, leg.steering_v)
+                && let Some(j) = model.joints().iter().find(|j| j.idx_v == sv)
+                && let Some(cf) = model.frame_id(&j.child_link)
+            {
+                let axis_world = data.frame_pose(model, cf).rotation * j.axis;
+                let rc = data.frame_pose(model, leg.contact).rotation;
+                leg.steer_axis = rc.transpose() * axis_world;
+                leg.steer_q0 = q.get(sq).copied().unwrap_or(0.0);
+            }
+            // room to stretch: reach of the chain from its second joint to the contact
+            // minus its length now (the leg's workspace below its start position)
+            let mut first: Option<Vector3<f64>> = None;
+            let mut prev = Vector3::zeros();
+            let mut reach = 0.0;
+            let skip = if leg.chain.len() > 1 { 1 } else { 0 };
+            for (_, f) in leg.chain.iter().skip(skip) {
+                let x = data.relative_pose(model, self.base, *f).translation;
+                if first.is_some() {
+                    reach += (x - prev).norm();
+                } else {
+                    first = Some(x);
+                }
+                prev = x;
+            }
+            if let Some(x0) = first {
+                reach += (p.translation - prev).norm();
+                room = room.min(reach - (p.translation - x0).norm());
+            }
         }
+        self.apply_attitude_limits(room)?;
         self.joints.hold(&q[7..]);
         for v in &mut self.joints.qd_ref {
             *v = 0.0;
@@ -352,6 +461,8 @@ impl SuspensionController {
         }
         self.drive.halt();
         self.attitude.reset();
+        self.detector.reset();
+        self.contact.clear();
         match current_tau {
             Some(t) => {
                 self.limiter.reset(t);
@@ -362,6 +473,66 @@ impl SuspensionController {
         self.telemetry = Telemetry::default();
         self.started = true;
         Ok(())
+    }
+
+    /// Resolves the attitude limits (configured values, or the legs' workspace: `room`, m, is
+    /// the smallest stretch a leg has left below its start position) into the controller.
+    fn apply_attitude_limits(&mut self, room: f64) -> Result<(), ControlError> {
+        let c = self.attitude_cfg;
+        let max_offset = c.max_offset.unwrap_or_else(|| {
+            if room.is_finite() && room > 0.0 {
+                (0.9 * room).clamp(0.01, 0.25)
+            } else {
+                0.01
+            }
+        });
+        // largest half lever arm (eq. 5.3) over legs and axes at start
+        let mut half_d: f64 = 0.0;
+        for i in 0..4 {
+            let cfg = self.attitude.leg_config(i);
+            let p = self.legs[i].start_pos;
+            half_d = half_d
+                .max(0.5 * (p.y - self.legs[cfg.roll_pair].start_pos.y).abs())
+                .max(0.5 * (p.x - self.legs[cfg.pitch_pair].start_pos.x).abs());
+        }
+        let half_d = half_d.max(1e-3);
+        let max_alpha = match c.max_alpha {
+            Some(deg) => deg.to_radians(),
+            None => self
+                .safety_max_angle
+                .min((max_offset / half_d).min(1.0).asin()),
+        };
+        self.attitude
+            .set_limits(AttitudeLimits {
+                max_alpha,
+                max_alpha_rate: c.max_offset_rate / half_d,
+                max_offset,
+                ramp_out_time: c.ramp_out_time,
+            })
+            .map_err(ControlError::Model)
+    }
+
+    /// Whether each leg's orientation reference turns with its steering joint (`true`, the
+    /// default). `false` is the law before issue 11 — a fixed orientation reference, so the
+    /// yaw stiffness fights every steering angle through the hip — kept to measure the
+    /// difference.
+    pub fn set_reference_follows_steering(&mut self, on: bool) {
+        self.follow_steering = on;
+    }
+
+    /// The attitude controller (its integrator states, limits and flags).
+    pub fn attitude(&self) -> &AttitudeController {
+        &self.attitude
+    }
+
+    /// The contact detector (which legs are in contact).
+    pub fn contact_detector(&self) -> &ContactDetector {
+        &self.detector
+    }
+
+    /// The attitude limits in use (resolved at [`start`](Self::start)).
+    pub fn attitude_limits(&self) -> &AttitudeLimits {
+        self.attitude.limits()
     }
 
     /// Sets leg `leg`'s target gains (validated; reached through the gain filter).
@@ -423,11 +594,21 @@ impl SuspensionController {
         Ok(())
     }
 
-    /// Enables or disables the attitude controller (the thesis's `stab_control_enable`);
-    /// enabling resets its integrators and trip.
+    /// Enables or disables the attitude controller (the thesis's `stab_control_enable`).
+    /// Disabling ramps the offsets out over `attitude_limits.ramp_out_time` (no step);
+    /// enabling resets the integrators and trip, or, mid-ramp-out, continues from the current
+    /// command (no step either).
     pub fn set_attitude_enabled(&mut self, on: bool) {
         if on && !self.attitude_enabled {
-            self.attitude.reset();
+            if self.attitude.ramping_out() {
+                self.attitude.cancel_ramp_out();
+            } else {
+                self.attitude.reset();
+            }
+            self.telemetry.attitude_trip = None;
+        }
+        if !on && self.attitude_enabled {
+            self.attitude.start_ramp_out();
             self.telemetry.attitude_trip = None;
         }
         self.attitude_enabled = on;
@@ -520,6 +701,19 @@ impl SuspensionController {
                 .translation;
         }
         let mut offsets = [LegOffset::default(); 4];
+        // legs that cannot follow their offset (tracking error, a joint in its limit zone,
+        // both from the last cycle) hold the attitude integration that way (anti-windup)
+        let sat = self.attitude_cfg.saturation_error;
+        for i in 0..4 {
+            let e = self.telemetry.legs[i].pose_error[2];
+            let in_zone = self.legs[i].chain.iter().any(|(a, _)| self.guard.active(*a));
+            self.attitude
+                .set_leg_saturated(i, in_zone || e > sat, in_zone || e < -sat);
+        }
+        if !self.attitude_enabled && !self.attitude.is_at_rest() {
+            self.attitude.step_ramp_out(&contacts, self.period);
+            offsets = *self.attitude.offsets();
+        }
         if self.attitude_enabled {
             match self.attitude.step(
                 &input.imu_orientation,
@@ -535,6 +729,8 @@ impl SuspensionController {
             }
             self.telemetry.roll_pitch = self.attitude.measured;
         }
+        self.telemetry.attitude_frozen = self.attitude.frozen_axes();
+        self.telemetry.attitude_ramping_out = self.attitude.ramping_out();
         // legs (eq. 3.20)
         self.y.fill(0.0);
         for (i, leg) in self.legs.iter_mut().enumerate() {
@@ -581,9 +777,22 @@ impl SuspensionController {
             // still enters here (small: the ankle-yaw axis passes close to the contact point)
             let jd = relative_jdot_v(data, model, self.base, leg.contact);
             let off = offsets[i];
+            // the orientation reference turns with the steering joint (its rotation about
+            // its own axis, expressed in the contact frame, since the start)
+            let mut rot = leg.cur_rot.to_rotation_matrix().into_inner();
+            if self.follow_steering
+                && let Some(sq) = leg.steering_q
+                && let Some(qs) = input.q.get(sq)
+            {
+                let turn = nalgebra::Rotation3::from_axis_angle(
+                    &nalgebra::Unit::new_normalize(leg.steer_axis),
+                    qs - leg.steer_q0,
+                );
+                rot *= turn.matrix();
+            }
             let mut reference = LegReference {
                 position: leg.cur_pos,
-                rotation: leg.cur_rot.to_rotation_matrix().into_inner(),
+                rotation: rot,
                 velocity: Vector6::zeros(),
                 acceleration: Vector6::zeros(),
             };
@@ -622,13 +831,24 @@ impl SuspensionController {
                 }
             }
             let g_fb = Vector6::from_iterator(g.iter().take(6).copied());
-            self.contact.estimate(&g_fb, &self.z_rows)?;
+            let mut err_z = [0.0; 4];
+            let mut kz = [0.0; 4];
+            for i in 0..4 {
+                err_z[i] = self.telemetry.legs[i].pose_error[2];
+                kz[i] = self.legs[i].imp.gains.stiffness[2];
+            }
+            let in_contact = self.detector.update(self.contact.forces(), &err_z, &kz);
+            self.contact
+                .estimate_in_contact(&g_fb, &self.z_rows, in_contact, self.period)?;
             self.contact.add_contact_torque(&self.z_rows, &mut self.y)?;
         } else {
             self.contact.clear();
+            self.detector.reset();
         }
+        let in_contact = self.detector.in_contact();
         for i in 0..4 {
             self.telemetry.legs[i].contact_fz = self.contact.forces()[i];
+            self.telemetry.legs[i].in_contact = in_contact[i];
         }
         // omnisteering → joint references of steering and wheel joints
         let cmds = self
@@ -649,6 +869,10 @@ impl SuspensionController {
             tau[a] = g[6 + a] + self.y[6 + a];
         }
         self.joints.compute(&input.q[7..], &input.v[6..], tau);
+        // soft joint position / velocity limits (the stack's JointLimits / VelocityLimits)
+        self.guard.apply(&input.q[7..], &input.v[6..], tau);
+        self.telemetry.joints_in_limit_zone =
+            (0..self.n_act).filter(|a| self.guard.active(*a)).count() as u32;
         // the drives cannot exceed their effort limits: clamp first, so that the rate limiter
         // starts from the applied torque and reverses a saturated joint without first unwinding
         // an excess it never applied

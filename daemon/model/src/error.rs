@@ -111,6 +111,15 @@ pub enum ModelErrorKind {
         /// Which condition failed (not finite, not positive semi-definite, triangle inequality).
         reason: String,
     },
+    /// A joint's `<limit>` is unusable: `lower > upper`, or a NaN or negative effort or
+    /// velocity limit.
+    #[error("joint `{joint}` has an invalid limit: {reason}")]
+    BadLimit {
+        /// The joint.
+        joint: String,
+        /// What is wrong, with the values as written.
+        reason: String,
+    },
 }
 
 /// Why a state could not be read or applied (the `chirond model inspect` state file).

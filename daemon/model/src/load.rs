@@ -19,6 +19,46 @@ const KNOWN_JOINT_TYPES: [&str; 7] = [
     "spherical",
 ];
 
+/// Checks a moving joint's `<limit>`: `lower <= upper` (for revolute and prismatic joints;
+/// a NaN bound is read as "none"), and an effort and a velocity limit that are not NaN nor
+/// negative. Every consumer clamps positions to `[lower, upper]` and torques to
+/// `[-effort, effort]` (`f64::clamp` panics on inverted bounds), so an inverted or NaN limit
+/// is refused here, naming the joint, instead of panicking later.
+fn check_limits(raw: &urdf_rs::Joint) -> Result<(), ModelErrorKind> {
+    let bad = |reason: String| ModelErrorKind::BadLimit {
+        joint: raw.name.clone(),
+        reason,
+    };
+    let l = &raw.limit;
+    if matches!(raw.joint_type, JointType::Revolute | JointType::Prismatic)
+        && l.lower > l.upper
+    {
+        return Err(bad(format!(
+            "lower limit {} is above upper limit {}",
+            l.lower, l.upper
+        )));
+    }
+    if matches!(
+        raw.joint_type,
+        JointType::Fixed | JointType::Floating | JointType::Planar | JointType::Spherical
+    ) {
+        return Ok(());
+    }
+    if l.effort.is_nan() || l.effort < 0.0 {
+        return Err(bad(format!(
+            "effort limit {} must be >= 0 (0 or absent: no limit)",
+            l.effort
+        )));
+    }
+    if l.velocity.is_nan() || l.velocity < 0.0 {
+        return Err(bad(format!(
+            "velocity limit {} must be >= 0 (0 or absent: no limit)",
+            l.velocity
+        )));
+    }
+    Ok(())
+}
+
 /// Finds a top-level `<joint>` whose `type` is not a URDF joint type, so the error can name
 /// the joint (urdf-rs's own message names only the word). Returns `Ok(())` when the text
 /// is not well-formed XML: urdf-rs reports that better.
@@ -199,6 +239,7 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
         if o.xyz.iter().chain(o.rpy.iter()).any(|x| !x.is_finite()) {
             return Err(err(ModelErrorKind::BadOrigin(raw.name.clone())));
         }
+        check_limits(raw).map_err(err)?;
         let k = joints.len();
         if let Some(first) = parent_joint[child] {
             return Err(err(ModelErrorKind::MultipleParents {
@@ -529,4 +570,46 @@ fn finish(
         support,
         v_names,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::{LoadOptions, Model, ModelErrorKind};
+
+    fn one_joint(limit: &str) -> String {
+        format!(
+            r#"<robot name="r">
+            <link name="a"><inertial><mass value="1"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial></link>
+            <link name="b"><inertial><mass value="1"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial></link>
+            <joint name="knee" type="revolute"><parent link="a"/><child link="b"/>
+            <origin xyz="0 0 0.1" rpy="0 0 0"/><axis xyz="0 1 0"/>{limit}</joint></robot>"#
+        )
+    }
+
+    fn load(limit: &str) -> Result<Model, crate::ModelError> {
+        Model::from_urdf_str(&one_joint(limit), "inv.urdf", &LoadOptions::default())
+    }
+
+    #[test]
+    fn inverted_limits_are_refused_naming_the_joint() {
+        let e = load(r#"<limit lower="1.0" upper="-1.0" effort="10" velocity="1"/>"#)
+            .expect_err("lower > upper must be refused");
+        let msg = e.to_string();
+        assert!(
+            matches!(e.kind, ModelErrorKind::BadLimit { ref joint, .. } if joint == "knee"),
+            "{msg}"
+        );
+        assert!(
+            msg.starts_with("inv.urdf: ") && msg.contains("knee") && msg.contains("above"),
+            "{msg}"
+        );
+        let e = load(r#"<limit lower="-1" upper="1" effort="-5" velocity="1"/>"#).unwrap_err();
+        assert!(e.to_string().contains("effort"), "{e}");
+        let e = load(r#"<limit lower="-1" upper="1" effort="5" velocity="NaN"/>"#).unwrap_err();
+        assert!(e.to_string().contains("velocity"), "{e}");
+        // equal bounds (a locked joint) and ordinary ones load
+        let m = load(r#"<limit lower="0.5" upper="0.5" effort="10" velocity="1"/>"#).unwrap();
+        assert_eq!(m.joints()[0].lower, 0.5);
+        assert!(load(r#"<limit lower="-1" upper="1" effort="10" velocity="1"/>"#).is_ok());
+    }
 }
