@@ -105,12 +105,20 @@ pub fn build_plugins(
             "impedance_control" => {
                 let params: ImpedanceParams = parse_params(&pc.params).map_err(err)?;
                 let sc = params.load(config_dir(cfg)).map_err(err)?;
-                Box::new(ImpedanceControl::from_params(&robot.model, &sc, &params).map_err(err)?)
+                Box::new(
+                    ImpedanceControl::from_params(&robot.model, &sc, &params)
+                        .map_err(err)?
+                        .with_bounds(robot.operator_bounds),
+                )
             }
             "omnisteering" => {
                 let params: ImpedanceParams = parse_params(&pc.params).map_err(err)?;
                 let sc = params.load(config_dir(cfg)).map_err(err)?;
-                Box::new(OmniSteering::new(robot, &sc).map_err(err)?)
+                Box::new(
+                    OmniSteering::new(robot, &sc)
+                        .map_err(err)?
+                        .with_bounds(robot.operator_bounds),
+                )
             }
             other => {
                 return Err(cfg.error(

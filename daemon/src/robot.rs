@@ -22,6 +22,9 @@ pub struct RobotDescription {
     pub gains: Vec<(f64, f64)>,
     /// Homing position per joint, rad; `None` where the YAML has none (homing holds it).
     pub homing: Vec<Option<f64>>,
+    /// What an operator may request (`operator_bounds:` of the robot YAML; defaults where
+    /// the file has none).
+    pub operator_bounds: chiron_control::config::OperatorBounds,
 }
 
 impl RobotDescription {
@@ -55,6 +58,16 @@ impl RobotDescription {
             ),
         };
         let (gains, homing) = parse_robot_yaml(&yaml, &yaml_origin, &joints)?;
+        let operator_bounds = chiron_control::config::OperatorBounds::from_robot_yaml(
+            &yaml,
+            std::path::Path::new(&yaml_origin),
+        )
+        .map_err(|e| ConfigError {
+            file: yaml_origin.clone(),
+            line: 0,
+            field: e.field.clone(),
+            message: e.message.clone(),
+        })?;
         Ok(RobotDescription {
             model,
             urdf,
@@ -62,6 +75,7 @@ impl RobotDescription {
             joints,
             gains,
             homing,
+            operator_bounds,
         })
     }
 

@@ -25,6 +25,21 @@ motor_pd:
 motor_vel:
   j_wheel_*: [1]
 
+# What an operator may ask through the control service (chironctl set-stiffness, set-damping,
+# set-attitude-gains, drive, set-reference): requests outside are refused with a reason
+# naming the bound. Plausible for CENTAURO's drives; they cover the thesis's experiments
+# (Tables 4.1-4.3 stiffness, 0.10 m steps, K_p 0.8, zeta 0.7-1.0, 1 m/s on the rough field).
+operator_bounds:
+  reference_offset: [0.15, 0.15, 0.15]  # m, per axis, from the leg's start position
+  reference_step: 0.12                  # m, largest unfiltered jump of a reference
+  stiffness_linear: [0, 20000]          # N/m, x y z
+  stiffness_angular: [0, 5000]          # N*m/rad, roll pitch yaw
+  damping_ratio: [0, 2]
+  attitude_gain: [0, 5]                 # K_p, 1/s^2
+  attitude_damping: [0, 2]              # zeta
+  drive_linear_speed: 1.5               # m/s (wheels: 20 rad/s * 0.124 m = 2.48 m/s)
+  drive_angular_speed: 1.0              # rad/s
+
 # Homing: wheels under the hips spread diagonally (contact frames 0.81 m below the pelvis,
 # 0.35 m to each side), knees bent, torso straight, arms folded in front.
 q_init:

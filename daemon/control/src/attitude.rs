@@ -335,7 +335,10 @@ impl AttitudeController {
         let sd = -30.0 * u * u * (1.0 - u) * (1.0 - u) / tt;
         let sdd = -60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / (tt * tt);
         for i in 0..4 {
-            for (ax, st) in [&mut self.roll[i], &mut self.pitch[i]].into_iter().enumerate() {
+            for (ax, st) in [&mut self.roll[i], &mut self.pitch[i]]
+                .into_iter()
+                .enumerate()
+            {
                 let (a0, ad0) = r.start[i][ax];
                 if done {
                     *st = AxisState::default();
@@ -473,8 +476,13 @@ impl AttitudeController {
         let mut frozen = [false; 2];
         for (ax, fr) in frozen.iter_mut().enumerate() {
             for i in 0..4 {
-                let st = if ax == 0 { &self.roll[i] } else { &self.pitch[i] };
-                let rate = (st.alpha_dot + acc[i][ax] * dt).clamp(-lim.max_alpha_rate, lim.max_alpha_rate);
+                let st = if ax == 0 {
+                    &self.roll[i]
+                } else {
+                    &self.pitch[i]
+                };
+                let rate =
+                    (st.alpha_dot + acc[i][ax] * dt).clamp(-lim.max_alpha_rate, lim.max_alpha_rate);
                 let dir = sign[i][ax] * rate;
                 let blocked_up = self.leg_saturated[i][0] || self.offset_clamped[i][0];
                 let blocked_down = self.leg_saturated[i][1] || self.offset_clamped[i][1];
@@ -485,7 +493,10 @@ impl AttitudeController {
         }
         self.frozen = frozen;
         for i in 0..4 {
-            for (ax, st) in [&mut self.roll[i], &mut self.pitch[i]].into_iter().enumerate() {
+            for (ax, st) in [&mut self.roll[i], &mut self.pitch[i]]
+                .into_iter()
+                .enumerate()
+            {
                 if frozen[ax] {
                     st.alpha_dot = 0.0;
                     st.alpha_ddot = 0.0;

@@ -12,9 +12,9 @@ use serde_yaml::{Mapping, Value};
 
 use crate::attitude::{AxisGains, LegAttitudeConfig, SafetyLimits};
 use crate::contact::ContactParams;
-use crate::limits::JointLimitParams;
 use crate::impedance::ImpedanceGains;
 use crate::joint_impedance::JointGainTable;
+use crate::limits::JointLimitParams;
 use crate::omnisteering::DriveLimits;
 use crate::regularised::Regularisation;
 
@@ -521,7 +521,9 @@ impl AttitudeLimitsEntry {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(format!("attitude_limits.{n}: must be finite and > 0, got {v}"))
+                Err(format!(
+                    "attitude_limits.{n}: must be finite and > 0, got {v}"
+                ))
             }
         };
         if let Some(v) = self.max_offset {
@@ -622,6 +624,171 @@ impl SuspensionFile {
     }
 }
 
+/// What an operator may ask of a robot's controllers through the control service
+/// (`operator_bounds:` of the robot's YAML, e.g. `config/robots/centauro/centauro.yaml`).
+/// Requests outside are refused with a reason naming the bound. The defaults are plausible
+/// for CENTAURO's hardware and cover the thesis's experiments.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct OperatorBounds {
+    /// Largest |offset| of a leg's reference from its start position per axis x, y, z, m
+    /// (base frame).
+    pub reference_offset: [f64; 3],
+    /// Largest jump of a stepped reference (`step = true`: no reference filter), m (norm).
+    pub reference_step: f64,
+    /// Range [min, max] of the x, y, z leg stiffness, N/m.
+    pub stiffness_linear: [f64; 2],
+    /// Range [min, max] of the roll, pitch, yaw leg stiffness, N·m/rad.
+    pub stiffness_angular: [f64; 2],
+    /// Range [min, max] of every leg damping ratio (unitless).
+    pub damping_ratio: [f64; 2],
+    /// Range [min, max] of the attitude gain K_p, 1/s² (eq. 5.1).
+    pub attitude_gain: [f64; 2],
+    /// Range [min, max] of the attitude damping factor ζ (eq. 5.2).
+    pub attitude_damping: [f64; 2],
+    /// Largest commanded planar speed √(vx² + vy²), m/s.
+    pub drive_linear_speed: f64,
+    /// Largest commanded yaw rate |ωz|, rad/s.
+    pub drive_angular_speed: f64,
+}
+
+impl Default for OperatorBounds {
+    fn default() -> Self {
+        Self {
+            reference_offset: [0.15, 0.15, 0.15],
+            reference_step: 0.12,
+            stiffness_linear: [0.0, 20000.0],
+            stiffness_angular: [0.0, 5000.0],
+            damping_ratio: [0.0, 2.0],
+            attitude_gain: [0.0, 5.0],
+            attitude_damping: [0.0, 2.0],
+            drive_linear_speed: 1.5,
+            drive_angular_speed: 1.0,
+        }
+    }
+}
+
+fn within(v: f64, r: [f64; 2]) -> bool {
+    v >= r[0] && v <= r[1]
+}
+
+impl OperatorBounds {
+    /// Reads `operator_bounds:` from a robot YAML text (`origin` names it in errors);
+    /// missing: the defaults. Unknown keys, non-finite or negative values and inverted
+    /// ranges are errors naming the field.
+    pub fn from_robot_yaml(text: &str, origin: &Path) -> Result<Self, ConfigError> {
+        let doc: Value =
+            serde_yaml::from_str(text).map_err(|e| yaml_err(origin, "<document>", e))?;
+        let b = match doc.get("operator_bounds") {
+            None | Some(Value::Null) => Self::default(),
+            Some(v) => serde_yaml::from_value(v.clone())
+                .map_err(|e| yaml_err(origin, "operator_bounds", e))?,
+        };
+        b.validate()
+            .map_err(|(f, m)| ConfigError::new(origin, format!("operator_bounds.{f}"), m))?;
+        Ok(b)
+    }
+
+    /// Checks finite, non-negative values and ordered ranges: (field, message) on error.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let ranges = [
+            ("stiffness_linear", self.stiffness_linear),
+            ("stiffness_angular", self.stiffness_angular),
+            ("damping_ratio", self.damping_ratio),
+            ("attitude_gain", self.attitude_gain),
+            ("attitude_damping", self.attitude_damping),
+        ];
+        for (f, r) in ranges {
+            if !(r[0].is_finite() && r[1].is_finite() && r[0] >= 0.0 && r[0] <= r[1]) {
+                return Err((
+                    f,
+                    format!("must be [min, max] with 0 <= min <= max, got {r:?}"),
+                ));
+            }
+        }
+        let scalars = [
+            ("reference_step", self.reference_step),
+            ("drive_linear_speed", self.drive_linear_speed),
+            ("drive_angular_speed", self.drive_angular_speed),
+            ("reference_offset", self.reference_offset[0]),
+            ("reference_offset", self.reference_offset[1]),
+            ("reference_offset", self.reference_offset[2]),
+        ];
+        for (f, v) in scalars {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err((f, format!("must be finite and >= 0, got {v}")));
+            }
+        }
+        Ok(())
+    }
+
+    /// A leg stiffness request [x, y, z N/m, roll, pitch, yaw N·m/rad].
+    pub fn check_stiffness(&self, k: &[f64; 6]) -> Result<(), &'static str> {
+        if !k[..3].iter().all(|v| within(*v, self.stiffness_linear)) {
+            return Err("stiffness x/y/z outside operator_bounds.stiffness_linear (N/m)");
+        }
+        if !k[3..].iter().all(|v| within(*v, self.stiffness_angular)) {
+            return Err(
+                "stiffness roll/pitch/yaw outside operator_bounds.stiffness_angular (N·m/rad)",
+            );
+        }
+        Ok(())
+    }
+
+    /// A leg damping-ratio request.
+    pub fn check_damping(&self, z: &[f64; 6]) -> Result<(), &'static str> {
+        if !z.iter().all(|v| within(*v, self.damping_ratio)) {
+            return Err("damping ratio outside operator_bounds.damping_ratio");
+        }
+        Ok(())
+    }
+
+    /// An attitude-gain request [K_p roll, ζ roll, K_p pitch, ζ pitch].
+    pub fn check_attitude(&self, g: &[f64; 4]) -> Result<(), &'static str> {
+        if !(within(g[0], self.attitude_gain) && within(g[2], self.attitude_gain)) {
+            return Err("attitude gain outside operator_bounds.attitude_gain (1/s²)");
+        }
+        if !(within(g[1], self.attitude_damping) && within(g[3], self.attitude_damping)) {
+            return Err("attitude damping factor outside operator_bounds.attitude_damping");
+        }
+        Ok(())
+    }
+
+    /// A drive request (vx, vy m/s, ωz rad/s).
+    pub fn check_drive(&self, v: &[f64; 3]) -> Result<(), &'static str> {
+        if !(v[0].hypot(v[1]) <= self.drive_linear_speed) {
+            return Err("drive speed above operator_bounds.drive_linear_speed (m/s)");
+        }
+        if !(v[2].abs() <= self.drive_angular_speed) {
+            return Err("yaw rate above operator_bounds.drive_angular_speed (rad/s)");
+        }
+        Ok(())
+    }
+
+    /// A reference request: `offset` (m, from the start position), `current` the offset the
+    /// leg's reference has now, `step` whether it jumps there unfiltered.
+    pub fn check_reference(
+        &self,
+        offset: &[f64; 3],
+        current: &[f64; 3],
+        step: bool,
+    ) -> Result<(), &'static str> {
+        if !(0..3).all(|k| offset[k].abs() <= self.reference_offset[k]) {
+            return Err("reference offset outside operator_bounds.reference_offset (m per axis)");
+        }
+        if step {
+            let d = (0..3)
+                .map(|k| (offset[k] - current[k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            if !(d <= self.reference_step) {
+                return Err("reference step above operator_bounds.reference_step (m)");
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Parses a `motor_pd`-style mapping (`name_or_glob: [kp, kd]`) in file order.
 pub fn gain_table(map: &Mapping, path: &Path, field: &str) -> Result<JointGainTable, ConfigError> {
     let mut rows = Vec::new();
@@ -719,6 +886,89 @@ impl SuspensionConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn operator_bounds_default_parse_and_refuse_naming_the_bound() {
+        let p = Path::new("robot.yaml");
+        let b = OperatorBounds::from_robot_yaml("motor_pd: {}\n", p).unwrap();
+        assert_eq!(b, OperatorBounds::default());
+        let b = OperatorBounds::from_robot_yaml(
+            "operator_bounds:\n  drive_linear_speed: 0.5\n  stiffness_linear: [100, 12000]\n",
+            p,
+        )
+        .unwrap();
+        assert_eq!(b.drive_linear_speed, 0.5);
+        assert!(b.check_drive(&[0.4, 0.0, 0.0]).is_ok());
+        assert!(
+            b.check_drive(&[0.4, 0.4, 0.0])
+                .unwrap_err()
+                .contains("drive_linear_speed")
+        );
+        assert!(b.check_drive(&[f64::NAN, 0.0, 0.0]).is_err());
+        assert!(
+            b.check_drive(&[0.0, 0.0, 2.0])
+                .unwrap_err()
+                .contains("drive_angular_speed")
+        );
+        let k = [10000.0, 10000.0, 500.0, 2000.0, 2000.0, 2000.0];
+        assert!(b.check_stiffness(&k).is_ok());
+        let mut hi = k;
+        hi[2] = 50.0;
+        assert!(
+            b.check_stiffness(&hi)
+                .unwrap_err()
+                .contains("stiffness_linear")
+        );
+        hi = k;
+        hi[5] = 1e5;
+        assert!(
+            b.check_stiffness(&hi)
+                .unwrap_err()
+                .contains("stiffness_angular")
+        );
+        assert!(b.check_damping(&[0.7; 6]).is_ok());
+        assert!(
+            b.check_damping(&[3.0; 6])
+                .unwrap_err()
+                .contains("damping_ratio")
+        );
+        assert!(b.check_attitude(&[0.8, 0.7, 0.8, 0.7]).is_ok());
+        assert!(
+            b.check_attitude(&[50.0, 0.7, 0.8, 0.7])
+                .unwrap_err()
+                .contains("attitude_gain")
+        );
+        assert!(
+            b.check_attitude(&[0.8, 9.0, 0.8, 0.7])
+                .unwrap_err()
+                .contains("attitude_damping")
+        );
+        // the thesis's 0.10 m step is allowed; a 0.2 m step or a 0.5 m offset is not
+        assert!(
+            b.check_reference(&[0.0, 0.0, 0.10], &[0.0; 3], true)
+                .is_ok()
+        );
+        assert!(
+            b.check_reference(&[0.0, 0.0, 0.14], &[0.0, 0.0, -0.06], true)
+                .unwrap_err()
+                .contains("reference_step")
+        );
+        assert!(
+            b.check_reference(&[0.0, 0.0, 0.14], &[0.0, 0.0, -0.06], false)
+                .is_ok()
+        );
+        assert!(
+            b.check_reference(&[0.0, 0.0, 0.5], &[0.0; 3], false)
+                .unwrap_err()
+                .contains("reference_offset")
+        );
+        // bad files name the field
+        let e = OperatorBounds::from_robot_yaml("operator_bounds:\n  damping_ratio: [2, 1]\n", p)
+            .unwrap_err();
+        assert_eq!(e.field, "operator_bounds.damping_ratio");
+        let e = OperatorBounds::from_robot_yaml("operator_bounds:\n  speed: 1\n", p).unwrap_err();
+        assert!(e.message.contains("speed"), "{e}");
+    }
 
     #[test]
     fn errors_name_file_and_field() {

@@ -436,7 +436,10 @@ mod tests {
         assert_eq!(f[1], 0.0);
         // legs 0, 2, 3 with the COM centred, i.e. on the 0–3 diagonal: force and both
         // moments balance only with legs 0 and 3 at m g / 2 each and leg 2 at 0
-        assert!((f[0] - 490.5).abs() < 1e-6 && (f[3] - 490.5).abs() < 1e-6, "{f}");
+        assert!(
+            (f[0] - 490.5).abs() < 1e-6 && (f[3] - 490.5).abs() < 1e-6,
+            "{f}"
+        );
         assert!(f[2].abs() < 1e-6, "{f}");
         // nobody in contact: no force at all
         let f = *e.estimate_in_contact(&gfb, &z, [false; 4], 0.002).unwrap();

@@ -139,7 +139,11 @@ impl JointLimitGuard {
                 b: k * params.damping_time,
                 v_soft,
                 v_band: 0.1 * b.velocity,
-                kv: if vel { b.effort / (0.1 * b.velocity) } else { 0.0 },
+                kv: if vel {
+                    b.effort / (0.1 * b.velocity)
+                } else {
+                    0.0
+                },
                 position: pos,
                 velocity: vel,
             });
@@ -232,8 +236,8 @@ mod tests {
 
     #[test]
     fn no_effect_away_from_the_limits() {
-        let mut g = JointLimitGuard::new(&[knee()], JointLimitParams::default(), true, true)
-            .unwrap();
+        let mut g =
+            JointLimitGuard::new(&[knee()], JointLimitParams::default(), true, true).unwrap();
         let mut tau = [123.0];
         g.apply(&[1.0], &[2.0], &mut tau);
         assert_eq!(tau[0], 123.0);
@@ -242,8 +246,8 @@ mod tests {
 
     #[test]
     fn inside_the_zone_the_push_fades_and_a_spring_repels() {
-        let mut g = JointLimitGuard::new(&[knee()], JointLimitParams::default(), true, true)
-            .unwrap();
+        let mut g =
+            JointLimitGuard::new(&[knee()], JointLimitParams::default(), true, true).unwrap();
         // halfway into the 0.1 rad zone below 2.4 rad, pushed up with 200 N·m, at rest:
         // 200·0.5 − (304/0.1)·0.05 = 100 − 152 = −52 N·m
         let mut tau = [200.0];
@@ -254,7 +258,11 @@ mod tests {
         let mut tau = [-50.0];
         g.apply(&[2.35], &[1.0], &mut tau);
         let k = 3040.0;
-        assert!((tau[0] - (-50.0 - k * 0.05 - k * 0.05)).abs() < 1e-9, "{}", tau[0]);
+        assert!(
+            (tau[0] - (-50.0 - k * 0.05 - k * 0.05)).abs() < 1e-9,
+            "{}",
+            tau[0]
+        );
         // lower limit mirrors
         let mut tau = [-200.0];
         g.apply(&[-2.35], &[0.0], &mut tau);
@@ -293,8 +301,8 @@ mod tests {
     #[test]
     fn switches_and_bad_limits() {
         // JointLimits off: nothing near the position limit
-        let mut g = JointLimitGuard::new(&[knee()], JointLimitParams::default(), false, true)
-            .unwrap();
+        let mut g =
+            JointLimitGuard::new(&[knee()], JointLimitParams::default(), false, true).unwrap();
         let mut tau = [200.0];
         g.apply(&[2.39], &[0.0], &mut tau);
         assert_eq!(tau[0], 200.0);
@@ -317,8 +325,8 @@ mod tests {
             velocity: 20.0,
             effort: 0.0,
         };
-        let mut g = JointLimitGuard::new(&[wheel], JointLimitParams::default(), true, true)
-            .unwrap();
+        let mut g =
+            JointLimitGuard::new(&[wheel], JointLimitParams::default(), true, true).unwrap();
         let mut tau = [5.0];
         g.apply(&[1e6], &[100.0], &mut tau);
         assert_eq!(tau[0], 5.0);

@@ -26,9 +26,9 @@ use crate::ControlError;
 use crate::attitude::{AttitudeController, AttitudeLimits, AttitudeTrip, AxisGains, LegOffset};
 use crate::config::{AttitudeLimitsEntry, SuspensionConfig};
 use crate::contact::{ContactDetector, ContactEstimator};
-use crate::limits::{JointBounds, JointLimitGuard};
 use crate::impedance::{CartesianImpedance, ImpedanceGains, LegKinematics, LegReference};
 use crate::joint_impedance::JointImpedance;
+use crate::limits::{JointBounds, JointLimitGuard};
 use crate::omnisteering::{Omnisteering, WheelGeometry};
 use crate::smoothing::{FirstOrderFilter, TorqueRateLimiter};
 
@@ -584,6 +584,12 @@ impl SuspensionController {
         self.set_leg_reference(leg, start + offset, None)
     }
 
+    /// Leg `leg`'s current (filtered) reference as an offset from its start position (m,
+    /// base frame, without the attitude offset).
+    pub fn leg_reference_offset(&self, leg: usize) -> Option<Vector3<f64>> {
+        self.legs.get(leg).map(|l| l.cur_pos - l.start_pos)
+    }
+
     /// Like [`SuspensionController::set_leg_offset`], but the reference jumps there at once
     /// instead of through the reference filter: the step of a step-response test (§4.1,
     /// Fig. 4.1–4.2).
@@ -706,7 +712,10 @@ impl SuspensionController {
         let sat = self.attitude_cfg.saturation_error;
         for i in 0..4 {
             let e = self.telemetry.legs[i].pose_error[2];
-            let in_zone = self.legs[i].chain.iter().any(|(a, _)| self.guard.active(*a));
+            let in_zone = self.legs[i]
+                .chain
+                .iter()
+                .any(|(a, _)| self.guard.active(*a));
             self.attitude
                 .set_leg_saturated(i, in_zone || e > sat, in_zone || e < -sat);
         }

@@ -97,7 +97,11 @@ fn saturated_legs_on_a_slope_keep_alpha_and_offsets_within_their_clamps() {
             let (ro, pi) = r.ctrl.attitude().axis_states(i);
             amax = amax.max(ro.alpha.abs()).max(pi.alpha.abs());
             dzmax = dzmax.max(t.legs[i].attitude.dz.abs());
-            assert!(pi.alpha.abs() <= lim.max_alpha + 1e-12, "alpha {}", pi.alpha);
+            assert!(
+                pi.alpha.abs() <= lim.max_alpha + 1e-12,
+                "alpha {}",
+                pi.alpha
+            );
             assert!(pi.alpha_dot.abs() <= lim.max_alpha_rate + 1e-12);
             assert!(t.legs[i].attitude.dz.abs() <= lim.max_offset + 1e-12);
         }
@@ -257,7 +261,11 @@ fn a_lifted_leg_gets_no_weight_support_push() {
         cycle(&mut r, UnitQuaternion::identity(), Vector3::zeros());
     }
     assert!(r.ctrl.telemetry().legs[0].in_contact);
-    assert!(r.ctrl.contact_forces()[0] > 50.0, "{}", r.ctrl.contact_forces());
+    assert!(
+        r.ctrl.contact_forces()[0] > 50.0,
+        "{}",
+        r.ctrl.contact_forces()
+    );
 }
 
 /// A joint placed in its limit zone gets a torque away from the limit, whatever the law asks.
@@ -280,7 +288,10 @@ fn a_joint_in_its_limit_zone_is_pushed_back() {
     // the joint impedance holds it where it is (no torque from it); the soft limit pushes
     // it back with k·d = (147 / 0.1)·0.07 ≈ 103 N·m
     let t = r.tau[a];
-    eprintln!("torso_yaw {:.3} rad (upper {upper}): tau {t:.2} N·m", r.q[iq]);
+    eprintln!(
+        "torso_yaw {:.3} rad (upper {upper}): tau {t:.2} N·m",
+        r.q[iq]
+    );
     assert!(t < -90.0, "{t}");
     assert!(r.ctrl.telemetry().joints_in_limit_zone >= 1);
     // moving towards the limit is damped on top

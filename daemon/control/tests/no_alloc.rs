@@ -64,8 +64,18 @@ fn thousand_full_cycles_allocate_nothing() {
     ALLOCS.store(0, Ordering::SeqCst);
 
     let mut ok = 0usize;
+    let mut lifted = false;
+    let mut ramped = false;
     COUNTING.store(true, Ordering::SeqCst);
     for k in 0..1000 {
+        // issue 11 paths: a leg found lifted (its reference 0.3 m above it: the detector's
+        // stretch test) and the attitude ramp-out after switching it off
+        if k == 300 {
+            let _ = ctrl.step_leg_offset(1, Vector3::new(0.0, 0.0, 0.3));
+        }
+        if k == 600 {
+            ctrl.set_attitude_enabled(false);
+        }
         let s = (k as f64 * 0.01).sin();
         for i in 7..q.len() {
             q[i] = q0[i] + 1e-3 * s;
@@ -84,6 +94,8 @@ fn thousand_full_cycles_allocate_nothing() {
         {
             ok += 1;
         }
+        lifted |= !ctrl.telemetry().legs[1].in_contact;
+        ramped |= ctrl.telemetry().attitude_ramping_out;
     }
     COUNTING.store(false, Ordering::SeqCst);
     let n = ALLOCS.load(Ordering::SeqCst);
@@ -91,4 +103,6 @@ fn thousand_full_cycles_allocate_nothing() {
     assert_eq!(n, 0, "{n} allocations in 1000 cycles");
     assert!(ctrl.telemetry().attitude_trip.is_none());
     assert!(tau.iter().all(|t| t.is_finite()));
+    assert!(lifted, "the lifted-leg path did not run");
+    assert!(ramped, "the ramp-out path did not run");
 }

@@ -30,9 +30,7 @@ fn check_limits(raw: &urdf_rs::Joint) -> Result<(), ModelErrorKind> {
         reason,
     };
     let l = &raw.limit;
-    if matches!(raw.joint_type, JointType::Revolute | JointType::Prismatic)
-        && l.lower > l.upper
-    {
+    if matches!(raw.joint_type, JointType::Revolute | JointType::Prismatic) && l.lower > l.upper {
         return Err(bad(format!(
             "lower limit {} is above upper limit {}",
             l.lower, l.upper

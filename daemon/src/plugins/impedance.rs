@@ -15,10 +15,14 @@
 //!
 //! An attitude safety-limit trip is a [`RunError::SafetyTrip`]: the daemon stops every plugin
 //! and answers with safe damping commands (its fault state).
+//!
+//! Operator requests (stiffness, damping, attitude gains, drive, reference offsets and steps)
+//! are checked against the robot's [`OperatorBounds`] (`operator_bounds:` of its YAML) and
+//! refused with a reason naming the bound.
 
 use crate::plugin::{CycleInput, Dynamics, Plugin, PluginRequest, RunError};
 use chiron_control::attitude::AxisGains;
-use chiron_control::config::{Stiffness, SuspensionConfig};
+use chiron_control::config::{OperatorBounds, Stiffness, SuspensionConfig};
 use chiron_control::suspension::{self, SuspensionController};
 use chiron_ipc_types::{JointMode, JointSetpoint, MAX_LEGS, Telemetry};
 use chiron_model::Model;
@@ -144,6 +148,7 @@ impl ImpedanceParams {
 pub struct ImpedanceControl {
     ctrl: SuspensionController,
     attitude_enabled: bool,
+    bounds: OperatorBounds,
     tau: Vec<f64>,
     start_tau: Vec<f64>,
 }
@@ -161,6 +166,7 @@ impl ImpedanceControl {
         let mut p = ImpedanceControl {
             ctrl,
             attitude_enabled,
+            bounds: OperatorBounds::default(),
             tau: vec![0.0; n],
             start_tau: vec![0.0; n],
         };
@@ -180,6 +186,13 @@ impl ImpedanceControl {
         let mut p = Self::new(model, cfg, attitude)?;
         p.set_contact_estimate_enabled(params.contact_estimate_enable.unwrap_or(true));
         Ok(p)
+    }
+
+    /// Sets the operator bounds requests are checked against (the robot's
+    /// `operator_bounds`; [`OperatorBounds::default`] until set).
+    pub fn with_bounds(mut self, bounds: OperatorBounds) -> Self {
+        self.bounds = bounds;
+        self
     }
 
     /// Contact-force estimate and its torque on or off (see
@@ -250,6 +263,9 @@ impl Plugin for ImpedanceControl {
     fn handle(&mut self, request: &PluginRequest) -> Option<Result<(), &'static str>> {
         let r = match *request {
             PluginRequest::SetStiffness { leg, values } => match self.ctrl.leg_gains(leg) {
+                Some(_) if self.bounds.check_stiffness(&values).is_err() => {
+                    self.bounds.check_stiffness(&values)
+                }
                 Some(mut g) => {
                     for (k, v) in values.iter().enumerate() {
                         g.stiffness[k] = *v;
@@ -261,6 +277,9 @@ impl Plugin for ImpedanceControl {
                 None => Err("no such leg"),
             },
             PluginRequest::SetDamping { leg, values } => match self.ctrl.leg_gains(leg) {
+                Some(_) if self.bounds.check_damping(&values).is_err() => {
+                    self.bounds.check_damping(&values)
+                }
                 Some(mut g) => {
                     for (k, v) in values.iter().enumerate() {
                         g.damping_ratio[k] = *v;
@@ -271,24 +290,35 @@ impl Plugin for ImpedanceControl {
                 }
                 None => Err("no such leg"),
             },
-            PluginRequest::SetAttitudeGains { values } => self
-                .ctrl
-                .set_attitude_gains(
-                    AxisGains {
-                        kp: values[0],
-                        zeta: values[1],
-                    },
-                    AxisGains {
-                        kp: values[2],
-                        zeta: values[3],
-                    },
-                )
-                .map_err(|_| "invalid attitude gains"),
-            PluginRequest::SetDrive { values } => self
-                .ctrl
-                .set_drive_velocity(values[0], values[1], values[2])
-                .map_err(|_| "invalid velocity"),
+            PluginRequest::SetAttitudeGains { values } => {
+                self.bounds.check_attitude(&values).and_then(|()| {
+                    self.ctrl
+                        .set_attitude_gains(
+                            AxisGains {
+                                kp: values[0],
+                                zeta: values[1],
+                            },
+                            AxisGains {
+                                kp: values[2],
+                                zeta: values[3],
+                            },
+                        )
+                        .map_err(|_| "invalid attitude gains")
+                })
+            }
+            PluginRequest::SetDrive { values } => self.bounds.check_drive(&values).and_then(|()| {
+                self.ctrl
+                    .set_drive_velocity(values[0], values[1], values[2])
+                    .map_err(|_| "invalid velocity")
+            }),
             PluginRequest::SetReferenceOffset { leg, values, step } => {
+                let current = match self.ctrl.leg_reference_offset(leg) {
+                    Some(c) => [c.x, c.y, c.z],
+                    None => return Some(Err("no such leg")),
+                };
+                if let Err(e) = self.bounds.check_reference(&values, &current, step) {
+                    return Some(Err(e));
+                }
                 let offset = Vector3::new(values[0], values[1], values[2]);
                 if step {
                     self.ctrl.step_leg_offset(leg, offset)
@@ -309,6 +339,10 @@ impl Plugin for ImpedanceControl {
     fn telemetry(&self, out: &mut Telemetry) {
         let t = self.ctrl.telemetry();
         out.base_roll_pitch = [t.roll_pitch.0, t.roll_pitch.1];
+        // the integrated attitude command α (eq. 5.1), roll and pitch (every leg's integrator
+        // is the same with the shared gains: leg 1's)
+        let (ar, ap) = self.ctrl.attitude().axis_states(0);
+        out.attitude_command = [ar.alpha, ap.alpha];
         for (i, leg) in t.legs.iter().enumerate().take(MAX_LEGS) {
             let o = &mut out.legs[i];
             for k in 0..6 {

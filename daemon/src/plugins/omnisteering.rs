@@ -8,7 +8,7 @@
 
 use crate::plugin::{CycleInput, Dynamics, Plugin, PluginRequest, RunError};
 use crate::robot::RobotDescription;
-use chiron_control::config::SuspensionConfig;
+use chiron_control::config::{OperatorBounds, SuspensionConfig};
 use chiron_control::omnisteering::{Omnisteering, WheelGeometry};
 use chiron_ipc_types::{JointMode, JointSetpoint, MAX_JOINTS};
 use chiron_model::nalgebra::Matrix6xX;
@@ -31,9 +31,17 @@ pub struct OmniSteering {
     n: usize,
     gains: [(f64, f64); MAX_JOINTS],
     hold: [f64; MAX_JOINTS],
+    bounds: OperatorBounds,
 }
 
 impl OmniSteering {
+    /// Sets the operator bounds drive requests are checked against (the robot's
+    /// `operator_bounds`; [`OperatorBounds::default`] until set).
+    pub fn with_bounds(mut self, bounds: OperatorBounds) -> Self {
+        self.bounds = bounds;
+        self
+    }
+
     /// Initialises from the robot and the suspension configuration's `omnisteering` block.
     pub fn new(robot: &RobotDescription, cfg: &SuspensionConfig) -> Result<Self, String> {
         let model = &robot.model;
@@ -77,6 +85,7 @@ impl OmniSteering {
         let mut gains = [(0.0, 0.0); MAX_JOINTS];
         gains[..n].copy_from_slice(&robot.gains[..n]);
         Ok(OmniSteering {
+            bounds: OperatorBounds::default(),
             drive,
             wheels,
             base: model.base_frame(),
@@ -162,11 +171,13 @@ impl Plugin for OmniSteering {
 
     fn handle(&mut self, request: &PluginRequest) -> Option<Result<(), &'static str>> {
         match *request {
-            PluginRequest::SetDrive { values } => Some(
-                self.drive
-                    .set_velocity(values[0], values[1], values[2])
-                    .map_err(|_| "invalid velocity"),
-            ),
+            PluginRequest::SetDrive { values } => {
+                Some(self.bounds.check_drive(&values).and_then(|()| {
+                    self.drive
+                        .set_velocity(values[0], values[1], values[2])
+                        .map_err(|_| "invalid velocity")
+                }))
+            }
             _ => None,
         }
     }
