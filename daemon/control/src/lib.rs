@@ -17,6 +17,7 @@ pub mod damping;
 pub mod fault_injection;
 pub mod impedance;
 pub mod joint_impedance;
+pub mod limits;
 pub mod omnisteering;
 pub mod pose;
 pub mod regularised;
