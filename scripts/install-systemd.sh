@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Installs the release binaries into /usr/local/bin, the default configuration into
-# /etc/chiron (kept if present) and the unit files into /etc/systemd/system, then reloads systemd.
+# /etc/chiron (kept if present) and the unit files into /etc/systemd/system, creates the system
+# user and group `chiron` the units run as (idempotent: kept if present), then reloads systemd.
+# Operators: `usermod -aG chiron USER` lets USER run chironctl against the daemon.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -13,7 +15,16 @@ done
 if [[ -f .deps/mujoco/lib/libmujoco.so.3.17.0 ]]; then
     install -d /usr/local/lib/chiron && cp -a .deps/mujoco/lib/libmujoco.so* /usr/local/lib/chiron/
 fi
+# The daemon and the HALs run as this user (see README "Users and permissions"); no login, no home.
+getent group chiron >/dev/null || groupadd --system chiron
+if ! getent passwd chiron >/dev/null; then
+    useradd --system --gid chiron --no-create-home --home-dir /nonexistent \
+        --shell /usr/sbin/nologin --comment "Chiron control daemon" chiron
+fi
 install -d /etc/chiron
 [[ -f /etc/chiron/chirond.yaml ]] || install -m 0644 config/chirond/chirond.yaml /etc/chiron/chirond.yaml
 install -m 0644 config/systemd/*.service config/systemd/*.target /etc/systemd/system/
+# chironctl finds the daemon's control socket through this variable (login shells).
+install -d /etc/profile.d
+printf 'export CHIRON_CONTROL_SOCKET=/run/chiron/control.sock\n' >/etc/profile.d/chiron.sh
 systemctl daemon-reload 2>/dev/null || echo "install-systemd: systemd is not running here; units installed, reload skipped"

@@ -343,6 +343,32 @@ fn systemd_analyze_verify_accepts_the_unit_files() {
         out.status.success() && ours.is_empty(),
         "systemd-analyze verify failed:\n{stderr}"
     );
+    // Least privilege (README "Users and permissions"): every service's exposure, as systemd
+    // rates it offline, is at most 3.0 of 10 (9.6 "UNSAFE" when the units ran as root).
+    for unit in units
+        .iter()
+        .filter(|u| u.extension().is_some_and(|e| e == "service"))
+    {
+        let out = std::process::Command::new("systemd-analyze")
+            .args(["security", "--offline=true"])
+            .arg(unit)
+            .env("SYSTEMD_LOG_LEVEL", "warning")
+            .output()
+            .expect("systemd-analyze security");
+        let text = String::from_utf8_lossy(&out.stdout);
+        let line = text
+            .lines()
+            .find(|l| l.contains("Overall exposure level"))
+            .unwrap_or_else(|| panic!("no exposure figure for {}:\n{text}", unit.display()));
+        let exposure: f64 = line
+            .rsplit(':')
+            .next()
+            .and_then(|t| t.split_whitespace().next())
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("cannot read the exposure in: {line}"));
+        eprintln!("{}: exposure {exposure}", unit.display());
+        assert!(exposure <= 3.0, "{line}\n{text}");
+    }
 }
 
 #[test]
