@@ -5,12 +5,14 @@
 //! and publishes one command echoing the state's sequence. The main thread ([`daemon`]) does
 //! everything that may block or allocate: histograms ([`stats`]), status, systemd
 //! ([`notify`]), signals and logs. Configuration: [`config`]; robot and joint mapping:
-//! [`robot`]; iceoryx2 ports: [`ports`]; RT/non-RT shared counters: [`shared`].
+//! [`robot`]; iceoryx2 ports: [`ports`]; RT/non-RT shared counters: [`shared`]; the control
+//! socket for operators of other users: [`operator`].
 
 pub mod config;
 pub mod control;
 pub mod daemon;
 pub mod notify;
+pub mod operator;
 pub mod plugin;
 pub mod plugins;
 pub mod ports;

@@ -23,7 +23,7 @@ pub fn apply(req: &RtRequest) -> Vec<String> {
         let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
         if rc != 0 {
             warnings.push(format!(
-                "mlockall failed ({}); page faults may delay cycles",
+                "mlockall failed ({}; needs CAP_IPC_LOCK or a large enough RLIMIT_MEMLOCK); page faults may delay cycles",
                 std::io::Error::last_os_error()
             ));
         }
@@ -50,7 +50,7 @@ pub fn apply(req: &RtRequest) -> Vec<String> {
             unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
         if rc != 0 {
             warnings.push(format!(
-                "cannot set SCHED_FIFO priority {prio} ({}); running with normal scheduling",
+                "cannot set SCHED_FIFO priority {prio} ({}; needs CAP_SYS_NICE or RLIMIT_RTPRIO >= {prio}); running with normal scheduling",
                 std::io::Error::from_raw_os_error(rc)
             ));
         }

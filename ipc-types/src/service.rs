@@ -52,18 +52,119 @@ fn fail(name: &str, e: impl std::fmt::Debug) -> OpenError {
     }
 }
 
+/// Environment variable naming the directory iceoryx2 keeps its node and service files and its
+/// sockets in (iceoryx2's `global.root-path`), e.g. `/run/chiron/iceoryx2` under systemd. Unset:
+/// iceoryx2's own configuration lookup and defaults (`/tmp/iceoryx2`).
+///
+/// Every Chiron process that must meet the daemon (HAL, daemon, monitors) needs the same value.
+/// When it is set, iceoryx2's shared-memory names also get the prefix [`IPC_ROOT_SHM_PREFIX`]
+/// instead of iceoryx2's `iox2_`, so a Chiron installation never shares iceoryx2's global
+/// management segment with other iceoryx2 users on the machine.
+pub const IPC_ROOT_ENV: &str = "CHIRON_IPC_ROOT";
+
+/// iceoryx2's file prefix (`global.prefix`: shared memory in `/dev/shm` has no directory, so
+/// only its name separates installations) when [`IPC_ROOT_ENV`] is set.
+pub const IPC_ROOT_SHM_PREFIX: &str = "chiron_";
+
+/// The iceoryx2 configuration Chiron's nodes use when [`IPC_ROOT_ENV`] is set: iceoryx2's
+/// defaults with that root path and [`IPC_ROOT_SHM_PREFIX`]. `Ok(None)`: not set.
+///
+/// iceoryx2 0.10 has no run-time knob for file permissions: its files and shared memory are
+/// owner-only (0600/0400, directories 0750), so only processes of the user that created them
+/// can use them (see README "Users and permissions"). The root path's own directory decides
+/// who can even look.
+pub fn ipc_config() -> Result<Option<&'static Config>, OpenError> {
+    static CONFIG: std::sync::OnceLock<Result<Option<Config>, String>> = std::sync::OnceLock::new();
+    let made = CONFIG.get_or_init(|| {
+        let Some(root) = std::env::var_os(IPC_ROOT_ENV) else {
+            return Ok(None);
+        };
+        let root = root
+            .into_string()
+            .map_err(|r| format!("{IPC_ROOT_ENV}={r:?} is not UTF-8"))?;
+        if !root.starts_with('/') {
+            return Err(format!("{IPC_ROOT_ENV}='{root}' must be an absolute path"));
+        }
+        let with_slash = if root.ends_with('/') {
+            root.clone()
+        } else {
+            format!("{root}/")
+        };
+        let path = Path::new(with_slash.as_bytes())
+            .map_err(|e| format!("{IPC_ROOT_ENV}='{root}' is not a valid path ({e:?})"))?;
+        let mut cfg = Config::default();
+        cfg.global.set_root_path(&path);
+        cfg.global.prefix = FileName::new(IPC_ROOT_SHM_PREFIX.as_bytes())
+            .map_err(|e| format!("bad iceoryx2 prefix ({e:?})"))?;
+        Ok(Some(cfg))
+    });
+    match made {
+        Ok(c) => Ok(c.as_ref()),
+        Err(e) => Err(OpenError {
+            service: IPC_ROOT_ENV.to_string(),
+            reason: e.clone(),
+        }),
+    }
+}
+
+/// Checks that this process may use the iceoryx2 root path `root` (its parent must be
+/// searchable and writable, or the directory itself exist and be so), and says in plain words
+/// why not: iceoryx2 only reports "insufficient permissions" for a file deep inside.
+fn check_root_access(root: &str) -> Result<(), String> {
+    let dir = std::path::Path::new(root);
+    let probe = if dir.exists() {
+        dir
+    } else {
+        match dir.parent() {
+            Some(p) => p,
+            None => return Ok(()),
+        }
+    };
+    // The parent of a not-yet-created root path must exist: iceoryx2 creates one level only
+    // reliably, and a typo should not silently create a tree elsewhere.
+    let c = std::ffi::CString::new(probe.as_os_str().as_encoded_bytes())
+        .map_err(|_| format!("{root}: path contains a NUL byte"))?;
+    // SAFETY: a valid NUL-terminated path; access(2) only reads it.
+    let rc = unsafe { libc::access(c.as_ptr(), libc::R_OK | libc::W_OK | libc::X_OK) };
+    if rc == 0 {
+        return Ok(());
+    }
+    let err = std::io::Error::last_os_error();
+    // SAFETY: getuid never fails.
+    let uid = unsafe { libc::getuid() };
+    Err(format!(
+        "the iceoryx2 root path {root} ({IPC_ROOT_ENV}) is not usable by uid {uid}: {}: {err}. \
+         Chiron's shared memory belongs to the user chirond and the HALs run as (user chiron \
+         under systemd); other users reach the daemon only through its control socket, as \
+         members of group chiron",
+        probe.display()
+    ))
+}
+
 /// Creates a node with iceoryx2's own signal handling disabled (signal-hook owns SIGINT/SIGTERM).
-/// Creating a node also removes the resources of dead nodes (a killed peer).
+/// Creating a node also removes the resources of dead nodes (a killed peer). With
+/// [`IPC_ROOT_ENV`] set, the node uses that root path ([`ipc_config`]); a root path this
+/// process may not use is refused here with a message naming the path and the user.
 pub fn create_node(name: &str) -> Result<Node<Ipc>, OpenError> {
     // iceoryx2 warns on every start that it runs on its built-in defaults (Chiron ships no
     // iceoryx2.toml on purpose); keep its log to errors unless IOX2_LOG_LEVEL says otherwise.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let node_name = NodeName::new(name).map_err(|e| fail(name, e))?;
-    NodeBuilder::new()
+    let builder = NodeBuilder::new()
         .name(&node_name)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Ipc>()
-        .map_err(|e| fail(name, e))
+        .signal_handling_mode(SignalHandlingMode::Disabled);
+    let builder = match ipc_config()? {
+        Some(cfg) => {
+            let root = cfg.global.root_path().to_string();
+            check_root_access(root.trim_end_matches('/')).map_err(|reason| OpenError {
+                service: name.to_string(),
+                reason,
+            })?;
+            builder.config(cfg)
+        }
+        None => builder,
+    };
+    builder.create::<Ipc>().map_err(|e| fail(name, e))
 }
 
 /// Quality of service of a publish-subscribe service (always with safe overflow: a slow or

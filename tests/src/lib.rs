@@ -115,6 +115,9 @@ impl Proc {
             .env("CHIRON_SERVICE_PREFIX", prefix)
             .env("RUST_LOG", "info")
             .env_remove("NOTIFY_SOCKET")
+            // An installation's settings (README "Users and permissions") must not leak in.
+            .env_remove("CHIRON_CONTROL_SOCKET")
+            .env_remove("CHIRON_IPC_ROOT")
             .stdin(Stdio::null())
             .stdout(std::fs::File::create(&stdout).expect("stdout file"))
             .stderr(std::fs::File::create(&stderr).expect("stderr file"));

@@ -19,6 +19,11 @@ struct Cli {
     /// iceoryx2 service prefix of the daemon (also CHIRON_SERVICE_PREFIX).
     #[arg(long, global = true, env = PREFIX_ENV, default_value = DEFAULT_PREFIX)]
     service_prefix: String,
+    /// chirond's control socket (also CHIRON_CONTROL_SOCKET; `/run/chiron/control.sock` under
+    /// systemd): talk to the daemon through it, as a member of group chiron, instead of over
+    /// iceoryx2 (which only the daemon's own user can use). Status and requests only.
+    #[arg(long, global = true, env = chiron_daemon::operator::SOCKET_ENV)]
+    socket: Option<PathBuf>,
     /// Print machine-readable JSON.
     #[arg(long, global = true)]
     json: bool,
@@ -223,8 +228,15 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
         cli.at
     );
     req.apply_at_s = cli.at;
-    let (ok, text, applied_at_s) =
-        request(&names, &req, Duration::from_secs_f64(cli.timeout.max(0.1)))?;
+    let timeout = Duration::from_secs_f64(cli.timeout.max(0.1));
+    let (ok, text, applied_at_s) = match cli.socket.as_deref().filter(|p| !p.as_os_str().is_empty())
+    {
+        Some(path) => {
+            let a = chiron_daemon::operator::request(path, &req, timeout)?;
+            (a.ok, a.text, a.applied_at_s)
+        }
+        None => request(&names, &req, timeout)?,
+    };
     if !ok {
         if cli.json {
             println!("{}", serde_json::json!({"ok": false, "reason": text}));

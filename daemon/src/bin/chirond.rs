@@ -148,7 +148,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command.unwrap_or(Command::Run) {
         Command::Run => {
             let cfg = load_config(&cli.config)?;
-            let summary = chiron_daemon::daemon::run(cfg, ServiceNames::new(&cli.service_prefix))?;
+            let names = ServiceNames::new(&cli.service_prefix);
+            // Operators of other users (group chiron) reach the control service through this
+            // socket; iceoryx2's own files are owner-only (see `operator`).
+            let _socket = chiron_daemon::operator::OperatorSocket::from_env(&names)?;
+            let summary = chiron_daemon::daemon::run(cfg, names)?;
             println!("{}", summary.to_json());
             Ok(ExitCode::SUCCESS)
         }

@@ -1,0 +1,540 @@
+//! Least privilege (issue 19), as the systemd units set it up, without systemd: throw-away
+//! users and a group (useradd/groupadd, removed at the end even when an assertion fails), and
+//! `setpriv` giving each process what the unit gives it (`User=`, `AmbientCapabilities=` /
+//! `CapabilityBoundingSet=CAP_SYS_NICE CAP_IPC_LOCK`, `NoNewPrivileges=yes`), a runtime
+//! directory owned by the service user with mode 0750 (`RuntimeDirectory=`), the iceoryx2 root
+//! path inside it (`CHIRON_IPC_ROOT`) and the daemon's control socket (`CHIRON_CONTROL_SOCKET`).
+//!
+//! * the daemon and the dummy HAL, both as the service user, run the loop (RT thread on
+//!   SCHED_FIFO through the capability alone);
+//! * an operator in the group gets the status and changes a stiffness through `chironctl`
+//!   (checked in the daemon's telemetry), and is refused an invalid one with the reason;
+//! * neither the operator nor a third user can read the state, publish a command or open
+//!   iceoryx2's shared memory; the third user cannot send requests either; each gets a clear
+//!   error;
+//! * the daemon without the RT capabilities says so once and still runs.
+//!
+//! Needs root (useradd, setpriv); otherwise each test prints that it did NOT run, and why.
+
+use chiron_system_tests::{Proc, Scratch, bin, unique_prefix};
+use std::os::unix::fs::{MetadataExt, PermissionsExt};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+const SECOND: Duration = Duration::from_secs(1);
+const CAPS: &str = "+sys_nice,+ipc_lock";
+
+/// Says on the terminal (past the test harness's capture) that a test did not run.
+fn not_run(test: &str, why: &str) {
+    let text = format!("\nprivilege test {test} NOT RUN here: {why}\n");
+    eprint!("{text}");
+    // SAFETY: write(2) of a valid buffer to stderr; the harness captures only print macros.
+    unsafe { libc::write(2, text.as_ptr().cast(), text.len()) };
+}
+
+/// Why this machine cannot run the tests, if it cannot.
+fn cannot_run() -> Option<String> {
+    // SAFETY: geteuid never fails.
+    if unsafe { libc::geteuid() } != 0 {
+        return Some("needs root (creates users and groups, switches to them with setpriv)".into());
+    }
+    for tool in [
+        "useradd", "userdel", "groupadd", "groupdel", "setpriv", "prlimit",
+    ] {
+        let found = Command::new("sh")
+            .args(["-c", &format!("command -v {tool}")])
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false);
+        if !found {
+            return Some(format!("{tool} is not installed"));
+        }
+    }
+    None
+}
+
+static N: AtomicU32 = AtomicU32::new(0);
+
+/// Throw-away accounts: a group, the service user (primary group = the group), an operator
+/// (member of the group) and an outsider. Removed on drop, with their leftover shared memory.
+struct Accounts {
+    group: String,
+    service: String,
+    operator: String,
+    outsider: String,
+}
+
+fn run_ok(cmd: &str, args: &[&str]) {
+    let out = Command::new(cmd).args(args).output().expect(cmd);
+    assert!(
+        out.status.success(),
+        "{cmd} {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn uid_of(user: &str) -> u32 {
+    let out = Command::new("id").args(["-u", user]).output().unwrap();
+    String::from_utf8_lossy(&out.stdout).trim().parse().unwrap()
+}
+
+impl Accounts {
+    fn create() -> Accounts {
+        let tag = format!(
+            "{}{}",
+            std::process::id() % 100_000,
+            N.fetch_add(1, Ordering::Relaxed)
+        );
+        let a = Accounts {
+            group: format!("chxg{tag}"),
+            service: format!("chxs{tag}"),
+            operator: format!("chxo{tag}"),
+            outsider: format!("chxx{tag}"),
+        };
+        // Created one by one so that Drop removes whatever exists if a later step fails.
+        run_ok("groupadd", &["--system", &a.group]);
+        let nologin = "/usr/sbin/nologin";
+        for (user, extra) in [
+            (&a.service, vec!["-g", a.group.as_str()]),
+            (&a.operator, vec!["-g", "nogroup", "-G", a.group.as_str()]),
+            (&a.outsider, vec!["-g", "nogroup"]),
+        ] {
+            let mut args = vec!["--system", "-M", "-N", "-d", "/nonexistent", "-s", nologin];
+            args.extend(extra);
+            args.push(user);
+            run_ok("useradd", &args);
+        }
+        a
+    }
+
+    /// `setpriv` arguments that run a command as `user` with its groups, optionally with the
+    /// units' capabilities, always with no_new_privs.
+    fn as_user(user: &str, caps: bool) -> Vec<String> {
+        let mut v = vec![
+            format!("--reuid={user}"),
+            format!("--regid={}", primary_group(user)),
+            "--init-groups".to_string(),
+        ];
+        if caps {
+            v.push(format!("--inh-caps={CAPS}"));
+            v.push(format!("--ambient-caps={CAPS}"));
+            v.push(format!("--bounding-set=-all,{CAPS}"));
+        } else {
+            v.push("--bounding-set=-all".into());
+        }
+        v.push("--no-new-privs".into());
+        v
+    }
+}
+
+fn primary_group(user: &str) -> String {
+    let out = Command::new("id").args(["-gn", user]).output().unwrap();
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
+impl Drop for Accounts {
+    fn drop(&mut self) {
+        // The test's processes are gone by now: every Proc is declared after the Accounts (so
+        // dropped, and killed, first) and the other commands ran to completion.
+        for u in [&self.service, &self.operator, &self.outsider] {
+            let uid = Command::new("id")
+                .args(["-u", u])
+                .output()
+                .ok()
+                .and_then(|o| {
+                    String::from_utf8_lossy(&o.stdout)
+                        .trim()
+                        .parse::<u32>()
+                        .ok()
+                });
+            if let Some(uid) = uid {
+                // All of them, the global management segment too: iceoryx2 names it after
+                // the root path (a hash of it), which is this test's own.
+                for f in shm_files_of(uid) {
+                    let _ = std::fs::remove_file(f);
+                }
+            }
+            let _ = Command::new("userdel").arg(u).output();
+        }
+        let _ = Command::new("groupdel").arg(&self.group).output();
+    }
+}
+
+/// Files in /dev/shm owned by `uid`.
+fn shm_files_of(uid: u32) -> Vec<PathBuf> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .filter(|e| e.metadata().map(|m| m.uid() == uid).unwrap_or(false))
+                .map(|e| e.path())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// One installation: the runtime directory (0750, service user and group), the iceoryx2 root
+/// path and the control socket inside it, a daemon configuration.
+struct Install {
+    dir: Scratch,
+    run: PathBuf,
+    prefix: String,
+    config: String,
+}
+
+impl Install {
+    fn new(name: &str, acc: &Accounts) -> Install {
+        let dir = Scratch::new(name);
+        // Scratch folders are created 0755 by root: the users reach the configuration and
+        // their output files; the runtime directory below is what protects the installation.
+        std::fs::set_permissions(&dir.0, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let run = dir.0.join("run");
+        std::fs::create_dir(&run).unwrap();
+        run_ok(
+            "chown",
+            &[
+                &format!("{}:{}", acc.service, acc.group),
+                run.to_str().unwrap(),
+            ],
+        );
+        std::fs::set_permissions(&run, std::fs::Permissions::from_mode(0o750)).unwrap();
+        let config = dir.0.join("chirond.yaml");
+        std::fs::write(
+            &config,
+            "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, params: {stiffness: low, stab_control_enable: 0}}\n",
+        )
+        .unwrap();
+        std::fs::set_permissions(&config, std::fs::Permissions::from_mode(0o644)).unwrap();
+        Install {
+            dir,
+            run,
+            prefix: unique_prefix(name),
+            config: config.display().to_string(),
+        }
+    }
+
+    fn ipc_root(&self) -> String {
+        self.run.join("iceoryx2").display().to_string()
+    }
+
+    fn socket(&self) -> String {
+        self.run.join("control.sock").display().to_string()
+    }
+
+    /// Environment of every process of this installation.
+    fn env(&self) -> Vec<(&'static str, String)> {
+        vec![
+            ("CHIRON_IPC_ROOT", self.ipc_root()),
+            ("CHIRON_SERVICE_PREFIX", self.prefix.clone()),
+        ]
+    }
+
+    /// Starts `binary args` as `user` through setpriv (and `prlimit` first, if given).
+    fn start(
+        &self,
+        name: &str,
+        user: &str,
+        caps: bool,
+        binary: &Path,
+        args: &[&str],
+        extra_env: &[(&str, String)],
+    ) -> Proc {
+        let mut argv: Vec<String> = vec![
+            // No RT rlimits: only the capabilities may give SCHED_FIFO / mlockall.
+            "--rtprio=0:0".into(),
+            "--memlock=65536:65536".into(),
+            "setpriv".into(),
+        ];
+        argv.extend(Accounts::as_user(user, caps));
+        argv.push("--".into());
+        argv.push(binary.display().to_string());
+        argv.extend(args.iter().map(|a| a.to_string()));
+        let argv_ref: Vec<&str> = argv.iter().map(String::as_str).collect();
+        let mut env = self.env();
+        env.extend(extra_env.iter().map(|(k, v)| (*k, v.clone())));
+        let env_ref: Vec<(&str, &str)> = env.iter().map(|(k, v)| (*k, v.as_str())).collect();
+        Proc::start(
+            name,
+            Path::new("/usr/bin/prlimit"),
+            &argv_ref,
+            &self.prefix,
+            &env_ref,
+            &self.dir.0,
+        )
+    }
+
+    /// Runs `program args` as `user` (no capabilities) to completion: (exit code, stdout, stderr).
+    fn run_as(
+        &self,
+        user: &str,
+        program: &Path,
+        args: &[&str],
+        socket: bool,
+    ) -> (i32, String, String) {
+        let mut cmd = Command::new("setpriv");
+        cmd.args(Accounts::as_user(user, false))
+            .arg("--")
+            .arg(program)
+            .args(args)
+            .env_remove("CHIRON_CONTROL_SOCKET")
+            .env("RUST_LOG", "warn");
+        for (k, v) in self.env() {
+            cmd.env(k, v);
+        }
+        if socket {
+            cmd.env("CHIRON_CONTROL_SOCKET", self.socket());
+        }
+        let out = cmd.output().expect("setpriv");
+        (
+            out.status.code().unwrap_or(-1),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    }
+
+    /// `chironctl --json ARGS` as `user`, over the control socket or over iceoryx2.
+    fn ctl(&self, user: &str, socket: bool, args: &[&str]) -> (i32, serde_json::Value, String) {
+        let mut a = args.to_vec();
+        a.push("--json");
+        let (code, out, err) = self.run_as(user, &bin("chironctl"), &a, socket);
+        let v = serde_json::from_str(out.trim()).unwrap_or(serde_json::Value::Null);
+        (code, v, err)
+    }
+
+    /// `chiron-ipc-probe ARGS` as `user`: (exit code, JSON answer).
+    fn probe(&self, user: &str, args: &[&str]) -> (i32, serde_json::Value) {
+        let probe = PathBuf::from(env!("CARGO_BIN_EXE_chiron-ipc-probe"));
+        let (code, out, err) = self.run_as(user, &probe, args, false);
+        let v = serde_json::from_str(out.trim())
+            .unwrap_or_else(|_| serde_json::json!({"unparsed": out, "stderr": err}));
+        (code, v)
+    }
+
+    /// Polls `chironctl status` as `user` until the loop runs.
+    fn wait_running(&self, user: &str, socket: bool, d: &Proc) -> serde_json::Value {
+        let end = Instant::now() + 15 * SECOND;
+        loop {
+            let (code, v, err) = self.ctl(user, socket, &["status", "--timeout", "1"]);
+            if code == 0 && v["loop_state"] == "running" {
+                return v;
+            }
+            assert!(
+                Instant::now() < end,
+                "the loop never ran: {code} {v} {err}\ndaemon stderr:\n{}",
+                d.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}
+
+/// Scheduling policy (`libc::SCHED_*`) of the daemon's RT thread (`chirond-rt`).
+fn rt_thread_policy(pid: u32) -> Option<i32> {
+    for t in std::fs::read_dir(format!("/proc/{pid}/task")).ok()? {
+        let t = t.ok()?.path();
+        let comm = std::fs::read_to_string(t.join("comm")).unwrap_or_default();
+        if comm.trim() == "chirond-rt" {
+            let stat = std::fs::read_to_string(t.join("stat")).ok()?;
+            // Fields after "(comm)": field 3 (state) is index 0, field 41 (policy) index 38.
+            let rest = &stat[stat.rfind(')')? + 2..];
+            return rest.split(' ').nth(38)?.parse().ok();
+        }
+    }
+    None
+}
+
+#[test]
+fn one_user_runs_the_loop_group_members_control_it_and_nobody_else_gets_in() {
+    if let Some(why) = cannot_run() {
+        not_run("one_user_runs_the_loop...", &why);
+        return;
+    }
+    let acc = Accounts::create();
+    let inst = Install::new("privilege", &acc);
+    let socket_env = [("CHIRON_CONTROL_SOCKET", inst.socket())];
+    let mut d = inst.start(
+        "chirond",
+        &acc.service,
+        true,
+        &bin("chirond"),
+        &["--config", &inst.config],
+        &socket_env,
+    );
+    let mut h = inst.start(
+        "dummy-hal",
+        &acc.service,
+        true,
+        &bin("chiron-dummy-hal"),
+        &["--prio", "70"],
+        &[],
+    );
+
+    // The operator (group member) reads the status through the socket.
+    let status = inst.wait_running(&acc.operator, true, &d);
+    assert!(status["cycles"].as_u64().unwrap() > 0, "{status}");
+    // With the two capabilities the RT set-up is complete: SCHED_FIFO, no warning.
+    assert_eq!(
+        rt_thread_policy(d.pid()),
+        Some(libc::SCHED_FIFO),
+        "the RT thread must run SCHED_FIFO with CAP_SYS_NICE alone; daemon stderr:\n{}",
+        d.stderr()
+    );
+    assert!(
+        !d.stderr().contains("real-time set-up incomplete"),
+        "{}",
+        d.stderr()
+    );
+
+    // The socket and the runtime directory: the service user's, group-only.
+    let sock = std::fs::metadata(inst.socket()).expect("the daemon creates its control socket");
+    assert_eq!(sock.permissions().mode() & 0o777, 0o660);
+    assert_eq!(sock.uid(), uid_of(&acc.service));
+
+    // The operator changes a stiffness; the daemon's telemetry shows it (read as the service
+    // user, the only one who can read it).
+    let (code, _, err) = inst.ctl(&acc.operator, true, &["start", "impedance_control"]);
+    assert_eq!(code, 0, "{err}");
+    let (code, v, err) = inst.ctl(
+        &acc.operator,
+        true,
+        &["stiffness", "1", "1e4", "1e4", "777", "2e3", "2e3", "0"],
+    );
+    assert_eq!(code, 0, "{v} {err}");
+    let (code, v) = inst.probe(&acc.service, &["telemetry", "0", "777", "5000"]);
+    assert_eq!(code, 0, "stiffness not applied: {v}");
+    // ... and its requests are validated like anyone's.
+    let (code, v, _) = inst.ctl(
+        &acc.operator,
+        true,
+        &["stiffness", "1", "nan", "1e4", "500", "2e3", "2e3", "0"],
+    );
+    assert_eq!(code, 1, "{v}");
+    assert!(v["reason"].as_str().unwrap_or("").contains("finite"), "{v}");
+
+    // The probe works for the service user (so its refusals below mean something) ...
+    let (code, v) = inst.probe(&acc.service, &["state", "2000"]);
+    assert_eq!(code, 0, "the service user must read the state: {v}");
+    // ... and the single command slot is the daemon's, even for its own user.
+    let (code, v) = inst.probe(&acc.service, &["command"]);
+    assert_eq!(code, 1, "{v}");
+    assert!(
+        v["error"]
+            .as_str()
+            .unwrap()
+            .contains("ExceedsMaxSupportedPublishers"),
+        "{v}"
+    );
+
+    // iceoryx2's shared memory: owner-only files of the service user.
+    let shm: Vec<PathBuf> = shm_files_of(uid_of(&acc.service))
+        .into_iter()
+        .filter(|p| !p.to_string_lossy().ends_with("global_mgmt"))
+        .collect();
+    assert!(shm.len() >= 10, "the services' segments: {shm:?}");
+    for f in &shm {
+        let mode = std::fs::metadata(f).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600, "{}", f.display());
+    }
+    let shm_args: Vec<&str> = std::iter::once("open")
+        .chain(shm.iter().map(|p| p.to_str().unwrap()))
+        .collect();
+
+    for (who, user) in [("group member", &acc.operator), ("outsider", &acc.outsider)] {
+        // Reading the state, publishing a command: refused before iceoryx2 is even reached.
+        for mode in [&["state", "1000"][..], &["command"][..]] {
+            let (code, v) = inst.probe(user, mode);
+            assert_eq!(code, 1, "{who} {mode:?} must be refused: {v}");
+            let e = v["error"].as_str().unwrap();
+            assert!(
+                e.contains("is not usable by uid") && e.contains("Permission denied"),
+                "{who} {mode:?}: unclear error: {e}"
+            );
+        }
+        // The shared memory itself, bypassing Chiron's check.
+        let (code, v) = inst.probe(user, &shm_args);
+        assert_eq!(code, 1, "{who} opened shared memory: {v}");
+        assert!(
+            v["error"].as_str().unwrap().contains("Permission denied"),
+            "{v}"
+        );
+        // chironctl over iceoryx2 instead of the socket.
+        let (code, _, err) = inst.ctl(user, false, &["status"]);
+        assert_eq!(code, 2, "{who}: {err}");
+        assert!(err.contains("is not usable by uid"), "{who}: {err}");
+    }
+
+    // The outsider cannot talk to the daemon at all.
+    for args in [
+        &["status"][..],
+        &["stiffness", "1", "1e4", "1e4", "100", "2e3", "2e3", "0"][..],
+    ] {
+        let (code, _, err) = inst.ctl(&acc.outsider, true, args);
+        assert_eq!(code, 2, "outsider {args:?}: {err}");
+        assert!(
+            err.contains("permission denied on chirond's control socket")
+                && err.contains("usermod -aG chiron"),
+            "outsider {args:?}: unclear error: {err}"
+        );
+    }
+    // Nothing the outsider tried changed the loop.
+    let (code, status, err) = inst.ctl(&acc.operator, true, &["status"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(status["loop_state"], "running", "{status}");
+    assert_eq!(status["safety_trips"], 0, "{status}");
+
+    h.stop(5 * SECOND);
+    assert_eq!(d.stop(5 * SECOND), Some(0), "{}", d.stderr());
+    assert!(
+        !Path::new(&inst.socket()).exists(),
+        "the daemon removes its socket at exit"
+    );
+}
+
+#[test]
+fn without_the_rt_capabilities_the_daemon_says_so_once_and_runs() {
+    if let Some(why) = cannot_run() {
+        not_run("without_the_rt_capabilities...", &why);
+        return;
+    }
+    let acc = Accounts::create();
+    let inst = Install::new("nocaps", &acc);
+    let mut d = inst.start(
+        "chirond",
+        &acc.service,
+        false,
+        &bin("chirond"),
+        &["--config", &inst.config],
+        &[],
+    );
+    let mut h = inst.start(
+        "dummy-hal",
+        &acc.service,
+        true,
+        &bin("chiron-dummy-hal"),
+        &["--prio", "70"],
+        &[],
+    );
+    // The daemon's own user talks to it over iceoryx2 (no socket in this installation).
+    let first = inst.wait_running(&acc.service, false, &d);
+    std::thread::sleep(SECOND);
+    let (code, later, err) = inst.ctl(&acc.service, false, &["status"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        later["cycles"].as_u64().unwrap() > first["cycles"].as_u64().unwrap(),
+        "the loop keeps running: {first} then {later}"
+    );
+    assert_eq!(rt_thread_policy(d.pid()), Some(libc::SCHED_OTHER));
+    let stderr = d.stderr();
+    assert_eq!(
+        stderr.matches("real-time set-up incomplete").count(),
+        1,
+        "said exactly once:\n{stderr}"
+    );
+    assert!(
+        stderr.contains("CAP_SYS_NICE") && stderr.contains("CAP_IPC_LOCK"),
+        "names the missing capabilities:\n{stderr}"
+    );
+    h.stop(5 * SECOND);
+    assert_eq!(d.stop(5 * SECOND), Some(0), "{}", d.stderr());
+}
