@@ -58,8 +58,8 @@ fn fail(name: &str, e: impl std::fmt::Debug) -> OpenError {
 ///
 /// Every Chiron process that must meet the daemon (HAL, daemon, monitors) needs the same value.
 /// When it is set, iceoryx2's shared-memory names also get the prefix [`IPC_ROOT_SHM_PREFIX`]
-/// instead of iceoryx2's `iox2_`, so a Chiron installation never shares iceoryx2's global
-/// management segment with other iceoryx2 users on the machine.
+/// instead of iceoryx2's `iox2_`, so Chiron never shares iceoryx2's global management segment
+/// (one per prefix, whatever the root path) with other iceoryx2 users on the machine.
 pub const IPC_ROOT_ENV: &str = "CHIRON_IPC_ROOT";
 
 /// iceoryx2's file prefix (`global.prefix`: shared memory in `/dev/shm` has no directory, so
@@ -120,8 +120,8 @@ fn check_root_access(root: &str) -> Result<(), String> {
             None => return Ok(()),
         }
     };
-    // The parent of a not-yet-created root path must exist: iceoryx2 creates one level only
-    // reliably, and a typo should not silently create a tree elsewhere.
+    // A root path that does not exist yet (or cannot even be looked at) is created by
+    // iceoryx2, so its parent must be usable.
     let c = std::ffi::CString::new(probe.as_os_str().as_encoded_bytes())
         .map_err(|_| format!("{root}: path contains a NUL byte"))?;
     // SAFETY: a valid NUL-terminated path; access(2) only reads it.
@@ -130,6 +130,12 @@ fn check_root_access(root: &str) -> Result<(), String> {
         return Ok(());
     }
     let err = std::io::Error::last_os_error();
+    if !matches!(err.raw_os_error(), Some(libc::EACCES) | Some(libc::EPERM)) {
+        return Err(format!(
+            "the iceoryx2 root path {root} ({IPC_ROOT_ENV}) is not usable: {}: {err}",
+            probe.display()
+        ));
+    }
     // SAFETY: getuid never fails.
     let uid = unsafe { libc::getuid() };
     Err(format!(

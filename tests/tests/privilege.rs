@@ -12,7 +12,11 @@
 //! * neither the operator nor a third user can read the state, publish a command or open
 //!   iceoryx2's shared memory; the third user cannot send requests either; each gets a clear
 //!   error;
-//! * the daemon without the RT capabilities says so once and still runs.
+//! * the daemon without the RT capabilities says so once and still runs;
+//! * daemon and HAL each in the namespaces the units give them (own network, IPC, /tmp,
+//!   read-only root) still meet, and the operator still controls the daemon. Not emulated
+//!   here: the seccomp filter, PrivateDevices=, ProtectKernel*= and the other settings only
+//!   systemd applies (systemd is not PID 1 on the test machine).
 //!
 //! Needs root (useradd, setpriv); otherwise each test prints that it did NOT run, and why.
 
@@ -150,10 +154,12 @@ impl Drop for Accounts {
                         .ok()
                 });
             if let Some(uid) = uid {
-                // All of them, the global management segment too: iceoryx2 names it after
-                // the root path (a hash of it), which is this test's own.
+                // Not the global management segment: its name is fixed (prefix + constant), so
+                // every process with the `chiron_` prefix shares it, other tests' too (0666).
                 for f in shm_files_of(uid) {
-                    let _ = std::fs::remove_file(f);
+                    if !f.to_string_lossy().ends_with("global_mgmt") {
+                        let _ = std::fs::remove_file(f);
+                    }
                 }
             }
             let _ = Command::new("userdel").arg(u).output();
@@ -185,7 +191,11 @@ struct Install {
 
 impl Install {
     fn new(name: &str, acc: &Accounts) -> Install {
-        let dir = Scratch::new(name);
+        Self::new_in(Scratch::new(name), name, acc)
+    }
+
+    /// The installation in `dir` (removed with it).
+    fn new_in(dir: Scratch, name: &str, acc: &Accounts) -> Install {
         // Scratch folders are created 0755 by root: the users reach the configuration and
         // their output files; the runtime directory below is what protects the installation.
         std::fs::set_permissions(&dir.0, std::fs::Permissions::from_mode(0o755)).unwrap();
@@ -230,7 +240,8 @@ impl Install {
         ]
     }
 
-    /// Starts `binary args` as `user` through setpriv (and `prlimit` first, if given).
+    /// Starts `binary args` as `user` through setpriv, with no RT rlimits (prlimit) so that only
+    /// the capabilities can give SCHED_FIFO and mlockall.
     fn start(
         &self,
         name: &str,
@@ -240,12 +251,49 @@ impl Install {
         args: &[&str],
         extra_env: &[(&str, String)],
     ) -> Proc {
-        let mut argv: Vec<String> = vec![
-            // No RT rlimits: only the capabilities may give SCHED_FIFO / mlockall.
+        self.start_in(false, name, user, caps, binary, args, extra_env)
+    }
+
+    /// [`Install::start`], optionally inside the namespaces the units give each process:
+    /// its own network namespace (`PrivateNetwork=yes`), IPC namespace (`PrivateIPC=yes`),
+    /// `/tmp` (`PrivateTmp=yes`) and a read-only root file system with the runtime directory
+    /// left writable (`ProtectSystem=strict`, `RuntimeDirectory=`).
+    #[allow(clippy::too_many_arguments)]
+    fn start_in(
+        &self,
+        sandbox: bool,
+        name: &str,
+        user: &str,
+        caps: bool,
+        binary: &Path,
+        args: &[&str],
+        extra_env: &[(&str, String)],
+    ) -> Proc {
+        let mut argv: Vec<String> = Vec::new();
+        if sandbox {
+            argv.extend(
+                [
+                    "--net",
+                    "--ipc",
+                    "--mount",
+                    "--propagation",
+                    "private",
+                    "--",
+                    "sh",
+                    "-c",
+                    "mount -t tmpfs tmpfs /tmp && mount --bind \"$0\" \"$0\" \
+                     && mount -o remount,bind,ro / && exec \"$@\"",
+                ]
+                .map(String::from),
+            );
+            argv.push(self.run.display().to_string());
+            argv.push("prlimit".into());
+        }
+        argv.extend([
             "--rtprio=0:0".into(),
             "--memlock=65536:65536".into(),
             "setpriv".into(),
-        ];
+        ]);
         argv.extend(Accounts::as_user(user, caps));
         argv.push("--".into());
         argv.push(binary.display().to_string());
@@ -256,7 +304,11 @@ impl Install {
         let env_ref: Vec<(&str, &str)> = env.iter().map(|(k, v)| (*k, v.as_str())).collect();
         Proc::start(
             name,
-            Path::new("/usr/bin/prlimit"),
+            Path::new(if sandbox {
+                "/usr/bin/unshare"
+            } else {
+                "/usr/bin/prlimit"
+            }),
             &argv_ref,
             &self.prefix,
             &env_ref,
@@ -329,6 +381,32 @@ impl Install {
     }
 }
 
+/// The operator sets leg `leg`'s (0..3) Cartesian stiffness to zero through the socket; the
+/// daemon's telemetry (read as the service user) shows the leg's stiffness eigenvalues K_ω,
+/// non-zero before, fall to zero.
+fn stiffness_reaches_the_loop(inst: &Install, acc: &Accounts, leg: usize) {
+    let l = leg.to_string();
+    let (code, before) = inst.probe(&acc.service, &["telemetry", &l, "1e300", "2000"]);
+    assert_eq!(code, 0, "{before}");
+    let max_before = before["stiffness_eigen"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|k| k.as_f64().unwrap().abs())
+        .fold(0.0, f64::max);
+    assert!(max_before > 100.0, "the preset stiffness: {before}");
+    let leg1 = (leg + 1).to_string();
+    let (code, v, err) = inst.ctl(
+        &acc.operator,
+        true,
+        &["stiffness", &leg1, "0", "0", "0", "0", "0", "0"],
+    );
+    assert_eq!(code, 0, "{v} {err}");
+    let below = (max_before * 1e-3).to_string();
+    let (code, v) = inst.probe(&acc.service, &["telemetry", &l, &below, "5000"]);
+    assert_eq!(code, 0, "stiffness not applied (before: {before}): {v}");
+}
+
 /// Scheduling policy (`libc::SCHED_*`) of the daemon's RT thread (`chirond-rt`).
 fn rt_thread_policy(pid: u32) -> Option<i32> {
     for t in std::fs::read_dir(format!("/proc/{pid}/task")).ok()? {
@@ -395,14 +473,7 @@ fn one_user_runs_the_loop_group_members_control_it_and_nobody_else_gets_in() {
     // user, the only one who can read it).
     let (code, _, err) = inst.ctl(&acc.operator, true, &["start", "impedance_control"]);
     assert_eq!(code, 0, "{err}");
-    let (code, v, err) = inst.ctl(
-        &acc.operator,
-        true,
-        &["stiffness", "1", "1e4", "1e4", "777", "2e3", "2e3", "0"],
-    );
-    assert_eq!(code, 0, "{v} {err}");
-    let (code, v) = inst.probe(&acc.service, &["telemetry", "0", "777", "5000"]);
-    assert_eq!(code, 0, "stiffness not applied: {v}");
+    stiffness_reaches_the_loop(&inst, &acc, 0);
     // ... and its requests are validated like anyone's.
     let (code, v, _) = inst.ctl(
         &acc.operator,
@@ -535,6 +606,60 @@ fn without_the_rt_capabilities_the_daemon_says_so_once_and_runs() {
         stderr.contains("CAP_SYS_NICE") && stderr.contains("CAP_IPC_LOCK"),
         "names the missing capabilities:\n{stderr}"
     );
+    h.stop(5 * SECOND);
+    assert_eq!(d.stop(5 * SECOND), Some(0), "{}", d.stderr());
+}
+
+#[test]
+fn in_the_units_namespaces_daemon_and_hal_still_meet_and_obey_the_operator() {
+    if let Some(why) = cannot_run() {
+        not_run("in_the_units_namespaces...", &why);
+        return;
+    }
+    let acc = Accounts::create();
+    // The runtime directory must lie outside /tmp, which each process gets privately.
+    let base = PathBuf::from(format!(
+        "/run/chiron-test-sandbox-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&base).unwrap();
+    let inst = Install::new_in(Scratch(base), "sandbox", &acc);
+    let socket_env = [("CHIRON_CONTROL_SOCKET", inst.socket())];
+    let mut d = inst.start_in(
+        true,
+        "chirond",
+        &acc.service,
+        true,
+        &bin("chirond"),
+        &["--config", &inst.config],
+        &socket_env,
+    );
+    let mut h = inst.start_in(
+        true,
+        "dummy-hal",
+        &acc.service,
+        true,
+        &bin("chiron-dummy-hal"),
+        &["--prio", "70"],
+        &[],
+    );
+    let status = inst.wait_running(&acc.operator, true, &d);
+    assert!(status["cycles"].as_u64().unwrap() > 0, "{status}");
+    // Each really is in namespaces of its own.
+    for ns in ["net", "ipc", "mnt"] {
+        let mine = std::fs::read_link(format!("/proc/self/ns/{ns}")).unwrap();
+        let theirs = std::fs::read_link(format!("/proc/{}/ns/{ns}", d.pid())).unwrap();
+        let hal = std::fs::read_link(format!("/proc/{}/ns/{ns}", h.pid())).unwrap();
+        assert!(
+            mine != theirs && theirs != hal,
+            "{ns}: {mine:?} {theirs:?} {hal:?}"
+        );
+    }
+    assert_eq!(rt_thread_policy(d.pid()), Some(libc::SCHED_FIFO));
+    let (code, _, err) = inst.ctl(&acc.operator, true, &["start", "impedance_control"]);
+    assert_eq!(code, 0, "{err}");
+    stiffness_reaches_the_loop(&inst, &acc, 1);
     h.stop(5 * SECOND);
     assert_eq!(d.stop(5 * SECOND), Some(0), "{}", d.stderr());
 }

@@ -4,8 +4,8 @@
 //! Modes (service prefix from CHIRON_SERVICE_PREFIX, root path from CHIRON_IPC_ROOT):
 //! * `state MS`: subscribe to the robot state and wait up to MS ms for one sample;
 //! * `command`: create a publisher on the joint-command service and send one zero command;
-//! * `telemetry LEG VALUE MS`: wait up to MS ms until leg LEG's (0..3) stiffness eigenvalues
-//!   contain VALUE (±1 %);
+//! * `telemetry LEG BELOW MS`: wait up to MS ms until every one of leg LEG's (0..3) stiffness
+//!   eigenvalues K_ω is at most BELOW in magnitude; prints them;
 //! * `open PATH...`: try to open each file for reading and for writing.
 //!
 //! Prints one JSON line (`{"ok": true, ...}` or `{"ok": false, "error": "..."}`), and exits
@@ -28,7 +28,7 @@ fn main() -> ExitCode {
                 .unwrap_or(usize::MAX);
             let value: f64 = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(f64::NAN);
             if leg >= chiron_ipc_types::MAX_LEGS || !value.is_finite() {
-                eprintln!("usage: chiron-ipc-probe telemetry LEG VALUE MS");
+                eprintln!("usage: chiron-ipc-probe telemetry LEG BELOW MS");
                 return ExitCode::from(2);
             }
             telemetry(&names, leg, value, ms(args.get(3)))
@@ -36,7 +36,7 @@ fn main() -> ExitCode {
         Some("open") => open(&args[1..]),
         _ => {
             eprintln!(
-                "usage: chiron-ipc-probe state MS | command | telemetry LEG VALUE MS | open PATH..."
+                "usage: chiron-ipc-probe state MS | command | telemetry LEG BELOW MS | open PATH..."
             );
             return ExitCode::from(2);
         }
@@ -108,7 +108,7 @@ fn telemetry(
     while Instant::now() < end {
         while let Ok(Some(s)) = sub.receive() {
             let k = s.payload().legs[leg].stiffness_eigen;
-            if k.iter().any(|&x| (x - value).abs() <= 0.01 * value.abs()) {
+            if k.iter().all(|&x| x.abs() <= value) {
                 return Ok(serde_json::json!({"ok": true, "stiffness_eigen": k}));
             }
             last = Some(k);
@@ -116,7 +116,7 @@ fn telemetry(
         std::thread::sleep(Duration::from_millis(2));
     }
     Err(format!(
-        "leg {leg}'s stiffness eigenvalues never reached {value} within {timeout:?}; last {last:?}"
+        "leg {leg}'s stiffness eigenvalues never all fell to {value} or below within {timeout:?}; last {last:?}"
     ))
 }
 
