@@ -14,9 +14,14 @@
 //!   error;
 //! * the daemon without the RT capabilities says so once and still runs;
 //! * daemon and HAL each in the namespaces the units give them (own network, IPC, /tmp,
-//!   read-only root) still meet, and the operator still controls the daemon. Not emulated
-//!   here: the seccomp filter, PrivateDevices=, ProtectKernel*= and the other settings only
-//!   systemd applies (systemd is not PID 1 on the test machine).
+//!   read-only root) still meet, and the operator still controls the daemon;
+//! * every system call the daemon and the HAL make in a run (traced with strace) is one their
+//!   unit's `SystemCallFilter=` allows, their sockets are of the families
+//!   `RestrictAddressFamilies=` allows, and no mapping is writable and executable
+//!   (`MemoryDenyWriteExecute=`).
+//!
+//! Not reproduced here: PrivateDevices=, ProtectKernel*= and the other settings only systemd
+//! applies (systemd is not PID 1 on the test machine).
 //!
 //! Needs root (useradd, setpriv); otherwise each test prints that it did NOT run, and why.
 
@@ -662,4 +667,359 @@ fn in_the_units_namespaces_daemon_and_hal_still_meet_and_obey_the_operator() {
     stiffness_reaches_the_loop(&inst, &acc, 1);
     h.stop(5 * SECOND);
     assert_eq!(d.stop(5 * SECOND), Some(0), "{}", d.stderr());
+}
+
+/// Every system call in `systemd-analyze syscall-filter`'s group `name`, recursively.
+fn expand_syscall_group(name: &str, out: &mut std::collections::BTreeSet<String>) {
+    let listing = Command::new("systemd-analyze")
+        .args(["syscall-filter", name])
+        .output()
+        .expect("systemd-analyze syscall-filter");
+    let text = String::from_utf8_lossy(&listing.stdout).to_string();
+    for line in text.lines().skip(1) {
+        let item = line.trim();
+        if item.is_empty() || item.starts_with('#') {
+            continue;
+        }
+        if item.starts_with('@') {
+            expand_syscall_group(item, out);
+        } else {
+            out.insert(item.to_string());
+        }
+    }
+}
+
+/// The system calls a unit's `SystemCallFilter=` lines allow: the allow-list minus the
+/// `~` deny-lists.
+fn unit_syscall_filter(unit: &str) -> std::collections::BTreeSet<String> {
+    let text = std::fs::read_to_string(
+        chiron_system_tests::repo_root()
+            .join("config/systemd")
+            .join(unit),
+    )
+    .unwrap();
+    let mut allow = std::collections::BTreeSet::new();
+    let mut deny = std::collections::BTreeSet::new();
+    for value in text
+        .lines()
+        .filter_map(|l| l.strip_prefix("SystemCallFilter="))
+    {
+        let (set, list) = match value.strip_prefix('~') {
+            Some(rest) => (&mut deny, rest),
+            None => (&mut allow, value),
+        };
+        for item in list.split_whitespace() {
+            if item.starts_with('@') {
+                expand_syscall_group(item, set);
+            } else {
+                set.insert(item.to_string());
+            }
+        }
+    }
+    assert!(!allow.is_empty(), "{unit} has an allow-list");
+    allow.difference(&deny).cloned().collect()
+}
+
+/// System call names in an `strace -f` log.
+fn traced_syscalls(log: &Path) -> std::collections::BTreeSet<String> {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    text.lines()
+        .filter_map(|l| {
+            let rest = l.split_once(' ')?.1.trim_start();
+            let name: String = rest
+                .chars()
+                .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+                .collect();
+            (!name.is_empty() && rest[name.len()..].starts_with('(')).then_some(name)
+        })
+        .collect()
+}
+
+/// Name, state and wait channel of each thread of `pid` (for a failure message).
+fn threads(pid: u32) -> String {
+    let mut out = String::new();
+    for t in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        let p = t.path();
+        let rd = |f: &str| std::fs::read_to_string(p.join(f)).unwrap_or_default();
+        let stat = rd("stat");
+        let state = stat
+            .rsplit(')')
+            .next()
+            .unwrap_or("")
+            .split_whitespace()
+            .next()
+            .unwrap_or("?")
+            .to_string();
+        out += &format!("[{} {} {}] ", rd("comm").trim(), state, rd("wchan"));
+    }
+    out
+}
+
+/// The last 40 lines of a file.
+fn tail(p: &Path) -> String {
+    let t = std::fs::read_to_string(p).unwrap_or_default();
+    let lines: Vec<&str> = t.lines().collect();
+    lines[lines.len().saturating_sub(40)..].join("\n")
+}
+
+/// The pid of the program `strace -f -o log` runs: the first line of its log is that
+/// program's execve.
+fn traced_pid(log: &Path) -> Option<u32> {
+    let end = Instant::now() + 5 * SECOND;
+    while Instant::now() < end {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if let Some(line) = text.lines().find(|l| l.contains("execve(")) {
+            return line.split_whitespace().next()?.parse().ok();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
+}
+
+#[test]
+fn the_system_calls_of_daemon_and_dummy_hal_pass_the_units_filters() {
+    syscalls_within_filters(
+        "dummy",
+        "chiron-dummy-hal",
+        &[],
+        "chiron-hal-dummy.service",
+        None,
+    );
+}
+
+#[test]
+fn the_system_calls_of_the_simulator_pass_its_units_filter() {
+    syscalls_within_filters("sim", "chiron-sim-hal", &[], "chiron-hal-sim.service", None);
+}
+
+/// The CAN HAL on the UDP frame bus (this kernel has no SocketCAN): the unit's AF_INET and
+/// loopback allowance, its system calls.
+#[test]
+fn the_system_calls_of_the_can_hal_pass_its_units_filter() {
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let bus = format!("udp://127.0.0.1:{port}");
+    syscalls_within_filters(
+        "can",
+        "chiron-can-hal",
+        &["--bus", &bus],
+        "chiron-hal-can.service",
+        Some(&bus),
+    );
+}
+
+/// Runs chirond and `hal` (both under `strace -f`; with `chiron-virtual-drives` on `bus` if
+/// given), exercises the loop, the control socket, plugins, gains and SIGUSR1, stops both and
+/// checks their system calls, socket families and mappings against `chirond.service` and
+/// `hal_unit`.
+fn syscalls_within_filters(
+    name: &str,
+    hal_bin: &str,
+    hal_args: &[&str],
+    hal_unit: &str,
+    bus: Option<&str>,
+) {
+    let missing = ["strace", "systemd-analyze"].into_iter().find(|tool| {
+        !Command::new("sh")
+            .args(["-c", &format!("command -v {tool}")])
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false)
+    });
+    if let Some(tool) = missing {
+        not_run(
+            &format!("the_system_calls ({name})"),
+            &format!("{tool} is not installed"),
+        );
+        return;
+    }
+    let dir = Scratch::new(&format!("syscalls-{name}"));
+    let prefix = unique_prefix(&format!("syscalls_{name}"));
+    let root = dir.0.join("iceoryx2").display().to_string();
+    let sock = dir.0.join("control.sock").display().to_string();
+    let env = [
+        ("CHIRON_IPC_ROOT", root.as_str()),
+        ("CHIRON_CONTROL_SOCKET", sock.as_str()),
+    ];
+    let cfg = dir.0.join("chirond.yaml");
+    std::fs::write(
+        &cfg,
+        "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, params: {stiffness: low, stab_control_enable: 1}}\n",
+    )
+    .unwrap();
+    let dlog = dir.0.join("chirond.strace");
+    let hlog = dir.0.join("hal.strace");
+    let chirond = bin("chirond").display().to_string();
+    let hal = bin(hal_bin).display().to_string();
+    let _drives = bus.map(|b| {
+        Proc::start(
+            "drives",
+            &bin("chiron-virtual-drives"),
+            &["--bus", b],
+            &prefix,
+            &[],
+            &dir.0,
+        )
+    });
+    let mut d = Proc::start(
+        "strace-chirond",
+        Path::new("/usr/bin/chrt"),
+        &[
+            // The tracer above the traced RT threads, which otherwise starve it; its
+            // children (the traced programs) start on normal scheduling as usual.
+            "--reset-on-fork",
+            "-f",
+            "90",
+            "/usr/bin/strace",
+            "-f",
+            "-qq",
+            "-o",
+            dlog.to_str().unwrap(),
+            &chirond,
+            "--config",
+            cfg.to_str().unwrap(),
+        ],
+        &prefix,
+        &env,
+        &dir.0,
+    );
+    let mut h = Proc::start(
+        "strace-hal",
+        Path::new("/usr/bin/chrt"),
+        &[
+            // The tracer above the traced RT threads, which otherwise starve it; its
+            // children (the traced programs) start on normal scheduling as usual.
+            "--reset-on-fork",
+            "-f",
+            "90",
+            "/usr/bin/strace",
+            "-f",
+            "-qq",
+            "-o",
+            hlog.to_str().unwrap(),
+            &hal,
+            "--prio",
+            "70",
+        ]
+        .into_iter()
+        .chain(hal_args.iter().copied())
+        .collect::<Vec<&str>>(),
+        &prefix,
+        &env,
+        &dir.0,
+    );
+    let daemon_pid = traced_pid(&dlog).expect("strace starts chirond");
+    let hal_pid = traced_pid(&hlog).expect("strace starts the HAL");
+    // Exercise what a run does: the loop, the socket relay, plugin switches, gains, SIGUSR1.
+    let ctl = |args: &[&str]| {
+        let out = Command::new(bin("chironctl"))
+            .args(args)
+            .env("CHIRON_SERVICE_PREFIX", &prefix)
+            .env("CHIRON_IPC_ROOT", &root)
+            .env("CHIRON_CONTROL_SOCKET", &sock)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+        )
+    };
+    let end = Instant::now() + 30 * SECOND;
+    while !ctl(&["status", "--timeout", "1"]).1.contains("\"running\"") {
+        assert!(
+            Instant::now() < end,
+            "the loop never ran under strace:\n{}",
+            d.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert_eq!(ctl(&["start", "impedance_control"]).0, Some(0));
+    assert_eq!(
+        ctl(&["stiffness", "1", "1e4", "1e4", "800", "2e3", "2e3", "0"]).0,
+        Some(0)
+    );
+    assert_eq!(ctl(&["stats"]).0, Some(0));
+    // SAFETY: kill(2) on the chirond process this test started (through strace).
+    unsafe { libc::kill(daemon_pid as i32, libc::SIGUSR1) };
+    std::thread::sleep(Duration::from_millis(500));
+    // SAFETY: as above, the HAL this test started.
+    unsafe { libc::kill(hal_pid as i32, libc::SIGINT) };
+    assert!(
+        h.wait_exit(10 * SECOND).is_some(),
+        "the HAL stops: {} strace: {}\n{}",
+        threads(hal_pid),
+        threads(h.pid()),
+        tail(&hlog)
+    );
+    // SAFETY: as above.
+    unsafe { libc::kill(daemon_pid as i32, libc::SIGINT) };
+    assert!(
+        d.wait_exit(10 * SECOND).is_some(),
+        "chirond {daemon_pid} stops: {} strace: {}\n{}\n{}",
+        threads(daemon_pid),
+        threads(d.pid()),
+        tail(&dlog),
+        d.stderr()
+    );
+    for (log, unit) in [(&dlog, "chirond.service"), (&hlog, hal_unit)] {
+        let used = traced_syscalls(log);
+        assert!(
+            used.len() > 20,
+            "{}: too few calls traced: {used:?}",
+            log.display()
+        );
+        let allowed = unit_syscall_filter(unit);
+        let outside: Vec<&String> = used.difference(&allowed).collect();
+        eprintln!(
+            "{unit}: {} system calls used, all within its filter: {}",
+            used.len(),
+            outside.is_empty()
+        );
+        assert!(
+            outside.is_empty(),
+            "{unit}'s SystemCallFilter= would refuse {outside:?} (used: {used:?})"
+        );
+        // The socket families used, against RestrictAddressFamilies=.
+        let trace = std::fs::read_to_string(log).unwrap();
+        let families: std::collections::BTreeSet<&str> = trace
+            .match_indices("socket(")
+            .filter_map(|(i, _)| trace[i + 7..].split([',', ')']).next())
+            .collect();
+        let unit_text = std::fs::read_to_string(
+            chiron_system_tests::repo_root()
+                .join("config/systemd")
+                .join(unit),
+        )
+        .unwrap();
+        let allowed_families: Vec<&str> = unit_text
+            .lines()
+            .filter_map(|l| l.strip_prefix("RestrictAddressFamilies="))
+            .flat_map(str::split_whitespace)
+            .collect();
+        // MemoryDenyWriteExecute=: no mapping is asked to be writable and executable at once.
+        let wx: Vec<&str> = trace
+            .lines()
+            .filter(|l| {
+                (l.contains("mmap(") || l.contains("mprotect("))
+                    && l.contains("PROT_WRITE")
+                    && l.contains("PROT_EXEC")
+            })
+            .collect();
+        assert!(wx.is_empty(), "{unit}: W+X mappings: {wx:?}");
+        eprintln!("{unit}: socket families {families:?}, allowed {allowed_families:?}");
+        assert!(!families.is_empty(), "iceoryx2 opens Unix sockets");
+        for f in &families {
+            assert!(
+                allowed_families.contains(f),
+                "{unit}: RestrictAddressFamilies= would refuse {f}"
+            );
+        }
+    }
 }
