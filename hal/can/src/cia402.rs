@@ -169,6 +169,28 @@ impl DeviceStateMachine {
         }
     }
 
+    /// A local quick stop (e.g. the abort-connection reaction 0x6007 = 3): operation enabled
+    /// → quick stop active; a drive without torque goes to switch on disabled (transitions
+    /// 11, 7, 10).
+    pub fn quick_stop(&mut self) {
+        self.state = match self.state {
+            State::OperationEnabled => State::QuickStopActive,
+            State::ReadyToSwitchOn | State::SwitchedOn => State::SwitchOnDisabled,
+            s => s,
+        };
+    }
+
+    /// A local "disable voltage" (0x6007 = 2): power stage off, switch on disabled.
+    pub fn disable_voltage(&mut self) {
+        self.state = match self.state {
+            State::ReadyToSwitchOn
+            | State::SwitchedOn
+            | State::OperationEnabled
+            | State::QuickStopActive => State::SwitchOnDisabled,
+            s => s,
+        };
+    }
+
     /// A running quick stop reached standstill → switch on disabled.
     pub fn finish_quick_stop(&mut self) {
         if self.state == State::QuickStopActive {

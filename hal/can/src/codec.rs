@@ -9,7 +9,7 @@
 //! | SYNC | 0x080 | 0 (1 accepted: counter) | — |
 //! | EMCY | 0x080+n | 8 | error code u16, error register u8, 5 vendor bytes |
 //! | TxPDO1 | 0x180+n | 8 | statusword u16 (0x6041), position i32 (0x6064, counts), torque i16 (0x6077, ‰ rated) |
-//! | RxPDO1 | 0x200+n | 8 | controlword u16 (0x6040), target torque i16 (0x6071, ‰ rated), target position i32 (0x607A, counts) |
+//! | RxPDO1 | 0x200+n | 8 (4) | controlword u16 (0x6040), target torque i16 (0x6071, ‰ rated), target position i32 (0x607A, counts; position mode only, 4 bytes otherwise) |
 //! | TxPDO2 | 0x280+n | 7 | velocity i32 (0x606C, counts/s), error code u16 (0x603F), mode display i8 (0x6061) |
 //! | RxPDO2 | 0x300+n | 4 | target velocity i32 (0x60FF, counts/s) |
 //! | SDO server→client | 0x580+n | 8 | expedited upload/download response or abort |
@@ -368,12 +368,21 @@ pub fn decode(frame: &CanFrame) -> Result<Message, DecodeError> {
             })
         }
         (COB_RPDO1, _) => {
-            let d = expect_len(frame, 8)?;
+            // 8 bytes (position mode) or 4 (torque / velocity mode: no target position)
+            let d = if frame.len == 4 {
+                frame.payload()
+            } else {
+                expect_len(frame, 8)?
+            };
             Ok(Message::RxPdo1 {
                 node,
                 controlword: u16_at(d, 0),
                 target_torque: u16_at(d, 2) as i16,
-                target_position: u32_at(d, 4) as i32,
+                target_position: if d.len() == 8 {
+                    u32_at(d, 4) as i32
+                } else {
+                    0
+                },
             })
         }
         (COB_TPDO2, _) => {

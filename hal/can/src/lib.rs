@@ -12,9 +12,11 @@
 #![warn(missing_docs)]
 
 pub mod backend;
+pub mod bandwidth;
 pub mod cia402;
 pub mod codec;
 pub mod frame;
+pub mod imu;
 pub mod mapping;
 pub mod master;
 pub mod sdo_config;

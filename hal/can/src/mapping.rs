@@ -80,6 +80,78 @@ pub struct JointMapping {
     /// Effort limit the HAL clamps to, N·m (default: the URDF's).
     #[serde(default)]
     pub effort_max: Option<f64>,
+    /// Name of the bus (in `buses`) the drive is on; may be left out when there is one bus.
+    #[serde(default)]
+    pub bus: Option<String>,
+}
+
+/// One CAN bus of the HAL: its own bus thread, its own SYNC.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BusConfig {
+    /// Name the joints refer to (`bus:` of a joint) and errors use.
+    pub name: String,
+    /// A SocketCAN interface (`can0`) or `udp://127.0.0.1:PORT`.
+    pub interface: String,
+    /// Bit rate, bit/s (classic CAN: at most 1 000 000); the bandwidth check uses it.
+    #[serde(default = "default_bitrate")]
+    pub bitrate: u32,
+    /// CPU core the bus thread is pinned to (default: not pinned).
+    #[serde(default)]
+    pub core: Option<usize>,
+}
+
+fn default_bitrate() -> u32 {
+    1_000_000
+}
+
+/// A CAN IMU node and its (vendor) PDO layout: three synchronous TxPDOs sent after each SYNC,
+/// all little endian, values in the IMU link's frame:
+/// TxPDO1 (0x180+n, 8 bytes) orientation x, y, z, w as i16 × `quaternion_lsb`;
+/// TxPDO2 (0x280+n, 6 bytes) angular velocity x, y, z as i16 × `gyro_lsb_rad_s`;
+/// TxPDO3 (0x380+n, 6 bytes) linear acceleration x, y, z as i16 × `accel_lsb_m_s2`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ImuConfig {
+    /// Bus name (may be left out when there is one bus).
+    #[serde(default)]
+    pub bus: Option<String>,
+    /// CANopen node id, 1..=127, not used by a drive.
+    pub node_id: u8,
+    /// Quaternion component per LSB (default 1/32767).
+    #[serde(default = "default_quat_lsb")]
+    pub quaternion_lsb: f64,
+    /// Angular velocity per LSB, rad/s (default 0.001).
+    #[serde(default = "default_gyro_lsb")]
+    pub gyro_lsb_rad_s: f64,
+    /// Linear acceleration per LSB, m/s² (default 0.001).
+    #[serde(default = "default_accel_lsb")]
+    pub accel_lsb_m_s2: f64,
+}
+
+fn default_quat_lsb() -> f64 {
+    1.0 / 32767.0
+}
+fn default_gyro_lsb() -> f64 {
+    0.001
+}
+fn default_accel_lsb() -> f64 {
+    0.001
+}
+
+/// The IMU after validation: which bus (index into [`CanConfig::bus_list`]) and its layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResolvedImu {
+    /// Bus index.
+    pub bus: usize,
+    /// Node id.
+    pub node_id: u8,
+    /// Quaternion component per LSB.
+    pub quaternion_lsb: f64,
+    /// rad/s per LSB.
+    pub gyro_lsb_rad_s: f64,
+    /// m/s² per LSB.
+    pub accel_lsb_m_s2: f64,
 }
 
 fn one() -> i8 {
@@ -90,8 +162,52 @@ fn one() -> i8 {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CanConfig {
-    /// Bus: a SocketCAN interface name (`can0`) or `udp://127.0.0.1:PORT`.
+    /// The single bus of a one-bus mapping: a SocketCAN interface name (`can0`) or
+    /// `udp://127.0.0.1:PORT` (1 Mbit/s assumed). Leave empty when `buses` is given.
+    #[serde(default)]
     pub bus: String,
+    /// The buses of a multi-bus mapping (each joint names its bus).
+    #[serde(default)]
+    pub buses: Vec<BusConfig>,
+    /// The CAN IMU node, if the robot has one on the bus.
+    #[serde(default)]
+    pub imu: Option<ImuConfig>,
+    /// Consecutive HAL cycles without a joint's TxPDOs after which its feedback is flagged
+    /// `joint_status::STALE` and the HAL goes to its safe state (also when the bus thread stalls).
+    #[serde(default = "default_stale")]
+    pub stale_cycles: u32,
+    /// Node id the master uses for its own heartbeat (COB-ID 0x700 + id), 1..=127.
+    #[serde(default = "default_master_node")]
+    pub master_node_id: u8,
+    /// Heartbeat period the master produces (its 0x1017), ms; 0 = none (then no drive can
+    /// watch the master: refused unless `drive_heartbeat_consumer_ms` is 0 too).
+    #[serde(default = "default_master_hb")]
+    pub master_heartbeat_ms: u16,
+    /// Heartbeat consumer time written into every drive's 0x1016 for the master, ms: no master
+    /// heartbeat for this long → the drive's abort-connection reaction (0x6007). 0 = off.
+    #[serde(default = "default_consumer")]
+    pub drive_heartbeat_consumer_ms: u16,
+    /// Synchronous window length written to 0x1007, µs (0 = unused).
+    #[serde(default = "default_sync_window")]
+    pub sync_window_us: u32,
+    /// Abort connection option code written to 0x6007 (0 none, 1 fault, 2 disable voltage,
+    /// 3 quick stop).
+    #[serde(default = "default_abort_option")]
+    pub abort_connection_option: i16,
+    /// Quick stop option code written to 0x605A (e.g. 2: quick-stop ramp, then switch on
+    /// disabled; 6: quick-stop ramp, stay in quick stop active).
+    #[serde(default = "default_quick_stop_option")]
+    pub quick_stop_option: i16,
+    /// Control period, µs: written to every drive's 0x1006 and used by the bandwidth check.
+    /// `chiron-can-hal` sets it from `--period`.
+    #[serde(default = "default_period_us")]
+    pub period_us: u32,
+    /// Largest worst-case bus load the bandwidth check accepts, fraction of the period (0..=1].
+    #[serde(default = "default_max_load")]
+    pub max_bus_load: f64,
+    /// SCHED_FIFO priority of the bus threads (1..=99; 0 = normal scheduling).
+    #[serde(default = "default_bus_prio")]
+    pub bus_fifo_priority: i32,
     /// Cyclic synchronous mode for every drive.
     #[serde(default = "default_mode")]
     pub mode: OperationMode,
@@ -138,6 +254,36 @@ pub struct CanConfig {
     pub joints: Vec<JointMapping>,
 }
 
+fn default_period_us() -> u32 {
+    2000
+}
+fn default_stale() -> u32 {
+    3
+}
+fn default_master_node() -> u8 {
+    127
+}
+fn default_master_hb() -> u16 {
+    20
+}
+fn default_consumer() -> u16 {
+    60
+}
+fn default_sync_window() -> u32 {
+    1500
+}
+fn default_abort_option() -> i16 {
+    3
+}
+fn default_quick_stop_option() -> i16 {
+    2
+}
+fn default_max_load() -> f64 {
+    0.9
+}
+fn default_bus_prio() -> i32 {
+    80
+}
 fn default_mode() -> OperationMode {
     OperationMode::Torque
 }
@@ -263,6 +409,8 @@ pub struct ResolvedJoint {
     pub velocity_max: f64,
     /// Effort limit, N·m.
     pub effort_max: f64,
+    /// Index of the joint's bus in [`CanConfig::bus_list`].
+    pub bus: usize,
 }
 
 impl ResolvedJoint {
@@ -341,7 +489,82 @@ impl CanConfig {
             file: file.to_string(),
             message,
         };
-        BusSpec::parse(&self.bus).map_err(|e| err(format!("field `bus`: {e}")))?;
+        let buses = self.bus_list();
+        if !self.bus.is_empty() && !self.buses.is_empty() {
+            return Err(err(
+                "fields `bus` and `buses`: give one bus in `bus` or several in `buses`, not both"
+                    .into(),
+            ));
+        }
+        if buses.is_empty() {
+            return Err(err("field `bus`: no bus given".into()));
+        }
+        let mut bus_names: HashSet<&str> = HashSet::new();
+        for (i, b) in buses.iter().enumerate() {
+            BusSpec::parse(&b.interface)
+                .map_err(|e| err(format!("buses[{i}] (`{}`): interface {e}", b.name)))?;
+            if !bus_names.insert(b.name.as_str()) {
+                return Err(err(format!("buses[{i}]: bus name `{}` used twice", b.name)));
+            }
+            if b.bitrate == 0 || b.bitrate > 1_000_000 {
+                return Err(err(format!(
+                    "buses[{i}] (`{}`): bitrate {} outside 1..=1000000 bit/s (classic CAN)",
+                    b.name, b.bitrate
+                )));
+            }
+        }
+        if self.stale_cycles == 0 {
+            return Err(err("field `stale_cycles`: must be at least 1".into()));
+        }
+        if self.master_node_id == 0 || self.master_node_id > MAX_NODE_ID {
+            return Err(err(format!(
+                "field `master_node_id`: {} outside 1..=127",
+                self.master_node_id
+            )));
+        }
+        if self.drive_heartbeat_consumer_ms > 0
+            && self.drive_heartbeat_consumer_ms <= self.master_heartbeat_ms
+        {
+            return Err(err(format!(
+                "field `drive_heartbeat_consumer_ms`: {} ms must be longer than the master's heartbeat period `master_heartbeat_ms` ({} ms)",
+                self.drive_heartbeat_consumer_ms, self.master_heartbeat_ms
+            )));
+        }
+        if self.drive_heartbeat_consumer_ms > 0 && self.master_heartbeat_ms == 0 {
+            return Err(err(
+                "field `master_heartbeat_ms`: 0 (no master heartbeat) while the drives are told to watch it".into(),
+            ));
+        }
+        if !(0..=3).contains(&self.abort_connection_option) {
+            return Err(err(format!(
+                "field `abort_connection_option`: {} (0x6007) is not 0 none, 1 fault, 2 disable voltage or 3 quick stop",
+                self.abort_connection_option
+            )));
+        }
+        if !(0..=8).contains(&self.quick_stop_option) {
+            return Err(err(format!(
+                "field `quick_stop_option`: {} (0x605A) outside 0..=8",
+                self.quick_stop_option
+            )));
+        }
+        if !(self.max_bus_load > 0.0 && self.max_bus_load <= 1.0) {
+            return Err(err("field `max_bus_load`: must be in (0, 1]".into()));
+        }
+        if !(0..=99).contains(&self.bus_fifo_priority) {
+            return Err(err("field `bus_fifo_priority`: must be 0..=99".into()));
+        }
+        let bus_index = |name: &Option<String>, at: &str| -> Result<usize, ConfigError> {
+            match name {
+                None if buses.len() == 1 => Ok(0),
+                None => Err(err(format!(
+                    "{at}: no `bus` given and the mapping has {} buses",
+                    buses.len()
+                ))),
+                Some(n) => buses.iter().position(|b| &b.name == n).ok_or_else(|| {
+                    err(format!("{at}: bus `{n}` is not one of `buses`"))
+                }),
+            }
+        };
         if self.missed_cycles_limit == 0 {
             return Err(err("field `missed_cycles_limit`: must be at least 1".into()));
         }
@@ -368,6 +591,13 @@ impl CanConfig {
             if j.node_id == 0 || j.node_id > MAX_NODE_ID {
                 return Err(err(format!("{at}: node_id {} outside 1..=127", j.node_id)));
             }
+            if j.node_id == self.master_node_id {
+                return Err(err(format!(
+                    "{at}: node_id {} is the master's (`master_node_id`)",
+                    j.node_id
+                )));
+            }
+            let bus = bus_index(&j.bus, &at)?;
             if let Some(other) = ids.insert(j.node_id, &j.name) {
                 return Err(err(format!(
                     "{at}: node_id {} already used by joint `{other}`",
@@ -420,6 +650,7 @@ impl CanConfig {
                 position_max: pick(j.position_max, m.map(|m| m.position_max), "position_max")?,
                 velocity_max: pick(j.velocity_max, m.map(|m| m.velocity_max), "velocity_max")?,
                 effort_max: pick(j.effort_max, m.map(|m| m.effort_max), "effort_max")?,
+                bus,
             };
             if r.position_min.is_nan() || r.position_max.is_nan() || r.position_min > r.position_max
             {
@@ -460,6 +691,105 @@ impl CanConfig {
             }
         }
         Ok(out)
+    }
+}
+
+impl CanConfig {
+    /// The buses: `buses`, or the single `bus` (named `bus0`, 1 Mbit/s) of a one-bus mapping.
+    pub fn bus_list(&self) -> Vec<BusConfig> {
+        if !self.buses.is_empty() {
+            return self.buses.clone();
+        }
+        if self.bus.is_empty() {
+            return Vec::new();
+        }
+        vec![BusConfig {
+            name: "bus0".into(),
+            interface: self.bus.clone(),
+            bitrate: default_bitrate(),
+            core: None,
+        }]
+    }
+
+    /// Replaces the bus interfaces from the command line: one value per bus, in order
+    /// (`NAME=INTERFACE` names the bus instead).
+    pub fn set_interfaces(&mut self, values: &[String]) -> Result<(), String> {
+        if values.is_empty() {
+            return Ok(());
+        }
+        if self.buses.is_empty() {
+            match values {
+                [one] => {
+                    self.bus = one.split_once('=').map_or(one.as_str(), |(_, v)| v).to_string();
+                    return Ok(());
+                }
+                _ => return Err(format!("{} --bus values for a one-bus mapping", values.len())),
+            }
+        }
+        let mut positional = 0;
+        for v in values {
+            match v.split_once('=') {
+                Some((name, iface)) if !name.contains("://") => {
+                    let b = self
+                        .buses
+                        .iter_mut()
+                        .find(|b| b.name == name)
+                        .ok_or_else(|| format!("--bus {v}: no bus named `{name}`"))?;
+                    b.interface = iface.to_string();
+                }
+                _ => {
+                    let b = self.buses.get_mut(positional).ok_or_else(|| {
+                        format!("--bus {v}: more --bus values than buses ({})", positional)
+                    })?;
+                    b.interface = v.clone();
+                    positional += 1;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks and resolves the IMU node (`None` when the mapping has none).
+    pub fn resolve_imu(&self, file: &str) -> Result<Option<ResolvedImu>, ConfigError> {
+        let Some(imu) = &self.imu else {
+            return Ok(None);
+        };
+        let err = |message: String| ConfigError {
+            file: file.to_string(),
+            message,
+        };
+        let buses = self.bus_list();
+        let bus = match &imu.bus {
+            None if buses.len() == 1 => 0,
+            None => return Err(err("field `imu`: no `bus` given and the mapping has several buses".into())),
+            Some(n) => buses
+                .iter()
+                .position(|b| &b.name == n)
+                .ok_or_else(|| err(format!("field `imu`: bus `{n}` is not one of `buses`")))?,
+        };
+        if imu.node_id == 0 || imu.node_id > MAX_NODE_ID || imu.node_id == self.master_node_id {
+            return Err(err(format!(
+                "field `imu`: node_id {} outside 1..=127 or the master's",
+                imu.node_id
+            )));
+        }
+        if let Some(j) = self.joints.iter().find(|j| j.node_id == imu.node_id) {
+            return Err(err(format!(
+                "field `imu`: node_id {} already used by joint `{}`",
+                imu.node_id, j.name
+            )));
+        }
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        if !(pos(imu.quaternion_lsb) && pos(imu.gyro_lsb_rad_s) && pos(imu.accel_lsb_m_s2)) {
+            return Err(err("field `imu`: every LSB scale must be > 0".into()));
+        }
+        Ok(Some(ResolvedImu {
+            bus,
+            node_id: imu.node_id,
+            quaternion_lsb: imu.quaternion_lsb,
+            gyro_lsb_rad_s: imu.gyro_lsb_rad_s,
+            accel_lsb_m_s2: imu.accel_lsb_m_s2,
+        }))
     }
 }
 

@@ -6,6 +6,13 @@
 //! Hand-over with the control side is lock-free: targets come in and feedback goes out through
 //! wait-free triple buffers, counters are atomics, and the control side wakes the thread with
 //! `Thread::unpark` (no mutex is shared with anything).
+//!
+//! The cycle neither logs nor allocates: what would be a log line is a [`BusEvent`] pushed into
+//! a lock-free ring that a helper thread drains and logs; the same helper thread opens (and
+//! re-opens) the bus and hands the transport over through another ring, so a reconnect never
+//! runs inside a cycle. The bus thread sets up its own real-time scheduling (SCHED_FIFO,
+//! optional pinning) before its first cycle. Each cycle it also produces the master's heartbeat
+//! (COB-ID 0x700 + `master_node_id`) that every drive's 0x1016 consumer watches.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -15,10 +22,11 @@ use std::time::{Duration, Instant};
 use chiron_ipc_types::MAX_JOINTS;
 
 use crate::cia402::{CW_DISABLE_VOLTAGE, HostStateMachine, State, Target};
-use crate::codec::{self, Message, NmtCommand, SdoResponse};
+use crate::codec::{self, Message, NmtCommand, NmtState, SdoResponse};
 use crate::frame::CanFrame;
-use crate::mapping::{CanConfig, FaultResetPolicy, ResolvedJoint};
-use crate::sdo_config::{self, MAX_WRITES, SdoWrite};
+use crate::imu::{self, ImuReading, PARTS_ALL};
+use crate::mapping::{CanConfig, FaultResetPolicy, ResolvedImu, ResolvedJoint};
+use crate::sdo_config::{self, MAX_WRITES, SdoWrite, Watchdogs};
 use crate::transport::{MAX_FRAMES_PER_DATAGRAM, Transport, TransportError};
 
 /// Opens (and re-opens after a loss) the bus transport.
@@ -60,8 +68,63 @@ pub enum DriveIssue {
     SdoTimeout,
     /// An SDO configuration write was aborted with this code.
     SdoAbort(u32),
-    /// The bus socket was lost.
+    /// The bus socket was lost (or the controller went bus-off).
     BusLost,
+    /// A configured object read back a different value than was written.
+    ReadBack {
+        /// Object index.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+    },
+}
+
+/// Something the bus thread reports; it goes through a lock-free ring to a helper thread that
+/// logs it (the cycle itself never logs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BusEvent {
+    /// The transport was lost (send/receive failure).
+    BusLost,
+    /// The controller reported bus-off (an error frame with CAN_ERR_BUSOFF).
+    BusOff,
+    /// A fresh transport was taken into use.
+    Connected,
+    /// An SDO configuration write was aborted.
+    SdoAbort {
+        /// Node.
+        node: u8,
+        /// Object.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+        /// Abort code.
+        code: u32,
+    },
+    /// A configured object read back a different value.
+    ReadBackMismatch {
+        /// Node.
+        node: u8,
+        /// Object.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+        /// Value written.
+        wrote: u32,
+        /// Value read.
+        read: u32,
+    },
+    /// A drive entered the faulted or lost phase.
+    DriveDown {
+        /// Node.
+        node: u8,
+        /// Why.
+        issue: DriveIssue,
+    },
+    /// A drive reached "operation enabled" with its watchdogs configured and read back.
+    DriveEnabled {
+        /// Node.
+        node: u8,
+    },
 }
 
 /// The latest feedback of one drive, in joint units.
@@ -85,6 +148,9 @@ pub struct DriveFeedback {
     pub error_code: u16,
     /// Consecutive cycles without its TxPDOs.
     pub missed_cycles: u32,
+    /// Target sequence ([`BusTargets::seq`]) of the bus cycle in which both TxPDOs last
+    /// arrived (0: never): the feedback's age is the current sequence minus this.
+    pub rx_seq: u64,
 }
 
 const EMPTY_FEEDBACK: DriveFeedback = DriveFeedback {
@@ -97,6 +163,7 @@ const EMPTY_FEEDBACK: DriveFeedback = DriveFeedback {
     statusword: 0,
     error_code: 0,
     missed_cycles: 0,
+    rx_seq: 0,
 };
 
 /// Everything the bus thread publishes after a cycle.
@@ -116,6 +183,8 @@ pub struct BusFeedback {
     pub sync_to_last_txpdo_ns: u64,
     /// True when every expected TxPDO arrived before the gather deadline.
     pub all_in: bool,
+    /// The IMU's last complete reading (`rx_seq` says in which cycle), if the bus has the IMU.
+    pub imu: ImuReading,
 }
 
 impl BusFeedback {
@@ -128,6 +197,7 @@ impl BusFeedback {
             connected: false,
             sync_to_last_txpdo_ns: 0,
             all_in: false,
+            imu: ImuReading::default(),
         }
     }
 
@@ -189,11 +259,29 @@ pub struct BusCounters {
     pub ignored_frames: AtomicU64,
     /// 1 while every drive is enabled.
     pub all_enabled: AtomicBool,
+    /// Error frames received (SocketCAN error frames, UDP records with the ERR flag).
+    pub error_frames: AtomicU64,
+    /// Bus-off reports (each followed by a reconnect).
+    pub bus_off: AtomicU64,
+    /// Events lost because the event ring was full.
+    pub events_dropped: AtomicU64,
+    /// Bus cycles in which the IMU's reading was incomplete or missing.
+    pub imu_missed: AtomicU64,
 }
 
 /// Timing and policy of the master, from [`CanConfig`].
 #[derive(Debug, Clone)]
 pub struct MasterSettings {
+    /// Drive-side watchdogs written (and read back) at configuration.
+    pub watchdogs: Watchdogs,
+    /// The master's heartbeat period (0: none).
+    pub master_heartbeat: Duration,
+    /// The IMU on this bus, if any.
+    pub imu: Option<ResolvedImu>,
+    /// SCHED_FIFO priority of the bus thread (None: normal scheduling).
+    pub fifo_priority: Option<i32>,
+    /// Core the bus thread is pinned to.
+    pub core: Option<usize>,
     /// Mode code for 0x6060.
     pub mode: i8,
     /// K: consecutive missed cycles → drive lost.
@@ -208,8 +296,6 @@ pub struct MasterSettings {
     pub sdo_timeout: Duration,
     /// SDO retries.
     pub sdo_retries: u32,
-    /// Heartbeat producer time written to the drives, ms (0: none).
-    pub heartbeat_ms: u16,
     /// Heartbeat consumer timeout.
     pub heartbeat_timeout: Duration,
     /// Reconnect back-off, first and largest delay.
@@ -223,9 +309,27 @@ pub struct MasterSettings {
 }
 
 impl MasterSettings {
-    /// Settings from a configuration file.
+    /// Settings from a configuration file, for bus `bus` (index in [`CanConfig::bus_list`]).
     pub fn from_config(c: &CanConfig) -> Self {
+        Self::for_bus(c, 0, None)
+    }
+
+    /// Settings for bus `bus` of `c`, with the IMU if it is on that bus.
+    pub fn for_bus(c: &CanConfig, bus: usize, imu: Option<&ResolvedImu>) -> Self {
         MasterSettings {
+            watchdogs: Watchdogs {
+                heartbeat_ms: c.heartbeat_producer_ms,
+                    master_node: c.master_node_id,
+                consumer_ms: c.drive_heartbeat_consumer_ms,
+                cycle_period_us: c.period_us,
+                sync_window_us: c.sync_window_us,
+                abort_connection: c.abort_connection_option,
+                quick_stop: c.quick_stop_option,
+            },
+            master_heartbeat: Duration::from_millis(c.master_heartbeat_ms as u64),
+            imu: imu.filter(|i| i.bus == bus).cloned(),
+            fifo_priority: (c.bus_fifo_priority > 0).then_some(c.bus_fifo_priority),
+            core: c.bus_list().get(bus).and_then(|b| b.core),
             mode: c.mode.code(),
             missed_cycles_limit: c.missed_cycles_limit.max(1),
             gather_deadline: Duration::from_micros(c.gather_deadline_us),
@@ -233,7 +337,6 @@ impl MasterSettings {
             mode_switch_timeout: Duration::from_millis(c.mode_switch_timeout_ms),
             sdo_timeout: Duration::from_millis(c.sdo_timeout_ms),
             sdo_retries: c.sdo_retries,
-            heartbeat_ms: c.heartbeat_producer_ms,
             heartbeat_timeout: Duration::from_millis(c.heartbeat_timeout_ms),
             backoff: (
                 Duration::from_millis(c.reconnect_backoff_min_ms.max(1)),
@@ -260,6 +363,7 @@ struct Drive {
     writes: [SdoWrite; MAX_WRITES],
     n_writes: usize,
     step: usize,
+    verifying: bool,
     sdo_sent: Option<Instant>,
     sdo_tries: u32,
     reset_on_enable: bool,
@@ -295,19 +399,43 @@ pub struct Master {
     s: MasterSettings,
     drives: Vec<Drive>,
     by_node: [u8; 128],
-    connector: Connector,
+    link: Link,
     transport: Option<Box<dyn Transport>>,
-    next_connect: Instant,
-    backoff: Duration,
     counters: Arc<BusCounters>,
     batch: Vec<CanFrame>,
     rx: [CanFrame; MAX_FRAMES_PER_DATAGRAM],
     fb: BusFeedback,
     reset_seen: u64,
     ever_connected: bool,
+    events: rtrb::Producer<BusEvent>,
+    events_rx: Option<rtrb::Consumer<BusEvent>>,
+    prev_phase: [DrivePhase; MAX_JOINTS],
+    last_master_heartbeat: Option<Instant>,
+    imu_work: ImuReading,
+    imu_parts: u8,
+    imu_live: bool,
+    imu_silent_cycles: u64,
+}
+
+/// How the master gets its transport.
+enum Link {
+    /// Opened by the master itself (tests and benchmarks driving [`Master::cycle`] directly).
+    Inline {
+        connector: Connector,
+        next_connect: Instant,
+        backoff: Duration,
+    },
+    /// Opened by the helper thread of [`spawn`], off the cycle.
+    Threaded {
+        incoming: rtrb::Consumer<Box<dyn Transport>>,
+        dead: rtrb::Producer<Box<dyn Transport>>,
+        want: Arc<AtomicBool>,
+    },
 }
 
 const NO_DRIVE: u8 = u8::MAX;
+/// Capacity of the event ring.
+pub const EVENT_RING: usize = 256;
 
 impl Master {
     /// A master for `joints` (validated: ids unique and in range) that opens its bus with `connector`.
@@ -329,9 +457,10 @@ impl Master {
                     sub: 0,
                     value: 0,
                     size: 1,
+                    read_back: false,
                 }; MAX_WRITES];
                 let n_writes =
-                    sdo_config::configuration(j.node_id, s.mode, s.heartbeat_ms, &mut writes);
+                    sdo_config::configuration(j.node_id, s.mode, &s.watchdogs, &mut writes);
                 Drive {
                     joint: j.clone(),
                     host: HostStateMachine::new(),
@@ -346,6 +475,7 @@ impl Master {
                     writes,
                     n_writes,
                     step: 0,
+                    verifying: false,
                     sdo_sent: None,
                     sdo_tries: 0,
                     reset_on_enable: true,
@@ -354,20 +484,42 @@ impl Master {
             })
             .collect::<Vec<_>>();
         let fb = BusFeedback::new(drives.len());
+        let (events, events_rx) = rtrb::RingBuffer::new(EVENT_RING);
         Master {
-            backoff: s.backoff.0,
+            link: Link::Inline {
+                connector,
+                next_connect: now,
+                backoff: s.backoff.0,
+            },
             s,
             drives,
             by_node,
-            connector,
             transport: None,
-            next_connect: now,
             counters,
-            batch: Vec::with_capacity(4 * MAX_JOINTS + 8),
+            batch: Vec::with_capacity(4 * MAX_JOINTS + 16),
             rx: [CanFrame::default(); MAX_FRAMES_PER_DATAGRAM],
             fb,
             reset_seen: 0,
             ever_connected: false,
+            events,
+            events_rx: Some(events_rx),
+            prev_phase: [DrivePhase::Unconfigured; MAX_JOINTS],
+            last_master_heartbeat: None,
+            imu_work: ImuReading::default(),
+            imu_parts: 0,
+            imu_live: false,
+            imu_silent_cycles: 0,
+        }
+    }
+
+    /// Takes the consumer side of the event ring (once).
+    pub fn take_events(&mut self) -> Option<rtrb::Consumer<BusEvent>> {
+        self.events_rx.take()
+    }
+
+    fn event(&mut self, e: BusEvent) {
+        if self.events.push(e).is_err() {
+            self.counters.events_dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
 
@@ -376,11 +528,24 @@ impl Master {
         &self.fb
     }
 
-    fn lose_bus(&mut self, e: &TransportError, now: Instant) {
+    fn lose_bus(&mut self, now: Instant) {
         self.counters.bus_errors.fetch_add(1, Ordering::Relaxed);
-        tracing::warn!("CAN bus lost ({e}); reconnecting with back-off");
-        self.transport = None;
-        self.next_connect = now + self.backoff;
+        self.event(BusEvent::BusLost);
+        let dead = self.transport.take();
+        match &mut self.link {
+            Link::Inline {
+                next_connect,
+                backoff,
+                ..
+            } => *next_connect = now + *backoff,
+            Link::Threaded { dead: ring, want, .. } => {
+                if let Some(t) = dead {
+                    // closed by the helper thread, off the cycle (dropped here only if full)
+                    let _ = ring.push(t);
+                }
+                want.store(true, Ordering::Release);
+            }
+        }
         for d in self.drives.iter_mut() {
             if d.fb.phase != DrivePhase::Lost {
                 d.set_phase(DrivePhase::Lost, DriveIssue::BusLost, now, &self.counters);
@@ -389,26 +554,45 @@ impl Master {
     }
 
     fn ensure_connected(&mut self, now: Instant) {
-        if self.transport.is_some() || now < self.next_connect {
+        if self.transport.is_some() {
             return;
         }
-        match (self.connector)() {
-            Ok(t) => {
-                tracing::info!("CAN bus open: {}", t.describe());
+        let got = match &mut self.link {
+            Link::Threaded { incoming, .. } => incoming.pop().ok(),
+            Link::Inline {
+                connector,
+                next_connect,
+                backoff,
+            } => {
+                if now < *next_connect {
+                    None
+                } else {
+                    match connector() {
+                        Ok(t) => {
+                            *backoff = self.s.backoff.0;
+                            Some(t)
+                        }
+                        Err(_) => {
+                            self.counters.bus_errors.fetch_add(1, Ordering::Relaxed);
+                            *next_connect = now + *backoff;
+                            *backoff = (*backoff * 2).min(self.s.backoff.1);
+                            None
+                        }
+                    }
+                }
+            }
+        };
+        match got {
+            Some(t) => {
                 self.transport = Some(t);
                 if self.ever_connected {
                     self.counters.reconnects.fetch_add(1, Ordering::Relaxed);
                 }
                 self.ever_connected = true;
-                self.backoff = self.s.backoff.0;
+                self.imu_silent_cycles = 0;
+                self.event(BusEvent::Connected);
             }
-            Err(e) => {
-                self.counters.bus_errors.fetch_add(1, Ordering::Relaxed);
-                if !self.ever_connected && self.backoff == self.s.backoff.0 {
-                    tracing::error!("cannot open the CAN bus: {e}; retrying with back-off");
-                }
-                self.next_connect = now + self.backoff;
-                self.backoff = (self.backoff * 2).min(self.s.backoff.1);
+            None => {
                 for d in self.drives.iter_mut() {
                     if d.fb.phase != DrivePhase::Lost {
                         d.set_phase(DrivePhase::Lost, DriveIssue::BusLost, now, &self.counters);
@@ -427,7 +611,7 @@ impl Master {
                 TransportError::Transient(_) => {
                     self.counters.bus_errors.fetch_add(1, Ordering::Relaxed);
                 }
-                TransportError::Lost(_) => self.lose_bus(&e, now),
+                TransportError::Lost(_) => self.lose_bus(now),
             }
         }
     }
@@ -444,11 +628,24 @@ impl Master {
                 self.counters.bus_errors.fetch_add(1, Ordering::Relaxed);
                 return true;
             }
-            Err(e) => {
-                self.lose_bus(&e, Instant::now());
+            Err(_) => {
+                self.lose_bus(Instant::now());
                 return false;
             }
         };
+        if r.bus_errors > 0 {
+            self.counters
+                .error_frames
+                .fetch_add(r.bus_errors, Ordering::Relaxed);
+        }
+        if r.bus_off {
+            // bus-off: the controller stopped; the socket is reopened (off the cycle) and every
+            // drive is reconfigured when it answers again
+            self.counters.bus_off.fetch_add(1, Ordering::Relaxed);
+            self.event(BusEvent::BusOff);
+            self.lose_bus(Instant::now());
+            return false;
+        }
         self.counters
             .malformed_frames
             .fetch_add(r.malformed, Ordering::Relaxed);
@@ -464,6 +661,34 @@ impl Master {
     }
 
     fn process(&mut self, f: &CanFrame, now: Instant, sync_at: Option<Instant>) {
+        if let Some(cfg) = &self.s.imu {
+            match imu::decode_into(f, cfg, &mut self.imu_work) {
+                Some(0) => {
+                    self.counters
+                        .malformed_frames
+                        .fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+                Some(part) => {
+                    self.imu_parts |= part;
+                    if self.imu_parts == PARTS_ALL
+                        && let Some(t0) = sync_at
+                    {
+                        self.fb.sync_to_last_txpdo_ns = self
+                            .fb
+                            .sync_to_last_txpdo_ns
+                            .max(now.duration_since(t0).as_nanos() as u64);
+                    }
+                    return;
+                }
+                None if (f.id & 0x7F) as u8 == cfg.node_id => {
+                    // the IMU's heartbeat or EMCY: not used
+                    self.counters.ignored_frames.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+                None => {}
+            }
+        }
         let msg = match codec::decode(f) {
             Ok(m) => m,
             Err(_) => {
@@ -539,21 +764,58 @@ impl Master {
                     return;
                 }
                 let w = d.writes[d.step];
+                let mut ev = None;
                 match response {
-                    SdoResponse::Downloaded { index, sub } if index == w.index && sub == w.sub => {
-                        d.step += 1;
+                    SdoResponse::Downloaded { index, sub }
+                        if index == w.index && sub == w.sub && !d.verifying =>
+                    {
+                        if w.read_back {
+                            d.verifying = true; // next: upload the same object
+                        } else {
+                            d.step += 1;
+                        }
                         d.sdo_sent = None;
                         d.sdo_tries = 0;
                         advance_config = true;
                     }
+                    SdoResponse::Uploaded {
+                        index, sub, value, ..
+                    } if index == w.index && sub == w.sub && d.verifying => {
+                        let mask = if w.size >= 4 {
+                            u32::MAX
+                        } else {
+                            (1u32 << (8 * w.size as u32)) - 1
+                        };
+                        if value & mask == w.value & mask {
+                            d.verifying = false;
+                            d.step += 1;
+                            d.sdo_sent = None;
+                            d.sdo_tries = 0;
+                            advance_config = true;
+                        } else {
+                            ev = Some(BusEvent::ReadBackMismatch {
+                                node: d.joint.node_id,
+                                index,
+                                sub,
+                                wrote: w.value,
+                                read: value,
+                            });
+                            d.set_phase(
+                                DrivePhase::Lost,
+                                DriveIssue::ReadBack { index, sub },
+                                now,
+                                &self.counters,
+                            );
+                        }
+                    }
                     SdoResponse::Abort { code, .. } => {
                         self.counters.sdo_aborts.fetch_add(1, Ordering::Relaxed);
-                        tracing::warn!(
-                            joint = d.joint.name.as_str(),
-                            "SDO write {:04X}:{} aborted ({code:08X})",
-                            w.index,
-                            w.sub
-                        );
+                        ev = Some(BusEvent::SdoAbort {
+                            node: d.joint.node_id,
+                            index: w.index,
+                            sub: w.sub,
+                            code,
+                        });
                         d.set_phase(
                             DrivePhase::Lost,
                             DriveIssue::SdoAbort(code),
@@ -562,6 +824,10 @@ impl Master {
                         );
                     }
                     _ => {}
+                }
+                if let Some(e) = ev {
+                    self.event(e);
+                    return;
                 }
             }
             _ => {}
@@ -588,15 +854,23 @@ impl Master {
         let d = &mut self.drives[i];
         if d.step < d.n_writes {
             let w = d.writes[d.step];
+            let request = if d.verifying {
+                codec::SdoRequest::Upload {
+                    index: w.index,
+                    sub: w.sub,
+                }
+            } else {
+                codec::SdoRequest::Download {
+                    index: w.index,
+                    sub: w.sub,
+                    value: w.value,
+                    size: w.size,
+                }
+            };
             self.batch.push(
                 Message::SdoRequest {
                     node: d.joint.node_id,
-                    request: codec::SdoRequest::Download {
-                        index: w.index,
-                        sub: w.sub,
-                        value: w.value,
-                        size: w.size,
-                    },
+                    request,
                 }
                 .encode(),
             );
@@ -624,6 +898,7 @@ impl Master {
             &self.counters,
         );
         d.step = 0;
+        d.verifying = false;
         d.sdo_tries = 0;
         d.sdo_sent = None;
         d.reset_on_enable = true;
@@ -648,35 +923,75 @@ impl Master {
         let new_reset = reset_requests != self.reset_seen;
         self.reset_seen = reset_requests;
         self.batch.clear();
-        let s = self.s.clone();
         let connected = self.transport.is_some();
+        // the master's heartbeat, which every drive's 0x1016 consumer watches
+        if connected
+            && !self.s.master_heartbeat.is_zero()
+            && self
+                .last_master_heartbeat
+                .is_none_or(|t| now.duration_since(t) >= self.s.master_heartbeat)
+        {
+            self.last_master_heartbeat = Some(now);
+            self.batch.push(
+                Message::Heartbeat {
+                    node: self.s.watchdogs.master_node,
+                    state: NmtState::Operational,
+                }
+                .encode(),
+            );
+        }
+        // the IMU node: started (NMT start) at connect and every 125 cycles while it is silent
+        if connected && let Some(cfg) = &self.s.imu {
+            if !self.imu_live && self.imu_silent_cycles % 125 == 0 {
+                self.batch.push(
+                    Message::Nmt {
+                        command: NmtCommand::Start,
+                        node: cfg.node_id,
+                    }
+                    .encode(),
+                );
+            }
+        }
+        let s = &self.s;
+        let (short_rpdo1, use_rpdo2) = (s.mode != 8, s.mode == 9);
+        let (missed_cycles_limit, gather_deadline) = (s.missed_cycles_limit, s.gather_deadline);
+        let (mode_code, mode_switch_timeout, state_transition_timeout) =
+            (s.mode, s.mode_switch_timeout, s.state_transition_timeout);
+        let (heartbeat_ms, heartbeat_timeout, lost_retry, sdo_timeout, sdo_retries) = (
+            s.watchdogs.heartbeat_ms,
+            s.heartbeat_timeout,
+            s.lost_retry,
+            s.sdo_timeout,
+            s.sdo_retries,
+        );
+        let (fault_reset, auto_reset_delay) = (s.fault_reset, s.auto_reset_delay);
         for i in 0..self.drives.len() {
             let d = &mut self.drives[i];
             d.expected = false;
             let age = now.duration_since(d.since);
-            let hb_dead = s.heartbeat_ms > 0
+            let hb_dead = heartbeat_ms > 0
                 && d.last_heartbeat
-                    .is_none_or(|t| now.duration_since(t) > s.heartbeat_timeout);
+                    .is_none_or(|t| now.duration_since(t) > heartbeat_timeout);
             match d.fb.phase {
                 DrivePhase::Unconfigured if connected => self.start_configuring(i, now),
                 // a lost drive is tried again when it sends a heartbeat (boot-up included) or,
                 // unless its heartbeat was what stopped, every few retry intervals
                 DrivePhase::Lost
                     if connected
-                        && age >= s.lost_retry
+                        && age >= lost_retry
                         && (d.heartbeat_since_loss
-                            || s.heartbeat_ms == 0
+                            || heartbeat_ms == 0
                             || (d.fb.issue != DriveIssue::HeartbeatLost
-                                && age >= 4 * s.lost_retry)) =>
+                                && age >= 4 * lost_retry)) =>
                 {
                     self.start_configuring(i, now)
                 }
                 DrivePhase::Configuring => {
                     if let Some(t) = d.sdo_sent
-                        && now.duration_since(t) > s.sdo_timeout
+                        && now.duration_since(t) > sdo_timeout
                     {
                         d.sdo_tries += 1;
-                        if d.sdo_tries > s.sdo_retries {
+                        if d.sdo_tries > sdo_retries {
                             d.set_phase(
                                 DrivePhase::Lost,
                                 DriveIssue::SdoTimeout,
@@ -698,8 +1013,8 @@ impl Master {
                 }
                 DrivePhase::Faulted
                     if new_reset
-                        || (s.fault_reset == FaultResetPolicy::Auto
-                            && age >= s.auto_reset_delay) =>
+                        || (fault_reset == FaultResetPolicy::Auto
+                            && age >= auto_reset_delay) =>
                 {
                     if matches!(d.fb.state, Some(State::Fault | State::FaultReactionActive)) {
                         if !d.host.fault_reset_pending() {
@@ -734,22 +1049,28 @@ impl Master {
                 } else {
                     (d.fb.q, 0.0)
                 };
-                self.batch.push(
-                    Message::RxPdo1 {
-                        node: j.node_id,
-                        controlword: cw,
-                        target_torque: j.units_from_torque(tau),
-                        target_position: j.counts_from_position(q_ref),
-                    }
-                    .encode(),
-                );
-                self.batch.push(
-                    Message::RxPdo2 {
-                        node: j.node_id,
-                        target_velocity: j.counts_from_velocity(qd_ref),
-                    }
-                    .encode(),
-                );
+                let mut rx1 = Message::RxPdo1 {
+                    node: j.node_id,
+                    controlword: cw,
+                    target_torque: j.units_from_torque(tau),
+                    target_position: j.counts_from_position(q_ref),
+                }
+                .encode();
+                if short_rpdo1 {
+                    // torque / velocity mode: controlword and torque only (4 bytes on the wire)
+                    rx1.len = 4;
+                    rx1.data[4..].fill(0);
+                }
+                self.batch.push(rx1);
+                if use_rpdo2 {
+                    self.batch.push(
+                        Message::RxPdo2 {
+                            node: j.node_id,
+                            target_velocity: j.counts_from_velocity(qd_ref),
+                        }
+                        .encode(),
+                    );
+                }
                 d.expected = d.fb.phase != DrivePhase::Lost;
                 d.got1 = false;
                 d.got2 = false;
@@ -761,15 +1082,19 @@ impl Master {
         }
         self.batch.push(Message::Sync.encode());
         let sync_at = Instant::now();
+        self.imu_parts = 0;
         self.send_now(0, sync_at);
         self.batch.clear();
         self.fb.sync_to_last_txpdo_ns = 0;
-        let deadline = sync_at + s.gather_deadline;
+        let deadline = sync_at + gather_deadline;
+        // a silent IMU is not waited for (its reading is taken if it comes before the deadline)
+        let imu_expected = self.s.imu.is_some() && self.imu_live;
         loop {
             if self
                 .drives
                 .iter()
                 .all(|d| !d.expected || (d.got1 && d.got2))
+                && (!imu_expected || self.imu_parts == PARTS_ALL)
             {
                 break;
             }
@@ -787,11 +1112,12 @@ impl Master {
             }
             if d.got1 && d.got2 {
                 d.fb.missed_cycles = 0;
+                d.fb.rx_seq = targets.seq;
             } else {
                 all_in = false;
                 d.fb.missed_cycles += 1;
                 self.counters.missed_pdos.fetch_add(1, Ordering::Relaxed);
-                if d.fb.missed_cycles >= s.missed_cycles_limit {
+                if d.fb.missed_cycles >= missed_cycles_limit {
                     d.set_phase(
                         DrivePhase::Lost,
                         DriveIssue::MissedPdos,
@@ -817,12 +1143,12 @@ impl Master {
                             &self.counters,
                         );
                     } else if d.fb.state == Some(State::OperationEnabled)
-                        && d.mode_display == s.mode
+                        && d.mode_display == mode_code
                     {
                         d.set_phase(DrivePhase::Enabled, DriveIssue::None, now, &self.counters);
                         d.fb.error_code = 0;
                         d.reset_on_enable = false;
-                    } else if d.mode_display != s.mode && age > s.mode_switch_timeout {
+                    } else if d.mode_display != mode_code && age > mode_switch_timeout {
                         d.set_phase(
                             DrivePhase::Faulted,
                             DriveIssue::ModeSwitchTimeout,
@@ -830,7 +1156,7 @@ impl Master {
                             &self.counters,
                         );
                     } else if d.fb.state != Some(State::OperationEnabled)
-                        && age > s.state_transition_timeout
+                        && age > state_transition_timeout
                     {
                         d.set_phase(
                             DrivePhase::Faulted,
@@ -865,6 +1191,21 @@ impl Master {
                 _ => {}
             }
         }
+        if self.s.imu.is_some() {
+            if self.imu_parts == PARTS_ALL {
+                self.imu_work.parts = PARTS_ALL;
+                self.imu_work.rx_seq = targets.seq;
+                self.fb.imu = self.imu_work;
+                self.imu_live = true;
+                self.imu_silent_cycles = 0;
+            } else {
+                self.fb.imu.parts = self.imu_parts;
+                self.imu_live = false;
+                self.imu_silent_cycles += 1;
+                self.counters.imu_missed.fetch_add(1, Ordering::Relaxed);
+                all_in = false;
+            }
+        }
         self.fb.all_in = all_in;
         if !all_in {
             self.fb.sync_to_last_txpdo_ns = 0;
@@ -876,12 +1217,27 @@ impl Master {
         self.fb.connected = self.transport.is_some();
         let mut faults = 0;
         let mut all_enabled = true;
-        for (i, d) in self.drives.iter().enumerate() {
-            self.fb.drives[i] = d.fb;
-            if matches!(d.fb.phase, DrivePhase::Faulted | DrivePhase::Lost) {
+        for i in 0..self.drives.len() {
+            let fb = self.drives[i].fb;
+            self.fb.drives[i] = fb;
+            let down = matches!(fb.phase, DrivePhase::Faulted | DrivePhase::Lost);
+            if down {
                 faults += 1;
             }
-            all_enabled &= d.fb.phase == DrivePhase::Enabled;
+            if fb.phase != self.prev_phase[i] {
+                let was_down = matches!(self.prev_phase[i], DrivePhase::Faulted | DrivePhase::Lost);
+                self.prev_phase[i] = fb.phase;
+                let node = self.drives[i].joint.node_id;
+                if down && !was_down {
+                    self.event(BusEvent::DriveDown {
+                        node,
+                        issue: fb.issue,
+                    });
+                } else if fb.phase == DrivePhase::Enabled {
+                    self.event(BusEvent::DriveEnabled { node });
+                }
+            }
+            all_enabled &= fb.phase == DrivePhase::Enabled;
         }
         self.counters.drive_faults.store(faults, Ordering::Relaxed);
         self.counters
@@ -928,6 +1284,7 @@ pub struct BusThread {
     pub reset_requests: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
+    helper: Option<JoinHandle<()>>,
 }
 
 impl BusThread {
@@ -947,6 +1304,9 @@ impl BusThread {
             th.thread().unpark();
             let _ = th.join();
         }
+        if let Some(h) = self.helper.take() {
+            let _ = h.join();
+        }
     }
 }
 
@@ -956,22 +1316,54 @@ impl Drop for BusThread {
     }
 }
 
-/// Starts the bus thread for `joints`.
+/// Starts the bus thread for `joints` and its helper thread (connects the bus off the cycle,
+/// logs the bus events). The bus thread applies its real-time settings before its first cycle.
 pub fn spawn(
     s: MasterSettings,
     joints: &[ResolvedJoint],
-    connector: Connector,
+    mut connector: Connector,
 ) -> std::io::Result<BusThread> {
     let counters = Arc::new(BusCounters::default());
     let reset_requests = Arc::new(AtomicU64::new(0));
     let stop = Arc::new(AtomicBool::new(false));
     let (t_in, mut t_out) = triple_buffer::triple_buffer(&BusTargets::default());
     let (mut f_in, f_out) = triple_buffer::triple_buffer(&BusFeedback::new(joints.len()));
-    let mut master = Master::new(s, joints, connector, counters.clone());
+    let (in_tx, in_rx) = rtrb::RingBuffer::<Box<dyn Transport>>::new(1);
+    let (dead_tx, mut dead_rx) = rtrb::RingBuffer::<Box<dyn Transport>>::new(4);
+    let want = Arc::new(AtomicBool::new(true));
+    let rt = chiron_hal::rt::RtRequest {
+        fifo_priority: s.fifo_priority,
+        core_id: s.core,
+        lock_memory: false,
+        prefault_stack_bytes: 128 * 1024,
+    };
+    let backoff = s.backoff;
+    let nodes: Vec<(u8, String)> = joints
+        .iter()
+        .map(|j| (j.node_id, j.name.clone()))
+        .collect();
+    let mut master = Master::new(s, joints, Box::new(|| unreachable_connector()), counters.clone());
+    master.link = Link::Threaded {
+        incoming: in_rx,
+        dead: dead_tx,
+        want: want.clone(),
+    };
+    let mut events = master.take_events().expect("fresh master has its event ring");
     let (stop2, resets2) = (stop.clone(), reset_requests.clone());
     let thread = std::thread::Builder::new()
         .name("can-bus".into())
         .spawn(move || {
+            let warnings = chiron_hal::rt::apply(&rt);
+            for w in warnings {
+                tracing::warn!("CAN bus thread: {w}");
+            }
+            let (policy, prio) = chiron_hal::rt::current_policy();
+            tracing::info!(
+                fifo = policy == libc::SCHED_FIFO,
+                prio,
+                core = ?rt.core_id,
+                "CAN bus thread running"
+            );
             let mut last_seq = 0u64;
             loop {
                 if stop2.load(Ordering::Relaxed) {
@@ -988,6 +1380,50 @@ pub fn spawn(
                 }
             }
         })?;
+    let (stop3, want3) = (stop.clone(), want.clone());
+    let mut in_tx = in_tx;
+    let helper = std::thread::Builder::new()
+        .name("can-bus-helper".into())
+        .spawn(move || {
+            let name = |node: u8| {
+                nodes
+                    .iter()
+                    .find(|(n, _)| *n == node)
+                    .map_or("?", |(_, s)| s.as_str())
+                    .to_string()
+            };
+            let mut delay = backoff.0;
+            let mut failures = 0u32;
+            while !stop3.load(Ordering::Relaxed) {
+                while let Ok(t) = dead_rx.pop() {
+                    drop(t);
+                }
+                while let Ok(e) = events.pop() {
+                    log_event(&e, &name);
+                }
+                if want3.load(Ordering::Acquire) && in_tx.slots() > 0 {
+                    match connector() {
+                        Ok(t) => {
+                            tracing::info!("CAN bus open: {}", t.describe());
+                            want3.store(false, Ordering::Release);
+                            let _ = in_tx.push(t);
+                            delay = backoff.0;
+                            failures = 0;
+                        }
+                        Err(e) => {
+                            if failures == 0 {
+                                tracing::error!("cannot open the CAN bus: {e}; retrying with back-off");
+                            }
+                            failures += 1;
+                            std::thread::sleep(delay);
+                            delay = (delay * 2).min(backoff.1);
+                        }
+                    }
+                } else {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            }
+        })?;
     Ok(BusThread {
         targets: t_in,
         feedback: f_out,
@@ -995,5 +1431,46 @@ pub fn spawn(
         reset_requests,
         stop,
         thread: Some(thread),
+        helper: Some(helper),
     })
+}
+
+fn unreachable_connector() -> Result<Box<dyn Transport>, TransportError> {
+    Err(TransportError::Lost(std::io::Error::other(
+        "the threaded link connects in the helper thread",
+    )))
+}
+
+fn log_event(e: &BusEvent, name: &dyn Fn(u8) -> String) {
+    match *e {
+        BusEvent::BusLost => tracing::warn!("CAN bus lost; reconnecting with back-off"),
+        BusEvent::BusOff => tracing::warn!("CAN controller bus-off; reopening the bus"),
+        BusEvent::Connected => tracing::info!("CAN bus in use"),
+        BusEvent::SdoAbort {
+            node,
+            index,
+            sub,
+            code,
+        } => tracing::warn!(
+            joint = name(node),
+            "SDO write {index:04X}:{sub} to node {node} aborted ({code:08X})"
+        ),
+        BusEvent::ReadBackMismatch {
+            node,
+            index,
+            sub,
+            wrote,
+            read,
+        } => tracing::error!(
+            joint = name(node),
+            "node {node}: {index:04X}:{sub} reads back {read:#x}, {wrote:#x} was written"
+        ),
+        BusEvent::DriveDown { node, issue } => {
+            tracing::warn!(joint = name(node), "drive {node} down: {issue:?}")
+        }
+        BusEvent::DriveEnabled { node } => tracing::info!(
+            joint = name(node),
+            "drive {node} enabled (watchdogs configured and read back)"
+        ),
+    }
 }

@@ -135,6 +135,20 @@ pub struct RecvStats {
     pub malformed: u64,
     /// Error frames seen.
     pub bus_errors: u64,
+    /// An error frame reported bus-off (CAN_ERR_BUSOFF): the controller left the bus.
+    pub bus_off: bool,
+}
+
+/// Error-class bit of an error frame's identifier: the controller went bus-off
+/// (linux/can/error.h `CAN_ERR_BUSOFF`).
+pub const CAN_ERR_BUSOFF: u32 = 0x0000_0040;
+/// Error-class bit: the controller restarted after bus-off (`CAN_ERR_RESTARTED`).
+pub const CAN_ERR_RESTARTED: u32 = 0x0000_0100;
+
+/// Whether an error frame with these error-class bits (the identifier without the ERR flag)
+/// reports bus-off (and not the restart after it).
+pub fn error_class_is_bus_off(class_bits: u32) -> bool {
+    class_bits & CAN_ERR_BUSOFF != 0 && class_bits & CAN_ERR_RESTARTED == 0
 }
 
 /// A bidirectional CAN frame transport.
@@ -155,6 +169,22 @@ pub trait Transport: Send {
     fn send_raw(&mut self, _bytes: &[u8]) -> Result<(), TransportError> {
         Ok(())
     }
+}
+
+/// Encodes an error frame record with these error-class bits (e.g. [`CAN_ERR_BUSOFF`]) as one
+/// datagram, as a SocketCAN error frame would arrive; used by the virtual drives to inject bus
+/// errors and bus-off on the UDP bus.
+pub fn encode_error_datagram(class_bits: u32, buf: &mut [u8; MAX_DATAGRAM]) -> usize {
+    buf[..4].copy_from_slice(&DATAGRAM_MAGIC);
+    buf[4] = 1;
+    buf[5] = 1;
+    buf[6] = 0;
+    buf[7] = 0;
+    let o = DATAGRAM_HEADER;
+    buf[o..o + 4].copy_from_slice(&(FLAG_ERR | (class_bits & 0x1FFF_FFFF)).to_le_bytes());
+    buf[o + 4] = 8;
+    buf[o + 5..o + 16].fill(0);
+    DATAGRAM_HEADER + FRAME_RECORD
 }
 
 /// Encodes frames into one datagram in `buf`; returns its length. At most
@@ -194,6 +224,7 @@ pub fn decode_datagram(bytes: &[u8], out: &mut [CanFrame]) -> RecvStats {
         let len = bytes[o + 4];
         if raw_id & FLAG_ERR != 0 {
             stats.bus_errors += 1;
+            stats.bus_off |= error_class_is_bus_off(raw_id & 0x1FFF_FFFF);
             continue;
         }
         if raw_id & (FLAG_EFF | FLAG_RTR) != 0 || raw_id > 0x7FF || len > 8 {
@@ -437,6 +468,11 @@ impl SocketCanTransport {
         match socketcan::CanSocket::open(name) {
             Ok(socket) => {
                 socket.set_nonblocking(true).map_err(TransportError::Lost)?;
+                // receive every error frame: they are counted, and bus-off is acted on
+                use socketcan::SocketOptions;
+                socket
+                    .set_error_filter_accept_all()
+                    .map_err(TransportError::Lost)?;
                 Ok(SocketCanTransport {
                     socket,
                     name: name.to_string(),
@@ -507,7 +543,12 @@ impl Transport for SocketCanTransport {
                     stats.frames = 1;
                 }
                 SocketCanFrame::Data(_) | SocketCanFrame::Unsupported => stats.malformed = 1,
-                SocketCanFrame::Error => stats.bus_errors = 1,
+                SocketCanFrame::Error => {
+                    stats.bus_errors = 1;
+                    if let socketcan::CanFrame::Error(ef) = &frame {
+                        stats.bus_off = error_class_is_bus_off(ef.error_bits());
+                    }
+                }
             },
             Err(e)
                 if matches!(

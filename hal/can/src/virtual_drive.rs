@@ -1,6 +1,19 @@
 //! Virtual CiA 402 drives: the device side of the protocol (NMT, SDO server with the objects
 //! the HAL configures, synchronous PDOs, heartbeat producer, EMCY) over a motor + load model,
-//! with faults on demand. Used by `chiron-virtual-drives`, by the tests and by the benchmark.
+//! with faults on demand, and the CAN IMU node ([`crate::imu::VirtualImu`]). Used by
+//! `chiron-virtual-drives`, by the tests and by the benchmark.
+//!
+//! Watchdogs behave as a drive out of its box: all off until configured over SDO.
+//! - Heartbeat consumer 0x1016 (sub 1..=4: node id << 16 | time ms; 0 = off). An entry arms at
+//!   the first non-boot-up heartbeat of its node (as CANopenNode does); when that node is then
+//!   silent for the consumer time: EMCY 0x8130 (error register bit 4), NMT → pre-operational
+//!   (0x1029 default: PDOs stop), and the abort connection reaction 0x6007: 0 none, 1 fault,
+//!   2 disable voltage, 3 quick stop, which ends per 0x605A (0 at once, 1..=4 at standstill →
+//!   switch on disabled, 5..=8 stay in quick stop active). A new heartbeat re-arms the entry.
+//! - 0x1006 / 0x1007 are stored and read back; a SYNC timeout (EMCY 0x8100 after 1.5 × 0x1006)
+//!   runs only when [`DriveParams::sync_watchdog`] enables it (`--sync-watchdog` of the binary).
+//! - Without SYNC the drive runs on: in "operation enabled" it keeps applying its last target
+//!   torque, as a real drive does, until a watchdog reacts.
 //!
 //! Load model per drive (joint side, SI): `J q̈ = τ_motor − b q̇`, integrated with
 //! semi-implicit Euler in sub-steps of at most 0.25 ms over the real time between SYNCs.
@@ -10,16 +23,19 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc;
+use std::sync::{Mutex, mpsc};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crate::cia402::{DeviceStateMachine, State};
 use crate::codec::{self, Message, NmtCommand, NmtState, SdoRequest, SdoResponse};
 use crate::frame::CanFrame;
-use crate::mapping::ResolvedJoint;
+use crate::imu::VirtualImu;
+use crate::mapping::{ResolvedImu, ResolvedJoint};
 use crate::sdo_config::{
-    OD_ERROR_CODE, OD_HEARTBEAT, OD_MODE, OD_MODE_DISPLAY, OD_STATUSWORD, PDO_DISABLED, PDOS,
+    OD_ABORT_CONNECTION, OD_CYCLE_PERIOD, OD_ERROR_CODE, OD_HEARTBEAT, OD_HEARTBEAT_CONSUMER,
+    OD_MODE, OD_MODE_DISPLAY, OD_QUICK_STOP_OPTION, OD_STATUSWORD, OD_SYNC_WINDOW, PDO_DISABLED,
+    layout,
 };
 use crate::transport::{MAX_FRAMES_PER_DATAGRAM, Transport};
 
@@ -27,6 +43,47 @@ use crate::transport::{MAX_FRAMES_PER_DATAGRAM, Transport};
 pub const ERR_OVER_CURRENT: u16 = 0x2310;
 /// EMCY / 0x603F code: SYNC lost (CiA 301 communication error group: 0x8700 "sync controller").
 pub const ERR_SYNC_LOST: u16 = 0x8700;
+/// EMCY code: life guard / heartbeat consumer error (CiA 301).
+pub const ERR_HEARTBEAT: u16 = 0x8130;
+/// SDO abort code: general parameter incompatibility (two consumer entries for one node).
+pub const SDO_ABORT_INCOMPATIBLE: u32 = 0x0604_0043;
+/// Braking gain of the quick-stop ramp, N·m·s/rad.
+pub const QUICK_STOP_GAIN: f64 = 200.0;
+/// Speed below which a quick stop counts as at standstill, rad/s.
+pub const STANDSTILL: f64 = 0.05;
+/// Consumer entries of 0x1016 the virtual drive has.
+pub const CONSUMER_ENTRIES: usize = 4;
+
+/// What a virtual drive did on its own (for tests and the binary's log).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DriveEventKind {
+    /// The heartbeat consumer for this node timed out; the 0x6007 reaction started.
+    HeartbeatTimeout {
+        /// Monitored node (the master).
+        master: u8,
+        /// Consumer time, ms.
+        consumer_ms: u16,
+        /// 0x6007 in force.
+        abort_option: i16,
+    },
+    /// The reaction ended: the power stage no longer follows the (lost) master.
+    ReactionDone,
+    /// The (opt-in) SYNC watchdog tripped.
+    SyncTimeout,
+}
+
+/// One event of a virtual drive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveEvent {
+    /// Node id.
+    pub node: u8,
+    /// When.
+    pub at: Instant,
+    /// Power state right after.
+    pub state: State,
+    /// What.
+    pub kind: DriveEventKind,
+}
 
 /// Physical and behavioural parameters of one virtual drive.
 #[derive(Debug, Clone)]
@@ -45,8 +102,11 @@ pub struct DriveParams {
     pub transition_delay: Duration,
     /// Time the drive takes to display a newly written mode of operation.
     pub mode_switch_delay: Duration,
-    /// No SYNC for this long while operation is enabled → fault 0x8700.
-    pub sync_watchdog: Duration,
+    /// Opt-in SYNC watchdog: no SYNC for this long while operation is enabled → fault
+    /// 0x8700. `None` (default): off, like a drive whose SYNC-timeout reaction is not set.
+    pub sync_watchdog: Option<Duration>,
+    /// Constant external load on the joint (gravity-like), N·m: holding still takes torque.
+    pub load_torque_nm: f64,
     /// Position-mode gains of the drive's own loop: stiffness N·m/rad, damping N·m·s/rad.
     pub csp_gains: (f64, f64),
     /// Velocity-mode gain, N·m·s/rad.
@@ -55,7 +115,7 @@ pub struct DriveParams {
 
 impl DriveParams {
     /// Default drive for `joint`: 0.2 kg·m², 0.5 N·m·s/rad, trips at 1.5 × the effort limit,
-    /// starts at the middle of its range (or 0), no artificial delays, 50 ms SYNC watchdog.
+    /// starts at the middle of its range (or 0), no artificial delays, no SYNC watchdog, no load.
     pub fn for_joint(joint: ResolvedJoint) -> Self {
         let q0 = if joint.position_min.is_finite() && joint.position_max.is_finite() {
             0.0f64.clamp(joint.position_min, joint.position_max)
@@ -70,7 +130,8 @@ impl DriveParams {
             q0,
             transition_delay: Duration::ZERO,
             mode_switch_delay: Duration::ZERO,
-            sync_watchdog: Duration::from_millis(50),
+            sync_watchdog: None,
+            load_torque_nm: 0.0,
             csp_gains: (200.0, 10.0),
             csv_gain: 5.0,
         }
@@ -90,6 +151,16 @@ pub enum Injection {
     ResumeHeartbeat(u8),
     /// Send this many garbage frames / datagrams (unknown COB-IDs, wrong DLCs, random bytes).
     Garbage(u32),
+    /// The drive stops sending its TxPDOs (heartbeat and everything else go on).
+    StopTxPdo(u8),
+    /// The drive sends its TxPDOs again.
+    ResumeTxPdo(u8),
+    /// The IMU node falls silent.
+    SilenceImu,
+    /// The IMU node speaks again.
+    ResumeImu,
+    /// An error frame reporting bus-off is put on the bus (as a controller would report it).
+    BusOff,
 }
 
 /// One emulated drive.
@@ -105,6 +176,18 @@ pub struct VirtualDrive {
     last_heartbeat: Instant,
     ignore_sync_until: Option<Instant>,
     last_sync: Option<Instant>,
+    last_step: Instant,
+    txpdo_stopped: bool,
+    consumers: [(u8, u16); CONSUMER_ENTRIES],
+    consumer_armed: [Option<Instant>; CONSUMER_ENTRIES],
+    consumer_timed_out: [bool; CONSUMER_ENTRIES],
+    cycle_period_us: u32,
+    sync_window_us: u32,
+    abort_option: i16,
+    quick_stop_option: i16,
+    reacting: bool,
+    /// Events since the last [`VirtualDrive::take_events`].
+    events: Vec<DriveEvent>,
     mode: i8,
     mode_display: i8,
     mode_switch_at: Option<Instant>,
@@ -135,6 +218,18 @@ impl VirtualDrive {
             last_heartbeat: now,
             ignore_sync_until: None,
             last_sync: None,
+            last_step: now,
+            txpdo_stopped: false,
+            consumers: [(0, 0); CONSUMER_ENTRIES],
+            consumer_armed: [None; CONSUMER_ENTRIES],
+            consumer_timed_out: [false; CONSUMER_ENTRIES],
+            cycle_period_us: 0,
+            sync_window_us: 0,
+            // factory defaults: fault on a lost connection, quick-stop ramp (watchdogs off)
+            abort_option: 1,
+            quick_stop_option: 2,
+            reacting: false,
+            events: Vec::new(),
             mode: 0,
             mode_display: 0,
             mode_switch_at: None,
@@ -164,6 +259,89 @@ impl VirtualDrive {
         self.sm.state()
     }
 
+    /// Torque the motor applies now, N·m.
+    pub fn torque(&self) -> f64 {
+        self.tau
+    }
+
+    /// Takes the events recorded since the last call.
+    pub fn take_events(&mut self) -> Vec<DriveEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    fn record(&mut self, now: Instant, kind: DriveEventKind) {
+        self.events.push(DriveEvent {
+            node: self.node,
+            at: now,
+            state: self.sm.state(),
+            kind,
+        });
+    }
+
+    /// The heartbeat consumer: a timed-out entry raises EMCY 0x8130, goes pre-operational and
+    /// runs the 0x6007 reaction.
+    fn supervise_consumers(&mut self, now: Instant, out: &mut Vec<CanFrame>) {
+        if !matches!(self.nmt, NmtState::PreOperational | NmtState::Operational) {
+            return;
+        }
+        for k in 0..CONSUMER_ENTRIES {
+            let (node, ms) = self.consumers[k];
+            if node == 0 || node > 127 || ms == 0 || self.consumer_timed_out[k] {
+                continue;
+            }
+            let Some(t) = self.consumer_armed[k] else {
+                continue;
+            };
+            if now.duration_since(t) < Duration::from_millis(ms as u64) {
+                continue;
+            }
+            self.consumer_timed_out[k] = true;
+            self.error_code = ERR_HEARTBEAT;
+            out.push(
+                Message::Emcy {
+                    node: self.node,
+                    code: ERR_HEARTBEAT,
+                    register: 0x11,
+                    vendor: [0x1B, k as u8 + 1, 0, 0, 0],
+                }
+                .encode(),
+            );
+            self.nmt = NmtState::PreOperational; // 0x1029 default: PDOs stop
+            match self.abort_option {
+                1 => {
+                    self.sm.fault();
+                    self.sm.finish_fault_reaction();
+                }
+                2 => self.sm.disable_voltage(),
+                3 => {
+                    self.sm.quick_stop();
+                    if self.quick_stop_option == 0 {
+                        self.sm.finish_quick_stop(); // "disable drive function" at once
+                    }
+                }
+                _ => {}
+            }
+            self.reacting = self.abort_option != 0;
+            self.record(
+                now,
+                DriveEventKind::HeartbeatTimeout {
+                    master: node,
+                    consumer_ms: ms,
+                    abort_option: self.abort_option,
+                },
+            );
+        }
+        if self.reacting && !self.sm.state().torque_enabled()
+            || self.reacting
+                && self.sm.state() == State::QuickStopActive
+                && (5..=8).contains(&self.quick_stop_option)
+                && self.qd.abs() < STANDSTILL
+        {
+            self.reacting = false;
+            self.record(now, DriveEventKind::ReactionDone);
+        }
+    }
+
     fn trip(&mut self, code: u16, out: &mut Vec<CanFrame>) {
         if self.sm.state() == State::Fault || self.sm.state() == State::FaultReactionActive {
             return;
@@ -189,7 +367,9 @@ impl VirtualDrive {
             Injection::LoseSync(_, d) => self.ignore_sync_until = Some(now + d),
             Injection::StopHeartbeat(_) => self.heartbeat_stopped = true,
             Injection::ResumeHeartbeat(_) => self.heartbeat_stopped = false,
-            Injection::Garbage(_) => {}
+            Injection::StopTxPdo(_) => self.txpdo_stopped = true,
+            Injection::ResumeTxPdo(_) => self.txpdo_stopped = false,
+            _ => {}
         }
     }
 
@@ -244,6 +424,14 @@ impl VirtualDrive {
                 self.target_velocity = target_velocity;
             }
             Message::Sync => self.on_sync(now, out),
+            Message::Heartbeat { node, state } if state != NmtState::BootUp => {
+                for k in 0..CONSUMER_ENTRIES {
+                    if self.consumers[k].0 == node && self.consumers[k].1 > 0 {
+                        self.consumer_armed[k] = Some(now);
+                        self.consumer_timed_out[k] = false;
+                    }
+                }
+            }
             _ => {}
         }
     }
@@ -255,9 +443,8 @@ impl VirtualDrive {
             }
             self.ignore_sync_until = None;
         }
-        let dt = self
-            .last_sync
-            .map_or(0.0, |t| now.duration_since(t).as_secs_f64().min(0.05));
+        let dt = now.duration_since(self.last_step).as_secs_f64().min(0.05);
+        self.last_step = now;
         self.last_sync = Some(now);
         self.integrate(dt);
         if self.nmt != NmtState::Operational {
@@ -298,7 +485,7 @@ impl VirtualDrive {
         } else {
             0.0
         };
-        if self.pdo_enabled[2] {
+        if self.pdo_enabled[2] && !self.txpdo_stopped {
             out.push(
                 Message::TxPdo1 {
                     node: self.node,
@@ -309,7 +496,7 @@ impl VirtualDrive {
                 .encode(),
             );
         }
-        if self.pdo_enabled[3] {
+        if self.pdo_enabled[3] && !self.txpdo_stopped {
             out.push(
                 Message::TxPdo2 {
                     node: self.node,
@@ -335,7 +522,7 @@ impl VirtualDrive {
                 9 => self.p.csv_gain * (j.velocity_from_counts(self.target_velocity) - self.qd),
                 _ => 0.0,
             },
-            State::QuickStopActive => -self.p.csp_gains.1 * self.qd,
+            State::QuickStopActive => -QUICK_STOP_GAIN * self.qd,
             _ => 0.0,
         }
     }
@@ -344,11 +531,15 @@ impl VirtualDrive {
         let steps = ((dt / 0.000_25).ceil() as usize).max(1);
         let h = dt / steps as f64;
         for _ in 0..steps {
-            let qdd = (self.tau - self.p.damping * self.qd) / self.p.inertia;
+            let qdd =
+                (self.tau + self.p.load_torque_nm - self.p.damping * self.qd) / self.p.inertia;
             self.qd += h * qdd;
             self.q += h * self.qd;
         }
-        if self.sm.state() == State::QuickStopActive && self.qd.abs() < 0.01 {
+        if self.sm.state() == State::QuickStopActive
+            && self.qd.abs() < STANDSTILL
+            && !(5..=8).contains(&self.quick_stop_option)
+        {
             self.sm.finish_quick_stop();
         }
     }
@@ -387,12 +578,28 @@ impl VirtualDrive {
             self.mode_switch_at = None;
         }
         if self.sm.state() == State::OperationEnabled
+            && let Some(wd) = self.p.sync_watchdog
             && let Some(t) = self.last_sync
-            && now.duration_since(t) > self.p.sync_watchdog
+            && now.duration_since(t) > wd
         {
             self.trip(ERR_SYNC_LOST, out);
             self.sm.finish_fault_reaction();
+            self.record(now, DriveEventKind::SyncTimeout);
         }
+        // no SYNC for a while: the drive runs on its own clock (still applying its last
+        // torque while operation is enabled, braking while a quick stop runs)
+        if now.duration_since(self.last_step) > Duration::from_millis(5) {
+            let dt = now.duration_since(self.last_step).as_secs_f64().min(0.05);
+            self.last_step = now;
+            let cmd = self.motor_torque();
+            self.tau = if self.sm.state().torque_enabled() {
+                cmd.clamp(-self.p.over_current_nm, self.p.over_current_nm)
+            } else {
+                0.0
+            };
+            self.integrate(dt);
+        }
+        self.supervise_consumers(now, out);
     }
 
     fn sdo(&mut self, request: SdoRequest, now: Instant) -> SdoResponse {
@@ -404,6 +611,15 @@ impl VirtualDrive {
                     (OD_MODE_DISPLAY, 0) => Some((self.mode_display as u8 as u32, 1)),
                     (OD_ERROR_CODE, 0) => Some((self.error_code as u32, 2)),
                     (OD_HEARTBEAT, 0) => Some((self.heartbeat_ms as u32, 2)),
+                    (OD_HEARTBEAT_CONSUMER, 0) => Some((CONSUMER_ENTRIES as u32, 1)),
+                    (OD_HEARTBEAT_CONSUMER, s) if (1..=CONSUMER_ENTRIES as u8).contains(&s) => {
+                        let (node, ms) = self.consumers[s as usize - 1];
+                        Some(((node as u32) << 16 | ms as u32, 4))
+                    }
+                    (OD_CYCLE_PERIOD, 0) => Some((self.cycle_period_us, 4)),
+                    (OD_SYNC_WINDOW, 0) => Some((self.sync_window_us, 4)),
+                    (OD_ABORT_CONNECTION, 0) => Some((self.abort_option as u16 as u32, 2)),
+                    (OD_QUICK_STOP_OPTION, 0) => Some((self.quick_stop_option as u16 as u32, 2)),
                     _ => self.od.get(&(index, sub)).map(|v| (*v, 4)),
                 };
                 match value {
@@ -445,8 +661,56 @@ impl VirtualDrive {
                 self.heartbeat_ms = value as u16;
                 Ok(())
             }
+            (OD_HEARTBEAT_CONSUMER, s) if (1..=CONSUMER_ENTRIES as u8).contains(&s) => {
+                if value >> 24 != 0 {
+                    return Err(codec::SDO_ABORT_BAD_VALUE);
+                }
+                let node = (value >> 16) as u8;
+                let ms = value as u16;
+                let enabled = (1..=127).contains(&node) && ms > 0;
+                let k = s as usize - 1;
+                if enabled
+                    && self
+                        .consumers
+                        .iter()
+                        .enumerate()
+                        .any(|(i, &(n, t))| i != k && n == node && t > 0)
+                {
+                    return Err(SDO_ABORT_INCOMPATIBLE);
+                }
+                self.consumers[k] = (node, ms);
+                self.consumer_armed[k] = None;
+                self.consumer_timed_out[k] = false;
+                Ok(())
+            }
+            (OD_CYCLE_PERIOD, 0) => {
+                self.cycle_period_us = value;
+                Ok(())
+            }
+            (OD_SYNC_WINDOW, 0) => {
+                self.sync_window_us = value;
+                Ok(())
+            }
+            (OD_ABORT_CONNECTION, 0) => {
+                let v = value as u16 as i16;
+                if !(0..=3).contains(&v) {
+                    return Err(codec::SDO_ABORT_BAD_VALUE);
+                }
+                self.abort_option = v;
+                Ok(())
+            }
+            (OD_QUICK_STOP_OPTION, 0) => {
+                let v = value as u16 as i16;
+                if !(0..=8).contains(&v) {
+                    return Err(codec::SDO_ABORT_BAD_VALUE);
+                }
+                self.quick_stop_option = v;
+                Ok(())
+            }
             _ => {
-                for (k, (comm, map, base, entries)) in PDOS.iter().enumerate() {
+                let all = [layout(8), layout(9), layout(10)];
+                for k in 0..4 {
+                    let (comm, map, base) = (&all[0][k].comm, &all[0][k].map, &all[0][k].base);
                     if index == *comm && sub == 1 {
                         let enable = value & PDO_DISABLED == 0;
                         if enable {
@@ -454,11 +718,15 @@ impl VirtualDrive {
                                 return Err(codec::SDO_ABORT_BAD_VALUE);
                             }
                             let count = self.od.get(&(*map, 0)).copied().unwrap_or(0) as usize;
-                            let ok = count == entries.len()
-                                && entries
-                                    .iter()
-                                    .enumerate()
-                                    .all(|(i, e)| self.od.get(&(*map, i as u8 + 1)) == Some(e));
+                            // any of the mode layouts this drive supports
+                            let ok = all.iter().any(|l| {
+                                let entries = l[k].entries;
+                                !entries.is_empty()
+                                    && count == entries.len()
+                                    && entries.iter().enumerate().all(|(i, e)| {
+                                        self.od.get(&(*map, i as u8 + 1)) == Some(e)
+                                    })
+                            });
                             if !ok {
                                 return Err(codec::SDO_ABORT_BAD_MAPPING);
                             }
@@ -497,6 +765,8 @@ pub struct VirtualBusStats {
     pub malformed: AtomicU64,
     /// Garbage frames / datagrams sent on request.
     pub garbage_sent: AtomicU64,
+    /// IMU PDO sets sent.
+    pub imu_sent: AtomicU64,
 }
 
 /// A running set of virtual drives on one transport, in its own thread.
@@ -504,16 +774,31 @@ pub struct VirtualBus {
     tx: mpsc::Sender<Injection>,
     stop: Arc<AtomicBool>,
     stats: Arc<VirtualBusStats>,
+    events: Arc<Mutex<Vec<DriveEvent>>>,
+    states: Arc<Mutex<Vec<(u8, State, f64)>>>,
     thread: Option<JoinHandle<()>>,
 }
 
 impl VirtualBus {
     /// Starts the drives on `transport`.
-    pub fn spawn(mut transport: Box<dyn Transport>, drives: Vec<DriveParams>) -> VirtualBus {
+    pub fn spawn(transport: Box<dyn Transport>, drives: Vec<DriveParams>) -> VirtualBus {
+        Self::spawn_with_imu(transport, drives, None)
+    }
+
+    /// Starts the drives and, when given, the IMU node on `transport`. The drives' own events
+    /// (watchdog reactions) are logged and kept for [`VirtualBus::events`].
+    pub fn spawn_with_imu(
+        mut transport: Box<dyn Transport>,
+        drives: Vec<DriveParams>,
+        imu: Option<ResolvedImu>,
+    ) -> VirtualBus {
         let (tx, rx) = mpsc::channel::<Injection>();
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(VirtualBusStats::default());
-        let (stop2, stats2) = (stop.clone(), stats.clone());
+        let events = Arc::new(Mutex::new(Vec::new()));
+        let states = Arc::new(Mutex::new(Vec::new()));
+        let (stop2, stats2, events2, states2) =
+            (stop.clone(), stats.clone(), events.clone(), states.clone());
         let thread = std::thread::Builder::new()
             .name("virtual-drives".into())
             .spawn(move || {
@@ -522,6 +807,8 @@ impl VirtualBus {
                     .into_iter()
                     .map(|p| VirtualDrive::new(p, now))
                     .collect();
+                let mut imu = imu.map(|c| VirtualImu::new(c, now));
+                let mut last_snapshot = now;
                 let mut buf = [CanFrame::default(); MAX_FRAMES_PER_DATAGRAM];
                 let mut out: Vec<CanFrame> = Vec::with_capacity(4 * MAX_FRAMES_PER_DATAGRAM);
                 let mut rng = 0x9E37_79B9_7F4A_7C15u64;
@@ -547,12 +834,48 @@ impl VirtualBus {
                             Injection::OverCurrent(node)
                             | Injection::LoseSync(node, _)
                             | Injection::StopHeartbeat(node)
-                            | Injection::ResumeHeartbeat(node) => {
+                            | Injection::ResumeHeartbeat(node)
+                            | Injection::StopTxPdo(node)
+                            | Injection::ResumeTxPdo(node) => {
                                 for d in drives.iter_mut().filter(|d| d.node == node) {
                                     d.inject(inj, now, &mut out);
                                 }
                             }
+                            Injection::SilenceImu | Injection::ResumeImu => {
+                                if let Some(i) = imu.as_mut() {
+                                    i.silent = inj == Injection::SilenceImu;
+                                }
+                            }
+                            Injection::BusOff => {
+                                let mut buf = [0u8; crate::transport::MAX_DATAGRAM];
+                                let n = crate::transport::encode_error_datagram(
+                                    crate::transport::CAN_ERR_BUSOFF,
+                                    &mut buf,
+                                );
+                                let _ = transport.send_raw(&buf[..n]);
+                            }
                         }
+                    }
+                    let mut fresh = Vec::new();
+                    for d in drives.iter_mut() {
+                        fresh.extend(d.take_events());
+                    }
+                    if !fresh.is_empty() {
+                        for e in &fresh {
+                            tracing::info!(
+                                node = e.node,
+                                state = ?e.state,
+                                "virtual drive: {:?}",
+                                e.kind
+                            );
+                        }
+                        events2.lock().unwrap_or_else(|p| p.into_inner()).extend(fresh);
+                    }
+                    if now.duration_since(last_snapshot) >= Duration::from_millis(1) {
+                        last_snapshot = now;
+                        let mut st = states2.lock().unwrap_or_else(|p| p.into_inner());
+                        st.clear();
+                        st.extend(drives.iter().map(|d| (d.node, d.state(), d.torque())));
                     }
                     if !out.is_empty() {
                         let _ = transport.send(&out);
@@ -583,6 +906,11 @@ impl VirtualBus {
                                 for d in drives.iter_mut() {
                                     d.handle(&m, now, &mut out);
                                 }
+                                if let Some(i) = imu.as_mut() {
+                                    let before = i.sent;
+                                    i.handle(&m, now, &mut out);
+                                    stats2.imu_sent.fetch_add(i.sent - before, Ordering::Relaxed);
+                                }
                             }
                             Err(_) => {
                                 stats2.malformed.fetch_add(1, Ordering::Relaxed);
@@ -599,8 +927,20 @@ impl VirtualBus {
             tx,
             stop,
             stats,
+            events,
+            states,
             thread: Some(thread),
         }
+    }
+
+    /// Every drive event so far (watchdog reactions), oldest first.
+    pub fn events(&self) -> Vec<DriveEvent> {
+        self.events.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    /// Each drive's node, power state and applied torque (N·m), at most 1 ms old.
+    pub fn states(&self) -> Vec<(u8, State, f64)> {
+        self.states.lock().unwrap_or_else(|p| p.into_inner()).clone()
     }
 
     /// Injects a fault or event.

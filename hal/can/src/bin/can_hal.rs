@@ -8,6 +8,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use chiron_can_hal::backend::{CanBackend, master_connector};
+use chiron_can_hal::bandwidth;
 use chiron_can_hal::mapping::{CanConfig, ModelJoint};
 use chiron_can_hal::transport::{BusSpec, Role};
 use chiron_hal::RobotBackend;
@@ -24,9 +25,11 @@ struct Cli {
     /// HAL configuration and joint mapping (default: the built-in config/hal/can.yaml).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Bus, overriding the file's: a SocketCAN interface (can0) or udp://127.0.0.1:PORT.
+    /// Bus interface, overriding the file's: a SocketCAN interface (can0) or
+    /// udp://127.0.0.1:PORT; repeat it for each bus of a multi-bus mapping, in order, or give
+    /// NAME=INTERFACE.
     #[arg(long)]
-    bus: Option<String>,
+    bus: Vec<String>,
     /// Robot URDF whose joints the mapping must cover (default: the built-in robot).
     #[arg(long)]
     urdf: Option<PathBuf>,
@@ -54,9 +57,10 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             "<built-in config/hal/can.yaml>".to_string(),
         ),
     };
-    if let Some(b) = &cli.bus {
-        config.bus = b.clone();
-    }
+    config
+        .set_interfaces(&cli.bus)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    config.period_us = (cli.hal.period * 1e6).round() as u32;
     let model: Vec<ModelJoint> = match &cli.urdf {
         Some(p) => joints_from_urdf_file(p)?,
         None => joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)?,
@@ -65,7 +69,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     .map(ModelJoint::from)
     .collect();
     let joints = config.resolve(Some(&model), &origin)?;
-    let spec = BusSpec::parse(&config.bus).map_err(|e| anyhow::anyhow!("--bus: {e}"))?;
+    let imu = config.resolve_imu(&origin)?;
     if config.gather_deadline_us as f64 * 1e-6 >= cli.hal.period {
         anyhow::bail!(
             "{origin}: gather_deadline_us ({} µs) must be shorter than the period ({} s)",
@@ -73,24 +77,37 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             cli.hal.period
         );
     }
-    // Say clearly, once, whether the bus opens; a bus that fails later is retried with back-off.
-    match spec.open(Role::Master) {
-        Ok(t) => tracing::info!("bus {} opens ({})", spec, t.describe()),
-        Err(e) => {
-            if let BusSpec::SocketCan(_) = spec {
-                let text = e.to_string();
-                if text.contains("AF_CAN") {
-                    anyhow::bail!("{text}");
+    // Every bus must carry its cycle within the period: refuse the mapping otherwise.
+    let loads = bandwidth::check(&config, &joints, imu.as_ref())
+        .map_err(|e| anyhow::anyhow!("{origin}: mapping refused: {e}"))?;
+    for l in &loads {
+        tracing::info!("{}", l.describe(config.period_us));
+    }
+    let mut connectors = Vec::new();
+    for bus in config.bus_list() {
+        let spec = BusSpec::parse(&bus.interface)
+            .map_err(|e| anyhow::anyhow!("bus `{}`: {e}", bus.name))?;
+        // Say clearly, once, whether the bus opens; a bus that fails later is retried.
+        match spec.open(Role::Master) {
+            Ok(t) => tracing::info!("bus `{}` {} opens ({})", bus.name, spec, t.describe()),
+            Err(e) => {
+                if let BusSpec::SocketCan(_) = spec {
+                    let text = e.to_string();
+                    if text.contains("AF_CAN") {
+                        anyhow::bail!("{text}");
+                    }
                 }
+                tracing::error!(
+                    "bus `{}` {spec} cannot be opened now: {e}; the HAL stays in safe mode and retries",
+                    bus.name
+                );
             }
-            tracing::error!(
-                "bus {spec} cannot be opened now: {e}; the HAL stays in safe mode and retries"
-            );
         }
+        connectors.push(master_connector(spec));
     }
     let reset = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&reset))?;
-    let inner = CanBackend::start(&config, joints, master_connector(spec))?;
+    let inner = CanBackend::start_buses(&config, joints, imu, connectors)?;
     run_backend(&mut WithResetSignal { inner, reset }, &cli.hal)
 }
 

@@ -25,9 +25,9 @@ struct Cli {
     /// Joint mapping whose drives to emulate (default: the built-in config/hal/can.yaml).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Bus, overriding the file's: a SocketCAN interface (can0) or udp://127.0.0.1:PORT.
+    /// Bus interface, overriding the file's (repeat per bus, in order, or NAME=INTERFACE).
     #[arg(long)]
-    bus: Option<String>,
+    bus: Vec<String>,
     /// Emulate only the first N drives of the mapping.
     #[arg(long)]
     drives: Option<usize>,
@@ -43,9 +43,22 @@ struct Cli {
     /// Time a new mode of operation takes to show in 0x6061, ms.
     #[arg(long, default_value_t = 0)]
     mode_switch_delay_ms: u64,
-    /// No SYNC for this long while enabled → drive fault 0x8700, ms.
-    #[arg(long, default_value_t = 50)]
+    /// Opt-in SYNC watchdog: no SYNC for this long while enabled → drive fault 0x8700, ms
+    /// (0, the default: off, like a drive whose SYNC timeout is not configured).
+    #[arg(long, default_value_t = 0)]
     sync_watchdog_ms: u64,
+    /// Constant external load on every joint, N·m (holding still then takes torque).
+    #[arg(long, default_value_t = 0.0)]
+    load_torque: f64,
+    /// A drive stops sending its TxPDOs: NODE@MS; repeatable.
+    #[arg(long, value_parser = parse_at)]
+    stop_txpdo: Vec<(u8, u64)>,
+    /// The IMU node falls silent this many ms after start.
+    #[arg(long)]
+    silence_imu_ms: Option<u64>,
+    /// Do not emulate the mapping's IMU node at all.
+    #[arg(long)]
+    no_imu: bool,
     /// Over-current fault: NODE@MS (node id, ms after start); repeatable.
     #[arg(long, value_parser = parse_at)]
     over_current: Vec<(u8, u64)>,
@@ -110,15 +123,16 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             "<built-in config/hal/can.yaml>".to_string(),
         ),
     };
-    if let Some(b) = &cli.bus {
-        config.bus = b.clone();
-    }
+    config
+        .set_interfaces(&cli.bus)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let model_ok = cli.inertia.is_finite()
         && cli.inertia > 0.0
         && cli.damping.is_finite()
-        && cli.damping >= 0.0;
+        && cli.damping >= 0.0
+        && cli.load_torque.is_finite();
     if !model_ok {
-        anyhow::bail!("--inertia must be > 0 and --damping >= 0");
+        anyhow::bail!("--inertia must be > 0, --damping >= 0 and --load-torque finite");
     }
     // limits missing from the mapping come from the built-in robot
     let model: Vec<ModelJoint> = joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)?
@@ -134,28 +148,46 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         }
         joints.truncate(n);
     }
-    let spec = BusSpec::parse(&config.bus).map_err(|e| anyhow::anyhow!("--bus: {e}"))?;
-    let transport = spec
-        .open(Role::Device)
-        .map_err(|e| anyhow::anyhow!("bus {spec}: {e}"))?;
-    tracing::info!(
-        "{} virtual drives on {}",
-        joints.len(),
-        transport.describe()
-    );
-    let params: Vec<DriveParams> = joints
-        .into_iter()
-        .map(|j| {
-            let mut p = DriveParams::for_joint(j);
-            p.inertia = cli.inertia;
-            p.damping = cli.damping;
-            p.transition_delay = Duration::from_millis(cli.transition_delay_ms);
-            p.mode_switch_delay = Duration::from_millis(cli.mode_switch_delay_ms);
-            p.sync_watchdog = Duration::from_millis(cli.sync_watchdog_ms);
-            p
-        })
-        .collect();
-    let bus = VirtualBus::spawn(transport, params);
+    let imu = if cli.no_imu {
+        None
+    } else {
+        config.resolve_imu(&origin)?
+    };
+    let mut buses: Vec<(Vec<u8>, VirtualBus)> = Vec::new();
+    for (b, bus) in config.bus_list().iter().enumerate() {
+        let spec = BusSpec::parse(&bus.interface)
+            .map_err(|e| anyhow::anyhow!("bus `{}`: {e}", bus.name))?;
+        let transport = spec
+            .open(Role::Device)
+            .map_err(|e| anyhow::anyhow!("bus `{}` {spec}: {e}", bus.name))?;
+        let params: Vec<DriveParams> = joints
+            .iter()
+            .filter(|j| j.bus == b)
+            .cloned()
+            .map(|j| {
+                let mut p = DriveParams::for_joint(j);
+                p.inertia = cli.inertia;
+                p.damping = cli.damping;
+                p.load_torque_nm = cli.load_torque;
+                p.transition_delay = Duration::from_millis(cli.transition_delay_ms);
+                p.mode_switch_delay = Duration::from_millis(cli.mode_switch_delay_ms);
+                p.sync_watchdog =
+                    (cli.sync_watchdog_ms > 0).then(|| Duration::from_millis(cli.sync_watchdog_ms));
+                p
+            })
+            .collect();
+        let bus_imu = imu.clone().filter(|i| i.bus == b);
+        tracing::info!(
+            "bus `{}`: {} virtual drives{} on {}",
+            bus.name,
+            params.len(),
+            if bus_imu.is_some() { " + IMU" } else { "" },
+            transport.describe()
+        );
+        let nodes = params.iter().map(|p| p.joint.node_id).collect();
+        buses.push((nodes, VirtualBus::spawn_with_imu(transport, params, bus_imu)));
+    }
+    let imu_bus = imu.as_ref().map(|i| i.bus);
 
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -171,6 +203,12 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     for &(n, t) in &cli.stop_heartbeat {
         schedule.push((t, Injection::StopHeartbeat(n)));
     }
+    for &(n, t) in &cli.stop_txpdo {
+        schedule.push((t, Injection::StopTxPdo(n)));
+    }
+    if let Some(t) = cli.silence_imu_ms {
+        schedule.push((t, Injection::SilenceImu));
+    }
     schedule.sort_by_key(|(t, _)| *t);
     let start = Instant::now();
     let mut next = 0;
@@ -185,27 +223,51 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         std::thread::sleep(Duration::from_millis(10));
         let ms = start.elapsed().as_millis() as u64;
         while next < schedule.len() && schedule[next].0 <= ms {
-            tracing::info!("injecting {:?}", schedule[next].1);
-            bus.inject(schedule[next].1);
+            let inj = schedule[next].1;
+            tracing::info!("injecting {inj:?}");
+            let node = match inj {
+                Injection::OverCurrent(n)
+                | Injection::LoseSync(n, _)
+                | Injection::StopHeartbeat(n)
+                | Injection::ResumeHeartbeat(n)
+                | Injection::StopTxPdo(n)
+                | Injection::ResumeTxPdo(n) => Some(n),
+                _ => None,
+            };
+            for (b, (nodes, bus)) in buses.iter().enumerate() {
+                let wanted = match (inj, node) {
+                    (_, Some(n)) => nodes.contains(&n),
+                    (Injection::SilenceImu | Injection::ResumeImu, None) => imu_bus == Some(b),
+                    _ => true,
+                };
+                if wanted {
+                    bus.inject(inj);
+                }
+            }
             next += 1;
         }
         garbage_due += cli.garbage_per_s * last.elapsed().as_secs_f64();
         last = Instant::now();
         if garbage_due >= 1.0 {
-            bus.inject(Injection::Garbage(garbage_due as u32));
+            buses[0].1.inject(Injection::Garbage(garbage_due as u32));
             garbage_due -= garbage_due.floor();
         }
         if last_report.elapsed() >= Duration::from_secs(5) {
             last_report = Instant::now();
-            let s = bus.stats();
-            tracing::info!(
-                syncs = s.syncs.load(Ordering::Relaxed),
-                malformed = s.malformed.load(Ordering::Relaxed),
-                garbage_sent = s.garbage_sent.load(Ordering::Relaxed),
-                "virtual drives running"
-            );
+            for (_, bus) in &buses {
+                let s = bus.stats();
+                tracing::info!(
+                    syncs = s.syncs.load(Ordering::Relaxed),
+                    malformed = s.malformed.load(Ordering::Relaxed),
+                    garbage_sent = s.garbage_sent.load(Ordering::Relaxed),
+                    imu_sent = s.imu_sent.load(Ordering::Relaxed),
+                    "virtual drives running"
+                );
+            }
         }
     }
-    bus.stop();
+    for (_, bus) in buses {
+        bus.stop();
+    }
     Ok(())
 }
