@@ -15,7 +15,7 @@ fn setup(n: usize) -> (VirtualBus, Master) {
     let dev = UdpTransport::bind("127.0.0.1:0".parse().unwrap()).unwrap();
     let addr = dev.local_addr();
     let mut text = format!(
-        "bus: udp://{addr}\ngather_deadline_us: 5000\nmissed_cycles_limit: 1000000\nheartbeat_timeout_ms: 3600000\njoints:\n"
+        "bus: udp://{addr}\ngather_deadline_us: 5000\nmissed_cycles_limit: 1000000\nheartbeat_timeout_ms: 3600000\ndrive_heartbeat_consumer_ms: 0\njoints:\n"
     );
     for i in 1..=n {
         text.push_str(&format!(
@@ -30,10 +30,9 @@ fn setup(n: usize) -> (VirtualBus, Master) {
             .iter()
             .cloned()
             .map(|j| {
-                // criterion pauses between phases: no drive-side SYNC watchdog here
-                let mut p = DriveParams::for_joint(j);
-                p.sync_watchdog = Duration::from_secs(3600);
-                p
+                // criterion pauses between phases: no drive-side watchdog here (no SYNC
+                // watchdog by default, heartbeat consumer off in the mapping above)
+                DriveParams::for_joint(j)
             })
             .collect(),
     );

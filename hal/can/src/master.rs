@@ -1380,7 +1380,7 @@ pub fn spawn(
                 }
             }
         })?;
-    let (stop3, want3) = (stop.clone(), want.clone());
+    let (stop3, want3, counters3) = (stop.clone(), want.clone(), counters.clone());
     let mut in_tx = in_tx;
     let helper = std::thread::Builder::new()
         .name("can-bus-helper".into())
@@ -1411,6 +1411,7 @@ pub fn spawn(
                             failures = 0;
                         }
                         Err(e) => {
+                            counters3.bus_errors.fetch_add(1, Ordering::Relaxed);
                             if failures == 0 {
                                 tracing::error!("cannot open the CAN bus: {e}; retrying with back-off");
                             }

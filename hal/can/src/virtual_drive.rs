@@ -531,6 +531,11 @@ impl VirtualDrive {
         let steps = ((dt / 0.000_25).ceil() as usize).max(1);
         let h = dt / steps as f64;
         for _ in 0..steps {
+            if self.sm.state() == State::QuickStopActive {
+                // the quick-stop ramp is the drive's own fast loop: evaluated every sub-step
+                self.tau = (-QUICK_STOP_GAIN * self.qd)
+                    .clamp(-self.p.over_current_nm, self.p.over_current_nm);
+            }
             let qdd =
                 (self.tau + self.p.load_torque_nm - self.p.damping * self.qd) / self.p.inertia;
             self.qd += h * qdd;

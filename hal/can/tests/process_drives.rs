@@ -9,7 +9,6 @@ use std::time::Duration;
 
 use chiron_can_hal::CanConfig;
 use chiron_can_hal::backend::{CanBackend, master_connector};
-use chiron_can_hal::mapping::ModelJoint;
 use chiron_can_hal::master::DrivePhase;
 use chiron_can_hal::transport::BusSpec;
 use chiron_hal::RobotBackend;
@@ -25,13 +24,21 @@ fn free_port() -> u16 {
         .port()
 }
 
+fn config_file(port: u16) -> std::path::PathBuf {
+    let path = std::env::temp_dir().join(format!("chiron-can-process-{port}.yaml"));
+    let addr = format!("127.0.0.1:{port}").parse().unwrap();
+    std::fs::write(&path, config_text(N, addr, "")).unwrap();
+    path
+}
+
 fn spawn_drives(port: u16, extra: &[&str]) -> Child {
+    let cfg = config_file(port);
     Command::new(env!("CARGO_BIN_EXE_chiron-virtual-drives"))
         .args([
+            "--config",
+            cfg.to_str().unwrap(),
             "--bus",
             &format!("udp://127.0.0.1:{port}"),
-            "--drives",
-            &N.to_string(),
         ])
         .args(extra)
         .stdout(Stdio::null())
@@ -49,17 +56,9 @@ impl Drop for Kill {
 }
 
 fn backend_for(port: u16, k: u32) -> (CanConfig, CanBackend) {
-    let mut cfg = CanConfig::builtin();
+    let addr = format!("127.0.0.1:{port}").parse().unwrap();
+    let (mut cfg, joints) = config(N, addr, "");
     cfg.missed_cycles_limit = k;
-    cfg.bus = format!("udp://127.0.0.1:{port}");
-    let model: Vec<ModelJoint> =
-        chiron_hal::robot::joints_from_urdf_str(chiron_hal::defaults::DEFAULT_URDF, "built-in")
-            .unwrap()
-            .iter()
-            .map(ModelJoint::from)
-            .collect();
-    let mut joints = cfg.resolve(Some(&model), "built-in").unwrap();
-    joints.truncate(N);
     let b = CanBackend::start(
         &cfg,
         joints,

@@ -251,7 +251,7 @@ fn lost_heartbeat_and_lost_sync_are_detected() {
         b.feedback().drives()[3].phase == DrivePhase::Lost
     });
     assert!(t.is_some_and(|c| c <= 6), "{t:?}");
-    // the drive's own SYNC watchdog faulted it meanwhile; the HAL resets that once it is back
+    // the HAL reconfigures and re-enables the drive once its TxPDOs are back
     assert!(
         l.until(&mut b, &home, Duration::from_secs(4), &mut |b, _| {
             all_enabled(b)

@@ -17,8 +17,8 @@ use chiron_ipc_types::{JointMode, JointSetpoint, RobotState};
 /// Period of the test loop, s.
 pub const PERIOD: f64 = 0.002;
 
-/// A config with `n` drives (nodes 1..=n) on `addr`.
-pub fn config(n: usize, addr: SocketAddr, extra: &str) -> (CanConfig, Vec<ResolvedJoint>) {
+/// The YAML text of [`config`].
+pub fn config_text(n: usize, addr: SocketAddr, extra: &str) -> String {
     let k = if extra.contains("missed_cycles_limit") {
         ""
     } else {
@@ -33,6 +33,12 @@ pub fn config(n: usize, addr: SocketAddr, extra: &str) -> (CanConfig, Vec<Resolv
             0.01 * i as f64
         ));
     }
+    text
+}
+
+/// A config with `n` drives (nodes 1..=n) on `addr`.
+pub fn config(n: usize, addr: SocketAddr, extra: &str) -> (CanConfig, Vec<ResolvedJoint>) {
+    let text = config_text(n, addr, extra);
     let cfg = CanConfig::from_yaml(&text, "test.yaml").expect("test config parses");
     let joints = cfg
         .resolve(None, "test.yaml")
