@@ -567,6 +567,15 @@ impl RtLoop {
         let result = match cmd {
             RtCommand::Start(i) => match self.plugins.get_mut(i) {
                 Some(slot) if slot.state == PluginState::Running => Ok(()),
+                // The floating base (orientation, angular velocity) is the IMU's: a plugin that
+                // needs dynamics does not start without a valid IMU reading this cycle.
+                Some(slot)
+                    if slot.plugin.needs_dynamics()
+                        && self.state.header.flags & chiron_ipc_types::state_flags::IMU_VALID
+                            == 0 =>
+                {
+                    Err("needs a valid IMU reading (base orientation), and the HAL's state has none (IMU_VALID clear)")
+                }
                 Some(slot) => {
                     slot.want_running = true;
                     if self.fault {

@@ -1,7 +1,8 @@
 //! SocketCAN end to end on a `vcan` interface (name from `CHIRON_VCAN`, default `vcan0`):
 //! virtual drives and the backend on two sockets of the same interface. Where the kernel has
-//! no AF_CAN, or the interface does not exist, the test says so and checks only that opening
-//! fails with that explanation.
+//! no AF_CAN, or the interface does not exist, the test prints "SKIPPED: no vcan" with the
+//! count of SocketCAN tests skipped (straight to stderr, visible without `--nocapture`) and
+//! checks only that opening fails with that explanation.
 
 mod common;
 
@@ -24,7 +25,13 @@ fn drives_enable_over_a_vcan_interface_when_the_kernel_has_one() {
             if !kernel_has_af_can() {
                 assert!(text.contains("AF_CAN"), "{text}");
             }
-            eprintln!("vcan integration test NOT RUN here: {text}");
+            // written to the process's stderr directly (not captured by the test harness), so
+            // the run's output shows the skip and the count
+            use std::io::Write;
+            let _ = writeln!(
+                std::io::stderr(),
+                "SKIPPED: no vcan ({name}): {text}\nSKIPPED for lack of vcan: 1 of 1 SocketCAN tests"
+            );
             return;
         }
     };
