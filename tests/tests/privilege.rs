@@ -1,7 +1,8 @@
 //! Least privilege (issue 19), as the systemd units set it up, without systemd: throw-away
 //! users and a group (useradd/groupadd, removed at the end even when an assertion fails), and
 //! `setpriv` giving each process what the unit gives it (`User=`, `AmbientCapabilities=` /
-//! `CapabilityBoundingSet=CAP_SYS_NICE CAP_IPC_LOCK`, `NoNewPrivileges=yes`), a runtime
+//! `CapabilityBoundingSet=CAP_SYS_NICE CAP_IPC_LOCK`, `NoNewPrivileges=yes`,
+//! `SecureBits=noroot-locked`), a runtime
 //! directory owned by the service user with mode 0750 (`RuntimeDirectory=`), the iceoryx2 root
 //! path inside it (`CHIRON_IPC_ROOT`) and the daemon's control socket (`CHIRON_CONTROL_SOCKET`).
 //!
@@ -126,6 +127,8 @@ impl Accounts {
             format!("--regid={}", primary_group(user)),
             "--init-groups".to_string(),
         ];
+        // SecureBits=noroot-locked, as the units set it.
+        v.push("--securebits=+noroot,+noroot_locked".into());
         if caps {
             v.push(format!("--inh-caps={CAPS}"));
             v.push(format!("--ambient-caps={CAPS}"));
@@ -1022,4 +1025,66 @@ fn syscalls_within_filters(
             );
         }
     }
+}
+
+/// Removes a user and its group on drop.
+struct UserGuard(String);
+
+impl Drop for UserGuard {
+    fn drop(&mut self) {
+        let _ = Command::new("userdel").arg(&self.0).output();
+        let _ = Command::new("groupdel").arg(&self.0).output();
+    }
+}
+
+#[test]
+fn the_install_script_creates_the_system_user_and_group_once() {
+    if let Some(why) = cannot_run() {
+        not_run("the_install_script...", &why);
+        return;
+    }
+    let name = format!(
+        "chxi{}{}",
+        std::process::id() % 100_000,
+        N.fetch_add(1, Ordering::Relaxed)
+    );
+    let _guard = UserGuard(name.clone());
+    let script = chiron_system_tests::repo_root().join("scripts/install-systemd.sh");
+    let entry = || {
+        let out = Command::new("getent")
+            .args(["passwd", &name])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&out.stdout).trim().to_string()
+    };
+    let mut first = String::new();
+    for run in 0..2 {
+        let out = Command::new(&script)
+            .arg("--users-only")
+            .env("CHIRON_USER", &name)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "run {run}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let e = entry();
+        if run == 0 {
+            first = e.clone();
+        }
+        assert_eq!(e, first, "the second run keeps the user as it is");
+    }
+    // name:x:uid:gid:comment:home:shell — a system account without login or home.
+    let f: Vec<&str> = first.split(':').collect();
+    assert_eq!(f.len(), 7, "{first}");
+    assert_eq!(f[0], name);
+    assert!(f[2].parse::<u32>().unwrap() < 1000, "a system uid: {first}");
+    assert_eq!(
+        (f[5], f[6]),
+        ("/nonexistent", "/usr/sbin/nologin"),
+        "{first}"
+    );
+    assert_eq!(primary_group(&name), name, "primary group of the same name");
+    assert!(!Path::new("/nonexistent").exists(), "no home created");
 }
