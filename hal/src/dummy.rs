@@ -183,6 +183,23 @@ mod tests {
     }
 
     #[test]
+    fn applied_effort_is_the_clamped_torque_of_the_last_period() {
+        let mut r = robot();
+        let sp = JointSetpoint {
+            mode: JointMode::Torque as u32,
+            tau_ff: 250.0,
+            ..JointSetpoint::OFF
+        };
+        r.advance(&[sp], 0.002);
+        let mut s = RobotState::zeroed();
+        r.read_state(&mut s);
+        assert_eq!(
+            s.joints[0].applied_effort, 100.0,
+            "clamped to the effort limit"
+        );
+    }
+
+    #[test]
     fn nan_injection_hits_the_requested_cycle_only() {
         let mut r = DummyRobot::new(
             vec![JointInfo::new("a", -1.0, 1.0, 10.0, 100.0).unwrap()],

@@ -425,8 +425,7 @@ impl CommandTimeout {
             self.episode_started = true;
             self.episode_cycles = 0;
             self.damp_since = None;
-            for i in 0..n {
-                let m = &measured[i];
+            for (i, m) in measured.iter().enumerate().take(n) {
                 self.q_hold[i] = m.position;
                 self.tau_entry[i] = if m.applied_effort.is_finite() {
                     m.applied_effort
@@ -467,7 +466,7 @@ impl CommandTimeout {
             None => 0.0,
         };
         let damp = self.config.safe_damping;
-        for i in 0..n {
+        for (i, o) in out.iter_mut().enumerate().take(n) {
             let tau0 = self.tau_entry[i];
             let q_hold = self.q_hold[i];
             let hold = match self.gains[i] {
@@ -491,7 +490,7 @@ impl CommandTimeout {
                     ..safe_setpoint(0.0)
                 },
             };
-            out[i] = JointSetpoint {
+            *o = JointSetpoint {
                 tau_ff: (1.0 - s_down) * hold.tau_ff,
                 kp: (1.0 - s_down) * hold.kp,
                 kd: (1.0 - s_down) * hold.kd + s_down * damp,

@@ -330,6 +330,26 @@ fn backend_fills_state_and_writes_telemetry() {
             .iter()
             .all(|j| j.position.is_finite() && j.effort.is_finite())
     );
+    // applied_effort: the drive law's torque at the last substep, after the effort clamp;
+    // the homing set-points carry the legs' weight, so the knees apply a real torque.
+    let knee = names.iter().position(|n| n == "knee_pitch_1").unwrap();
+    for (i, j) in state.joints[..n].iter().enumerate() {
+        let (q, qd, _) = robot.sim().joint_state(i);
+        let expected = chiron_hal::drive::joint_effort(&sp[i], q, qd, robot.joints()[i].effort_max);
+        assert_eq!(j.applied_effort, j.effort, "{}", names[i]);
+        assert!(j.applied_effort.abs() <= robot.joints()[i].effort_max);
+        // The law re-evaluated at the state after the step differs only by one substep's motion.
+        assert!(
+            (j.applied_effort - expected).abs() < 2.0,
+            "{}: {} vs {expected}",
+            names[i],
+            j.applied_effort
+        );
+    }
+    assert!(
+        state.joints[knee].applied_effort.abs() > 5.0,
+        "knee carries load"
+    );
     let w = state.imu.orientation_xyzw[3];
     assert!(w > 0.99, "IMU orientation {:?}", state.imu.orientation_xyzw);
     assert!(state.ground_truth.in_contact.iter().all(|c| *c == 1));
