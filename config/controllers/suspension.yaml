@@ -50,15 +50,17 @@ omnisteering:
     - {wheel_joint: j_wheel_3, steering_joint: ankle_yaw_3, contact_frame: contact_3, radius: 0.124}
     - {wheel_joint: j_wheel_4, steering_joint: ankle_yaw_4, contact_frame: contact_4, radius: 0.124}
 # contact detector and contact-force estimate limits (issue 11; eq. 3.25-3.28 solved with
-# non-negative forces over the legs in contact). A leg in contact is lifted when its contact
-# hangs below its reference by more than clamp(lift_ratio * F_z / K_z, lift_error_min,
-# lift_error_max) m; a lifted leg gets no weight-support push until the ground pushes it
-# touch_error m above its reference. Applied forces change by at most force_rate N/s.
+# non-negative forces over the legs in contact). A leg in contact is lifted when, below its
+# reference, its contact has dropped from where it last was on its reference by more than
+# clamp(lift_ratio * F_z / K_z, lift_error_min, lift_error_max) m (F_z / K_z: the stretch its
+# weight-support push gives when nothing holds the wheel); a lifted leg gets no push until
+# the ground pushes it touch_error m above its reference. Applied forces change by at most
+# force_rate N/s.
 contact:
-  lift_ratio: 0.8
+  lift_ratio: 1.0
   lift_error_min: 0.03     # m
-  lift_error_max: 0.25     # m
-  touch_error: 0.005       # m
+  lift_error_max: 0.15     # m (also at most 80 % of the leg's room to stretch at start)
+  touch_error: 0.025       # m
   force_rate: 3000.0       # N/s
 # soft joint limits in torque mode, on when the stack lists JointLimits / VelocityLimits:
 # a zone of `margin` before each URDF position limit where the push towards it fades out and

@@ -60,18 +60,21 @@ impl Default for ContactEstimator {
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ContactParams {
-    /// A leg in contact is declared lifted when its contact has gone below its reference by
-    /// more than `lift_ratio · F_z / K_z` (m): that fraction of the stretch its own
-    /// weight-support push F_z would give against the leg stiffness K_z if nothing held the
-    /// wheel. On the ground the ground holds it and the stretch stays far smaller. Unitless.
+    /// A leg in contact is declared lifted when its contact has dropped (base frame) below
+    /// where it last was on its reference by more than `lift_ratio · F_z / K_z` (m): the
+    /// stretch its own weight-support push F_z gives against the leg stiffness K_z when
+    /// nothing holds the wheel (at 1.0, the drop where the ground's share of the push is 0 in
+    /// statics). On the ground the ground holds it and the drop stays smaller. Unitless.
     pub lift_ratio: f64,
     /// … and by at least this much (m): terrain a wheel reaches into is not a lift.
     pub lift_error_min: f64,
-    /// … and at most this much (m): a leg stretched this far below its reference is lifted
-    /// whatever its force and stiffness.
+    /// … and at most this much (m): a leg dropped this far is lifted whatever its force and
+    /// stiffness. The suspension also caps it at 80 % of the leg's room to stretch at start
+    /// (a leg at the end of its reach cannot drop further).
     pub lift_error_max: f64,
     /// A lifted leg is back in contact when the ground pushes its contact above its reference
-    /// by this much (m).
+    /// by this much (m): more than a hanging leg overshoots when it swings back to its
+    /// reference (a few mm to 2 cm on CENTAURO), less than a landing compresses it.
     pub touch_error: f64,
     /// Largest rate of change of each applied contact force, N/s (a leg lifting or landing
     /// hands its load over without a torque step).
@@ -81,10 +84,10 @@ pub struct ContactParams {
 impl Default for ContactParams {
     fn default() -> Self {
         Self {
-            lift_ratio: 0.8,
+            lift_ratio: 1.0,
             lift_error_min: 0.03,
-            lift_error_max: 0.25,
-            touch_error: 0.005,
+            lift_error_max: 0.15,
+            touch_error: 0.025,
             force_rate: 3000.0,
         }
     }
@@ -122,18 +125,22 @@ impl ContactParams {
 
 /// Per-leg contact state from the leg's force and tracking error, with hysteresis.
 ///
-/// A leg in contact that the weight-support push stretches below its reference by more
-/// than `clamp(lift_ratio · F_z / K_z, lift_error_min, lift_error_max)` is lifted (nothing
-/// holds the wheel: the robot was lifted, or the ground fell away deeper than the leg's push
-/// reaches); a lifted leg gets no push, goes back to its reference, and is in contact again
-/// once the ground pushes it `touch_error` above its reference. The tracking error is the
-/// impedance error x̃_z = z_ref − z in the base frame (positive: the contact is below its
-/// reference).
+/// The leg's *anchor* is its contact height (base frame) the last time it was on or above
+/// its reference (tracking error x̃_z = z_ref − z below `lift_error_min / 2`). A leg in
+/// contact whose contact the weight-support push has taken below its anchor by more than
+/// `clamp(lift_ratio · F_z / K_z, lift_error_min, lift_error_max)`, while it is below its
+/// reference, is lifted: nothing holds the wheel (the robot was lifted, or the ground fell
+/// away deeper than the leg's push reaches). A reference moved up (a step) does not lift a
+/// leg: its contact does not drop. A lifted leg gets no push, goes back to its reference, and
+/// is in contact again once the ground pushes it `touch_error` above its reference.
 #[derive(Clone, Copy, Debug)]
 pub struct ContactDetector {
     /// Thresholds.
     pub params: ContactParams,
     in_contact: [bool; 4],
+    anchor: [f64; 4],
+    anchored: [bool; 4],
+    max_drop: [f64; 4],
 }
 
 impl ContactDetector {
@@ -142,12 +149,24 @@ impl ContactDetector {
         Self {
             params,
             in_contact: [true; 4],
+            anchor: [0.0; 4],
+            anchored: [false; 4],
+            max_drop: [f64::INFINITY; 4],
         }
     }
 
-    /// Every leg in contact again (plugin start).
+    /// Caps leg `i`'s lift threshold at `drop` m (e.g. from its reach); non-positive or NaN:
+    /// no cap beyond `lift_error_max`.
+    pub fn set_max_drop(&mut self, i: usize, drop: f64) {
+        if let Some(m) = self.max_drop.get_mut(i) {
+            *m = if drop > 0.0 { drop } else { f64::INFINITY };
+        }
+    }
+
+    /// Every leg in contact again, anchors forgotten (plugin start).
     pub fn reset(&mut self) {
         self.in_contact = [true; 4];
+        self.anchored = [false; 4];
     }
 
     /// Current state per leg (`true`: in contact, carries its share of the weight).
@@ -156,22 +175,37 @@ impl ContactDetector {
     }
 
     /// Updates the state from each leg's applied force `fz` (N), tracking error `err_z` (m,
-    /// z_ref − z) and z stiffness `kz` (N/m). Non-finite inputs leave a leg's state as it is.
-    pub fn update(&mut self, fz: &Vector4<f64>, err_z: &[f64; 4], kz: &[f64; 4]) -> [bool; 4] {
+    /// z_ref − z), contact height `z` (m, base frame) and z stiffness `kz` (N/m). Non-finite
+    /// inputs leave a leg's state as it is.
+    pub fn update(
+        &mut self,
+        fz: &Vector4<f64>,
+        err_z: &[f64; 4],
+        z: &[f64; 4],
+        kz: &[f64; 4],
+    ) -> [bool; 4] {
         let p = self.params;
         for i in 0..4 {
-            let (f, e, k) = (fz[i], err_z[i], kz[i]);
-            if !(f.is_finite() && e.is_finite() && k.is_finite()) {
+            let (f, e, zi, k) = (fz[i], err_z[i], z[i], kz[i]);
+            if !(f.is_finite() && e.is_finite() && zi.is_finite() && k.is_finite()) {
                 continue;
             }
+            if !self.anchored[i] || e < 0.5 * p.lift_error_min {
+                self.anchor[i] = zi;
+                self.anchored[i] = true;
+            }
+            let drop = self.anchor[i] - zi;
             if self.in_contact[i] {
                 let stretch = if k > 0.0 {
                     p.lift_ratio * f.max(0.0) / k
                 } else {
                     p.lift_error_max
                 };
-                let threshold = stretch.max(p.lift_error_min).min(p.lift_error_max);
-                if e > threshold {
+                let threshold = stretch
+                    .max(p.lift_error_min)
+                    .min(p.lift_error_max)
+                    .min(self.max_drop[i].max(p.lift_error_min));
+                if e > 0.5 * p.lift_error_min && drop > threshold {
                     self.in_contact[i] = false;
                 }
             } else if e < -p.touch_error {
@@ -465,28 +499,40 @@ mod tests {
     }
 
     #[test]
-    fn detector_lifts_on_stretch_and_lands_on_compression() {
+    fn detector_lifts_on_a_drop_and_lands_on_compression() {
         let mut d = ContactDetector::new(ContactParams::default());
         let f = Vector4::new(287.0, 287.0, 287.0, 287.0);
         let kz = [500.0; 4];
-        // on the ground: small errors either way keep contact
-        assert_eq!(d.update(&f, &[0.02, -0.01, 0.0, 0.1], &kz), [true; 4]);
-        // low stiffness: 0.8·287/500 = 0.459 m, capped at lift_error_max = 0.25 m
-        assert_eq!(d.update(&f, &[0.2, 0.0, 0.0, 0.0], &kz), [true; 4]);
+        let z0 = -0.8;
+        // on the reference: anchors at z0
+        assert_eq!(d.update(&f, &[0.0; 4], &[z0; 4], &kz), [true; 4]);
+        // low stiffness: 287/500 = 0.574 m, capped at lift_error_max = 0.15 m of drop
         assert_eq!(
-            d.update(&f, &[0.26, 0.0, 0.0, 0.0], &kz),
+            d.update(&f, &[0.14; 4], &[z0 - 0.14, z0, z0, z0], &kz),
+            [true; 4]
+        );
+        assert_eq!(
+            d.update(&f, &[0.16, 0.2, 0.2, 0.2], &[z0 - 0.16, z0, z0, z0], &kz),
             [false, true, true, true]
         );
-        // stiff leg: 0.8·287/7000 = 0.0328 m
+        // a reference stepped 0.10 m up (error 0.10, the contact where it was): in contact
         let kz_hi = [7000.0; 4];
+        assert!(d.update(&f, &[0.0, 0.10, 0.10, 0.10], &[z0; 4], &kz_hi)[1]);
+        // stiff leg dropping: 287/7000 = 0.041 m
         assert_eq!(
-            d.update(&f, &[0.0, 0.034, 0.031, 0.0], &kz_hi),
+            d.update(
+                &f,
+                &[0.0, 0.05, 0.05, 0.03],
+                &[z0, z0 - 0.042, z0 - 0.039, z0],
+                &kz_hi
+            ),
             [false, false, true, true]
         );
         // back at the reference: still lifted (no ground felt) …
-        assert!(!d.update(&f, &[0.0, 0.0, 0.0, 0.0], &kz)[0]);
+        assert!(!d.update(&f, &[0.0; 4], &[z0; 4], &kz)[0]);
         // … until the ground pushes the contact above its reference
-        assert!(d.update(&f, &[-0.006, 0.0, 0.0, 0.0], &kz)[0]);
+        assert!(!d.update(&f, &[-0.02, 0.0, 0.0, 0.0], &[z0; 4], &kz)[0]);
+        assert!(d.update(&f, &[-0.026, 0.0, 0.0, 0.0], &[z0; 4], &kz)[0]);
         d.reset();
         assert_eq!(d.in_contact(), [true; 4]);
         assert!(ContactParams::default().validate().is_ok());

@@ -386,7 +386,8 @@ impl SuspensionController {
             return Err(ControlError::Dimension("q"));
         }
         let mut room = f64::INFINITY;
-        for leg in &mut self.legs {
+        let mut leg_room = [f64::NAN; 4];
+        for (li, leg) in self.legs.iter_mut().enumerate() {
             let p = data.relative_pose(model, self.base, leg.contact);
             leg.start_pos = p.translation;
             leg.target_pos = p.translation;
@@ -421,7 +422,9 @@ impl SuspensionController {
             }
             if let Some(x0) = first {
                 reach += (p.translation - prev).norm();
-                room = room.min(reach - (p.translation - x0).norm());
+                let r = reach - (p.translation - x0).norm();
+                room = room.min(r);
+                leg_room[li] = r;
             }
         }
         self.apply_attitude_limits(room)?;
@@ -462,6 +465,10 @@ impl SuspensionController {
         self.drive.halt();
         self.attitude.reset();
         self.detector.reset();
+        for (i, r) in leg_room.iter().enumerate() {
+            // a leg at the end of its reach cannot drop further: lift before it gets there
+            self.detector.set_max_drop(i, 0.8 * r);
+        }
         self.contact.clear();
         match current_tau {
             Some(t) => {
@@ -842,11 +849,15 @@ impl SuspensionController {
             let g_fb = Vector6::from_iterator(g.iter().take(6).copied());
             let mut err_z = [0.0; 4];
             let mut kz = [0.0; 4];
+            let mut zc = [0.0; 4];
             for i in 0..4 {
                 err_z[i] = self.telemetry.legs[i].pose_error[2];
                 kz[i] = self.legs[i].imp.gains.stiffness[2];
+                zc[i] = contacts[i].z;
             }
-            let in_contact = self.detector.update(self.contact.forces(), &err_z, &kz);
+            let in_contact = self
+                .detector
+                .update(self.contact.forces(), &err_z, &zc, &kz);
             self.contact
                 .estimate_in_contact(&g_fb, &self.z_rows, in_contact, self.period)?;
             self.contact.add_contact_torque(&self.z_rows, &mut self.y)?;

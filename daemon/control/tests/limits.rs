@@ -209,6 +209,19 @@ fn a_lifted_leg_gets_no_weight_support_push() {
     let mg = r.model.total_mass() * 9.81;
     let f0 = *r.ctrl.contact_forces();
     assert!(f0.iter().all(|f| *f > 100.0), "{f0}");
+    // the thesis's step on the ground (reference 0.10 m up, the wheel where it was) is not a
+    // lift: the contact did not drop
+    r.ctrl
+        .step_leg_offset(0, Vector3::new(0.0, 0.0, 0.10))
+        .unwrap();
+    for _ in 0..200 {
+        cycle(&mut r, UnitQuaternion::identity(), Vector3::zeros());
+        assert!(r.ctrl.telemetry().legs[0].in_contact);
+    }
+    assert!((r.ctrl.contact_forces()[0] - f0[0]).abs() < 1e-6);
+    r.ctrl
+        .step_leg_offset(0, Vector3::new(0.0, 0.0, 0.0))
+        .unwrap();
     // lower leg 1's contact step by step (0.3 m in 0.4 s, resolved rates on its four joints):
     // the wheel hangs below its reference as when the robot is lifted
     let leg_q: Vec<(usize, usize)> = ["hip_yaw_1", "hip_pitch_1", "knee_pitch_1", "ankle_pitch_1"]
@@ -247,8 +260,8 @@ fn a_lifted_leg_gets_no_weight_support_push() {
     assert!(!r.ctrl.telemetry().legs[0].in_contact);
     // the other legs hold the whole weight (what can be balanced on three wheels pushing)
     assert!(f.sum() > 0.5 * mg, "{f}");
-    // back on the ground: the ground pushes the contact 1 cm above its reference
-    for _ in 0..207 {
+    // back on the ground: the ground pushes the contact 3 cm above its reference
+    for _ in 0..220 {
         r.data.relative_jacobian(&r.model, base, c1, &mut jac);
         let j3 = nalgebra::Matrix3x4::from_fn(|row, col| jac[(row, leg_q[col].1)]);
         let dq = j3.pseudo_inverse(1e-9).unwrap() * Vector3::new(0.0, 0.0, 0.0015);

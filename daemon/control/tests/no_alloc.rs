@@ -63,15 +63,34 @@ fn thousand_full_cycles_allocate_nothing() {
     drop(probe);
     ALLOCS.store(0, Ordering::SeqCst);
 
+    let leg2: Vec<(usize, usize)> = ["hip_yaw_2", "hip_pitch_2", "knee_pitch_2", "ankle_pitch_2"]
+        .iter()
+        .map(|n| {
+            let j = &model.joints()[model.joint_index(n).unwrap()];
+            (j.idx_q, j.idx_v)
+        })
+        .collect();
+    let base = model.frame_id("base_link").unwrap();
+    let c2 = model.frame_id("contact_2").unwrap();
+    let mut jac = Data::new_jacobian(&model);
+    let mut q0 = q0;
     let mut ok = 0usize;
     let mut lifted = false;
     let mut ramped = false;
     COUNTING.store(true, Ordering::SeqCst);
     for k in 0..1000 {
-        // issue 11 paths: a leg found lifted (its reference 0.3 m above it: the detector's
-        // stretch test) and the attitude ramp-out after switching it off
-        if k == 300 {
-            let _ = ctrl.step_leg_offset(1, Vector3::new(0.0, 0.0, 0.3));
+        // issue 11 paths: a leg found lifted (its wheel dropping away below the base) and the
+        // attitude ramp-out after switching it off
+        if (300..500).contains(&k) {
+            // leg 2's wheel drops 1.5 mm per cycle below the base (resolved rates)
+            data.relative_jacobian(&model, base, c2, &mut jac);
+            let j3 = nalgebra::Matrix3x4::from_fn(|row, col| jac[(row, leg2[col].1)]);
+            if let Some(p) = j3.pseudo_inverse(1e-9).ok() {
+                let dq = p * Vector3::new(0.0, 0.0, -0.0015);
+                for (c, (iq, _)) in leg2.iter().enumerate() {
+                    q0[*iq] += dq[c];
+                }
+            }
         }
         if k == 600 {
             ctrl.set_attitude_enabled(false);
