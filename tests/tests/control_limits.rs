@@ -221,3 +221,109 @@ fn a_robot_lifted_off_the_ground_gets_no_weight_support_push_while_held() {
     // wheels touch (a known limit: telling free fall from touch-down needs the base's
     // vertical acceleration or the joint torques, which the control law does not get).
 }
+
+fn ctl_json(prefix: &str, args: &[&str]) -> (i32, serde_json::Value) {
+    let out = std::process::Command::new(bin("chironctl"))
+        .args(args)
+        .arg("--json")
+        .env("CHIRON_SERVICE_PREFIX", prefix)
+        .output()
+        .expect("run chironctl");
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    (
+        out.status.code().unwrap_or(-1),
+        serde_json::from_str(stdout.trim()).unwrap_or(serde_json::Value::Null),
+    )
+}
+
+/// Requests inside the control service's own sanity ranges but outside the robot's
+/// `operator_bounds` (config/robots/centauro/centauro.yaml) are refused with a reason naming
+/// the bound; requests inside are accepted (the dummy HAL, impedance_control running).
+#[test]
+fn requests_outside_the_robots_operator_bounds_are_refused_naming_the_bound() {
+    let name = "opbounds";
+    let prefix = unique_prefix(name);
+    let dir = Scratch::new(name);
+    let cfg = dir.0.join("chirond.yaml");
+    std::fs::write(
+        &cfg,
+        "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, params: {stiffness: low}}\n",
+    )
+    .unwrap();
+    let mut mon = Monitor::new(&prefix);
+    let mut d = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &["--config", cfg.to_str().unwrap()],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    let mut h = Proc::start(
+        "dummy-hal",
+        &bin("chiron-dummy-hal"),
+        &["--prio", "70"],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    mon.wait_daemon("running", 10 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32
+    });
+    assert_eq!(ctl_json(&prefix, &["start", "impedance_control"]).0, 0);
+    mon.wait_daemon("impedance running", 5 * SECOND, |s| s.plugins[1].state == 1);
+    for (args, bound) in [
+        (
+            vec!["stiffness", "1", "1e4", "1e4", "500", "2e3", "2e3", "8000"],
+            "operator_bounds.stiffness_angular",
+        ),
+        (
+            vec!["stiffness", "1", "3e4", "1e4", "500", "2e3", "2e3", "0"],
+            "operator_bounds.stiffness_linear",
+        ),
+        (
+            vec!["damping", "1", "0.7", "0.7", "3", "0.7", "0.7", "0.7"],
+            "operator_bounds.damping_ratio",
+        ),
+        (
+            vec!["attitude-gains", "20", "0.7", "0.8", "0.7"],
+            "operator_bounds.attitude_gain",
+        ),
+        (
+            vec!["drive", "1.8", "0", "0"],
+            "operator_bounds.drive_linear_speed",
+        ),
+        (
+            vec!["drive", "0", "0", "1.5"],
+            "operator_bounds.drive_angular_speed",
+        ),
+        (
+            vec!["reference", "1", "0", "0", "0.2"],
+            "operator_bounds.reference_offset",
+        ),
+        (
+            vec!["reference", "1", "0", "0", "-0.14", "--step"],
+            "operator_bounds.reference_step",
+        ),
+    ] {
+        let (code, v) = ctl_json(&prefix, &args);
+        eprintln!("{args:?} -> {}", v["reason"]);
+        assert_eq!(code, 1, "{args:?} must be refused: {v}");
+        assert!(
+            v["reason"].as_str().unwrap_or("").contains(bound),
+            "{args:?}: {v}"
+        );
+    }
+    // inside the bounds: accepted; the plugin still runs
+    for args in [
+        vec!["stiffness", "1", "1e4", "1e4", "800", "2e3", "2e3", "0"],
+        vec!["reference", "1", "0", "0", "0.1", "--step"],
+        vec!["drive", "1.0", "0", "-0.5"],
+        vec!["attitude-gains", "0.8", "0.7", "0.8", "1.0"],
+    ] {
+        let (code, v) = ctl_json(&prefix, &args);
+        assert_eq!(code, 0, "{args:?} must be accepted: {v}");
+    }
+    h.stop(5 * SECOND);
+    assert_eq!(d.stop(5 * SECOND), Some(0));
+}

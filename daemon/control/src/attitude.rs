@@ -154,7 +154,7 @@ impl AttitudeLimits {
             (self.max_alpha_rate, "max_alpha_rate"),
             (self.max_offset, "max_offset"),
         ] {
-            if !(v > 0.0) {
+            if v.is_nan() || v <= 0.0 {
                 return Err(format!("attitude_limits.{n}: must be > 0, got {v}"));
             }
         }
@@ -412,6 +412,8 @@ impl AttitudeController {
     /// value with zero rates and the integrators stop until [`reset`](Self::reset) (or a
     /// ramp-out, [`start_ramp_out`](Self::start_ramp_out)). The limits of
     /// [`AttitudeLimits`] and the anti-windup apply (module doc).
+    // the per-leg loops index several per-leg arrays (sign, acc, states) together
+    #[allow(clippy::needless_range_loop)]
     pub fn step(
         &mut self,
         orientation: &UnitQuaternion<f64>,

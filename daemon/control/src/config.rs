@@ -756,10 +756,11 @@ impl OperatorBounds {
 
     /// A drive request (vx, vy m/s, ωz rad/s).
     pub fn check_drive(&self, v: &[f64; 3]) -> Result<(), &'static str> {
-        if !(v[0].hypot(v[1]) <= self.drive_linear_speed) {
+        let speed = v[0].hypot(v[1]);
+        if speed.is_nan() || speed > self.drive_linear_speed {
             return Err("drive speed above operator_bounds.drive_linear_speed (m/s)");
         }
-        if !(v[2].abs() <= self.drive_angular_speed) {
+        if v[2].is_nan() || v[2].abs() > self.drive_angular_speed {
             return Err("yaw rate above operator_bounds.drive_angular_speed (rad/s)");
         }
         Ok(())
@@ -781,7 +782,7 @@ impl OperatorBounds {
                 .map(|k| (offset[k] - current[k]).powi(2))
                 .sum::<f64>()
                 .sqrt();
-            if !(d <= self.reference_step) {
+            if d.is_nan() || d > self.reference_step {
                 return Err("reference step above operator_bounds.reference_step (m)");
             }
         }

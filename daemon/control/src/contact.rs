@@ -107,7 +107,7 @@ impl ContactParams {
         pos(self.lift_error_min, "lift_error_min")?;
         pos(self.lift_error_max, "lift_error_max")?;
         pos(self.touch_error, "touch_error")?;
-        if !(self.force_rate > 0.0) {
+        if self.force_rate.is_nan() || self.force_rate <= 0.0 {
             return Err(format!(
                 "contact.force_rate: must be > 0 N/s, got {}",
                 self.force_rate
@@ -283,7 +283,7 @@ impl ContactEstimator {
                 .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
                 .ok_or(ControlError::NonFinite("contact Jacobian"))?;
             let smax = svd.singular_values.max();
-            if !(smax > 0.0) {
+            if smax.is_nan() || smax <= 0.0 {
                 f = Vector4::zeros();
                 break;
             }
@@ -311,7 +311,7 @@ impl ContactEstimator {
             f[i] = if active[i] { f[i].max(0.0) } else { 0.0 };
         }
         self.target = f;
-        if !self.primed || !(dt > 0.0) || !self.rate.is_finite() {
+        if !self.primed || dt.is_nan() || dt <= 0.0 || !self.rate.is_finite() {
             self.fz = f;
             self.primed = true;
         } else {

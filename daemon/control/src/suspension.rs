@@ -866,9 +866,9 @@ impl SuspensionController {
             self.detector.reset();
         }
         let in_contact = self.detector.in_contact();
-        for i in 0..4 {
-            self.telemetry.legs[i].contact_fz = self.contact.forces()[i];
-            self.telemetry.legs[i].in_contact = in_contact[i];
+        for (i, (t, c)) in self.telemetry.legs.iter_mut().zip(in_contact).enumerate() {
+            t.contact_fz = self.contact.forces()[i];
+            t.in_contact = c;
         }
         // omnisteering → joint references of steering and wheel joints
         let cmds = self

@@ -85,7 +85,7 @@ fn thousand_full_cycles_allocate_nothing() {
             // leg 2's wheel drops 1.5 mm per cycle below the base (resolved rates)
             data.relative_jacobian(&model, base, c2, &mut jac);
             let j3 = nalgebra::Matrix3x4::from_fn(|row, col| jac[(row, leg2[col].1)]);
-            if let Some(p) = j3.pseudo_inverse(1e-9).ok() {
+            if let Ok(p) = j3.pseudo_inverse(1e-9) {
                 let dq = p * Vector3::new(0.0, 0.0, -0.0015);
                 for (c, (iq, _)) in leg2.iter().enumerate() {
                     q0[*iq] += dq[c];
