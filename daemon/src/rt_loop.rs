@@ -170,6 +170,8 @@ pub struct RtLoop {
     hal_normal_seen: bool,
     /// A valid state has been mapped in this epoch (`q`, `qd`, `applied` hold its values).
     have_posture: bool,
+    /// A joint reported FAULT/STALE this cycle while no plugin ran: starts wait.
+    joints_unhealthy: bool,
     /// Injected: panic (1) or stall (2) at the next iteration.
     armed_rt_fault: u8,
     /// The current HAL's joints do not match the model (cleared by a new epoch).
@@ -233,6 +235,7 @@ impl RtLoop {
             next_joint: u32::MAX,
             hal_normal_seen: false,
             have_posture: false,
+            joints_unhealthy: false,
             armed_rt_fault: 0,
             scheduled: [None; MAX_SCHEDULED],
             map_fault: false,
@@ -556,20 +559,31 @@ impl RtLoop {
     /// Faults the state itself reports: a joint FAULT/STALE, the IMU lost under a plugin that
     /// needs it, the HAL having held the robot while the daemon stalled (a sequence gap of
     /// `stall_cycles`), or the HAL in damping while the daemon commands.
+    ///
+    /// A joint FAULT/STALE is a fault only while a plugin commands the joints. Before that (a
+    /// CAN HAL's drives come up one by one and report stale until their first TxPDO) there is
+    /// nothing to latch: the daemon holds as it does when idle, and the plugins that want to
+    /// start wait (`joints_unhealthy`) until every joint reports fresh feedback without a fault.
     fn safety_checks(&mut self, map: &JointMap, stalled: bool, mode: HalMode) {
+        let running = self.plugins.iter().any(|s| s.state == PluginState::Running);
+        self.joints_unhealthy = false;
         for m in 0..map.count {
             let h = map.model_to_hal[m] as usize;
             let status = self.state.joints[h].status;
-            if status & joint_status::FAULT != 0 {
-                self.fault(HoldCause::JointFault, h as u32);
-                return;
+            let cause = if status & joint_status::FAULT != 0 {
+                HoldCause::JointFault
+            } else if status & joint_status::STALE != 0 {
+                HoldCause::JointStale
+            } else {
+                continue;
+            };
+            if running {
+                self.fault(cause, h as u32);
+            } else {
+                self.joints_unhealthy = true;
             }
-            if status & joint_status::STALE != 0 {
-                self.fault(HoldCause::JointStale, h as u32);
-                return;
-            }
+            return;
         }
-        let running = self.plugins.iter().any(|s| s.state == PluginState::Running);
         if !running {
             return;
         }
@@ -712,7 +726,7 @@ impl RtLoop {
         let mut trip = false;
         let mut failed = false;
         for slot in &mut self.plugins {
-            if slot.want_running && slot.state != PluginState::Running {
+            if slot.want_running && slot.state != PluginState::Running && !self.joints_unhealthy {
                 slot.want_running = false;
                 slot.state = match slot.plugin.start(&input, &mut self.dynamics) {
                     Ok(()) => PluginState::Running,
@@ -837,6 +851,9 @@ impl RtLoop {
         let result = match cmd {
             RtCommand::Start(i) => match self.plugins.get_mut(i) {
                 Some(slot) if slot.state == PluginState::Running => Ok(()),
+                Some(_) if self.joints_unhealthy => Err(
+                    "a joint reports FAULT or STALE feedback: no plugin starts until every joint is healthy",
+                ),
                 // The floating base (orientation, angular velocity) is the IMU's: a plugin that
                 // needs dynamics does not start without a valid IMU reading this cycle.
                 Some(slot)
@@ -844,7 +861,9 @@ impl RtLoop {
                         && self.state.header.flags & chiron_ipc_types::state_flags::IMU_VALID
                             == 0 =>
                 {
-                    Err("needs a valid IMU reading (base orientation), and the HAL's state has none (IMU_VALID clear)")
+                    Err(
+                        "needs a valid IMU reading (base orientation), and the HAL's state has none (IMU_VALID clear)",
+                    )
                 }
                 Some(slot) => {
                     // the operator's decision: leaves any hold (the plugin starts from the

@@ -158,6 +158,23 @@ fn the_can_hal_homes_the_robot_and_recovers_when_the_drives_return() {
     r.mon.wait_hal("normal again", 20 * SECOND, |s| {
         s.mode == HalMode::Normal as u32 && s.drive_faults == 0 && s.commands_applied > before + 100
     });
+    // No re-engagement without an operator: the drives' loss under homing is a fault, and the
+    // daemon keeps holding with the drives back until a request says otherwise.
+    let held = r
+        .mon
+        .wait_daemon("daemon hold after the drives' loss", 2 * SECOND, |s| {
+            s.loop_state == LoopState::Hold as u32
+        });
+    assert_ne!(
+        held.plugins[0].state, 1,
+        "homing resumed by itself: {held:?}"
+    );
+    let (code, out) = ctl(&r.prefix, &["reset"]);
+    assert_eq!(code, 0, "chironctl reset: {out}");
+    r.mon
+        .wait_daemon("homing running after the reset", 5 * SECOND, |s| {
+            s.plugins[0].state == 1
+        });
     r.hal.stop(5 * SECOND);
     drives2.stop(5 * SECOND);
     assert_eq!(r.daemon.stop(5 * SECOND), Some(0));
@@ -206,7 +223,8 @@ fn a_drive_whose_txpdos_stop_is_flagged_stale_and_the_hal_goes_safe() {
     r.mon.wait_hal("running", 15 * SECOND, |s| {
         s.mode == HalMode::Normal as u32 && s.commands_applied > 100
     });
-    r.mon.wait_hal("safe", 10 * SECOND, |s| s.mode == HalMode::Safe as u32);
+    r.mon
+        .wait_hal("safe", 10 * SECOND, |s| s.mode == HalMode::Safe as u32);
     let mut states = Vec::new();
     r.mon.states(&mut states);
     std::thread::sleep(Duration::from_millis(100));
