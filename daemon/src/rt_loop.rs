@@ -574,7 +574,9 @@ impl RtLoop {
                         && self.state.header.flags & chiron_ipc_types::state_flags::IMU_VALID
                             == 0 =>
                 {
-                    Err("needs a valid IMU reading (base orientation), and the HAL's state has none (IMU_VALID clear)")
+                    Err(
+                        "needs a valid IMU reading (base orientation), and the HAL's state has none (IMU_VALID clear)",
+                    )
                 }
                 Some(slot) => {
                     slot.want_running = true;

@@ -42,7 +42,10 @@ fn main() {
     for (i, j) in cfg.joints.iter_mut().enumerate() {
         j.bus = Some(format!("b{}", i % BUSES));
     }
-    cfg.imu.as_mut().expect("the shipped mapping has an IMU").bus = Some(format!("b{}", BUSES - 1));
+    cfg.imu
+        .as_mut()
+        .expect("the shipped mapping has an IMU")
+        .bus = Some(format!("b{}", BUSES - 1));
     let model: Vec<_> =
         chiron_hal::robot::joints_from_urdf_str(chiron_hal::defaults::DEFAULT_URDF, "built-in")
             .unwrap()

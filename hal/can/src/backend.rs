@@ -68,7 +68,11 @@ impl CanBackend {
     ) -> std::io::Result<Self> {
         let imu = config
             .resolve_imu("<config>")
-            .map_err(|e| std::io::Error::other(e.to_string()))?;
+            .map_err(|e| std::io::Error::other(e.to_string()))?
+            .map(|mut i| {
+                i.bus = 0;
+                i
+            });
         let joints = joints
             .into_iter()
             .map(|mut j| {
@@ -222,8 +226,7 @@ impl RobotBackend for CanBackend {
             }
             if self.imu.as_ref().is_some_and(|m| m.bus == b) {
                 let r = &fb.imu;
-                if r.rx_seq > 0 && r.rx_seq == fb.targets_seq && seq.saturating_sub(r.rx_seq) <= 1
-                {
+                if r.rx_seq > 0 && r.rx_seq == fb.targets_seq && seq.saturating_sub(r.rx_seq) <= 1 {
                     imu_valid = true;
                     state.imu.orientation_xyzw = r.orientation_xyzw;
                     state.imu.angular_velocity = r.angular_velocity;
@@ -245,12 +248,11 @@ impl RobotBackend for CanBackend {
 
     fn advance(&mut self, setpoints: &[JointSetpoint], _period_s: f64) {
         self.seq += 1;
-        let n_sp = setpoints.len();
         for bus in self.buses.iter_mut() {
             let fb = *bus.thread.feedback.read();
             for (k, &i) in bus.members.iter().enumerate() {
                 let t = &mut bus.targets.joints[k];
-                let Some(sp) = setpoints.get(i).filter(|_| i < n_sp) else {
+                let Some(sp) = setpoints.get(i) else {
                     t.tau = 0.0;
                     continue;
                 };

@@ -117,11 +117,8 @@ pub fn bus_loads(
             let heartbeats =
                 hb(cfg.master_heartbeat_ms) + drives as f64 * hb(cfg.heartbeat_producer_ms);
             let sync = frame_bits(0);
-            let bits = sync
-                + drives * (rx_bits + tx_bits)
-                + imu_bits
-                + reserve
-                + heartbeats.ceil() as u32;
+            let bits =
+                sync + drives * (rx_bits + tx_bits) + imu_bits + reserve + heartbeats.ceil() as u32;
             let per_us = bus.bitrate as f64 * 1e-6;
             BusLoad {
                 name: bus.name.clone(),

@@ -378,11 +378,7 @@ pub fn decode(frame: &CanFrame) -> Result<Message, DecodeError> {
                 node,
                 controlword: u16_at(d, 0),
                 target_torque: u16_at(d, 2) as i16,
-                target_position: if d.len() == 8 {
-                    u32_at(d, 4) as i32
-                } else {
-                    0
-                },
+                target_position: if d.len() == 8 { u32_at(d, 4) as i32 } else { 0 },
             })
         }
         (COB_TPDO2, _) => {

@@ -560,9 +560,10 @@ impl CanConfig {
                     "{at}: no `bus` given and the mapping has {} buses",
                     buses.len()
                 ))),
-                Some(n) => buses.iter().position(|b| &b.name == n).ok_or_else(|| {
-                    err(format!("{at}: bus `{n}` is not one of `buses`"))
-                }),
+                Some(n) => buses
+                    .iter()
+                    .position(|b| &b.name == n)
+                    .ok_or_else(|| err(format!("{at}: bus `{n}` is not one of `buses`"))),
             }
         };
         if self.missed_cycles_limit == 0 {
@@ -720,10 +721,18 @@ impl CanConfig {
         if self.buses.is_empty() {
             match values {
                 [one] => {
-                    self.bus = one.split_once('=').map_or(one.as_str(), |(_, v)| v).to_string();
+                    self.bus = one
+                        .split_once('=')
+                        .map_or(one.as_str(), |(_, v)| v)
+                        .to_string();
                     return Ok(());
                 }
-                _ => return Err(format!("{} --bus values for a one-bus mapping", values.len())),
+                _ => {
+                    return Err(format!(
+                        "{} --bus values for a one-bus mapping",
+                        values.len()
+                    ));
+                }
             }
         }
         let mut positional = 0;
@@ -761,7 +770,11 @@ impl CanConfig {
         let buses = self.bus_list();
         let bus = match &imu.bus {
             None if buses.len() == 1 => 0,
-            None => return Err(err("field `imu`: no `bus` given and the mapping has several buses".into())),
+            None => {
+                return Err(err(
+                    "field `imu`: no `bus` given and the mapping has several buses".into(),
+                ));
+            }
             Some(n) => buses
                 .iter()
                 .position(|b| &b.name == n)

@@ -319,7 +319,7 @@ impl MasterSettings {
         MasterSettings {
             watchdogs: Watchdogs {
                 heartbeat_ms: c.heartbeat_producer_ms,
-                    master_node: c.master_node_id,
+                master_node: c.master_node_id,
                 consumer_ms: c.drive_heartbeat_consumer_ms,
                 cycle_period_us: c.period_us,
                 sync_window_us: c.sync_window_us,
@@ -414,6 +414,7 @@ pub struct Master {
     imu_work: ImuReading,
     imu_parts: u8,
     imu_live: bool,
+    imu_ever: bool,
     imu_silent_cycles: u64,
 }
 
@@ -508,6 +509,7 @@ impl Master {
             imu_work: ImuReading::default(),
             imu_parts: 0,
             imu_live: false,
+            imu_ever: false,
             imu_silent_cycles: 0,
         }
     }
@@ -538,7 +540,9 @@ impl Master {
                 backoff,
                 ..
             } => *next_connect = now + *backoff,
-            Link::Threaded { dead: ring, want, .. } => {
+            Link::Threaded {
+                dead: ring, want, ..
+            } => {
                 if let Some(t) = dead {
                     // closed by the helper thread, off the cycle (dropped here only if full)
                     let _ = ring.push(t);
@@ -1013,8 +1017,7 @@ impl Master {
                 }
                 DrivePhase::Faulted
                     if new_reset
-                        || (fault_reset == FaultResetPolicy::Auto
-                            && age >= auto_reset_delay) =>
+                        || (fault_reset == FaultResetPolicy::Auto && age >= auto_reset_delay) =>
                 {
                     if matches!(d.fb.state, Some(State::Fault | State::FaultReactionActive)) {
                         if !d.host.fault_reset_pending() {
@@ -1087,8 +1090,9 @@ impl Master {
         self.batch.clear();
         self.fb.sync_to_last_txpdo_ns = 0;
         let deadline = sync_at + gather_deadline;
-        // a silent IMU is not waited for (its reading is taken if it comes before the deadline)
-        let imu_expected = self.s.imu.is_some() && self.imu_live;
+        // an IMU silent for 50 cycles is not waited for (its reading is taken if it comes
+        // before the drives' TxPDOs are all in)
+        let imu_expected = self.s.imu.is_some() && self.imu_ever && self.imu_silent_cycles < 50;
         loop {
             if self
                 .drives
@@ -1197,6 +1201,7 @@ impl Master {
                 self.imu_work.rx_seq = targets.seq;
                 self.fb.imu = self.imu_work;
                 self.imu_live = true;
+                self.imu_ever = true;
                 self.imu_silent_cycles = 0;
             } else {
                 self.fb.imu.parts = self.imu_parts;
@@ -1338,17 +1343,21 @@ pub fn spawn(
         prefault_stack_bytes: 128 * 1024,
     };
     let backoff = s.backoff;
-    let nodes: Vec<(u8, String)> = joints
-        .iter()
-        .map(|j| (j.node_id, j.name.clone()))
-        .collect();
-    let mut master = Master::new(s, joints, Box::new(|| unreachable_connector()), counters.clone());
+    let nodes: Vec<(u8, String)> = joints.iter().map(|j| (j.node_id, j.name.clone())).collect();
+    let mut master = Master::new(
+        s,
+        joints,
+        Box::new(|| unreachable_connector()),
+        counters.clone(),
+    );
     master.link = Link::Threaded {
         incoming: in_rx,
         dead: dead_tx,
         want: want.clone(),
     };
-    let mut events = master.take_events().expect("fresh master has its event ring");
+    let mut events = master
+        .take_events()
+        .expect("fresh master has its event ring");
     let (stop2, resets2) = (stop.clone(), reset_requests.clone());
     let thread = std::thread::Builder::new()
         .name("can-bus".into())
@@ -1413,7 +1422,9 @@ pub fn spawn(
                         Err(e) => {
                             counters3.bus_errors.fetch_add(1, Ordering::Relaxed);
                             if failures == 0 {
-                                tracing::error!("cannot open the CAN bus: {e}; retrying with back-off");
+                                tracing::error!(
+                                    "cannot open the CAN bus: {e}; retrying with back-off"
+                                );
                             }
                             failures += 1;
                             std::thread::sleep(delay);

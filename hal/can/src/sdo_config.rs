@@ -165,7 +165,13 @@ pub fn configuration(node: u8, mode: i8, w: &Watchdogs, out: &mut [SdoWrite; MAX
     push(OD_CYCLE_PERIOD, 0, w.cycle_period_us, 4, true);
     push(OD_SYNC_WINDOW, 0, w.sync_window_us, 4, true);
     push(OD_QUICK_STOP_OPTION, 0, w.quick_stop as u16 as u32, 2, true);
-    push(OD_ABORT_CONNECTION, 0, w.abort_connection as u16 as u32, 2, true);
+    push(
+        OD_ABORT_CONNECTION,
+        0,
+        w.abort_connection as u16 as u32,
+        2,
+        true,
+    );
     for p in layout(mode) {
         let cob = (p.base + node as u16) as u32;
         push(p.comm, 1, cob | PDO_DISABLED, 4, false);
@@ -217,10 +223,16 @@ mod tests {
         assert_eq!(find(0x605A, 0).value, 2);
         assert_eq!(find(0x1017, 0).value, 100);
         for i in [0x1016, 0x1006, 0x1007, 0x6007, 0x605A, 0x1017] {
-            assert!(w.iter().filter(|x| x.index == i).all(|x| x.read_back), "{i:04X}");
+            assert!(
+                w.iter().filter(|x| x.index == i).all(|x| x.read_back),
+                "{i:04X}"
+            );
         }
         // torque mode: RxPDO1 of 2 entries, RxPDO2 disabled and left so
-        let r2: Vec<_> = w.iter().filter(|x| x.index == 0x1401 || x.index == 0x1601).collect();
+        let r2: Vec<_> = w
+            .iter()
+            .filter(|x| x.index == 0x1401 || x.index == 0x1601)
+            .collect();
         assert_eq!(r2.len(), 1);
         assert_eq!(r2[0].value, 0x8000_0305);
         let t1: Vec<_> = w

@@ -728,9 +728,10 @@ impl VirtualDrive {
                                 let entries = l[k].entries;
                                 !entries.is_empty()
                                     && count == entries.len()
-                                    && entries.iter().enumerate().all(|(i, e)| {
-                                        self.od.get(&(*map, i as u8 + 1)) == Some(e)
-                                    })
+                                    && entries
+                                        .iter()
+                                        .enumerate()
+                                        .all(|(i, e)| self.od.get(&(*map, i as u8 + 1)) == Some(e))
                             });
                             if !ok {
                                 return Err(codec::SDO_ABORT_BAD_MAPPING);
@@ -793,9 +794,21 @@ impl VirtualBus {
     /// Starts the drives and, when given, the IMU node on `transport`. The drives' own events
     /// (watchdog reactions) are logged and kept for [`VirtualBus::events`].
     pub fn spawn_with_imu(
+        transport: Box<dyn Transport>,
+        drives: Vec<DriveParams>,
+        imu: Option<ResolvedImu>,
+    ) -> VirtualBus {
+        Self::spawn_rt(transport, drives, imu, None)
+    }
+
+    /// [`VirtualBus::spawn_with_imu`] with the bus thread at SCHED_FIFO `fifo` (if given): real
+    /// drives run on their own controllers, so an emulator starved of CPU by a loaded host
+    /// would otherwise see a silent master that is not (its heartbeat consumer would fire).
+    pub fn spawn_rt(
         mut transport: Box<dyn Transport>,
         drives: Vec<DriveParams>,
         imu: Option<ResolvedImu>,
+        fifo: Option<i32>,
     ) -> VirtualBus {
         let (tx, rx) = mpsc::channel::<Injection>();
         let stop = Arc::new(AtomicBool::new(false));
@@ -807,6 +820,16 @@ impl VirtualBus {
         let thread = std::thread::Builder::new()
             .name("virtual-drives".into())
             .spawn(move || {
+                if fifo.is_some() {
+                    for w in chiron_hal::rt::apply(&chiron_hal::rt::RtRequest {
+                        fifo_priority: fifo,
+                        core_id: None,
+                        lock_memory: false,
+                        prefault_stack_bytes: 0,
+                    }) {
+                        tracing::warn!("virtual drives: {w}");
+                    }
+                }
                 let now = Instant::now();
                 let mut drives: Vec<VirtualDrive> = drives
                     .into_iter()
@@ -874,7 +897,10 @@ impl VirtualBus {
                                 e.kind
                             );
                         }
-                        events2.lock().unwrap_or_else(|p| p.into_inner()).extend(fresh);
+                        events2
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .extend(fresh);
                     }
                     if now.duration_since(last_snapshot) >= Duration::from_millis(1) {
                         last_snapshot = now;
@@ -886,44 +912,56 @@ impl VirtualBus {
                         let _ = transport.send(&out);
                         out.clear();
                     }
-                    let r = match transport.recv(Duration::from_millis(1), &mut buf) {
-                        Ok(r) => r,
-                        Err(_) => {
-                            std::thread::sleep(Duration::from_millis(10));
-                            continue;
-                        }
-                    };
-                    stats2.malformed.fetch_add(r.malformed, Ordering::Relaxed);
-                    let now = Instant::now();
-                    if !powered && r.frames > 0 {
-                        powered = true;
-                        for d in drives.iter_mut() {
-                            d.last_heartbeat = now;
-                            d.tick(now, &mut out);
-                        }
-                    }
-                    for f in &buf[..r.frames] {
-                        match codec::decode(f) {
-                            Ok(m) => {
-                                if m == Message::Sync {
-                                    stats2.syncs.fetch_add(1, Ordering::Relaxed);
-                                }
-                                for d in drives.iter_mut() {
-                                    d.handle(&m, now, &mut out);
-                                }
-                                if let Some(i) = imu.as_mut() {
-                                    let before = i.sent;
-                                    i.handle(&m, now, &mut out);
-                                    stats2.imu_sent.fetch_add(i.sent - before, Ordering::Relaxed);
-                                }
-                            }
+                    // Everything queued is handled before the next tick: a drive thread that
+                    // got no CPU for a while must not take its own delay for a silent master.
+                    let mut wait = Duration::from_millis(1);
+                    for _ in 0..256 {
+                        let r = match transport.recv(wait, &mut buf) {
+                            Ok(r) => r,
                             Err(_) => {
-                                stats2.malformed.fetch_add(1, Ordering::Relaxed);
+                                std::thread::sleep(Duration::from_millis(10));
+                                break;
+                            }
+                        };
+                        wait = Duration::ZERO;
+                        if r.frames == 0 && r.malformed == 0 && r.bus_errors == 0 {
+                            break;
+                        }
+                        stats2.malformed.fetch_add(r.malformed, Ordering::Relaxed);
+                        let now = Instant::now();
+                        if !powered && r.frames > 0 {
+                            powered = true;
+                            for d in drives.iter_mut() {
+                                d.last_heartbeat = now;
+                                d.tick(now, &mut out);
                             }
                         }
-                    }
-                    if !out.is_empty() {
-                        let _ = transport.send(&out);
+                        for f in &buf[..r.frames] {
+                            match codec::decode(f) {
+                                Ok(m) => {
+                                    if m == Message::Sync {
+                                        stats2.syncs.fetch_add(1, Ordering::Relaxed);
+                                    }
+                                    for d in drives.iter_mut() {
+                                        d.handle(&m, now, &mut out);
+                                    }
+                                    if let Some(i) = imu.as_mut() {
+                                        let before = i.sent;
+                                        i.handle(&m, now, &mut out);
+                                        stats2
+                                            .imu_sent
+                                            .fetch_add(i.sent - before, Ordering::Relaxed);
+                                    }
+                                }
+                                Err(_) => {
+                                    stats2.malformed.fetch_add(1, Ordering::Relaxed);
+                                }
+                            }
+                        }
+                        if !out.is_empty() {
+                            let _ = transport.send(&out);
+                            out.clear();
+                        }
                     }
                 }
             })
@@ -940,12 +978,18 @@ impl VirtualBus {
 
     /// Every drive event so far (watchdog reactions), oldest first.
     pub fn events(&self) -> Vec<DriveEvent> {
-        self.events.lock().unwrap_or_else(|p| p.into_inner()).clone()
+        self.events
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
     }
 
     /// Each drive's node, power state and applied torque (N·m), at most 1 ms old.
     pub fn states(&self) -> Vec<(u8, State, f64)> {
-        self.states.lock().unwrap_or_else(|p| p.into_inner()).clone()
+        self.states
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
     }
 
     /// Injects a fault or event.
@@ -1005,5 +1049,244 @@ fn send_garbage(transport: &mut dyn Transport, rng: &mut u64) {
             }
             let _ = transport.send_raw(&bytes[..(r >> 16) as usize % 24 + 1]);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cia402::{CW_ENABLE_OPERATION, CW_SHUTDOWN, CW_SWITCH_ON};
+
+    fn joint() -> ResolvedJoint {
+        crate::mapping::CanConfig::from_yaml(
+            "bus: udp://127.0.0.1:1\njoints:\n  - { name: a, node_id: 5, counts_per_rad: 1000, rated_torque_nm: 10, effort_max: 20, velocity_max: 1, position_min: -1, position_max: 1 }\n",
+            "t",
+        )
+        .unwrap()
+        .resolve(None, "t")
+        .unwrap()
+        .remove(0)
+    }
+
+    fn sdo(d: &mut VirtualDrive, request: SdoRequest, now: Instant) -> SdoResponse {
+        let mut out = Vec::new();
+        d.handle(&Message::SdoRequest { node: 5, request }, now, &mut out);
+        match codec::decode(&out[0]).unwrap() {
+            Message::SdoResponse { response, .. } => response,
+            m => panic!("{m:?}"),
+        }
+    }
+
+    fn upload(d: &mut VirtualDrive, index: u16, sub: u8, now: Instant) -> u32 {
+        match sdo(d, SdoRequest::Upload { index, sub }, now) {
+            SdoResponse::Uploaded { value, .. } => value,
+            r => panic!("{r:?}"),
+        }
+    }
+
+    fn download(
+        d: &mut VirtualDrive,
+        index: u16,
+        sub: u8,
+        value: u32,
+        now: Instant,
+    ) -> SdoResponse {
+        sdo(
+            d,
+            SdoRequest::Download {
+                index,
+                sub,
+                value,
+                size: 4,
+            },
+            now,
+        )
+    }
+
+    /// Enables the drive in torque mode (mode switch and PDO mapping by hand) with a target
+    /// torque of 200 ‰ (2 N·m).
+    fn enable(d: &mut VirtualDrive, now: Instant) {
+        let mut out = Vec::new();
+        d.tick(now, &mut out); // boot-up → pre-operational
+        assert_eq!(
+            download(d, OD_MODE, 0, 10, now),
+            SdoResponse::Downloaded {
+                index: OD_MODE,
+                sub: 0
+            }
+        );
+        for (k, p) in layout(10).iter().enumerate() {
+            if p.entries.is_empty() {
+                continue;
+            }
+            download(d, p.comm, 1, (p.base + 5) as u32 | PDO_DISABLED, now);
+            download(d, p.map, 0, 0, now);
+            for (i, e) in p.entries.iter().enumerate() {
+                download(d, p.map, i as u8 + 1, *e, now);
+            }
+            download(d, p.map, 0, p.entries.len() as u32, now);
+            assert_eq!(
+                download(d, p.comm, 1, (p.base + 5) as u32, now),
+                SdoResponse::Downloaded {
+                    index: p.comm,
+                    sub: 1
+                },
+                "PDO {k}"
+            );
+        }
+        d.tick(now, &mut out);
+        d.handle(
+            &Message::Nmt {
+                command: NmtCommand::Start,
+                node: 5,
+            },
+            now,
+            &mut out,
+        );
+        for cw in [CW_SHUTDOWN, CW_SWITCH_ON, CW_ENABLE_OPERATION] {
+            d.handle(
+                &Message::RxPdo1 {
+                    node: 5,
+                    controlword: cw,
+                    target_torque: 200,
+                    target_position: 0,
+                },
+                now,
+                &mut out,
+            );
+            d.handle(&Message::Sync, now, &mut out);
+        }
+        assert_eq!(d.state(), State::OperationEnabled);
+    }
+
+    #[test]
+    fn out_of_the_box_every_watchdog_is_off_and_the_drive_keeps_its_torque() {
+        let t0 = Instant::now();
+        let mut d = VirtualDrive::new(DriveParams::for_joint(joint()), t0);
+        d.tick(t0, &mut Vec::new()); // boot-up → pre-operational: the SDO server answers
+        assert_eq!(
+            upload(&mut d, OD_HEARTBEAT_CONSUMER, 0, t0),
+            CONSUMER_ENTRIES as u32
+        );
+        for s in 1..=CONSUMER_ENTRIES as u8 {
+            assert_eq!(upload(&mut d, OD_HEARTBEAT_CONSUMER, s, t0), 0);
+        }
+        assert_eq!(upload(&mut d, OD_CYCLE_PERIOD, 0, t0), 0);
+        assert_eq!(upload(&mut d, OD_SYNC_WINDOW, 0, t0), 0);
+        assert_eq!(upload(&mut d, OD_HEARTBEAT, 0, t0), 0);
+        enable(&mut d, t0);
+        // a master heartbeat, then nothing at all for a second: no watchdog acts
+        let mut out = Vec::new();
+        d.handle(
+            &Message::Heartbeat {
+                node: 127,
+                state: NmtState::Operational,
+            },
+            t0,
+            &mut out,
+        );
+        for k in 1..=200 {
+            d.tick(t0 + Duration::from_millis(5 * k), &mut out);
+        }
+        assert_eq!(d.state(), State::OperationEnabled);
+        assert!((d.torque() - 2.0).abs() < 1e-9, "{}", d.torque());
+        assert!(d.take_events().is_empty());
+    }
+
+    #[test]
+    fn a_configured_heartbeat_consumer_runs_the_abort_connection_reaction() {
+        let t0 = Instant::now();
+        let mut d = VirtualDrive::new(DriveParams::for_joint(joint()), t0);
+        enable(&mut d, t0);
+        // node 127, 60 ms; reserved bits set → refused; a second entry for node 127 → refused
+        assert_eq!(
+            download(
+                &mut d,
+                OD_HEARTBEAT_CONSUMER,
+                1,
+                0x0100_0000 | 127 << 16 | 60,
+                t0
+            ),
+            SdoResponse::Abort {
+                index: OD_HEARTBEAT_CONSUMER,
+                sub: 1,
+                code: codec::SDO_ABORT_BAD_VALUE
+            }
+        );
+        download(&mut d, OD_HEARTBEAT_CONSUMER, 1, 127 << 16 | 60, t0);
+        assert_eq!(
+            download(&mut d, OD_HEARTBEAT_CONSUMER, 2, 127 << 16 | 80, t0),
+            SdoResponse::Abort {
+                index: OD_HEARTBEAT_CONSUMER,
+                sub: 2,
+                code: SDO_ABORT_INCOMPATIBLE
+            }
+        );
+        assert_eq!(upload(&mut d, OD_HEARTBEAT_CONSUMER, 1, t0), 127 << 16 | 60);
+        assert_eq!(
+            download(&mut d, OD_ABORT_CONNECTION, 0, 7, t0),
+            SdoResponse::Abort {
+                index: OD_ABORT_CONNECTION,
+                sub: 0,
+                code: codec::SDO_ABORT_BAD_VALUE
+            }
+        );
+        download(&mut d, OD_ABORT_CONNECTION, 0, 3, t0);
+        download(&mut d, OD_QUICK_STOP_OPTION, 0, 2, t0);
+        assert_eq!(upload(&mut d, OD_ABORT_CONNECTION, 0, t0), 3);
+        let mut out = Vec::new();
+        // not armed before the master's first heartbeat
+        d.tick(t0 + Duration::from_millis(500), &mut out);
+        assert_eq!(d.state(), State::OperationEnabled);
+        let hb = t0 + Duration::from_millis(500);
+        d.handle(
+            &Message::Heartbeat {
+                node: 127,
+                state: NmtState::Operational,
+            },
+            hb,
+            &mut out,
+        );
+        d.tick(hb + Duration::from_millis(59), &mut out);
+        assert_eq!(
+            d.state(),
+            State::OperationEnabled,
+            "within the consumer time"
+        );
+        out.clear();
+        d.tick(hb + Duration::from_millis(61), &mut out);
+        assert_eq!(d.state(), State::QuickStopActive);
+        let emcy = out
+            .iter()
+            .filter_map(|f| codec::decode(f).ok())
+            .find(|m| matches!(m, Message::Emcy { .. }));
+        assert!(
+            matches!(
+                emcy,
+                Some(Message::Emcy {
+                    code: ERR_HEARTBEAT,
+                    register: 0x11,
+                    ..
+                })
+            ),
+            "{emcy:?}"
+        );
+        // the quick-stop ramp brakes to standstill, then switch on disabled (0x605A = 2)
+        for k in 1..=100 {
+            d.tick(hb + Duration::from_millis(61 + 6 * k), &mut out);
+        }
+        assert_eq!(d.state(), State::SwitchOnDisabled);
+        assert_eq!(d.torque(), 0.0);
+        let ev = d.take_events();
+        assert_eq!(ev.len(), 2, "{ev:?}");
+        assert!(matches!(
+            ev[0].kind,
+            DriveEventKind::HeartbeatTimeout {
+                master: 127,
+                consumer_ms: 60,
+                abort_option: 3
+            }
+        ));
+        assert_eq!(ev[1].kind, DriveEventKind::ReactionDone);
     }
 }

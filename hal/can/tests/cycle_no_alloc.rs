@@ -80,6 +80,11 @@ fn a_steady_state_bus_cycle_allocates_nothing() {
         m.cycle(&t, 0);
         std::thread::sleep(Duration::from_millis(2));
     }
+    // the counter counts: one allocation and one free on this thread
+    COUNTING.with(|c| c.set(true));
+    drop(std::hint::black_box(Vec::<u8>::with_capacity(8)));
+    COUNTING.with(|c| c.set(false));
+    assert_eq!(ALLOCATIONS.swap(0, Ordering::Relaxed), 2);
     // the event ring is never drained here: pushing into it must not allocate either
     COUNTING.with(|c| c.set(true));
     for _ in 0..500 {
@@ -92,6 +97,14 @@ fn a_steady_state_bus_cycle_allocates_nothing() {
     }
     COUNTING.with(|c| c.set(false));
     let fb = m.feedback();
-    assert!(fb.drives().iter().all(|d| d.phase == DrivePhase::Enabled && d.rx_seq + 3 >= t.seq));
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed), 0, "allocations in 500 bus cycles");
+    assert!(
+        fb.drives()
+            .iter()
+            .all(|d| d.phase == DrivePhase::Enabled && d.rx_seq + 3 >= t.seq)
+    );
+    assert_eq!(
+        ALLOCATIONS.load(Ordering::Relaxed),
+        0,
+        "allocations in 500 bus cycles"
+    );
 }

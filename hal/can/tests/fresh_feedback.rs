@@ -38,13 +38,19 @@ const IMU: &str = "imu: { node_id: 100 }\n";
 fn a_drive_whose_txpdos_stop_is_stale_and_the_hal_safe_while_the_others_stay_fresh() {
     let dev = device_transport("127.0.0.1:0");
     // K large: staleness (3 cycles) must act long before the drive counts as lost
-    let (cfg, joints) = config(N, dev.local_addr(), "missed_cycles_limit: 200\nstale_cycles: 3\n");
+    let (cfg, joints) = config(
+        N,
+        dev.local_addr(),
+        "missed_cycles_limit: 200\nstale_cycles: 3\n",
+    );
     let vbus = drives(dev, &joints);
     let mut b = backend(&cfg, joints);
     let mut l = Loop::new();
     assert!(
-        l.until(&mut b, &hold, Duration::from_secs(5), &mut |b, _| all_enabled(b))
-            .is_some()
+        l.until(&mut b, &hold, Duration::from_secs(5), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some()
     );
     for i in 0..N {
         assert!(!b.is_stale(i));
@@ -62,11 +68,23 @@ fn a_drive_whose_txpdos_stop_is_stale_and_the_hal_safe_while_the_others_stay_fre
     // +2 for a bus thread delayed on this loaded machine)
     assert!((3..=6).contains(&took), "stale after {took} cycles");
     let s = &l.state;
-    assert_eq!(s.joints[2].status & joint_status::ENABLED, 0, "a stale joint is not ENABLED");
+    assert_eq!(
+        s.joints[2].status & joint_status::ENABLED,
+        0,
+        "a stale joint is not ENABLED"
+    );
     assert!(b.requires_safe_mode(), "the HAL goes safe on a stale joint");
     for i in [0, 1, 3] {
-        assert_eq!(s.joints[i].status & joint_status::STALE, 0, "joint {i} fresh");
-        assert_ne!(s.joints[i].status & joint_status::ENABLED, 0, "joint {i} enabled");
+        assert_eq!(
+            s.joints[i].status & joint_status::STALE,
+            0,
+            "joint {i} fresh"
+        );
+        assert_ne!(
+            s.joints[i].status & joint_status::ENABLED,
+            0,
+            "joint {i} enabled"
+        );
     }
     // the drive is not lost (K = 200): its phase stays Enabled, only its feedback is old
     let fb = b.feedback().drives()[2];
@@ -74,7 +92,8 @@ fn a_drive_whose_txpdos_stop_is_stale_and_the_hal_safe_while_the_others_stay_fre
     assert!(fb.rx_seq <= seq_before + 1, "{fb:?}");
     vbus.inject(Injection::ResumeTxPdo(3));
     assert!(
-        l.until(&mut b, &hold, Duration::from_secs(1), &mut |b, _| !b.requires_safe_mode())
+        l.until(&mut b, &hold, Duration::from_secs(1), &mut |b, _| !b
+            .requires_safe_mode())
             .is_some(),
         "fresh again"
     );
@@ -94,13 +113,21 @@ fn the_imu_is_valid_only_while_its_readings_arrive() {
     let mut b = backend(&cfg, joints);
     let mut l = Loop::new();
     assert!(
-        l.until(&mut b, &hold, Duration::from_secs(5), &mut |b, s| all_enabled(b)
-            && s.header.flags & state_flags::IMU_VALID != 0)
-            .is_some(),
+        l.until(
+            &mut b,
+            &hold,
+            Duration::from_secs(5),
+            &mut |b, s| all_enabled(b) && s.header.flags & state_flags::IMU_VALID != 0
+        )
+        .is_some(),
         "IMU never valid"
     );
     let s = &l.state;
-    assert!((s.imu.linear_acceleration[2] - 9.81).abs() < 0.05, "{:?}", s.imu);
+    assert!(
+        (s.imu.linear_acceleration[2] - 9.81).abs() < 0.05,
+        "{:?}",
+        s.imu
+    );
     let qn: f64 = s.imu.orientation_xyzw.iter().map(|v| v * v).sum();
     assert!((qn - 1.0).abs() < 1e-6);
     assert!(vbus.stats().imu_sent.load(Ordering::Relaxed) > 0);
@@ -124,7 +151,9 @@ fn the_imu_is_valid_only_while_its_readings_arrive() {
     assert!(all_enabled(&mut b));
     vbus.inject(Injection::ResumeImu);
     assert!(
-        l.until(&mut b, &hold, Duration::from_secs(2), &mut |_, s| s.header.flags
+        l.until(&mut b, &hold, Duration::from_secs(2), &mut |_, s| s
+            .header
+            .flags
             & state_flags::IMU_VALID
             != 0)
             .is_some(),
@@ -172,15 +201,24 @@ fn two_buses_each_with_its_sync_are_gathered_into_one_state() {
     let targets = [0.3, -0.2, 0.5, -0.4, 0.2, 0.6];
     let home = |i: usize| impedance(targets[i], 300.0, 30.0);
     assert!(
-        l.until(&mut b, &home, Duration::from_secs(6), &mut |b, _| all_enabled(b))
-            .is_some(),
+        l.until(&mut b, &home, Duration::from_secs(6), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some(),
         "not all enabled"
     );
     let reached = l.until(&mut b, &home, Duration::from_secs(5), &mut |_, s| {
         (0..6).all(|i| (s.joints[i].position - targets[i]).abs() < 0.01)
             && s.header.flags & state_flags::IMU_VALID != 0
     });
-    assert!(reached.is_some(), "{:?}", &l.state.joints[..6].iter().map(|j| j.position).collect::<Vec<_>>());
+    assert!(
+        reached.is_some(),
+        "{:?}",
+        &l.state.joints[..6]
+            .iter()
+            .map(|j| j.position)
+            .collect::<Vec<_>>()
+    );
     let (s0, s1) = (
         v0.stats().syncs.load(Ordering::Relaxed),
         v1.stats().syncs.load(Ordering::Relaxed),
@@ -199,8 +237,10 @@ fn bus_off_is_detected_and_the_bus_recovers() {
     let mut b = backend(&cfg, joints);
     let mut l = Loop::new();
     assert!(
-        l.until(&mut b, &hold, Duration::from_secs(5), &mut |b, _| all_enabled(b))
-            .is_some()
+        l.until(&mut b, &hold, Duration::from_secs(5), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some()
     );
     vbus.inject(Injection::BusOff);
     assert!(
@@ -212,11 +252,19 @@ fn bus_off_is_detected_and_the_bus_recovers() {
             .is_some(),
         "bus-off not detected"
     );
-    assert!(b.requires_safe_mode() || b.feedback().drives().iter().any(|d| d.issue == DriveIssue::BusLost));
+    assert!(
+        b.requires_safe_mode()
+            || b.feedback()
+                .drives()
+                .iter()
+                .any(|d| d.issue == DriveIssue::BusLost)
+    );
     assert!(b.counters().error_frames.load(Ordering::Relaxed) >= 1);
     assert!(
-        l.until(&mut b, &hold, Duration::from_secs(5), &mut |b, _| all_enabled(b))
-            .is_some(),
+        l.until(&mut b, &hold, Duration::from_secs(5), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some(),
         "no recovery after bus-off: {:?}",
         b.feedback().drives()
     );
@@ -233,13 +281,18 @@ fn position_mode_targets_are_clamped_to_the_joint_limits() {
     // beyond the ±3 rad limits of the test mapping
     let far = |i: usize| impedance(if i % 2 == 0 { 5.0 } else { -7.0 }, 1.0, 0.0);
     assert!(
-        l.until(&mut b, &far, Duration::from_secs(5), &mut |b, _| all_enabled(b))
-            .is_some()
+        l.until(&mut b, &far, Duration::from_secs(5), &mut |b, _| {
+            all_enabled(b)
+        })
+        .is_some()
     );
     l.until(&mut b, &far, Duration::from_secs(3), &mut |_, _| false);
     for i in 0..N {
         let q = l.state.joints[i].position;
-        assert!(q.abs() <= 3.0 + 1e-3, "joint {i} at {q} beyond its 3 rad limit");
+        assert!(
+            q.abs() <= 3.0 + 1e-3,
+            "joint {i} at {q} beyond its 3 rad limit"
+        );
         assert!(q.abs() > 2.9, "joint {i} at {q}: did not go to its limit");
     }
 }

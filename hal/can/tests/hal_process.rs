@@ -63,14 +63,20 @@ fn start(name: &str, edit: &dyn Fn(String) -> String) -> Rig {
             .map(|j| {
                 let mut p = DriveParams::for_joint(j);
                 p.load_torque_nm = LOAD_NM;
-                assert!(p.sync_watchdog.is_none(), "the drives' own SYNC watchdog is off");
+                assert!(
+                    p.sync_watchdog.is_none(),
+                    "the drives' own SYNC watchdog is off"
+                );
                 p
             })
             .collect();
-        buses.push(VirtualBus::spawn_with_imu(
+        // the emulated drives at SCHED_FIFO 60 (below the HAL's bus threads at 80): real
+        // drives have their own controllers, and a starved emulator would time out by itself
+        buses.push(VirtualBus::spawn_rt(
             Box::new(dev),
             params,
             imu.clone().filter(|i| i.bus == b),
+            Some(60),
         ));
     }
     let log = std::env::temp_dir().join(format!("chiron-can-{name}-{}.log", std::process::id()));
@@ -99,7 +105,9 @@ fn start(name: &str, edit: &dyn Fn(String) -> String) -> Rig {
         assert!(
             t0.elapsed() < Duration::from_secs(30),
             "drives not enabled: {:?}\nHAL log:\n{}",
-            st.iter().filter(|(_, s, _)| *s != State::OperationEnabled).collect::<Vec<_>>(),
+            st.iter()
+                .filter(|(_, s, _)| *s != State::OperationEnabled)
+                .collect::<Vec<_>>(),
             std::fs::read_to_string(&r.log).unwrap_or_default()
         );
         std::thread::sleep(Duration::from_millis(20));
@@ -108,7 +116,10 @@ fn start(name: &str, edit: &dyn Fn(String) -> String) -> Rig {
     std::thread::sleep(Duration::from_millis(500));
     let st = states(&r);
     let holding = st.iter().filter(|(_, _, tau)| tau.abs() > 0.5).count();
-    assert_eq!(holding, 37, "every drive applies torque against its load: {st:?}");
+    assert_eq!(
+        holding, 37,
+        "every drive applies torque against its load: {st:?}"
+    );
     r
 }
 
@@ -131,7 +142,11 @@ fn reactions(r: &Rig, t0: Instant) -> (Vec<f64>, Vec<f64>) {
             "a SYNC watchdog acted"
         );
         if (timeouts.len() >= 37 && done.len() >= 37) || Instant::now() > deadline {
-            assert_eq!(timeouts.len(), 37, "drives that saw the heartbeat consumer time out");
+            assert_eq!(
+                timeouts.len(),
+                37,
+                "drives that saw the heartbeat consumer time out"
+            );
             assert_eq!(done.len(), 37, "drives whose reaction ended");
             for e in &timeouts {
                 assert_eq!(
@@ -202,7 +217,10 @@ fn a_stopped_hal_process_makes_every_drive_quick_stop_within_its_heartbeat_consu
 fn without_the_consumer_configured_the_drives_keep_their_torque_when_the_hal_dies() {
     // what the watchdogs are for: the same drives, 0x1016 left off
     let mut r = start("nowatchdog", &|t| {
-        t.replace("drive_heartbeat_consumer_ms: 60", "drive_heartbeat_consumer_ms: 0")
+        t.replace(
+            "drive_heartbeat_consumer_ms: 60",
+            "drive_heartbeat_consumer_ms: 0",
+        )
     });
     r.hal.kill().unwrap();
     r.hal.wait().unwrap();

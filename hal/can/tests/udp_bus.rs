@@ -102,6 +102,30 @@ fn vanished_drives_make_the_hal_safe_within_k_cycles_and_it_recovers() {
         cycles <= k + 1,
         "safe only after {cycles} bus cycles (K = {k})"
     );
+    // safe first because the feedback went stale (stale_cycles 3 < K 5); lost at K
+    b.read_state(&mut l.state);
+    for i in 0..N {
+        assert_ne!(
+            l.state.joints[i].status & joint_status::STALE,
+            0,
+            "joint {i} stale"
+        );
+    }
+    assert!(
+        l.until(&mut b, &home, Duration::from_secs(1), &mut |b, _| {
+            b.feedback()
+                .drives()
+                .iter()
+                .all(|d| d.phase == DrivePhase::Lost)
+        })
+        .is_some(),
+        "drives not lost"
+    );
+    let cycles = b.feedback().cycle - c0;
+    assert!(
+        cycles <= k + 2,
+        "lost only after {cycles} bus cycles (K = {k})"
+    );
     l.step(&mut b, &home);
     b.read_state(&mut l.state);
     for i in 0..N {

@@ -56,6 +56,10 @@ struct Cli {
     /// The IMU node falls silent this many ms after start.
     #[arg(long)]
     silence_imu_ms: Option<u64>,
+    /// SCHED_FIFO priority of the bus threads (1..=99; default: normal scheduling). Real drives
+    /// have their own controllers; on a loaded host the emulator needs the CPU in time too.
+    #[arg(long)]
+    fifo: Option<i32>,
     /// Do not emulate the mapping's IMU node at all.
     #[arg(long)]
     no_imu: bool,
@@ -148,6 +152,11 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         }
         joints.truncate(n);
     }
+    if let Some(p) = cli.fifo
+        && !(1..=99).contains(&p)
+    {
+        anyhow::bail!("--fifo must be 1..=99, got {p}");
+    }
     let imu = if cli.no_imu {
         None
     } else {
@@ -185,7 +194,10 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             transport.describe()
         );
         let nodes = params.iter().map(|p| p.joint.node_id).collect();
-        buses.push((nodes, VirtualBus::spawn_with_imu(transport, params, bus_imu)));
+        buses.push((
+            nodes,
+            VirtualBus::spawn_rt(transport, params, bus_imu, cli.fifo),
+        ));
     }
     let imu_bus = imu.as_ref().map(|i| i.bus);
 
