@@ -212,7 +212,7 @@ mod tests {
             accel_lsb_m_s2: 0.001,
         };
         let r = ImuReading {
-            orientation_xyzw: [0.0, 0.0, 0.7071, 0.7071],
+            orientation_xyzw: [0.0, 0.0, 0.6, 0.8],
             angular_velocity: [0.1, -0.2, 0.3],
             linear_acceleration: [0.0, 1.0, 9.81],
             ..ImuReading::default()
@@ -226,7 +226,7 @@ mod tests {
             parts |= decode_into(f, &cfg, &mut got).unwrap();
         }
         assert_eq!(parts, PARTS_ALL);
-        assert!((got.orientation_xyzw[2] - 0.70710678).abs() < 1e-3);
+        assert!((got.orientation_xyzw[2] - 0.6).abs() < 1e-3);
         assert!((got.angular_velocity[1] + 0.2).abs() < 1e-9);
         assert!((got.linear_acceleration[2] - 9.81).abs() < 1e-9);
         let other = CanFrame::new(0x180 + 5, &[0; 8]).unwrap();

@@ -945,16 +945,18 @@ impl Master {
             );
         }
         // the IMU node: started (NMT start) at connect and every 125 cycles while it is silent
-        if connected && let Some(cfg) = &self.s.imu {
-            if !self.imu_live && self.imu_silent_cycles % 125 == 0 {
-                self.batch.push(
-                    Message::Nmt {
-                        command: NmtCommand::Start,
-                        node: cfg.node_id,
-                    }
-                    .encode(),
-                );
-            }
+        if connected
+            && let Some(cfg) = &self.s.imu
+            && !self.imu_live
+            && self.imu_silent_cycles.is_multiple_of(125)
+        {
+            self.batch.push(
+                Message::Nmt {
+                    command: NmtCommand::Start,
+                    node: cfg.node_id,
+                }
+                .encode(),
+            );
         }
         let s = &self.s;
         let (short_rpdo1, use_rpdo2) = (s.mode != 8, s.mode == 9);
@@ -1344,12 +1346,7 @@ pub fn spawn(
     };
     let backoff = s.backoff;
     let nodes: Vec<(u8, String)> = joints.iter().map(|j| (j.node_id, j.name.clone())).collect();
-    let mut master = Master::new(
-        s,
-        joints,
-        Box::new(|| unreachable_connector()),
-        counters.clone(),
-    );
+    let mut master = Master::new(s, joints, Box::new(unreachable_connector), counters.clone());
     master.link = Link::Threaded {
         incoming: in_rx,
         dead: dead_tx,

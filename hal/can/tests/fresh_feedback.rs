@@ -279,7 +279,7 @@ fn position_mode_targets_are_clamped_to_the_joint_limits() {
     let mut b = backend(&cfg, joints);
     let mut l = Loop::new();
     // beyond the ±3 rad limits of the test mapping
-    let far = |i: usize| impedance(if i % 2 == 0 { 5.0 } else { -7.0 }, 1.0, 0.0);
+    let far = |i: usize| impedance(if i.is_multiple_of(2) { 5.0 } else { -7.0 }, 1.0, 0.0);
     assert!(
         l.until(&mut b, &far, Duration::from_secs(5), &mut |b, _| {
             all_enabled(b)
