@@ -6,7 +6,8 @@
 //! and of SYNC → last TxPDO per bus cycle (every bus's samples, and per HAL cycle the slowest
 //! bus), µs; and the bandwidth figures this 4-bus mapping would need on real CAN buses.
 //!
-//! `cargo bench -p chiron-can-hal --bench cycle_jitter` (as root for SCHED_FIFO).
+//! `cargo bench -p chiron-can-hal --bench cycle_jitter` (as root for SCHED_FIFO);
+//! `CHIRON_BENCH_DRIVES_FIFO=60` runs the emulated drives at SCHED_FIFO 60.
 
 use std::time::{Duration, Instant};
 
@@ -60,6 +61,12 @@ fn main() {
     for l in chiron_can_hal::bandwidth::bus_loads(&cfg, &joints, imu.as_ref()) {
         println!("  {}", l.describe(cfg.period_us));
     }
+    // CHIRON_BENCH_DRIVES_FIFO=PRIO runs the emulated drives at SCHED_FIFO (they stand for
+    // drives with their own controllers); default: normal scheduling
+    let drives_fifo: Option<i32> = std::env::var("CHIRON_BENCH_DRIVES_FIFO")
+        .ok()
+        .and_then(|s| s.parse().ok());
+    println!("emulated drives: {drives_fifo:?} (SCHED_FIFO priority, None = normal scheduling)");
     let mut vbuses = Vec::new();
     let mut connectors = Vec::new();
     for (b, dev) in devs.into_iter().enumerate() {
@@ -69,10 +76,11 @@ fn main() {
             .cloned()
             .map(DriveParams::for_joint)
             .collect();
-        vbuses.push(VirtualBus::spawn_with_imu(
+        vbuses.push(VirtualBus::spawn_rt(
             Box::new(dev),
             params,
             imu.clone().filter(|i| i.bus == b),
+            drives_fifo,
         ));
         connectors.push(master_connector(
             BusSpec::parse(&cfg.buses[b].interface).unwrap(),
