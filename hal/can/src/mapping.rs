@@ -712,8 +712,9 @@ impl CanConfig {
         }]
     }
 
-    /// Replaces the bus interfaces from the command line: one value per bus, in order
-    /// (`NAME=INTERFACE` names the bus instead).
+    /// Replaces the bus interfaces from the command line: one value per bus, in order, all
+    /// of them (a partial list is refused: it would leave buses on the file's interfaces), or
+    /// `NAME=INTERFACE` for single buses.
     pub fn set_interfaces(&mut self, values: &[String]) -> Result<(), String> {
         if values.is_empty() {
             return Ok(());
@@ -734,6 +735,18 @@ impl CanConfig {
                     ));
                 }
             }
+        }
+        let given = values
+            .iter()
+            .filter(|v| v.split_once('=').is_none_or(|(n, _)| n.contains("://")))
+            .count();
+        if given > 0 && given != self.buses.len() {
+            let names: Vec<&str> = self.buses.iter().map(|b| b.name.as_str()).collect();
+            return Err(format!(
+                "{given} --bus values for {} buses ({}): give one per bus, in order, or NAME=INTERFACE",
+                self.buses.len(),
+                names.join(", ")
+            ));
         }
         let mut positional = 0;
         for v in values {
@@ -948,6 +961,25 @@ mod tests {
         let only_c = &model[1..];
         let e = cfg.resolve(Some(only_c), "z.yaml").unwrap_err().to_string();
         assert!(e.contains("`a`") && e.contains("no such joint"), "{e}");
+    }
+
+    #[test]
+    fn bus_interfaces_from_the_command_line() {
+        let mut cfg = CanConfig::builtin();
+        let e = cfg.set_interfaces(&["can0".into()]).unwrap_err();
+        assert!(
+            e.contains("1 --bus values for 10 buses (torso, leg1"),
+            "{e}"
+        );
+        let all: Vec<String> = (0..10).map(|i| format!("can{i}")).collect();
+        cfg.set_interfaces(&all).unwrap();
+        assert_eq!(cfg.buses[9].interface, "can9");
+        cfg.set_interfaces(&["leg2=vcan7".into()]).unwrap();
+        assert_eq!(cfg.buses[2].interface, "vcan7");
+        assert!(cfg.set_interfaces(&["nope=can1".into()]).is_err());
+        let mut one = CanConfig::from_yaml(&tiny(""), "t").unwrap();
+        one.set_interfaces(&["udp://127.0.0.1:9".into()]).unwrap();
+        assert_eq!(one.bus, "udp://127.0.0.1:9");
     }
 
     #[test]
