@@ -592,6 +592,29 @@ mod tests {
     }
 
     #[test]
+    fn error_frames_are_counted_and_bus_off_is_told_apart() {
+        assert!(error_class_is_bus_off(CAN_ERR_BUSOFF));
+        assert!(error_class_is_bus_off(CAN_ERR_BUSOFF | 0x04)); // with controller problems
+        assert!(!error_class_is_bus_off(CAN_ERR_BUSOFF | CAN_ERR_RESTARTED));
+        assert!(!error_class_is_bus_off(0x04)); // controller problem only (error passive…)
+        let mut buf = [0u8; MAX_DATAGRAM];
+        let mut out = [CanFrame::default(); 4];
+        let n = encode_error_datagram(CAN_ERR_BUSOFF, &mut buf);
+        let r = decode_datagram(&buf[..n], &mut out);
+        assert_eq!((r.frames, r.bus_errors, r.bus_off), (0, 1, true));
+        let n = encode_error_datagram(0x04, &mut buf);
+        let r = decode_datagram(&buf[..n], &mut out);
+        assert_eq!((r.frames, r.bus_errors, r.bus_off), (0, 1, false));
+        // the SocketCAN conversion sees an error frame as such
+        let ef = socketcan::CanErrorFrame::new_error(CAN_ERR_BUSOFF, &[0; 8]).unwrap();
+        let f = socketcan::CanFrame::Error(ef);
+        assert_eq!(from_socketcan(&f), SocketCanFrame::Error);
+        if let socketcan::CanFrame::Error(e) = &f {
+            assert!(error_class_is_bus_off(e.error_bits()));
+        }
+    }
+
+    #[test]
     fn datagram_round_trip_and_malformed_records() {
         let frames = [
             CanFrame::new(0x80, &[]).unwrap(),
