@@ -18,6 +18,7 @@
 //! [`clock`] (monotonic clock and absolute sleeps).
 
 pub mod cli;
+pub mod commander;
 pub mod clock;
 pub mod defaults;
 pub mod drive;

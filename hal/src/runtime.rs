@@ -3,6 +3,7 @@
 
 use crate::RobotBackend;
 use crate::clock::{monotonic_ns, sleep_until};
+use crate::commander::CommanderGate;
 use crate::ports::{HalPorts, PortsError};
 use crate::rt::{self, RtRequest};
 use crate::timeout::{CommandTimeout, HoldGains, TimeoutConfig, TimeoutCounters};
@@ -66,6 +67,8 @@ pub struct HalSummary {
     pub counters: TimeoutCounters,
     /// Cycles that started more than one period late (the HAL itself overran).
     pub overruns: u64,
+    /// Commands refused by the [`CommanderGate`] (wrong schema, no or a second commander).
+    pub foreign_commands: u64,
     /// Mode at exit.
     pub final_mode: HalMode,
     /// Why the HAL was not in normal operation at exit.
@@ -88,7 +91,7 @@ impl HalSummary {
     /// One-line JSON for logs and tests.
     pub fn to_json(&self) -> String {
         format!(
-            "{{\"event\":\"hal_exit\",\"epoch\":{},\"cycles\":{},\"commands_applied\":{},\"missed_commands\":{},\"safe_mode_entries\":{},\"damp_entries\":{},\"rejected_commands\":{},\"overruns\":{},\"final_mode\":\"{}\",\"final_cause\":\"{}\",\"last_cause\":\"{}\",\"damp_reason\":\"{}\",\"safe_elapsed_s\":{:.3},\"hold_joints\":{},\"safe_policy\":\"{}\",\"safe_hold_s\":{},\"hold_ramp_s\":{},\"hold_feedforward\":\"{}\",\"real_time_factor\":{:.3}}}",
+            "{{\"event\":\"hal_exit\",\"epoch\":{},\"cycles\":{},\"commands_applied\":{},\"missed_commands\":{},\"safe_mode_entries\":{},\"damp_entries\":{},\"rejected_commands\":{},\"foreign_commands\":{},\"overruns\":{},\"final_mode\":\"{}\",\"final_cause\":\"{}\",\"last_cause\":\"{}\",\"damp_reason\":\"{}\",\"safe_elapsed_s\":{:.3},\"hold_joints\":{},\"safe_policy\":\"{}\",\"safe_hold_s\":{},\"hold_ramp_s\":{},\"hold_feedforward\":\"{}\",\"real_time_factor\":{:.3}}}",
             self.epoch,
             self.cycles,
             self.counters.applied,
@@ -96,6 +99,7 @@ impl HalSummary {
             self.counters.safe_entries,
             self.counters.damp_entries,
             self.counters.rejected,
+            self.foreign_commands,
             self.overruns,
             self.final_mode.as_str(),
             self.final_cause.as_str(),
@@ -148,6 +152,7 @@ pub fn run<B: RobotBackend>(
     let mut cycle_start = start_ns;
     let mut sequence: u64 = 0;
     let mut overruns = 0u64;
+    let mut gate = CommanderGate::new();
     let status_every = ((opts.status_interval_s / opts.period_s).round() as u64).max(1);
     let lockstep_timeout = Duration::from_secs_f64(opts.lockstep_timeout_s.max(0.0));
     let mut last_status_wall = start_ns;
@@ -193,20 +198,23 @@ pub fn run<B: RobotBackend>(
 
         // Wait for the answer: the daemon (lockstep) or the clock (real time).
         let mut fresh: Option<JointCommand> = None;
-        let take =
-            |c: &JointCommand, fresh: &mut Option<JointCommand>, policy: &mut CommandTimeout| {
-                if c.header.hal_epoch != epoch {
-                    return;
-                }
-                policy.observe_late_arrival(c);
-                if c.header.sequence == sequence {
-                    *fresh = Some(*c);
-                }
-            };
+        let mode_before = policy.mode();
+        let take = |c: &JointCommand,
+                    fresh: &mut Option<JointCommand>,
+                    policy: &mut CommandTimeout,
+                    gate: &mut CommanderGate| {
+            if c.header.hal_epoch != epoch || !gate.admit(&c.header, mode_before) {
+                return;
+            }
+            policy.observe_late_arrival(c);
+            if c.header.sequence == sequence {
+                *fresh = Some(*c);
+            }
+        };
         if opts.lockstep {
             let give_up = monotonic_ns() + lockstep_timeout.as_nanos() as u64;
             loop {
-                ports.drain_commands(|c| take(c, &mut fresh, &mut policy));
+                ports.drain_commands(|c| take(c, &mut fresh, &mut policy, &mut gate));
                 if fresh.is_some() || stop.load(Ordering::Relaxed) {
                     break;
                 }
@@ -218,7 +226,7 @@ pub fn run<B: RobotBackend>(
             }
         } else {
             sleep_until(deadline_ns);
-            ports.drain_commands(|c| take(c, &mut fresh, &mut policy));
+            ports.drain_commands(|c| take(c, &mut fresh, &mut policy, &mut gate));
         }
 
         policy.on_cycle(
@@ -247,6 +255,7 @@ pub fn run<B: RobotBackend>(
             let wall = monotonic_ns();
             let hal_time = state.header.hal_time_s;
             fill_status(&mut status, &policy, sequence, overruns);
+            status.foreign_commands = gate.refused();
             status.real_time_factor = (hal_time - last_status_hal_time)
                 / ((wall - last_status_wall) as f64 * 1e-9).max(1e-9);
             backend.fill_status(&mut status);
@@ -260,13 +269,18 @@ pub fn run<B: RobotBackend>(
     // Resolve the last cycle: give a late command a moment to arrive, then account for it.
     sleep_until(monotonic_ns() + 20_000_000);
     let mut late = None;
+    let mode_before = policy.mode();
     ports.drain_commands(|c| {
-        if c.header.hal_epoch == epoch && c.header.sequence == sequence {
+        if c.header.hal_epoch == epoch
+            && c.header.sequence == sequence
+            && gate.admit(&c.header, mode_before)
+        {
             late = Some(*c);
         }
     });
     policy.finish(late.as_ref());
     fill_status(&mut status, &policy, sequence, overruns);
+    status.foreign_commands = gate.refused();
     backend.fill_status(&mut status);
     ports.publish_status(&status);
     let wall_s = (monotonic_ns() - start_ns) as f64 * 1e-9;
@@ -275,6 +289,7 @@ pub fn run<B: RobotBackend>(
         cycles: sequence,
         counters: policy.counters(),
         overruns,
+        foreign_commands: gate.refused(),
         final_mode: policy.mode(),
         final_cause: policy.cause(),
         last_cause: policy.last_cause(),

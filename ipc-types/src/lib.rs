@@ -533,6 +533,9 @@ pub struct HalStatus {
     pub hold_ramp_s: f64,
     /// Times the HAL entered HAL damp.
     pub damp_entries: u64,
+    /// Commands refused because of a wrong `schema_version`, no `commander_id`, or a second
+    /// commander while the one the HAL follows still answers (see `chiron_hal::commander`).
+    pub foreign_commands: u64,
 }
 
 /// State of the daemon's RT loop, in [`DaemonStatus::loop_state`].
@@ -922,7 +925,7 @@ mod tests {
         assert_eq!(size_of::<JointCommand>(), 56 + 48 * MAX_JOINTS);
         assert_eq!(size_of::<JointInfo>(), 80);
         assert_eq!(size_of::<JointList>(), 40 + 80 * MAX_JOINTS);
-        assert_eq!(size_of::<HalStatus>(), 160);
+        assert_eq!(size_of::<HalStatus>(), 168);
         assert_eq!(size_of::<PluginStatus>(), 32);
         assert_eq!(size_of::<DaemonStatus>(), 184 + 32 * MAX_PLUGINS);
         assert_eq!(size_of::<LegTelemetry>(), 176);
