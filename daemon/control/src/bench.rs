@@ -10,6 +10,7 @@ use serde_yaml::{Mapping, Value};
 
 use crate::ControlError;
 use crate::config::{ConfigError, SuspensionConfig};
+use crate::stage::{NoProbe, Stage, StageProbe};
 use crate::suspension::{CycleInput, SuspensionController};
 
 /// Errors of [`bench_cycle`] and the homing helpers.
@@ -65,45 +66,166 @@ pub fn homing_configuration(model: &Model, homing: &[(String, f64)]) -> DVector<
     q
 }
 
+/// The bench's controller on a URDF at the homing posture with the attitude controller on.
+struct Rig {
+    model: Model,
+    data: Data,
+    ctrl: SuspensionController,
+    q0: DVector<f64>,
+    q: DVector<f64>,
+    v: DVector<f64>,
+    tau: Vec<f64>,
+}
+
+impl Rig {
+    fn new(urdf_path: &Path) -> Result<Self, BenchError> {
+        let model = Model::from_urdf_file(urdf_path, &LoadOptions::default())?;
+        let cfg = SuspensionConfig::builtin()?;
+        let mut ctrl = SuspensionController::new(&model, &cfg)?;
+        ctrl.set_attitude_enabled(true);
+        let mut data = Data::new(&model);
+        let q0 = homing_configuration(&model, &builtin_homing());
+        let q = q0.clone();
+        let v = DVector::zeros(model.nv());
+        data.update(&model, q.as_slice(), v.as_slice())
+            .map_err(|e| BenchError::Update(e.to_string()))?;
+        ctrl.start(&model, &data, q.as_slice(), None)?;
+        let tau = vec![0.0; ctrl.n_actuated()];
+        Ok(Self {
+            model,
+            data,
+            ctrl,
+            q0,
+            q,
+            v,
+            tau,
+        })
+    }
+
+    /// The state of cycle `k`: the homing posture slightly perturbed, non-zero joint
+    /// velocities, a slightly tilted IMU. Returns the IMU orientation and angular velocity.
+    fn set_state(&mut self, k: usize) -> (UnitQuaternion<f64>, Vector3<f64>) {
+        let s = (k as f64 * 0.01).sin();
+        for i in 7..self.q.len() {
+            self.q[i] = self.q0[i] + 1e-3 * s;
+        }
+        for i in 6..self.v.len() {
+            self.v[i] = 1e-2 * s;
+        }
+        (
+            UnitQuaternion::from_euler_angles(0.01 * s, -0.01 * s, 0.0),
+            Vector3::new(0.01 * s, 0.0, 0.0),
+        )
+    }
+
+    /// One timed cycle: model update, then the control cycle with `probe`'s marks.
+    fn cycle<P: BenchProbe>(
+        &mut self,
+        imu: (UnitQuaternion<f64>, Vector3<f64>),
+        probe: &mut P,
+    ) -> Result<(), BenchError> {
+        let input = CycleInput {
+            q: self.q.as_slice(),
+            v: self.v.as_slice(),
+            imu_orientation: imu.0,
+            imu_angular_velocity: imu.1,
+        };
+        self.data
+            .update(&self.model, self.q.as_slice(), self.v.as_slice())
+            .map_err(|e| BenchError::Update(e.to_string()))?;
+        probe.model_updated();
+        self.ctrl
+            .cycle_probed(&self.model, &mut self.data, &input, &mut self.tau, probe)?;
+        Ok(())
+    }
+}
+
+/// A probe that also hears the end of the model update (the stage before the controller).
+trait BenchProbe: StageProbe {
+    fn model_updated(&mut self) {}
+}
+
+impl BenchProbe for NoProbe {}
+
+/// Accumulates the time of each stage of one cycle (µs).
+struct StageTimer {
+    last: Instant,
+    model: f64,
+    acc: [f64; Stage::ALL.len()],
+}
+
+impl StageProbe for StageTimer {
+    fn mark(&mut self, stage: Stage) {
+        let now = Instant::now();
+        self.acc[stage.index()] += (now - self.last).as_secs_f64() * 1e6;
+        self.last = now;
+    }
+}
+
+impl BenchProbe for StageTimer {
+    fn model_updated(&mut self) {
+        let now = Instant::now();
+        self.model += (now - self.last).as_secs_f64() * 1e6;
+        self.last = now;
+    }
+}
+
 /// Runs `iterations` full control cycles on the URDF at `urdf_path` with the built-in
 /// configuration at the homing posture (slightly perturbed each cycle, with non-zero joint
 /// velocities and the attitude controller on) and returns each cycle's duration in µs:
 /// `Data::update` + [`SuspensionController::cycle`] (4 legs, contact estimate, attitude,
 /// joint impedance, omnisteering, torque assembly and rate limiting).
 pub fn bench_cycle(urdf_path: impl AsRef<Path>, iterations: usize) -> Result<Vec<f64>, BenchError> {
-    let model = Model::from_urdf_file(urdf_path.as_ref(), &LoadOptions::default())?;
-    let cfg = SuspensionConfig::builtin()?;
-    let mut ctrl = SuspensionController::new(&model, &cfg)?;
-    ctrl.set_attitude_enabled(true);
-    let mut data = Data::new(&model);
-    let q0 = homing_configuration(&model, &builtin_homing());
-    let mut q = q0.clone();
-    let mut v = DVector::zeros(model.nv());
-    data.update(&model, q.as_slice(), v.as_slice())
-        .map_err(|e| BenchError::Update(e.to_string()))?;
-    ctrl.start(&model, &data, q.as_slice(), None)?;
-    let mut tau = vec![0.0; ctrl.n_actuated()];
+    let mut rig = Rig::new(urdf_path.as_ref())?;
     let mut out = Vec::with_capacity(iterations);
     for k in 0..iterations {
-        let s = (k as f64 * 0.01).sin();
-        for i in 7..q.len() {
-            q[i] = q0[i] + 1e-3 * s;
-        }
-        for i in 6..v.len() {
-            v[i] = 1e-2 * s;
-        }
-        let imu = UnitQuaternion::from_euler_angles(0.01 * s, -0.01 * s, 0.0);
-        let input = CycleInput {
-            q: q.as_slice(),
-            v: v.as_slice(),
-            imu_orientation: imu,
-            imu_angular_velocity: Vector3::new(0.01 * s, 0.0, 0.0),
-        };
+        let imu = rig.set_state(k);
         let t0 = Instant::now();
-        data.update(&model, q.as_slice(), v.as_slice())
-            .map_err(|e| BenchError::Update(e.to_string()))?;
-        ctrl.cycle(&model, &mut data, &input, &mut tau)?;
+        rig.cycle(imu, &mut NoProbe)?;
         out.push(t0.elapsed().as_secs_f64() * 1e6);
+    }
+    Ok(out)
+}
+
+/// Per-cycle durations of the model update and of each [`Stage`] of the control cycle, µs
+/// ([`bench_cycle_stages`]).
+#[derive(Clone, Debug, Default)]
+pub struct StageSamples {
+    /// `Data::update` (FK, CRBA, RNEA, factorisation).
+    pub model: Vec<f64>,
+    /// One sample vector per stage, in [`Stage::ALL`] order (per-leg stages summed over the
+    /// four legs).
+    pub stages: Vec<Vec<f64>>,
+    /// The whole cycle (model update + every stage, including the marks' own cost of about
+    /// 20 ns each).
+    pub total: Vec<f64>,
+}
+
+/// [`bench_cycle`] with the time split by stage (a clock read at the end of each stage).
+pub fn bench_cycle_stages(
+    urdf_path: impl AsRef<Path>,
+    iterations: usize,
+) -> Result<StageSamples, BenchError> {
+    let mut rig = Rig::new(urdf_path.as_ref())?;
+    let mut out = StageSamples {
+        model: Vec::with_capacity(iterations),
+        stages: vec![Vec::with_capacity(iterations); Stage::ALL.len()],
+        total: Vec::with_capacity(iterations),
+    };
+    for k in 0..iterations {
+        let imu = rig.set_state(k);
+        let t0 = Instant::now();
+        let mut timer = StageTimer {
+            last: t0,
+            model: 0.0,
+            acc: [0.0; Stage::ALL.len()],
+        };
+        rig.cycle(imu, &mut timer)?;
+        out.total.push((timer.last - t0).as_secs_f64() * 1e6);
+        out.model.push(timer.model);
+        for (v, a) in out.stages.iter_mut().zip(timer.acc) {
+            v.push(a);
+        }
     }
     Ok(out)
 }

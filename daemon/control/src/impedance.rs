@@ -18,6 +18,7 @@ use crate::ControlError;
 use crate::damping::modal_damping_factored;
 use crate::pose::{TaskError, task_error};
 use crate::regularised::{Regularisation, regularised_inverse_factored};
+use crate::stage::{NoProbe, Stage, StageProbe};
 
 /// Substitute used for a non-positive pivot of M's Cholesky factor (M is positive definite by
 /// physics; this only guards against rounding in a nearly singular model).
@@ -269,6 +270,22 @@ impl CartesianImpedance {
         twist: &Vector6<f64>,
         tau: &mut [f64],
     ) -> Result<(), ControlError> {
+        self.compute_with_probe(leg, reference, l, jminv_c, twist, tau, &mut NoProbe)
+    }
+
+    /// [`compute_with`](Self::compute_with) with a mark after Λ ([`Stage::Lambda`]), after
+    /// the damping design ([`Stage::Damping`]) and at the end ([`Stage::LegWrench`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute_with_probe<P: StageProbe>(
+        &mut self,
+        leg: &LegKinematics<'_>,
+        reference: &LegReference,
+        l: &Matrix6<f64>,
+        jminv_c: &Vector6<f64>,
+        twist: &Vector6<f64>,
+        tau: &mut [f64],
+        probe: &mut P,
+    ) -> Result<(), ControlError> {
         let j = leg.jacobian;
         if j.ncols() != tau.len() {
             return Err(ControlError::Dimension("leg task torque"));
@@ -277,10 +294,12 @@ impl CartesianImpedance {
         // eq. 3.22–3.24: Λ = L† = C Cᵀ (one eigendecomposition gives Λ and its factor)
         let (lambda, c, c_inv) = regularised_inverse_factored(&l, &self.regularisation)
             .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
+        probe.mark(Stage::Lambda);
         // eq. 3.29–3.31
         let k = Matrix6::from_diagonal(&self.gains.stiffness);
         let modal = modal_damping_factored(&c, &c_inv, &k, &self.gains.damping_ratio)
             .ok_or(ControlError::NotPositiveDefinite("Λ"))?;
+        probe.mark(Stage::Damping);
         // eq. 3.32–3.36
         let err = task_error(
             &reference.position,
@@ -318,6 +337,7 @@ impl CartesianImpedance {
             wrench,
             twist: *twist,
         };
+        probe.mark(Stage::LegWrench);
         Ok(())
     }
 }

@@ -20,6 +20,7 @@ pub mod omnisteering;
 pub mod pose;
 pub mod regularised;
 pub mod smoothing;
+pub mod stage;
 #[cfg(feature = "model")]
 pub mod suspension;
 

@@ -22,6 +22,7 @@ use crate::impedance::{CartesianImpedance, ImpedanceGains, LegKinematics, LegRef
 use crate::joint_impedance::JointImpedance;
 use crate::omnisteering::{Omnisteering, WheelGeometry};
 use crate::smoothing::{FirstOrderFilter, TorqueRateLimiter};
+use crate::stage::{NoProbe, Stage, StageProbe};
 
 /// Inputs of one cycle besides the model data (which must already be updated at `q`, `v`).
 #[derive(Clone, Copy, Debug)]
@@ -494,6 +495,19 @@ impl SuspensionController {
         input: &CycleInput<'_>,
         tau: &mut [f64],
     ) -> Result<&Telemetry, ControlError> {
+        self.cycle_probed(model, data, input, tau, &mut NoProbe)
+    }
+
+    /// [`cycle`](Self::cycle) with a mark at the end of each [`Stage`] (for the stage
+    /// benchmark; `cycle` passes [`NoProbe`], whose marks compile to nothing).
+    pub fn cycle_probed<P: StageProbe>(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        input: &CycleInput<'_>,
+        tau: &mut [f64],
+        probe: &mut P,
+    ) -> Result<&Telemetry, ControlError> {
         if !self.started {
             return Err(ControlError::Model("cycle before start".into()));
         }
@@ -512,6 +526,7 @@ impl SuspensionController {
                 "mass matrix (not factorised)",
             ));
         }
+        probe.mark(Stage::Bias);
         // attitude (eq. 5.1–5.6)
         let mut contacts = [Vector3::zeros(); 4];
         for (i, leg) in self.legs.iter().enumerate() {
@@ -535,6 +550,7 @@ impl SuspensionController {
             }
             self.telemetry.roll_pitch = self.attitude.measured;
         }
+        probe.mark(Stage::Attitude);
         // legs (eq. 3.20)
         self.y.fill(0.0);
         for (i, leg) in self.legs.iter_mut().enumerate() {
@@ -596,13 +612,15 @@ impl SuspensionController {
                 jacobian: &leg.jac,
                 jdot_qdot: &jd,
             };
-            leg.imp.compute_with(
+            probe.mark(Stage::LegKinematics);
+            leg.imp.compute_with_probe(
                 &kin,
                 &reference,
                 &l,
                 &jminv_c,
                 &twist,
                 self.y.as_mut_slice(),
+                probe,
             )?;
             let out = leg.imp.output();
             let t = &mut self.telemetry.legs[i];
@@ -630,6 +648,7 @@ impl SuspensionController {
         for i in 0..4 {
             self.telemetry.legs[i].contact_fz = self.contact.forces()[i];
         }
+        probe.mark(Stage::Contact);
         // omnisteering → joint references of steering and wheel joints
         let cmds = self
             .drive
@@ -665,6 +684,7 @@ impl SuspensionController {
             return Err(ControlError::NonFinite("joint torque"));
         }
         self.telemetry.cycles += 1;
+        probe.mark(Stage::Assembly);
         Ok(&self.telemetry)
     }
 }

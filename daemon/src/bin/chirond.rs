@@ -56,7 +56,17 @@ enum BenchCmd {
     /// One full model update (FK + 4 contact Jacobians + relative Jacobians + CRBA + RNEA + J̇q̇ + factorisation).
     Model(BenchArgs),
     /// One full control cycle (model update + 4 legs + contact estimate + attitude + command).
-    Cycle(BenchArgs),
+    Cycle(CycleArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct CycleArgs {
+    #[command(flatten)]
+    common: BenchArgs,
+    /// Time each stage of the cycle (model update, bias, attitude, leg kinematics, Λ,
+    /// damping, leg wrench, contact estimate, command assembly) and print p50/p99 per stage.
+    #[arg(long)]
+    stages: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -125,6 +135,41 @@ fn print_bench(name: &str, urdf: &str, samples: &[f64], json: bool) {
     }
 }
 
+/// The stage table of `chirond bench cycle --stages` (or one JSON object: stage name →
+/// {p50_us, p99_us, max_us}).
+fn print_stages(urdf: &str, s: &chiron_control::bench::StageSamples, json: bool) {
+    use chiron_control::stage::Stage;
+    let mut rows: Vec<(&str, &[f64])> = vec![("model update", &s.model)];
+    for st in Stage::ALL {
+        rows.push((st.name(), &s.stages[st.index()]));
+    }
+    rows.push(("whole cycle", &s.total));
+    if json {
+        let mut m = serde_json::Map::new();
+        for (name, v) in &rows {
+            let x = chiron_model::summarize_us(v);
+            m.insert(
+                name.to_string(),
+                serde_json::json!({"p50_us": x.p50_us, "p99_us": x.p99_us, "max_us": x.max_us}),
+            );
+        }
+        println!("{}", serde_json::Value::Object(m));
+        return;
+    }
+    println!(
+        "control cycle by stage on {urdf} (n={}, µs):",
+        s.total.len()
+    );
+    println!("  {:<22} {:>8} {:>8} {:>8}", "stage", "p50", "p99", "max");
+    for (name, v) in &rows {
+        let x = chiron_model::summarize_us(v);
+        println!(
+            "  {:<22} {:>8.2} {:>8.2} {:>8.2}",
+            name, x.p50_us, x.p99_us, x.max_us
+        );
+    }
+}
+
 fn main() -> ExitCode {
     chiron_hal::cli::init_logging();
     let cli = Cli::parse();
@@ -188,7 +233,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
-        Command::Bench(BenchCmd::Cycle(args)) => {
+        Command::Bench(BenchCmd::Cycle(CycleArgs {
+            common: args,
+            stages: false,
+        })) => {
             let (urdf, _tmp) = bench_urdf(&args)?;
             let samples = chiron_control::bench::bench_cycle(&urdf, args.iterations)?;
             print_bench(
@@ -197,6 +245,15 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 &samples,
                 args.json,
             );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(BenchCmd::Cycle(CycleArgs {
+            common: args,
+            stages: true,
+        })) => {
+            let (urdf, _tmp) = bench_urdf(&args)?;
+            let s = chiron_control::bench::bench_cycle_stages(&urdf, args.iterations)?;
+            print_stages(&label(&args, &urdf), &s, args.json);
             Ok(ExitCode::SUCCESS)
         }
     }
