@@ -9,6 +9,8 @@
 
 use nalgebra::{Matrix6, Vector6};
 
+use crate::eigen::WarmEigen;
+
 /// Result of the damping design: the factor Q, the modal stiffness K_ω and D.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ModalDamping {
@@ -56,9 +58,33 @@ pub fn modal_damping_factored(
     let mut a = c_inv * stiffness * c_inv.transpose();
     a = 0.5 * (a + a.transpose());
     let eig = a.try_symmetric_eigen(f64::EPSILON, EIGEN_MAX_ITER)?;
-    let q = *c * eig.eigenvectors;
-    let k_omega = eig.eigenvalues;
     // eq. 3.31: D = 2 Q D_ζ √K_ω Qᵀ
+    Some(modal_from(*c * eig.eigenvectors, eig.eigenvalues, zeta))
+}
+
+/// [`modal_damping_factored`] with the warm-started Jacobi eigensolver of [`crate::eigen`]
+/// for eq. 3.29 (`eig` carries the eigenvectors Θ from one cycle to the next; one per leg).
+/// The same D and K_ω (as a set; K_ω comes in `eig`'s mode order) within rounding: D and the
+/// per-mode ratio choice do not depend on the order or sign of the modes. `None` when the
+/// eigen-solver does not converge (non-finite input). Stack only: no allocation.
+pub fn modal_damping_warm(
+    c: &Matrix6<f64>,
+    c_inv: &Matrix6<f64>,
+    stiffness: &Matrix6<f64>,
+    zeta: &Vector6<f64>,
+    eig: &mut WarmEigen,
+) -> Option<ModalDamping> {
+    // eq. 3.29 in standard form: A Θ = Θ K_ω with A = C⁻¹ K C⁻ᵀ (symmetrised by the solver).
+    let a = c_inv * stiffness * c_inv.transpose();
+    if !eig.solve(&a) {
+        return None;
+    }
+    Some(modal_from(c * eig.vectors(), *eig.values(), zeta))
+}
+
+/// eq. 3.31 from Q and K_ω: D = 2 Q D_ζ √K_ω Qᵀ, each mode taking the ratio of the Cartesian
+/// direction that dominates its column of Q.
+fn modal_from(q: Matrix6<f64>, k_omega: Vector6<f64>, zeta: &Vector6<f64>) -> ModalDamping {
     let mut modal = Vector6::zeros();
     for j in 0..6 {
         let col = q.column(j);
@@ -71,11 +97,11 @@ pub fn modal_damping_factored(
         modal[j] = 2.0 * zeta[dom] * k_omega[j].max(0.0).sqrt();
     }
     let damping = q * Matrix6::from_diagonal(&modal) * q.transpose();
-    Some(ModalDamping {
+    ModalDamping {
         q,
         k_omega,
         damping,
-    })
+    }
 }
 
 #[cfg(test)]
@@ -159,6 +185,34 @@ mod tests {
         let b = modal_damping_factored(&c, &ci, &k, &z).unwrap();
         assert!((a.damping - b.damping).norm() < 1e-8 * a.damping.norm());
         assert!((b.q * b.q.transpose() - lambda).norm() < 1e-8 * lambda.norm());
+    }
+
+    #[test]
+    fn warm_path_equals_the_general_solver() {
+        let mut eig = WarmEigen::new();
+        for step in 0..50 {
+            let t = step as f64 * 0.02;
+            let lambda = spd() + Matrix6::from_fn(|i, j| 0.05 * (t + (i * j) as f64).cos());
+            let lambda = 0.5 * (lambda + lambda.transpose());
+            let k = Matrix6::from_diagonal(&Vector6::new(
+                10000.0, 8000.0, 3000.0, 2000.0, 1500.0, 300.0,
+            ));
+            let chol = lambda.cholesky().unwrap();
+            let c = chol.l();
+            let ci = c.solve_lower_triangular(&Matrix6::identity()).unwrap();
+            let z = Vector6::repeat(0.7);
+            let a = modal_damping_factored(&c, &ci, &k, &z).unwrap();
+            let b = modal_damping_warm(&c, &ci, &k, &z, &mut eig).unwrap();
+            assert!((a.damping - b.damping).norm() <= 1e-12 * a.damping.norm());
+            let mut ka: Vec<f64> = a.k_omega.iter().copied().collect();
+            let mut kb: Vec<f64> = b.k_omega.iter().copied().collect();
+            ka.sort_by(f64::total_cmp);
+            kb.sort_by(f64::total_cmp);
+            for (x, y) in ka.iter().zip(&kb) {
+                assert!((x - y).abs() <= 1e-12 * ka[5], "{ka:?} vs {kb:?}");
+            }
+            assert!((b.q * b.q.transpose() - lambda).norm() <= 1e-12 * lambda.norm());
+        }
     }
 
     #[test]

@@ -15,9 +15,10 @@
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, Matrix3, Matrix6, Matrix6xX, Vector3, Vector6};
 
 use crate::ControlError;
-use crate::damping::modal_damping_factored;
+use crate::damping::{modal_damping_factored, modal_damping_warm};
+use crate::eigen::WarmEigen;
 use crate::pose::{TaskError, task_error};
-use crate::regularised::{Regularisation, regularised_inverse_factored};
+use crate::regularised::{Regularisation, regularised_inverse_factored, regularised_inverse_warm};
 use crate::stage::{NoProbe, Stage, StageProbe};
 
 /// Substitute used for a non-positive pivot of M's Cholesky factor (M is positive definite by
@@ -200,6 +201,11 @@ pub struct CartesianImpedance {
     pub use_bias: bool,
     minv_jt: DMatrix<f64>,
     out: LegOutput,
+    /// Eigenvectors of `J M⁻¹ Jᵀ` from the last cycle (the start of the next Λ).
+    lambda_eig: WarmEigen,
+    /// Eigenvectors Θ of eq. 3.29 from the last cycle (the start of the next damping design).
+    damping_eig: WarmEigen,
+    reference_solvers: bool,
 }
 
 impl CartesianImpedance {
@@ -211,6 +217,9 @@ impl CartesianImpedance {
             use_bias: true,
             minv_jt: DMatrix::zeros(nv, 6),
             out: LegOutput::default(),
+            lambda_eig: WarmEigen::new(),
+            damping_eig: WarmEigen::new(),
+            reference_solvers: false,
         }
     }
 
@@ -286,19 +295,82 @@ impl CartesianImpedance {
         tau: &mut [f64],
         probe: &mut P,
     ) -> Result<(), ControlError> {
-        let j = leg.jacobian;
-        if j.ncols() != tau.len() {
+        if leg.jacobian.ncols() != tau.len() {
             return Err(ControlError::Dimension("leg task torque"));
         }
+        self.law(leg, None, reference, l, jminv_c, twist, tau, probe)
+    }
+
+    /// [`compute_with_probe`](Self::compute_with_probe) for a *compact* leg Jacobian: only
+    /// the chain's columns (`leg.jacobian` is 6 × `dofs.len()`, column `k` being the column of
+    /// generalised velocity `dofs[k]`, e.g. from `Data::relative_jacobian_compact`); `tau`
+    /// has length n_v and receives `y_i = J_iᵀ F` in the chain's entries. The same numbers as
+    /// with the full 6×n_v Jacobian, without its zero columns.
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute_compact_probe<P: StageProbe>(
+        &mut self,
+        leg: &LegKinematics<'_>,
+        dofs: &[usize],
+        reference: &LegReference,
+        l: &Matrix6<f64>,
+        jminv_c: &Vector6<f64>,
+        twist: &Vector6<f64>,
+        tau: &mut [f64],
+        probe: &mut P,
+    ) -> Result<(), ControlError> {
+        if leg.jacobian.ncols() != dofs.len() || dofs.iter().any(|&d| d >= tau.len()) {
+            return Err(ControlError::Dimension("leg task torque"));
+        }
+        self.law(leg, Some(dofs), reference, l, jminv_c, twist, tau, probe)
+    }
+
+    /// Uses the general-purpose nalgebra eigensolvers for Λ and the damping design instead
+    /// of the warm-started Jacobi of [`crate::eigen`] (`true`): the implementation before
+    /// issue 17, kept as the reference the fast path is checked against.
+    pub fn set_reference_solvers(&mut self, on: bool) {
+        self.reference_solvers = on;
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn law<P: StageProbe>(
+        &mut self,
+        leg: &LegKinematics<'_>,
+        dofs: Option<&[usize]>,
+        reference: &LegReference,
+        l: &Matrix6<f64>,
+        jminv_c: &Vector6<f64>,
+        twist: &Vector6<f64>,
+        tau: &mut [f64],
+        probe: &mut P,
+    ) -> Result<(), ControlError> {
+        let j = leg.jacobian;
         let l = 0.5 * (l + l.transpose());
-        // eq. 3.22–3.24: Λ = L† = C Cᵀ (one eigendecomposition gives Λ and its factor)
-        let (lambda, c, c_inv) = regularised_inverse_factored(&l, &self.regularisation)
-            .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
-        probe.mark(Stage::Lambda);
-        // eq. 3.29–3.31
         let k = Matrix6::from_diagonal(&self.gains.stiffness);
-        let modal = modal_damping_factored(&c, &c_inv, &k, &self.gains.damping_ratio)
+        let (lambda, modal) = if self.reference_solvers {
+            // eq. 3.22–3.24: Λ = L† = C Cᵀ (one eigendecomposition gives Λ and its factor)
+            let (lambda, c, c_inv) = regularised_inverse_factored(&l, &self.regularisation)
+                .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
+            probe.mark(Stage::Lambda);
+            // eq. 3.29–3.31
+            let modal = modal_damping_factored(&c, &c_inv, &k, &self.gains.damping_ratio)
+                .ok_or(ControlError::NotPositiveDefinite("Λ"))?;
+            (lambda, modal)
+        } else {
+            // the same, each eigenproblem warm-started from the last cycle's eigenvectors
+            let (lambda, c, c_inv) =
+                regularised_inverse_warm(&l, &self.regularisation, &mut self.lambda_eig)
+                    .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
+            probe.mark(Stage::Lambda);
+            let modal = modal_damping_warm(
+                &c,
+                &c_inv,
+                &k,
+                &self.gains.damping_ratio,
+                &mut self.damping_eig,
+            )
             .ok_or(ControlError::NotPositiveDefinite("Λ"))?;
+            (lambda, modal)
+        };
         probe.mark(Stage::Damping);
         // eq. 3.32–3.36
         let err = task_error(
@@ -322,12 +394,25 @@ impl CartesianImpedance {
             return Err(ControlError::NonFinite("leg wrench"));
         }
         // y_i = J_iᵀ F (eq. 3.18/3.20), summed over legs (eq. 3.21); only non-zero columns
-        for (c, t) in tau.iter_mut().enumerate() {
-            let col = j.column(c);
-            if col.iter().all(|v| *v == 0.0) {
-                continue;
+        match dofs {
+            Some(dofs) => {
+                for (k, &d) in dofs.iter().enumerate() {
+                    let col = j.column(k);
+                    if col.iter().all(|v| *v == 0.0) {
+                        continue;
+                    }
+                    tau[d] += col.dot(&wrench);
+                }
             }
-            *t += col.dot(&wrench);
+            None => {
+                for (c, t) in tau.iter_mut().enumerate() {
+                    let col = j.column(c);
+                    if col.iter().all(|v| *v == 0.0) {
+                        continue;
+                    }
+                    *t += col.dot(&wrench);
+                }
+            }
         }
         self.out = LegOutput {
             error: err,

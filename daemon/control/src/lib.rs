@@ -14,6 +14,7 @@ pub mod bench;
 pub mod config;
 pub mod contact;
 pub mod damping;
+pub mod eigen;
 pub mod impedance;
 pub mod joint_impedance;
 pub mod omnisteering;

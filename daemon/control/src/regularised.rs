@@ -13,6 +13,8 @@
 use nalgebra::Matrix6;
 use serde::Deserialize;
 
+use crate::eigen::WarmEigen;
+
 /// Parameters of the regularising function of eq. 3.24, `f(x) = (x + offset) / (rho + x²)`.
 ///
 /// `offset` is the thesis's constant 0.01 and `rho` its ρ = 0.001 (both in the units of the
@@ -121,6 +123,39 @@ pub fn regularised_inverse_factored(
     Some((lambda, c, c_inv_t.transpose()))
 }
 
+/// [`regularised_inverse_factored`] with the warm-started Jacobi eigensolver of
+/// [`crate::eigen`]: the same `(Λ, C, C⁻¹)` (within rounding; the factor `C = U √S†` is built
+/// from `eig`'s eigenvectors, so its columns may come in another order or sign than the
+/// general-purpose solver's, while Λ = C Cᵀ does not depend on that choice). `eig` carries the
+/// eigenvectors from one cycle to the next; one per leg. `None` for non-finite input.
+/// Stack only: no allocation.
+pub fn regularised_inverse_warm(
+    l: &Matrix6<f64>,
+    reg: &Regularisation,
+    eig: &mut WarmEigen,
+) -> Option<(Matrix6<f64>, Matrix6<f64>, Matrix6<f64>)> {
+    // eq. 3.22: L = U S Vᵀ with U = V for symmetric L
+    if !eig.solve(l) {
+        return None;
+    }
+    let u = eig.vectors();
+    let mut c = *u;
+    let mut c_inv_t = *u;
+    for k in 0..6 {
+        // eq. 3.24; f > 0 for x ≥ 0 with offset ≥ 0 and ρ > 0
+        let s = reg.f(eig.values()[k].max(0.0));
+        if !(s > 0.0 && s.is_finite()) {
+            return None;
+        }
+        let r = s.sqrt();
+        c.column_mut(k).scale_mut(r);
+        c_inv_t.column_mut(k).scale_mut(1.0 / r);
+    }
+    // eq. 3.23: Λ = V S† Uᵀ = C Cᵀ
+    let lambda = c * c.transpose();
+    Some((lambda, c, c_inv_t.transpose()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -202,6 +237,28 @@ mod tests {
         assert!((ci * c - Matrix6::identity()).norm() < 1e-9);
         // the zero row/column gives the eigenvalue f(0) = 10 on axis 5
         assert!((lam[(5, 5)] - 10.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn warm_path_equals_the_general_solver() {
+        // a rank-4 L like a 4-DOF leg's, changing slowly as from cycle to cycle
+        let reg = Regularisation::default();
+        let mut eig = WarmEigen::new();
+        for step in 0..50 {
+            let t = step as f64 * 0.01;
+            let b = nalgebra::Matrix6x4::from_fn(|i, j| {
+                (((i * 3 + j * 5) % 7) as f64 * 0.2 - 0.5) * (1.0 + 0.3 * (t + i as f64).sin())
+            });
+            let l = b * b.transpose();
+            let (lam0, _, _) = regularised_inverse_factored(&l, &reg).unwrap();
+            let (lam, c, ci) = regularised_inverse_warm(&l, &reg, &mut eig).unwrap();
+            assert!((lam - lam0).norm() <= 1e-12 * lam0.norm(), "step {step}");
+            assert!((c * c.transpose() - lam).norm() <= 1e-12 * lam.norm());
+            assert!((ci * c - Matrix6::identity()).norm() <= 1e-12);
+        }
+        let mut bad = Matrix6::identity();
+        bad[(0, 1)] = f64::NAN;
+        assert!(regularised_inverse_warm(&bad, &reg, &mut eig).is_none());
     }
 
     #[test]

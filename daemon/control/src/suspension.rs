@@ -11,7 +11,7 @@
 //! gravity torque of eq. 3.21: steering joints track the omnisteering angle, wheels its speed,
 //! the rest hold the posture they had at [`SuspensionController::start`].
 
-use chiron_model::{Data, FrameId, Model};
+use chiron_model::{Data, FrameChain, FrameId, Model};
 use nalgebra::{DVector, Matrix6, Matrix6xX, UnitQuaternion, Vector3, Vector4, Vector6};
 
 use crate::ControlError;
@@ -72,6 +72,12 @@ struct Leg {
     steering_v: Option<usize>,
     imp: CartesianImpedance,
     jac: Matrix6xX<f64>,
+    /// The DOFs moving the contact relative to the base (the non-zero Jacobian columns).
+    chain: FrameChain,
+    /// The relative Jacobian on `chain`'s columns only (6 × chain length).
+    jac_c: Matrix6xX<f64>,
+    /// Column of the steering joint in `jac_c`.
+    steer_k: Option<usize>,
     target_gains: ImpedanceGains,
     target_pos: Vector3<f64>,
     target_rot: UnitQuaternion<f64>,
@@ -206,11 +212,16 @@ impl SuspensionController {
                 None => None,
             };
             let gains = task.gains();
+            let chain = model.chain(base, contact);
+            let steer_k = steering_v.and_then(|sv| chain.dofs().iter().position(|&d| d == sv));
             legs.push(Leg {
                 contact,
                 steering_v,
                 imp: CartesianImpedance::new(nv, gains, reg),
                 jac: Matrix6xX::zeros(nv),
+                jac_c: Matrix6xX::zeros(chain.len()),
+                chain,
+                steer_k,
                 target_gains: gains,
                 target_pos: Vector3::zeros(),
                 target_rot: UnitQuaternion::identity(),
@@ -573,23 +584,25 @@ impl SuspensionController {
                 .try_slerp(&leg.target_rot, rf.alpha(), 1e-12)
                 .unwrap_or(leg.target_rot);
 
-            data.relative_jacobian(model, self.base, leg.contact, &mut leg.jac);
-            if let Some(sv) = leg.steering_v {
-                leg.jac.column_mut(sv).fill(0.0);
+            // the leg Jacobian on its chain's columns only (the other n_v − k are zero)
+            data.relative_jacobian_compact(model, &leg.chain, &mut leg.jac_c);
+            if let Some(k) = leg.steer_k {
+                leg.jac_c.column_mut(k).fill(0.0);
             }
             let mut l = Matrix6::zeros();
-            if !data.j_minv_jt(model, &leg.jac, &mut l) {
+            if !data.j_minv_jt_compact(model, &leg.chain, &leg.jac_c, &mut l) {
                 return Err(ControlError::NotPositiveDefinite(
                     "mass matrix (not factorised)",
                 ));
             }
             let mut jminv_c = Vector6::zeros();
-            jminv_c.gemv(1.0, &leg.jac, &self.minv_c, 0.0);
             let mut twist = Vector6::zeros();
-            for c in 6..nv {
-                let vc = input.v[c];
-                if vc != 0.0 {
-                    twist += leg.jac.column(c) * vc;
+            for (k, &d) in leg.chain.dofs().iter().enumerate() {
+                let col = leg.jac_c.column(k);
+                jminv_c += col * self.minv_c[d];
+                let vc = input.v[d];
+                if d >= 6 && vc != 0.0 {
+                    twist += col * vc;
                 }
             }
             let pose = data.relative_pose(model, self.base, leg.contact);
@@ -609,12 +622,13 @@ impl SuspensionController {
             let kin = LegKinematics {
                 position: &pose.translation,
                 rotation: &pose.rotation,
-                jacobian: &leg.jac,
+                jacobian: &leg.jac_c,
                 jdot_qdot: &jd,
             };
             probe.mark(Stage::LegKinematics);
-            leg.imp.compute_with_probe(
+            leg.imp.compute_compact_probe(
                 &kin,
+                leg.chain.dofs(),
                 &reference,
                 &l,
                 &jminv_c,

@@ -4,7 +4,7 @@
 //! stiffnesses, contact forces and attitude offsets within 1e-9 relative.
 //!
 //! The fixture `tests/fixtures/reference_cycle.txt` was written by this very test at commit
-//! "control: reference outputs of the full cycle" (before any change of the numerics) with
+//! 87df903 ("bench: chirond bench cycle --stages …", before any change of the numerics) with
 //! `CHIRON_WRITE_REFERENCE_CYCLE=1 cargo test -p chiron-control --test reference_cycle`.
 //! Rewriting it later would compare the code with itself: don't, unless the control law is
 //! meant to change (and say so in the commit).

@@ -15,6 +15,7 @@ use nalgebra::{
 };
 use thiserror::Error;
 
+use crate::chain::FrameChain;
 use crate::error::FactorizationError;
 use crate::model::{FrameId, JointKind, Model};
 use crate::spatial::{Force, Motion, Se3, SpatialInertia};
@@ -597,6 +598,106 @@ impl Data {
             out.fixed_view_mut::<3, 1>(0, d).copy_from(&lin);
             out.fixed_view_mut::<3, 1>(3, d).copy_from(&ang);
         }
+    }
+
+    /// [`Data::relative_jacobian`] restricted to the DOFs of `chain` (from [`Model::chain`]):
+    /// column `k` of `out` (6 × `chain.len()`) is column `chain.dofs()[k]` of the full
+    /// 6×nv relative Jacobian of `chain.to_frame()` with respect to `chain.from_frame()`,
+    /// expressed in the latter — the same numbers, without the n_v − k zero columns.
+    /// Returns `false` (and leaves `out` unchanged) if `out` does not have `chain.len()`
+    /// columns.
+    pub fn relative_jacobian_compact(
+        &self,
+        model: &Model,
+        chain: &FrameChain,
+        out: &mut Matrix6xX<f64>,
+    ) -> bool {
+        if out.ncols() != chain.dofs.len() {
+            return false;
+        }
+        let ra_t = self.frame_pose(model, chain.a).rotation.transpose();
+        let pb = self.frame_pose(model, chain.b).translation;
+        for (k, (&d, &sign)) in chain.dofs.iter().zip(&chain.signs).enumerate() {
+            let s = &self.subspace[d];
+            let lin = ra_t * s.point_velocity(&pb) * sign;
+            let ang = ra_t * s.ang * sign;
+            out.fixed_view_mut::<3, 1>(0, k).copy_from(&lin);
+            out.fixed_view_mut::<3, 1>(3, k).copy_from(&ang);
+        }
+        true
+    }
+
+    /// [`Data::j_minv_jt`] for a compact Jacobian of `chain` (6 × `chain.len()`, columns in
+    /// `chain.dofs()` order, as [`Data::relative_jacobian_compact`] gives): `J M⁻¹ Jᵀ`, the
+    /// inverse of the operational-space inertia of eq. 3.11, as `Yᵀ D⁻¹ Y` with
+    /// `Y = L⁻ᵀ Jᵀ`. `Y` is non-zero only on the chain's DOFs and their ancestors, so the
+    /// work is that of the chain, not of n_v; the result is the one of the full product.
+    /// Returns `false` (and leaves `out` unchanged) if `M` is not factorised or `jac` does not
+    /// have `chain.len()` columns.
+    pub fn j_minv_jt_compact(
+        &mut self,
+        model: &Model,
+        chain: &FrameChain,
+        jac: &Matrix6xX<f64>,
+        out: &mut Matrix6<f64>,
+    ) -> bool {
+        let n = model.nv;
+        if !self.factorized || jac.ncols() != chain.dofs.len() {
+            return false;
+        }
+        // Y = Jᵀ on the closure (zero elsewhere in the closure), 6 columns of length nv.
+        let y = self.scratch_v6.as_mut_slice();
+        for r in 0..6 {
+            let yr = &mut y[r * n..(r + 1) * n];
+            for &d in &chain.closure {
+                yr[d] = 0.0;
+            }
+            for (k, &d) in chain.dofs.iter().enumerate() {
+                yr[d] = jac[(r, k)];
+            }
+        }
+        let h = self.ltdl.as_slice();
+        // Y ← L⁻ᵀ Y: a DOF only feeds its ancestors, which the closure holds
+        for &i in chain.closure.iter().rev() {
+            let col = &h[i * n..(i + 1) * n];
+            for r in 0..6 {
+                let yr = &mut y[r * n..(r + 1) * n];
+                let yi = yr[i];
+                if yi == 0.0 {
+                    continue;
+                }
+                for &(lo, hi) in &model.dof_ancestor_ranges[i] {
+                    for (yj, l) in yr[lo..hi].iter_mut().zip(&col[lo..hi]) {
+                        *yj -= l * yi;
+                    }
+                }
+            }
+        }
+        // out = Yᵀ D⁻¹ Y over the closure (symmetric: upper triangle, mirrored)
+        let mut acc = [[0.0f64; 6]; 6];
+        for &k in &chain.closure {
+            let dinv = 1.0 / h[k * n + k];
+            let mut yk = [0.0f64; 6];
+            for r in 0..6 {
+                yk[r] = y[r * n + k];
+            }
+            for r in 0..6 {
+                let yr = yk[r] * dinv;
+                if yr == 0.0 {
+                    continue;
+                }
+                for c in r..6 {
+                    acc[r][c] += yr * yk[c];
+                }
+            }
+        }
+        for r in 0..6 {
+            for c in r..6 {
+                out[(r, c)] = acc[r][c];
+                out[(c, r)] = acc[r][c];
+            }
+        }
+        true
     }
 
     /// Relative twist of frame `b` with respect to frame `a`, in `a`:

@@ -67,6 +67,7 @@
 #![allow(clippy::needless_range_loop)]
 #![warn(missing_docs)]
 
+mod chain;
 mod data;
 mod error;
 mod inspect;
@@ -74,6 +75,7 @@ mod load;
 mod model;
 mod spatial;
 
+pub use chain::FrameChain;
 pub use data::{Data, UpdateError};
 pub use error::{FactorizationError, InspectError, ModelError, ModelErrorKind, StateError};
 pub use inspect::{

@@ -49,6 +49,8 @@ fn full_update_and_queries_do_not_allocate() {
         let mut x = vec![1.0; model.nv()];
         let mut lambda_inv = Matrix6::zeros();
         let base = model.base_frame();
+        let chain = model.chain(base, fu.contacts[2]);
+        let mut jc = nalgebra::Matrix6xX::zeros(chain.len());
         WATCH.with(|w| w.set(true));
         let before = ALLOCS.load(Ordering::Relaxed);
         for (q, v) in &states {
@@ -57,6 +59,11 @@ fn full_update_and_queries_do_not_allocate() {
             assert!(fu.data.solve_minv_in_place(&model, &mut x));
             let j = &fu.relative_jacobians[0];
             assert!(fu.data.j_minv_jt(&model, j, &mut lambda_inv));
+            assert!(fu.data.relative_jacobian_compact(&model, &chain, &mut jc));
+            assert!(
+                fu.data
+                    .j_minv_jt_compact(&model, &chain, &jc, &mut lambda_inv)
+            );
             let c = fu.contacts[1];
             std::hint::black_box(fu.data.relative_twist(&model, base, c));
             std::hint::black_box(fu.data.relative_pose(&model, base, c));

@@ -1,0 +1,59 @@
+//! The compact (chain-only) leg quantities equal the full ones: the relative Jacobian's
+//! columns, and `J M⁻¹ Jᵀ`.
+
+mod common;
+
+use chiron_model::{Data, LoadOptions, Model, random_state};
+use nalgebra::{Matrix6, Matrix6xX};
+
+#[test]
+fn compact_jacobian_and_j_minv_jt_equal_the_full_ones() {
+    for path in [common::chiron_urdf(), common::reference_urdf()] {
+        let model = Model::from_urdf_file(&path, &LoadOptions::default()).unwrap();
+        let base = model.base_frame();
+        let mut data = Data::new(&model);
+        let mut full = Matrix6xX::zeros(model.nv());
+        for name in ["contact_1", "contact_2", "contact_3", "contact_4"] {
+            let contact = model.frame_id(name).unwrap();
+            let chain = model.chain(base, contact);
+            assert_eq!(chain.from_frame(), base);
+            assert_eq!(chain.to_frame(), contact);
+            // a leg: a handful of the n_v DOFs, none of the floating base
+            assert!(
+                !chain.is_empty() && chain.len() <= 8,
+                "{name}: {:?}",
+                chain.dofs()
+            );
+            assert!(chain.dofs().iter().all(|&d| d >= 6));
+            let mut jc = Matrix6xX::zeros(chain.len());
+            assert!(!data.relative_jacobian_compact(&model, &chain, &mut Matrix6xX::zeros(1)));
+            for seed in 0..12 {
+                let (q, v) = random_state(&model, seed);
+                data.update(&model, q.as_slice(), v.as_slice()).unwrap();
+                data.relative_jacobian(&model, base, contact, &mut full);
+                assert!(data.relative_jacobian_compact(&model, &chain, &mut jc));
+                for c in 0..model.nv() {
+                    match chain.dofs().iter().position(|&d| d == c) {
+                        Some(k) => assert_eq!(jc.column(k), full.column(c), "{name} col {c}"),
+                        None => assert!(full.column(c).iter().all(|x| *x == 0.0)),
+                    }
+                }
+                // with a zeroed column too (the controller zeroes the steering joint's)
+                for zero in [None, Some(chain.len() - 1)] {
+                    if let Some(k) = zero {
+                        jc.column_mut(k).fill(0.0);
+                        full.column_mut(chain.dofs()[k]).fill(0.0);
+                    }
+                    let mut a = Matrix6::zeros();
+                    let mut b = Matrix6::zeros();
+                    assert!(data.j_minv_jt(&model, &full, &mut a));
+                    assert!(data.j_minv_jt_compact(&model, &chain, &jc, &mut b));
+                    assert!(
+                        (a - b).norm() <= 1e-12 * a.norm(),
+                        "{name} seed {seed}: {a} vs {b}"
+                    );
+                }
+            }
+        }
+    }
+}
