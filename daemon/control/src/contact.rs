@@ -18,6 +18,7 @@
 use nalgebra::{DMatrix, DVector, Matrix6x4, Vector4, Vector6};
 
 use crate::ControlError;
+use crate::eigen::{WarmEigen, pinv_solve};
 
 const SVD_MAX_ITER: usize = 200;
 
@@ -29,6 +30,8 @@ const PINV_RELATIVE_EPS: f64 = 1e-9;
 pub struct ContactEstimator {
     a: Matrix6x4<f64>,
     fz: Vector4<f64>,
+    /// Eigenvectors of AᵀA from the last cycle (the start of [`pinv_solve`]'s next solve).
+    eig: WarmEigen<4>,
 }
 
 impl ContactEstimator {
@@ -68,16 +71,22 @@ impl ContactEstimator {
                 self.a[(r, i)] = z_rows[(i, r)];
             }
         }
-        // eq. 3.28: F_z = A† g_fb
-        let svd = self
-            .a
-            .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
-            .ok_or(ControlError::NonFinite("contact Jacobian"))?;
-        let smax = svd.singular_values.max();
-        let pinv = svd
-            .pseudo_inverse(smax * PINV_RELATIVE_EPS)
-            .map_err(|_| ControlError::NonFinite("contact Jacobian"))?;
-        self.fz = pinv * g_fb;
+        // eq. 3.28: F_z = A† g_fb — through the 4×4 AᵀA (warm-started), or by the SVD when
+        // A is nearly rank-deficient (see `pinv_solve`)
+        self.fz = match pinv_solve(&self.a, g_fb, PINV_RELATIVE_EPS, &mut self.eig) {
+            Some(f) => f,
+            None => {
+                let svd = self
+                    .a
+                    .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
+                    .ok_or(ControlError::NonFinite("contact Jacobian"))?;
+                let smax = svd.singular_values.max();
+                let pinv = svd
+                    .pseudo_inverse(smax * PINV_RELATIVE_EPS)
+                    .map_err(|_| ControlError::NonFinite("contact Jacobian"))?;
+                pinv * g_fb
+            }
+        };
         if !self.fz.iter().all(|v| v.is_finite()) {
             return Err(ControlError::NonFinite("contact forces"));
         }

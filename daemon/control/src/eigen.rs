@@ -1,6 +1,7 @@
-//! Symmetric 6×6 eigensolver for the per-cycle decompositions of the leg tasks: Λ by the
-//! regularised SVD of `J M⁻¹ Jᵀ` (eq. 3.22–3.24) and the damping design's standard-form
-//! eigenproblem `C⁻¹ K C⁻ᵀ` (eq. 3.29–3.31).
+//! Small symmetric eigensolver for the per-cycle decompositions of the control law: Λ by the
+//! regularised SVD of `J M⁻¹ Jᵀ` (eq. 3.22–3.24, 6×6), the damping design's standard-form
+//! eigenproblem `C⁻¹ K C⁻ᵀ` (eq. 3.29–3.31, 6×6) and the pseudo-inverse of the contact
+//! estimate (eq. 3.28, through the 4×4 `AᵀA`, [`pinv_solve`]).
 //!
 //! Cyclic Jacobi (Golub & Van Loan, *Matrix Computations*, 4th ed., §8.5.3), warm-started from
 //! the previous solve's eigenvectors `V₀`: it diagonalises `V₀ᵀ A V₀`, which from one 2 ms
@@ -11,33 +12,34 @@
 //!
 //! Stack only: no allocation.
 
-use nalgebra::{Matrix6, Vector6};
+use nalgebra::{Matrix6x4, SMatrix, SVector, Vector4, Vector6};
 
 /// Sweeps after which the solver gives up (a finite symmetric 6×6 matrix converges in well
 /// under 15 even from a cold start; non-finite input never does).
 const MAX_SWEEPS: usize = 30;
 
-/// A warm-started symmetric eigensolver: keeps the eigenvectors of its last solve.
+/// A warm-started symmetric eigensolver for N×N matrices (6 by default): keeps the
+/// eigenvectors of its last solve.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct WarmEigen {
-    vectors: Matrix6<f64>,
-    values: Vector6<f64>,
+pub struct WarmEigen<const N: usize = 6> {
+    vectors: SMatrix<f64, N, N>,
+    values: SVector<f64, N>,
     /// Sweeps of the last solve (for benchmarks and tests).
     sweeps: usize,
 }
 
-impl Default for WarmEigen {
+impl<const N: usize> Default for WarmEigen<N> {
     fn default() -> Self {
         Self::new()
     }
 }
 
-impl WarmEigen {
+impl<const N: usize> WarmEigen<N> {
     /// A solver whose first solve starts from the identity.
     pub fn new() -> Self {
         Self {
-            vectors: Matrix6::identity(),
-            values: Vector6::zeros(),
+            vectors: SMatrix::identity(),
+            values: SVector::zeros(),
             sweeps: 0,
         }
     }
@@ -48,13 +50,13 @@ impl WarmEigen {
     }
 
     /// Orthonormal eigenvectors (columns) of the last successful solve.
-    pub fn vectors(&self) -> &Matrix6<f64> {
+    pub fn vectors(&self) -> &SMatrix<f64, N, N> {
         &self.vectors
     }
 
     /// Eigenvalues of the last successful solve, in the order of [`vectors`](Self::vectors)
     /// (not sorted: each follows its eigenvector from solve to solve).
-    pub fn values(&self) -> &Vector6<f64> {
+    pub fn values(&self) -> &SVector<f64, N> {
         &self.values
     }
 
@@ -66,7 +68,7 @@ impl WarmEigen {
     /// Decomposes the symmetric matrix `a` (its symmetric part `(a + aᵀ)/2` is used) as
     /// `V diag(λ) Vᵀ`, starting from the last solve's `V`. Returns `false` (and keeps the
     /// last result and start) for non-finite input or no convergence.
-    pub fn solve(&mut self, a: &Matrix6<f64>) -> bool {
+    pub fn solve(&mut self, a: &SMatrix<f64, N, N>) -> bool {
         if !a.iter().all(|v| v.is_finite()) {
             return false;
         }
@@ -75,7 +77,7 @@ impl WarmEigen {
         let t = a * v0;
         let mut b = v0.transpose() * t;
         let mut v = v0;
-        for i in 0..6 {
+        for i in 0..N {
             for j in 0..i {
                 let m = 0.5 * (b[(i, j)] + b[(j, i)]);
                 b[(i, j)] = m;
@@ -88,8 +90,8 @@ impl WarmEigen {
         let mut sweeps = 0;
         loop {
             let mut rotated = false;
-            for p in 0..5 {
-                for q in p + 1..6 {
+            for p in 0..N {
+                for q in p + 1..N {
                     let apq = b[(p, q)];
                     if apq.abs() <= tol {
                         continue;
@@ -106,9 +108,9 @@ impl WarmEigen {
                 return false;
             }
         }
-        // re-orthonormalisation is not needed: products of exact rotations drift by
-        // O(sweeps · ε) per solve, and the start of the next solve is the product again;
-        // a Gram–Schmidt pass every solve keeps that drift from accumulating over cycles
+        // each solve's rotations leave V orthonormal to O(sweeps · ε), and the next solve
+        // starts from this V: one Gram–Schmidt pass keeps that drift from adding up over
+        // millions of cycles
         orthonormalise(&mut v);
         self.vectors = v;
         self.values = b.diagonal();
@@ -120,7 +122,12 @@ impl WarmEigen {
 /// One Jacobi rotation zeroing `b[(p, q)]` (Golub & Van Loan, Alg. 8.5.1 `symSchur2` and the
 /// update `B ← Jᵀ B J`, `V ← V J`).
 #[inline]
-fn rotate(b: &mut Matrix6<f64>, v: &mut Matrix6<f64>, p: usize, q: usize) {
+fn rotate<const N: usize>(
+    b: &mut SMatrix<f64, N, N>,
+    v: &mut SMatrix<f64, N, N>,
+    p: usize,
+    q: usize,
+) {
     let apq = b[(p, q)];
     let app = b[(p, p)];
     let aqq = b[(q, q)];
@@ -133,7 +140,7 @@ fn rotate(b: &mut Matrix6<f64>, v: &mut Matrix6<f64>, p: usize, q: usize) {
     };
     let c = 1.0 / (1.0 + t * t).sqrt();
     let s = t * c;
-    for k in 0..6 {
+    for k in 0..N {
         if k == p || k == q {
             continue;
         }
@@ -150,7 +157,7 @@ fn rotate(b: &mut Matrix6<f64>, v: &mut Matrix6<f64>, p: usize, q: usize) {
     b[(q, q)] = aqq + t * apq;
     b[(p, q)] = 0.0;
     b[(q, p)] = 0.0;
-    for k in 0..6 {
+    for k in 0..N {
         let vkp = v[(k, p)];
         let vkq = v[(k, q)];
         v[(k, p)] = c * vkp - s * vkq;
@@ -159,8 +166,8 @@ fn rotate(b: &mut Matrix6<f64>, v: &mut Matrix6<f64>, p: usize, q: usize) {
 }
 
 /// Modified Gram–Schmidt on the columns of `v` (already orthonormal to O(ε)).
-fn orthonormalise(v: &mut Matrix6<f64>) {
-    for j in 0..6 {
+fn orthonormalise<const N: usize>(v: &mut SMatrix<f64, N, N>) {
+    for j in 0..N {
         for i in 0..j {
             let d = v.column(i).dot(&v.column(j));
             let ci = v.column(i).into_owned();
@@ -171,9 +178,61 @@ fn orthonormalise(v: &mut Matrix6<f64>) {
     }
 }
 
+/// Grey zone of [`pinv_solve`]: singular values between these fractions of the largest one
+/// are resolved by the caller's SVD instead (there, which ones the SVD's own threshold keeps
+/// depends on digits the 4×4 route cannot promise).
+const PINV_GREY: (f64, f64) = (1e-11, 1e-4);
+
+/// `A† g` for a 6×4 `A`, the minimum-norm least-squares solution of eq. 3.28 with singular
+/// values below `rel_eps · σ_max` taken as zero — the result of an SVD pseudo-inverse with
+/// that threshold, computed through the 4×4 eigenproblem `AᵀA = W Σ² Wᵀ` (warm-started by
+/// `eig`): `A† g = Σ_k w_k (A w_k)ᵀ g / σ_k²`, with `σ_k = ‖A w_k‖` measured on `A` itself
+/// (as accurate as the SVD's), not taken from `AᵀA`'s eigenvalues.
+///
+/// Returns `None` for non-finite input, no convergence, `A = 0`, or a singular value in the
+/// grey zone between 1e-11 and 1e-4 of the largest (a nearly rank-deficient `A` whose
+/// rank decision the caller's SVD should make); `rel_eps` must lie inside that zone. The
+/// contact Jacobian of a standing robot has one structural zero singular value (a vertical
+/// force on each contact gives only three independent base rows) and three well above 1e-4.
+pub fn pinv_solve(
+    a: &Matrix6x4<f64>,
+    g: &Vector6<f64>,
+    rel_eps: f64,
+    eig: &mut WarmEigen<4>,
+) -> Option<Vector4<f64>> {
+    debug_assert!(rel_eps > PINV_GREY.0 && rel_eps < PINV_GREY.1);
+    let gram = a.transpose() * a;
+    if !eig.solve(&gram) {
+        return None;
+    }
+    let w = eig.vectors();
+    let aw = a * w;
+    let mut sigma2 = [0.0f64; 4];
+    for k in 0..4 {
+        sigma2[k] = aw.column(k).norm_squared();
+    }
+    let smax2 = sigma2.iter().fold(0.0f64, |m, x| m.max(*x));
+    if !(smax2 > 0.0 && smax2.is_finite()) {
+        return None;
+    }
+    let mut f = Vector4::zeros();
+    for k in 0..4 {
+        let ratio = (sigma2[k] / smax2).sqrt();
+        if ratio > PINV_GREY.0 && ratio < PINV_GREY.1 {
+            return None;
+        }
+        if ratio < rel_eps {
+            continue;
+        }
+        f += w.column(k) * (aw.column(k).dot(g) / sigma2[k]);
+    }
+    Some(f)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Matrix6;
 
     fn spd(seed: usize) -> Matrix6<f64> {
         let a = Matrix6::from_fn(|i, j| (((i * 7 + j * 3 + seed * 5) % 11) as f64) * 0.3 - 1.4);
@@ -252,5 +311,63 @@ mod tests {
         assert_eq!(e, before);
         bad[(1, 2)] = f64::INFINITY;
         assert!(!e.solve(&bad));
+    }
+
+    /// A 6×4 contact matrix of the eq. 3.27 shape: column i = [R₂₀, R₂₁, R₂₂, ·, ·, 0]-like,
+    /// rank 3 (one structural zero singular value).
+    fn contact_matrix(tilt: f64) -> Matrix6x4<f64> {
+        let p = [(0.35, 0.3), (0.35, -0.32), (-0.33, 0.3), (-0.36, -0.31)];
+        let mut a = Matrix6x4::zeros();
+        for (i, (x, y)) in p.iter().enumerate() {
+            a[(0, i)] = tilt.sin();
+            a[(1, i)] = -0.5 * tilt.sin();
+            a[(2, i)] = tilt.cos();
+            a[(3, i)] = *y;
+            a[(4, i)] = -*x;
+        }
+        a
+    }
+
+    fn svd_solve(a: &Matrix6x4<f64>, g: &Vector6<f64>, rel: f64) -> Vector4<f64> {
+        let svd = a.svd(true, true);
+        let smax = svd.singular_values.max();
+        svd.pseudo_inverse(smax * rel).unwrap() * g
+    }
+
+    #[test]
+    fn pinv_solve_equals_the_svd_pseudo_inverse() {
+        let mut eig = WarmEigen::<4>::new();
+        for step in 0..40 {
+            let a = contact_matrix(0.01 * step as f64);
+            let g = Vector6::new(1.0, -2.0, 1100.0, 30.0, -20.0, 0.5);
+            let want = svd_solve(&a, &g, 1e-9);
+            let got = pinv_solve(&a, &g, 1e-9, &mut eig).expect("clear rank");
+            assert!(
+                (got - want).norm() <= 1e-12 * want.norm(),
+                "{got} vs {want}"
+            );
+        }
+        // full rank (a generic 6×4) too
+        let a = Matrix6x4::from_fn(|i, j| ((i * 3 + j * 7) % 5) as f64 - 1.7);
+        let g = Vector6::new(1.0, 2.0, 3.0, 4.0, 5.0, 6.0);
+        let want = svd_solve(&a, &g, 1e-9);
+        let got = pinv_solve(&a, &g, 1e-9, &mut eig).unwrap();
+        assert!(
+            (got - want).norm() <= 1e-12 * want.norm(),
+            "{got} vs {want}"
+        );
+    }
+
+    #[test]
+    fn pinv_solve_leaves_grey_cases_and_bad_input_to_the_caller() {
+        let mut eig = WarmEigen::<4>::new();
+        // a fourth singular value of about 1e-7 σ_max: the rank is the caller's call
+        let mut a = contact_matrix(0.0);
+        a[(5, 0)] = 1e-7;
+        assert!(pinv_solve(&a, &Vector6::repeat(1.0), 1e-9, &mut eig).is_none());
+        assert!(pinv_solve(&Matrix6x4::zeros(), &Vector6::repeat(1.0), 1e-9, &mut eig).is_none());
+        let mut bad = contact_matrix(0.0);
+        bad[(2, 1)] = f64::NAN;
+        assert!(pinv_solve(&bad, &Vector6::repeat(1.0), 1e-9, &mut eig).is_none());
     }
 }

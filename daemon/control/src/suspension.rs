@@ -97,7 +97,7 @@ pub struct SuspensionController {
     ref_filter: FirstOrderFilter,
     y: DVector<f64>,
     minv_c: DVector<f64>,
-    world_jac: Matrix6xX<f64>,
+    z_row: DVector<f64>,
     z_rows: nalgebra::DMatrix<f64>,
     contact: ContactEstimator,
     contact_enabled: bool,
@@ -281,7 +281,7 @@ impl SuspensionController {
             ref_filter: FirstOrderFilter::new(cfg.file.reference_filter_rate, period),
             y: DVector::zeros(nv),
             minv_c: DVector::zeros(nv),
-            world_jac: Matrix6xX::zeros(nv),
+            z_row: DVector::zeros(nv),
             z_rows: nalgebra::DMatrix::zeros(4, nv),
             contact: ContactEstimator::new(),
             contact_enabled: true,
@@ -648,9 +648,10 @@ impl SuspensionController {
         let g = data.gravity_forces();
         if self.contact_enabled {
             for (i, leg) in self.legs.iter().enumerate() {
-                data.frame_jacobian(model, leg.contact, &mut self.world_jac);
+                // the world-z row of the contact Jacobian (eq. 3.27 needs no other)
+                data.frame_jacobian_row(model, leg.contact, 2, self.z_row.as_mut_slice());
                 for c in 0..nv {
-                    self.z_rows[(i, c)] = self.world_jac[(2, c)];
+                    self.z_rows[(i, c)] = self.z_row[c];
                 }
             }
             let g_fb = Vector6::from_iterator(g.iter().take(6).copied());

@@ -8,6 +8,11 @@
 //! `CHIRON_WRITE_REFERENCE_CYCLE=1 cargo test -p chiron-control --test reference_cycle`.
 //! Rewriting it later would compare the code with itself: don't, unless the control law is
 //! meant to change (and say so in the commit).
+//!
+//! The contact forces differ most (≈1e-10 relative at some recorded cycles): where two
+//! singular values of the 6×4 contact matrix nearly coincide, the old SVD (nalgebra's) left
+//! a residual ‖A F − g_fb‖ of up to 2.5e-6 N, while the 4×4 route of `eigen::pinv_solve`
+//! leaves 3e-13 N — the reference is the less accurate of the two there.
 
 mod common;
 

@@ -521,6 +521,34 @@ impl Data {
         }
     }
 
+    /// Row `row` (0–2 linear x, y, z; 3–5 angular) of [`Data::frame_jacobian`] into `out`
+    /// (length nv; every entry written): e.g. the world-z row of a contact Jacobian, which
+    /// is all the contact-force estimate needs (eq. 3.27), for the cost of one row.
+    /// Returns `false` (and leaves `out` unchanged) for `row > 5` or `out.len() != nv`.
+    pub fn frame_jacobian_row(
+        &self,
+        model: &Model,
+        frame: FrameId,
+        row: usize,
+        out: &mut [f64],
+    ) -> bool {
+        if row > 5 || out.len() != model.nv {
+            return false;
+        }
+        let f = &model.frames[frame.0];
+        let p = self.frame_pose(model, frame).translation;
+        out.fill(0.0);
+        for &d in &model.support[f.body] {
+            let s = &self.subspace[d];
+            out[d] = if row < 3 {
+                s.point_velocity(&p)[row]
+            } else {
+                s.ang[row - 3]
+            };
+        }
+        true
+    }
+
     /// A zeroed 6×nv matrix to pass to the Jacobian functions (allocates: call once).
     pub fn new_jacobian(model: &Model) -> Matrix6xX<f64> {
         Matrix6xX::zeros(model.nv)

@@ -57,3 +57,27 @@ fn compact_jacobian_and_j_minv_jt_equal_the_full_ones() {
         }
     }
 }
+
+#[test]
+fn one_row_of_a_frame_jacobian_equals_that_row_of_the_full_one() {
+    let model = Model::from_urdf_file(common::reference_urdf(), &LoadOptions::default()).unwrap();
+    let mut data = Data::new(&model);
+    let mut full = Matrix6xX::zeros(model.nv());
+    let mut row = vec![f64::NAN; model.nv()];
+    assert!(!data.frame_jacobian_row(&model, model.base_frame(), 6, &mut row));
+    assert!(!data.frame_jacobian_row(&model, model.base_frame(), 2, &mut row[1..]));
+    for seed in 0..6 {
+        let (q, v) = random_state(&model, seed);
+        data.update(&model, q.as_slice(), v.as_slice()).unwrap();
+        for name in ["contact_1", "contact_4", "base_link"] {
+            let f = model.frame_id(name).unwrap();
+            data.frame_jacobian(&model, f, &mut full);
+            for r in 0..6 {
+                assert!(data.frame_jacobian_row(&model, f, r, &mut row));
+                for c in 0..model.nv() {
+                    assert_eq!(row[c], full[(r, c)], "{name} ({r}, {c})");
+                }
+            }
+        }
+    }
+}
