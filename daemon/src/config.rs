@@ -130,6 +130,13 @@ pub enum WaitStrategy {
     Event,
     /// Sleep until `spin_margin_us` before the next expected sample, then poll.
     SpinThenWait,
+    /// Sleep on the clock until `spin_margin_us` before the HAL's next cycle starts (the
+    /// last state's `deadline_ns`: the HAL's period and phase), then poll for the sample for
+    /// at most `rt_loop::SPIN_LIMIT_NS` past that time, then block on the event (a late or a
+    /// lockstep HAL costs no CPU). The default: the daemon is already awake when the state
+    /// arrives, so the cross-process event wake-up is off the path, for a spin of about
+    /// `spin_margin_us` per period.
+    SleepThenSpin,
 }
 
 /// Watchdog and wait settings.
@@ -174,10 +181,12 @@ fn default_lockstep_hal_lost() -> f64 {
     0.5
 }
 fn default_wait() -> WaitStrategy {
-    WaitStrategy::Event
+    WaitStrategy::SleepThenSpin
 }
 fn default_spin_margin() -> u32 {
-    150
+    // covers the timer wake-up latency of this class of machine at p50–p90 (a later wake
+    // still finds the state waiting) for a spin of ~4 % of a core at 2 ms (scripts/bench-wake)
+    80
 }
 fn default_safe_damping() -> f64 {
     20.0

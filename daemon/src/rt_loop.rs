@@ -154,6 +154,11 @@ pub struct RtLoop {
     scheduled: [Option<ControlItem>; MAX_SCHEDULED],
 }
 
+/// `sleep_then_spin`: how long past the HAL's expected publish time the RT thread polls
+/// before it falls back to the event (a HAL that is this late is late anyway; the event then
+/// wakes the thread without burning the core).
+pub const SPIN_LIMIT_NS: u64 = 200_000;
+
 /// Result of waiting for a state sample.
 enum Wait {
     /// A sample is in `self.state`; the time the thread had it, ns.
@@ -278,6 +283,29 @@ impl RtLoop {
                 std::hint::spin_loop();
             }
         }
+        if self.cfg.wait == WaitStrategy::SleepThenSpin
+            && self.hal_present
+            && self.state.header.flags & chiron_ipc_types::state_flags::LOCKSTEP == 0
+        {
+            // the HAL publishes right after its next cycle start, the last state's deadline
+            let due = self.state.header.deadline_ns;
+            let wake = due.saturating_sub(self.cfg.spin_margin_ns);
+            if wake > now {
+                sleep_until(wake.min(wait_until));
+            }
+            let spin_end = due.saturating_add(SPIN_LIMIT_NS).min(wait_until);
+            loop {
+                if let Some(t) = self.take_newest_state() {
+                    let _ = self.ports.state_event.try_wait(|_| {});
+                    return Wait::Sample(t);
+                }
+                if monotonic_ns() >= spin_end || self.shared.stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                std::hint::spin_loop();
+            }
+        }
+        let now = monotonic_ns();
         let timeout = wait_until.saturating_sub(now).max(1_000);
         chiron_ipc_types::service::wait_event(
             &self.ports.state_event,
