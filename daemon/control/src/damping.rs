@@ -67,15 +67,22 @@ pub fn modal_damping_factored(
 /// The same D and K_ω (as a set; K_ω comes in `eig`'s mode order) within rounding: D and the
 /// per-mode ratio choice do not depend on the order or sign of the modes. `None` when the
 /// eigen-solver does not converge (non-finite input). Stack only: no allocation.
+///
+/// `stiffness` is the diagonal of K (the form of the thesis's Tables 4.1–4.3).
 pub fn modal_damping_warm(
     c: &Matrix6<f64>,
     c_inv: &Matrix6<f64>,
-    stiffness: &Matrix6<f64>,
+    stiffness: &Vector6<f64>,
     zeta: &Vector6<f64>,
     eig: &mut WarmEigen,
 ) -> Option<ModalDamping> {
-    // eq. 3.29 in standard form: A Θ = Θ K_ω with A = C⁻¹ K C⁻ᵀ (symmetrised by the solver).
-    let a = c_inv * stiffness * c_inv.transpose();
+    // eq. 3.29 in standard form: A Θ = Θ K_ω with A = C⁻¹ K C⁻ᵀ (symmetrised by the solver);
+    // K diagonal: C⁻¹ K is C⁻¹ with its columns scaled
+    let mut ck = *c_inv;
+    for j in 0..6 {
+        ck.column_mut(j).scale_mut(stiffness[j]);
+    }
+    let a = ck * c_inv.transpose();
     if !eig.solve(&a) {
         return None;
     }
@@ -194,15 +201,14 @@ mod tests {
             let t = step as f64 * 0.02;
             let lambda = spd() + Matrix6::from_fn(|i, j| 0.05 * (t + (i * j) as f64).cos());
             let lambda = 0.5 * (lambda + lambda.transpose());
-            let k = Matrix6::from_diagonal(&Vector6::new(
-                10000.0, 8000.0, 3000.0, 2000.0, 1500.0, 300.0,
-            ));
+            let kd = Vector6::new(10000.0, 8000.0, 3000.0, 2000.0, 1500.0, 300.0);
+            let k = Matrix6::from_diagonal(&kd);
             let chol = lambda.cholesky().unwrap();
             let c = chol.l();
             let ci = c.solve_lower_triangular(&Matrix6::identity()).unwrap();
             let z = Vector6::repeat(0.7);
             let a = modal_damping_factored(&c, &ci, &k, &z).unwrap();
-            let b = modal_damping_warm(&c, &ci, &k, &z, &mut eig).unwrap();
+            let b = modal_damping_warm(&c, &ci, &kd, &z, &mut eig).unwrap();
             assert!((a.damping - b.damping).norm() <= 1e-12 * a.damping.norm());
             let mut ka: Vec<f64> = a.k_omega.iter().copied().collect();
             let mut kb: Vec<f64> = b.k_omega.iter().copied().collect();

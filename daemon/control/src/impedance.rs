@@ -364,7 +364,7 @@ impl CartesianImpedance {
             let modal = modal_damping_warm(
                 &c,
                 &c_inv,
-                &k,
+                &self.gains.stiffness,
                 &self.gains.damping_ratio,
                 &mut self.damping_eig,
             )

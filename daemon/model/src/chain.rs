@@ -18,6 +18,13 @@ pub struct FrameChain {
     pub(crate) signs: Vec<f64>,
     /// `dofs` and all their ancestor DOFs, ascending: where `L⁻ᵀ Jᵀ` can be non-zero.
     pub(crate) closure: Vec<usize>,
+    /// For closure member `k` (local index), `anc[anc_start[k]..anc_start[k + 1]]` lists its
+    /// ancestors as (local index, offset of `L[k, ancestor]` in the factor's column-major
+    /// storage): the back-substitution of `L⁻ᵀ` as a flat list.
+    pub(crate) anc: Vec<(usize, usize)>,
+    pub(crate) anc_start: Vec<usize>,
+    /// For each chain DOF, its local index in `closure`.
+    pub(crate) dof_local: Vec<usize>,
 }
 
 impl FrameChain {
@@ -77,13 +84,27 @@ impl Model {
                 mark[e] = true;
             }
         }
-        let closure = (0..self.nv).filter(|&d| mark[d]).collect();
+        let closure: Vec<usize> = (0..self.nv).filter(|&d| mark[d]).collect();
+        let local = |d: usize| closure.iter().position(|&c| c == d).unwrap_or(0);
+        let mut anc = Vec::new();
+        let mut anc_start = vec![0];
+        for &k in &closure {
+            for &e in &self.dof_ancestors[k] {
+                // the factor keeps L[k, e] at (row e, column k): offset k·nv + e
+                anc.push((local(e), k * self.nv + e));
+            }
+            anc_start.push(anc.len());
+        }
+        let dof_local = dofs.iter().map(|&d| local(d)).collect();
         FrameChain {
             a,
             b,
             dofs,
             signs,
             closure,
+            anc,
+            anc_start,
+            dof_local,
         }
     }
 }

@@ -673,42 +673,37 @@ impl Data {
         if !self.factorized || jac.ncols() != chain.dofs.len() {
             return false;
         }
-        // Y = Jᵀ on the closure (zero elsewhere in the closure), 6 columns of length nv.
-        let y = self.scratch_v6.as_mut_slice();
-        for r in 0..6 {
-            let yr = &mut y[r * n..(r + 1) * n];
-            for &d in &chain.closure {
-                yr[d] = 0.0;
-            }
-            for (k, &d) in chain.dofs.iter().enumerate() {
-                yr[d] = jac[(r, k)];
+        // Y = Jᵀ on the closure, stored per closure member as 6 contiguous entries (the six
+        // Jacobian rows), so that each update below is one 6-wide operation.
+        let m = chain.closure.len();
+        let y = &mut self.scratch_v6.as_mut_slice()[..m * 6];
+        y.fill(0.0);
+        for (k, &lk) in chain.dof_local.iter().enumerate() {
+            for r in 0..6 {
+                y[lk * 6 + r] = jac[(r, k)];
             }
         }
         let h = self.ltdl.as_slice();
-        // Y ← L⁻ᵀ Y: a DOF only feeds its ancestors, which the closure holds
-        for &i in chain.closure.iter().rev() {
-            let col = &h[i * n..(i + 1) * n];
-            for r in 0..6 {
-                let yr = &mut y[r * n..(r + 1) * n];
-                let yi = yr[i];
-                if yi == 0.0 {
-                    continue;
-                }
-                for &(lo, hi) in &model.dof_ancestor_ranges[i] {
-                    for (yj, l) in yr[lo..hi].iter_mut().zip(&col[lo..hi]) {
-                        *yj -= l * yi;
-                    }
+        // Y ← L⁻ᵀ Y: a DOF only feeds its ancestors, which the closure holds (descending)
+        for li in (0..m).rev() {
+            let mut yi = [0.0f64; 6];
+            yi.copy_from_slice(&y[li * 6..li * 6 + 6]);
+            if yi.iter().all(|v| *v == 0.0) {
+                continue;
+            }
+            for &(lj, off) in &chain.anc[chain.anc_start[li]..chain.anc_start[li + 1]] {
+                let l = h[off];
+                let yj = &mut y[lj * 6..lj * 6 + 6];
+                for r in 0..6 {
+                    yj[r] -= l * yi[r];
                 }
             }
         }
         // out = Yᵀ D⁻¹ Y over the closure (symmetric: upper triangle, mirrored)
         let mut acc = [[0.0f64; 6]; 6];
-        for &k in &chain.closure {
+        for (li, &k) in chain.closure.iter().enumerate() {
             let dinv = 1.0 / h[k * n + k];
-            let mut yk = [0.0f64; 6];
-            for r in 0..6 {
-                yk[r] = y[r * n + k];
-            }
+            let yk = &y[li * 6..li * 6 + 6];
             for r in 0..6 {
                 let yr = yk[r] * dinv;
                 if yr == 0.0 {
