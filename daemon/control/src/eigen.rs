@@ -140,29 +140,25 @@ fn rotate<const N: usize>(
     };
     let c = 1.0 / (1.0 + t * t).sqrt();
     let s = t * c;
-    for k in 0..N {
-        if k == p || k == q {
-            continue;
-        }
-        let bkp = b[(k, p)];
-        let bkq = b[(k, q)];
-        let np = c * bkp - s * bkq;
-        let nq = s * bkp + c * bkq;
-        b[(k, p)] = np;
-        b[(p, k)] = np;
-        b[(k, q)] = nq;
-        b[(q, k)] = nq;
-    }
+    // columns p and q of B and V rotated as whole vectors (branch-free, fixed size); B stays
+    // symmetric by writing the new columns into rows p and q too, and the 2×2 block gets its
+    // closed form (zero off-diagonal)
+    let bp = b.column(p).into_owned();
+    let bq = b.column(q).into_owned();
+    let np = bp * c - bq * s;
+    let nq = bp * s + bq * c;
+    b.set_column(p, &np);
+    b.set_column(q, &nq);
+    b.set_row(p, &np.transpose());
+    b.set_row(q, &nq.transpose());
     b[(p, p)] = app - t * apq;
     b[(q, q)] = aqq + t * apq;
     b[(p, q)] = 0.0;
     b[(q, p)] = 0.0;
-    for k in 0..N {
-        let vkp = v[(k, p)];
-        let vkq = v[(k, q)];
-        v[(k, p)] = c * vkp - s * vkq;
-        v[(k, q)] = s * vkp + c * vkq;
-    }
+    let vp = v.column(p).into_owned();
+    let vq = v.column(q).into_owned();
+    v.set_column(p, &(vp * c - vq * s));
+    v.set_column(q, &(vp * s + vq * c));
 }
 
 /// Modified Gram–Schmidt on the columns of `v` (already orthonormal to O(ε)).
