@@ -203,24 +203,21 @@ pub fn pinv_solve(
     }
     let w = eig.vectors();
     let aw = a * w;
-    let mut sigma2 = [0.0f64; 4];
-    for k in 0..4 {
-        sigma2[k] = aw.column(k).norm_squared();
-    }
+    let sigma2: [f64; 4] = std::array::from_fn(|k| aw.column(k).norm_squared());
     let smax2 = sigma2.iter().fold(0.0f64, |m, x| m.max(*x));
     if !(smax2 > 0.0 && smax2.is_finite()) {
         return None;
     }
     let mut f = Vector4::zeros();
-    for k in 0..4 {
-        let ratio = (sigma2[k] / smax2).sqrt();
+    for (k, &s2) in sigma2.iter().enumerate() {
+        let ratio = (s2 / smax2).sqrt();
         if ratio > PINV_GREY.0 && ratio < PINV_GREY.1 {
             return None;
         }
         if ratio < rel_eps {
             continue;
         }
-        f += w.column(k) * (aw.column(k).dot(g) / sigma2[k]);
+        f += w.column(k) * (aw.column(k).dot(g) / s2);
     }
     Some(f)
 }
