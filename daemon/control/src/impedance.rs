@@ -531,4 +531,106 @@ mod tests {
             -d * 0.2
         );
     }
+
+    #[test]
+    fn fast_solvers_equal_the_reference_solvers_and_compact_equals_full() {
+        // a coupled 4-joint leg in a 7-DOF system, moving and off its reference
+        let nv = 7;
+        let mut j = Matrix6xX::zeros(nv);
+        let dofs = [2usize, 3, 5, 6];
+        for (k, &d) in dofs.iter().enumerate() {
+            for r in 0..6 {
+                j[(r, d)] =
+                    (((r * 5 + k * 3) % 7) as f64 - 3.0) * 0.1 + if r == k { 0.5 } else { 0.0 };
+            }
+        }
+        let a = DMatrix::from_fn(nv, nv, |r, c| ((r * 3 + c * 5) % 4) as f64 * 0.1);
+        let m = &a * a.transpose() + DMatrix::identity(nv, nv) * 2.0;
+        let mut s = MassSolver::new(nv);
+        s.factorize(&m).unwrap();
+        let gains = ImpedanceGains {
+            stiffness: Vector6::new(9000.0, 7000.0, 3000.0, 900.0, 700.0, 300.0),
+            damping_ratio: Vector6::repeat(0.7),
+        };
+        let p = Vector3::new(0.1, -0.05, -0.55);
+        let r = Matrix3::identity();
+        let jd = Vector6::new(0.1, 0.0, -0.2, 0.0, 0.05, 0.0);
+        let reference = LegReference {
+            position: Vector3::new(0.12, -0.04, -0.5),
+            ..Default::default()
+        };
+        let qd = DVector::from_fn(nv, |i, _| 0.1 * i as f64 - 0.2);
+        let cq = DVector::from_fn(nv, |i, _| 0.5 - 0.1 * i as f64);
+        let kin = LegKinematics {
+            position: &p,
+            rotation: &r,
+            jacobian: &j,
+            jdot_qdot: &jd,
+        };
+        let mut slow = CartesianImpedance::new(nv, gains, Regularisation::default());
+        slow.set_reference_solvers(true);
+        let mut fast = CartesianImpedance::new(nv, gains, Regularisation::default());
+        for _ in 0..3 {
+            let mut t0 = DVector::zeros(nv);
+            let mut t1 = DVector::zeros(nv);
+            slow.compute(&kin, &reference, &s, &qd, &cq, &mut t0)
+                .unwrap();
+            fast.compute(&kin, &reference, &s, &qd, &cq, &mut t1)
+                .unwrap();
+            assert!((&t0 - &t1).norm() <= 1e-12 * t0.norm(), "{t0} vs {t1}");
+            assert!(
+                (slow.output().damping - fast.output().damping).norm()
+                    <= 1e-12 * slow.output().damping.norm()
+            );
+        }
+        // the compact form (chain columns only) gives the same torque
+        let mut jc = Matrix6xX::zeros(dofs.len());
+        for (k, &d) in dofs.iter().enumerate() {
+            jc.set_column(k, &j.column(d));
+        }
+        let mut minv_jt = DMatrix::from_fn(nv, 6, |r, c| j[(c, r)]);
+        s.solve_mut(&mut minv_jt).unwrap();
+        let mut l = Matrix6::zeros();
+        l.gemm(1.0, &j, &minv_jt, 0.0);
+        let mut jminv_c = Vector6::zeros();
+        jminv_c.gemv_tr(1.0, &minv_jt, &cq, 0.0);
+        let mut twist = Vector6::zeros();
+        twist.gemv(1.0, &j, &qd, 0.0);
+        let kc = LegKinematics {
+            jacobian: &jc,
+            ..kin
+        };
+        let mut t_full = vec![0.0; nv];
+        let mut t_compact = vec![0.0; nv];
+        fast.compute_with(&kin, &reference, &l, &jminv_c, &twist, &mut t_full)
+            .unwrap();
+        fast.compute_compact_probe(
+            &kc,
+            &dofs,
+            &reference,
+            &l,
+            &jminv_c,
+            &twist,
+            &mut t_compact,
+            &mut NoProbe,
+        )
+        .unwrap();
+        for (a, b) in t_full.iter().zip(&t_compact) {
+            assert!((a - b).abs() <= 1e-12 * a.abs().max(1.0));
+        }
+        // a compact Jacobian whose width does not match its DOF list is refused
+        assert!(
+            fast.compute_compact_probe(
+                &kc,
+                &dofs[..3],
+                &reference,
+                &l,
+                &jminv_c,
+                &twist,
+                &mut t_compact,
+                &mut NoProbe
+            )
+            .is_err()
+        );
+    }
 }
