@@ -103,7 +103,12 @@ fn modal_from(q: Matrix6<f64>, k_omega: Vector6<f64>, zeta: &Vector6<f64>) -> Mo
         }
         modal[j] = 2.0 * zeta[dom] * k_omega[j].max(0.0).sqrt();
     }
-    let damping = q * Matrix6::from_diagonal(&modal) * q.transpose();
+    // Q diag(modal) is Q with its columns scaled
+    let mut qm = q;
+    for j in 0..6 {
+        qm.column_mut(j).scale_mut(modal[j]);
+    }
+    let damping = qm * q.transpose();
     ModalDamping {
         q,
         k_omega,
