@@ -28,6 +28,7 @@ use nalgebra::{DMatrix, DVector, Matrix6x4, Vector4, Vector6};
 use serde::Deserialize;
 
 use crate::ControlError;
+use crate::eigen::{WarmEigen, pinv_solve};
 
 const SVD_MAX_ITER: usize = 200;
 
@@ -42,6 +43,8 @@ pub struct ContactEstimator {
     target: Vector4<f64>,
     rate: f64,
     primed: bool,
+    /// Eigenvectors of AᵀA from the last cycle (the start of [`pinv_solve`]'s next solve).
+    eig: WarmEigen<4>,
 }
 
 impl Default for ContactEstimator {
@@ -52,6 +55,7 @@ impl Default for ContactEstimator {
             target: Vector4::zeros(),
             rate: f64::INFINITY,
             primed: false,
+            eig: WarmEigen::default(),
         }
     }
 }
@@ -277,20 +281,26 @@ impl ContactEstimator {
                     self.a[(r, i)] = if active[i] { z_rows[(i, r)] } else { 0.0 };
                 }
             }
-            // eq. 3.28 (a zero column gets a zero force from the pseudo-inverse)
-            let svd = self
-                .a
-                .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
-                .ok_or(ControlError::NonFinite("contact Jacobian"))?;
-            let smax = svd.singular_values.max();
-            if smax.is_nan() || smax <= 0.0 {
-                f = Vector4::zeros();
-                break;
-            }
-            let pinv = svd
-                .pseudo_inverse(smax * PINV_RELATIVE_EPS)
-                .map_err(|_| ControlError::NonFinite("contact Jacobian"))?;
-            f = pinv * g_fb;
+            // eq. 3.28 (a zero column gets a zero force from the pseudo-inverse): through the
+            // 4×4 AᵀA (warm-started), or by the SVD when A is nearly rank-deficient
+            f = match pinv_solve(&self.a, g_fb, PINV_RELATIVE_EPS, &mut self.eig) {
+                Some(f) => f,
+                None => {
+                    let svd = self
+                        .a
+                        .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
+                        .ok_or(ControlError::NonFinite("contact Jacobian"))?;
+                    let smax = svd.singular_values.max();
+                    if smax.is_nan() || smax <= 0.0 {
+                        f = Vector4::zeros();
+                        break;
+                    }
+                    let pinv = svd
+                        .pseudo_inverse(smax * PINV_RELATIVE_EPS)
+                        .map_err(|_| ControlError::NonFinite("contact Jacobian"))?;
+                    pinv * g_fb
+                }
+            };
             if !f.iter().all(|v| v.is_finite()) {
                 return Err(ControlError::NonFinite("contact forces"));
             }
@@ -342,16 +352,22 @@ impl ContactEstimator {
                 self.a[(r, i)] = z_rows[(i, r)];
             }
         }
-        // eq. 3.28: F_z = A† g_fb
-        let svd = self
-            .a
-            .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
-            .ok_or(ControlError::NonFinite("contact Jacobian"))?;
-        let smax = svd.singular_values.max();
-        let pinv = svd
-            .pseudo_inverse(smax * PINV_RELATIVE_EPS)
-            .map_err(|_| ControlError::NonFinite("contact Jacobian"))?;
-        self.fz = pinv * g_fb;
+        // eq. 3.28: F_z = A† g_fb — through the 4×4 AᵀA (warm-started), or by the SVD when
+        // A is nearly rank-deficient (see `pinv_solve`)
+        self.fz = match pinv_solve(&self.a, g_fb, PINV_RELATIVE_EPS, &mut self.eig) {
+            Some(f) => f,
+            None => {
+                let svd = self
+                    .a
+                    .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
+                    .ok_or(ControlError::NonFinite("contact Jacobian"))?;
+                let smax = svd.singular_values.max();
+                let pinv = svd
+                    .pseudo_inverse(smax * PINV_RELATIVE_EPS)
+                    .map_err(|_| ControlError::NonFinite("contact Jacobian"))?;
+                pinv * g_fb
+            }
+        };
         if !self.fz.iter().all(|v| v.is_finite()) {
             return Err(ControlError::NonFinite("contact forces"));
         }

@@ -15,9 +15,11 @@
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, Matrix3, Matrix6, Matrix6xX, Vector3, Vector6};
 
 use crate::ControlError;
-use crate::damping::modal_damping_factored;
+use crate::damping::{modal_damping_factored, modal_damping_warm};
+use crate::eigen::WarmEigen;
 use crate::pose::{TaskError, task_error};
-use crate::regularised::{Regularisation, regularised_inverse_factored};
+use crate::regularised::{Regularisation, regularised_inverse_factored, regularised_inverse_warm};
+use crate::stage::{NoProbe, Stage, StageProbe};
 
 /// Substitute used for a non-positive pivot of M's Cholesky factor (M is positive definite by
 /// physics; this only guards against rounding in a nearly singular model).
@@ -199,6 +201,11 @@ pub struct CartesianImpedance {
     pub use_bias: bool,
     minv_jt: DMatrix<f64>,
     out: LegOutput,
+    /// Eigenvectors of `J M⁻¹ Jᵀ` from the last cycle (the start of the next Λ).
+    lambda_eig: WarmEigen,
+    /// Eigenvectors Θ of eq. 3.29 from the last cycle (the start of the next damping design).
+    damping_eig: WarmEigen,
+    reference_solvers: bool,
 }
 
 impl CartesianImpedance {
@@ -210,6 +217,9 @@ impl CartesianImpedance {
             use_bias: true,
             minv_jt: DMatrix::zeros(nv, 6),
             out: LegOutput::default(),
+            lambda_eig: WarmEigen::new(),
+            damping_eig: WarmEigen::new(),
+            reference_solvers: false,
         }
     }
 
@@ -269,18 +279,99 @@ impl CartesianImpedance {
         twist: &Vector6<f64>,
         tau: &mut [f64],
     ) -> Result<(), ControlError> {
-        let j = leg.jacobian;
-        if j.ncols() != tau.len() {
+        self.compute_with_probe(leg, reference, l, jminv_c, twist, tau, &mut NoProbe)
+    }
+
+    /// [`compute_with`](Self::compute_with) with a mark after Λ ([`Stage::Lambda`]), after
+    /// the damping design ([`Stage::Damping`]) and at the end ([`Stage::LegWrench`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute_with_probe<P: StageProbe>(
+        &mut self,
+        leg: &LegKinematics<'_>,
+        reference: &LegReference,
+        l: &Matrix6<f64>,
+        jminv_c: &Vector6<f64>,
+        twist: &Vector6<f64>,
+        tau: &mut [f64],
+        probe: &mut P,
+    ) -> Result<(), ControlError> {
+        if leg.jacobian.ncols() != tau.len() {
             return Err(ControlError::Dimension("leg task torque"));
         }
+        self.law(leg, None, reference, l, jminv_c, twist, tau, probe)
+    }
+
+    /// [`compute_with_probe`](Self::compute_with_probe) for a *compact* leg Jacobian: only
+    /// the chain's columns (`leg.jacobian` is 6 × `dofs.len()`, column `k` being the column of
+    /// generalised velocity `dofs[k]`, e.g. from `Data::relative_jacobian_compact`); `tau`
+    /// has length n_v and receives `y_i = J_iᵀ F` in the chain's entries. The same numbers as
+    /// with the full 6×n_v Jacobian, without its zero columns.
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute_compact_probe<P: StageProbe>(
+        &mut self,
+        leg: &LegKinematics<'_>,
+        dofs: &[usize],
+        reference: &LegReference,
+        l: &Matrix6<f64>,
+        jminv_c: &Vector6<f64>,
+        twist: &Vector6<f64>,
+        tau: &mut [f64],
+        probe: &mut P,
+    ) -> Result<(), ControlError> {
+        if leg.jacobian.ncols() != dofs.len() || dofs.iter().any(|&d| d >= tau.len()) {
+            return Err(ControlError::Dimension("leg task torque"));
+        }
+        self.law(leg, Some(dofs), reference, l, jminv_c, twist, tau, probe)
+    }
+
+    /// Uses the general-purpose nalgebra eigensolvers for Λ and the damping design instead
+    /// of the warm-started Jacobi of [`crate::eigen`] (`true`): the implementation before
+    /// issue 17, kept as the reference the fast path is checked against.
+    pub fn set_reference_solvers(&mut self, on: bool) {
+        self.reference_solvers = on;
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn law<P: StageProbe>(
+        &mut self,
+        leg: &LegKinematics<'_>,
+        dofs: Option<&[usize]>,
+        reference: &LegReference,
+        l: &Matrix6<f64>,
+        jminv_c: &Vector6<f64>,
+        twist: &Vector6<f64>,
+        tau: &mut [f64],
+        probe: &mut P,
+    ) -> Result<(), ControlError> {
+        let j = leg.jacobian;
         let l = 0.5 * (l + l.transpose());
-        // eq. 3.22–3.24: Λ = L† = C Cᵀ (one eigendecomposition gives Λ and its factor)
-        let (lambda, c, c_inv) = regularised_inverse_factored(&l, &self.regularisation)
-            .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
-        // eq. 3.29–3.31
         let k = Matrix6::from_diagonal(&self.gains.stiffness);
-        let modal = modal_damping_factored(&c, &c_inv, &k, &self.gains.damping_ratio)
+        let (lambda, modal) = if self.reference_solvers {
+            // eq. 3.22–3.24: Λ = L† = C Cᵀ (one eigendecomposition gives Λ and its factor)
+            let (lambda, c, c_inv) = regularised_inverse_factored(&l, &self.regularisation)
+                .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
+            probe.mark(Stage::Lambda);
+            // eq. 3.29–3.31
+            let modal = modal_damping_factored(&c, &c_inv, &k, &self.gains.damping_ratio)
+                .ok_or(ControlError::NotPositiveDefinite("Λ"))?;
+            (lambda, modal)
+        } else {
+            // the same, each eigenproblem warm-started from the last cycle's eigenvectors
+            let (lambda, c, c_inv) =
+                regularised_inverse_warm(&l, &self.regularisation, &mut self.lambda_eig)
+                    .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
+            probe.mark(Stage::Lambda);
+            let modal = modal_damping_warm(
+                &c,
+                &c_inv,
+                &self.gains.stiffness,
+                &self.gains.damping_ratio,
+                &mut self.damping_eig,
+            )
             .ok_or(ControlError::NotPositiveDefinite("Λ"))?;
+            (lambda, modal)
+        };
+        probe.mark(Stage::Damping);
         // eq. 3.32–3.36
         let err = task_error(
             &reference.position,
@@ -303,12 +394,25 @@ impl CartesianImpedance {
             return Err(ControlError::NonFinite("leg wrench"));
         }
         // y_i = J_iᵀ F (eq. 3.18/3.20), summed over legs (eq. 3.21); only non-zero columns
-        for (c, t) in tau.iter_mut().enumerate() {
-            let col = j.column(c);
-            if col.iter().all(|v| *v == 0.0) {
-                continue;
+        match dofs {
+            Some(dofs) => {
+                for (k, &d) in dofs.iter().enumerate() {
+                    let col = j.column(k);
+                    if col.iter().all(|v| *v == 0.0) {
+                        continue;
+                    }
+                    tau[d] += col.dot(&wrench);
+                }
             }
-            *t += col.dot(&wrench);
+            None => {
+                for (c, t) in tau.iter_mut().enumerate() {
+                    let col = j.column(c);
+                    if col.iter().all(|v| *v == 0.0) {
+                        continue;
+                    }
+                    *t += col.dot(&wrench);
+                }
+            }
         }
         self.out = LegOutput {
             error: err,
@@ -318,6 +422,7 @@ impl CartesianImpedance {
             wrench,
             twist: *twist,
         };
+        probe.mark(Stage::LegWrench);
         Ok(())
     }
 }
@@ -424,6 +529,108 @@ mod tests {
             "{} vs {}",
             tau[2],
             -d * 0.2
+        );
+    }
+
+    #[test]
+    fn fast_solvers_equal_the_reference_solvers_and_compact_equals_full() {
+        // a coupled 4-joint leg in a 7-DOF system, moving and off its reference
+        let nv = 7;
+        let mut j = Matrix6xX::zeros(nv);
+        let dofs = [2usize, 3, 5, 6];
+        for (k, &d) in dofs.iter().enumerate() {
+            for r in 0..6 {
+                j[(r, d)] =
+                    (((r * 5 + k * 3) % 7) as f64 - 3.0) * 0.1 + if r == k { 0.5 } else { 0.0 };
+            }
+        }
+        let a = DMatrix::from_fn(nv, nv, |r, c| ((r * 3 + c * 5) % 4) as f64 * 0.1);
+        let m = &a * a.transpose() + DMatrix::identity(nv, nv) * 2.0;
+        let mut s = MassSolver::new(nv);
+        s.factorize(&m).unwrap();
+        let gains = ImpedanceGains {
+            stiffness: Vector6::new(9000.0, 7000.0, 3000.0, 900.0, 700.0, 300.0),
+            damping_ratio: Vector6::repeat(0.7),
+        };
+        let p = Vector3::new(0.1, -0.05, -0.55);
+        let r = Matrix3::identity();
+        let jd = Vector6::new(0.1, 0.0, -0.2, 0.0, 0.05, 0.0);
+        let reference = LegReference {
+            position: Vector3::new(0.12, -0.04, -0.5),
+            ..Default::default()
+        };
+        let qd = DVector::from_fn(nv, |i, _| 0.1 * i as f64 - 0.2);
+        let cq = DVector::from_fn(nv, |i, _| 0.5 - 0.1 * i as f64);
+        let kin = LegKinematics {
+            position: &p,
+            rotation: &r,
+            jacobian: &j,
+            jdot_qdot: &jd,
+        };
+        let mut slow = CartesianImpedance::new(nv, gains, Regularisation::default());
+        slow.set_reference_solvers(true);
+        let mut fast = CartesianImpedance::new(nv, gains, Regularisation::default());
+        for _ in 0..3 {
+            let mut t0 = DVector::zeros(nv);
+            let mut t1 = DVector::zeros(nv);
+            slow.compute(&kin, &reference, &s, &qd, &cq, &mut t0)
+                .unwrap();
+            fast.compute(&kin, &reference, &s, &qd, &cq, &mut t1)
+                .unwrap();
+            assert!((&t0 - &t1).norm() <= 1e-12 * t0.norm(), "{t0} vs {t1}");
+            assert!(
+                (slow.output().damping - fast.output().damping).norm()
+                    <= 1e-12 * slow.output().damping.norm()
+            );
+        }
+        // the compact form (chain columns only) gives the same torque
+        let mut jc = Matrix6xX::zeros(dofs.len());
+        for (k, &d) in dofs.iter().enumerate() {
+            jc.set_column(k, &j.column(d));
+        }
+        let mut minv_jt = DMatrix::from_fn(nv, 6, |r, c| j[(c, r)]);
+        s.solve_mut(&mut minv_jt).unwrap();
+        let mut l = Matrix6::zeros();
+        l.gemm(1.0, &j, &minv_jt, 0.0);
+        let mut jminv_c = Vector6::zeros();
+        jminv_c.gemv_tr(1.0, &minv_jt, &cq, 0.0);
+        let mut twist = Vector6::zeros();
+        twist.gemv(1.0, &j, &qd, 0.0);
+        let kc = LegKinematics {
+            jacobian: &jc,
+            ..kin
+        };
+        let mut t_full = vec![0.0; nv];
+        let mut t_compact = vec![0.0; nv];
+        fast.compute_with(&kin, &reference, &l, &jminv_c, &twist, &mut t_full)
+            .unwrap();
+        fast.compute_compact_probe(
+            &kc,
+            &dofs,
+            &reference,
+            &l,
+            &jminv_c,
+            &twist,
+            &mut t_compact,
+            &mut NoProbe,
+        )
+        .unwrap();
+        for (a, b) in t_full.iter().zip(&t_compact) {
+            assert!((a - b).abs() <= 1e-12 * a.abs().max(1.0));
+        }
+        // a compact Jacobian whose width does not match its DOF list is refused
+        assert!(
+            fast.compute_compact_probe(
+                &kc,
+                &dofs[..3],
+                &reference,
+                &l,
+                &jminv_c,
+                &twist,
+                &mut t_compact,
+                &mut NoProbe
+            )
+            .is_err()
         );
     }
 }

@@ -14,6 +14,7 @@ pub mod bench;
 pub mod config;
 pub mod contact;
 pub mod damping;
+pub mod eigen;
 pub mod fault_injection;
 pub mod impedance;
 pub mod joint_impedance;
@@ -22,6 +23,7 @@ pub mod omnisteering;
 pub mod pose;
 pub mod regularised;
 pub mod smoothing;
+pub mod stage;
 #[cfg(feature = "model")]
 pub mod suspension;
 

@@ -19,7 +19,7 @@
 //! so steering does not load the hip through the yaw stiffness (the steering joint is not part
 //! of the leg task, so its rotation is not an error of it).
 
-use chiron_model::{Data, FrameId, Model};
+use chiron_model::{Data, FrameChain, FrameId, Model};
 use nalgebra::{DVector, Matrix6, Matrix6xX, UnitQuaternion, Vector3, Vector4, Vector6};
 
 use crate::ControlError;
@@ -31,6 +31,7 @@ use crate::joint_impedance::JointImpedance;
 use crate::limits::{JointBounds, JointLimitGuard};
 use crate::omnisteering::{Omnisteering, WheelGeometry};
 use crate::smoothing::FirstOrderFilter;
+use crate::stage::{NoProbe, Stage, StageProbe};
 
 /// Inputs of one cycle besides the model data (which must already be updated at `q`, `v`).
 #[derive(Clone, Copy, Debug)]
@@ -93,9 +94,15 @@ struct Leg {
     steer_axis: Vector3<f64>,
     steer_q0: f64,
     /// Actuated indices of the joints the leg task owns, chain order, and their child frames.
-    chain: Vec<(usize, FrameId)>,
+    owned_joints: Vec<(usize, FrameId)>,
     imp: CartesianImpedance,
     jac: Matrix6xX<f64>,
+    /// The DOFs moving the contact relative to the base (the non-zero Jacobian columns).
+    chain: FrameChain,
+    /// The relative Jacobian on `chain`'s columns only (6 × chain length).
+    jac_c: Matrix6xX<f64>,
+    /// Column of the steering joint in `jac_c`.
+    steer_k: Option<usize>,
     target_gains: ImpedanceGains,
     target_pos: Vector3<f64>,
     target_rot: UnitQuaternion<f64>,
@@ -115,7 +122,7 @@ pub struct SuspensionController {
     ref_filter: FirstOrderFilter,
     y: DVector<f64>,
     minv_c: DVector<f64>,
-    world_jac: Matrix6xX<f64>,
+    z_row: DVector<f64>,
     z_rows: nalgebra::DMatrix<f64>,
     contact: ContactEstimator,
     detector: ContactDetector,
@@ -238,15 +245,20 @@ impl SuspensionController {
                 None => None,
             };
             let gains = task.gains();
+            let chain = model.chain(base, contact);
+            let steer_k = steering_v.and_then(|sv| chain.dofs().iter().position(|&d| d == sv));
             legs.push(Leg {
                 contact,
                 steering_v,
                 steering_q,
                 steer_axis: Vector3::z(),
                 steer_q0: 0.0,
-                chain: Vec::new(),
+                owned_joints: Vec::new(),
                 imp: CartesianImpedance::new(nv, gains, reg),
                 jac: Matrix6xX::zeros(nv),
+                jac_c: Matrix6xX::zeros(chain.len()),
+                chain,
+                steer_k,
                 target_gains: gains,
                 target_pos: Vector3::zeros(),
                 target_rot: UnitQuaternion::identity(),
@@ -269,7 +281,7 @@ impl SuspensionController {
                 if jac.column(c).iter().any(|v| *v != 0.0) && Some(c) != leg.steering_v {
                     owned[c - 6] = true;
                     if let Some(j) = model.joints().iter().find(|j| j.idx_v == c) {
-                        leg.chain.push((c - 6, frame(model, &j.child_link)?));
+                        leg.owned_joints.push((c - 6, frame(model, &j.child_link)?));
                     }
                 }
             }
@@ -338,7 +350,7 @@ impl SuspensionController {
             ref_filter: FirstOrderFilter::new(cfg.file.reference_filter_rate, period),
             y: DVector::zeros(nv),
             minv_c: DVector::zeros(nv),
-            world_jac: Matrix6xX::zeros(nv),
+            z_row: DVector::zeros(nv),
             z_rows: nalgebra::DMatrix::zeros(4, nv),
             contact,
             detector: ContactDetector::new(cfg.file.contact),
@@ -398,8 +410,8 @@ impl SuspensionController {
             let mut first: Option<Vector3<f64>> = None;
             let mut prev = Vector3::zeros();
             let mut reach = 0.0;
-            let skip = if leg.chain.len() > 1 { 1 } else { 0 };
-            for (_, f) in leg.chain.iter().skip(skip) {
+            let skip = if leg.owned_joints.len() > 1 { 1 } else { 0 };
+            for (_, f) in leg.owned_joints.iter().skip(skip) {
                 let x = data.relative_pose(model, self.base, *f).translation;
                 if first.is_some() {
                     reach += (x - prev).norm();
@@ -669,6 +681,19 @@ impl SuspensionController {
         input: &CycleInput<'_>,
         tau: &mut [f64],
     ) -> Result<&Telemetry, ControlError> {
+        self.cycle_probed(model, data, input, tau, &mut NoProbe)
+    }
+
+    /// [`cycle`](Self::cycle) with a mark at the end of each [`Stage`] (for the stage
+    /// benchmark; `cycle` passes [`NoProbe`], whose marks compile to nothing).
+    pub fn cycle_probed<P: StageProbe>(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        input: &CycleInput<'_>,
+        tau: &mut [f64],
+        probe: &mut P,
+    ) -> Result<&Telemetry, ControlError> {
         if !self.started {
             return Err(ControlError::Model("cycle before start".into()));
         }
@@ -687,6 +712,7 @@ impl SuspensionController {
                 "mass matrix (not factorised)",
             ));
         }
+        probe.mark(Stage::Bias);
         // attitude (eq. 5.1–5.6)
         let mut contacts = [Vector3::zeros(); 4];
         for (i, leg) in self.legs.iter().enumerate() {
@@ -701,7 +727,7 @@ impl SuspensionController {
         for i in 0..4 {
             let e = self.telemetry.legs[i].pose_error[2];
             let in_zone = self.legs[i]
-                .chain
+                .owned_joints
                 .iter()
                 .any(|(a, _)| self.guard.active(*a));
             self.attitude
@@ -728,6 +754,7 @@ impl SuspensionController {
         }
         self.telemetry.attitude_frozen = self.attitude.frozen_axes();
         self.telemetry.attitude_ramping_out = self.attitude.ramping_out();
+        probe.mark(Stage::Attitude);
         // legs (eq. 3.20)
         self.y.fill(0.0);
         for (i, leg) in self.legs.iter_mut().enumerate() {
@@ -750,23 +777,25 @@ impl SuspensionController {
                 .try_slerp(&leg.target_rot, rf.alpha(), 1e-12)
                 .unwrap_or(leg.target_rot);
 
-            data.relative_jacobian(model, self.base, leg.contact, &mut leg.jac);
-            if let Some(sv) = leg.steering_v {
-                leg.jac.column_mut(sv).fill(0.0);
+            // the leg Jacobian on its chain's columns only (the other n_v − k are zero)
+            data.relative_jacobian_compact(model, &leg.chain, &mut leg.jac_c);
+            if let Some(k) = leg.steer_k {
+                leg.jac_c.column_mut(k).fill(0.0);
             }
             let mut l = Matrix6::zeros();
-            if !data.j_minv_jt(model, &leg.jac, &mut l) {
+            if !data.j_minv_jt_compact(model, &leg.chain, &leg.jac_c, &mut l) {
                 return Err(ControlError::NotPositiveDefinite(
                     "mass matrix (not factorised)",
                 ));
             }
             let mut jminv_c = Vector6::zeros();
-            jminv_c.gemv(1.0, &leg.jac, &self.minv_c, 0.0);
             let mut twist = Vector6::zeros();
-            for c in 6..nv {
-                let vc = input.v[c];
-                if vc != 0.0 {
-                    twist += leg.jac.column(c) * vc;
+            for (k, &d) in leg.chain.dofs().iter().enumerate() {
+                let col = leg.jac_c.column(k);
+                jminv_c += col * self.minv_c[d];
+                let vc = input.v[d];
+                if d >= 6 && vc != 0.0 {
+                    twist += col * vc;
                 }
             }
             let pose = data.relative_pose(model, self.base, leg.contact);
@@ -799,16 +828,19 @@ impl SuspensionController {
             let kin = LegKinematics {
                 position: &pose.translation,
                 rotation: &pose.rotation,
-                jacobian: &leg.jac,
+                jacobian: &leg.jac_c,
                 jdot_qdot: &jd,
             };
-            leg.imp.compute_with(
+            probe.mark(Stage::LegKinematics);
+            leg.imp.compute_compact_probe(
                 &kin,
+                leg.chain.dofs(),
                 &reference,
                 &l,
                 &jminv_c,
                 &twist,
                 self.y.as_mut_slice(),
+                probe,
             )?;
             let out = leg.imp.output();
             let t = &mut self.telemetry.legs[i];
@@ -822,9 +854,10 @@ impl SuspensionController {
         let g = data.gravity_forces();
         if self.contact_enabled {
             for (i, leg) in self.legs.iter().enumerate() {
-                data.frame_jacobian(model, leg.contact, &mut self.world_jac);
+                // the world-z row of the contact Jacobian (eq. 3.27 needs no other)
+                data.frame_jacobian_row(model, leg.contact, 2, self.z_row.as_mut_slice());
                 for c in 0..nv {
-                    self.z_rows[(i, c)] = self.world_jac[(2, c)];
+                    self.z_rows[(i, c)] = self.z_row[c];
                 }
             }
             let g_fb = Vector6::from_iterator(g.iter().take(6).copied());
@@ -851,6 +884,7 @@ impl SuspensionController {
             t.contact_fz = self.contact.forces()[i];
             t.in_contact = c;
         }
+        probe.mark(Stage::Contact);
         // omnisteering → joint references of steering and wheel joints
         let cmds = self
             .drive
@@ -883,6 +917,7 @@ impl SuspensionController {
             return Err(ControlError::NonFinite("joint torque"));
         }
         self.telemetry.cycles += 1;
+        probe.mark(Stage::Assembly);
         Ok(&self.telemetry)
     }
 }

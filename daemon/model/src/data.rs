@@ -15,6 +15,7 @@ use nalgebra::{
 };
 use thiserror::Error;
 
+use crate::chain::FrameChain;
 use crate::error::FactorizationError;
 use crate::model::{FrameId, JointKind, Model};
 use crate::spatial::{Force, Motion, Se3, SpatialInertia};
@@ -520,6 +521,34 @@ impl Data {
         }
     }
 
+    /// Row `row` (0–2 linear x, y, z; 3–5 angular) of [`Data::frame_jacobian`] into `out`
+    /// (length nv; every entry written): e.g. the world-z row of a contact Jacobian, which
+    /// is all the contact-force estimate needs (eq. 3.27), for the cost of one row.
+    /// Returns `false` (and leaves `out` unchanged) for `row > 5` or `out.len() != nv`.
+    pub fn frame_jacobian_row(
+        &self,
+        model: &Model,
+        frame: FrameId,
+        row: usize,
+        out: &mut [f64],
+    ) -> bool {
+        if row > 5 || out.len() != model.nv {
+            return false;
+        }
+        let f = &model.frames[frame.0];
+        let p = self.frame_pose(model, frame).translation;
+        out.fill(0.0);
+        for &d in &model.support[f.body] {
+            let s = &self.subspace[d];
+            out[d] = if row < 3 {
+                s.point_velocity(&p)[row]
+            } else {
+                s.ang[row - 3]
+            };
+        }
+        true
+    }
+
     /// A zeroed 6×nv matrix to pass to the Jacobian functions (allocates: call once).
     pub fn new_jacobian(model: &Model) -> Matrix6xX<f64> {
         Matrix6xX::zeros(model.nv)
@@ -597,6 +626,101 @@ impl Data {
             out.fixed_view_mut::<3, 1>(0, d).copy_from(&lin);
             out.fixed_view_mut::<3, 1>(3, d).copy_from(&ang);
         }
+    }
+
+    /// [`Data::relative_jacobian`] restricted to the DOFs of `chain` (from [`Model::chain`]):
+    /// column `k` of `out` (6 × `chain.len()`) is column `chain.dofs()[k]` of the full
+    /// 6×nv relative Jacobian of `chain.to_frame()` with respect to `chain.from_frame()`,
+    /// expressed in the latter — the same numbers, without the n_v − k zero columns.
+    /// Returns `false` (and leaves `out` unchanged) if `out` does not have `chain.len()`
+    /// columns.
+    pub fn relative_jacobian_compact(
+        &self,
+        model: &Model,
+        chain: &FrameChain,
+        out: &mut Matrix6xX<f64>,
+    ) -> bool {
+        if out.ncols() != chain.dofs.len() {
+            return false;
+        }
+        let ra_t = self.frame_pose(model, chain.a).rotation.transpose();
+        let pb = self.frame_pose(model, chain.b).translation;
+        for (k, (&d, &sign)) in chain.dofs.iter().zip(&chain.signs).enumerate() {
+            let s = &self.subspace[d];
+            let lin = ra_t * s.point_velocity(&pb) * sign;
+            let ang = ra_t * s.ang * sign;
+            out.fixed_view_mut::<3, 1>(0, k).copy_from(&lin);
+            out.fixed_view_mut::<3, 1>(3, k).copy_from(&ang);
+        }
+        true
+    }
+
+    /// [`Data::j_minv_jt`] for a compact Jacobian of `chain` (6 × `chain.len()`, columns in
+    /// `chain.dofs()` order, as [`Data::relative_jacobian_compact`] gives): `J M⁻¹ Jᵀ`, the
+    /// inverse of the operational-space inertia of eq. 3.11, as `Yᵀ D⁻¹ Y` with
+    /// `Y = L⁻ᵀ Jᵀ`. `Y` is non-zero only on the chain's DOFs and their ancestors, so the
+    /// work is that of the chain, not of n_v; the result is the one of the full product.
+    /// Returns `false` (and leaves `out` unchanged) if `M` is not factorised or `jac` does not
+    /// have `chain.len()` columns.
+    pub fn j_minv_jt_compact(
+        &mut self,
+        model: &Model,
+        chain: &FrameChain,
+        jac: &Matrix6xX<f64>,
+        out: &mut Matrix6<f64>,
+    ) -> bool {
+        let n = model.nv;
+        if !self.factorized || jac.ncols() != chain.dofs.len() {
+            return false;
+        }
+        // Y = Jᵀ on the closure, stored per closure member as 6 contiguous entries (the six
+        // Jacobian rows), so that each update below is one 6-wide operation.
+        let m = chain.closure.len();
+        let y = &mut self.scratch_v6.as_mut_slice()[..m * 6];
+        y.fill(0.0);
+        for (k, &lk) in chain.dof_local.iter().enumerate() {
+            for r in 0..6 {
+                y[lk * 6 + r] = jac[(r, k)];
+            }
+        }
+        let h = self.ltdl.as_slice();
+        // Y ← L⁻ᵀ Y: a DOF only feeds its ancestors, which the closure holds (descending)
+        for li in (0..m).rev() {
+            let mut yi = [0.0f64; 6];
+            yi.copy_from_slice(&y[li * 6..li * 6 + 6]);
+            if yi.iter().all(|v| *v == 0.0) {
+                continue;
+            }
+            for &(lj, off) in &chain.anc[chain.anc_start[li]..chain.anc_start[li + 1]] {
+                let l = h[off];
+                let yj = &mut y[lj * 6..lj * 6 + 6];
+                for r in 0..6 {
+                    yj[r] -= l * yi[r];
+                }
+            }
+        }
+        // out = Yᵀ D⁻¹ Y over the closure (symmetric: upper triangle, mirrored)
+        let mut acc = [[0.0f64; 6]; 6];
+        for (li, &k) in chain.closure.iter().enumerate() {
+            let dinv = 1.0 / h[k * n + k];
+            let yk = &y[li * 6..li * 6 + 6];
+            for r in 0..6 {
+                let yr = yk[r] * dinv;
+                if yr == 0.0 {
+                    continue;
+                }
+                for c in r..6 {
+                    acc[r][c] += yr * yk[c];
+                }
+            }
+        }
+        for r in 0..6 {
+            for c in r..6 {
+                out[(r, c)] = acc[r][c];
+                out[(c, r)] = acc[r][c];
+            }
+        }
+        true
     }
 
     /// Relative twist of frame `b` with respect to frame `a`, in `a`:
