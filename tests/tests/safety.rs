@@ -344,6 +344,15 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
             (max_step, step_joint) = (s2, j2);
         }
     }
+    let x_at = |t: f64| {
+        rows.iter()
+            .find(|r| r["time_s"] >= t - 1e-9)
+            .map(|r| r["base_x"])
+            .unwrap_or(f64::NAN)
+    };
+    let v_before = (x_at(T_FAULT) - x_at(T_FAULT - 0.2)) / 0.2;
+    let v_end = (x_at(T_AFTER) - x_at(T_AFTER - 0.2)) / 0.2;
+    let drive = format!("v {v_before:.3} → {v_end:.3} m/s");
     rows.clear();
     // what runs afterwards: nothing but an autostart plugin on a new epoch (or a new daemon)
     let running: Vec<String> = st["plugins"]
@@ -370,7 +379,7 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
     let dz = z_after - z_before;
     let ok = dz.abs() <= 0.03 && max_step <= TORQUE_RATE * PERIOD + 1e-6 && !plugin_after;
     eprintln!(
-        "{tag}: dz {dz:+.4} m (before {z_before:.4}), max step {max_step:.2} N·m ({step_joint}), after {after}"
+        "{tag}: dz {dz:+.4} m (before {z_before:.4}), max step {max_step:.2} N·m ({step_joint}), {drive}, after {after}"
     );
     CellResult {
         dz,
