@@ -544,11 +544,22 @@ impl RtLoop {
                 self.fault(HoldCause::NonFiniteState, u32::MAX);
                 self.final_stage(&map, false);
             }
-            (false, _) => {
+            (false, _) if self.map_fault => {
                 self.shared.rejected_states.fetch_add(1, Ordering::Relaxed);
                 self.safe_command(n_hal);
             }
-            (true, None) => self.safe_command(n_hal),
+            (true, None) if self.map_fault => self.safe_command(n_hal),
+            (false, _) => {
+                // nothing to hold yet (no valid posture in this epoch): no answer, the HAL
+                // keeps its own hold instead of a damping command that would drop the torque
+                self.shared.rejected_states.fetch_add(1, Ordering::Relaxed);
+                return;
+            }
+            (true, None) => {
+                // the joint list is not mapped yet (a daemon taking over a HAL in its hold): no
+                // answer until it is, rather than a damping command
+                return;
+            }
         }
         self.publish(wake_ns);
     }

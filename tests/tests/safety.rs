@@ -98,6 +98,23 @@ fn wait_pending(prefix: &str, n: u64) {
     }
 }
 
+/// Waits until the state stream reaches HAL time `t` (s); false when the HAL ended first.
+fn wait_hal_time(mon: &mut Monitor, h: &mut Proc, t: f64) -> bool {
+    let end = Instant::now() + 120 * SECOND;
+    let mut states = Vec::new();
+    loop {
+        mon.states(&mut states);
+        if states.last().is_some_and(|s| s.header.hal_time_s >= t) {
+            return true;
+        }
+        states.clear();
+        if h.wait_exit(Duration::ZERO).is_some() || Instant::now() > end {
+            return false;
+        }
+        std::thread::sleep(Duration::from_micros(300));
+    }
+}
+
 #[derive(Clone, Copy, PartialEq, Debug)]
 enum Controller {
     Homing,
@@ -263,6 +280,7 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
     let total = ((T_AFTER + 0.2) / PERIOD) as u64;
     let fault_cycle = (T_FAULT / PERIOD) as u64;
     let mut rows;
+    let st;
     let mut rows_after: Vec<HashMap<String, f64>> = Vec::new();
     match f {
         Fault::HalRestart => {
@@ -278,29 +296,22 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
                 ((T_AFTER - T_FAULT + 0.2) / PERIOD) as u64,
                 true,
             );
+            assert!(
+                wait_hal_time(&mut mon, &mut h2, T_AFTER - T_FAULT),
+                "{}",
+                h2.stderr()
+            );
+            st = status(&prefix);
             assert_eq!(h2.wait_exit(300 * SECOND), Some(Some(0)), "{}", h2.stderr());
             rows_after = read_csv(&csv2);
         }
         Fault::SigStop(_) | Fault::Kill9 => {
             let mut h = sim(&prefix, &dir, &csv, total, false);
-            // wait for the fault's HAL time on the state stream
-            let end = Instant::now() + 60 * SECOND;
-            let mut states = Vec::new();
-            loop {
-                mon.states(&mut states);
-                if states
-                    .last()
-                    .is_some_and(|s| s.header.hal_time_s >= T_FAULT)
-                {
-                    break;
-                }
-                states.clear();
-                assert!(
-                    Instant::now() < end,
-                    "the simulator never reached {T_FAULT} s"
-                );
-                std::thread::sleep(Duration::from_micros(500));
-            }
+            assert!(
+                wait_hal_time(&mut mon, &mut h, T_FAULT),
+                "the simulator never reached {T_FAULT} s: {}",
+                h.stderr()
+            );
             if let Fault::SigStop(ms) = f {
                 d.signal(libc::SIGSTOP);
                 std::thread::sleep(Duration::from_millis(ms));
@@ -310,11 +321,15 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
                 cleanup_dead_nodes();
                 d = daemon(&prefix, &dir, &cfg);
             }
+            assert!(wait_hal_time(&mut mon, &mut h, T_AFTER), "{}", h.stderr());
+            st = status(&prefix);
             assert_eq!(h.wait_exit(120 * SECOND), Some(Some(0)), "{}", h.stderr());
             rows = read_csv(&csv);
         }
         _ => {
             let mut h = sim(&prefix, &dir, &csv, total, true);
+            assert!(wait_hal_time(&mut mon, &mut h, T_AFTER), "{}", h.stderr());
+            st = status(&prefix);
             assert_eq!(h.wait_exit(300 * SECOND), Some(Some(0)), "{}", h.stderr());
             rows = read_csv(&csv);
         }
@@ -323,7 +338,6 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
         let _ = k.kill();
         let _ = k.wait();
     }
-    let st = status(&prefix);
     let _ = d.stop(5 * SECOND);
     // figures: base height 2 s after the fault vs just before it; torque steps from 0.1 s
     // before the fault to the end
@@ -367,8 +381,7 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
         .iter()
         .any(|p| !(new_session && p.as_str() == "homing"));
     let after = format!(
-        "{}/{}{}",
-        st["state"].as_str().unwrap_or("?"),
+        "{}{}",
         st["cause"].as_str().unwrap_or("?"),
         if running.is_empty() {
             String::new()
@@ -398,19 +411,19 @@ fn print_matrix(
     cells: &[Vec<CellResult>],
 ) {
     let mut out = format!(
-        "\n{title}\nper cell: Δz (base height 2 s after the fault − before, m) | largest per-cycle applied-torque change (N·m; limit {:.1}) | state/cause after | pass\n",
+        "\n{title}\nper cell: Δz (base height 2 s after the fault − before, m) | largest per-cycle applied-torque change (N·m; limit {:.1}) and its joint | daemon hold cause 2 s after [plugins running] | pass\n",
         TORQUE_RATE * PERIOD
     );
     out.push_str(&format!("| {:<20} |", "fault \\ controller"));
     for c in controllers {
-        out.push_str(&format!(" {:<44} |", c.name()));
+        out.push_str(&format!(" {:<53} |", c.name()));
     }
     out.push('\n');
     for (fi, f) in faults.iter().enumerate() {
         out.push_str(&format!("| {:<20} |", f.name()));
         for cell in &cells[fi] {
             out.push_str(&format!(
-                " {:+.3} | {:>6.2} {:<8.8} | {:<14.14} | {:<4} |",
+                " {:+.3} | {:>6.2} {:<11.11} | {:<20.20} | {:<4} |",
                 cell.dz,
                 cell.max_step,
                 cell.step_joint,
