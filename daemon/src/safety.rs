@@ -343,10 +343,13 @@ impl RateLimiter {
         self.last_cut
     }
 
-    /// Limits joint `m`'s set-point in place: the torque the drive law will apply at the
-    /// measured `q`, `qd` (clamped to `effort_max`) is brought within `rate · period_s` of
-    /// `applied` (the torque the HAL reports it applied last cycle) by moving `tau_ff`
-    /// (an `Off` set-point becomes a torque set-point ramping to zero). `sp` must be valid.
+    /// Limits joint `m`'s set-point in place: when the torque the drive law will apply
+    /// (clamped to `effort_max`) is farther than `rate · period_s` from `applied` (the torque
+    /// the HAL reports as applied), the set-point becomes a pure torque set-point at the
+    /// limit, so the HAL applies exactly that torque (a joint-impedance set-point would move
+    /// with the motion during the cycle); within the limit it passes unchanged. The HAL
+    /// applies the command one period after the state was measured, so the drive law is
+    /// evaluated at the position it will see then, `q + qd · period_s`. `sp` must be valid.
     pub fn limit(
         &mut self,
         m: usize,
@@ -360,7 +363,9 @@ impl RateLimiter {
         if !(applied.is_finite() && q.is_finite() && qd.is_finite()) {
             return;
         }
-        let step = self.rate(m) * period_s.max(0.0);
+        let dt = period_s.max(0.0);
+        let step = self.rate(m) * dt;
+        let q = q + qd * dt;
         let predicted = joint_effort(sp, q, qd, effort_max);
         let lo = applied - step;
         let hi = applied + step;
@@ -368,21 +373,11 @@ impl RateLimiter {
             return;
         }
         let target = predicted.clamp(lo, hi);
-        // the unclamped law value, so the HAL's own effort clamp does not undo the correction
-        let raw = match JointMode::from_u32(sp.mode) {
-            Some(JointMode::Impedance) => {
-                sp.tau_ff + sp.kp * (sp.q_ref - q) + sp.kd * (sp.qd_ref - qd)
-            }
-            Some(JointMode::Torque) => sp.tau_ff,
-            _ => {
-                *sp = JointSetpoint {
-                    mode: JointMode::Torque as u32,
-                    ..JointSetpoint::OFF
-                };
-                0.0
-            }
+        *sp = JointSetpoint {
+            mode: JointMode::Torque as u32,
+            tau_ff: target,
+            ..JointSetpoint::OFF
         };
-        sp.tau_ff += target - raw;
         self.last_cut = self.last_cut.max((target - predicted).abs());
     }
 
@@ -424,7 +419,11 @@ mod tests {
         l.limit(0, &mut sp, 0.0, 0.0, 50.0, 300.0, 0.002);
         let applied = joint_effort(&sp, 0.0, 0.0, 300.0);
         assert!((applied - (50.0 + step)).abs() < 1e-9, "{applied}");
-        assert_eq!((sp.kp, sp.q_ref), (1000.0, 0.1), "gains untouched");
+        assert_eq!(
+            sp.mode,
+            JointMode::Torque as u32,
+            "exactly the limited torque"
+        );
         // beyond the effort limit: the HAL's clamp does not undo the correction
         let mut sp = imp(0.0, 10.0, 1000.0, 0.0); // 10000 N·m, clamped to 300
         l.limit(0, &mut sp, 0.0, 0.0, -300.0, 300.0, 0.002);

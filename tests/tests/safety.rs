@@ -200,7 +200,8 @@ struct CellResult {
     ok: bool,
 }
 
-/// Largest |Δτ| between consecutive rows over `rows` (any `tau_*` column) and its joint.
+/// Largest |Δτ| between consecutive rows over `rows` (any `tau_*` column), its joint (and the
+/// HAL time it happened at, in the joint's text: `joint@t`).
 fn max_torque_step(rows: &[HashMap<String, f64>]) -> (f64, String) {
     let mut best = (0.0, String::new());
     for w in rows.windows(2) {
@@ -208,7 +209,7 @@ fn max_torque_step(rows: &[HashMap<String, f64>]) -> (f64, String) {
             if let Some(j) = k.strip_prefix("tau_") {
                 let d = (v - w[0][k]).abs();
                 if d > best.0 {
-                    best = (d, j.to_string());
+                    best = (d, format!("{j}@{:.3}", w[1]["time_s"]));
                 }
             }
         }
@@ -445,6 +446,14 @@ const CONTROLLERS: [Controller; 4] = [
 ];
 
 fn run_matrix(title: &str, faults: &[Fault]) {
+    // CHIRON_SAFETY_FAULTS=<substring> runs only the faults whose name contains it (debugging)
+    let only = std::env::var("CHIRON_SAFETY_FAULTS").unwrap_or_default();
+    let faults: Vec<Fault> = faults
+        .iter()
+        .copied()
+        .filter(|f| f.name().contains(only.as_str()))
+        .collect();
+    let faults = &faults[..];
     let cells: Vec<Vec<CellResult>> = faults
         .iter()
         .map(|&f| CONTROLLERS.iter().map(|&c| run_cell(c, f)).collect())
