@@ -27,3 +27,12 @@ watchdog:
   wait: event              # event | spin_then_wait
   spin_margin_us: 150
   safe_damping: 20.0       # N·m·s/rad, damping of the daemon's safe commands
+
+safety:
+  torque_rate: 5000.0      # N·m/s: largest change of any joint's applied torque (final command)
+  torque_rate_joints: {}   # joint name -> N·m/s, overrides
+  hold_ramp_s: 0.3         # daemon hold: blend from the applied torque, s
+  wheel_deceleration: 4.0  # daemon hold: wheels come to rest at this rate, rad/s²
+  weight_support: true     # daemon hold: gravity + contact-force feed-forward (false: gravity only)
+  stall_cycles: 8          # states missed in a row: the daemon stalled, the HAL held -> daemon hold
+  rt_stall_s: 1.0          # RT thread silent this long -> fault, no WATCHDOG=1, exit code 2

@@ -345,11 +345,14 @@ impl RateLimiter {
 
     /// Limits joint `m`'s set-point in place: when the torque the drive law will apply
     /// (clamped to `effort_max`) is farther than `rate · period_s` from `applied` (the torque
-    /// the HAL reports as applied), the set-point becomes a pure torque set-point at the
-    /// limit, so the HAL applies exactly that torque (a joint-impedance set-point would move
-    /// with the motion during the cycle); within the limit it passes unchanged. The HAL
+    /// the HAL reports as applied), `tau_ff` moves so that it is at the limit; gains and
+    /// references stay, so the HAL's own joint impedance keeps acting on the motion (a pure
+    /// torque set-point would put this limiter inside a stiff joint-impedance loop and make it
+    /// limit-cycle). An `Off` set-point becomes a torque set-point ramping to zero. The HAL
     /// applies the command one period after the state was measured, so the drive law is
-    /// evaluated at the position it will see then, `q + qd · period_s`. `sp` must be valid.
+    /// evaluated at the position it will see then, `q + qd · period_s`. The motion during the
+    /// cycle beyond that prediction still moves an impedance joint's torque (by its
+    /// stiffness times the unpredicted displacement). `sp` must be valid.
     pub fn limit(
         &mut self,
         m: usize,
@@ -373,11 +376,21 @@ impl RateLimiter {
             return;
         }
         let target = predicted.clamp(lo, hi);
-        *sp = JointSetpoint {
-            mode: JointMode::Torque as u32,
-            tau_ff: target,
-            ..JointSetpoint::OFF
+        // the unclamped law value, so the HAL's own effort clamp does not undo the correction
+        let raw = match JointMode::from_u32(sp.mode) {
+            Some(JointMode::Impedance) => {
+                sp.tau_ff + sp.kp * (sp.q_ref - q) + sp.kd * (sp.qd_ref - qd)
+            }
+            Some(JointMode::Torque) => sp.tau_ff,
+            _ => {
+                *sp = JointSetpoint {
+                    mode: JointMode::Torque as u32,
+                    ..JointSetpoint::OFF
+                };
+                0.0
+            }
         };
+        sp.tau_ff += target - raw;
         self.last_cut = self.last_cut.max((target - predicted).abs());
     }
 
@@ -419,11 +432,7 @@ mod tests {
         l.limit(0, &mut sp, 0.0, 0.0, 50.0, 300.0, 0.002);
         let applied = joint_effort(&sp, 0.0, 0.0, 300.0);
         assert!((applied - (50.0 + step)).abs() < 1e-9, "{applied}");
-        assert_eq!(
-            sp.mode,
-            JointMode::Torque as u32,
-            "exactly the limited torque"
-        );
+        assert_eq!((sp.kp, sp.q_ref), (1000.0, 0.1), "gains untouched");
         // beyond the effort limit: the HAL's clamp does not undo the correction
         let mut sp = imp(0.0, 10.0, 1000.0, 0.0); // 10000 N·m, clamped to 300
         l.limit(0, &mut sp, 0.0, 0.0, -300.0, 300.0, 0.002);

@@ -99,13 +99,27 @@ fn plugins_start_stop_and_switch_while_the_loop_runs() {
     mon.wait_daemon("impedance stopped, homing holds", 5 * SECOND, |s| {
         s.plugins[1].state == 0 && s.plugins[0].state == 1
     });
-    let c = mon.latest_command().expect("commands flow");
-    assert!(
-        c.joints[..c.header.joint_count as usize]
+    // homing's joint impedance is back on every joint (its feed-forward carries the
+    // torque-rate limiter's ramp from impedance_control's torques meanwhile: at 5000 N·m/s a
+    // few hundred N·m take well under a second).
+    let end = std::time::Instant::now() + 2 * SECOND;
+    loop {
+        let c = mon.latest_command().expect("commands flow");
+        if c.joints[..c.header.joint_count as usize]
             .iter()
-            .all(|sp| sp.mode == JointMode::Impedance as u32),
-        "homing's joint impedance is back"
-    );
+            .all(|sp| sp.mode == JointMode::Impedance as u32)
+        {
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < end,
+            "homing's joint impedance is not back after 2 s: {:?}",
+            c.joints[..c.header.joint_count as usize]
+                .iter()
+                .map(|sp| (sp.mode, sp.tau_ff))
+                .collect::<Vec<_>>()
+        );
+    }
 
     // Switch back and forth.
     assert_eq!(ctl(&prefix, &["start", "impedance_control"]).0, 0);
