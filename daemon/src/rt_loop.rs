@@ -962,7 +962,8 @@ impl RtLoop {
             *sp = safe;
         }
         let period_s = self.period_ns as f64 * 1e-9;
-        self.limiter.begin_cycle();
+        self.limiter
+            .begin_cycle(HalMode::from_u32(self.state.header.hal_mode) == HalMode::Normal);
         for m in 0..map.count {
             let info = &self.robot.joints[m];
             let mut sp = self.out[m];

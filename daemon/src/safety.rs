@@ -320,6 +320,8 @@ impl DaemonHold {
 /// The per-joint torque-rate limit on the final command.
 pub struct RateLimiter {
     rate: [f64; MAX_JOINTS],
+    /// Fraction of the rate this cycle may use (see [`RateLimiter::begin_cycle`]).
+    scale: f64,
     /// Largest |predicted − applied| cut in the last cycle, N·m (for status and tests).
     last_cut: f64,
 }
@@ -329,6 +331,7 @@ impl RateLimiter {
     pub fn new(settings: &SafetySettings) -> Self {
         RateLimiter {
             rate: settings.torque_rate,
+            scale: 1.0,
             last_cut: 0.0,
         }
     }
@@ -367,7 +370,7 @@ impl RateLimiter {
             return;
         }
         let dt = period_s.max(0.0);
-        let step = self.rate(m) * dt;
+        let step = self.rate(m) * dt * self.scale;
         let q = q + qd * dt;
         let predicted = joint_effort(sp, q, qd, effort_max);
         let lo = applied - step;
@@ -394,9 +397,14 @@ impl RateLimiter {
         self.last_cut = self.last_cut.max((target - predicted).abs());
     }
 
-    /// Starts a new cycle's bookkeeping.
-    pub fn begin_cycle(&mut self) {
+    /// Starts a new cycle's bookkeeping. `hal_applies_commands`: the HAL reported its normal
+    /// mode (it applied our last command). Otherwise (its own hold, or our last command came
+    /// late) the torque it applies next may still be its own, which moves on its own by up to
+    /// a cycle's change: this cycle uses half the rate, so that a command that takes effect a
+    /// cycle late still stays within the rate.
+    pub fn begin_cycle(&mut self, hal_applies_commands: bool) {
         self.last_cut = 0.0;
+        self.scale = if hal_applies_commands { 1.0 } else { 0.5 };
     }
 }
 

@@ -502,15 +502,26 @@ fn fault_matrix_lockstep() {
 }
 
 #[test]
-fn fault_matrix_real_time_daemon_stalls_and_kill() {
+fn fault_matrix_real_time_daemon_stalls() {
     run_matrix(
-        "fault matrix (real time)",
+        "fault matrix (real time: daemon SIGSTOP, then SIGCONT)",
         &[
             Fault::SigStop(20),
             Fault::SigStop(200),
             Fault::SigStop(2000),
-            Fault::Kill9,
         ],
+    );
+}
+
+/// Known to fail in the omnisteering cell (see the branch's report): the restarted daemon's
+/// homing takes over a robot that the HAL's hold has just braked from 0.5 m/s, and the HAL's
+/// joint impedance acting on that motion moves a knee's applied torque by ~11.5 N·m in one
+/// cycle, above the 10 N·m the rate allows (the daemon's own command step stays within it).
+#[test]
+fn fault_matrix_real_time_daemon_kill_and_restart() {
+    run_matrix(
+        "fault matrix (real time: daemon kill -9, restarted at once)",
+        &[Fault::Kill9],
     );
 }
 
