@@ -420,9 +420,11 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
             let c = HoldCause::from_u32(cause);
             if c.is_fault() {
                 let joint = shared.hold_joint.load(Ordering::Relaxed) as usize;
-                let joint = (c == HoldCause::JointFault || c == HoldCause::JointStale)
-                    .then(|| format!(" (HAL joint #{joint})"))
-                    .unwrap_or_default();
+                let joint = if c == HoldCause::JointFault || c == HoldCause::JointStale {
+                    format!(" (HAL joint #{joint})")
+                } else {
+                    String::new()
+                };
                 tracing::warn!(
                     "daemon hold: {}{joint}; every plugin stopped, the robot held at its posture until `chironctl start` or `chironctl reset`",
                     c.as_str()

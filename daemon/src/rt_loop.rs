@@ -962,8 +962,10 @@ impl RtLoop {
             *sp = safe;
         }
         let period_s = self.period_ns as f64 * 1e-9;
-        self.limiter
-            .begin_cycle(HalMode::from_u32(self.state.header.hal_mode) == HalMode::Normal);
+        self.limiter.begin_cycle(
+            period_s,
+            HalMode::from_u32(self.state.header.hal_mode) == HalMode::Normal,
+        );
         for m in 0..map.count {
             let info = &self.robot.joints[m];
             let mut sp = self.out[m];
@@ -988,7 +990,6 @@ impl RtLoop {
                 self.qd[m],
                 self.applied[m],
                 info.effort_max,
-                period_s,
             );
             if !sp.is_valid() {
                 sp = safe;

@@ -209,11 +209,11 @@ impl DaemonHold {
             0.0
         };
         self.elapsed_s = 0.0;
-        for m in 0..n {
+        for (m, &a) in applied.iter().enumerate().take(n) {
             self.q_hold[m] = input.q[m];
-            self.tau_entry[m] = applied[m];
+            self.tau_entry[m] = a;
             self.wheel_v[m] = input.qd[m];
-            self.tau_ff[m] = applied[m];
+            self.tau_ff[m] = a;
         }
         self.model_ff_ok = match dynamics {
             Some(d) => self.model_feed_forward_at(d, n),
@@ -322,6 +322,8 @@ pub struct RateLimiter {
     rate: [f64; MAX_JOINTS],
     /// Fraction of the rate this cycle may use (see [`RateLimiter::begin_cycle`]).
     scale: f64,
+    /// This cycle's period, s.
+    period_s: f64,
     /// Largest |predicted − applied| cut in the last cycle, N·m (for status and tests).
     last_cut: f64,
 }
@@ -332,6 +334,7 @@ impl RateLimiter {
         RateLimiter {
             rate: settings.torque_rate,
             scale: 1.0,
+            period_s: 0.0,
             last_cut: 0.0,
         }
     }
@@ -347,7 +350,8 @@ impl RateLimiter {
     }
 
     /// Limits joint `m`'s set-point in place: when the torque the drive law will apply
-    /// (clamped to `effort_max`) is farther than `rate · period_s` from `applied` (the torque
+    /// (clamped to `effort_max`) is farther than `rate · period` (the period given to
+    /// [`RateLimiter::begin_cycle`]) from `applied` (the torque
     /// the HAL reports as applied), `tau_ff` moves so that it is at the limit; gains and
     /// references stay, so the HAL's own joint impedance keeps acting on the motion (a pure
     /// torque set-point would put this limiter inside a stiff joint-impedance loop and make it
@@ -364,12 +368,11 @@ impl RateLimiter {
         qd: f64,
         applied: f64,
         effort_max: f64,
-        period_s: f64,
     ) {
         if !(applied.is_finite() && q.is_finite() && qd.is_finite()) {
             return;
         }
-        let dt = period_s.max(0.0);
+        let dt = self.period_s;
         let step = self.rate(m) * dt * self.scale;
         let q = q + qd * dt;
         let predicted = joint_effort(sp, q, qd, effort_max);
@@ -397,13 +400,18 @@ impl RateLimiter {
         self.last_cut = self.last_cut.max((target - predicted).abs());
     }
 
-    /// Starts a new cycle's bookkeeping. `hal_applies_commands`: the HAL reported its normal
+    /// Starts a new cycle of `period_s` seconds. `hal_applies_commands`: the HAL reported its normal
     /// mode (it applied our last command). Otherwise (its own hold, or our last command came
     /// late) the torque it applies next may still be its own, which moves on its own by up to
     /// a cycle's change: this cycle uses half the rate, so that a command that takes effect a
     /// cycle late still stays within the rate.
-    pub fn begin_cycle(&mut self, hal_applies_commands: bool) {
+    pub fn begin_cycle(&mut self, period_s: f64, hal_applies_commands: bool) {
         self.last_cut = 0.0;
+        self.period_s = if period_s.is_finite() && period_s > 0.0 {
+            period_s
+        } else {
+            0.0
+        };
         self.scale = if hal_applies_commands { 1.0 } else { 0.5 };
     }
 }
@@ -426,6 +434,7 @@ mod tests {
     #[test]
     fn the_limiter_moves_the_applied_torque_by_at_most_rate_times_period() {
         let mut l = RateLimiter::new(&SafetySettings::defaults());
+        l.begin_cycle(0.002, true);
         let step = DEFAULT_TORQUE_RATE * 0.002;
         // a torque command 100 N·m away from what the HAL applied
         let mut sp = JointSetpoint {
@@ -433,29 +442,38 @@ mod tests {
             tau_ff: 100.0,
             ..JointSetpoint::OFF
         };
-        l.limit(0, &mut sp, 0.0, 0.0, 0.0, 300.0, 0.002);
+        l.limit(0, &mut sp, 0.0, 0.0, 0.0, 300.0);
         assert!((sp.tau_ff - step).abs() < 1e-12, "{}", sp.tau_ff);
         // an impedance set-point: the predicted drive torque is what is limited
         let mut sp = imp(0.0, 0.1, 1000.0, 10.0); // predicts 100 N·m at q = 0
-        l.limit(0, &mut sp, 0.0, 0.0, 50.0, 300.0, 0.002);
+        l.limit(0, &mut sp, 0.0, 0.0, 50.0, 300.0);
         let applied = joint_effort(&sp, 0.0, 0.0, 300.0);
         assert!((applied - (50.0 + step)).abs() < 1e-9, "{applied}");
         assert_eq!((sp.kp, sp.q_ref), (1000.0, 0.1), "gains untouched");
         // beyond the effort limit: the HAL's clamp does not undo the correction
         let mut sp = imp(0.0, 10.0, 1000.0, 0.0); // 10000 N·m, clamped to 300
-        l.limit(0, &mut sp, 0.0, 0.0, -300.0, 300.0, 0.002);
+        l.limit(0, &mut sp, 0.0, 0.0, -300.0, 300.0);
         let applied = joint_effort(&sp, 0.0, 0.0, 300.0);
         assert!((applied - (-300.0 + step)).abs() < 1e-9, "{applied}");
         // an `Off` set-point ramps down instead of dropping to zero
         let mut sp = JointSetpoint::OFF;
-        l.limit(0, &mut sp, 0.0, 0.0, 80.0, 300.0, 0.002);
+        l.limit(0, &mut sp, 0.0, 0.0, 80.0, 300.0);
         assert_eq!(sp.mode, JointMode::Torque as u32);
         assert!((sp.tau_ff - (80.0 - step)).abs() < 1e-12);
         // within the rate: untouched
         let mut sp = imp(1.0, 0.0, 10.0, 1.0);
         let before = sp;
-        l.limit(0, &mut sp, 0.0, 0.0, 0.0, 300.0, 0.002);
+        l.limit(0, &mut sp, 0.0, 0.0, 0.0, 300.0);
         assert_eq!(sp.tau_ff, before.tau_ff);
+        // the HAL did not apply our last command: half the rate this cycle
+        l.begin_cycle(0.002, false);
+        let mut sp = JointSetpoint {
+            mode: JointMode::Torque as u32,
+            tau_ff: 100.0,
+            ..JointSetpoint::OFF
+        };
+        l.limit(0, &mut sp, 0.0, 0.0, 0.0, 300.0);
+        assert!((sp.tau_ff - step / 2.0).abs() < 1e-12, "{}", sp.tau_ff);
     }
 
     #[test]

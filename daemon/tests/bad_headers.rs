@@ -1,0 +1,146 @@
+//! Hostile state headers never panic the RT loop: a NaN HAL time is a non-finite state (the
+//! daemon holds), and counters and stamps near `u64::MAX` (sequence, stamp, deadline, period)
+//! are handled with saturating arithmetic. The real RT loop over real iceoryx2 ports, driven
+//! by a HAL written here.
+
+use chiron_daemon::config::DaemonConfig;
+use chiron_daemon::daemon::build_plugins;
+use chiron_daemon::ports::RtPorts;
+use chiron_daemon::robot::RobotDescription;
+use chiron_daemon::rt_loop::{LoopConfig, RtChannels, RtLoop};
+use chiron_daemon::shared::Shared;
+use chiron_hal::clock::monotonic_ns;
+use chiron_hal::ports::HalPorts;
+use chiron_ipc_types::{
+    HoldCause, JointList, JointMode, RobotState, SCHEMA_VERSION, ServiceNames, StateHeader, Zeroed,
+    encode_name, state_flags,
+};
+use std::sync::Arc;
+
+#[test]
+fn nan_hal_time_and_counters_near_u64_max_are_handled() {
+    let prefix = format!("chiron_test_badheaders_{}", std::process::id());
+    let names = ServiceNames::new(&prefix);
+    let cfg = DaemonConfig::parse(
+        "plugins:\n  homing: {type: homing, autostart: true}\n",
+        "test.yaml",
+    )
+    .unwrap();
+    let robot = RobotDescription::load(&cfg).unwrap();
+    let plugins = build_plugins(&cfg, &robot).unwrap();
+    let hal = HalPorts::open(&names, "bad-headers-hal").unwrap();
+    let rt_ports = RtPorts::open(&names).unwrap();
+    let (timing, mut timing_rx) = rtrb::RingBuffer::new(64);
+    let (telemetry, mut telemetry_rx) = rtrb::RingBuffer::new(64);
+    let (_command_tx, commands) = rtrb::RingBuffer::new(8);
+    let (acks, _ack_rx) = rtrb::RingBuffer::new(8);
+    let shared = Arc::new(Shared::default());
+    let loop_cfg = LoopConfig {
+        period_ns: 2_000_000,
+        hal_lost_periods: 1000,
+        lockstep_hal_lost_ns: 500_000_000,
+        wait: chiron_daemon::config::WaitStrategy::Event,
+        spin_margin_ns: 0,
+        safe_damping: 20.0,
+        overrun_limit: 5,
+        overrun_window: 500,
+        commander_id: 1,
+        safety: chiron_daemon::safety::SafetySettings::defaults(),
+        stall_cycles: 8,
+        fault_injection: false,
+    };
+    let joints = robot.joints.clone();
+    let homing: Vec<f64> = robot.homing.iter().map(|h| h.unwrap_or(0.0)).collect();
+    let mut rt = RtLoop::new(
+        rt_ports,
+        robot,
+        plugins,
+        Arc::clone(&shared),
+        RtChannels {
+            timing,
+            telemetry,
+            commands,
+            acks,
+        },
+        loop_cfg,
+    );
+    let n = joints.len();
+    let mut list = JointList::zeroed();
+    list.schema_version = SCHEMA_VERSION;
+    list.joint_count = n as u32;
+    list.hal_epoch = 7;
+    list.period_ns = 2_000_000;
+    list.hal_kind = encode_name("test").unwrap();
+    list.joints[..n].copy_from_slice(&joints);
+    hal.publish_joints(&list);
+    let mut state = RobotState::zeroed();
+    state.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
+    state.imu.linear_acceleration = [0.0, 0.0, 9.81];
+    for (j, q) in state.joints[..n].iter_mut().zip(&homing) {
+        j.position = *q;
+    }
+    let mut answers = Vec::new();
+    let mut send = |rt: &mut RtLoop, header: StateHeader| {
+        state.header = header;
+        hal.publish_state(&state);
+        rt.step();
+        let mut got = None;
+        hal.drain_commands(|c| got = Some(c.header.sequence));
+        while timing_rx.pop().is_ok() {}
+        while telemetry_rx.pop().is_ok() {}
+        answers.push(got);
+    };
+    let header = |seq: u64, t: f64| {
+        let now = monotonic_ns();
+        StateHeader {
+            schema_version: SCHEMA_VERSION,
+            joint_count: n as u32,
+            hal_epoch: 7,
+            sequence: seq,
+            stamp_ns: now,
+            period_ns: 2_000_000,
+            deadline_ns: now + 2_000_000,
+            flags: state_flags::IMU_VALID,
+            hal_mode: 0,
+            missed_commands: 0,
+            hal_time_s: t,
+        }
+    };
+    for seq in 1..=20 {
+        send(&mut rt, header(seq, seq as f64 * 0.002));
+    }
+    assert_eq!(rt.hold_cause(), HoldCause::None, "homing runs");
+    // a NaN HAL time: a non-finite state, the daemon holds (and answers with its hold)
+    send(&mut rt, header(21, f64::NAN));
+    assert_eq!(rt.hold_cause(), HoldCause::NonFiniteState);
+    let c = rt.last_command();
+    assert!(
+        c.joints[..n]
+            .iter()
+            .all(|sp| sp.is_valid() && sp.mode == JointMode::Impedance as u32)
+    );
+    // counters and stamps near u64::MAX: no overflow anywhere
+    let mut h = header(u64::MAX - 1, 0.05);
+    h.stamp_ns = u64::MAX - 10;
+    h.deadline_ns = u64::MAX;
+    h.period_ns = u64::MAX / 2;
+    h.missed_commands = u64::MAX;
+    send(&mut rt, h);
+    let mut h = header(u64::MAX, 0.052);
+    h.stamp_ns = u64::MAX;
+    h.period_ns = u64::MAX;
+    send(&mut rt, h);
+    // a repeated maximal sequence is not answered twice; the loop keeps stepping
+    send(&mut rt, header(u64::MAX, 0.054));
+    rt.step();
+    assert_eq!(
+        answers[20],
+        Some(21),
+        "the NaN-time state is answered (hold)"
+    );
+    assert_eq!(answers[21], Some(u64::MAX - 1));
+    assert_eq!(answers[22], Some(u64::MAX));
+    assert_eq!(answers[23], None, "a repeated sequence is not answered");
+    // still holding for the first fault; the sequence jump also counted as misses
+    assert_eq!(rt.hold_cause(), HoldCause::NonFiniteState);
+}
