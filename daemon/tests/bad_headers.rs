@@ -1,16 +1,18 @@
 //! Hostile state headers never panic the RT loop: a NaN HAL time is a non-finite state (the
 //! daemon holds), and counters and stamps near `u64::MAX` (sequence, stamp, deadline, period)
-//! are handled with saturating arithmetic. The real RT loop over real iceoryx2 ports, driven
-//! by a HAL written here.
+//! are handled with saturating arithmetic. And the faults a state reports — a joint FAULT or
+//! STALE, the IMU lost under a plugin that needs it — put the daemon in hold until a start.
+//! The real RT loop over real iceoryx2 ports, driven by a HAL written here.
 
 use chiron_daemon::config::DaemonConfig;
 use chiron_daemon::daemon::build_plugins;
 use chiron_daemon::ports::RtPorts;
 use chiron_daemon::robot::RobotDescription;
-use chiron_daemon::rt_loop::{LoopConfig, RtChannels, RtLoop};
+use chiron_daemon::rt_loop::{ControlItem, LoopConfig, RtChannels, RtCommand, RtLoop};
 use chiron_daemon::shared::Shared;
 use chiron_hal::clock::monotonic_ns;
 use chiron_hal::ports::HalPorts;
+use chiron_ipc_types::joint_status;
 use chiron_ipc_types::{
     HoldCause, JointList, JointMode, RobotState, SCHEMA_VERSION, ServiceNames, StateHeader, Zeroed,
     encode_name, state_flags,
@@ -143,4 +145,146 @@ fn nan_hal_time_and_counters_near_u64_max_are_handled() {
     assert_eq!(answers[23], None, "a repeated sequence is not answered");
     // still holding for the first fault; the sequence jump also counted as misses
     assert_eq!(rt.hold_cause(), HoldCause::NonFiniteState);
+}
+
+#[test]
+fn joint_fault_stale_and_imu_loss_put_the_daemon_in_hold_until_a_start() {
+    let prefix = format!("chiron_test_statefaults_{}", std::process::id());
+    let names = ServiceNames::new(&prefix);
+    let cfg = DaemonConfig::parse(
+        "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, params: {stiffness: low, stab_control_enable: 0}}\n",
+        "test.yaml",
+    )
+    .unwrap();
+    let robot = RobotDescription::load(&cfg).unwrap();
+    let plugins = build_plugins(&cfg, &robot).unwrap();
+    let hal = HalPorts::open(&names, "state-faults-hal").unwrap();
+    let rt_ports = RtPorts::open(&names).unwrap();
+    let (timing, mut timing_rx) = rtrb::RingBuffer::new(64);
+    let (telemetry, mut telemetry_rx) = rtrb::RingBuffer::new(64);
+    let (mut command_tx, commands) = rtrb::RingBuffer::new(8);
+    let (acks, mut ack_rx) = rtrb::RingBuffer::new(8);
+    let loop_cfg = LoopConfig {
+        period_ns: 2_000_000,
+        hal_lost_periods: 1000,
+        lockstep_hal_lost_ns: 500_000_000,
+        wait: chiron_daemon::config::WaitStrategy::Event,
+        spin_margin_ns: 0,
+        safe_damping: 20.0,
+        overrun_limit: 0,
+        overrun_window: 500,
+        commander_id: 1,
+        safety: chiron_daemon::safety::SafetySettings::defaults(),
+        stall_cycles: 8,
+        fault_injection: false,
+    };
+    let joints = robot.joints.clone();
+    let homing: Vec<f64> = robot.homing.iter().map(|h| h.unwrap_or(0.0)).collect();
+    let mut rt = RtLoop::new(
+        rt_ports,
+        robot,
+        plugins,
+        Arc::new(Shared::default()),
+        RtChannels {
+            timing,
+            telemetry,
+            commands,
+            acks,
+        },
+        loop_cfg,
+    );
+    let n = joints.len();
+    let mut list = JointList::zeroed();
+    list.schema_version = SCHEMA_VERSION;
+    list.joint_count = n as u32;
+    list.hal_epoch = 9;
+    list.period_ns = 2_000_000;
+    list.hal_kind = encode_name("test").unwrap();
+    list.joints[..n].copy_from_slice(&joints);
+    hal.publish_joints(&list);
+    let mut state = RobotState::zeroed();
+    state.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
+    state.imu.linear_acceleration = [0.0, 0.0, 9.81];
+    for (j, q) in state.joints[..n].iter_mut().zip(&homing) {
+        j.position = *q;
+        j.status = joint_status::ENABLED;
+    }
+    let mut seq = 0u64;
+    let mut run = |rt: &mut RtLoop, state: &mut RobotState, flags: u32, cycles: u32| {
+        for _ in 0..cycles {
+            seq += 1;
+            let now = monotonic_ns();
+            state.header = StateHeader {
+                schema_version: SCHEMA_VERSION,
+                joint_count: n as u32,
+                hal_epoch: 9,
+                sequence: seq,
+                stamp_ns: now,
+                period_ns: 2_000_000,
+                deadline_ns: now + 2_000_000,
+                flags,
+                hal_mode: 0,
+                missed_commands: 0,
+                hal_time_s: seq as f64 * 0.002,
+            };
+            hal.publish_state(state);
+            rt.step();
+            hal.drain_commands(|_| {});
+            while timing_rx.pop().is_ok() {}
+            while telemetry_rx.pop().is_ok() {}
+            while ack_rx.pop().is_ok() {}
+        }
+    };
+    let imu = state_flags::IMU_VALID;
+    run(&mut rt, &mut state, imu, 20);
+    assert_eq!(rt.hold_cause(), HoldCause::None);
+    // a drive fault on joint 3
+    state.joints[3].status |= joint_status::FAULT;
+    run(&mut rt, &mut state, imu, 2);
+    assert_eq!(rt.hold_cause(), HoldCause::JointFault);
+    assert!(
+        rt.plugin_states()
+            .all(|(_, s)| s != chiron_daemon::plugin::PluginState::Running)
+    );
+    state.joints[3].status = joint_status::ENABLED;
+    run(&mut rt, &mut state, imu, 50);
+    assert_eq!(
+        rt.hold_cause(),
+        HoldCause::JointFault,
+        "never leaves by itself"
+    );
+    command_tx
+        .push(ControlItem::now(1, RtCommand::Start(1)))
+        .unwrap();
+    run(&mut rt, &mut state, imu, 5);
+    assert_eq!(rt.hold_cause(), HoldCause::None, "left by the start");
+    // stale feedback on joint 5
+    state.joints[5].status |= joint_status::STALE;
+    run(&mut rt, &mut state, imu, 2);
+    assert_eq!(rt.hold_cause(), HoldCause::JointStale);
+    state.joints[5].status = joint_status::ENABLED;
+    command_tx
+        .push(ControlItem::now(2, RtCommand::Start(1)))
+        .unwrap();
+    run(&mut rt, &mut state, imu, 5);
+    assert_eq!(rt.hold_cause(), HoldCause::None);
+    // the IMU lost under impedance_control (which needs it)
+    run(&mut rt, &mut state, 0, 2);
+    assert_eq!(rt.hold_cause(), HoldCause::ImuInvalid);
+    // a reset leaves the fault: holding, idle cause, the autostart plugin (homing) starts
+    command_tx
+        .push(ControlItem::now(3, RtCommand::Reset))
+        .unwrap();
+    run(&mut rt, &mut state, 0, 5);
+    assert_eq!(
+        rt.hold_cause(),
+        HoldCause::None,
+        "homing runs (it needs no IMU)"
+    );
+    let running: Vec<&str> = rt
+        .plugin_states()
+        .filter(|(_, s)| *s == chiron_daemon::plugin::PluginState::Running)
+        .map(|(n, _)| n)
+        .collect();
+    assert_eq!(running, vec!["homing"]);
 }
