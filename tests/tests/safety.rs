@@ -680,3 +680,30 @@ fn an_rt_thread_panic_exits_non_zero_and_stops_the_watchdog() {
     assert!(log.contains("RT thread ended"), "{log}");
     h.stop(10 * SECOND);
 }
+
+#[test]
+fn an_rt_thread_that_stops_cycling_is_a_fault_and_a_non_zero_exit() {
+    let prefix = unique_prefix("rtstall");
+    let dir = Scratch::new("rtstall");
+    let cfg = config(&dir, "low");
+    let mut mon = Monitor::new(&prefix);
+    let mut d = daemon(&prefix, &dir, &cfg);
+    let csv = dir.0.join("sim.csv");
+    let mut h = sim(&prefix, &dir, &csv, 100_000, false);
+    mon.wait_daemon("homing runs", 20 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
+    });
+    let _ = ctl_json(&prefix, &["inject-fault", "rt-stall"]);
+    let t0 = Instant::now();
+    let code = d.wait_exit(10 * SECOND).expect("the daemon exits");
+    let took = t0.elapsed();
+    assert!(matches!(code, Some(c) if c != 0), "exit code {code:?}");
+    let log = d.stderr();
+    assert!(log.contains("RT thread stopped cycling"), "{log}");
+    eprintln!("RT stall detected and exited after {took:?} (rt_stall_s 1 s)");
+    assert!(took < 3 * SECOND, "took {took:?}");
+    // the HAL held the robot meanwhile (HAL hold), and still runs
+    let s = mon.wait_hal("HAL hold", 5 * SECOND, |s| s.mode != 0);
+    assert_ne!(s.mode, chiron_ipc_types::HalMode::Damp as u32);
+    h.stop(10 * SECOND);
+}
