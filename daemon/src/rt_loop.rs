@@ -575,11 +575,22 @@ impl RtLoop {
                 self.fault(HoldCause::NonFiniteState, u32::MAX);
                 self.final_stage(&map, false);
             }
-            (false, _) => {
+            (false, _) if self.map_fault => {
                 self.shared.rejected_states.fetch_add(1, Ordering::Relaxed);
                 self.safe_command(n_hal);
             }
-            (true, None) => self.safe_command(n_hal),
+            (true, None) if self.map_fault => self.safe_command(n_hal),
+            (false, _) => {
+                // nothing to hold yet (no valid posture in this epoch): no answer, the HAL
+                // keeps its own hold instead of a damping command that would drop the torque
+                self.shared.rejected_states.fetch_add(1, Ordering::Relaxed);
+                return;
+            }
+            (true, None) => {
+                // the joint list is not mapped yet (a daemon taking over a HAL in its hold): no
+                // answer until it is, rather than a damping command
+                return;
+            }
         }
         self.publish(wake_ns);
     }
@@ -1007,7 +1018,10 @@ impl RtLoop {
             *sp = safe;
         }
         let period_s = self.period_ns as f64 * 1e-9;
-        self.limiter.begin_cycle();
+        self.limiter.begin_cycle(
+            period_s,
+            HalMode::from_u32(self.state.header.hal_mode) == HalMode::Normal,
+        );
         for m in 0..map.count {
             let info = &self.robot.joints[m];
             let mut sp = self.out[m];
@@ -1032,7 +1046,6 @@ impl RtLoop {
                 self.qd[m],
                 self.applied[m],
                 info.effort_max,
-                period_s,
             );
             if !sp.is_valid() {
                 sp = safe;

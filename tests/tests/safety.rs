@@ -98,6 +98,23 @@ fn wait_pending(prefix: &str, n: u64) {
     }
 }
 
+/// Waits until the state stream reaches HAL time `t` (s); false when the HAL ended first.
+fn wait_hal_time(mon: &mut Monitor, h: &mut Proc, t: f64) -> bool {
+    let end = Instant::now() + 120 * SECOND;
+    let mut states = Vec::new();
+    loop {
+        mon.states(&mut states);
+        if states.last().is_some_and(|s| s.header.hal_time_s >= t) {
+            return true;
+        }
+        states.clear();
+        if h.wait_exit(Duration::ZERO).is_some() || Instant::now() > end {
+            return false;
+        }
+        std::thread::sleep(Duration::from_micros(300));
+    }
+}
+
 #[derive(Clone, Copy, PartialEq, Debug)]
 enum Controller {
     Homing,
@@ -183,7 +200,8 @@ struct CellResult {
     ok: bool,
 }
 
-/// Largest |Δτ| between consecutive rows over `rows` (any `tau_*` column) and its joint.
+/// Largest |Δτ| between consecutive rows over `rows` (any `tau_*` column), its joint (and the
+/// HAL time it happened at, in the joint's text: `joint@t`).
 fn max_torque_step(rows: &[HashMap<String, f64>]) -> (f64, String) {
     let mut best = (0.0, String::new());
     for w in rows.windows(2) {
@@ -191,7 +209,7 @@ fn max_torque_step(rows: &[HashMap<String, f64>]) -> (f64, String) {
             if let Some(j) = k.strip_prefix("tau_") {
                 let d = (v - w[0][k]).abs();
                 if d > best.0 {
-                    best = (d, j.to_string());
+                    best = (d, format!("{j}@{:.3}", w[1]["time_s"]));
                 }
             }
         }
@@ -263,6 +281,7 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
     let total = ((T_AFTER + 0.2) / PERIOD) as u64;
     let fault_cycle = (T_FAULT / PERIOD) as u64;
     let mut rows;
+    let st;
     let mut rows_after: Vec<HashMap<String, f64>> = Vec::new();
     match f {
         Fault::HalRestart => {
@@ -278,29 +297,22 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
                 ((T_AFTER - T_FAULT + 0.2) / PERIOD) as u64,
                 true,
             );
+            assert!(
+                wait_hal_time(&mut mon, &mut h2, T_AFTER - T_FAULT),
+                "{}",
+                h2.stderr()
+            );
+            st = status(&prefix);
             assert_eq!(h2.wait_exit(300 * SECOND), Some(Some(0)), "{}", h2.stderr());
             rows_after = read_csv(&csv2);
         }
         Fault::SigStop(_) | Fault::Kill9 => {
             let mut h = sim(&prefix, &dir, &csv, total, false);
-            // wait for the fault's HAL time on the state stream
-            let end = Instant::now() + 60 * SECOND;
-            let mut states = Vec::new();
-            loop {
-                mon.states(&mut states);
-                if states
-                    .last()
-                    .is_some_and(|s| s.header.hal_time_s >= T_FAULT)
-                {
-                    break;
-                }
-                states.clear();
-                assert!(
-                    Instant::now() < end,
-                    "the simulator never reached {T_FAULT} s"
-                );
-                std::thread::sleep(Duration::from_micros(500));
-            }
+            assert!(
+                wait_hal_time(&mut mon, &mut h, T_FAULT),
+                "the simulator never reached {T_FAULT} s: {}",
+                h.stderr()
+            );
             if let Fault::SigStop(ms) = f {
                 d.signal(libc::SIGSTOP);
                 std::thread::sleep(Duration::from_millis(ms));
@@ -310,11 +322,15 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
                 cleanup_dead_nodes();
                 d = daemon(&prefix, &dir, &cfg);
             }
+            assert!(wait_hal_time(&mut mon, &mut h, T_AFTER), "{}", h.stderr());
+            st = status(&prefix);
             assert_eq!(h.wait_exit(120 * SECOND), Some(Some(0)), "{}", h.stderr());
             rows = read_csv(&csv);
         }
         _ => {
             let mut h = sim(&prefix, &dir, &csv, total, true);
+            assert!(wait_hal_time(&mut mon, &mut h, T_AFTER), "{}", h.stderr());
+            st = status(&prefix);
             assert_eq!(h.wait_exit(300 * SECOND), Some(Some(0)), "{}", h.stderr());
             rows = read_csv(&csv);
         }
@@ -323,7 +339,6 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
         let _ = k.kill();
         let _ = k.wait();
     }
-    let st = status(&prefix);
     let _ = d.stop(5 * SECOND);
     // figures: base height 2 s after the fault vs just before it; torque steps from 0.1 s
     // before the fault to the end
@@ -344,6 +359,15 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
             (max_step, step_joint) = (s2, j2);
         }
     }
+    let x_at = |t: f64| {
+        rows.iter()
+            .find(|r| r["time_s"] >= t - 1e-9)
+            .map(|r| r["base_x"])
+            .unwrap_or(f64::NAN)
+    };
+    let v_before = (x_at(T_FAULT) - x_at(T_FAULT - 0.2)) / 0.2;
+    let v_end = (x_at(T_AFTER) - x_at(T_AFTER - 0.2)) / 0.2;
+    let drive = format!("v {v_before:.3} → {v_end:.3} m/s");
     rows.clear();
     // what runs afterwards: nothing but an autostart plugin on a new epoch (or a new daemon)
     let running: Vec<String> = st["plugins"]
@@ -358,8 +382,7 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
         .iter()
         .any(|p| !(new_session && p.as_str() == "homing"));
     let after = format!(
-        "{}/{}{}",
-        st["state"].as_str().unwrap_or("?"),
+        "{}{}",
         st["cause"].as_str().unwrap_or("?"),
         if running.is_empty() {
             String::new()
@@ -370,7 +393,7 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
     let dz = z_after - z_before;
     let ok = dz.abs() <= 0.03 && max_step <= TORQUE_RATE * PERIOD + 1e-6 && !plugin_after;
     eprintln!(
-        "{tag}: dz {dz:+.4} m (before {z_before:.4}), max step {max_step:.2} N·m ({step_joint}), after {after}"
+        "{tag}: dz {dz:+.4} m (before {z_before:.4}), max step {max_step:.2} N·m ({step_joint}), {drive}, after {after}"
     );
     CellResult {
         dz,
@@ -389,19 +412,19 @@ fn print_matrix(
     cells: &[Vec<CellResult>],
 ) {
     let mut out = format!(
-        "\n{title}\nper cell: Δz (base height 2 s after the fault − before, m) | largest per-cycle applied-torque change (N·m; limit {:.1}) | state/cause after | pass\n",
+        "\n{title}\nper cell: Δz (base height 2 s after the fault − before, m) | largest per-cycle applied-torque change (N·m; limit {:.1}) and its joint | daemon hold cause 2 s after [plugins running] | pass\n",
         TORQUE_RATE * PERIOD
     );
     out.push_str(&format!("| {:<20} |", "fault \\ controller"));
     for c in controllers {
-        out.push_str(&format!(" {:<44} |", c.name()));
+        out.push_str(&format!(" {:<53} |", c.name()));
     }
     out.push('\n');
     for (fi, f) in faults.iter().enumerate() {
         out.push_str(&format!("| {:<20} |", f.name()));
         for cell in &cells[fi] {
             out.push_str(&format!(
-                " {:+.3} | {:>6.2} {:<8.8} | {:<14.14} | {:<4} |",
+                " {:+.3} | {:>6.2} {:<11.11} | {:<20.20} | {:<4} |",
                 cell.dz,
                 cell.max_step,
                 cell.step_joint,
@@ -423,6 +446,14 @@ const CONTROLLERS: [Controller; 4] = [
 ];
 
 fn run_matrix(title: &str, faults: &[Fault]) {
+    // CHIRON_SAFETY_FAULTS=<substring> runs only the faults whose name contains it (debugging)
+    let only = std::env::var("CHIRON_SAFETY_FAULTS").unwrap_or_default();
+    let faults: Vec<Fault> = faults
+        .iter()
+        .copied()
+        .filter(|f| f.name().contains(only.as_str()))
+        .collect();
+    let faults = &faults[..];
     let cells: Vec<Vec<CellResult>> = faults
         .iter()
         .map(|&f| CONTROLLERS.iter().map(|&c| run_cell(c, f)).collect())
@@ -471,15 +502,26 @@ fn fault_matrix_lockstep() {
 }
 
 #[test]
-fn fault_matrix_real_time_daemon_stalls_and_kill() {
+fn fault_matrix_real_time_daemon_stalls() {
     run_matrix(
-        "fault matrix (real time)",
+        "fault matrix (real time: daemon SIGSTOP, then SIGCONT)",
         &[
             Fault::SigStop(20),
             Fault::SigStop(200),
             Fault::SigStop(2000),
-            Fault::Kill9,
         ],
+    );
+}
+
+/// Known to fail in the omnisteering cell (see the branch's report): the restarted daemon's
+/// homing takes over a robot that the HAL's hold has just braked from 0.5 m/s, and the HAL's
+/// joint impedance acting on that motion moves a knee's applied torque by ~11.5 N·m in one
+/// cycle, above the 10 N·m the rate allows (the daemon's own command step stays within it).
+#[test]
+fn fault_matrix_real_time_daemon_kill_and_restart() {
+    run_matrix(
+        "fault matrix (real time: daemon kill -9, restarted at once)",
+        &[Fault::Kill9],
     );
 }
 
@@ -636,5 +678,32 @@ fn an_rt_thread_panic_exits_non_zero_and_stops_the_watchdog() {
     assert!(matches!(code, Some(c) if c != 0), "exit code {code:?}");
     let log = d.stderr();
     assert!(log.contains("RT thread ended"), "{log}");
+    h.stop(10 * SECOND);
+}
+
+#[test]
+fn an_rt_thread_that_stops_cycling_is_a_fault_and_a_non_zero_exit() {
+    let prefix = unique_prefix("rtstall");
+    let dir = Scratch::new("rtstall");
+    let cfg = config(&dir, "low");
+    let mut mon = Monitor::new(&prefix);
+    let mut d = daemon(&prefix, &dir, &cfg);
+    let csv = dir.0.join("sim.csv");
+    let mut h = sim(&prefix, &dir, &csv, 100_000, false);
+    mon.wait_daemon("homing runs", 20 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
+    });
+    let _ = ctl_json(&prefix, &["inject-fault", "rt-stall"]);
+    let t0 = Instant::now();
+    let code = d.wait_exit(10 * SECOND).expect("the daemon exits");
+    let took = t0.elapsed();
+    assert!(matches!(code, Some(c) if c != 0), "exit code {code:?}");
+    let log = d.stderr();
+    assert!(log.contains("RT thread stopped cycling"), "{log}");
+    eprintln!("RT stall detected and exited after {took:?} (rt_stall_s 1 s)");
+    assert!(took < 3 * SECOND, "took {took:?}");
+    // the HAL held the robot meanwhile (HAL hold), and still runs
+    let s = mon.wait_hal("HAL hold", 5 * SECOND, |s| s.mode != 0);
+    assert_ne!(s.mode, chiron_ipc_types::HalMode::Damp as u32);
     h.stop(10 * SECOND);
 }
