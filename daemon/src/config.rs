@@ -181,7 +181,7 @@ fn default_lockstep_hal_lost() -> f64 {
     0.5
 }
 fn default_wait() -> WaitStrategy {
-    WaitStrategy::SleepThenSpin
+    WaitStrategy::Event
 }
 fn default_spin_margin() -> u32 {
     // covers the timer wake-up latency of this class of machine at p50–p90 (a later wake

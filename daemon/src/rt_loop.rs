@@ -603,6 +603,16 @@ impl RtLoop {
     /// CAN HAL's drives come up one by one and report stale until their first TxPDO) there is
     /// nothing to latch: the daemon holds as it does when idle, and the plugins that want to
     /// start wait (`joints_unhealthy`) until every joint reports fresh feedback without a fault.
+    /// No mapped joint of the current state sample reports FAULT or STALE (true before the
+    /// joints are mapped: nothing to judge yet).
+    fn joints_healthy(&self) -> bool {
+        let Some(map) = self.map else { return true };
+        (0..map.count).all(|m| {
+            let h = map.model_to_hal[m] as usize;
+            self.state.joints[h].status & (joint_status::FAULT | joint_status::STALE) == 0
+        })
+    }
+
     fn safety_checks(&mut self, map: &JointMap, stalled: bool, mode: HalMode) {
         let running = self.plugins.iter().any(|s| s.state == PluginState::Running);
         self.joints_unhealthy = false;
@@ -887,10 +897,11 @@ impl RtLoop {
 
     /// Carries out one command.
     fn execute(&mut self, cmd: RtCommand) -> Result<(), &'static str> {
+        let healthy = self.joints_healthy();
         let result = match cmd {
             RtCommand::Start(i) => match self.plugins.get_mut(i) {
                 Some(slot) if slot.state == PluginState::Running => Ok(()),
-                Some(_) if self.joints_unhealthy => Err(
+                Some(_) if !healthy => Err(
                     "a joint reports FAULT or STALE feedback: no plugin starts until every joint is healthy",
                 ),
                 // The floating base (orientation, angular velocity) is the IMU's: a plugin that

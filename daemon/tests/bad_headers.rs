@@ -263,6 +263,8 @@ fn joint_fault_stale_and_imu_loss_put_the_daemon_in_hold_until_a_start() {
     run(&mut rt, &mut state, imu, 2);
     assert_eq!(rt.hold_cause(), HoldCause::JointStale);
     state.joints[5].status = joint_status::ENABLED;
+    // the daemon judges a start by the last sample it saw: one with the joint fresh again
+    run(&mut rt, &mut state, imu, 1);
     command_tx
         .push(ControlItem::now(2, RtCommand::Start(1)))
         .unwrap();

@@ -3,9 +3,14 @@
 //! Jacobians): the faster path must give the same joint torques, leg wrenches, modal
 //! stiffnesses, contact forces and attitude offsets within 1e-9 relative.
 //!
-//! The fixture `tests/fixtures/reference_cycle.txt` was written by this very test at commit
-//! 87df903 ("bench: chirond bench cycle --stages …", before any change of the numerics) with
-//! `CHIRON_WRITE_REFERENCE_CYCLE=1 cargo test -p chiron-control --test reference_cycle`.
+//! The fixture `tests/fixtures/reference_cycle.txt` was written by this very test, with
+//! `CHIRON_WRITE_REFERENCE_CYCLE=1 cargo test -p chiron-control --test reference_cycle`, on
+//! the old solvers: first at commit 87df903 ("bench: chirond bench cycle --stages …", before
+//! any change of the numerics), then again at the integration commit 8a12d22, which has the
+//! control law's limits of issue 11 (non-negative contact forces over the legs in contact,
+//! soft joint limits, the steering-following orientation reference, no controller-side rate
+//! limiter) but still the old nalgebra eigensolvers, SVD and dense Jacobians — the law meant
+//! to change there, the numerics not.
 //! Rewriting it later would compare the code with itself: don't, unless the control law is
 //! meant to change (and say so in the commit).
 //!
