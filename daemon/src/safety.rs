@@ -412,9 +412,17 @@ impl RateLimiter {
         } else {
             0.0
         };
-        self.scale = if hal_applies_commands { 1.0 } else { 0.5 };
+        self.scale = LIMITER_SHARE * if hal_applies_commands { 1.0 } else { 0.5 };
     }
 }
+
+/// Share of the configured torque rate the limiter gives the command itself. The rest is
+/// headroom for what the limiter cannot predict: the HAL's drive law acts on the motion
+/// between the sample and the next one, and its prediction (`q + qd · period`) leaves out the
+/// acceleration. A robot braked from 0.5 m/s by the HAL's hold and taken over by a restarted
+/// daemon moved a knee's applied torque 11.5 N·m in one cycle with the whole 10 N·m given to
+/// the command (tests/tests/safety.rs, kill -9 × omnisteering).
+pub const LIMITER_SHARE: f64 = 0.8;
 
 #[cfg(test)]
 mod tests {
@@ -435,7 +443,9 @@ mod tests {
     fn the_limiter_moves_the_applied_torque_by_at_most_rate_times_period() {
         let mut l = RateLimiter::new(&SafetySettings::defaults());
         l.begin_cycle(0.002, true);
-        let step = DEFAULT_TORQUE_RATE * 0.002;
+        // the command gets LIMITER_SHARE of rate · period (the rest is headroom for motion)
+        let step = DEFAULT_TORQUE_RATE * 0.002 * LIMITER_SHARE;
+        assert!(step < DEFAULT_TORQUE_RATE * 0.002);
         // a torque command 100 N·m away from what the HAL applied
         let mut sp = JointSetpoint {
             mode: JointMode::Torque as u32,

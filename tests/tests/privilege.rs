@@ -803,23 +803,32 @@ fn the_system_calls_of_the_simulator_pass_its_units_filter() {
 /// loopback allowance, its system calls.
 #[test]
 fn the_system_calls_of_the_can_hal_pass_its_units_filter() {
-    let port = std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let bus = format!("udp://127.0.0.1:{port}");
+    // the shipped mapping's ten buses (config/hal/can.yaml), one UDP frame bus each
+    let buses: Vec<String> = (0..10)
+        .map(|_| {
+            let port = std::net::UdpSocket::bind("127.0.0.1:0")
+                .unwrap()
+                .local_addr()
+                .unwrap()
+                .port();
+            format!("udp://127.0.0.1:{port}")
+        })
+        .collect();
+    let hal_args: Vec<&str> = buses.iter().flat_map(|b| ["--bus", b.as_str()]).collect();
+    // the emulated drives above the traced HAL's normal-priority threads (as in tests/can.rs)
+    let mut drive_args = hal_args.clone();
+    drive_args.extend_from_slice(&["--fifo", "60"]);
     syscalls_within_filters(
         "can",
         "chiron-can-hal",
-        &["--bus", &bus],
+        &hal_args,
         "chiron-hal-can.service",
-        Some(&bus),
+        Some(&drive_args),
     );
 }
 
-/// Runs chirond and `hal` (both under `strace -f`; with `chiron-virtual-drives` on `bus` if
-/// given), exercises the loop, the control socket, plugins, gains and SIGUSR1, stops both and
+/// Runs chirond and `hal` (both under `strace -f`; with `chiron-virtual-drives` started with
+/// `drive_args` if given), exercises the loop, the control socket, plugins, gains and SIGUSR1, stops both and
 /// checks their system calls, socket families and mappings against `chirond.service` and
 /// `hal_unit`.
 fn syscalls_within_filters(
@@ -827,7 +836,7 @@ fn syscalls_within_filters(
     hal_bin: &str,
     hal_args: &[&str],
     hal_unit: &str,
-    bus: Option<&str>,
+    drive_args: Option<&[&str]>,
 ) {
     let missing = ["strace", "systemd-analyze"].into_iter().find(|tool| {
         !Command::new("sh")
@@ -861,11 +870,11 @@ fn syscalls_within_filters(
     let hlog = dir.0.join("hal.strace");
     let chirond = bin("chirond").display().to_string();
     let hal = bin(hal_bin).display().to_string();
-    let _drives = bus.map(|b| {
+    let _drives = drive_args.map(|args| {
         Proc::start(
             "drives",
             &bin("chiron-virtual-drives"),
-            &["--bus", b],
+            args,
             &prefix,
             &[],
             &dir.0,
@@ -935,10 +944,14 @@ fn syscalls_within_filters(
         )
     };
     let end = Instant::now() + 30 * SECOND;
-    while !ctl(&["status", "--timeout", "1"]).1.contains("\"running\"") {
+    loop {
+        let (_, status) = ctl(&["status", "--timeout", "1"]);
+        if status.contains("\"running\"") {
+            break;
+        }
         assert!(
             Instant::now() < end,
-            "the loop never ran under strace:\n{}",
+            "the loop never ran under strace; last status: {status}\n{}",
             d.stderr()
         );
         std::thread::sleep(Duration::from_millis(200));
