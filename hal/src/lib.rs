@@ -18,8 +18,8 @@
 //! [`clock`] (monotonic clock and absolute sleeps).
 
 pub mod cli;
-pub mod commander;
 pub mod clock;
+pub mod commander;
 pub mod defaults;
 pub mod drive;
 pub mod dummy;

@@ -41,9 +41,7 @@ fn rig_with(cfg: SuspensionConfig) -> Rig {
         v,
         tau,
     };
-    r.ctrl
-        .start(&r.model, &r.data, r.q.as_slice())
-        .unwrap();
+    r.ctrl.start(&r.model, &r.data, r.q.as_slice()).unwrap();
     r
 }
 
@@ -294,9 +292,7 @@ fn a_joint_in_its_limit_zone_is_pushed_back() {
     r.data
         .update(&r.model, r.q.as_slice(), r.v.as_slice())
         .unwrap();
-    r.ctrl
-        .start(&r.model, &r.data, r.q.as_slice())
-        .unwrap();
+    r.ctrl.start(&r.model, &r.data, r.q.as_slice()).unwrap();
     cycle(&mut r, UnitQuaternion::identity(), Vector3::zeros());
     // the joint impedance holds it where it is (no torque from it); the soft limit pushes
     // it back with k·d = (147 / 0.1)·0.07 ≈ 103 N·m
