@@ -831,6 +831,11 @@ fn the_system_calls_of_the_can_hal_pass_its_units_filter() {
 /// `drive_args` if given), exercises the loop, the control socket, plugins, gains and SIGUSR1, stops both and
 /// checks their system calls, socket families and mappings against `chirond.service` and
 /// `hal_unit`.
+/// One traced run at a time: strace slows the traced programs several-fold, and two traced
+/// robots at once on two cores leave the CAN HAL's feedback stale (the daemon then holds, as
+/// it must, and the loop this test exercises never runs).
+static TRACED: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn syscalls_within_filters(
     name: &str,
     hal_bin: &str,
@@ -838,6 +843,7 @@ fn syscalls_within_filters(
     hal_unit: &str,
     drive_args: Option<&[&str]>,
 ) {
+    let _one_at_a_time = TRACED.lock().unwrap_or_else(|p| p.into_inner());
     let missing = ["strace", "systemd-analyze"].into_iter().find(|tool| {
         !Command::new("sh")
             .args(["-c", &format!("command -v {tool}")])
