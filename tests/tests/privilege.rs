@@ -814,9 +814,40 @@ fn the_system_calls_of_the_can_hal_pass_its_units_filter() {
             format!("udp://127.0.0.1:{port}")
         })
         .collect();
-    let hal_args: Vec<&str> = buses.iter().flat_map(|b| ["--bus", b.as_str()]).collect();
+    // strace slows the traced HAL several-fold: the shipped mapping with feedback allowed to
+    // be 50 cycles old (instead of 3 and 5), so that what is traced is the loop, not a stale-
+    // feedback hold (this test is about system calls, tests/tests/can.rs about timing)
+    let mapping = Scratch::new("syscalls-can-mapping");
+    let shipped = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/hal/can.yaml"
+    ))
+    .expect("the shipped CAN mapping");
+    let relaxed: String = shipped
+        .lines()
+        .map(|l| {
+            if l.starts_with("stale_cycles:") {
+                "stale_cycles: 50".to_string()
+            } else if l.starts_with("missed_cycles_limit:") {
+                "missed_cycles_limit: 50".to_string()
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_ne!(
+        relaxed,
+        shipped.trim_end(),
+        "the mapping's timing keys were found"
+    );
+    let cfg = mapping.0.join("can.yaml");
+    std::fs::write(&cfg, relaxed).unwrap();
+    let cfg = cfg.display().to_string();
+    let mut hal_args: Vec<&str> = vec!["--config", &cfg];
+    hal_args.extend(buses.iter().flat_map(|b| ["--bus", b.as_str()]));
     // the emulated drives above the traced HAL's normal-priority threads (as in tests/can.rs)
-    let mut drive_args = hal_args.clone();
+    let mut drive_args: Vec<&str> = buses.iter().flat_map(|b| ["--bus", b.as_str()]).collect();
     drive_args.extend_from_slice(&["--fifo", "60"]);
     syscalls_within_filters(
         "can",
