@@ -20,7 +20,7 @@ plugins:
       min_duration: 1.0    # s
 
 watchdog:
-  hal_lost_periods: 3      # HAL silent this many periods -> "HAL lost", plugins stopped
+  hal_lost_periods: 10     # HAL silent this many periods -> "HAL lost", plugins stopped
   lockstep_hal_lost_s: 0.5 # a lockstep (simulated) HAL counts as lost after this silence
   overrun_limit: 0         # misses per window that stop the plugins (0 = count only)
   overrun_window: 500      # cycles

@@ -168,8 +168,14 @@ pub struct WatchdogConfig {
     pub safe_damping: f64,
 }
 
+/// 10 periods (20 ms at 2 ms). The HAL is what catches a dead daemon (HAL hold after
+/// `--hold-cycles`) and the drives catch a dead HAL (their heartbeat consumer); the daemon's
+/// HAL-lost only decides when it gives up on the HAL, and that is a fault that stops every
+/// plugin until an operator restarts one. At 3 periods (6 ms) scheduling gaps of a loaded
+/// machine — a daemon without SCHED_FIFO, several robots on two cores in the test suite —
+/// declared live HALs lost.
 fn default_hal_lost_periods() -> u32 {
-    3
+    10
 }
 fn default_overrun_limit() -> u32 {
     0
@@ -516,7 +522,7 @@ mod tests {
         let c = DaemonConfig::parse("", "x.yaml").unwrap();
         assert_eq!(c.threads.rt_main.prio, 60);
         assert!(c.plugins["homing"].autostart);
-        assert_eq!(c.watchdog.hal_lost_periods, 3);
+        assert_eq!(c.watchdog.hal_lost_periods, 10);
     }
 
     #[test]

@@ -99,7 +99,11 @@ fn hal_killed_is_reported_lost_within_three_periods_and_a_new_hal_is_picked_up()
     let prefix = unique_prefix("halkill");
     let dir = Scratch::new("halkill");
     let mut mon = Monitor::new(&prefix);
-    let mut d = daemon(&prefix, &dir, &[], &[]);
+    // three periods, configured (the default is 10): the bound asserted below
+    let cfg = dir.0.join("chirond.yaml");
+    std::fs::write(&cfg, "watchdog:\n  hal_lost_periods: 3\n").unwrap();
+    let cfg = cfg.display().to_string();
+    let mut d = daemon(&prefix, &dir, &["--config", &cfg], &[]);
     let mut h1 = dummy_hal(&prefix, &dir, &["--prio", "70"]);
     let s1 = mon.wait_daemon("running on the first HAL", 10 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.cycles > 200 && s.plugins[0].state == 1
