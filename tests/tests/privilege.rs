@@ -844,7 +844,9 @@ fn the_system_calls_of_the_can_hal_pass_its_units_filter() {
     let cfg = mapping.0.join("can.yaml");
     std::fs::write(&cfg, relaxed).unwrap();
     let cfg = cfg.display().to_string();
-    let mut hal_args: Vec<&str> = vec!["--config", &cfg];
+    // and a 10 ms period: a traced daemon and HAL at 2 ms beside the other tests on two
+    // cores miss most deadlines and the HAL takes over (hold), which is not what is traced here
+    let mut hal_args: Vec<&str> = vec!["--config", &cfg, "--period", "0.01"];
     hal_args.extend(buses.iter().flat_map(|b| ["--bus", b.as_str()]));
     // the emulated drives above the traced HAL's normal-priority threads (as in tests/can.rs)
     let mut drive_args: Vec<&str> = buses.iter().flat_map(|b| ["--bus", b.as_str()]).collect();
@@ -993,7 +995,20 @@ fn syscalls_within_filters(
         );
         std::thread::sleep(Duration::from_millis(200));
     }
-    assert_eq!(ctl(&["start", "impedance_control"]).0, Some(0));
+    // A start is refused while the last sample has no valid IMU reading or a stale joint (the
+    // traced CAN HAL, several-fold slower, misses one now and then): ask again, bounded.
+    let end = Instant::now() + 10 * SECOND;
+    loop {
+        let (code, out) = ctl(&["start", "impedance_control"]);
+        if code == Some(0) {
+            break;
+        }
+        assert!(
+            Instant::now() < end,
+            "start impedance_control refused for 10 s: {out}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
     assert_eq!(
         ctl(&["stiffness", "1", "1e4", "1e4", "800", "2e3", "2e3", "0"]).0,
         Some(0)
