@@ -864,6 +864,19 @@ fn the_system_calls_of_the_can_hal_pass_its_units_filter() {
 /// `drive_args` if given), exercises the loop, the control socket, plugins, gains and SIGUSR1, stops both and
 /// checks their system calls, socket families and mappings against `chirond.service` and
 /// `hal_unit`.
+/// SIGKILLs the given processes when dropped (those that already exited are reaped by their
+/// strace, and a pid is not reused within a test's few seconds).
+struct KillOnDrop([u32; 2]);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        for pid in self.0 {
+            // SAFETY: kill(2) on a process this test started (through strace).
+            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        }
+    }
+}
+
 /// One traced run at a time: strace slows the traced programs several-fold, and two traced
 /// robots at once on two cores leave the CAN HAL's feedback stale (the daemon then holds, as
 /// it must, and the loop this test exercises never runs).
@@ -968,6 +981,10 @@ fn syscalls_within_filters(
     );
     let daemon_pid = traced_pid(&dlog).expect("strace starts chirond");
     let hal_pid = traced_pid(&hlog).expect("strace starts the HAL");
+    // Killing strace (what dropping its `Proc` does) leaves its tracee running: a failed
+    // assertion below must not leave a SCHED_FIFO daemon and HAL behind for the rest of the
+    // suite.
+    let _tracees = KillOnDrop([daemon_pid, hal_pid]);
     // Exercise what a run does: the loop, the socket relay, plugin switches, gains, SIGUSR1.
     let ctl = |args: &[&str]| {
         let out = Command::new(bin("chironctl"))
