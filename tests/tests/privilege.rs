@@ -279,6 +279,23 @@ impl Install {
     ) -> Proc {
         let mut argv: Vec<String> = Vec::new();
         if sandbox {
+            // A checkout under /tmp (a CI clone made with mktemp -d) would vanish under the
+            // private /tmp with the binaries and the MuJoCo library in it: it is moved aside
+            // before the tmpfs is mounted and put back at its path after (an installed unit
+            // runs from /usr/local/bin and does not need this).
+            let repo = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .parent()
+                .and_then(|p| p.canonicalize().ok())
+                .filter(|p| p.starts_with("/tmp"))
+                .map(|p| p.display().to_string())
+                .unwrap_or_default();
+            let script = format!(
+                "repo='{repo}'; \
+                 if [ -n \"$repo\" ]; then mkdir -p \"$0/.repo\" && mount --bind \"$repo\" \"$0/.repo\" || exit 1; fi; \
+                 mount -t tmpfs tmpfs /tmp || exit 1; \
+                 if [ -n \"$repo\" ]; then mkdir -p \"$repo\" && mount --move \"$0/.repo\" \"$repo\" || exit 1; fi; \
+                 mount --bind \"$0\" \"$0\" && mount -o remount,bind,ro / && exec \"$@\""
+            );
             argv.extend(
                 [
                     "--net",
@@ -289,11 +306,10 @@ impl Install {
                     "--",
                     "sh",
                     "-c",
-                    "mount -t tmpfs tmpfs /tmp && mount --bind \"$0\" \"$0\" \
-                     && mount -o remount,bind,ro / && exec \"$@\"",
                 ]
                 .map(String::from),
             );
+            argv.push(script);
             argv.push(self.run.display().to_string());
             argv.push("prlimit".into());
         }
