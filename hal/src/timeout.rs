@@ -142,6 +142,10 @@ pub struct CommandTimeout {
     last: [JointSetpoint; MAX_JOINTS],
     joint_flags: [u32; MAX_JOINTS],
     pending: Option<Pending>,
+    /// A command of the right shape has arrived at least once: before that no daemon is
+    /// there to miss a deadline, so nothing is counted (a HAL started before its daemon, or a
+    /// daemon that answers only once it has mapped the joints).
+    ever_commanded: bool,
     counters: TimeoutCounters,
     /// Per joint: hold gains, if known.
     gains: [Option<HoldGains>; MAX_JOINTS],
@@ -194,6 +198,7 @@ impl CommandTimeout {
             last: [JointSetpoint::OFF; MAX_JOINTS],
             joint_flags: [0; MAX_JOINTS],
             pending: None,
+            ever_commanded: false,
             counters: TimeoutCounters::default(),
             gains: g,
             hold_joints,
@@ -302,7 +307,7 @@ impl CommandTimeout {
         let joint_count = measured.len();
         let n = joint_count.min(MAX_JOINTS).min(out.len());
         // A previous cycle still unresolved now is final: its command never came in time.
-        if self.pending.take().is_some() {
+        if self.pending.take().is_some() && self.ever_commanded {
             self.counters.missed += 1;
         }
         let fresh = fresh.filter(|c| c.header.sequence == sequence);
@@ -316,6 +321,7 @@ impl CommandTimeout {
                 safe_cause = self.no_command(n, out, HalCause::WrongJointCount);
             }
             Some(cmd) => {
+                self.ever_commanded = true;
                 if cmd.header.stamp_ns > deadline_ns {
                     self.counters.missed += 1;
                 }
