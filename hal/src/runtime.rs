@@ -91,11 +91,12 @@ impl HalSummary {
     /// One-line JSON for logs and tests.
     pub fn to_json(&self) -> String {
         format!(
-            "{{\"event\":\"hal_exit\",\"epoch\":{},\"cycles\":{},\"commands_applied\":{},\"missed_commands\":{},\"safe_mode_entries\":{},\"damp_entries\":{},\"rejected_commands\":{},\"foreign_commands\":{},\"overruns\":{},\"final_mode\":\"{}\",\"final_cause\":\"{}\",\"last_cause\":\"{}\",\"damp_reason\":\"{}\",\"safe_elapsed_s\":{:.3},\"hold_joints\":{},\"safe_policy\":\"{}\",\"safe_hold_s\":{},\"hold_ramp_s\":{},\"hold_feedforward\":\"{}\",\"real_time_factor\":{:.3}}}",
+            "{{\"event\":\"hal_exit\",\"epoch\":{},\"cycles\":{},\"commands_applied\":{},\"missed_commands\":{},\"cycles_before_first_command\":{},\"safe_mode_entries\":{},\"damp_entries\":{},\"rejected_commands\":{},\"foreign_commands\":{},\"overruns\":{},\"final_mode\":\"{}\",\"final_cause\":\"{}\",\"last_cause\":\"{}\",\"damp_reason\":\"{}\",\"safe_elapsed_s\":{:.3},\"hold_joints\":{},\"safe_policy\":\"{}\",\"safe_hold_s\":{},\"hold_ramp_s\":{},\"hold_feedforward\":\"{}\",\"real_time_factor\":{:.3}}}",
             self.epoch,
             self.cycles,
             self.counters.applied,
             self.counters.missed,
+            self.counters.before_first_command,
             self.counters.safe_entries,
             self.counters.damp_entries,
             self.counters.rejected,

@@ -120,6 +120,10 @@ pub struct TimeoutCounters {
     /// Joint set-points rejected (non-finite, unknown mode, negative gain) or whole commands
     /// rejected (wrong joint count).
     pub rejected: u64,
+    /// Cycles that went unanswered before the first command of the right shape arrived: no
+    /// daemon was there to miss them, so they are not misses (see `ever_commanded`), but they
+    /// are accounted for: `applied + missed + before_first_command` covers every cycle.
+    pub before_first_command: u64,
 }
 
 /// Cycle k whose command was not seen at its check; resolved at the next check.
@@ -307,8 +311,12 @@ impl CommandTimeout {
         let joint_count = measured.len();
         let n = joint_count.min(MAX_JOINTS).min(out.len());
         // A previous cycle still unresolved now is final: its command never came in time.
-        if self.pending.take().is_some() && self.ever_commanded {
-            self.counters.missed += 1;
+        if self.pending.take().is_some() {
+            if self.ever_commanded {
+                self.counters.missed += 1;
+            } else {
+                self.counters.before_first_command += 1;
+            }
         }
         let fresh = fresh.filter(|c| c.header.sequence == sequence);
         // The cause of a safe state entered this cycle, if any.
@@ -599,6 +607,22 @@ mod tests {
         assert_eq!(p.cause(), HalCause::NoCommandYet);
         assert_eq!(out[1].q_ref, 0.3);
         assert_eq!(p.counters().safe_entries, 0, "the start is not an entry");
+    }
+
+    #[test]
+    fn cycles_before_the_first_command_are_accounted_for_but_not_missed() {
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G; 2]);
+        let m = js(2, 0.3, 0.0);
+        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        for k in 1..=3 {
+            p.on_cycle(k, k * 100, None, &m, false, &mut out);
+        }
+        p.on_cycle(4, 400, Some(&cmd(4, 350, 2, 1.0)), &m, false, &mut out);
+        p.on_cycle(5, 500, None, &m, false, &mut out);
+        p.on_cycle(6, 600, Some(&cmd(6, 550, 2, 1.0)), &m, false, &mut out);
+        let c = p.counters();
+        // cycles 1-3: before the first command; 4, 6: applied; 5: the daemon missed it
+        assert_eq!((c.before_first_command, c.applied, c.missed), (3, 2, 1));
     }
 
     #[test]

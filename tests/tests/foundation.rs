@@ -86,9 +86,16 @@ fn ten_seconds_at_2ms_commands_echo_states_and_both_sides_count_the_same_misses(
     );
     let applied = hal["commands_applied"].as_u64().unwrap();
     let missed = hal["missed_commands"].as_u64().unwrap();
+    // Cycles before the daemon's first answer (it answers once it has mapped the joints) are
+    // no daemon's misses; the daemon must answer within 1 s of the HAL's first state.
+    let before_first = hal["cycles_before_first_command"].as_u64().unwrap();
     assert!(
-        applied + missed >= 4999,
-        "every cycle is either applied or counted missed: {hal}"
+        before_first < 500,
+        "the daemon took {before_first} cycles to answer: {hal}"
+    );
+    assert!(
+        applied + missed + before_first >= 4999,
+        "every cycle is applied, counted missed, or before the first command: {hal}"
     );
     assert!(dm["cycles"].as_u64().unwrap() >= applied);
     eprintln!("10 s run: HAL {hal}\ndaemon {dm}");

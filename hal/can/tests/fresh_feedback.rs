@@ -105,10 +105,11 @@ fn the_imu_is_valid_only_while_its_readings_arrive() {
     let dev = device_transport("127.0.0.1:0");
     let (cfg, joints) = config(N, dev.local_addr(), IMU);
     let imu = cfg.resolve_imu("test").unwrap();
-    let vbus = VirtualBus::spawn_with_imu(
+    let vbus = VirtualBus::spawn_rt(
         Box::new(dev),
         joints.iter().cloned().map(DriveParams::for_joint).collect(),
         imu,
+        DRIVES_FIFO,
     );
     let mut b = backend(&cfg, joints);
     let mut l = Loop::new();
@@ -189,8 +190,8 @@ fn two_buses_each_with_its_sync_are_gathered_into_one_state() {
             .map(DriveParams::for_joint)
             .collect()
     };
-    let v0 = VirtualBus::spawn(Box::new(d0), params(0));
-    let v1 = VirtualBus::spawn_with_imu(Box::new(d1), params(1), imu.clone());
+    let v0 = VirtualBus::spawn_rt(Box::new(d0), params(0), None, DRIVES_FIFO);
+    let v1 = VirtualBus::spawn_rt(Box::new(d1), params(1), imu.clone(), DRIVES_FIFO);
     let connectors = cfg
         .bus_list()
         .iter()

@@ -51,11 +51,18 @@ pub fn device_transport(addr: &str) -> UdpTransport {
     UdpTransport::bind(addr.parse().unwrap()).expect("bind a loopback port")
 }
 
+/// SCHED_FIFO priority of the virtual drives' threads: real drives run on their own
+/// controllers, so the emulator must not be starved by the rest of a loaded test machine (its
+/// late feedback would read as a stale drive). Below the bus thread's default (80).
+pub const DRIVES_FIFO: Option<i32> = Some(70);
+
 /// Starts virtual drives for `joints` on `transport`.
 pub fn drives(transport: UdpTransport, joints: &[ResolvedJoint]) -> VirtualBus {
-    VirtualBus::spawn(
+    VirtualBus::spawn_rt(
         Box::new(transport),
         joints.iter().cloned().map(DriveParams::for_joint).collect(),
+        None,
+        DRIVES_FIFO,
     )
 }
 
