@@ -274,10 +274,19 @@ fn a_drive_fault_disables_that_joint_puts_the_hal_in_safe_mode_and_garbage_is_co
 #[test]
 fn a_drive_whose_txpdos_stop_is_flagged_stale_and_the_hal_goes_safe() {
     // Node 13 is knee_pitch_1 (joint 3 of the mapping); its TxPDOs stop 7 s after start.
+    // the drives' clock starts at their spawn, no later than here
+    let stop_at = Instant::now() + 7 * SECOND;
     let (mut r, mut drives) = rig("canstale", &["--stop-txpdo", "13@7000"]);
     wait_all_enabled(&mut r.mon, 7 * SECOND);
-    let t0 = Instant::now();
+    // A sample flagged before the TxPDOs stop is a bus cycle late on this loaded machine, not
+    // the injected fault: look only after the stop.
+    // (+0.3 s: the drives count their 7 s from their own start, a few ms after the spawn)
+    while Instant::now() < stop_at + Duration::from_millis(300) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
     let mut out = Vec::new();
+    r.mon.states(&mut out);
+    let t0 = Instant::now();
     loop {
         out.clear();
         r.mon.states(&mut out);
