@@ -12,18 +12,30 @@
 //!
 //! Each variant runs (a) back to back, as fast as possible, and (b) paced at 2 ms.
 
-use chiron_hal::clock::{monotonic_ns, sleep_until};
-use chiron_hal::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
-use chiron_hal::ports::HalPorts;
-use chiron_hal::rt::{RtRequest, apply};
+use chiron_ipc_types::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
+use chiron_ipc_types::hal_ports::HalPorts;
 use chiron_ipc_types::{
     JointCommand, JointList, MAX_JOINTS, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed,
     encode_name, random_id,
 };
+use chiron_rt::clock::{monotonic_ns, sleep_until};
+use chiron_rt::thread::{RtRequest, apply};
 use hdrhistogram::Histogram;
 use std::os::unix::net::UnixDatagram;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
+
+/// The built-in robot's actuated joints (model order: the daemon maps a HAL's joints by name),
+/// as this HAL stand-in announces them.
+fn builtin_joints() -> Vec<chiron_ipc_types::JointInfo> {
+    let model = chiron_model::Model::from_urdf_str(
+        DEFAULT_URDF,
+        DEFAULT_URDF_ORIGIN,
+        &chiron_model::LoadOptions::default(),
+    )
+    .expect("the built-in URDF loads");
+    chiron_daemon::robot::model_joints(&model).expect("the built-in robot fits the messages")
+}
 
 fn as_bytes<T: Copy>(v: &T) -> &[u8] {
     // SAFETY: T is a repr(C) plain-old-data message; reading its bytes is always valid.
@@ -187,8 +199,7 @@ fn run_iceoryx2(count: usize, paced: bool) -> Histogram<u64> {
         .stderr(Stdio::null())
         .spawn()
         .expect("spawn chirond");
-    let joints =
-        chiron_hal::robot::joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN).unwrap();
+    let joints = builtin_joints();
     let epoch = random_id();
     let mut list = JointList::zeroed();
     list.schema_version = SCHEMA_VERSION;
@@ -264,10 +275,7 @@ fn main() {
     for w in &warnings {
         eprintln!("warning: {w}");
     }
-    let joints = chiron_hal::robot::joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)
-        .unwrap()
-        .len()
-        .min(MAX_JOINTS);
+    let joints = builtin_joints().len().min(MAX_JOINTS);
     let mut variants = Vec::new();
     for paced in [false, true] {
         let tag = if paced {

@@ -10,18 +10,18 @@ use crate::plugins::homing::{Homing, HomingParams};
 use crate::plugins::impedance::{ImpedanceControl, ImpedanceParams};
 use crate::plugins::omnisteering::OmniSteering;
 use crate::ports::{NrtPorts, RtPorts};
-use crate::robot::RobotDescription;
+use crate::robot::{MapError, RobotDescription};
 use crate::rt_loop::{LoopConfig, PluginSlot, RtChannels, RtLoop};
 use crate::safety::SafetySettings;
 use crate::shared::Shared;
 use crate::stats::TimingHistograms;
 use anyhow::Context;
-use chiron_hal::clock::monotonic_ns;
-use chiron_hal::rt::{self, RtRequest};
 use chiron_ipc_types::{
     DaemonStatus, HalMode, HoldCause, LoopState, MAX_PLUGINS, PluginStatus, ServiceNames, Zeroed,
     encode_name, random_id,
 };
+use chiron_rt::clock::monotonic_ns;
+use chiron_rt::thread::{self as rt, RtRequest};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -395,13 +395,15 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
             last_lost = lost;
         }
         let map_error = shared.map_error.load(Ordering::Relaxed);
-        if map_error != last_map_error && map_error != 0 {
-            let idx = (map_error & 0xffff_ffff) as usize;
+        if let Some(error) = (map_error != last_map_error)
+            .then(|| MapError::from_code(map_error))
+            .flatten()
+        {
             let mut list = None;
             while let Ok(Some(sample)) = nrt_ports.joints.receive() {
                 list = Some(*sample.payload());
             }
-            let what = if map_error >> 32 == 1 {
+            let what = if let MapError::UnknownHalJoint(idx) = error {
                 let name = list
                     .as_ref()
                     .and_then(|l| l.joints().get(idx).map(|j| j.name().to_string()))
@@ -410,6 +412,9 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
                     "the HAL publishes joint '{name}', which the model ({robot_origin}) does not have"
                 )
             } else {
+                let idx = match error {
+                    MapError::MissingJoint(idx) | MapError::UnknownHalJoint(idx) => idx,
+                };
                 let name = model_joint_names
                     .get(idx)
                     .cloned()

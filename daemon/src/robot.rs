@@ -3,7 +3,7 @@
 //! CENTAURO-shaped robot YAML — and the mapping between model order and a HAL's joint order.
 
 use crate::config::{ConfigError, DaemonConfig};
-use chiron_hal::defaults::{DEFAULT_ROBOT_YAML, DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
+use chiron_ipc_types::defaults::{DEFAULT_ROBOT_YAML, DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
 use chiron_ipc_types::{JointInfo, JointList, MAX_JOINTS};
 
 /// Joints, gains and homing posture of the robot the daemon controls.
@@ -284,6 +284,26 @@ impl JointMap {
 }
 
 impl MapError {
+    /// The code the RT thread publishes in [`crate::shared::Shared::map_error`] (a lock-free
+    /// `u64`; 0 = no error): the kind in the high 32 bits (1 unknown HAL joint, 2 missing joint),
+    /// the joint index in the low 32. Read back with [`MapError::from_code`].
+    pub fn code(self) -> u64 {
+        match self {
+            MapError::UnknownHalJoint(i) => (1u64 << 32) | (i as u64 & 0xffff_ffff),
+            MapError::MissingJoint(i) => (2u64 << 32) | (i as u64 & 0xffff_ffff),
+        }
+    }
+
+    /// The error a [`MapError::code`] stands for; `None` for 0 (no error) or an unknown kind.
+    pub fn from_code(code: u64) -> Option<MapError> {
+        let idx = (code & 0xffff_ffff) as usize;
+        match code >> 32 {
+            1 => Some(MapError::UnknownHalJoint(idx)),
+            2 => Some(MapError::MissingJoint(idx)),
+            _ => None,
+        }
+    }
+
     /// Human-readable message naming the joint (non-RT use).
     pub fn describe(&self, robot: &RobotDescription, list: &JointList) -> String {
         match *self {
@@ -307,6 +327,21 @@ impl MapError {
 mod tests {
     use super::*;
     use chiron_ipc_types::Zeroed;
+
+    #[test]
+    fn map_error_codes_round_trip() {
+        for e in [
+            MapError::UnknownHalJoint(0),
+            MapError::UnknownHalJoint(38),
+            MapError::MissingJoint(0),
+            MapError::MissingJoint(63),
+        ] {
+            assert_ne!(e.code(), 0);
+            assert_eq!(MapError::from_code(e.code()), Some(e));
+        }
+        assert_eq!(MapError::from_code(0), None);
+        assert_eq!(MapError::from_code(3 << 32), None);
+    }
 
     #[test]
     fn built_in_robot_has_gains_and_homing_for_the_legs() {

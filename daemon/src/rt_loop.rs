@@ -16,17 +16,17 @@
 use crate::config::WaitStrategy;
 use crate::plugin::{CycleInput, Dynamics, Plugin, PluginRequest, PluginState, RunError};
 use crate::ports::RtPorts;
-use crate::robot::{JointMap, MapError, RobotDescription};
+use crate::robot::{JointMap, RobotDescription};
 use crate::safety::{DaemonHold, RateLimiter, SafetySettings};
 use crate::shared::Shared;
 use crate::stats::CycleTiming;
-use chiron_hal::clock::{monotonic_ns, sleep_until};
-use chiron_hal::drive::{clamp_effort, safe_setpoint};
 use chiron_ipc_types::control::fault_kind;
+use chiron_ipc_types::drive::{clamp_effort, safe_setpoint};
 use chiron_ipc_types::{
     HalMode, HoldCause, JointCommand, JointList, JointMode, JointSetpoint, LoopState, MAX_JOINTS,
     RobotState, SCHEMA_VERSION, Telemetry, Zeroed, joint_status, state_flags,
 };
+use chiron_rt::clock::{monotonic_ns, sleep_until};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
@@ -728,11 +728,7 @@ impl RtLoop {
                 self.shared.map_error.store(0, Ordering::Relaxed);
             }
             Err(e) => {
-                let code = match e {
-                    MapError::UnknownHalJoint(i) => (1u64 << 32) | i as u64,
-                    MapError::MissingJoint(i) => (2u64 << 32) | i as u64,
-                };
-                self.shared.map_error.store(code, Ordering::Relaxed);
+                self.shared.map_error.store(e.code(), Ordering::Relaxed);
                 self.map_fault = true;
                 self.set_state(LoopState::Fault);
             }

@@ -15,7 +15,7 @@
 
 use crate::plugin::{CycleInput, Dynamics};
 use chiron_control::contact::ContactEstimator;
-use chiron_hal::drive::joint_effort;
+use chiron_ipc_types::drive::joint_effort;
 use chiron_ipc_types::{HoldCause, JointMode, JointSetpoint, MAX_JOINTS};
 use chiron_model::FrameId;
 use chiron_model::nalgebra::{DMatrix, DVector, Matrix6xX, Vector6};

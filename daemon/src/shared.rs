@@ -29,8 +29,8 @@ pub struct Shared {
     pub last_hal_silence_ns: AtomicU64,
     /// Distinct HAL epochs seen.
     pub hal_epochs_seen: AtomicU64,
-    /// A joint-map error code for the current epoch (0 none, 1 unknown HAL joint, 2 missing joint)
-    /// and the joint index, for the non-RT thread to describe.
+    /// The joint-map error of the current epoch as [`crate::robot::MapError::code`] (0 none),
+    /// for the non-RT thread to describe ([`crate::robot::MapError::from_code`]).
     pub map_error: AtomicU64,
     /// CLOCK_MONOTONIC of the RT loop's last iteration (a heartbeat), ns.
     pub heartbeat_ns: AtomicU64,

@@ -10,13 +10,13 @@ use chiron_daemon::ports::RtPorts;
 use chiron_daemon::robot::RobotDescription;
 use chiron_daemon::rt_loop::{ControlItem, LoopConfig, RtChannels, RtCommand, RtLoop};
 use chiron_daemon::shared::Shared;
-use chiron_hal::clock::monotonic_ns;
-use chiron_hal::ports::HalPorts;
+use chiron_ipc_types::hal_ports::HalPorts;
 use chiron_ipc_types::joint_status;
 use chiron_ipc_types::{
     HoldCause, JointList, JointMode, RobotState, SCHEMA_VERSION, ServiceNames, StateHeader, Zeroed,
     encode_name, state_flags,
 };
+use chiron_rt::clock::monotonic_ns;
 use std::sync::Arc;
 
 #[test]

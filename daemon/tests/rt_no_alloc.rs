@@ -17,12 +17,12 @@ use chiron_daemon::ports::RtPorts;
 use chiron_daemon::robot::RobotDescription;
 use chiron_daemon::rt_loop::{ControlItem, LoopConfig, RtAck, RtChannels, RtCommand, RtLoop};
 use chiron_daemon::shared::Shared;
-use chiron_hal::clock::monotonic_ns;
-use chiron_hal::ports::HalPorts;
+use chiron_ipc_types::hal_ports::HalPorts;
 use chiron_ipc_types::{
     HoldCause, JointList, JointMode, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed, encode_name,
     state_flags,
 };
+use chiron_rt::clock::monotonic_ns;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};

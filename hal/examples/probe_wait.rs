@@ -11,13 +11,13 @@ fn main() {
             let mut worst = 0u64;
             let mut sum = 0u64;
             for _ in 0..20 {
-                let t = chiron_hal::clock::monotonic_ns();
+                let t = chiron_rt::clock::monotonic_ns();
                 if precise {
                     service::wait_event(&l, Duration::from_micros(us));
                 } else {
                     let _ = l.timed_wait(|_| {}, Duration::from_micros(us));
                 }
-                let d = chiron_hal::clock::monotonic_ns() - t;
+                let d = chiron_rt::clock::monotonic_ns() - t;
                 worst = worst.max(d);
                 sum += d;
             }

@@ -3,10 +3,10 @@
 use crate::RobotBackend;
 use crate::defaults::DEFAULT_ROBOT_YAML;
 use crate::robot::hold_gains_from_yaml;
-use crate::rt::RtRequest;
 use crate::runtime::{self, HalOptions};
 use crate::timeout::{HoldFeedforward, HoldGains, TimeoutConfig};
 use chiron_ipc_types::{DEFAULT_PREFIX, HalSafePolicy, JointInfo, PREFIX_ENV, ServiceNames};
+use chiron_rt::thread::RtRequest;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
@@ -147,18 +147,6 @@ pub fn load_hold_gains(
             Ok(hold_gains_from_yaml(&text, path, joints)?)
         }
     }
-}
-
-/// Installs logging to stderr (`RUST_LOG`, default info).
-pub fn init_logging() {
-    let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    use std::io::IsTerminal;
-    let _ = tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_env_filter(filter)
-        .try_init();
 }
 
 /// A flag set by SIGINT or SIGTERM.

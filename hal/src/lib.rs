@@ -13,21 +13,27 @@
 //! set-points) and hands it to [`runtime::run`], which does the ports, pacing, timeout policy,
 //! counters and clean shutdown.
 //!
-//! Modules: [`drive`] (drive law, clamps), [`timeout`] (hold/safe states, miss accounting),
-//! [`ports`] (iceoryx2 services), [`runtime`] (the cycle), [`robot`] (URDF joint list),
-//! [`clock`] (monotonic clock and absolute sleeps).
+//! Modules: [`timeout`] (hold/safe states, miss accounting), [`runtime`] (the cycle),
+//! [`robot`] (URDF joint list, hold gains), [`cli`] (flags every HAL binary shares),
+//! [`commander`] (who commands), [`dummy`] (the dummy robot). Re-exported from
+//! `chiron-ipc-types`: [`drive`] (drive law, clamps), [`ports`] (the HAL's iceoryx2 ports),
+//! [`defaults`] (built-in robot). The monotonic clock, RT thread set-up and logging set-up are
+//! in `chiron-rt`.
 
 pub mod cli;
-pub mod clock;
 pub mod commander;
-pub mod defaults;
-pub mod drive;
 pub mod dummy;
-pub mod ports;
 pub mod robot;
-pub mod rt;
 pub mod runtime;
 pub mod timeout;
+
+/// The built-in robot description (no file needed), shared with the daemon.
+pub use chiron_ipc_types::defaults;
+/// The drive law and effort clamp: the meaning of a [`JointSetpoint`], defined next to the
+/// message in `chiron-ipc-types` because the daemon uses it too.
+pub use chiron_ipc_types::drive;
+/// The HAL end of the iceoryx2 services (state out, command in, joint list, status).
+pub use chiron_ipc_types::hal_ports as ports;
 
 pub use chiron_ipc_types as ipc;
 use chiron_ipc_types::{JointInfo, JointSetpoint, RobotState};

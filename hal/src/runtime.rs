@@ -2,16 +2,16 @@
 //! advance the robot, paced by absolute sleeps (real time) or by the daemon (lockstep).
 
 use crate::RobotBackend;
-use crate::clock::{monotonic_ns, sleep_until};
 use crate::commander::CommanderGate;
 use crate::ports::{HalPorts, PortsError};
-use crate::rt::{self, RtRequest};
 use crate::timeout::{CommandTimeout, HoldGains, TimeoutConfig, TimeoutCounters};
 use chiron_ipc_types::{
     HalCause, HalDampReason, HalMode, HalStatus, JointCommand, JointList, JointSetpoint,
     MAX_JOINTS, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed, encode_name, random_id,
     state_flags,
 };
+use chiron_rt::clock::{monotonic_ns, sleep_until};
+use chiron_rt::thread::{self as rt, RtRequest};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;

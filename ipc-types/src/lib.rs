@@ -11,6 +11,9 @@
 //! (the pelvis); the IMU values are in the IMU link's own frame.
 
 pub mod control;
+pub mod defaults;
+pub mod drive;
+pub mod hal_ports;
 pub mod service;
 
 use iceoryx2::prelude::ZeroCopySend;

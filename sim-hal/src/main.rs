@@ -6,7 +6,8 @@
 //! factor line on stderr.
 
 use anyhow::Context;
-use chiron_hal::cli::{HalArgs, init_logging, run_backend};
+use chiron_hal::cli::{HalArgs, run_backend};
+use chiron_rt::logging::init_logging;
 use chiron_sim_hal::backend::SimRobot;
 use chiron_sim_hal::config::SimConfig;
 use chiron_sim_hal::find_repo_root;

@@ -86,7 +86,7 @@ fn bench_urdf(args: &BenchArgs) -> anyhow::Result<(PathBuf, Option<tempfile_path
     match &args.urdf {
         Some(p) => Ok((p.clone(), None)),
         None => {
-            let t = tempfile_path::TempUrdf::write(chiron_hal::defaults::DEFAULT_URDF)?;
+            let t = tempfile_path::TempUrdf::write(chiron_ipc_types::defaults::DEFAULT_URDF)?;
             Ok((t.path.clone(), Some(t)))
         }
     }
@@ -116,7 +116,7 @@ mod tempfile_path {
 fn label(args: &BenchArgs, urdf: &std::path::Path) -> String {
     match args.urdf {
         Some(_) => urdf.display().to_string(),
-        None => chiron_hal::defaults::DEFAULT_URDF_ORIGIN.to_string(),
+        None => chiron_ipc_types::defaults::DEFAULT_URDF_ORIGIN.to_string(),
     }
 }
 
@@ -171,7 +171,7 @@ fn print_stages(urdf: &str, s: &chiron_control::bench::StageSamples, json: bool)
 }
 
 fn main() -> ExitCode {
-    chiron_hal::cli::init_logging();
+    chiron_rt::logging::init_logging();
     let cli = Cli::parse();
     match run(cli) {
         Ok(code) => code,

@@ -87,7 +87,7 @@ fn main() {
         ));
     }
     let mut b = CanBackend::start_buses(&cfg, joints, imu, connectors).unwrap();
-    for w in chiron_hal::rt::apply(&chiron_hal::rt::RtRequest {
+    for w in chiron_rt::thread::apply(&chiron_rt::thread::RtRequest {
         fifo_priority: Some(70),
         core_id: None,
         lock_memory: true,
@@ -95,7 +95,7 @@ fn main() {
     }) {
         println!("warning: {w}");
     }
-    let (policy, prio) = chiron_hal::rt::current_policy();
+    let (policy, prio) = chiron_rt::thread::current_policy();
     println!(
         "control thread: {} priority {prio}; bus threads: SCHED_FIFO {} (mapping)",
         if policy == libc::SCHED_FIFO {

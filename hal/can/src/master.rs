@@ -1338,7 +1338,7 @@ pub fn spawn(
     let (in_tx, in_rx) = rtrb::RingBuffer::<Box<dyn Transport>>::new(1);
     let (dead_tx, mut dead_rx) = rtrb::RingBuffer::<Box<dyn Transport>>::new(4);
     let want = Arc::new(AtomicBool::new(true));
-    let rt = chiron_hal::rt::RtRequest {
+    let rt = chiron_rt::thread::RtRequest {
         fifo_priority: s.fifo_priority,
         core_id: s.core,
         lock_memory: false,
@@ -1359,11 +1359,11 @@ pub fn spawn(
     let thread = std::thread::Builder::new()
         .name("can-bus".into())
         .spawn(move || {
-            let warnings = chiron_hal::rt::apply(&rt);
+            let warnings = chiron_rt::thread::apply(&rt);
             for w in warnings {
                 tracing::warn!("CAN bus thread: {w}");
             }
-            let (policy, prio) = chiron_hal::rt::current_policy();
+            let (policy, prio) = chiron_rt::thread::current_policy();
             tracing::info!(
                 fifo = policy == libc::SCHED_FIFO,
                 prio,

@@ -821,7 +821,7 @@ impl VirtualBus {
             .name("virtual-drives".into())
             .spawn(move || {
                 if fifo.is_some() {
-                    for w in chiron_hal::rt::apply(&chiron_hal::rt::RtRequest {
+                    for w in chiron_rt::thread::apply(&chiron_rt::thread::RtRequest {
                         fifo_priority: fifo,
                         core_id: None,
                         lock_memory: false,

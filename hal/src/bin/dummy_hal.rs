@@ -1,10 +1,11 @@
 //! `chiron-dummy-hal`: a robot without physics (joints as inertia + friction, level IMU), for
 //! system tests and for trying `chirond` without a simulator or hardware.
 
-use chiron_hal::cli::{HalArgs, init_logging, run_backend};
+use chiron_hal::cli::{HalArgs, run_backend};
 use chiron_hal::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
 use chiron_hal::dummy::{DummyConfig, DummyRobot};
 use chiron_hal::robot::{joints_from_urdf_file, joints_from_urdf_str};
+use chiron_rt::logging::init_logging;
 use clap::Parser;
 use std::path::PathBuf;
 use std::process::ExitCode;

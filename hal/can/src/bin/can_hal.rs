@@ -12,10 +12,11 @@ use chiron_can_hal::bandwidth;
 use chiron_can_hal::mapping::{CanConfig, ModelJoint};
 use chiron_can_hal::transport::{BusSpec, Role};
 use chiron_hal::RobotBackend;
-use chiron_hal::cli::{HalArgs, init_logging, run_backend};
+use chiron_hal::cli::{HalArgs, run_backend};
 use chiron_hal::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
 use chiron_hal::robot::{joints_from_urdf_file, joints_from_urdf_str};
 use chiron_ipc_types::{HalStatus, JointInfo, JointSetpoint, RobotState};
+use chiron_rt::logging::init_logging;
 use clap::Parser;
 
 /// CAN HAL: CiA 402 drives, one SYNC per control period.

@@ -1,7 +1,9 @@
-//! The HAL's iceoryx2 ports: state out (+ event), command in (+ event), joint list and status out.
+//! The HAL end of the iceoryx2 services: state out (+ event), command in (+ event), joint list
+//! and status out. Every HAL process opens them through [`HalPorts`]; so do tests and benches
+//! that play the HAL against a real `chirond` (without linking the HAL runtime).
 
-use chiron_ipc_types::service::{self, Ipc, OpenError};
-use chiron_ipc_types::{HalStatus, JointCommand, JointList, RobotState, ServiceNames};
+use crate::service::{self, Ipc, OpenError};
+use crate::{HalStatus, JointCommand, JointList, RobotState, ServiceNames};
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -133,6 +135,6 @@ impl HalPorts {
 
     /// Waits up to `timeout` for a "command published" event (lockstep). Returns true if one came.
     pub fn wait_command_event(&self, timeout: Duration) -> bool {
-        chiron_ipc_types::service::wait_event(&self.command_event, timeout)
+        crate::service::wait_event(&self.command_event, timeout)
     }
 }

@@ -1,9 +1,11 @@
-//! The joint drive law every HAL applies, and the safe-mode set-point.
+//! The meaning of a [`JointSetpoint`]: the joint drive law every HAL applies, the effort clamp
+//! and the safe-mode set-point. It lives next to the message because both sides use it: the
+//! HALs to drive their joints, the daemon to predict the torque its command will produce.
 //!
 //! `tau = tau_ff + kp (q_ref - q) + kd (qd_ref - qd)`, clamped to ±`effort_max` — the joint
 //! impedance a CENTAURO drive runs on its motor board.
 
-use chiron_ipc_types::{JointMode, JointSetpoint};
+use crate::{JointMode, JointSetpoint};
 
 /// Effort (N·m for revolute, N for prismatic joints) the drive law produces for set-point `sp`
 /// at position `q` (rad) and velocity `qd` (rad/s), clamped to ±`effort_max`. A non-finite

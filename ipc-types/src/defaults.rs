@@ -1,4 +1,5 @@
-//! Built-in robot description, embedded at build time so every binary runs with no file.
+//! Built-in robot description, embedded at build time so every binary — the daemon and each
+//! HAL — runs with no file and both sides agree on the same robot.
 
 /// Chiron's own CENTAURO-like robot (`config/robots/centauro/centauro.urdf`).
 pub const DEFAULT_URDF: &str = include_str!("../../config/robots/centauro/centauro.urdf");

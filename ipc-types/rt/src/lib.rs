@@ -1,0 +1,10 @@
+//! Process plumbing every Chiron process shares — the daemon (`chirond`) and each HAL (dummy,
+//! MuJoCo sim, CAN) — and nothing else: no ports, no control, no HAL runtime.
+//!
+//! Modules: [`clock`] (CLOCK_MONOTONIC in ns, absolute sleeps), [`thread`] (SCHED_FIFO
+//! priority, CPU affinity, locked memory, prefaulted stack of the calling thread) and
+//! [`logging`] (the `tracing` subscriber every binary installs).
+
+pub mod clock;
+pub mod logging;
+pub mod thread;
