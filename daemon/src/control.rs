@@ -10,9 +10,9 @@ use crate::plugin::{PluginRequest, PluginState};
 use crate::rt_loop::{ControlItem, RtAck, RtCommand};
 use crate::shared::Shared;
 use crate::stats::TimingHistograms;
-use chiron_ipc_types::control::{ControlRequest, ControlResponse, request_kind as k};
+use chiron_ipc_types::control::{ControlRequest, ControlResponse, Request};
 use chiron_ipc_types::service::{self, Ipc};
-use chiron_ipc_types::{HalMode, HoldCause, LoopState, MAX_LEGS, ServiceNames};
+use chiron_ipc_types::{HalMode, HoldCause, LoopState, ServiceNames};
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::server::Server;
 use std::sync::atomic::Ordering;
@@ -51,52 +51,38 @@ impl Default for RequestBounds {
     }
 }
 
-/// Checks a request and turns it into an RT command; the error is the refusal's reason.
+/// Checks a request and turns it into an RT command; the error is the refusal's reason. The
+/// wire request is decoded by the typed protocol (`Request::try_from`, which checks kind,
+/// finiteness, leg, flags and HAL time); this adds the configured bounds and plugin names.
 pub fn validate(
     req: &ControlRequest,
     plugins: &[(String, String)],
     b: &RequestBounds,
 ) -> Result<RtCommand, String> {
-    if !req.apply_at_s.is_finite() || req.apply_at_s < 0.0 {
-        return Err(format!(
-            "apply_at_s must be a HAL time >= 0 s (0 = at once), got {}",
-            req.apply_at_s
-        ));
-    }
-    let leg = req.leg as usize;
-    let check_leg = || {
-        if leg < MAX_LEGS {
-            Ok(())
-        } else {
-            Err(format!(
-                "leg must be 0..{} (legs 1..{}), got {leg}",
-                MAX_LEGS - 1,
-                MAX_LEGS
-            ))
-        }
-    };
-    let finite = |vals: &[f64], what: &str| {
-        if let Some(v) = vals.iter().find(|v| !v.is_finite()) {
-            Err(format!("{what}: every value must be finite, got {v}"))
-        } else {
-            Ok(())
-        }
-    };
-    let plugin_index = || {
-        let name = req.name();
+    check(
+        Request::try_from(req).map_err(|e| e.to_string())?,
+        plugins,
+        b,
+    )
+}
+
+/// The daemon's part of [`validate`]: configured bounds and plugin names of a decoded request.
+fn check(
+    request: Request,
+    plugins: &[(String, String)],
+    b: &RequestBounds,
+) -> Result<RtCommand, String> {
+    let plugin_index = |name: &str| {
         plugins.iter().position(|(n, _)| n == name).ok_or_else(|| {
             let known: Vec<&str> = plugins.iter().map(|(n, _)| n.as_str()).collect();
             format!("unknown plugin '{name}' (configured: {})", known.join(", "))
         })
     };
-    match req.kind {
-        k::START_PLUGIN => Ok(RtCommand::Start(plugin_index()?)),
-        k::STOP_PLUGIN => Ok(RtCommand::Stop(plugin_index()?)),
-        k::SET_STIFFNESS => {
-            check_leg()?;
-            let v = &req.values[..6];
-            finite(v, "stiffness")?;
-            for (i, &x) in v.iter().enumerate() {
+    match request {
+        Request::StartPlugin { name } => Ok(RtCommand::Start(plugin_index(&name)?)),
+        Request::StopPlugin { name } => Ok(RtCommand::Stop(plugin_index(&name)?)),
+        Request::SetStiffness { leg, stiffness } => {
+            for (i, &x) in stiffness.iter().enumerate() {
                 let max = if i < 3 {
                     b.max_linear_stiffness
                 } else {
@@ -111,14 +97,11 @@ pub fn validate(
             }
             Ok(RtCommand::Plugin(PluginRequest::SetStiffness {
                 leg,
-                values: [v[0], v[1], v[2], v[3], v[4], v[5]],
+                values: stiffness,
             }))
         }
-        k::SET_DAMPING => {
-            check_leg()?;
-            let v = &req.values[..6];
-            finite(v, "damping")?;
-            if let Some((i, x)) = v
+        Request::SetDamping { leg, zeta } => {
+            if let Some((i, x)) = zeta
                 .iter()
                 .enumerate()
                 .find(|(_, x)| !(**x > 0.0 && **x <= b.max_damping_ratio))
@@ -130,91 +113,64 @@ pub fn validate(
             }
             Ok(RtCommand::Plugin(PluginRequest::SetDamping {
                 leg,
-                values: [v[0], v[1], v[2], v[3], v[4], v[5]],
+                values: zeta,
             }))
         }
-        k::SET_ATTITUDE_GAINS => {
-            let v = &req.values[..4];
-            finite(v, "attitude gains")?;
-            for (name, kp, zeta) in [("roll", v[0], v[1]), ("pitch", v[2], v[3])] {
-                if !(0.0..=b.max_attitude_kp).contains(&kp) {
+        Request::SetAttitudeGains { roll, pitch } => {
+            for (name, g) in [("roll", roll), ("pitch", pitch)] {
+                if !(0.0..=b.max_attitude_kp).contains(&g.kp) {
                     return Err(format!(
-                        "{name} K_p = {kp} is outside [0, {}]",
-                        b.max_attitude_kp
+                        "{name} K_p = {} is outside [0, {}]",
+                        g.kp, b.max_attitude_kp
                     ));
                 }
-                if !(0.0..=b.max_damping_ratio).contains(&zeta) {
+                if !(0.0..=b.max_damping_ratio).contains(&g.zeta) {
                     return Err(format!(
-                        "{name} ζ = {zeta} is outside [0, {}]",
-                        b.max_damping_ratio
+                        "{name} ζ = {} is outside [0, {}]",
+                        g.zeta, b.max_damping_ratio
                     ));
                 }
             }
             Ok(RtCommand::Plugin(PluginRequest::SetAttitudeGains {
-                values: [v[0], v[1], v[2], v[3]],
+                values: [roll.kp, roll.zeta, pitch.kp, pitch.zeta],
             }))
         }
-        k::SET_DRIVE => {
-            let v = &req.values[..3];
-            finite(v, "velocity")?;
-            if v[0].abs() > b.max_speed || v[1].abs() > b.max_speed {
+        Request::SetDrive { vx, vy, wz } => {
+            if vx.abs() > b.max_speed || vy.abs() > b.max_speed {
                 return Err(format!("|vx|, |vy| must be <= {} m/s", b.max_speed));
             }
-            if v[2].abs() > b.max_yaw_rate {
+            if wz.abs() > b.max_yaw_rate {
                 return Err(format!("|wz| must be <= {} rad/s", b.max_yaw_rate));
             }
             Ok(RtCommand::Plugin(PluginRequest::SetDrive {
-                values: [v[0], v[1], v[2]],
+                values: [vx, vy, wz],
             }))
         }
-        k::SET_REFERENCE_OFFSET => {
-            check_leg()?;
-            let v = &req.values[..3];
-            finite(v, "reference offset")?;
-            if v.iter().any(|x| x.abs() > b.max_offset) {
+        Request::SetReferenceOffset { leg, offset, step } => {
+            if offset.iter().any(|x| x.abs() > b.max_offset) {
                 return Err(format!(
                     "reference offsets must be within ±{} m",
                     b.max_offset
                 ));
             }
-            let step = match req.values[3] {
-                0.0 => false,
-                1.0 => true,
-                other => {
-                    return Err(format!(
-                        "reference offset mode (values[3]) must be 0 (filtered) or 1 (step), got {other}"
-                    ));
-                }
-            };
             Ok(RtCommand::Plugin(PluginRequest::SetReferenceOffset {
                 leg,
-                values: [v[0], v[1], v[2]],
+                values: offset,
                 step,
             }))
         }
-        k::RESET => Ok(RtCommand::Reset),
-        k::INJECT_FAULT => {
-            let kind = req.values[0];
-            let cycles = req.values[1];
-            if !(kind.is_finite() && (1.0..=5.0).contains(&kind) && kind.fract() == 0.0) {
-                return Err(format!("fault kind (values[0]) must be 1..5, got {kind}"));
-            }
-            if !(cycles.is_finite() && (0.0..=100_000.0).contains(&cycles)) {
-                return Err(format!(
-                    "fault cycles (values[1]) must be in [0, 100000], got {cycles}"
-                ));
-            }
-            Ok(RtCommand::InjectFault {
-                kind: kind as u32,
-                cycles: cycles as u32,
-            })
+        Request::Reset => Ok(RtCommand::Reset),
+        Request::InjectFault { fault, cycles } => Ok(RtCommand::InjectFault {
+            kind: fault as u32,
+            cycles,
+        }),
+        Request::SetAttitudeEnabled { enabled } => Ok(RtCommand::Plugin(
+            PluginRequest::SetAttitudeEnabled(enabled),
+        )),
+        // Queries are answered by the server itself (`take`), never sent to the RT thread.
+        Request::ListPlugins | Request::Status => {
+            Err("a query is answered at once, not applied".to_string())
         }
-        k::SET_ATTITUDE_ENABLED => match req.values[0] {
-            0.0 => Ok(RtCommand::Plugin(PluginRequest::SetAttitudeEnabled(false))),
-            1.0 => Ok(RtCommand::Plugin(PluginRequest::SetAttitudeEnabled(true))),
-            v => Err(format!("attitude enable must be 0 or 1, got {v}")),
-        },
-        other => Err(format!("unknown request kind {other}")),
     }
 }
 
@@ -322,33 +278,37 @@ impl ControlServer {
     }
 
     fn take(&mut self, req: &ControlRequest, shared: &Shared, hist: &TimingHistograms) -> Taken {
-        match req.kind {
-            k::LIST_PLUGINS => Taken::answer(true, &self.plugins_json(shared)),
-            k::STATUS => Taken::answer(
-                true,
-                &status_json(
-                    shared,
-                    hist,
-                    &self.plugins_json(shared),
-                    self.in_flight.len(),
-                ),
-            ),
-            _ => match validate(req, &self.plugins, &self.bounds) {
-                Err(reason) => Taken::answer(false, &reason),
-                Ok(cmd) => {
-                    let id = self.next_id;
-                    self.next_id += 1;
-                    let item = ControlItem {
-                        id,
-                        cmd,
-                        apply_at_s: req.apply_at_s,
-                    };
-                    match self.commands.push(item) {
-                        Ok(()) => Taken::Sent(id),
-                        Err(_) => Taken::answer(false, "the RT thread's request queue is full"),
-                    }
+        let request = match Request::try_from(req) {
+            Ok(Request::ListPlugins) => return Taken::answer(true, &self.plugins_json(shared)),
+            Ok(Request::Status) => {
+                return Taken::answer(
+                    true,
+                    &status_json(
+                        shared,
+                        hist,
+                        &self.plugins_json(shared),
+                        self.in_flight.len(),
+                    ),
+                );
+            }
+            Ok(r) => r,
+            Err(e) => return Taken::answer(false, &e.to_string()),
+        };
+        match check(request, &self.plugins, &self.bounds) {
+            Err(reason) => Taken::answer(false, &reason),
+            Ok(cmd) => {
+                let id = self.next_id;
+                self.next_id += 1;
+                let item = ControlItem {
+                    id,
+                    cmd,
+                    apply_at_s: req.apply_at_s,
+                };
+                match self.commands.push(item) {
+                    Ok(()) => Taken::Sent(id),
+                    Err(_) => Taken::answer(false, "the RT thread's request queue is full"),
                 }
-            },
+            }
         }
     }
 
@@ -429,7 +389,7 @@ pub fn status_json(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use chiron_ipc_types::encode_name;
+    use chiron_ipc_types::control::request_kind as k;
 
     fn plugins() -> Vec<(String, String)> {
         vec![
@@ -448,11 +408,10 @@ mod tests {
     #[test]
     fn valid_requests_become_rt_commands() {
         let b = RequestBounds::default();
-        let mut r = ControlRequest::new(k::START_PLUGIN);
-        r.name = encode_name("impedance_control").unwrap();
+        let r = ControlRequest::start_plugin("impedance_control").unwrap();
         assert_eq!(validate(&r, &plugins(), &b), Ok(RtCommand::Start(1)));
         let s = validate(
-            &req(k::SET_STIFFNESS, 0, &[1e4, 1e4, 500.0, 2e3, 2e3, 0.0]),
+            &ControlRequest::stiffness(0, [1e4, 1e4, 500.0, 2e3, 2e3, 0.0]),
             &plugins(),
             &b,
         )
@@ -461,7 +420,7 @@ mod tests {
             s,
             RtCommand::Plugin(PluginRequest::SetStiffness { leg: 0, .. })
         ));
-        assert!(validate(&req(k::SET_DRIVE, 0, &[0.5, 0.0, 0.1]), &plugins(), &b).is_ok());
+        assert!(validate(&ControlRequest::drive(0.5, 0.0, 0.1), &plugins(), &b).is_ok());
     }
 
     #[test]
@@ -527,8 +486,7 @@ mod tests {
             .unwrap_err();
             assert!(e.contains("apply_at_s"), "{bad}: {e}");
         }
-        let mut r = ControlRequest::new(k::STOP_PLUGIN);
-        r.name = encode_name("warp").unwrap();
+        let r = ControlRequest::stop_plugin("warp").unwrap();
         let e = validate(&r, &plugins(), &b).unwrap_err();
         assert!(
             e.contains("unknown plugin 'warp'") && e.contains("homing"),
@@ -540,7 +498,7 @@ mod tests {
                 .contains("unknown request")
         );
         assert_eq!(
-            validate(&ControlRequest::new(k::RESET), &plugins(), &b),
+            validate(&ControlRequest::reset(), &plugins(), &b),
             Ok(RtCommand::Reset)
         );
         assert_eq!(

@@ -461,7 +461,7 @@ mod tests {
         );
         drop(sock);
         assert!(!path.exists(), "the socket file is removed with the server");
-        match request(&path, &ControlRequest::new(10), Duration::from_millis(200)) {
+        match request(&path, &ControlRequest::status(), Duration::from_millis(200)) {
             Err(ClientError::NotServed(p, _)) => assert_eq!(p, path),
             other => panic!("expected NotServed, got {other:?}"),
         }

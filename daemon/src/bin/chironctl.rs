@@ -1,9 +1,9 @@
 //! `chironctl`: the command line over `chirond`'s control service — plugins, gains, leg
 //! references, drive commands, status, timing, and telemetry recording to CSV.
 
-use chiron_ipc_types::control::{ControlRequest, request_kind as k};
+use chiron_ipc_types::control::{AxisGains, ControlRequest, FaultKind as Fault, Request};
 use chiron_ipc_types::service;
-use chiron_ipc_types::{DEFAULT_PREFIX, MAX_LEGS, PREFIX_ENV, ServiceNames, encode_name};
+use chiron_ipc_types::{DEFAULT_PREFIX, MAX_LEGS, PREFIX_ENV, ServiceNames};
 use clap::{Parser, Subcommand};
 use std::io::Write;
 use std::path::PathBuf;
@@ -161,18 +161,17 @@ fn main() -> ExitCode {
     }
 }
 
-fn leg_index(leg: u32) -> anyhow::Result<u32> {
+fn leg_index(leg: u32) -> anyhow::Result<usize> {
     anyhow::ensure!(
         (1..=MAX_LEGS as u32).contains(&leg),
         "leg must be 1..{MAX_LEGS}, got {leg}"
     );
-    Ok(leg - 1)
+    Ok(leg as usize - 1)
 }
 
 fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
     let names = ServiceNames::new(&cli.service_prefix);
-    let mut req = ControlRequest::new(0);
-    match &cli.command {
+    let typed = match &cli.command {
         Cmd::Record { file, seconds } => return record(&names, file, *seconds),
         Cmd::Push {
             fx,
@@ -181,30 +180,21 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
             torque,
             duration,
         } => return push(&names, [*fx, *fy, *fz], torque, *duration),
-        Cmd::Status | Cmd::Stats => req.kind = k::STATUS,
-        Cmd::Plugins => req.kind = k::LIST_PLUGINS,
-        Cmd::Reset => req.kind = k::RESET,
-        Cmd::InjectFault { kind, cycles } => {
-            use chiron_ipc_types::control::fault_kind as f;
-            req.kind = k::INJECT_FAULT;
-            req.values[0] = match kind {
-                FaultKind::Nan => f::NAN_TORQUE,
-                FaultKind::ControllerError => f::CONTROLLER_ERROR,
-                FaultKind::RtPanic => f::RT_PANIC,
-                FaultKind::RtStall => f::RT_STALL,
-                FaultKind::SafetyTrip => f::SAFETY_TRIP,
-            } as f64;
-            req.values[1] = *cycles as f64;
-        }
-        Cmd::Start { name } | Cmd::Stop { name } => {
-            req.kind = if matches!(cli.command, Cmd::Start { .. }) {
-                k::START_PLUGIN
-            } else {
-                k::STOP_PLUGIN
-            };
-            req.name = encode_name(name)
-                .ok_or_else(|| anyhow::anyhow!("plugin name '{name}' is too long"))?;
-        }
+        Cmd::Status | Cmd::Stats => Request::Status,
+        Cmd::Plugins => Request::ListPlugins,
+        Cmd::Reset => Request::Reset,
+        Cmd::InjectFault { kind, cycles } => Request::InjectFault {
+            fault: match kind {
+                FaultKind::Nan => Fault::NanTorque,
+                FaultKind::ControllerError => Fault::ControllerError,
+                FaultKind::RtPanic => Fault::RtPanic,
+                FaultKind::RtStall => Fault::RtStall,
+                FaultKind::SafetyTrip => Fault::SafetyTrip,
+            },
+            cycles: *cycles,
+        },
+        Cmd::Start { name } => Request::StartPlugin { name: name.clone() },
+        Cmd::Stop { name } => Request::StopPlugin { name: name.clone() },
         Cmd::Stiffness {
             leg,
             x,
@@ -213,8 +203,11 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
             roll,
             pitch,
             yaw,
-        }
-        | Cmd::Damping {
+        } => Request::SetStiffness {
+            leg: leg_index(*leg)?,
+            stiffness: [*x, *y, *z, *roll, *pitch, *yaw],
+        },
+        Cmd::Damping {
             leg,
             x,
             y,
@@ -222,44 +215,46 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
             roll,
             pitch,
             yaw,
-        } => {
-            req.kind = if matches!(cli.command, Cmd::Stiffness { .. }) {
-                k::SET_STIFFNESS
-            } else {
-                k::SET_DAMPING
-            };
-            req.leg = leg_index(*leg)?;
-            req.values[..6].copy_from_slice(&[*x, *y, *z, *roll, *pitch, *yaw]);
-        }
+        } => Request::SetDamping {
+            leg: leg_index(*leg)?,
+            zeta: [*x, *y, *z, *roll, *pitch, *yaw],
+        },
         Cmd::Reference {
             leg,
             dx,
             dy,
             dz,
             step,
-        } => {
-            req.kind = k::SET_REFERENCE_OFFSET;
-            req.leg = leg_index(*leg)?;
-            req.values[..4].copy_from_slice(&[*dx, *dy, *dz, *step as u8 as f64]);
-        }
-        Cmd::Drive { vx, vy, wz } => {
-            req.kind = k::SET_DRIVE;
-            req.values[..3].copy_from_slice(&[*vx, *vy, *wz]);
-        }
-        Cmd::Attitude { state } => {
-            req.kind = k::SET_ATTITUDE_ENABLED;
-            req.values[0] = matches!(state, OnOff::On) as u8 as f64;
-        }
+        } => Request::SetReferenceOffset {
+            leg: leg_index(*leg)?,
+            offset: [*dx, *dy, *dz],
+            step: *step,
+        },
+        Cmd::Drive { vx, vy, wz } => Request::SetDrive {
+            vx: *vx,
+            vy: *vy,
+            wz: *wz,
+        },
+        Cmd::Attitude { state } => Request::SetAttitudeEnabled {
+            enabled: matches!(state, OnOff::On),
+        },
         Cmd::AttitudeGains {
             kp_roll,
             zeta_roll,
             kp_pitch,
             zeta_pitch,
-        } => {
-            req.kind = k::SET_ATTITUDE_GAINS;
-            req.values[..4].copy_from_slice(&[*kp_roll, *zeta_roll, *kp_pitch, *zeta_pitch]);
-        }
-    }
+        } => Request::SetAttitudeGains {
+            roll: AxisGains {
+                kp: *kp_roll,
+                zeta: *zeta_roll,
+            },
+            pitch: AxisGains {
+                kp: *kp_pitch,
+                zeta: *zeta_pitch,
+            },
+        },
+    };
+    let mut req = typed.encode()?;
     anyhow::ensure!(
         cli.at.is_finite() && cli.at >= 0.0,
         "--at must be a HAL time >= 0 s, got {}",

@@ -6,7 +6,7 @@
 use crate::analysis::RunRecord;
 use crate::experiment::{Controller, RunSpec, ScenarioDir, Stiffness};
 use crate::record::{DaemonSample, SimTrace};
-use chiron_ipc_types::control::{ControlRequest, ControlResponse, request_kind};
+use chiron_ipc_types::control::{AxisGains, ControlRequest, ControlResponse, Request};
 use chiron_ipc_types::service::{self, Ipc};
 use chiron_ipc_types::{ServiceNames, Telemetry};
 use std::path::{Path, PathBuf};
@@ -393,21 +393,12 @@ impl Link {
     }
 }
 
-fn req(kind: u32) -> ControlRequest {
-    ControlRequest::new(kind)
-}
-
-fn plugin_req(kind: u32, name: &str) -> ControlRequest {
-    let mut r = req(kind);
-    r.name = chiron_ipc_types::encode_name(name).unwrap_or([0; chiron_ipc_types::PLUGIN_NAME_LEN]);
-    r
-}
-
-fn values_req(kind: u32, leg: u32, v: &[f64]) -> ControlRequest {
-    let mut r = req(kind);
-    r.leg = leg;
-    r.values[..v.len()].copy_from_slice(v);
-    r
+/// A start/stop request for plugin `name`; a name too long for the message is sent empty, so
+/// the daemon refuses it as an unknown plugin (and the run reports that).
+fn plugin_req(request: Request) -> ControlRequest {
+    request
+        .encode()
+        .unwrap_or_else(|_| ControlRequest::new(request.kind()))
 }
 
 /// The daemon configuration of a run: `config/experiments/chirond.yaml` with `{stiffness}`,
@@ -551,7 +542,7 @@ fn drive(
         }
         match link.request(
             "STATUS",
-            req(request_kind::STATUS),
+            ControlRequest::status(),
             Duration::from_millis(300),
         ) {
             Ok(_) => break,
@@ -590,7 +581,7 @@ fn drive(
     let result = control_loop(setup, spec, &mut link, &mut daemon, &mut sim, rec, progress);
     let _ = link.request(
         "SET_DRIVE",
-        values_req(request_kind::SET_DRIVE, 0, &[0.0, 0.0, 0.0]),
+        ControlRequest::drive(0.0, 0.0, 0.0),
         Duration::from_millis(300),
     );
     sim.stop(Duration::from_secs(5));
@@ -733,11 +724,7 @@ pub fn run_plan(spec: &RunSpec) -> Vec<PlannedRequest> {
             what: "SET_REFERENCE_OFFSET".into(),
             at_s: t_ctrl + st.at_s,
             // A true step (§4.1): the reference jumps, not through the reference filter.
-            req: values_req(
-                request_kind::SET_REFERENCE_OFFSET,
-                st.leg,
-                &[st.offset_m[0], st.offset_m[1], st.offset_m[2], 1.0],
-            ),
+            req: ControlRequest::reference_offset(st.leg as usize, st.offset_m, true),
             may_refuse: false,
         });
     }
@@ -745,7 +732,7 @@ pub fn run_plan(spec: &RunSpec) -> Vec<PlannedRequest> {
         plan.push(PlannedRequest {
             what: "SET_ATTITUDE_ENABLED".into(),
             at_s: t_ctrl + on,
-            req: values_req(request_kind::SET_ATTITUDE_ENABLED, 0, &[1.0]),
+            req: ControlRequest::attitude_enabled(true),
             may_refuse: false,
         });
     }
@@ -762,7 +749,7 @@ pub fn run_plan(spec: &RunSpec) -> Vec<PlannedRequest> {
                 what: format!("SET_DRIVE {v:.3} m/s"),
                 // At tc = 0 this follows the controller's start: equal times keep plan order.
                 at_s: t_ctrl + tc,
-                req: values_req(request_kind::SET_DRIVE, 0, &[v, 0.0, 0.0]),
+                req: ControlRequest::drive(v, 0.0, 0.0),
                 may_refuse: false,
             });
         }
@@ -777,14 +764,18 @@ pub fn run_plan(spec: &RunSpec) -> Vec<PlannedRequest> {
 fn controller_requests(spec: &RunSpec) -> Vec<(String, ControlRequest, bool)> {
     let mut out = vec![(
         "STOP_PLUGIN homing".to_string(),
-        plugin_req(request_kind::STOP_PLUGIN, "homing"),
+        plugin_req(Request::StopPlugin {
+            name: "homing".into(),
+        }),
         // Homing may have stopped by itself.
         true,
     )];
     let plugin = spec.controller.plugin();
     out.push((
         format!("START_PLUGIN {plugin}"),
-        plugin_req(request_kind::START_PLUGIN, plugin),
+        plugin_req(Request::StartPlugin {
+            name: plugin.into(),
+        }),
         false,
     ));
     if let Controller::Impedance {
@@ -795,16 +786,12 @@ fn controller_requests(spec: &RunSpec) -> Vec<(String, ControlRequest, bool)> {
         for leg in 0..4 {
             out.push((
                 format!("SET_STIFFNESS leg {leg}"),
-                values_req(request_kind::SET_STIFFNESS, leg, &stiffness.values()),
+                ControlRequest::stiffness(leg, stiffness.values()),
                 false,
             ));
             out.push((
                 format!("SET_DAMPING leg {leg}"),
-                values_req(
-                    request_kind::SET_DAMPING,
-                    leg,
-                    &[Stiffness::DAMPING_RATIO; 6],
-                ),
+                ControlRequest::damping(leg, [Stiffness::DAMPING_RATIO; 6]),
                 false,
             ));
         }
@@ -812,11 +799,13 @@ fn controller_requests(spec: &RunSpec) -> Vec<(String, ControlRequest, bool)> {
             Some(g) => {
                 out.push((
                     "SET_ATTITUDE_GAINS".to_string(),
-                    values_req(
-                        request_kind::SET_ATTITUDE_GAINS,
-                        0,
-                        &[g.kp, g.zeta, g.kp, g.zeta],
-                    ),
+                    {
+                        let axis = AxisGains {
+                            kp: g.kp,
+                            zeta: g.zeta,
+                        };
+                        ControlRequest::attitude_gains(axis, axis)
+                    },
                     false,
                 ));
                 spec.attitude_on_at_s.is_none()
@@ -825,11 +814,7 @@ fn controller_requests(spec: &RunSpec) -> Vec<(String, ControlRequest, bool)> {
         };
         out.push((
             "SET_ATTITUDE_ENABLED".to_string(),
-            values_req(
-                request_kind::SET_ATTITUDE_ENABLED,
-                0,
-                &[if on { 1.0 } else { 0.0 }],
-            ),
+            ControlRequest::attitude_enabled(on),
             false,
         ));
     }
