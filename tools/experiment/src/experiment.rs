@@ -224,7 +224,12 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                         s.as_str(),
                         imp(s),
                         if lifted { "lifted" } else { "flat" },
-                        ScenarioDir::Experiments,
+                        // flat ground is the simulator's own `config/scenarios/flat.yaml`
+                        if lifted {
+                            ScenarioDir::Experiments
+                        } else {
+                            ScenarioDir::Sim
+                        },
                     );
                     r.settle_s = scale(3.0, 1.5);
                     r.duration_s = scale(6.0, 3.0);

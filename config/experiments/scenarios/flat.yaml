@@ -1,3 +1,0 @@
-# Flat ground plane at z = 0, no disturbance.
-terrain:
-  kind: flat
