@@ -1,4 +1,4 @@
-//! The daemon's iceoryx2 ports.
+//! The daemon's iceoryx2 ports, and the RT loop's port boundary ([`LoopPorts`]).
 
 use chiron_ipc_types::service::{self, Ipc, OpenError};
 use chiron_ipc_types::{
@@ -10,6 +10,76 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::BackpressureStrategy;
+use std::time::Duration;
+
+/// The RT loop's boundary to the HAL and the clock (ros2_control's "read/write" hardware
+/// interface): state samples and the joint list in, commands out, time. The daemon runs the
+/// loop over [`RtPorts`] (iceoryx2, `CLOCK_MONOTONIC`); unit tests run it over fake ports with
+/// a fake clock, so watchdog timing is exact to the nanosecond. The other two directions —
+/// control requests in, acknowledgements/timing/telemetry and status out — are lock-free rings
+/// and atomics ([`crate::rt_loop::RtChannels`], [`crate::shared::Shared`]), the same in tests
+/// and in the daemon.
+///
+/// Every method is called on the RT thread: none may allocate, lock or log; only the wait
+/// methods may block.
+pub trait LoopPorts {
+    /// The monotonic clock of every stamp in the contract (`CLOCK_MONOTONIC`), ns.
+    fn now_ns(&self) -> u64;
+    /// Sleeps until `t_ns` on [`LoopPorts::now_ns`]'s clock (returns at once for a past time).
+    fn sleep_until(&mut self, t_ns: u64);
+    /// Drains the state samples received, keeping the newest in `state`; true when there was
+    /// at least one.
+    fn take_newest_state(&mut self, state: &mut RobotState) -> bool;
+    /// Drains the joint lists received, keeping the newest in `list`.
+    fn take_joint_list(&mut self, list: &mut JointList);
+    /// Waits at most `timeout` for the HAL's "state published" event.
+    fn wait_state_event(&mut self, timeout: Duration);
+    /// Consumes a pending "state published" event without waiting (after a spin found the
+    /// sample first).
+    fn clear_state_event(&mut self);
+    /// Publishes `command` (dropped when no sample can be loaned) and notifies the HAL.
+    fn publish_command(&mut self, command: &JointCommand);
+}
+
+impl LoopPorts for RtPorts {
+    fn now_ns(&self) -> u64 {
+        chiron_hal::clock::monotonic_ns()
+    }
+
+    fn sleep_until(&mut self, t_ns: u64) {
+        chiron_hal::clock::sleep_until(t_ns);
+    }
+
+    fn take_newest_state(&mut self, state: &mut RobotState) -> bool {
+        let mut got = false;
+        while let Ok(Some(sample)) = self.state.receive() {
+            *state = *sample.payload();
+            got = true;
+        }
+        got
+    }
+
+    fn take_joint_list(&mut self, list: &mut JointList) {
+        while let Ok(Some(sample)) = self.joints.receive() {
+            *list = *sample.payload();
+        }
+    }
+
+    fn wait_state_event(&mut self, timeout: Duration) {
+        service::wait_event(&self.state_event, timeout);
+    }
+
+    fn clear_state_event(&mut self) {
+        let _ = self.state_event.try_wait(|_| {});
+    }
+
+    fn publish_command(&mut self, command: &JointCommand) {
+        if let Ok(sample) = self.command.loan_uninit() {
+            let _ = sample.write_payload(*command).send();
+        }
+        let _ = self.command_event.notify();
+    }
+}
 
 /// Why the daemon's ports could not be opened.
 #[derive(Debug, thiserror::Error)]
