@@ -241,6 +241,8 @@ pub struct ControlServer {
     acks: rtrb::Consumer<RtAck>,
     in_flight: Vec<InFlight>,
     next_id: u64,
+    /// Every applied request, with the state it applied at (for replay).
+    applied: iceoryx2::port::publisher::Publisher<Ipc, chiron_ipc_types::AppliedRequest, ()>,
     _node: iceoryx2::node::Node<Ipc>,
 }
 
@@ -262,6 +264,12 @@ impl ControlServer {
                     names.control
                 )
             })?;
+        let applied = service::applied_requests(&node, names)?
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .backpressure_strategy(iceoryx2::prelude::BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| anyhow::anyhow!("cannot publish '{}': {e:?}", names.applied_requests))?;
         Ok(ControlServer {
             server,
             plugins,
@@ -270,6 +278,7 @@ impl ControlServer {
             acks,
             in_flight: Vec::new(),
             next_id: 1,
+            applied,
             _node: node,
         })
     }
@@ -298,6 +307,16 @@ impl ControlServer {
                     Err(reason) => ControlResponse::new(false, reason),
                 };
                 resp.applied_at_s = ack.applied_at_s;
+                if ack.result.is_ok() {
+                    let _ = self.applied.send_copy(chiron_ipc_types::AppliedRequest {
+                        state_sequence: ack.state_sequence,
+                        hal_epoch: ack.hal_epoch,
+                        applied_at_s: ack.applied_at_s,
+                        in_cycle: ack.in_cycle as u32,
+                        reserved: 0,
+                        request: *f.request.payload(),
+                    });
+                }
                 let _ = f.request.send_copy(resp);
             }
         }

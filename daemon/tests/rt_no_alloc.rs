@@ -24,6 +24,7 @@ use chiron_ipc_types::{
     state_flags,
 };
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::{Cell, RefCell};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
@@ -75,7 +76,9 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     let shared = Arc::new(Shared::default());
     let loop_cfg = LoopConfig {
         period_ns: 2_000_000,
-        hal_lost_periods: 1000,
+        // 50 ms: the HAL-loss path below waits that long (every other cycle finds its sample
+        // already published, so the bound never fires there)
+        hal_lost_periods: 25,
         lockstep_hal_lost_ns: 500_000_000,
         wait: chiron_daemon::config::WaitStrategy::Event,
         spin_margin_ns: 0,
@@ -104,12 +107,14 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     );
 
     // The HAL side: joint list (in reverse order, so the mapping is exercised) and states.
-    let epoch = 42;
+    let epoch = Cell::new(42u64);
+    // a non-finite joint position in every state while set
+    let nan_state = Cell::new(false);
     let n = joints.len();
     let mut list = JointList::zeroed();
     list.schema_version = SCHEMA_VERSION;
     list.joint_count = n as u32;
-    list.hal_epoch = epoch;
+    list.hal_epoch = epoch.get();
     list.period_ns = 2_000_000;
     list.hal_kind = encode_name("test").unwrap();
     for (h, j) in joints.iter().rev().enumerate() {
@@ -119,19 +124,22 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     let mut state = RobotState::zeroed();
     state.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
     state.imu.linear_acceleration = [0.0, 0.0, 9.81];
-    let mut answered = 0usize;
-    let mut acks: Vec<RtAck> = Vec::new();
+    let answered = Cell::new(0usize);
+    let acks: RefCell<Vec<RtAck>> = RefCell::new(Vec::new());
     let mut cycle = |rt: &mut RtLoop, seq: u64, count: bool| -> usize {
         let mut held_legs = 0usize;
         for (h, m) in (0..n).rev().enumerate() {
             state.joints[h].position = homing[m] + 1e-3 * ((seq as f64) * 0.01).sin();
             state.joints[h].velocity = 1e-2 * ((seq as f64) * 0.01).cos();
         }
+        if nan_state.get() {
+            state.joints[0].position = f64::NAN;
+        }
         let now = monotonic_ns();
         state.header = chiron_ipc_types::StateHeader {
             schema_version: SCHEMA_VERSION,
             joint_count: n as u32,
-            hal_epoch: epoch,
+            hal_epoch: epoch.get(),
             sequence: seq,
             stamp_ns: now,
             period_ns: 2_000_000,
@@ -147,7 +155,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         COUNTING.store(false, Ordering::SeqCst);
         hal.drain_commands(|c| {
             if c.header.sequence == seq {
-                answered += 1;
+                answered.set(answered.get() + 1);
                 assert!(c.joints[..n].iter().all(|sp| sp.is_valid()));
                 held_legs = c.joints[..n]
                     .iter()
@@ -158,7 +166,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         while timing_rx.pop().is_ok() {}
         while telemetry_rx.pop().is_ok() {}
         while let Ok(a) = ack_rx.pop() {
-            acks.push(a); // not counted: COUNTING is off here
+            acks.borrow_mut().push(a); // not counted: COUNTING is off here
         }
         held_legs
     };
@@ -274,8 +282,10 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         vec![chiron_daemon::plugin::PluginState::Running; 2],
         "after the reset the autostart plugins run"
     );
-    assert_eq!(answered, 2300, "every state answered");
+    assert_eq!(answered.get(), 2300, "every state answered");
+    assert_eq!(shared.cycles.load(Ordering::Relaxed), 2300);
     let order: Vec<(u64, bool, f64)> = acks
+        .borrow()
         .iter()
         .map(|a| (a.id, a.result.is_ok(), a.applied_at_s))
         .collect();
@@ -293,6 +303,277 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     );
     for (&(_, _, at), seq) in scheduled.iter().zip([720u64, 720, 730]) {
         assert!((at - seq as f64 * 0.002).abs() < 1e-12, "{order:?}");
+    }
+
+    // ---- Every other path, each counted on its own: (path, allocations, commands published).
+    let mut paths: Vec<(&str, usize, u64)> = Vec::new();
+    let next_id = Cell::new(1000u64);
+    let mut push = |cmd: RtCommand, at: f64| {
+        next_id.set(next_id.get() + 1);
+        command_tx
+            .push(ControlItem {
+                id: next_id.get(),
+                cmd,
+                apply_at_s: at,
+            })
+            .unwrap();
+    };
+    let refusals = |from: u64| -> Vec<(u64, &'static str)> {
+        acks.borrow()
+            .iter()
+            .filter(|a| a.id > from)
+            .filter_map(|a| a.result.err().map(|e| (a.id, e)))
+            .collect()
+    };
+    macro_rules! begin {
+        () => {{
+            ALLOCATIONS.store(0, Ordering::SeqCst);
+            shared.cycles.load(Ordering::SeqCst)
+        }};
+    }
+    macro_rules! end {
+        ($name:expr, $c0:expr) => {
+            paths.push((
+                $name,
+                ALLOCATIONS.load(Ordering::SeqCst),
+                shared.cycles.load(Ordering::SeqCst) - $c0,
+            ))
+        };
+    }
+
+    // Plugin switches: homing alone, then impedance → homing and homing → impedance in one
+    // cycle each (start first, so the joints are never without a plugin).
+    let c0 = begin!();
+    for seq in 2301..=2500 {
+        match seq {
+            2350 => {
+                push(RtCommand::Stop(1), 0.0);
+            }
+            2400 => {
+                push(RtCommand::Start(1), 0.0);
+                push(RtCommand::Stop(0), 0.0);
+            }
+            2450 => {
+                push(RtCommand::Start(0), 0.0);
+                push(RtCommand::Stop(1), 0.0);
+            }
+            _ => {}
+        }
+        cycle(&mut rt, seq, true);
+        if seq == 2420 {
+            assert_eq!(
+                rt.plugin_states().map(|(_, s)| s).collect::<Vec<_>>(),
+                vec![
+                    chiron_daemon::plugin::PluginState::Stopped,
+                    chiron_daemon::plugin::PluginState::Running
+                ]
+            );
+        }
+    }
+    end!("plugin start/stop/switch", c0);
+    assert_eq!(rt.hold_cause(), HoldCause::None, "a switch never leaves the joints");
+    assert_eq!(
+        rt.plugin_states().map(|(_, s)| s).collect::<Vec<_>>(),
+        vec![
+            chiron_daemon::plugin::PluginState::Running,
+            chiron_daemon::plugin::PluginState::Stopped
+        ]
+    );
+    push(RtCommand::Start(1), 0.0);
+
+    // Refused requests: each answered with its static reason, nothing formatted.
+    let from = next_id.get();
+    let c0 = begin!();
+    for seq in 2501..=2600 {
+        if seq == 2520 {
+            push(RtCommand::Start(99), 0.0);
+            push(
+                RtCommand::InjectFault {
+                    kind: 77,
+                    cycles: 1,
+                },
+                0.0,
+            );
+            push(
+                RtCommand::Plugin(PluginRequest::SetStiffness {
+                    leg: 0,
+                    values: [1e9; 6],
+                }),
+                0.0,
+            );
+            push(
+                RtCommand::Plugin(PluginRequest::SetDamping {
+                    leg: 9,
+                    values: [1.0; 6],
+                }),
+                0.0,
+            );
+        }
+        cycle(&mut rt, seq, true);
+    }
+    end!("refused requests", c0);
+    let refused = refusals(from);
+    assert_eq!(refused.len(), 4, "{refused:?}");
+    assert_eq!(refused[0].1, "no such plugin");
+    assert_eq!(refused[1].1, "unknown fault kind");
+
+    // A safety trip (the attitude limit, injected): every plugin stops, the daemon holds;
+    // a reset restarts the autostart plugins.
+    let c0 = begin!();
+    for seq in 2601..=2800 {
+        match seq {
+            2620 => {
+                push(
+                    RtCommand::InjectFault {
+                        kind: chiron_ipc_types::control::fault_kind::SAFETY_TRIP,
+                        cycles: 1,
+                    },
+                    0.0,
+                );
+            }
+            2700 => {
+                push(RtCommand::Reset, 0.0);
+            }
+            _ => {}
+        }
+        cycle(&mut rt, seq, true);
+        if seq == 2650 {
+            assert_eq!(rt.hold_cause(), HoldCause::AttitudeTrip);
+        }
+    }
+    end!("safety trip (hold) and reset", c0);
+    assert_eq!(rt.hold_cause(), HoldCause::None);
+    assert_eq!(shared.safety_trips.load(Ordering::Relaxed), 1);
+
+    // NaN states: rejected, held at the last valid posture; a reset.
+    let rejected = shared.rejected_states.load(Ordering::Relaxed);
+    let c0 = begin!();
+    for seq in 2801..=3000 {
+        nan_state.set((2820..2830).contains(&seq));
+        if seq == 2900 {
+            push(RtCommand::Reset, 0.0);
+        }
+        cycle(&mut rt, seq, true);
+        if seq == 2850 {
+            assert_eq!(rt.hold_cause(), HoldCause::NonFiniteState);
+        }
+    }
+    end!("NaN states", c0);
+    assert_eq!(shared.rejected_states.load(Ordering::Relaxed) - rejected, 10);
+    assert_eq!(rt.hold_cause(), HoldCause::None);
+
+    // A new HAL epoch (its joint list published by the HAL, not counted), with a request
+    // scheduled on the old HAL's clock (refused at the new epoch).
+    let from = next_id.get();
+    push(RtCommand::Reset, 1e6);
+    cycle(&mut rt, 3001, false);
+    epoch.set(43);
+    list.hal_epoch = 43;
+    hal.publish_joints(&list);
+    let c0 = begin!();
+    for seq in 1..=200 {
+        cycle(&mut rt, seq, true);
+    }
+    end!("new HAL epoch", c0);
+    assert_eq!(shared.hal_epochs_seen.load(Ordering::Relaxed), 2);
+    assert_eq!(
+        refusals(from),
+        vec![(from + 1, "a new HAL started before the request's time")]
+    );
+    assert_eq!(rt.hold_cause(), HoldCause::None, "the autostart plugins run");
+
+    // HAL loss: no state for more than hal_lost_periods; the HAL back, held until a reset.
+    let c0 = begin!();
+    for _ in 0..10 {
+        if shared.hal_lost_events.load(Ordering::Relaxed) > 0 {
+            break;
+        }
+        COUNTING.store(true, Ordering::SeqCst);
+        rt.step();
+        COUNTING.store(false, Ordering::SeqCst);
+    }
+    assert_eq!(shared.hal_lost_events.load(Ordering::Relaxed), 1);
+    for seq in 201..=300 {
+        if seq == 250 {
+            push(RtCommand::Reset, 0.0);
+        }
+        cycle(&mut rt, seq, true);
+        if seq == 220 {
+            assert_eq!(rt.hold_cause(), HoldCause::HalLost);
+        }
+    }
+    end!("HAL loss and return", c0);
+    assert_eq!(rt.hold_cause(), HoldCause::None);
+
+    // Listeners connecting mid-run (a monitor or `chironctl`): created here (not counted),
+    // in three groups, 100 cycles each. (1) Subscribers to the state, status and telemetry:
+    // ports of the HAL and of the daemon's non-RT thread, nothing on the RT thread changes.
+    // (2) A subscriber to the commands and (3) a listener on the command event: the RT
+    // thread's publisher and notifier open the connection to the new port on their next send
+    // (iceoryx2 updates a port's connections inside `send`/`notify`).
+    let node = chiron_ipc_types::service::create_node("alloc-test-listener").unwrap();
+    let mut connects: Vec<(&str, Vec<usize>)> = Vec::new();
+    let mut seq = 300u64;
+    let mut keep_subs = Vec::new();
+    let mut keep_state = Vec::new();
+    let mut keep_listener = Vec::new();
+    for group in ["state/status/telemetry subscribers", "command subscriber", "command-event listener"] {
+        match group {
+            "state/status/telemetry subscribers" => {
+                keep_state.push(
+                    chiron_ipc_types::service::state(&node, &names)
+                        .unwrap()
+                        .subscriber_builder()
+                        .create()
+                        .unwrap(),
+                );
+                let _status = chiron_ipc_types::service::daemon_status(&node, &names)
+                    .unwrap()
+                    .subscriber_builder()
+                    .create()
+                    .unwrap();
+                let _telemetry = chiron_ipc_types::service::telemetry(&node, &names)
+                    .unwrap()
+                    .subscriber_builder()
+                    .create()
+                    .unwrap();
+            }
+            "command subscriber" => keep_subs.push(
+                chiron_ipc_types::service::command(&node, &names)
+                    .unwrap()
+                    .subscriber_builder()
+                    .create()
+                    .unwrap(),
+            ),
+            _ => keep_listener.push(
+                chiron_ipc_types::service::event(&node, &names.command_event)
+                    .unwrap()
+                    .listener_builder()
+                    .create()
+                    .unwrap(),
+            ),
+        }
+        let mut per_cycle = vec![0usize; 100];
+        let c0 = begin!();
+        for a in per_cycle.iter_mut() {
+            seq += 1;
+            let before = ALLOCATIONS.load(Ordering::SeqCst);
+            cycle(&mut rt, seq, true);
+            *a = ALLOCATIONS.load(Ordering::SeqCst) - before;
+        }
+        let connect_name = match group {
+            "state/status/telemetry subscribers" => "connect: state/status/telemetry subs",
+            "command subscriber" => "connect: command subscriber",
+            _ => "connect: command-event listener",
+        };
+        // the first cycle after the connect on its own; the other 99 are a path of their own
+        let first = per_cycle[0];
+        let rest: usize = per_cycle[1..].iter().sum();
+        let published = shared.cycles.load(Ordering::SeqCst) - c0;
+        assert_eq!(published, 100);
+        paths.push((connect_name, rest, 99));
+        connects.push((group, per_cycle));
+        let _ = first;
     }
 
     // iceoryx2's own cost of publishing one sample (loan + send), measured on the HAL's state
@@ -319,5 +600,48 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     eprintln!(
         "1000 RT cycles: {allocations} allocations, all inside iceoryx2's loan (1000 bare publishes: {per_publish})"
     );
-    assert_eq!(shared.cycles.load(Ordering::Relaxed), 2300);
+    // Per path: allocations per published command, beside iceoryx2's loan.
+    let per_loan = per_publish as f64 / 1000.0;
+    eprintln!("allocations per cycle, by path (iceoryx2's loan: {per_loan} per publish):");
+    eprintln!("  {:<34} {:>8} {:>8} {:>10}", "path", "commands", "allocs", "per cycle");
+    for &(name, a, published) in [
+        ("steady state, requests applied", allocations, 1000u64),
+        ("daemon hold entered and left", hold_allocations, 1000),
+    ]
+    .iter()
+    .chain(paths.iter())
+    {
+        eprintln!(
+            "  {name:<34} {published:>8} {a:>8} {:>10.3}",
+            a as f64 / published.max(1) as f64
+        );
+    }
+    for (group, per_cycle) in &connects {
+        eprintln!(
+            "  the first cycle after a {group} connected: {} allocations (then {} per cycle)",
+            per_cycle[0],
+            per_cycle[1]
+        );
+    }
+    for &(name, a, published) in &paths {
+        assert_eq!(
+            a as f64,
+            published as f64 * per_loan,
+            "path '{name}': {a} allocations for {published} commands; iceoryx2's loan accounts for {}",
+            published as f64 * per_loan
+        );
+    }
+    // The state, status and telemetry listeners change nothing on the RT thread.
+    assert_eq!(connects[0].1[0] as f64, per_loan, "{connects:?}");
+    // A command subscriber or command-event listener costs the RT thread iceoryx2's
+    // connection set-up in the first cycle after it connected, once (documented in
+    // ports.rs: iceoryx2 0.10 updates a port's connections only inside its own send/notify).
+    for (group, per_cycle) in &connects[1..] {
+        assert!(
+            per_cycle[0] as f64 > per_loan,
+            "{group}: the connect is expected to cost the RT thread (if this fails, iceoryx2 \
+             no longer connects on send: update ports.rs's note and make this path strict)"
+        );
+    }
+    assert_eq!(answered.get(), 2300 + 1 + 200 + 200 + 100 + 200 + 200 + 100 + 300);
 }

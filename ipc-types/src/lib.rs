@@ -787,6 +787,32 @@ pub struct SimDisturbance {
 
 impl Zeroed for SimDisturbance {}
 
+/// A control request the daemon's RT thread applied, with the state it applied at: published
+/// once per applied request on [`ServiceNames::applied_requests`] (by the daemon's non-RT
+/// control service, from the RT thread's acknowledgement), so a recording can be replayed
+/// request for request at the same cycle. Refused requests are not published.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("chiron::AppliedRequest_v1")]
+pub struct AppliedRequest {
+    /// Sequence of the state sample the request applied at ([`StateHeader::sequence`]).
+    pub state_sequence: u64,
+    /// HAL epoch of that state.
+    pub hal_epoch: u64,
+    /// HAL time of that state, s ([`control::ControlResponse::applied_at_s`]).
+    pub applied_at_s: f64,
+    /// 1: applied in that state's cycle before its plugins ran (a scheduled request that came
+    /// due), so that state's command is the first it shaped; 0: applied between cycles, after
+    /// that state was answered, so the next state's command is the first it shaped.
+    pub in_cycle: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+    /// The request as the client sent it.
+    pub request: control::ControlRequest,
+}
+
+impl Zeroed for AppliedRequest {}
+
 /// Encodes a name into a fixed NUL-padded buffer; `None` if it does not fit.
 pub fn encode_name<const N: usize>(name: &str) -> Option<[u8; N]> {
     let bytes = name.as_bytes();
@@ -828,6 +854,9 @@ pub struct ServiceNames {
     pub control: String,
     /// Run-time disturbances for a simulated robot (publish-subscribe).
     pub sim_disturbance: String,
+    /// Control requests the daemon applied, with the state they applied at
+    /// ([`AppliedRequest`], publish-subscribe).
+    pub applied_requests: String,
 }
 
 /// Default service prefix.
@@ -850,6 +879,7 @@ impl ServiceNames {
             telemetry: format!("{p}/daemon/telemetry"),
             control: format!("{p}/daemon/control"),
             sim_disturbance: format!("{p}/sim/disturbance"),
+            applied_requests: format!("{p}/daemon/applied_requests"),
         }
     }
 
@@ -912,6 +942,14 @@ mod tests {
 
     /// Pins the layout: changing any of these numbers is a schema change and must bump
     /// SCHEMA_VERSION and the `_vN` type names of the changed types.
+    /// Pins [`AppliedRequest`]'s layout (a `_v1` type: a change needs a new name).
+    #[test]
+    fn applied_request_layout_is_pinned() {
+        assert_eq!(size_of::<control::ControlRequest>(), 104);
+        assert_eq!(size_of::<AppliedRequest>(), 32 + 104);
+        assert_eq!(align_of::<AppliedRequest>(), 8);
+    }
+
     #[test]
     fn layout_is_pinned() {
         assert_eq!(SCHEMA_VERSION, 2);

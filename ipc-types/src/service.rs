@@ -295,6 +295,25 @@ pub fn telemetry(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<Teleme
     )
 }
 
+/// Control requests the daemon applied (one sample per applied request); a recorder that
+/// falls behind loses the oldest.
+pub fn applied_requests(
+    node: &Node<Ipc>,
+    names: &ServiceNames,
+) -> Result<PubSub<crate::AppliedRequest>, OpenError> {
+    pubsub(
+        node,
+        &names.applied_requests,
+        Qos {
+            publishers: 1,
+            subscribers: 4,
+            history: 0,
+            buffer: 256,
+            borrowed: 2,
+        },
+    )
+}
+
 /// An event service (state_event or command_event).
 pub fn event(node: &Node<Ipc>, name: &str) -> Result<Event, OpenError> {
     node.service_builder(&service_name(name)?)
