@@ -22,6 +22,17 @@ use std::time::Duration;
 ///
 /// Every method is called on the RT thread: none may allocate, lock or log; only the wait
 /// methods may block.
+///
+/// One exception, iceoryx2's and not removable from here: when a new subscriber of the
+/// commands or a new listener of the command event connects (a monitor, a recorder, a lockstep
+/// HAL), the publisher's or notifier's next send on this thread opens the connection to it —
+/// measured in `tests/rt_no_alloc.rs`: 20 allocations for a command subscriber, 89 for a
+/// command-event listener, in that one cycle, then none. iceoryx2 0.10 updates a port's
+/// connections only inside its own `send`/`notify` (or `update_connections`, on the same
+/// port); the `ipc` service's ports are single-threaded, and the thread-safe variant would put
+/// a mutex on every send instead. The cost is bounded: once per connecting port, at most the
+/// services' subscriber/listener limits (4 command subscribers, 8 listeners). Subscribers of
+/// the state, status and telemetry (`chironctl`, monitors) cost the RT thread nothing.
 pub trait LoopPorts {
     /// The monotonic clock of every stamp in the contract (`CLOCK_MONOTONIC`), ns.
     fn now_ns(&self) -> u64;

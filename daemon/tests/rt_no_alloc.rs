@@ -371,7 +371,11 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         }
     }
     end!("plugin start/stop/switch", c0);
-    assert_eq!(rt.hold_cause(), HoldCause::None, "a switch never leaves the joints");
+    assert_eq!(
+        rt.hold_cause(),
+        HoldCause::None,
+        "a switch never leaves the joints"
+    );
     assert_eq!(
         rt.plugin_states().map(|(_, s)| s).collect::<Vec<_>>(),
         vec![
@@ -459,7 +463,10 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         }
     }
     end!("NaN states", c0);
-    assert_eq!(shared.rejected_states.load(Ordering::Relaxed) - rejected, 10);
+    assert_eq!(
+        shared.rejected_states.load(Ordering::Relaxed) - rejected,
+        10
+    );
     assert_eq!(rt.hold_cause(), HoldCause::None);
 
     // A new HAL epoch (its joint list published by the HAL, not counted), with a request
@@ -480,7 +487,11 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         refusals(from),
         vec![(from + 1, "a new HAL started before the request's time")]
     );
-    assert_eq!(rt.hold_cause(), HoldCause::None, "the autostart plugins run");
+    assert_eq!(
+        rt.hold_cause(),
+        HoldCause::None,
+        "the autostart plugins run"
+    );
 
     // HAL loss: no state for more than hal_lost_periods; the HAL back, held until a reset.
     let c0 = begin!();
@@ -517,7 +528,11 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     let mut keep_subs = Vec::new();
     let mut keep_state = Vec::new();
     let mut keep_listener = Vec::new();
-    for group in ["state/status/telemetry subscribers", "command subscriber", "command-event listener"] {
+    for group in [
+        "state/status/telemetry subscribers",
+        "command subscriber",
+        "command-event listener",
+    ] {
         match group {
             "state/status/telemetry subscribers" => {
                 keep_state.push(
@@ -603,7 +618,10 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     // Per path: allocations per published command, beside iceoryx2's loan.
     let per_loan = per_publish as f64 / 1000.0;
     eprintln!("allocations per cycle, by path (iceoryx2's loan: {per_loan} per publish):");
-    eprintln!("  {:<34} {:>8} {:>8} {:>10}", "path", "commands", "allocs", "per cycle");
+    eprintln!(
+        "  {:<34} {:>8} {:>8} {:>10}",
+        "path", "commands", "allocs", "per cycle"
+    );
     for &(name, a, published) in [
         ("steady state, requests applied", allocations, 1000u64),
         ("daemon hold entered and left", hold_allocations, 1000),
@@ -619,8 +637,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     for (group, per_cycle) in &connects {
         eprintln!(
             "  the first cycle after a {group} connected: {} allocations (then {} per cycle)",
-            per_cycle[0],
-            per_cycle[1]
+            per_cycle[0], per_cycle[1]
         );
     }
     for &(name, a, published) in &paths {
@@ -643,5 +660,8 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
              no longer connects on send: update ports.rs's note and make this path strict)"
         );
     }
-    assert_eq!(answered.get(), 2300 + 1 + 200 + 200 + 100 + 200 + 200 + 100 + 300);
+    assert_eq!(
+        answered.get(),
+        2300 + 1 + 200 + 200 + 100 + 200 + 200 + 100 + 300
+    );
 }

@@ -24,11 +24,8 @@ fn all_torque(c: &JointCommand) -> bool {
 
 struct Streams {
     mon: Monitor,
-    applied: iceoryx2::port::subscriber::Subscriber<
-        chiron_ipc_types::service::Ipc,
-        AppliedRequest,
-        (),
-    >,
+    applied:
+        iceoryx2::port::subscriber::Subscriber<chiron_ipc_types::service::Ipc, AppliedRequest, ()>,
     states: HashMap<u64, RobotState>,
     commands: HashMap<u64, JointCommand>,
     requests: Vec<AppliedRequest>,
@@ -61,7 +58,12 @@ impl Streams {
             if let Some(status) = child.try_wait().unwrap() {
                 let mut out = String::new();
                 use std::io::Read;
-                child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+                child
+                    .stdout
+                    .take()
+                    .unwrap()
+                    .read_to_string(&mut out)
+                    .unwrap();
                 // the streams of the cycles around the answer
                 let settle = Instant::now() + Duration::from_millis(200);
                 while Instant::now() < settle {
@@ -132,7 +134,11 @@ fn applied_requests_carry_the_sequence_of_the_state_they_applied_at() {
     st.mon
         .wait_daemon("homing running", 10 * SECOND, |s| s.plugins[0].state == 1);
     st.drain();
-    let (&newest, state) = st.states.iter().max_by_key(|(k, _)| **k).expect("states flow");
+    let (&newest, state) = st
+        .states
+        .iter()
+        .max_by_key(|(k, _)| **k)
+        .expect("states flow");
     let period = state.header.period_ns as f64 * 1e-9;
     let at = state.header.hal_time_s + 1.0;
     let _ = newest;
@@ -153,9 +159,10 @@ fn applied_requests_carry_the_sequence_of_the_state_they_applied_at() {
     assert_eq!(r.request.kind, request_kind::START_PLUGIN);
     assert_eq!(r.request.name(), "impedance_control");
     assert_eq!(r.in_cycle, 1, "applied before that state's plugins ran");
-    let s = st.states.get(&r.state_sequence).unwrap_or_else(|| {
-        panic!("state {} not seen by the monitor", r.state_sequence)
-    });
+    let s = st
+        .states
+        .get(&r.state_sequence)
+        .unwrap_or_else(|| panic!("state {} not seen by the monitor", r.state_sequence));
     assert_eq!(s.header.hal_epoch, r.hal_epoch);
     assert_eq!(s.header.hal_time_s, r.applied_at_s);
     assert!(
@@ -184,7 +191,10 @@ fn applied_requests_carry_the_sequence_of_the_state_they_applied_at() {
     let r = st.requests[1];
     assert_eq!(r.request.kind, request_kind::STOP_PLUGIN);
     assert_eq!(r.in_cycle, 0);
-    assert_eq!(st.states[&r.state_sequence].header.hal_time_s, r.applied_at_s);
+    assert_eq!(
+        st.states[&r.state_sequence].header.hal_time_s,
+        r.applied_at_s
+    );
     assert!(
         all_torque(&st.commands[&r.state_sequence]),
         "state {} was answered before the stop",

@@ -147,7 +147,9 @@ fn the_rt_thread_makes_only_wait_and_notify_syscalls_in_steady_state() {
     let start = mon.wait_daemon("a status", 5 * SECOND, |_| true);
     let t0 = Instant::now();
     std::thread::sleep(Duration::from_secs(seconds));
-    let end = mon.wait_daemon("a newer status", 5 * SECOND, |s| s.stamp_ns > start.stamp_ns);
+    let end = mon.wait_daemon("a newer status", 5 * SECOND, |s| {
+        s.stamp_ns > start.stamp_ns
+    });
     let traced = t0.elapsed();
     // SAFETY: kill(2) on the strace this test started; SIGINT makes it detach and summarise.
     unsafe { libc::kill(strace.id() as i32, libc::SIGINT) };
@@ -159,7 +161,10 @@ fn the_rt_thread_makes_only_wait_and_notify_syscalls_in_steady_state() {
         "RT thread (tid {tid}) traced {:.1} s, {cycles} cycles (strace {exited}):",
         traced.as_secs_f64()
     );
-    eprintln!("  {:<16} {:>9} {:>7} {:>10}", "syscall", "calls", "errors", "per cycle");
+    eprintln!(
+        "  {:<16} {:>9} {:>7} {:>10}",
+        "syscall", "calls", "errors", "per cycle"
+    );
     for (name, calls, errors) in &rows {
         eprintln!(
             "  {name:<16} {calls:>9} {errors:>7} {:>10.3}",

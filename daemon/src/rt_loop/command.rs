@@ -23,20 +23,32 @@ pub struct CycleSetpoints<'a> {
     pub applied: &'a [f64],
 }
 
+/// The cycle's constants of the assembly.
+#[derive(Debug, Clone, Copy)]
+pub struct Settings {
+    /// Damping of the safe set-point, N·m·s/rad.
+    pub safe_damping: f64,
+    /// The HAL's period, ns.
+    pub period_ns: u64,
+}
+
 /// Fills `command` (HAL order, `header.joint_count` joints) from `sp`: limits applied, model
-/// order → HAL order through `map`, unmapped joints damped with `safe_damping` (N·m·s/rad).
-/// The rate limiter advances by one period of `period_ns`; it passes the HAL's applied torque
-/// on only while the HAL applies commands (mode normal).
+/// order → HAL order through `map`, unmapped joints given the safe set-point. The rate
+/// limiter advances by one period; it passes the HAL's applied torque on only while the HAL
+/// applies commands (mode normal).
 pub fn assemble(
     command: &mut JointCommand,
     header: &StateHeader,
     map: &JointMap,
     robot: &RobotDescription,
     limiter: &mut RateLimiter,
-    safe_damping: f64,
-    period_ns: u64,
+    settings: Settings,
     sp: CycleSetpoints<'_>,
 ) {
+    let Settings {
+        safe_damping,
+        period_ns,
+    } = settings;
     let n_hal = (header.joint_count as usize).min(MAX_JOINTS);
     let safe = safe_setpoint(safe_damping);
     for s in &mut command.joints[..n_hal] {
@@ -171,8 +183,10 @@ mod tests {
             &map,
             &robot,
             &mut limiter,
-            20.0,
-            2_000_000,
+            Settings {
+                safe_damping: 20.0,
+                period_ns: 2_000_000,
+            },
             CycleSetpoints {
                 out: &out,
                 q: &zeros,
@@ -218,8 +232,10 @@ mod tests {
             &map,
             &robot,
             &mut limiter,
-            20.0,
-            2_000_000,
+            Settings {
+                safe_damping: 20.0,
+                period_ns: 2_000_000,
+            },
             CycleSetpoints {
                 out: &out,
                 q: &zeros,

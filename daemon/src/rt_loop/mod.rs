@@ -16,16 +16,20 @@
 //! One concern per file: [`link`] (HAL epoch, sequences, the HAL-lost watchdog),
 //! [`requests`] (control requests: schedule, execution, acknowledgements), [`plugins`] (the
 //! plugin host), [`overrun`] (overrun escalation), [`command`] (command assembly and its
-//! limits); this file is the cycle, in named phases (see [`RtLoop::step`]). The loop runs over
+//! limits), `wait` (the read phase and the watchdog's verdict), `faults` (faults, the daemon
+//! hold, the reported loop state); this file is the cycle, in named phases (see
+//! [`RtLoop::step`]). The loop runs over
 //! any [`LoopPorts`]: iceoryx2 ([`RtPorts`]) in the daemon, fakes in the unit tests.
 
 pub mod command;
+mod faults;
 pub mod link;
 pub mod overrun;
 pub mod plugins;
 pub mod requests;
 #[cfg(test)]
 mod tests;
+mod wait;
 
 pub use plugins::{PluginHost, PluginSlot};
 pub use requests::{ControlItem, MAX_SCHEDULED, RtAck, RtCommand};
@@ -272,106 +276,6 @@ impl<P: LoopPorts> RtLoop<P> {
     /// The ports (for tests driving fake ones).
     pub fn ports_mut(&mut self) -> &mut P {
         &mut self.ports
-    }
-
-    // ---- read ------------------------------------------------------------------------------
-
-    /// Silence after which the current HAL counts as lost, ns.
-    fn lost_after_ns(&self) -> u64 {
-        self.link.lost_after_ns(
-            self.cfg.hal_lost_periods,
-            self.cfg.lockstep_hal_lost_ns,
-            self.state.header.flags,
-        )
-    }
-
-    /// Waits for the next state sample (event or spin-then-wait), bounded by the watchdog.
-    fn wait_for_state(&mut self) -> Wait {
-        let now = self.ports.now_ns();
-        let lost_after = self.lost_after_ns();
-        let wait_until = self.link.wait_until(now, lost_after);
-        if let Some(t) = self.take_newest_state() {
-            return Wait::Sample(t);
-        }
-        if self.cfg.wait == WaitStrategy::SpinThenWait && self.link.present {
-            let expected = self.link.last_stamp_ns.saturating_add(self.link.period_ns);
-            let wake = expected.saturating_sub(self.cfg.spin_margin_ns);
-            if wake > now {
-                self.ports.sleep_until(wake.min(wait_until));
-            }
-            loop {
-                if let Some(t) = self.take_newest_state() {
-                    self.ports.clear_state_event();
-                    return Wait::Sample(t);
-                }
-                if self.ports.now_ns() >= wait_until || self.shared.stop.load(Ordering::Relaxed) {
-                    return Wait::Nothing;
-                }
-                std::hint::spin_loop();
-            }
-        }
-        if self.cfg.wait == WaitStrategy::SleepThenSpin
-            && self.link.present
-            && self.state.header.flags & state_flags::LOCKSTEP == 0
-        {
-            // the HAL publishes right after its next cycle start, the last state's deadline
-            let due = self.state.header.deadline_ns;
-            let wake = due.saturating_sub(self.cfg.spin_margin_ns);
-            if wake > now {
-                self.ports.sleep_until(wake.min(wait_until));
-            }
-            let spin_end = due.saturating_add(SPIN_LIMIT_NS).min(wait_until);
-            loop {
-                if let Some(t) = self.take_newest_state() {
-                    self.ports.clear_state_event();
-                    return Wait::Sample(t);
-                }
-                if self.ports.now_ns() >= spin_end || self.shared.stop.load(Ordering::Relaxed) {
-                    break;
-                }
-                std::hint::spin_loop();
-            }
-        }
-        let now = self.ports.now_ns();
-        let timeout = wait_until.saturating_sub(now).max(1_000);
-        self.ports.wait_state_event(Duration::from_nanos(timeout));
-        match self.take_newest_state() {
-            Some(t) => Wait::Sample(t),
-            None => Wait::Nothing,
-        }
-    }
-
-    /// Drains the state subscriber, keeping the newest sample; returns the time it was taken.
-    fn take_newest_state(&mut self) -> Option<u64> {
-        let got = self.ports.take_newest_state(&mut self.state);
-        got.then(|| self.ports.now_ns())
-    }
-
-    /// No sample arrived: the watchdog. A HAL silent past its bound is lost; the plugins stop
-    /// and the daemon holds when it is back.
-    fn check_hal_silence(&mut self) {
-        let now = self.ports.now_ns();
-        let lost_after = self.lost_after_ns();
-        if let Some(silence) = self.link.check_silence(now, lost_after) {
-            self.shared.hal_lost_events.fetch_add(1, Ordering::Relaxed);
-            self.shared
-                .last_hal_silence_ns
-                .store(silence, Ordering::Relaxed);
-            // Nothing resumes by itself: the plugins stop, and the daemon holds (re-anchored
-            // at the state it sees when the HAL is back) until a request.
-            let cause = if self.hold.cause().is_fault() {
-                self.hold.cause()
-            } else if self.next_cause.is_fault() {
-                self.next_cause
-            } else {
-                HoldCause::HalLost
-            };
-            let joint = self.hold.joint();
-            self.hold.release();
-            self.next_cause = HoldCause::Idle;
-            self.fault(cause, joint);
-            self.set_state(LoopState::HalLost);
-        }
     }
 
     // ---- the cycle ---------------------------------------------------------------------------
@@ -665,33 +569,6 @@ impl<P: LoopPorts> RtLoop<P> {
         }
     }
 
-    /// The final stage of every answered cycle: a non-finite set-point is a fault; when no
-    /// plugin runs the daemon holds (at the current state, with the model feed-forward when
-    /// `measured` is a fresh valid sample).
-    fn final_stage(&mut self, map: &JointMap, measured: bool) {
-        let n = map.count;
-        if !self.hold.active() && self.out[..n].iter().any(|sp| !sp.is_valid()) {
-            // a NaN anywhere in the torque path: never masked, never replaced by an old value
-            self.fault(HoldCause::NonFiniteCommand, u32::MAX);
-        }
-        let plugins_run = self.plugins.any_running();
-        if plugins_run && self.hold.active() {
-            self.hold.release();
-        }
-        if !plugins_run && !self.hold.active() {
-            let imu_valid = self.state.header.flags & state_flags::IMU_VALID != 0;
-            self.enter_hold(n, measured && imu_valid);
-        }
-        if self.hold.active() {
-            self.hold.output(
-                self.link.period_ns as f64 * 1e-9,
-                &self.q[..n],
-                &mut self.out[..n],
-            );
-        }
-        self.set_state(LoopState::Running);
-    }
-
     // ---- assemble ----------------------------------------------------------------------------
 
     /// Model-order set-points → HAL-order command, with effort, position and rate limits.
@@ -703,8 +580,10 @@ impl<P: LoopPorts> RtLoop<P> {
             map,
             &self.robot,
             &mut self.limiter,
-            self.cfg.safe_damping,
-            self.link.period_ns,
+            command::Settings {
+                safe_damping: self.cfg.safe_damping,
+                period_ns: self.link.period_ns,
+            },
             command::CycleSetpoints {
                 out: &self.out[..n],
                 q: &self.q[..n],
@@ -753,88 +632,6 @@ impl<P: LoopPorts> RtLoop<P> {
     fn add_misses(&mut self, n: u64) {
         self.shared.deadline_misses.fetch_add(n, Ordering::Relaxed);
         self.overrun.add(n);
-    }
-
-    // ---- faults and the hold -----------------------------------------------------------------
-
-    /// Whether a fault is pending or held (the daemon stays in hold until a request).
-    fn faulted(&self) -> bool {
-        self.hold.cause().is_fault() || self.next_cause.is_fault()
-    }
-
-    /// Publishes `state` unless a fault overrides it, and the hold's cause.
-    fn set_state(&self, state: LoopState) {
-        let s = if self.map_fault {
-            LoopState::Fault
-        } else if self.faulted() && !matches!(state, LoopState::Stopping | LoopState::HalLost) {
-            LoopState::Hold
-        } else {
-            state
-        };
-        self.shared.set_loop_state(s);
-        let (cause, joint) = if self.hold.active() {
-            (self.hold.cause(), self.hold.joint())
-        } else if self.next_cause.is_fault() {
-            (self.next_cause, self.next_joint)
-        } else {
-            (HoldCause::None, u32::MAX)
-        };
-        self.shared
-            .hold_cause
-            .store(cause as u32, Ordering::Relaxed);
-        self.shared.hold_joint.store(joint, Ordering::Relaxed);
-        self.shared
-            .hold_since_s
-            .store(self.hold.since_s().to_bits(), Ordering::Relaxed);
-    }
-
-    /// A fault: every plugin stops (nothing resumes by itself) and the daemon holds, entering
-    /// the hold at the current state in this cycle's final stage (or relabelling an idle hold).
-    fn fault(&mut self, cause: HoldCause, joint: u32) {
-        self.plugins.cancel_starts();
-        self.stop_running();
-        if self.hold.active() {
-            if self.hold.escalate(cause, joint) {
-                self.shared.hold_entries.fetch_add(1, Ordering::Relaxed);
-            }
-        } else if !self.next_cause.is_fault() {
-            self.next_cause = cause;
-            self.next_joint = joint;
-        }
-        self.set_state(LoopState::Hold);
-    }
-
-    /// Enters the hold at the current state (`q`, `qd`, `applied` of the first `n` joints),
-    /// with `next_cause`; the model feed-forward is computed when `use_model`.
-    fn enter_hold(&mut self, n: usize, use_model: bool) {
-        let input = CycleInput {
-            time_s: self.state.header.hal_time_s,
-            period_s: self.link.period_ns as f64 * 1e-9,
-            q: &self.q[..n],
-            qd: &self.qd[..n],
-            tau: &self.tau[..n],
-            imu: &self.state.imu,
-        };
-        let model_ok = use_model && self.dynamics.update(&input);
-        let cause = self.next_cause;
-        self.hold.enter(
-            cause,
-            self.next_joint,
-            &input,
-            &self.applied[..n],
-            model_ok.then_some(&self.dynamics),
-        );
-        if cause.is_fault() {
-            self.shared.hold_entries.fetch_add(1, Ordering::Relaxed);
-        }
-        self.next_cause = HoldCause::Idle;
-        self.next_joint = u32::MAX;
-    }
-
-    /// Stops every running plugin (none restarts by itself) and publishes their states.
-    fn stop_running(&mut self) {
-        self.plugins.stop_running();
-        self.plugins.publish_states(&self.shared);
     }
 
     fn shutdown(&mut self) {
