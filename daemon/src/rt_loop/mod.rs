@@ -273,11 +273,6 @@ impl<P: LoopPorts> RtLoop<P> {
         &self.command
     }
 
-    /// The ports (for tests driving fake ones).
-    pub fn ports_mut(&mut self) -> &mut P {
-        &mut self.ports
-    }
-
     // ---- the cycle ---------------------------------------------------------------------------
 
     /// One sample's cycle: check → compute → assemble → publish.
