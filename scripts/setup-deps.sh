@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Installs what Chiron needs beyond the Rust toolchain, idempotently:
 #   * Debian packages: systemd (for `systemd-analyze verify` in the tests), python3-pip
-#     (to fetch the MuJoCo wheel), fonts-dejavu-core (text in the experiment plots' PNGs) —
-#     only when missing, only as root;
+#     (to fetch the MuJoCo wheel), fonts-dejavu-core (text in the experiment plots' PNGs),
+#     stress-ng (the machine load of scripts/soak) — only when missing, only as root;
 #   * the MuJoCo 3.17.0 library (scripts/setup-mujoco.sh).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -10,6 +10,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 need=()
 command -v systemd-analyze >/dev/null 2>&1 || need+=(systemd)
 command -v strace >/dev/null 2>&1 || need+=(strace)
+command -v stress-ng >/dev/null 2>&1 || need+=(stress-ng)
 python3 -m pip --version >/dev/null 2>&1 || need+=(python3-pip)
 [[ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ]] || need+=(fonts-dejavu-core)
 if ((${#need[@]})); then
