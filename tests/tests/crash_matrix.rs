@@ -10,7 +10,7 @@
 //!
 //! | fault | safe state | bound |
 //! | --- | --- | --- |
-//! | daemon killed / stopped | HAL hold (`hal_mode` safe in the state stream) | `hold_cycles` + 2 cycles after the last state before the fault: the command answering that state may still be in flight, and a state carries the mode decided in the cycle before it |
+//! | daemon killed / stopped | HAL hold (`hal_mode` safe in the state stream) | `hold_cycles` + 2 cycles after the last state the daemon answered (its last command seen): the HAL holds that command `hold_cycles` cycles, decides hold in the next, and a state carries the mode decided in the cycle before it. Counted from the last answer, not from kill(2): a SIGSTOP stops a multi-threaded process only once one of its threads runs and starts the group stop, so the RT thread may answer a few more states |
 //! | dummy / sim HAL killed / stopped | daemon `hal_lost` (plugins stopped) | `hal_lost_periods` × period (20 ms), observed through the daemon's 10 Hz status: + one status period (100 ms) + 100 ms for a loaded machine |
 //! | CAN HAL killed / stopped | every drive's heartbeat consumer fires and runs 0x6007 = 3 (quick stop), from the drives' log | `drive_heartbeat_consumer_ms` (60 ms) + 15 ms (the emulator's 1 ms receive wait and 10 ms back-off after a receive error, plus scheduling) |
 //! | virtual drives killed / stopped | HAL hold (`hal_mode` safe) | `missed_cycles_limit` (5) + 2 cycles |
@@ -25,7 +25,7 @@
 //! the clock; printed) and `CHIRON_CRASH_RIGS` (default `dummy,sim,can`) set the runs; `scripts/crash-matrix --runs N` runs the long version. The
 //! table printed at the end: fault × phase bucket (runs, safe within bound, worst time to safe).
 
-use chiron_ipc_types::{HalMode, LoopState, RobotState};
+use chiron_ipc_types::{HalMode, JointCommand, LoopState, RobotState};
 use chiron_system_tests::{Monitor, Proc, Scratch, bin, cleanup_dead_nodes, unique_prefix};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -436,33 +436,84 @@ fn is_safe_mode(m: u32) -> bool {
     m == HalMode::Safe as u32 || m == HalMode::Damp as u32
 }
 
-/// States until one stamped after `t_fault` is in a safe mode: (cycles from the last state
-/// stamped at or before the fault, time from the fault, ms).
-fn hal_safe_after(mon: &mut Monitor, before: &[RobotState], t_fault: u64) -> Option<(u64, f64)> {
+/// Where [`hal_safe_after`] counts the cycles from.
+#[derive(Clone, Copy, PartialEq)]
+enum From {
+    /// The last state stamped at or before the signal (the drives' side).
+    LastStateBeforeSignal,
+    /// The last state the daemon answered (its last command seen on the command service): a
+    /// SIGSTOP stops a multi-threaded process only once one of its threads runs and starts
+    /// the group stop, so the RT thread may answer a few more states after kill(2).
+    LastAnsweredState,
+}
+
+/// Cycles to the HAL's safe state: the first state stamped after `t_fault` in a safe mode.
+/// Returns (cycles from the reference of `from`, ms from the signal, ms from the signal to the
+/// last command seen) or why it could not be measured.
+fn hal_safe_after(
+    mon: &mut Monitor,
+    before: &[RobotState],
+    cmds_before: &[JointCommand],
+    t_fault: u64,
+    from: From,
+) -> Result<(u64, f64, f64), String> {
     let mut last_before = before
         .iter()
         .rev()
         .find(|s| s.header.stamp_ns <= t_fault)
         .map(|s| s.header.sequence);
+    let epoch = before.last().map(|s| s.header.hal_epoch).unwrap_or(0);
+    let mut last_cmd: Option<(u64, u64)> = cmds_before
+        .iter()
+        .filter(|c| c.header.hal_epoch == epoch)
+        .map(|c| (c.header.sequence, c.header.stamp_ns))
+        .max();
+    let mut prev_seq: Option<u64> = before.last().map(|s| s.header.sequence);
     let end = Instant::now() + SECOND;
-    let mut buf = Vec::new();
+    let (mut states, mut cmds) = (Vec::new(), Vec::new());
     while Instant::now() < end {
-        buf.clear();
-        mon.states(&mut buf);
-        for s in &buf {
+        // commands first: a command published before a state was stamped is drained with it
+        cmds.clear();
+        mon.commands(&mut cmds);
+        for c in cmds.iter().filter(|c| c.header.hal_epoch == epoch) {
+            if last_cmd.is_none_or(|(q, _)| c.header.sequence > q) {
+                last_cmd = Some((c.header.sequence, c.header.stamp_ns));
+            }
+        }
+        states.clear();
+        mon.states(&mut states);
+        for s in &states {
+            if let Some(p) = prev_seq
+                && s.header.sequence > p + 1
+            {
+                return Err(format!(
+                    "the monitor lost states {}..{}: the first safe one is unknown",
+                    p + 1,
+                    s.header.sequence - 1
+                ));
+            }
+            prev_seq = Some(s.header.sequence);
             if s.header.stamp_ns <= t_fault {
                 last_before = Some(s.header.sequence);
             } else if is_safe_mode(s.header.hal_mode) {
-                let last = last_before?;
-                return Some((
-                    s.header.sequence.saturating_sub(last),
+                let reference = match from {
+                    From::LastStateBeforeSignal => last_before,
+                    From::LastAnsweredState => last_cmd.map(|c| c.0),
+                }
+                .ok_or("no reference state or command seen")?;
+                let cmd_ms = last_cmd
+                    .map(|c| (c.1 as f64 - t_fault as f64) / 1e6)
+                    .unwrap_or(f64::NAN);
+                return Ok((
+                    s.header.sequence.saturating_sub(reference),
                     (s.header.stamp_ns - t_fault) as f64 / 1e6,
+                    cmd_ms,
                 ));
             }
         }
-        std::thread::sleep(Duration::from_micros(500));
+        std::thread::sleep(Duration::from_micros(300));
     }
-    None
+    Err("HAL never safe within 1 s".into())
 }
 
 /// Nodes whose heartbeat consumer fired in the drives' log after byte `from`, with the latest
@@ -518,9 +569,10 @@ fn run_one(rig: &mut Rig, f: Fault, rng: &mut Rng) -> RunResult {
     let drives_log_from = rig.drives.as_ref().map(|d| d.stderr().len()).unwrap_or(0);
     let lost_before = rig.mon.daemon().map(|s| s.hal_lost_events).unwrap_or(0);
     // The phase: a delay after a state sample seen by this process. This thread runs
-    // SCHED_FIFO 90 from the wait for the sample to the signal, so a loaded machine cannot
-    // preempt it between the time taken and the kill(2) (that would count against the bound).
+    // SCHED_FIFO 90 from the wait for the sample to the end of the measurement, so a loaded
+    // machine cannot preempt it between the time taken and the kill(2), nor make it miss states.
     let mut before = Vec::new();
+    let mut cmds_before = Vec::new();
     rig.mon.states(&mut before);
     let rt = set_fifo(Some(90));
     let n0 = before.len();
@@ -528,6 +580,7 @@ fn run_one(rig: &mut Rig, f: Fault, rng: &mut Rng) -> RunResult {
     while before.len() == n0 && Instant::now() < wait_end {
         rig.mon.states(&mut before);
     }
+    rig.mon.commands(&mut cmds_before);
     let seen = Instant::now();
     while seen.elapsed() < Duration::from_micros(phase_us) {
         std::hint::spin_loop();
@@ -540,22 +593,27 @@ fn run_one(rig: &mut Rig, f: Fault, rng: &mut Rng) -> RunResult {
     let t_fault = mono_ns();
     rig.proc_mut(f.target).signal(sig);
     let signal_us = (mono_ns() - t_fault) / 1000;
-    set_fifo(None);
 
     let (to_safe_ms, within_bound, mut detail) = match (f.rig, f.target) {
         (_, Target::Daemon) | (RigKind::Can, Target::Drives) => {
-            let bound = if f.target == Target::Daemon {
-                HOLD_CYCLES + 2
+            let (bound, from) = if f.target == Target::Daemon {
+                (HOLD_CYCLES + 2, From::LastAnsweredState)
             } else {
-                CAN_MISSED_CYCLES_LIMIT + 2
+                (CAN_MISSED_CYCLES_LIMIT + 2, From::LastStateBeforeSignal)
             };
-            match hal_safe_after(&mut rig.mon, &before, t_fault) {
-                Some((cycles, ms)) => (
+            match hal_safe_after(&mut rig.mon, &before, &cmds_before, t_fault, from) {
+                Ok((cycles, ms, cmd_ms)) => (
                     Some(ms),
                     cycles <= bound,
-                    format!("HAL safe after {cycles} cycles ({ms:.2} ms)"),
+                    if from == From::LastAnsweredState {
+                        format!(
+                            "HAL safe {cycles} cycles after the last answered state ({ms:.2} ms after kill(2); last command {cmd_ms:+.2} ms)"
+                        )
+                    } else {
+                        format!("HAL safe after {cycles} cycles ({ms:.2} ms)")
+                    },
                 ),
-                None => (None, false, "HAL never safe within 1 s".into()),
+                Err(e) => (None, false, e),
             }
         }
         (RigKind::Can, Target::Hal) => {
@@ -603,6 +661,9 @@ fn run_one(rig: &mut Rig, f: Fault, rng: &mut Rng) -> RunResult {
         }
     };
 
+    // the measurement above ran at SCHED_FIFO 90 too (it sleeps between polls), so the
+    // monitor's short queues did not overflow
+    set_fifo(None);
     // resume or restart
     match f.sig {
         Sig::Stop => {
