@@ -30,6 +30,14 @@ use std::time::{Duration, Instant};
 
 const SECOND: Duration = Duration::from_secs(1);
 
+/// One test at a time: each starts real-time processes on a 2-core machine, and the commander
+/// test's stand-in must not miss a cycle.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 /// Says on the terminal (past the harness's capture) that a test did not run.
 fn not_run(test: &str, why: &str) {
     let text = format!("\nneighbours test {test} NOT RUN here: {why}\n");
@@ -105,6 +113,7 @@ const TAU_INTRUDER: f64 = 7.0;
 
 #[test]
 fn commands_with_a_wrong_commander_id_are_refused_by_the_hal() {
+    let _serial = serial();
     if !is_root() {
         not_run(
             "commands_with_a_wrong_commander_id...",
@@ -324,6 +333,7 @@ fn ctl_json(prefix: &str, args: &[&str]) -> (bool, serde_json::Value) {
 
 #[test]
 fn a_foreign_uid_cannot_publish_commands_or_send_requests() {
+    let _serial = serial();
     if !is_root() {
         not_run("a_foreign_uid_cannot...", "needs root (useradd, setpriv)");
         return;
@@ -495,6 +505,7 @@ fn loop_runs(prefix: &str, dir: &Scratch) -> Result<(), String> {
 /// binary re-run with `CHIRON_NB_SQUAT=<prefix>`).
 #[test]
 fn subscriber_slots_of_a_killed_squatter_do_not_keep_the_daemon_or_hal_from_starting() {
+    let _serial = serial();
     if let Ok(prefix) = std::env::var("CHIRON_NB_SQUAT") {
         // the child: hold every slot until killed
         let s = squat(&prefix);
@@ -551,6 +562,7 @@ fn subscriber_slots_of_a_killed_squatter_do_not_keep_the_daemon_or_hal_from_star
 /// `the_loop_starts_with_every_subscriber_slot_held_by_a_live_squatter`, ignored: NOT FIXED.
 #[test]
 fn a_live_squatter_on_every_subscriber_slot_gets_a_clear_refusal_naming_the_service() {
+    let _serial = serial();
     let prefix = unique_prefix("nbsquatlive");
     let dir = Scratch::new("nbsquatlive");
     let s = squat(&prefix);
@@ -590,6 +602,7 @@ fn a_live_squatter_on_every_subscriber_slot_gets_a_clear_refusal_naming_the_serv
 #[test]
 #[ignore = "NOT FIXED: a live process of the service user can hold every subscriber slot (iceoryx2 0.10 has no port reservation); run with --ignored to see it fail"]
 fn the_loop_starts_with_every_subscriber_slot_held_by_a_live_squatter() {
+    let _serial = serial();
     let prefix = unique_prefix("nbsquatlive2");
     let dir = Scratch::new("nbsquatlive2");
     let s = squat(&prefix);
