@@ -3,7 +3,8 @@
 #   * Debian packages: systemd (for `systemd-analyze verify` in the tests), python3-pip
 #     (to fetch the MuJoCo wheel), fonts-dejavu-core (text in the experiment plots' PNGs) —
 #     only when missing, only as root;
-#   * the MuJoCo 3.17.0 library (scripts/setup-mujoco.sh).
+#   * the MuJoCo 3.17.0 library (scripts/setup-mujoco.sh);
+#   * a Python venv .deps/pyvenv with `mcap` and `websockets` (the monitor tests' readers).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 
@@ -23,3 +24,13 @@ if ((${#need[@]})); then
     fi
 fi
 "$ROOT/scripts/setup-mujoco.sh"
+
+# Independent readers for the MCAP / Foxglove tests (tests/tests/monitor.rs): the official
+# `mcap` Python library and `websockets`, in a venv under .deps/ (the tests fail, naming this
+# script, when it is missing).
+VENV="$ROOT/.deps/pyvenv"
+if ! "$VENV/bin/python" -c "import mcap, websockets" >/dev/null 2>&1; then
+    echo "setup-deps: creating $VENV with mcap and websockets"
+    python3 -m venv "$VENV"
+    "$VENV/bin/python" -m pip install -q --disable-pip-version-check mcap websockets
+fi
