@@ -80,6 +80,27 @@ struct Cli {
     /// Seconds to wait for the daemon's answer to a live parameter change.
     #[arg(long, default_value_t = 2.0)]
     timeout: f64,
+    /// Run the thread that drains the subscribers at this SCHED_FIFO priority (1..=50; keep it
+    /// below the daemon's and the HAL's): the state service buffers only 4 samples (8 ms), which
+    /// a normal thread on a loaded machine can miss. Default: normal scheduling. Only that
+    /// thread (copy and queue, no I/O) gets it; encoding and writing stay normal.
+    #[arg(long)]
+    rt_prio: Option<i32>,
+}
+
+/// Puts the calling thread at SCHED_FIFO `prio`.
+fn set_fifo(prio: i32) -> anyhow::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: prio,
+    };
+    // SAFETY: plain pthread call on the calling thread with a valid sched_param.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    anyhow::ensure!(
+        rc == 0,
+        "cannot set SCHED_FIFO priority {prio}: {} (needs CAP_SYS_NICE or RLIMIT_RTPRIO)",
+        std::io::Error::from_raw_os_error(rc)
+    );
+    Ok(())
 }
 
 /// A sample taken from shared memory, with the monitor's receive time (CLOCK_MONOTONIC ns).
@@ -174,7 +195,11 @@ fn drain(
     stop: Arc<AtomicBool>,
     ready: Arc<AtomicBool>,
     dropped: Arc<AtomicU64>,
+    rt_prio: Option<i32>,
 ) -> anyhow::Result<()> {
+    if let Some(p) = rt_prio {
+        set_fifo(p)?;
+    }
     let node = service::create_node("chiron-monitor")?;
     let e = |e: &dyn std::fmt::Debug| anyhow::anyhow!("cannot subscribe: {e:?}");
     let state = service::state(&node, &names)?
@@ -288,6 +313,11 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         "nothing to do: give --record FILE.mcap and/or --foxglove"
     );
     anyhow::ensure!(cli.decimation >= 1, "--decimation must be at least 1");
+    anyhow::ensure!(
+        cli.rt_prio.is_none_or(|p| (1..=50).contains(&p)),
+        "--rt-prio must be 1..=50"
+    );
+    let rt_prio = cli.rt_prio;
     let names = ServiceNames::new(&cli.service_prefix);
     let (files, urdf) = gather_files(cli)?;
     let base_frame = convert::base_frame(&urdf);
@@ -330,7 +360,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         let (stop, ready, dropped) = (Arc::clone(&stop), Arc::clone(&ready), Arc::clone(&drain_dropped));
         std::thread::Builder::new()
             .name("monitor-drain".into())
-            .spawn(move || drain(names, tx, stop, ready, dropped))?
+            .spawn(move || drain(names, tx, stop, ready, dropped, rt_prio))?
     };
     while !ready.load(Ordering::Acquire) {
         if drain_thread.is_finished() {
@@ -428,6 +458,12 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                 }
             }
             Sample::Joints(j, recv) => {
+                // The service keeps re-publishing the list; record it once per HAL epoch.
+                if joint_list.is_some_and(|l| {
+                    l.hal_epoch == j.hal_epoch && convert::raw_bytes(&l) == convert::raw_bytes(&*j)
+                }) {
+                    continue;
+                }
                 joints = Joints::from_list(&j);
                 joint_list = Some(*j);
                 let ns = if last_stamp > 0 { last_stamp } else { recv };
