@@ -8,7 +8,7 @@
 //!   changes a leg's stiffness through the live parameter: a valid value is applied, an
 //!   out-of-bounds one refused with the daemon's reason;
 //! * the monitor stopped (SIGSTOP) for 2 s and then killed: the daemon's deadline misses and
-//!   the HAL's missed commands do not change.
+//!   the HAL's missed commands do not change (dummy HAL at 5 ms: see that test).
 //!
 //! The Python readers live in the venv `scripts/setup-deps.sh` makes (`.deps/pyvenv`); without
 //! it these tests fail and say so.
@@ -213,7 +213,9 @@ fn a_ten_second_rough_terrain_recording_opens_with_the_mcap_python_reader() {
     let hal = sim.json_event("hal_exit").expect("HAL summary");
     // The daemon's counters once the HAL has gone (it answers no more states).
     std::thread::sleep(Duration::from_millis(500));
-    let d = r.mon.wait_daemon("status after the run", 5 * SECOND, |_| true);
+    let d = r
+        .mon
+        .wait_daemon("status after the run", 5 * SECOND, |_| true);
     assert_eq!(monitor.stop(10 * SECOND), Some(0), "{}", monitor.stderr());
     let summary = monitor.json_event("monitor_exit").expect("monitor summary");
     assert_eq!(r.daemon.stop(5 * SECOND), Some(0), "{}", r.daemon.stderr());
@@ -265,7 +267,11 @@ fn a_ten_second_rough_terrain_recording_opens_with_the_mcap_python_reader() {
     let count = |t: &str| chans[t]["count"].as_u64().unwrap();
     // One message per cycle: every state the HAL published, every command the daemon sent.
     let hal_cycles = hal["cycles"].as_u64().unwrap();
-    assert_eq!(count("/chiron/raw/state"), hal_cycles, "states vs HAL cycles");
+    assert_eq!(
+        count("/chiron/raw/state"),
+        hal_cycles,
+        "states vs HAL cycles"
+    );
     assert_eq!(count("/joint_states"), hal_cycles);
     assert_eq!(count("/tf"), hal_cycles);
     assert_eq!(
@@ -304,7 +310,10 @@ fn a_ten_second_rough_terrain_recording_opens_with_the_mcap_python_reader() {
         chans["/chiron/raw/state"]["schema_encoding"],
         "chiron.repr_c.v2"
     );
-    assert_eq!(chans["/joint_states"]["schema_name"], "foxglove.JointStates");
+    assert_eq!(
+        chans["/joint_states"]["schema_name"],
+        "foxglove.JointStates"
+    );
     assert_eq!(v["json_ok"], true);
     // Self-contained: the configuration, the URDF, the robot file and the controller file.
     let names: Vec<String> = v["attachments"]
@@ -315,8 +324,14 @@ fn a_ten_second_rough_terrain_recording_opens_with_the_mcap_python_reader() {
         .collect();
     eprintln!("attachments: {names:?}");
     assert!(names.contains(&r.cfg.display().to_string()), "{names:?}");
-    assert!(names.iter().any(|n| n.contains("centauro.urdf")), "{names:?}");
-    assert!(names.iter().any(|n| n.contains("centauro.yaml")), "{names:?}");
+    assert!(
+        names.iter().any(|n| n.contains("centauro.urdf")),
+        "{names:?}"
+    );
+    assert!(
+        names.iter().any(|n| n.contains("centauro.yaml")),
+        "{names:?}"
+    );
     assert!(
         names.contains(&controller.display().to_string()),
         "{names:?}"
@@ -349,23 +364,28 @@ async def main():
         js_id = topics["/joint_states"]["id"]
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
             {"id": 7, "channelId": state_id}, {"id": 8, "channelId": js_id}]}))
-        seqs, js, t0 = [], 0, None
+        seqs, state_times, js_times, t0, wall = [], [], set(), None, None
         while True:
             m = await asyncio.wait_for(ws.recv(), 10)
             if isinstance(m, bytes) and m[0] == 1:
                 sub, log_time = struct.unpack_from("<IQ", m, 1)
                 if t0 is None:
                     t0 = time.monotonic()
-                if sub == 7:
+                if sub == 7 and wall is None:
                     seqs.append(struct.unpack_from("<Q", m, 13 + 16)[0])
+                    state_times.append(log_time)
                 elif sub == 8:
                     json.loads(m[13:])
-                    js += 1
-            if t0 is not None and time.monotonic() - t0 >= SECONDS:
+                    js_times.add(log_time)
+            if wall is None and t0 is not None and time.monotonic() - t0 >= SECONDS:
+                wall = time.monotonic() - t0
+            # After the window, wait for the joint states of the window's last state sample
+            # (the two channels interleave), at most 2 s.
+            if wall is not None and (state_times[-1] in js_times or time.monotonic() - t0 > SECONDS + 2):
                 break
-        out["wall_s"] = time.monotonic() - t0
+        out["wall_s"] = wall
         out["states"] = len(seqs)
-        out["joint_states"] = js
+        out["joint_states_missing"] = sum(1 for t in state_times if t not in js_times)
         out["first"], out["last"] = seqs[0], seqs[-1]
         out["diffs"] = sorted(set(b - a for a, b in zip(seqs, seqs[1:])))
         out["diff_is_decim"] = sum(1 for a, b in zip(seqs, seqs[1:]) if b - a == DECIM)
@@ -436,12 +456,40 @@ fn a_foxglove_client_receives_states_at_the_daemon_rate_and_sets_stiffness() {
     let v = run_python(WS_CLIENT, &[&port, &d, "2.0", valid, bad], &r.dir.0);
     let hal = r.mon.hal().expect("HAL status");
     assert_eq!(monitor.stop(5 * SECOND), Some(0), "{}", monitor.stderr());
+    // `chironctl record FILE.mcap` hands the recording to chiron-monitor.
+    let ctl_file = r.dir.0.join("ctl.mcap");
+    let out = std::process::Command::new(bin("chironctl"))
+        .args(["record", ctl_file.to_str().unwrap(), "--seconds", "1"])
+        .env("CHIRON_SERVICE_PREFIX", &r.prefix)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "chironctl record .mcap: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ctl = run_python(MCAP_CHECK, &[ctl_file.to_str().unwrap()], &r.dir.0);
+    eprintln!(
+        "chironctl record ctl.mcap --seconds 1: {} states",
+        ctl["raw_state"]["n"]
+    );
+    assert!(
+        ctl["raw_state"]["n"].as_u64().unwrap() > 100,
+        "{}",
+        ctl["raw_state"]
+    );
     sim.stop(5 * SECOND);
     r.daemon.stop(5 * SECOND);
 
     eprintln!(
-        "foxglove: subprotocol {} | {} state messages in {:.2} s wall, seq {}..{}, diffs {} | {} joint_states",
-        v["subprotocol"], v["states"], v["wall_s"].as_f64().unwrap_or(0.0), v["first"], v["last"], v["diffs"], v["joint_states"]
+        "foxglove: subprotocol {} | {} state messages in {:.2} s wall, seq {}..{}, diffs {} | joint_states missing {}",
+        v["subprotocol"],
+        v["states"],
+        v["wall_s"].as_f64().unwrap_or(0.0),
+        v["first"],
+        v["last"],
+        v["diffs"],
+        v["joint_states_missing"]
     );
     eprintln!("HAL real-time factor {:.3}", hal.real_time_factor);
     assert_eq!(v["subprotocol"], "foxglove.sdk.v1");
@@ -454,8 +502,17 @@ fn a_foxglove_client_receives_states_at_the_daemon_rate_and_sets_stiffness() {
         .iter()
         .map(|t| t.as_str().unwrap())
         .collect();
-    for t in ["/chiron/raw/state", "/joint_states", "/tf", "/chiron/telemetry", "/chiron/log"] {
-        assert!(advertised.contains(&t), "{t} not advertised: {advertised:?}");
+    for t in [
+        "/chiron/raw/state",
+        "/joint_states",
+        "/tf",
+        "/chiron/telemetry",
+        "/chiron/log",
+    ] {
+        assert!(
+            advertised.contains(&t),
+            "{t} not advertised: {advertised:?}"
+        );
     }
     // Every decimation-th state, none lost: the sequence advances by exactly the decimation.
     let states = v["states"].as_u64().unwrap();
@@ -470,7 +527,8 @@ fn a_foxglove_client_receives_states_at_the_daemon_rate_and_sets_stiffness() {
         (states as f64 - expected).abs() < 0.15 * expected,
         "{states} state messages in {wall:.2} s, expected ≈{expected:.0}"
     );
-    assert_eq!(v["joint_states"].as_u64().unwrap(), states);
+    // The same decimated samples on the JSON channel (matched by log time).
+    assert_eq!(v["joint_states_missing"], 0, "{v}");
     // Parameters: the robot description for the 3D panel, the plugins, the stiffness.
     let params: Vec<&str> = v["parameters"]
         .as_array()
@@ -499,21 +557,36 @@ fn a_foxglove_client_receives_states_at_the_daemon_rate_and_sets_stiffness() {
     assert_eq!(st["level"], 2, "{v}");
     let msg = st["message"].as_str().unwrap_or("");
     assert!(
-        msg.contains("refused by chirond") && msg.contains("stiffness[0]") && msg.contains("outside"),
+        msg.contains("refused by chirond")
+            && msg.contains("stiffness[0]")
+            && msg.contains("outside"),
         "{msg}"
     );
     assert_eq!(v["bad"][0]["value"], v["good"][0]["value"]);
     eprintln!("refusal: {msg}");
 }
 
+/// The rig of this test is the lightest one that still has the daemon and a HAL at real-time
+/// priority: the dummy HAL (no physics) at a 5 ms period, SCHED_FIFO 70. On this 2-core machine
+/// shared with parallel builds and other real-time tests, a 2 ms loop with MuJoCo misses a
+/// deadline every few seconds with no monitor at all (measured: 13 misses in 10 s at load 15),
+/// which would hide what this test looks for. What a monitor could do to the daemon (block its
+/// publisher, exhaust its sample pool) does not depend on the period.
 #[test]
 fn a_stalled_or_killed_monitor_does_not_change_the_daemons_deadline_misses() {
     let r = rig("monitor_stall");
-    let mut sim = start_sim(&r, None);
+    let mut sim = Proc::start(
+        "dummy-hal",
+        &bin("chiron-dummy-hal"),
+        &["--prio", "70", "--period", "0.005"],
+        &r.prefix,
+        &[],
+        &r.dir.0,
+    );
     let mut r = r;
     r.mon
-        .wait_daemon("running on the simulator", 20 * SECOND, |s| {
-            s.loop_state == LoopState::Running as u32 && s.cycles > 500
+        .wait_daemon("running on the dummy HAL", 20 * SECOND, |s| {
+            s.loop_state == LoopState::Running as u32 && s.cycles > 200
         });
     let file = r.dir.0.join("stall.mcap");
     let mut monitor = Proc::start(
@@ -559,8 +632,15 @@ fn a_stalled_or_killed_monitor_does_not_change_the_daemons_deadline_misses() {
     eprintln!("  after 2 s with the monitor running: {running:?}");
     eprintln!("  after 2 s with the monitor stopped (SIGSTOP): {stalled:?}");
     eprintln!("  2 s after SIGKILL: {killed:?}");
-    assert!(stalled.0 > running.0 + 500, "the loop kept cycling: {stalled:?}");
-    assert!(killed.0 > stalled.0 + 500, "the loop kept cycling: {killed:?}");
+    // 2 s at 5 ms is 400 cycles.
+    assert!(
+        stalled.0 > running.0 + 350,
+        "the loop kept cycling: {stalled:?}"
+    );
+    assert!(
+        killed.0 > stalled.0 + 350,
+        "the loop kept cycling: {killed:?}"
+    );
     assert_eq!(
         (running.1, running.2),
         (before.1, before.2),

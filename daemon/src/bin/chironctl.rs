@@ -106,7 +106,8 @@ enum Cmd {
         kp_pitch: f64,
         zeta_pitch: f64,
     },
-    /// Record the control telemetry to a CSV file (until Ctrl-C or --seconds).
+    /// Record the control telemetry to a CSV file (until Ctrl-C or --seconds); a `.mcap` file
+    /// records every stream through chiron-monitor.
     Record {
         file: PathBuf,
         #[arg(long)]
@@ -173,6 +174,19 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
     let names = ServiceNames::new(&cli.service_prefix);
     let mut req = ControlRequest::new(0);
     match &cli.command {
+        Cmd::Record { file, seconds } if file.extension().is_some_and(|e| e == "mcap") => {
+            // MCAP: chiron-monitor (installed beside chironctl) records every stream.
+            use std::os::unix::process::CommandExt;
+            let exe = std::env::current_exe()?.with_file_name("chiron-monitor");
+            let mut cmd = std::process::Command::new(&exe);
+            cmd.arg("--service-prefix").arg(&cli.service_prefix);
+            cmd.arg("--record").arg(file);
+            if let Some(s) = seconds {
+                cmd.arg("--seconds").arg(s.to_string());
+            }
+            let e = cmd.exec();
+            anyhow::bail!("cannot run {}: {e}", exe.display());
+        }
         Cmd::Record { file, seconds } => return record(&names, file, *seconds),
         Cmd::Push {
             fx,

@@ -313,8 +313,12 @@ mod tests {
             assert!(v.is_object(), "{}", d.topic);
             assert!(!d.schema_name.is_empty());
         }
-        let raw: serde_json::Value = serde_json::from_str(&defs[Ch::RawState as usize].schema).unwrap();
+        let raw: serde_json::Value =
+            serde_json::from_str(&defs[Ch::RawState as usize].schema).unwrap();
         assert_eq!(raw["size_bytes"], std::mem::size_of::<RobotState>());
-        assert_eq!(defs[Ch::RawState as usize].schema_encoding, format!("chiron.repr_c.v{SCHEMA_VERSION}"));
+        assert_eq!(
+            defs[Ch::RawState as usize].schema_encoding,
+            format!("chiron.repr_c.v{SCHEMA_VERSION}")
+        );
     }
 }

@@ -268,7 +268,10 @@ fn handle(hub: &Hub, client: &Client, text: &str) -> Vec<serde_json::Value> {
             let mut out = Vec::new();
             for s in msg["subscriptions"].as_array().into_iter().flatten() {
                 let (Some(id), Some(ch)) = (s["id"].as_u64(), s["channelId"].as_u64()) else {
-                    out.push(status(2, "subscribe: each subscription needs id and channelId"));
+                    out.push(status(
+                        2,
+                        "subscribe: each subscription needs id and channelId",
+                    ));
                     continue;
                 };
                 if ch == 0 || ch > CHANNEL_COUNT as u64 {
@@ -300,7 +303,8 @@ fn handle(hub: &Hub, client: &Client, text: &str) -> Vec<serde_json::Value> {
                 .flatten()
                 .filter_map(|v| v.as_str().map(str::to_string))
                 .collect();
-            let mut m = serde_json::json!({"op": "parameterValues", "parameters": hub.params.get(&names)});
+            let mut m =
+                serde_json::json!({"op": "parameterValues", "parameters": hub.params.get(&names)});
             if let Some(id) = msg.get("id") {
                 m["id"] = id.clone();
             }
@@ -320,7 +324,9 @@ fn handle(hub: &Hub, client: &Client, text: &str) -> Vec<serde_json::Value> {
                 }
             }
             if let Some(id) = msg.get("id") {
-                out.push(serde_json::json!({"op": "parameterValues", "parameters": values, "id": id}));
+                out.push(
+                    serde_json::json!({"op": "parameterValues", "parameters": values, "id": id}),
+                );
             }
             hub.publish_parameters(&values);
             out

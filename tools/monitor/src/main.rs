@@ -294,7 +294,14 @@ impl Outputs {
         }
     }
 
-    fn json(&mut self, ch: Ch, log_ns: u64, pub_ns: u64, live: bool, f: impl FnOnce() -> serde_json::Value) {
+    fn json(
+        &mut self,
+        ch: Ch,
+        log_ns: u64,
+        pub_ns: u64,
+        live: bool,
+        f: impl FnOnce() -> serde_json::Value,
+    ) {
         if self.wants(ch, live) {
             let bytes = serde_json::to_vec(&f()).unwrap_or_default();
             self.emit(ch, log_ns, pub_ns, &bytes, live);
@@ -303,7 +310,9 @@ impl Outputs {
 
     fn log(&mut self, ns: u64, lvl: u8, name: &str, message: &str) {
         let now = monotonic_ns();
-        self.json(Ch::Log, ns, now, true, || convert::log(ns, lvl, name, message));
+        self.json(Ch::Log, ns, now, true, || {
+            convert::log(ns, lvl, name, message)
+        });
     }
 }
 
@@ -357,7 +366,11 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     let ready = Arc::new(AtomicBool::new(false));
     let drain_dropped = Arc::new(AtomicU64::new(0));
     let drain_thread = {
-        let (stop, ready, dropped) = (Arc::clone(&stop), Arc::clone(&ready), Arc::clone(&drain_dropped));
+        let (stop, ready, dropped) = (
+            Arc::clone(&stop),
+            Arc::clone(&ready),
+            Arc::clone(&drain_dropped),
+        );
         std::thread::Builder::new()
             .name("monitor-drain".into())
             .spawn(move || drain(names, tx, stop, ready, dropped, rt_prio))?
@@ -380,7 +393,12 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             "foxglove_port": port,
         })
     );
-    out.log(monotonic_ns(), level::INFO, "chiron-monitor", "monitor started");
+    out.log(
+        monotonic_ns(),
+        level::INFO,
+        "chiron-monitor",
+        "monitor started",
+    );
 
     let start = Instant::now();
     let mut joints = Joints::default();
@@ -400,18 +418,35 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         if e.0 == seq { e.1 } else { fallback }
     };
     loop {
-        if stop.load(Ordering::Relaxed) || cli.seconds.is_some_and(|s| start.elapsed().as_secs_f64() >= s) {
+        if stop.load(Ordering::Relaxed)
+            || cli
+                .seconds
+                .is_some_and(|s| start.elapsed().as_secs_f64() >= s)
+        {
             break;
         }
         while let Ok(ev) = ev_rx.try_recv() {
-            let ns = if last_stamp > 0 { last_stamp } else { monotonic_ns() };
+            let ns = if last_stamp > 0 {
+                last_stamp
+            } else {
+                monotonic_ns()
+            };
             let msg = format!(
                 "request via Foxglove: {} -> {}{}",
                 ev.what,
                 if ev.ok { "applied" } else { "refused: " },
-                if ev.ok { String::new() } else { ev.answer.clone() }
+                if ev.ok {
+                    String::new()
+                } else {
+                    ev.answer.clone()
+                }
             );
-            out.log(ns, if ev.ok { level::INFO } else { level::WARNING }, "request", &msg);
+            out.log(
+                ns,
+                if ev.ok { level::INFO } else { level::WARNING },
+                "request",
+                &msg,
+            );
         }
         let s = match rx.recv_timeout(Duration::from_millis(20)) {
             Ok(s) => s,
@@ -436,25 +471,38 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                 let live = state_n.is_multiple_of(decim);
                 state_n += 1;
                 out.emit(Ch::RawState, ns, recv, convert::raw_bytes(&*st), live);
-                out.json(Ch::JointStates, ns, recv, live, || convert::joint_states(&st, &joints));
+                out.json(Ch::JointStates, ns, recv, live, || {
+                    convert::joint_states(&st, &joints)
+                });
                 out.json(Ch::Imu, ns, recv, live, || convert::imu(&st));
-                out.json(Ch::Tf, ns, recv, live, || convert::transforms(&st, &base_frame));
-                out.json(Ch::Torque, ns, recv, live, || convert::torques(&st, &joints));
+                out.json(Ch::Tf, ns, recv, live, || {
+                    convert::transforms(&st, &base_frame)
+                });
+                out.json(Ch::Torque, ns, recv, live, || {
+                    convert::torques(&st, &joints)
+                });
             }
             Sample::Command(c, recv) => {
                 let ns = c.header.state_stamp_ns;
                 let live = cmd_n.is_multiple_of(decim);
                 cmd_n += 1;
                 out.emit(Ch::RawCommand, ns, recv, convert::raw_bytes(&*c), live);
-                out.json(Ch::JointCommands, ns, recv, live, || convert::joint_commands(&c, &joints));
+                out.json(Ch::JointCommands, ns, recv, live, || {
+                    convert::joint_commands(&c, &joints)
+                });
             }
             Sample::Telemetry(t, recv) => {
                 let ns = stamp_of(&stamps, t.sequence, last_stamp);
                 let live = tel_n.is_multiple_of(decim);
                 tel_n += 1;
                 out.json(Ch::Telemetry, ns, recv, live, || convert::telemetry(&t));
-                for (leg, ch) in [Ch::Wrench1, Ch::Wrench2, Ch::Wrench3, Ch::Wrench4].into_iter().enumerate() {
-                    out.json(ch, ns, recv, live, || convert::wrench(&t, leg, ns, &base_frame));
+                for (leg, ch) in [Ch::Wrench1, Ch::Wrench2, Ch::Wrench3, Ch::Wrench4]
+                    .into_iter()
+                    .enumerate()
+                {
+                    out.json(ch, ns, recv, live, || {
+                        convert::wrench(&t, leg, ns, &base_frame)
+                    });
                 }
             }
             Sample::Joints(j, recv) => {
@@ -468,24 +516,43 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                 joint_list = Some(*j);
                 let ns = if last_stamp > 0 { last_stamp } else { recv };
                 out.emit(Ch::RawJoints, ns, recv, convert::raw_bytes(&*j), true);
-                out.log(ns, level::INFO, "hal", &format!(
-                    "joint list of HAL {} (epoch {:016x}): {} joints, period {} ns",
-                    j.hal_kind(), j.hal_epoch, j.joint_count, j.period_ns
-                ));
+                out.log(
+                    ns,
+                    level::INFO,
+                    "hal",
+                    &format!(
+                        "joint list of HAL {} (epoch {:016x}): {} joints, period {} ns",
+                        j.hal_kind(),
+                        j.hal_epoch,
+                        j.joint_count,
+                        j.period_ns
+                    ),
+                );
             }
             Sample::Daemon(d, recv) => {
                 let ns = d.stamp_ns;
-                out.json(Ch::DaemonStatus, ns, recv, true, || convert::daemon_status(&d));
+                out.json(Ch::DaemonStatus, ns, recv, true, || {
+                    convert::daemon_status(&d)
+                });
                 let now = (d.loop_state, d.hold_cause, d.hal_mode);
                 if prev_daemon != Some(now) {
                     let cause = HoldCause::from_u32(d.hold_cause);
-                    let lvl = if cause.is_fault() { level::ERROR } else { level::INFO };
-                    out.log(ns, lvl, "chirond", &format!(
-                        "loop {} hold cause {} HAL mode {}",
-                        LoopState::from_u32(d.loop_state).as_str(),
-                        cause.as_str(),
-                        HalMode::from_u32(d.hal_mode).as_str()
-                    ));
+                    let lvl = if cause.is_fault() {
+                        level::ERROR
+                    } else {
+                        level::INFO
+                    };
+                    out.log(
+                        ns,
+                        lvl,
+                        "chirond",
+                        &format!(
+                            "loop {} hold cause {} HAL mode {}",
+                            LoopState::from_u32(d.loop_state).as_str(),
+                            cause.as_str(),
+                            HalMode::from_u32(d.hal_mode).as_str()
+                        ),
+                    );
                     prev_daemon = Some(now);
                 }
                 let plugins = d.plugins[..(d.plugin_count as usize).min(d.plugins.len())]
@@ -503,13 +570,22 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                 let now = (h.mode, h.safe_mode_entries);
                 if prev_hal.is_some_and(|p| p != now) {
                     let mode = HalMode::from_u32(h.mode);
-                    let lvl = if matches!(mode, HalMode::Normal) { level::INFO } else { level::WARNING };
-                    out.log(ns, lvl, "hal", &format!(
-                        "HAL mode {} (cause {}, safe-mode entries {})",
-                        mode.as_str(),
-                        chiron_ipc_types::HalCause::from_u32(h.cause).as_str(),
-                        h.safe_mode_entries
-                    ));
+                    let lvl = if matches!(mode, HalMode::Normal) {
+                        level::INFO
+                    } else {
+                        level::WARNING
+                    };
+                    out.log(
+                        ns,
+                        lvl,
+                        "hal",
+                        &format!(
+                            "HAL mode {} (cause {}, safe-mode entries {})",
+                            mode.as_str(),
+                            chiron_ipc_types::HalCause::from_u32(h.cause).as_str(),
+                            h.safe_mode_entries
+                        ),
+                    );
                 }
                 prev_hal = Some(now);
             }
@@ -520,21 +596,32 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
 
     let defs = channel_defs();
     let counts: BTreeMap<String, u64> = match &out.rec {
-        Some(r) => (0..CHANNEL_COUNT).map(|i| (defs[i].topic.clone(), r.counts[i])).collect(),
+        Some(r) => (0..CHANNEL_COUNT)
+            .map(|i| (defs[i].topic.clone(), r.counts[i]))
+            .collect(),
         None => BTreeMap::new(),
     };
     if let Some(mut r) = out.rec.take() {
         let mut meta = BTreeMap::new();
         meta.insert("schema_version".to_string(), SCHEMA_VERSION.to_string());
         meta.insert("service_prefix".to_string(), cli.service_prefix.clone());
-        meta.insert("recorder".to_string(), format!("chiron-monitor {}", env!("CARGO_PKG_VERSION")));
+        meta.insert(
+            "recorder".to_string(),
+            format!("chiron-monitor {}", env!("CARGO_PKG_VERSION")),
+        );
         meta.insert(
             "log_time".to_string(),
             "the HAL's state stamp (CLOCK_MONOTONIC ns) of the cycle; commands: the stamp of the state they answer".to_string(),
         );
         meta.insert("state_sequence_gaps".to_string(), gaps.to_string());
-        meta.insert("first_state_sequence".to_string(), first_seq.map(|s| s.to_string()).unwrap_or_default());
-        meta.insert("last_state_sequence".to_string(), last_seq.map(|s| s.1.to_string()).unwrap_or_default());
+        meta.insert(
+            "first_state_sequence".to_string(),
+            first_seq.map(|s| s.to_string()).unwrap_or_default(),
+        );
+        meta.insert(
+            "last_state_sequence".to_string(),
+            last_seq.map(|s| s.1.to_string()).unwrap_or_default(),
+        );
         if let Some(j) = &joint_list {
             meta.insert("hal_kind".to_string(), j.hal_kind().to_string());
             meta.insert("hal_epoch".to_string(), format!("{:016x}", j.hal_epoch));
@@ -547,7 +634,12 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     let (ws_sent, ws_dropped) = out
         .hub
         .as_ref()
-        .map(|h| (h.sent.load(Ordering::Relaxed), h.dropped.load(Ordering::Relaxed)))
+        .map(|h| {
+            (
+                h.sent.load(Ordering::Relaxed),
+                h.dropped.load(Ordering::Relaxed),
+            )
+        })
         .unwrap_or((0, 0));
     println!(
         "{}",
@@ -562,6 +654,10 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             "counts": counts,
         })
     );
-    anyhow::ensure!(out.errors == 0, "{} messages could not be written", out.errors);
+    anyhow::ensure!(
+        out.errors == 0,
+        "{} messages could not be written",
+        out.errors
+    );
     Ok(())
 }

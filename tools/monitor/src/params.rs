@@ -162,7 +162,8 @@ impl Params {
         {
             let run = value.as_bool().ok_or("running must be true or false")?;
             let mut req = ControlRequest::new(if run { k::START_PLUGIN } else { k::STOP_PLUGIN });
-            req.name = encode_name(plugin).ok_or_else(|| format!("plugin name '{plugin}' is too long"))?;
+            req.name =
+                encode_name(plugin).ok_or_else(|| format!("plugin name '{plugin}' is too long"))?;
             self.send(&format!("set {name} = {run}"), &req)?;
             if let Ok(mut s) = self.state.lock()
                 && let Some(p) = s.plugins.iter_mut().find(|p| p.0 == plugin)
@@ -197,7 +198,11 @@ impl Params {
 
 /// Sends `req` on the control service and waits for the answer (as `chironctl` does: the
 /// first request may precede the server's connection, so it is re-sent until answered).
-fn request(names: &ServiceNames, req: &ControlRequest, timeout: Duration) -> Result<(bool, String), String> {
+fn request(
+    names: &ServiceNames,
+    req: &ControlRequest,
+    timeout: Duration,
+) -> Result<(bool, String), String> {
     let node = service::create_node("chiron-monitor-ctl").map_err(|e| e.to_string())?;
     let client = service::control(&node, names)
         .map_err(|e| e.to_string())?

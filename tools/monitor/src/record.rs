@@ -43,7 +43,8 @@ impl Recorder {
         let mut writer = opts.create(BufWriter::with_capacity(1 << 20, file))?;
         let mut channel_ids = [0u16; CHANNEL_COUNT];
         for (i, d) in channel_defs().iter().enumerate() {
-            let schema = writer.add_schema(&d.schema_name, &d.schema_encoding, d.schema.as_bytes())?;
+            let schema =
+                writer.add_schema(&d.schema_name, &d.schema_encoding, d.schema.as_bytes())?;
             channel_ids[i] = writer.add_channel(schema, &d.topic, d.encoding, &BTreeMap::new())?;
         }
         Ok(Recorder {
@@ -56,7 +57,13 @@ impl Recorder {
 
     /// Writes one message on `ch` with log time `log_ns` (the HAL's state stamp, ns) and
     /// publish time `publish_ns` (when the monitor received it).
-    pub fn write(&mut self, ch: Ch, log_ns: u64, publish_ns: u64, data: &[u8]) -> anyhow::Result<()> {
+    pub fn write(
+        &mut self,
+        ch: Ch,
+        log_ns: u64,
+        publish_ns: u64,
+        data: &[u8],
+    ) -> anyhow::Result<()> {
         let i = ch as usize;
         self.sequences[i] = self.sequences[i].wrapping_add(1);
         self.writer.write_to_known_channel(
