@@ -349,3 +349,105 @@ fn handle(hub: &Hub, client: &Client, text: &str) -> Vec<serde_json::Value> {
         other => vec![status(1, &format!("operation '{other}' is not supported"))],
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hub() -> (Hub, Arc<Client>, Receiver<Message>) {
+        let (ev, _ev_rx) = std::sync::mpsc::channel();
+        let params = Arc::new(Params::new(
+            "chiron_unit_foxglove",
+            "<robot name=\"r\"/>".into(),
+            1,
+            ev,
+            Duration::from_millis(100),
+        ));
+        let hub = Hub {
+            clients: Mutex::new(Vec::new()),
+            channels: crate::channels::channel_defs(),
+            params,
+            name: "test".into(),
+            dropped: AtomicU64::new(0),
+            sent: AtomicU64::new(0),
+        };
+        let (tx, rx) = sync_channel(4);
+        let client = Arc::new(Client {
+            tx,
+            subs: Mutex::new(HashMap::new()),
+            param_subs: Mutex::new(HashSet::new()),
+            alive: AtomicBool::new(true),
+        });
+        hub.clients.lock().unwrap().push(Arc::clone(&client));
+        (hub, client, rx)
+    }
+
+    #[test]
+    fn a_subscribed_channel_gets_message_data_frames_and_a_full_queue_drops() {
+        let (hub, client, rx) = hub();
+        assert!(!hub.wants(Ch::RawState));
+        let r = handle(
+            &hub,
+            &client,
+            r#"{"op":"subscribe","subscriptions":[{"id":9,"channelId":1},{"id":10,"channelId":999}]}"#,
+        );
+        assert_eq!(r.len(), 1, "the unknown channel is refused: {r:?}");
+        assert!(hub.wants(Ch::RawState));
+        hub.publish(Ch::RawState, 0x1122, b"abc");
+        let Ok(Message::Binary(b)) = rx.try_recv() else {
+            panic!("no frame")
+        };
+        assert_eq!(b[0], 0x01);
+        assert_eq!(&b[1..5], &9u32.to_le_bytes());
+        assert_eq!(&b[5..13], &0x1122u64.to_le_bytes());
+        assert_eq!(&b[13..], b"abc");
+        for _ in 0..6 {
+            hub.publish(Ch::RawState, 1, b"x");
+        }
+        assert_eq!(
+            hub.dropped.load(Ordering::Relaxed),
+            2,
+            "queue of 4: two dropped"
+        );
+        handle(
+            &hub,
+            &client,
+            r#"{"op":"unsubscribe","subscriptionIds":[9]}"#,
+        );
+        assert!(!hub.wants(Ch::RawState));
+    }
+
+    #[test]
+    fn parameters_are_listed_and_bad_values_refused_without_asking_the_daemon() {
+        let (hub, client, _rx) = hub();
+        let r = handle(
+            &hub,
+            &client,
+            r#"{"op":"getParameters","parameterNames":[],"id":"a"}"#,
+        );
+        assert_eq!(r[0]["id"], "a");
+        let names: Vec<&str> = r[0]["parameters"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["name"].as_str().unwrap())
+            .collect();
+        assert!(names.contains(&"/robot_description") && names.contains(&"/chiron/leg4/stiffness"));
+        let r = handle(
+            &hub,
+            &client,
+            r#"{"op":"setParameters","id":"b","parameters":[{"name":"/chiron/leg1/stiffness","value":[1,2,3]},{"name":"/chiron/monitor/decimation","value":10},{"name":"/robot_description","value":"x"}]}"#,
+        );
+        let statuses: Vec<&str> = r
+            .iter()
+            .filter(|m| m["op"] == "status")
+            .map(|m| m["message"].as_str().unwrap())
+            .collect();
+        assert_eq!(statuses.len(), 2, "{r:?}");
+        assert!(statuses[0].contains("6 numbers"), "{statuses:?}");
+        assert!(statuses[1].contains("read-only"), "{statuses:?}");
+        assert_eq!(hub.params.decimation.load(Ordering::Relaxed), 10);
+        let values = &r.last().unwrap()["parameters"];
+        assert_eq!(values[1]["value"], 10);
+    }
+}
