@@ -1,9 +1,10 @@
 //! The HAL-side runtime of Chiron, shared by every HAL process (dummy, MuJoCo sim, CAN).
 //!
 //! A HAL owns the control clock. Each period it publishes one [`RobotState`] sample and
-//! notifies, then takes the daemon's [`JointCommand`] whose sequence matches, applies the joint
-//! drive law (`tau = tau_ff + kp (q_ref - q) + kd (qd_ref - qd)`, clamped to each joint's effort
-//! limit) and enforces the command-timeout policy: a missing or stale command → hold the last
+//! notifies, then takes the daemon's [`JointCommand`](chiron_ipc_types::JointCommand) whose
+//! sequence matches, applies the joint drive law
+//! (`tau = tau_ff + kp (q_ref - q) + kd (qd_ref - qd)`, clamped to each joint's effort limit)
+//! and enforces the command-timeout policy: a missing or stale command → hold the last
 //! one for `hold_cycles` periods → **HAL hold** (position hold at the posture measured at entry
 //! with the robot's hold gains, ramped in from the applied torque; also entered at once on a
 //! non-finite command or a drive fault) → after `safe_hold_s`, under policy `damp`, **HAL damp**

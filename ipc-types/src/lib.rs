@@ -48,7 +48,7 @@ pub mod joint_status {
     /// The drive reports a fault (the joint is disabled).
     pub const FAULT: u32 = 1 << 1;
     /// The joint is in one of the HAL's safe states: HAL hold (position hold at the posture
-    /// measured at entry) or HAL damp (damping only); [`HalStatus::mode`] says which.
+    /// measured at entry) or HAL damp (damping only); [`crate::HalStatus::mode`] says which.
     pub const SAFE: u32 = 1 << 2;
     /// The last command for this joint was rejected (non-finite value, unknown mode, negative
     /// gain); the HAL entered HAL hold instead of applying the command.

@@ -62,7 +62,7 @@ impl HomingParams {
     }
 }
 
-/// Quintic blend s ∈ [0,1] → (position fraction, velocity fraction per unit s).
+/// Quintic blend s ∈ \[0,1\] → (position fraction, velocity fraction per unit s).
 pub fn quintic(s: f64) -> (f64, f64) {
     let s = s.clamp(0.0, 1.0);
     let p = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);
