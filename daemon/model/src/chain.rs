@@ -19,7 +19,7 @@ pub struct FrameChain {
     /// `dofs` and all their ancestor DOFs, ascending: where `L⁻ᵀ Jᵀ` can be non-zero.
     pub(crate) closure: Vec<usize>,
     /// For closure member `k` (local index), `anc[anc_start[k]..anc_start[k + 1]]` lists its
-    /// ancestors as (local index, offset of `L[k, ancestor]` in the factor's column-major
+    /// ancestors as (local index, offset of `L[k, ancestor]` in the factor's packed
     /// storage): the back-substitution of `L⁻ᵀ` as a flat list.
     pub(crate) anc: Vec<(usize, usize)>,
     pub(crate) anc_start: Vec<usize>,
@@ -91,7 +91,13 @@ impl Model {
         for &k in &closure {
             for &e in &self.dof_ancestors[k] {
                 // the factor keeps L[k, e] at (row e, column k): offset k·nv + e
-                anc.push((local(e), k * self.nv + e));
+                // L[k, e] in the packed factor: row k of `path`, at e's position in it
+                let lo = self.path_start[k];
+                let pos = self.path[lo..self.path_start[k + 1]]
+                    .iter()
+                    .position(|&x| x == e)
+                    .unwrap_or(0);
+                anc.push((local(e), lo + pos));
             }
             anc_start.push(anc.len());
         }

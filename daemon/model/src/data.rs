@@ -63,7 +63,12 @@ pub struct Data {
     gravity: DVector<f64>,
     com: Vector3<f64>,
     com_jacobian: Matrix3xX<f64>,
-    ltdl: DMatrix<f64>,
+    /// Row `k` of `M` left of and on the diagonal, on DOF `k`'s root path (the layout of
+    /// `Model::path`): what the CRBA writes, the input of [`Data::factorize`].
+    m_packed: Vec<f64>,
+    /// The LTDL factor in the same packed layout: row `k` holds `L[k, path]` with `D[k]` as
+    /// its last entry.
+    ltdl: Vec<f64>,
     factorized: bool,
     scratch_v6: OMatrix<f64, Dyn, U6>,
 }
@@ -87,7 +92,8 @@ impl Data {
             gravity: DVector::zeros(nv),
             com: Vector3::zeros(),
             com_jacobian: Matrix3xX::zeros(nv),
-            ltdl: DMatrix::zeros(nv, nv),
+            m_packed: vec![0.0; model.path.len()],
+            ltdl: vec![0.0; model.path.len()],
             factorized: false,
             scratch_v6: OMatrix::<f64, Dyn, U6>::zeros(nv),
         }
@@ -220,16 +226,23 @@ impl Data {
         // Gravity as an upward acceleration of the world.
         let a_g = Motion::new(-model.gravity, Vector3::zeros());
         let total = model.total_mass;
-        // CRBA: M[e, d] = S_e · (Ic_i S_d) for e in the support of body i, d a DOF of i.
+        // CRBA: M[e, d] = S_e · (Ic_i S_d) for e on the root path of d (d a DOF of body i;
+        // e ≤ d, the upper part by symmetry), written row by row in the packed layout and
+        // mirrored into the dense M.
+        let n = model.nv;
+        let dense = self.mass_matrix.as_mut_slice();
         for (i, body) in model.bodies.iter().enumerate() {
             let ic = self.composite[i];
             let f_g = ic.mul_motion(&a_g);
             for d in body.idx_v..body.idx_v + body.nv {
                 let f = ic.mul_motion(&self.subspace[d]);
-                for &e in &model.support[i] {
-                    let m = self.subspace[e].dot(&f);
-                    self.mass_matrix[(e, d)] = m;
-                    self.mass_matrix[(d, e)] = m;
+                let (lo, hi) = (model.path_start[d], model.path_start[d + 1]);
+                let row = &mut self.m_packed[lo..hi];
+                for (m, &e) in row.iter_mut().zip(&model.path[lo..hi]) {
+                    let v = self.subspace[e].dot(&f);
+                    *m = v;
+                    dense[d * n + e] = v;
+                    dense[e * n + d] = v;
                 }
                 // Gravity: with v = 0 and q̈ = 0 the whole subtree accelerates with a_g.
                 self.gravity[d] = self.subspace[d].dot(&f_g);
@@ -273,30 +286,32 @@ impl Data {
     /// A pivot that is not positive (a moving subtree without mass or inertia).
     pub fn factorize(&mut self, model: &Model) -> Result<(), FactorizationError> {
         let n = model.nv;
-        self.ltdl.copy_from(&self.mass_matrix);
-        // Column-major storage: entry (r, c) at c * n + r. The factor is kept in the upper
-        // triangle (entry (i, k) holds L[k, i]) so each DOF's row of L is a contiguous
-        // column here.
+        let ps = &model.path_start;
+        let path = &model.path;
         let h = self.ltdl.as_mut_slice();
+        h.copy_from_slice(&self.m_packed);
+        // Row k holds H[k, path_k] (the diagonal last). For the ancestor i at position p of
+        // k's path, i's path is the prefix [..=p] of k's, so `H[i, j] -= a H[k, j]` over j on
+        // i's path is one contiguous update of row i by the prefix of row k. Rows are stored
+        // in DOF order and i < k, so row i lies wholly before row k.
         for k in (0..n).rev() {
-            let hkk = h[k * n + k];
+            let (lo, hi) = (ps[k], ps[k + 1]);
+            let hkk = h[hi - 1];
             if !(hkk > 0.0 && hkk.is_finite()) {
                 self.factorized = false;
                 return Err(FactorizationError { dof: k });
             }
-            // Columns i < k and k are disjoint: split so both can be borrowed.
-            let (left, right) = h.split_at_mut(k * n);
-            let col_k = &mut right[..n];
-            for &i in &model.dof_ancestors[k] {
-                let a = col_k[i] / hkk;
-                let col_i = &mut left[i * n..(i + 1) * n];
-                // H[i, j] -= a H[k, j] for j = i and every ancestor of i (upper storage).
-                for &(lo, hi) in &model.dof_self_ancestor_ranges[i] {
-                    for (hij, hkj) in col_i[lo..hi].iter_mut().zip(&col_k[lo..hi]) {
-                        *hij -= a * hkj;
-                    }
+            let (left, right) = h.split_at_mut(lo);
+            let row_k = &mut right[..hi - lo];
+            // ancestors nearest first (descending), as Featherstone's LTDL
+            for p in (0..hi - lo - 1).rev() {
+                let i = path[lo + p];
+                let a = row_k[p] / hkk;
+                let row_i = &mut left[ps[i]..ps[i] + p + 1];
+                for (hij, hkj) in row_i.iter_mut().zip(&row_k[..=p]) {
+                    *hij -= a * hkj;
                 }
-                col_k[i] = a;
+                row_k[p] = a;
             }
         }
         self.factorized = true;
@@ -317,31 +332,25 @@ impl Data {
             return false;
         }
         let n = model.nv;
-        let h = self.ltdl.as_slice();
+        let (ps, path, h) = (&model.path_start, &model.path, self.ltdl.as_slice());
         // x ← L⁻ᵀ x
         for i in (0..n).rev() {
             let xi = x[i];
-            let col = &h[i * n..(i + 1) * n];
-            for &(lo, hi) in &model.dof_ancestor_ranges[i] {
-                for (xj, l) in x[lo..hi].iter_mut().zip(&col[lo..hi]) {
-                    *xj -= l * xi;
-                }
+            let (lo, hi) = (ps[i], ps[i + 1] - 1);
+            for (&j, l) in path[lo..hi].iter().zip(&h[lo..hi]) {
+                x[j] -= l * xi;
             }
         }
         // x ← D⁻¹ x
         for (i, xi) in x.iter_mut().enumerate() {
-            *xi /= h[i * n + i];
+            *xi /= h[ps[i + 1] - 1];
         }
         // x ← L⁻¹ x
         for i in 0..n {
-            let col = &h[i * n..(i + 1) * n];
+            let (lo, hi) = (ps[i], ps[i + 1] - 1);
             let mut acc = x[i];
-            for &(lo, hi) in &model.dof_ancestor_ranges[i] {
-                acc -= x[lo..hi]
-                    .iter()
-                    .zip(&col[lo..hi])
-                    .map(|(a, b)| a * b)
-                    .sum::<f64>();
+            for (&j, l) in path[lo..hi].iter().zip(&h[lo..hi]) {
+                acc -= x[j] * l;
             }
             x[i] = acc;
         }
@@ -370,27 +379,25 @@ impl Data {
                 y[r * n + k] = jac[(r, k)];
             }
         }
-        let h = self.ltdl.as_slice();
+        let (ps, path, h) = (&model.path_start, &model.path, self.ltdl.as_slice());
         // Y ← L⁻ᵀ Y
         for i in (0..n).rev() {
-            let col = &h[i * n..(i + 1) * n];
+            let (lo, hi) = (ps[i], ps[i + 1] - 1);
             for r in 0..6 {
                 let yr = &mut y[r * n..(r + 1) * n];
                 let yi = yr[i];
                 if yi == 0.0 {
                     continue;
                 }
-                for &(lo, hi) in &model.dof_ancestor_ranges[i] {
-                    for (yj, l) in yr[lo..hi].iter_mut().zip(&col[lo..hi]) {
-                        *yj -= l * yi;
-                    }
+                for (&j, l) in path[lo..hi].iter().zip(&h[lo..hi]) {
+                    yr[j] -= l * yi;
                 }
             }
         }
         // out = Yᵀ D⁻¹ Y
         out.fill(0.0);
         for k in 0..n {
-            let dinv = 1.0 / h[k * n + k];
+            let dinv = 1.0 / h[ps[k + 1] - 1];
             for r in 0..6 {
                 let yr = y[r * n + k] * dinv;
                 if yr == 0.0 {
@@ -669,7 +676,6 @@ impl Data {
         jac: &Matrix6xX<f64>,
         out: &mut Matrix6<f64>,
     ) -> bool {
-        let n = model.nv;
         if !self.factorized || jac.ncols() != chain.dofs.len() {
             return false;
         }
@@ -702,7 +708,7 @@ impl Data {
         // out = Yᵀ D⁻¹ Y over the closure (symmetric: upper triangle, mirrored)
         let mut acc = [[0.0f64; 6]; 6];
         for (li, &k) in chain.closure.iter().enumerate() {
-            let dinv = 1.0 / h[k * n + k];
+            let dinv = 1.0 / h[model.path_start[k + 1] - 1];
             let yk = &y[li * 6..li * 6 + 6];
             for r in 0..6 {
                 let yr = yk[r] * dinv;

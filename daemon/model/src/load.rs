@@ -512,28 +512,14 @@ fn finish(
             a
         })
         .collect();
-    let ranges = |mut idx: Vec<usize>| -> Vec<(usize, usize)> {
-        idx.sort_unstable();
-        let mut out: Vec<(usize, usize)> = Vec::new();
-        for i in idx {
-            match out.last_mut() {
-                Some(r) if r.1 == i => r.1 = i + 1,
-                _ => out.push((i, i + 1)),
-            }
-        }
-        out
-    };
-    let dof_ancestor_ranges: Vec<Vec<(usize, usize)>> =
-        dof_ancestors.iter().map(|a| ranges(a.clone())).collect();
-    let dof_self_ancestor_ranges: Vec<Vec<(usize, usize)>> = dof_ancestors
-        .iter()
-        .enumerate()
-        .map(|(k, a)| {
-            let mut v = a.clone();
-            v.push(k);
-            ranges(v)
-        })
-        .collect();
+    let mut path = Vec::new();
+    let mut path_start = Vec::with_capacity(nv + 1);
+    for (k, a) in dof_ancestors.iter().enumerate() {
+        path_start.push(path.len());
+        path.extend(a.iter().rev());
+        path.push(k);
+    }
+    path_start.push(path.len());
     let mut v_names: Vec<String> = Vec::with_capacity(nv);
     if floating {
         v_names.extend(BASE_V_NAMES.iter().map(|s| (*s).to_owned()));
@@ -563,8 +549,8 @@ fn finish(
         total_mass,
         gravity: options.gravity,
         dof_ancestors,
-        dof_ancestor_ranges,
-        dof_self_ancestor_ranges,
+        path,
+        path_start,
         support,
         v_names,
     })

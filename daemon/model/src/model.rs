@@ -160,11 +160,15 @@ pub struct Model {
     /// pattern of its row of the LTDL factor. The 6 base DOFs count as a chain, which gives
     /// `M` the tree structure the factorisation exploits.
     pub(crate) dof_ancestors: Vec<Vec<usize>>,
-    /// `dof_ancestors[k]` as ascending contiguous index ranges `[lo, hi)` (the base chain and
-    /// each branch are contiguous in depth-first order), for vectorisable sparse loops.
-    pub(crate) dof_ancestor_ranges: Vec<Vec<(usize, usize)>>,
-    /// The same ranges with the DOF itself included.
-    pub(crate) dof_self_ancestor_ranges: Vec<Vec<(usize, usize)>>,
+    /// The root-to-DOF paths, packed: `path[path_start[k]..path_start[k + 1]]` is DOF `k`'s
+    /// ancestors in ascending order followed by `k` itself — the non-zero pattern of row `k`
+    /// of `M` left of the diagonal, and of the LTDL factor. Since the ancestors of a DOF
+    /// form a chain, the path of the ancestor at position `p` of `k`'s path is the prefix
+    /// `[..=p]` of `k`'s: the factorisation's updates are contiguous prefix operations on
+    /// rows stored in this layout (`Data::factorize`).
+    pub(crate) path: Vec<usize>,
+    /// Start of each DOF's row in `path` (length nv + 1).
+    pub(crate) path_start: Vec<usize>,
     /// For each body, the DOFs of the body and of its ancestors, ascending.
     pub(crate) support: Vec<Vec<usize>>,
     /// Velocity names, the order of every vector and matrix.
