@@ -303,8 +303,12 @@ impl Data {
             }
             let (left, right) = h.split_at_mut(lo);
             let row_k = &mut right[..hi - lo];
+            // With a floating base every joint DOF's path starts with the six base DOFs
+            // 0..6, whose rows fill the first 21 entries (the packed lower triangle of the
+            // base block); those six updates are done below at fixed size.
+            let base_prefix = if model.floating && k >= 6 { 6 } else { 0 };
             // ancestors nearest first (descending), as Featherstone's LTDL
-            for p in (0..hi - lo - 1).rev() {
+            for p in (base_prefix..hi - lo - 1).rev() {
                 let i = path[lo + p];
                 let a = row_k[p] / hkk;
                 let row_i = &mut left[ps[i]..ps[i] + p + 1];
@@ -312,6 +316,21 @@ impl Data {
                     *hij -= a * hkj;
                 }
                 row_k[p] = a;
+            }
+            if base_prefix == 6 {
+                // the same updates for p = 5, …, 0 (i = p): row p of the base block starts at
+                // p (p + 1) / 2 and holds p + 1 entries
+                let mut rk = [0.0f64; 6];
+                rk.copy_from_slice(&row_k[..6]);
+                let base = &mut left[..21];
+                for p in (0..6).rev() {
+                    let a = rk[p] / hkk;
+                    let off = p * (p + 1) / 2;
+                    for j in 0..=p {
+                        base[off + j] -= a * rk[j];
+                    }
+                    row_k[p] = a;
+                }
             }
         }
         self.factorized = true;
