@@ -267,29 +267,23 @@ impl SpatialInertia {
     /// This inertia, given in B coordinates, expressed in A coordinates when `x = A_T_B`.
     #[inline]
     pub fn transformed(&self, x: &Se3) -> SpatialInertia {
+        // Rotate about the B origin, then shift the reference point from B's origin to A's.
         let r = &x.rotation;
         let p = &x.translation;
-        let m = self.mass;
-        let h = r * self.h;
-        // I_A = R I Rᵀ + (m p·p + 2 p·h) 1 − m p pᵀ − p hᵀ − h pᵀ, symmetric: the six
-        // entries on and above the diagonal are computed and mirrored.
-        let t = r * self.inertia_origin;
-        let diag = m * p.dot(p) + 2.0 * p.dot(&h);
-        let mut io = Matrix3::zeros();
-        for c in 0..3 {
-            for rr in 0..=c {
-                let rir = t[(rr, 0)] * r[(c, 0)] + t[(rr, 1)] * r[(c, 1)] + t[(rr, 2)] * r[(c, 2)];
-                let mut v = rir - m * p[rr] * p[c] - p[rr] * h[c] - h[rr] * p[c];
-                if rr == c {
-                    v += diag;
-                }
-                io[(rr, c)] = v;
-                io[(c, rr)] = v;
-            }
-        }
+        let h_rot = r * self.h;
+        let i_rot = r * self.inertia_origin * r.transpose();
+        // I_A = I_Brot + m (|p|² 1 - p pᵀ) + (2 p·h 1 - p hᵀ - h pᵀ) with h the rotated first
+        // moment about B (shift of the reference point by p).
+        let pp = p.dot(p);
+        let ph = p.dot(&h_rot);
+        let io = i_rot
+            + (Matrix3::identity() * pp - p * p.transpose()) * self.mass
+            + Matrix3::identity() * (2.0 * ph)
+            - p * h_rot.transpose()
+            - h_rot * p.transpose();
         SpatialInertia {
-            mass: m,
-            h: h + p * m,
+            mass: self.mass,
+            h: h_rot + p * self.mass,
             inertia_origin: io,
         }
     }
