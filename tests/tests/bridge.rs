@@ -1,0 +1,728 @@
+//! `chiron-bridge` against an independent ROS 2 (rmw_zenoh) client: PyPI's `eclipse-zenoh`
+//! and `rosbags` in `.deps/venv` (scripts/setup-deps.sh), running
+//! tools/bridge/py/ros_client.py. A zenoh router (the Python package in router mode) listens
+//! on a free loopback port per test. Nothing of the bridge's Rust code is on the client side:
+//! keys, hashes, attachments and CDR are checked by what rosbags and zenoh-ext decode.
+//!
+//! Without the venv every test fails with the command to run (it never passes quietly).
+
+use chiron_ipc_types::{DaemonStatus, LoopState, RobotState};
+use chiron_system_tests::{Monitor, Proc, Scratch, bin, repo_root, unique_prefix};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+const SECOND: Duration = Duration::from_secs(1);
+const JOINT_STATE_KEY_TAIL: &str = "sensor_msgs::msg::dds_::JointState_/RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e";
+const TWIST_KEY_TAIL: &str = "geometry_msgs::msg::dds_::Twist_/RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a";
+
+fn python() -> PathBuf {
+    let p = repo_root().join(".deps/venv/bin/python");
+    assert!(
+        p.is_file(),
+        "{} is missing: run scripts/setup-deps.sh (it creates the venv with eclipse-zenoh and \
+         rosbags that the bridge tests use as an independent ROS 2 client)",
+        p.display()
+    );
+    p
+}
+
+fn client_script() -> String {
+    repo_root()
+        .join("tools/bridge/py/ros_client.py")
+        .display()
+        .to_string()
+}
+
+/// Runs the Python client; returns its JSON output (panics with stderr on failure).
+fn client(args: &[&str]) -> serde_json::Value {
+    let out = std::process::Command::new(python())
+        .arg(client_script())
+        .args(args)
+        .output()
+        .expect("run the python client");
+    assert!(
+        out.status.success(),
+        "ros_client.py {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(text.trim())
+        .unwrap_or_else(|e| panic!("ros_client.py {args:?}: not JSON ({e}): {text}"))
+}
+
+/// Runs the client in a thread (several listeners at once).
+fn client_bg(args: Vec<String>) -> std::thread::JoinHandle<serde_json::Value> {
+    std::thread::spawn(move || {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        client(&a)
+    })
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
+    let end = Instant::now() + timeout;
+    while !f() {
+        assert!(Instant::now() < end, "timed out after {timeout:?}: {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A zenoh router on a free loopback port (the Python package, router mode).
+struct Router {
+    proc: Proc,
+    endpoint: String,
+}
+
+impl Router {
+    fn start(dir: &Scratch) -> Router {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let script = client_script();
+        let proc = Proc::start(
+            "router",
+            &python(),
+            &[&script, "router", "--listen", &endpoint],
+            "unused",
+            &[],
+            &dir.0,
+        );
+        wait_for("the zenoh router is ready", 15 * SECOND, || {
+            proc.stdout().contains("router_ready")
+        });
+        Router { proc, endpoint }
+    }
+}
+
+impl Drop for Router {
+    fn drop(&mut self) {
+        self.proc.signal(libc::SIGTERM);
+        let _ = self.proc.wait_exit(3 * SECOND);
+    }
+}
+
+struct BridgeOpts<'a> {
+    namespace: &'a str,
+    commands: bool,
+    joint_states_hz: f64,
+}
+
+fn start_bridge(dir: &Scratch, prefix: &str, router: &Router, o: &BridgeOpts) -> Proc {
+    let cfg = dir.0.join(format!("bridge-{}.yaml", o.namespace.replace('/', "_")));
+    std::fs::write(
+        &cfg,
+        format!(
+            "ros: {{domain_id: 0, namespace: '{}'}}\n\
+             zenoh: {{mode: client, connect: ['{}']}}\n\
+             topics:\n  joint_states: {{name: joint_states, rate_hz: {}}}\n  imu: {{name: imu, rate_hz: 50}}\n  contact_force: {{name: contact_force, rate_hz: 10}}\n  diagnostics: {{name: diagnostics, rate_hz: 2}}\n\
+             commands: {{enabled: {}, deadman_s: 0.5, max_rate_hz: 50, max_linear_mps: 0.5, max_angular_rps: 0.5}}\n",
+            o.namespace, router.endpoint, o.joint_states_hz, o.commands
+        ),
+    )
+    .unwrap();
+    let b = Proc::start(
+        "bridge",
+        &bin("chiron-bridge"),
+        &["--config", cfg.to_str().unwrap()],
+        prefix,
+        &[],
+        &dir.0,
+    );
+    wait_for("the bridge is ready", 20 * SECOND, || {
+        b.stdout().contains("bridge_ready") || b.stderr().contains("error")
+    });
+    assert!(b.stdout().contains("bridge_ready"), "bridge: {}", b.stderr());
+    b
+}
+
+fn daemon_config(dir: &Scratch) -> String {
+    let path = dir.0.join("chirond.yaml");
+    std::fs::write(
+        &path,
+        "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, params: {stiffness: low}}\n  omnisteering: {type: omnisteering}\n",
+    )
+    .unwrap();
+    path.display().to_string()
+}
+
+/// chirond + the dummy HAL (light: no physics) under `prefix`, running homing.
+fn dummy_robot(dir: &Scratch, prefix: &str) -> (Proc, Proc, Monitor) {
+    let cfg = daemon_config(dir);
+    let mut mon = Monitor::new(prefix);
+    let d = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &["--config", &cfg],
+        prefix,
+        &[],
+        &dir.0,
+    );
+    let h = Proc::start(
+        "dummy-hal",
+        &bin("chiron-dummy-hal"),
+        &["--prio", "70"],
+        prefix,
+        &[],
+        &dir.0,
+    );
+    mon.wait_daemon("homing running", 15 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
+    });
+    (d, h, mon)
+}
+
+fn query(router: &Router, namespace: &str, service: &str, body: &str) -> serde_json::Value {
+    let key = format!("0/{namespace}/chiron/{service}");
+    let v = client(&[
+        "query",
+        "--connect",
+        &router.endpoint,
+        "--key",
+        &key,
+        "--body",
+        body,
+    ]);
+    let replies = v["replies"].as_array().expect("replies");
+    assert_eq!(replies.len(), 1, "one answer from one bridge: {v}");
+    replies[0].clone()
+}
+
+#[test]
+fn joint_states_imu_contact_and_diagnostics_reach_a_ros_client_and_tokens_announce_them() {
+    let prefix = unique_prefix("bridge_out");
+    let dir = Scratch::new("bridge_out");
+    let router = Router::start(&dir);
+    let (mut d, mut h, _mon) = dummy_robot(&dir, &prefix);
+    let mut b = start_bridge(
+        &dir,
+        &prefix,
+        &router,
+        &BridgeOpts {
+            namespace: "/robot1",
+            commands: true,
+            joint_states_hz: 50.0,
+        },
+    );
+    // The hash the test expects is the one rosbags computes (the client's own typestore).
+    let hash = client(&["hash", "--type", "sensor_msgs/msg/JointState"]);
+    assert!(JOINT_STATE_KEY_TAIL.ends_with(hash["hash"].as_str().unwrap()));
+    // The telemetry (contact forces) flows while a controller runs: start impedance_control
+    // through the bridge's queryable.
+    let r = query(&router, "robot1", "start_plugin", r#"{"name": "impedance_control"}"#);
+    assert_eq!(r["ok"], true, "{r}");
+
+    let ep = router.endpoint.clone();
+    let listen = |key: String, ty: &str, secs: &str| {
+        client_bg(
+            [
+                "echo", "--connect", &ep, "--key", &key, "--type", ty, "--seconds", secs,
+            ]
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+        )
+    };
+    let js = listen(
+        format!("0/robot1/joint_states/{JOINT_STATE_KEY_TAIL}"),
+        "sensor_msgs/msg/JointState",
+        "4",
+    );
+    let imu = listen(
+        "0/robot1/imu/sensor_msgs::msg::dds_::Imu_/RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b".into(),
+        "sensor_msgs/msg/Imu",
+        "3",
+    );
+    let wrench = listen(
+        "0/robot1/contact_force/*/geometry_msgs::msg::dds_::WrenchStamped_/RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77".into(),
+        "geometry_msgs/msg/WrenchStamped",
+        "3",
+    );
+    let diag = listen(
+        "0/robot1/diagnostics/diagnostic_msgs::msg::dds_::DiagnosticArray_/RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e".into(),
+        "diagnostic_msgs/msg/DiagnosticArray",
+        "3",
+    );
+    let (js, imu, wrench, diag) = (
+        js.join().unwrap(),
+        imu.join().unwrap(),
+        wrench.join().unwrap(),
+        diag.join().unwrap(),
+    );
+    eprintln!("joint_states: {js}");
+
+    // Joint states: decoded by rosbags, at the configured rate, with rmw_zenoh's attachment.
+    assert_eq!(js["decode_error_count"], 0, "{js}");
+    assert!(js["count"].as_u64().unwrap() >= 100, "{js}");
+    let rate = js["rate_hz"].as_f64().unwrap();
+    assert!((45.0..=55.0).contains(&rate), "joint_states at {rate} Hz, configured 50: {js}");
+    assert_eq!(js["attachment_lengths"], serde_json::json!([33]), "{js}");
+    assert_eq!(js["missing_attachments"], 0);
+    assert_eq!(js["seq_steps"], serde_json::json!([1]), "one publisher, seq +1: {js}");
+    assert_eq!(js["gids"].as_array().unwrap().len(), 1);
+    let lag = js["source_ts_lag_s"].as_f64().unwrap();
+    assert!(lag.abs() < 2.0, "attachment timestamp is Unix ns: lag {lag}");
+    let last = &js["last"];
+    let names = last["name"].as_array().unwrap();
+    assert!(!names.is_empty(), "{last}");
+    assert!(
+        names.iter().all(|n| !n.as_str().unwrap().starts_with("joint_")),
+        "the HAL's joint names, not placeholders: {last}"
+    );
+    assert_eq!(last["position"].as_array().unwrap().len(), names.len());
+    assert_eq!(last["velocity_len"].as_u64().unwrap() as usize, names.len());
+    assert_eq!(last["effort_len"].as_u64().unwrap() as usize, names.len());
+    assert_eq!(last["frame_id"], "base_link");
+
+    assert_eq!(imu["decode_error_count"], 0, "{imu}");
+    assert!(imu["count"].as_u64().unwrap() >= 60, "imu at 50 Hz for 3 s: {imu}");
+    let q: Vec<f64> = imu["last"]["orientation"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+    assert!((norm - 1.0).abs() < 1e-6, "a unit quaternion: {imu}");
+
+    assert_eq!(wrench["decode_error_count"], 0, "{wrench}");
+    assert_eq!(
+        wrench["keys"].as_array().unwrap().len(),
+        4,
+        "one topic per leg: {wrench}"
+    );
+    assert!(wrench["count"].as_u64().unwrap() >= 4 * 20, "{wrench}");
+
+    assert_eq!(diag["decode_error_count"], 0, "{diag}");
+    assert!(diag["count"].as_u64().unwrap() >= 4, "2 Hz for 3 s: {diag}");
+    let st = diag["last"]["status"].as_array().unwrap();
+    assert_eq!(st[0]["name"], "chirond");
+    assert_eq!(st[0]["values"]["loop_state"], "running", "{diag}");
+    assert_eq!(st[0]["values"]["plugin.impedance_control"], "running");
+    assert_eq!(st[1]["name"], "hal");
+    assert_eq!(st[1]["values"]["mode"], "normal", "{diag}");
+
+    // Liveliness: the node and every endpoint, in rmw_zenoh's format.
+    let t = client(&[
+        "tokens",
+        "--connect",
+        &router.endpoint,
+        "--min",
+        "9",
+        "--wait",
+        "5",
+    ]);
+    let tokens: Vec<String> = t["tokens"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap().to_string())
+        .collect();
+    eprintln!("tokens: {tokens:#?}");
+    let zid = b.json_event("bridge_ready").unwrap()["zid"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let node = format!("@ros2_lv/0/{zid}/0/0/NN/%/%robot1/chiron_bridge");
+    assert!(tokens.contains(&node), "{node} in {tokens:?}");
+    let has = |kind: &str, topic: &str, tail: &str| {
+        tokens.iter().any(|k| {
+            k.starts_with(&format!("@ros2_lv/0/{zid}/0/"))
+                && k.contains(&format!("/{kind}/%/%robot1/chiron_bridge/{topic}/{tail}/"))
+        })
+    };
+    assert!(
+        has("MP", "%robot1%joint_states", JOINT_STATE_KEY_TAIL),
+        "{tokens:?}"
+    );
+    assert!(has("MS", "%robot1%cmd_vel", TWIST_KEY_TAIL), "{tokens:?}");
+    assert_eq!(
+        tokens.iter().filter(|k| k.contains("/MP/")).count(),
+        7,
+        "joint_states, imu, 4 contact forces, diagnostics"
+    );
+
+    assert_eq!(b.stop(5 * SECOND), Some(0), "{}", b.stderr());
+    let exit = b.json_event("bridge_exit").expect("bridge summary");
+    eprintln!("bridge: {exit}");
+    h.stop(5 * SECOND);
+    assert_eq!(d.stop(5 * SECOND), Some(0));
+}
+
+#[test]
+fn queryables_answer_with_the_daemons_reason_and_commands_are_off_unless_enabled() {
+    let prefix = unique_prefix("bridge_query");
+    let dir = Scratch::new("bridge_query");
+    let router = Router::start(&dir);
+    let (mut d, mut h, mut mon) = dummy_robot(&dir, &prefix);
+    let mut b = start_bridge(
+        &dir,
+        &prefix,
+        &router,
+        &BridgeOpts {
+            namespace: "/robot1",
+            commands: true,
+            joint_states_hz: 10.0,
+        },
+    );
+    let r = query(&router, "robot1", "start_plugin", r#"{"name": "impedance_control"}"#);
+    assert_eq!(r["ok"], true, "{r}");
+    mon.wait_daemon("impedance running", 5 * SECOND, |s| s.plugins[1].state == 1);
+    // The daemon refuses a negative stiffness: the answer carries its reason (the same text
+    // chironctl prints, tests/tests/control.rs).
+    let r = query(
+        &router,
+        "robot1",
+        "set_stiffness",
+        r#"{"leg": 2, "stiffness": [-5, 1e4, 500, 2e3, 2e3, 0]}"#,
+    );
+    assert_eq!(r["ok"], false, "{r}");
+    assert!(
+        r["reason"].as_str().unwrap().contains("stiffness[0]"),
+        "{r}"
+    );
+    let r = query(
+        &router,
+        "robot1",
+        "set_stiffness",
+        r#"{"leg": 1, "stiffness": [1e4, 1e4, 800, 2e3, 2e3, 0]}"#,
+    );
+    assert_eq!(r["ok"], true, "{r}");
+    // Validated by the bridge like chironctl validates: legs 1..4, plugin names.
+    let r = query(
+        &router,
+        "robot1",
+        "set_stiffness",
+        r#"{"leg": 5, "stiffness": [1, 1, 1, 1, 1, 1]}"#,
+    );
+    assert!(r["reason"].as_str().unwrap().contains("leg must be 1..4"), "{r}");
+    let r = query(&router, "robot1", "start_plugin", r#"{"name": "no_such_plugin"}"#);
+    assert!(
+        r["reason"]
+            .as_str()
+            .unwrap()
+            .contains("unknown plugin 'no_such_plugin'"),
+        "{r}"
+    );
+    let r = query(&router, "robot1", "set_attitude", r#"{"enabled": true}"#);
+    assert_eq!(r["ok"], true, "{r}");
+    let r = query(&router, "robot1", "stop_plugin", r#"{"name": "impedance_control"}"#);
+    assert_eq!(r["ok"], true, "{r}");
+    mon.wait_daemon("impedance stopped", 5 * SECOND, |s| s.plugins[1].state == 0);
+    assert_eq!(b.stop(5 * SECOND), Some(0), "{}", b.stderr());
+
+    // The same robot behind a bridge whose config leaves remote commands off.
+    let mut b = start_bridge(
+        &dir,
+        &prefix,
+        &router,
+        &BridgeOpts {
+            namespace: "/robot1",
+            commands: false,
+            joint_states_hz: 10.0,
+        },
+    );
+    let r = query(&router, "robot1", "start_plugin", r#"{"name": "impedance_control"}"#);
+    assert_eq!(r["ok"], false, "{r}");
+    assert!(r["reason"].as_str().unwrap().contains("disabled"), "{r}");
+    std::thread::sleep(SECOND);
+    assert_eq!(
+        mon.daemon().unwrap().plugins[1].state,
+        0,
+        "nothing started"
+    );
+    assert_eq!(b.stop(5 * SECOND), Some(0));
+    let exit = b.json_event("bridge_exit").unwrap();
+    assert_eq!(exit["requests_sent"], 0, "{exit}");
+    h.stop(5 * SECOND);
+    assert_eq!(d.stop(5 * SECOND), Some(0));
+}
+
+/// Forward speed of the simulated base (base frame, m/s) and the HAL time, from the newest
+/// state sample.
+fn base_speed(mon: &mut Monitor, buf: &mut Vec<RobotState>) -> Option<(f64, f64)> {
+    buf.clear();
+    mon.states(buf);
+    buf.last()
+        .map(|s| (s.ground_truth.base_twist_local[0], s.header.hal_time_s))
+}
+
+#[test]
+fn a_twist_drives_the_simulated_robot_and_the_deadman_stops_it() {
+    let prefix = unique_prefix("bridge_twist");
+    let dir = Scratch::new("bridge_twist");
+    let router = Router::start(&dir);
+    let cfg = daemon_config(&dir);
+    let mut mon = Monitor::new(&prefix);
+    let mut d = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &["--config", &cfg],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
+    let mut h = Proc::start(
+        "sim-hal",
+        &bin("chiron-sim-hal"),
+        &["--prio", "70"],
+        &prefix,
+        &[],
+        &dir.0,
+    );
+    mon.wait_daemon("running on the simulator", 30 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32 && s.cycles > 500
+    });
+    let mut b = start_bridge(
+        &dir,
+        &prefix,
+        &router,
+        &BridgeOpts {
+            namespace: "/robot1",
+            commands: true,
+            joint_states_hz: 10.0,
+        },
+    );
+    let r = query(&router, "robot1", "start_plugin", r#"{"name": "omnisteering"}"#);
+    assert_eq!(r["ok"], true, "{r}");
+    let mut buf = Vec::new();
+    std::thread::sleep(SECOND);
+    let (v0, t0) = base_speed(&mut mon, &mut buf).expect("states flow");
+    assert!(v0.abs() < 0.05, "standing still before the Twist: {v0} m/s");
+    let wall0 = Instant::now();
+
+    // 0.3 m/s forward at 20 Hz for 4 s.
+    let key = format!("0/robot1/cmd_vel/{TWIST_KEY_TAIL}");
+    let tw = client(&[
+        "twist",
+        "--connect",
+        &router.endpoint,
+        "--key",
+        &key,
+        "--rate",
+        "20",
+        "--seconds",
+        "4",
+        "--vx",
+        "0.3",
+    ]);
+    let last_put_ns = tw["last_put_unix_ns"].as_u64().unwrap();
+    let (v_drive, t_drive) = base_speed(&mut mon, &mut buf).unwrap();
+    eprintln!("twist: {tw}; base speed at its end {v_drive:.3} m/s");
+    assert!(
+        v_drive > 0.2,
+        "the Twist drives the robot: {v_drive} m/s after 4 s at 0.3 m/s"
+    );
+    let rtf = (t_drive - t0) / wall0.elapsed().as_secs_f64();
+    // Deadman (0.5 s, wall clock) + omnisteering's 0.5 m/s² ramp from 0.3 m/s (0.6 s of HAL
+    // time, longer in wall time when the simulator runs slower than real time) + 0.4 s for the
+    // base to settle below 0.05 m/s.
+    let bound = 0.5 + (0.6 + 0.4) / rtf.min(1.0);
+    let stopped_after = loop {
+        let since = (chiron_bridge_unix_ns() - last_put_ns) as f64 * 1e-9;
+        let (v, _) = base_speed(&mut mon, &mut buf).unwrap_or((f64::NAN, 0.0));
+        if v.abs() < 0.05 {
+            break since;
+        }
+        assert!(
+            since < bound + 2.0,
+            "still at {v} m/s {since:.2} s after the last Twist"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    eprintln!("stopped {stopped_after:.2} s after the last Twist (bound {bound:.2} s, RTF {rtf:.2})");
+    assert!(
+        stopped_after <= bound,
+        "stopped {stopped_after:.2} s after the last Twist; deadman + ramp bound {bound:.2} s"
+    );
+    assert_eq!(b.stop(5 * SECOND), Some(0), "{}", b.stderr());
+    let exit = b.json_event("bridge_exit").unwrap();
+    eprintln!("bridge: {exit}");
+    assert_eq!(exit["deadman_stops"], 1, "{exit}");
+    assert_eq!(exit["drive_refused"], 0, "{exit}");
+    h.stop(5 * SECOND);
+    assert_eq!(d.stop(5 * SECOND), Some(0));
+}
+
+fn chiron_bridge_unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64
+}
+
+#[test]
+fn two_robots_under_two_namespaces_through_one_router() {
+    let dir = Scratch::new("bridge_fleet");
+    let router = Router::start(&dir);
+    let p1 = unique_prefix("bridge_fleet1");
+    let p2 = unique_prefix("bridge_fleet2");
+    let d1 = Scratch::new("bridge_fleet1");
+    let d2 = Scratch::new("bridge_fleet2");
+    let (mut da, mut ha, _m1) = dummy_robot(&d1, &p1);
+    let (mut db, mut hb, _m2) = dummy_robot(&d2, &p2);
+    let opts = |ns| BridgeOpts {
+        namespace: ns,
+        commands: false,
+        joint_states_hz: 20.0,
+    };
+    let mut b1 = start_bridge(&dir, &p1, &router, &opts("/robot1"));
+    let mut b2 = start_bridge(&dir, &p2, &router, &opts("/robot2"));
+    let js = client(&[
+        "echo",
+        "--connect",
+        &router.endpoint,
+        "--key",
+        &format!("0/*/joint_states/{JOINT_STATE_KEY_TAIL}"),
+        "--type",
+        "sensor_msgs/msg/JointState",
+        "--seconds",
+        "3",
+    ]);
+    assert_eq!(js["decode_error_count"], 0, "{js}");
+    assert_eq!(
+        js["keys"],
+        serde_json::json!([
+            format!("0/robot1/joint_states/{JOINT_STATE_KEY_TAIL}"),
+            format!("0/robot2/joint_states/{JOINT_STATE_KEY_TAIL}")
+        ]),
+        "{js}"
+    );
+    assert_eq!(js["gids"].as_array().unwrap().len(), 2, "two publishers");
+    assert!(js["count"].as_u64().unwrap() >= 2 * 40, "{js}");
+    let t = client(&[
+        "tokens",
+        "--connect",
+        &router.endpoint,
+        "--min",
+        "16",
+    ]);
+    let nodes: Vec<&str> = t["tokens"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|v| v.as_str())
+        .filter(|k| k.contains("/NN/"))
+        .collect();
+    assert_eq!(nodes.len(), 2, "{t}");
+    assert!(nodes.iter().any(|k| k.ends_with("/NN/%/%robot1/chiron_bridge")));
+    assert!(nodes.iter().any(|k| k.ends_with("/NN/%/%robot2/chiron_bridge")));
+    for b in [&mut b1, &mut b2] {
+        assert_eq!(b.stop(5 * SECOND), Some(0), "{}", b.stderr());
+    }
+    for h in [&mut ha, &mut hb] {
+        h.stop(5 * SECOND);
+    }
+    for d in [&mut da, &mut db] {
+        assert_eq!(d.stop(5 * SECOND), Some(0));
+    }
+}
+
+fn misses(mon: &mut Monitor) -> DaemonStatus {
+    // A fresh status (the daemon publishes about 10 Hz).
+    std::thread::sleep(Duration::from_millis(250));
+    mon.daemon().expect("daemon status")
+}
+
+#[test]
+fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
+    let prefix = unique_prefix("bridge_flood");
+    let dir = Scratch::new("bridge_flood");
+    let router = Router::start(&dir);
+    let (mut d, mut h, mut mon) = dummy_robot(&dir, &prefix);
+    let mut b = start_bridge(
+        &dir,
+        &prefix,
+        &router,
+        &BridgeOpts {
+            namespace: "/robot1",
+            commands: true,
+            joint_states_hz: 50.0,
+        },
+    );
+    let r = query(&router, "robot1", "start_plugin", r#"{"name": "omnisteering"}"#);
+    assert_eq!(r["ok"], true, "{r}");
+    let before = misses(&mut mon);
+
+    // 10 kHz of Twists whose value changes every message, for 5 s.
+    let key = format!("0/robot1/cmd_vel/{TWIST_KEY_TAIL}");
+    let t_flood = Instant::now();
+    let tw = client(&[
+        "twist",
+        "--connect",
+        &router.endpoint,
+        "--key",
+        &key,
+        "--rate",
+        "10000",
+        "--seconds",
+        "5",
+        "--vx",
+        "0.2",
+        "--vary",
+    ]);
+    let flood_s = t_flood.elapsed().as_secs_f64();
+    eprintln!("flood: {tw}");
+    let after_flood = misses(&mut mon);
+    assert!(
+        tw["rate_hz"].as_f64().unwrap() >= 9000.0,
+        "the client reached only {} Hz of the 10 kHz flood",
+        tw["rate_hz"]
+    );
+
+    // Stall the bridge (SIGSTOP) for 2 s, then kill it.
+    b.signal(libc::SIGSTOP);
+    std::thread::sleep(2 * SECOND);
+    b.signal(libc::SIGCONT);
+    std::thread::sleep(Duration::from_millis(500));
+    let after_stall = misses(&mut mon);
+    b.signal(libc::SIGINT);
+    let code = b.wait_exit(5 * SECOND);
+    let exit = b.json_event("bridge_exit").expect("bridge summary");
+    eprintln!("bridge after flood: {exit} (exit {code:?})");
+    let mut b2 = start_bridge(
+        &dir,
+        &prefix,
+        &router,
+        &BridgeOpts {
+            namespace: "/robot1",
+            commands: true,
+            joint_states_hz: 50.0,
+        },
+    );
+    b2.kill9();
+    std::thread::sleep(SECOND);
+    let after_kill = misses(&mut mon);
+
+    eprintln!(
+        "deadline misses: before {} after flood {} after stall {} after kill {}",
+        before.deadline_misses,
+        after_flood.deadline_misses,
+        after_stall.deadline_misses,
+        after_kill.deadline_misses
+    );
+    assert_eq!(
+        after_kill.deadline_misses, before.deadline_misses,
+        "the daemon's deadline misses changed while the bridge was flooded, stalled and killed"
+    );
+    assert_eq!(after_kill.loop_state, LoopState::Running as u32);
+    assert_eq!(after_kill.hold_entries, before.hold_entries);
+    // The requests into the daemon stay bounded: at most max_rate_hz (50) over the flood, +
+    // the stop request and the startup slack.
+    let twists = exit["twists_received"].as_u64().unwrap();
+    let requests = exit["requests_sent"].as_u64().unwrap();
+    assert!(twists > 10_000, "the bridge saw the flood: {exit}");
+    let bound = (50.0 * (flood_s + 3.0)) as u64;
+    assert!(
+        requests <= bound,
+        "{requests} requests into chirond during a {flood_s:.1} s flood (bound {bound}): {exit}"
+    );
+    assert!(requests >= 50, "the changing values were forwarded, rate-limited: {exit}");
+    h.stop(5 * SECOND);
+    assert_eq!(d.stop(5 * SECOND), Some(0));
+}
