@@ -17,7 +17,6 @@ use chiron_ipc_types::{
 };
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
-use iceoryx2::port::subscriber::Subscriber;
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
@@ -587,7 +586,7 @@ impl Bridge {
                 if let Some(text) = reply {
                     let _ = q.reply(q.key_expr().clone(), text).wait();
                     counters.queries_answered += 1;
-                    query_pending.remove(i);
+                    drop(query_pending.remove(i));
                 } else {
                     i += 1;
                 }

@@ -4,7 +4,7 @@
 use serde::Deserialize;
 
 /// The whole configuration file.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BridgeConfig {
     /// Where the node sits in the ROS 2 graph.
@@ -146,17 +146,6 @@ impl Default for CommandsConfig {
             max_linear_mps: 0.5,
             max_angular_rps: 0.5,
             request_timeout_s: 2.0,
-        }
-    }
-}
-
-impl Default for BridgeConfig {
-    fn default() -> Self {
-        BridgeConfig {
-            ros: RosConfig::default(),
-            zenoh: ZenohConfig::default(),
-            topics: TopicsConfig::default(),
-            commands: CommandsConfig::default(),
         }
     }
 }

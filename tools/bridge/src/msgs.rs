@@ -208,8 +208,10 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_two_joint_joint_state_is_76_bytes_like_rosbags_makes_it() {
-        // The note's verified figure: two joints, frame "base" → 76 bytes.
+    fn a_two_joint_joint_state_is_byte_for_byte_what_rosbags_makes() {
+        // rosbags 0.11.9, ROS2_JAZZY: serialize_cdr(JointState(header(stamp 0, "base"),
+        // name [a, b], position [1, 2], velocity [3, 4], effort [5, 6])).
+        let rosbags = "00010000000000000000000005000000626173650000000002000000020000006100000002000000620000000200000000000000000000000000f03f0000000000000040020000000000000000000000000008400000000000001040020000000000000000000000000014400000000000001840";
         let p = joint_state(
             0,
             "base",
@@ -218,8 +220,8 @@ mod tests {
             &[3.0, 4.0],
             &[5.0, 6.0],
         );
-        assert_eq!(&p[..4], &[0, 1, 0, 0]);
-        assert_eq!(p.len(), 76);
+        let hex: String = p.iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(hex, rosbags);
     }
 
     #[test]
