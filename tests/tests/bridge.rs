@@ -113,7 +113,9 @@ struct BridgeOpts<'a> {
 }
 
 fn start_bridge(dir: &Scratch, prefix: &str, router: &Router, o: &BridgeOpts) -> Proc {
-    let cfg = dir.0.join(format!("bridge-{}.yaml", o.namespace.replace('/', "_")));
+    let cfg = dir
+        .0
+        .join(format!("bridge-{}.yaml", o.namespace.replace('/', "_")));
     std::fs::write(
         &cfg,
         format!(
@@ -136,7 +138,11 @@ fn start_bridge(dir: &Scratch, prefix: &str, router: &Router, o: &BridgeOpts) ->
     wait_for("the bridge is ready", 20 * SECOND, || {
         b.stdout().contains("bridge_ready") || b.stderr().contains("error")
     });
-    assert!(b.stdout().contains("bridge_ready"), "bridge: {}", b.stderr());
+    assert!(
+        b.stdout().contains("bridge_ready"),
+        "bridge: {}",
+        b.stderr()
+    );
     b
 }
 
@@ -213,14 +219,27 @@ fn joint_states_imu_contact_and_diagnostics_reach_a_ros_client_and_tokens_announ
     assert!(JOINT_STATE_KEY_TAIL.ends_with(hash["hash"].as_str().unwrap()));
     // The telemetry (contact forces) flows while a controller runs: start impedance_control
     // through the bridge's queryable.
-    let r = query(&router, "robot1", "start_plugin", r#"{"name": "impedance_control"}"#);
+    let r = query(
+        &router,
+        "robot1",
+        "start_plugin",
+        r#"{"name": "impedance_control"}"#,
+    );
     assert_eq!(r["ok"], true, "{r}");
 
     let ep = router.endpoint.clone();
     let listen = |key: String, ty: &str, secs: &str| {
         client_bg(
             [
-                "echo", "--connect", &ep, "--key", &key, "--type", ty, "--seconds", secs,
+                "echo",
+                "--connect",
+                &ep,
+                "--key",
+                &key,
+                "--type",
+                ty,
+                "--seconds",
+                secs,
             ]
             .iter()
             .map(|s| s.to_string())
@@ -259,18 +278,30 @@ fn joint_states_imu_contact_and_diagnostics_reach_a_ros_client_and_tokens_announ
     assert_eq!(js["decode_error_count"], 0, "{js}");
     assert!(js["count"].as_u64().unwrap() >= 100, "{js}");
     let rate = js["rate_hz"].as_f64().unwrap();
-    assert!((45.0..=55.0).contains(&rate), "joint_states at {rate} Hz, configured 50: {js}");
+    assert!(
+        (45.0..=55.0).contains(&rate),
+        "joint_states at {rate} Hz, configured 50: {js}"
+    );
     assert_eq!(js["attachment_lengths"], serde_json::json!([33]), "{js}");
     assert_eq!(js["missing_attachments"], 0);
-    assert_eq!(js["seq_steps"], serde_json::json!([1]), "one publisher, seq +1: {js}");
+    assert_eq!(
+        js["seq_steps"],
+        serde_json::json!([1]),
+        "one publisher, seq +1: {js}"
+    );
     assert_eq!(js["gids"].as_array().unwrap().len(), 1);
     let lag = js["source_ts_lag_s"].as_f64().unwrap();
-    assert!(lag.abs() < 2.0, "attachment timestamp is Unix ns: lag {lag}");
+    assert!(
+        lag.abs() < 2.0,
+        "attachment timestamp is Unix ns: lag {lag}"
+    );
     let last = &js["last"];
     let names = last["name"].as_array().unwrap();
     assert!(!names.is_empty(), "{last}");
     assert!(
-        names.iter().all(|n| !n.as_str().unwrap().starts_with("joint_")),
+        names
+            .iter()
+            .all(|n| !n.as_str().unwrap().starts_with("joint_")),
         "the HAL's joint names, not placeholders: {last}"
     );
     assert_eq!(last["position"].as_array().unwrap().len(), names.len());
@@ -279,7 +310,10 @@ fn joint_states_imu_contact_and_diagnostics_reach_a_ros_client_and_tokens_announ
     assert_eq!(last["frame_id"], "base_link");
 
     assert_eq!(imu["decode_error_count"], 0, "{imu}");
-    assert!(imu["count"].as_u64().unwrap() >= 60, "imu at 50 Hz for 3 s: {imu}");
+    assert!(
+        imu["count"].as_u64().unwrap() >= 60,
+        "imu at 50 Hz for 3 s: {imu}"
+    );
     let q: Vec<f64> = imu["last"]["orientation"]
         .as_array()
         .unwrap()
@@ -369,7 +403,12 @@ fn queryables_answer_with_the_daemons_reason_and_commands_are_off_unless_enabled
             joint_states_hz: 10.0,
         },
     );
-    let r = query(&router, "robot1", "start_plugin", r#"{"name": "impedance_control"}"#);
+    let r = query(
+        &router,
+        "robot1",
+        "start_plugin",
+        r#"{"name": "impedance_control"}"#,
+    );
     assert_eq!(r["ok"], true, "{r}");
     mon.wait_daemon("impedance running", 5 * SECOND, |s| s.plugins[1].state == 1);
     // The daemon refuses a negative stiffness: the answer carries its reason (the same text
@@ -399,8 +438,16 @@ fn queryables_answer_with_the_daemons_reason_and_commands_are_off_unless_enabled
         "set_stiffness",
         r#"{"leg": 5, "stiffness": [1, 1, 1, 1, 1, 1]}"#,
     );
-    assert!(r["reason"].as_str().unwrap().contains("leg must be 1..4"), "{r}");
-    let r = query(&router, "robot1", "start_plugin", r#"{"name": "no_such_plugin"}"#);
+    assert!(
+        r["reason"].as_str().unwrap().contains("leg must be 1..4"),
+        "{r}"
+    );
+    let r = query(
+        &router,
+        "robot1",
+        "start_plugin",
+        r#"{"name": "no_such_plugin"}"#,
+    );
     assert!(
         r["reason"]
             .as_str()
@@ -410,7 +457,12 @@ fn queryables_answer_with_the_daemons_reason_and_commands_are_off_unless_enabled
     );
     let r = query(&router, "robot1", "set_attitude", r#"{"enabled": true}"#);
     assert_eq!(r["ok"], true, "{r}");
-    let r = query(&router, "robot1", "stop_plugin", r#"{"name": "impedance_control"}"#);
+    let r = query(
+        &router,
+        "robot1",
+        "stop_plugin",
+        r#"{"name": "impedance_control"}"#,
+    );
     assert_eq!(r["ok"], true, "{r}");
     mon.wait_daemon("impedance stopped", 5 * SECOND, |s| s.plugins[1].state == 0);
     assert_eq!(b.stop(5 * SECOND), Some(0), "{}", b.stderr());
@@ -426,15 +478,16 @@ fn queryables_answer_with_the_daemons_reason_and_commands_are_off_unless_enabled
             joint_states_hz: 10.0,
         },
     );
-    let r = query(&router, "robot1", "start_plugin", r#"{"name": "impedance_control"}"#);
+    let r = query(
+        &router,
+        "robot1",
+        "start_plugin",
+        r#"{"name": "impedance_control"}"#,
+    );
     assert_eq!(r["ok"], false, "{r}");
     assert!(r["reason"].as_str().unwrap().contains("disabled"), "{r}");
     std::thread::sleep(SECOND);
-    assert_eq!(
-        mon.daemon().unwrap().plugins[1].state,
-        0,
-        "nothing started"
-    );
+    assert_eq!(mon.daemon().unwrap().plugins[1].state, 0, "nothing started");
     assert_eq!(b.stop(5 * SECOND), Some(0));
     let exit = b.json_event("bridge_exit").unwrap();
     assert_eq!(exit["requests_sent"], 0, "{exit}");
@@ -488,7 +541,12 @@ fn a_twist_drives_the_simulated_robot_and_the_deadman_stops_it() {
             joint_states_hz: 10.0,
         },
     );
-    let r = query(&router, "robot1", "start_plugin", r#"{"name": "omnisteering"}"#);
+    let r = query(
+        &router,
+        "robot1",
+        "start_plugin",
+        r#"{"name": "omnisteering"}"#,
+    );
     assert_eq!(r["ok"], true, "{r}");
     let mut buf = Vec::new();
     std::thread::sleep(SECOND);
@@ -535,7 +593,9 @@ fn a_twist_drives_the_simulated_robot_and_the_deadman_stops_it() {
         );
         std::thread::sleep(Duration::from_millis(10));
     };
-    eprintln!("stopped {stopped_after:.2} s after the last Twist (bound {bound:.2} s, RTF {rtf:.2})");
+    eprintln!(
+        "stopped {stopped_after:.2} s after the last Twist (bound {bound:.2} s, RTF {rtf:.2})"
+    );
     assert!(
         stopped_after <= bound,
         "stopped {stopped_after:.2} s after the last Twist; deadman + ramp bound {bound:.2} s"
@@ -595,13 +655,7 @@ fn two_robots_under_two_namespaces_through_one_router() {
     );
     assert_eq!(js["gids"].as_array().unwrap().len(), 2, "two publishers");
     assert!(js["count"].as_u64().unwrap() >= 2 * 40, "{js}");
-    let t = client(&[
-        "tokens",
-        "--connect",
-        &router.endpoint,
-        "--min",
-        "16",
-    ]);
+    let t = client(&["tokens", "--connect", &router.endpoint, "--min", "16"]);
     let nodes: Vec<&str> = t["tokens"]
         .as_array()
         .unwrap()
@@ -610,8 +664,16 @@ fn two_robots_under_two_namespaces_through_one_router() {
         .filter(|k| k.contains("/NN/"))
         .collect();
     assert_eq!(nodes.len(), 2, "{t}");
-    assert!(nodes.iter().any(|k| k.ends_with("/NN/%/%robot1/chiron_bridge")));
-    assert!(nodes.iter().any(|k| k.ends_with("/NN/%/%robot2/chiron_bridge")));
+    assert!(
+        nodes
+            .iter()
+            .any(|k| k.ends_with("/NN/%/%robot1/chiron_bridge"))
+    );
+    assert!(
+        nodes
+            .iter()
+            .any(|k| k.ends_with("/NN/%/%robot2/chiron_bridge"))
+    );
     for b in [&mut b1, &mut b2] {
         assert_eq!(b.stop(5 * SECOND), Some(0), "{}", b.stderr());
     }
@@ -645,9 +707,19 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
             joint_states_hz: 50.0,
         },
     );
-    let r = query(&router, "robot1", "start_plugin", r#"{"name": "omnisteering"}"#);
+    let r = query(
+        &router,
+        "robot1",
+        "start_plugin",
+        r#"{"name": "omnisteering"}"#,
+    );
     assert_eq!(r["ok"], true, "{r}");
+    // A baseline of the same length with the bridge idle: misses the machine's load causes
+    // without any help from the bridge (printed with a failure, never subtracted).
+    let idle0 = misses(&mut mon);
+    std::thread::sleep(5 * SECOND);
     let before = misses(&mut mon);
+    let idle_misses = before.deadline_misses - idle0.deadline_misses;
 
     // 10 kHz of Twists whose value changes every message, for 5 s.
     let key = format!("0/robot1/cmd_vel/{TWIST_KEY_TAIL}");
@@ -700,7 +772,7 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
     let after_kill = misses(&mut mon);
 
     eprintln!(
-        "deadline misses: before {} after flood {} after stall {} after kill {}",
+        "deadline misses: {idle_misses} in 5 s with the bridge idle; before {} after flood {} after stall {} after kill {}",
         before.deadline_misses,
         after_flood.deadline_misses,
         after_stall.deadline_misses,
@@ -708,7 +780,8 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
     );
     assert_eq!(
         after_kill.deadline_misses, before.deadline_misses,
-        "the daemon's deadline misses changed while the bridge was flooded, stalled and killed"
+        "the daemon's deadline misses changed while the bridge was flooded, stalled and killed \
+         (with the bridge idle for 5 s before: {idle_misses} misses)"
     );
     assert_eq!(after_kill.loop_state, LoopState::Running as u32);
     assert_eq!(after_kill.hold_entries, before.hold_entries);
@@ -722,7 +795,10 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
         requests <= bound,
         "{requests} requests into chirond during a {flood_s:.1} s flood (bound {bound}): {exit}"
     );
-    assert!(requests >= 50, "the changing values were forwarded, rate-limited: {exit}");
+    assert!(
+        requests >= 50,
+        "the changing values were forwarded, rate-limited: {exit}"
+    );
     h.stop(5 * SECOND);
     assert_eq!(d.stop(5 * SECOND), Some(0));
 }

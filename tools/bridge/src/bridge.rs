@@ -103,21 +103,21 @@ fn query_request(kind: QueryKind, body: &[u8]) -> Result<ControlRequest, String>
             let name = v["name"]
                 .as_str()
                 .ok_or("bad request: expected {\"name\": \"<plugin>\"}")?;
-            req.name = encode_name(name).ok_or_else(|| format!("plugin name '{name}' is too long"))?;
+            req.name =
+                encode_name(name).ok_or_else(|| format!("plugin name '{name}' is too long"))?;
         }
         QueryKind::SetStiffness => {
             req.kind = k::SET_STIFFNESS;
-            let leg = v["leg"]
-                .as_u64()
-                .ok_or("bad request: expected {\"leg\": 1..4, \"stiffness\": [x, y, z, roll, pitch, yaw]}")?;
+            let leg = v["leg"].as_u64().ok_or(
+                "bad request: expected {\"leg\": 1..4, \"stiffness\": [x, y, z, roll, pitch, yaw]}",
+            )?;
             if !(1..=MAX_LEGS as u64).contains(&leg) {
                 return Err(format!("leg must be 1..{MAX_LEGS}, got {leg}"));
             }
             req.leg = leg as u32 - 1;
-            let s = v["stiffness"]
-                .as_array()
-                .filter(|a| a.len() == 6)
-                .ok_or("bad request: stiffness must be 6 numbers: x y z (N/m) roll pitch yaw (N·m/rad)")?;
+            let s = v["stiffness"].as_array().filter(|a| a.len() == 6).ok_or(
+                "bad request: stiffness must be 6 numbers: x y z (N/m) roll pitch yaw (N·m/rad)",
+            )?;
             for (i, x) in s.iter().enumerate() {
                 // JSON has no NaN; a non-number is refused here, a bad number by the daemon.
                 req.values[i] = x
@@ -163,7 +163,10 @@ impl RosPublisher {
         self.seq += 1;
         let att = ros::attachment(self.seq, ros::unix_now_ns() as i64, &self.gid);
         if let Err(e) = self.publisher.put(payload).attachment(att.to_vec()).wait() {
-            eprintln!("chiron-bridge: publish on {}: {e}", self.publisher.key_expr());
+            eprintln!(
+                "chiron-bridge: publish on {}: {e}",
+                self.publisher.key_expr()
+            );
         }
     }
 }
@@ -344,7 +347,9 @@ impl Bridge {
         let mut _cmd_sub = None;
         let mut _cmd_token = None;
         if cfg.commands.enabled {
-            let key = self.graph.data_key(&cfg.commands.cmd_vel_topic, &msgs::TWIST);
+            let key = self
+                .graph
+                .data_key(&cfg.commands.cmd_vel_topic, &msgs::TWIST);
             let ib = Arc::clone(&inbox);
             _cmd_sub = Some(
                 self.session
@@ -389,7 +394,10 @@ impl Bridge {
                     .callback(move |q| {
                         if let Err(mpsc::TrySendError::Full((_, q))) = tx.try_send((kind, q)) {
                             let _ = q
-                                .reply(q.key_expr().clone(), answer(false, "bridge busy: too many queries waiting"))
+                                .reply(
+                                    q.key_expr().clone(),
+                                    answer(false, "bridge busy: too many queries waiting"),
+                                )
                                 .wait();
                         }
                     })
@@ -425,8 +433,7 @@ impl Bridge {
         let mut every_contact = Every::new(t.contact_force.rate_hz);
         let mut every_diag = Every::new(t.diagnostics.rate_hz);
         // CLOCK_MONOTONIC → Unix time, for the headers' stamps.
-        let mono_to_unix =
-            ros::unix_now_ns() as i128 - chiron_ipc_types::monotonic_ns() as i128;
+        let mono_to_unix = ros::unix_now_ns() as i128 - chiron_ipc_types::monotonic_ns() as i128;
         let to_unix = |mono_ns: u64| (mono_ns as i128 + mono_to_unix).max(0) as u64;
 
         let min_gap = Duration::from_secs_f64(1.0 / cfg.commands.max_rate_hz);
@@ -597,7 +604,10 @@ impl Bridge {
             let may_send = last_request_at.is_none_or(|t| now - t >= min_gap);
             let mut sent_now = false;
             if may_send && let Some((kind, q)) = query_waiting.pop_front() {
-                let body = q.payload().map(|p| p.to_bytes().to_vec()).unwrap_or_default();
+                let body = q
+                    .payload()
+                    .map(|p| p.to_bytes().to_vec())
+                    .unwrap_or_default();
                 let req = if cfg.commands.enabled {
                     query_request(kind, &body)
                 } else {
@@ -629,8 +639,12 @@ impl Bridge {
                 let wanted = match latest {
                     Some((t, at)) if now - at <= deadman => {
                         deadman_armed = true;
-                        drive_of(&t, cfg.commands.max_linear_mps, cfg.commands.max_angular_rps)
-                            .unwrap_or([0.0; 3])
+                        drive_of(
+                            &t,
+                            cfg.commands.max_linear_mps,
+                            cfg.commands.max_angular_rps,
+                        )
+                        .unwrap_or([0.0; 3])
                     }
                     _ => {
                         if deadman_armed {
@@ -715,7 +729,10 @@ fn daemon_diag(s: Option<&DaemonStatus>) -> DiagnosticStatus {
         kv("skipped_states", s.skipped_states),
         kv("rejected_states", s.rejected_states),
         kv("hold_entries", s.hold_entries),
-        kv("state_to_command_p99_us", format!("{:.1}", s.state_to_command_us[1])),
+        kv(
+            "state_to_command_p99_us",
+            format!("{:.1}", s.state_to_command_us[1]),
+        ),
     ];
     for p in &s.plugins[..(s.plugin_count as usize).min(s.plugins.len())] {
         values.push(kv(
@@ -752,7 +769,11 @@ fn hal_diag(s: Option<&HalStatus>) -> DiagnosticStatus {
     DiagnosticStatus {
         level: lvl,
         name: "hal".into(),
-        message: format!("{} ({})", mode.as_str(), HalCause::from_u32(s.cause).as_str()),
+        message: format!(
+            "{} ({})",
+            mode.as_str(),
+            HalCause::from_u32(s.cause).as_str()
+        ),
         hardware_id: decode_name(&s.hal_kind).to_string(),
         values: vec![
             kv("mode", mode.as_str()),
@@ -786,14 +807,29 @@ mod tests {
 
     #[test]
     fn queries_are_validated_like_chironctl() {
-        let r = query_request(QueryKind::SetStiffness, br#"{"leg": 2, "stiffness": [1,2,3,4,5,6]}"#)
-            .unwrap();
+        let r = query_request(
+            QueryKind::SetStiffness,
+            br#"{"leg": 2, "stiffness": [1,2,3,4,5,6]}"#,
+        )
+        .unwrap();
         assert_eq!((r.kind, r.leg), (k::SET_STIFFNESS, 1));
         assert_eq!(&r.values[..6], &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
         for (kind, body, why) in [
-            (QueryKind::SetStiffness, &br#"{"leg": 5, "stiffness": [1,2,3,4,5,6]}"#[..], "leg must be 1..4"),
-            (QueryKind::SetStiffness, br#"{"leg": 1, "stiffness": [1,2]}"#, "6 numbers"),
-            (QueryKind::StartPlugin, br#"{"name": "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"}"#, "too long"),
+            (
+                QueryKind::SetStiffness,
+                &br#"{"leg": 5, "stiffness": [1,2,3,4,5,6]}"#[..],
+                "leg must be 1..4",
+            ),
+            (
+                QueryKind::SetStiffness,
+                br#"{"leg": 1, "stiffness": [1,2]}"#,
+                "6 numbers",
+            ),
+            (
+                QueryKind::StartPlugin,
+                br#"{"name": "aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa"}"#,
+                "too long",
+            ),
             (QueryKind::SetAttitude, b"{", "not JSON"),
             (QueryKind::SetAttitude, br#"{"enabled": 1}"#, "true|false"),
         ] {

@@ -204,7 +204,10 @@ mod tests {
             graph("/robot1").node_token(),
             "@ros2_lv/0/a1b2/0/0/NN/%/%robot1/chiron_bridge"
         );
-        assert_eq!(graph("").node_token(), "@ros2_lv/0/a1b2/0/0/NN/%/%/chiron_bridge");
+        assert_eq!(
+            graph("").node_token(),
+            "@ros2_lv/0/a1b2/0/0/NN/%/%/chiron_bridge"
+        );
         let t = graph("/robot1").endpoint_token(
             EntityKind::Publisher,
             3,
