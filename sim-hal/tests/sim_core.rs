@@ -118,20 +118,28 @@ fn real_centauro_urdf_stands_too() {
 }
 
 /// Same seed → bit-identical trajectory; another seed → another rough terrain → another one.
+/// Both runs of the second half are the same rough scenario, the same drive and the same number
+/// of steps: only the seed differs (the seed shapes nothing but the terrain). The boxes' area
+/// starts 1 m behind the robot, so it stands and drives among the boxes from the first step and
+/// each seed's terrain is felt (with the shipped 1 m ahead it would not reach them in 1 s).
 #[test]
 fn lockstep_core_is_deterministic() {
     let cfg = default_config();
-    let scenario = Scenario::load(&scenarios(), "rough").unwrap();
+    let mut scenario = Scenario::load(&scenarios(), "rough").unwrap();
+    let Terrain::Rough { x_start, .. } = &mut scenario.terrain else {
+        panic!("rough is not a rough terrain: {:?}", scenario.terrain)
+    };
+    *x_start = -1.0;
     let run = |seed: u64| {
         let mut sim = Simulation::new(&cfg, &scenario, seed).unwrap();
         let mut sp = sim.homing_setpoints().to_vec();
-        // Drive the wheels forward a little so the robot meets the boxes' region.
+        // Drive the wheels forward so the robot meets the boxes.
         for (i, j) in sim.joints().iter().enumerate() {
             if j.name().starts_with("j_wheel") {
                 sp[i].qd_ref = if j.name().ends_with('2') || j.name().ends_with('3') {
-                    -2.0
+                    -4.0
                 } else {
-                    2.0
+                    4.0
                 };
             }
         }
@@ -146,16 +154,14 @@ fn lockstep_core_is_deterministic() {
     let a = run(11);
     let b = run(11);
     assert!(a == b, "two runs with seed 11 differ");
-    let scenario_flat = Scenario::flat();
-    let c = {
-        let mut sim = Simulation::new(&cfg, &scenario_flat, 11).unwrap();
-        let sp = sim.homing_setpoints().to_vec();
-        for _ in 0..10 {
-            sim.step_period(&sp);
-        }
-        sim.qpos_qvel()
-    };
-    assert!(c != a.1, "a different terrain gives a different state");
+    let c = run(12);
+    let first_difference = a.0.iter().zip(&c.0).position(|(x, y)| x != y);
+    eprintln!("seeds 11 and 12: trajectories first differ at step {first_difference:?} of 500");
+    assert!(
+        first_difference.is_some(),
+        "seeds 11 and 12 give the same trajectory over the same rough scenario"
+    );
+    assert!(a.1 != c.1, "seeds 11 and 12 end in the same state");
 }
 
 #[test]

@@ -257,7 +257,8 @@ fn a_drive_fault_disables_that_joint_puts_the_hal_in_safe_mode_and_garbage_is_co
     let faulted: Vec<usize> = (0..s.header.joint_count as usize)
         .filter(|&j| s.joints[j].status & joint_status::FAULT != 0)
         .collect();
-    assert_eq!(faulted.len(), 1, "exactly one joint faulted: {faulted:?}");
+    // joint 3 of the mapping is knee_pitch_1 (node 13)
+    assert_eq!(faulted, [3], "exactly knee_pitch_1 faulted: {faulted:?}");
     assert_eq!(s.header.hal_mode, HalMode::Safe as u32);
     // The HAL process survived the garbage and the fault.
     assert!(
@@ -265,7 +266,17 @@ fn a_drive_fault_disables_that_joint_puts_the_hal_in_safe_mode_and_garbage_is_co
         "HAL died: {}",
         r.hal.stderr()
     );
-    assert!(r.hal.stderr().to_lowercase().contains("fault") || st.drive_faults >= 1);
+    // The HAL's log names the drive, its joint and the fault code the drive reported (0x2310,
+    // over-current, = 8976): the counter above says that a fault happened, the log which.
+    let log = r.hal.stderr();
+    let line = log
+        .lines()
+        .find(|l| l.contains("drive 13 down"))
+        .unwrap_or_else(|| panic!("the HAL did not log node 13 going down:\n{log}"));
+    assert!(
+        line.contains("DriveFault(8976)") && line.contains("knee_pitch_1"),
+        "the HAL's log line names the over-current fault and the joint: {line}"
+    );
     r.hal.stop(5 * SECOND);
     drives.stop(5 * SECOND);
     assert_eq!(r.daemon.stop(5 * SECOND), Some(0));

@@ -60,6 +60,9 @@ fn ten_seconds_at_2ms_commands_echo_states_and_both_sides_count_the_same_misses(
     // Every command answers exactly one state of this HAL, in order, echoing its sequence.
     let epoch = states[0].header.hal_epoch;
     let mut last = 0;
+    // commands whose state the monitor saw too: the stamp echo is checked on each of them, and
+    // they must be most of the run (a monitor that missed the states checks nothing)
+    let mut echoed = 0usize;
     for c in &commands {
         assert_eq!(c.header.hal_epoch, epoch);
         assert!(c.header.sequence > last, "command sequences must increase");
@@ -72,8 +75,15 @@ fn ten_seconds_at_2ms_commands_echo_states_and_both_sides_count_the_same_misses(
                 c.header.state_stamp_ns, s.header.stamp_ns,
                 "command must echo its state's stamp"
             );
+            echoed += 1;
         }
     }
+    assert!(
+        echoed > 2500,
+        "the stamp echo was checked on only {echoed} of {} commands ({} states seen)",
+        commands.len(),
+        states.len()
+    );
     assert!(
         commands.len() > 2500,
         "monitor saw only {} commands",
@@ -167,6 +177,9 @@ fn daemon_killed_puts_the_hal_in_safe_mode_and_a_restarted_daemon_takes_over() {
     let mut states = Vec::new();
     mon.states(&mut states);
     states.clear();
+    // the newest samples before the kill stay in the list: the last normal one is among them
+    // or after them
+    mon.states(&mut states);
     d1.kill9();
     // Each state sample carries the HAL's mode: find the first safe one and count cycles.
     let end = Instant::now() + 3 * SECOND;
@@ -191,13 +204,29 @@ fn daemon_killed_puts_the_hal_in_safe_mode_and_a_restarted_daemon_takes_over() {
         .iter()
         .rev()
         .find(|s| s.header.hal_mode == HalMode::Normal as u32);
-    if let Some(n) = last_normal {
-        assert!(
-            safe.header.sequence - n.header.sequence <= 4,
-            "safe {} cycles after normal",
-            safe.header.sequence - n.header.sequence
-        );
-    }
+    let n = last_normal.unwrap_or_else(|| {
+        panic!(
+            "no normal sample before the first safe one (monitor saw sequences {:?})",
+            states.iter().map(|s| s.header.sequence).collect::<Vec<_>>()
+        )
+    });
+    // the monitor saw every sample from the last normal one to the first safe one (its
+    // service buffers 4), so the count below is the HAL's, not the monitor's
+    let seen: Vec<u64> = states[..=safe_at]
+        .iter()
+        .map(|s| s.header.sequence)
+        .filter(|&q| q >= n.header.sequence)
+        .collect();
+    assert_eq!(
+        seen,
+        (n.header.sequence..=safe.header.sequence).collect::<Vec<_>>(),
+        "the monitor missed samples between the last normal and the first safe one"
+    );
+    assert!(
+        safe.header.sequence - n.header.sequence <= 4,
+        "safe {} cycles after normal",
+        safe.header.sequence - n.header.sequence
+    );
     let before = mon.wait_hal("safe entry counted", 3 * SECOND, |s| {
         s.safe_mode_entries >= 1
     });
@@ -260,13 +289,22 @@ fn nan_state_samples_never_produce_a_nan_torque() {
     }
     // The answer to a NaN sample is the daemon hold at the last valid posture (a fault): joint
     // impedance, finite, on every joint.
-    if let Some(c) = commands.iter().find(|c| c.header.sequence == 301) {
-        assert!(
-            c.joints[..c.header.joint_count as usize]
-                .iter()
-                .all(|sp| sp.mode == chiron_ipc_types::JointMode::Impedance as u32)
-        );
-    }
+    let c = commands
+        .iter()
+        .find(|c| c.header.sequence == 301)
+        .unwrap_or_else(|| {
+            panic!(
+                "no command answering NaN sample 301 seen ({} commands seen)",
+                commands.len()
+            )
+        });
+    assert!(
+        c.joints[..c.header.joint_count as usize]
+            .iter()
+            .all(|sp| sp.mode == chiron_ipc_types::JointMode::Impedance as u32),
+        "the answer to NaN sample 301 is joint impedance on every joint: {:?}",
+        &c.joints[..c.header.joint_count as usize]
+    );
 }
 
 #[test]

@@ -36,9 +36,11 @@ use std::time::{Duration, Instant};
 const SECOND: Duration = Duration::from_secs(1);
 const CAPS: &str = "+sys_nice,+ipc_lock";
 
-/// Says on the terminal (past the test harness's capture) that a test did not run.
+/// Says on the terminal (past the test harness's capture) that a test did not run, as the
+/// suite's skip marker line `CHIRON SKIPPED TEST: <test>: <why>` that `scripts/test` collects
+/// into its closing "N tests skipped" summary.
 fn not_run(test: &str, why: &str) {
-    let text = format!("\nprivilege test {test} NOT RUN here: {why}\n");
+    let text = format!("\nCHIRON SKIPPED TEST: privilege::{test}: {why}\n");
     eprint!("{text}");
     // SAFETY: write(2) of a valid buffer to stderr; the harness captures only print macros.
     unsafe { libc::write(2, text.as_ptr().cast(), text.len()) };

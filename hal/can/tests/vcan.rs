@@ -1,8 +1,9 @@
 //! SocketCAN end to end on a `vcan` interface (name from `CHIRON_VCAN`, default `vcan0`):
 //! virtual drives and the backend on two sockets of the same interface. Where the kernel has
-//! no AF_CAN, or the interface does not exist, the test prints "SKIPPED: no vcan" with the
-//! count of SocketCAN tests skipped (straight to stderr, visible without `--nocapture`) and
-//! checks only that opening fails with that explanation.
+//! no AF_CAN, or the interface does not exist, the test does NOT run: it checks only that
+//! opening fails with that explanation and prints the suite's skip marker line
+//! `CHIRON SKIPPED TEST: <test>: <why>` straight to the process's stderr (past the harness's
+//! capture), which `scripts/test` collects into its closing "N tests skipped" summary.
 
 mod common;
 
@@ -15,6 +16,13 @@ use chiron_can_hal::virtual_drive::{DriveParams, VirtualBus};
 use chiron_hal::RobotBackend;
 use common::*;
 
+/// Prints the suite's skip marker (see the module documentation) to the process's stderr
+/// directly: `std::io::stderr()` is not captured by the test harness, only the print macros are.
+fn skipped(test: &str, why: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "\nCHIRON SKIPPED TEST: {test}: {why}");
+}
+
 #[test]
 fn drives_enable_over_a_vcan_interface_when_the_kernel_has_one() {
     let name = std::env::var("CHIRON_VCAN").unwrap_or_else(|_| "vcan0".into());
@@ -25,12 +33,9 @@ fn drives_enable_over_a_vcan_interface_when_the_kernel_has_one() {
             if !kernel_has_af_can() {
                 assert!(text.contains("AF_CAN"), "{text}");
             }
-            // written to the process's stderr directly (not captured by the test harness), so
-            // the run's output shows the skip and the count
-            use std::io::Write;
-            let _ = writeln!(
-                std::io::stderr(),
-                "SKIPPED: no vcan ({name}): {text}\nSKIPPED for lack of vcan: 1 of 1 SocketCAN tests"
+            skipped(
+                "vcan::drives_enable_over_a_vcan_interface_when_the_kernel_has_one",
+                &format!("needs a vcan interface `{name}`: {text}"),
             );
             return;
         }
