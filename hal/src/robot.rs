@@ -29,6 +29,17 @@ pub enum RobotError {
         /// Joint type.
         kind: String,
     },
+    /// A joint's `<limit>` no consumer can clamp with (found by fuzzing: an inverted pair made
+    /// the dummy HAL panic in `f64::clamp`).
+    #[error("{path}: joint '{joint}': {reason}")]
+    BadLimit {
+        /// File.
+        path: String,
+        /// Joint name.
+        joint: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// The robot gains file is malformed.
     #[error("{path}: {field}: {reason}")]
     Gains {
@@ -61,7 +72,27 @@ pub fn joints_from_urdf_str(urdf: &str, origin: &str) -> Result<Vec<JointInfo>, 
         let (lo, hi) = match j.joint_type {
             urdf_rs::JointType::Fixed | urdf_rs::JointType::Floating => continue,
             urdf_rs::JointType::Revolute | urdf_rs::JointType::Prismatic => {
-                (j.limit.lower, j.limit.upper)
+                // a NaN bound is read as "none" (as the daemon's model loader reads it); an
+                // inverted pair is refused: every consumer clamps to [lower, upper], and
+                // `f64::clamp` panics on inverted or NaN bounds
+                let lo = if j.limit.lower.is_nan() {
+                    f64::NEG_INFINITY
+                } else {
+                    j.limit.lower
+                };
+                let hi = if j.limit.upper.is_nan() {
+                    f64::INFINITY
+                } else {
+                    j.limit.upper
+                };
+                if lo > hi {
+                    return Err(RobotError::BadLimit {
+                        path: origin.to_string(),
+                        joint: j.name.clone(),
+                        reason: format!("lower limit {lo} is above upper limit {hi}"),
+                    });
+                }
+                (lo, hi)
             }
             urdf_rs::JointType::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
             ref other => {
@@ -78,6 +109,16 @@ pub fn joints_from_urdf_str(urdf: &str, origin: &str) -> Result<Vec<JointInfo>, 
                 reason: format!(
                     "joint name '{}' is longer than {JOINT_NAME_LEN} bytes",
                     j.name
+                ),
+            });
+        }
+        if j.limit.effort.is_nan() || j.limit.effort < 0.0 {
+            return Err(RobotError::BadLimit {
+                path: origin.to_string(),
+                joint: j.name.clone(),
+                reason: format!(
+                    "effort limit {} must be >= 0 (0 or absent: no limit)",
+                    j.limit.effort
                 ),
             });
         }

@@ -169,7 +169,55 @@ impl Scenario {
     pub fn from_file(path: &Path) -> Result<Self, SimError> {
         let text =
             std::fs::read_to_string(path).map_err(|e| SimError::Io(path.to_path_buf(), e))?;
-        serde_yaml::from_str(&text).map_err(|e| SimError::Yaml(path.to_path_buf(), e))
+        Self::from_yaml(&text, path)
+    }
+
+    /// Parses scenario text (`path` names it in errors) and checks the values the terrain is
+    /// built from (a rough terrain's area, sizes, heights and tilt: finite, not negative; at
+    /// most [`MAX_ROUGH_BOXES`] boxes), so that a bad file is an error, not a panic while the
+    /// boxes are drawn (found by fuzzing: a negative area panicked in the random sampler).
+    pub fn from_yaml(text: &str, path: &Path) -> Result<Self, SimError> {
+        let s: Scenario =
+            serde_yaml::from_str(text).map_err(|e| SimError::Yaml(path.to_path_buf(), e))?;
+        if let Terrain::Rough {
+            count,
+            area,
+            x_start,
+            half_size,
+            max_protrusion,
+            max_tilt,
+        } = s.terrain
+        {
+            let bad = |what: &str| {
+                Err(SimError::Config(format!(
+                    "{}: terrain rough: {what}",
+                    path.display()
+                )))
+            };
+            if count > MAX_ROUGH_BOXES {
+                return bad(&format!("count {count} is above {MAX_ROUGH_BOXES}"));
+            }
+            if !area.iter().all(|v| v.is_finite() && *v >= 0.0) {
+                return bad(&format!("area {area:?} must be finite and >= 0, m"));
+            }
+            if !x_start.is_finite() {
+                return bad(&format!("x_start {x_start} must be finite, m"));
+            }
+            if !half_size.iter().all(|v| v.is_finite() && *v > 0.0) {
+                return bad(&format!(
+                    "half_size {half_size:?} must be finite and > 0, m"
+                ));
+            }
+            if !(max_protrusion.is_finite() && max_protrusion >= 0.0) {
+                return bad(&format!(
+                    "max_protrusion {max_protrusion} must be finite and >= 0, m"
+                ));
+            }
+            if !(max_tilt.is_finite() && max_tilt >= 0.0) {
+                return bad(&format!("max_tilt {max_tilt} must be finite and >= 0, rad"));
+            }
+        }
+        Ok(s)
     }
 
     /// Names of the scenarios in `dir` (file stems of `*.yaml`), sorted.
@@ -189,6 +237,9 @@ impl Scenario {
         names
     }
 }
+
+/// Most boxes a rough terrain may have (the thesis's field has 100).
+pub const MAX_ROUGH_BOXES: usize = 10_000;
 
 /// The boxes of a rough terrain for `seed`: same seed → same boxes (ChaCha8, portable).
 /// Each box's highest point is at most `max_protrusion` above the ground (thesis §4.2).

@@ -1,0 +1,2 @@
+regularisation: .nan
+period: -1

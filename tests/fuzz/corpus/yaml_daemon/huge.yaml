@@ -1,0 +1,2 @@
+threads:
+  rt_main: {period: 1e308, prio: 99999999999}
