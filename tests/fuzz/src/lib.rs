@@ -1,5 +1,5 @@
 //! The bodies of Chiron's fuzz targets: one plain function per target, called by the
-//! cargo-fuzz binaries in `tests/fuzz/fuzz_targets/` (libFuzzer, see `scripts/fuzz`) and by the
+//! cargo-fuzz binaries in `tests/fuzz/libfuzzer/fuzz_targets/` (libFuzzer, see `scripts/fuzz`) and by the
 //! corpus replay test `tests/corpus_replay.rs`, which feeds every file of
 //! `tests/fuzz/corpus/<target>/` through the same function in `cargo test` on stable Rust.
 //!

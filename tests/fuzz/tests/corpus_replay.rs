@@ -8,7 +8,6 @@ use std::path::{Path, PathBuf};
 
 fn corpus_dir(target: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
         .join("corpus")
         .join(target)
 }
@@ -51,9 +50,9 @@ fn every_corpus_file_of_every_target_replays_without_a_finding() {
 
 #[test]
 fn every_fuzz_binary_calls_a_listed_target() {
-    // the cargo-fuzz binaries and the list of targets name the same set
+    // the cargo-fuzz binaries (tests/fuzz/libfuzzer) and the list of targets name the same set
     let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
+        .join("libfuzzer")
         .join("fuzz_targets");
     let mut bins: Vec<String> = files(&dir)
         .iter()
