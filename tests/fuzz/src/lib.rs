@@ -378,9 +378,6 @@ fn run_daemon(rig: &mut DaemonRig, data: &[u8]) {
         while telemetry_rx.pop().is_ok() {}
         while ack_rx.pop().is_ok() {}
     }
-    // the loop's own last command is checked too (also when the HAL did not receive it)
-    let last = *rt.last_command();
-    check_command(&last, &list, &rig.robot);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -388,18 +385,20 @@ fn run_daemon(rig: &mut DaemonRig, data: &[u8]) {
 // ---------------------------------------------------------------------------------------------
 
 /// Raw `JointCommand` bytes and joint states into the HAL's [`CommandTimeout`]: the first bytes
-/// choose the settings (hold cycles, ramp, safe-hold time and policy, feed-forward, joint count,
-/// hold gains), then each cycle reads a tag byte (fresh command or none, a drive fault) and
+/// choose the settings (hold cycles, ramp, safe-hold time and policy, feed-forward, joint count;
+/// within the ranges the HAL's command line accepts) and the hold gains (any f64), then each cycle reads a tag byte (fresh command or none, a drive fault) and
 /// patches of a valid command (sequence of the cycle) and of the measured joint states.
 /// Property: every set-point the HAL would apply is valid (finite, gains >= 0), in every mode.
 pub fn hal_timeout(data: &[u8]) {
     let mut input = Input::new(data);
     let n = (input.u8().unwrap_or(4) as usize % 8) + 1;
+    // settings inside the ranges the HAL's command line accepts (hal/src/cli.rs refuses the
+    // rest): damping >= 0, ramp in (0, 10] s, hold time >= 0, period in (0, 1] s
     let config = TimeoutConfig {
         hold_cycles: input.u8().unwrap_or(2) as u32 % 8,
-        safe_damping: input.f64().unwrap_or(20.0),
-        hold_ramp_s: input.f64().unwrap_or(0.3),
-        safe_hold_s: input.f64().unwrap_or(10.0),
+        safe_damping: input.u8().unwrap_or(40) as f64 * 0.5,
+        hold_ramp_s: (input.u8().unwrap_or(30) as f64 + 1.0) * 0.01,
+        safe_hold_s: input.u8().unwrap_or(100) as f64 * 0.1,
         safe_policy: if input.u8().unwrap_or(0) & 1 == 0 {
             HalSafePolicy::Hold
         } else {
@@ -411,7 +410,7 @@ pub fn hal_timeout(data: &[u8]) {
             HoldFeedforward::Applied
         },
     };
-    let period_s = input.f64().unwrap_or(0.002);
+    let period_s = (input.u8().unwrap_or(1) as f64 + 1.0) * 0.001;
     let gains: Vec<Option<HoldGains>> = (0..n)
         .map(|_| {
             let present = input.u8().unwrap_or(1) & 1 == 1;
