@@ -177,9 +177,14 @@ fn daemon_killed_puts_the_hal_in_safe_mode_and_a_restarted_daemon_takes_over() {
     let mut states = Vec::new();
     mon.states(&mut states);
     states.clear();
-    // the newest samples before the kill stay in the list: the last normal one is among them
-    // or after them
-    mon.states(&mut states);
+    // a sample received just before the kill stays in the list: the last normal one is it or
+    // a later one
+    let t0 = Instant::now();
+    while states.is_empty() {
+        mon.states(&mut states);
+        assert!(t0.elapsed() < SECOND, "no state sample before the kill");
+        std::thread::sleep(Duration::from_micros(100));
+    }
     d1.kill9();
     // Each state sample carries the HAL's mode: find the first safe one and count cycles.
     let end = Instant::now() + 3 * SECOND;
