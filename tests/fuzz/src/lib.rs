@@ -693,7 +693,7 @@ pub fn urdf(data: &[u8]) {
 fn check_limits(j: &chiron_ipc_types::JointInfo) {
     let name = decode_name(&j.name);
     assert!(
-        !(j.position_min > j.position_max),
+        j.position_min <= j.position_max,
         "joint {name}: limits [{}, {}] inverted",
         j.position_min,
         j.position_max
@@ -788,7 +788,7 @@ pub fn yaml_can_mapping(data: &[u8]) {
                 let _ = j.units_from_torque(v);
             }
             assert!(
-                !(j.position_min > j.position_max),
+                j.position_min <= j.position_max,
                 "{}: limits [{}, {}] inverted",
                 j.name,
                 j.position_min,
