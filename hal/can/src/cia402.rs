@@ -257,6 +257,11 @@ pub enum Target {
 pub struct HostStateMachine {
     last_controlword: u16,
     reset_requested: bool,
+    /// A controlword has been sent by this host: before that, the drive's last controlword is
+    /// unknown (a previous HAL session may have left bit 7 set), so a reset sends bit 7 low
+    /// first (found by fuzzing: a fresh host's reset met a drive whose bit 7 was still high,
+    /// saw no rising edge, and the drive stayed in fault).
+    sent_any: bool,
 }
 
 impl HostStateMachine {
@@ -281,7 +286,7 @@ impl HostStateMachine {
         let cw = match (state, target) {
             (Some(S::Fault), _) => {
                 if self.reset_requested {
-                    if self.last_controlword & CW_FAULT_RESET != 0 {
+                    if self.last_controlword & CW_FAULT_RESET != 0 || !self.sent_any {
                         CW_DISABLE_VOLTAGE // bring bit 7 low first: a reset needs a rising edge
                     } else {
                         self.reset_requested = false;
@@ -302,6 +307,7 @@ impl HostStateMachine {
             (Some(S::QuickStopActive), Target::Enabled) => CW_DISABLE_VOLTAGE,
         };
         self.last_controlword = cw;
+        self.sent_any = true;
         cw
     }
 }
@@ -369,13 +375,19 @@ mod tests {
         assert!(dev.apply_controlword(CW_FAULT_RESET, true));
         assert_eq!(dev.state(), State::SwitchOnDisabled);
 
-        // the host produces low-then-high when its last word had bit 7 set
+        // a fresh host does not know the drive's last word: low first, then the reset
         let mut host = HostStateMachine::new();
         host.request_fault_reset();
         assert_eq!(
             host.controlword(Some(State::Fault), Target::Enabled),
+            CW_DISABLE_VOLTAGE
+        );
+        assert!(host.fault_reset_pending());
+        assert_eq!(
+            host.controlword(Some(State::Fault), Target::Enabled),
             CW_FAULT_RESET
         );
+        // the host produces low-then-high when its last word had bit 7 set
         host.request_fault_reset();
         assert_eq!(
             host.controlword(Some(State::Fault), Target::Enabled),

@@ -561,8 +561,8 @@ fn legal_transition(a: State, b: State) -> bool {
         )
 }
 
-/// Arbitrary operations on a drive's state machine (controlwords, faults, quick stops, their
-/// ends) and on the host's (any reported statusword, any target): every step is a transition
+/// Arbitrary operations on a drive's state machine (controlwords of a previous HAL session,
+/// after which the host restarts; faults, quick stops, their ends) and on the host's (any reported statusword, any target): every step is a transition
 /// CiA 402 allows, the statusword decodes to the state, and torque is on in "operation
 /// enabled" and otherwise only while the drive brakes (quick stop, fault reaction). At the end the host walks the drive back to "operation enabled" (fault reset
 /// requested, the fault cleared) within 12 cycles, from wherever the input left it.
@@ -576,8 +576,11 @@ pub fn cia402(data: &[u8]) {
         let before = drive.state();
         match op % 8 {
             0 => {
+                // a controlword from a previous HAL session: the host restarts (the only other
+                // sender a drive has; within a session the host is its sole sender)
                 let cw = input.u16().unwrap_or(0);
                 drive.apply_controlword(cw, op & 0x80 != 0);
+                host = HostStateMachine::new();
             }
             1 => drive.fault(),
             2 => drive.finish_fault_reaction(),
