@@ -22,7 +22,7 @@ use chiron_daemon::ports::RtPorts;
 use chiron_daemon::robot::RobotDescription;
 use chiron_daemon::rt_loop::{ControlItem, LoopConfig, RtChannels, RtCommand, RtLoop};
 use chiron_daemon::shared::Shared;
-use chiron_hal::clock::monotonic_ns;
+use chiron_rt::clock::monotonic_ns;
 use chiron_hal::ports::HalPorts;
 use chiron_hal::timeout::{CommandTimeout, HoldFeedforward, HoldGains, TimeoutConfig};
 use chiron_ipc_types::{
