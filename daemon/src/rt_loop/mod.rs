@@ -434,9 +434,7 @@ impl<P: LoopPorts> RtLoop<P> {
                 self.shared.map_error.store(0, Ordering::Relaxed);
             }
             Err(e) => {
-                self.shared
-                    .map_error
-                    .store(e.code(), Ordering::Relaxed);
+                self.shared.map_error.store(e.code(), Ordering::Relaxed);
                 self.map_fault = true;
                 self.set_state(LoopState::Fault);
             }

@@ -22,7 +22,6 @@ use chiron_daemon::ports::RtPorts;
 use chiron_daemon::robot::RobotDescription;
 use chiron_daemon::rt_loop::{ControlItem, LoopConfig, RtChannels, RtCommand, RtLoop};
 use chiron_daemon::shared::Shared;
-use chiron_rt::clock::monotonic_ns;
 use chiron_hal::ports::HalPorts;
 use chiron_hal::timeout::{CommandTimeout, HoldFeedforward, HoldGains, TimeoutConfig};
 use chiron_ipc_types::{
@@ -30,6 +29,7 @@ use chiron_ipc_types::{
     MAX_JOINTS, RobotState, SCHEMA_VERSION, ServiceNames, StateHeader, Zeroed, decode_name,
     encode_name, state_flags,
 };
+use chiron_rt::clock::monotonic_ns;
 use std::cell::RefCell;
 use std::path::Path;
 use std::sync::Arc;
