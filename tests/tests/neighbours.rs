@@ -367,8 +367,25 @@ fn a_foreign_uid_cannot_publish_commands_or_send_requests() {
         s.mode == HalMode::Normal as u32 && s.commands_applied > 100
     });
 
-    // The outsider's binaries must be reachable, or the refusals below would mean nothing.
-    let probe = bin("chiron-ipc-probe");
+    // The outsider's binaries must be reachable, or the refusals below would mean nothing. A
+    // checkout in a private folder (a `mktemp -d` clone is 0700) hides target/ from other
+    // users: the probe is copied into a world-readable folder of its own.
+    let probe_dir = std::env::temp_dir().join(format!("chiron-nbuid-{}", std::process::id()));
+    std::fs::create_dir_all(&probe_dir).unwrap();
+    let probe = probe_dir.join("chiron-ipc-probe");
+    std::fs::copy(bin("chiron-ipc-probe"), &probe).unwrap();
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&probe_dir, std::fs::Permissions::from_mode(0o755)).unwrap();
+        std::fs::set_permissions(&probe, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    struct RemoveOnDrop(std::path::PathBuf);
+    impl Drop for RemoveOnDrop {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+    let _probe_dir = RemoveOnDrop(probe_dir);
     let (code, out) = outsider.run(
         "/bin/sh",
         &["-c", &format!("test -x {}", probe.display())],
