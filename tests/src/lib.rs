@@ -150,13 +150,18 @@ impl Proc {
     /// by a signal).
     pub fn wait_exit(&mut self, timeout: Duration) -> Option<Option<i32>> {
         let end = Instant::now() + timeout;
-        while Instant::now() < end {
+        loop {
             if let Ok(Some(status)) = self.child.try_wait() {
                 return Some(status.code());
             }
-            std::thread::sleep(Duration::from_millis(10));
+            let now = Instant::now();
+            if now >= end {
+                return None;
+            }
+            // Never sleep past `timeout`: callers poll a stream between short waits (a 4-sample
+            // buffer at 2 ms holds 8 ms), so a fixed 10 ms sleep here lost every fifth sample.
+            std::thread::sleep((end - now).min(Duration::from_millis(10)));
         }
-        None
     }
 
     /// SIGINT, then wait (SIGKILL after `timeout`). Returns the exit code.

@@ -298,8 +298,14 @@ fn nan_state_samples_never_produce_a_nan_torque() {
         .iter()
         .find(|c| c.header.sequence == 301)
         .unwrap_or_else(|| {
+            let near: Vec<u64> = commands
+                .iter()
+                .map(|c| c.header.sequence)
+                .filter(|s| (290..=312).contains(s))
+                .collect();
             panic!(
-                "no command answering NaN sample 301 seen ({} commands seen)",
+                "no command answering NaN sample 301 seen ({} commands seen; sequences 290-312 \
+                 seen: {near:?}; daemon: {dm}; HAL: {hal})",
                 commands.len()
             )
         });

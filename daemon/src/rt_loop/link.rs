@@ -36,6 +36,12 @@ pub struct HalLink {
     pub period_ns: u64,
     /// A HAL is present (a sample was accepted and it has not been declared lost since).
     pub present: bool,
+    /// A command answered a sample of this epoch: from then on, states never answered are the
+    /// daemon's deadline misses (before it, the HAL counts them as "before the first command").
+    pub answered: bool,
+    /// End of the one extra period granted in the current silence because the daemon itself
+    /// woke late (0: none granted), monotonic ns. See [`HalLink::check_silence`].
+    pub grace_until_ns: u64,
 }
 
 impl HalLink {
@@ -48,6 +54,8 @@ impl HalLink {
             last_stamp_ns: 0,
             period_ns,
             present: false,
+            answered: false,
+            grace_until_ns: 0,
         }
     }
 
@@ -56,6 +64,7 @@ impl HalLink {
     /// loop re-initialises and then calls [`HalLink::start_epoch`].
     pub fn receive(&mut self, header: &StateHeader, wake_ns: u64) -> SampleKind {
         self.last_state_wall_ns = wake_ns;
+        self.grace_until_ns = 0;
         self.last_stamp_ns = header.stamp_ns;
         if header.period_ns > 0 {
             self.period_ns = header.period_ns;
@@ -78,6 +87,7 @@ impl HalLink {
     pub fn start_epoch(&mut self, epoch: u64) {
         self.epoch = epoch;
         self.last_sequence = 0;
+        self.answered = false;
     }
 
     /// The sample with `sequence` is the one being answered (the loop marks the HAL
@@ -104,6 +114,7 @@ impl HalLink {
         if self.present {
             self.last_state_wall_ns
                 .saturating_add(lost_after_ns)
+                .max(self.grace_until_ns)
                 .saturating_add(1)
                 .min(now_ns + 100_000_000)
         } else {
@@ -111,20 +122,34 @@ impl HalLink {
         }
     }
 
-    /// The watchdog: when the HAL has been silent for more than `lost_after_ns` at `now_ns`,
-    /// it is no longer present and the silence (ns) is returned; `None` otherwise (or when no
-    /// HAL is present).
-    pub fn check_silence(&mut self, now_ns: u64, lost_after_ns: u64) -> Option<u64> {
+    /// The watchdog, after a wait that was to end at `wait_end_ns` found no sample: when the
+    /// HAL has been silent for more than `lost_after_ns` at `now_ns`, it is no longer present
+    /// and the silence (ns) is returned; `None` otherwise (or when no HAL is present).
+    ///
+    /// A daemon that woke more than a period after `wait_end_ns` was not running itself (a
+    /// machine stall: every thread froze, the HAL's too), so the silence it measured is not
+    /// the HAL's alone. The HAL then gets one more period from `now_ns`, once per silence: a
+    /// HAL that is alive publishes within it, a dead one is declared lost one period later.
+    pub fn check_silence(
+        &mut self,
+        now_ns: u64,
+        lost_after_ns: u64,
+        wait_end_ns: u64,
+    ) -> Option<u64> {
         if !self.present {
             return None;
         }
         let silence = now_ns.saturating_sub(self.last_state_wall_ns);
-        if silence > lost_after_ns {
-            self.present = false;
-            Some(silence)
-        } else {
-            None
+        if silence <= lost_after_ns || now_ns <= self.grace_until_ns {
+            return None;
         }
+        if self.grace_until_ns == 0 && now_ns > wait_end_ns.saturating_add(self.period_ns) {
+            self.grace_until_ns = now_ns.saturating_add(self.period_ns);
+            return None;
+        }
+        self.present = false;
+        self.grace_until_ns = 0;
+        Some(silence)
     }
 }
 
@@ -201,15 +226,20 @@ mod tests {
         feed(&mut link, 1, 1, 1_000);
         let lost_after = link.lost_after_ns(5, 500_000_000, 0);
         assert_eq!(lost_after, 10_000_000, "5 periods of 2 ms");
-        assert_eq!(link.check_silence(1_000 + 10_000_000, lost_after), None);
+        let end = link.wait_until(1_000, lost_after);
+        assert_eq!(end, 1_000 + 10_000_001);
+        assert_eq!(
+            link.check_silence(1_000 + 10_000_000, lost_after, end),
+            None
+        );
         assert!(link.present);
         assert_eq!(
-            link.check_silence(1_000 + 10_000_001, lost_after),
+            link.check_silence(1_000 + 10_000_001, lost_after, end),
             Some(10_000_001)
         );
         assert!(!link.present);
         assert_eq!(
-            link.check_silence(u64::MAX, lost_after),
+            link.check_silence(u64::MAX, lost_after, end),
             None,
             "declared once"
         );
@@ -247,6 +277,60 @@ mod tests {
     fn without_a_hal_the_wait_is_50_ms_and_nothing_is_lost() {
         let mut link = HalLink::new(2_000_000);
         assert_eq!(link.wait_until(1_000, 10), 50_001_000);
-        assert_eq!(link.check_silence(u64::MAX, 0), None);
+        assert_eq!(link.check_silence(u64::MAX, 0, 0), None);
+    }
+
+    #[test]
+    fn a_daemon_that_woke_late_gives_the_hal_one_more_period_once() {
+        let mut link = HalLink::new(2_000_000);
+        feed(&mut link, 1, 1, 1_000);
+        let lost_after = link.lost_after_ns(5, 500_000_000, 0);
+        let end = link.wait_until(1_000, lost_after);
+        // the whole machine froze: the wait ended 25 ms late
+        let woke = end + 25_000_000;
+        assert_eq!(link.check_silence(woke, lost_after, end), None);
+        assert!(link.present);
+        assert_eq!(link.grace_until_ns, woke + 2_000_000);
+        // the next wait ends 1 ns past the grace period
+        assert_eq!(link.wait_until(woke, lost_after), woke + 2_000_001);
+        assert_eq!(link.check_silence(woke + 2_000_000, lost_after, woke), None);
+        // a HAL still silent then is lost (its whole silence is reported), even if this wait
+        // ended late too: the grace is given once per silence
+        let late_again = woke + 2_000_001 + 10_000_000;
+        assert_eq!(
+            link.check_silence(late_again, lost_after, woke + 2_000_001),
+            Some(late_again - 1_000)
+        );
+        assert!(!link.present);
+    }
+
+    #[test]
+    fn a_sample_within_the_grace_period_keeps_the_hal_and_ends_the_grace() {
+        let mut link = HalLink::new(2_000_000);
+        feed(&mut link, 1, 1, 1_000);
+        let lost_after = link.lost_after_ns(5, 500_000_000, 0);
+        let end = link.wait_until(1_000, lost_after);
+        assert_eq!(link.check_silence(end + 5_000_000, lost_after, end), None);
+        assert_eq!(
+            feed(&mut link, 1, 2, end + 5_100_000),
+            SampleKind::Next { gap: 0 }
+        );
+        assert_eq!(link.grace_until_ns, 0);
+        assert!(link.present);
+        // a later silence gets its own grace only if the daemon wakes late again: on time, the
+        // HAL is lost exactly 1 ns past the periods
+        let t = end + 5_100_000;
+        let end2 = link.wait_until(t, lost_after);
+        assert_eq!(end2, t + 10_000_001);
+        assert_eq!(link.check_silence(end2, lost_after, end2), Some(10_000_001));
+    }
+
+    #[test]
+    fn answered_is_per_epoch() {
+        let mut link = HalLink::new(2_000_000);
+        feed(&mut link, 1, 1, 0);
+        link.answered = true;
+        link.start_epoch(2);
+        assert!(!link.answered, "a new HAL has not been answered yet");
     }
 }

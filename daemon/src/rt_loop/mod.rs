@@ -152,8 +152,8 @@ pub const SPIN_LIMIT_NS: u64 = 200_000;
 enum Wait {
     /// A sample is in `self.state`; the time the thread had it, ns.
     Sample(u64),
-    /// Nothing arrived before the wait ended.
-    Nothing,
+    /// Nothing arrived before the wait, which was to end at this time (ns), ended.
+    Nothing(u64),
 }
 
 /// What the check phase decided for a received sample.
@@ -247,7 +247,7 @@ impl<P: LoopPorts> RtLoop<P> {
         self.apply_commands();
         match self.wait_for_state() {
             Wait::Sample(wake_ns) => self.cycle(wake_ns),
-            Wait::Nothing => self.check_hal_silence(),
+            Wait::Nothing(wait_end_ns) => self.check_hal_silence(wait_end_ns),
         }
     }
 
@@ -314,8 +314,12 @@ impl<P: LoopPorts> RtLoop<P> {
             SampleKind::Next { gap } => {
                 if gap > 0 {
                     self.shared.skipped_states.fetch_add(gap, Ordering::Relaxed);
-                    self.add_misses(gap);
-                    stalled = gap >= self.cfg.stall_cycles as u64;
+                    // Before the first answer of this epoch the HAL counts unanswered cycles as
+                    // "before the first command", not as misses: so does the daemon.
+                    if self.link.answered {
+                        self.add_misses(gap);
+                        stalled = gap >= self.cfg.stall_cycles as u64;
+                    }
                 }
             }
         }
@@ -595,6 +599,7 @@ impl<P: LoopPorts> RtLoop<P> {
         let stamp = self.ports.now_ns();
         command::stamp(&mut self.command, &h, self.cfg.commander_id, stamp);
         self.ports.publish_command(&self.command);
+        self.link.answered = true;
         let cycles = self.shared.cycles.fetch_add(1, Ordering::Relaxed) + 1;
         if stamp > h.deadline_ns {
             self.add_misses(1);

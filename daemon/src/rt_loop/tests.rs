@@ -20,6 +20,8 @@ pub(super) struct FakePorts {
     list: Option<JointList>,
     /// Every command published.
     sent: Vec<JointCommand>,
+    /// A wait that times out ends this much late (a machine stall froze the daemon), ns.
+    oversleep_ns: u64,
 }
 
 impl LoopPorts for FakePorts {
@@ -48,7 +50,7 @@ impl LoopPorts for FakePorts {
         let end = self.now + timeout.as_nanos() as u64;
         self.now = match self.incoming {
             Some((at, _)) if at <= end => self.now.max(at),
-            _ => end,
+            _ => end + self.oversleep_ns,
         };
     }
     fn clear_state_event(&mut self) {}
@@ -101,6 +103,7 @@ fn rig(cfg: LoopConfig, plugins: &[(&str, bool)]) -> Rig {
         incoming: None,
         list: None,
         sent: Vec::new(),
+        oversleep_ns: 0,
     };
     let rt = RtLoop::new(
         ports,
@@ -354,6 +357,82 @@ fn hal_lost_exactly_one_ns_after_hal_lost_periods_of_silence() {
     assert_eq!(r.rt.hold_cause(), HoldCause::HalLost);
     assert_eq!(r.states(), vec![PluginState::Stopped]);
     assert!(c.joints[..r.joints.len()].iter().all(|sp| sp.is_valid()));
+}
+
+#[test]
+fn states_skipped_before_the_first_answer_are_no_deadline_misses() {
+    let mut r = rig(loop_config(), &[("a", true)]);
+    r.rt.ports.list = None;
+    assert!(r.send(1).is_none(), "not mapped yet: no answer");
+    r.publish_list(7, None);
+    // 2..9 were never seen: the HAL counts them before its first command, so does the daemon
+    r.send(10).expect("answered once mapped");
+    assert_eq!(r.shared.skipped_states.load(Relaxed), 8);
+    assert_eq!(r.shared.deadline_misses.load(Relaxed), 0);
+    assert_eq!(
+        r.rt.hold_cause(),
+        HoldCause::None,
+        "no stall before commanding"
+    );
+    // after the first answer a skipped state is a miss
+    r.send(12).unwrap();
+    assert_eq!(r.shared.skipped_states.load(Relaxed), 9);
+    assert_eq!(r.shared.deadline_misses.load(Relaxed), 1);
+}
+
+#[test]
+fn a_machine_stall_that_froze_the_daemon_too_does_not_lose_a_live_hal() {
+    let mut r = rig(loop_config(), &[("a", true)]);
+    r.send(1).unwrap();
+    let last = r.rt.ports.now - PERIOD;
+    // the whole machine freezes: the daemon's wait ends 25 ms late, before the HAL (frozen
+    // too) could publish
+    r.rt.ports.oversleep_ns = 25_000_000;
+    r.rt.step();
+    let woke = last + 5 * PERIOD + 1 + 25_000_000;
+    assert_eq!(r.rt.ports.now, woke);
+    assert_eq!(r.shared.hal_lost_events.load(Relaxed), 0, "one more period");
+    // the HAL publishes right after the stall: served as usual
+    r.rt.ports.oversleep_ns = 0;
+    let s = r.state(2);
+    r.rt.ports.incoming = Some((woke + 50_000, s));
+    r.rt.step();
+    assert_eq!(r.rt.ports.sent.len(), 2, "answered");
+    assert!(probe_commands(&r.rt.ports.sent[1]));
+    assert_eq!(r.shared.hal_lost_events.load(Relaxed), 0);
+    assert_eq!(r.rt.hold_cause(), HoldCause::None);
+}
+
+#[test]
+fn a_dead_hal_seen_by_a_late_daemon_is_lost_one_period_after_it_woke() {
+    let mut r = rig(loop_config(), &[("a", true)]);
+    r.send(1).unwrap();
+    let last = r.rt.ports.now - PERIOD;
+    r.rt.ports.oversleep_ns = 25_000_000;
+    r.rt.step();
+    let woke = last + 5 * PERIOD + 1 + 25_000_000;
+    assert_eq!(r.shared.hal_lost_events.load(Relaxed), 0);
+    // still late, but the grace is given once: lost at the end of it
+    r.rt.step();
+    assert_eq!(r.rt.ports.now, woke + PERIOD + 1 + 25_000_000);
+    assert_eq!(r.shared.hal_lost_events.load(Relaxed), 1);
+    assert_eq!(
+        r.shared.last_hal_silence_ns.load(Relaxed),
+        r.rt.ports.now - last,
+        "the whole silence is reported"
+    );
+    assert_eq!(r.rt.hold_cause(), HoldCause::HalLost);
+    // on time, the grace period's end is exactly 1 ns past it
+    let mut r = rig(loop_config(), &[("a", true)]);
+    r.send(1).unwrap();
+    let last = r.rt.ports.now - PERIOD;
+    r.rt.ports.oversleep_ns = 25_000_000;
+    r.rt.step();
+    r.rt.ports.oversleep_ns = 0;
+    let woke = last + 5 * PERIOD + 1 + 25_000_000;
+    r.rt.step();
+    assert_eq!(r.rt.ports.now, woke + PERIOD + 1);
+    assert_eq!(r.shared.hal_lost_events.load(Relaxed), 1);
 }
 
 #[test]

@@ -38,7 +38,7 @@ impl<P: LoopPorts> RtLoop<P> {
                     return Wait::Sample(t);
                 }
                 if self.ports.now_ns() >= wait_until || self.shared.stop.load(Ordering::Relaxed) {
-                    return Wait::Nothing;
+                    return Wait::Nothing(wait_until);
                 }
                 std::hint::spin_loop();
             }
@@ -70,7 +70,7 @@ impl<P: LoopPorts> RtLoop<P> {
         self.ports.wait_state_event(Duration::from_nanos(timeout));
         match self.take_newest_state() {
             Some(t) => Wait::Sample(t),
-            None => Wait::Nothing,
+            None => Wait::Nothing(wait_until),
         }
     }
 
@@ -80,12 +80,12 @@ impl<P: LoopPorts> RtLoop<P> {
         got.then(|| self.ports.now_ns())
     }
 
-    /// No sample arrived: the watchdog. A HAL silent past its bound is lost; the plugins stop
-    /// and the daemon holds when it is back.
-    pub(super) fn check_hal_silence(&mut self) {
+    /// No sample arrived in a wait that was to end at `wait_end_ns`: the watchdog. A HAL silent
+    /// past its bound is lost; the plugins stop and the daemon holds when it is back.
+    pub(super) fn check_hal_silence(&mut self, wait_end_ns: u64) {
         let now = self.ports.now_ns();
         let lost_after = self.lost_after_ns();
-        if let Some(silence) = self.link.check_silence(now, lost_after) {
+        if let Some(silence) = self.link.check_silence(now, lost_after, wait_end_ns) {
             self.shared.hal_lost_events.fetch_add(1, Ordering::Relaxed);
             self.shared
                 .last_hal_silence_ns
