@@ -496,11 +496,17 @@ fn loop_runs(prefix: &str, dir: &Scratch) -> Result<(), String> {
         {
             break Ok(());
         }
-        if let Some(code) = d.wait_exit(Duration::ZERO) {
-            break Err(format!("chirond exited ({code:?}): {}", d.stderr()));
-        }
-        if let Some(code) = h.wait_exit(Duration::ZERO) {
-            break Err(format!("the HAL exited ({code:?}): {}", h.stderr()));
+        let daemon_exit = d.wait_exit(Duration::ZERO);
+        let hal_exit = h.wait_exit(Duration::ZERO);
+        if daemon_exit.is_some() || hal_exit.is_some() {
+            // one refused to start: give the other a moment to say why it stops too
+            let daemon_exit = daemon_exit.or_else(|| d.wait_exit(2 * SECOND));
+            let hal_exit = hal_exit.or_else(|| h.wait_exit(2 * SECOND));
+            break Err(format!(
+                "chirond exited ({daemon_exit:?}): {}\nthe HAL exited ({hal_exit:?}): {}",
+                d.stderr(),
+                h.stderr()
+            ));
         }
         if Instant::now() > end {
             break Err(format!(
