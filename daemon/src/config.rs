@@ -8,19 +8,10 @@ use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// A configuration error: file, line (1-based, 0 if unknown), field path and what is wrong.
-#[derive(Debug, Clone, thiserror::Error)]
-#[error("{file}:{line}: {field}: {message}")]
-pub struct ConfigError {
-    /// The file (or `<built-in>`).
-    pub file: String,
-    /// 1-based line, 0 when it cannot be told.
-    pub line: usize,
-    /// Dotted field path, e.g. `plugins.homing.params.duration`.
-    pub field: String,
-    /// What is wrong.
-    pub message: String,
-}
+/// The configuration error of every file the daemon reads: file, line (1-based, 0 if
+/// unknown), dotted field path and what is wrong (defined with the controller files' loaders
+/// in `chiron-control`, shared by the daemon's own file, the robot YAML and plugin params).
+pub use chiron_control::config::ConfigError;
 
 /// Scheduling class of a thread.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -334,12 +325,8 @@ impl DaemonConfig {
     /// Reads and validates a file. Relative paths inside it are relative to the file's folder.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            file: file.clone(),
-            line: 0,
-            field: "(file)".into(),
-            message: e.to_string(),
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::at(file.clone(), 0, "(file)", e.to_string()))?;
         let mut cfg = Self::parse(&text, &file)?;
         let base = path.parent().unwrap_or(Path::new("."));
         for p in [&mut cfg.robot.urdf_path, &mut cfg.robot.robot_config_path]
@@ -368,12 +355,12 @@ impl DaemonConfig {
 
     /// An error about `field` (dotted path), located at the line where its last key appears.
     pub fn error(&self, field: &str, message: impl Into<String>) -> ConfigError {
-        ConfigError {
-            file: self.source.clone(),
-            line: locate(&self.text, field),
-            field: field.to_string(),
-            message: message.into(),
-        }
+        ConfigError::at(
+            self.source.clone(),
+            locate(&self.text, field),
+            field,
+            message,
+        )
     }
 
     /// Checks values and referenced files.
@@ -480,12 +467,7 @@ fn yaml_error(e: &serde_yaml::Error, file: &str) -> ConfigError {
         Some(i) => message[..i].to_string(),
         None => message,
     };
-    ConfigError {
-        file: file.to_string(),
-        line,
-        field,
-        message,
-    }
+    ConfigError::at(file, line, field, message)
 }
 
 /// 1-based line where the dotted `field` path's last key is written (following the nesting),

@@ -61,13 +61,7 @@ impl RobotDescription {
         let operator_bounds = chiron_control::config::OperatorBounds::from_robot_yaml(
             &yaml,
             std::path::Path::new(&yaml_origin),
-        )
-        .map_err(|e| ConfigError {
-            file: yaml_origin.clone(),
-            line: 0,
-            field: e.field.clone(),
-            message: e.message.clone(),
-        })?;
+        )?;
         Ok(RobotDescription {
             model,
             urdf,
@@ -136,12 +130,7 @@ pub fn model_joints(model: &chiron_model::Model) -> Result<Vec<JointInfo>, Strin
 }
 
 fn yaml_err(origin: &str, field: &str, message: impl Into<String>) -> ConfigError {
-    ConfigError {
-        file: origin.to_string(),
-        line: 0,
-        field: field.to_string(),
-        message: message.into(),
-    }
+    ConfigError::at(origin, 0, field, message)
 }
 
 /// Per joint: (kp N·m/rad, kd N·m·s/rad) gains and the homing position (rad), if any.
@@ -153,12 +142,8 @@ pub fn parse_robot_yaml(
     origin: &str,
     joints: &[JointInfo],
 ) -> Result<GainsAndHoming, ConfigError> {
-    let doc: serde_yaml::Value = serde_yaml::from_str(text).map_err(|e| ConfigError {
-        file: origin.to_string(),
-        line: e.location().map(|l| l.line()).unwrap_or(0),
-        field: "(document)".into(),
-        message: e.to_string(),
-    })?;
+    let doc: serde_yaml::Value =
+        serde_yaml::from_str(text).map_err(|e| ConfigError::yaml(origin, "(document)", &e))?;
     let mut rows = Vec::new();
     if let Some(map) = doc.get("motor_pd").and_then(|v| v.as_mapping()) {
         for (k, v) in map {

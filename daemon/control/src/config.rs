@@ -18,25 +18,52 @@ use crate::limits::JointLimitParams;
 use crate::omnisteering::DriveLimits;
 use crate::regularised::Regularisation;
 
-/// A configuration error: the file, the field and what is wrong.
-#[derive(Debug, thiserror::Error)]
-#[error("{file}: field `{field}`: {message}")]
+/// A configuration error, the one type of every configuration file the daemon reads (its
+/// own file, the robot YAML, the plugins' controller files): the file, the line, the field and
+/// what is wrong. Displayed `file:line: field: message`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{file}:{line}: {field}: {message}")]
 pub struct ConfigError {
-    /// The file that was read.
-    pub file: PathBuf,
-    /// Dotted path of the field (`Leg1.stiffness`), or `<document>` for syntax errors.
+    /// The file that was read (or a `<built-in …>` name).
+    pub file: String,
+    /// 1-based line, 0 when it cannot be told.
+    pub line: usize,
+    /// Dotted path of the field (`Leg1.stiffness`, `plugins.homing.params`), or `<document>`
+    /// for syntax errors.
     pub field: String,
-    /// What is wrong, with the line and column when known.
+    /// What is wrong.
     pub message: String,
 }
 
 impl ConfigError {
-    fn new(file: &Path, field: impl Into<String>, message: impl Into<String>) -> Self {
+    /// An error about `field` of `file` whose line is not known (line 0).
+    pub fn new(file: &Path, field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::at(file.display().to_string(), 0, field, message)
+    }
+
+    /// An error about `field` at 1-based `line` of `file` (0: unknown).
+    pub fn at(
+        file: impl Into<String>,
+        line: usize,
+        field: impl Into<String>,
+        message: impl Into<String>,
+    ) -> Self {
         Self {
-            file: file.to_path_buf(),
+            file: file.into(),
+            line,
             field: field.into(),
             message: message.into(),
         }
+    }
+
+    /// A YAML parser error about `field` of `file`, at the line the parser reports.
+    pub fn yaml(file: impl Into<String>, field: impl Into<String>, e: &serde_yaml::Error) -> Self {
+        Self::at(
+            file,
+            e.location().map(|l| l.line()).unwrap_or(0),
+            field,
+            e.to_string(),
+        )
     }
 }
 
@@ -46,11 +73,7 @@ fn read(path: &Path) -> Result<String, ConfigError> {
 }
 
 fn yaml_err(path: &Path, field: &str, e: serde_yaml::Error) -> ConfigError {
-    let msg = match e.location() {
-        Some(l) => format!("{e} (line {}, column {})", l.line(), l.column()),
-        None => e.to_string(),
-    };
-    ConfigError::new(path, field, msg)
+    ConfigError::yaml(path.display().to_string(), field, &e)
 }
 
 /// One `type: "Interaction"` task of the stack file (appendix A.4).
