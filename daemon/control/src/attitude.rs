@@ -25,6 +25,7 @@
 //! offsets to 0: [`AttitudeController::start_ramp_out`] takes α (and every offset with it) to
 //! 0 along a quintic in `ramp_out_time`, starting with the current α̇.
 
+use crate::ControlError;
 use nalgebra::{UnitQuaternion, Vector3};
 
 /// Roll and pitch (rad) of the base in the world frame from its orientation quaternion
@@ -57,15 +58,15 @@ impl AxisGains {
     }
 
     /// Checks finite and non-negative gains.
-    pub fn validate(&self) -> Result<(), String> {
-        if !(self.kp.is_finite() && self.kp >= 0.0) {
-            return Err(format!("gain must be finite and >= 0, got {}", self.kp));
-        }
-        if !(self.zeta.is_finite() && self.zeta >= 0.0) {
-            return Err(format!(
-                "damping_factor must be finite and >= 0, got {}",
-                self.zeta
-            ));
+    pub fn validate(&self) -> Result<(), ControlError> {
+        for (what, value) in [("gain", self.kp), ("damping_factor", self.zeta)] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(ControlError::OutOfRange {
+                    what,
+                    must: "finite and >= 0",
+                    value,
+                });
+            }
         }
         Ok(())
     }
@@ -148,21 +149,26 @@ impl Default for AttitudeLimits {
 
 impl AttitudeLimits {
     /// Checks positive (possibly infinite) limits and a finite positive ramp time.
-    pub fn validate(&self) -> Result<(), String> {
-        for (v, n) in [
-            (self.max_alpha, "max_alpha"),
-            (self.max_alpha_rate, "max_alpha_rate"),
-            (self.max_offset, "max_offset"),
+    pub fn validate(&self) -> Result<(), ControlError> {
+        for (value, what) in [
+            (self.max_alpha, "attitude_limits.max_alpha"),
+            (self.max_alpha_rate, "attitude_limits.max_alpha_rate"),
+            (self.max_offset, "attitude_limits.max_offset"),
         ] {
-            if v.is_nan() || v <= 0.0 {
-                return Err(format!("attitude_limits.{n}: must be > 0, got {v}"));
+            if value.is_nan() || value <= 0.0 {
+                return Err(ControlError::OutOfRange {
+                    what,
+                    must: "> 0",
+                    value,
+                });
             }
         }
         if !(self.ramp_out_time.is_finite() && self.ramp_out_time > 0.0) {
-            return Err(format!(
-                "attitude_limits.ramp_out_time: must be finite and > 0 s, got {}",
-                self.ramp_out_time
-            ));
+            return Err(ControlError::OutOfRange {
+                what: "attitude_limits.ramp_out_time",
+                must: "finite and > 0 s",
+                value: self.ramp_out_time,
+            });
         }
         Ok(())
     }
@@ -248,7 +254,7 @@ impl AttitudeController {
     }
 
     /// Sets the limits (validated).
-    pub fn set_limits(&mut self, limits: AttitudeLimits) -> Result<(), String> {
+    pub fn set_limits(&mut self, limits: AttitudeLimits) -> Result<(), ControlError> {
         limits.validate()?;
         self.limits = limits;
         Ok(())

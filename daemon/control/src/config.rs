@@ -185,9 +185,9 @@ impl StackProblem {
                     format!("expected \"Interaction\", got {:?}", task.kind),
                 ));
             }
-            task.gains()
-                .validate()
-                .map_err(|m| ConfigError::new(path, format!("{key}.stiffness/damping"), m))?;
+            task.gains().validate().map_err(|m| {
+                ConfigError::new(path, format!("{key}.stiffness/damping"), m.to_string())
+            })?;
             legs.push((key.clone(), task));
         }
         if legs.len() != 4 {
@@ -321,7 +321,7 @@ impl AttitudeFile {
                     zeta: a.damping_factor,
                 };
                 g.validate()
-                    .map_err(|m| ConfigError::new(p, format!("{key}.{name}"), m))?;
+                    .map_err(|m| ConfigError::new(p, format!("{key}.{name}"), m.to_string()))?;
                 let pair = stack.leg_of_frame(&a.relative_leg).ok_or_else(|| {
                     ConfigError::new(
                         p,

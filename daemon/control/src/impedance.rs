@@ -95,17 +95,21 @@ pub struct ImpedanceGains {
 
 impl ImpedanceGains {
     /// Checks that every value is finite and non-negative (K ⪰ 0 keeps the spring passive).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ControlError> {
+        let refused = |what, index, value| ControlError::ComponentOutOfRange {
+            what,
+            index,
+            must: "finite and >= 0",
+            value,
+        };
         for i in 0..6 {
             let k = self.stiffness[i];
             let z = self.damping_ratio[i];
             if !(k.is_finite() && k >= 0.0) {
-                return Err(format!("stiffness[{i}] must be finite and >= 0, got {k}"));
+                return Err(refused("stiffness", i, k));
             }
             if !(z.is_finite() && z >= 0.0) {
-                return Err(format!(
-                    "damping ratio[{i}] must be finite and >= 0, got {z}"
-                ));
+                return Err(refused("damping ratio", i, z));
             }
         }
         Ok(())

@@ -42,4 +42,30 @@ pub enum ControlError {
     /// A frame or joint named in the configuration is not in the model.
     #[error("{0}")]
     Model(String),
+    /// A gain, limit or set-point refused by a setter: which quantity, what it must be and
+    /// the value given (no allocation: setters run on the real-time thread).
+    #[error("{what} must be {must}, got {value}")]
+    OutOfRange {
+        /// The quantity (`attitude gain`, `attitude_limits.max_alpha`, …).
+        what: &'static str,
+        /// Its valid range in words (`finite and >= 0`).
+        must: &'static str,
+        /// The refused value.
+        value: f64,
+    },
+    /// Like [`ControlError::OutOfRange`], for one component of a vector quantity.
+    #[error("{what}[{index}] must be {must}, got {value}")]
+    ComponentOutOfRange {
+        /// The quantity (`stiffness`, `damping ratio`).
+        what: &'static str,
+        /// The component (0-based).
+        index: usize,
+        /// Its valid range in words.
+        must: &'static str,
+        /// The refused value.
+        value: f64,
+    },
+    /// A setter named a leg the controller does not have (the leg index given).
+    #[error("no leg {0}")]
+    NoLeg(usize),
 }

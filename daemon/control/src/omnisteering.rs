@@ -13,6 +13,7 @@
 //! ωz_hold = k_ψ · wrap(ψ_ref − ψ), clamped to ±ωz_hold,max, to the ramped yaw rate — what an
 //! operator does when a wheel meeting an obstacle turns the robot.
 
+use crate::ControlError;
 use nalgebra::Vector3;
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -116,9 +117,9 @@ impl Omnisteering {
 
     /// Sets the commanded base velocity (vx, vy in m/s, ωz in rad/s, base frame).
     /// Non-finite values are refused.
-    pub fn set_velocity(&mut self, vx: f64, vy: f64, wz: f64) -> Result<(), String> {
+    pub fn set_velocity(&mut self, vx: f64, vy: f64, wz: f64) -> Result<(), ControlError> {
         if !(vx.is_finite() && vy.is_finite() && wz.is_finite()) {
-            return Err("velocity command must be finite".into());
+            return Err(ControlError::NonFinite("velocity command"));
         }
         self.target = Vector3::new(vx, vy, wz);
         Ok(())

@@ -502,14 +502,12 @@ impl SuspensionController {
                 .safety_max_angle
                 .min((max_offset / half_d).min(1.0).asin()),
         };
-        self.attitude
-            .set_limits(AttitudeLimits {
-                max_alpha,
-                max_alpha_rate: c.max_offset_rate / half_d,
-                max_offset,
-                ramp_out_time: c.ramp_out_time,
-            })
-            .map_err(ControlError::Model)
+        self.attitude.set_limits(AttitudeLimits {
+            max_alpha,
+            max_alpha_rate: c.max_offset_rate / half_d,
+            max_offset,
+            ramp_out_time: c.ramp_out_time,
+        })
     }
 
     /// Whether each leg's orientation reference turns with its steering joint (`true`, the
@@ -536,12 +534,9 @@ impl SuspensionController {
     }
 
     /// Sets leg `leg`'s target gains (validated; reached through the gain filter).
-    pub fn set_leg_gains(&mut self, leg: usize, gains: ImpedanceGains) -> Result<(), String> {
+    pub fn set_leg_gains(&mut self, leg: usize, gains: ImpedanceGains) -> Result<(), ControlError> {
         gains.validate()?;
-        let l = self
-            .legs
-            .get_mut(leg)
-            .ok_or_else(|| format!("no leg {leg}"))?;
+        let l = self.legs.get_mut(leg).ok_or(ControlError::NoLeg(leg))?;
         l.target_gains = gains;
         Ok(())
     }
@@ -558,14 +553,11 @@ impl SuspensionController {
         leg: usize,
         position: Vector3<f64>,
         rotation: Option<UnitQuaternion<f64>>,
-    ) -> Result<(), String> {
+    ) -> Result<(), ControlError> {
         if !position.iter().all(|v| v.is_finite()) {
-            return Err("reference must be finite".into());
+            return Err(ControlError::NonFinite("leg reference"));
         }
-        let l = self
-            .legs
-            .get_mut(leg)
-            .ok_or_else(|| format!("no leg {leg}"))?;
+        let l = self.legs.get_mut(leg).ok_or(ControlError::NoLeg(leg))?;
         l.target_pos = position;
         if let Some(r) = rotation {
             l.target_rot = r;
@@ -575,11 +567,11 @@ impl SuspensionController {
 
     /// Sets leg `leg`'s target as an offset from its start position (m, base frame), e.g.
     /// `(0, 0, 0.10)` for the thesis's step response.
-    pub fn set_leg_offset(&mut self, leg: usize, offset: Vector3<f64>) -> Result<(), String> {
+    pub fn set_leg_offset(&mut self, leg: usize, offset: Vector3<f64>) -> Result<(), ControlError> {
         let start = self
             .legs
             .get(leg)
-            .ok_or_else(|| format!("no leg {leg}"))?
+            .ok_or(ControlError::NoLeg(leg))?
             .start_pos;
         self.set_leg_reference(leg, start + offset, None)
     }
@@ -593,7 +585,11 @@ impl SuspensionController {
     /// Like [`SuspensionController::set_leg_offset`], but the reference jumps there at once
     /// instead of through the reference filter: the step of a step-response test (§4.1,
     /// Fig. 4.1–4.2).
-    pub fn step_leg_offset(&mut self, leg: usize, offset: Vector3<f64>) -> Result<(), String> {
+    pub fn step_leg_offset(
+        &mut self,
+        leg: usize,
+        offset: Vector3<f64>,
+    ) -> Result<(), ControlError> {
         self.set_leg_offset(leg, offset)?;
         let l = &mut self.legs[leg];
         l.cur_pos = l.target_pos;
@@ -640,7 +636,11 @@ impl SuspensionController {
     }
 
     /// Sets the attitude gains of every leg (validated).
-    pub fn set_attitude_gains(&mut self, roll: AxisGains, pitch: AxisGains) -> Result<(), String> {
+    pub fn set_attitude_gains(
+        &mut self,
+        roll: AxisGains,
+        pitch: AxisGains,
+    ) -> Result<(), ControlError> {
         roll.validate()?;
         pitch.validate()?;
         self.attitude.set_gains(roll, pitch);
@@ -648,7 +648,7 @@ impl SuspensionController {
     }
 
     /// Sets the omnisteering base velocity command (m/s, m/s, rad/s; base frame).
-    pub fn set_drive_velocity(&mut self, vx: f64, vy: f64, wz: f64) -> Result<(), String> {
+    pub fn set_drive_velocity(&mut self, vx: f64, vy: f64, wz: f64) -> Result<(), ControlError> {
         self.drive.set_velocity(vx, vy, wz)
     }
 

@@ -1,5 +1,6 @@
 //! A counting global allocator: a thousand full control cycles (model update, four legs,
-//! contact estimate, attitude, joint impedance, omnisteering, torque assembly) allocate nothing.
+//! contact estimate, attitude, joint impedance, omnisteering, torque assembly) allocate nothing,
+//! and neither do the setters refusing a bad set-point (their `ControlError` is plain data).
 //! Its own test binary so no other test's allocations are counted.
 
 mod common;
@@ -7,6 +8,8 @@ mod common;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
+use chiron_control::ControlError;
+use chiron_control::attitude::AxisGains;
 use chiron_control::bench::{builtin_homing, homing_configuration};
 use chiron_control::config::SuspensionConfig;
 use chiron_control::suspension::{CycleInput, SuspensionController};
@@ -116,10 +119,38 @@ fn thousand_full_cycles_allocate_nothing() {
         lifted |= !ctrl.telemetry().legs[1].in_contact;
         ramped |= ctrl.telemetry().attitude_ramping_out;
     }
+    // refused set-points (an operator's bad request reaches these on the RT thread)
+    let mut bad = ctrl.leg_gains(0).unwrap();
+    bad.stiffness[2] = f64::NAN;
+    let refused_gains = ctrl.set_leg_gains(0, bad);
+    let no_leg = ctrl.set_leg_offset(7, Vector3::zeros());
+    let bad_step = ctrl.step_leg_offset(9, Vector3::zeros());
+    let bad_reference = ctrl.set_leg_reference(0, Vector3::new(f64::INFINITY, 0.0, 0.0), None);
+    let bad_drive = ctrl.set_drive_velocity(f64::NAN, 0.0, 0.0);
+    let axis = |kp| AxisGains { kp, zeta: 0.7 };
+    let bad_attitude = ctrl.set_attitude_gains(axis(-1.0), axis(1.0));
     COUNTING.store(false, Ordering::SeqCst);
+    assert!(
+        matches!(
+            refused_gains,
+            Err(ControlError::ComponentOutOfRange { index: 2, .. })
+        ),
+        "{refused_gains:?}"
+    );
+    assert_eq!(no_leg, Err(ControlError::NoLeg(7)));
+    assert_eq!(bad_step, Err(ControlError::NoLeg(9)));
+    assert!(matches!(bad_reference, Err(ControlError::NonFinite(_))));
+    assert!(matches!(bad_drive, Err(ControlError::NonFinite(_))));
+    assert!(matches!(
+        bad_attitude,
+        Err(ControlError::OutOfRange { value: -1.0, .. })
+    ));
     let n = ALLOCS.load(Ordering::SeqCst);
     assert_eq!(ok, 1000, "every cycle must succeed");
-    assert_eq!(n, 0, "{n} allocations in 1000 cycles");
+    assert_eq!(
+        n, 0,
+        "{n} allocations in 1000 cycles and the refused set-points"
+    );
     assert!(ctrl.telemetry().attitude_trip.is_none());
     assert!(tau.iter().all(|t| t.is_finite()));
     assert!(lifted, "the lifted-leg path did not run");
