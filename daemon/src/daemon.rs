@@ -5,10 +5,8 @@
 use crate::config::{DaemonConfig, Sched};
 use crate::control::ControlServer;
 use crate::notify::Notifier;
-use crate::plugin::{Plugin, PluginState};
-use crate::plugins::homing::{Homing, HomingParams};
-use crate::plugins::impedance::{ImpedanceControl, ImpedanceParams};
-use crate::plugins::omnisteering::OmniSteering;
+use crate::plugin::PluginState;
+use crate::plugins::{self, BuildContext};
 use crate::ports::{NrtPorts, RtPorts};
 use crate::robot::{MapError, RobotDescription};
 use crate::rt_loop::{LoopConfig, PluginSlot, RtChannels, RtLoop};
@@ -64,17 +62,6 @@ impl DaemonSummary {
     }
 }
 
-/// A plugin's `params` (null or absent: the defaults); the error is serde's message.
-fn parse_params<T: Default + serde::de::DeserializeOwned>(
-    params: &serde_yaml::Value,
-) -> Result<T, String> {
-    if params.is_null() {
-        Ok(T::default())
-    } else {
-        serde_yaml::from_value(params.clone()).map_err(|e| e.to_string())
-    }
-}
-
 /// The folder relative paths in the configuration are taken from.
 fn config_dir(cfg: &DaemonConfig) -> &std::path::Path {
     std::path::Path::new(&cfg.source)
@@ -95,39 +82,22 @@ pub fn build_plugins(
         ));
     }
     for (name, pc) in &cfg.plugins {
-        let field = format!("plugins.{name}.params");
-        let err = |m: String| cfg.error(&field, m);
-        let plugin: Box<dyn Plugin> = match pc.kind.as_str() {
-            "homing" => {
-                let params: HomingParams = parse_params(&pc.params).map_err(err)?;
-                params.validate().map_err(err)?;
-                Box::new(Homing::new(robot, params))
-            }
-            "impedance_control" => {
-                let params: ImpedanceParams = parse_params(&pc.params).map_err(err)?;
-                let sc = params.load(config_dir(cfg)).map_err(err)?;
-                Box::new(
-                    ImpedanceControl::from_params(&robot.model, &sc, &params)
-                        .map_err(err)?
-                        .with_bounds(robot.operator_bounds),
-                )
-            }
-            "omnisteering" => {
-                let params: ImpedanceParams = parse_params(&pc.params).map_err(err)?;
-                let sc = params.load(config_dir(cfg)).map_err(err)?;
-                Box::new(
-                    OmniSteering::new(robot, &sc)
-                        .map_err(err)?
-                        .with_bounds(robot.operator_bounds),
-                )
-            }
-            other => {
-                return Err(cfg.error(
-                    &format!("plugins.{name}.type"),
-                    format!("unknown plugin type '{other}' (known: homing, impedance_control, omnisteering)"),
-                ));
-            }
+        let Some(build) = plugins::constructor(&pc.kind) else {
+            return Err(cfg.error(
+                &format!("plugins.{name}.type"),
+                format!(
+                    "unknown plugin type '{}' (known: {})",
+                    pc.kind,
+                    plugins::known_kinds()
+                ),
+            ));
         };
+        let plugin = build(&BuildContext {
+            robot,
+            params: &pc.params,
+            config_dir: config_dir(cfg),
+        })
+        .map_err(|m| cfg.error(&format!("plugins.{name}.params"), m))?;
         if encode_name::<{ chiron_ipc_types::PLUGIN_NAME_LEN }>(name).is_none() {
             return Err(cfg.error(
                 &format!("plugins.{name}"),
@@ -525,6 +495,7 @@ fn fill_status(status: &mut DaemonStatus, shared: &Shared, hist: &TimingHistogra
 mod tests {
     use super::*;
     use crate::plugins::impedance::{ImpedanceControl, ImpedanceParams};
+    use crate::plugins::parse_params;
 
     fn impedance_cfg(params: &str) -> DaemonConfig {
         DaemonConfig::parse(
