@@ -152,18 +152,80 @@ pub const FAULT_INJECTION_ENV: &str = "CHIRON_FAULT_INJECTION";
 pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSummary> {
     let robot = RobotDescription::load(&cfg)?;
     let safety = safety_settings(&cfg, &robot)?;
-    let fault_injection = std::env::var(FAULT_INJECTION_ENV).is_ok_and(|v| v == "1");
-    if fault_injection {
-        tracing::warn!("{FAULT_INJECTION_ENV}=1: test-only fault injection enabled");
-    }
+    let fault_injection = fault_injection_enabled();
     let plugins = build_plugins(&cfg, &robot)?;
     let plugin_names: Vec<String> = plugins.iter().map(|p| p.name.clone()).collect();
     let plugin_kinds: Vec<(String, String)> = plugins
         .iter()
         .map(|p| (p.name.clone(), p.plugin.kind().to_string()))
         .collect();
-    let model_joint_names: Vec<String> = robot.names().map(str::to_string).collect();
-    let robot_origin = robot.urdf_origin.clone();
+    let joint_names = JointNames {
+        model: robot.names().map(str::to_string).collect(),
+        origin: robot.urdf_origin.clone(),
+    };
+    warn_about_robot(&robot, safety);
+    let signals = Signals::register()?;
+
+    let shared = Arc::new(Shared::default());
+    let (channels, rings) = rt_channels();
+    let commander_id = random_id();
+    let loop_cfg = loop_config(&cfg, commander_id, safety, fault_injection);
+    let rt_thread = start_rt_thread(
+        rt_request(&cfg),
+        &names,
+        RtLoopParts {
+            robot,
+            plugins,
+            shared: Arc::clone(&shared),
+            channels,
+            loop_cfg,
+        },
+    )?;
+
+    let nrt_ports = NrtPorts::open(&names)?;
+    let control = ControlServer::open(&names, plugin_kinds, rings.commands, rings.acks)?;
+    tracing::info!(
+        commander_id,
+        prefix = %names.state.trim_end_matches("/robot/state"),
+        plugins = %plugin_names.join(","),
+        "chirond started, waiting for a HAL"
+    );
+    let mut supervisor = Supervisor {
+        status: initial_status(commander_id, &plugin_names),
+        rt_stall_ns: (cfg.safety.rt_stall_s * 1e9) as u64,
+        shared,
+        nrt_ports,
+        control,
+        notifier: Notifier::from_env(),
+        watchdog_every: Notifier::watchdog_interval().map(|d| d / 2),
+        hist: TimingHistograms::new(),
+        timing: rings.timing,
+        telemetry: rings.telemetry,
+        signals,
+        joint_names,
+        seen: Seen::new(),
+    };
+    let nrt_period = Duration::from_secs_f64(cfg.threads.nrt_main.period.clamp(0.001, 0.1));
+    if let Some(e) = supervisor.run_until_stopped(&rt_thread, nrt_period) {
+        // Not joined: a stalled thread would never return. The process exit ends it.
+        anyhow::bail!("{e}");
+    }
+    Ok(supervisor.finish(commander_id, rt_thread))
+}
+
+/// Whether the test-only fault-injection request is enabled ([`FAULT_INJECTION_ENV`]`=1`);
+/// warns when it is.
+fn fault_injection_enabled() -> bool {
+    let on = std::env::var(FAULT_INJECTION_ENV).is_ok_and(|v| v == "1");
+    if on {
+        tracing::warn!("{FAULT_INJECTION_ENV}=1: test-only fault injection enabled");
+    }
+    on
+}
+
+/// Warns about what the robot description lacks: the contact frames of the hold's weight
+/// support, joints without `motor_pd` gains.
+fn warn_about_robot(robot: &RobotDescription, safety: SafetySettings) {
     if !crate::safety::DaemonHold::new(safety, &robot.gains, &robot.model).has_contacts() {
         tracing::warn!(
             "the model lacks the contact frames {:?}: the daemon hold uses gravity feed-forward only (no weight support)",
@@ -177,29 +239,69 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
             missing.join(", ")
         );
     }
+}
 
-    let term = Arc::new(AtomicBool::new(false));
-    let usr1 = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&term))?;
+/// The signal flags: SIGINT/SIGTERM (stop), SIGUSR1 (dump the timing histograms).
+struct Signals {
+    term: Arc<AtomicBool>,
+    usr1: Arc<AtomicBool>,
+}
+
+impl Signals {
+    /// Registers the handlers.
+    fn register() -> anyhow::Result<Self> {
+        let term = Arc::new(AtomicBool::new(false));
+        let usr1 = Arc::new(AtomicBool::new(false));
+        for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            signal_hook::flag::register(sig, Arc::clone(&term))?;
+        }
+        signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&usr1))?;
+        Ok(Signals { term, usr1 })
     }
-    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&usr1))?;
+}
 
-    let shared = Arc::new(Shared::default());
-    let (producer, mut consumer) = rtrb::RingBuffer::new(8192);
-    let (telemetry_tx, mut telemetry_rx) = rtrb::RingBuffer::new(2048);
-    let (command_tx, command_rx) = rtrb::RingBuffer::new(512);
-    let (ack_tx, ack_rx) = rtrb::RingBuffer::new(512);
+/// The non-RT ends of the rings between the two threads.
+struct NrtRings {
+    timing: rtrb::Consumer<crate::stats::CycleTiming>,
+    telemetry: rtrb::Consumer<chiron_ipc_types::Telemetry>,
+    commands: rtrb::Producer<crate::rt_loop::ControlItem>,
+    acks: rtrb::Consumer<crate::rt_loop::RtAck>,
+}
+
+/// The lock-free rings between the RT thread (timing, telemetry, acknowledgements out;
+/// control commands in) and the non-RT thread, allocated before the RT loop starts.
+fn rt_channels() -> (RtChannels, NrtRings) {
+    let (timing_tx, timing) = rtrb::RingBuffer::new(8192);
+    let (telemetry_tx, telemetry) = rtrb::RingBuffer::new(2048);
+    let (commands, command_rx) = rtrb::RingBuffer::new(512);
+    let (ack_tx, acks) = rtrb::RingBuffer::new(512);
     let channels = RtChannels {
-        timing: producer,
+        timing: timing_tx,
         telemetry: telemetry_tx,
         commands: command_rx,
         acks: ack_tx,
     };
-    let commander_id = random_id();
-    let rt_cfg = &cfg.threads.rt_main;
-    let loop_cfg = LoopConfig {
-        period_ns: (rt_cfg.period * 1e9) as u64,
+    (
+        channels,
+        NrtRings {
+            timing,
+            telemetry,
+            commands,
+            acks,
+        },
+    )
+}
+
+/// The RT loop's settings from the configuration's `threads.rt_main`, `watchdog` and
+/// `safety` sections.
+fn loop_config(
+    cfg: &DaemonConfig,
+    commander_id: u64,
+    safety: SafetySettings,
+    fault_injection: bool,
+) -> LoopConfig {
+    LoopConfig {
+        period_ns: (cfg.threads.rt_main.period * 1e9) as u64,
         hal_lost_periods: cfg.watchdog.hal_lost_periods,
         lockstep_hal_lost_ns: (cfg.watchdog.lockstep_hal_lost_s * 1e9) as u64,
         wait: cfg.watchdog.wait,
@@ -211,22 +313,44 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
         safety,
         stall_cycles: cfg.safety.stall_cycles,
         fault_injection,
-    };
-    let rt_request = RtRequest {
+    }
+}
+
+/// The RT thread's scheduling (`threads.rt_main`): SCHED_FIFO priority, core, locked and
+/// pre-faulted memory.
+fn rt_request(cfg: &DaemonConfig) -> RtRequest {
+    let rt_cfg = &cfg.threads.rt_main;
+    RtRequest {
         fifo_priority: (rt_cfg.sched == Sched::Fifo).then_some(rt_cfg.prio),
         core_id: rt_cfg.core_id,
         lock_memory: true,
         prefault_stack_bytes: 512 * 1024,
-    };
+    }
+}
 
+/// What the RT thread is given to build its loop from.
+struct RtLoopParts {
+    robot: RobotDescription,
+    plugins: Vec<PluginSlot>,
+    shared: Arc<Shared>,
+    channels: RtChannels,
+    loop_cfg: LoopConfig,
+}
+
+/// Starts the RT thread (real-time set-up, RT ports, then the loop) and waits until its ports
+/// are open; an RT set-up that fell short is a warning, ports that cannot open are the error.
+fn start_rt_thread(
+    request: RtRequest,
+    names: &ServiceNames,
+    parts: RtLoopParts,
+) -> anyhow::Result<std::thread::JoinHandle<()>> {
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<Vec<String>, String>>();
-    let rt_shared = Arc::clone(&shared);
     let rt_names = names.clone();
     let rt_thread = std::thread::Builder::new()
         .name("chirond-rt".into())
         .stack_size(2 * 1024 * 1024)
         .spawn(move || {
-            let warnings = rt::apply(&rt_request);
+            let warnings = rt::apply(&request);
             let ports = match RtPorts::open(&rt_names) {
                 Ok(p) => p,
                 Err(e) => {
@@ -235,11 +359,17 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
                 }
             };
             let _ = ready_tx.send(Ok(warnings));
-            let mut rt_loop = RtLoop::new(ports, robot, plugins, rt_shared, channels, loop_cfg);
+            let RtLoopParts {
+                robot,
+                plugins,
+                shared,
+                channels,
+                loop_cfg,
+            } = parts;
+            let mut rt_loop = RtLoop::new(ports, robot, plugins, shared, channels, loop_cfg);
             rt_loop.run();
         })
         .context("cannot start the RT thread")?;
-
     match ready_rx.recv() {
         Ok(Ok(warnings)) => {
             if !warnings.is_empty() {
@@ -248,6 +378,7 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
                     warnings.join("; ")
                 );
             }
+            Ok(rt_thread)
         }
         Ok(Err(e)) => {
             let _ = rt_thread.join();
@@ -255,12 +386,10 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
         }
         Err(_) => anyhow::bail!("the RT thread ended during start-up"),
     }
+}
 
-    let nrt_ports = NrtPorts::open(&names)?;
-    let mut control = ControlServer::open(&names, plugin_kinds, command_tx, ack_rx)?;
-    let notifier = Notifier::from_env();
-    let watchdog_every = Notifier::watchdog_interval().map(|d| d / 2);
-    let mut hist = TimingHistograms::new();
+/// The status message before the first cycle: this daemon's id and its plugins' names.
+fn initial_status(commander_id: u64, plugin_names: &[String]) -> DaemonStatus {
     let mut status = DaemonStatus::zeroed();
     status.commander_id = commander_id;
     status.plugin_count = plugin_names.len() as u32;
@@ -271,138 +400,224 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
             reserved: 0,
         };
     }
-    tracing::info!(
-        commander_id,
-        prefix = %names.state.trim_end_matches("/robot/state"),
-        plugins = %plugin_names.join(","),
-        "chirond started, waiting for a HAL"
-    );
+    status
+}
 
-    let nrt_period = Duration::from_secs_f64(cfg.threads.nrt_main.period.clamp(0.001, 0.1));
-    let mut ready_sent = false;
-    let mut last_watchdog = monotonic_ns();
-    let mut last_status = 0u64;
-    let mut last_state = LoopState::WaitingForHal;
-    let mut last_epoch = 0u64;
-    let mut last_lost = 0u64;
-    let mut last_map_error = 0u64;
-    let mut last_iteration = monotonic_ns();
-    let mut last_cause = 0u32;
-    let rt_stall_ns = (cfg.safety.rt_stall_s * 1e9) as u64;
-    let mut rt_error: Option<String> = None;
-    loop {
-        if term.load(Ordering::Relaxed) {
-            shared.stop.store(true, Ordering::Relaxed);
-            break;
-        }
-        // The RT thread is watched: ended (a panic) or silent past rt_stall_s is fatal. A gap in
-        // this thread's own iterations (the whole process was stopped) defers the check.
+/// The model's joint names and where the model came from, to name joints in a mismatch.
+struct JointNames {
+    model: Vec<String>,
+    origin: String,
+}
+
+/// What the non-RT thread saw last, so that each change is logged (or notified) once.
+struct Seen {
+    ready_sent: bool,
+    last_watchdog: u64,
+    last_status: u64,
+    last_state: LoopState,
+    last_epoch: u64,
+    last_lost: u64,
+    last_map_error: u64,
+    last_iteration: u64,
+    last_cause: u32,
+}
+
+impl Seen {
+    /// Nothing seen yet; the clocks start now.
+    fn new() -> Self {
         let now = monotonic_ns();
-        let own_gap = now.saturating_sub(last_iteration);
-        last_iteration = now;
-        let heartbeat_age = now.saturating_sub(shared.heartbeat_ns.load(Ordering::Relaxed));
+        Seen {
+            ready_sent: false,
+            last_watchdog: now,
+            last_status: 0,
+            last_state: LoopState::WaitingForHal,
+            last_epoch: 0,
+            last_lost: 0,
+            last_map_error: 0,
+            last_iteration: now,
+            last_cause: 0,
+        }
+    }
+}
+
+/// The non-RT thread's duties: it watches the RT thread, forwards timing and telemetry,
+/// serves the control service, notifies systemd, logs the RT loop's events and publishes
+/// the daemon status.
+struct Supervisor {
+    shared: Arc<Shared>,
+    nrt_ports: NrtPorts,
+    control: ControlServer,
+    notifier: Notifier,
+    watchdog_every: Option<Duration>,
+    hist: TimingHistograms,
+    status: DaemonStatus,
+    timing: rtrb::Consumer<crate::stats::CycleTiming>,
+    telemetry: rtrb::Consumer<chiron_ipc_types::Telemetry>,
+    signals: Signals,
+    joint_names: JointNames,
+    rt_stall_ns: u64,
+    seen: Seen,
+}
+
+impl Supervisor {
+    /// Runs the duties every `period` until a stop signal (`None`) or a fatal RT-thread fault
+    /// (its description).
+    fn run_until_stopped(
+        &mut self,
+        rt_thread: &std::thread::JoinHandle<()>,
+        period: Duration,
+    ) -> Option<String> {
+        loop {
+            if self.signals.term.load(Ordering::Relaxed) {
+                self.shared.stop.store(true, Ordering::Relaxed);
+                return None;
+            }
+            let now = monotonic_ns();
+            if let Some(e) = self.rt_thread_fault(rt_thread, now) {
+                self.enter_fault(&e, now);
+                return Some(e);
+            }
+            self.drain_rings();
+            self.control.poll(&self.shared, &self.hist);
+            let cycles = self.shared.cycles.load(Ordering::Relaxed);
+            let state = self.shared.loop_state();
+            let epoch = self.shared.hal_epoch.load(Ordering::Relaxed);
+            self.notify_ready_and_watchdog(cycles, now);
+            self.log_new_epoch(epoch);
+            self.log_hal_lost();
+            self.log_joint_mismatch();
+            self.log_hold_cause();
+            if state != self.seen.last_state {
+                let _ = self.notifier.notify(&format!("STATUS={}", state.as_str()));
+                self.seen.last_state = state;
+            }
+            if self.signals.usr1.swap(false, Ordering::Relaxed) {
+                tracing::info!("timing histograms:\n{}", self.hist.dump());
+            }
+            if now - self.seen.last_status >= 100_000_000 {
+                self.seen.last_status = now;
+                self.publish_status(now);
+            }
+            std::thread::sleep(period);
+        }
+    }
+
+    /// The RT thread is watched: ended (a panic) or silent past `safety.rt_stall_s` is fatal.
+    /// A gap in this thread's own iterations (the whole process was stopped) defers the check.
+    fn rt_thread_fault(
+        &mut self,
+        rt_thread: &std::thread::JoinHandle<()>,
+        now: u64,
+    ) -> Option<String> {
+        let own_gap = now.saturating_sub(self.seen.last_iteration);
+        self.seen.last_iteration = now;
+        let heartbeat_age = now.saturating_sub(self.shared.heartbeat_ns.load(Ordering::Relaxed));
         if rt_thread.is_finished() {
-            rt_error = Some("the RT thread ended (panicked)".to_string());
-        } else if own_gap < rt_stall_ns / 4 && heartbeat_age > rt_stall_ns {
-            rt_error = Some(format!(
+            Some("the RT thread ended (panicked)".to_string())
+        } else if own_gap < self.rt_stall_ns / 4 && heartbeat_age > self.rt_stall_ns {
+            Some(format!(
                 "the RT thread stopped cycling ({:.0} ms without a heartbeat)",
                 heartbeat_age as f64 * 1e-6
-            ));
+            ))
+        } else {
+            None
         }
-        if let Some(e) = &rt_error {
-            shared.rt_dead.store(true, Ordering::Relaxed);
-            shared.set_loop_state(LoopState::Fault);
-            tracing::error!(
-                "{e}: fault; no more WATCHDOG=1, exiting non-zero (the HAL holds the robot)"
-            );
-            let _ = notifier.notify(&format!("STATUS=fault: {e}"));
-            fill_status(&mut status, &shared, &hist, now);
-            if let Ok(sample) = nrt_ports.status.loan_uninit() {
-                let _ = sample.write_payload(status).send();
-            }
-            break;
+    }
+
+    /// The fatal fault `e`: the loop state and status say so, systemd is told, and no more
+    /// `WATCHDOG=1` is sent.
+    fn enter_fault(&mut self, e: &str, now: u64) {
+        self.shared.rt_dead.store(true, Ordering::Relaxed);
+        self.shared.set_loop_state(LoopState::Fault);
+        tracing::error!(
+            "{e}: fault; no more WATCHDOG=1, exiting non-zero (the HAL holds the robot)"
+        );
+        let _ = self.notifier.notify(&format!("STATUS=fault: {e}"));
+        self.publish_status(now);
+    }
+
+    /// Timing samples into the histograms; telemetry onto its service.
+    fn drain_rings(&mut self) {
+        while let Ok(t) = self.timing.pop() {
+            self.hist.record(&t);
         }
-        while let Ok(t) = consumer.pop() {
-            hist.record(&t);
-        }
-        while let Ok(t) = telemetry_rx.pop() {
-            if let Ok(sample) = nrt_ports.telemetry.loan_uninit() {
+        while let Ok(t) = self.telemetry.pop() {
+            if let Ok(sample) = self.nrt_ports.telemetry.loan_uninit() {
                 let _ = sample.write_payload(t).send();
             }
         }
-        control.poll(&shared, &hist);
-        let cycles = shared.cycles.load(Ordering::Relaxed);
-        let state = shared.loop_state();
-        let epoch = shared.hal_epoch.load(Ordering::Relaxed);
+    }
 
-        if !ready_sent && cycles > 0 {
-            ready_sent = true;
-            let _ = notifier.notify("READY=1\nSTATUS=running");
+    /// `READY=1` after the first answered cycle; `WATCHDOG=1` at half systemd's interval
+    /// while the RT heartbeat is younger than 0.5 s.
+    fn notify_ready_and_watchdog(&mut self, cycles: u64, now: u64) {
+        if !self.seen.ready_sent && cycles > 0 {
+            self.seen.ready_sent = true;
+            let _ = self.notifier.notify("READY=1\nSTATUS=running");
             tracing::info!("first cycle answered; READY");
         }
-        let healthy = now.saturating_sub(shared.heartbeat_ns.load(Ordering::Relaxed)) < 500_000_000;
-        if let Some(every) = watchdog_every
+        let healthy =
+            now.saturating_sub(self.shared.heartbeat_ns.load(Ordering::Relaxed)) < 500_000_000;
+        if let Some(every) = self.watchdog_every
             && healthy
-            && now - last_watchdog >= every.as_nanos() as u64
+            && now - self.seen.last_watchdog >= every.as_nanos() as u64
         {
-            let _ = notifier.notify("WATCHDOG=1");
-            last_watchdog = now;
+            let _ = self.notifier.notify("WATCHDOG=1");
+            self.seen.last_watchdog = now;
         }
-        if epoch != last_epoch && epoch != 0 {
+    }
+
+    /// Logs a new HAL epoch (the plugins were re-initialised).
+    fn log_new_epoch(&mut self, epoch: u64) {
+        if epoch != self.seen.last_epoch && epoch != 0 {
             tracing::info!(
                 hal_epoch = format!("{epoch:016x}"),
                 "new HAL epoch: plugins re-initialised"
             );
-            last_epoch = epoch;
+            self.seen.last_epoch = epoch;
         }
-        let lost = shared.hal_lost_events.load(Ordering::Relaxed);
-        if lost != last_lost {
-            let silence = shared.last_hal_silence_ns.load(Ordering::Relaxed) as f64 * 1e-6;
+    }
+
+    /// Logs a HAL-lost declaration with the silence that caused it.
+    fn log_hal_lost(&mut self) {
+        let lost = self.shared.hal_lost_events.load(Ordering::Relaxed);
+        if lost != self.seen.last_lost {
+            let silence = self.shared.last_hal_silence_ns.load(Ordering::Relaxed) as f64 * 1e-6;
             tracing::warn!(
                 silence_ms = format!("{silence:.2}"),
                 "HAL lost: plugins stopped, waiting for a HAL"
             );
-            last_lost = lost;
+            self.seen.last_lost = lost;
         }
-        let map_error = shared.map_error.load(Ordering::Relaxed);
-        if let Some(error) = (map_error != last_map_error)
+    }
+
+    /// Logs a new joint-map error, naming the joint (the HAL's from its joint list, or the
+    /// model's).
+    fn log_joint_mismatch(&mut self) {
+        let map_error = self.shared.map_error.load(Ordering::Relaxed);
+        if let Some(error) = (map_error != self.seen.last_map_error)
             .then(|| MapError::from_code(map_error))
             .flatten()
         {
             let mut list = None;
-            while let Ok(Some(sample)) = nrt_ports.joints.receive() {
+            while let Ok(Some(sample)) = self.nrt_ports.joints.receive() {
                 list = Some(*sample.payload());
             }
-            let what = if let MapError::UnknownHalJoint(idx) = error {
-                let name = list
-                    .as_ref()
-                    .and_then(|l| l.joints().get(idx).map(|j| j.name().to_string()))
-                    .unwrap_or_else(|| format!("#{idx}"));
-                format!(
-                    "the HAL publishes joint '{name}', which the model ({robot_origin}) does not have"
-                )
-            } else {
-                let idx = match error {
-                    MapError::MissingJoint(idx) | MapError::UnknownHalJoint(idx) => idx,
-                };
-                let name = model_joint_names
-                    .get(idx)
-                    .cloned()
-                    .unwrap_or_else(|| format!("#{idx}"));
-                format!(
-                    "the model ({robot_origin}) has joint '{name}', which the HAL does not publish"
-                )
-            };
+            let what = describe_mismatch(error, list.as_ref(), &self.joint_names);
             tracing::error!(
                 "joint mismatch: {what}; answering with safe commands until a matching HAL appears"
             );
         }
-        last_map_error = map_error;
-        let cause = shared.hold_cause.load(Ordering::Relaxed);
-        if cause != last_cause {
+        self.seen.last_map_error = map_error;
+    }
+
+    /// Logs entering a fault hold (with the joint, for a joint cause) and leaving it.
+    fn log_hold_cause(&mut self) {
+        let cause = self.shared.hold_cause.load(Ordering::Relaxed);
+        if cause != self.seen.last_cause {
             let c = HoldCause::from_u32(cause);
             if c.is_fault() {
-                let joint = shared.hold_joint.load(Ordering::Relaxed) as usize;
+                let joint = self.shared.hold_joint.load(Ordering::Relaxed) as usize;
                 let joint = if c == HoldCause::JointFault || c == HoldCause::JointStale {
                     format!(" (HAL joint #{joint})")
                 } else {
@@ -412,59 +627,80 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
                     "daemon hold: {}{joint}; every plugin stopped, the robot held at its posture until `chironctl start` or `chironctl reset`",
                     c.as_str()
                 );
-            } else if HoldCause::from_u32(last_cause).is_fault() {
+            } else if HoldCause::from_u32(self.seen.last_cause).is_fault() {
                 tracing::info!("daemon hold left ({})", c.as_str());
             }
-            last_cause = cause;
+            self.seen.last_cause = cause;
         }
-        if state != last_state {
-            let _ = notifier.notify(&format!("STATUS={}", state.as_str()));
-            last_state = state;
-        }
-        if usr1.swap(false, Ordering::Relaxed) {
-            tracing::info!("timing histograms:\n{}", hist.dump());
-        }
-        if now - last_status >= 100_000_000 {
-            last_status = now;
-            fill_status(&mut status, &shared, &hist, now);
-            if let Ok(sample) = nrt_ports.status.loan_uninit() {
-                let _ = sample.write_payload(status).send();
-            }
-        }
-        std::thread::sleep(nrt_period);
     }
 
-    if let Some(e) = rt_error {
-        // Not joined: a stalled thread would never return. The process exit ends it.
-        anyhow::bail!("{e}");
+    /// Publishes the daemon status as of `now`.
+    fn publish_status(&mut self, now: u64) {
+        fill_status(&mut self.status, &self.shared, &self.hist, now);
+        if let Ok(sample) = self.nrt_ports.status.loan_uninit() {
+            let _ = sample.write_payload(self.status).send();
+        }
     }
-    let _ = notifier.notify("STOPPING=1");
-    let _ = rt_thread.join();
-    while let Ok(t) = consumer.pop() {
-        hist.record(&t);
+
+    /// After a stop signal: tells systemd, joins the RT thread, publishes the last status and
+    /// returns the run's summary.
+    fn finish(
+        mut self,
+        commander_id: u64,
+        rt_thread: std::thread::JoinHandle<()>,
+    ) -> DaemonSummary {
+        let _ = self.notifier.notify("STOPPING=1");
+        let _ = rt_thread.join();
+        while let Ok(t) = self.timing.pop() {
+            self.hist.record(&t);
+        }
+        self.publish_status(monotonic_ns());
+        let shared = &self.shared;
+        let [w, c, s] = self.hist.summary();
+        let summary = DaemonSummary {
+            commander_id,
+            cycles: shared.cycles.load(Ordering::Relaxed),
+            deadline_misses: shared.deadline_misses.load(Ordering::Relaxed),
+            skipped_states: shared.skipped_states.load(Ordering::Relaxed),
+            rejected_states: shared.rejected_states.load(Ordering::Relaxed),
+            hal_lost_events: shared.hal_lost_events.load(Ordering::Relaxed),
+            hal_epochs_seen: shared.hal_epochs_seen.load(Ordering::Relaxed),
+            histograms_json: format!(
+                "{{\"wake\":{},\"compute\":{},\"state_to_command\":{}}}",
+                w.to_json(),
+                c.to_json(),
+                s.to_json()
+            ),
+        };
+        tracing::info!("timing histograms:\n{}", self.hist.dump());
+        summary
     }
-    fill_status(&mut status, &shared, &hist, monotonic_ns());
-    if let Ok(sample) = nrt_ports.status.loan_uninit() {
-        let _ = sample.write_payload(status).send();
+}
+
+/// A joint-map error in words: the HAL joint the model lacks (named from the HAL's joint
+/// list when it has arrived), or the model joint the HAL does not publish.
+fn describe_mismatch(
+    error: MapError,
+    list: Option<&chiron_ipc_types::JointList>,
+    names: &JointNames,
+) -> String {
+    let origin = &names.origin;
+    match error {
+        MapError::UnknownHalJoint(idx) => {
+            let name = list
+                .and_then(|l| l.joints().get(idx).map(|j| j.name().to_string()))
+                .unwrap_or_else(|| format!("#{idx}"));
+            format!("the HAL publishes joint '{name}', which the model ({origin}) does not have")
+        }
+        MapError::MissingJoint(idx) => {
+            let name = names
+                .model
+                .get(idx)
+                .cloned()
+                .unwrap_or_else(|| format!("#{idx}"));
+            format!("the model ({origin}) has joint '{name}', which the HAL does not publish")
+        }
     }
-    let [w, c, s] = hist.summary();
-    let summary = DaemonSummary {
-        commander_id,
-        cycles: shared.cycles.load(Ordering::Relaxed),
-        deadline_misses: shared.deadline_misses.load(Ordering::Relaxed),
-        skipped_states: shared.skipped_states.load(Ordering::Relaxed),
-        rejected_states: shared.rejected_states.load(Ordering::Relaxed),
-        hal_lost_events: shared.hal_lost_events.load(Ordering::Relaxed),
-        hal_epochs_seen: shared.hal_epochs_seen.load(Ordering::Relaxed),
-        histograms_json: format!(
-            "{{\"wake\":{},\"compute\":{},\"state_to_command\":{}}}",
-            w.to_json(),
-            c.to_json(),
-            s.to_json()
-        ),
-    };
-    tracing::info!("timing histograms:\n{}", hist.dump());
-    Ok(summary)
 }
 
 fn fill_status(status: &mut DaemonStatus, shared: &Shared, hist: &TimingHistograms, now: u64) {
