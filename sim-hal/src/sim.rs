@@ -107,320 +107,34 @@ impl Simulation {
     /// and places it at its homing posture (from the robot YAML's `q_init`, else all zeros)
     /// with the lowest wheel `spawn_clearance` above the ground.
     pub fn new(cfg: &SimConfig, scenario: &Scenario, seed: u64) -> Result<Self, SimError> {
-        let urdf = &cfg.urdf;
-        if !urdf.is_file() {
-            return Err(SimError::Config(format!(
-                "robot URDF {} does not exist",
-                urdf.display()
-            )));
-        }
-        if cfg.wheel_joints.len() != MAX_LEGS {
-            return Err(SimError::Config(format!(
-                "wheel_joints must name {MAX_LEGS} wheel joints (leg order 1..4), got {:?}",
-                cfg.wheel_joints
-            )));
-        }
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        if !(positive(cfg.timestep_s) && positive(cfg.wheel_radius) && positive(cfg.wheel_width)) {
-            return Err(SimError::Config(
-                "timestep_s, wheel_radius and wheel_width must be positive".into(),
-            ));
-        }
-        let robot_yaml = match &cfg.robot_yaml {
-            Some(p) if p.is_file() => RobotYaml::from_file(p)?,
-            Some(p) => {
-                return Err(SimError::Config(format!(
-                    "robot YAML {} does not exist",
-                    p.display()
-                )));
-            }
-            None => RobotYaml::default(),
-        };
-
-        let mut spec = MjSpec::from_xml(urdf)
-            .map_err(|e| SimError::Model(format!("{}: {e}", urdf.display())))?;
-        spec.compiler_mut().set_fusestatic(false);
-        spec.compiler_mut().set_balanceinertia(true);
-        strip_meshes(&mut spec)?;
-
-        // A first compile tells joint → body and axes, to find wheels and check names.
-        let probe = spec
-            .compile()
-            .map_err(|e| SimError::Model(format!("{}: {e}", urdf.display())))?;
-        let mut wheel_axes = Vec::new();
-        let mut wheel_body_names = Vec::new();
-        for name in &cfg.wheel_joints {
-            let Some(j) = probe.name_to_id(MjtObjBase::mjOBJ_JOINT, name) else {
-                return Err(SimError::Config(format!(
-                    "wheel joint '{name}' (from config wheel_joints) is not a joint of {}",
-                    urdf.display()
-                )));
-            };
-            let b = probe.jnt_bodyid()[j] as usize;
-            wheel_axes.push(probe.jnt_axis()[j]);
-            wheel_body_names.push(
-                probe
-                    .id_to_name(MjtObjBase::mjOBJ_BODY, b)
-                    .unwrap_or("")
-                    .to_string(),
-            );
-        }
-        if probe
-            .name_to_id(MjtObjBase::mjOBJ_BODY, &cfg.imu_link)
-            .is_none()
-        {
-            return Err(SimError::Config(format!(
-                "IMU link '{}' is not a link of {}",
-                cfg.imu_link,
-                urdf.display()
-            )));
-        }
-        let free_joints = probe
-            .jnt_type()
-            .iter()
-            .filter(|t| **t == MjtJoint::mjJNT_FREE)
-            .count();
-        if free_joints != 1 {
-            return Err(SimError::Config(format!(
-                "{} must have exactly one floating joint to the world (found {free_joints})",
-                urdf.display()
-            )));
-        }
-        let base_name = probe
-            .jnt_type()
-            .iter()
-            .position(|t| *t == MjtJoint::mjJNT_FREE)
-            .and_then(|j| probe.id_to_name(MjtObjBase::mjOBJ_BODY, probe.jnt_bodyid()[j] as usize))
-            .unwrap_or("")
-            .to_string();
-        drop(probe);
-
-        // Robot geoms: collide with terrain only.
-        for g in spec.geom_iter_mut() {
-            g.set_contype(ROBOT_CONTYPE);
-            g.set_conaffinity(ROBOT_CONAFFINITY);
-            g.set_condim(3);
-        }
-        // Wheels: one cylinder of the configured radius along the joint axis.
-        for (body_name, axis) in wheel_body_names.iter().zip(&wheel_axes) {
-            let body = spec
-                .body_mut(body_name)
-                .ok_or_else(|| SimError::Model(format!("wheel body {body_name} vanished")))?;
-            while let Some(g) = body.geom_iter_mut(false).next() {
-                unsafe { g.delete() }.map_err(|e| edit_err("deleting a wheel geom", e))?;
-            }
-            let h = cfg.wheel_width / 2.0;
-            body.add_geom()
-                .with_type(MjtGeomBase::mjGEOM_CYLINDER)
-                .with_size([cfg.wheel_radius, 0.0, 0.0])
-                .with_fromto([
-                    -h * axis[0],
-                    -h * axis[1],
-                    -h * axis[2],
-                    h * axis[0],
-                    h * axis[1],
-                    h * axis[2],
-                ])
-                .with_friction([cfg.ground_friction, 0.005, 0.0001])
-                .with_contype(ROBOT_CONTYPE)
-                .with_conaffinity(ROBOT_CONAFFINITY)
-                .with_condim(3)
-                .set_name(&format!("chiron_wheel_{body_name}"))
-                .map_err(|e| edit_err("naming a wheel geom", e))?;
-        }
-        for bb in &cfg.body_boxes {
-            let body = spec.body_mut(&bb.link).ok_or_else(|| {
-                SimError::Config(format!(
-                    "body_boxes: link '{}' is not a link of {}",
-                    bb.link,
-                    urdf.display()
-                ))
-            })?;
-            body.add_geom()
-                .with_type(MjtGeomBase::mjGEOM_BOX)
-                .with_size(bb.half_size)
-                .with_pos(bb.pos)
-                .with_contype(ROBOT_CONTYPE)
-                .with_conaffinity(ROBOT_CONAFFINITY)
-                .with_condim(3);
-        }
-        // IMU: site + accelerometer, gyro, orientation.
-        {
-            let body = spec
-                .body_mut(&cfg.imu_link)
-                .ok_or_else(|| SimError::Model("IMU link vanished".into()))?;
-            body.add_site()
-                .set_name(IMU_SITE)
-                .map_err(|e| edit_err("naming the IMU site", e))?;
-        }
-        for (ty, name) in [
-            (MjtSensor::mjSENS_ACCELEROMETER, "chiron_imu_acc"),
-            (MjtSensor::mjSENS_GYRO, "chiron_imu_gyro"),
-            (MjtSensor::mjSENS_FRAMEQUAT, "chiron_imu_quat"),
-        ] {
-            let s = spec
-                .add_sensor()
-                .with_type(ty)
-                .with_objtype(MjtObjBase::mjOBJ_SITE)
-                .with_objname(IMU_SITE);
-            s.set_name(name)
-                .map_err(|e| edit_err("naming a sensor", e))?;
-        }
-        // Joint damping / friction / armature (the drives' mechanics).
-        for j in spec.joint_iter_mut() {
-            if j.type_() == MjtJoint::mjJNT_FREE {
-                continue;
-            }
-            j.damping_mut()[0] = cfg.joint_damping;
-            j.set_frictionloss(cfg.joint_friction);
-            j.set_armature(cfg.joint_armature);
-        }
-
-        // Fixed base (§4.1, Fig. 4.1a): a weld of the base to the world, so the base does not
-        // accelerate within a step. Resetting the free joint after each step alone would let
-        // the whole robot free-fall during the step: the legs would feel no gravity relative to
-        // the base and a gravity-compensating controller would lift them. The weld's pose is set
-        // once the spawn pose is known (`lock_base`).
+        let robot_yaml = check_config(cfg)?;
+        let mut spec = load_spec(&cfg.urdf)?;
+        let probe = probe_robot(&mut spec, cfg)?;
+        set_robot_collisions(&mut spec);
+        add_wheel_cylinders(&mut spec, cfg, &probe)?;
+        add_body_boxes(&mut spec, cfg)?;
+        add_imu(&mut spec, cfg)?;
+        set_joint_mechanics(&mut spec, cfg);
         if scenario.fixed_base {
-            if base_name.is_empty() {
-                return Err(SimError::Model("the floating base body has no name".into()));
-            }
-            let eq = spec
-                .add_equality()
-                .with_type(MjtEq::mjEQ_WELD)
-                .with_objtype(MjtObjBase::mjOBJ_BODY);
-            eq.set_name1(&base_name);
-            eq.set_name(FIXED_BASE_WELD)
-                .map_err(|e| edit_err("naming the fixed-base weld", e))?;
+            add_fixed_base_weld(&mut spec, &probe.base_name)?;
         }
-
-        // Terrain.
         let mut block_specs = Vec::new();
         add_terrain(&mut spec, &scenario.terrain, seed, cfg, &mut block_specs)?;
-
-        // Physics options like the lab's sim_opt.xml.
-        {
-            let opt = spec.option_mut();
-            opt.timestep = cfg.timestep_s;
-            opt.impratio = cfg.impratio;
-            opt.cone = MjtCone::mjCONE_ELLIPTIC as i32;
-        }
-
-        let model = spec
-            .compile()
-            .map_err(|e| SimError::Model(format!("{}: {e}", urdf.display())))?;
-        let model = Box::new(model);
-
-        // Index joints.
-        let mut joints = Vec::new();
-        let mut infos = Vec::new();
-        let mut homing = Vec::new();
-        let mut base_body = 0;
-        let njnt = model.ffi().njnt as usize;
-        for j in 0..njnt {
-            let ty = model.jnt_type()[j];
-            if ty == MjtJoint::mjJNT_FREE {
-                base_body = model.jnt_bodyid()[j] as usize;
-                continue;
-            }
-            if ty != MjtJoint::mjJNT_HINGE && ty != MjtJoint::mjJNT_SLIDE {
-                continue;
-            }
-            let name = model
-                .id_to_name(MjtObjBase::mjOBJ_JOINT, j)
-                .unwrap_or("")
-                .to_string();
-            let effort_max = if model.jnt_actfrclimited()[j] {
-                let r = model.jnt_actfrcrange()[j];
-                r[1].abs().max(r[0].abs())
-            } else {
-                cfg.default_effort_max
-            };
-            let (lo, hi) = if model.jnt_limited()[j] {
-                let r = model.jnt_range()[j];
-                (r[0], r[1])
-            } else {
-                (f64::NEG_INFINITY, f64::INFINITY)
-            };
-            let info =
-                JointInfo::new(&name, lo, hi, f64::INFINITY, effort_max).ok_or_else(|| {
-                    SimError::Config(format!(
-                        "joint name '{name}' is longer than the message allows"
-                    ))
-                })?;
-            let q0 = robot_yaml.q_init.get(&name).copied().unwrap_or(0.0);
-            let (kp, kd) = robot_yaml.gains(&name).unwrap_or((0.0, 0.0));
-            homing.push(JointSetpoint {
-                mode: chiron_ipc_types::JointMode::Impedance as u32,
-                q_ref: q0,
-                kp,
-                kd,
-                ..JointSetpoint::OFF
-            });
-            joints.push(SimJoint {
-                qadr: model.jnt_qposadr()[j] as usize,
-                dadr: model.jnt_dofadr()[j] as usize,
-                effort_max,
-            });
-            infos.push(info);
-        }
-        // Effort and velocity limits as the other HALs read them (urdf-rs); MuJoCo's own values
-        // stay where urdf-rs cannot read the file or lacks the joint.
-        if let Ok(urdf_joints) = chiron_hal::robot::joints_from_urdf_file(urdf) {
-            for (info, sj) in infos.iter_mut().zip(joints.iter_mut()) {
-                if let Some(u) = urdf_joints.iter().find(|u| u.name() == info.name()) {
-                    info.velocity_max = u.velocity_max;
-                    if u.effort_max > 0.0 && u.effort_max.is_finite() {
-                        info.effort_max = u.effort_max;
-                        sj.effort_max = u.effort_max;
-                    }
-                }
-            }
-        }
-        if joints.len() > MAX_JOINTS {
-            return Err(SimError::Config(format!(
-                "{} has {} actuated joints; the messages carry at most {MAX_JOINTS}",
-                urdf.display(),
-                joints.len()
-            )));
-        }
-        let mut wheel_bodies = [0usize; MAX_LEGS];
-        for (i, name) in wheel_body_names.iter().enumerate() {
-            wheel_bodies[i] = model
-                .name_to_id(MjtObjBase::mjOBJ_BODY, name)
-                .ok_or_else(|| {
-                    SimError::Model(format!("wheel body {name} missing after compile"))
-                })?;
-        }
-        let sensor = |n: &str| -> Result<usize, SimError> {
-            let id = model
-                .name_to_id(MjtObjBase::mjOBJ_SENSOR, n)
-                .ok_or_else(|| SimError::Model(format!("sensor {n} missing")))?;
-            Ok(model.sensor_adr()[id] as usize)
-        };
-        let (sensor_acc, sensor_gyro, sensor_quat) = (
-            sensor("chiron_imu_acc")?,
-            sensor("chiron_imu_gyro")?,
-            sensor("chiron_imu_quat")?,
+        set_physics_options(&mut spec, cfg);
+        let model = Box::new(
+            spec.compile()
+                .map_err(|e| SimError::Model(format!("{}: {e}", cfg.urdf.display())))?,
         );
+        let IndexedJoints {
+            joints,
+            infos,
+            homing,
+            base_body,
+        } = index_joints(&model, cfg, &robot_yaml)?;
+        let wheel_bodies = wheel_bodies(&model, &probe.wheel_body_names)?;
+        let [sensor_acc, sensor_gyro, sensor_quat] = imu_sensor_addresses(&model)?;
         let robot_mass = model.body_subtreemass()[base_body];
-
-        let mut blocks = Vec::new();
-        for (i, (name, half_height)) in block_specs.iter().enumerate() {
-            let b = model
-                .name_to_id(MjtObjBase::mjOBJ_BODY, name)
-                .ok_or_else(|| SimError::Model(format!("block {name} missing")))?;
-            let phase = match &scenario.terrain {
-                Terrain::MovingBlocks { phase, .. } => phase[i],
-                _ => 0.0,
-            };
-            blocks.push(MovingBlock {
-                mocap: model.body_mocapid()[b] as usize,
-                xy: [0.0, 0.0],
-                half_height: *half_height,
-                phase,
-            });
-        }
+        let blocks = moving_blocks(&model, &block_specs, &scenario.terrain)?;
         let block_params = match scenario.terrain {
             Terrain::MovingBlocks {
                 amplitude,
@@ -441,7 +155,7 @@ impl Simulation {
             efforts: vec![0.0; n],
             base_body,
             wheel_bodies,
-            wheel_axes: std::array::from_fn(|i| wheel_axes[i]),
+            wheel_axes: std::array::from_fn(|i| probe.wheel_axes[i]),
             step: match scenario.terrain {
                 Terrain::Step { axis, height } => Some((axis, height)),
                 _ => None,
@@ -459,20 +173,25 @@ impl Simulation {
         };
         sim.place_at_homing(cfg);
         if scenario.fixed_base {
-            if !(scenario.lift_height.is_finite() && scenario.lift_height >= 0.0) {
-                return Err(SimError::Config(format!(
-                    "lift_height must be >= 0 m, got {}",
-                    scenario.lift_height
-                )));
-            }
-            let qfree = sim.base_qpos_adr();
-            sim.data.qpos_mut()[qfree + 2] += scenario.lift_height;
-            let mut pose = [0.0; 7];
-            pose.copy_from_slice(&sim.data.qpos()[qfree..qfree + 7]);
-            sim.lock_base(&pose)?;
-            sim.data.forward();
+            sim.lift_and_lock_base(scenario.lift_height)?;
         }
         Ok(sim)
+    }
+
+    /// Fixed base: lifts the base `lift_height` m (≥ 0) above its spawn pose and welds it there.
+    fn lift_and_lock_base(&mut self, lift_height: f64) -> Result<(), SimError> {
+        if !(lift_height.is_finite() && lift_height >= 0.0) {
+            return Err(SimError::Config(format!(
+                "lift_height must be >= 0 m, got {lift_height}"
+            )));
+        }
+        let qfree = self.base_qpos_adr();
+        self.data.qpos_mut()[qfree + 2] += lift_height;
+        let mut pose = [0.0; 7];
+        pose.copy_from_slice(&self.data.qpos()[qfree..qfree + 7]);
+        self.lock_base(&pose)?;
+        self.data.forward();
+        Ok(())
     }
 
     /// Sets the fixed-base weld to hold the base at `pose` (free-joint qpos: position m, then
@@ -777,6 +496,397 @@ impl Simulation {
     pub fn qpos_qvel(&self) -> (Vec<f64>, Vec<f64>) {
         (self.data.qpos().to_vec(), self.data.qvel().to_vec())
     }
+}
+
+/// Checks the configuration values [`Simulation::new`] needs (URDF present, four wheel joints,
+/// positive time step and wheel size) and reads the robot YAML (defaults without one).
+fn check_config(cfg: &SimConfig) -> Result<RobotYaml, SimError> {
+    let urdf = &cfg.urdf;
+    if !urdf.is_file() {
+        return Err(SimError::Config(format!(
+            "robot URDF {} does not exist",
+            urdf.display()
+        )));
+    }
+    if cfg.wheel_joints.len() != MAX_LEGS {
+        return Err(SimError::Config(format!(
+            "wheel_joints must name {MAX_LEGS} wheel joints (leg order 1..4), got {:?}",
+            cfg.wheel_joints
+        )));
+    }
+    let positive = |v: f64| v.is_finite() && v > 0.0;
+    if !(positive(cfg.timestep_s) && positive(cfg.wheel_radius) && positive(cfg.wheel_width)) {
+        return Err(SimError::Config(
+            "timestep_s, wheel_radius and wheel_width must be positive".into(),
+        ));
+    }
+    match &cfg.robot_yaml {
+        Some(p) if p.is_file() => RobotYaml::from_file(p),
+        Some(p) => Err(SimError::Config(format!(
+            "robot YAML {} does not exist",
+            p.display()
+        ))),
+        None => Ok(RobotYaml::default()),
+    }
+}
+
+/// The URDF as a MuJoCo spec: static bodies kept, inertias balanced, meshes removed.
+fn load_spec(urdf: &std::path::Path) -> Result<MjSpec, SimError> {
+    let mut spec =
+        MjSpec::from_xml(urdf).map_err(|e| SimError::Model(format!("{}: {e}", urdf.display())))?;
+    spec.compiler_mut().set_fusestatic(false);
+    spec.compiler_mut().set_balanceinertia(true);
+    strip_meshes(&mut spec)?;
+    Ok(spec)
+}
+
+/// What a first compile of the robot tells: the wheels' bodies and axes, and the name of the
+/// floating base body.
+struct RobotProbe {
+    /// Body of each wheel joint, leg order.
+    wheel_body_names: Vec<String>,
+    /// Each wheel joint's axis in its body's frame, leg order.
+    wheel_axes: Vec<[f64; 3]>,
+    /// The body of the one free joint ("" if it has no name).
+    base_name: String,
+}
+
+/// Compiles the spec once to find the wheels and the base, and checks the names the
+/// configuration gives (wheel joints, IMU link) and that there is exactly one floating joint.
+fn probe_robot(spec: &mut MjSpec, cfg: &SimConfig) -> Result<RobotProbe, SimError> {
+    let urdf = &cfg.urdf;
+    let probe = spec
+        .compile()
+        .map_err(|e| SimError::Model(format!("{}: {e}", urdf.display())))?;
+    let mut wheel_axes = Vec::new();
+    let mut wheel_body_names = Vec::new();
+    for name in &cfg.wheel_joints {
+        let Some(j) = probe.name_to_id(MjtObjBase::mjOBJ_JOINT, name) else {
+            return Err(SimError::Config(format!(
+                "wheel joint '{name}' (from config wheel_joints) is not a joint of {}",
+                urdf.display()
+            )));
+        };
+        let b = probe.jnt_bodyid()[j] as usize;
+        wheel_axes.push(probe.jnt_axis()[j]);
+        wheel_body_names.push(
+            probe
+                .id_to_name(MjtObjBase::mjOBJ_BODY, b)
+                .unwrap_or("")
+                .to_string(),
+        );
+    }
+    if probe
+        .name_to_id(MjtObjBase::mjOBJ_BODY, &cfg.imu_link)
+        .is_none()
+    {
+        return Err(SimError::Config(format!(
+            "IMU link '{}' is not a link of {}",
+            cfg.imu_link,
+            urdf.display()
+        )));
+    }
+    let free_joints = probe
+        .jnt_type()
+        .iter()
+        .filter(|t| **t == MjtJoint::mjJNT_FREE)
+        .count();
+    if free_joints != 1 {
+        return Err(SimError::Config(format!(
+            "{} must have exactly one floating joint to the world (found {free_joints})",
+            urdf.display()
+        )));
+    }
+    let base_name = probe
+        .jnt_type()
+        .iter()
+        .position(|t| *t == MjtJoint::mjJNT_FREE)
+        .and_then(|j| probe.id_to_name(MjtObjBase::mjOBJ_BODY, probe.jnt_bodyid()[j] as usize))
+        .unwrap_or("")
+        .to_string();
+    Ok(RobotProbe {
+        wheel_body_names,
+        wheel_axes,
+        base_name,
+    })
+}
+
+/// Robot geoms collide with the terrain only (no self-collision).
+fn set_robot_collisions(spec: &mut MjSpec) {
+    for g in spec.geom_iter_mut() {
+        g.set_contype(ROBOT_CONTYPE);
+        g.set_conaffinity(ROBOT_CONAFFINITY);
+        g.set_condim(3);
+    }
+}
+
+/// Replaces each wheel body's geoms by one cylinder of the configured radius and width along
+/// the wheel joint's axis.
+fn add_wheel_cylinders(
+    spec: &mut MjSpec,
+    cfg: &SimConfig,
+    probe: &RobotProbe,
+) -> Result<(), SimError> {
+    for (body_name, axis) in probe.wheel_body_names.iter().zip(&probe.wheel_axes) {
+        let body = spec
+            .body_mut(body_name)
+            .ok_or_else(|| SimError::Model(format!("wheel body {body_name} vanished")))?;
+        while let Some(g) = body.geom_iter_mut(false).next() {
+            unsafe { g.delete() }.map_err(|e| edit_err("deleting a wheel geom", e))?;
+        }
+        let h = cfg.wheel_width / 2.0;
+        body.add_geom()
+            .with_type(MjtGeomBase::mjGEOM_CYLINDER)
+            .with_size([cfg.wheel_radius, 0.0, 0.0])
+            .with_fromto([
+                -h * axis[0],
+                -h * axis[1],
+                -h * axis[2],
+                h * axis[0],
+                h * axis[1],
+                h * axis[2],
+            ])
+            .with_friction([cfg.ground_friction, 0.005, 0.0001])
+            .with_contype(ROBOT_CONTYPE)
+            .with_conaffinity(ROBOT_CONAFFINITY)
+            .with_condim(3)
+            .set_name(&format!("chiron_wheel_{body_name}"))
+            .map_err(|e| edit_err("naming a wheel geom", e))?;
+    }
+    Ok(())
+}
+
+/// The configuration's `body_boxes`: collision boxes added to links (e.g. the pelvis).
+fn add_body_boxes(spec: &mut MjSpec, cfg: &SimConfig) -> Result<(), SimError> {
+    for bb in &cfg.body_boxes {
+        let body = spec.body_mut(&bb.link).ok_or_else(|| {
+            SimError::Config(format!(
+                "body_boxes: link '{}' is not a link of {}",
+                bb.link,
+                cfg.urdf.display()
+            ))
+        })?;
+        body.add_geom()
+            .with_type(MjtGeomBase::mjGEOM_BOX)
+            .with_size(bb.half_size)
+            .with_pos(bb.pos)
+            .with_contype(ROBOT_CONTYPE)
+            .with_conaffinity(ROBOT_CONAFFINITY)
+            .with_condim(3);
+    }
+    Ok(())
+}
+
+/// The IMU: a site on the IMU link with an accelerometer, a gyro and an orientation sensor.
+fn add_imu(spec: &mut MjSpec, cfg: &SimConfig) -> Result<(), SimError> {
+    let body = spec
+        .body_mut(&cfg.imu_link)
+        .ok_or_else(|| SimError::Model("IMU link vanished".into()))?;
+    body.add_site()
+        .set_name(IMU_SITE)
+        .map_err(|e| edit_err("naming the IMU site", e))?;
+    for (ty, name) in [
+        (MjtSensor::mjSENS_ACCELEROMETER, "chiron_imu_acc"),
+        (MjtSensor::mjSENS_GYRO, "chiron_imu_gyro"),
+        (MjtSensor::mjSENS_FRAMEQUAT, "chiron_imu_quat"),
+    ] {
+        let s = spec
+            .add_sensor()
+            .with_type(ty)
+            .with_objtype(MjtObjBase::mjOBJ_SITE)
+            .with_objname(IMU_SITE);
+        s.set_name(name)
+            .map_err(|e| edit_err("naming a sensor", e))?;
+    }
+    Ok(())
+}
+
+/// Joint damping, friction and armature (the drives' mechanics) on every joint but the free
+/// one.
+fn set_joint_mechanics(spec: &mut MjSpec, cfg: &SimConfig) {
+    for j in spec.joint_iter_mut() {
+        if j.type_() == MjtJoint::mjJNT_FREE {
+            continue;
+        }
+        j.damping_mut()[0] = cfg.joint_damping;
+        j.set_frictionloss(cfg.joint_friction);
+        j.set_armature(cfg.joint_armature);
+    }
+}
+
+/// Fixed base (§4.1, Fig. 4.1a): a weld of the base to the world, so the base does not
+/// accelerate within a step. Resetting the free joint after each step alone would let the
+/// whole robot free-fall during the step: the legs would feel no gravity relative to the base
+/// and a gravity-compensating controller would lift them. The weld's pose is set once the
+/// spawn pose is known (`lock_base`).
+fn add_fixed_base_weld(spec: &mut MjSpec, base_name: &str) -> Result<(), SimError> {
+    if base_name.is_empty() {
+        return Err(SimError::Model("the floating base body has no name".into()));
+    }
+    let eq = spec
+        .add_equality()
+        .with_type(MjtEq::mjEQ_WELD)
+        .with_objtype(MjtObjBase::mjOBJ_BODY);
+    eq.set_name1(base_name);
+    eq.set_name(FIXED_BASE_WELD)
+        .map_err(|e| edit_err("naming the fixed-base weld", e))
+}
+
+/// Physics options like the lab's sim_opt.xml: time step, impedance ratio, elliptic cones.
+fn set_physics_options(spec: &mut MjSpec, cfg: &SimConfig) {
+    let opt = spec.option_mut();
+    opt.timestep = cfg.timestep_s;
+    opt.impratio = cfg.impratio;
+    opt.cone = MjtCone::mjCONE_ELLIPTIC as i32;
+}
+
+/// The actuated joints of the compiled model, in model order.
+struct IndexedJoints {
+    joints: Vec<SimJoint>,
+    infos: Vec<JointInfo>,
+    /// Homing set-point per joint (`q_init` and `motor_pd` of the robot YAML).
+    homing: Vec<JointSetpoint>,
+    /// The body of the free joint.
+    base_body: usize,
+}
+
+/// Indexes the hinge and slide joints of `model` (addresses, limits, homing set-points),
+/// takes the effort and velocity limits from the URDF as the other HALs read them, and checks
+/// that the messages can carry them all.
+fn index_joints(
+    model: &MjModel,
+    cfg: &SimConfig,
+    robot_yaml: &RobotYaml,
+) -> Result<IndexedJoints, SimError> {
+    let mut joints = Vec::new();
+    let mut infos = Vec::new();
+    let mut homing = Vec::new();
+    let mut base_body = 0;
+    let njnt = model.ffi().njnt as usize;
+    for j in 0..njnt {
+        let ty = model.jnt_type()[j];
+        if ty == MjtJoint::mjJNT_FREE {
+            base_body = model.jnt_bodyid()[j] as usize;
+            continue;
+        }
+        if ty != MjtJoint::mjJNT_HINGE && ty != MjtJoint::mjJNT_SLIDE {
+            continue;
+        }
+        let name = model
+            .id_to_name(MjtObjBase::mjOBJ_JOINT, j)
+            .unwrap_or("")
+            .to_string();
+        let effort_max = if model.jnt_actfrclimited()[j] {
+            let r = model.jnt_actfrcrange()[j];
+            r[1].abs().max(r[0].abs())
+        } else {
+            cfg.default_effort_max
+        };
+        let (lo, hi) = if model.jnt_limited()[j] {
+            let r = model.jnt_range()[j];
+            (r[0], r[1])
+        } else {
+            (f64::NEG_INFINITY, f64::INFINITY)
+        };
+        let info = JointInfo::new(&name, lo, hi, f64::INFINITY, effort_max).ok_or_else(|| {
+            SimError::Config(format!(
+                "joint name '{name}' is longer than the message allows"
+            ))
+        })?;
+        let q0 = robot_yaml.q_init.get(&name).copied().unwrap_or(0.0);
+        let (kp, kd) = robot_yaml.gains(&name).unwrap_or((0.0, 0.0));
+        homing.push(JointSetpoint {
+            mode: chiron_ipc_types::JointMode::Impedance as u32,
+            q_ref: q0,
+            kp,
+            kd,
+            ..JointSetpoint::OFF
+        });
+        joints.push(SimJoint {
+            qadr: model.jnt_qposadr()[j] as usize,
+            dadr: model.jnt_dofadr()[j] as usize,
+            effort_max,
+        });
+        infos.push(info);
+    }
+    // Effort and velocity limits as the other HALs read them (urdf-rs); MuJoCo's own values
+    // stay where urdf-rs cannot read the file or lacks the joint.
+    if let Ok(urdf_joints) = chiron_hal::robot::joints_from_urdf_file(&cfg.urdf) {
+        for (info, sj) in infos.iter_mut().zip(joints.iter_mut()) {
+            if let Some(u) = urdf_joints.iter().find(|u| u.name() == info.name()) {
+                info.velocity_max = u.velocity_max;
+                if u.effort_max > 0.0 && u.effort_max.is_finite() {
+                    info.effort_max = u.effort_max;
+                    sj.effort_max = u.effort_max;
+                }
+            }
+        }
+    }
+    if joints.len() > MAX_JOINTS {
+        return Err(SimError::Config(format!(
+            "{} has {} actuated joints; the messages carry at most {MAX_JOINTS}",
+            cfg.urdf.display(),
+            joints.len()
+        )));
+    }
+    Ok(IndexedJoints {
+        joints,
+        infos,
+        homing,
+        base_body,
+    })
+}
+
+/// The compiled model's wheel bodies, leg order.
+fn wheel_bodies(model: &MjModel, names: &[String]) -> Result<[usize; MAX_LEGS], SimError> {
+    let mut wheel_bodies = [0usize; MAX_LEGS];
+    for (i, name) in names.iter().enumerate() {
+        wheel_bodies[i] = model
+            .name_to_id(MjtObjBase::mjOBJ_BODY, name)
+            .ok_or_else(|| SimError::Model(format!("wheel body {name} missing after compile")))?;
+    }
+    Ok(wheel_bodies)
+}
+
+/// Sensor-data addresses of the IMU's accelerometer, gyro and orientation.
+fn imu_sensor_addresses(model: &MjModel) -> Result<[usize; 3], SimError> {
+    let sensor = |n: &str| -> Result<usize, SimError> {
+        let id = model
+            .name_to_id(MjtObjBase::mjOBJ_SENSOR, n)
+            .ok_or_else(|| SimError::Model(format!("sensor {n} missing")))?;
+        Ok(model.sensor_adr()[id] as usize)
+    };
+    Ok([
+        sensor("chiron_imu_acc")?,
+        sensor("chiron_imu_gyro")?,
+        sensor("chiron_imu_quat")?,
+    ])
+}
+
+/// The moving blocks of the `moving_blocks` terrain (eq. 4.1): their mocap bodies, half
+/// heights and phases (placed under the wheels by `place_at_homing`).
+fn moving_blocks(
+    model: &MjModel,
+    block_specs: &[(String, f64)],
+    terrain: &Terrain,
+) -> Result<Vec<MovingBlock>, SimError> {
+    let mut blocks = Vec::new();
+    for (i, (name, half_height)) in block_specs.iter().enumerate() {
+        let b = model
+            .name_to_id(MjtObjBase::mjOBJ_BODY, name)
+            .ok_or_else(|| SimError::Model(format!("block {name} missing")))?;
+        let phase = match terrain {
+            Terrain::MovingBlocks { phase, .. } => phase[i],
+            _ => 0.0,
+        };
+        blocks.push(MovingBlock {
+            mocap: model.body_mocapid()[b] as usize,
+            xy: [0.0, 0.0],
+            half_height: *half_height,
+            phase,
+        });
+    }
+    Ok(blocks)
 }
 
 /// Deletes every mesh geom and mesh asset (MuJoCo parses URDF meshes by name only).
