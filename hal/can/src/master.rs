@@ -21,13 +21,16 @@ use std::time::{Duration, Instant};
 
 use chiron_ipc_types::MAX_JOINTS;
 
-use crate::cia402::{CW_DISABLE_VOLTAGE, HostStateMachine, State, Target};
+use crate::cia402::{CW_DISABLE_VOLTAGE, HostStateMachine, State};
 use crate::codec::{self, Message, NmtCommand, NmtState, SdoResponse};
 use crate::frame::CanFrame;
 use crate::imu::{self, ImuReading, PARTS_ALL};
 use crate::mapping::{CanConfig, FaultResetPolicy, ResolvedImu, ResolvedJoint};
-use crate::sdo_config::{self, MAX_WRITES, SdoWrite, Watchdogs};
+use crate::sdo_config::Watchdogs;
 use crate::transport::{MAX_FRAMES_PER_DATAGRAM, Transport, TransportError};
+
+mod drive;
+use drive::{Cx, Drive, Supervision};
 
 /// Opens (and re-opens after a loss) the bus transport.
 pub type Connector = Box<dyn FnMut() -> Result<Box<dyn Transport>, TransportError> + Send>;
@@ -349,50 +352,6 @@ impl MasterSettings {
     }
 }
 
-struct Drive {
-    joint: ResolvedJoint,
-    host: HostStateMachine,
-    fb: DriveFeedback,
-    since: Instant,
-    got1: bool,
-    got2: bool,
-    expected: bool,
-    mode_display: i8,
-    last_heartbeat: Option<Instant>,
-    heartbeat_since_loss: bool,
-    writes: [SdoWrite; MAX_WRITES],
-    n_writes: usize,
-    step: usize,
-    verifying: bool,
-    sdo_sent: Option<Instant>,
-    sdo_tries: u32,
-    reset_on_enable: bool,
-    reset_issued: bool,
-}
-
-impl Drive {
-    fn set_phase(
-        &mut self,
-        phase: DrivePhase,
-        issue: DriveIssue,
-        now: Instant,
-        counters: &BusCounters,
-    ) {
-        if matches!(phase, DrivePhase::Faulted | DrivePhase::Lost)
-            && !matches!(self.fb.phase, DrivePhase::Faulted | DrivePhase::Lost)
-        {
-            counters.drive_fault_events.fetch_add(1, Ordering::Relaxed);
-        }
-        if phase == DrivePhase::Lost {
-            self.heartbeat_since_loss = false;
-        }
-        self.fb.phase = phase;
-        self.fb.issue = issue;
-        self.since = now;
-        self.reset_issued = false;
-    }
-}
-
 /// The bus thread's state. Built by [`spawn`]; public for the benchmark and tests that drive
 /// it cycle by cycle with [`Master::cycle`].
 pub struct Master {
@@ -453,35 +412,7 @@ impl Master {
             .enumerate()
             .map(|(i, j)| {
                 by_node[(j.node_id & 0x7F) as usize] = i as u8;
-                let mut writes = [SdoWrite {
-                    index: 0,
-                    sub: 0,
-                    value: 0,
-                    size: 1,
-                    read_back: false,
-                }; MAX_WRITES];
-                let n_writes =
-                    sdo_config::configuration(j.node_id, s.mode, &s.watchdogs, &mut writes);
-                Drive {
-                    joint: j.clone(),
-                    host: HostStateMachine::new(),
-                    fb: EMPTY_FEEDBACK,
-                    since: now,
-                    got1: false,
-                    got2: false,
-                    expected: false,
-                    mode_display: 0,
-                    last_heartbeat: None,
-                    heartbeat_since_loss: false,
-                    writes,
-                    n_writes,
-                    step: 0,
-                    verifying: false,
-                    sdo_sent: None,
-                    sdo_tries: 0,
-                    reset_on_enable: true,
-                    reset_issued: false,
-                }
+                Drive::new(j, &s, now)
             })
             .collect::<Vec<_>>();
         let fb = BusFeedback::new(drives.len());
@@ -910,25 +841,53 @@ impl Master {
         self.next_config_frame(i, now);
     }
 
-    /// Runs one bus cycle with `targets` (joint order): supervision, RxPDOs + SYNC, gathering
-    /// of TxPDOs until the deadline, phase updates; then the feedback is ready.
+    /// Runs one bus cycle with `targets` (joint order), in its phases: read what arrived
+    /// since the last cycle; supervise every drive (configuration, heartbeat and fault-reset
+    /// watchdogs) and queue the master's frames and the set-points (RxPDOs); send them with
+    /// SYNC; gather the TxPDOs until the deadline; walk every drive's CiA 402 state machine
+    /// on them; take the IMU reading. Then the feedback is ready.
     pub fn cycle(&mut self, targets: &BusTargets, reset_requests: u64) {
         let now = Instant::now();
         self.fb.cycle += 1;
         self.fb.targets_seq = targets.seq;
         self.counters.cycles.fetch_add(1, Ordering::Relaxed);
         self.ensure_connected(now);
-        // drain what arrived since the last cycle (heartbeats, EMCY, late PDOs, SDO answers)
+        self.read_pending();
+        let new_reset = reset_requests != self.reset_seen;
+        self.reset_seen = reset_requests;
+        self.batch.clear();
+        let connected = self.transport.is_some();
+        self.queue_master_frames(now, connected);
+        self.supervise_and_queue_set_points(targets, now, connected, new_reset);
+        if self.transport.is_none() {
+            self.publish_counters();
+            return;
+        }
+        let sync_at = self.send_with_sync();
+        self.gather_feedback(sync_at);
+        let now = Instant::now();
+        let drives_in = self.evaluate_drives(targets.seq, now);
+        let imu_in = self.take_imu_reading(targets.seq);
+        self.fb.all_in = drives_in && imu_in;
+        if !self.fb.all_in {
+            self.fb.sync_to_last_txpdo_ns = 0;
+        }
+        self.publish_counters();
+    }
+
+    /// Reads what arrived since the last cycle: heartbeats, EMCY, late PDOs, SDO answers.
+    fn read_pending(&mut self) {
         for _ in 0..256 {
             if !self.receive(Duration::ZERO, None) {
                 break;
             }
         }
-        let new_reset = reset_requests != self.reset_seen;
-        self.reset_seen = reset_requests;
-        self.batch.clear();
-        let connected = self.transport.is_some();
-        // the master's heartbeat, which every drive's 0x1016 consumer watches
+    }
+
+    /// Queues the master's own frames: its heartbeat (which every drive's 0x1016 consumer
+    /// watches) and, while the IMU node is silent, its NMT start (at connect and every 125
+    /// cycles).
+    fn queue_master_frames(&mut self, now: Instant, connected: bool) {
         if connected
             && !self.s.master_heartbeat.is_zero()
             && self
@@ -944,7 +903,6 @@ impl Master {
                 .encode(),
             );
         }
-        // the IMU node: started (NMT start) at connect and every 125 cycles while it is silent
         if connected
             && let Some(cfg) = &self.s.imu
             && !self.imu_live
@@ -958,140 +916,48 @@ impl Master {
                 .encode(),
             );
         }
-        let s = &self.s;
-        let (short_rpdo1, use_rpdo2) = (s.mode != 8, s.mode == 9);
-        let (missed_cycles_limit, gather_deadline) = (s.missed_cycles_limit, s.gather_deadline);
-        let (mode_code, mode_switch_timeout, state_transition_timeout) =
-            (s.mode, s.mode_switch_timeout, s.state_transition_timeout);
-        let (heartbeat_ms, heartbeat_timeout, lost_retry, sdo_timeout, sdo_retries) = (
-            s.watchdogs.heartbeat_ms,
-            s.heartbeat_timeout,
-            s.lost_retry,
-            s.sdo_timeout,
-            s.sdo_retries,
-        );
-        let (fault_reset, auto_reset_delay) = (s.fault_reset, s.auto_reset_delay);
+    }
+
+    /// Per drive, in joint order: its supervision ([`Drive::supervise`]: configuration
+    /// frames, watchdogs, fault resets), then its set-point frames
+    /// ([`Drive::queue_set_point`]).
+    fn supervise_and_queue_set_points(
+        &mut self,
+        targets: &BusTargets,
+        now: Instant,
+        connected: bool,
+        new_reset: bool,
+    ) {
         for i in 0..self.drives.len() {
-            let d = &mut self.drives[i];
-            d.expected = false;
-            let age = now.duration_since(d.since);
-            let hb_dead = heartbeat_ms > 0
-                && d.last_heartbeat
-                    .is_none_or(|t| now.duration_since(t) > heartbeat_timeout);
-            match d.fb.phase {
-                DrivePhase::Unconfigured if connected => self.start_configuring(i, now),
-                // a lost drive is tried again when it sends a heartbeat (boot-up included) or,
-                // unless its heartbeat was what stopped, every few retry intervals
-                DrivePhase::Lost
-                    if connected
-                        && age >= lost_retry
-                        && (d.heartbeat_since_loss
-                            || heartbeat_ms == 0
-                            || (d.fb.issue != DriveIssue::HeartbeatLost
-                                && age >= 4 * lost_retry)) =>
-                {
-                    self.start_configuring(i, now)
-                }
-                DrivePhase::Configuring => {
-                    if let Some(t) = d.sdo_sent
-                        && now.duration_since(t) > sdo_timeout
-                    {
-                        d.sdo_tries += 1;
-                        if d.sdo_tries > sdo_retries {
-                            d.set_phase(
-                                DrivePhase::Lost,
-                                DriveIssue::SdoTimeout,
-                                now,
-                                &self.counters,
-                            );
-                        } else {
-                            self.next_config_frame(i, now);
-                        }
-                    }
-                }
-                DrivePhase::Enabling | DrivePhase::Enabled | DrivePhase::Faulted if hb_dead => {
-                    d.set_phase(
-                        DrivePhase::Lost,
-                        DriveIssue::HeartbeatLost,
-                        now,
-                        &self.counters,
-                    );
-                }
-                DrivePhase::Faulted
-                    if new_reset
-                        || (fault_reset == FaultResetPolicy::Auto && age >= auto_reset_delay) =>
-                {
-                    if matches!(d.fb.state, Some(State::Fault | State::FaultReactionActive)) {
-                        if !d.host.fault_reset_pending() {
-                            d.host.request_fault_reset();
-                            d.reset_issued = true;
-                            d.since = now; // an automatic reset is retried only after another delay
-                        }
-                    } else {
-                        d.set_phase(DrivePhase::Enabling, DriveIssue::None, now, &self.counters);
-                    }
-                }
-                _ => {}
+            let cx = Cx {
+                s: &self.s,
+                counters: &self.counters,
+                now,
+            };
+            match self.drives[i].supervise(&cx, connected, new_reset) {
+                Supervision::Nothing => {}
+                Supervision::StartConfiguring => self.start_configuring(i, now),
+                Supervision::NextConfigFrame => self.next_config_frame(i, now),
             }
-            let d = &mut self.drives[i];
-            if matches!(
-                d.fb.phase,
-                DrivePhase::Enabling | DrivePhase::Enabled | DrivePhase::Faulted | DrivePhase::Lost
-            ) {
-                let (cw, tau) = match d.fb.phase {
-                    DrivePhase::Enabling => (d.host.controlword(d.fb.state, Target::Enabled), 0.0),
-                    DrivePhase::Enabled => (
-                        d.host.controlword(d.fb.state, Target::Enabled),
-                        targets.joints[i].tau,
-                    ),
-                    DrivePhase::Faulted => (d.host.controlword(d.fb.state, Target::Disabled), 0.0),
-                    _ => (CW_DISABLE_VOLTAGE, 0.0),
-                };
-                let t = &targets.joints[i];
-                let j = &d.joint;
-                let (q_ref, qd_ref) = if d.fb.phase == DrivePhase::Enabled {
-                    (t.q_ref, t.qd_ref)
-                } else {
-                    (d.fb.q, 0.0)
-                };
-                let mut rx1 = Message::RxPdo1 {
-                    node: j.node_id,
-                    controlword: cw,
-                    target_torque: j.units_from_torque(tau),
-                    target_position: j.counts_from_position(q_ref),
-                }
-                .encode();
-                if short_rpdo1 {
-                    // torque / velocity mode: controlword and torque only (4 bytes on the wire)
-                    rx1.len = 4;
-                    rx1.data[4..].fill(0);
-                }
-                self.batch.push(rx1);
-                if use_rpdo2 {
-                    self.batch.push(
-                        Message::RxPdo2 {
-                            node: j.node_id,
-                            target_velocity: j.counts_from_velocity(qd_ref),
-                        }
-                        .encode(),
-                    );
-                }
-                d.expected = d.fb.phase != DrivePhase::Lost;
-                d.got1 = false;
-                d.got2 = false;
-            }
+            self.drives[i].queue_set_point(&targets.joints[i], &self.s, &mut self.batch);
         }
-        if self.transport.is_none() {
-            self.publish_counters();
-            return;
-        }
+    }
+
+    /// Appends SYNC to the queued frames and sends them; returns when SYNC went out.
+    fn send_with_sync(&mut self) -> Instant {
         self.batch.push(Message::Sync.encode());
         let sync_at = Instant::now();
         self.imu_parts = 0;
         self.send_now(0, sync_at);
         self.batch.clear();
+        sync_at
+    }
+
+    /// Receives until every expected TxPDO (and a live IMU's reading) is in, or the gather
+    /// deadline after SYNC.
+    fn gather_feedback(&mut self, sync_at: Instant) {
         self.fb.sync_to_last_txpdo_ns = 0;
-        let deadline = sync_at + gather_deadline;
+        let deadline = sync_at + self.s.gather_deadline;
         // an IMU silent for 50 cycles is not waited for (its reading is taken if it comes
         // before the drives' TxPDOs are all in)
         let imu_expected = self.s.imu.is_some() && self.imu_ever && self.imu_silent_cycles < 50;
@@ -1110,114 +976,44 @@ impl Master {
             }
             self.receive(deadline - now, Some(sync_at));
         }
-        let now = Instant::now();
+    }
+
+    /// Every drive's PDO bookkeeping and CiA 402 phase ([`Drive::evaluate`]); true when every
+    /// expected TxPDO came in.
+    fn evaluate_drives(&mut self, seq: u64, now: Instant) -> bool {
+        let cx = Cx {
+            s: &self.s,
+            counters: &self.counters,
+            now,
+        };
         let mut all_in = true;
         for d in self.drives.iter_mut() {
-            if !d.expected {
-                continue;
-            }
-            if d.got1 && d.got2 {
-                d.fb.missed_cycles = 0;
-                d.fb.rx_seq = targets.seq;
-            } else {
-                all_in = false;
-                d.fb.missed_cycles += 1;
-                self.counters.missed_pdos.fetch_add(1, Ordering::Relaxed);
-                if d.fb.missed_cycles >= missed_cycles_limit {
-                    d.set_phase(
-                        DrivePhase::Lost,
-                        DriveIssue::MissedPdos,
-                        now,
-                        &self.counters,
-                    );
-                    continue;
-                }
-            }
-            let age = now.duration_since(d.since);
-            match d.fb.phase {
-                DrivePhase::Enabling => {
-                    if d.fb.state == Some(State::Fault) && d.reset_on_enable {
-                        // a fault left over from before (re)configuration: reset it once
-                        d.reset_on_enable = false;
-                        d.host.request_fault_reset();
-                    } else if d.fb.state == Some(State::Fault) && !d.host.fault_reset_pending() {
-                        let code = d.fb.error_code;
-                        d.set_phase(
-                            DrivePhase::Faulted,
-                            DriveIssue::DriveFault(code),
-                            now,
-                            &self.counters,
-                        );
-                    } else if d.fb.state == Some(State::OperationEnabled)
-                        && d.mode_display == mode_code
-                    {
-                        d.set_phase(DrivePhase::Enabled, DriveIssue::None, now, &self.counters);
-                        d.fb.error_code = 0;
-                        d.reset_on_enable = false;
-                    } else if d.mode_display != mode_code && age > mode_switch_timeout {
-                        d.set_phase(
-                            DrivePhase::Faulted,
-                            DriveIssue::ModeSwitchTimeout,
-                            now,
-                            &self.counters,
-                        );
-                    } else if d.fb.state != Some(State::OperationEnabled)
-                        && age > state_transition_timeout
-                    {
-                        d.set_phase(
-                            DrivePhase::Faulted,
-                            DriveIssue::EnableTimeout,
-                            now,
-                            &self.counters,
-                        );
-                    }
-                }
-                DrivePhase::Enabled => match d.fb.state {
-                    Some(State::Fault | State::FaultReactionActive) => {
-                        let code = d.fb.error_code;
-                        d.set_phase(
-                            DrivePhase::Faulted,
-                            DriveIssue::DriveFault(code),
-                            now,
-                            &self.counters,
-                        );
-                    }
-                    Some(State::OperationEnabled) => {}
-                    _ => d.set_phase(DrivePhase::Enabling, DriveIssue::None, now, &self.counters),
-                },
-                DrivePhase::Faulted
-                    if d.reset_issued
-                        && !d.host.fault_reset_pending()
-                        && d.fb.state.is_some_and(|st| {
-                            st != State::Fault && st != State::FaultReactionActive
-                        }) =>
-                {
-                    d.set_phase(DrivePhase::Enabling, DriveIssue::None, now, &self.counters);
-                }
-                _ => {}
-            }
+            all_in &= d.evaluate(&cx, seq);
         }
-        if self.s.imu.is_some() {
-            if self.imu_parts == PARTS_ALL {
-                self.imu_work.parts = PARTS_ALL;
-                self.imu_work.rx_seq = targets.seq;
-                self.fb.imu = self.imu_work;
-                self.imu_live = true;
-                self.imu_ever = true;
-                self.imu_silent_cycles = 0;
-            } else {
-                self.fb.imu.parts = self.imu_parts;
-                self.imu_live = false;
-                self.imu_silent_cycles += 1;
-                self.counters.imu_missed.fetch_add(1, Ordering::Relaxed);
-                all_in = false;
-            }
+        all_in
+    }
+
+    /// Takes a complete IMU reading into the feedback, or counts a miss; true when there is
+    /// no IMU or its reading is complete.
+    fn take_imu_reading(&mut self, seq: u64) -> bool {
+        if self.s.imu.is_none() {
+            return true;
         }
-        self.fb.all_in = all_in;
-        if !all_in {
-            self.fb.sync_to_last_txpdo_ns = 0;
+        if self.imu_parts == PARTS_ALL {
+            self.imu_work.parts = PARTS_ALL;
+            self.imu_work.rx_seq = seq;
+            self.fb.imu = self.imu_work;
+            self.imu_live = true;
+            self.imu_ever = true;
+            self.imu_silent_cycles = 0;
+            true
+        } else {
+            self.fb.imu.parts = self.imu_parts;
+            self.imu_live = false;
+            self.imu_silent_cycles += 1;
+            self.counters.imu_missed.fetch_add(1, Ordering::Relaxed);
+            false
         }
-        self.publish_counters();
     }
 
     fn publish_counters(&mut self) {
