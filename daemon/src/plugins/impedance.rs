@@ -23,10 +23,11 @@
 use crate::plugin::{CycleInput, Dynamics, Plugin, PluginRequest, RunError};
 use chiron_control::attitude::AxisGains;
 use chiron_control::config::{OperatorBounds, Stiffness, SuspensionConfig};
+use chiron_control::impedance::ImpedanceGains;
 use chiron_control::suspension::{self, SuspensionController};
 use chiron_ipc_types::{JointMode, JointSetpoint, MAX_LEGS, Telemetry};
 use chiron_model::Model;
-use chiron_model::nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use chiron_model::nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -203,6 +204,25 @@ impl ImpedanceControl {
     pub fn controller(&self) -> &SuspensionController {
         &self.ctrl
     }
+
+    /// Sets one part of leg `leg`'s gains (`part`: its stiffness or its damping ratio) to
+    /// `values` once the operator-bounds check `bounds` passed; `invalid` is the answer when
+    /// the controller refuses them. No leg `leg`: "no such leg", whatever the bounds say.
+    fn set_leg_gain_part(
+        &mut self,
+        leg: usize,
+        values: &[f64; 6],
+        bounds: Result<(), &'static str>,
+        part: fn(&mut ImpedanceGains) -> &mut Vector6<f64>,
+        invalid: &'static str,
+    ) -> Result<(), &'static str> {
+        let Some(mut gains) = self.ctrl.leg_gains(leg) else {
+            return Err("no such leg");
+        };
+        bounds?;
+        part(&mut gains).copy_from_slice(values);
+        self.ctrl.set_leg_gains(leg, gains).map_err(|_| invalid)
+    }
 }
 
 impl Plugin for ImpedanceControl {
@@ -259,34 +279,20 @@ impl Plugin for ImpedanceControl {
 
     fn handle(&mut self, request: &PluginRequest) -> Option<Result<(), &'static str>> {
         let r = match *request {
-            PluginRequest::SetStiffness { leg, values } => match self.ctrl.leg_gains(leg) {
-                Some(_) if self.bounds.check_stiffness(&values).is_err() => {
-                    self.bounds.check_stiffness(&values)
-                }
-                Some(mut g) => {
-                    for (k, v) in values.iter().enumerate() {
-                        g.stiffness[k] = *v;
-                    }
-                    self.ctrl
-                        .set_leg_gains(leg, g)
-                        .map_err(|_| "invalid stiffness")
-                }
-                None => Err("no such leg"),
-            },
-            PluginRequest::SetDamping { leg, values } => match self.ctrl.leg_gains(leg) {
-                Some(_) if self.bounds.check_damping(&values).is_err() => {
-                    self.bounds.check_damping(&values)
-                }
-                Some(mut g) => {
-                    for (k, v) in values.iter().enumerate() {
-                        g.damping_ratio[k] = *v;
-                    }
-                    self.ctrl
-                        .set_leg_gains(leg, g)
-                        .map_err(|_| "invalid damping ratio")
-                }
-                None => Err("no such leg"),
-            },
+            PluginRequest::SetStiffness { leg, values } => self.set_leg_gain_part(
+                leg,
+                &values,
+                self.bounds.check_stiffness(&values),
+                |g| &mut g.stiffness,
+                "invalid stiffness",
+            ),
+            PluginRequest::SetDamping { leg, values } => self.set_leg_gain_part(
+                leg,
+                &values,
+                self.bounds.check_damping(&values),
+                |g| &mut g.damping_ratio,
+                "invalid damping ratio",
+            ),
             PluginRequest::SetAttitudeGains { values } => {
                 self.bounds.check_attitude(&values).and_then(|()| {
                     self.ctrl
