@@ -27,36 +27,26 @@ use std::time::Duration;
 /// What a daemon run did (printed as JSON at exit).
 #[derive(Debug, Clone)]
 pub struct DaemonSummary {
-    /// This daemon's commander id.
-    pub commander_id: u64,
-    /// Commands published.
-    pub cycles: u64,
-    /// Deadline misses (late commands + unanswered states).
-    pub deadline_misses: u64,
-    /// States skipped.
-    pub skipped_states: u64,
-    /// NaN/inf states rejected.
-    pub rejected_states: u64,
-    /// HAL-lost declarations.
-    pub hal_lost_events: u64,
-    /// HAL epochs served.
-    pub hal_epochs_seen: u64,
-    /// Timing histograms.
+    /// The last status the daemon published: its commander id and its counters (cycles,
+    /// deadline misses, skipped and rejected states, HAL-lost events, HAL epochs seen).
+    pub status: DaemonStatus,
+    /// Timing histograms (JSON).
     pub histograms_json: String,
 }
 
 impl DaemonSummary {
     /// One-line JSON.
     pub fn to_json(&self) -> String {
+        let st = &self.status;
         format!(
             "{{\"event\":\"daemon_exit\",\"commander_id\":{},\"cycles\":{},\"deadline_misses\":{},\"skipped_states\":{},\"rejected_states\":{},\"hal_lost_events\":{},\"hal_epochs_seen\":{},\"timing\":{}}}",
-            self.commander_id,
-            self.cycles,
-            self.deadline_misses,
-            self.skipped_states,
-            self.rejected_states,
-            self.hal_lost_events,
-            self.hal_epochs_seen,
+            st.commander_id,
+            st.cycles,
+            st.deadline_misses,
+            st.skipped_states,
+            st.rejected_states,
+            st.hal_lost_events,
+            st.hal_epochs_seen,
             self.histograms_json
         )
     }
@@ -210,7 +200,7 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
         // Not joined: a stalled thread would never return. The process exit ends it.
         anyhow::bail!("{e}");
     }
-    Ok(supervisor.finish(commander_id, rt_thread))
+    Ok(supervisor.finish(rt_thread))
 }
 
 /// Whether the test-only fault-injection request is enabled ([`FAULT_INJECTION_ENV`]`=1`);
@@ -644,27 +634,16 @@ impl Supervisor {
 
     /// After a stop signal: tells systemd, joins the RT thread, publishes the last status and
     /// returns the run's summary.
-    fn finish(
-        mut self,
-        commander_id: u64,
-        rt_thread: std::thread::JoinHandle<()>,
-    ) -> DaemonSummary {
+    fn finish(mut self, rt_thread: std::thread::JoinHandle<()>) -> DaemonSummary {
         let _ = self.notifier.notify("STOPPING=1");
         let _ = rt_thread.join();
         while let Ok(t) = self.timing.pop() {
             self.hist.record(&t);
         }
         self.publish_status(monotonic_ns());
-        let shared = &self.shared;
         let [w, c, s] = self.hist.summary();
         let summary = DaemonSummary {
-            commander_id,
-            cycles: shared.cycles.load(Ordering::Relaxed),
-            deadline_misses: shared.deadline_misses.load(Ordering::Relaxed),
-            skipped_states: shared.skipped_states.load(Ordering::Relaxed),
-            rejected_states: shared.rejected_states.load(Ordering::Relaxed),
-            hal_lost_events: shared.hal_lost_events.load(Ordering::Relaxed),
-            hal_epochs_seen: shared.hal_epochs_seen.load(Ordering::Relaxed),
+            status: self.status,
             histograms_json: format!(
                 "{{\"wake\":{},\"compute\":{},\"state_to_command\":{}}}",
                 w.to_json(),

@@ -23,11 +23,10 @@
 use crate::plugin::{CycleInput, Dynamics, Plugin, PluginRequest, RunError};
 use chiron_control::attitude::AxisGains;
 use chiron_control::config::{OperatorBounds, Stiffness, SuspensionConfig};
-use chiron_control::impedance::ImpedanceGains;
 use chiron_control::suspension::{self, SuspensionController};
 use chiron_ipc_types::{JointMode, JointSetpoint, MAX_LEGS, Telemetry};
 use chiron_model::Model;
-use chiron_model::nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector6};
+use chiron_model::nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -205,24 +204,39 @@ impl ImpedanceControl {
         &self.ctrl
     }
 
-    /// Sets one part of leg `leg`'s gains (`part`: its stiffness or its damping ratio) to
-    /// `values` once the operator-bounds check `bounds` passed; `invalid` is the answer when
-    /// the controller refuses them. No leg `leg`: "no such leg", whatever the bounds say.
+    /// Sets one part of leg `leg`'s gains to `values` once they pass the operator bounds of
+    /// that part. No leg `leg`: "no such leg", whatever the bounds say.
     fn set_leg_gain_part(
         &mut self,
         leg: usize,
         values: &[f64; 6],
-        bounds: Result<(), &'static str>,
-        part: fn(&mut ImpedanceGains) -> &mut Vector6<f64>,
-        invalid: &'static str,
+        part: GainPart,
     ) -> Result<(), &'static str> {
         let Some(mut gains) = self.ctrl.leg_gains(leg) else {
             return Err("no such leg");
         };
-        bounds?;
-        part(&mut gains).copy_from_slice(values);
+        let (target, invalid) = match part {
+            GainPart::Stiffness => {
+                self.bounds.check_stiffness(values)?;
+                (&mut gains.stiffness, "invalid stiffness")
+            }
+            GainPart::DampingRatio => {
+                self.bounds.check_damping(values)?;
+                (&mut gains.damping_ratio, "invalid damping ratio")
+            }
+        };
+        target.copy_from_slice(values);
         self.ctrl.set_leg_gains(leg, gains).map_err(|_| invalid)
     }
+}
+
+/// Which part of a leg's impedance gains a request sets.
+#[derive(Clone, Copy)]
+enum GainPart {
+    /// The stiffness diagonal (N/m, N·m/rad).
+    Stiffness,
+    /// The damping ratios ζ (unitless).
+    DampingRatio,
 }
 
 impl Plugin for ImpedanceControl {
@@ -279,20 +293,12 @@ impl Plugin for ImpedanceControl {
 
     fn handle(&mut self, request: &PluginRequest) -> Option<Result<(), &'static str>> {
         let r = match *request {
-            PluginRequest::SetStiffness { leg, values } => self.set_leg_gain_part(
-                leg,
-                &values,
-                self.bounds.check_stiffness(&values),
-                |g| &mut g.stiffness,
-                "invalid stiffness",
-            ),
-            PluginRequest::SetDamping { leg, values } => self.set_leg_gain_part(
-                leg,
-                &values,
-                self.bounds.check_damping(&values),
-                |g| &mut g.damping_ratio,
-                "invalid damping ratio",
-            ),
+            PluginRequest::SetStiffness { leg, values } => {
+                self.set_leg_gain_part(leg, &values, GainPart::Stiffness)
+            }
+            PluginRequest::SetDamping { leg, values } => {
+                self.set_leg_gain_part(leg, &values, GainPart::DampingRatio)
+            }
             PluginRequest::SetAttitudeGains { values } => {
                 self.bounds.check_attitude(&values).and_then(|()| {
                     self.ctrl
