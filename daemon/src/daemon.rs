@@ -723,6 +723,39 @@ mod tests {
     }
 
     #[test]
+    fn loop_config_converts_the_configured_units() {
+        let cfg = DaemonConfig::parse(
+            "threads:\n  rt_main: {sched: fifo, prio: 70, period: 0.004}\nwatchdog:\n  spin_margin_us: 120\n  lockstep_hal_lost_s: 0.25\n",
+            "t.yaml",
+        )
+        .unwrap();
+        let lc = loop_config(&cfg, 7, SafetySettings::defaults(), true);
+        assert_eq!(lc.period_ns, 4_000_000);
+        assert_eq!(lc.spin_margin_ns, 120_000);
+        assert_eq!(lc.lockstep_hal_lost_ns, 250_000_000);
+        assert_eq!((lc.commander_id, lc.fault_injection), (7, true));
+        let rq = rt_request(&cfg);
+        assert_eq!(rq.fifo_priority, Some(70));
+        assert_eq!(rq.core_id, None, "an rt_main without core_id is not pinned");
+    }
+
+    #[test]
+    fn a_joint_mismatch_names_the_joint_and_the_model() {
+        let names = JointNames {
+            model: vec!["hip_yaw_1".into(), "knee_pitch_1".into()],
+            origin: "robot.urdf".into(),
+        };
+        assert_eq!(
+            describe_mismatch(MapError::MissingJoint(1), None, &names),
+            "the model (robot.urdf) has joint 'knee_pitch_1', which the HAL does not publish"
+        );
+        assert_eq!(
+            describe_mismatch(MapError::UnknownHalJoint(3), None, &names),
+            "the HAL publishes joint '#3', which the model (robot.urdf) does not have"
+        );
+    }
+
+    #[test]
     fn contact_estimate_enable_is_parsed_and_defaults_to_on() {
         let cfg = impedance_cfg("{stiffness: low}");
         let robot = RobotDescription::load(&cfg).unwrap();

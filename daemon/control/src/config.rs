@@ -909,6 +909,27 @@ mod tests {
     use super::*;
 
     #[test]
+    fn controller_file_errors_carry_the_line_in_the_shared_format() {
+        let p = Path::new("dir/suspension.yaml");
+        let e = SuspensionFile::parse("stack_path: a.yaml\nnot_a_field: 1\n", p).unwrap_err();
+        assert_eq!(e.file, "dir/suspension.yaml");
+        assert_eq!(e.field, "<document>");
+        assert_eq!(e.line, 2, "{e}");
+        assert!(e.message.contains("not_a_field"), "{e}");
+        assert!(
+            e.to_string()
+                .starts_with("dir/suspension.yaml:2: <document>: "),
+            "{e}"
+        );
+        // a field error without a parser location: line 0, the field named
+        let e = ConfigError::new(p, "Leg1.stiffness", "must be >= 0");
+        assert_eq!(
+            e.to_string(),
+            "dir/suspension.yaml:0: Leg1.stiffness: must be >= 0"
+        );
+    }
+
+    #[test]
     fn operator_bounds_default_parse_and_refuse_naming_the_bound() {
         let p = Path::new("robot.yaml");
         let b = OperatorBounds::from_robot_yaml("motor_pd: {}\n", p).unwrap();
