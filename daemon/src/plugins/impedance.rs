@@ -203,6 +203,40 @@ impl ImpedanceControl {
     pub fn controller(&self) -> &SuspensionController {
         &self.ctrl
     }
+
+    /// Sets one part of leg `leg`'s gains to `values` once they pass the operator bounds of
+    /// that part. No leg `leg`: "no such leg", whatever the bounds say.
+    fn set_leg_gain_part(
+        &mut self,
+        leg: usize,
+        values: &[f64; 6],
+        part: GainPart,
+    ) -> Result<(), &'static str> {
+        let Some(mut gains) = self.ctrl.leg_gains(leg) else {
+            return Err("no such leg");
+        };
+        let (target, invalid) = match part {
+            GainPart::Stiffness => {
+                self.bounds.check_stiffness(values)?;
+                (&mut gains.stiffness, "invalid stiffness")
+            }
+            GainPart::DampingRatio => {
+                self.bounds.check_damping(values)?;
+                (&mut gains.damping_ratio, "invalid damping ratio")
+            }
+        };
+        target.copy_from_slice(values);
+        self.ctrl.set_leg_gains(leg, gains).map_err(|_| invalid)
+    }
+}
+
+/// Which part of a leg's impedance gains a request sets.
+#[derive(Clone, Copy)]
+enum GainPart {
+    /// The stiffness diagonal (N/m, N·m/rad).
+    Stiffness,
+    /// The damping ratios ζ (unitless).
+    DampingRatio,
 }
 
 impl Plugin for ImpedanceControl {
@@ -259,34 +293,12 @@ impl Plugin for ImpedanceControl {
 
     fn handle(&mut self, request: &PluginRequest) -> Option<Result<(), &'static str>> {
         let r = match *request {
-            PluginRequest::SetStiffness { leg, values } => match self.ctrl.leg_gains(leg) {
-                Some(_) if self.bounds.check_stiffness(&values).is_err() => {
-                    self.bounds.check_stiffness(&values)
-                }
-                Some(mut g) => {
-                    for (k, v) in values.iter().enumerate() {
-                        g.stiffness[k] = *v;
-                    }
-                    self.ctrl
-                        .set_leg_gains(leg, g)
-                        .map_err(|_| "invalid stiffness")
-                }
-                None => Err("no such leg"),
-            },
-            PluginRequest::SetDamping { leg, values } => match self.ctrl.leg_gains(leg) {
-                Some(_) if self.bounds.check_damping(&values).is_err() => {
-                    self.bounds.check_damping(&values)
-                }
-                Some(mut g) => {
-                    for (k, v) in values.iter().enumerate() {
-                        g.damping_ratio[k] = *v;
-                    }
-                    self.ctrl
-                        .set_leg_gains(leg, g)
-                        .map_err(|_| "invalid damping ratio")
-                }
-                None => Err("no such leg"),
-            },
+            PluginRequest::SetStiffness { leg, values } => {
+                self.set_leg_gain_part(leg, &values, GainPart::Stiffness)
+            }
+            PluginRequest::SetDamping { leg, values } => {
+                self.set_leg_gain_part(leg, &values, GainPart::DampingRatio)
+            }
             PluginRequest::SetAttitudeGains { values } => {
                 self.bounds.check_attitude(&values).and_then(|()| {
                     self.ctrl
