@@ -1,11 +1,15 @@
 # chirond configuration of one experiment run (chiron-experiment fills in {stiffness},
-# {attitude}, {contact} and {heading_hold} per run and writes the result into the run's report folder). Homing starts by
+# {attitude}, {contact}, {heading_hold}, {rt_sched} and {rt_prio} per run and writes the result into the run's report folder). Homing starts by
 # itself; the runner then stops it and starts `impedance_control` (the thesis's Cartesian
 # impedance + contact estimate + attitude) or `omnisteering` (the rigid baseline: legs held by
 # joint impedance, wheels and steering driven) through the control service, and sets the
 # stiffness of Tables 4.1-4.3 and the attitude gains there too.
+# {rt_sched}/{rt_prio}: `other`/0 by default. In lockstep the RT thread is busy for the whole
+# run (the simulator answers at once), and a SCHED_FIFO thread busy for seconds hits the
+# kernel's RT throttling and stalls every RT process on the machine; lockstep timing does not
+# need real-time scheduling. `chiron-experiment --rt-fifo` puts it back to fifo/60 (as deployed).
 threads:
-  rt_main:  {sched: fifo,  prio: 60, period: 0.002}
+  rt_main:  {sched: {rt_sched}, prio: {rt_prio}, period: 0.002}
   nrt_main: {sched: other, prio: 0,  period: 0.005}
 
 plugins:

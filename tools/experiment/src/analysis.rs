@@ -4,6 +4,7 @@
 use crate::experiment::{Controller, RunSpec};
 use crate::metrics;
 use crate::record::{DaemonSample, SimTrace};
+use crate::stats::{self, Verdict};
 use std::collections::BTreeMap;
 
 /// Vertical contact force below which a wheel counts as off the ground, N (world z).
@@ -82,6 +83,8 @@ pub type Metrics = BTreeMap<String, Metric>;
 pub struct RunRecord {
     /// The run's specification.
     pub spec: RunSpec,
+    /// Seed of the terrain's random parts.
+    pub seed: u64,
     /// Simulation time at which the controller was started, s.
     pub t_ctrl_s: f64,
     /// Simulator ground truth (whole run, homing included).
@@ -93,6 +96,8 @@ pub struct RunRecord {
     /// Scheduled control requests the daemon applied after their time (0 for a run that
     /// commanded exactly what its plan says, when it says).
     pub late_requests: u64,
+    /// Fault holds (safety trips, controller errors…) the daemon's status showed, in order.
+    pub trips: Vec<crate::runner::TripEvent>,
     /// The run ended as planned (false: cut short by an error).
     pub complete: bool,
 }
@@ -130,14 +135,59 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         "late_control_requests".into(),
         Metric::Num(rec.late_requests as f64),
     );
+
+    // Safety trips (fault holds) after the controller started: the analysis ends at the first.
+    let trip = rec
+        .trips
+        .iter()
+        .find(|t| t.time_s >= rec.t_ctrl_s - 1e-9)
+        .cloned();
+    m.insert("tripped".into(), Metric::Bool(trip.is_some()));
+    m.insert(
+        "trips".into(),
+        Metric::Num(
+            rec.trips
+                .iter()
+                .filter(|t| t.time_s >= rec.t_ctrl_s - 1e-9)
+                .count() as f64,
+        ),
+    );
+    if let Some(t) = &trip {
+        put(&mut m, "trip_at_s", Some(t.time_s - rec.t_ctrl_s));
+        m.insert(
+            "attitude_trip".into(),
+            Metric::Bool(t.cause == "attitude_trip"),
+        );
+        // After the trip the daemon holds: does the robot stay up (tilt within the limit, base
+        // off the floor) for the rest of the recording?
+        let after = sim.after(t.time_s);
+        let down = metrics::fall_index(&after.roll, &after.pitch, s.fall_limit_rad).is_some()
+            || metrics::base_contact_index(&after.base_z, &after.roll, &after.pitch).is_some();
+        m.insert("fell_after_trip".into(), Metric::Bool(down));
+    }
+    let sim = match &trip {
+        Some(t) => {
+            let mut w = sim;
+            let n = w.time_s.iter().position(|&x| x >= t.time_s).unwrap_or(w.len());
+            w.truncate(n);
+            w
+        }
+        None => sim,
+    };
+    // The analysed window: controller start to the planned end or the first trip.
     put(
         &mut m,
         "duration_s",
         sim.time_s.last().map(|l| l - rec.t_ctrl_s),
     );
-
-    // Falls: ground-truth tilt beyond the limit.
-    let fall = metrics::fall_index(&sim.roll, &sim.pitch, s.fall_limit_rad);
+    // Falls: ground-truth tilt beyond the attitude limit, or the base on the floor.
+    let tilt_fall = metrics::fall_index(&sim.roll, &sim.pitch, s.fall_limit_rad);
+    let base_down = metrics::base_contact_index(&sim.base_z, &sim.roll, &sim.pitch);
+    m.insert("base_ground_contact".into(), Metric::Bool(base_down.is_some()));
+    let fall = match (tilt_fall, base_down) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    };
     m.insert("fell".into(), Metric::Bool(fall.is_some()));
     if let Some(i) = fall {
         put(&mut m, "time_to_fall_s", Some(sim.time_s[i] - rec.t_ctrl_s));
@@ -193,6 +243,16 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     if let (Some(a), Some(b)) = (metrics::BoxStats::of(roll), metrics::BoxStats::of(pitch)) {
         put(&mut m, "roll_range_rad", Some(a.max - a.min));
         put(&mut m, "roll_median_rad", Some(a.median));
+        put(&mut m, "roll_abs_median_rad", Some(a.median.abs()));
+        // Fig. 4.5a's percentiles: the 0th and 100th, and the box plot's whiskers (the spread
+        // "excluding outliers").
+        put(&mut m, "roll_p0_rad", Some(a.min));
+        put(&mut m, "roll_p100_rad", Some(a.max));
+        put(
+            &mut m,
+            "roll_whisker_span_rad",
+            Some(a.whisker_hi - a.whisker_lo),
+        );
         put(&mut m, "pitch_range_rad", Some(b.max - b.min));
     }
     let tilt: Vec<f64> = roll.iter().zip(pitch).map(|(r, p)| r.hypot(*p)).collect();
@@ -202,7 +262,9 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     let mut losses = 0usize;
     let mut loss_time = 0.0;
     let mut peak_fz = 0.0f64;
+    let mut all_fz: Vec<f64> = Vec::new();
     for leg in 0..4 {
+        all_fz.extend(win.fz[leg].iter().copied().filter(|v| v.is_finite()));
         let mut ev = metrics::contact_losses(&win.time_s, &win.fz[leg], CONTACT_THRESHOLD_N);
         ev.retain(|e| e.duration_s >= MIN_CONTACT_LOSS_S);
         let lt: f64 = ev.iter().map(|e| e.duration_s).sum();
@@ -233,6 +295,7 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         );
         put(&mut m, "contact_loss_time_s", Some(loss_time));
         put(&mut m, "peak_fz_n", Some(peak_fz));
+        put(&mut m, "fz_p99_n", metrics::quantile(&all_fz, 0.99));
     }
 
     // A fall before the controller started (during homing) says nothing about the controller.
@@ -255,6 +318,7 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         .daemon
         .iter()
         .filter(|x| x.time_s >= rec.t_ctrl_s && x.time_s <= rec.t_ctrl_s + s.duration_s + 1e-9)
+        .filter(|x| trip.as_ref().is_none_or(|t| x.time_s < t.time_s))
         .collect();
     let compute: Vec<f64> = d.iter().map(|x| x.compute_us).collect();
     let wake: Vec<f64> = d.iter().map(|x| x.wake_us).collect();
@@ -357,380 +421,564 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
             m.insert("settled".into(), Metric::Bool(r.settling_time_s.is_some()));
             put(&mut m, "overshoot_pct", Some(r.overshoot_pct));
             put(&mut m, "final_peak_rad", Some(r.final_peak));
+            // A trip of the attitude limit (20°) during the regulation is the divergence the
+            // safety layer stopped.
+            let att_trip = trip.as_ref().is_some_and(|t| t.cause == "attitude_trip");
             m.insert(
                 "diverged".into(),
-                Metric::Bool(r.diverged || fall.is_some()),
+                Metric::Bool(r.diverged || fall.is_some() || att_trip),
             );
         }
     }
     m
 }
 
-/// One of the thesis's qualitative findings, checked against this run's numbers.
+/// The runs of one configuration across seeds: `(seed, metrics)` in seed order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Group {
+    /// Configuration label.
+    pub config: String,
+    /// One entry per seed that ran.
+    pub runs: Vec<(u64, Metrics)>,
+}
+
+/// One of the thesis's claims, tested on the runs of an experiment.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Finding {
-    /// The thesis's claim (with its section).
+    /// The thesis's claim, quoted with its section and figure, and how the check reads it.
     pub claim: String,
-    /// Whether this run's numbers agree.
+    /// `verdict == Agrees` (kept for summary.json's shape).
     pub agrees: bool,
+    /// agrees | disagrees | not distinguishable.
+    pub verdict: Verdict,
+    /// The test the verdict rests on.
+    pub test: String,
     /// The numbers the verdict rests on.
     pub evidence: String,
+    /// A comparison between configurations (an ordering claim): two identical distributions
+    /// must make it "not distinguishable".
+    pub comparative: bool,
+    /// The finding is about an extra run the thesis did not describe (marked in reports).
+    pub extra: bool,
 }
 
-fn get(runs: &[(String, Metrics)], config: &str, name: &str) -> Option<f64> {
-    runs.iter()
-        .find(|(c, _)| c == config)
-        .and_then(|(_, m)| m.get(name))
-        .map(Metric::as_f64)
-}
-
-fn fmt_opt(v: Option<f64>) -> String {
-    v.map(|x| format!("{x:.4}")).unwrap_or_else(|| "n/a".into())
-}
-
-fn evidence(runs: &[(String, Metrics)], configs: &[&str], name: &str) -> String {
-    configs
-        .iter()
-        .map(|c| format!("{c} {name}={}", fmt_opt(get(runs, c, name))))
-        .collect::<Vec<_>>()
-        .join(", ")
-}
-
-/// `a < b` when both are known; unknown compares as "does not hold".
-fn lt(a: Option<f64>, b: Option<f64>) -> bool {
-    matches!((a, b), (Some(a), Some(b)) if a < b)
-}
-
-/// A claim that `name` strictly decreases (or increases with `increasing`) along `configs`.
-fn monotone(
-    runs: &[(String, Metrics)],
-    configs: &[&str],
-    name: &str,
-    increasing: bool,
-    claim: &str,
-) -> Finding {
-    let vals: Vec<Option<f64>> = configs.iter().map(|c| get(runs, c, name)).collect();
-    let agrees = vals.windows(2).all(|w| {
-        if increasing {
-            lt(w[0], w[1])
-        } else {
-            lt(w[1], w[0])
+impl Finding {
+    fn new(claim: impl Into<String>, verdict: Verdict, test: String, evidence: String) -> Self {
+        Finding {
+            claim: claim.into(),
+            agrees: verdict == Verdict::Agrees,
+            verdict,
+            test,
+            evidence,
+            comparative: true,
+            extra: false,
         }
-    });
-    Finding {
-        claim: claim.into(),
-        agrees,
-        evidence: evidence(runs, configs, name),
+    }
+
+    fn non_comparative(mut self) -> Self {
+        self.comparative = false;
+        self
+    }
+
+    fn extra(mut self) -> Self {
+        self.extra = true;
+        self.claim = format!("[extra run, not in the thesis] {}", self.claim);
+        self
     }
 }
 
-/// A claim that config `best` has the smallest `name` of `configs`.
-fn smallest(
-    runs: &[(String, Metrics)],
-    configs: &[&str],
-    best: &str,
-    name: &str,
-    claim: &str,
-) -> Finding {
-    let b = get(runs, best, name);
-    let agrees = b.is_some()
-        && configs
+/// A metric of one run as a number, `None` when not measured.
+type Extract<'a> = &'a dyn Fn(&Metrics) -> Option<f64>;
+
+fn num(name: &'static str) -> impl Fn(&Metrics) -> Option<f64> {
+    move |m: &Metrics| m.get(name).map(Metric::as_f64).filter(|v| !v.is_nan())
+}
+
+fn flag_of(m: &Metrics, name: &str) -> Option<bool> {
+    m.get(name).map(|v| v.as_f64() != 0.0)
+}
+
+/// Settling time with "never settled" as +∞ (s).
+fn settle(m: &Metrics) -> Option<f64> {
+    match flag_of(m, "settled")? {
+        true => m.get("settling_time_s").map(Metric::as_f64),
+        false => Some(f64::INFINITY),
+    }
+}
+
+/// The overshoot of a response that settled without diverging; +∞ for one that did not
+/// (it is less stable than any that settled), %.
+fn settled_overshoot(m: &Metrics) -> Option<f64> {
+    let settled = flag_of(m, "settled")?;
+    let diverged = flag_of(m, "diverged").unwrap_or(false);
+    if settled && !diverged {
+        m.get("overshoot_pct").map(Metric::as_f64)
+    } else {
+        Some(f64::INFINITY)
+    }
+}
+
+/// Instability on the moving blocks: a run that fell ranks below every run that stood (the
+/// earlier the fall, the worse: 1000 − time to fall); one that stood ranks by its 95th
+/// percentile tilt (rad, < π).
+fn instability(m: &Metrics) -> Option<f64> {
+    if flag_of(m, "fell")? {
+        Some(1000.0 - m.get("time_to_fall_s").map(Metric::as_f64).unwrap_or(0.0))
+    } else {
+        m.get("tilt_p95_rad").map(Metric::as_f64)
+    }
+}
+
+/// The experiment's runs and whether its scenario depends on the seed.
+struct Ctx<'a> {
+    groups: &'a [Group],
+    /// The scenario has no random part: one run per configuration is the whole population.
+    deterministic: bool,
+}
+
+fn fmt(v: f64) -> String {
+    if v.is_infinite() {
+        "never".into()
+    } else if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e5) {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
+impl Ctx<'_> {
+    fn group(&self, config: &str) -> Option<&Group> {
+        self.groups.iter().find(|g| g.config == config)
+    }
+
+    fn has(&self, config: &str) -> bool {
+        self.group(config).is_some()
+    }
+
+    fn values(&self, config: &str, f: Extract) -> Vec<(u64, f64)> {
+        self.group(config)
+            .map(|g| {
+                g.runs
+                    .iter()
+                    .filter_map(|(seed, m)| f(m).map(|v| (*seed, v)))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// "median [ci95] (n)" of a configuration's metric.
+    fn describe(&self, config: &str, name: &str, f: Extract) -> String {
+        let v: Vec<f64> = self.values(config, f).into_iter().map(|x| x.1).collect();
+        if v.is_empty() {
+            return format!("{config} {name}=n/a");
+        }
+        if v.len() == 1 {
+            return format!("{config} {name}={}", fmt(v[0]));
+        }
+        let finite: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+        let med = crate::metrics::quantile(
+            &v.iter().map(|x| x.min(f64::MAX)).collect::<Vec<_>>(),
+            0.5,
+        );
+        let ci = stats::bootstrap_median_ci(&v.iter().map(|x| x.min(1e300)).collect::<Vec<_>>());
+        format!(
+            "{config} {name} median {} [{}, {}] (n {}{})",
+            med.map(fmt).unwrap_or_else(|| "n/a".into()),
+            ci.map(|c| fmt(c.0)).unwrap_or_default(),
+            ci.map(|c| fmt(c.1)).unwrap_or_default(),
+            v.len(),
+            if finite.len() < v.len() {
+                format!(", {} never", v.len() - finite.len())
+            } else {
+                String::new()
+            }
+        )
+    }
+
+    /// Values of two configurations on the same seeds.
+    fn pairs(&self, a: &str, b: &str, f: Extract) -> Vec<(f64, f64)> {
+        let vb = self.values(b, f);
+        self.values(a, f)
+            .into_iter()
+            .filter_map(|(seed, x)| vb.iter().find(|(s, _)| *s == seed).map(|(_, y)| (x, *y)))
+            .collect()
+    }
+
+    /// The claim "a's `name` is smaller than b's".
+    fn less(&self, a: &str, b: &str, name: &str, f: Extract) -> (stats::Paired, String) {
+        let p = stats::paired_less(&self.pairs(a, b, f), self.deterministic);
+        let detail = if p.n == 0 {
+            format!("{a} < {b}: not measured")
+        } else if p.p.is_none() {
+            format!("{a} < {b}: {}", p.verdict.as_str())
+        } else {
+            format!(
+                "{a} − {b} median {} [{}, {}], sign-test p {:.3}: {}",
+                p.median_diff.map(fmt).unwrap_or_else(|| "n/a".into()),
+                p.diff_ci95.map(|c| fmt(c.0)).unwrap_or_default(),
+                p.diff_ci95.map(|c| fmt(c.1)).unwrap_or_default(),
+                p.p.unwrap_or(1.0),
+                p.verdict.as_str()
+            )
+        };
+        let _ = name;
+        (p, detail)
+    }
+
+    /// A conjunction of "a < b" claims on one metric, as a finding.
+    fn ordering(
+        &self,
+        claim: &str,
+        pairs: &[(&str, &str)],
+        name: &'static str,
+        f: Extract,
+    ) -> Finding {
+        let mut configs: Vec<&str> = Vec::new();
+        for (a, b) in pairs {
+            for c in [*a, *b] {
+                if !configs.contains(&c) {
+                    configs.push(c);
+                }
+            }
+        }
+        let results: Vec<(stats::Paired, String)> =
+            pairs.iter().map(|(a, b)| self.less(a, b, name, f)).collect();
+        let verdict = Verdict::all(&results.iter().map(|r| r.0.verdict).collect::<Vec<_>>());
+        let test = results
+            .first()
+            .map(|r| r.0.test.clone())
+            .unwrap_or_default();
+        let measured = results.iter().all(|r| r.0.n > 0);
+        let evidence = format!(
+            "{}{}; {}",
+            if measured {
+                ""
+            } else {
+                "NOT MEASURED (no data for part of this claim): "
+            },
+            configs
+                .iter()
+                .map(|c| self.describe(c, name, f))
+                .collect::<Vec<_>>()
+                .join(", "),
+            results
+                .iter()
+                .map(|r| r.1.clone())
+                .collect::<Vec<_>>()
+                .join("; ")
+        );
+        Finding::new(claim, verdict, test, evidence)
+    }
+
+    /// "`best` has the smallest `name` of `configs`".
+    fn smallest(&self, claim: &str, best: &str, configs: &[&str], name: &'static str, f: Extract) -> Finding {
+        let pairs: Vec<(&str, &str)> = configs
             .iter()
             .filter(|c| **c != best)
-            .all(|c| get(runs, c, name).is_none_or(|v| b.is_some_and(|b| b <= v)));
-    Finding {
-        claim: claim.into(),
-        agrees,
-        evidence: evidence(runs, configs, name),
+            .map(|c| (best, *c))
+            .collect();
+        self.ordering(claim, &pairs, name, f)
     }
-}
 
-fn flag(runs: &[(String, Metrics)], config: &str, name: &str) -> Option<bool> {
-    runs.iter()
-        .find(|(c, _)| c == config)
-        .and_then(|(_, m)| m.get(name))
-        .map(|v| v.as_f64() != 0.0)
-}
-
-/// The thesis's findings for experiment `exp`, checked on the metrics of its runs
-/// (`(config, metrics)` in run order).
-pub fn findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
-    let mut out = raw_findings(exp, runs);
-    for f in &mut out {
-        let values: Vec<&str> = f.evidence.split('=').skip(1).collect();
-        if !values.is_empty()
-            && values
-                .iter()
-                .all(|v| v.starts_with("n/a") || v.starts_with("None"))
-        {
-            f.agrees = false;
-            f.evidence = format!(
-                "NOT MEASURED (no data for this claim in this run): {}",
-                f.evidence
-            );
+    /// A yes/no outcome per run (`flag` true = the claim's event happened) for each of
+    /// `configs`; the claim is that it happens in every one of them.
+    fn outcome(&self, claim: &str, configs: &[&str], name: &str, f: &dyn Fn(&Metrics) -> Option<bool>) -> Finding {
+        let mut verdicts = Vec::new();
+        let mut ev = Vec::new();
+        let mut test = String::new();
+        for c in configs {
+            let v: Vec<bool> = self
+                .group(c)
+                .map(|g| g.runs.iter().filter_map(|(_, m)| f(m)).collect())
+                .unwrap_or_default();
+            let k = v.iter().filter(|x| **x).count();
+            let (verdict, t) = stats::proportion(k, v.len(), self.deterministic);
+            test = t;
+            verdicts.push(verdict);
+            ev.push(match stats::wilson(k, v.len()) {
+                Some((lo, hi)) if v.len() > 1 => {
+                    format!("{c} {name} {k}/{} (95 % Wilson [{lo:.2}, {hi:.2}])", v.len())
+                }
+                Some(_) => format!("{c} {name}={}", k == 1),
+                None => format!("{c} {name}=n/a (NOT MEASURED)"),
+            });
         }
+        Finding::new(claim, Verdict::all(&verdicts), test, ev.join(", ")).non_comparative()
     }
-    out
+
+    /// "|a − b| ≤ margin" on one metric (two settings stay close).
+    fn close(&self, a: &str, b: &str, name: &'static str, f: Extract, margin: f64) -> (stats::Paired, String) {
+        let p = stats::paired_within(&self.pairs(a, b, f), margin, self.deterministic);
+        let detail = format!(
+            "{}, {}; {a} − {b} median {} [{}, {}]",
+            self.describe(a, name, f),
+            self.describe(b, name, f),
+            p.median_diff.map(fmt).unwrap_or_else(|| "n/a".into()),
+            p.diff_ci95.map(|c| fmt(c.0)).unwrap_or_default(),
+            p.diff_ci95.map(|c| fmt(c.1)).unwrap_or_default(),
+        );
+        (p, detail)
+    }
 }
 
-fn raw_findings(exp: &str, runs: &[(String, Metrics)]) -> Vec<Finding> {
+/// Whether experiment `exp`'s scenarios depend on the seed (only the rough field is random).
+pub fn seeded_experiment(exp: &str) -> bool {
+    matches!(exp, "rough-terrain" | "demo")
+}
+
+/// The thesis's claims for experiment `exp`, tested on its runs (`groups` in run order, each
+/// with its seeds).
+pub fn findings(exp: &str, groups: &[Group]) -> Vec<Finding> {
+    let cx = Ctx {
+        groups,
+        deterministic: !seeded_experiment(exp),
+    };
     let mut out = Vec::new();
+    let lmh = ["low", "medium", "high"];
     match exp {
         "step-lifted" => {
-            out.push(monotone(
-                runs,
-                &["low", "medium", "high"],
+            out.push(cx.ordering(
+                "§4.1, Fig. 4.1b: \"a higher gain on the position error results in a quicker settling time\" (2 % band settling time: high < medium < low)",
+                &[("high", "medium"), ("medium", "low")],
                 "settling_time_s",
-                false,
-                "§4.1/Fig. 4.1b: in the air, a higher Z stiffness gives a quicker settling time",
+                &settle,
             ));
-            out.push(monotone(
-                runs,
-                &["low", "medium", "high"],
+            out.push(cx.ordering(
+                "§4.1, A.2: a higher Z stiffness gives a quicker rise (10-90 % rise time: high < medium < low)",
+                &[("high", "medium"), ("medium", "low")],
                 "rise_time_s",
-                false,
-                "§4.1/A.2: a higher Z stiffness gives a quicker rise",
+                &num("rise_time_s"),
             ));
-            let o: Vec<Option<f64>> = ["low", "medium", "high"]
-                .iter()
-                .map(|c| get(runs, c, "overshoot_pct"))
-                .collect();
-            out.push(Finding {
-                claim: "§4.1: the non-critical damping (ζ 0.7) causes some oscillation (overshoot > 0) before steady state".into(),
-                agrees: o.iter().all(|v| v.is_some_and(|v| v > 0.0)),
-                evidence: evidence(runs, &["low", "medium", "high"], "overshoot_pct"),
-            });
+            out.push(cx.outcome(
+                "§4.1, Fig. 4.1b: \"the non-critical damping cause some oscillation before reaching the steady state\" (overshoot > 0 in every setting)",
+                &lmh,
+                "overshoot>0",
+                &|m| num("overshoot_pct")(m).map(|o| o > 0.0),
+            ));
         }
         "step-ground" => {
-            out.push(monotone(
-                runs,
-                &["low", "medium", "high"],
+            out.push(cx.ordering(
+                "§4.1, Fig. 4.2b: \"a steady state error which increases when the set stiffness values get lower, as expected from the Eq. 3.6\" (high < medium < low)",
+                &[("high", "medium"), ("medium", "low")],
                 "steady_error_m",
-                false,
-                "§4.1/Fig. 4.2b: on the ground the steady-state error grows as the stiffness decreases (eq. 3.6)",
+                &num("steady_error_m"),
             ));
-            // "The observed oscillations … Still, these tests demonstrate the stability of the
-            // complete system": stable = the oscillation decays and the robot stays up; the 2 %
-            // settling time is reported beside it.
-            let stable = ["low", "medium", "high"].iter().all(|c| {
-                flag(runs, c, "fell") == Some(false)
-                    && get(runs, c, "oscillation_decay_ratio").is_some_and(|r| r < 1.0)
-            });
-            out.push(Finding {
-                claim: "§4.1/Fig. 4.2b: the complete system is stable on the ground (the oscillation after the step decays, no fall)".into(),
-                agrees: stable,
-                evidence: format!(
-                    "{}; {}",
-                    evidence(runs, &["low", "medium", "high"], "oscillation_decay_ratio"),
-                    evidence(runs, &["low", "medium", "high"], "settling_time_s")
-                ),
-            });
-            let osc = ["low", "medium", "high"]
+            out.push(cx.outcome(
+                "§4.1, Fig. 4.2b: \"these tests demonstrate the stability of the complete system\" (every response settles into the 2 % band within the run, no fall, no safety trip)",
+                &lmh,
+                "settled",
+                &|m| {
+                    Some(
+                        flag_of(m, "settled")?
+                            && !flag_of(m, "fell")?
+                            && !flag_of(m, "tripped").unwrap_or(false),
+                    )
+                },
+            ));
+            let pairs: Vec<(String, String)> = lmh
                 .iter()
-                .all(|c| get(runs, c, "overshoot_pct").is_some_and(|o| o > 0.0));
-            out.push(Finding {
-                claim: "§4.1/Fig. 4.2b: on the ground the base's inertia, which the per-leg controller neglects, makes the responses oscillate (overshoot > 0)".into(),
-                agrees: osc,
-                evidence: evidence(runs, &["low", "medium", "high"], "overshoot_pct"),
-            });
+                .filter(|c| cx.has(&format!("lifted-{c}")))
+                .map(|c| (format!("lifted-{c}"), c.to_string()))
+                .collect();
+            let pr: Vec<(&str, &str)> = pairs
+                .iter()
+                .map(|(a, b)| (a.as_str(), b.as_str()))
+                .collect();
+            out.push(cx.ordering(
+                "§4.1, Fig. 4.1b vs 4.2b: on the ground the base's inertia, which the per-leg controller neglects, makes the responses differ in the settling phase: \"the controller takes additional time to counteract these dynamics\" (read: each stiffness settles later on the ground than lifted; never settling counts as latest)",
+                &pr,
+                "settling_time_s",
+                &settle,
+            ));
         }
         "rough-terrain" | "demo" => {
-            let all: Vec<&str> = runs.iter().map(|(c, _)| c.as_str()).collect();
-            out.push(smallest(
-                runs,
-                &all,
+            let all: Vec<&str> = groups.iter().map(|g| g.config.as_str()).collect();
+            out.push(cx.smallest(
+                "§4.2, Fig. 4.5b: the roll-rate spread (box plot) \"reaches its minimum in the most compliant configuration\" (IQR of roll rate on the field: low smallest)",
                 "low",
+                &all,
                 "roll_rate_iqr_rad_s",
-                "§4.2/Fig. 4.5b: the lowest Z stiffness gives the narrowest roll-rate spread",
+                &num("roll_rate_iqr_rad_s"),
             ));
-            out.push(smallest(
-                runs,
-                &all,
-                "low",
-                "roll_iqr_rad",
-                "§4.2/Fig. 4.5a: the lowest Z stiffness gives the narrowest roll spread",
-            ));
-            out.push(smallest(
-                runs,
-                &all,
-                "low",
-                "contact_losses_per_s",
-                "§4.2/Fig. 4.4: the lowest Z stiffness loses contact least often (fewest contact-loss events per second on the field)",
-            ));
-            let ctrl: Vec<&str> = all.iter().copied().filter(|c| *c != "rigid").collect();
-            let r = get(runs, "rigid", "contact_losses_per_s");
-            out.push(Finding {
-                claim:
-                    "§4.2: every impedance setting loses contact less often (per second on the field) than the rigid baseline"
-                        .into(),
-                agrees: !ctrl.is_empty()
-                    && ctrl.iter().all(|c| lt(get(runs, c, "contact_losses_per_s"), r)),
-                evidence: evidence(runs, &all, "contact_losses_per_s"),
-            });
-            if all.contains(&"high") {
-                let d = match (
-                    get(runs, "high", "roll_range_rad"),
-                    get(runs, "rigid", "roll_range_rad"),
-                ) {
-                    (Some(a), Some(b)) => Some((a - b).abs()),
-                    _ => None,
-                };
-                out.push(Finding {
-                    claim: "§4.2: with high stiffness the roll spread stays close to the rigid baseline (range within 0.03 rad)".into(),
-                    agrees: d.is_some_and(|d| d <= 0.03),
-                    evidence: format!("{}, |difference|={}", evidence(runs, &["high", "rigid"], "roll_range_rad"), fmt_opt(d)),
-                });
+            let mut pairs = vec![("low", "rigid")];
+            if cx.has("medium") && cx.has("high") {
+                pairs = vec![("low", "medium"), ("medium", "high"), ("low", "rigid")];
             }
+            out.push(cx.ordering(
+                "§4.2, Fig. 4.5a: \"a trend towards reducing both the maximum and minimum roll angle values, as depicted by the decreased variability of the data points, excluding outliers\" (whisker span of roll: low < medium < high, and low < rigid)",
+                &pairs,
+                "roll_whisker_span_rad",
+                &num("roll_whisker_span_rad"),
+            ));
+            if cx.has("high") {
+                // The thesis's own numbers: 100th and 0th percentiles differ by 0.02 and 0.03 rad.
+                let margin = 0.03;
+                let (a, ea) = cx.close("high", "rigid", "roll_p100_rad", &num("roll_p100_rad"), margin);
+                let (b, eb) = cx.close("high", "rigid", "roll_p0_rad", &num("roll_p0_rad"), margin);
+                out.push(
+                    Finding::new(
+                        "§4.2, Fig. 4.5a: \"with high stiffness, the response in terms of roll angle remains similar to the scenario without the controller … the 100th and 0th percentiles … differ by only 0.02 radians and 0.03 radians\" (read: both percentiles of high within ±0.03 rad of rigid's)",
+                        Verdict::all(&[a.verdict, b.verdict]),
+                        a.test.clone(),
+                        format!("{ea}; {eb}"),
+                    )
+                    .non_comparative(),
+                );
+            }
+            let ctrl: Vec<&str> = all.iter().copied().filter(|c| *c != "rigid").collect();
+            let pr: Vec<(&str, &str)> = ctrl.iter().map(|c| (*c, "rigid")).collect();
+            out.push(cx.ordering(
+                "§4.2, Fig. 4.5a: \"a centred distribution of roll angle deviations around zero in the scenario where the controller is active\" (|median roll| of every impedance setting smaller than rigid's)",
+                &pr,
+                "roll_abs_median_rad",
+                &num("roll_abs_median_rad"),
+            ));
+            let mr: Vec<(&str, &str)> = ["medium", "high"]
+                .iter()
+                .copied()
+                .filter(|c| cx.has(c))
+                .map(|c| (c, "rigid"))
+                .collect();
+            if !mr.is_empty() {
+                out.push(cx.ordering(
+                    "§4.2, Fig. 4.4: \"both the high and medium stiffness configurations show reduced instances of contact loss during terrain traversal compared to the non-compliant scenario\" (contact-loss events per second on the field)",
+                    &mr,
+                    "contact_losses_per_s",
+                    &num("contact_losses_per_s"),
+                ));
+            }
+            out.push(cx.smallest(
+                "§4.2, Fig. 4.4: the 500 N/m setting \"showcases the most substantial enhancement … maintaining continuous contact\" (low has the fewest contact-loss events per second of all settings)",
+                "low",
+                &all,
+                "contact_losses_per_s",
+                &num("contact_losses_per_s"),
+            ));
+            out.push(cx.ordering(
+                "§4.2, Fig. 4.4: \"the rigid structure of the robot, coupled with its elevated weight, amplifies impact forces\" — the elevated magnitude of the vertical contact forces of rigid (blue) against low (orange) (peak vertical contact force on the field: low < rigid)",
+                &[("low", "rigid")],
+                "peak_fz_n",
+                &num("peak_fz_n"),
+            ));
         }
         "moving-blocks" => {
-            let fell = |c: &str| flag(runs, c, "fell");
-            out.push(Finding {
-                claim: "§4.3: without the controller (rigid) the robot falls at the thesis's amplitude and frequency (10 Hz)".into(),
-                agrees: fell("rigid-10hz") == Some(true),
-                evidence: format!(
-                    "rigid-10hz fell={:?}, time_to_fall_s={}, left_blocks_at_s={}",
-                    fell("rigid-10hz"),
-                    fmt_opt(get(runs, "rigid-10hz", "time_to_fall_s")),
-                    fmt_opt(get(runs, "rigid-10hz", "left_blocks_at_s"))
-                ),
-            });
+            out.push(cx.outcome(
+                "§4.3: \"without any controller … the robot … fell and tumbled over\" (rigid falls on the 10 Hz blocks: tilt beyond 20° or base on the floor)",
+                &["rigid-10hz"],
+                "fell",
+                &|m| flag_of(m, "fell"),
+            ));
             let slow: Vec<String> = ["1hz", "0.25hz"]
                 .iter()
-                .flat_map(|tag| {
-                    ["low", "medium", "high"]
-                        .iter()
-                        .map(move |c| format!("{c}-{tag}"))
-                })
-                .filter(|c| runs.iter().any(|(r, _)| r == c))
+                .flat_map(|tag| lmh.iter().map(move |c| format!("{c}-{tag}")))
+                .filter(|c| cx.has(c))
                 .collect();
             if !slow.is_empty() {
-                out.push(Finding {
-                    claim: "§4.3: at other settings of eq. 4.1 (lower frequencies) the impedance controller adapts at first but the robot eventually falls as the disturbance persists".into(),
-                    agrees: slow.iter().all(|c| fell(c) == Some(true)),
-                    evidence: slow
-                        .iter()
-                        .map(|c| format!("{c} fell={:?} time_to_fall_s={}", fell(c), fmt_opt(get(runs, c, "time_to_fall_s"))))
-                        .collect::<Vec<_>>()
-                        .join(", "),
-                });
+                let sr: Vec<&str> = slow.iter().map(String::as_str).collect();
+                out.push(cx.outcome(
+                    "§4.3: \"testing the controller with different settings of Eq. 4.1 demonstrated that despite initial adaptability, the robot eventually diverged and fell as the disturbances persisted\" (read: every impedance setting falls or trips at 1 and 0.25 Hz)",
+                    &sr,
+                    "fell_or_tripped",
+                    &|m| Some(flag_of(m, "fell")? || flag_of(m, "tripped").unwrap_or(false)),
+                ));
             }
             for tag in ["10hz", "1hz", "0.25hz"] {
-                let cs: Vec<String> = ["rigid", "low", "medium", "high"]
-                    .iter()
-                    .map(|c| format!("{c}-{tag}"))
-                    .collect();
-                let csr: Vec<&str> = cs.iter().map(String::as_str).collect();
-                // "Better adaptability": low falls no sooner than the others and tilts least.
-                let survive = |c: &str| {
-                    if fell(c) == Some(true) {
-                        get(runs, c, "time_to_fall_s").unwrap_or(0.0)
-                    } else {
-                        f64::INFINITY
-                    }
-                };
-                let low = survive(csr[1]);
-                let agrees = csr.iter().all(|c| survive(c) <= low)
-                    && smallest(runs, &csr, csr[1], "tilt_p95_rad", "").agrees;
-                out.push(Finding {
-                    claim: format!("§4.3 ({tag}): low stiffness adapts best: it falls no sooner than any other setting and tilts least"),
-                    agrees,
-                    evidence: format!(
-                        "{}; {}; {}",
-                        evidence(runs, &csr, "time_to_fall_s"),
-                        evidence(runs, &csr, "tilt_p95_rad"),
-                        evidence(runs, &csr, "left_blocks_at_s")
-                    ),
-                });
+                let low = format!("low-{tag}");
+                let others: Vec<String> = ["rigid", "high"].iter().map(|c| format!("{c}-{tag}")).collect();
+                let pr: Vec<(&str, &str)> = others.iter().map(|o| (low.as_str(), o.as_str())).collect();
+                let f = cx.ordering(
+                    &format!("§4.3 ({tag}): \"with the controller set to lower stiffness … the robot demonstrated better adaptability to the changing terrain compared to the other cases\"; high \"still exhibited a rigid response … lose stability\" (read: low is more stable than high and rigid: a fall ranks below standing, an earlier fall lower; standing runs by 95th-percentile tilt)"),
+                    &pr,
+                    "instability",
+                    &instability,
+                );
+                out.push(if tag == "10hz" { f } else { f.extra() });
             }
         }
         "attitude-step" => {
             for axis in ["roll", "pitch"] {
                 let low = [format!("low-zeta0.7-{axis}"), format!("low-zeta1.0-{axis}")];
-                let d: Vec<Option<bool>> = low.iter().map(|c| flag(runs, c, "diverged")).collect();
-                out.push(Finding {
-                    claim: format!("§5.4.1/Fig. 5.4: with low stiffness the attitude controller diverges ({axis} step)"),
-                    agrees: d.contains(&Some(true)),
-                    evidence: format!("{} diverged={:?}, {} diverged={:?}", low[0], d[0], low[1], d[1]),
-                });
+                let lr: Vec<&str> = low.iter().map(String::as_str).collect();
+                out.push(cx.outcome(
+                    &format!("§5.4.1, Fig. 5.4: \"when the Cartesian Impedance Controller is set with low stiffness … the Attitude Controller tend to diverge, exhibiting increasing oscillations\" ({axis} step; diverged = growing oscillation, a fall or the 20° attitude trip; both dampings)"),
+                    &lr,
+                    "diverged",
+                    &|m| flag_of(m, "diverged"),
+                ));
                 let best = format!("high-zeta0.7-{axis}");
-                let cs: Vec<String> = runs
+                let cs: Vec<String> = groups
                     .iter()
-                    .map(|(c, _)| c.clone())
+                    .map(|g| g.config.clone())
                     .filter(|c| c.ends_with(&format!("-{axis}")))
                     .collect();
                 let csr: Vec<&str> = cs.iter().map(String::as_str).collect();
-                let settled = flag(runs, &best, "settled") == Some(true)
-                    && flag(runs, &best, "diverged") == Some(false);
-                // "Settling into a steady state", "fewer oscillations and a cleaner response":
-                // the configuration that reaches its steady state (5 % band) first. Not the
-                // smallest overshoot: ζ 1.0 always overshoots less than ζ 0.7, and the thesis
-                // still calls ζ 0.7 the more stable choice.
-                let soonest = csr.iter().all(|c| {
-                    *c == best
-                        || get(runs, c, "settling_time_s").is_none_or(|v| {
-                            get(runs, &best, "settling_time_s").is_some_and(|b| b <= v)
-                        })
-                });
-                out.push(Finding {
-                    claim: format!(
-                        "§5.4.1: high stiffness with ζ 0.7 gives the most stable {axis} response (reaches its steady state first of all settings)"
-                    ),
-                    agrees: settled && soonest,
-                    evidence: format!(
-                        "{}; {}",
-                        evidence(runs, &csr, "settling_time_s"),
-                        evidence(runs, &csr, "overshoot_pct")
-                    ),
-                });
-                let high = format!("high-zeta0.7-{axis}");
-                out.push(Finding {
-                    claim: format!("§5.4.1/Fig. 5.5: low stiffness tracks the leg z reference worse than high stiffness ({axis})"),
-                    agrees: lt(get(runs, &high, "z_track_rms_m"), get(runs, &low[0], "z_track_rms_m")),
-                    evidence: evidence(runs, &[high.as_str(), low[0].as_str()], "z_track_rms_m"),
-                });
+                let mut f = cx.smallest(
+                    &format!("§5.4.1: \"the best results in terms of stability of the response are achieved through a higher stiffness setting … coupled with non-critical damping\" ({axis}; read: high ζ 0.7 settles into the 5 % band and has the least overshoot of all settings; a setting that does not settle or diverges ranks last)"),
+                    &best,
+                    &csr,
+                    "overshoot_pct (settled)",
+                    &settled_overshoot,
+                );
+                f.evidence = format!(
+                    "{}; {}",
+                    f.evidence,
+                    csr.iter()
+                        .map(|c| cx.describe(c, "settling_time_s", &settle))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
+                out.push(f);
+                out.push(cx.ordering(
+                    &format!("§5.4.1, Fig. 5.5: with low stiffness the leg lags its z reference (higher errors between real and desired values); high stiffness tracks \"with minimal errors\" ({axis}, ζ 0.7: RMS z tracking error high < low)"),
+                    &[(best.as_str(), low[0].as_str())],
+                    "z_track_rms_m",
+                    &num("z_track_rms_m"),
+                ));
             }
         }
         "attitude-slopes" => {
-            for name in ["roll_iqr_rad", "pitch_iqr_rad"] {
-                let with = ["group3-medium-att", "group4-high-att"];
-                let without = ["group1-low", "group2-medium"];
-                let agrees = with.iter().all(|w| {
-                    without
+            let with = ["group3-medium-att", "group4-high-att"];
+            let without = ["group1-low", "group2-medium"];
+            for (suffix, extra) in [("", false), ("-slow", true)] {
+                if !with.iter().all(|c| cx.has(&format!("{c}{suffix}"))) {
+                    continue;
+                }
+                for name in ["roll_iqr_rad", "pitch_iqr_rad"] {
+                    let w: Vec<String> = with.iter().map(|c| format!("{c}{suffix}")).collect();
+                    let o: Vec<String> = without.iter().map(|c| format!("{c}{suffix}")).collect();
+                    let pr: Vec<(&str, &str)> = w
                         .iter()
-                        .all(|o| lt(get(runs, w, name), get(runs, o, name)))
-                });
-                out.push(Finding {
-                    claim: format!(
-                        "§5.4.2/Fig. 5.6: with the attitude controller (groups 3, 4) the {} spread is smaller than without (groups 1, 2)",
-                        if name.starts_with("roll") { "roll" } else { "pitch" }
-                    ),
-                    agrees,
-                    evidence: evidence(runs, &["group1-low", "group2-medium", "group3-medium-att", "group4-high-att"], name),
-                });
+                        .flat_map(|a| o.iter().map(move |b| (a.as_str(), b.as_str())))
+                        .collect();
+                    let f = cx.ordering(
+                        &format!(
+                            "§5.4.2, Fig. 5.6: \"a smaller variability of the Roll and Pitch angles compared to the cases without the Attitude Controller\" ({}; IQR, groups 3 and 4 each below groups 1 and 2){}",
+                            if name.starts_with("roll") { "roll" } else { "pitch" },
+                            if extra { ", on 0.05 Hz slopes" } else { ", on §4.3's 10 Hz blocks" }
+                        ),
+                        &pr,
+                        if name.starts_with("roll") { "roll_iqr_rad" } else { "pitch_iqr_rad" },
+                        &num(if name.starts_with("roll") { "roll_iqr_rad" } else { "pitch_iqr_rad" }),
+                    );
+                    out.push(if extra { f.extra() } else { f });
+                }
             }
-            let f: Vec<String> = ["group3-medium-att", "group4-high-att"]
-                .iter()
-                .map(|c| format!("{c} fell={:?}", flag(runs, c, "fell")))
-                .collect();
-            let fast = ["group3-medium-att-fast", "group4-high-att-fast"];
-            if fast.iter().all(|c| runs.iter().any(|(r, _)| r == c)) {
-                out.push(Finding {
-                    claim: "§5.4.2: at higher frequencies of eq. 4.1 (0.2 Hz) the attitude controller still keeps the robot from tumbling".into(),
-                    agrees: fast.iter().all(|c| flag(runs, c, "fell") == Some(false)),
-                    evidence: fast
-                        .iter()
-                        .map(|c| format!("{c} fell={:?} tilt_p95_rad={}", flag(runs, c, "fell"), fmt_opt(get(runs, c, "tilt_p95_rad"))))
-                        .collect::<Vec<_>>()
-                        .join(", "),
-                });
+            out.push(cx.outcome(
+                "§5.4.2: with the attitude controller the robot does not tumble on §4.3's scenario (groups 3 and 4: no fall)",
+                &with,
+                "stood",
+                &|m| flag_of(m, "fell").map(|f| !f),
+            ));
+            let fast: Vec<String> = with.iter().map(|c| format!("{c}-fast")).collect();
+            if fast.iter().all(|c| cx.has(c)) {
+                let fr: Vec<&str> = fast.iter().map(String::as_str).collect();
+                out.push(cx.outcome(
+                    "§5.4.2: \"additional simulations with higher frequencies on Eq. 4.1 … the Attitude controller remains effective in preventing the robot from tumbling\" (20 Hz, groups 3 and 4: no fall)",
+                    &fr,
+                    "stood",
+                    &|m| flag_of(m, "fell").map(|f| !f),
+                ));
             }
-            out.push(Finding {
-                claim: "§5.4.2: with the attitude controller the robot does not tumble".into(),
-                agrees: ["group3-medium-att", "group4-high-att"]
-                    .iter()
-                    .all(|c| flag(runs, c, "fell") == Some(false)),
-                evidence: f.join(", "),
-            });
         }
         _ => {}
     }

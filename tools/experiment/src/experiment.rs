@@ -163,10 +163,12 @@ pub const NAMES: [&str; 7] = [
     "demo",
 ];
 
-/// Tilt beyond which the robot counts as fallen, rad (about 34°): past it the base is tipping
-/// over (the 0.125 m platform of §5.4.1 tilts it by about 0.18 rad), and what follows describes
-/// a tumble, not the suspension.
-pub const FALL_LIMIT_RAD: f64 = 0.6;
+/// Tilt beyond which the robot counts as fallen, rad: the attitude controller's safety limit
+/// (`Safety_limit.max_angle: 20` deg in `config/controllers/attitude.yaml`). Past it the
+/// daemon trips (with the attitude controller on) and what follows no longer describes the
+/// suspension; the 0.125 m platform of §5.4.1 tilts the base by about 0.18 rad, below it. A
+/// base on the floor is a fall too (`metrics::base_contact_index`).
+pub const FALL_LIMIT_RAD: f64 = 20.0 * std::f64::consts::PI / 180.0;
 
 /// Homing time before the controller starts on the moving blocks, s: the blocks rest at ground
 /// level until then (`start: 3.0` in `config/experiments/scenarios/blocks_*.yaml` and
@@ -243,7 +245,21 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                     });
                     r
                 })
-                .collect();
+                .collect::<Vec<RunSpec>>();
+            let mut runs = runs;
+            if !lifted {
+                // §4.1 compares the two cases: the lifted responses, the reference of the
+                // ground-vs-lifted claim, run here again (configs `lifted-<stiffness>`).
+                let reference: Vec<RunSpec> = by_name("step-lifted", short)?
+                    .runs
+                    .into_iter()
+                    .map(|mut r| {
+                        r.config = format!("lifted-{}", r.config);
+                        r
+                    })
+                    .collect();
+                runs.extend(reference);
+            }
             Experiment {
                 name: if lifted { "step-lifted" } else { "step-ground" },
                 thesis: if lifted {
@@ -254,7 +270,7 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                 description: if lifted {
                     "Fixed base, +10 cm Z reference step on the front-left leg, Tables 4.1-4.3"
                 } else {
-                    "On the ground, +10 cm Z reference step on the front-left leg, Tables 4.1-4.3"
+                    "On the ground, +10 cm Z reference step on the front-left leg, Tables 4.1-4.3 (and the lifted runs again, for the ground-vs-lifted comparison)"
                 },
                 runs,
             }
@@ -401,14 +417,16 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                     },
                 ),
             ];
-            // Two periods of the 0.05 Hz slopes; then groups 3 and 4 on the 0.2 Hz slopes ("higher
-            // frequencies", where the thesis checks only that the robot does not tumble).
+            // §5.4.2: "the scenario described in Section 4.3 is replicated": the 10 Hz blocks of
+            // eq. 4.1. Then groups 3 and 4 at a higher frequency (20 Hz, "additional
+            // simulations with higher frequencies"), and, as extra runs the thesis does not
+            // describe, all four groups on slow (0.05 Hz) slopes.
             let mut runs: Vec<RunSpec> = groups
                 .iter()
                 .map(|(c, ctrl)| {
-                    let mut r = run(*c, *ctrl, "slopes", ScenarioDir::Experiments);
+                    let mut r = run(*c, *ctrl, "blocks_10hz", ScenarioDir::Experiments);
                     r.settle_s = BLOCKS_SETTLE_S;
-                    r.duration_s = scale(40.0, 3.0);
+                    r.duration_s = scale(20.0, 3.0);
                     r
                 })
                 .collect();
@@ -416,17 +434,23 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                 let mut r = run(
                     format!("{c}-fast"),
                     *ctrl,
-                    "slopes_fast",
+                    "blocks_20hz",
                     ScenarioDir::Experiments,
                 );
                 r.settle_s = BLOCKS_SETTLE_S;
-                r.duration_s = scale(20.0, 3.0);
+                r.duration_s = scale(10.0, 3.0);
+                r
+            }));
+            runs.extend(groups.iter().map(|(c, ctrl)| {
+                let mut r = run(format!("{c}-slow"), *ctrl, "slopes", ScenarioDir::Experiments);
+                r.settle_s = BLOCKS_SETTLE_S;
+                r.duration_s = scale(40.0, 3.0);
                 r
             }));
             Experiment {
                 name: "attitude-slopes",
                 thesis: "§5.4.2, Fig. 5.6",
-                description: "Groups 1-4 of Fig. 5.6 on the moving-block slopes at 0.05 Hz, groups 3-4 at 0.2 Hz (K_p 0.8, zeta 0.7)",
+                description: "Groups 1-4 of Fig. 5.6 on §4.3's 10 Hz blocks, groups 3-4 at 20 Hz; extra: groups 1-4 on 0.05 Hz slopes (K_p 0.8, zeta 0.7)",
                 runs,
             }
         }

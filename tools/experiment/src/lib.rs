@@ -17,19 +17,43 @@ pub mod plot;
 pub mod record;
 pub mod report;
 pub mod runner;
+pub mod stats;
 
 use std::path::Path;
 
-/// Runs every run of `exp` into sub-folders of `out` and writes the report there. When a run
-/// fails (a process died, a request was refused) the report of what ran so far is written,
-/// marked incomplete, and the error comes back alongside it. `progress(run_index, sim_time_s)`
-/// is called while a run goes on.
+/// The seeds experiment `exp` runs on for `seeds` requested: all of them when its scenario has
+/// a random part (the rough field), else only the first (the lockstep simulation is
+/// deterministic, so further seeds would repeat the same run).
+pub fn seeds_for(exp: &str, seeds: &[u64]) -> Vec<u64> {
+    if analysis::seeded_experiment(exp) {
+        seeds.to_vec()
+    } else {
+        seeds.iter().take(1).copied().collect()
+    }
+}
+
+/// The folder of one run: `out/<config>` with one seed, `out/seed<N>/<config>` with several.
+pub fn run_dir(out: &Path, seeds: &[u64], seed: u64, config: &str) -> std::path::PathBuf {
+    if seeds.len() > 1 {
+        out.join(format!("seed{seed}")).join(config)
+    } else {
+        out.join(config)
+    }
+}
+
+/// Runs every run of `exp` on every seed of [`seeds_for`] into sub-folders of `out` (see
+/// [`run_dir`]) and writes the report there. When a run fails (a process died, a request was
+/// refused) the report of what ran so far is written, marked incomplete, and the error comes
+/// back alongside it. `progress(run_index, sim_time_s)` is called while a run goes on; runs
+/// are numbered seed by seed (`seed_index * exp.runs.len() + run`).
 pub fn run_experiment(
     setup: &runner::Setup,
     exp: &experiment::Experiment,
     out: &Path,
+    seeds: &[u64],
     progress: &mut dyn FnMut(usize, f64),
 ) -> (anyhow::Result<report::Report>, Option<anyhow::Error>) {
+    let seeds = seeds_for(exp.name, seeds);
     let mut records = Vec::new();
     let mut failure: Option<anyhow::Error> = None;
     // Fail before starting anything when the simulator rejects a scenario.
@@ -39,28 +63,36 @@ pub fn run_experiment(
             break;
         }
     }
-    if failure.is_none() {
+    'seeds: for (k, &seed) in seeds.iter().enumerate() {
+        if failure.is_some() {
+            break;
+        }
+        let setup = runner::Setup {
+            seed,
+            ..setup.clone()
+        };
         for (i, spec) in exp.runs.iter().enumerate() {
-            let dir = out.join(&spec.config);
+            let dir = run_dir(out, &seeds, seed, &spec.config);
             if let Err(e) = std::fs::create_dir_all(&dir) {
                 failure = Some(anyhow::anyhow!("{}: cannot create: {e}", dir.display()));
-                break;
+                break 'seeds;
             }
-            let (rec, err) = runner::run_one(setup, spec, &dir, &mut |t| progress(i, t));
+            let idx = k * exp.runs.len() + i;
+            let (rec, err) = runner::run_one(&setup, spec, &dir, &mut |t| progress(idx, t));
             records.push(rec);
             if let Some(e) = err {
                 failure = Some(anyhow::anyhow!(
-                    "run '{}' ({}): {e}",
+                    "run '{}' ({}, seed {seed}): {e}",
                     spec.config,
                     spec.scenario
                 ));
-                break;
+                break 'seeds;
             }
         }
     }
     let msg = failure.as_ref().map(|e| format!("{e:#}"));
     (
-        report::write_report(out, exp, setup.seed, &records, msg.as_deref()),
+        report::write_report(out, exp, &seeds, &records, msg.as_deref()),
         failure,
     )
 }

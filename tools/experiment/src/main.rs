@@ -1,7 +1,9 @@
-//! `chiron-experiment NAME [--seed N] [--out DIR] [--list] [--short] [--real-time]`: runs one of
-//! the thesis's experiments (or `demo`) against `chiron-sim-hal` + `chirond` and writes the
-//! report folder. `all` runs the six experiments one after the other into `DIR/<name>` and
-//! writes `DIR/summary.md` with every run's key metrics and every finding.
+//! `chiron-experiment NAME [--seed N] [--seeds K] [--out DIR] [--list] [--short] [--real-time]
+//! [--rt-fifo]`: runs one of the thesis's experiments (or `demo`) against `chiron-sim-hal` +
+//! `chirond` and writes the report folder. `--seeds K` runs experiments with a random terrain
+//! on seeds N, N+1, …, N+K-1 and reports medians, intervals and paired tests. `all` runs the
+//! six experiments one after the other into `DIR/<name>` and writes `DIR/summary.md` with
+//! every run group's key metrics, every finding and the safety trips.
 
 use chiron_experiment::experiment::{self, NAMES};
 use chiron_experiment::{report, runner};
@@ -17,9 +19,18 @@ struct Cli {
     /// Experiment: step-lifted, step-ground, rough-terrain, moving-blocks, attitude-step,
     /// attitude-slopes, demo, or all (the six, one after the other).
     name: Option<String>,
-    /// Seed of the random terrain parts.
+    /// Seed of the random terrain parts (the first seed with --seeds).
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Number of terrains (seeds --seed, --seed+1, …) for experiments with a random terrain;
+    /// the others run once (their scenarios have no random part).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    seeds: u64,
+    /// Run chirond's RT thread SCHED_FIFO (priority 60, as deployed). Off by default: in
+    /// lockstep the RT thread is busy for the whole run, and a busy FIFO thread triggers the
+    /// kernel's RT throttling, which stalls every RT process on the machine.
+    #[arg(long)]
+    rt_fifo: bool,
     /// Report folder (default: experiments/<name>-seed<N> under the working directory).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -76,7 +87,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         )
     })?;
     let out = cli.out.clone().unwrap_or_else(|| {
-        PathBuf::from("experiments").join(format!("{}-seed{}", exp.name, cli.seed))
+        PathBuf::from("experiments").join(dir_name(exp.name, &cli))
     });
     let (_, failed) = run_one(&cli, &exp, &out)?;
     Ok(if failed {
@@ -86,12 +97,21 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     })
 }
 
+/// `<name>-seed<N>` or `<name>-seeds<N>-<M>`.
+fn dir_name(name: &str, cli: &Cli) -> String {
+    if cli.seeds > 1 {
+        format!("{name}-seeds{}-{}", cli.seed, cli.seed + cli.seeds - 1)
+    } else {
+        format!("{name}-seed{}", cli.seed)
+    }
+}
+
 /// The six experiments in the thesis's order, each into `OUT/<name>`, then `OUT/summary.md`.
 fn run_all(cli: &Cli) -> anyhow::Result<ExitCode> {
     let out = cli
         .out
         .clone()
-        .unwrap_or_else(|| PathBuf::from("experiments").join(format!("all-seed{}", cli.seed)));
+        .unwrap_or_else(|| PathBuf::from("experiments").join(dir_name("all", cli)));
     report::prepare_out_dir(&out)?;
     let mut reports = Vec::new();
     let mut failed = Vec::new();
@@ -141,6 +161,7 @@ fn run_one(
         repo,
         lockstep: !cli.real_time,
         seed: cli.seed,
+        rt_fifo: cli.rt_fifo,
         kill_daemon_at_s: match std::env::var("CHIRON_EXPERIMENT_KILL_DAEMON_AT") {
             Ok(v) => Some(
                 v.parse::<f64>()
@@ -149,9 +170,12 @@ fn run_one(
             Err(_) => None,
         },
     };
-    let total: f64 = exp.runs.iter().map(|r| r.settle_s + r.duration_s).sum();
-    let starts: Vec<f64> = exp
-        .runs
+    let seeds: Vec<u64> = (cli.seed..cli.seed + cli.seeds).collect();
+    let run_seeds = chiron_experiment::seeds_for(exp.name, &seeds);
+    // Every run of every seed, in the order they run.
+    let all: Vec<&experiment::RunSpec> = run_seeds.iter().flat_map(|_| exp.runs.iter()).collect();
+    let total: f64 = all.iter().map(|r| r.settle_s + r.duration_s).sum();
+    let starts: Vec<f64> = all
         .iter()
         .scan(0.0, |acc, r| {
             let s = *acc;
@@ -162,26 +186,27 @@ fn run_one(
     let bar = ProgressBar::new((total * 10.0) as u64);
     bar.set_style(
         ProgressStyle::with_template(
-            "{spinner} {msg:28} [{bar:40}] {pos}/{len} x0.1 s sim ({elapsed})",
+            "{spinner} {msg:36} [{bar:40}] {pos}/{len} x0.1 s sim ({elapsed})",
         )
         .unwrap_or_else(|_| ProgressStyle::default_bar())
         .progress_chars("=> "),
     );
     let mut last_run = usize::MAX;
-    let (report, failure) = chiron_experiment::run_experiment(&setup, exp, out, &mut |i, t| {
-        if i != last_run {
-            bar.set_message(format!(
-                "{} ({}/{})",
-                exp.runs[i].config,
-                i + 1,
-                exp.runs.len()
-            ));
-            last_run = i;
-        }
-        bar.set_position(
-            ((starts[i] + t.min(exp.runs[i].settle_s + exp.runs[i].duration_s)) * 10.0) as u64,
-        );
-    });
+    let (report, failure) =
+        chiron_experiment::run_experiment(&setup, exp, out, &seeds, &mut |i, t| {
+            let Some(r) = all.get(i) else { return };
+            if i != last_run {
+                bar.set_message(format!(
+                    "{} seed {} ({}/{})",
+                    r.config,
+                    run_seeds[i / exp.runs.len()],
+                    i + 1,
+                    all.len()
+                ));
+                last_run = i;
+            }
+            bar.set_position(((starts[i] + t.min(r.settle_s + r.duration_s)) * 10.0) as u64);
+        });
     bar.finish_and_clear();
     let report = report?;
     print_summary(&report, exp.name);
@@ -196,39 +221,36 @@ fn run_one(
 }
 
 fn print_summary(r: &report::Report, name: &str) {
-    let show = |v: Option<f64>, unit: &str| {
-        v.map(|v| format!("{v:.4} {unit}"))
+    let show = |run: &report::RunSummary, k: &str| {
+        run.stats
+            .get(k)
+            .map(|v| v.display())
             .unwrap_or_else(|| "n/a".into())
     };
     println!(
-        "experiment {name} (seed {}): {}",
-        r.seed,
+        "experiment {name} (seeds {:?}): {}",
+        r.seeds,
         if r.complete { "complete" } else { "INCOMPLETE" }
     );
     for run in &r.runs {
-        let m = |k: &str| r.metric(&run.config, k);
         println!(
-            "  {:22} roll IQR {}  roll-rate IQR {}  contact losses {}  cross time {}  fell {}  cycle p99 {}",
+            "  {:22} n {}  roll IQR {}  roll-rate IQR {}  contact losses {}  cross time {}  fell {}  tripped {}  cycle p99 {} µs",
             run.config,
-            show(m("roll_iqr_rad"), "rad"),
-            show(m("roll_rate_iqr_rad_s"), "rad/s"),
-            m("contact_losses")
-                .map(|v| format!("{v:.0}"))
-                .unwrap_or_else(|| "n/a".into()),
-            show(m("cross_time_s"), "s"),
-            m("fell")
-                .map(|v| (v != 0.0).to_string())
-                .unwrap_or_else(|| "n/a".into()),
-            show(m("cycle_p99_us"), "µs"),
+            run.per_seed.len(),
+            show(run, "roll_iqr_rad"),
+            show(run, "roll_rate_iqr_rad_s"),
+            show(run, "contact_losses"),
+            show(run, "cross_time_s"),
+            show(run, "fell"),
+            show(run, "tripped"),
+            show(run, "cycle_p99_us"),
         );
+        for (seed, t) in &run.trips {
+            println!("      trip: seed {seed} at HAL {:.3} s: {}", t.time_s, t.cause);
+        }
     }
     for f in &r.findings {
-        println!(
-            "  [{}] {} — {}",
-            if f.agrees { "agrees" } else { "DISAGREES" },
-            f.claim,
-            f.evidence
-        );
+        println!("  [{}] {} — {}", f.verdict.as_str(), f.claim, f.evidence);
     }
     println!(
         "report: {}/summary.md, summary.json, metrics.csv",

@@ -284,6 +284,42 @@ pub fn fall_index(roll: &[f64], pitch: &[f64], limit_rad: f64) -> Option<usize> 
     })
 }
 
+/// Half extents of the pelvis collision box (URDF `pelvis`: box 0.62 × 0.36 × 0.22 m), m.
+pub const PELVIS_HALF_EXTENTS_M: [f64; 3] = [0.31, 0.18, 0.11];
+
+/// Centre of the pelvis collision box above the base origin (URDF: `xyz="0 0 0.06"`), m.
+pub const PELVIS_BOX_Z_M: f64 = 0.06;
+
+/// Height above the floor (world z = 0) at which the pelvis box's lowest corner counts as
+/// touching it, m.
+pub const BASE_CONTACT_CLEARANCE_M: f64 = 0.01;
+
+/// World z of the lowest corner of the pelvis collision box for a base at height `base_z` (m)
+/// with roll and pitch (rad, ZYX; yaw does not change heights).
+pub fn pelvis_lowest_z(base_z: f64, roll: f64, pitch: f64) -> f64 {
+    // z row of R = Rz(yaw) Ry(pitch) Rx(roll): [-sin p, cos p sin r, cos p cos r]
+    let row = [-pitch.sin(), pitch.cos() * roll.sin(), pitch.cos() * roll.cos()];
+    let [hx, hy, hz] = PELVIS_HALF_EXTENTS_M;
+    let mut low = f64::INFINITY;
+    for sx in [-1.0, 1.0] {
+        for sy in [-1.0, 1.0] {
+            for sz in [-1.0, 1.0] {
+                let c = [sx * hx, sy * hy, PELVIS_BOX_Z_M + sz * hz];
+                low = low.min(base_z + row[0] * c[0] + row[1] * c[1] + row[2] * c[2]);
+            }
+        }
+    }
+    low
+}
+
+/// Index of the first sample at which the base touches the floor: the pelvis box's lowest
+/// corner within [`BASE_CONTACT_CLEARANCE_M`] of world z = 0. A terrain box or block under the
+/// base is not seen (the recording has no terrain heights under the base).
+pub fn base_contact_index(base_z: &[f64], roll: &[f64], pitch: &[f64]) -> Option<usize> {
+    (0..base_z.len().min(roll.len()).min(pitch.len()))
+        .position(|i| pelvis_lowest_z(base_z[i], roll[i], pitch[i]) < BASE_CONTACT_CLEARANCE_M)
+}
+
 /// Time (s) from `t_start` until `x` (m, world) first reaches `x_goal`; `None` if never.
 pub fn cross_time(t: &[f64], x: &[f64], t_start: f64, x_goal: f64) -> Option<f64> {
     t.iter()

@@ -119,6 +119,7 @@ fn boxes_on<DB: DrawingBackend>(
     title: &str,
     yl: &str,
     boxes: &[(String, BoxStats)],
+    points: &[Vec<f64>],
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| format!("{e:?}");
     root.fill(&WHITE).map_err(e)?;
@@ -193,6 +194,16 @@ fn boxes_on<DB: DrawingBackend>(
         chart
             .draw_series(outl.into_iter().map(|p| Circle::new(p, 3, BLACK.filled())))
             .map_err(e)?;
+        // One point per seed, spread across the box so equal values stay visible.
+        if let Some(pts) = points.get(i) {
+            let k = pts.len().max(1) as f64;
+            chart
+                .draw_series(pts.iter().enumerate().filter(|(_, v)| v.is_finite()).map(|(j, v)| {
+                    let dx = (j as f64 + 0.5) / k * 1.6 * w - 0.8 * w;
+                    Circle::new((x + dx, *v), 3, BLACK.mix(0.8).filled())
+                }))
+                .map_err(e)?;
+        }
     }
     root.present().map_err(e)
 }
@@ -244,6 +255,7 @@ pub fn box_plot(
         title,
         y_label,
         boxes,
+        &[],
     )
     .map_err(|e| format!("{}: {e}", svg.display()))?;
     boxes_on(
@@ -251,6 +263,46 @@ pub fn box_plot(
         title,
         y_label,
         boxes,
+        &[],
+    )
+    .map_err(|e| format!("{}: {e}", png.display()))?;
+    Ok(vec![svg, png])
+}
+
+/// Writes a box plot of one metric across seeds (one box per configuration, one point per
+/// seed) as `<stem>.svg` and `<stem>.png`; configurations without a finite value are left out.
+pub fn seed_box_plot(
+    stem: &Path,
+    title: &str,
+    y_label: &str,
+    groups: &[(String, Vec<f64>)],
+) -> Result<Vec<PathBuf>, String> {
+    ensure_font()?;
+    let mut boxes = Vec::new();
+    let mut points = Vec::new();
+    for (name, v) in groups {
+        let finite: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+        if let Some(b) = BoxStats::of(&finite) {
+            boxes.push((name.clone(), b));
+            points.push(finite);
+        }
+    }
+    let svg = stem.with_extension("svg");
+    let png = stem.with_extension("png");
+    boxes_on(
+        SVGBackend::new(&svg, SIZE).into_drawing_area(),
+        title,
+        y_label,
+        &boxes,
+        &points,
+    )
+    .map_err(|e| format!("{}: {e}", svg.display()))?;
+    boxes_on(
+        BitMapBackend::new(&png, SIZE).into_drawing_area(),
+        title,
+        y_label,
+        &boxes,
+        &points,
     )
     .map_err(|e| format!("{}: {e}", png.display()))?;
     Ok(vec![svg, png])

@@ -257,3 +257,12 @@ pub fn write_daemon_csv(path: &Path, samples: &[DaemonSample]) -> anyhow::Result
     }
     w.flush().map_err(io)
 }
+
+/// Writes a run's fault holds as CSV (`time_s,cause,hold_entries`; HAL time, s).
+pub fn write_trips_csv(path: &Path, trips: &[crate::runner::TripEvent]) -> anyhow::Result<()> {
+    let mut text = String::from("time_s,cause,hold_entries\n");
+    for t in trips {
+        text.push_str(&format!("{},{},{}\n", t.time_s, t.cause, t.hold_entries));
+    }
+    std::fs::write(path, text).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))
+}

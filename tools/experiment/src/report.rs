@@ -1,9 +1,14 @@
-//! The report folder of an experiment: `metrics.csv`, per-run CSVs (written by the runner),
-//! plots (SVG + PNG), `summary.json` in the shape
+//! The report folder of an experiment: `metrics.csv` (one row per run and seed), per-run CSVs
+//! (written by the runner), plots (SVG + PNG), `summary.json` in the shape
 //! `{"experiment", "seed", "runs": [{"config", "metrics"}], "findings": [{"claim", "agrees", "evidence"}]}`
-//! (plus `complete`/`error`), and `summary.md` with the same content for people.
+//! (plus `complete`/`error`; `seeds`; per run group `stats` = `{metric: {"n", "median",
+//! "ci95"}}` (flags: `{"n", "k", "rate", "ci95"}`, Wilson), `per_seed` and `trips`; per
+//! finding `verdict` and `test`), and `summary.md` with the same content for people. With
+//! several seeds a group's `metrics` are the medians across seeds.
 
-use crate::analysis::{self, Finding, Metrics, RunRecord};
+use crate::analysis::{self, Finding, Group, Metric, Metrics, RunRecord};
+use crate::runner::TripEvent;
+use crate::stats;
 use crate::experiment::Experiment;
 use crate::metrics::BoxStats;
 use crate::plot;
@@ -23,7 +28,80 @@ pub fn prepare_out_dir(dir: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// One run's line in the summary.
+/// A metric across the seeds of a run group.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Stat {
+    /// A number: median and 95 % bootstrap interval of the median over `n` seeds.
+    Num {
+        /// Seeds measured.
+        n: usize,
+        /// Median across seeds.
+        median: f64,
+        /// 95 % bootstrap interval of the median.
+        ci95: (f64, f64),
+    },
+    /// A flag: `k` of `n` seeds, with the 95 % Wilson interval of the rate.
+    Rate {
+        /// Seeds measured.
+        n: usize,
+        /// Seeds where the flag is set.
+        k: usize,
+        /// 95 % Wilson interval of k / n.
+        ci95: (f64, f64),
+    },
+}
+
+impl Stat {
+    /// `{"n", "median", "ci95"}` or `{"n", "k", "rate", "ci95"}`.
+    pub fn to_json(&self) -> serde_json::Value {
+        match *self {
+            Stat::Num { n, median, ci95 } => {
+                serde_json::json!({"n": n, "median": median, "ci95": [ci95.0, ci95.1]})
+            }
+            Stat::Rate { n, k, ci95 } => serde_json::json!({
+                "n": n, "k": k, "rate": k as f64 / n.max(1) as f64, "ci95": [ci95.0, ci95.1]
+            }),
+        }
+    }
+
+    /// Text for tables: `median [lo, hi]` or `k/n [lo, hi]`.
+    pub fn display(&self) -> String {
+        match *self {
+            Stat::Num { n: 1, median, .. } => Metric::Num(median).display(),
+            Stat::Num { median, ci95, .. } => format!(
+                "{} [{}, {}]",
+                Metric::Num(median).display(),
+                Metric::Num(ci95.0).display(),
+                Metric::Num(ci95.1).display()
+            ),
+            Stat::Rate { n: 1, k, .. } => (k == 1).to_string(),
+            Stat::Rate { n, k, ci95 } => format!("{k}/{n} [{:.2}, {:.2}]", ci95.0, ci95.1),
+        }
+    }
+}
+
+/// Per-metric statistics of a group's runs across seeds.
+pub fn group_stats(runs: &[(u64, Metrics)]) -> std::collections::BTreeMap<String, Stat> {
+    let names: BTreeSet<&String> = runs.iter().flat_map(|(_, m)| m.keys()).collect();
+    let mut out = std::collections::BTreeMap::new();
+    for name in names {
+        let vals: Vec<&Metric> = runs.iter().filter_map(|(_, m)| m.get(name)).collect();
+        if vals.iter().all(|v| matches!(v, Metric::Bool(_))) {
+            let k = vals.iter().filter(|v| v.as_f64() != 0.0).count();
+            if let Some(ci95) = stats::wilson(k, vals.len()) {
+                out.insert(name.clone(), Stat::Rate { n: vals.len(), k, ci95 });
+            }
+        } else {
+            let v: Vec<f64> = vals.iter().map(|m| m.as_f64()).collect();
+            if let (Some(median), Some(ci95)) = (stats::median(&v), stats::bootstrap_median_ci(&v)) {
+                out.insert(name.clone(), Stat::Num { n: v.len(), median, ci95 });
+            }
+        }
+    }
+    out
+}
+
+/// One run group (a configuration, over its seeds) in the summary.
 #[derive(Debug, Clone)]
 pub struct RunSummary {
     /// Configuration label.
@@ -32,8 +110,17 @@ pub struct RunSummary {
     pub controller: String,
     /// Scenario name.
     pub scenario: String,
-    /// Metrics by name.
+    /// Metrics by name: the run's own with one seed, the medians across seeds (flags: set in
+    /// most seeds) with several.
     pub metrics: Metrics,
+    /// Every seed's metrics, in seed order.
+    pub per_seed: Vec<(u64, Metrics)>,
+    /// Statistics across seeds per metric.
+    pub stats: std::collections::BTreeMap<String, Stat>,
+    /// Fault holds of every seed's run: (seed, hold).
+    pub trips: Vec<(u64, TripEvent)>,
+    /// Simulation time at which the controller starts (the end of homing), s.
+    pub settle_s: f64,
 }
 
 /// What was written.
@@ -41,8 +128,10 @@ pub struct RunSummary {
 pub struct Report {
     /// Experiment name.
     pub experiment: String,
-    /// Seed.
+    /// First seed.
     pub seed: u64,
+    /// Every seed run (one for an experiment whose scenarios have no random part).
+    pub seeds: Vec<u64>,
     /// Runs in order (only those that started).
     pub runs: Vec<RunSummary>,
     /// The thesis's findings with verdicts.
@@ -67,14 +156,28 @@ impl Report {
             .iter()
             .map(|r| {
                 let m: serde_json::Map<String, serde_json::Value> = r.metrics.iter().map(|(k, v)| (k.clone(), v.to_json())).collect();
-                serde_json::json!({"config": r.config, "controller": r.controller, "scenario": r.scenario, "metrics": m})
+                let st: serde_json::Map<String, serde_json::Value> = r.stats.iter().map(|(k, v)| (k.clone(), v.to_json())).collect();
+                let per_seed: Vec<serde_json::Value> = r.per_seed.iter().map(|(seed, m)| {
+                    let m: serde_json::Map<String, serde_json::Value> = m.iter().map(|(k, v)| (k.clone(), v.to_json())).collect();
+                    serde_json::json!({"seed": seed, "metrics": m})
+                }).collect();
+                let trips: Vec<serde_json::Value> = r.trips.iter().map(|(seed, t)| serde_json::json!({
+                    "seed": seed, "time_s": t.time_s, "cause": t.cause, "hold_entries": t.hold_entries
+                })).collect();
+                serde_json::json!({"config": r.config, "controller": r.controller, "scenario": r.scenario, "metrics": m,
+                    "n": r.per_seed.len(), "stats": st, "per_seed": per_seed, "trips": trips})
             })
             .collect();
-        let findings: Vec<serde_json::Value> =
-            self.findings.iter().map(|f| serde_json::json!({"claim": f.claim, "agrees": f.agrees, "evidence": f.evidence})).collect();
+        let findings: Vec<serde_json::Value> = self
+            .findings
+            .iter()
+            .map(|f| serde_json::json!({"claim": f.claim, "agrees": f.agrees, "verdict": f.verdict.as_str(),
+                "test": f.test, "comparative": f.comparative, "extra": f.extra, "evidence": f.evidence}))
+            .collect();
         serde_json::json!({
             "experiment": self.experiment,
             "seed": self.seed,
+            "seeds": self.seeds,
             "complete": self.complete,
             "error": self.error,
             "runs": runs,
@@ -96,35 +199,75 @@ fn io(path: &Path, e: std::io::Error) -> anyhow::Error {
     anyhow::anyhow!("{}: cannot write: {e}", path.display())
 }
 
-/// Computes metrics and findings from `records` and writes the report into `dir`. `error` is
-/// the reason the experiment stopped early (the report is then marked incomplete).
+/// Computes metrics and findings from `records` (every seed's runs) and writes the report
+/// into `dir`. `error` is the reason the experiment stopped early (the report is then marked
+/// incomplete).
 pub fn write_report(
     dir: &Path,
     exp: &Experiment,
-    seed: u64,
+    seeds: &[u64],
     records: &[RunRecord],
     error: Option<&str>,
 ) -> anyhow::Result<Report> {
-    let runs: Vec<RunSummary> = records
+    // Groups in the experiment's run order, each with its seeds in order.
+    let mut runs: Vec<RunSummary> = Vec::new();
+    for spec in &exp.runs {
+        let recs: Vec<&RunRecord> = records
+            .iter()
+            .filter(|r| r.spec.config == spec.config)
+            .collect();
+        if recs.is_empty() {
+            continue;
+        }
+        let per_seed: Vec<(u64, Metrics)> = recs
+            .iter()
+            .map(|r| (r.seed, analysis::run_metrics(exp.name, r)))
+            .collect();
+        let stats = group_stats(&per_seed);
+        let metrics: Metrics = if per_seed.len() == 1 {
+            per_seed[0].1.clone()
+        } else {
+            stats
+                .iter()
+                .map(|(k, v)| {
+                    let m = match *v {
+                        Stat::Num { median, .. } => Metric::Num(median),
+                        Stat::Rate { n, k, .. } => Metric::Bool(2 * k > n),
+                    };
+                    (k.clone(), m)
+                })
+                .collect()
+        };
+        runs.push(RunSummary {
+            config: spec.config.clone(),
+            controller: analysis::controller_label(&spec.controller),
+            scenario: spec.scenario.clone(),
+            metrics,
+            trips: recs
+                .iter()
+                .flat_map(|r| r.trips.iter().map(|t| (r.seed, t.clone())))
+                .collect(),
+            per_seed,
+            stats,
+            settle_s: spec.settle_s,
+        });
+    }
+    let groups: Vec<Group> = runs
         .iter()
-        .map(|r| RunSummary {
-            config: r.spec.config.clone(),
-            controller: analysis::controller_label(&r.spec.controller),
-            scenario: r.spec.scenario.clone(),
-            metrics: analysis::run_metrics(exp.name, r),
+        .map(|r| Group {
+            config: r.config.clone(),
+            runs: r.per_seed.clone(),
         })
         .collect();
-    let pairs: Vec<(String, Metrics)> = runs
-        .iter()
-        .map(|r| (r.config.clone(), r.metrics.clone()))
-        .collect();
+    let expected = exp.runs.len() * seeds.len().max(1);
     let complete =
-        error.is_none() && records.len() == exp.runs.len() && records.iter().all(|r| r.complete);
+        error.is_none() && records.len() == expected && records.iter().all(|r| r.complete);
     let mut report = Report {
         experiment: exp.name.to_string(),
-        seed,
+        seed: seeds.first().copied().unwrap_or(0),
+        seeds: seeds.to_vec(),
         runs,
-        findings: analysis::findings(exp.name, &pairs),
+        findings: analysis::findings(exp.name, &groups),
         complete,
         error: error
             .map(str::to_string)
@@ -133,24 +276,39 @@ pub fn write_report(
         plot_errors: Vec::new(),
         dir: dir.to_path_buf(),
     };
-    draw_plots(dir, exp, records, &mut report);
+    // Time series and distributions of the first seed; spread across seeds when several.
+    let first: Vec<RunRecord> = records
+        .iter()
+        .filter(|r| r.seed == report.seed)
+        .cloned()
+        .collect();
+    draw_plots(dir, exp, &first, &mut report);
+    if seeds.len() > 1 {
+        draw_seed_plots(dir, exp, &mut report);
+    }
 
-    // metrics.csv: one row per run, one column per metric name.
-    let names: BTreeSet<&String> = report.runs.iter().flat_map(|r| r.metrics.keys()).collect();
-    let mut csv = String::from("config");
+    // metrics.csv: one row per run and seed, one column per metric name.
+    let names: BTreeSet<String> = report
+        .runs
+        .iter()
+        .flat_map(|r| r.per_seed.iter().flat_map(|(_, m)| m.keys().cloned()))
+        .collect();
+    let mut csv = String::from("config,seed");
     for n in &names {
         let _ = write!(csv, ",{n}");
     }
     csv.push('\n');
     for r in &report.runs {
-        csv.push_str(&r.config);
-        for n in &names {
-            csv.push(',');
-            if let Some(v) = r.metrics.get(*n) {
-                csv.push_str(&v.to_json().to_string());
+        for (seed, m) in &r.per_seed {
+            let _ = write!(csv, "{},{seed}", r.config);
+            for n in &names {
+                csv.push(',');
+                if let Some(v) = m.get(n) {
+                    csv.push_str(&v.to_json().to_string());
+                }
             }
+            csv.push('\n');
         }
-        csv.push('\n');
     }
     let p = dir.join("metrics.csv");
     std::fs::write(&p, csv).map_err(|e| io(&p, e))?;
@@ -160,8 +318,48 @@ pub fn write_report(
         .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
     std::fs::write(&p, json + "\n").map_err(|e| io(&p, e))?;
     let p = dir.join("summary.md");
+    let names: BTreeSet<&String> = names.iter().collect();
     std::fs::write(&p, markdown(exp, &report, &names)).map_err(|e| io(&p, e))?;
     Ok(report)
+}
+
+/// Metrics drawn across seeds (box per configuration, one point per seed).
+const SEED_PLOT_METRICS: [(&str, &str); 5] = [
+    ("roll_iqr_rad", "roll IQR (rad)"),
+    ("roll_rate_iqr_rad_s", "roll-rate IQR (rad/s)"),
+    ("contact_losses_per_s", "contact losses per s"),
+    ("peak_fz_n", "peak vertical contact force (N)"),
+    ("roll_abs_median_rad", "|median roll| (rad)"),
+];
+
+fn draw_seed_plots(dir: &Path, exp: &Experiment, report: &mut Report) {
+    for (name, label) in SEED_PLOT_METRICS {
+        let groups: Vec<(String, Vec<f64>)> = report
+            .runs
+            .iter()
+            .map(|r| {
+                (
+                    r.config.clone(),
+                    r.per_seed
+                        .iter()
+                        .filter_map(|(_, m)| m.get(name).map(Metric::as_f64))
+                        .collect(),
+                )
+            })
+            .collect();
+        if groups.iter().all(|g| g.1.is_empty()) {
+            continue;
+        }
+        match plot::seed_box_plot(
+            &dir.join(format!("seeds_{name}")),
+            &format!("{}: {label}, {} seeds", exp.name, report.seeds.len()),
+            label,
+            &groups,
+        ) {
+            Ok(p) => report.plots.extend(p),
+            Err(e) => report.plot_errors.push(e),
+        }
+    }
 }
 
 fn markdown(exp: &Experiment, r: &Report, names: &BTreeSet<&String>) -> String {
@@ -170,8 +368,8 @@ fn markdown(exp: &Experiment, r: &Report, names: &BTreeSet<&String>) -> String {
     let _ = writeln!(s, "{}\n", exp.description);
     let _ = writeln!(
         s,
-        "Seed {}. Status: **{}**",
-        r.seed,
+        "{}. Status: **{}**",
+        seeds_text(&r.experiment, &r.seeds),
         if r.complete { "complete" } else { "INCOMPLETE" }
     );
     if let Some(e) = &r.error {
@@ -209,7 +407,7 @@ fn markdown(exp: &Experiment, r: &Report, names: &BTreeSet<&String>) -> String {
             let _ = write!(
                 s,
                 " {} |",
-                run.metrics
+                run.stats
                     .get(*n)
                     .map(|m| m.display())
                     .unwrap_or_else(|| "–".into())
@@ -217,19 +415,27 @@ fn markdown(exp: &Experiment, r: &Report, names: &BTreeSet<&String>) -> String {
         }
         s.push('\n');
     }
+    if r.seeds.len() > 1 {
+        let _ = writeln!(
+            s,
+            "\nCells: median across seeds [95 % bootstrap interval of the median]; flags: seeds set / seeds [95 % Wilson interval]."
+        );
+    }
     let _ = writeln!(
         s,
-        "\n## Thesis findings\n\n| claim | agrees | evidence |\n| --- | --- | --- |"
+        "\n## Thesis findings\n\n| claim | verdict | test | evidence |\n| --- | --- | --- | --- |"
     );
     for f in &r.findings {
         let _ = writeln!(
             s,
-            "| {} | {} | {} |",
+            "| {} | {} | {} | {} |",
             f.claim,
-            if f.agrees { "yes" } else { "**no**" },
+            verdict_md(f),
+            f.test,
             f.evidence
         );
     }
+    s.push_str(&trips_md(r));
     let _ = writeln!(s, "\n## Plots\n");
     for p in r
         .plots
@@ -248,6 +454,69 @@ fn markdown(exp: &Experiment, r: &Report, names: &BTreeSet<&String>) -> String {
     s
 }
 
+/// "Seed 3" / "Seeds 1-10 (N = 10)" / the note that the scenario has no random part.
+fn seeds_text(exp: &str, seeds: &[u64]) -> String {
+    match seeds {
+        [] => "No seed".into(),
+        [s] if analysis::seeded_experiment(exp) => format!("Seed {s} (one terrain: no comparative claim can reach 95 % confidence)"),
+        [s] => format!("Seed {s} (the scenarios have no random part: one run per configuration)"),
+        [a, .., b] => format!("Seeds {a}-{b} (N = {})", seeds.len()),
+    }
+}
+
+fn verdict_md(f: &Finding) -> String {
+    match f.verdict {
+        stats::Verdict::Agrees => "agrees".into(),
+        stats::Verdict::Disagrees => "**disagrees**".into(),
+        stats::Verdict::NotDistinguishable => "not distinguishable".into(),
+    }
+}
+
+/// The safety trips and falls of every group: findings of their own.
+fn trips_md(r: &Report) -> String {
+    let mut s = String::from(
+        "\n## Safety trips and falls\n\nA trip is a fault hold of the daemon (from its status: cause, HAL time); the analysis of a run ends at its first trip. A fall is a tilt beyond the attitude limit (20°) or the base on the floor.\n\n| config | seeds | tripped | trips (seed: time after controller start, cause) | fell | stood after the trip |\n| --- | --- | --- | --- | --- | --- |\n",
+    );
+    for run in &r.runs {
+        let rate = |k: &str| {
+            run.stats
+                .get(k)
+                .map(|x| x.display())
+                .unwrap_or_else(|| "–".into())
+        };
+        let list: Vec<String> = run
+            .trips
+            .iter()
+            .map(|(seed, t)| {
+                format!("{seed}: {:.2} s {}", t.time_s - run.settle_s, t.cause)
+            })
+            .collect();
+        let stood = {
+            let v: Vec<bool> = run
+                .per_seed
+                .iter()
+                .filter_map(|(_, m)| m.get("fell_after_trip").map(|x| x.as_f64() == 0.0))
+                .collect();
+            if v.is_empty() {
+                "–".to_string()
+            } else {
+                format!("{}/{}", v.iter().filter(|x| **x).count(), v.len())
+            }
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} |",
+            run.config,
+            run.per_seed.len(),
+            rate("tripped"),
+            if list.is_empty() { "none".into() } else { list.join("; ") },
+            rate("fell"),
+            stood
+        );
+    }
+    s
+}
+
 fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut Report) {
     let mut out: Vec<Result<Vec<PathBuf>, String>> = Vec::new();
     let after = |r: &RunRecord| r.sim.after(r.t_ctrl_s);
@@ -257,6 +526,11 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
         // Up to a fall, like the metrics.
         if let Some(i) = crate::metrics::fall_index(&a.roll, &a.pitch, r.spec.fall_limit_rad) {
             a.truncate(i);
+        }
+        // … and up to the first safety trip.
+        if let Some(t) = r.trips.iter().find(|t| t.time_s >= r.t_ctrl_s - 1e-9) {
+            let n = a.time_s.iter().position(|&x| x >= t.time_s).unwrap_or(a.len());
+            a.truncate(n);
         }
         match &r.spec.drive {
             Some(dr) => a.select(|x| (analysis::TERRAIN_X_START_M..=dr.goal_x_m).contains(&x)),
@@ -406,8 +680,9 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
 }
 
 /// Columns of the combined table of [`combined_markdown`]: (metric, header).
-const COMBINED_COLUMNS: [(&str, &str); 14] = [
+const COMBINED_COLUMNS: [(&str, &str); 15] = [
     ("fell", "fell"),
+    ("tripped", "tripped"),
     ("time_to_fall_s", "fall at s"),
     ("roll_iqr_rad", "roll IQR rad"),
     ("roll_rate_iqr_rad_s", "roll-rate IQR rad/s"),
@@ -423,27 +698,42 @@ const COMBINED_COLUMNS: [(&str, &str); 14] = [
     ("cycle_p99_us", "cycle p99 µs"),
 ];
 
-/// One markdown document with the key metrics of every run of several experiments (one table
-/// per experiment, only the columns it measured) and every finding with its verdict.
+/// One markdown document with the key metrics of every run group of several experiments (one
+/// table per experiment, only the columns it measured; medians and intervals across seeds),
+/// every finding with its verdict and test, and the safety trips.
 pub fn combined_markdown(reports: &[Report]) -> String {
     use std::fmt::Write;
-    let mut md = String::from("# Chiron: the thesis's experiments, one run\n\n");
-    let agreed: usize = reports
+    let mut md = String::from("# Chiron: the thesis's experiments\n\n");
+    let count = |v: stats::Verdict| -> usize {
+        reports
+            .iter()
+            .map(|r| r.findings.iter().filter(|f| f.verdict == v && !f.extra).count())
+            .sum()
+    };
+    let total: usize = reports
         .iter()
-        .map(|r| r.findings.iter().filter(|f| f.agrees).count())
+        .map(|r| r.findings.iter().filter(|f| !f.extra).count())
         .sum();
-    let total: usize = reports.iter().map(|r| r.findings.len()).sum();
+    let seeds = reports
+        .iter()
+        .find(|r| analysis::seeded_experiment(&r.experiment))
+        .or(reports.first())
+        .map(|r| seeds_text(&r.experiment, &r.seeds))
+        .unwrap_or_default();
     let _ = writeln!(
         md,
-        "{agreed} of {total} thesis findings reproduced; seed {}.\n",
-        reports.first().map(|r| r.seed).unwrap_or(0)
+        "Of {total} thesis findings: {} agree, {} disagree, {} not distinguishable (findings on extra runs not counted). {seeds} for the random rough field; the other scenarios have no random part and run once.\n",
+        count(stats::Verdict::Agrees),
+        count(stats::Verdict::Disagrees),
+        count(stats::Verdict::NotDistinguishable)
     );
     for r in reports {
         let _ = writeln!(
             md,
-            "## {}{}\n",
+            "## {}{}\n\n{}.\n",
             r.experiment,
-            if r.complete { "" } else { " (INCOMPLETE)" }
+            if r.complete { "" } else { " (INCOMPLETE)" },
+            seeds_text(&r.experiment, &r.seeds)
         );
         if let Some(e) = &r.error {
             let _ = writeln!(md, "Error: {}\n", e.lines().next().unwrap_or(""));
@@ -451,37 +741,44 @@ pub fn combined_markdown(reports: &[Report]) -> String {
         let cols: Vec<(&str, &str)> = COMBINED_COLUMNS
             .iter()
             .copied()
-            .filter(|(k, _)| r.runs.iter().any(|run| run.metrics.contains_key(*k)))
+            .filter(|(k, _)| r.runs.iter().any(|run| run.stats.contains_key(*k)))
             .collect();
         let _ = writeln!(
             md,
-            "| config | {} |",
+            "| config | n | {} |",
             cols.iter().map(|c| c.1).collect::<Vec<_>>().join(" | ")
         );
-        let _ = writeln!(md, "|---|{}", "---|".repeat(cols.len()));
+        let _ = writeln!(md, "|---|---|{}", "---|".repeat(cols.len()));
         for run in &r.runs {
             let cells: Vec<String> = cols
                 .iter()
-                .map(|(k, _)| match run.metrics.get(*k) {
-                    Some(crate::analysis::Metric::Bool(b)) => {
-                        (if *b { "yes" } else { "no" }).into()
-                    }
-                    Some(crate::analysis::Metric::Num(v)) => format!("{v:.4}"),
-                    None => "–".into(),
+                .map(|(k, _)| {
+                    run.stats
+                        .get(*k)
+                        .map(|s| s.display())
+                        .unwrap_or_else(|| "–".into())
                 })
                 .collect();
-            let _ = writeln!(md, "| {} | {} |", run.config, cells.join(" | "));
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} |",
+                run.config,
+                run.per_seed.len(),
+                cells.join(" | ")
+            );
         }
         md.push('\n');
         for f in &r.findings {
             let _ = writeln!(
                 md,
-                "- **{}** {} — {}",
-                if f.agrees { "agrees" } else { "DISAGREES" },
+                "- **{}** {} — test: {} — {}",
+                f.verdict.as_str(),
                 f.claim,
+                f.test,
                 f.evidence
             );
         }
+        md.push_str(&trips_md(r));
         md.push('\n');
     }
     md

@@ -8,7 +8,7 @@ use crate::experiment::{Controller, RunSpec, ScenarioDir, Stiffness};
 use crate::record::{DaemonSample, SimTrace};
 use chiron_ipc_types::control::{AxisGains, ControlRequest, ControlResponse, Request};
 use chiron_ipc_types::service::{self, Ipc};
-use chiron_ipc_types::{ServiceNames, Telemetry};
+use chiron_ipc_types::{DaemonStatus, HoldCause, ServiceNames, Telemetry};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -33,6 +33,11 @@ pub struct Setup {
     /// passes this many seconds (`CHIRON_EXPERIMENT_KILL_DAEMON_AT`), to prove a daemon that
     /// dies mid-run gives a clear error and a partial report.
     pub kill_daemon_at_s: Option<f64>,
+    /// Run `chirond`'s RT thread SCHED_FIFO (priority 60, as deployed) instead of normal
+    /// scheduling. Off by default: in lockstep the RT thread is busy for the whole run, and a
+    /// FIFO thread busy for seconds triggers the kernel's RT throttling, which stalls every RT
+    /// process on the machine. Lockstep results do not depend on the scheduling class.
+    pub rt_fifo: bool,
 }
 
 /// Walks up from `start` to the folder holding `config/scenarios` and `Cargo.toml`.
@@ -207,6 +212,9 @@ pub const SCHEDULE_LEAD_S: f64 = 1.0;
 /// service's per-client limit).
 const MAX_OUTSTANDING: usize = chiron_ipc_types::service::MAX_PENDING_CONTROL_REQUESTS - 8;
 
+/// Simulation time recorded after a run's first fault hold before the run ends, s.
+pub const TRIP_RECORD_S: f64 = 1.0;
+
 /// Period of the drive ramp's velocity updates, s of simulation time.
 pub const DRIVE_UPDATE_S: f64 = 0.05;
 
@@ -230,12 +238,29 @@ struct Outstanding {
     sent: Instant,
 }
 type TelemetrySub = iceoryx2::port::subscriber::Subscriber<Ipc, Telemetry, ()>;
+type StatusSub = iceoryx2::port::subscriber::Subscriber<Ipc, DaemonStatus, ()>;
+
+/// A safety trip, fault or hold entry of the daemon seen in its status during a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TripEvent {
+    /// HAL (simulation) time at which the hold began (`DaemonStatus::hold_since_s`), s.
+    pub time_s: f64,
+    /// The hold's cause (`HoldCause::as_str`: `attitude_trip`, `controller_error`, …).
+    pub cause: String,
+    /// The daemon's count of fault hold entries after this one.
+    pub hold_entries: u64,
+}
 
 /// The runner's side of the daemon's services: control client and telemetry recorder.
 struct Link {
     _node: iceoryx2::node::Node<Ipc>,
     client: ControlClientPort,
     telemetry: TelemetrySub,
+    status: StatusSub,
+    /// Fault holds seen in the daemon's status, in order.
+    trips: Vec<TripEvent>,
+    /// Hold entries and cause of the last status seen.
+    last_hold: (u64, u32),
     samples: Vec<DaemonSample>,
     last_seq: Option<u64>,
     lost: u64,
@@ -259,10 +284,17 @@ impl Link {
             .subscriber_builder()
             .create()
             .map_err(|e| err("telemetry subscriber", e))?;
+        let status = service::daemon_status(&node, names)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| err("status subscriber", e))?;
         Ok(Link {
             _node: node,
             client,
             telemetry,
+            status,
+            trips: Vec::new(),
+            last_hold: (0, 0),
             samples: Vec::new(),
             last_seq: None,
             lost: 0,
@@ -271,8 +303,32 @@ impl Link {
         })
     }
 
-    /// Drains the telemetry queue; returns the newest HAL time seen, s.
+    /// Reads the daemon's status: a new fault hold (more hold entries, or a fault cause that
+    /// was not there before) is recorded with its HAL time.
+    fn poll_status(&mut self) -> anyhow::Result<()> {
+        while let Some(s) = self
+            .status
+            .receive()
+            .map_err(|e| err("status receive", e))?
+        {
+            let st: &DaemonStatus = s.payload();
+            let cause = HoldCause::from_u32(st.hold_cause);
+            let (entries, prev_cause) = self.last_hold;
+            if cause.is_fault() && (st.hold_entries > entries || st.hold_cause != prev_cause) {
+                self.trips.push(TripEvent {
+                    time_s: st.hold_since_s,
+                    cause: cause.as_str().to_string(),
+                    hold_entries: st.hold_entries,
+                });
+            }
+            self.last_hold = (st.hold_entries, st.hold_cause);
+        }
+        Ok(())
+    }
+
+    /// Drains the telemetry queue (and reads the status); returns the newest HAL time seen, s.
     fn drain(&mut self) -> anyhow::Result<Option<f64>> {
+        self.poll_status()?;
         loop {
             match self
                 .telemetry
@@ -402,8 +458,9 @@ fn plugin_req(request: Request) -> ControlRequest {
 }
 
 /// The daemon configuration of a run: `config/experiments/chirond.yaml` with `{stiffness}`,
-/// `{attitude}`, `{contact}` and `{heading_hold}` filled in.
-pub fn daemon_config(repo: &Path, spec: &RunSpec) -> anyhow::Result<String> {
+/// `{attitude}`, `{contact}`, `{heading_hold}` and the RT thread's `{rt_sched}`/`{rt_prio}`
+/// (`fifo`/60 with `rt_fifo`, else `other`/0; see [`Setup::rt_fifo`]) filled in.
+pub fn daemon_config(repo: &Path, spec: &RunSpec, rt_fifo: bool) -> anyhow::Result<String> {
     let path = repo.join("config/experiments/chirond.yaml");
     let text = std::fs::read_to_string(&path)
         .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
@@ -428,7 +485,9 @@ pub fn daemon_config(repo: &Path, spec: &RunSpec) -> anyhow::Result<String> {
                 "false"
             },
         )
-        .replace("{heading_hold}", &format!("{:?}", spec.heading_hold_gain)))
+        .replace("{heading_hold}", &format!("{:?}", spec.heading_hold_gain))
+        .replace("{rt_sched}", if rt_fifo { "fifo" } else { "other" })
+        .replace("{rt_prio}", if rt_fifo { "60" } else { "0" }))
 }
 
 /// The scenario folder of a run.
@@ -477,11 +536,13 @@ pub fn run_one(
 ) -> (RunRecord, Option<RunError>) {
     let mut rec = RunRecord {
         spec: spec.clone(),
+        seed: setup.seed,
         t_ctrl_s: spec.settle_s,
         sim: SimTrace::default(),
         daemon: Vec::new(),
         telemetry_lost: 0,
         late_requests: 0,
+        trips: Vec::new(),
         complete: false,
     };
     let sim_csv = dir.join("sim.csv");
@@ -517,7 +578,7 @@ fn drive(
     );
     let names = ServiceNames::new(&prefix);
     let cfg_path = dir.join("chirond.yaml");
-    let cfg = daemon_config(&setup.repo, spec)?;
+    let cfg = daemon_config(&setup.repo, spec, setup.rt_fifo)?;
     std::fs::write(&cfg_path, cfg)
         .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", cfg_path.display()))?;
 
@@ -590,6 +651,8 @@ fn drive(
     rec.daemon = std::mem::take(&mut link.samples);
     rec.telemetry_lost = link.lost;
     rec.late_requests = link.late;
+    rec.trips = std::mem::take(&mut link.trips);
+    let _ = crate::record::write_trips_csv(&dir.join("trips.csv"), &rec.trips);
     result
 }
 
@@ -691,6 +754,13 @@ fn control_loop_inner(
         }
         link.collect(Duration::from_secs(20))?;
         if now >= spec.settle_s {
+            // A fault hold: the daemon holds the robot from here on; a second of the hold is
+            // recorded (does it stand?), then the run ends (the analysis stops at the trip).
+            if let Some(first) = link.trips.iter().find(|t| t.time_s >= spec.settle_s)
+                && now >= first.time_s + TRIP_RECORD_S
+            {
+                return Ok(());
+            }
             if let Some(last) = link.samples.last()
                 && (last.roll_pitch[0].abs() > spec.fall_limit_rad
                     || last.roll_pitch[1].abs() > spec.fall_limit_rad)

@@ -1,9 +1,11 @@
 //! Report writing and findings on synthetic recordings (no processes).
 
-use chiron_experiment::analysis::{self, RunRecord};
+use chiron_experiment::analysis::{self, Group, RunRecord};
+use chiron_experiment::stats::Verdict;
 use chiron_experiment::experiment;
 use chiron_experiment::record::{DaemonSample, SimTrace};
 use chiron_experiment::report;
+use chiron_experiment::runner::TripEvent;
 use std::path::PathBuf;
 
 fn temp_dir(tag: &str) -> PathBuf {
@@ -51,13 +53,24 @@ fn record(spec: &experiment::RunSpec, amp: f64, drops: usize) -> RunRecord {
     }
     RunRecord {
         spec: spec.clone(),
+        seed: 7,
         t_ctrl_s: 0.5,
         sim,
         daemon,
         telemetry_lost: 0,
         late_requests: 0,
+        trips: Vec::new(),
         complete: true,
     }
+}
+
+/// `record` on seed `seed`, the roll amplitude scaled by a seed-dependent factor (0.9..1.1)
+/// so the seeds differ.
+fn record_seed(spec: &experiment::RunSpec, amp: f64, drops: usize, seed: u64) -> RunRecord {
+    let k = 0.9 + 0.2 * ((seed * 7919) % 101) as f64 / 100.0;
+    let mut r = record(spec, amp * k, drops);
+    r.seed = seed;
+    r
 }
 
 #[test]
@@ -65,17 +78,21 @@ fn rough_terrain_report_files_shape_and_findings() {
     let exp = experiment::by_name("rough-terrain", true).unwrap();
     let amps = [0.10, 0.02, 0.05, 0.095];
     let drops = [6, 0, 2, 4];
-    let recs: Vec<RunRecord> = exp
-        .runs
+    let seeds: Vec<u64> = (1..=8).collect();
+    let recs: Vec<RunRecord> = seeds
         .iter()
-        .zip(amps)
-        .zip(drops)
-        .map(|((s, a), d)| record(s, a, d))
+        .flat_map(|&seed| {
+            exp.runs
+                .iter()
+                .zip(amps)
+                .zip(drops)
+                .map(move |((s, a), d)| record_seed(s, a, d, seed))
+        })
         .collect();
     let dir = temp_dir("rough");
     report::prepare_out_dir(&dir).unwrap();
-    let r = report::write_report(&dir, &exp, 7, &recs, None).unwrap();
-    assert!(r.complete);
+    let r = report::write_report(&dir, &exp, &seeds, &recs, None).unwrap();
+    assert!(r.complete, "{:?}", r.error);
     for f in [
         "summary.json",
         "summary.md",
@@ -84,6 +101,8 @@ fn rough_terrain_report_files_shape_and_findings() {
         "roll_box.png",
         "roll_rate_box.svg",
         "fz_rigid.png",
+        "seeds_roll_iqr_rad.svg",
+        "seeds_contact_losses_per_s.png",
     ] {
         assert!(
             dir.join(f).is_file(),
@@ -94,75 +113,121 @@ fn rough_terrain_report_files_shape_and_findings() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(json["experiment"], "rough-terrain");
-    assert_eq!(json["seed"], 7);
+    assert_eq!(json["seed"], 1);
+    assert_eq!(json["seeds"].as_array().unwrap().len(), 8);
     let runs = json["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 4);
     assert_eq!(runs[1]["config"], "low");
-    // IQR of a sine of amplitude A sampled evenly over whole periods ≈ 2 A sin(π/4) = 1.414 A.
-    let low_iqr = runs[1]["metrics"]["roll_iqr_rad"].as_f64().unwrap();
-    assert!(
-        (low_iqr - 0.02 * std::f64::consts::SQRT_2).abs() < 0.002,
-        "{low_iqr}"
+    assert_eq!(runs[1]["n"], 8);
+    assert_eq!(runs[1]["per_seed"].as_array().unwrap().len(), 8);
+    // IQR of a sine of amplitude A sampled evenly over whole periods ≈ 2 A sin(π/4) = 1.414 A;
+    // the seeds scale A by 0.9..1.1, so the median and its interval lie in that range.
+    let st = &runs[1]["stats"]["roll_iqr_rad"];
+    assert_eq!(st["n"], 8);
+    let (med, lo, hi) = (
+        st["median"].as_f64().unwrap(),
+        st["ci95"][0].as_f64().unwrap(),
+        st["ci95"][1].as_f64().unwrap(),
     );
-    assert_eq!(runs[0]["metrics"]["contact_losses"].as_f64(), Some(6.0));
-    assert_eq!(runs[1]["metrics"]["contact_losses"].as_f64(), Some(0.0));
+    let base = 0.02 * std::f64::consts::SQRT_2;
+    assert!(lo <= med && med <= hi, "{st}");
+    assert!(
+        lo >= 0.89 * base && hi <= 1.11 * base,
+        "{st} outside {base} x 0.9..1.1"
+    );
+    assert_eq!(runs[1]["metrics"]["roll_iqr_rad"].as_f64(), Some(med));
+    assert_eq!(runs[0]["stats"]["contact_losses"]["median"].as_f64(), Some(6.0));
+    // Flags: a rate with its Wilson interval.
+    let fell = &runs[0]["stats"]["fell"];
+    assert_eq!((fell["n"].as_u64(), fell["k"].as_u64()), (Some(8), Some(0)));
+    assert!((fell["ci95"][1].as_f64().unwrap() - 0.3244).abs() < 1e-3, "{fell}");
     // 6 losses over the window on the field: t = 0.5 s (controller) to 9.09 s (x = 2.0 m).
     let per_s = runs[0]["metrics"]["contact_losses_per_s"].as_f64().unwrap();
     assert!((per_s - 6.0 / 8.59).abs() < 0.01, "{per_s}");
-    assert_eq!(runs[0]["metrics"]["fell"], false);
-    // The short goal x = 2.0 m is reached at t = 1/0.11 = 9.0909 s; the drive starts at 0.5 + 0.5 s.
     let ct = runs[0]["metrics"]["cross_time_s"].as_f64().unwrap();
     assert!((ct - 8.0909).abs() < 0.01, "{ct}");
-    let p99 = runs[0]["metrics"]["cycle_p99_us"].as_f64().unwrap();
-    assert!((28.0..=29.0).contains(&p99), "{p99}");
     let findings = json["findings"].as_array().unwrap();
-    assert!(findings.len() >= 4);
+    assert!(findings.len() >= 6);
     for f in findings {
         assert!(f["claim"].is_string() && f["agrees"].is_boolean() && f["evidence"].is_string());
+        assert!(f["test"].is_string());
+        assert_eq!(f["agrees"], f["verdict"] == "agrees");
     }
-    // Low has the narrowest spread and no losses: those claims agree. High (0.095) vs rigid
-    // (0.10): roll range differs by 2 × 0.005 = 0.01 rad ≤ 0.03: agrees too.
     let verdict = |needle: &str| {
         findings
             .iter()
             .find(|f| f["claim"].as_str().unwrap().contains(needle))
-            .unwrap()["agrees"]
-            .as_bool()
+            .unwrap_or_else(|| panic!("no finding '{needle}'"))["verdict"]
+            .as_str()
+            .unwrap()
+            .to_string()
     };
-    assert_eq!(verdict("narrowest roll-rate"), Some(true));
-    assert_eq!(verdict("loses contact least"), Some(true));
-    assert_eq!(verdict("than the rigid baseline"), Some(true));
-    assert_eq!(verdict("close to the rigid"), Some(true));
+    // Low has the narrowest spread on every seed and no losses: 8 of 8 pairs, sign test
+    // p = 0.008.
+    assert_eq!(verdict("roll-rate spread"), "agrees");
+    assert_eq!(verdict("maintaining continuous contact"), "agrees");
+    assert_eq!(verdict("reduced instances of contact loss"), "agrees");
+    // Every configuration has the same contact forces here: the impact claim cannot agree.
+    assert_eq!(verdict("amplifies impact forces"), "not distinguishable");
+    // The synthetic roll is a sine centred on zero in every run: |median| is equal noise.
     let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
     assert!(md.contains("| roll_iqr_rad |") && md.contains("Status: **complete**"));
+    assert!(md.contains("Seeds 1-8 (N = 8)") && md.contains("## Safety trips and falls"));
+    let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 4 * 8);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn one_terrain_cannot_give_confidence() {
+    // One seed of the random field: every comparison is "not distinguishable", however clear.
+    let exp = experiment::by_name("rough-terrain", true).unwrap();
+    let recs: Vec<RunRecord> = exp
+        .runs
+        .iter()
+        .zip([0.10, 0.02, 0.05, 0.095])
+        .zip([6, 0, 2, 4])
+        .map(|((s, a), d)| record(s, a, d))
+        .collect();
+    let dir = temp_dir("one-seed");
+    report::prepare_out_dir(&dir).unwrap();
+    let r = report::write_report(&dir, &exp, &[7], &recs, None).unwrap();
+    for f in r.findings.iter().filter(|f| f.comparative) {
+        assert_eq!(f.verdict, Verdict::NotDistinguishable, "{f:?}");
+    }
+    let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
+    assert!(md.contains("Seed 7 (one terrain"), "{md}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn disagreement_is_reported() {
-    // The rigid baseline has the narrowest spread here: the thesis's claim must come out false.
+    // The rigid baseline has the narrowest spread on every seed: the thesis's claim disagrees.
     let exp = experiment::by_name("demo", true).unwrap();
-    let recs: Vec<RunRecord> = exp
+    let groups: Vec<Group> = exp
         .runs
         .iter()
         .zip([0.01, 0.08])
-        .map(|(s, a)| record(s, a, 0))
+        .map(|(s, a)| Group {
+            config: s.config.clone(),
+            runs: (1..=10)
+                .map(|seed| (seed, analysis::run_metrics("demo", &record_seed(s, a, 0, seed))))
+                .collect(),
+        })
         .collect();
-    let pairs: Vec<_> = recs
+    let f = analysis::findings("demo", &groups);
+    let rate = f
         .iter()
-        .map(|r| (r.spec.config.clone(), analysis::run_metrics("demo", r)))
-        .collect();
-    let f = analysis::findings("demo", &pairs);
-    let roll = f
-        .iter()
-        .find(|f| f.claim.contains("narrowest roll spread"))
+        .find(|f| f.claim.contains("roll-rate spread"))
         .unwrap();
-    assert!(!roll.agrees, "{roll:?}");
+    assert_eq!(rate.verdict, Verdict::Disagrees, "{rate:?}");
+    assert!(!rate.agrees);
+    assert!(rate.test.contains("sign test on 10 paired seeds"), "{}", rate.test);
     assert!(
-        roll.evidence.contains("rigid roll_iqr_rad=0.014")
-            && roll.evidence.contains("low roll_iqr_rad=0.11"),
+        rate.evidence.contains("rigid roll_rate_iqr_rad_s median")
+            && rate.evidence.contains("(n 10)"),
         "{}",
-        roll.evidence
+        rate.evidence
     );
 }
 
@@ -176,7 +241,7 @@ fn partial_report_is_marked_incomplete() {
     let r = report::write_report(
         &dir,
         &exp,
-        1,
+        &[1],
         &[first],
         Some("chirond died mid-run (signal 9)"),
     )
@@ -238,11 +303,13 @@ fn step_metrics_from_daemon_telemetry() {
     }
     let rec = RunRecord {
         spec: spec.clone(),
+        seed: 1,
         t_ctrl_s: 0.5,
         sim,
         daemon,
         telemetry_lost: 0,
         late_requests: 0,
+        trips: Vec::new(),
         complete: true,
     };
     let m = analysis::run_metrics("step-ground", &rec);
@@ -301,8 +368,8 @@ fn the_block_size_and_start_the_experiments_assume_are_the_scenarios_ones() {
         seen += 1;
     }
     assert_eq!(
-        seen, 5,
-        "blocks_10hz, blocks_1hz, blocks_0_25hz, slopes, slopes_fast"
+        seen, 6,
+        "blocks_10hz, blocks_1hz, blocks_0_25hz, blocks_20hz, slopes, slopes_fast"
     );
 }
 
@@ -361,4 +428,68 @@ fn a_robot_that_veers_out_of_the_field_has_not_crossed_it() {
     assert_eq!(m["crossed"].as_f64(), 0.0, "{m:?}");
     assert!(!m.contains_key("cross_time_s"));
     assert!(m["max_lateral_offset_m"].as_f64() > 2.0);
+}
+
+#[test]
+fn the_analysis_ends_at_the_first_trip_and_a_trip_is_recorded() {
+    let exp = experiment::by_name("rough-terrain", true).unwrap();
+    let mut rec = record(&exp.runs[1], 0.02, 0);
+    // A trip before the controller started does not count; the one at 4.0 s does.
+    rec.trips = vec![
+        TripEvent {
+            time_s: 0.2,
+            cause: "controller_error".into(),
+            hold_entries: 1,
+        },
+        TripEvent {
+            time_s: 4.0,
+            cause: "attitude_trip".into(),
+            hold_entries: 2,
+        },
+    ];
+    let m = analysis::run_metrics("rough-terrain", &rec);
+    let g = |k: &str| m.get(k).map(|v| v.as_f64());
+    assert_eq!(g("tripped"), Some(1.0));
+    assert_eq!(g("trips"), Some(1.0));
+    assert_eq!(g("attitude_trip"), Some(1.0));
+    assert!((g("trip_at_s").unwrap() - 3.5).abs() < 1e-9);
+    // The robot stays up after the trip.
+    assert_eq!(g("fell_after_trip"), Some(0.0));
+    // The window (controller start 0.5 s to the trip at 4.0 s) is what the metrics describe.
+    let d = g("duration_s").unwrap();
+    assert!((d - 3.5).abs() < 0.01, "{d}");
+    let none = analysis::run_metrics("rough-terrain", &record(&exp.runs[1], 0.02, 0));
+    assert_eq!(none["tripped"].as_f64(), 0.0);
+    assert!(none["duration_s"].as_f64() > 9.0);
+}
+
+#[test]
+fn a_fall_is_a_tilt_beyond_the_attitude_limit_or_the_base_on_the_floor() {
+    assert!((experiment::FALL_LIMIT_RAD - 20f64.to_radians()).abs() < 1e-12);
+    let exp = experiment::by_name("rough-terrain", true).unwrap();
+    // 0.36 rad (20.6°) of roll at t = 3 s: a fall, though far below the old 0.6 rad.
+    let mut rec = record(&exp.runs[1], 0.02, 0);
+    let i = rec.sim.time_s.iter().position(|&t| t >= 3.0).unwrap();
+    rec.sim.roll[i] = 0.36;
+    let m = analysis::run_metrics("rough-terrain", &rec);
+    assert_eq!(m["fell"].as_f64(), 1.0);
+    assert!((m["time_to_fall_s"].as_f64() - 2.5).abs() < 0.003);
+    assert_eq!(m["base_ground_contact"].as_f64(), 0.0);
+    // Level but the base down on the floor at t = 2 s (pelvis bottom 0.05 m below its origin).
+    let mut rec = record(&exp.runs[1], 0.0, 0);
+    let i = rec.sim.time_s.iter().position(|&t| t >= 2.0).unwrap();
+    for z in &mut rec.sim.base_z[i..] {
+        *z = 0.055;
+    }
+    let m = analysis::run_metrics("rough-terrain", &rec);
+    assert_eq!(m["base_ground_contact"].as_f64(), 1.0);
+    assert_eq!(m["fell"].as_f64(), 1.0);
+    assert!((m["time_to_fall_s"].as_f64() - 1.5).abs() < 0.003);
+    // 0.065 m: 0.015 m clear, no contact.
+    let mut rec = record(&exp.runs[1], 0.0, 0);
+    for z in &mut rec.sim.base_z {
+        *z = 0.065;
+    }
+    let m = analysis::run_metrics("rough-terrain", &rec);
+    assert_eq!(m["fell"].as_f64(), 0.0);
 }

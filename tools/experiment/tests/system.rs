@@ -38,6 +38,7 @@ fn missing_pieces(name: &str) -> Vec<String> {
             lockstep: true,
             seed: 1,
             kill_daemon_at_s: None,
+            rt_fifo: false,
         };
         let mut seen = std::collections::BTreeSet::new();
         for spec in exp.runs.iter().filter(|s| seen.insert(s.scenario.clone())) {
@@ -50,7 +51,7 @@ fn missing_pieces(name: &str) -> Vec<String> {
         let dir = std::env::temp_dir().join(format!("chiron-exp-check-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let cfg = dir.join("chirond.yaml");
-        std::fs::write(&cfg, runner::daemon_config(&repo, &exp.runs[0]).unwrap()).unwrap();
+        std::fs::write(&cfg, runner::daemon_config(&repo, &exp.runs[0], false).unwrap()).unwrap();
         let out = Command::new(chirond)
             .arg("check-config")
             .arg("--config")
