@@ -91,6 +91,11 @@ pub enum Terrain {
         /// Length of the inclined part (along its surface), m.
         length: f64,
     },
+    /// The two-lane course of the thesis's laboratory (chapter 6, §6.1, Fig. 6.1), built from
+    /// [`lab_course_boxes`]: a large bump on the left lane, a ramp on the right lane into a
+    /// row of bricks with gaps (while the left lane has two smaller bumps), then two small
+    /// drops ("jumps") on the right. The dimensions are this project's reading of the text.
+    LabCourse,
 }
 
 /// Which side a [`Terrain::Step`] raises.
@@ -286,6 +291,92 @@ pub fn rough_boxes(terrain: &Terrain, seed: u64) -> Vec<TerrainBox> {
         .collect()
 }
 
+/// Lateral centre of the left lane (+y) of the lab course, m: under the left wheels (the
+/// simulated robot's wheels stand at y = ±0.35 m in its homing posture).
+pub const LAB_LANE_Y_M: f64 = 0.35;
+
+/// Half width of a lab-course lane across the driving direction, m (lanes 0.4 m wide, a 0.3 m
+/// free strip between them under the base).
+pub const LAB_LANE_HALF_WIDTH_M: f64 = 0.2;
+
+/// Where the lab course's features begin along x, m (1 m ahead of the robot's start, like
+/// the rough field).
+pub const LAB_X_START_M: f64 = 1.0;
+
+/// World x of the right lane's two drops ("jumps") of the lab course, m: from the brick
+/// height (0.10 m) to 0.05 m, and from 0.05 m to the ground (§6.2: the contact spike of
+/// Fig. 6.5 is "during the in-air phase of the jump following the brick section").
+pub const LAB_JUMPS_X_M: [f64; 2] = [4.35, 4.8];
+
+/// A box whose top face starts at (`x0`, `z0`) and runs `length` m along x with `slope` rad
+/// (positive rises), `thick` m thick below it, across lane centre `y` (half width
+/// [`LAB_LANE_HALF_WIDTH_M`]).
+fn slab(x0: f64, z0: f64, slope: f64, length: f64, y: f64) -> TerrainBox {
+    let thick = 0.05;
+    let (s, c) = slope.sin_cos();
+    let top = [x0 + c * length / 2.0, y, z0 + s * length / 2.0];
+    TerrainBox {
+        pos: [top[0] + s * thick, y, top[2] - c * thick],
+        quat: [(-slope / 2.0).cos(), 0.0, (-slope / 2.0).sin(), 0.0],
+        half_size: [length / 2.0, LAB_LANE_HALF_WIDTH_M, thick],
+    }
+}
+
+/// A flat-topped block from `x0` to `x1` (m) with its top at `height` m, across lane `y`.
+fn block(x0: f64, x1: f64, height: f64, y: f64) -> TerrainBox {
+    TerrainBox {
+        pos: [(x0 + x1) / 2.0, y, height / 2.0],
+        quat: [1.0, 0.0, 0.0, 0.0],
+        half_size: [(x1 - x0) / 2.0, LAB_LANE_HALF_WIDTH_M, height / 2.0],
+    }
+}
+
+/// A symmetric bump of `height` m with faces of slope `slope` rad, starting at `x0`.
+fn bump(x0: f64, height: f64, slope: f64, y: f64) -> [TerrainBox; 2] {
+    let run = height / slope.tan(); // along x, each face
+    let face = height / slope.sin(); // along the face
+    [
+        slab(x0, 0.0, slope, face, y),
+        slab(x0 + run, height, -slope, face, y),
+    ]
+}
+
+/// The boxes of the lab course ([`Terrain::LabCourse`]). The thesis gives no dimensions
+/// (§6.1 and Fig. 6.1 describe the layout only; the lab had triangular blocks and bricks, the
+/// robot drove at up to 0.5 m/s); these are chosen to fit that description and the robot
+/// (wheel radius 0.124 m, wheels at y = ±0.35 m), x from the world origin:
+///
+/// * left lane (y = +0.35 m): a large bump, 0.12 m high with 15° faces, from x = 1.0 m
+///   (to 1.9 m); two smaller bumps, 0.06 m high with 15° faces, from x = 3.0 m and 3.8 m
+///   (while the right wheels are on the bricks);
+/// * right lane (y = −0.35 m): a ramp rising 10° from x = 1.9 m to 0.10 m (0.58 m long along
+///   x), then five bricks 0.20 m long, 0.10 m high with 0.08 m gaps from x = 2.47 m to
+///   3.79 m; a platform at brick height to x = 4.35 m; then two drops ([`LAB_JUMPS_X_M`]):
+///   onto a 0.05 m platform at x = 4.35 m (the first "jump") and to the ground at x = 4.8 m.
+pub fn lab_course_boxes() -> Vec<TerrainBox> {
+    let (left, right) = (LAB_LANE_Y_M, -LAB_LANE_Y_M);
+    let deg = std::f64::consts::PI / 180.0;
+    let mut out = Vec::new();
+    out.extend(bump(LAB_X_START_M, 0.12, 15.0 * deg, left));
+    out.extend(bump(3.0, 0.06, 15.0 * deg, left));
+    out.extend(bump(3.8, 0.06, 15.0 * deg, left));
+    // Ramp to the brick height.
+    let h = 0.10;
+    let slope = 10.0 * deg;
+    let ramp_x0 = 1.9;
+    out.push(slab(ramp_x0, 0.0, slope, h / slope.sin(), right));
+    let mut x = ramp_x0 + h / slope.tan();
+    for _ in 0..5 {
+        out.push(block(x, x + 0.20, h, right));
+        x += 0.28;
+    }
+    // The last brick ends at x − 0.08; a platform at brick height to the first drop.
+    let end = x - 0.08;
+    out.push(block(end, LAB_JUMPS_X_M[0], h, right));
+    out.push(block(LAB_JUMPS_X_M[0], LAB_JUMPS_X_M[1], 0.05, right));
+    out
+}
+
 /// Height of a moving block's top at time `t` (s) for phase `phase` (rad), eq. 4.1:
 /// g(t) = A sin(2π f t − φ) − p, m. §4.3: "the motion starts from the ground level" and "the
 /// phase offset is used to singularly delay the motion of each box": a block rests at its
@@ -381,6 +472,39 @@ mod tests {
             assert!(top <= 0.124 + 1e-12, "box top at {top}");
             assert!(top > 0.0);
             assert!(b.pos[0] >= 1.0 && b.pos[0] <= 11.0 && b.pos[1].abs() <= 2.0);
+        }
+    }
+
+    #[test]
+    fn the_lab_course_has_its_described_features() {
+        let b = lab_course_boxes();
+        // 3 bumps of 2 faces, the ramp, 5 bricks, 2 platforms.
+        assert_eq!(b.len(), 14);
+        // Lanes under the wheels; nothing under the base's centre line.
+        for x in &b {
+            assert!((x.pos[1].abs() - LAB_LANE_Y_M).abs() < 1e-12);
+            assert!(x.pos[1].abs() - x.half_size[1] > 0.1);
+        }
+        // Highest point of a box: centre z + vertical half extent.
+        let top = |x: &TerrainBox| {
+            let r = rot_from_quat(&x.quat);
+            x.pos[2] + (0..3).map(|i| r[2][i].abs() * x.half_size[i]).sum::<f64>()
+        };
+        let left_max = b.iter().filter(|x| x.pos[1] > 0.0).map(top).fold(0.0, f64::max);
+        let right_max = b.iter().filter(|x| x.pos[1] < 0.0).map(top).fold(0.0, f64::max);
+        // The slabs' corners reach a little above the faces' meeting line.
+        assert!((0.12..0.14).contains(&left_max), "{left_max}");
+        assert!((0.10..0.12).contains(&right_max), "{right_max}");
+        // Gaps between the bricks (the 5 flat 0.20 m blocks at 0.10 m).
+        let mut bricks: Vec<f64> = b
+            .iter()
+            .filter(|x| x.pos[1] < 0.0 && (x.half_size[0] - 0.10).abs() < 1e-9)
+            .map(|x| x.pos[0])
+            .collect();
+        bricks.sort_by(f64::total_cmp);
+        assert_eq!(bricks.len(), 5);
+        for w in bricks.windows(2) {
+            assert!((w[1] - w[0] - 0.28).abs() < 1e-9);
         }
     }
 

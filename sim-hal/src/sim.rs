@@ -833,6 +833,11 @@ fn add_terrain(
                 terrain_geom(world, b.half_size, b.pos, b.quat, mu);
             }
         }
+        Terrain::LabCourse => {
+            for b in crate::scenario::lab_course_boxes() {
+                terrain_geom(world, b.half_size, b.pos, b.quat, mu);
+            }
+        }
         Terrain::MovingBlocks {
             half_size,
             amplitude,

@@ -10,6 +10,23 @@ use std::collections::BTreeMap;
 /// Vertical contact force below which a wheel counts as off the ground, N (world z).
 pub const CONTACT_THRESHOLD_N: f64 = 20.0;
 
+/// World x of the lab course's two drops, m (chiron-sim-hal `scenario::LAB_JUMPS_X_M`; a test
+/// keeps them equal).
+pub const LAB_JUMPS_X_M: [f64; 2] = [4.35, 4.8];
+
+/// Distance of the wheels ahead of and behind the base origin along x, m (the homing posture:
+/// wheels at x = ±0.35 m).
+pub const WHEEL_X_OFFSET_M: f64 = 0.35;
+
+/// The base-x window of the lab course's jumps, m: from the front wheels reaching the first
+/// drop to the rear wheels 0.3 m past the second (room for the landing bounce).
+pub fn lab_jump_window() -> (f64, f64) {
+    (
+        LAB_JUMPS_X_M[0] - WHEEL_X_OFFSET_M,
+        LAB_JUMPS_X_M[1] + WHEEL_X_OFFSET_M + 0.3,
+    )
+}
+
 /// Where the rough field begins along world x, m (config/scenarios/rough.yaml `x_start`).
 pub const TERRAIN_X_START_M: f64 = 1.0;
 
@@ -158,17 +175,28 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
             "attitude_trip".into(),
             Metric::Bool(t.cause == "attitude_trip"),
         );
-        // After the trip the daemon holds: does the robot stay up (tilt within the limit, base
-        // off the floor) for the rest of the recording?
+        // After the trip the daemon holds: does the robot stay up for the rest of the
+        // recording (the base never on the floor, the tilt back within the limit at the end)?
+        // The trip's own sample may be beyond the limit: that is what tripped it.
         let after = sim.after(t.time_s);
-        let down = metrics::fall_index(&after.roll, &after.pitch, s.fall_limit_rad).is_some()
+        let last_beyond = match (after.roll.last(), after.pitch.last()) {
+            (Some(r), Some(p)) => r.abs() > s.fall_limit_rad || p.abs() > s.fall_limit_rad,
+            _ => false,
+        };
+        let down = last_beyond
             || metrics::base_contact_index(&after.base_z, &after.roll, &after.pitch).is_some();
         m.insert("fell_after_trip".into(), Metric::Bool(down));
     }
     let sim = match &trip {
         Some(t) => {
             let mut w = sim;
-            let n = w.time_s.iter().position(|&x| x >= t.time_s).unwrap_or(w.len());
+            // The trip's own state sample is kept: an attitude trip on the 20° limit is the
+            // sample whose tilt is beyond it (a fall), and the analysis must see it.
+            let n = w
+                .time_s
+                .iter()
+                .position(|&x| x > t.time_s + 1e-9)
+                .unwrap_or(w.len());
             w.truncate(n);
             w
         }
@@ -263,6 +291,7 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     let mut loss_time = 0.0;
     let mut peak_fz = 0.0f64;
     let mut all_fz: Vec<f64> = Vec::new();
+    let mut outside_jumps = 0usize;
     for leg in 0..4 {
         all_fz.extend(win.fz[leg].iter().copied().filter(|v| v.is_finite()));
         let mut ev = metrics::contact_losses(&win.time_s, &win.fz[leg], CONTACT_THRESHOLD_N);
@@ -275,6 +304,16 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         );
         losses += ev.len();
         loss_time += lt;
+        if s.scenario == "lab_course" {
+            let (j0, j1) = lab_jump_window();
+            outside_jumps += ev
+                .iter()
+                .filter(|e| {
+                    let i = win.time_s.iter().position(|&t| t >= e.start_s).unwrap_or(0);
+                    !(j0..=j1).contains(&win.base_x[i])
+                })
+                .count();
+        }
         peak_fz = win.fz[leg]
             .iter()
             .copied()
@@ -296,6 +335,13 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         put(&mut m, "contact_loss_time_s", Some(loss_time));
         put(&mut m, "peak_fz_n", Some(peak_fz));
         put(&mut m, "fz_p99_n", metrics::quantile(&all_fz, 0.99));
+        if s.scenario == "lab_course" {
+            put(
+                &mut m,
+                "contact_losses_outside_jumps",
+                Some(outside_jumps as f64),
+            );
+        }
     }
 
     // A fall before the controller started (during homing) says nothing about the controller.
@@ -379,7 +425,7 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
             put(&mut m, "oscillation_decay_ratio", r.oscillation_decay_ratio);
         }
     }
-    if (exp == "rough-terrain" || exp == "demo")
+    if matches!(exp, "rough-terrain" | "demo" | "lab-course")
         && let Some(dr) = s.drive.as_ref()
     {
         let t0 = rec.t_ctrl_s + dr.start_s;
@@ -723,6 +769,7 @@ impl Ctx<'_> {
 
 /// Whether experiment `exp`'s scenarios depend on the seed (only the rough field is random).
 pub fn seeded_experiment(exp: &str) -> bool {
+    // lab-course: a fixed course
     matches!(exp, "rough-terrain" | "demo")
 }
 
@@ -963,22 +1010,55 @@ pub fn findings(exp: &str, groups: &[Group]) -> Vec<Finding> {
                     out.push(if extra { f.extra() } else { f });
                 }
             }
+            // A trip is the safety layer stopping the controller, not the controller keeping
+            // the robot up: standing means no fall and no trip.
+            let stood = |m: &Metrics| Some(!flag_of(m, "fell")? && !flag_of(m, "tripped")?);
             out.push(cx.outcome(
-                "§5.4.2: with the attitude controller the robot does not tumble on §4.3's scenario (groups 3 and 4: no fall)",
+                "§5.4.2: with the attitude controller the robot does not tumble on §4.3's scenario (groups 3 and 4: no fall and no safety trip)",
                 &with,
                 "stood",
-                &|m| flag_of(m, "fell").map(|f| !f),
+                &stood,
             ));
             let fast: Vec<String> = with.iter().map(|c| format!("{c}-fast")).collect();
             if fast.iter().all(|c| cx.has(c)) {
                 let fr: Vec<&str> = fast.iter().map(String::as_str).collect();
                 out.push(cx.outcome(
-                    "§5.4.2: \"additional simulations with higher frequencies on Eq. 4.1 … the Attitude controller remains effective in preventing the robot from tumbling\" (20 Hz, groups 3 and 4: no fall)",
+                    "§5.4.2: \"additional simulations with higher frequencies on Eq. 4.1 … the Attitude controller remains effective in preventing the robot from tumbling\" (20 Hz, groups 3 and 4: no fall and no safety trip)",
                     &fr,
                     "stood",
-                    &|m| flag_of(m, "fell").map(|f| !f),
+                    &stood,
                 ));
             }
+        }
+        "lab-course" => {
+            out.push(cx.outcome(
+                "§6.2, Fig. 6.5: \"the four legs remain always in contact with the ground, except for one spike on the rear right leg during the in-air phase of the jump following the brick section\" (low: no contact-loss event while the base is outside the jumps' stretch)",
+                &["low"],
+                "no loss outside the jumps",
+                &|m| num("contact_losses_outside_jumps")(m).map(|v| v == 0.0),
+            ));
+            for (name, what) in [("roll_iqr_rad", "roll"), ("roll_rate_iqr_rad_s", "roll rate")] {
+                out.push(cx.ordering(
+                    &format!("§6.2, Fig. 6.4: \"the compliant behaviour facilitated by the lower stiffness setting effectively reduces oscillations about the base, obtaining results consistent with the simulation\" ({what} IQR on the course: low < rigid)"),
+                    &[("low", "rigid")],
+                    name,
+                    &num(name),
+                ));
+            }
+            for (name, what) in [("roll_iqr_rad", "roll"), ("pitch_iqr_rad", "pitch")] {
+                out.push(cx.ordering(
+                    &format!("§6.3, Fig. 6.6: \"the rotations of the base during the experiment remain limited thanks to the control action\" ({what} IQR on the course at 0.5 m/s, low stiffness: with the attitude controller < without)"),
+                    &[("low-att", "low")],
+                    name,
+                    &num(name),
+                ));
+            }
+            out.push(cx.outcome(
+                "§6.3: with Table 4.3 and the attitude controller (K_p 0.8, ζ 0.7) at a lower speed the robot crosses the course (reaches its end with no fall and no safety trip)",
+                &["high-att"],
+                "crossed",
+                &|m| Some(flag_of(m, "crossed")? && !flag_of(m, "fell")? && !flag_of(m, "tripped")?),
+            ));
         }
         _ => {}
     }

@@ -153,15 +153,28 @@ pub struct Experiment {
 }
 
 /// Names of every experiment, in the thesis's order, plus `demo`.
-pub const NAMES: [&str; 7] = [
+pub const NAMES: [&str; 8] = [
     "step-lifted",
     "step-ground",
     "rough-terrain",
     "moving-blocks",
     "attitude-step",
     "attitude-slopes",
+    "lab-course",
     "demo",
 ];
+
+/// Top speed on the lab course with the Cartesian impedance controller alone (§6.1: "the
+/// robot velocity was limited to a max of 0.5 m/s"), m/s.
+pub const LAB_SPEED_M_S: f64 = 0.5;
+
+/// Top speed on the lab course with the attitude controller (§6.3: "limited to a lower value";
+/// the thesis gives no number: half of §6.1's), m/s.
+pub const LAB_ATTITUDE_SPEED_M_S: f64 = 0.25;
+
+/// Where a lab-course run ends: the base 0.7 m past the last drop (`LAB_JUMPS_X_M[1]` of
+/// chiron-sim-hal, 4.8 m), so the rear wheels are over it, world x, m.
+pub const LAB_GOAL_X_M: f64 = 5.5;
 
 /// Tilt beyond which the robot counts as fallen, rad: the attitude controller's safety limit
 /// (`Safety_limit.max_angle: 20` deg in `config/controllers/attitude.yaml`). Past it the
@@ -451,6 +464,58 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                 name: "attitude-slopes",
                 thesis: "§5.4.2, Fig. 5.6",
                 description: "Groups 1-4 of Fig. 5.6 on §4.3's 10 Hz blocks, groups 3-4 at 20 Hz; extra: groups 1-4 on 0.05 Hz slopes (K_p 0.8, zeta 0.7)",
+                runs,
+            }
+        }
+        "lab-course" => {
+            let g = AttitudeGains {
+                kp: ATTITUDE_KP,
+                zeta: 0.7,
+            };
+            let configs = [
+                ("rigid", Controller::Rigid, LAB_SPEED_M_S),
+                ("low", imp(Stiffness::Low), LAB_SPEED_M_S),
+                (
+                    "low-att",
+                    Controller::Impedance {
+                        stiffness: Stiffness::Low,
+                        attitude: Some(g),
+                    },
+                    LAB_SPEED_M_S,
+                ),
+                // §6.3's configuration: Table 4.3 with the attitude controller, slower.
+                (
+                    "high-att",
+                    Controller::Impedance {
+                        stiffness: Stiffness::High,
+                        attitude: Some(g),
+                    },
+                    LAB_ATTITUDE_SPEED_M_S,
+                ),
+            ];
+            let runs = configs
+                .into_iter()
+                .map(|(c, ctrl, v)| {
+                    let mut r = run(c, ctrl, "lab_course", ScenarioDir::Sim);
+                    r.settle_s = scale(3.0, 1.5);
+                    // Ramp to the top speed (§6.2, Fig. 6.3), then the course at that speed,
+                    // with time to spare for a slowed crossing.
+                    let ramp = scale(3.0, 1.0);
+                    r.duration_s = scale(0.5 + ramp + 1.5 * LAB_GOAL_X_M / v, 5.0);
+                    r.heading_hold_gain = OPERATOR_HEADING_GAIN;
+                    r.drive = Some(DriveRamp {
+                        start_s: 0.5,
+                        ramp_s: ramp,
+                        speed_m_s: v,
+                        goal_x_m: scale(LAB_GOAL_X_M, 2.0),
+                    });
+                    r
+                })
+                .collect();
+            Experiment {
+                name: "lab-course",
+                thesis: "§6.1-6.3, Fig. 6.1, 6.4-6.6",
+                description: "The laboratory's two-lane course (dimensions chosen from §6.1's description) at 0.5 m/s: rigid, low, low + attitude; §6.3's high + attitude at 0.25 m/s",
                 runs,
             }
         }

@@ -529,7 +529,7 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
         }
         // … and up to the first safety trip.
         if let Some(t) = r.trips.iter().find(|t| t.time_s >= r.t_ctrl_s - 1e-9) {
-            let n = a.time_s.iter().position(|&x| x >= t.time_s).unwrap_or(a.len());
+            let n = a.time_s.iter().position(|&x| x > t.time_s + 1e-9).unwrap_or(a.len());
             a.truncate(n);
         }
         match &r.spec.drive {
@@ -578,7 +578,7 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
                 &series,
             ));
         }
-        "rough-terrain" | "demo" | "moving-blocks" | "attitude-slopes" => {
+        "rough-terrain" | "demo" | "moving-blocks" | "attitude-slopes" | "lab-course" => {
             out.push(plot::box_plot(
                 &dir.join("roll_box"),
                 &format!("{}: roll angle", exp.name),

@@ -212,7 +212,8 @@ pub const SCHEDULE_LEAD_S: f64 = 1.0;
 /// service's per-client limit).
 const MAX_OUTSTANDING: usize = chiron_ipc_types::service::MAX_PENDING_CONTROL_REQUESTS - 8;
 
-/// Simulation time recorded after a run's first fault hold before the run ends, s.
+/// Simulation time recorded after a run's first fault hold (or its first tilt beyond the
+/// fall limit) before the run ends, s.
 pub const TRIP_RECORD_S: f64 = 1.0;
 
 /// Period of the drive ramp's velocity updates, s of simulation time.
@@ -702,6 +703,7 @@ fn control_loop_inner(
 ) -> Result<(), RunError> {
     let mut now = 0.0f64;
     let mut last_new = Instant::now();
+    let mut fell_at: Option<f64> = None;
     // Every request of the run, at its simulation time: sent ahead, applied by the daemon at
     // exactly that time, so two runs with the same seed command the same thing on the same
     // cycle.
@@ -761,11 +763,17 @@ fn control_loop_inner(
             {
                 return Ok(());
             }
-            if let Some(last) = link.samples.last()
+            // Tilted beyond the limit (a fall): as after a trip, a second more is recorded
+            // (does the robot come back or go over?), then nothing more is learnt.
+            if fell_at.is_none()
+                && let Some(last) = link.samples.last()
                 && (last.roll_pitch[0].abs() > spec.fall_limit_rad
                     || last.roll_pitch[1].abs() > spec.fall_limit_rad)
             {
-                return Ok(()); // fell: nothing more to learn from this run
+                fell_at = Some(last.time_s);
+            }
+            if fell_at.is_some_and(|t| now >= t + TRIP_RECORD_S) {
+                return Ok(());
             }
             if now >= end {
                 return Ok(());

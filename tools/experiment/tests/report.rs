@@ -493,3 +493,25 @@ fn a_fall_is_a_tilt_beyond_the_attitude_limit_or_the_base_on_the_floor() {
     let m = analysis::run_metrics("rough-terrain", &rec);
     assert_eq!(m["fell"].as_f64(), 0.0);
 }
+
+#[test]
+fn the_lab_course_jumps_the_analysis_assumes_are_the_simulators() {
+    // The scenario file names the course; the drop positions are the simulator's constants,
+    // written in its source: read them there.
+    let src = std::fs::read_to_string(repo().join("sim-hal/src/scenario.rs")).unwrap();
+    let line = src
+        .lines()
+        .find(|l| l.contains("pub const LAB_JUMPS_X_M"))
+        .expect("LAB_JUMPS_X_M in sim-hal");
+    let want = format!(
+        "[{:?}, {:?}]",
+        analysis::LAB_JUMPS_X_M[0],
+        analysis::LAB_JUMPS_X_M[1]
+    );
+    assert!(line.contains(&want), "{line} vs {want}");
+    let v: serde_yaml::Value = serde_yaml::from_str(
+        &std::fs::read_to_string(repo().join("config/scenarios/lab_course.yaml")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(v["terrain"]["kind"], "lab_course");
+}
