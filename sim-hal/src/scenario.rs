@@ -490,8 +490,16 @@ mod tests {
             let r = rot_from_quat(&x.quat);
             x.pos[2] + (0..3).map(|i| r[2][i].abs() * x.half_size[i]).sum::<f64>()
         };
-        let left_max = b.iter().filter(|x| x.pos[1] > 0.0).map(top).fold(0.0, f64::max);
-        let right_max = b.iter().filter(|x| x.pos[1] < 0.0).map(top).fold(0.0, f64::max);
+        let left_max = b
+            .iter()
+            .filter(|x| x.pos[1] > 0.0)
+            .map(top)
+            .fold(0.0, f64::max);
+        let right_max = b
+            .iter()
+            .filter(|x| x.pos[1] < 0.0)
+            .map(top)
+            .fold(0.0, f64::max);
         // The slabs' corners reach a little above the faces' meeting line.
         assert!((0.12..0.14).contains(&left_max), "{left_max}");
         assert!((0.10..0.12).contains(&right_max), "{right_max}");

@@ -211,7 +211,10 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     // Falls: ground-truth tilt beyond the attitude limit, or the base on the floor.
     let tilt_fall = metrics::fall_index(&sim.roll, &sim.pitch, s.fall_limit_rad);
     let base_down = metrics::base_contact_index(&sim.base_z, &sim.roll, &sim.pitch);
-    m.insert("base_ground_contact".into(), Metric::Bool(base_down.is_some()));
+    m.insert(
+        "base_ground_contact".into(),
+        Metric::Bool(base_down.is_some()),
+    );
     let fall = match (tilt_fall, base_down) {
         (Some(a), Some(b)) => Some(a.min(b)),
         (a, b) => a.or(b),
@@ -622,10 +625,8 @@ impl Ctx<'_> {
             return format!("{config} {name}={}", fmt(v[0]));
         }
         let finite: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-        let med = crate::metrics::quantile(
-            &v.iter().map(|x| x.min(f64::MAX)).collect::<Vec<_>>(),
-            0.5,
-        );
+        let med =
+            crate::metrics::quantile(&v.iter().map(|x| x.min(f64::MAX)).collect::<Vec<_>>(), 0.5);
         let ci = stats::bootstrap_median_ci(&v.iter().map(|x| x.min(1e300)).collect::<Vec<_>>());
         format!(
             "{config} {name} median {} [{}, {}] (n {}{})",
@@ -687,8 +688,10 @@ impl Ctx<'_> {
                 }
             }
         }
-        let results: Vec<(stats::Paired, String)> =
-            pairs.iter().map(|(a, b)| self.less(a, b, name, f)).collect();
+        let results: Vec<(stats::Paired, String)> = pairs
+            .iter()
+            .map(|(a, b)| self.less(a, b, name, f))
+            .collect();
         let verdict = Verdict::all(&results.iter().map(|r| r.0.verdict).collect::<Vec<_>>());
         let test = results
             .first()
@@ -717,7 +720,14 @@ impl Ctx<'_> {
     }
 
     /// "`best` has the smallest `name` of `configs`".
-    fn smallest(&self, claim: &str, best: &str, configs: &[&str], name: &'static str, f: Extract) -> Finding {
+    fn smallest(
+        &self,
+        claim: &str,
+        best: &str,
+        configs: &[&str],
+        name: &'static str,
+        f: Extract,
+    ) -> Finding {
         let pairs: Vec<(&str, &str)> = configs
             .iter()
             .filter(|c| **c != best)
@@ -728,7 +738,13 @@ impl Ctx<'_> {
 
     /// A yes/no outcome per run (`flag` true = the claim's event happened) for each of
     /// `configs`; the claim is that it happens in every one of them.
-    fn outcome(&self, claim: &str, configs: &[&str], name: &str, f: &dyn Fn(&Metrics) -> Option<bool>) -> Finding {
+    fn outcome(
+        &self,
+        claim: &str,
+        configs: &[&str],
+        name: &str,
+        f: &dyn Fn(&Metrics) -> Option<bool>,
+    ) -> Finding {
         let mut verdicts = Vec::new();
         let mut ev = Vec::new();
         let mut test = String::new();
@@ -743,7 +759,10 @@ impl Ctx<'_> {
             verdicts.push(verdict);
             ev.push(match stats::wilson(k, v.len()) {
                 Some((lo, hi)) if v.len() > 1 => {
-                    format!("{c} {name} {k}/{} (95 % Wilson [{lo:.2}, {hi:.2}])", v.len())
+                    format!(
+                        "{c} {name} {k}/{} (95 % Wilson [{lo:.2}, {hi:.2}])",
+                        v.len()
+                    )
                 }
                 Some(_) => format!("{c} {name}={}", k == 1),
                 None => format!("{c} {name}=n/a (NOT MEASURED)"),
@@ -753,7 +772,14 @@ impl Ctx<'_> {
     }
 
     /// "|a − b| ≤ margin" on one metric (two settings stay close).
-    fn close(&self, a: &str, b: &str, name: &'static str, f: Extract, margin: f64) -> (stats::Paired, String) {
+    fn close(
+        &self,
+        a: &str,
+        b: &str,
+        name: &'static str,
+        f: Extract,
+        margin: f64,
+    ) -> (stats::Paired, String) {
         let p = stats::paired_within(&self.pairs(a, b, f), margin, self.deterministic);
         let detail = format!(
             "{}, {}; {a} − {b} median {} [{}, {}]",
@@ -860,7 +886,13 @@ pub fn findings(exp: &str, groups: &[Group]) -> Vec<Finding> {
             if cx.has("high") {
                 // The thesis's own numbers: 100th and 0th percentiles differ by 0.02 and 0.03 rad.
                 let margin = 0.03;
-                let (a, ea) = cx.close("high", "rigid", "roll_p100_rad", &num("roll_p100_rad"), margin);
+                let (a, ea) = cx.close(
+                    "high",
+                    "rigid",
+                    "roll_p100_rad",
+                    &num("roll_p100_rad"),
+                    margin,
+                );
                 let (b, eb) = cx.close("high", "rigid", "roll_p0_rad", &num("roll_p0_rad"), margin);
                 out.push(
                     Finding::new(
@@ -931,8 +963,12 @@ pub fn findings(exp: &str, groups: &[Group]) -> Vec<Finding> {
             }
             for tag in ["10hz", "1hz", "0.25hz"] {
                 let low = format!("low-{tag}");
-                let others: Vec<String> = ["rigid", "high"].iter().map(|c| format!("{c}-{tag}")).collect();
-                let pr: Vec<(&str, &str)> = others.iter().map(|o| (low.as_str(), o.as_str())).collect();
+                let others: Vec<String> = ["rigid", "high"]
+                    .iter()
+                    .map(|c| format!("{c}-{tag}"))
+                    .collect();
+                let pr: Vec<(&str, &str)> =
+                    others.iter().map(|o| (low.as_str(), o.as_str())).collect();
                 let f = cx.ordering(
                     &format!("§4.3 ({tag}): \"with the controller set to lower stiffness … the robot demonstrated better adaptability to the changing terrain compared to the other cases\"; high \"still exhibited a rigid response … lose stability\" (read: low is more stable than high and rigid: a fall ranks below standing, an earlier fall lower; standing runs by 95th-percentile tilt)"),
                     &pr,
@@ -1037,7 +1073,10 @@ pub fn findings(exp: &str, groups: &[Group]) -> Vec<Finding> {
                 "no loss outside the jumps",
                 &|m| num("contact_losses_outside_jumps")(m).map(|v| v == 0.0),
             ));
-            for (name, what) in [("roll_iqr_rad", "roll"), ("roll_rate_iqr_rad_s", "roll rate")] {
+            for (name, what) in [
+                ("roll_iqr_rad", "roll"),
+                ("roll_rate_iqr_rad_s", "roll rate"),
+            ] {
                 out.push(cx.ordering(
                     &format!("§6.2, Fig. 6.4: \"the compliant behaviour facilitated by the lower stiffness setting effectively reduces oscillations about the base, obtaining results consistent with the simulation\" ({what} IQR on the course: low < rigid)"),
                     &[("low", "rigid")],

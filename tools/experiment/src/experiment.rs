@@ -455,7 +455,12 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                 r
             }));
             runs.extend(groups.iter().map(|(c, ctrl)| {
-                let mut r = run(format!("{c}-slow"), *ctrl, "slopes", ScenarioDir::Experiments);
+                let mut r = run(
+                    format!("{c}-slow"),
+                    *ctrl,
+                    "slopes",
+                    ScenarioDir::Experiments,
+                );
                 r.settle_s = BLOCKS_SETTLE_S;
                 r.duration_s = scale(40.0, 3.0);
                 r

@@ -86,9 +86,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             NAMES.join(", ")
         )
     })?;
-    let out = cli.out.clone().unwrap_or_else(|| {
-        PathBuf::from("experiments").join(dir_name(exp.name, &cli))
-    });
+    let out = cli
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("experiments").join(dir_name(exp.name, &cli)));
     let (_, failed) = run_one(&cli, &exp, &out)?;
     Ok(if failed {
         ExitCode::from(1)
@@ -246,7 +247,10 @@ fn print_summary(r: &report::Report, name: &str) {
             show(run, "cycle_p99_us"),
         );
         for (seed, t) in &run.trips {
-            println!("      trip: seed {seed} at HAL {:.3} s: {}", t.time_s, t.cause);
+            println!(
+                "      trip: seed {seed} at HAL {:.3} s: {}",
+                t.time_s, t.cause
+            );
         }
     }
     for f in &r.findings {

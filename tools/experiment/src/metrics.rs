@@ -298,7 +298,11 @@ pub const BASE_CONTACT_CLEARANCE_M: f64 = 0.01;
 /// with roll and pitch (rad, ZYX; yaw does not change heights).
 pub fn pelvis_lowest_z(base_z: f64, roll: f64, pitch: f64) -> f64 {
     // z row of R = Rz(yaw) Ry(pitch) Rx(roll): [-sin p, cos p sin r, cos p cos r]
-    let row = [-pitch.sin(), pitch.cos() * roll.sin(), pitch.cos() * roll.cos()];
+    let row = [
+        -pitch.sin(),
+        pitch.cos() * roll.sin(),
+        pitch.cos() * roll.cos(),
+    ];
     let [hx, hy, hz] = PELVIS_HALF_EXTENTS_M;
     let mut low = f64::INFINITY;
     for sx in [-1.0, 1.0] {

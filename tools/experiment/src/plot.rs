@@ -198,10 +198,15 @@ fn boxes_on<DB: DrawingBackend>(
         if let Some(pts) = points.get(i) {
             let k = pts.len().max(1) as f64;
             chart
-                .draw_series(pts.iter().enumerate().filter(|(_, v)| v.is_finite()).map(|(j, v)| {
-                    let dx = (j as f64 + 0.5) / k * 1.6 * w - 0.8 * w;
-                    Circle::new((x + dx, *v), 3, BLACK.mix(0.8).filled())
-                }))
+                .draw_series(
+                    pts.iter()
+                        .enumerate()
+                        .filter(|(_, v)| v.is_finite())
+                        .map(|(j, v)| {
+                            let dx = (j as f64 + 0.5) / k * 1.6 * w - 0.8 * w;
+                            Circle::new((x + dx, *v), 3, BLACK.mix(0.8).filled())
+                        }),
+                )
                 .map_err(e)?;
         }
     }

@@ -7,11 +7,11 @@
 //! several seeds a group's `metrics` are the medians across seeds.
 
 use crate::analysis::{self, Finding, Group, Metric, Metrics, RunRecord};
-use crate::runner::TripEvent;
-use crate::stats;
 use crate::experiment::Experiment;
 use crate::metrics::BoxStats;
 use crate::plot;
+use crate::runner::TripEvent;
+use crate::stats;
 use std::collections::BTreeSet;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -89,12 +89,27 @@ pub fn group_stats(runs: &[(u64, Metrics)]) -> std::collections::BTreeMap<String
         if vals.iter().all(|v| matches!(v, Metric::Bool(_))) {
             let k = vals.iter().filter(|v| v.as_f64() != 0.0).count();
             if let Some(ci95) = stats::wilson(k, vals.len()) {
-                out.insert(name.clone(), Stat::Rate { n: vals.len(), k, ci95 });
+                out.insert(
+                    name.clone(),
+                    Stat::Rate {
+                        n: vals.len(),
+                        k,
+                        ci95,
+                    },
+                );
             }
         } else {
             let v: Vec<f64> = vals.iter().map(|m| m.as_f64()).collect();
-            if let (Some(median), Some(ci95)) = (stats::median(&v), stats::bootstrap_median_ci(&v)) {
-                out.insert(name.clone(), Stat::Num { n: v.len(), median, ci95 });
+            if let (Some(median), Some(ci95)) = (stats::median(&v), stats::bootstrap_median_ci(&v))
+            {
+                out.insert(
+                    name.clone(),
+                    Stat::Num {
+                        n: v.len(),
+                        median,
+                        ci95,
+                    },
+                );
             }
         }
     }
@@ -458,7 +473,9 @@ fn markdown(exp: &Experiment, r: &Report, names: &BTreeSet<&String>) -> String {
 fn seeds_text(exp: &str, seeds: &[u64]) -> String {
     match seeds {
         [] => "No seed".into(),
-        [s] if analysis::seeded_experiment(exp) => format!("Seed {s} (one terrain: no comparative claim can reach 95 % confidence)"),
+        [s] if analysis::seeded_experiment(exp) => {
+            format!("Seed {s} (one terrain: no comparative claim can reach 95 % confidence)")
+        }
         [s] => format!("Seed {s} (the scenarios have no random part: one run per configuration)"),
         [a, .., b] => format!("Seeds {a}-{b} (N = {})", seeds.len()),
     }
@@ -487,9 +504,7 @@ fn trips_md(r: &Report) -> String {
         let list: Vec<String> = run
             .trips
             .iter()
-            .map(|(seed, t)| {
-                format!("{seed}: {:.2} s {}", t.time_s - run.settle_s, t.cause)
-            })
+            .map(|(seed, t)| format!("{seed}: {:.2} s {}", t.time_s - run.settle_s, t.cause))
             .collect();
         let stood = {
             let v: Vec<bool> = run
@@ -509,7 +524,11 @@ fn trips_md(r: &Report) -> String {
             run.config,
             run.per_seed.len(),
             rate("tripped"),
-            if list.is_empty() { "none".into() } else { list.join("; ") },
+            if list.is_empty() {
+                "none".into()
+            } else {
+                list.join("; ")
+            },
             rate("fell"),
             stood
         );
@@ -529,7 +548,11 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
         }
         // … and up to the first safety trip.
         if let Some(t) = r.trips.iter().find(|t| t.time_s >= r.t_ctrl_s - 1e-9) {
-            let n = a.time_s.iter().position(|&x| x > t.time_s + 1e-9).unwrap_or(a.len());
+            let n = a
+                .time_s
+                .iter()
+                .position(|&x| x > t.time_s + 1e-9)
+                .unwrap_or(a.len());
             a.truncate(n);
         }
         match &r.spec.drive {
@@ -707,7 +730,12 @@ pub fn combined_markdown(reports: &[Report]) -> String {
     let count = |v: stats::Verdict| -> usize {
         reports
             .iter()
-            .map(|r| r.findings.iter().filter(|f| f.verdict == v && !f.extra).count())
+            .map(|r| {
+                r.findings
+                    .iter()
+                    .filter(|f| f.verdict == v && !f.extra)
+                    .count()
+            })
             .sum()
     };
     let total: usize = reports

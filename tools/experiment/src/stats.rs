@@ -155,8 +155,7 @@ pub struct Paired {
 }
 
 /// Name of the test of a single run of a seed-independent (deterministic) scenario.
-pub const DIRECT_TEST: &str =
-    "direct comparison of one run (the scenario has no random part and the lockstep simulation is deterministic: more seeds repeat the same run)";
+pub const DIRECT_TEST: &str = "direct comparison of one run (the scenario has no random part and the lockstep simulation is deterministic: more seeds repeat the same run)";
 
 /// Tests the claim "a < b" on paired values (the same terrain seed in both). `deterministic`:
 /// the scenario does not depend on the seed, so one pair is the whole population and the two
@@ -287,7 +286,9 @@ pub fn proportion(k: usize, n: usize, deterministic: bool) -> (Verdict, String) 
     };
     (
         v,
-        format!("95 % Wilson interval of the rate over {n} seeds above 1/2 (agrees) or below (disagrees)"),
+        format!(
+            "95 % Wilson interval of the rate over {n} seeds above 1/2 (agrees) or below (disagrees)"
+        ),
     )
 }
 
@@ -333,7 +334,10 @@ mod tests {
         let mixed: Vec<(f64, f64)> = (0..10)
             .map(|i| if i < 7 { (0.0, 1.0) } else { (1.0, 0.0) })
             .collect();
-        assert_eq!(paired_less(&mixed, false).verdict, Verdict::NotDistinguishable);
+        assert_eq!(
+            paired_less(&mixed, false).verdict,
+            Verdict::NotDistinguishable
+        );
         // One seed of a random terrain is never enough.
         assert_eq!(
             paired_less(&[(0.0, 1.0)], false).verdict,

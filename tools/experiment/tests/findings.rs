@@ -89,7 +89,10 @@ fn separated_distributions_are_distinguished() {
                     .map(|s| {
                         let mut m = metrics(&mut Rng::new(s));
                         let v = if r.config == "low" { low } else { rigid };
-                        m.insert("roll_rate_iqr_rad_s".into(), Metric::Num(v + s as f64 * 1e-3));
+                        m.insert(
+                            "roll_rate_iqr_rad_s".into(),
+                            Metric::Num(v + s as f64 * 1e-3),
+                        );
                         (s, m)
                     })
                     .collect(),

@@ -1,11 +1,11 @@
 //! Report writing and findings on synthetic recordings (no processes).
 
 use chiron_experiment::analysis::{self, Group, RunRecord};
-use chiron_experiment::stats::Verdict;
 use chiron_experiment::experiment;
 use chiron_experiment::record::{DaemonSample, SimTrace};
 use chiron_experiment::report;
 use chiron_experiment::runner::TripEvent;
+use chiron_experiment::stats::Verdict;
 use std::path::PathBuf;
 
 fn temp_dir(tag: &str) -> PathBuf {
@@ -136,11 +136,17 @@ fn rough_terrain_report_files_shape_and_findings() {
         "{st} outside {base} x 0.9..1.1"
     );
     assert_eq!(runs[1]["metrics"]["roll_iqr_rad"].as_f64(), Some(med));
-    assert_eq!(runs[0]["stats"]["contact_losses"]["median"].as_f64(), Some(6.0));
+    assert_eq!(
+        runs[0]["stats"]["contact_losses"]["median"].as_f64(),
+        Some(6.0)
+    );
     // Flags: a rate with its Wilson interval.
     let fell = &runs[0]["stats"]["fell"];
     assert_eq!((fell["n"].as_u64(), fell["k"].as_u64()), (Some(8), Some(0)));
-    assert!((fell["ci95"][1].as_f64().unwrap() - 0.3244).abs() < 1e-3, "{fell}");
+    assert!(
+        (fell["ci95"][1].as_f64().unwrap() - 0.3244).abs() < 1e-3,
+        "{fell}"
+    );
     // 6 losses over the window on the field: t = 0.5 s (controller) to 9.09 s (x = 2.0 m).
     let per_s = runs[0]["metrics"]["contact_losses_per_s"].as_f64().unwrap();
     assert!((per_s - 6.0 / 8.59).abs() < 0.01, "{per_s}");
@@ -211,7 +217,12 @@ fn disagreement_is_reported() {
         .map(|(s, a)| Group {
             config: s.config.clone(),
             runs: (1..=10)
-                .map(|seed| (seed, analysis::run_metrics("demo", &record_seed(s, a, 0, seed))))
+                .map(|seed| {
+                    (
+                        seed,
+                        analysis::run_metrics("demo", &record_seed(s, a, 0, seed)),
+                    )
+                })
                 .collect(),
         })
         .collect();
@@ -222,7 +233,11 @@ fn disagreement_is_reported() {
         .unwrap();
     assert_eq!(rate.verdict, Verdict::Disagrees, "{rate:?}");
     assert!(!rate.agrees);
-    assert!(rate.test.contains("sign test on 10 paired seeds"), "{}", rate.test);
+    assert!(
+        rate.test.contains("sign test on 10 paired seeds"),
+        "{}",
+        rate.test
+    );
     assert!(
         rate.evidence.contains("rigid roll_rate_iqr_rad_s median")
             && rate.evidence.contains("(n 10)"),

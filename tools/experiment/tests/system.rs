@@ -51,7 +51,11 @@ fn missing_pieces(name: &str) -> Vec<String> {
         let dir = std::env::temp_dir().join(format!("chiron-exp-check-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let cfg = dir.join("chirond.yaml");
-        std::fs::write(&cfg, runner::daemon_config(&repo, &exp.runs[0], false).unwrap()).unwrap();
+        std::fs::write(
+            &cfg,
+            runner::daemon_config(&repo, &exp.runs[0], false).unwrap(),
+        )
+        .unwrap();
         let out = Command::new(chirond)
             .arg("check-config")
             .arg("--config")
