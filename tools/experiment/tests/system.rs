@@ -247,6 +247,61 @@ fn attitude_slopes_short() {
 }
 
 #[test]
+fn lab_course_short() {
+    system("lab-course");
+}
+
+#[test]
+fn rough_terrain_two_seeds_short() {
+    // Two terrains: every group has n = 2, per-seed folders, seed-spread plots and a verdict
+    // with its test on every finding.
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = std::env::temp_dir().join(format!("chiron-exp-system-seeds-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = Command::new(env!("CARGO_BIN_EXE_chiron-experiment"))
+        .args([
+            "rough-terrain",
+            "--short",
+            "--seed",
+            "3",
+            "--seeds",
+            "2",
+            "--out",
+        ])
+        .arg(&dir)
+        .current_dir(repo())
+        .output()
+        .expect("start chiron-experiment");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(json["seeds"], serde_json::json!([3, 4]));
+    for r in json["runs"].as_array().unwrap() {
+        assert_eq!(r["n"], 2, "{}", r["config"]);
+        assert_eq!(r["stats"]["samples"]["n"], 2);
+        let cfg = r["config"].as_str().unwrap();
+        for seed in [3, 4] {
+            assert!(dir.join(format!("seed{seed}/{cfg}/sim.csv")).is_file());
+            assert!(dir.join(format!("seed{seed}/{cfg}/trips.csv")).is_file());
+        }
+    }
+    for f in json["findings"].as_array().unwrap() {
+        let v = f["verdict"].as_str().unwrap();
+        assert!(
+            ["agrees", "disagrees", "not distinguishable"].contains(&v),
+            "{v}"
+        );
+        assert!(!f["test"].as_str().unwrap().is_empty());
+    }
+    assert!(dir.join("seeds_roll_iqr_rad.svg").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn demo_short() {
     system("demo");
 }
@@ -284,7 +339,8 @@ fn the_same_seed_gives_the_same_numbers() {
         );
     }
     let (a, b) = (physical_metrics(&dir_a), physical_metrics(&dir_b));
-    assert_eq!(a.len(), 3);
+    // Three stiffnesses on the ground, the same three lifted (the ground-vs-lifted reference).
+    assert_eq!(a.len(), 6);
     for ((ca, ma), (cb, mb)) in a.iter().zip(&b) {
         assert_eq!(ca, cb);
         assert_eq!(ma["late_control_requests"], 0.0, "{ca}: {ma:?}");
