@@ -321,6 +321,15 @@ impl Link {
                     cause: cause.as_str().to_string(),
                     hold_entries: st.hold_entries,
                 });
+            } else if st.hold_entries > entries {
+                // A fault hold began and ended between two status samples (about 10 Hz of wall
+                // time): its cause is gone; its time is the newest telemetry time, an upper
+                // bound.
+                self.trips.push(TripEvent {
+                    time_s: self.samples.last().map(|x| x.time_s).unwrap_or(0.0),
+                    cause: "unknown (hold ended before the status was read)".into(),
+                    hold_entries: st.hold_entries,
+                });
             }
             self.last_hold = (st.hold_entries, st.hold_cause);
         }
