@@ -1,11 +1,13 @@
-//! `chiron-experiment`: the thesis's simulated experiments (chapters 4 and 5) run end to end
+//! `chiron-experiment`: the thesis's simulated experiments (chapters 4 to 6) run end to end
 //! against `chiron-sim-hal` and `chirond` as real processes, with metrics, plots and a report
 //! that says which of the thesis's findings this run reproduces.
 //!
 //! * [`experiment`]: the experiments and their runs, with the thesis's parameters.
 //! * [`runner`]: starts the processes, drives the control service, records telemetry.
 //! * [`metrics`]: quantiles, IQR, contact losses, step and regulation figures.
-//! * [`analysis`]: a run's named metrics and the thesis's findings.
+//! * [`analysis`]: a run's named metrics (windows end at the first safety trip or fall) and
+//!   the thesis's claims with their verdicts.
+//! * [`stats`]: medians with bootstrap intervals, Wilson intervals, the paired sign test.
 //! * [`report`], [`plot`]: the report folder.
 
 #![deny(missing_docs)]
