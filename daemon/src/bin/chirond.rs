@@ -1,5 +1,6 @@
 //! `chirond` — the Chiron control daemon. `chirond` (or `chirond run`) runs the loop;
-//! `chirond check-config` validates a configuration file.
+//! `chirond check-config` validates a configuration file; `chirond replay FILE.mcap` replays a
+//! recording through the RT loop (delegated to `chiron-replay`).
 
 use chiron_daemon::config::DaemonConfig;
 use chiron_ipc_types::{DEFAULT_PREFIX, PREFIX_ENV, ServiceNames};
@@ -33,6 +34,23 @@ enum Command {
     /// Benchmarks of the real-time computations.
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// Replay a chiron-monitor MCAP recording through this daemon's RT loop and compare
+    /// every command with the recorded one byte for byte (runs chiron-replay, installed
+    /// beside chirond; exit 0 identical, 1 divergence, 2 error or nothing comparable).
+    Replay {
+        /// The recording (`chiron-monitor --record FILE.mcap --config CHIROND.yaml`).
+        file: PathBuf,
+        /// One JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Replay through this suspension file instead of the recorded controller, and write
+        /// the new commands next to the recorded ones (CSV).
+        #[arg(long = "override")]
+        override_file: Option<PathBuf>,
+        /// Where --override writes (default: FILE.override.csv).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -200,6 +218,30 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let summary = chiron_daemon::daemon::run(cfg, names)?;
             println!("{}", summary.to_json());
             Ok(ExitCode::SUCCESS)
+        }
+        Command::Replay {
+            file,
+            json,
+            override_file,
+            out,
+        } => {
+            // The MCAP reader and the replay driver live in chiron-replay (tools/replay), so
+            // the daemon binary carries no MCAP code; it runs the same RtLoop as this binary.
+            use std::os::unix::process::CommandExt;
+            let exe = std::env::current_exe()?.with_file_name("chiron-replay");
+            let mut cmd = std::process::Command::new(&exe);
+            cmd.arg(&file);
+            if json {
+                cmd.arg("--json");
+            }
+            if let Some(o) = override_file {
+                cmd.arg("--override").arg(o);
+            }
+            if let Some(o) = out {
+                cmd.arg("--out").arg(o);
+            }
+            let e = cmd.exec();
+            anyhow::bail!("cannot run {}: {e}", exe.display());
         }
         Command::CheckConfig => {
             let cfg = load_config(&cli.config)?;

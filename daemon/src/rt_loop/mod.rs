@@ -273,6 +273,11 @@ impl<P: LoopPorts> RtLoop<P> {
         &self.command
     }
 
+    /// The loop's ports (replay feeds recorded states through them between iterations).
+    pub fn ports_mut(&mut self) -> &mut P {
+        &mut self.ports
+    }
+
     // ---- the cycle ---------------------------------------------------------------------------
 
     /// One sample's cycle: check → compute → assemble → publish.

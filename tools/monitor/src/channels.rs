@@ -12,7 +12,7 @@
 //!   (`foxglove.JointStates`, `foxglove.FrameTransforms`, `foxglove.Log`), ROS-shaped JSON for the
 //!   IMU and the per-leg wrenches, and Chiron's own for telemetry, torques and status.
 
-use chiron_ipc_types::{JointCommand, JointList, RobotState, SCHEMA_VERSION};
+use chiron_ipc_types::{AppliedRequest, JointCommand, JointList, RobotState, SCHEMA_VERSION};
 
 /// Message encoding of the raw channels: the little-endian `#[repr(C)]` bytes of one sample.
 pub const RAW_ENCODING: &str = "chiron.repr_c";
@@ -55,10 +55,13 @@ pub enum Ch {
     /// `foxglove.Log`: faults (hold causes, loop-state and HAL-mode changes) and the requests
     /// made through the monitor with the daemon's answers.
     Log,
+    /// Raw `AppliedRequest` bytes: every control request the daemon applied, with the state
+    /// it applied at (for replay; last so the older channels keep their Foxglove ids).
+    RawAppliedRequests,
 }
 
 /// Number of channels.
-pub const CHANNEL_COUNT: usize = Ch::Log as usize + 1;
+pub const CHANNEL_COUNT: usize = Ch::RawAppliedRequests as usize + 1;
 
 /// One channel's description.
 #[derive(Debug, Clone)]
@@ -290,6 +293,12 @@ pub fn channel_defs() -> Vec<ChannelDef> {
                 "file": {"type": "string"},
                 "line": {"type": "integer"},
             })),
+        ),
+        raw(
+            "/chiron/raw/applied_requests",
+            "chiron::AppliedRequest_v1",
+            std::mem::size_of::<AppliedRequest>(),
+            "one AppliedRequest per control request the daemon applied (with the state sequence it applied at)",
         ),
     ];
     debug_assert_eq!(defs.len(), CHANNEL_COUNT);

@@ -17,7 +17,7 @@ use anyhow::Context;
 use channels::{CHANNEL_COUNT, Ch, channel_defs};
 use chiron_ipc_types::service;
 use chiron_ipc_types::{
-    DEFAULT_PREFIX, DaemonStatus, HalMode, HalStatus, HoldCause, JointCommand, JointList,
+    AppliedRequest, DEFAULT_PREFIX, DaemonStatus, HalMode, HalStatus, HoldCause, JointCommand, JointList,
     LoopState, PREFIX_ENV, RobotState, SCHEMA_VERSION, ServiceNames, Telemetry, decode_name,
     monotonic_ns,
 };
@@ -111,6 +111,7 @@ enum Sample {
     Telemetry(Box<Telemetry>, u64),
     Daemon(Box<DaemonStatus>, u64),
     Hal(Box<HalStatus>, u64),
+    Applied(Box<AppliedRequest>, u64),
 }
 
 fn main() -> ExitCode {
@@ -156,6 +157,14 @@ fn gather_files(cli: &Cli) -> anyhow::Result<(Vec<AttachedFile>, String)> {
             robot_yaml = v["robot"]["robot_config_path"].as_str().map(rel);
         }
         files.push(f);
+        // the controller files the plugins read (and the stack/attitude files a suspension
+        // file names), so a replay rebuilds the same plugins from the recording alone
+        for path in controller_files(&v, &rel) {
+            let f = read_file(&path, "application/yaml")?;
+            if !files.iter().any(|g| g.name == f.name) {
+                files.push(f);
+            }
+        }
     }
     let urdf = match &urdf_path {
         Some(p) => {
@@ -183,9 +192,53 @@ fn gather_files(cli: &Cli) -> anyhow::Result<(Vec<AttachedFile>, String)> {
         }),
     }
     for c in &cli.controller {
-        files.push(read_file(c, "application/yaml")?);
+        let f = read_file(c, "application/yaml")?;
+        if !files.iter().any(|g| g.name == f.name) {
+            files.push(f);
+        }
     }
     Ok((files, urdf))
+}
+
+/// The controller files a daemon configuration `v` makes its plugins read: each plugin's
+/// `params.config` (a suspension file), `params.stack_path` and `params.stab_controller_path`
+/// (`rel` resolves them against the configuration's folder), and the `stack_path` /
+/// `attitude_path` a suspension file names (relative to that file) unless the plugin overrides
+/// them. Files that cannot be read as YAML are left to the daemon's own error.
+fn controller_files(
+    v: &serde_yaml::Value,
+    rel: &dyn Fn(&str) -> PathBuf,
+) -> Vec<PathBuf> {
+    let mut out: Vec<PathBuf> = Vec::new();
+    let Some(plugins) = v["plugins"].as_mapping() else {
+        return out;
+    };
+    for pc in plugins.values() {
+        let params = &pc["params"];
+        let stack = params["stack_path"].as_str().map(rel);
+        let att = params["stab_controller_path"].as_str().map(rel);
+        if let Some(c) = params["config"].as_str().map(rel) {
+            let dir = c.parent().unwrap_or(std::path::Path::new(".")).to_path_buf();
+            if let Some(sv) = std::fs::read(&c)
+                .ok()
+                .and_then(|d| serde_yaml::from_slice::<serde_yaml::Value>(&d).ok())
+            {
+                for (key, given) in [("stack_path", &stack), ("attitude_path", &att)] {
+                    if given.is_none()
+                        && let Some(p) = sv[key].as_str()
+                    {
+                        let p = PathBuf::from(p);
+                        out.push(if p.is_absolute() { p } else { dir.join(p) });
+                    }
+                }
+            }
+            out.push(c);
+        }
+        out.extend(stack);
+        out.extend(att);
+    }
+    out.dedup();
+    out
 }
 
 /// Drains every subscriber into `tx` until `stop`; `ready` is set once all are open.
@@ -226,6 +279,10 @@ fn drain(
         .subscriber_builder()
         .create()
         .map_err(|x| e(&x))?;
+    let applied = service::applied_requests(&node, &names)?
+        .subscriber_builder()
+        .create()
+        .map_err(|x| e(&x))?;
     ready.store(true, Ordering::Release);
     let push = |s: Sample| match tx.try_send(s) {
         Ok(()) => true,
@@ -248,6 +305,10 @@ fn drain(
         while let Ok(Some(s)) = telemetry.receive() {
             got = true;
             push(Sample::Telemetry(Box::new(*s.payload()), monotonic_ns()));
+        }
+        while let Ok(Some(s)) = applied.receive() {
+            got = true;
+            push(Sample::Applied(Box::new(*s.payload()), monotonic_ns()));
         }
         while let Ok(Some(s)) = joints.receive() {
             push(Sample::Joints(Box::new(*s.payload()), monotonic_ns()));
@@ -411,6 +472,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     let mut state_n = 0u64;
     let mut cmd_n = 0u64;
     let mut tel_n = 0u64;
+    let mut applied_n = 0u64;
     let mut prev_daemon: Option<(u32, u32, u32)> = None;
     let mut prev_hal: Option<(u32, u64)> = None;
     let stamp_of = |stamps: &[(u64, u64)], seq: u64, fallback: u64| {
@@ -564,6 +626,28 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                     h.publish_parameters(&changed);
                 }
             }
+            Sample::Applied(a, recv) => {
+                // log time: the stamp of the state it applied at (the replay's key is the
+                // state sequence inside the sample)
+                let ns = stamp_of(&stamps, a.state_sequence, last_stamp.max(recv));
+                applied_n += 1;
+                out.emit(Ch::RawAppliedRequests, ns, recv, convert::raw_bytes(&*a), true);
+                out.log(
+                    ns,
+                    level::INFO,
+                    "request",
+                    &format!(
+                        "request kind {} applied at state {} ({})",
+                        a.request.kind,
+                        a.state_sequence,
+                        if a.in_cycle != 0 {
+                            "in its cycle"
+                        } else {
+                            "after its cycle"
+                        }
+                    ),
+                );
+            }
             Sample::Hal(h, recv) => {
                 let ns = if last_stamp > 0 { last_stamp } else { recv };
                 out.json(Ch::HalStatus, ns, recv, true, || convert::hal_status(&h));
@@ -614,6 +698,22 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             "the HAL's state stamp (CLOCK_MONOTONIC ns) of the cycle; commands: the stamp of the state they answer".to_string(),
         );
         meta.insert("state_sequence_gaps".to_string(), gaps.to_string());
+        meta.insert("applied_requests".to_string(), applied_n.to_string());
+        // what `chiron-replay` needs to rebuild the daemon: which attachment is chirond's
+        // configuration, and the folder relative attachment names are taken from
+        meta.insert(
+            "daemon_config".to_string(),
+            cli.config
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
+        );
+        meta.insert(
+            "cwd".to_string(),
+            std::env::current_dir()
+                .map(|d| d.display().to_string())
+                .unwrap_or_default(),
+        );
         meta.insert(
             "first_state_sequence".to_string(),
             first_seq.map(|s| s.to_string()).unwrap_or_default(),
@@ -646,6 +746,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         serde_json::json!({
             "event": "monitor_exit",
             "states": state_n, "commands": cmd_n, "telemetry": tel_n,
+            "applied_requests": applied_n,
             "state_sequence_gaps": gaps,
             "first_state_sequence": first_seq, "last_state_sequence": last_seq.map(|s| s.1),
             "queue_dropped": drain_dropped.load(Ordering::Relaxed),
