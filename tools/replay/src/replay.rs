@@ -6,7 +6,10 @@
 //! answered it, so the command's `stamp_ns`, the deadline-miss verdict (`stamp > deadline`) and
 //! the watchdog's origin are the recorded ones. Time moves only when the loop waits or sleeps
 //! (to the next arrival, or to its own timeout: a HAL silent in the recording is lost in the
-//! replay too), and by 1 µs per empty poll (a spinning wait ends).
+//! replay too), and by 1 µs per empty poll (a spinning wait ends). The state after states the
+//! daemon skipped arrives at once: the daemon was late or stalled, not waiting (the HAL went
+//! on publishing), and found it waiting when it ran again — so a stall is not mistaken for a
+//! silent HAL.
 //!
 //! **Requests** go into the loop's request ring at the cycle the daemon applied them
 //! ([`chiron_ipc_types::AppliedRequest`]): one applied after the cycle of state `S` is pushed
@@ -358,7 +361,7 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
 
     // the replayable start: the first state of an epoch (sequence 1)
     let Some(start) = rec.states.iter().position(|s| s.header.sequence == 1) else {
-        report.commands_not_compared = rec.commands.len() as u64;
+        report.commands_not_compared = report.recorded_commands;
         report.history_end = Some(HistoryEnd {
             hal_epoch: rec.states.first().map_or(0, |s| s.header.hal_epoch),
             sequence: rec.states.first().map_or(0, |s| s.header.sequence),
@@ -366,16 +369,6 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
         });
         return Ok(report);
     };
-    if start > 0 {
-        report.commands_not_compared += rec.commands[..]
-            .iter()
-            .filter(|c| {
-                state_index
-                    .get(&(c.header.hal_epoch, c.header.sequence))
-                    .is_none_or(|&i| i < start)
-            })
-            .count() as u64;
-    }
 
     let (timing, _timing_rx) = rtrb::RingBuffer::new(8192);
     let (telemetry, _telemetry_rx) = rtrb::RingBuffer::new(8192);
@@ -420,6 +413,7 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
     let mut stop_at: Option<usize> = None;
     let mut id = 1u64;
     let mut answered_epoch: Option<u64> = None;
+    let mut after_skip = false;
     for i in start..rec.states.len() {
         let st = rec.states[i];
         let key = (st.header.hal_epoch, st.header.sequence);
@@ -507,6 +501,7 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
             // skipped by the daemon: the loop never sees it (the next one comes with a gap)
             report.daemon_skipped.push(key.1);
             prev = Some(key);
+            after_skip = true;
             continue;
         }
         if recorded_cmd.is_some() {
@@ -515,8 +510,17 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
         {
             let p = rt_ports(&mut rt);
             let taken_ns = recorded_cmd.map_or(st.header.stamp_ns, |c| c.header.stamp_ns);
+            // After skipped states the daemon's thread was not waiting (it was late or
+            // stalled: the HAL went on publishing) and found this state at once when it ran
+            // again; no silence to watch meanwhile.
+            let arrival_ns = if after_skip {
+                p.now.get()
+            } else {
+                st.header.stamp_ns.max(p.now.get())
+            };
+            after_skip = false;
             p.pending = Some(Pending {
-                arrival_ns: st.header.stamp_ns.max(p.now.get()),
+                arrival_ns,
                 taken_ns,
                 state: st,
             });
@@ -596,15 +600,228 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
             (None, None) => {}
         }
     }
-    if let Some(i) = stop_at {
-        report.commands_not_compared += rec.states[i..]
-            .iter()
-            .filter(|s| recorded.contains_key(&(s.header.hal_epoch, s.header.sequence)))
-            .count() as u64;
-    }
+    let _ = stop_at;
+    report.commands_not_compared = report.recorded_commands - report.cycles_compared;
     Ok(report)
 }
 
 fn rt_ports(rt: &mut RtLoop<ReplayPorts>) -> &mut ReplayPorts {
     rt.ports_mut()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::recording::StatusCounters;
+    use chiron_ipc_types::{HalMode, SCHEMA_VERSION, StateHeader, Zeroed, state_flags};
+
+    const PERIOD: u64 = 2_000_000;
+    const EPOCH: u64 = 5;
+    const T0: u64 = 1_000_000_000;
+
+    fn cfg() -> DaemonConfig {
+        DaemonConfig::parse(
+            "plugins:\n  homing: {type: homing, autostart: true}\n",
+            "t.yaml",
+        )
+        .unwrap()
+    }
+
+    fn joint_list(robot: &RobotDescription) -> JointList {
+        let mut l = JointList::zeroed();
+        l.schema_version = SCHEMA_VERSION;
+        l.joint_count = robot.joints.len() as u32;
+        l.hal_epoch = EPOCH;
+        l.period_ns = PERIOD;
+        l.joints[..robot.joints.len()].copy_from_slice(&robot.joints);
+        l
+    }
+
+    /// States 1..=n of a robot standing still, a little motion on every joint.
+    fn states(n: u64, joints: usize) -> Vec<RobotState> {
+        (1..=n)
+            .map(|seq| {
+                let mut s = RobotState::zeroed();
+                s.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
+                s.imu.linear_acceleration = [0.0, 0.0, 9.81];
+                let stamp = T0 + seq * PERIOD;
+                s.header = StateHeader {
+                    schema_version: SCHEMA_VERSION,
+                    joint_count: joints as u32,
+                    hal_epoch: EPOCH,
+                    sequence: seq,
+                    stamp_ns: stamp,
+                    period_ns: PERIOD,
+                    deadline_ns: stamp + PERIOD,
+                    flags: state_flags::IMU_VALID,
+                    hal_mode: HalMode::Normal as u32,
+                    missed_commands: 0,
+                    hal_time_s: seq as f64 * 0.002,
+                };
+                for (j, js) in s.joints[..joints].iter_mut().enumerate() {
+                    js.position = 0.01 * (seq as f64 * 0.01 + j as f64).sin();
+                    js.velocity = 0.001 * j as f64;
+                }
+                s
+            })
+            .collect()
+    }
+
+    /// What a daemon would have published for `states` (skipping those in `skip`): the same
+    /// loop over the same ports, publishing 150 µs after each stamp.
+    fn daemon_commands(states: &[RobotState], list: JointList, skip: &[u64]) -> Vec<JointCommand> {
+        let cfg = cfg();
+        let robot = RobotDescription::load(&cfg).unwrap();
+        let plugins = build_plugins(&cfg, &robot).unwrap();
+        let lc = loop_config(&cfg, &robot, 77, false).unwrap();
+        let (timing, _t) = rtrb::RingBuffer::new(1024);
+        let (telemetry, _te) = rtrb::RingBuffer::new(1024);
+        let (_ring, commands) = rtrb::RingBuffer::new(16);
+        let (acks, _a) = rtrb::RingBuffer::new(16);
+        let ports = ReplayPorts {
+            now: Cell::new(states[0].header.stamp_ns),
+            pending: None,
+            list: Some(list),
+            sent: None,
+        };
+        let channels = RtChannels {
+            timing,
+            telemetry,
+            commands,
+            acks,
+        };
+        let mut rt = RtLoop::new(ports, robot, plugins, Arc::new(Shared::default()), channels, lc);
+        let mut out = Vec::new();
+        for s in states {
+            if skip.contains(&s.header.sequence) {
+                continue;
+            }
+            rt.ports_mut().pending = Some(Pending {
+                arrival_ns: s.header.stamp_ns,
+                taken_ns: s.header.stamp_ns + 150_000,
+                state: *s,
+            });
+            while rt.ports_mut().pending.is_some() {
+                rt.step();
+            }
+            out.extend(rt.ports_mut().sent.take());
+        }
+        out
+    }
+
+    /// A recording of 60 cycles (the daemon skipped `skip`), with the daemon's status at the
+    /// end when `status`.
+    fn recording(skip: &[u64], status: bool) -> Recording {
+        let robot = RobotDescription::load(&cfg()).unwrap();
+        let list = joint_list(&robot);
+        let states = states(60, robot.joints.len());
+        let commands = daemon_commands(&states, list, skip);
+        let statuses = if status {
+            vec![StatusCounters {
+                stamp_ns: T0 + 100 * PERIOD,
+                cycles: commands.len() as u64,
+                skipped_states: skip.len() as u64,
+            }]
+        } else {
+            Vec::new()
+        };
+        Recording {
+            states,
+            commands,
+            joint_lists: vec![list],
+            statuses,
+            ..Recording::default()
+        }
+    }
+
+    #[test]
+    fn a_complete_recording_replays_identically() {
+        let rec = recording(&[], false);
+        assert_eq!(rec.commands.len(), 60, "the daemon answered every state");
+        let r = replay(&rec, &cfg(), false).unwrap();
+        assert_eq!((r.cycles_compared, r.cycles_identical), (60, 60));
+        assert!(r.ok() && r.history_end.is_none() && r.first_divergence.is_none());
+        assert_eq!(r.commands_not_compared, 0);
+        assert!(r.to_text(0.1).contains("every compared cycle is identical byte for byte"));
+    }
+
+    #[test]
+    fn a_changed_state_diverges_at_its_cycle_and_the_report_names_it() {
+        let mut rec = recording(&[], false);
+        // sequence 25: the torque the HAL reports applied (homing commands no torque, and the
+        // final rate limiter starts from the applied one)
+        rec.states[24].joints[3].applied_effort += 50.0;
+        let r = replay(&rec, &cfg(), false).unwrap();
+        assert!(!r.ok());
+        let d = r.first_divergence.as_ref().expect("a divergence");
+        assert_eq!(d.sequence, 25);
+        assert_eq!(r.identical_before_first_divergence, 24);
+        let x = d.difference.as_ref().expect("a field");
+        assert_ne!(x.recorded, x.replayed);
+        let text = r.to_text(0.1);
+        assert!(text.contains("FIRST DIVERGENCE at cycle 25"), "{text}");
+        assert!(text.contains(&format!("field {}", x.field)), "{text}");
+        let j = r.to_json(0.1);
+        assert_eq!(j["first_divergence"]["cycle"], 25);
+        assert_eq!(j["ok"], false);
+    }
+
+    #[test]
+    fn a_state_the_monitor_lost_ends_the_history_there() {
+        let mut rec = recording(&[], false);
+        rec.states.remove(29); // sequence 30
+        let r = replay(&rec, &cfg(), false).unwrap();
+        let h = r.history_end.as_ref().expect("history ends");
+        assert_eq!(h.sequence, 29, "{h:?}");
+        assert_eq!(r.cycles_compared, 29);
+        assert!(r.ok(), "what was compared is identical");
+        assert_eq!(r.commands_not_compared, 31);
+    }
+
+    #[test]
+    fn a_missing_command_without_the_daemons_evidence_ends_the_history() {
+        let mut rec = recording(&[], false);
+        rec.commands.retain(|c| c.header.sequence != 40);
+        let r = replay(&rec, &cfg(), false).unwrap();
+        assert_eq!(r.history_end.as_ref().map(|h| h.sequence), Some(40));
+        assert_eq!(r.cycles_compared, 39);
+        assert!(r.daemon_skipped.is_empty());
+    }
+
+    #[test]
+    fn states_the_daemon_skipped_are_not_fed_when_its_counters_show_no_command_lost() {
+        let rec = recording(&[30, 31, 45], true);
+        assert_eq!(rec.commands.len(), 57);
+        let r = replay(&rec, &cfg(), false).unwrap();
+        assert_eq!(r.daemon_skipped, vec![30, 31, 45]);
+        assert_eq!(r.daemon_skipped_counter, Some(3));
+        assert_eq!((r.cycles_compared, r.cycles_identical), (57, 57), "{:?}", r.first_divergence);
+        assert!(r.history_end.is_none());
+        // fed anyway (as if the monitor had lost those commands), the loop would not produce
+        // the recorded commands: the skip matters
+        let mut fed = recording(&[30, 31, 45], false);
+        fed.statuses.clear();
+        let r = replay(&fed, &cfg(), false).unwrap();
+        assert_eq!(r.history_end.as_ref().map(|h| h.sequence), Some(30));
+    }
+
+    #[test]
+    fn a_recording_that_starts_mid_epoch_compares_nothing() {
+        let mut rec = recording(&[], false);
+        rec.states.drain(..10);
+        let r = replay(&rec, &cfg(), false).unwrap();
+        assert_eq!(r.cycles_compared, 0);
+        assert!(!r.ok());
+        assert!(r.history_end.unwrap().reason.contains("sequence 1"));
+    }
+
+    #[test]
+    fn the_recorded_clock_drives_the_loop() {
+        // the replayed command carries the recorded publish stamp: the clock is the recording's
+        let rec = recording(&[], false);
+        let r = replay(&rec, &cfg(), true).unwrap();
+        let (recorded, new) = r.pairs[10];
+        assert_eq!(new.header.stamp_ns, rec.states[10].header.stamp_ns + 150_000);
+        assert_eq!(recorded.unwrap().header.stamp_ns, new.header.stamp_ns);
+    }
 }
