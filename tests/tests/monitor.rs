@@ -252,6 +252,7 @@ fn a_ten_second_rough_terrain_recording_opens_with_the_mcap_python_reader() {
         "/chiron/daemon_status",
         "/chiron/hal_status",
         "/chiron/log",
+        "/chiron/raw/applied_requests",
     ];
     for t in expected_topics {
         let c = chans.get(t).unwrap_or_else(|| panic!("no channel {t}"));
@@ -261,6 +262,11 @@ fn a_ten_second_rough_terrain_recording_opens_with_the_mcap_python_reader() {
                 && !c["schema_name"].as_str().unwrap_or("").is_empty(),
             "{t} has no schema: {c}"
         );
+        if t == "/chiron/raw/applied_requests" {
+            // no request is made in this run (tests/tests/replay.rs records some)
+            assert_eq!(c["count"], summary["applied_requests"], "{t}: {c}");
+            continue;
+        }
         assert!(c["count"].as_u64().unwrap_or(0) > 0, "{t} is empty: {c}");
     }
     assert_eq!(chans.len(), expected_topics.len());
@@ -339,6 +345,9 @@ fn a_ten_second_rough_terrain_recording_opens_with_the_mcap_python_reader() {
     let meta = &v["metadata"]["chiron"];
     assert_eq!(meta["schema_version"], "2", "{meta}");
     assert_eq!(meta["hal_kind"], "sim", "{meta}");
+    // what replay needs to rebuild the daemon from the recording
+    assert_eq!(meta["daemon_config"], r.cfg.display().to_string(), "{meta}");
+    assert!(!meta["cwd"].as_str().unwrap_or("").is_empty(), "{meta}");
 }
 
 const WS_CLIENT: &str = r#"
