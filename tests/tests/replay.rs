@@ -24,7 +24,12 @@ fn wait_json(p: &Proc, event: &str, timeout: Duration) -> serde_json::Value {
         if let Some(v) = p.json_event(event) {
             return v;
         }
-        assert!(Instant::now() < end, "{}: no {event}: {}", p.name, p.stderr());
+        assert!(
+            Instant::now() < end,
+            "{}: no {event}: {}",
+            p.name,
+            p.stderr()
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -152,13 +157,24 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
     mon.wait_hal("sim running", 60 * SECOND, |h| h.cycles > 500);
     let scheduled = chironctl(
         &prefix,
-        &["--at", "6.0", "damping", "2", "0.7", "0.7", "1.0", "0.7", "0.7", "0.7"],
+        &[
+            "--at", "6.0", "damping", "2", "0.7", "0.7", "1.0", "0.7", "0.7", "0.7",
+        ],
     );
     mon.wait_hal("sim at 4 s", 60 * SECOND, |h| h.cycles > 2000);
     finish(
         chironctl(
             &prefix,
-            &["stiffness", "1", "10000", "10000", "3000", "2000", "2000", "2000"],
+            &[
+                "stiffness",
+                "1",
+                "10000",
+                "10000",
+                "3000",
+                "2000",
+                "2000",
+                "2000",
+            ],
         ),
         "stiffness",
     );
@@ -210,7 +226,14 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
     let out = std::process::Command::new(bin("chiron-replay"))
         .args(["alter", f, altered.to_str().unwrap()])
         .args(["--sequence", &ALTERED_SEQUENCE.to_string()])
-        .args(["--joint", "knee_pitch_1", "--field", "position", "--delta", "1e-3"])
+        .args([
+            "--joint",
+            "knee_pitch_1",
+            "--field",
+            "position",
+            "--delta",
+            "1e-3",
+        ])
         .output()
         .unwrap();
     assert!(
@@ -225,7 +248,10 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
     assert_eq!(r["ok"], false);
     let first = &r["first_divergence"];
     assert_eq!(first["cycle"], ALTERED_SEQUENCE, "{r}");
-    assert!(first["field"].is_string() && first["recorded"] != first["replayed"], "{r}");
+    assert!(
+        first["field"].is_string() && first["recorded"] != first["replayed"],
+        "{r}"
+    );
     // every cycle from the first compared one up to the altered one identical
     let first_compared = r["first_compared_sequence"].as_u64().unwrap();
     let skipped_before = r["daemon_skipped_states"]
@@ -281,13 +307,22 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
     let (rec_tau, new_tau, joint) = (col("tau_ff_recorded"), col("tau_ff_override"), col("joint"));
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     let joints = rows.len() as u64 / written;
-    assert_eq!(rows.len() as u64, written * joints, "one row per cycle and joint");
+    assert_eq!(
+        rows.len() as u64,
+        written * joints,
+        "one row per cycle and joint"
+    );
     let knee_differs = rows
         .iter()
         .filter(|r| r[joint] == "knee_pitch_1")
         .filter(|r| r[rec_tau].parse::<f64>().unwrap() != r[new_tau].parse::<f64>().unwrap())
         .count();
-    eprintln!("override CSV: {} rows, {joints} joints, knee_pitch_1 tau_ff differs in {knee_differs} cycles", rows.len());
-    assert!(knee_differs as u64 * 2 >= written, "{knee_differs} of {written}");
+    eprintln!(
+        "override CSV: {} rows, {joints} joints, knee_pitch_1 tau_ff differs in {knee_differs} cycles",
+        rows.len()
+    );
+    assert!(
+        knee_differs as u64 * 2 >= written,
+        "{knee_differs} of {written}"
+    );
 }
-

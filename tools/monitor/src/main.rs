@@ -17,9 +17,9 @@ use anyhow::Context;
 use channels::{CHANNEL_COUNT, Ch, channel_defs};
 use chiron_ipc_types::service;
 use chiron_ipc_types::{
-    AppliedRequest, DEFAULT_PREFIX, DaemonStatus, HalMode, HalStatus, HoldCause, JointCommand, JointList,
-    LoopState, PREFIX_ENV, RobotState, SCHEMA_VERSION, ServiceNames, Telemetry, decode_name,
-    monotonic_ns,
+    AppliedRequest, DEFAULT_PREFIX, DaemonStatus, HalMode, HalStatus, HoldCause, JointCommand,
+    JointList, LoopState, PREFIX_ENV, RobotState, SCHEMA_VERSION, ServiceNames, Telemetry,
+    decode_name, monotonic_ns,
 };
 use clap::Parser;
 use convert::{Joints, level};
@@ -205,10 +205,7 @@ fn gather_files(cli: &Cli) -> anyhow::Result<(Vec<AttachedFile>, String)> {
 /// (`rel` resolves them against the configuration's folder), and the `stack_path` /
 /// `attitude_path` a suspension file names (relative to that file) unless the plugin overrides
 /// them. Files that cannot be read as YAML are left to the daemon's own error.
-fn controller_files(
-    v: &serde_yaml::Value,
-    rel: &dyn Fn(&str) -> PathBuf,
-) -> Vec<PathBuf> {
+fn controller_files(v: &serde_yaml::Value, rel: &dyn Fn(&str) -> PathBuf) -> Vec<PathBuf> {
     let mut out: Vec<PathBuf> = Vec::new();
     let Some(plugins) = v["plugins"].as_mapping() else {
         return out;
@@ -218,7 +215,10 @@ fn controller_files(
         let stack = params["stack_path"].as_str().map(rel);
         let att = params["stab_controller_path"].as_str().map(rel);
         if let Some(c) = params["config"].as_str().map(rel) {
-            let dir = c.parent().unwrap_or(std::path::Path::new(".")).to_path_buf();
+            let dir = c
+                .parent()
+                .unwrap_or(std::path::Path::new("."))
+                .to_path_buf();
             if let Some(sv) = std::fs::read(&c)
                 .ok()
                 .and_then(|d| serde_yaml::from_slice::<serde_yaml::Value>(&d).ok())
@@ -631,7 +631,13 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                 // state sequence inside the sample)
                 let ns = stamp_of(&stamps, a.state_sequence, last_stamp.max(recv));
                 applied_n += 1;
-                out.emit(Ch::RawAppliedRequests, ns, recv, convert::raw_bytes(&*a), true);
+                out.emit(
+                    Ch::RawAppliedRequests,
+                    ns,
+                    recv,
+                    convert::raw_bytes(&*a),
+                    true,
+                );
                 out.log(
                     ns,
                     level::INFO,

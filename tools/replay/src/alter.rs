@@ -50,7 +50,12 @@ pub fn alter(
                     Some(s) => w.add_schema(&s.name, &s.encoding, &s.data)?,
                     None => 0,
                 };
-                let id = w.add_channel(schema, &m.channel.topic, &m.channel.message_encoding, &m.channel.metadata)?;
+                let id = w.add_channel(
+                    schema,
+                    &m.channel.topic,
+                    &m.channel.message_encoding,
+                    &m.channel.metadata,
+                )?;
                 channels.insert(m.channel.id, id);
                 id
             }
@@ -73,7 +78,10 @@ pub fn alter(
                 };
                 let old = *v;
                 *v += delta;
-                anyhow::ensure!(v.to_bits() != old.to_bits(), "adding {delta} leaves {old} unchanged");
+                anyhow::ensure!(
+                    v.to_bits() != old.to_bits(),
+                    "adding {delta} leaves {old} unchanged"
+                );
                 done = Some((old, *v));
                 data = crate::recording::bytes_of(&s).to_vec();
             }
@@ -95,7 +103,10 @@ pub fn alter(
         for i in &summary.metadata_indexes {
             let m = mcap::read::metadata(&buf, i)?;
             let map: BTreeMap<String, String> = m.metadata;
-            w.write_metadata(&mcap::records::Metadata { name: m.name, metadata: map })?;
+            w.write_metadata(&mcap::records::Metadata {
+                name: m.name,
+                metadata: map,
+            })?;
         }
     }
     w.finish()?;

@@ -83,11 +83,19 @@ fn int_text(b: &[u8]) -> String {
 /// Header field containing byte `at`: (name, offset, length).
 fn header_field(at: usize) -> (&'static str, usize, usize) {
     let fields: [(&'static str, usize, usize); 9] = [
-        ("schema_version", offset_of!(CommandHeader, schema_version), 4),
+        (
+            "schema_version",
+            offset_of!(CommandHeader, schema_version),
+            4,
+        ),
         ("joint_count", offset_of!(CommandHeader, joint_count), 4),
         ("hal_epoch", offset_of!(CommandHeader, hal_epoch), 8),
         ("sequence", offset_of!(CommandHeader, sequence), 8),
-        ("state_stamp_ns", offset_of!(CommandHeader, state_stamp_ns), 8),
+        (
+            "state_stamp_ns",
+            offset_of!(CommandHeader, state_stamp_ns),
+            8,
+        ),
         ("stamp_ns", offset_of!(CommandHeader, stamp_ns), 8),
         ("commander_id", offset_of!(CommandHeader, commander_id), 8),
         ("flags", offset_of!(CommandHeader, flags), 4),

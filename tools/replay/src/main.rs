@@ -15,7 +15,11 @@ use std::time::Instant;
 
 /// Replay a chiron-monitor recording through chirond's RT loop, bit for bit.
 #[derive(Debug, Parser)]
-#[command(name = "chiron-replay", version, args_conflicts_with_subcommands = true)]
+#[command(
+    name = "chiron-replay",
+    version,
+    args_conflicts_with_subcommands = true
+)]
 struct Cli {
     /// The MCAP recording (`chiron-monitor --record FILE.mcap --config CHIROND.yaml`).
     file: Option<PathBuf>,
@@ -89,7 +93,9 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
                             .iter()
                             .position(|j| chiron_ipc_types::decode_name(&j.name) == joint)
                     })
-                    .ok_or_else(|| anyhow::anyhow!("the recording's joint list has no joint '{joint}'"))?
+                    .ok_or_else(|| {
+                        anyhow::anyhow!("the recording's joint list has no joint '{joint}'")
+                    })?
             }
         };
         let (old, new) = alter(input, output, *sequence, index, *field, *delta)?;

@@ -103,7 +103,8 @@ impl Recording {
     /// Reads `path`. Errors: not MCAP, a raw channel of another schema version or size.
     pub fn read(path: &std::path::Path) -> anyhow::Result<Recording> {
         let buf = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-        Self::parse(&buf).with_context(|| format!("{} is not a readable Chiron recording", path.display()))
+        Self::parse(&buf)
+            .with_context(|| format!("{} is not a readable Chiron recording", path.display()))
     }
 
     /// Parses the bytes of an MCAP file.
@@ -127,10 +128,18 @@ impl Recording {
                 }
                 continue;
             }
-            if !matches!(topic, TOPIC_STATE | TOPIC_COMMAND | TOPIC_JOINTS | TOPIC_APPLIED) {
+            if !matches!(
+                topic,
+                TOPIC_STATE | TOPIC_COMMAND | TOPIC_JOINTS | TOPIC_APPLIED
+            ) {
                 continue;
             }
-            let schema_enc = m.channel.schema.as_ref().map(|s| s.encoding.as_str()).unwrap_or("");
+            let schema_enc = m
+                .channel
+                .schema
+                .as_ref()
+                .map(|s| s.encoding.as_str())
+                .unwrap_or("");
             anyhow::ensure!(
                 m.channel.message_encoding == RAW_ENCODING && schema_enc == want_schema,
                 "{topic}: encoding {} / schema {schema_enc}, this replay reads {RAW_ENCODING} / {want_schema}",

@@ -246,7 +246,10 @@ impl Report {
             );
         }
         if let Some(d) = &self.first_divergence {
-            s += &format!("FIRST DIVERGENCE at cycle {} (epoch {:016x}): {}", d.sequence, d.hal_epoch, d.what);
+            s += &format!(
+                "FIRST DIVERGENCE at cycle {} (epoch {:016x}): {}",
+                d.sequence, d.hal_epoch, d.what
+            );
             if let Some(x) = &d.difference {
                 let joint = match (x.joint, &d.joint_name) {
                     (Some(j), Some(n)) => format!("joint {j} ({n}) "),
@@ -305,7 +308,10 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
     let mut requests = Vec::with_capacity(rec.applied.len());
     for (i, a) in rec.applied.iter().enumerate() {
         let cmd = validate(&a.request, &plugin_kinds, &bounds).map_err(|e| {
-            anyhow::anyhow!("recorded request {i} (kind {}) does not validate: {e}", a.request.kind)
+            anyhow::anyhow!(
+                "recorded request {i} (kind {}) does not validate: {e}",
+                a.request.kind
+            )
         })?;
         requests.push(cmd);
     }
@@ -438,7 +444,11 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
             }
         }
         if prev.is_none_or(|(e, _)| e != key.0) {
-            rt_ports(&mut rt).list = rec.joint_lists.iter().find(|l| l.hal_epoch == key.0).copied();
+            rt_ports(&mut rt).list = rec
+                .joint_lists
+                .iter()
+                .find(|l| l.hal_epoch == key.0)
+                .copied();
             joint_names = names_of(key.0);
         }
         // the requests applied before this state's cycle, in the order the daemon applied them
@@ -457,7 +467,11 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
                         stop_at = Some(i);
                         break;
                     }
-                    let apply_at_s = if a.in_cycle != 0 { a.request.apply_at_s } else { 0.0 };
+                    let apply_at_s = if a.in_cycle != 0 {
+                        a.request.apply_at_s
+                    } else {
+                        0.0
+                    };
                     let item = ControlItem {
                         id,
                         cmd: requests[next_request],
@@ -493,9 +507,9 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
                 .iter()
                 .take_while(|s| s.header.hal_epoch == key.0)
                 .any(|s| {
-                    recorded.get(&(s.header.hal_epoch, s.header.sequence)).is_some_and(|&c| {
-                        rec.commands[c].header.stamp_ns <= complete_until_ns
-                    })
+                    recorded
+                        .get(&(s.header.hal_epoch, s.header.sequence))
+                        .is_some_and(|&c| rec.commands[c].header.stamp_ns <= complete_until_ns)
                 })
         {
             // skipped by the daemon: the loop never sees it (the next one comes with a gap)
@@ -690,7 +704,14 @@ mod tests {
             commands,
             acks,
         };
-        let mut rt = RtLoop::new(ports, robot, plugins, Arc::new(Shared::default()), channels, lc);
+        let mut rt = RtLoop::new(
+            ports,
+            robot,
+            plugins,
+            Arc::new(Shared::default()),
+            channels,
+            lc,
+        );
         let mut out = Vec::new();
         for s in states {
             if skip.contains(&s.header.sequence) {
@@ -742,7 +763,10 @@ mod tests {
         assert_eq!((r.cycles_compared, r.cycles_identical), (60, 60));
         assert!(r.ok() && r.history_end.is_none() && r.first_divergence.is_none());
         assert_eq!(r.commands_not_compared, 0);
-        assert!(r.to_text(0.1).contains("every compared cycle is identical byte for byte"));
+        assert!(
+            r.to_text(0.1)
+                .contains("every compared cycle is identical byte for byte")
+        );
     }
 
     #[test]
@@ -795,7 +819,12 @@ mod tests {
         let r = replay(&rec, &cfg(), false).unwrap();
         assert_eq!(r.daemon_skipped, vec![30, 31, 45]);
         assert_eq!(r.daemon_skipped_counter, Some(3));
-        assert_eq!((r.cycles_compared, r.cycles_identical), (57, 57), "{:?}", r.first_divergence);
+        assert_eq!(
+            (r.cycles_compared, r.cycles_identical),
+            (57, 57),
+            "{:?}",
+            r.first_divergence
+        );
         assert!(r.history_end.is_none());
         // fed anyway (as if the monitor had lost those commands), the loop would not produce
         // the recorded commands: the skip matters
@@ -821,7 +850,10 @@ mod tests {
         let rec = recording(&[], false);
         let r = replay(&rec, &cfg(), true).unwrap();
         let (recorded, new) = r.pairs[10];
-        assert_eq!(new.header.stamp_ns, rec.states[10].header.stamp_ns + 150_000);
+        assert_eq!(
+            new.header.stamp_ns,
+            rec.states[10].header.stamp_ns + 150_000
+        );
         assert_eq!(recorded.unwrap().header.stamp_ns, new.header.stamp_ns);
     }
 }
