@@ -768,3 +768,31 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_controller_files_a_configuration_names_are_found() {
+        let dir = std::env::temp_dir().join(format!("chiron-monitor-ctl-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("ctl")).unwrap();
+        std::fs::write(
+            dir.join("ctl/susp.yaml"),
+            "stack_path: stack.yaml\nattitude_path: att.yaml\n",
+        )
+        .unwrap();
+        let v: serde_yaml::Value = serde_yaml::from_str(
+            "plugins:\n  a: {type: impedance_control, params: {config: ctl/susp.yaml}}\n  b: {type: impedance_control, params: {config: ctl/susp.yaml, stab_controller_path: /abs/att2.yaml}}\n  c: {type: homing}\n",
+        )
+        .unwrap();
+        let rel = |p: &str| dir.join(p);
+        let files = controller_files(&v, &rel);
+        let has = |p: PathBuf| files.contains(&p);
+        assert!(has(dir.join("ctl/susp.yaml")), "{files:?}");
+        assert!(has(dir.join("ctl/stack.yaml")), "{files:?}");
+        assert!(has(dir.join("ctl/att.yaml")), "{files:?}");
+        assert!(has(PathBuf::from("/abs/att2.yaml")), "{files:?}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
