@@ -266,6 +266,41 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
         "{r}"
     );
 
+    // 2b. The requests matter, at their cycle: without them the replay diverges at the first
+    // cycle the first one shaped (the next state's for one applied between cycles).
+    let reqs = r["requests"].as_array().unwrap().clone();
+    assert_eq!(reqs.len(), 2, "{r}");
+    assert!(
+        reqs.iter().any(|q| q["in_cycle"] == true) && reqs.iter().any(|q| q["in_cycle"] == false),
+        "one scheduled, one immediate: {reqs:?}"
+    );
+    let first_shaped = reqs
+        .iter()
+        .map(|q| q["state_sequence"].as_u64().unwrap() + u64::from(q["in_cycle"] == false))
+        .min()
+        .unwrap();
+    let stripped = dir.0.join("stripped.mcap");
+    let out = std::process::Command::new(bin("chiron-replay"))
+        .args(["strip-requests", f, stripped.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (code, s, secs) = replay(&[stripped.to_str().unwrap(), "--json"]);
+    eprintln!(
+        "replay without the requests ({secs:.2} s wall): {}",
+        s["first_divergence"]
+    );
+    assert_eq!(code, 1, "{s}");
+    assert_eq!(s["applied_requests"], 0);
+    assert_eq!(
+        s["first_divergence"]["cycle"], first_shaped,
+        "requests {reqs:?}: {s}"
+    );
+
     // 3. --override: the same inputs through the high-stiffness stack.
     let odir = dir.0.join("override");
     std::fs::create_dir_all(&odir).unwrap();

@@ -1,5 +1,6 @@
-//! `chiron-replay alter`: rewrites a recording with one recorded state value changed (every
-//! other record copied as it is), to check that a replay catches a changed input at its cycle.
+//! `chiron-replay alter` / `strip-requests`: rewrites a recording with one recorded state value
+//! changed, or without its applied requests (every other record copied as it is), to check that
+//! a replay catches a changed input at its cycle.
 
 use anyhow::Context;
 use chiron_ipc_types::RobotState;
@@ -29,6 +30,59 @@ pub fn alter(
     field: StateField,
     delta: f64,
 ) -> anyhow::Result<(f64, f64)> {
+    let mut done = None;
+    rewrite(input, output, |topic, data| {
+        if topic != crate::recording::TOPIC_STATE || done.is_some() {
+            return Ok(true);
+        }
+        let mut s: RobotState = crate::recording::decode(data)?;
+        if s.header.sequence != sequence {
+            return Ok(true);
+        }
+        anyhow::ensure!(
+            joint < (s.header.joint_count as usize).min(s.joints.len()),
+            "state {sequence} has {} joints, no joint {joint}",
+            s.header.joint_count
+        );
+        let j = &mut s.joints[joint];
+        let v = match field {
+            StateField::Position => &mut j.position,
+            StateField::Velocity => &mut j.velocity,
+            StateField::Effort => &mut j.effort,
+            StateField::AppliedEffort => &mut j.applied_effort,
+        };
+        let old = *v;
+        *v += delta;
+        anyhow::ensure!(
+            v.to_bits() != old.to_bits(),
+            "adding {delta} leaves {old} unchanged"
+        );
+        done = Some((old, *v));
+        *data = crate::recording::bytes_of(&s).to_vec();
+        Ok(true)
+    })?;
+    done.with_context(|| format!("the recording has no state with sequence {sequence}"))
+}
+
+/// Copies `input` to `output` (which must not exist) without its applied requests; returns
+/// how many were dropped.
+pub fn strip_requests(input: &Path, output: &Path) -> anyhow::Result<u64> {
+    let mut n = 0;
+    rewrite(input, output, |topic, _| {
+        let keep = topic != crate::recording::TOPIC_APPLIED;
+        n += u64::from(!keep);
+        Ok(keep)
+    })?;
+    Ok(n)
+}
+
+/// Copies every message (through `edit`: change the bytes, or return false to drop it), the
+/// attachments and the metadata of `input` into a new MCAP file `output`.
+fn rewrite(
+    input: &Path,
+    output: &Path,
+    mut edit: impl FnMut(&str, &mut Vec<u8>) -> anyhow::Result<bool>,
+) -> anyhow::Result<()> {
     let buf = std::fs::read(input).with_context(|| format!("cannot read {}", input.display()))?;
     let file = std::fs::OpenOptions::new()
         .write(true)
@@ -40,7 +94,6 @@ pub fn alter(
         .profile("")
         .create(std::io::BufWriter::new(file))?;
     let mut channels: HashMap<u16, u16> = HashMap::new();
-    let mut done = None;
     for m in mcap::MessageStream::new(&buf)? {
         let m = m?;
         let id = match channels.get(&m.channel.id) {
@@ -61,30 +114,8 @@ pub fn alter(
             }
         };
         let mut data = m.data.to_vec();
-        if m.channel.topic == crate::recording::TOPIC_STATE && done.is_none() {
-            let mut s: RobotState = crate::recording::decode(&data)?;
-            if s.header.sequence == sequence {
-                anyhow::ensure!(
-                    joint < (s.header.joint_count as usize).min(s.joints.len()),
-                    "state {sequence} has {} joints, no joint {joint}",
-                    s.header.joint_count
-                );
-                let j = &mut s.joints[joint];
-                let v = match field {
-                    StateField::Position => &mut j.position,
-                    StateField::Velocity => &mut j.velocity,
-                    StateField::Effort => &mut j.effort,
-                    StateField::AppliedEffort => &mut j.applied_effort,
-                };
-                let old = *v;
-                *v += delta;
-                anyhow::ensure!(
-                    v.to_bits() != old.to_bits(),
-                    "adding {delta} leaves {old} unchanged"
-                );
-                done = Some((old, *v));
-                data = crate::recording::bytes_of(&s).to_vec();
-            }
+        if !edit(&m.channel.topic, &mut data)? {
+            continue;
         }
         w.write_to_known_channel(
             &mcap::records::MessageHeader {
@@ -110,5 +141,5 @@ pub fn alter(
         }
     }
     w.finish()?;
-    done.with_context(|| format!("the recording has no state with sequence {sequence}"))
+    Ok(())
 }

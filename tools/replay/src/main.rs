@@ -3,7 +3,7 @@
 //! changed). Exit codes: 0 every compared cycle identical (or an override written), 1 a
 //! divergence, 2 an error or nothing comparable.
 
-use chiron_replay::alter::{StateField, alter};
+use chiron_replay::alter::{StateField, alter, strip_requests};
 use chiron_replay::mirror::Mirror;
 use chiron_replay::recording::Recording;
 use chiron_replay::replay::{Report, replay};
@@ -59,6 +59,13 @@ enum Cmd {
         #[arg(long, default_value_t = 1e-3)]
         delta: f64,
     },
+    /// Copy a recording without its applied requests (to check that replay needs them).
+    StripRequests {
+        /// Recording to read.
+        input: PathBuf,
+        /// Recording to write (must not exist).
+        output: PathBuf,
+    },
 }
 
 fn main() -> ExitCode {
@@ -103,6 +110,14 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
             "{}",
             serde_json::json!({"event": "altered", "sequence": sequence, "joint": joint, "joint_index": index,
                 "field": format!("{field:?}"), "old": old, "new": new})
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    if let Some(Cmd::StripRequests { input, output }) = &cli.command {
+        let n = strip_requests(input, output)?;
+        println!(
+            "{}",
+            serde_json::json!({"event": "stripped", "applied_requests_dropped": n})
         );
         return Ok(ExitCode::SUCCESS);
     }

@@ -165,6 +165,9 @@ pub struct Report {
     pub first_compared_sequence: Option<u64>,
     /// Compared cycles before the first divergence (all identical).
     pub identical_before_first_divergence: u64,
+    /// The recorded applied requests: (request kind, state sequence, applied in that state's
+    /// cycle), in the order applied.
+    pub requests: Vec<(u32, u64, bool)>,
     /// States the daemon skipped (not fed to the loop; see the module doc).
     pub daemon_skipped: Vec<u64>,
     /// The daemon's own `skipped_states` counter at the evidence point (status sample).
@@ -199,6 +202,9 @@ impl Report {
             "commands_not_compared": self.commands_not_compared,
             "first_compared_sequence": self.first_compared_sequence,
             "daemon_skipped_states": self.daemon_skipped,
+            "requests": self.requests.iter().map(|&(kind, seq, in_cycle)| serde_json::json!({
+                "kind": kind, "state_sequence": seq, "in_cycle": in_cycle,
+            })).collect::<Vec<_>>(),
             "daemon_skipped_counter": self.daemon_skipped_counter,
             "identical_before_first_divergence": self.identical_before_first_divergence,
             "first_divergence": self.first_divergence.as_ref().map(|d| serde_json::json!({
@@ -325,6 +331,11 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
         states: rec.states.len() as u64,
         recorded_commands: rec.commands.len() as u64,
         applied_requests: rec.applied.len() as u64,
+        requests: rec
+            .applied
+            .iter()
+            .map(|a| (a.request.kind, a.state_sequence, a.in_cycle != 0))
+            .collect(),
         ..Report::default()
     };
     let recorded: HashMap<(u64, u64), usize> = rec
