@@ -93,6 +93,8 @@ pub struct Recording {
     pub applied: Vec<AppliedRequest>,
     /// The daemon's counters as its status samples reported them.
     pub statuses: Vec<StatusCounters>,
+    /// The daemon's plugin names (configuration order) from its first status sample.
+    pub plugin_names: Option<Vec<String>>,
     /// Attached files.
     pub attachments: Vec<Attachment>,
     /// The `chiron` metadata record (empty when absent).
@@ -117,6 +119,15 @@ impl Recording {
             if topic == TOPIC_DAEMON_STATUS {
                 let v: serde_json::Value = serde_json::from_slice(&m.data)
                     .with_context(|| format!("{topic} message {} is not JSON", m.sequence))?;
+                if rec.plugin_names.is_none()
+                    && let Some(p) = v["plugins"].as_array()
+                {
+                    rec.plugin_names = Some(
+                        p.iter()
+                            .map(|x| x["name"].as_str().unwrap_or("").to_string())
+                            .collect(),
+                    );
+                }
                 if let (Some(cycles), Some(skipped)) =
                     (v["cycles"].as_u64(), v["skipped_states"].as_u64())
                 {

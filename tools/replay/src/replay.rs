@@ -309,6 +309,15 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
         .iter()
         .map(|p| (p.name.clone(), p.plugin.kind().to_string()))
         .collect();
+    // the attached configuration must be the one the daemon ran: the same plugins, in order
+    if let Some(names) = &rec.plugin_names {
+        let ours: Vec<&str> = plugin_kinds.iter().map(|(n, _)| n.as_str()).collect();
+        anyhow::ensure!(
+            names.iter().map(String::as_str).eq(ours.iter().copied()),
+            "the recorded daemon ran the plugins {names:?}, the attached configuration {} builds {ours:?}: it is not the configuration chirond ran",
+            cfg.source
+        );
+    }
     // the recorded requests as the RT thread got them (same validation as the daemon's)
     let bounds = RequestBounds::default();
     let mut requests = Vec::with_capacity(rec.applied.len());
@@ -843,6 +852,19 @@ mod tests {
         fed.statuses.clear();
         let r = replay(&fed, &cfg(), false).unwrap();
         assert_eq!(r.history_end.as_ref().map(|h| h.sequence), Some(30));
+    }
+
+    #[test]
+    fn a_configuration_with_other_plugins_than_the_daemon_ran_is_refused() {
+        let mut rec = recording(&[], false);
+        rec.plugin_names = Some(vec!["homing".into(), "impedance_control".into()]);
+        let e = replay(&rec, &cfg(), false)
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(e.contains("not the configuration chirond ran"), "{e}");
+        rec.plugin_names = Some(vec!["homing".into()]);
+        assert!(replay(&rec, &cfg(), false).unwrap().ok());
     }
 
     #[test]
