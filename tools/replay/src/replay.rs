@@ -859,8 +859,7 @@ mod tests {
         let mut rec = recording(&[], false);
         rec.plugin_names = Some(vec!["homing".into(), "impedance_control".into()]);
         let e = replay(&rec, &cfg(), false)
-            .err()
-            .expect("refused")
+            .expect_err("refused")
             .to_string();
         assert!(e.contains("not the configuration chirond ran"), "{e}");
         rec.plugin_names = Some(vec!["homing".into()]);
