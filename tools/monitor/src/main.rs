@@ -64,7 +64,8 @@ struct Cli {
     #[arg(long)]
     seconds: Option<f64>,
     /// chirond's configuration file, attached to the recording; its robot.urdf_path and
-    /// robot.robot_config_path are attached too unless given below.
+    /// robot.robot_config_path are attached too unless given below, and the controller files
+    /// its plugins read. `chirond replay` needs it (the file chirond runs).
     #[arg(long)]
     config: Option<PathBuf>,
     /// The robot URDF (attached, and served as /robot_description); default: the config's, else

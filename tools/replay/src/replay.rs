@@ -436,7 +436,7 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
     let mut next_request = 0usize;
     let mut prev: Option<(u64, u64)> = None;
     let mut joint_names: Vec<String> = Vec::new();
-    let mut stop_at: Option<usize> = None;
+    let mut stop = false;
     let mut id = 1u64;
     let mut answered_epoch: Option<u64> = None;
     let mut after_skip = false;
@@ -459,7 +459,6 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
                         key.0, key.1
                     ),
                 });
-                stop_at = Some(i);
                 break;
             }
         }
@@ -484,7 +483,7 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
                             sequence: key.1,
                             reason: "an injected RT-thread panic/stall (a test of the daemon's supervision) ends what can be replayed".into(),
                         });
-                        stop_at = Some(i);
+                        stop = true;
                         break;
                     }
                     let apply_at_s = if a.in_cycle != 0 {
@@ -511,12 +510,12 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
                         sequence: a.state_sequence,
                         reason: "a recorded request applied at a state the recording lacks".into(),
                     });
-                    stop_at = Some(i);
+                    stop = true;
                     break;
                 }
             }
         }
-        if stop_at.is_some() {
+        if stop {
             break;
         }
         let recorded_cmd = recorded.get(&key).map(|&c| rec.commands[c]);
@@ -628,13 +627,11 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
                     sequence: key.1,
                     reason: "the replay answered a state the recording has no command for (the daemon skipped it, or the monitor lost the command): what follows may rest on an input the recording lacks".into(),
                 });
-                stop_at = Some(i + 1);
                 break;
             }
             (None, None) => {}
         }
     }
-    let _ = stop_at;
     report.commands_not_compared = report.recorded_commands - report.cycles_compared;
     Ok(report)
 }
