@@ -283,8 +283,8 @@ fn rt_channels() -> (RtChannels, NrtRings) {
 }
 
 /// The RT loop's settings from the configuration's `threads.rt_main`, `watchdog` and
-/// `safety` sections.
-fn loop_config(
+/// `safety` sections (also what `chirond replay` runs the recorded loop with).
+pub fn loop_config(
     cfg: &DaemonConfig,
     commander_id: u64,
     safety: SafetySettings,

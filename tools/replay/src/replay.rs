@@ -283,21 +283,13 @@ pub fn loop_config(
     commander_id: u64,
     fault_injection: bool,
 ) -> anyhow::Result<LoopConfig> {
-    let rt = &cfg.threads.rt_main;
-    Ok(LoopConfig {
-        period_ns: (rt.period * 1e9) as u64,
-        hal_lost_periods: cfg.watchdog.hal_lost_periods,
-        lockstep_hal_lost_ns: (cfg.watchdog.lockstep_hal_lost_s * 1e9) as u64,
-        wait: cfg.watchdog.wait,
-        spin_margin_ns: cfg.watchdog.spin_margin_us as u64 * 1000,
-        safe_damping: cfg.watchdog.safe_damping,
-        overrun_limit: cfg.watchdog.overrun_limit,
-        overrun_window: cfg.watchdog.overrun_window,
+    // the daemon's own conversion, so a replay cannot drift from what chirond ran
+    Ok(chiron_daemon::daemon::loop_config(
+        cfg,
         commander_id,
-        safety: safety_settings(cfg, robot)?,
-        stall_cycles: cfg.safety.stall_cycles,
+        safety_settings(cfg, robot)?,
         fault_injection,
-    })
+    ))
 }
 
 /// Replays `rec` through the plugins `cfg` builds. `keep_pairs`: keep every produced command
