@@ -136,15 +136,22 @@ fn check(
             }))
         }
         Request::SetDrive { vx, vy, wz } => {
-            if vx.abs() > b.max_speed || vy.abs() > b.max_speed {
-                return Err(format!("|vx|, |vy| must be <= {} m/s", b.max_speed));
-            }
-            if wz.abs() > b.max_yaw_rate {
-                return Err(format!("|wz| must be <= {} rad/s", b.max_yaw_rate));
-            }
+            check_drive(vx, vy, wz, b)?;
             Ok(RtCommand::Plugin(PluginRequest::SetDrive {
                 values: [vx, vy, wz],
             }))
+        }
+        Request::SetDriveFor {
+            vx,
+            vy,
+            wz,
+            valid_for_s,
+        } => {
+            check_drive(vx, vy, wz, b)?;
+            Ok(RtCommand::DriveFor {
+                values: [vx, vy, wz],
+                valid_for_s,
+            })
         }
         Request::SetReferenceOffset { leg, offset, step } => {
             if offset.iter().any(|x| x.abs() > b.max_offset) {
@@ -172,6 +179,17 @@ fn check(
             Err("a query is answered at once, not applied".to_string())
         }
     }
+}
+
+/// The configured speed bounds of a drive command (vx, vy m/s, ωz rad/s).
+fn check_drive(vx: f64, vy: f64, wz: f64, b: &RequestBounds) -> Result<(), String> {
+    if vx.abs() > b.max_speed || vy.abs() > b.max_speed {
+        return Err(format!("|vx|, |vy| must be <= {} m/s", b.max_speed));
+    }
+    if wz.abs() > b.max_yaw_rate {
+        return Err(format!("|wz| must be <= {} rad/s", b.max_yaw_rate));
+    }
+    Ok(())
 }
 
 /// How long an immediate request may wait for the RT thread's acknowledgement.
@@ -395,6 +413,7 @@ pub fn status_json(
         "rejected_states": shared.rejected_states.load(Ordering::Relaxed),
         "hal_lost_events": shared.hal_lost_events.load(Ordering::Relaxed),
         "safety_trips": shared.safety_trips.load(Ordering::Relaxed),
+        "drive_expiries": shared.drive_expiries.load(Ordering::Relaxed),
         "plugins": plugins,
         "timing_us": {
             "wake": {"p50": w.p50, "p99": w.p99, "max": w.max},
@@ -538,6 +557,45 @@ mod tests {
                 validate(&req(k::INJECT_FAULT, 0, &bad), &plugins(), &b).is_err(),
                 "{bad:?}"
             );
+        }
+    }
+
+    #[test]
+    fn an_expiring_drive_is_checked_like_a_drive_and_needs_a_validity() {
+        let b = RequestBounds::default();
+        assert_eq!(
+            validate(
+                &ControlRequest::drive_for(0.5, 0.0, 0.1, 0.5),
+                &plugins(),
+                &b
+            ),
+            Ok(RtCommand::DriveFor {
+                values: [0.5, 0.0, 0.1],
+                valid_for_s: 0.5
+            })
+        );
+        let e = validate(
+            &ControlRequest::drive_for(5.0, 0.0, 0.0, 0.5),
+            &plugins(),
+            &b,
+        )
+        .unwrap_err();
+        assert_eq!(e, "|vx|, |vy| must be <= 2 m/s");
+        let e = validate(
+            &ControlRequest::drive_for(0.0, 0.0, 3.0, 0.5),
+            &plugins(),
+            &b,
+        )
+        .unwrap_err();
+        assert_eq!(e, "|wz| must be <= 2 rad/s");
+        for bad in [0.0, -0.1, f64::NAN, f64::INFINITY, 11.0] {
+            let e = validate(
+                &ControlRequest::drive_for(0.1, 0.0, 0.0, bad),
+                &plugins(),
+                &b,
+            )
+            .unwrap_err();
+            assert!(e.starts_with("drive validity (values[3])"), "{bad}: {e}");
         }
     }
 }

@@ -38,6 +38,9 @@ pub struct Shared {
     pub plugin_states: [AtomicU32; MAX_PLUGINS],
     /// Safety trips (e.g. attitude limits) that put the daemon in its fault state.
     pub safety_trips: AtomicU64,
+    /// Expiring drive commands ([`crate::rt_loop::RtCommand::DriveFor`]) that ran out without
+    /// a refresh: the RT thread brought the drive command to 0.
+    pub drive_expiries: AtomicU64,
     /// Timing samples dropped because the non-RT reader fell behind.
     pub timing_dropped: AtomicU64,
     /// [`chiron_ipc_types::HoldCause`] of the daemon hold (0: not holding).

@@ -57,6 +57,13 @@ pub mod request_kind {
     /// variable `CHIRON_FAULT_INJECTION=1`: `values[0]` = one of [`super::fault_kind`],
     /// `values[1]` = how many cycles (NaN burst, controller error).
     pub const INJECT_FAULT: u32 = 12;
+    /// Set the base velocity command for a limited time: `values` = [vx m/s, vy m/s,
+    /// ωz rad/s, validity s] (base frame). The daemon brings the command back to 0 through
+    /// the drive's normal acceleration ramp at the first state sample whose HAL time reaches
+    /// the HAL time the request applied at + the validity, unless another drive request
+    /// (this one again: a refresh; or [`SET_DRIVE`]) came first. A remote operator's deadman
+    /// that holds even when its client (e.g. `chiron-bridge`) is killed or stopped.
+    pub const SET_DRIVE_FOR: u32 = 13;
 }
 
 /// What an [`request_kind::INJECT_FAULT`] request injects (`values[0]`); typed: [`FaultKind`].
@@ -180,6 +187,18 @@ impl ControlRequest {
         Request::SetDrive { vx, vy, wz }.wire()
     }
 
+    /// [`Request::SetDriveFor`]: vx, vy (m/s), ωz (rad/s), base frame, valid for
+    /// `valid_for_s` (s of HAL time, in (0, [`MAX_DRIVE_VALIDITY_S`]]) from when it applies.
+    pub fn drive_for(vx: f64, vy: f64, wz: f64, valid_for_s: f64) -> Self {
+        Request::SetDriveFor {
+            vx,
+            vy,
+            wz,
+            valid_for_s,
+        }
+        .wire()
+    }
+
     /// [`Request::SetReferenceOffset`]: leg index `leg` (0..3), offset dx, dy, dz (m, base
     /// frame); `step` jumps instead of filtering.
     pub fn reference_offset(leg: usize, offset: [f64; 3], step: bool) -> Self {
@@ -239,6 +258,11 @@ pub struct AxisGains {
 /// Largest fault-injection cycle count a request may carry.
 pub const MAX_FAULT_CYCLES: f64 = 100_000.0;
 
+/// Longest validity (s of HAL time) a [`Request::SetDriveFor`] may carry: an expiring drive
+/// command is a deadman, and one that holds for minutes is none (an operator who wants a drive
+/// that never expires sends [`Request::SetDrive`]).
+pub const MAX_DRIVE_VALIDITY_S: f64 = 10.0;
+
 /// A control request with named fields: what a [`ControlRequest`] means. Build the wire form
 /// with [`Request::encode`]; read it with `Request::try_from(&ControlRequest)`.
 #[derive(Debug, Clone, PartialEq)]
@@ -286,6 +310,20 @@ pub enum Request {
         vy: f64,
         /// Yaw rate, rad/s.
         wz: f64,
+    },
+    /// Set the base velocity command (base frame) for `valid_for_s` of HAL time: the daemon
+    /// brings it back to 0 (through the drive's acceleration ramp) at the first state sample
+    /// whose HAL time reaches the time it applied at + `valid_for_s`, unless a drive request
+    /// came before ([`request_kind::SET_DRIVE_FOR`]).
+    SetDriveFor {
+        /// Forward velocity, m/s.
+        vx: f64,
+        /// Lateral velocity, m/s.
+        vy: f64,
+        /// Yaw rate, rad/s.
+        wz: f64,
+        /// How long the command holds, s of HAL time, in (0, [`MAX_DRIVE_VALIDITY_S`]].
+        valid_for_s: f64,
     },
     /// Offset one leg's position reference from its start pose.
     SetReferenceOffset {
@@ -346,6 +384,10 @@ pub enum RequestError {
     /// The fault cycle count (`values[1]`) is out of range.
     #[error("fault cycles (values[1]) must be in [0, 100000], got {0}")]
     FaultCycles(f64),
+    /// The validity of a [`Request::SetDriveFor`] (`values[3]`) is not a duration in
+    /// (0, [`MAX_DRIVE_VALIDITY_S`]] s.
+    #[error("drive validity (values[3]) must be a duration > 0 s and <= {max} s (HAL time), got {0}", max = MAX_DRIVE_VALIDITY_S)]
+    DriveValidity(f64),
     /// A plugin name longer than [`crate::PLUGIN_NAME_LEN`] bytes or containing NUL.
     #[error("plugin name '{0}' is too long")]
     NameTooLong(String),
@@ -364,6 +406,7 @@ impl Request {
             Request::SetDamping { .. } => k::SET_DAMPING,
             Request::SetAttitudeGains { .. } => k::SET_ATTITUDE_GAINS,
             Request::SetDrive { .. } => k::SET_DRIVE,
+            Request::SetDriveFor { .. } => k::SET_DRIVE_FOR,
             Request::SetReferenceOffset { .. } => k::SET_REFERENCE_OFFSET,
             Request::SetAttitudeEnabled { .. } => k::SET_ATTITUDE_ENABLED,
             Request::Reset => k::RESET,
@@ -396,6 +439,12 @@ impl Request {
                 r.values[..4].copy_from_slice(&[roll.kp, roll.zeta, pitch.kp, pitch.zeta]);
             }
             Request::SetDrive { vx, vy, wz } => r.values[..3].copy_from_slice(&[*vx, *vy, *wz]),
+            Request::SetDriveFor {
+                vx,
+                vy,
+                wz,
+                valid_for_s,
+            } => r.values[..4].copy_from_slice(&[*vx, *vy, *wz, *valid_for_s]),
             Request::SetReferenceOffset { leg, offset, step } => {
                 r.leg = leg_u32(*leg);
                 r.values[..3].copy_from_slice(offset);
@@ -443,7 +492,8 @@ impl TryFrom<&ControlRequest> for Request {
     type Error = RequestError;
 
     /// Decodes and checks a wire request: a known kind, a HAL time ≥ 0 (queries ignore it), a
-    /// leg index in range, finite values, flags 0 or 1, a known fault kind and cycle count.
+    /// leg index in range, finite values, flags 0 or 1, a known fault kind and cycle count, a
+    /// drive validity in (0, [`MAX_DRIVE_VALIDITY_S`]] s.
     /// Configured bounds and plugin names are the daemon's to check.
     fn try_from(req: &ControlRequest) -> Result<Self, Self::Error> {
         use request_kind as k;
@@ -494,6 +544,19 @@ impl TryFrom<&ControlRequest> for Request {
             k::SET_DRIVE => {
                 let [vx, vy, wz] = finite(v, "velocity")?;
                 Request::SetDrive { vx, vy, wz }
+            }
+            k::SET_DRIVE_FOR => {
+                let [vx, vy, wz] = finite(v, "velocity")?;
+                let valid_for_s = v[3];
+                if !(valid_for_s > 0.0 && valid_for_s <= MAX_DRIVE_VALIDITY_S) {
+                    return Err(RequestError::DriveValidity(valid_for_s));
+                }
+                Request::SetDriveFor {
+                    vx,
+                    vy,
+                    wz,
+                    valid_for_s,
+                }
             }
             k::SET_REFERENCE_OFFSET => Request::SetReferenceOffset {
                 leg: leg()?,
@@ -589,6 +652,12 @@ mod tests {
                 vx: 0.5,
                 vy: -0.1,
                 wz: 0.2,
+            },
+            Request::SetDriveFor {
+                vx: 0.3,
+                vy: 0.0,
+                wz: -0.2,
+                valid_for_s: 0.5,
             },
             Request::SetReferenceOffset {
                 leg: 0,
@@ -698,6 +767,42 @@ mod tests {
         assert_eq!(
             Request::try_from(&ControlRequest::new(99)),
             Err(RequestError::UnknownKind(99))
+        );
+    }
+
+    #[test]
+    fn a_drive_for_needs_a_positive_finite_bounded_validity() {
+        let r = ControlRequest::drive_for(0.3, 0.0, 0.1, 0.5);
+        assert_eq!(
+            (r.kind, &r.values[..4]),
+            (request_kind::SET_DRIVE_FOR, &[0.3, 0.0, 0.1, 0.5][..])
+        );
+        assert!(Request::try_from(&ControlRequest::drive_for(0.0, 0.0, 0.0, 10.0)).is_ok());
+        for bad in [
+            0.0,
+            -0.0,
+            -0.5,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            10.000001,
+        ] {
+            let e = Request::try_from(&ControlRequest::drive_for(0.3, 0.0, 0.0, bad)).unwrap_err();
+            assert!(
+                matches!(e, RequestError::DriveValidity(v) if v.to_bits() == bad.to_bits()),
+                "{bad}: {e:?}"
+            );
+            assert!(
+                e.to_string()
+                    .starts_with("drive validity (values[3]) must be a duration > 0 s and <= 10 s"),
+                "{e}"
+            );
+        }
+        // the velocities are checked first, as for SET_DRIVE
+        let e = Request::try_from(&ControlRequest::drive_for(f64::NAN, 0.0, 0.0, 0.5)).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "velocity: every value must be finite, got NaN"
         );
     }
 

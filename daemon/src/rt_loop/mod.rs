@@ -115,6 +115,9 @@ pub struct RtLoop<P: LoopPorts = RtPorts> {
     overrun: Overrun,
     /// Items waiting for their HAL time.
     scheduled: Schedule,
+    /// HAL time (s) at which the expiring drive command ([`RtCommand::DriveFor`]) ends, if one
+    /// is in force.
+    drive_expires_at_s: Option<f64>,
     /// The cause the next hold entry takes when no plugin runs (a fault seen while no state
     /// was at hand, or the last plugin stopped); `Idle` otherwise.
     next_cause: HoldCause,
@@ -195,6 +198,7 @@ impl<P: LoopPorts> RtLoop<P> {
             limiter,
             overrun: Overrun::new(cfg.overrun_limit, cfg.overrun_window),
             scheduled: Schedule::default(),
+            drive_expires_at_s: None,
             next_cause: HoldCause::Idle,
             next_joint: u32::MAX,
             hal_normal_seen: false,
@@ -326,6 +330,7 @@ impl<P: LoopPorts> RtLoop<P> {
             0.0
         };
         self.apply_due(now_s);
+        self.expire_drive(now_s);
         self.link.present = true;
         if self.map.is_none() {
             self.try_map();
@@ -408,6 +413,7 @@ impl<P: LoopPorts> RtLoop<P> {
         self.map_fault = false;
         self.stop_running();
         self.plugins.new_epoch();
+        self.end_expiring_drive();
         self.set_state(LoopState::WaitingForHal);
     }
 

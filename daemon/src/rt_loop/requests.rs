@@ -5,12 +5,19 @@
 //!
 //! Refusals are static reasons (`&'static str`): nothing is formatted on the RT thread; the
 //! control service turns them into its answer.
+//!
+//! **Expiring drive commands** ([`RtCommand::DriveFor`]): the RT thread itself brings the drive
+//! command back to 0 when its validity runs out ([`RtLoop::expire_drive`]), on HAL time, so a
+//! remote client that dies or stops (SIGKILL, SIGSTOP, a lost network) cannot leave the robot
+//! driving, and a replay expires it at the same cycle. The 0 goes to the plugins like any drive
+//! request: their acceleration ramp brings the wheels to rest smoothly.
 
 use super::RtLoop;
 use crate::plugin::{PluginRequest, PluginState};
 use crate::ports::LoopPorts;
-use chiron_ipc_types::control::fault_kind;
+use chiron_ipc_types::control::{MAX_DRIVE_VALIDITY_S, fault_kind};
 use chiron_ipc_types::{HoldCause, LoopState};
+use std::sync::atomic::Ordering;
 
 /// A request from the non-RT control service to the RT thread.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -19,8 +26,20 @@ pub enum RtCommand {
     Start(usize),
     /// Stop plugin now.
     Stop(usize),
-    /// A run-time request for the plugins.
+    /// A run-time request for the plugins. An accepted [`PluginRequest::SetDrive`] replaces
+    /// any expiring drive command (it does not expire).
     Plugin(PluginRequest),
+    /// The base velocity command `values` (vx, vy m/s, ωz rad/s, base frame) for
+    /// `valid_for_s` s of HAL time, in (0, `MAX_DRIVE_VALIDITY_S`]: at the first state whose
+    /// HAL time reaches the HAL time it applied at (its acknowledgement's `applied_at_s`) +
+    /// `valid_for_s`, the drive command becomes 0 before that state's plugins run, unless a
+    /// drive request (a refresh) came first.
+    DriveFor {
+        /// vx, vy (m/s), ωz (rad/s), base frame.
+        values: [f64; 3],
+        /// Validity, s of HAL time.
+        valid_for_s: f64,
+    },
     /// Leave a fault hold without starting a plugin: the daemon keeps holding (cause idle) and
     /// the autostart plugins start.
     Reset,
@@ -183,6 +202,37 @@ impl<P: LoopPorts> RtLoop<P> {
         }
     }
 
+    /// The HAL time of the current state (0 when not finite: no state yet, or a rejected one).
+    fn hal_now_s(&self) -> f64 {
+        let t = self.state.header.hal_time_s;
+        if t.is_finite() { t } else { 0.0 }
+    }
+
+    /// Brings the drive command to 0 when the expiring one ([`RtCommand::DriveFor`]) is due at
+    /// HAL time `now_s` (the state of this cycle, after its due requests: a refresh due at the
+    /// same state wins). The plugins ramp to it with their acceleration limits.
+    pub(super) fn expire_drive(&mut self, now_s: f64) {
+        if let Some(at_s) = self.drive_expires_at_s
+            && is_due(at_s, now_s, self.link.period_ns)
+        {
+            self.drive_expires_at_s = None;
+            let _ = self
+                .plugins
+                .handle(&PluginRequest::SetDrive { values: [0.0; 3] });
+            self.shared.drive_expiries.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// A new HAL restarts its clock: an expiring drive's time means nothing there, so that
+    /// drive ends now (0) instead of at a time the new clock may take long to reach.
+    pub(super) fn end_expiring_drive(&mut self) {
+        if self.drive_expires_at_s.take().is_some() {
+            let _ = self
+                .plugins
+                .handle(&PluginRequest::SetDrive { values: [0.0; 3] });
+        }
+    }
+
     /// Acknowledges command `id`, applied (when `result` is Ok) at the current state.
     fn ack(
         &mut self,
@@ -298,7 +348,27 @@ impl<P: LoopPorts> RtLoop<P> {
                     }
                 }
             }
-            RtCommand::Plugin(req) => self.plugins.handle(&req),
+            RtCommand::Plugin(req) => {
+                let result = self.plugins.handle(&req);
+                if result.is_ok() && matches!(req, PluginRequest::SetDrive { .. }) {
+                    self.drive_expires_at_s = None;
+                }
+                result
+            }
+            RtCommand::DriveFor {
+                values,
+                valid_for_s,
+            } => {
+                if !(valid_for_s > 0.0 && valid_for_s <= MAX_DRIVE_VALIDITY_S) {
+                    Err("drive validity must be a duration in (0, 10] s of HAL time")
+                } else {
+                    let result = self.plugins.handle(&PluginRequest::SetDrive { values });
+                    if result.is_ok() {
+                        self.drive_expires_at_s = Some(self.hal_now_s() + valid_for_s);
+                    }
+                    result
+                }
+            }
         };
         self.plugins.publish_states(&self.shared);
         result

@@ -693,3 +693,240 @@ fn the_hal_in_damping_while_the_daemon_commands_is_a_takeover() {
     r.send_state(s).unwrap();
     assert_eq!(r.rt.hold_cause(), HoldCause::HalTookOver);
 }
+
+// ---- expiring drive commands (RtCommand::DriveFor) ------------------------------------------
+
+/// What a [`DriveLog`] saw: the drive command it holds, and (HAL time, drive) of every cycle.
+#[derive(Default)]
+struct DriveSeen {
+    drive: [f64; 3],
+    cycles: Vec<(f64, [f64; 3])>,
+}
+
+/// A plugin that takes drive requests and logs the drive command in force at every cycle.
+struct DriveLog(Arc<std::sync::Mutex<DriveSeen>>);
+
+impl crate::plugin::Plugin for DriveLog {
+    fn kind(&self) -> &'static str {
+        "drive_log"
+    }
+    fn start(&mut self, _: &CycleInput, _: &mut Dynamics) -> Result<(), &'static str> {
+        Ok(())
+    }
+    fn run(
+        &mut self,
+        input: &CycleInput,
+        _: &mut Dynamics,
+        _: &mut [JointSetpoint],
+    ) -> Result<(), crate::plugin::RunError> {
+        let mut s = self.0.lock().unwrap();
+        let d = s.drive;
+        s.cycles.push((input.time_s, d));
+        Ok(())
+    }
+    fn handle(
+        &mut self,
+        request: &crate::plugin::PluginRequest,
+    ) -> Option<Result<(), &'static str>> {
+        match *request {
+            crate::plugin::PluginRequest::SetDrive { values } => {
+                self.0.lock().unwrap().drive = values;
+                Some(Ok(()))
+            }
+            _ => None,
+        }
+    }
+}
+
+/// A rig whose one (autostart) plugin is a [`DriveLog`]; states 1..=10 answered (HAL time
+/// 0.002 · sequence).
+fn drive_rig() -> (Rig, Arc<std::sync::Mutex<DriveSeen>>) {
+    let mut r = rig(loop_config(), &[]);
+    let seen = Arc::new(std::sync::Mutex::new(DriveSeen::default()));
+    r.rt.plugins = PluginHost::new(vec![PluginSlot {
+        name: "drive".into(),
+        plugin: Box::new(DriveLog(Arc::clone(&seen))),
+        state: PluginState::Stopped,
+        want_running: true,
+        autostart: true,
+    }]);
+    for seq in 1..=10 {
+        r.send(seq).unwrap();
+    }
+    (r, seen)
+}
+
+/// The drive command the plugin held in the cycle of state `seq`.
+fn drive_at(seen: &std::sync::Mutex<DriveSeen>, seq: u64) -> [f64; 3] {
+    let s = seen.lock().unwrap();
+    let t = seq as f64 * 0.002;
+    s.cycles
+        .iter()
+        .find(|(at, _)| (at - t).abs() < 1e-9)
+        .unwrap_or_else(|| panic!("no cycle at state {seq}"))
+        .1
+}
+
+const GO: [f64; 3] = [0.3, 0.0, 0.1];
+
+#[test]
+fn an_expiring_drive_becomes_zero_exactly_at_the_hal_time_it_applied_at_plus_its_validity() {
+    let (mut r, seen) = drive_rig();
+    // applied between cycles, after state 10 (HAL time 0.020 s), valid for 0.1 s
+    r.request(
+        1,
+        RtCommand::DriveFor {
+            values: GO,
+            valid_for_s: 0.1,
+        },
+        0.0,
+    );
+    for seq in 11..=70 {
+        r.send(seq).unwrap();
+    }
+    let a = r.acks();
+    assert_eq!(a.len(), 1);
+    assert_eq!(a[0].result, Ok(()));
+    assert_eq!(a[0].applied_at_s, 0.020);
+    // states 11 (0.022 s) .. 59 (0.118 s) drive; state 60 (0.120 s = 0.020 + 0.1) is the
+    // first computed with 0
+    assert_eq!(drive_at(&seen, 11), GO);
+    assert_eq!(drive_at(&seen, 59), GO);
+    assert_eq!(drive_at(&seen, 60), [0.0; 3]);
+    assert_eq!(drive_at(&seen, 70), [0.0; 3]);
+    assert_eq!(r.shared.drive_expiries.load(Relaxed), 1);
+    assert_eq!(r.rt.drive_expires_at_s, None);
+
+    // scheduled: applied in the cycle of its HAL time (state 80, 0.160 s), so it ends at
+    // state 80 + 0.05 s / 2 ms = 105
+    r.request(
+        2,
+        RtCommand::DriveFor {
+            values: GO,
+            valid_for_s: 0.05,
+        },
+        0.160,
+    );
+    for seq in 71..=110 {
+        r.send(seq).unwrap();
+    }
+    assert_eq!(drive_at(&seen, 79), [0.0; 3]);
+    assert_eq!(drive_at(&seen, 80), GO);
+    assert_eq!(drive_at(&seen, 104), GO);
+    assert_eq!(drive_at(&seen, 105), [0.0; 3]);
+    assert_eq!(r.shared.drive_expiries.load(Relaxed), 2);
+}
+
+#[test]
+fn a_refresh_extends_an_expiring_drive_and_a_plain_drive_request_ends_the_expiry() {
+    let (mut r, seen) = drive_rig();
+    let drive_for = |valid_for_s| RtCommand::DriveFor {
+        values: GO,
+        valid_for_s,
+    };
+    r.request(1, drive_for(0.1), 0.0); // at 0.020 s: would end at state 60
+    for seq in 11..=40 {
+        r.send(seq).unwrap();
+    }
+    // a refresh after state 40 (0.080 s), valid 0.1 s: the drive now ends at state 90
+    r.request(2, drive_for(0.1), 0.0);
+    for seq in 41..=100 {
+        r.send(seq).unwrap();
+    }
+    assert_eq!(drive_at(&seen, 60), GO, "the first validity was extended");
+    assert_eq!(drive_at(&seen, 89), GO);
+    assert_eq!(drive_at(&seen, 90), [0.0; 3]);
+    assert_eq!(
+        r.shared.drive_expiries.load(Relaxed),
+        1,
+        "one expiry, not two"
+    );
+
+    // refreshes due at the very state the drive expires at win (applied before the expiry)
+    r.request(3, drive_for(0.02), 0.0); // after state 100 (0.200 s): ends at state 110
+    r.request(4, drive_for(0.02), 0.220); // due at state 110 itself: now ends at state 120
+    for seq in 101..=125 {
+        r.send(seq).unwrap();
+    }
+    assert_eq!(drive_at(&seen, 110), GO);
+    assert_eq!(drive_at(&seen, 119), GO);
+    assert_eq!(drive_at(&seen, 120), [0.0; 3]);
+    assert_eq!(r.shared.drive_expiries.load(Relaxed), 2);
+
+    // a plain drive request replaces the expiring one: it never expires
+    r.request(5, drive_for(0.02), 0.0);
+    r.request(
+        6,
+        RtCommand::Plugin(crate::plugin::PluginRequest::SetDrive {
+            values: [0.1, 0.0, 0.0],
+        }),
+        0.0,
+    );
+    for seq in 126..=300 {
+        r.send(seq).unwrap();
+    }
+    assert_eq!(drive_at(&seen, 300), [0.1, 0.0, 0.0]);
+    assert_eq!(r.shared.drive_expiries.load(Relaxed), 2);
+    assert!(r.acks().iter().all(|a| a.result.is_ok()));
+}
+
+#[test]
+fn a_zero_negative_non_finite_or_too_long_validity_is_refused_with_its_reason() {
+    let (mut r, seen) = drive_rig();
+    let bad = [
+        0.0,
+        -0.0,
+        -0.5,
+        f64::NAN,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        chiron_ipc_types::control::MAX_DRIVE_VALIDITY_S * 1.0001,
+    ];
+    for (id, &v) in bad.iter().enumerate() {
+        r.request(
+            id as u64,
+            RtCommand::DriveFor {
+                values: GO,
+                valid_for_s: v,
+            },
+            0.0,
+        );
+    }
+    for seq in 11..=20 {
+        r.send(seq).unwrap();
+    }
+    let a = r.acks();
+    assert_eq!(a.len(), bad.len());
+    let reason = format!(
+        "drive validity must be a duration in (0, {}] s of HAL time",
+        chiron_ipc_types::control::MAX_DRIVE_VALIDITY_S
+    );
+    for (ack, v) in a.iter().zip(bad) {
+        assert_eq!(ack.result, Err(reason.as_str()), "validity {v}");
+        assert_eq!(ack.applied_at_s, 0.0);
+    }
+    assert_eq!(drive_at(&seen, 20), [0.0; 3], "nothing reached the plugin");
+    assert_eq!(r.rt.drive_expires_at_s, None);
+}
+
+#[test]
+fn a_new_hal_epoch_ends_an_expiring_drive_at_once() {
+    let (mut r, seen) = drive_rig();
+    r.request(
+        1,
+        RtCommand::DriveFor {
+            values: GO,
+            valid_for_s: 5.0,
+        },
+        0.0,
+    );
+    r.send(11).unwrap();
+    assert_eq!(drive_at(&seen, 11), GO);
+    // a new HAL restarts its clock (sequence and HAL time from 1): the old clock's expiry
+    // means nothing there
+    r.epoch = 8;
+    r.publish_list(8, None);
+    r.send(1).unwrap();
+    assert_eq!(drive_at(&seen, 1), [0.0; 3]);
+    assert_eq!(r.rt.drive_expires_at_s, None);
+}
