@@ -516,6 +516,40 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     end!("HAL loss and return", c0);
     assert_eq!(rt.hold_cause(), HoldCause::None);
 
+    // Expiring drive commands: applied, refreshed, run out (the RT thread brings the drive to
+    // 0 through the plugins), one refused for its validity.
+    let from = next_id.get();
+    let expiries = shared.drive_expiries.load(Ordering::Relaxed);
+    let drive_for = |vx, valid_for_s| RtCommand::DriveFor {
+        values: [vx, 0.0, 0.0],
+        valid_for_s,
+    };
+    let c0 = begin!();
+    for seq in 301..=500 {
+        match seq {
+            310 => push(drive_for(0.2, 0.1), 0.0), // ends at state 360 unless refreshed
+            340 => push(drive_for(0.25, 0.1), 0.0), // refreshed: ends at state 390
+            420 => push(drive_for(0.2, 0.04), 0.0), // ends at state 440
+            430 => push(drive_for(0.2, 0.0), 0.0), // refused: no validity
+            _ => {}
+        }
+        cycle(&mut rt, seq, true);
+    }
+    end!("expiring drive: refresh, expiry", c0);
+    assert_eq!(
+        shared.drive_expiries.load(Ordering::Relaxed) - expiries,
+        2,
+        "the refreshed drive and the last one ran out"
+    );
+    assert_eq!(
+        refusals(from),
+        vec![(
+            from + 4,
+            "drive validity must be a duration in (0, 10] s of HAL time"
+        )]
+    );
+    assert_eq!(rt.hold_cause(), HoldCause::None);
+
     // Listeners connecting mid-run (a monitor or `chironctl`): created here (not counted),
     // in three groups, 100 cycles each. (1) Subscribers to the state, status and telemetry:
     // ports of the HAL and of the daemon's non-RT thread, nothing on the RT thread changes.
@@ -524,7 +558,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     // (iceoryx2 updates a port's connections inside `send`/`notify`).
     let node = chiron_ipc_types::service::create_node("alloc-test-listener").unwrap();
     let mut connects: Vec<(&str, Vec<usize>)> = Vec::new();
-    let mut seq = 300u64;
+    let mut seq = 500u64;
     let mut keep_subs = Vec::new();
     let mut keep_state = Vec::new();
     let mut keep_listener = Vec::new();
@@ -662,6 +696,6 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     }
     assert_eq!(
         answered.get(),
-        2300 + 1 + 200 + 200 + 100 + 200 + 200 + 100 + 300
+        2300 + 1 + 200 + 200 + 100 + 200 + 200 + 100 + 200 + 300
     );
 }

@@ -95,7 +95,15 @@ enum Cmd {
     },
     /// Base velocity command: vx vy (m/s) wz (rad/s).
     #[command(allow_negative_numbers = true)]
-    Drive { vx: f64, vy: f64, wz: f64 },
+    Drive {
+        vx: f64,
+        vy: f64,
+        wz: f64,
+        /// Valid for this long (s of HAL time, at most 10): the daemon brings the drive back
+        /// to 0 (through its acceleration ramp) when no drive request follows within it.
+        #[arg(long = "for", value_name = "SECONDS")]
+        valid_for: Option<f64>,
+    },
     /// Attitude controller on or off.
     Attitude { state: OnOff },
     /// Attitude gains: K_p and ζ for roll, then for pitch.
@@ -244,10 +252,26 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
             offset: [*dx, *dy, *dz],
             step: *step,
         },
-        Cmd::Drive { vx, vy, wz } => Request::SetDrive {
+        Cmd::Drive {
+            vx,
+            vy,
+            wz,
+            valid_for: None,
+        } => Request::SetDrive {
             vx: *vx,
             vy: *vy,
             wz: *wz,
+        },
+        Cmd::Drive {
+            vx,
+            vy,
+            wz,
+            valid_for: Some(valid_for_s),
+        } => Request::SetDriveFor {
+            vx: *vx,
+            vy: *vy,
+            wz: *wz,
+            valid_for_s: *valid_for_s,
         },
         Cmd::Attitude { state } => Request::SetAttitudeEnabled {
             enabled: matches!(state, OnOff::On),
@@ -321,13 +345,14 @@ fn print_answer(cli: &Cli, text: &str, applied_at_s: f64) {
                 v["state"], v["cause"], v["loop_state"], v["hal_epoch"], v["hal_mode"]
             );
             println!(
-                "cycles {}  deadline misses {}  skipped {}  rejected states {}  HAL lost {}  safety trips {}",
+                "cycles {}  deadline misses {}  skipped {}  rejected states {}  HAL lost {}  safety trips {}  drive expiries {}",
                 v["cycles"],
                 v["deadline_misses"],
                 v["skipped_states"],
                 v["rejected_states"],
                 v["hal_lost_events"],
-                v["safety_trips"]
+                v["safety_trips"],
+                v["drive_expiries"]
             );
             for p in v["plugins"].as_array().into_iter().flatten() {
                 println!(
