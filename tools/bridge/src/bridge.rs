@@ -2,6 +2,14 @@
 //! zenoh, and turns remote commands (Twist on `cmd_vel`, JSON queryables) into the daemon's
 //! control requests, gated, bounded in magnitude and rate, with a deadman.
 //!
+//! The deadman holds even when the bridge cannot act: a non-zero drive goes to the daemon as an
+//! **expiring** drive request (`SET_DRIVE_FOR`), valid for what is left of the deadman time
+//! after the Twist it comes from and refreshed by every newer Twist, so the daemon itself
+//! brings the robot to rest (through its acceleration ramp) when the Twists stop — also when
+//! this bridge is killed (SIGKILL), stopped (SIGSTOP) or cut off from the daemon. The validity
+//! runs on the daemon's HAL time: on a simulator slower than real time it lasts longer in wall
+//! time (while the bridge runs, its own deadman sends the 0 on wall time).
+//!
 //! Everything iceoryx2 happens on the one thread that runs [`Bridge::run`]; zenoh callbacks only
 //! store the newest Twist or queue a query. The bridge is a separate non-RT process: a slow,
 //! stalled or killed bridge costs the daemon nothing but missing requests.
@@ -43,6 +51,9 @@ pub struct Counters {
     pub drive_refused: u64,
     /// Times the deadman brought the drive command to 0.
     pub deadman_stops: u64,
+    /// Of the drive requests, expiring ones that repeated the drive last sent for a newer
+    /// Twist (refreshes of the daemon-side deadman).
+    pub drive_refreshes: u64,
     /// Queries answered.
     pub queries_answered: u64,
     /// Requests that got no answer within the timeout.
@@ -59,6 +70,22 @@ struct Inbox {
 
 /// A drive command the daemon understands: vx, vy (m/s), ωz (rad/s), base frame.
 type Drive = [f64; 3];
+
+/// Shortest validity of an expiring drive request (s): a Twist whose deadman has (almost) run
+/// out when its request goes still gets a validity the daemon accepts (> 0).
+const MIN_DRIVE_VALIDITY_S: f64 = 1e-3;
+
+/// The drive request for `wanted`: 0 as a plain drive request (nothing to expire), any other
+/// drive as an expiring one valid for `deadman_left` (the deadman's remainder after the Twist
+/// it comes from; at least [`MIN_DRIVE_VALIDITY_S`]).
+fn drive_request(wanted: Drive, deadman_left: Duration) -> ControlRequest {
+    if wanted == [0.0; 3] {
+        ControlRequest::drive(0.0, 0.0, 0.0)
+    } else {
+        let valid_for_s = deadman_left.as_secs_f64().max(MIN_DRIVE_VALIDITY_S);
+        ControlRequest::drive_for(wanted[0], wanted[1], wanted[2], valid_for_s)
+    }
+}
 
 /// What a queryable asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -439,6 +466,8 @@ impl Bridge {
         let mut last_request_at: Option<Instant> = None;
         // The drive last sent; the bridge starts by assuming the daemon drives at 0.
         let mut sent_drive: Drive = [0.0; 3];
+        // Arrival of the Twist the last drive request came from.
+        let mut sent_twist_at: Option<Instant> = None;
         let mut drive_pending: VecDeque<(Pending, Instant)> = VecDeque::new();
         let mut query_pending: VecDeque<(Pending, zenoh::query::Query, Instant)> = VecDeque::new();
         let mut query_waiting: VecDeque<(QueryKind, zenoh::query::Query)> = VecDeque::new();
@@ -633,15 +662,16 @@ impl Bridge {
                 };
                 counters.twists_received = received;
                 counters.twists_invalid = invalid;
-                let wanted = match latest {
+                let (wanted, twist_at) = match latest {
                     Some((t, at)) if now - at <= deadman => {
                         deadman_armed = true;
-                        drive_of(
+                        let d = drive_of(
                             &t,
                             cfg.commands.max_linear_mps,
                             cfg.commands.max_angular_rps,
                         )
-                        .unwrap_or([0.0; 3])
+                        .unwrap_or([0.0; 3]);
+                        (d, Some(at))
                     }
                     _ => {
                         if deadman_armed {
@@ -650,18 +680,26 @@ impl Bridge {
                                 counters.deadman_stops += 1;
                             }
                         }
-                        [0.0; 3]
+                        ([0.0; 3], None)
                     }
                 };
-                if wanted != sent_drive && drive_pending.len() < 8 {
-                    let req = ControlRequest::drive(wanted[0], wanted[1], wanted[2]);
-                    match client.send_copy(req) {
+                // A changed drive goes at once; a non-zero one is repeated for every newer
+                // Twist (its validity in the daemon runs from the Twist it comes from).
+                let refresh =
+                    wanted == sent_drive && wanted != [0.0; 3] && twist_at != sent_twist_at;
+                if (wanted != sent_drive || refresh) && drive_pending.len() < 8 {
+                    let left = twist_at.map_or(Duration::ZERO, |at| {
+                        deadman.saturating_sub(now.saturating_duration_since(at))
+                    });
+                    match client.send_copy(drive_request(wanted, left)) {
                         Ok(p) => {
                             drive_pending.push_back((p, now));
                             counters.requests_sent += 1;
                             counters.drive_requests += 1;
+                            counters.drive_refreshes += refresh as u64;
                             sent_now = true;
                             sent_drive = wanted;
+                            sent_twist_at = twist_at;
                         }
                         Err(e) => eprintln!("chiron-bridge: cannot send a drive request: {e:?}"),
                     }
@@ -786,6 +824,37 @@ fn hal_diag(s: Option<&HalStatus>) -> DiagnosticStatus {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use chiron_ipc_types::control::{Request, request_kind};
+
+    #[test]
+    fn a_non_zero_drive_expires_after_the_deadmans_remainder_and_zero_is_a_plain_drive() {
+        let r = drive_request([0.3, 0.0, -0.1], Duration::from_millis(420));
+        assert_eq!(r.kind, request_kind::SET_DRIVE_FOR);
+        assert_eq!(
+            Request::try_from(&r),
+            Ok(Request::SetDriveFor {
+                vx: 0.3,
+                vy: 0.0,
+                wz: -0.1,
+                valid_for_s: 0.42
+            })
+        );
+        // a deadman run out to the last instant: still a validity the daemon accepts
+        let r = drive_request([0.3, 0.0, 0.0], Duration::ZERO);
+        assert!(matches!(
+            Request::try_from(&r),
+            Ok(Request::SetDriveFor { valid_for_s, .. }) if valid_for_s == MIN_DRIVE_VALIDITY_S
+        ));
+        let r = drive_request([0.0; 3], Duration::from_millis(420));
+        assert_eq!(
+            Request::try_from(&r),
+            Ok(Request::SetDrive {
+                vx: 0.0,
+                vy: 0.0,
+                wz: 0.0
+            })
+        );
+    }
 
     #[test]
     fn twist_is_clamped_and_non_finite_is_refused() {

@@ -90,6 +90,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             "drive_requests": c.drive_requests,
             "drive_refused": c.drive_refused,
             "deadman_stops": c.deadman_stops,
+            "drive_refreshes": c.drive_refreshes,
             "queries_answered": c.queries_answered,
             "request_timeouts": c.request_timeouts,
         })
