@@ -815,3 +815,262 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
     h.stop(5 * SECOND);
     assert_eq!(d.stop(5 * SECOND), Some(0));
 }
+
+/// chirond (SCHED_FIFO, omnisteering configured) + `chiron-sim-hal` under `prefix`, running
+/// on the simulator.
+fn sim_robot(dir: &Scratch, prefix: &str) -> (Proc, Proc, Monitor) {
+    let cfg = daemon_config(dir);
+    let mut mon = Monitor::new(prefix);
+    let d = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &["--config", &cfg],
+        prefix,
+        &[],
+        &dir.0,
+    );
+    mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
+    let h = Proc::start(
+        "sim-hal",
+        &bin("chiron-sim-hal"),
+        &["--prio", "70"],
+        prefix,
+        &[],
+        &dir.0,
+    );
+    mon.wait_daemon("running on the simulator", 30 * SECOND, |s| {
+        s.loop_state == LoopState::Running as u32 && s.cycles > 500
+    });
+    (d, h, mon)
+}
+
+/// omnisteering's `max_linear_acc` (m/s²) in the suspension configuration the daemon loads
+/// (config/controllers/suspension.yaml).
+fn configured_max_linear_acc() -> f64 {
+    let path = repo_root().join("config/controllers/suspension.yaml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let block = text
+        .split("\nomnisteering:")
+        .nth(1)
+        .unwrap_or_else(|| panic!("no omnisteering block in {}", path.display()));
+    let line = block
+        .lines()
+        .find(|l| l.trim_start().starts_with("max_linear_acc:"))
+        .expect("omnisteering.max_linear_acc");
+    line.split(':')
+        .nth(1)
+        .unwrap()
+        .split('#')
+        .next()
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap()
+}
+
+/// What the test sees of the robot: (HAL sequence, HAL time s, forward base speed m/s) of the
+/// states, (sequence, largest |qd_ref| rad/s of any joint: the wheels' commanded speed) of the
+/// daemon's commands.
+#[derive(Default)]
+struct Trace {
+    states: Vec<(u64, f64, f64)>,
+    commands: Vec<(u64, f64)>,
+    sbuf: Vec<RobotState>,
+    cbuf: Vec<chiron_ipc_types::JointCommand>,
+}
+
+impl Trace {
+    fn poll(&mut self, mon: &mut Monitor) {
+        self.sbuf.clear();
+        mon.states(&mut self.sbuf);
+        for s in &self.sbuf {
+            self.states.push((
+                s.header.sequence,
+                s.header.hal_time_s,
+                s.ground_truth.base_twist_local[0],
+            ));
+        }
+        self.cbuf.clear();
+        mon.commands(&mut self.cbuf);
+        for c in &self.cbuf {
+            let n = c.header.joint_count as usize;
+            let wheel = c.joints[..n]
+                .iter()
+                .map(|j| j.qd_ref.abs())
+                .fold(0.0, f64::max);
+            self.commands.push((c.header.sequence, wheel));
+        }
+    }
+
+    /// HAL time of state `seq` (from the nearest state seen: one period per sequence).
+    fn hal_time(&self, seq: u64, period_s: f64) -> f64 {
+        let &(s0, t0, _) = self
+            .states
+            .iter()
+            .min_by_key(|(s, _, _)| s.abs_diff(seq))
+            .expect("states seen");
+        t0 + (seq as f64 - s0 as f64) * period_s
+    }
+}
+
+#[test]
+fn a_killed_bridge_cannot_leave_the_robot_driving_the_daemon_expires_its_drive() {
+    let _shared = ISOLATION.read().unwrap_or_else(|p| p.into_inner());
+    let prefix = unique_prefix("bridge_kill");
+    let dir = Scratch::new("bridge_kill");
+    let router = Router::start(&dir);
+    let (mut d, mut h, mut mon) = sim_robot(&dir, &prefix);
+    let mut b = start_bridge(
+        &dir,
+        &prefix,
+        &router,
+        &BridgeOpts {
+            namespace: "/robot1",
+            commands: true,
+            joint_states_hz: 10.0,
+        },
+    );
+    let r = query(
+        &router,
+        "robot1",
+        "start_plugin",
+        r#"{"name": "omnisteering"}"#,
+    );
+    assert_eq!(r["ok"], true, "{r}");
+    // The configured numbers the bound comes from: the bridge's deadman (start_bridge's
+    // config: the validity of every drive request it sends is at most this), the Twist's
+    // speed, omnisteering's acceleration limit, the daemon's period.
+    let deadman_s = 0.5;
+    let vx = 0.3;
+    let acc = configured_max_linear_acc();
+    let period_s = 0.002;
+
+    // Twists at 20 Hz for 12 s: they keep coming after the bridge is gone, so only the daemon
+    // can stop the robot.
+    let key = format!("0/robot1/cmd_vel/{TWIST_KEY_TAIL}");
+    let twist = client_bg(
+        [
+            "twist",
+            "--connect",
+            &router.endpoint,
+            "--key",
+            &key,
+            "--rate",
+            "20",
+            "--seconds",
+            "12",
+            "--vx",
+            &vx.to_string(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect(),
+    );
+    let mut trace = Trace::default();
+    wait_for(
+        "the Twist drives the robot at > 0.2 m/s",
+        10 * SECOND,
+        || {
+            trace.poll(&mut mon);
+            trace.states.last().is_some_and(|s| s.2 > 0.2)
+        },
+    );
+    // 0.5 s more at speed: the drive in force is a refreshed one
+    let settle = Instant::now() + SECOND / 2;
+    while Instant::now() < settle {
+        trace.poll(&mut mon);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let driving_cmd = trace.commands.last().expect("commands seen").1;
+    assert!(
+        driving_cmd > 0.9 * vx / 0.124,
+        "the wheels (radius 0.124 m) are commanded to roll at {vx} m/s: {driving_cmd} rad/s"
+    );
+
+    b.kill9();
+    trace.poll(&mut mon);
+    let &(kill_seq, t_kill, v_kill) = trace.states.last().expect("states");
+    let kill_wall = Instant::now();
+    eprintln!(
+        "bridge SIGKILLed at HAL time {t_kill:.3} s (state {kill_seq}), base at {v_kill:.3} m/s"
+    );
+
+    // The daemon brings the drive command to 0 once the validity of the last refresh runs out
+    // (at most the deadman after a refresh the daemon applied by the kill, + a request already
+    // sent and applied just after it: the control service answers within milliseconds, 20 ms
+    // allowed), through omnisteering's ramp (vx / max_linear_acc) + 2 periods of rounding.
+    let in_flight_s = 0.02;
+    let cmd_bound = deadman_s + in_flight_s + vx / acc + 2.0 * period_s;
+    // The simulated base then comes to rest (below 0.05 m/s) within 0.4 s of HAL time (as in
+    // the deadman test above).
+    let rest_bound = cmd_bound + 0.4;
+    let (mut cmd_zero_at, mut rest_at) = (None, None);
+    while rest_at.is_none() || cmd_zero_at.is_none() {
+        trace.poll(&mut mon);
+        if cmd_zero_at.is_none()
+            && let Some(&(seq, _)) = trace
+                .commands
+                .iter()
+                .find(|&&(seq, w)| seq > kill_seq && w < 1e-9)
+        {
+            cmd_zero_at = Some(trace.hal_time(seq, period_s) - t_kill);
+        }
+        if rest_at.is_none()
+            && let Some(&(_, t, _)) = trace
+                .states
+                .iter()
+                .find(|&&(seq, _, v)| seq > kill_seq && v.abs() < 0.05)
+        {
+            rest_at = Some(t - t_kill);
+        }
+        let now_hal = trace.states.last().unwrap().1 - t_kill;
+        assert!(
+            now_hal < rest_bound + 3.0 && kill_wall.elapsed() < 20 * SECOND,
+            "{now_hal:.2} s of HAL time after the kill: wheels commanded at {:?} rad/s, base at {:?} m/s",
+            trace.commands.last(),
+            trace.states.last()
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let stop_wall_unix_ns = chiron_bridge_unix_ns();
+    let (cmd_zero_at, rest_at) = (cmd_zero_at.unwrap(), rest_at.unwrap());
+    eprintln!(
+        "after the kill (HAL time): wheel command 0 at +{cmd_zero_at:.3} s (bound {cmd_bound:.3}), \
+         base below 0.05 m/s at +{rest_at:.3} s (bound {rest_bound:.3})"
+    );
+    // The drive did not end before the validity could have run out: the robot drove on with
+    // the bridge dead until the daemon's expiry (no earlier stop from anything else).
+    assert!(
+        cmd_zero_at >= vx / acc - 2.0 * period_s,
+        "the wheel command reached 0 only {cmd_zero_at:.3} s after the kill, quicker than the ramp"
+    );
+    assert!(
+        cmd_zero_at <= cmd_bound,
+        "wheel command 0 at +{cmd_zero_at:.3} s of HAL time after the kill; bound {cmd_bound:.3} s"
+    );
+    assert!(
+        rest_at <= rest_bound,
+        "base at rest at +{rest_at:.3} s of HAL time after the kill; bound {rest_bound:.3} s"
+    );
+
+    let tw = twist.join().unwrap();
+    eprintln!("twist: {tw}");
+    assert!(
+        tw["last_put_unix_ns"].as_u64().unwrap() > stop_wall_unix_ns,
+        "the Twists were still coming when the robot stopped: {tw}"
+    );
+    let status = std::process::Command::new(bin("chironctl"))
+        .args(["--json", "--timeout", "10", "status"])
+        .env("CHIRON_SERVICE_PREFIX", &prefix)
+        .output()
+        .expect("run chironctl");
+    let status: serde_json::Value =
+        serde_json::from_slice(&status.stdout).expect("chironctl status JSON");
+    assert_eq!(
+        status["drive_expiries"], 1,
+        "the daemon's expiry stopped it: {status}"
+    );
+    assert_eq!(status["state"], "running", "{status}");
+    h.stop(5 * SECOND);
+    assert_eq!(d.stop(5 * SECOND), Some(0));
+}
