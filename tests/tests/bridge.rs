@@ -695,6 +695,75 @@ fn two_robots_under_two_namespaces_through_one_router() {
     }
 }
 
+/// A timeline of the daemon's and the HAL's miss counters (sampled every 20 ms by a thread with
+/// its own monitor) beside the test's events: where misses appear, printed with the result.
+struct MissTimeline {
+    t0: Instant,
+    events: std::sync::Arc<std::sync::Mutex<Vec<(f64, String)>>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl MissTimeline {
+    fn start(prefix: &str) -> MissTimeline {
+        let t0 = Instant::now();
+        let events = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (ev, st, prefix) = (events.clone(), stop.clone(), prefix.to_string());
+        let thread = std::thread::spawn(move || {
+            let mut mon = Monitor::new(&prefix);
+            let mut last = None;
+            while !st.load(std::sync::atomic::Ordering::Relaxed) {
+                if let (Some(d), Some(h)) = (mon.daemon(), mon.hal()) {
+                    let now = (
+                        d.deadline_misses,
+                        d.skipped_states,
+                        h.missed_commands,
+                        h.overruns,
+                    );
+                    if last.is_some_and(|l| l != now) {
+                        ev.lock().unwrap().push((
+                            t0.elapsed().as_secs_f64(),
+                            format!(
+                                "daemon misses {} skipped {} | HAL missed commands {} overruns {} | daemon wake max {:.0} us, state->command max {:.0} us",
+                                now.0, now.1, now.2, now.3, d.wake_us[2], d.state_to_command_us[2]
+                            ),
+                        ));
+                    }
+                    last = Some(now);
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        MissTimeline {
+            t0,
+            events,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn mark(&self, what: &str) {
+        self.events
+            .lock()
+            .unwrap()
+            .push((self.t0.elapsed().as_secs_f64(), what.to_string()));
+    }
+
+    fn print(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        let mut ev = self.events.lock().unwrap().clone();
+        ev.sort_by(|a, b| a.0.total_cmp(&b.0));
+        eprintln!("timeline (s since the bridge started):");
+        for (t, e) in ev {
+            eprintln!("  {t:7.3}  {e}");
+        }
+    }
+}
+
 fn misses(mon: &mut Monitor) -> DaemonStatus {
     // A fresh status (the daemon publishes about 10 Hz).
     std::thread::sleep(Duration::from_millis(250));
@@ -702,7 +771,7 @@ fn misses(mon: &mut Monitor) -> DaemonStatus {
 }
 
 #[test]
-#[ignore = "NOT PASSING: with the daemon at SCHED_FIFO the 10 kHz flood leaves its deadline misses unchanged, but 5 misses appear while the bridge is SIGSTOPped (cause not found yet); run with --ignored"]
+#[ignore = "NOT PASSING on the loaded shared VM: misses come at the same rate with the bridge idle (8 in 5 s), flooded (5 in 5.7 s), SIGSTOPped (1 in 2.75 s) and killed (1 in 1 s), each a skipped state beside HAL overruns/missed commands (the machine stalls, not the bridge); the 5 misses under SIGSTOP seen before were not reproduced as bridge-specific; needs a quiet machine; run with --ignored (prints a timeline)"]
 fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
     // alone: the other tests' robots would load the machine this test measures
     let _alone = ISOLATION.write().unwrap_or_else(|p| p.into_inner());
@@ -720,6 +789,7 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
             joint_states_hz: 50.0,
         },
     );
+    let mut timeline = MissTimeline::start(&prefix);
     let r = query(
         &router,
         "robot1",
@@ -727,6 +797,7 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
         r#"{"name": "omnisteering"}"#,
     );
     assert_eq!(r["ok"], true, "{r}");
+    timeline.mark("omnisteering started");
     // A baseline of the same length with the bridge idle: misses the machine's load causes
     // without any help from the bridge (printed with a failure, never subtracted).
     let idle0 = misses(&mut mon);
@@ -737,6 +808,7 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
     // 10 kHz of Twists whose value changes every message, for 5 s.
     let key = format!("0/robot1/cmd_vel/{TWIST_KEY_TAIL}");
     let t_flood = Instant::now();
+    timeline.mark("flood client starts");
     let tw = client(&[
         "twist",
         "--connect",
@@ -752,6 +824,7 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
         "--vary",
     ]);
     let flood_s = t_flood.elapsed().as_secs_f64();
+    timeline.mark("flood client ended");
     eprintln!("flood: {tw}");
     let after_flood = misses(&mut mon);
     assert!(
@@ -761,11 +834,14 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
     );
 
     // Stall the bridge (SIGSTOP) for 2 s, then kill it.
+    timeline.mark("SIGSTOP");
     b.signal(libc::SIGSTOP);
     std::thread::sleep(2 * SECOND);
+    timeline.mark("SIGCONT");
     b.signal(libc::SIGCONT);
     std::thread::sleep(Duration::from_millis(500));
     let after_stall = misses(&mut mon);
+    timeline.mark("SIGINT");
     b.signal(libc::SIGINT);
     let code = b.wait_exit(5 * SECOND);
     let exit = b.json_event("bridge_exit").expect("bridge summary");
@@ -780,9 +856,11 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
             joint_states_hz: 50.0,
         },
     );
+    timeline.mark("second bridge up, SIGKILL");
     b2.kill9();
     std::thread::sleep(SECOND);
     let after_kill = misses(&mut mon);
+    timeline.print();
 
     eprintln!(
         "deadline misses: {idle_misses} in 5 s with the bridge idle; before {} after flood {} after stall {} after kill {}",
