@@ -991,8 +991,106 @@ impl Trace {
     }
 }
 
+/// The Twists drive the robot (> 0.2 m/s, then 0.5 s more), then `cut` (a signal to the
+/// bridge) leaves the daemon alone with its expiring drive: the wheel command must reach 0 and
+/// the base come to rest within bounds from the configured numbers (HAL time). Returns the
+/// times (s of HAL time after the cut).
+fn drive_then_cut(
+    trace: &mut Trace,
+    mon: &mut Monitor,
+    what: &str,
+    cut: impl FnOnce(),
+    (deadman_s, vx, acc, period_s): (f64, f64, f64, f64),
+) -> (f64, f64) {
+    wait_for(
+        "the Twist drives the robot at > 0.2 m/s",
+        10 * SECOND,
+        || {
+            trace.poll(mon);
+            trace.states.last().is_some_and(|s| s.2 > 0.2)
+        },
+    );
+    // 0.5 s more at speed: the drive in force is a refreshed one
+    let settle = Instant::now() + SECOND / 2;
+    while Instant::now() < settle {
+        trace.poll(mon);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let driving_cmd = trace.commands.last().expect("commands seen").1;
+    assert!(
+        driving_cmd > 0.9 * vx / 0.124,
+        "the wheels (radius 0.124 m) are commanded to roll at {vx} m/s: {driving_cmd} rad/s"
+    );
+
+    cut();
+    trace.poll(mon);
+    let &(kill_seq, t_kill, v_kill) = trace.states.last().expect("states");
+    let kill_wall = Instant::now();
+    eprintln!(
+        "bridge {what} at HAL time {t_kill:.3} s (state {kill_seq}), base at {v_kill:.3} m/s"
+    );
+
+    // The daemon brings the drive command to 0 once the validity of the last refresh runs out
+    // (at most the deadman after a refresh the daemon applied by the kill, + a request already
+    // sent and applied just after it: the control service answers within milliseconds, 20 ms
+    // allowed), through omnisteering's ramp (vx / max_linear_acc) + 2 periods of rounding.
+    let in_flight_s = 0.02;
+    let cmd_bound = deadman_s + in_flight_s + vx / acc + 2.0 * period_s;
+    // The simulated base then comes to rest (below 0.05 m/s) within 0.4 s of HAL time (as in
+    // the deadman test above).
+    let rest_bound = cmd_bound + 0.4;
+    let (mut cmd_zero_at, mut rest_at) = (None, None);
+    while rest_at.is_none() || cmd_zero_at.is_none() {
+        trace.poll(mon);
+        if cmd_zero_at.is_none()
+            && let Some(&(seq, _)) = trace
+                .commands
+                .iter()
+                .find(|&&(seq, w)| seq > kill_seq && w < 1e-9)
+        {
+            cmd_zero_at = Some(trace.hal_time(seq, period_s) - t_kill);
+        }
+        if rest_at.is_none()
+            && let Some(&(_, t, _)) = trace
+                .states
+                .iter()
+                .find(|&&(seq, _, v)| seq > kill_seq && v.abs() < 0.05)
+        {
+            rest_at = Some(t - t_kill);
+        }
+        let now_hal = trace.states.last().unwrap().1 - t_kill;
+        assert!(
+            now_hal < rest_bound + 3.0 && kill_wall.elapsed() < 20 * SECOND,
+            "{now_hal:.2} s of HAL time after the cut: wheels commanded at {:?} rad/s, base at {:?} m/s",
+            trace.commands.last(),
+            trace.states.last()
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let (cmd_zero_at, rest_at) = (cmd_zero_at.unwrap(), rest_at.unwrap());
+    eprintln!(
+        "after the bridge was {what} (HAL time): wheel command 0 at +{cmd_zero_at:.3} s (bound {cmd_bound:.3}), \
+         base below 0.05 m/s at +{rest_at:.3} s (bound {rest_bound:.3})"
+    );
+    // The drive did not end before the validity could have run out: the robot drove on with
+    // the bridge dead until the daemon's expiry (no earlier stop from anything else).
+    assert!(
+        cmd_zero_at >= vx / acc - 2.0 * period_s,
+        "the wheel command reached 0 only {cmd_zero_at:.3} s after the cut, quicker than the ramp"
+    );
+    assert!(
+        cmd_zero_at <= cmd_bound,
+        "wheel command 0 at +{cmd_zero_at:.3} s of HAL time after the cut; bound {cmd_bound:.3} s"
+    );
+    assert!(
+        rest_at <= rest_bound,
+        "base at rest at +{rest_at:.3} s of HAL time after the cut; bound {rest_bound:.3} s"
+    );
+    (cmd_zero_at, rest_at)
+}
+
 #[test]
-fn a_killed_bridge_cannot_leave_the_robot_driving_the_daemon_expires_its_drive() {
+fn a_stopped_or_killed_bridge_cannot_leave_the_robot_driving_the_daemon_expires_its_drive() {
     let _shared = ISOLATION.read().unwrap_or_else(|p| p.into_inner());
     let prefix = unique_prefix("bridge_kill");
     let dir = Scratch::new("bridge_kill");
@@ -1023,7 +1121,7 @@ fn a_killed_bridge_cannot_leave_the_robot_driving_the_daemon_expires_its_drive()
     let acc = configured_max_linear_acc();
     let period_s = 0.002;
 
-    // Twists at 20 Hz for 12 s: they keep coming after the bridge is gone, so only the daemon
+    // Twists at 20 Hz for 16 s: they keep coming while the bridge is stopped and after it is gone, so only the daemon
     // can stop the robot.
     let key = format!("0/robot1/cmd_vel/{TWIST_KEY_TAIL}");
     let twist = client_bg(
@@ -1036,7 +1134,7 @@ fn a_killed_bridge_cannot_leave_the_robot_driving_the_daemon_expires_its_drive()
             "--rate",
             "20",
             "--seconds",
-            "12",
+            "16",
             "--vx",
             &vx.to_string(),
         ]
@@ -1045,90 +1143,21 @@ fn a_killed_bridge_cannot_leave_the_robot_driving_the_daemon_expires_its_drive()
         .collect(),
     );
     let mut trace = Trace::default();
-    wait_for(
-        "the Twist drives the robot at > 0.2 m/s",
-        10 * SECOND,
-        || {
-            trace.poll(&mut mon);
-            trace.states.last().is_some_and(|s| s.2 > 0.2)
-        },
+    let numbers = (deadman_s, vx, acc, period_s);
+    // Stopped (SIGSTOP): the daemon stops the robot; continued, the bridge drives it again.
+    let stopped = drive_then_cut(
+        &mut trace,
+        &mut mon,
+        "SIGSTOPped",
+        || b.signal(libc::SIGSTOP),
+        numbers,
     );
-    // 0.5 s more at speed: the drive in force is a refreshed one
-    let settle = Instant::now() + SECOND / 2;
-    while Instant::now() < settle {
-        trace.poll(&mut mon);
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    let driving_cmd = trace.commands.last().expect("commands seen").1;
-    assert!(
-        driving_cmd > 0.9 * vx / 0.124,
-        "the wheels (radius 0.124 m) are commanded to roll at {vx} m/s: {driving_cmd} rad/s"
-    );
-
-    b.kill9();
-    trace.poll(&mut mon);
-    let &(kill_seq, t_kill, v_kill) = trace.states.last().expect("states");
-    let kill_wall = Instant::now();
-    eprintln!(
-        "bridge SIGKILLed at HAL time {t_kill:.3} s (state {kill_seq}), base at {v_kill:.3} m/s"
-    );
-
-    // The daemon brings the drive command to 0 once the validity of the last refresh runs out
-    // (at most the deadman after a refresh the daemon applied by the kill, + a request already
-    // sent and applied just after it: the control service answers within milliseconds, 20 ms
-    // allowed), through omnisteering's ramp (vx / max_linear_acc) + 2 periods of rounding.
-    let in_flight_s = 0.02;
-    let cmd_bound = deadman_s + in_flight_s + vx / acc + 2.0 * period_s;
-    // The simulated base then comes to rest (below 0.05 m/s) within 0.4 s of HAL time (as in
-    // the deadman test above).
-    let rest_bound = cmd_bound + 0.4;
-    let (mut cmd_zero_at, mut rest_at) = (None, None);
-    while rest_at.is_none() || cmd_zero_at.is_none() {
-        trace.poll(&mut mon);
-        if cmd_zero_at.is_none()
-            && let Some(&(seq, _)) = trace
-                .commands
-                .iter()
-                .find(|&&(seq, w)| seq > kill_seq && w < 1e-9)
-        {
-            cmd_zero_at = Some(trace.hal_time(seq, period_s) - t_kill);
-        }
-        if rest_at.is_none()
-            && let Some(&(_, t, _)) = trace
-                .states
-                .iter()
-                .find(|&&(seq, _, v)| seq > kill_seq && v.abs() < 0.05)
-        {
-            rest_at = Some(t - t_kill);
-        }
-        let now_hal = trace.states.last().unwrap().1 - t_kill;
-        assert!(
-            now_hal < rest_bound + 3.0 && kill_wall.elapsed() < 20 * SECOND,
-            "{now_hal:.2} s of HAL time after the kill: wheels commanded at {:?} rad/s, base at {:?} m/s",
-            trace.commands.last(),
-            trace.states.last()
-        );
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    b.signal(libc::SIGCONT);
+    // Killed (SIGKILL).
+    let killed = drive_then_cut(&mut trace, &mut mon, "SIGKILLed", || b.kill9(), numbers);
     let stop_wall_unix_ns = chiron_bridge_unix_ns();
-    let (cmd_zero_at, rest_at) = (cmd_zero_at.unwrap(), rest_at.unwrap());
     eprintln!(
-        "after the kill (HAL time): wheel command 0 at +{cmd_zero_at:.3} s (bound {cmd_bound:.3}), \
-         base below 0.05 m/s at +{rest_at:.3} s (bound {rest_bound:.3})"
-    );
-    // The drive did not end before the validity could have run out: the robot drove on with
-    // the bridge dead until the daemon's expiry (no earlier stop from anything else).
-    assert!(
-        cmd_zero_at >= vx / acc - 2.0 * period_s,
-        "the wheel command reached 0 only {cmd_zero_at:.3} s after the kill, quicker than the ramp"
-    );
-    assert!(
-        cmd_zero_at <= cmd_bound,
-        "wheel command 0 at +{cmd_zero_at:.3} s of HAL time after the kill; bound {cmd_bound:.3} s"
-    );
-    assert!(
-        rest_at <= rest_bound,
-        "base at rest at +{rest_at:.3} s of HAL time after the kill; bound {rest_bound:.3} s"
+        "stop times after SIGSTOP {stopped:.3?}, after SIGKILL {killed:.3?} (wheel command 0, base at rest; s of HAL time)"
     );
 
     let tw = twist.join().unwrap();
@@ -1145,8 +1174,8 @@ fn a_killed_bridge_cannot_leave_the_robot_driving_the_daemon_expires_its_drive()
     let status: serde_json::Value =
         serde_json::from_slice(&status.stdout).expect("chironctl status JSON");
     assert_eq!(
-        status["drive_expiries"], 1,
-        "the daemon's expiry stopped it: {status}"
+        status["drive_expiries"], 2,
+        "the daemon's expiry stopped it, after the SIGSTOP and after the SIGKILL: {status}"
     );
     assert_eq!(status["state"], "running", "{status}");
     h.stop(5 * SECOND);
