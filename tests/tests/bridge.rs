@@ -771,7 +771,7 @@ fn misses(mon: &mut Monitor) -> DaemonStatus {
 }
 
 #[test]
-#[ignore = "NOT PASSING on the loaded shared VM: misses come at the same rate with the bridge idle (8 in 5 s), flooded (5 in 5.7 s), SIGSTOPped (1 in 2.75 s) and killed (1 in 1 s), each a skipped state beside HAL overruns/missed commands (the machine stalls, not the bridge); the 5 misses under SIGSTOP seen before were not reproduced as bridge-specific; needs a quiet machine; run with --ignored (prints a timeline)"]
+#[ignore = "NOT PASSING on the loaded shared VM (load ~10): misses come as often with the bridge idle as flooded, stopped or killed (two runs: idle 8, 9 in 5 s; 10 kHz flood 5, 3 in 5.8 s; SIGSTOP 2 s + 0.75 s 1, 0; kill 1, 1), each a skipped state beside HAL missed commands/overruns (the machine stalls, not the bridge); the 5 misses under SIGSTOP seen before were not reproduced; needs a quiet machine; run with --ignored (prints a timeline)"]
 fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
     // alone: the other tests' robots would load the machine this test measures
     let _alone = ISOLATION.write().unwrap_or_else(|p| p.into_inner());
