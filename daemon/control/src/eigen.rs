@@ -68,39 +68,61 @@ impl<const N: usize> WarmEigen<N> {
     /// Decomposes the symmetric matrix `a` (its symmetric part `(a + aᵀ)/2` is used) as
     /// `V diag(λ) Vᵀ`, starting from the last solve's `V`. Returns `false` (and keeps the
     /// last result and start) for non-finite input or no convergence.
+    ///
+    /// Works on plain column-major arrays and only on the upper triangle of the symmetric
+    /// iterate `B` (each rotation touches the 2(N − 2) entries of rows/columns p and q it
+    /// changes, plus its 2×2 block in closed form), which is what makes the per-cycle cost
+    /// small; the arithmetic of each rotation is the textbook one.
     pub fn solve(&mut self, a: &SMatrix<f64, N, N>) -> bool {
-        if !a.iter().all(|v| v.is_finite()) {
-            return false;
+        let a = &a.data.0;
+        let mut v = self.vectors.data.0;
+        // A_s = (A + Aᵀ)/2 (A's rounding asymmetry), columns
+        let mut asym = [[0.0f64; N]; N];
+        for j in 0..N {
+            asym[j][j] = a[j][j];
+            for i in 0..j {
+                let m = 0.5 * (a[j][i] + a[i][j]);
+                asym[j][i] = m;
+                asym[i][j] = m;
+            }
         }
-        let v0 = self.vectors;
-        // B = V₀ᵀ A V₀, symmetrised (A's rounding asymmetry and the products')
-        let t = a * v0;
-        let mut b = v0.transpose() * t;
-        let mut v = v0;
-        for i in 0..N {
-            for j in 0..i {
-                let m = 0.5 * (b[(i, j)] + b[(j, i)]);
-                b[(i, j)] = m;
-                b[(j, i)] = m;
+        // T = A_s V₀ (column j: Σ_k A_s[:, k] V₀[k, j])
+        let mut t = [[0.0f64; N]; N];
+        for j in 0..N {
+            let mut col = [0.0f64; N];
+            for k in 0..N {
+                let vkj = v[j][k];
+                for r in 0..N {
+                    col[r] += asym[k][r] * vkj;
+                }
+            }
+            t[j] = col;
+        }
+        // B = V₀ᵀ T, upper triangle: b[j][i] = B[i, j] for i ≤ j (symmetric by construction)
+        let mut b = [[0.0f64; N]; N];
+        let mut norm2 = 0.0;
+        for j in 0..N {
+            for i in 0..=j {
+                let mut d = 0.0;
+                for r in 0..N {
+                    d += v[i][r] * t[j][r];
+                }
+                b[j][i] = d;
+                norm2 += if i == j { d * d } else { 2.0 * d * d };
             }
         }
         // Off-diagonal entries below ε‖A‖_F are rounding noise: rotating them away changes
         // nothing the float format can hold (the norm is invariant under the rotations).
-        let tol = f64::EPSILON * b.norm();
+        // A non-finite entry of A makes B, and so its norm, non-finite (V₀ has no zero row,
+        // and ∞·0 is NaN): this is the check for non-finite input (it also refuses a matrix
+        // whose squared norm overflows, ≈ 1e154, far beyond any physical one).
+        if !norm2.is_finite() {
+            return false;
+        }
+        let tol = f64::EPSILON * norm2.sqrt();
         let mut sweeps = 0;
         loop {
-            let mut rotated = false;
-            for p in 0..N {
-                for q in p + 1..N {
-                    let apq = b[(p, q)];
-                    if apq.abs() <= tol {
-                        continue;
-                    }
-                    rotated = true;
-                    rotate(&mut b, &mut v, p, q);
-                }
-            }
-            if !rotated {
+            if !sweep(&mut b, &mut v, tol) {
                 break;
             }
             sweeps += 1;
@@ -112,25 +134,63 @@ impl<const N: usize> WarmEigen<N> {
         // starts from this V: one Gram–Schmidt pass keeps that drift from adding up over
         // millions of cycles
         orthonormalise(&mut v);
-        self.vectors = v;
-        self.values = b.diagonal();
+        self.vectors.data.0 = v;
+        for k in 0..N {
+            self.values[k] = b[k][k];
+        }
         self.sweeps = sweeps;
         true
     }
 }
 
-/// One Jacobi rotation zeroing `b[(p, q)]` (Golub & Van Loan, Alg. 8.5.1 `symSchur2` and the
-/// update `B ← Jᵀ B J`, `V ← V J`).
-#[inline]
-fn rotate<const N: usize>(
-    b: &mut SMatrix<f64, N, N>,
-    v: &mut SMatrix<f64, N, N>,
-    p: usize,
-    q: usize,
+/// One cyclic-by-rows sweep: a rotation for each pair p < q whose `B[p, q]` is above
+/// `tol`. Returns whether any rotation was made. For N ≤ 6 the pairs are compile-time
+/// constants (each rotation's loops unrolled, no index checks); beyond, a runtime loop.
+fn sweep<const N: usize>(b: &mut [[f64; N]; N], v: &mut [[f64; N]; N], tol: f64) -> bool {
+    let mut rotated = false;
+    if N <= 6 {
+        macro_rules! pairs {
+            ($(($p:literal, $q:literal))*) => {
+                $(
+                    if $q < N && b[$q][$p].abs() > tol {
+                        rotated = true;
+                        rotate_const::<N, $p, $q>(b, v);
+                    }
+                )*
+            };
+        }
+        pairs!((0, 1) (0, 2) (0, 3) (0, 4) (0, 5) (1, 2) (1, 3) (1, 4) (1, 5) (2, 3) (2, 4)
+            (2, 5) (3, 4) (3, 5) (4, 5));
+    } else {
+        for p in 0..N {
+            for q in p + 1..N {
+                if b[q][p].abs() > tol {
+                    rotated = true;
+                    rotate(b, v, p, q);
+                }
+            }
+        }
+    }
+    rotated
+}
+
+/// [`rotate`] for compile-time `P < Q < N`.
+#[inline(always)]
+fn rotate_const<const N: usize, const P: usize, const Q: usize>(
+    b: &mut [[f64; N]; N],
+    v: &mut [[f64; N]; N],
 ) {
-    let apq = b[(p, q)];
-    let app = b[(p, p)];
-    let aqq = b[(q, q)];
+    rotate(b, v, P, Q)
+}
+
+/// One Jacobi rotation zeroing `B[p, q]` (p < q; Golub & Van Loan, Alg. 8.5.1 `symSchur2`
+/// and the update `B ← Jᵀ B J`, `V ← V J`) on the upper triangle of `b` (`b[j][i]` =
+/// `B[i, j]`, i ≤ j) and the columns `v[p]`, `v[q]` of V.
+#[inline(always)]
+fn rotate<const N: usize>(b: &mut [[f64; N]; N], v: &mut [[f64; N]; N], p: usize, q: usize) {
+    let apq = b[q][p];
+    let app = b[p][p];
+    let aqq = b[q][q];
     let tau = (aqq - app) / (2.0 * apq);
     // the smaller root of t² + 2τt − 1 = 0 (rotation angle ≤ π/4)
     let t = if tau >= 0.0 {
@@ -140,37 +200,55 @@ fn rotate<const N: usize>(
     };
     let c = 1.0 / (1.0 + t * t).sqrt();
     let s = t * c;
-    // columns p and q of B and V rotated as whole vectors (branch-free, fixed size); B stays
-    // symmetric by writing the new columns into rows p and q too, and the 2×2 block gets its
-    // closed form (zero off-diagonal)
-    let bp = b.column(p).into_owned();
-    let bq = b.column(q).into_owned();
-    let np = bp * c - bq * s;
-    let nq = bp * s + bq * c;
-    b.set_column(p, &np);
-    b.set_column(q, &nq);
-    b.set_row(p, &np.transpose());
-    b.set_row(q, &nq.transpose());
-    b[(p, p)] = app - t * apq;
-    b[(q, q)] = aqq + t * apq;
-    b[(p, q)] = 0.0;
-    b[(q, p)] = 0.0;
-    let vp = v.column(p).into_owned();
-    let vq = v.column(q).into_owned();
-    v.set_column(p, &(vp * c - vq * s));
-    v.set_column(q, &(vp * s + vq * c));
+    // columns p and q of B: new_p = c·B[:, p] − s·B[:, q], new_q = s·B[:, p] + c·B[:, q],
+    // for the rows k ∉ {p, q}, stored where the upper triangle keeps them
+    for k in 0..p {
+        let (bkp, bkq) = (b[p][k], b[q][k]);
+        b[p][k] = c * bkp - s * bkq;
+        b[q][k] = s * bkp + c * bkq;
+    }
+    for k in p + 1..q {
+        let (bpk, bkq) = (b[k][p], b[q][k]);
+        b[k][p] = c * bpk - s * bkq;
+        b[q][k] = s * bpk + c * bkq;
+    }
+    for k in q + 1..N {
+        let (bpk, bqk) = (b[k][p], b[k][q]);
+        b[k][p] = c * bpk - s * bqk;
+        b[k][q] = s * bpk + c * bqk;
+    }
+    // the 2×2 block in closed form (zero off-diagonal)
+    b[p][p] = app - t * apq;
+    b[q][q] = aqq + t * apq;
+    b[q][p] = 0.0;
+    let (vp, vq) = (v[p], v[q]);
+    for r in 0..N {
+        v[p][r] = c * vp[r] - s * vq[r];
+        v[q][r] = s * vp[r] + c * vq[r];
+    }
 }
 
 /// Modified Gram–Schmidt on the columns of `v` (already orthonormal to O(ε)).
-fn orthonormalise<const N: usize>(v: &mut SMatrix<f64, N, N>) {
+fn orthonormalise<const N: usize>(v: &mut [[f64; N]; N]) {
     for j in 0..N {
         for i in 0..j {
-            let d = v.column(i).dot(&v.column(j));
-            let ci = v.column(i).into_owned();
-            v.column_mut(j).axpy(-d, &ci, 1.0);
+            let mut d = 0.0;
+            for r in 0..N {
+                d += v[i][r] * v[j][r];
+            }
+            let ci = v[i];
+            for r in 0..N {
+                v[j][r] -= d * ci[r];
+            }
         }
-        let n = v.column(j).norm();
-        v.column_mut(j).scale_mut(1.0 / n);
+        let mut n2 = 0.0;
+        for r in 0..N {
+            n2 += v[j][r] * v[j][r];
+        }
+        let inv = 1.0 / n2.sqrt();
+        for r in 0..N {
+            v[j][r] *= inv;
+        }
     }
 }
 
