@@ -701,13 +701,14 @@ impl SuspensionController {
         if tau.len() != self.n_act || input.v.len() != nv || input.q.len() != model.nq() {
             return Err(ControlError::Dimension("cycle input/output"));
         }
-        // C q̇ = h − g, and M⁻¹ C q̇ (one sparse solve shared by the four legs)
+        // C q̇ = h − g, and L⁻ᵀ C q̇ (M = Lᵀ D L; one sparse half-solve shared by the four
+        // legs, each forms J M⁻¹ C q̇ = (L⁻ᵀ Jᵀ)ᵀ D⁻¹ L⁻ᵀ C q̇ on its chain)
         let h = data.bias_forces();
         let g = data.gravity_forces();
         for i in 0..nv {
             self.minv_c[i] = h[i] - g[i];
         }
-        if !data.solve_minv_in_place(model, self.minv_c.as_mut_slice()) {
+        if !data.solve_lt_in_place(model, self.minv_c.as_mut_slice()) {
             return Err(ControlError::NotPositiveDefinite(
                 "mass matrix (not factorised)",
             ));
@@ -783,16 +784,22 @@ impl SuspensionController {
                 leg.jac_c.column_mut(k).fill(0.0);
             }
             let mut l = Matrix6::zeros();
-            if !data.j_minv_jt_compact(model, &leg.chain, &leg.jac_c, &mut l) {
+            let mut jminv_c = Vector6::zeros();
+            if !data.j_minv_jt_compact_with(
+                model,
+                &leg.chain,
+                &leg.jac_c,
+                self.minv_c.as_slice(),
+                &mut l,
+                &mut jminv_c,
+            ) {
                 return Err(ControlError::NotPositiveDefinite(
                     "mass matrix (not factorised)",
                 ));
             }
-            let mut jminv_c = Vector6::zeros();
             let mut twist = Vector6::zeros();
             for (k, &d) in leg.chain.dofs().iter().enumerate() {
                 let col = leg.jac_c.column(k);
-                jminv_c += col * self.minv_c[d];
                 let vc = input.v[d];
                 if d >= 6 && vc != 0.0 {
                     twist += col * vc;

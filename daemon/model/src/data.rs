@@ -351,15 +351,9 @@ impl Data {
             return false;
         }
         let n = model.nv;
-        let (ps, path, h) = (&model.path_start, &model.path, self.ltdl.as_slice());
         // x ← L⁻ᵀ x
-        for i in (0..n).rev() {
-            let xi = x[i];
-            let (lo, hi) = (ps[i], ps[i + 1] - 1);
-            for (&j, l) in path[lo..hi].iter().zip(&h[lo..hi]) {
-                x[j] -= l * xi;
-            }
-        }
+        self.lt_solve(model, x);
+        let (ps, path, h) = (&model.path_start, &model.path, self.ltdl.as_slice());
         // x ← D⁻¹ x
         for (i, xi) in x.iter_mut().enumerate() {
             *xi /= h[ps[i + 1] - 1];
@@ -374,6 +368,31 @@ impl Data {
             x[i] = acc;
         }
         true
+    }
+
+    /// `x ← L⁻ᵀ x` with the factor of [`Data::factorize`] (`M = Lᵀ D L`, so
+    /// `M⁻¹ = L⁻¹ D⁻¹ L⁻ᵀ`): the first half of [`Data::solve_minv_in_place`]. With
+    /// `z = L⁻ᵀ b`, `J M⁻¹ b = (L⁻ᵀ Jᵀ)ᵀ D⁻¹ z`, which [`Data::j_minv_jt_compact_with`] forms
+    /// on a chain's few DOFs: one half-solve of `b` shared by several Jacobians instead of a
+    /// full solve. Returns `false` and leaves `x` unchanged if `M` is not factorised or
+    /// `x.len() != nv`.
+    pub fn solve_lt_in_place(&self, model: &Model, x: &mut [f64]) -> bool {
+        if !self.factorized || x.len() != model.nv {
+            return false;
+        }
+        self.lt_solve(model, x);
+        true
+    }
+
+    fn lt_solve(&self, model: &Model, x: &mut [f64]) {
+        let (ps, path, h) = (&model.path_start, &model.path, self.ltdl.as_slice());
+        for i in (0..model.nv).rev() {
+            let xi = x[i];
+            let (lo, hi) = (ps[i], ps[i + 1] - 1);
+            for (&j, l) in path[lo..hi].iter().zip(&h[lo..hi]) {
+                x[j] -= l * xi;
+            }
+        }
     }
 
     /// `J M⁻¹ Jᵀ` for a 6×nv Jacobian: the inverse of the operational-space inertia
@@ -695,6 +714,38 @@ impl Data {
         jac: &Matrix6xX<f64>,
         out: &mut Matrix6<f64>,
     ) -> bool {
+        self.j_minv_jt_compact_impl(model, chain, jac, None, out)
+    }
+
+    /// [`Data::j_minv_jt_compact`] and, in the same pass, `J M⁻¹ b` (into `jminv_b`) from
+    /// `z = L⁻ᵀ b` of [`Data::solve_lt_in_place`] (length nv): `J M⁻¹ b = Yᵀ D⁻¹ z` with the
+    /// same `Y = L⁻ᵀ Jᵀ`, which is non-zero only on the chain's closure, so the product costs
+    /// the chain's few DOFs. E.g. `J M⁻¹ C q̇` of eq. 3.13 for each leg from one half-solve.
+    /// Returns `false` (and leaves both outputs unchanged) if `M` is not factorised, `jac`
+    /// does not have `chain.len()` columns or `z` not nv entries.
+    pub fn j_minv_jt_compact_with(
+        &mut self,
+        model: &Model,
+        chain: &FrameChain,
+        jac: &Matrix6xX<f64>,
+        z: &[f64],
+        out: &mut Matrix6<f64>,
+        jminv_b: &mut Vector6<f64>,
+    ) -> bool {
+        if z.len() != model.nv {
+            return false;
+        }
+        self.j_minv_jt_compact_impl(model, chain, jac, Some((z, jminv_b)), out)
+    }
+
+    fn j_minv_jt_compact_impl(
+        &mut self,
+        model: &Model,
+        chain: &FrameChain,
+        jac: &Matrix6xX<f64>,
+        bias: Option<(&[f64], &mut Vector6<f64>)>,
+        out: &mut Matrix6<f64>,
+    ) -> bool {
         if !self.factorized || jac.ncols() != chain.dofs.len() {
             return false;
         }
@@ -726,9 +777,16 @@ impl Data {
         }
         // out = Yᵀ D⁻¹ Y over the closure (symmetric: upper triangle, mirrored)
         let mut acc = [[0.0f64; 6]; 6];
+        let mut jb = [0.0f64; 6];
         for (li, &k) in chain.closure.iter().enumerate() {
             let dinv = 1.0 / h[model.path_start[k + 1] - 1];
             let yk = &y[li * 6..li * 6 + 6];
+            if let Some((z, _)) = &bias {
+                let zk = z[k] * dinv;
+                for r in 0..6 {
+                    jb[r] += yk[r] * zk;
+                }
+            }
             for r in 0..6 {
                 let yr = yk[r] * dinv;
                 if yr == 0.0 {
@@ -744,6 +802,9 @@ impl Data {
                 out[(r, c)] = acc[r][c];
                 out[(c, r)] = acc[r][c];
             }
+        }
+        if let Some((_, jminv_b)) = bias {
+            *jminv_b = Vector6::from(jb);
         }
         true
     }

@@ -1,5 +1,5 @@
 //! The compact (chain-only) leg quantities equal the full ones: the relative Jacobian's
-//! columns, and `J M⁻¹ Jᵀ`.
+//! columns, `J M⁻¹ Jᵀ`, and `J M⁻¹ b` from the half-solve `L⁻ᵀ b`.
 
 mod common;
 
@@ -52,6 +52,31 @@ fn compact_jacobian_and_j_minv_jt_equal_the_full_ones() {
                         (a - b).norm() <= 1e-12 * a.norm(),
                         "{name} seed {seed}: {a} vs {b}"
                     );
+                    // J M⁻¹ b from the half-solve z = L⁻ᵀ b equals J (M⁻¹ b) of the full solve,
+                    // and J M⁻¹ Jᵀ comes out the same on that path
+                    let rhs: Vec<f64> = (0..model.nv()).map(|i| (i as f64 * 0.7).sin()).collect();
+                    let mut x = rhs.clone();
+                    assert!(data.solve_minv_in_place(&model, &mut x));
+                    let want = &full * nalgebra::DVector::from_column_slice(&x);
+                    let mut z = rhs.clone();
+                    assert!(data.solve_lt_in_place(&model, &mut z));
+                    let mut c = Matrix6::zeros();
+                    let mut got = nalgebra::Vector6::zeros();
+                    assert!(data.j_minv_jt_compact_with(&model, &chain, &jc, &z, &mut c, &mut got));
+                    assert!(
+                        (want.fixed_rows::<6>(0) - got).norm() <= 1e-12 * want.norm(),
+                        "{name} seed {seed}: {want} vs {got}"
+                    );
+                    assert_eq!(b, c);
+                    assert!(!data.j_minv_jt_compact_with(
+                        &model,
+                        &chain,
+                        &jc,
+                        &z[1..],
+                        &mut c,
+                        &mut got
+                    ));
+                    assert!(!data.solve_lt_in_place(&model, &mut z[1..]));
                 }
             }
         }
