@@ -19,7 +19,7 @@
 //! so steering does not load the hip through the yaw stiffness (the steering joint is not part
 //! of the leg task, so its rotation is not an error of it).
 
-use chiron_model::{Data, FrameChain, FrameId, Model};
+use chiron_model::{Data, FrameChain, FrameId, FrameMotion, Model};
 use nalgebra::{DVector, Matrix6, Matrix6xX, UnitQuaternion, Vector3, Vector4, Vector6};
 
 use crate::ControlError;
@@ -165,12 +165,15 @@ fn joint_v(model: &Model, name: &str) -> Result<usize, ControlError> {
 /// Built from the model's world-aligned frame quantities:
 /// `R_aᵀ (r̈ − α_a × r − 2 ω_a × ṙ + ω_a × (ω_a × r))` and `R_aᵀ (α_b − α_a − ω_a × (ω_b − ω_a))`.
 pub fn relative_jdot_v(data: &Data, model: &Model, a: FrameId, b: FrameId) -> Vector6<f64> {
-    let pa = data.frame_pose(model, a);
-    let pb = data.frame_pose(model, b);
-    let va = data.frame_velocity(model, a);
-    let vb = data.frame_velocity(model, b);
-    let aa = data.frame_jdot_v(model, a);
-    let ab = data.frame_jdot_v(model, b);
+    relative_jdot_v_of(&data.frame_motion(model, a), &data.frame_motion(model, b))
+}
+
+/// [`relative_jdot_v`] from the two frames' [`FrameMotion`]s (frame `a`'s and frame `b`'s),
+/// for a caller that has them already.
+pub fn relative_jdot_v_of(ma: &FrameMotion, mb: &FrameMotion) -> Vector6<f64> {
+    let (pa, pb) = (&ma.pose, &mb.pose);
+    let (va, vb) = (&ma.velocity, &mb.velocity);
+    let (aa, ab) = (&ma.jdot_v, &mb.jdot_v);
     let r = pb.translation - pa.translation;
     let rd: Vector3<f64> = vb.fixed_rows::<3>(0) - va.fixed_rows::<3>(0);
     let rdd: Vector3<f64> = ab.fixed_rows::<3>(0) - aa.fixed_rows::<3>(0);
@@ -715,11 +718,13 @@ impl SuspensionController {
         }
         probe.mark(Stage::Bias);
         // attitude (eq. 5.1–5.6)
+        // the base's and each contact's pose, twist and J̇q̇, evaluated once for the cycle
+        let base_m = data.frame_motion(model, self.base);
+        let mut contact_m = [base_m; 4];
         let mut contacts = [Vector3::zeros(); 4];
         for (i, leg) in self.legs.iter().enumerate() {
-            contacts[i] = data
-                .relative_pose(model, self.base, leg.contact)
-                .translation;
+            contact_m[i] = data.frame_motion(model, leg.contact);
+            contacts[i] = base_m.pose.inverse_compose(&contact_m[i].pose).translation;
         }
         let mut offsets = [LegOffset::default(); 4];
         // legs that cannot follow their offset (tracking error, a joint in its limit zone,
@@ -779,7 +784,12 @@ impl SuspensionController {
                 .unwrap_or(leg.target_rot);
 
             // the leg Jacobian on its chain's columns only (the other n_v − k are zero)
-            data.relative_jacobian_compact(model, &leg.chain, &mut leg.jac_c);
+            data.relative_jacobian_compact_at(
+                &leg.chain,
+                &base_m.pose,
+                &contact_m[i].pose,
+                &mut leg.jac_c,
+            );
             if let Some(k) = leg.steer_k {
                 leg.jac_c.column_mut(k).fill(0.0);
             }
@@ -805,10 +815,10 @@ impl SuspensionController {
                     twist += col * vc;
                 }
             }
-            let pose = data.relative_pose(model, self.base, leg.contact);
+            let pose = base_m.pose.inverse_compose(&contact_m[i].pose);
             // J̇q̇ of the full chain; the steering joint's column is zeroed in J but its rate
             // still enters here (small: the ankle-yaw axis passes close to the contact point)
-            let jd = relative_jdot_v(data, model, self.base, leg.contact);
+            let jd = relative_jdot_v_of(&base_m, &contact_m[i]);
             let off = offsets[i];
             // the orientation reference turns with the steering joint (its rotation about
             // its own axis, expressed in the contact frame, since the start)

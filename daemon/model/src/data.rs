@@ -41,6 +41,19 @@ pub enum UpdateError {
     Factorization(#[from] FactorizationError),
 }
 
+/// Pose, twist and `J̇ v` of one frame from a single frame-pose evaluation
+/// ([`Data::frame_motion`]): the values of [`Data::frame_pose`], [`Data::frame_velocity`] and
+/// [`Data::frame_jdot_v`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameMotion {
+    /// `world_T_frame`.
+    pub pose: Se3,
+    /// World-aligned twist `[linear velocity of the origin (m/s); angular velocity (rad/s)]`.
+    pub velocity: Vector6<f64>,
+    /// World-aligned classical `J̇ v` `[m/s²; rad/s²]` (zero joint acceleration).
+    pub jdot_v: Vector6<f64>,
+}
+
 /// The workspace of one model: every per-cycle result and scratch buffer.
 ///
 /// Create it once per [`Model`] with [`Data::new`] (allocates), then call
@@ -622,6 +635,23 @@ impl Data {
         Motion::new(lin, a.ang).to_vector6()
     }
 
+    /// [`Data::frame_pose`], [`Data::frame_velocity`] and [`Data::frame_jdot_v`] of `frame`
+    /// at once, the pose evaluated once (the same numbers as the three calls).
+    pub fn frame_motion(&self, model: &Model, frame: FrameId) -> FrameMotion {
+        let f = &model.frames[frame.0];
+        let pose = self.pose[f.body].compose(&f.placement);
+        let p = pose.translation;
+        let v = &self.vel[f.body];
+        let a = &self.acc_bias[f.body];
+        let pdot = v.point_velocity(&p);
+        let lin = a.point_velocity(&p) + v.ang.cross(&pdot);
+        FrameMotion {
+            pose,
+            velocity: Motion::new(pdot, v.ang).to_vector6(),
+            jdot_v: Motion::new(lin, a.ang).to_vector6(),
+        }
+    }
+
     /// Pose of frame `b` in frame `a` (`a_T_b`), e.g. a contact frame in the base link.
     pub fn relative_pose(&self, model: &Model, a: FrameId, b: FrameId) -> Se3 {
         self.frame_pose(model, a)
@@ -685,11 +715,28 @@ impl Data {
         chain: &FrameChain,
         out: &mut Matrix6xX<f64>,
     ) -> bool {
+        let pa = self.frame_pose(model, chain.a);
+        let pb = self.frame_pose(model, chain.b);
+        self.relative_jacobian_compact_at(chain, &pa, &pb, out)
+    }
+
+    /// [`Data::relative_jacobian_compact`] with the two frames' poses already at hand
+    /// (`pose_a`, `pose_b`: [`Data::frame_pose`] of `chain.from_frame()` and
+    /// `chain.to_frame()` in this state, e.g. from [`Data::frame_motion`]), so a caller that
+    /// needs them anyway does not evaluate them twice. Returns `false` (and leaves `out`
+    /// unchanged) if `out` does not have `chain.len()` columns.
+    pub fn relative_jacobian_compact_at(
+        &self,
+        chain: &FrameChain,
+        pose_a: &Se3,
+        pose_b: &Se3,
+        out: &mut Matrix6xX<f64>,
+    ) -> bool {
         if out.ncols() != chain.dofs.len() {
             return false;
         }
-        let ra_t = self.frame_pose(model, chain.a).rotation.transpose();
-        let pb = self.frame_pose(model, chain.b).translation;
+        let ra_t = pose_a.rotation.transpose();
+        let pb = pose_b.translation;
         for (k, (&d, &sign)) in chain.dofs.iter().zip(&chain.signs).enumerate() {
             let s = &self.subspace[d];
             let lin = ra_t * s.point_velocity(&pb) * sign;

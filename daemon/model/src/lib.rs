@@ -76,7 +76,7 @@ mod model;
 mod spatial;
 
 pub use chain::FrameChain;
-pub use data::{Data, UpdateError};
+pub use data::{Data, FrameMotion, UpdateError};
 pub use error::{FactorizationError, InspectError, ModelError, ModelErrorKind, StateError};
 pub use inspect::{
     BenchSummary, FullUpdate, NamedJointState, NamedState, bench_full_update, inspect_json,

@@ -32,6 +32,17 @@ fn compact_jacobian_and_j_minv_jt_equal_the_full_ones() {
                 data.update(&model, q.as_slice(), v.as_slice()).unwrap();
                 data.relative_jacobian(&model, base, contact, &mut full);
                 assert!(data.relative_jacobian_compact(&model, &chain, &mut jc));
+                // the same from the poses of frame_motion, which equals the three queries
+                let (ma, mb) = (
+                    data.frame_motion(&model, base),
+                    data.frame_motion(&model, contact),
+                );
+                assert_eq!(ma.pose, data.frame_pose(&model, base));
+                assert_eq!(mb.velocity, data.frame_velocity(&model, contact));
+                assert_eq!(mb.jdot_v, data.frame_jdot_v(&model, contact));
+                let mut jc2 = Matrix6xX::zeros(chain.len());
+                assert!(data.relative_jacobian_compact_at(&chain, &ma.pose, &mb.pose, &mut jc2));
+                assert_eq!(jc, jc2);
                 for c in 0..model.nv() {
                     match chain.dofs().iter().position(|&d| d == c) {
                         Some(k) => assert_eq!(jc.column(k), full.column(c), "{name} col {c}"),
