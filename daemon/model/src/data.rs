@@ -199,14 +199,27 @@ impl Data {
                     (Se3::new(r0, p), Motion::new(axis_w, Vector3::zeros()))
                 }
                 _ => {
-                    // Rodrigues: R(a, θ) = 1 + sin θ [a]× + (1 − cos θ) [a]×².
                     let (sn, cs) = qi.sin_cos();
-                    let rj =
-                        Matrix3::identity() + body.axis_skew * sn + body.axis_skew2 * (1.0 - cs);
-                    (
-                        Se3::new(r0 * rj, p0),
-                        Motion::new(p0.cross(&axis_w), axis_w),
-                    )
+                    let r = match body.elementary_axis {
+                        // a rotation by σθ about e_k turns e_i into c e_i + s e_j and e_j into
+                        // −s e_i + c e_j ((i, j, k) cyclic): two columns of R0 mix
+                        Some((k, sigma)) => {
+                            let (i, j) = ((k + 1) % 3, (k + 2) % 3);
+                            let s = sigma * sn;
+                            let (ci, cj) = (r0.column(i).into_owned(), r0.column(j).into_owned());
+                            let mut r = r0;
+                            r.set_column(i, &(ci * cs + cj * s));
+                            r.set_column(j, &(cj * cs - ci * s));
+                            r
+                        }
+                        // Rodrigues: R(a, θ) = 1 + sin θ [a]× + (1 − cos θ) [a]×².
+                        None => {
+                            r0 * (Matrix3::identity()
+                                + body.axis_skew * sn
+                                + body.axis_skew2 * (1.0 - cs))
+                        }
+                    };
+                    (Se3::new(r, p0), Motion::new(p0.cross(&axis_w), axis_w))
                 }
             };
             self.pose[i] = pose;
@@ -307,7 +320,21 @@ impl Data {
         // k's path, i's path is the prefix [..=p] of k's, so `H[i, j] -= a H[k, j]` over j on
         // i's path is one contiguous update of row i by the prefix of row k. Rows are stored
         // in DOF order and i < k, so row i lies wholly before row k.
+        // With a floating base every joint DOF's path starts with the six base DOFs 0..6,
+        // whose rows fill the first 21 entries (the packed lower triangle of the base block).
+        // Each joint DOF k subtracts the rank-1 term (row_k[..6])ᵀ row_k[..6] / H[k, k] from
+        // that block and nothing before k = 5 reads it, so the terms are summed in a square
+        // 6×6 accumulator (fixed size) and subtracted once, before the base rows' own turn.
+        let mut base_acc = [[0.0f64; 6]; 6];
         for k in (0..n).rev() {
+            if model.floating && k == 5 {
+                for (p, acc) in base_acc.iter().enumerate() {
+                    let off = p * (p + 1) / 2;
+                    for j in 0..=p {
+                        h[off + j] -= acc[j];
+                    }
+                }
+            }
             let (lo, hi) = (ps[k], ps[k + 1]);
             let hkk = h[hi - 1];
             if !(hkk > 0.0 && hkk.is_finite()) {
@@ -316,9 +343,6 @@ impl Data {
             }
             let (left, right) = h.split_at_mut(lo);
             let row_k = &mut right[..hi - lo];
-            // With a floating base every joint DOF's path starts with the six base DOFs
-            // 0..6, whose rows fill the first 21 entries (the packed lower triangle of the
-            // base block); those six updates are done below at fixed size.
             let base_prefix = if model.floating && k >= 6 { 6 } else { 0 };
             // ancestors nearest first (descending), as Featherstone's LTDL
             for p in (base_prefix..hi - lo - 1).rev() {
@@ -331,19 +355,17 @@ impl Data {
                 row_k[p] = a;
             }
             if base_prefix == 6 {
-                // the same updates for p = 5, …, 0 (i = p): row p of the base block starts at
-                // p (p + 1) / 2 and holds p + 1 entries
+                // the same updates for p = 5, …, 0 (i = p), into the accumulator (row p of the
+                // base block: its entries j ≤ p; the rest of the square is not read)
                 let mut rk = [0.0f64; 6];
                 rk.copy_from_slice(&row_k[..6]);
-                let base = &mut left[..21];
-                for p in (0..6).rev() {
-                    let a = rk[p] / hkk;
-                    let off = p * (p + 1) / 2;
-                    for j in 0..=p {
-                        base[off + j] -= a * rk[j];
+                let a: [f64; 6] = std::array::from_fn(|p| rk[p] / hkk);
+                for (acc, ap) in base_acc.iter_mut().zip(a) {
+                    for (x, r) in acc.iter_mut().zip(rk) {
+                        *x += ap * r;
                     }
-                    row_k[p] = a;
                 }
+                row_k[..6].copy_from_slice(&a);
             }
         }
         self.factorized = true;

@@ -342,6 +342,7 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
         axis: Vector3::zeros(),
         axis_skew: Matrix3::zeros(),
         axis_skew2: Matrix3::zeros(),
+        elementary_axis: None,
         kind: None,
         inertia: SpatialInertia::zero(),
         idx_v: 0,
@@ -418,6 +419,7 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
                     axis,
                     axis_skew: s,
                     axis_skew2: s * s,
+                    elementary_axis: elementary_axis(&axis),
                     kind: Some(kind),
                     inertia: SpatialInertia::zero(),
                     idx_v: nv0 + ji,
@@ -596,4 +598,12 @@ mod tests {
         assert_eq!(m.joints()[0].lower, 0.5);
         assert!(load(r#"<limit lower="-1" upper="1" effort="10" velocity="1"/>"#).is_ok());
     }
+}
+
+/// `Some((k, σ))` when `axis` is exactly `σ e_k` with σ = ±1 (see `Body::elementary_axis`).
+fn elementary_axis(axis: &Vector3<f64>) -> Option<(usize, f64)> {
+    (0..3).find_map(|k| {
+        let others_zero = (0..3).all(|i| i == k || axis[i] == 0.0);
+        (others_zero && axis[k].abs() == 1.0).then_some((k, axis[k]))
+    })
 }

@@ -127,6 +127,9 @@ pub(crate) struct Body {
     /// `skew(axis)` and `skew(axis)²`, for Rodrigues' formula.
     pub axis_skew: Matrix3<f64>,
     pub axis_skew2: Matrix3<f64>,
+    /// `Some((k, σ))` when the axis is exactly `σ e_k` (σ = ±1), the common URDF case: the
+    /// joint rotation is then an elementary rotation, applied to the columns directly.
+    pub elementary_axis: Option<(usize, f64)>,
     /// Joint kind (`None` for the root body).
     pub kind: Option<JointKind>,
     /// Inertia of the body in its own frame, fixed children merged.
