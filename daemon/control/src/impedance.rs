@@ -12,13 +12,18 @@
 //! `C_op ẋ = Λ J M⁻¹ C q̇ + Λ J̇ q̇`, but eq. 3.12 (from ẍ = J q̈ + J̇ q̇) gives
 //! `μ = Λ J M⁻¹ C q̇ − Λ J̇ q̇` (Khatib's operational-space bias); we use the latter.
 
-use nalgebra::{Cholesky, DMatrix, DVector, Dyn, Matrix3, Matrix6, Matrix6xX, Vector3, Vector6};
+use nalgebra::{
+    Cholesky, DMatrix, DVector, Dyn, Matrix3, Matrix6, Matrix6x4, Matrix6xX, Vector3, Vector6,
+};
 
 use crate::ControlError;
 use crate::damping::{modal_damping_factored, modal_damping_warm};
 use crate::eigen::WarmEigen;
 use crate::pose::{TaskError, task_error};
-use crate::regularised::{Regularisation, regularised_inverse_factored, regularised_inverse_warm};
+use crate::regularised::{
+    Regularisation, range_basis, regularised_inverse_factored, regularised_inverse_reduced,
+    regularised_inverse_warm,
+};
 use crate::stage::{NoProbe, Stage, StageProbe};
 
 /// Substitute used for a non-positive pivot of M's Cholesky factor (M is positive definite by
@@ -203,6 +208,9 @@ pub struct CartesianImpedance {
     out: LegOutput,
     /// Eigenvectors of `J M⁻¹ Jᵀ` from the last cycle (the start of the next Λ).
     lambda_eig: WarmEigen,
+    /// Eigenvectors of `Q₁ᵀ J M⁻¹ Jᵀ Q₁` from the last cycle, for a Jacobian with four
+    /// non-zero columns ([`regularised_inverse_reduced`]).
+    lambda_eig4: WarmEigen<4>,
     /// Eigenvectors Θ of eq. 3.29 from the last cycle (the start of the next damping design).
     damping_eig: WarmEigen,
     reference_solvers: bool,
@@ -218,6 +226,7 @@ impl CartesianImpedance {
             minv_jt: DMatrix::zeros(nv, 6),
             out: LegOutput::default(),
             lambda_eig: WarmEigen::new(),
+            lambda_eig4: WarmEigen::new(),
             damping_eig: WarmEigen::new(),
             reference_solvers: false,
         }
@@ -356,10 +365,31 @@ impl CartesianImpedance {
                 .ok_or(ControlError::NotPositiveDefinite("Λ"))?;
             (lambda, modal)
         } else {
-            // the same, each eigenproblem warm-started from the last cycle's eigenvectors
-            let (lambda, c, c_inv) =
+            // the same, each eigenproblem warm-started from the last cycle's eigenvectors; a
+            // Jacobian with four non-zero columns (a CENTAURO leg) reduces eq. 3.22 to a 4×4
+            // eigenproblem on the range of J
+            let mut jr = Matrix6x4::zeros();
+            let mut n_cols = 0;
+            for k in 0..j.ncols() {
+                let col = j.column(k);
+                if col.iter().any(|v| *v != 0.0) {
+                    if n_cols < 4 {
+                        jr.set_column(n_cols, &col);
+                    }
+                    n_cols += 1;
+                }
+            }
+            let (lambda, c, c_inv) = if n_cols == 4 {
+                regularised_inverse_reduced(
+                    &l,
+                    &range_basis(&jr),
+                    &self.regularisation,
+                    &mut self.lambda_eig4,
+                )
+            } else {
                 regularised_inverse_warm(&l, &self.regularisation, &mut self.lambda_eig)
-                    .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
+            }
+            .ok_or(ControlError::NonFinite("J M⁻¹ Jᵀ"))?;
             probe.mark(Stage::Lambda);
             let modal = modal_damping_warm(
                 &c,

@@ -10,7 +10,7 @@
 //! the same paragraph requires and which the Cholesky factor `Λ = Q Qᵀ` of eq. 3.29 needs. A
 //! function that went to zero would make Λ singular there and the damping design impossible.
 
-use nalgebra::Matrix6;
+use nalgebra::{Matrix4, Matrix6, Matrix6x4};
 use serde::Deserialize;
 
 use crate::eigen::WarmEigen;
@@ -156,6 +156,122 @@ pub fn regularised_inverse_warm(
     Some((lambda, c, c_inv_t.transpose()))
 }
 
+/// An orthonormal basis `Q` (6×6) whose first four columns span the range of `j` (6×4):
+/// the Householder QR `j = Q R` (Golub & Van Loan, *Matrix Computations*, 4th ed.,
+/// Alg. 5.1.1 `house` and §5.2.1). `house` maps each column to `+‖x‖ e₁` (no sign choice, the
+/// cancellation-free form of `x₁ − ‖x‖`), so `Q` is a continuous function of `j`: from one
+/// cycle to the next the basis moves as little as the leg, which keeps the warm-started
+/// eigensolvers warm. A rank-deficient `j` still gives an orthonormal `Q` whose first four
+/// columns contain its range.
+pub fn range_basis(j: &Matrix6x4<f64>) -> Matrix6<f64> {
+    // column-major arrays: a[c][i] = A[i, c], q[c][r] = Q[r, c]
+    let mut a = j.data.0;
+    let mut q = Matrix6::<f64>::identity().data.0;
+    house_step::<0>(&mut a, &mut q);
+    house_step::<1>(&mut a, &mut q);
+    house_step::<2>(&mut a, &mut q);
+    house_step::<3>(&mut a, &mut q);
+    Matrix6::from_data(nalgebra::ArrayStorage(q))
+}
+
+/// Step `K` of [`range_basis`]: the reflector `I − β v vᵀ` of `house(A[K.., K])` applied to
+/// the columns `K..4` of `A` and, from the right, to `Q` (compile-time `K`: fixed loops).
+#[inline(always)]
+fn house_step<const K: usize>(a: &mut [[f64; 6]; 4], q: &mut [[f64; 6]; 6]) {
+    let x = a[K];
+    let x0 = x[K];
+    let mut sigma = 0.0;
+    for xi in &x[K + 1..] {
+        sigma += xi * xi;
+    }
+    let mut v = [0.0f64; 6];
+    v[K] = 1.0;
+    let beta = if sigma == 0.0 {
+        if x0 >= 0.0 {
+            return;
+        }
+        2.0
+    } else {
+        let mu = (x0 * x0 + sigma).sqrt();
+        let v0 = if x0 <= 0.0 {
+            x0 - mu
+        } else {
+            -sigma / (x0 + mu)
+        };
+        let inv = 1.0 / v0;
+        for i in K + 1..6 {
+            v[i] = x[i] * inv;
+        }
+        2.0 * v0 * v0 / (sigma + v0 * v0)
+    };
+    // A ← (I − β v vᵀ) A, columns K..4
+    for col in a.iter_mut().skip(K) {
+        let mut d = 0.0;
+        for i in K..6 {
+            d += v[i] * col[i];
+        }
+        let bd = beta * d;
+        for i in K..6 {
+            col[i] -= bd * v[i];
+        }
+    }
+    // Q ← Q (I − β v vᵀ): w = Q v (over rows), then Q[:, i] −= β v_i w
+    let mut w = [0.0f64; 6];
+    for i in K..6 {
+        for r in 0..6 {
+            w[r] += q[i][r] * v[i];
+        }
+    }
+    for i in K..6 {
+        let bv = beta * v[i];
+        for r in 0..6 {
+            q[i][r] -= bv * w[r];
+        }
+    }
+}
+
+/// [`regularised_inverse_warm`] for an `L = J M⁻¹ Jᵀ` whose Jacobian has four non-zero
+/// columns (a CENTAURO leg with its steering column zeroed), given `basis` =
+/// [`range_basis`] of them: `range(L) = range(J)` lies in the span of the first four columns
+/// `Q₁` of the basis, so `L = Q₁ (Q₁ᵀ L Q₁) Q₁ᵀ` and the SVD of eq. 3.22 reduces to the 4×4
+/// eigenproblem `Q₁ᵀ L Q₁ = Z Σ Zᵀ` (warm-started by `eig`): `U = [Q₁ Z, Q₂]` with singular
+/// values `[Σ, 0, 0]`, the last two (the directions the leg cannot move) mapped to `f(0)` by
+/// eq. 3.24 exactly as the 6×6 route maps its rounding-level ones. Returns `(Λ, C, C⁻¹)` as
+/// [`regularised_inverse_warm`] does; `None` for non-finite input. Stack only.
+pub fn regularised_inverse_reduced(
+    l: &Matrix6<f64>,
+    basis: &Matrix6<f64>,
+    reg: &Regularisation,
+    eig: &mut WarmEigen<4>,
+) -> Option<(Matrix6<f64>, Matrix6<f64>, Matrix6<f64>)> {
+    let q1: Matrix6x4<f64> = basis.fixed_columns::<4>(0).into_owned();
+    let lq: Matrix6x4<f64> = l * q1;
+    let s: Matrix4<f64> = q1.transpose() * lq;
+    // eq. 3.22 on the range of J: Q₁ᵀ L Q₁ = Z Σ Zᵀ
+    if !eig.solve(&s) {
+        return None;
+    }
+    let u1: Matrix6x4<f64> = q1 * eig.vectors();
+    let mut u = *basis;
+    u.fixed_columns_mut::<4>(0).copy_from(&u1);
+    let mut c = u;
+    let mut c_inv_t = u;
+    for k in 0..6 {
+        let sigma = if k < 4 { eig.values()[k].max(0.0) } else { 0.0 };
+        // eq. 3.24; f > 0 for x ≥ 0 with offset ≥ 0 and ρ > 0
+        let s = reg.f(sigma);
+        if !(s > 0.0 && s.is_finite()) {
+            return None;
+        }
+        let r = s.sqrt();
+        c.column_mut(k).scale_mut(r);
+        c_inv_t.column_mut(k).scale_mut(1.0 / r);
+    }
+    // eq. 3.23: Λ = V S† Uᵀ = C Cᵀ
+    let lambda = c * c.transpose();
+    Some((lambda, c, c_inv_t.transpose()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -259,6 +375,46 @@ mod tests {
         let mut bad = Matrix6::identity();
         bad[(0, 1)] = f64::NAN;
         assert!(regularised_inverse_warm(&bad, &reg, &mut eig).is_none());
+    }
+
+    #[test]
+    fn reduced_path_equals_the_general_solver() {
+        // L = J W Jᵀ of a 4-column J (rank 4, and rank 3 at a "straight knee"), moving slowly
+        let reg = Regularisation::default();
+        let mut eig = WarmEigen::<4>::new();
+        for step in 0..60 {
+            let t = step as f64 * 0.01;
+            let mut j = nalgebra::Matrix6x4::from_fn(|i, k| {
+                (((i * 3 + k * 5) % 7) as f64 * 0.2 - 0.5) * (1.0 + 0.3 * (t + i as f64).sin())
+            });
+            if step >= 40 {
+                // two equal columns: rank 3
+                let c = j.column(1).into_owned();
+                j.set_column(2, &c);
+            }
+            let w = nalgebra::Matrix4::from_fn(|i, k| if i == k { 2.0 + i as f64 } else { 0.3 });
+            let l = j * w * j.transpose();
+            let basis = range_basis(&j);
+            assert!((basis.transpose() * basis - Matrix6::identity()).norm() <= 1e-14);
+            // the last two columns are orthogonal to the range of J
+            assert!((basis.fixed_columns::<2>(4).transpose() * j).norm() <= 1e-14 * j.norm());
+            let (lam0, _, _) = regularised_inverse_factored(&l, &reg).unwrap();
+            let (lam, c, ci) = regularised_inverse_reduced(&l, &basis, &reg, &mut eig).unwrap();
+            assert!((lam - lam0).norm() <= 1e-12 * lam0.norm(), "step {step}");
+            assert!((c * c.transpose() - lam).norm() <= 1e-12 * lam.norm());
+            assert!((ci * c - Matrix6::identity()).norm() <= 1e-12);
+        }
+        // a zero column and a column along −e₁ (the sign-free Householder's edge cases)
+        let mut j = nalgebra::Matrix6x4::zeros();
+        j[(0, 0)] = -2.0;
+        j[(1, 1)] = 1.0;
+        j[(2, 3)] = 0.5;
+        let basis = range_basis(&j);
+        assert!((basis.transpose() * basis - Matrix6::identity()).norm() <= 1e-14);
+        assert!((basis.fixed_columns::<2>(4).transpose() * j).norm() <= 1e-14);
+        let mut bad = Matrix6::identity();
+        bad[(0, 1)] = f64::NAN;
+        assert!(regularised_inverse_reduced(&bad, &basis, &reg, &mut eig).is_none());
     }
 
     #[test]
