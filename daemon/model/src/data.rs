@@ -190,7 +190,11 @@ impl Data {
             let qi = q[body.idx_q];
             let vi = v[body.idx_v];
             // Joint frame at zero joint position, in the world.
-            let r0 = parent_pose.rotation * body.placement.rotation;
+            let r0 = if body.placement_rotation_identity {
+                parent_pose.rotation
+            } else {
+                parent_pose.rotation * body.placement.rotation
+            };
             let p0 = parent_pose.translation + parent_pose.rotation * body.placement.translation;
             let axis_w = r0 * body.axis;
             let (pose, s) = match body.kind {
@@ -821,48 +825,33 @@ impl Data {
         // Y = Jᵀ on the closure, stored per closure member as 6 contiguous entries (the six
         // Jacobian rows), so that each update below is one 6-wide operation.
         let m = chain.closure.len();
-        let y = &mut self.scratch_v6.as_mut_slice()[..m * 6];
-        y.fill(0.0);
+        let (y, _) = self.scratch_v6.as_mut_slice()[..m * 6].as_chunks_mut::<6>();
+        y.fill([0.0; 6]);
         for (k, &lk) in chain.dof_local.iter().enumerate() {
-            for r in 0..6 {
-                y[lk * 6 + r] = jac[(r, k)];
-            }
+            y[lk].copy_from_slice(jac.column(k).as_slice());
         }
         let h = self.ltdl.as_slice();
         // Y ← L⁻ᵀ Y: a DOF only feeds its ancestors, which the closure holds (descending)
         for li in (0..m).rev() {
-            let mut yi = [0.0f64; 6];
-            yi.copy_from_slice(&y[li * 6..li * 6 + 6]);
-            if yi.iter().all(|v| *v == 0.0) {
-                continue;
-            }
+            let yi = y[li];
             for &(lj, off) in &chain.anc[chain.anc_start[li]..chain.anc_start[li + 1]] {
                 let l = h[off];
-                let yj = &mut y[lj * 6..lj * 6 + 6];
-                for r in 0..6 {
-                    yj[r] -= l * yi[r];
+                for (yjr, yir) in y[lj].iter_mut().zip(yi) {
+                    *yjr -= l * yir;
                 }
             }
         }
         // out = Yᵀ D⁻¹ Y over the closure (symmetric: upper triangle, mirrored)
         let mut acc = [[0.0f64; 6]; 6];
-        let mut jb = [0.0f64; 6];
+        // (a full square rank-1 update per closure member: fixed loops, no branches; only
+        // its upper triangle is used, mirrored, so `out` is exactly symmetric)
         for (li, &k) in chain.closure.iter().enumerate() {
             let dinv = 1.0 / h[model.path_start[k + 1] - 1];
-            let yk = &y[li * 6..li * 6 + 6];
-            if let Some((z, _)) = &bias {
-                let zk = z[k] * dinv;
-                for r in 0..6 {
-                    jb[r] += yk[r] * zk;
-                }
-            }
-            for r in 0..6 {
-                let yr = yk[r] * dinv;
-                if yr == 0.0 {
-                    continue;
-                }
-                for c in r..6 {
-                    acc[r][c] += yr * yk[c];
+            let yk = y[li];
+            for (row, ykr) in acc.iter_mut().zip(yk) {
+                let yr = ykr * dinv;
+                for (a, ykc) in row.iter_mut().zip(yk) {
+                    *a += yr * ykc;
                 }
             }
         }
@@ -872,7 +861,14 @@ impl Data {
                 out[(c, r)] = acc[r][c];
             }
         }
-        if let Some((_, jminv_b)) = bias {
+        if let Some((z, jminv_b)) = bias {
+            let mut jb = [0.0f64; 6];
+            for (li, &k) in chain.closure.iter().enumerate() {
+                let zk = z[k] / h[model.path_start[k + 1] - 1];
+                for (b, ykr) in jb.iter_mut().zip(&y[li]) {
+                    *b += ykr * zk;
+                }
+            }
             *jminv_b = Vector6::from(jb);
         }
         true

@@ -343,6 +343,7 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
         axis_skew: Matrix3::zeros(),
         axis_skew2: Matrix3::zeros(),
         elementary_axis: None,
+        placement_rotation_identity: false,
         kind: None,
         inertia: SpatialInertia::zero(),
         idx_v: 0,
@@ -410,12 +411,14 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
                     child_link: raw.child.link.clone(),
                 });
                 let s = skew(&axis);
+                // The parent link may itself be welded into the parent body.
+                let placement =
+                    parent_pose.compose(&Se3::from_xyz_rpy(*raw.origin.xyz, *raw.origin.rpy));
                 bodies.push(Body {
                     name: link_name(link),
                     parent: Some(parent_body),
-                    // The parent link may itself be welded into the parent body.
-                    placement: parent_pose
-                        .compose(&Se3::from_xyz_rpy(*raw.origin.xyz, *raw.origin.rpy)),
+                    placement_rotation_identity: placement.rotation == Matrix3::identity(),
+                    placement,
                     axis,
                     axis_skew: s,
                     axis_skew2: s * s,

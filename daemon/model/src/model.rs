@@ -130,6 +130,9 @@ pub(crate) struct Body {
     /// `Some((k, σ))` when the axis is exactly `σ e_k` (σ = ±1), the common URDF case: the
     /// joint rotation is then an elementary rotation, applied to the columns directly.
     pub elementary_axis: Option<(usize, f64)>,
+    /// `placement.rotation` is exactly the identity (a joint origin without rpy, the usual
+    /// case): the forward kinematics skips that product.
+    pub placement_rotation_identity: bool,
     /// Joint kind (`None` for the root body).
     pub kind: Option<JointKind>,
     /// Inertia of the body in its own frame, fixed children merged.
