@@ -4,7 +4,9 @@
 
 use std::path::PathBuf;
 
-use chiron_control::bench::{bench_cycle, builtin_homing, homing_configuration, percentile};
+use chiron_control::bench::{
+    bench_cycle, bench_cycle_vs_reference, builtin_homing, homing_configuration, percentile,
+};
 use chiron_control::config::SuspensionConfig;
 use chiron_control::suspension::{CycleInput, SuspensionController};
 use chiron_model::{Data, LoadOptions, Model};
@@ -33,6 +35,21 @@ fn urdfs() -> Vec<(&'static str, PathBuf)> {
 
 fn cycle_bench(c: &mut Criterion) {
     for (name, urdf) in urdfs() {
+        // today's cycle against the same cycle on the reference (pre-issue-17) eigensolvers,
+        // interleaved in this process
+        match bench_cycle_vs_reference(&urdf, 20_000) {
+            Ok((fast, slow)) => {
+                let (f50, f99) = (percentile(&fast, 50.0), percentile(&fast, 99.0));
+                let (s50, s99) = (percentile(&slow, 50.0), percentile(&slow, 99.0));
+                println!(
+                    "cycle vs reference solvers [{name}]: n={} fast p50={f50:.2} p99={f99:.2} µs, reference p50={s50:.2} p99={s99:.2} µs, ratio p50 {:.2}× p99 {:.2}×",
+                    fast.len(),
+                    s50 / f50,
+                    s99 / f99
+                );
+            }
+            Err(e) => println!("cycle vs reference solvers [{name}]: {e}"),
+        }
         match bench_cycle(&urdf, 20_000) {
             Ok(us) => {
                 let max = us.iter().cloned().fold(0.0, f64::max);

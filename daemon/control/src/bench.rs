@@ -187,6 +187,33 @@ pub fn bench_cycle(urdf_path: impl AsRef<Path>, iterations: usize) -> Result<Vec
     Ok(out)
 }
 
+/// [`bench_cycle`] twice in one process, interleaved cycle by cycle so that both see the same
+/// machine load: `(fast, reference)` durations in µs, the second with
+/// [`SuspensionController::set_reference_solvers`] (Λ and the damping design on nalgebra's
+/// general-purpose eigensolvers, the numerics before issue 17; the model update and the rest of
+/// the cycle are today's in both).
+pub fn bench_cycle_vs_reference(
+    urdf_path: impl AsRef<Path>,
+    iterations: usize,
+) -> Result<(Vec<f64>, Vec<f64>), BenchError> {
+    let mut fast = Rig::new(urdf_path.as_ref())?;
+    let mut slow = Rig::new(urdf_path.as_ref())?;
+    slow.ctrl.set_reference_solvers(true);
+    let mut out = (
+        Vec::with_capacity(iterations),
+        Vec::with_capacity(iterations),
+    );
+    for k in 0..iterations {
+        for (rig, samples) in [(&mut fast, &mut out.0), (&mut slow, &mut out.1)] {
+            let imu = rig.set_state(k);
+            let t0 = Instant::now();
+            rig.cycle(imu, &mut NoProbe)?;
+            samples.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    Ok(out)
+}
+
 /// Per-cycle durations of the model update and of each [`Stage`] of the control cycle, µs
 /// ([`bench_cycle_stages`]).
 #[derive(Clone, Debug, Default)]

@@ -26,6 +26,8 @@ pub struct WarmEigen<const N: usize = 6> {
     values: SVector<f64, N>,
     /// Sweeps of the last solve (for benchmarks and tests).
     sweeps: usize,
+    /// Solves since the eigenvectors were last re-orthonormalised.
+    unorthonormalised: u8,
 }
 
 impl<const N: usize> Default for WarmEigen<N> {
@@ -41,6 +43,7 @@ impl<const N: usize> WarmEigen<N> {
             vectors: SMatrix::identity(),
             values: SVector::zeros(),
             sweeps: 0,
+            unorthonormalised: 0,
         }
     }
 
@@ -131,9 +134,15 @@ impl<const N: usize> WarmEigen<N> {
             }
         }
         // each solve's rotations leave V orthonormal to O(sweeps · ε), and the next solve
-        // starts from this V: one Gram–Schmidt pass keeps that drift from adding up over
-        // millions of cycles
-        orthonormalise(&mut v);
+        // starts from this V: a Gram–Schmidt pass keeps that drift from adding up over
+        // millions of cycles. Every second warm solve is enough (the drift of two is still
+        // O(ε), ~1e-15, far below anything the results depend on); a solve of more than
+        // three sweeps (a cold start, a jump) always gets one.
+        self.unorthonormalised = self.unorthonormalised.saturating_add(1);
+        if self.unorthonormalised >= 2 || sweeps > 3 {
+            orthonormalise(&mut v);
+            self.unorthonormalised = 0;
+        }
         self.vectors.data.0 = v;
         for k in 0..N {
             self.values[k] = b[k][k];

@@ -538,6 +538,15 @@ impl SuspensionController {
         self.attitude.limits()
     }
 
+    /// Runs every leg's Λ and damping design on the general-purpose nalgebra eigensolvers
+    /// (`true`, the numerics before issue 17) instead of the warm-started ones; for the
+    /// in-process comparison bench (`cargo bench -p chiron-control --bench cycle`).
+    pub fn set_reference_solvers(&mut self, on: bool) {
+        for leg in &mut self.legs {
+            leg.imp.set_reference_solvers(on);
+        }
+    }
+
     /// Sets leg `leg`'s target gains (validated; reached through the gain filter).
     pub fn set_leg_gains(&mut self, leg: usize, gains: ImpedanceGains) -> Result<(), String> {
         gains.validate()?;
