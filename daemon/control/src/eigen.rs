@@ -144,8 +144,8 @@ impl<const N: usize> WarmEigen<N> {
             self.unorthonormalised = 0;
         }
         self.vectors.data.0 = v;
-        for k in 0..N {
-            self.values[k] = b[k][k];
+        for (k, val) in self.values.iter_mut().enumerate() {
+            *val = b[k][k];
         }
         self.sweeps = sweeps;
         true
@@ -198,6 +198,8 @@ fn rotate_const<const N: usize, const P: usize, const Q: usize>(
 /// One Jacobi rotation zeroing `B[p, q]` (p < q; Golub & Van Loan, Alg. 8.5.1 `symSchur2`
 /// and the update `B ← Jᵀ B J`, `V ← V J`) on the upper triangle of `b` (`b[j][i]` =
 /// `B[i, j]`, i ≤ j) and the columns `v[p]`, `v[q]` of V.
+// index loops: each walks rows or columns of two arrays in step, the kernel's plainest form
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
 fn rotate<const N: usize>(b: &mut [[f64; N]; N], v: &mut [[f64; N]; N], p: usize, q: usize) {
     let apq = b[q][p];
@@ -241,6 +243,7 @@ fn rotate<const N: usize>(b: &mut [[f64; N]; N], v: &mut [[f64; N]; N], p: usize
 }
 
 /// Modified Gram–Schmidt on the columns of `v` (already orthonormal to O(ε)).
+#[allow(clippy::needless_range_loop)]
 fn orthonormalise<const N: usize>(v: &mut [[f64; N]; N]) {
     for j in 0..N {
         for i in 0..j {

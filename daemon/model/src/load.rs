@@ -561,6 +561,14 @@ fn finish(
     })
 }
 
+/// `Some((k, σ))` when `axis` is exactly `σ e_k` with σ = ±1 (see `Body::elementary_axis`).
+fn elementary_axis(axis: &Vector3<f64>) -> Option<(usize, f64)> {
+    (0..3).find_map(|k| {
+        let others_zero = (0..3).all(|i| i == k || axis[i] == 0.0);
+        (others_zero && axis[k].abs() == 1.0).then_some((k, axis[k]))
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use crate::{LoadOptions, Model, ModelErrorKind};
@@ -601,12 +609,4 @@ mod tests {
         assert_eq!(m.joints()[0].lower, 0.5);
         assert!(load(r#"<limit lower="-1" upper="1" effort="10" velocity="1"/>"#).is_ok());
     }
-}
-
-/// `Some((k, σ))` when `axis` is exactly `σ e_k` with σ = ±1 (see `Body::elementary_axis`).
-fn elementary_axis(axis: &Vector3<f64>) -> Option<(usize, f64)> {
-    (0..3).find_map(|k| {
-        let others_zero = (0..3).all(|i| i == k || axis[i] == 0.0);
-        (others_zero && axis[k].abs() == 1.0).then_some((k, axis[k]))
-    })
 }
