@@ -19,7 +19,7 @@
 //! so steering does not load the hip through the yaw stiffness (the steering joint is not part
 //! of the leg task, so its rotation is not an error of it).
 
-use chiron_model::{Data, FrameChain, FrameId, Model};
+use chiron_model::{Data, FrameChain, FrameId, FrameMotion, Model};
 use nalgebra::{DVector, Matrix6, Matrix6xX, UnitQuaternion, Vector3, Vector4, Vector6};
 
 use crate::ControlError;
@@ -165,12 +165,15 @@ fn joint_v(model: &Model, name: &str) -> Result<usize, ControlError> {
 /// Built from the model's world-aligned frame quantities:
 /// `R_aᵀ (r̈ − α_a × r − 2 ω_a × ṙ + ω_a × (ω_a × r))` and `R_aᵀ (α_b − α_a − ω_a × (ω_b − ω_a))`.
 pub fn relative_jdot_v(data: &Data, model: &Model, a: FrameId, b: FrameId) -> Vector6<f64> {
-    let pa = data.frame_pose(model, a);
-    let pb = data.frame_pose(model, b);
-    let va = data.frame_velocity(model, a);
-    let vb = data.frame_velocity(model, b);
-    let aa = data.frame_jdot_v(model, a);
-    let ab = data.frame_jdot_v(model, b);
+    relative_jdot_v_of(&data.frame_motion(model, a), &data.frame_motion(model, b))
+}
+
+/// [`relative_jdot_v`] from the two frames' [`FrameMotion`]s (frame `a`'s and frame `b`'s),
+/// for a caller that has them already.
+pub fn relative_jdot_v_of(ma: &FrameMotion, mb: &FrameMotion) -> Vector6<f64> {
+    let (pa, pb) = (&ma.pose, &mb.pose);
+    let (va, vb) = (&ma.velocity, &mb.velocity);
+    let (aa, ab) = (&ma.jdot_v, &mb.jdot_v);
     let r = pb.translation - pa.translation;
     let rd: Vector3<f64> = vb.fixed_rows::<3>(0) - va.fixed_rows::<3>(0);
     let rdd: Vector3<f64> = ab.fixed_rows::<3>(0) - aa.fixed_rows::<3>(0);
@@ -533,6 +536,15 @@ impl SuspensionController {
         self.attitude.limits()
     }
 
+    /// Runs every leg's Λ and damping design on the general-purpose nalgebra eigensolvers
+    /// (`true`, the numerics before issue 17) instead of the warm-started ones; for the
+    /// in-process comparison bench (`cargo bench -p chiron-control --bench cycle`).
+    pub fn set_reference_solvers(&mut self, on: bool) {
+        for leg in &mut self.legs {
+            leg.imp.set_reference_solvers(on);
+        }
+    }
+
     /// Sets leg `leg`'s target gains (validated; reached through the gain filter).
     pub fn set_leg_gains(&mut self, leg: usize, gains: ImpedanceGains) -> Result<(), ControlError> {
         gains.validate()?;
@@ -701,24 +713,27 @@ impl SuspensionController {
         if tau.len() != self.n_act || input.v.len() != nv || input.q.len() != model.nq() {
             return Err(ControlError::Dimension("cycle input/output"));
         }
-        // C q̇ = h − g, and M⁻¹ C q̇ (one sparse solve shared by the four legs)
+        // C q̇ = h − g, and L⁻ᵀ C q̇ (M = Lᵀ D L; one sparse half-solve shared by the four
+        // legs, each forms J M⁻¹ C q̇ = (L⁻ᵀ Jᵀ)ᵀ D⁻¹ L⁻ᵀ C q̇ on its chain)
         let h = data.bias_forces();
         let g = data.gravity_forces();
         for i in 0..nv {
             self.minv_c[i] = h[i] - g[i];
         }
-        if !data.solve_minv_in_place(model, self.minv_c.as_mut_slice()) {
+        if !data.solve_lt_in_place(model, self.minv_c.as_mut_slice()) {
             return Err(ControlError::NotPositiveDefinite(
                 "mass matrix (not factorised)",
             ));
         }
         probe.mark(Stage::Bias);
         // attitude (eq. 5.1–5.6)
+        // the base's and each contact's pose, twist and J̇q̇, evaluated once for the cycle
+        let base_m = data.frame_motion(model, self.base);
+        let mut contact_m = [base_m; 4];
         let mut contacts = [Vector3::zeros(); 4];
         for (i, leg) in self.legs.iter().enumerate() {
-            contacts[i] = data
-                .relative_pose(model, self.base, leg.contact)
-                .translation;
+            contact_m[i] = data.frame_motion(model, leg.contact);
+            contacts[i] = base_m.pose.inverse_compose(&contact_m[i].pose).translation;
         }
         let mut offsets = [LegOffset::default(); 4];
         // legs that cannot follow their offset (tracking error, a joint in its limit zone,
@@ -778,30 +793,41 @@ impl SuspensionController {
                 .unwrap_or(leg.target_rot);
 
             // the leg Jacobian on its chain's columns only (the other n_v − k are zero)
-            data.relative_jacobian_compact(model, &leg.chain, &mut leg.jac_c);
+            data.relative_jacobian_compact_at(
+                &leg.chain,
+                &base_m.pose,
+                &contact_m[i].pose,
+                &mut leg.jac_c,
+            );
             if let Some(k) = leg.steer_k {
                 leg.jac_c.column_mut(k).fill(0.0);
             }
             let mut l = Matrix6::zeros();
-            if !data.j_minv_jt_compact(model, &leg.chain, &leg.jac_c, &mut l) {
+            let mut jminv_c = Vector6::zeros();
+            if !data.j_minv_jt_compact_with(
+                model,
+                &leg.chain,
+                &leg.jac_c,
+                self.minv_c.as_slice(),
+                &mut l,
+                &mut jminv_c,
+            ) {
                 return Err(ControlError::NotPositiveDefinite(
                     "mass matrix (not factorised)",
                 ));
             }
-            let mut jminv_c = Vector6::zeros();
             let mut twist = Vector6::zeros();
             for (k, &d) in leg.chain.dofs().iter().enumerate() {
                 let col = leg.jac_c.column(k);
-                jminv_c += col * self.minv_c[d];
                 let vc = input.v[d];
                 if d >= 6 && vc != 0.0 {
                     twist += col * vc;
                 }
             }
-            let pose = data.relative_pose(model, self.base, leg.contact);
+            let pose = base_m.pose.inverse_compose(&contact_m[i].pose);
             // J̇q̇ of the full chain; the steering joint's column is zeroed in J but its rate
             // still enters here (small: the ankle-yaw axis passes close to the contact point)
-            let jd = relative_jdot_v(data, model, self.base, leg.contact);
+            let jd = relative_jdot_v_of(&base_m, &contact_m[i]);
             let off = offsets[i];
             // the orientation reference turns with the steering joint (its rotation about
             // its own axis, expressed in the contact frame, since the start)

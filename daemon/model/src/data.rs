@@ -41,6 +41,19 @@ pub enum UpdateError {
     Factorization(#[from] FactorizationError),
 }
 
+/// Pose, twist and `J̇ v` of one frame from a single frame-pose evaluation
+/// ([`Data::frame_motion`]): the values of [`Data::frame_pose`], [`Data::frame_velocity`] and
+/// [`Data::frame_jdot_v`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameMotion {
+    /// `world_T_frame`.
+    pub pose: Se3,
+    /// World-aligned twist `[linear velocity of the origin (m/s); angular velocity (rad/s)]`.
+    pub velocity: Vector6<f64>,
+    /// World-aligned classical `J̇ v` `[m/s²; rad/s²]` (zero joint acceleration).
+    pub jdot_v: Vector6<f64>,
+}
+
 /// The workspace of one model: every per-cycle result and scratch buffer.
 ///
 /// Create it once per [`Model`] with [`Data::new`] (allocates), then call
@@ -177,7 +190,11 @@ impl Data {
             let qi = q[body.idx_q];
             let vi = v[body.idx_v];
             // Joint frame at zero joint position, in the world.
-            let r0 = parent_pose.rotation * body.placement.rotation;
+            let r0 = if body.placement_rotation_identity {
+                parent_pose.rotation
+            } else {
+                parent_pose.rotation * body.placement.rotation
+            };
             let p0 = parent_pose.translation + parent_pose.rotation * body.placement.translation;
             let axis_w = r0 * body.axis;
             let (pose, s) = match body.kind {
@@ -186,14 +203,27 @@ impl Data {
                     (Se3::new(r0, p), Motion::new(axis_w, Vector3::zeros()))
                 }
                 _ => {
-                    // Rodrigues: R(a, θ) = 1 + sin θ [a]× + (1 − cos θ) [a]×².
                     let (sn, cs) = qi.sin_cos();
-                    let rj =
-                        Matrix3::identity() + body.axis_skew * sn + body.axis_skew2 * (1.0 - cs);
-                    (
-                        Se3::new(r0 * rj, p0),
-                        Motion::new(p0.cross(&axis_w), axis_w),
-                    )
+                    let r = match body.elementary_axis {
+                        // a rotation by σθ about e_k turns e_i into c e_i + s e_j and e_j into
+                        // −s e_i + c e_j ((i, j, k) cyclic): two columns of R0 mix
+                        Some((k, sigma)) => {
+                            let (i, j) = ((k + 1) % 3, (k + 2) % 3);
+                            let s = sigma * sn;
+                            let (ci, cj) = (r0.column(i).into_owned(), r0.column(j).into_owned());
+                            let mut r = r0;
+                            r.set_column(i, &(ci * cs + cj * s));
+                            r.set_column(j, &(cj * cs - ci * s));
+                            r
+                        }
+                        // Rodrigues: R(a, θ) = 1 + sin θ [a]× + (1 − cos θ) [a]×².
+                        None => {
+                            r0 * (Matrix3::identity()
+                                + body.axis_skew * sn
+                                + body.axis_skew2 * (1.0 - cs))
+                        }
+                    };
+                    (Se3::new(r, p0), Motion::new(p0.cross(&axis_w), axis_w))
                 }
             };
             self.pose[i] = pose;
@@ -294,7 +324,21 @@ impl Data {
         // k's path, i's path is the prefix [..=p] of k's, so `H[i, j] -= a H[k, j]` over j on
         // i's path is one contiguous update of row i by the prefix of row k. Rows are stored
         // in DOF order and i < k, so row i lies wholly before row k.
+        // With a floating base every joint DOF's path starts with the six base DOFs 0..6,
+        // whose rows fill the first 21 entries (the packed lower triangle of the base block).
+        // Each joint DOF k subtracts the rank-1 term (row_k[..6])ᵀ row_k[..6] / H[k, k] from
+        // that block and nothing before k = 5 reads it, so the terms are summed in a square
+        // 6×6 accumulator (fixed size) and subtracted once, before the base rows' own turn.
+        let mut base_acc = [[0.0f64; 6]; 6];
         for k in (0..n).rev() {
+            if model.floating && k == 5 {
+                for (p, acc) in base_acc.iter().enumerate() {
+                    let off = p * (p + 1) / 2;
+                    for j in 0..=p {
+                        h[off + j] -= acc[j];
+                    }
+                }
+            }
             let (lo, hi) = (ps[k], ps[k + 1]);
             let hkk = h[hi - 1];
             if !(hkk > 0.0 && hkk.is_finite()) {
@@ -303,9 +347,6 @@ impl Data {
             }
             let (left, right) = h.split_at_mut(lo);
             let row_k = &mut right[..hi - lo];
-            // With a floating base every joint DOF's path starts with the six base DOFs
-            // 0..6, whose rows fill the first 21 entries (the packed lower triangle of the
-            // base block); those six updates are done below at fixed size.
             let base_prefix = if model.floating && k >= 6 { 6 } else { 0 };
             // ancestors nearest first (descending), as Featherstone's LTDL
             for p in (base_prefix..hi - lo - 1).rev() {
@@ -318,19 +359,17 @@ impl Data {
                 row_k[p] = a;
             }
             if base_prefix == 6 {
-                // the same updates for p = 5, …, 0 (i = p): row p of the base block starts at
-                // p (p + 1) / 2 and holds p + 1 entries
+                // the same updates for p = 5, …, 0 (i = p), into the accumulator (row p of the
+                // base block: its entries j ≤ p; the rest of the square is not read)
                 let mut rk = [0.0f64; 6];
                 rk.copy_from_slice(&row_k[..6]);
-                let base = &mut left[..21];
-                for p in (0..6).rev() {
-                    let a = rk[p] / hkk;
-                    let off = p * (p + 1) / 2;
-                    for j in 0..=p {
-                        base[off + j] -= a * rk[j];
+                let a: [f64; 6] = std::array::from_fn(|p| rk[p] / hkk);
+                for (acc, ap) in base_acc.iter_mut().zip(a) {
+                    for (x, r) in acc.iter_mut().zip(rk) {
+                        *x += ap * r;
                     }
-                    row_k[p] = a;
                 }
+                row_k[..6].copy_from_slice(&a);
             }
         }
         self.factorized = true;
@@ -351,15 +390,9 @@ impl Data {
             return false;
         }
         let n = model.nv;
-        let (ps, path, h) = (&model.path_start, &model.path, self.ltdl.as_slice());
         // x ← L⁻ᵀ x
-        for i in (0..n).rev() {
-            let xi = x[i];
-            let (lo, hi) = (ps[i], ps[i + 1] - 1);
-            for (&j, l) in path[lo..hi].iter().zip(&h[lo..hi]) {
-                x[j] -= l * xi;
-            }
-        }
+        self.lt_solve(model, x);
+        let (ps, path, h) = (&model.path_start, &model.path, self.ltdl.as_slice());
         // x ← D⁻¹ x
         for (i, xi) in x.iter_mut().enumerate() {
             *xi /= h[ps[i + 1] - 1];
@@ -374,6 +407,31 @@ impl Data {
             x[i] = acc;
         }
         true
+    }
+
+    /// `x ← L⁻ᵀ x` with the factor of [`Data::factorize`] (`M = Lᵀ D L`, so
+    /// `M⁻¹ = L⁻¹ D⁻¹ L⁻ᵀ`): the first half of [`Data::solve_minv_in_place`]. With
+    /// `z = L⁻ᵀ b`, `J M⁻¹ b = (L⁻ᵀ Jᵀ)ᵀ D⁻¹ z`, which [`Data::j_minv_jt_compact_with`] forms
+    /// on a chain's few DOFs: one half-solve of `b` shared by several Jacobians instead of a
+    /// full solve. Returns `false` and leaves `x` unchanged if `M` is not factorised or
+    /// `x.len() != nv`.
+    pub fn solve_lt_in_place(&self, model: &Model, x: &mut [f64]) -> bool {
+        if !self.factorized || x.len() != model.nv {
+            return false;
+        }
+        self.lt_solve(model, x);
+        true
+    }
+
+    fn lt_solve(&self, model: &Model, x: &mut [f64]) {
+        let (ps, path, h) = (&model.path_start, &model.path, self.ltdl.as_slice());
+        for i in (0..model.nv).rev() {
+            let xi = x[i];
+            let (lo, hi) = (ps[i], ps[i + 1] - 1);
+            for (&j, l) in path[lo..hi].iter().zip(&h[lo..hi]) {
+                x[j] -= l * xi;
+            }
+        }
     }
 
     /// `J M⁻¹ Jᵀ` for a 6×nv Jacobian: the inverse of the operational-space inertia
@@ -603,6 +661,23 @@ impl Data {
         Motion::new(lin, a.ang).to_vector6()
     }
 
+    /// [`Data::frame_pose`], [`Data::frame_velocity`] and [`Data::frame_jdot_v`] of `frame`
+    /// at once, the pose evaluated once (the same numbers as the three calls).
+    pub fn frame_motion(&self, model: &Model, frame: FrameId) -> FrameMotion {
+        let f = &model.frames[frame.0];
+        let pose = self.pose[f.body].compose(&f.placement);
+        let p = pose.translation;
+        let v = &self.vel[f.body];
+        let a = &self.acc_bias[f.body];
+        let pdot = v.point_velocity(&p);
+        let lin = a.point_velocity(&p) + v.ang.cross(&pdot);
+        FrameMotion {
+            pose,
+            velocity: Motion::new(pdot, v.ang).to_vector6(),
+            jdot_v: Motion::new(lin, a.ang).to_vector6(),
+        }
+    }
+
     /// Pose of frame `b` in frame `a` (`a_T_b`), e.g. a contact frame in the base link.
     pub fn relative_pose(&self, model: &Model, a: FrameId, b: FrameId) -> Se3 {
         self.frame_pose(model, a)
@@ -666,11 +741,28 @@ impl Data {
         chain: &FrameChain,
         out: &mut Matrix6xX<f64>,
     ) -> bool {
+        let pa = self.frame_pose(model, chain.a);
+        let pb = self.frame_pose(model, chain.b);
+        self.relative_jacobian_compact_at(chain, &pa, &pb, out)
+    }
+
+    /// [`Data::relative_jacobian_compact`] with the two frames' poses already at hand
+    /// (`pose_a`, `pose_b`: [`Data::frame_pose`] of `chain.from_frame()` and
+    /// `chain.to_frame()` in this state, e.g. from [`Data::frame_motion`]), so a caller that
+    /// needs them anyway does not evaluate them twice. Returns `false` (and leaves `out`
+    /// unchanged) if `out` does not have `chain.len()` columns.
+    pub fn relative_jacobian_compact_at(
+        &self,
+        chain: &FrameChain,
+        pose_a: &Se3,
+        pose_b: &Se3,
+        out: &mut Matrix6xX<f64>,
+    ) -> bool {
         if out.ncols() != chain.dofs.len() {
             return false;
         }
-        let ra_t = self.frame_pose(model, chain.a).rotation.transpose();
-        let pb = self.frame_pose(model, chain.b).translation;
+        let ra_t = pose_a.rotation.transpose();
+        let pb = pose_b.translation;
         for (k, (&d, &sign)) in chain.dofs.iter().zip(&chain.signs).enumerate() {
             let s = &self.subspace[d];
             let lin = ra_t * s.point_velocity(&pb) * sign;
@@ -695,47 +787,71 @@ impl Data {
         jac: &Matrix6xX<f64>,
         out: &mut Matrix6<f64>,
     ) -> bool {
+        self.j_minv_jt_compact_impl(model, chain, jac, None, out)
+    }
+
+    /// [`Data::j_minv_jt_compact`] and, in the same pass, `J M⁻¹ b` (into `jminv_b`) from
+    /// `z = L⁻ᵀ b` of [`Data::solve_lt_in_place`] (length nv): `J M⁻¹ b = Yᵀ D⁻¹ z` with the
+    /// same `Y = L⁻ᵀ Jᵀ`, which is non-zero only on the chain's closure, so the product costs
+    /// the chain's few DOFs. E.g. `J M⁻¹ C q̇` of eq. 3.13 for each leg from one half-solve.
+    /// Returns `false` (and leaves both outputs unchanged) if `M` is not factorised, `jac`
+    /// does not have `chain.len()` columns or `z` not nv entries.
+    pub fn j_minv_jt_compact_with(
+        &mut self,
+        model: &Model,
+        chain: &FrameChain,
+        jac: &Matrix6xX<f64>,
+        z: &[f64],
+        out: &mut Matrix6<f64>,
+        jminv_b: &mut Vector6<f64>,
+    ) -> bool {
+        if z.len() != model.nv {
+            return false;
+        }
+        self.j_minv_jt_compact_impl(model, chain, jac, Some((z, jminv_b)), out)
+    }
+
+    fn j_minv_jt_compact_impl(
+        &mut self,
+        model: &Model,
+        chain: &FrameChain,
+        jac: &Matrix6xX<f64>,
+        bias: Option<(&[f64], &mut Vector6<f64>)>,
+        out: &mut Matrix6<f64>,
+    ) -> bool {
         if !self.factorized || jac.ncols() != chain.dofs.len() {
             return false;
         }
         // Y = Jᵀ on the closure, stored per closure member as 6 contiguous entries (the six
         // Jacobian rows), so that each update below is one 6-wide operation.
         let m = chain.closure.len();
-        let y = &mut self.scratch_v6.as_mut_slice()[..m * 6];
-        y.fill(0.0);
+        let (y, _) = self.scratch_v6.as_mut_slice()[..m * 6].as_chunks_mut::<6>();
+        y.fill([0.0; 6]);
         for (k, &lk) in chain.dof_local.iter().enumerate() {
-            for r in 0..6 {
-                y[lk * 6 + r] = jac[(r, k)];
-            }
+            y[lk].copy_from_slice(jac.column(k).as_slice());
         }
         let h = self.ltdl.as_slice();
         // Y ← L⁻ᵀ Y: a DOF only feeds its ancestors, which the closure holds (descending)
         for li in (0..m).rev() {
-            let mut yi = [0.0f64; 6];
-            yi.copy_from_slice(&y[li * 6..li * 6 + 6]);
-            if yi.iter().all(|v| *v == 0.0) {
-                continue;
-            }
+            let yi = y[li];
             for &(lj, off) in &chain.anc[chain.anc_start[li]..chain.anc_start[li + 1]] {
                 let l = h[off];
-                let yj = &mut y[lj * 6..lj * 6 + 6];
-                for r in 0..6 {
-                    yj[r] -= l * yi[r];
+                for (yjr, yir) in y[lj].iter_mut().zip(yi) {
+                    *yjr -= l * yir;
                 }
             }
         }
         // out = Yᵀ D⁻¹ Y over the closure (symmetric: upper triangle, mirrored)
         let mut acc = [[0.0f64; 6]; 6];
+        // (a full square rank-1 update per closure member: fixed loops, no branches; only
+        // its upper triangle is used, mirrored, so `out` is exactly symmetric)
         for (li, &k) in chain.closure.iter().enumerate() {
             let dinv = 1.0 / h[model.path_start[k + 1] - 1];
-            let yk = &y[li * 6..li * 6 + 6];
-            for r in 0..6 {
-                let yr = yk[r] * dinv;
-                if yr == 0.0 {
-                    continue;
-                }
-                for c in r..6 {
-                    acc[r][c] += yr * yk[c];
+            let yk = y[li];
+            for (row, ykr) in acc.iter_mut().zip(yk) {
+                let yr = ykr * dinv;
+                for (a, ykc) in row.iter_mut().zip(yk) {
+                    *a += yr * ykc;
                 }
             }
         }
@@ -744,6 +860,16 @@ impl Data {
                 out[(r, c)] = acc[r][c];
                 out[(c, r)] = acc[r][c];
             }
+        }
+        if let Some((z, jminv_b)) = bias {
+            let mut jb = [0.0f64; 6];
+            for (li, &k) in chain.closure.iter().enumerate() {
+                let zk = z[k] / h[model.path_start[k + 1] - 1];
+                for (b, ykr) in jb.iter_mut().zip(&y[li]) {
+                    *b += ykr * zk;
+                }
+            }
+            *jminv_b = Vector6::from(jb);
         }
         true
     }

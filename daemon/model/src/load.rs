@@ -342,6 +342,8 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
         axis: Vector3::zeros(),
         axis_skew: Matrix3::zeros(),
         axis_skew2: Matrix3::zeros(),
+        elementary_axis: None,
+        placement_rotation_identity: false,
         kind: None,
         inertia: SpatialInertia::zero(),
         idx_v: 0,
@@ -409,15 +411,18 @@ pub(crate) fn build(text: &str, source: &str, options: &LoadOptions) -> Result<M
                     child_link: raw.child.link.clone(),
                 });
                 let s = skew(&axis);
+                // The parent link may itself be welded into the parent body.
+                let placement =
+                    parent_pose.compose(&Se3::from_xyz_rpy(*raw.origin.xyz, *raw.origin.rpy));
                 bodies.push(Body {
                     name: link_name(link),
                     parent: Some(parent_body),
-                    // The parent link may itself be welded into the parent body.
-                    placement: parent_pose
-                        .compose(&Se3::from_xyz_rpy(*raw.origin.xyz, *raw.origin.rpy)),
+                    placement_rotation_identity: placement.rotation == Matrix3::identity(),
+                    placement,
                     axis,
                     axis_skew: s,
                     axis_skew2: s * s,
+                    elementary_axis: elementary_axis(&axis),
                     kind: Some(kind),
                     inertia: SpatialInertia::zero(),
                     idx_v: nv0 + ji,
@@ -553,6 +558,14 @@ fn finish(
         path_start,
         support,
         v_names,
+    })
+}
+
+/// `Some((k, σ))` when `axis` is exactly `σ e_k` with σ = ±1 (see `Body::elementary_axis`).
+fn elementary_axis(axis: &Vector3<f64>) -> Option<(usize, f64)> {
+    (0..3).find_map(|k| {
+        let others_zero = (0..3).all(|i| i == k || axis[i] == 0.0);
+        (others_zero && axis[k].abs() == 1.0).then_some((k, axis[k]))
     })
 }
 

@@ -1,5 +1,5 @@
 //! The compact (chain-only) leg quantities equal the full ones: the relative Jacobian's
-//! columns, and `J M⁻¹ Jᵀ`.
+//! columns, `J M⁻¹ Jᵀ`, and `J M⁻¹ b` from the half-solve `L⁻ᵀ b`.
 
 mod common;
 
@@ -32,6 +32,17 @@ fn compact_jacobian_and_j_minv_jt_equal_the_full_ones() {
                 data.update(&model, q.as_slice(), v.as_slice()).unwrap();
                 data.relative_jacobian(&model, base, contact, &mut full);
                 assert!(data.relative_jacobian_compact(&model, &chain, &mut jc));
+                // the same from the poses of frame_motion, which equals the three queries
+                let (ma, mb) = (
+                    data.frame_motion(&model, base),
+                    data.frame_motion(&model, contact),
+                );
+                assert_eq!(ma.pose, data.frame_pose(&model, base));
+                assert_eq!(mb.velocity, data.frame_velocity(&model, contact));
+                assert_eq!(mb.jdot_v, data.frame_jdot_v(&model, contact));
+                let mut jc2 = Matrix6xX::zeros(chain.len());
+                assert!(data.relative_jacobian_compact_at(&chain, &ma.pose, &mb.pose, &mut jc2));
+                assert_eq!(jc, jc2);
                 for c in 0..model.nv() {
                     match chain.dofs().iter().position(|&d| d == c) {
                         Some(k) => assert_eq!(jc.column(k), full.column(c), "{name} col {c}"),
@@ -52,6 +63,31 @@ fn compact_jacobian_and_j_minv_jt_equal_the_full_ones() {
                         (a - b).norm() <= 1e-12 * a.norm(),
                         "{name} seed {seed}: {a} vs {b}"
                     );
+                    // J M⁻¹ b from the half-solve z = L⁻ᵀ b equals J (M⁻¹ b) of the full solve,
+                    // and J M⁻¹ Jᵀ comes out the same on that path
+                    let rhs: Vec<f64> = (0..model.nv()).map(|i| (i as f64 * 0.7).sin()).collect();
+                    let mut x = rhs.clone();
+                    assert!(data.solve_minv_in_place(&model, &mut x));
+                    let want = &full * nalgebra::DVector::from_column_slice(&x);
+                    let mut z = rhs.clone();
+                    assert!(data.solve_lt_in_place(&model, &mut z));
+                    let mut c = Matrix6::zeros();
+                    let mut got = nalgebra::Vector6::zeros();
+                    assert!(data.j_minv_jt_compact_with(&model, &chain, &jc, &z, &mut c, &mut got));
+                    assert!(
+                        (want.fixed_rows::<6>(0) - got).norm() <= 1e-12 * want.norm(),
+                        "{name} seed {seed}: {want} vs {got}"
+                    );
+                    assert_eq!(b, c);
+                    assert!(!data.j_minv_jt_compact_with(
+                        &model,
+                        &chain,
+                        &jc,
+                        &z[1..],
+                        &mut c,
+                        &mut got
+                    ));
+                    assert!(!data.solve_lt_in_place(&model, &mut z[1..]));
                 }
             }
         }
