@@ -22,6 +22,8 @@ pub(super) struct FakePorts {
     sent: Vec<JointCommand>,
     /// A wait that times out ends this much late (a machine stall froze the daemon), ns.
     oversleep_ns: u64,
+    /// Publishing a command takes this long (a stall between stamping and publishing), ns.
+    publish_delay_ns: u64,
 }
 
 impl LoopPorts for FakePorts {
@@ -56,6 +58,7 @@ impl LoopPorts for FakePorts {
     fn clear_state_event(&mut self) {}
     fn publish_command(&mut self, command: &JointCommand) {
         self.sent.push(*command);
+        self.now += self.publish_delay_ns;
     }
 }
 
@@ -104,6 +107,7 @@ fn rig(cfg: LoopConfig, plugins: &[(&str, bool)]) -> Rig {
         list: None,
         sent: Vec::new(),
         oversleep_ns: 0,
+        publish_delay_ns: 0,
     };
     let rt = RtLoop::new(
         ports,
@@ -377,6 +381,21 @@ fn states_skipped_before_the_first_answer_are_no_deadline_misses() {
     // after the first answer a skipped state is a miss
     r.send(12).unwrap();
     assert_eq!(r.shared.skipped_states.load(Relaxed), 9);
+    assert_eq!(r.shared.deadline_misses.load(Relaxed), 1);
+}
+
+#[test]
+fn a_command_stamped_in_time_but_published_after_the_hals_next_check_is_a_miss() {
+    let mut r = rig(loop_config(), &[("a", true)]);
+    r.send(1).unwrap();
+    // stalled 1 period between stamp and publish: the HAL still finds it at its next check
+    r.rt.ports.publish_delay_ns = PERIOD;
+    let c = r.send(2).unwrap();
+    assert!(c.header.stamp_ns <= r.state(2).header.deadline_ns);
+    assert_eq!(r.shared.deadline_misses.load(Relaxed), 0);
+    // stalled past the HAL's next check (deadline + 1 period): the HAL counts it missed
+    r.rt.ports.publish_delay_ns = 2 * PERIOD + 1;
+    r.send(3).unwrap();
     assert_eq!(r.shared.deadline_misses.load(Relaxed), 1);
 }
 
