@@ -71,7 +71,9 @@ pub struct Data {
     // Per DOF.
     subspace: Vec<Motion>,
     // Outputs.
-    mass_matrix: DMatrix<f64>,
+    /// `Model::path` and `Model::path_start`, to expand `m_packed` into the dense M on demand.
+    path: Vec<usize>,
+    path_start: Vec<usize>,
     bias: DVector<f64>,
     gravity: DVector<f64>,
     com: Vector3<f64>,
@@ -100,7 +102,8 @@ impl Data {
             force: vec![Force::zero(); nb],
             acc_scratch: vec![Motion::zero(); nb],
             subspace: vec![Motion::zero(); nv],
-            mass_matrix: DMatrix::zeros(nv, nv),
+            path: model.path.clone(),
+            path_start: model.path_start.clone(),
             bias: DVector::zeros(nv),
             gravity: DVector::zeros(nv),
             com: Vector3::zeros(),
@@ -257,10 +260,9 @@ impl Data {
         let a_g = Motion::new(-model.gravity, Vector3::zeros());
         let total = model.total_mass;
         // CRBA: M[e, d] = S_e · (Ic_i S_d) for e on the root path of d (d a DOF of body i;
-        // e ≤ d, the upper part by symmetry), written row by row in the packed layout and
-        // mirrored into the dense M.
-        let n = model.nv;
-        let dense = self.mass_matrix.as_mut_slice();
+        // e ≤ d, the upper part by symmetry), written row by row in the packed layout only:
+        // the cycle reads M through its factorisation, and the dense M is expanded from these
+        // rows when asked for ([`Data::mass_matrix`]).
         for (i, body) in model.bodies.iter().enumerate() {
             let ic = self.composite[i];
             let f_g = ic.mul_motion(&a_g);
@@ -269,10 +271,7 @@ impl Data {
                 let (lo, hi) = (model.path_start[d], model.path_start[d + 1]);
                 let row = &mut self.m_packed[lo..hi];
                 for (m, &e) in row.iter_mut().zip(&model.path[lo..hi]) {
-                    let v = self.subspace[e].dot(&f);
-                    *m = v;
-                    dense[d * n + e] = v;
-                    dense[e * n + d] = v;
+                    *m = self.subspace[e].dot(&f);
                 }
                 // Gravity: with v = 0 and q̈ = 0 the whole subtree accelerates with a_g.
                 self.gravity[d] = self.subspace[d].dot(&f_g);
@@ -544,9 +543,20 @@ impl Data {
     }
 
     /// Joint-space mass matrix `M(q)` of the equation of motion (eq. 2.2–2.3; nv×nv,
-    /// symmetric positive definite; kg, kg·m, kg·m²).
-    pub fn mass_matrix(&self) -> &DMatrix<f64> {
-        &self.mass_matrix
+    /// symmetric positive definite; kg, kg·m, kg·m²), expanded from the CRBA's packed rows
+    /// (entries off every root path are zero in a tree). Allocates: for inspection and tests,
+    /// not for the RT cycle, which uses the factorisation.
+    pub fn mass_matrix(&self) -> DMatrix<f64> {
+        let n = self.bias.len();
+        let mut m = DMatrix::zeros(n, n);
+        for d in 0..n {
+            let (lo, hi) = (self.path_start[d], self.path_start[d + 1]);
+            for (&e, &v) in self.path[lo..hi].iter().zip(&self.m_packed[lo..hi]) {
+                m[(d, e)] = v;
+                m[(e, d)] = v;
+            }
+        }
+        m
     }
 
     /// Bias forces `h(q, v) = C(q, v) v + g(q)` (N, N·m), the RNEA at zero acceleration.

@@ -201,7 +201,7 @@ pub fn inspect_model_json(
         "nv": model.nv(),
         "total_mass": model.total_mass(),
         "v_names": model.v_names(),
-        "M": rows(data.mass_matrix()),
+        "M": rows(&data.mass_matrix()),
         "h": data.bias_forces().iter().copied().collect::<Vec<_>>(),
         "g": data.gravity_forces().iter().copied().collect::<Vec<_>>(),
         "com": [com.x, com.y, com.z],

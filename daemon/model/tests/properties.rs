@@ -134,7 +134,7 @@ proptest! {
             let (q, v) = state_from(model, &u);
             let d = updated(model, &q, &v);
             let m = d.mass_matrix();
-            prop_assert!((m - m.transpose()).amax() == 0.0);
+            prop_assert!((&m - m.transpose()).amax() == 0.0);
             let chol = m.clone().cholesky();
             prop_assert!(chol.is_some(), "M not positive definite");
             let l = chol.unwrap().l();
