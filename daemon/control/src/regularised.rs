@@ -10,7 +10,7 @@
 //! the same paragraph requires and which the Cholesky factor `Λ = Q Qᵀ` of eq. 3.29 needs. A
 //! function that went to zero would make Λ singular there and the damping design impossible.
 
-use nalgebra::{Matrix4, Matrix6, Matrix6x4};
+use nalgebra::{Matrix4, Matrix6, Matrix6x4, Vector6};
 use serde::Deserialize;
 
 use crate::eigen::WarmEigen;
@@ -105,22 +105,7 @@ pub fn regularised_inverse_factored(
         return None;
     }
     let eig = l.try_symmetric_eigen(f64::EPSILON, EIG_MAX_ITER)?;
-    let u = eig.eigenvectors;
-    let mut c = u;
-    let mut c_inv_t = u;
-    for k in 0..6 {
-        // eq. 3.24; f > 0 for x ≥ 0 with offset ≥ 0 and ρ > 0
-        let s = reg.f(eig.eigenvalues[k].max(0.0));
-        if !(s > 0.0 && s.is_finite()) {
-            return None;
-        }
-        let r = s.sqrt();
-        c.column_mut(k).scale_mut(r);
-        c_inv_t.column_mut(k).scale_mut(1.0 / r);
-    }
-    // eq. 3.23: Λ = V S† Uᵀ = C Cᵀ
-    let lambda = c * c.transpose();
-    Some((lambda, c, c_inv_t.transpose()))
+    factor_from_eigenbasis(&eig.eigenvectors, &eig.eigenvalues, reg)
 }
 
 /// [`regularised_inverse_factored`] with the warm-started Jacobi eigensolver of
@@ -138,12 +123,23 @@ pub fn regularised_inverse_warm(
     if !eig.solve(l) {
         return None;
     }
-    let u = eig.vectors();
+    factor_from_eigenbasis(eig.vectors(), eig.values(), reg)
+}
+
+/// `(Λ, C, C⁻¹)` from the eigenbasis `u` of a symmetric `L` and its eigenvalues `sigma`
+/// (eq. 3.22 with `U = V`): `S†_kk = f(σ_k)` (eq. 3.24), `C = U √S†`, `Λ = C Cᵀ = V S† Uᵀ`
+/// (eq. 3.23), `C⁻¹ = √S†⁻¹ Uᵀ`. `None` when some `f(σ_k)` is not positive and finite.
+/// Stack only.
+fn factor_from_eigenbasis(
+    u: &Matrix6<f64>,
+    sigma: &Vector6<f64>,
+    reg: &Regularisation,
+) -> Option<(Matrix6<f64>, Matrix6<f64>, Matrix6<f64>)> {
     let mut c = *u;
     let mut c_inv_t = *u;
     for k in 0..6 {
         // eq. 3.24; f > 0 for x ≥ 0 with offset ≥ 0 and ρ > 0
-        let s = reg.f(eig.values()[k].max(0.0));
+        let s = reg.f(sigma[k].max(0.0));
         if !(s > 0.0 && s.is_finite()) {
             return None;
         }
@@ -254,22 +250,10 @@ pub fn regularised_inverse_reduced(
     let u1: Matrix6x4<f64> = q1 * eig.vectors();
     let mut u = *basis;
     u.fixed_columns_mut::<4>(0).copy_from(&u1);
-    let mut c = u;
-    let mut c_inv_t = u;
-    for k in 0..6 {
-        let sigma = if k < 4 { eig.values()[k].max(0.0) } else { 0.0 };
-        // eq. 3.24; f > 0 for x ≥ 0 with offset ≥ 0 and ρ > 0
-        let s = reg.f(sigma);
-        if !(s > 0.0 && s.is_finite()) {
-            return None;
-        }
-        let r = s.sqrt();
-        c.column_mut(k).scale_mut(r);
-        c_inv_t.column_mut(k).scale_mut(1.0 / r);
-    }
-    // eq. 3.23: Λ = V S† Uᵀ = C Cᵀ
-    let lambda = c * c.transpose();
-    Some((lambda, c, c_inv_t.transpose()))
+    // singular values [Σ, 0, 0]: the two directions the leg cannot move get f(0)
+    let v = eig.values();
+    let sigma = Vector6::new(v[0], v[1], v[2], v[3], 0.0, 0.0);
+    factor_from_eigenbasis(&u, &sigma, reg)
 }
 
 #[cfg(test)]
