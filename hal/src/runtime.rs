@@ -91,11 +91,12 @@ impl HalSummary {
     /// One-line JSON for logs and tests.
     pub fn to_json(&self) -> String {
         format!(
-            "{{\"event\":\"hal_exit\",\"epoch\":{},\"cycles\":{},\"commands_applied\":{},\"missed_commands\":{},\"cycles_before_first_command\":{},\"safe_mode_entries\":{},\"damp_entries\":{},\"rejected_commands\":{},\"foreign_commands\":{},\"overruns\":{},\"final_mode\":\"{}\",\"final_cause\":\"{}\",\"last_cause\":\"{}\",\"damp_reason\":\"{}\",\"safe_elapsed_s\":{:.3},\"hold_joints\":{},\"safe_policy\":\"{}\",\"safe_hold_s\":{},\"hold_ramp_s\":{},\"hold_feedforward\":\"{}\",\"real_time_factor\":{:.3}}}",
+            "{{\"event\":\"hal_exit\",\"epoch\":{},\"cycles\":{},\"commands_applied\":{},\"missed_commands\":{},\"late_arrivals\":{},\"cycles_before_first_command\":{},\"safe_mode_entries\":{},\"damp_entries\":{},\"rejected_commands\":{},\"foreign_commands\":{},\"overruns\":{},\"final_mode\":\"{}\",\"final_cause\":\"{}\",\"last_cause\":\"{}\",\"damp_reason\":\"{}\",\"safe_elapsed_s\":{:.3},\"hold_joints\":{},\"safe_policy\":\"{}\",\"safe_hold_s\":{},\"hold_ramp_s\":{},\"hold_feedforward\":\"{}\",\"real_time_factor\":{:.3}}}",
             self.epoch,
             self.cycles,
             self.counters.applied,
             self.counters.missed,
+            self.counters.late_arrivals,
             self.counters.before_first_command,
             self.counters.safe_entries,
             self.counters.damp_entries,
@@ -196,6 +197,7 @@ pub fn run<B: RobotBackend>(
             hal_time_s,
         };
         ports.publish_state(&state);
+        policy.published(sequence, deadline_ns);
 
         // Wait for the answer: the daemon (lockstep) or the clock (real time).
         let mut fresh: Option<JointCommand> = None;
@@ -207,7 +209,7 @@ pub fn run<B: RobotBackend>(
             if c.header.hal_epoch != epoch || !gate.admit(&c.header, mode_before) {
                 return;
             }
-            policy.observe_late_arrival(c);
+            policy.observe_answer(c, joint_count);
             if c.header.sequence == sequence {
                 *fresh = Some(*c);
             }
@@ -279,7 +281,7 @@ pub fn run<B: RobotBackend>(
             late = Some(*c);
         }
     });
-    policy.finish(late.as_ref());
+    policy.finish(late.as_ref(), joint_count);
     fill_status(&mut status, &policy, sequence, overruns);
     status.foreign_commands = gate.refused();
     backend.fill_status(&mut status);

@@ -24,11 +24,16 @@
 //!   damping `safe_damping` — a controlled descent. Policy [`HalSafePolicy::Hold`] keeps holding.
 //!   A HAL whose joints have no hold gains at all is in HAL damp from the start.
 //!
-//! Accounting: cycle k's command is *on time* when a command echoing sequence k, with a publish
-//! stamp no later than the state's `deadline_ns`, is seen by the HAL — at cycle k's check or, for
-//! a command that was stamped in time but became visible just after the check, at cycle k+1's.
-//! Everything else is a miss. This is the same rule the daemon applies to its own publish stamps
-//! (plus the states it never answered), so both sides count identical misses.
+//! Accounting (the same rule as the daemon's, on data both sides share, so both count identical
+//! misses however the machine stalls either process): cycle k is a **miss** when the command
+//! answering it (echoing sequence k) carries a publish stamp later than the state's
+//! `deadline_ns`, or when it is never answered — the HAL knows that once it sees an answer to a
+//! later state (the daemon answers in sequence order and never goes back). A command stamped in
+//! time that becomes visible only after cycle k's check is no miss of the daemon's but a
+//! **late arrival** (the HAL held the previous command that cycle: the machine stalled between
+//! the two processes). Cycles before the first answer are neither (no daemon was there), and the
+//! cycles still unanswered when the HAL stops are left uncounted (the daemon never saw a later
+//! state, so it cannot count them either).
 
 use crate::drive::safe_setpoint;
 use chiron_ipc_types::{
@@ -111,8 +116,12 @@ impl Default for TimeoutConfig {
 pub struct TimeoutCounters {
     /// Commands applied (fresh, on time or late).
     pub applied: u64,
-    /// Cycles counted as deadline misses (missing or late command).
+    /// Cycles counted as deadline misses: answered with a stamp past the deadline, never
+    /// answered (a later state was answered), or answered for another robot (wrong joint count).
     pub missed: u64,
+    /// Cycles answered with a stamp in time whose command the HAL saw only after the cycle's
+    /// check: not the daemon's miss, but a cycle the HAL held the previous command.
+    pub late_arrivals: u64,
     /// Entries into a safe state (HAL hold, or HAL damp directly) from normal or hold-last.
     pub safe_entries: u64,
     /// Entries into HAL damp.
@@ -121,16 +130,23 @@ pub struct TimeoutCounters {
     /// rejected (wrong joint count).
     pub rejected: u64,
     /// Cycles that went unanswered before the first command of the right shape arrived: no
-    /// daemon was there to miss them, so they are not misses (see `ever_commanded`), but they
-    /// are accounted for: `applied + missed + before_first_command` covers every cycle.
+    /// daemon was there to miss them, so they are not misses (see `ever_answered`), but they
+    /// are accounted for: `applied + missed + late_arrivals + before_first_command` covers every
+    /// cycle but those still unanswered when the HAL stops.
     pub before_first_command: u64,
 }
 
-/// Cycle k whose command was not seen at its check; resolved at the next check.
-#[derive(Debug, Clone, Copy)]
-struct Pending {
-    sequence: u64,
-    deadline_ns: u64,
+/// How many published cycles may wait for their answer: 1 s at 2 ms. A cycle older than that
+/// is final as a miss (the daemon, if alive, counts it when it answers a later state).
+const UNANSWERED_WINDOW: usize = 512;
+
+/// The published cycles whose answer has not been seen yet: sequences `first..next`, with
+/// their deadlines (ns, CLOCK_MONOTONIC) in a ring indexed by sequence.
+#[derive(Debug, Clone)]
+struct Unanswered {
+    first: u64,
+    next: u64,
+    deadline_ns: [u64; UNANSWERED_WINDOW],
 }
 
 /// The command-timeout state machine of one HAL. Fixed-size: no allocation per cycle.
@@ -145,11 +161,11 @@ pub struct CommandTimeout {
     has_last: bool,
     last: [JointSetpoint; MAX_JOINTS],
     joint_flags: [u32; MAX_JOINTS],
-    pending: Option<Pending>,
-    /// A command of the right shape has arrived at least once: before that no daemon is
-    /// there to miss a deadline, so nothing is counted (a HAL started before its daemon, or a
-    /// daemon that answers only once it has mapped the joints).
-    ever_commanded: bool,
+    unanswered: Unanswered,
+    /// A command has answered a cycle at least once: before that no daemon is there to miss a
+    /// deadline, so nothing is counted (a HAL started before its daemon, or a daemon that
+    /// answers only once it has mapped the joints).
+    ever_answered: bool,
     counters: TimeoutCounters,
     /// Per joint: hold gains, if known.
     gains: [Option<HoldGains>; MAX_JOINTS],
@@ -201,8 +217,12 @@ impl CommandTimeout {
             has_last: false,
             last: [JointSetpoint::OFF; MAX_JOINTS],
             joint_flags: [0; MAX_JOINTS],
-            pending: None,
-            ever_commanded: false,
+            unanswered: Unanswered {
+                first: 1,
+                next: 1,
+                deadline_ns: [0; UNANSWERED_WINDOW],
+            },
+            ever_answered: false,
             counters: TimeoutCounters::default(),
             gains: g,
             hold_joints,
@@ -281,16 +301,69 @@ impl CommandTimeout {
         &self.joint_flags
     }
 
-    /// Offers a command seen at cycle `sequence`'s check, for the miss accounting of the previous
-    /// cycle: if it answers the pending cycle in time, that cycle is not a miss.
-    pub fn observe_late_arrival(&mut self, cmd: &JointCommand) {
-        if let Some(p) = self.pending
-            && cmd.header.sequence == p.sequence
-        {
-            if cmd.header.stamp_ns > p.deadline_ns {
-                self.counters.missed += 1;
-            }
-            self.pending = None;
+    /// Registers cycle `sequence` (its state just published, deadline `deadline_ns`) as waiting
+    /// for its answer. Idempotent; call it before looking for the answer (the runtime does so
+    /// right after publishing, [`CommandTimeout::on_cycle`] again for callers that do not).
+    pub fn published(&mut self, sequence: u64, deadline_ns: u64) {
+        if sequence < self.unanswered.next {
+            return;
+        }
+        if self.unanswered.first == self.unanswered.next {
+            // nothing waits: the window starts here (a HAL starting at another sequence)
+            self.unanswered.first = sequence;
+            self.unanswered.next = sequence;
+        }
+        let skipped = sequence - self.unanswered.next;
+        if skipped >= UNANSWERED_WINDOW as u64 {
+            // the caller skipped more than the window: all waiting cycles are final
+            let waiting = self.unanswered.next - self.unanswered.first;
+            self.count_unanswered(waiting + skipped);
+            self.unanswered.first = sequence;
+            self.unanswered.next = sequence;
+        }
+        let u = &mut self.unanswered;
+        while u.next < sequence {
+            // cycles the caller skipped: waiting like any other, with no deadline recorded (an
+            // answer to one counts as a miss)
+            u.deadline_ns[(u.next as usize) % UNANSWERED_WINDOW] = 0;
+            u.next += 1;
+        }
+        u.deadline_ns[(sequence as usize) % UNANSWERED_WINDOW] = deadline_ns;
+        u.next = sequence + 1;
+        let overflow = (u.next - u.first).saturating_sub(UNANSWERED_WINDOW as u64);
+        u.first += overflow;
+        self.count_unanswered(overflow);
+    }
+
+    /// Offers a command (this HAL's epoch, admitted by the commander gate) for the miss
+    /// accounting: it settles its own cycle (in time, late arrival, or miss) and every earlier
+    /// cycle still waiting (never answered: misses). A command for a cycle already settled, or
+    /// not yet published, changes nothing. `joint_count` is this robot's.
+    pub fn observe_answer(&mut self, cmd: &JointCommand, joint_count: usize) {
+        let s = cmd.header.sequence;
+        let (first, next) = (self.unanswered.first, self.unanswered.next);
+        if s < first || s >= next {
+            return;
+        }
+        self.count_unanswered(s - first);
+        let deadline = self.unanswered.deadline_ns[(s as usize) % UNANSWERED_WINDOW];
+        self.ever_answered = true;
+        if cmd.header.joint_count as usize != joint_count || cmd.header.stamp_ns > deadline {
+            self.counters.missed += 1;
+        } else if s + 1 < next {
+            // the HAL has published a later state since: this cycle's check did not see it
+            self.counters.late_arrivals += 1;
+        }
+        self.unanswered.first = s + 1;
+    }
+
+    /// `n` cycles that will never be answered: misses once a daemon has answered, else cycles
+    /// before the first command.
+    fn count_unanswered(&mut self, n: u64) {
+        if self.ever_answered {
+            self.counters.missed += n;
+        } else {
+            self.counters.before_first_command += n;
         }
     }
 
@@ -310,29 +383,21 @@ impl CommandTimeout {
     ) -> HalMode {
         let joint_count = measured.len();
         let n = joint_count.min(MAX_JOINTS).min(out.len());
-        // A previous cycle still unresolved now is final: its command never came in time.
-        if self.pending.take().is_some() {
-            if self.ever_commanded {
-                self.counters.missed += 1;
-            } else {
-                self.counters.before_first_command += 1;
-            }
-        }
+        self.published(sequence, deadline_ns);
         let fresh = fresh.filter(|c| c.header.sequence == sequence);
+        if let Some(cmd) = fresh {
+            self.observe_answer(cmd, joint_count);
+        }
         // The cause of a safe state entered this cycle, if any.
         let mut safe_cause = None;
         match fresh {
             Some(cmd) if cmd.header.joint_count as usize != joint_count => {
-                // A command for another robot: never applied.
+                // A command for another robot: never applied (and a miss, see
+                // `observe_answer`).
                 self.counters.rejected += 1;
-                self.counters.missed += 1;
                 safe_cause = self.no_command(n, out, HalCause::WrongJointCount);
             }
             Some(cmd) => {
-                self.ever_commanded = true;
-                if cmd.header.stamp_ns > deadline_ns {
-                    self.counters.missed += 1;
-                }
                 let mut valid = true;
                 for i in 0..n {
                     if cmd.joints[i].is_valid() {
@@ -366,10 +431,6 @@ impl CommandTimeout {
                 }
             }
             None => {
-                self.pending = Some(Pending {
-                    sequence,
-                    deadline_ns,
-                });
                 let cause = if self.counters.applied == 0 {
                     HalCause::NoCommandYet
                 } else {
@@ -387,14 +448,14 @@ impl CommandTimeout {
         self.mode
     }
 
-    /// Resolves a pending cycle at shutdown: `late` is the command seen after the last check.
-    /// A cycle whose command never arrived at all is left uncounted (the daemon cannot count it
-    /// either: it never published it).
-    pub fn finish(&mut self, late: Option<&JointCommand>) {
+    /// Settles what it can at shutdown: `late` is a command seen after the last check. Cycles
+    /// still unanswered then are left uncounted (the daemon never saw a later state, so it
+    /// cannot count them either).
+    pub fn finish(&mut self, late: Option<&JointCommand>, joint_count: usize) {
         if let Some(cmd) = late {
-            self.observe_late_arrival(cmd);
+            self.observe_answer(cmd, joint_count);
         }
-        self.pending = None;
+        self.unanswered.first = self.unanswered.next;
     }
 
     /// No usable command this cycle: hold the last one within the budget (returns `None`),
@@ -864,6 +925,52 @@ mod tests {
     }
 
     #[test]
+    fn a_stall_of_both_processes_counts_what_the_daemon_counts() {
+        // The daemon's rule (daemon/src/rt_loop): a miss per state it never answered (the gap
+        // before its next answer) and per answer stamped past its state's deadline.
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
+        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let m = js(1, 0.0, 0.0);
+        p.on_cycle(1, 100, Some(&cmd(1, 50, 1, 0.0)), &m, false, &mut out);
+        // the daemon stalls: states 2-5 go out unanswered, the HAL holds the last command
+        for k in 2..=5 {
+            p.published(k, k * 100);
+            p.on_cycle(k, k * 100, None, &m, false, &mut out);
+        }
+        // the machine stalls the HAL too: it publishes 6, and only then sees the daemon's
+        // answer to 5 (stamped late: daemon gap 2-4 = 3 misses, late stamp 1) and to 6
+        // (stamped in time, no miss)
+        p.published(6, 600);
+        p.observe_answer(&cmd(5, 550, 1, 0.0), 1);
+        p.on_cycle(6, 600, Some(&cmd(6, 590, 1, 0.0)), &m, false, &mut out);
+        assert_eq!(p.counters().missed, 4);
+        assert_eq!(p.counters().late_arrivals, 0);
+        // an answer to an already settled cycle (duplicate, or older) changes nothing
+        p.observe_answer(&cmd(4, 0, 1, 0.0), 1);
+        p.observe_answer(&cmd(6, 10_000, 1, 0.0), 1);
+        assert_eq!(p.counters().missed, 4);
+        // unanswered at shutdown: uncounted, as the daemon never saw a later state
+        p.published(7, 700);
+        p.on_cycle(7, 700, None, &m, false, &mut out);
+        p.finish(None, 1);
+        assert_eq!(p.counters().missed, 4);
+    }
+
+    #[test]
+    fn a_silent_daemon_is_counted_once_its_window_is_full() {
+        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
+        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let m = js(1, 0.0, 0.0);
+        p.on_cycle(1, 100, Some(&cmd(1, 50, 1, 0.0)), &m, false, &mut out);
+        let w = UNANSWERED_WINDOW as u64;
+        for k in 2..=w + 11 {
+            p.on_cycle(k, k * 100, None, &m, false, &mut out);
+        }
+        // cycles 2..=w+11 wait, at most `w` of them: the 10 oldest are final
+        assert_eq!(p.counters().missed, 10);
+    }
+
+    #[test]
     fn late_stamp_is_a_miss_but_applied() {
         let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
@@ -888,9 +995,12 @@ mod tests {
         let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         let m = js(1, 0.0, 0.0);
         p.on_cycle(1, 100, None, &m, false, &mut out);
-        p.observe_late_arrival(&cmd(1, 99, 1, 0.0));
+        // the runtime's order: state 2 published, then the drain sees cycle 1's answer
+        p.published(2, 200);
+        p.observe_answer(&cmd(1, 99, 1, 0.0), 1);
         p.on_cycle(2, 200, Some(&cmd(2, 150, 1, 0.0)), &m, false, &mut out);
         assert_eq!(p.counters().missed, 0);
+        assert_eq!(p.counters().late_arrivals, 1);
         // Never answered: final at the next check.
         p.on_cycle(3, 300, None, &m, false, &mut out);
         p.on_cycle(4, 400, Some(&cmd(4, 350, 1, 0.0)), &m, false, &mut out);

@@ -7,7 +7,8 @@
 const BUSES: usize = 10;
 
 use chiron_ipc_types::{HalMode, LoopState, joint_status, state_flags};
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, unique_prefix};
+use chiron_system_tests::{Monitor, Proc, Scratch, bin, repo_root, unique_prefix};
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 const SECOND: Duration = Duration::from_secs(1);
@@ -72,7 +73,29 @@ fn bus_args(bus: &[String]) -> Vec<&str> {
 /// One rig (37 drives on 10 buses, HAL, daemon) at a time: four at once overload 2 cores.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+/// The shipped CAN configuration (config/hal/can.yaml) with its staleness limits raised from 3
+/// (stale) and 5 (lost) cycles to 25 (50 ms), written into `dir`. For tests whose subject is
+/// not staleness: on this shared 2-core VM the emulated drives' process stalls for 6-10 ms now
+/// and then (CI: a joint flagged stale during homing put the daemon in hold before the test
+/// looked). The shipped limits are exercised by the stale-TxPDO and drive-fault tests.
+fn tolerant_hal_config(dir: &Path) -> PathBuf {
+    let shipped = std::fs::read_to_string(repo_root().join("config/hal/can.yaml"))
+        .expect("config/hal/can.yaml");
+    let raised = shipped
+        .replace("stale_cycles: 3 ", "stale_cycles: 25 ")
+        .replace("missed_cycles_limit: 5 ", "missed_cycles_limit: 25 ");
+    assert_ne!(raised, shipped, "config/hal/can.yaml: limits not found");
+    let path = dir.join("can-tolerant.yaml");
+    std::fs::write(&path, raised).unwrap();
+    path
+}
+
 fn rig(name: &str, drive_args: &[&str]) -> (Rig, Proc) {
+    rig_with(name, drive_args, false)
+}
+
+/// The rig; `tolerant`: the HAL runs [`tolerant_hal_config`].
+fn rig_with(name: &str, drive_args: &[&str], tolerant: bool) -> (Rig, Proc) {
     let serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let prefix = unique_prefix(name);
     let dir = Scratch::new(name);
@@ -108,6 +131,10 @@ fn rig(name: &str, drive_args: &[&str]) -> (Rig, Proc) {
     );
     let mut hal_args = bus_args(&bus);
     hal_args.extend_from_slice(&["--prio", "70"]);
+    let tolerant_config = tolerant.then(|| tolerant_hal_config(&dir.0));
+    if let Some(c) = &tolerant_config {
+        hal_args.extend_from_slice(&["--config", c.to_str().unwrap()]);
+    }
     let hal = Proc::start(
         "can-hal",
         &bin("chiron-can-hal"),
@@ -132,7 +159,7 @@ fn rig(name: &str, drive_args: &[&str]) -> (Rig, Proc) {
 
 #[test]
 fn the_can_hal_homes_the_robot_and_recovers_when_the_drives_return() {
-    let (mut r, mut drives) = rig("canhome", &[]);
+    let (mut r, mut drives) = rig_with("canhome", &[], true);
     r.mon
         .wait_hal("drives enabled, commands applied", 15 * SECOND, |s| {
             s.mode == HalMode::Normal as u32 && s.commands_applied > 100
@@ -182,7 +209,7 @@ fn the_can_hal_homes_the_robot_and_recovers_when_the_drives_return() {
         "joints did not move towards homing (max |q| {max_q})"
     );
 
-    // The drives vanish: the HAL is safe within its K missed cycles (5) plus slack.
+    // The drives vanish: the HAL is safe within its K missed cycles (25 here) plus slack.
     drives.kill9();
     let t0 = Instant::now();
     r.mon

@@ -89,7 +89,8 @@ fn ten_seconds_at_2ms_commands_echo_states_and_both_sides_count_the_same_misses(
         "monitor saw only {} commands",
         commands.len()
     );
-    // Both watchdogs count the same misses (late or never answered); the VM may miss some.
+    // Both watchdogs count the same misses (stamped late, or never answered), by one rule on
+    // data both see, however the machine stalls either process; the VM may miss some.
     assert_eq!(
         hal["missed_commands"], dm["deadline_misses"],
         "HAL {hal} vs daemon {dm}"
@@ -103,9 +104,12 @@ fn ten_seconds_at_2ms_commands_echo_states_and_both_sides_count_the_same_misses(
         before_first < 500,
         "the daemon took {before_first} cycles to answer: {hal}"
     );
+    // Stamped in time but seen after the HAL's check (the machine stalled between the two):
+    // the HAL held the previous command; no miss of the daemon's.
+    let late_arrivals = hal["late_arrivals"].as_u64().unwrap();
     assert!(
-        applied + missed + before_first >= 4999,
-        "every cycle is applied, counted missed, or before the first command: {hal}"
+        applied + missed + late_arrivals + before_first >= 4999,
+        "every cycle is applied, missed, a late arrival, or before the first command: {hal}"
     );
     assert!(dm["cycles"].as_u64().unwrap() >= applied);
     eprintln!("10 s run: HAL {hal}\ndaemon {dm}");

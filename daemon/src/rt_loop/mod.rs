@@ -612,12 +612,11 @@ impl<P: LoopPorts> RtLoop<P> {
         self.ports.publish_command(&self.command);
         self.link.answered = true;
         let cycles = self.shared.cycles.fetch_add(1, Ordering::Relaxed) + 1;
-        // A miss by the HAL's rule: stamped after the deadline, or (a real-time HAL, which
-        // settles a cycle at its next cycle's check, one period later) stamped in time but
-        // only in shared memory after that check, when this thread stalled between the two.
-        let in_memory_too_late = h.flags & state_flags::LOCKSTEP == 0
-            && self.ports.now_ns() > h.deadline_ns.saturating_add(h.period_ns);
-        if stamp > h.deadline_ns || in_memory_too_late {
+        // A miss by the rule the HAL applies too (hal/src/timeout.rs): stamped after the
+        // state's deadline. (States never answered are counted at the next answer, in check.)
+        // A command stamped in time that reaches the HAL after its check is the HAL's late
+        // arrival, not a miss: neither side can see the other's stall, both see the stamp.
+        if stamp > h.deadline_ns {
             self.add_misses(1);
         }
         let t = CycleTiming {

@@ -385,17 +385,21 @@ fn states_skipped_before_the_first_answer_are_no_deadline_misses() {
 }
 
 #[test]
-fn a_command_stamped_in_time_but_published_after_the_hals_next_check_is_a_miss() {
+fn a_command_stamped_in_time_but_published_late_is_no_miss_only_a_late_stamp_is() {
     let mut r = rig(loop_config(), &[("a", true)]);
     r.send(1).unwrap();
-    // stalled 1 period between stamp and publish: the HAL still finds it at its next check
-    r.rt.ports.publish_delay_ns = PERIOD;
+    // stalled past the HAL's next check between stamp and publish: the HAL sees it as a late
+    // arrival (hal/src/timeout.rs), no miss: both sides judge the stamp, which both see
+    r.rt.ports.publish_delay_ns = 2 * PERIOD + 1;
     let c = r.send(2).unwrap();
     assert!(c.header.stamp_ns <= r.state(2).header.deadline_ns);
     assert_eq!(r.shared.deadline_misses.load(Relaxed), 0);
-    // stalled past the HAL's next check (deadline + 1 period): the HAL counts it missed
-    r.rt.ports.publish_delay_ns = 2 * PERIOD + 1;
-    r.send(3).unwrap();
+    // a state whose deadline had passed when the daemon woke: stamped late, a miss
+    r.rt.ports.publish_delay_ns = 0;
+    let mut late = r.state(3);
+    late.header.deadline_ns = r.rt.ports.now - 1;
+    let c = r.send_state(late).unwrap();
+    assert!(c.header.stamp_ns > late.header.deadline_ns);
     assert_eq!(r.shared.deadline_misses.load(Relaxed), 1);
 }
 
