@@ -596,12 +596,25 @@ fn without_the_rt_capabilities_the_daemon_says_so_once_and_runs() {
     }
     let acc = Accounts::create();
     let inst = Install::new("nocaps", &acc);
+    // Under normal scheduling the daemon is preempted for tens of ms on this shared VM (CI: a
+    // 40 ms silence, the HAL declared lost, the loop in hold for good). The subject here is
+    // that it runs and says why it is not real-time, not its watchdog: 50 periods (100 ms)
+    // before the HAL counts as lost and 50 missed states before the daemon counts itself
+    // stalled, instead of the shipped 10 and 8.
+    let tolerant = inst.dir.0.join("chirond-nocaps.yaml");
+    let shared = std::fs::read_to_string(&inst.config).unwrap();
+    std::fs::write(
+        &tolerant,
+        format!("watchdog: {{hal_lost_periods: 50}}\nsafety: {{stall_cycles: 50}}\n{shared}"),
+    )
+    .unwrap();
+    std::fs::set_permissions(&tolerant, std::fs::Permissions::from_mode(0o644)).unwrap();
     let mut d = inst.start(
         "chirond",
         &acc.service,
         false,
         &bin("chirond"),
-        &["--config", &inst.config],
+        &["--config", tolerant.to_str().unwrap()],
         &[],
     );
     let mut h = inst.start(

@@ -93,7 +93,12 @@ fn write_config(dir: &Path) -> std::path::PathBuf {
     let cfg = dir.join("chirond.yaml");
     std::fs::write(
         &cfg,
-        "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, autostart: true, params: {config: controllers/suspension.yaml}}\n",
+        // The HAL counts as lost after 50 silent periods (100 ms) rather than the shipped 10, and
+        // the daemon counts itself stalled after 50 missed states rather than 8: a 20 ms stall
+        // of this shared VM (CI) otherwise ends the run in daemon hold, whose commands do not
+        // depend on the measured state, and the altered state below changes nothing. The
+        // shipped limits are tested in foundation.rs and safety.rs; this test is about replay.
+        "watchdog: {hal_lost_periods: 50}\nsafety: {stall_cycles: 50}\nplugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, autostart: true, params: {config: controllers/suspension.yaml}}\n",
     )
     .unwrap();
     cfg
@@ -145,6 +150,10 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
             "7",
             "--prio",
             "70",
+            // and holds the last command for 50 cycles (100 ms) before its own hold, which the
+            // daemon answers with daemon hold: as for `hal_lost_periods` above
+            "--hold-cycles",
+            "50",
             "--max-cycles",
             &max,
         ],
@@ -195,6 +204,14 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
     );
     assert_eq!(summary["applied_requests"], 2, "{summary}");
     assert_eq!(summary["first_state_sequence"], 1, "{summary}");
+    // The controller ran the whole run: a daemon hold (its commands ignore the measured state)
+    // would make the altered state below change nothing.
+    // (One HAL loss is the simulator's exit, before this status.)
+    assert!(
+        d.hold_entries == 0 && d.hal_lost_events <= 1,
+        "the daemon held during the run (cause {}): {d:?}",
+        d.hold_cause
+    );
 
     // From the recording alone: the controller files the daemon read are gone.
     std::fs::remove_dir_all(dir.0.join("controllers")).unwrap();
