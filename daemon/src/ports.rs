@@ -10,12 +10,14 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::BackpressureStrategy;
+use std::cell::Cell;
 use std::time::Duration;
 
 /// The RT loop's boundary to the HAL and the clock (ros2_control's "read/write" hardware
 /// interface): state samples and the joint list in, commands out, time. The daemon runs the
-/// loop over [`RtPorts`] (iceoryx2, `CLOCK_MONOTONIC`); unit tests run it over fake ports with
-/// a fake clock, so watchdog timing is exact to the nanosecond. The other two directions —
+/// loop over [`RtPorts`] (iceoryx2, `CLOCK_MONOTONIC`); replay and fuzzing over
+/// [`MemoryPorts`] (in memory, a virtual clock); unit tests over fake ports with a fake clock, so
+/// watchdog timing is exact to the nanosecond. The other two directions —
 /// control requests in, acknowledgements/timing/telemetry and status out — are lock-free rings
 /// and atomics ([`crate::rt_loop::RtChannels`], [`crate::shared::Shared`]), the same in tests
 /// and in the daemon.
@@ -50,6 +52,108 @@ pub trait LoopPorts {
     fn clear_state_event(&mut self);
     /// Publishes `command` (dropped when no sample can be loaned) and notifies the HAL.
     fn publish_command(&mut self, command: &JointCommand);
+}
+
+/// A state offered to [`MemoryPorts`], waiting for the loop.
+#[derive(Clone, Copy)]
+struct OfferedState {
+    arrival_ns: u64,
+    taken_ns: u64,
+    state: RobotState,
+}
+
+/// [`LoopPorts`] in memory on a virtual clock: the HAL side is this type's own methods. One
+/// state waits at a time; the loop sees it once the clock reaches its arrival, and taking it
+/// moves the clock to the time given for that (a recorded publish stamp, or a fixed compute
+/// time). Waits advance the clock instead of sleeping, an empty poll costs 1 µs. No shared
+/// memory, no system call, no allocation: deterministic, for replaying a recording
+/// (tools/replay) and fuzzing the cycle (tests/fuzz) at memory speed.
+pub struct MemoryPorts {
+    now: Cell<u64>,
+    pending: Option<OfferedState>,
+    list: Option<JointList>,
+    sent: Option<JointCommand>,
+}
+
+impl MemoryPorts {
+    /// Ports whose clock starts at `now_ns` (ns, the clock of the states' stamps).
+    pub fn new(now_ns: u64) -> Self {
+        MemoryPorts {
+            now: Cell::new(now_ns),
+            pending: None,
+            list: None,
+            sent: None,
+        }
+    }
+
+    /// Offers `state`, replacing one not taken yet: the loop sees it once the clock reaches
+    /// `arrival_ns`; taking it moves the clock to `taken_ns` (never back).
+    pub fn offer_state(&mut self, state: RobotState, arrival_ns: u64, taken_ns: u64) {
+        self.pending = Some(OfferedState {
+            arrival_ns,
+            taken_ns,
+            state,
+        });
+    }
+
+    /// True while the offered state has not been taken.
+    pub fn state_pending(&self) -> bool {
+        self.pending.is_some()
+    }
+
+    /// The joint list the loop takes at its next poll; `None` withdraws one not taken yet.
+    pub fn set_joint_list(&mut self, list: Option<JointList>) {
+        self.list = list;
+    }
+
+    /// The last command the loop published since the previous call, if any.
+    pub fn take_command(&mut self) -> Option<JointCommand> {
+        self.sent.take()
+    }
+}
+
+impl LoopPorts for MemoryPorts {
+    fn now_ns(&self) -> u64 {
+        self.now.get()
+    }
+    fn sleep_until(&mut self, t_ns: u64) {
+        self.now.set(self.now.get().max(t_ns));
+    }
+    fn take_newest_state(&mut self, state: &mut RobotState) -> bool {
+        match self.pending {
+            Some(p) if p.arrival_ns <= self.now.get() => {
+                *state = p.state;
+                self.now.set(self.now.get().max(p.taken_ns));
+                self.pending = None;
+                true
+            }
+            other => {
+                // an empty poll takes time (a spinning wait reaches its end), never past the
+                // next arrival
+                let now = self.now.get();
+                let step = other.map_or(1_000, |p| (p.arrival_ns - now).min(1_000));
+                self.now.set(now + step);
+                false
+            }
+        }
+    }
+    fn take_joint_list(&mut self, list: &mut JointList) {
+        if let Some(l) = self.list.take() {
+            *list = l;
+        }
+    }
+    fn wait_state_event(&mut self, timeout: Duration) {
+        let end = self.now.get().saturating_add(timeout.as_nanos() as u64);
+        let t = match self.pending {
+            Some(p) if p.arrival_ns <= end => self.now.get().max(p.arrival_ns),
+            _ => end,
+        };
+        self.now.set(t);
+    }
+    fn clear_state_event(&mut self) {}
+    fn publish_command(&mut self, command: &JointCommand) {
+        self.sent = Some(*command);
+    }
 }
 
 impl LoopPorts for RtPorts {

@@ -18,18 +18,16 @@ use chiron_can_hal::mapping::{CanConfig, ModelJoint};
 use chiron_can_hal::transport::{MAX_FRAMES_PER_DATAGRAM, decode_datagram};
 use chiron_daemon::config::DaemonConfig;
 use chiron_daemon::daemon::build_plugins;
-use chiron_daemon::ports::RtPorts;
+use chiron_daemon::ports::MemoryPorts;
 use chiron_daemon::robot::RobotDescription;
 use chiron_daemon::rt_loop::{ControlItem, LoopConfig, RtChannels, RtCommand, RtLoop};
 use chiron_daemon::shared::Shared;
-use chiron_hal::ports::HalPorts;
 use chiron_hal::timeout::{CommandTimeout, HoldFeedforward, HoldGains, TimeoutConfig};
 use chiron_ipc_types::{
     CommandHeader, HalSafePolicy, JointCommand, JointList, JointMode, JointSetpoint, JointState,
-    MAX_JOINTS, RobotState, SCHEMA_VERSION, ServiceNames, StateHeader, Zeroed, decode_name,
-    encode_name, state_flags,
+    MAX_JOINTS, RobotState, SCHEMA_VERSION, StateHeader, Zeroed, decode_name, encode_name,
+    state_flags,
 };
-use chiron_rt::clock::monotonic_ns;
 use std::cell::RefCell;
 use std::path::Path;
 use std::sync::Arc;
@@ -158,14 +156,12 @@ fn patch<T: Pod>(value: &mut T, offset: usize, bytes: &[u8]) {
 // daemon_cycle: raw RobotState / JointList bytes (and control requests) into the daemon's cycle
 // ---------------------------------------------------------------------------------------------
 
-/// What stays across inputs in one process: the robot, the configuration and the HAL side of
-/// the iceoryx2 services (the RT loop itself is built fresh for every input, so an input's
-/// outcome does not depend on the ones before it).
+/// What stays across inputs in one process: the robot and the configuration (the RT loop is
+/// built fresh for every input, over in-memory ports, so an input's outcome does not depend on
+/// the ones before it).
 struct DaemonRig {
     cfg: DaemonConfig,
     robot: RobotDescription,
-    names: ServiceNames,
-    hal: HalPorts,
     homing: Vec<f64>,
 }
 
@@ -176,24 +172,10 @@ thread_local! {
 const DAEMON_YAML: &str = "plugins:\n  homing: {type: homing, autostart: true, params: {duration: 0.05}}\n  impedance_control: {type: impedance_control, params: {stiffness: low}}\n";
 
 fn daemon_rig() -> DaemonRig {
-    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-    let prefix = format!(
-        "chiron_fuzz_{}_{}",
-        std::process::id(),
-        N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-    );
-    let names = ServiceNames::new(&prefix);
     let cfg = DaemonConfig::parse(DAEMON_YAML, "fuzz.yaml").expect("fuzz daemon config");
     let robot = RobotDescription::load(&cfg).expect("built-in robot");
-    let hal = HalPorts::open(&names, "fuzz-hal").expect("HAL ports");
     let homing = robot.homing.iter().map(|h| h.unwrap_or(0.0)).collect();
-    DaemonRig {
-        cfg,
-        robot,
-        names,
-        hal,
-        homing,
-    }
+    DaemonRig { cfg, robot, homing }
 }
 
 /// Checks every set-point of a command the daemon published: valid (finite, gains >= 0), an
@@ -244,7 +226,9 @@ fn check_command(c: &JointCommand, list: &JointList, robot: &RobotDescription) {
     }
 }
 
-/// Raw bytes into the daemon's RT cycle, over real iceoryx2 ports: the input is a list of
+/// Raw bytes into the daemon's RT cycle, over in-memory ports on a virtual clock
+/// ([`MemoryPorts`]: the same `RtLoop`, plugins and safety code as the daemon; its iceoryx2
+/// ports are covered by `bad_headers.rs` and the system tests): the input is a list of
 /// operations, each a tag byte and its bytes:
 /// * `0`: a state sample: a valid sample (next sequence, fresh stamps, homing posture) with
 ///   `len` bytes of the input written over it at `offset` (u16 offset, u8 len, bytes);
@@ -264,7 +248,10 @@ pub fn daemon_cycle(data: &[u8]) {
 
 fn run_daemon(rig: &mut DaemonRig, data: &[u8]) {
     let plugins = build_plugins(&rig.cfg, &rig.robot).expect("plugins");
-    let rt_ports = RtPorts::open(&rig.names).expect("RT ports");
+    // the virtual clock starts at 1 s; each state arrives 2 ms after the previous one and is
+    // answered 50 µs after its arrival
+    let mut now = 1_000_000_000u64;
+    let rt_ports = MemoryPorts::new(now);
     let (timing, mut timing_rx) = rtrb::RingBuffer::new(64);
     let (telemetry, mut telemetry_rx) = rtrb::RingBuffer::new(64);
     let (mut command_tx, commands) = rtrb::RingBuffer::new(8);
@@ -308,22 +295,20 @@ fn run_daemon(rig: &mut DaemonRig, data: &[u8]) {
     list.period_ns = 2_000_000;
     list.hal_kind = encode_name("fuzz").expect("name");
     list.joints[..n].copy_from_slice(joints);
-    rig.hal.publish_joints(&list);
+    rt.ports_mut().set_joint_list(Some(list));
     let mut template = RobotState::zeroed();
     template.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
     template.imu.linear_acceleration = [0.0, 0.0, 9.81];
     for (j, q) in template.joints[..n].iter_mut().zip(&rig.homing) {
         j.position = *q;
     }
-    // drain anything a previous input left behind
-    rig.hal.drain_commands(|_| {});
     let mut seq = 0u64;
     let mut input = Input::new(data);
     let mut request_id = 0u64;
     for _ in 0..MAX_OPS {
         let Some(tag) = input.u8() else { break };
         seq += 1;
-        let now = monotonic_ns();
+        now += 2_000_000;
         let mut state = template;
         state.header = StateHeader {
             schema_version: SCHEMA_VERSION,
@@ -354,7 +339,7 @@ fn run_daemon(rig: &mut DaemonRig, data: &[u8]) {
                 let offset = input.u16().unwrap_or(0) as usize;
                 let len = input.u8().unwrap_or(0) as usize;
                 patch(&mut list, offset, input.take(len));
-                rig.hal.publish_joints(&list);
+                rt.ports_mut().set_joint_list(Some(list));
                 state.header.hal_epoch = list.hal_epoch;
                 state.header.joint_count = list.joint_count;
             }
@@ -370,10 +355,21 @@ fn run_daemon(rig: &mut DaemonRig, data: &[u8]) {
                 let _ = command_tx.push(ControlItem::now(request_id, cmd));
             }
         }
-        rig.hal.publish_state(&state);
-        rt.step();
-        let robot = &rig.robot;
-        rig.hal.drain_commands(|c| check_command(c, &list, robot));
+        rt.ports_mut().offer_state(state, now, now + 50_000);
+        // one step takes it (the wait ends at its arrival); bounded all the same
+        for _ in 0..16 {
+            if !rt.ports_mut().state_pending() {
+                break;
+            }
+            rt.step();
+        }
+        assert!(
+            !rt.ports_mut().state_pending(),
+            "the loop did not take state {seq}"
+        );
+        if let Some(c) = rt.ports_mut().take_command() {
+            check_command(&c, &list, &rig.robot);
+        }
         while timing_rx.pop().is_ok() {}
         while telemetry_rx.pop().is_ok() {}
         while ack_rx.pop().is_ok() {}

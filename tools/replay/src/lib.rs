@@ -1,5 +1,5 @@
 //! `chiron-replay` (run as `chirond replay`): replays a `chiron-monitor` MCAP recording
-//! through chirond's own RT loop ([`chiron_daemon::rt_loop::RtLoop`] over [`replay::ReplayPorts`])
+//! through chirond's own RT loop ([`chiron_daemon::rt_loop::RtLoop`] over [`chiron_daemon::ports::MemoryPorts`])
 //! and compares every command with the recorded one byte for byte; with an override
 //! controller file it replays the same inputs through other gains (an offline what-if).
 //!

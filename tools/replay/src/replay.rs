@@ -1,4 +1,4 @@
-//! The replay: chirond's own [`RtLoop`] over [`ReplayPorts`], fed the recorded states and
+//! The replay: chirond's own [`RtLoop`] over [`MemoryPorts`], fed the recorded states and
 //! applied requests cycle by cycle, every command compared with the recorded one.
 //!
 //! **The clock comes from the recording.** A state arrives at its HAL stamp (`stamp_ns`); from
@@ -41,78 +41,14 @@ use crate::recording::Recording;
 use chiron_daemon::config::DaemonConfig;
 use chiron_daemon::control::{RequestBounds, validate};
 use chiron_daemon::daemon::{build_plugins, safety_settings};
-use chiron_daemon::ports::LoopPorts;
+use chiron_daemon::ports::{LoopPorts, MemoryPorts};
 use chiron_daemon::robot::RobotDescription;
 use chiron_daemon::rt_loop::{ControlItem, LoopConfig, RtChannels, RtCommand, RtLoop};
 use chiron_daemon::shared::Shared;
 use chiron_ipc_types::control::fault_kind;
-use chiron_ipc_types::{JointCommand, JointList, RobotState, decode_name};
-use std::cell::Cell;
+use chiron_ipc_types::{JointCommand, decode_name};
 use std::collections::HashMap;
 use std::sync::Arc;
-use std::time::Duration;
-
-/// A recorded state waiting for the loop.
-#[derive(Clone, Copy)]
-struct Pending {
-    /// When it arrives (its HAL stamp), ns.
-    arrival_ns: u64,
-    /// The clock once the loop has it (the recorded command's publish stamp), ns.
-    taken_ns: u64,
-    state: RobotState,
-}
-
-/// The loop's ports in a replay: the recorded state stream and the recorded clock.
-pub struct ReplayPorts {
-    now: Cell<u64>,
-    pending: Option<Pending>,
-    list: Option<JointList>,
-    sent: Option<JointCommand>,
-}
-
-impl LoopPorts for ReplayPorts {
-    fn now_ns(&self) -> u64 {
-        self.now.get()
-    }
-    fn sleep_until(&mut self, t_ns: u64) {
-        self.now.set(self.now.get().max(t_ns));
-    }
-    fn take_newest_state(&mut self, state: &mut RobotState) -> bool {
-        match self.pending {
-            Some(p) if p.arrival_ns <= self.now.get() => {
-                *state = p.state;
-                self.now.set(self.now.get().max(p.taken_ns));
-                self.pending = None;
-                true
-            }
-            other => {
-                // an empty poll takes time (a spinning wait reaches its end), never past the
-                // next arrival
-                let now = self.now.get();
-                let step = other.map_or(1_000, |p| (p.arrival_ns - now).min(1_000));
-                self.now.set(now + step);
-                false
-            }
-        }
-    }
-    fn take_joint_list(&mut self, list: &mut JointList) {
-        if let Some(l) = self.list.take() {
-            *list = l;
-        }
-    }
-    fn wait_state_event(&mut self, timeout: Duration) {
-        let end = self.now.get().saturating_add(timeout.as_nanos() as u64);
-        let t = match self.pending {
-            Some(p) if p.arrival_ns <= end => self.now.get().max(p.arrival_ns),
-            _ => end,
-        };
-        self.now.set(t);
-    }
-    fn clear_state_event(&mut self) {}
-    fn publish_command(&mut self, command: &JointCommand) {
-        self.sent = Some(*command);
-    }
-}
 
 /// Where a replay stopped comparing, and why.
 #[derive(Debug, Clone, PartialEq)]
@@ -393,12 +329,7 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
     let (mut ring, commands) = rtrb::RingBuffer::new(4096);
     let (acks, mut acks_rx) = rtrb::RingBuffer::new(4096);
     let shared = Arc::new(Shared::default());
-    let ports = ReplayPorts {
-        now: Cell::new(rec.states[start].header.stamp_ns),
-        pending: None,
-        list: None,
-        sent: None,
-    };
+    let ports = MemoryPorts::new(rec.states[start].header.stamp_ns);
     let mut rt = RtLoop::new(
         ports,
         robot,
@@ -455,11 +386,12 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
             }
         }
         if prev.is_none_or(|(e, _)| e != key.0) {
-            rt_ports(&mut rt).list = rec
+            let list = rec
                 .joint_lists
                 .iter()
                 .find(|l| l.hal_epoch == key.0)
                 .copied();
+            rt_ports(&mut rt).set_joint_list(list);
             joint_names = names_of(key.0);
         }
         // the requests applied before this state's cycle, in the order the daemon applied them
@@ -539,20 +471,16 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
             // stalled: the HAL went on publishing) and found this state at once when it ran
             // again; no silence to watch meanwhile.
             let arrival_ns = if after_skip {
-                p.now.get()
+                p.now_ns()
             } else {
-                st.header.stamp_ns.max(p.now.get())
+                st.header.stamp_ns.max(p.now_ns())
             };
             after_skip = false;
-            p.pending = Some(Pending {
-                arrival_ns,
-                taken_ns,
-                state: st,
-            });
-            p.sent = None;
+            p.offer_state(st, arrival_ns, taken_ns);
+            p.take_command();
         }
         let mut iterations = 0;
-        while rt_ports(&mut rt).pending.is_some() {
+        while rt_ports(&mut rt).state_pending() {
             rt.step();
             iterations += 1;
             anyhow::ensure!(
@@ -565,7 +493,7 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
         while acks_rx.pop().is_ok() {}
         report.states_fed += 1;
         prev = Some(key);
-        let produced = rt_ports(&mut rt).sent.take();
+        let produced = rt_ports(&mut rt).take_command();
         if let Some(c) = produced {
             report.commands_produced += 1;
             if keep_pairs {
@@ -628,7 +556,7 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
     Ok(report)
 }
 
-fn rt_ports(rt: &mut RtLoop<ReplayPorts>) -> &mut ReplayPorts {
+fn rt_ports(rt: &mut RtLoop<MemoryPorts>) -> &mut MemoryPorts {
     rt.ports_mut()
 }
 
@@ -636,7 +564,9 @@ fn rt_ports(rt: &mut RtLoop<ReplayPorts>) -> &mut ReplayPorts {
 mod tests {
     use super::*;
     use crate::recording::StatusCounters;
-    use chiron_ipc_types::{HalMode, SCHEMA_VERSION, StateHeader, Zeroed, state_flags};
+    use chiron_ipc_types::{
+        HalMode, JointList, RobotState, SCHEMA_VERSION, StateHeader, Zeroed, state_flags,
+    };
 
     const PERIOD: u64 = 2_000_000;
     const EPOCH: u64 = 5;
@@ -701,12 +631,8 @@ mod tests {
         let (telemetry, _te) = rtrb::RingBuffer::new(1024);
         let (_ring, commands) = rtrb::RingBuffer::new(16);
         let (acks, _a) = rtrb::RingBuffer::new(16);
-        let ports = ReplayPorts {
-            now: Cell::new(states[0].header.stamp_ns),
-            pending: None,
-            list: Some(list),
-            sent: None,
-        };
+        let mut ports = MemoryPorts::new(states[0].header.stamp_ns);
+        ports.set_joint_list(Some(list));
         let channels = RtChannels {
             timing,
             telemetry,
@@ -726,15 +652,12 @@ mod tests {
             if skip.contains(&s.header.sequence) {
                 continue;
             }
-            rt.ports_mut().pending = Some(Pending {
-                arrival_ns: s.header.stamp_ns,
-                taken_ns: s.header.stamp_ns + 150_000,
-                state: *s,
-            });
-            while rt.ports_mut().pending.is_some() {
+            rt.ports_mut()
+                .offer_state(*s, s.header.stamp_ns, s.header.stamp_ns + 150_000);
+            while rt.ports_mut().state_pending() {
                 rt.step();
             }
-            out.extend(rt.ports_mut().sent.take());
+            out.extend(rt.ports_mut().take_command());
         }
         out
     }
