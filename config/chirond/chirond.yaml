@@ -24,8 +24,8 @@ watchdog:
   lockstep_hal_lost_s: 0.5 # a lockstep (simulated) HAL counts as lost after this silence
   overrun_limit: 0         # misses per window that stop the plugins (0 = count only)
   overrun_window: 500      # cycles
-  wait: event              # event | sleep_then_spin | spin_then_wait (scripts/bench-wake)
-  spin_margin_us: 80       # start polling this long before the state is due
+  wait: sleep_then_spin    # sleep_then_spin | event | spin_then_wait (scripts/bench-wake)
+  spin_margin_us: 100      # start polling this long before the state is due
   safe_damping: 20.0       # N·m·s/rad, damping of the daemon's safe commands
 
 safety:

@@ -177,13 +177,17 @@ fn default_overrun_window() -> u32 {
 fn default_lockstep_hal_lost() -> f64 {
     0.5
 }
+/// Sleep on the clock, then spin: `scripts/bench-wake` on this 2-core VM (quiet, 20 s per
+/// mode): state→command p99 110.6 µs at 8.3 % of a core (margin 100 µs) against 207–342 µs
+/// at 2.2–3.1 % for `event`, cyclictest's p99 of the same runs 171–182 µs.
 fn default_wait() -> WaitStrategy {
-    WaitStrategy::Event
+    WaitStrategy::SleepThenSpin
 }
 fn default_spin_margin() -> u32 {
     // covers the timer wake-up latency of this class of machine at p50–p90 (a later wake
-    // still finds the state waiting) for a spin of ~4 % of a core at 2 ms (scripts/bench-wake)
-    80
+    // still finds the state waiting): chirond 8.3 % of a core at 2 ms in scripts/bench-wake
+    // (6.3 % at 60 µs, whose p99 was 148 µs against 111 µs)
+    100
 }
 fn default_safe_damping() -> f64 {
     20.0

@@ -20,11 +20,11 @@ const SECOND: Duration = Duration::from_secs(1);
 const EXPECTED: &[(&str, &str)] = &[
     (
         "ppoll",
-        "waiting for the HAL's state event, bounded by the watchdog (service::wait_event)",
+        "waiting for the HAL's state event, bounded by the watchdog (service::wait_event): the event wait, and the spin's fallback for a late state",
     ),
     (
         "recvfrom",
-        "consuming the state event (iceoryx2 listener try_wait: a datagram on its socket)",
+        "consuming the state event (iceoryx2 listener try_wait: a datagram on its socket; an error while the spin finds none yet)",
     ),
     (
         "restart_syscall",
@@ -36,7 +36,7 @@ const EXPECTED: &[(&str, &str)] = &[
     ),
     (
         "clock_nanosleep",
-        "sleep_until of the spin wait strategies and of the joint-list wait at a new epoch (not in this run's event wait)",
+        "the default wait (sleep_then_spin) sleeping on the clock until shortly before the state is due; the joint-list wait at a new epoch",
     ),
 ];
 
@@ -189,11 +189,12 @@ fn the_rt_thread_makes_only_wait_and_notify_syscalls_in_steady_state() {
         "the RT thread made system calls outside the wait/notify set {:?}: {unexpected:?}",
         EXPECTED.iter().map(|(n, _)| *n).collect::<Vec<_>>()
     );
-    // the wait happens every cycle
+    // the thread blocks every cycle (sleep_then_spin: on the clock, then a short spin, then on
+    // the event when the state is late; event: on the event), it does not spin a period away
     let calls = |n: &str| rows.iter().find(|r| r.0 == n).map_or(0, |r| r.1);
     assert!(
-        calls("ppoll") as f64 > 0.5 * cycles as f64,
-        "one wait per cycle: {rows:?}"
+        (calls("ppoll") + calls("clock_nanosleep")) as f64 > 0.5 * cycles as f64,
+        "one blocking wait per cycle: {rows:?}"
     );
     assert!(calls("restart_syscall") <= 1, "{rows:?}");
 }
