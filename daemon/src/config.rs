@@ -345,6 +345,43 @@ impl DaemonConfig {
         Ok(cfg)
     }
 
+    /// [`DaemonConfig::load`] (or the built-in defaults without a file), with `--set` overrides
+    /// applied first: each `dotted.key=value` replaces (or adds) that key of the file, the value
+    /// read as YAML (`250`, `fifo`, `{sched: fifo, prio: 60}`). For a run that differs from the
+    /// installed file in a field or two (a test, an experiment) without a copy of the file.
+    pub fn load_with_overrides(path: Option<&Path>, sets: &[String]) -> Result<Self, ConfigError> {
+        if sets.is_empty() {
+            return match path {
+                Some(p) => Self::load(p),
+                None => Ok(Self::default()),
+            };
+        }
+        let (file, text) = match path {
+            Some(p) => (
+                p.display().to_string(),
+                std::fs::read_to_string(p).map_err(|e| {
+                    ConfigError::at(p.display().to_string(), 0, "(file)", e.to_string())
+                })?,
+            ),
+            None => ("<built-in>".to_string(), String::new()),
+        };
+        let merged = apply_overrides(&text, &file, sets)?;
+        let source = format!("{file} with --set");
+        let mut cfg = Self::parse(&merged, &source)?;
+        if let Some(base) = path.map(|p| p.parent().unwrap_or(Path::new("."))) {
+            for p in [&mut cfg.robot.urdf_path, &mut cfg.robot.robot_config_path]
+                .into_iter()
+                .flatten()
+            {
+                if p.is_relative() {
+                    *p = base.join(&*p);
+                }
+            }
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
     /// Parses YAML text (no file-system checks; see [`DaemonConfig::validate`]).
     pub fn parse(text: &str, file: &str) -> Result<Self, ConfigError> {
         let mut cfg: DaemonConfig = if text.trim().is_empty() {
@@ -457,6 +494,47 @@ impl DaemonConfig {
         }
         Ok(())
     }
+}
+
+/// `text` (a configuration file's YAML, or empty) with each `dotted.key=value` of `sets` written
+/// into it, as YAML text again. Errors name the `--set` argument that is wrong.
+fn apply_overrides(text: &str, file: &str, sets: &[String]) -> Result<String, ConfigError> {
+    use serde_yaml::{Mapping, Value};
+    let mut doc: Value = if text.trim().is_empty() {
+        Value::Mapping(Mapping::new())
+    } else {
+        serde_yaml::from_str(text).map_err(|e| yaml_error(&e, file))?
+    };
+    for set in sets {
+        let bad = |why: &str| ConfigError::at("--set", 0, set.clone(), why.to_string());
+        let (key, value) = set
+            .split_once('=')
+            .ok_or_else(|| bad("expected KEY=VALUE, e.g. watchdog.hal_lost_periods=50"))?;
+        let path: Vec<&str> = key.trim().split('.').collect();
+        if path.iter().any(|k| k.is_empty()) {
+            return Err(bad("the key has an empty part"));
+        }
+        let value: Value =
+            serde_yaml::from_str(value).map_err(|e| bad(&format!("the value is not YAML: {e}")))?;
+        let mut node = &mut doc;
+        for (i, k) in path.iter().enumerate() {
+            let Value::Mapping(map) = node else {
+                return Err(bad(&format!(
+                    "`{}` is not a mapping in {file}",
+                    path[..i].join(".")
+                )));
+            };
+            let k = Value::String((*k).to_string());
+            if i + 1 == path.len() {
+                map.insert(k, value);
+                break;
+            }
+            node = map
+                .entry(k)
+                .or_insert_with(|| Value::Mapping(Mapping::new()));
+        }
+    }
+    serde_yaml::to_string(&doc).map_err(|e| ConfigError::at(file, 0, "(document)", e.to_string()))
 }
 
 fn yaml_error(e: &serde_yaml::Error, file: &str) -> ConfigError {
@@ -591,5 +669,61 @@ mod tests {
         let e = c.validate().unwrap_err();
         assert_eq!(e.field, "threads.rt_main.prio");
         assert_eq!(e.line, 2);
+    }
+
+    #[test]
+    fn set_overrides_a_field_of_the_file_and_keeps_the_rest() {
+        let dir = std::env::temp_dir().join(format!("chiron-set-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("c.yaml");
+        std::fs::write(
+            &file,
+            "watchdog:\n  hal_lost_periods: 10\n  safe_damping: 7.5\nplugins:\n  homing: {type: homing}\n",
+        )
+        .unwrap();
+        let sets = [
+            "watchdog.hal_lost_periods=250".to_string(),
+            "safety.stall_cycles=250".to_string(),
+            "threads.rt_main={sched: other, prio: 0, period: 0.004}".to_string(),
+        ];
+        let c = DaemonConfig::load_with_overrides(Some(&file), &sets).unwrap();
+        assert_eq!(c.watchdog.hal_lost_periods, 250);
+        assert_eq!(c.watchdog.safe_damping, 7.5, "the file's other fields stay");
+        assert_eq!(c.safety.stall_cycles, 250);
+        assert_eq!(c.threads.rt_main.period, 0.004);
+        assert!(c.plugins.contains_key("homing"));
+        // without a file: over the built-in defaults
+        let c = DaemonConfig::load_with_overrides(None, &sets[..1]).unwrap();
+        assert_eq!(c.watchdog.hal_lost_periods, 250);
+        assert!(
+            c.plugins.contains_key("homing"),
+            "the built-in plugins stay"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_bad_set_names_the_argument_or_the_field() {
+        for (set, field) in [
+            ("watchdog.hal_lost_periods", "watchdog.hal_lost_periods"),
+            ("watchdog..x=1", "watchdog..x=1"),
+            (
+                "watchdog.hal_lost_periods=[1",
+                "watchdog.hal_lost_periods=[1",
+            ),
+        ] {
+            let e = DaemonConfig::load_with_overrides(None, &[set.to_string()]).unwrap_err();
+            assert_eq!(e.file, "--set", "{set}: {e}");
+            assert_eq!(e.field, field, "{set}: {e}");
+        }
+        // a typo in the key is the configuration's own unknown-field error
+        let e = DaemonConfig::load_with_overrides(None, &["watchdog.hal_lost_period=3".into()])
+            .unwrap_err();
+        assert!(e.message.contains("unknown field"), "{e}");
+        assert!(e.file.ends_with("with --set"), "{e}");
+        // a value the validation refuses
+        let e = DaemonConfig::load_with_overrides(None, &["watchdog.hal_lost_periods=0".into()])
+            .unwrap_err();
+        assert_eq!(e.field, "watchdog.hal_lost_periods", "{e}");
     }
 }

@@ -4,6 +4,8 @@
 //!
 //! The binaries must be built first (`cargo build --workspace --bins`; `scripts/test` does it).
 
+pub mod witness;
+
 use chiron_ipc_types::service::{self, Ipc};
 use chiron_ipc_types::{DaemonStatus, HalStatus, JointCommand, RobotState, ServiceNames};
 use iceoryx2::port::subscriber::Subscriber;
@@ -351,4 +353,27 @@ pub fn cleanup_dead_nodes() {
     if let Ok(node) = service::create_node("chiron-test-cleanup") {
         drop(node);
     }
+}
+
+/// `chirond` arguments for a test whose subject is not the watchdog: the HAL counts as lost
+/// after 250 silent periods (0.5 s) instead of the shipped 10, the daemon counts itself stalled
+/// after 250 missed states instead of 8. CI's shared VM freezes a process for 20 ms and more
+/// (a 20.9 ms compute in a daemon's status), which the shipped limits rightly call a fault and
+/// which then ends a test about something else in hold. The shipped limits are the subject of
+/// `foundation.rs`, `crash_matrix.rs`, `hal_hold.rs` and `safety.rs`, which do not use these.
+/// `scripts/stall --freeze chirond` reproduces the freezes here.
+pub const TOLERANT_DAEMON_ARGS: [&str; 4] = [
+    "--set",
+    "watchdog.hal_lost_periods=250",
+    "--set",
+    "safety.stall_cycles=250",
+];
+
+/// HAL arguments that go with [`TOLERANT_DAEMON_ARGS`]: hold the last command 250 cycles
+/// (0.5 s) before HAL hold instead of the shipped 2.
+pub const TOLERANT_HAL_ARGS: [&str; 2] = ["--hold-cycles", "250"];
+
+/// `args` followed by `extra` (a test's own arguments plus a tolerance set above).
+pub fn with_args<'a>(args: &[&'a str], extra: &[&'a str]) -> Vec<&'a str> {
+    args.iter().chain(extra).copied().collect()
 }

@@ -8,7 +8,9 @@
 
 use chiron_ipc_types::control::request_kind;
 use chiron_ipc_types::{AppliedRequest, JointCommand, JointMode, RobotState};
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, unique_prefix, with_args,
+};
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
@@ -118,7 +120,10 @@ fn applied_requests_carry_the_sequence_of_the_state_they_applied_at() {
     let _d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", &cfg.display().to_string()],
+        &with_args(
+            &["--config", &cfg.display().to_string()],
+            &TOLERANT_DAEMON_ARGS,
+        ),
         &prefix,
         &[],
         &dir.0,
@@ -126,7 +131,7 @@ fn applied_requests_carry_the_sequence_of_the_state_they_applied_at() {
     let _h = Proc::start(
         "dummy-hal",
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         &prefix,
         &[],
         &dir.0,

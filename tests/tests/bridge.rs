@@ -7,7 +7,11 @@
 //! Without the venv every test fails with the command to run (it never passes quietly).
 
 use chiron_ipc_types::{DaemonStatus, LoopState, RobotState};
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, repo_root, unique_prefix};
+use chiron_system_tests::witness::{StallWitness, monotonic_ns};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, repo_root, unique_prefix,
+    with_args,
+};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -169,7 +173,7 @@ fn dummy_robot(dir: &Scratch, prefix: &str) -> (Proc, Proc, Monitor) {
     let d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", &cfg],
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
         prefix,
         &[],
         &dir.0,
@@ -177,7 +181,7 @@ fn dummy_robot(dir: &Scratch, prefix: &str) -> (Proc, Proc, Monitor) {
     let h = Proc::start(
         "dummy-hal",
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         prefix,
         &[],
         &dir.0,
@@ -523,7 +527,7 @@ fn a_twist_drives_the_simulated_robot_and_the_deadman_stops_it() {
     let mut d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", &cfg],
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -532,7 +536,7 @@ fn a_twist_drives_the_simulated_robot_and_the_deadman_stops_it() {
     let mut h = Proc::start(
         "sim-hal",
         &bin("chiron-sim-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -764,17 +768,50 @@ impl MissTimeline {
     }
 }
 
-fn misses(mon: &mut Monitor) -> DaemonStatus {
-    // A fresh status (the daemon publishes about 10 Hz).
+/// A fresh daemon status (it publishes about 10 Hz) and when it was read (CLOCK_MONOTONIC ns).
+fn misses(mon: &mut Monitor) -> (DaemonStatus, u64) {
     std::thread::sleep(Duration::from_millis(250));
-    mon.daemon().expect("daemon status")
+    (mon.daemon().expect("daemon status"), monotonic_ns())
 }
 
+/// Asserts that the daemon's deadline misses between two reads are no more than the machine
+/// stalls the witness saw in that time explain (a status read can be 350 ms old: the window
+/// starts that much before the earlier read). Period 2 ms (the dummy HAL's).
+fn misses_explained(
+    witness: &StallWitness,
+    what: &str,
+    a: &(DaemonStatus, u64),
+    b: &(DaemonStatus, u64),
+) {
+    let (from, to) = (a.1.saturating_sub(350_000_000), b.1);
+    let explained = witness.explainable_misses(from, to, 2_000_000);
+    let n = b.0.deadline_misses - a.0.deadline_misses;
+    let stalls = witness.stalls_between(from, to);
+    eprintln!("  {what}: {n} deadline misses; stalls seen {stalls:?} explain {explained}");
+    assert!(
+        n <= explained,
+        "{what}: {n} deadline misses, of which the stalls the witness saw explain {explained}: \
+         {stalls:?}"
+    );
+}
+
+/// Misses are counted against a witness of machine stalls (`chiron_system_tests::witness`):
+/// this shared VM freezes a virtual CPU for 2-25 ms several times a minute, as often with the
+/// bridge idle as flooded (the runs that kept this test ignored before: idle 8, 9 misses in
+/// 5 s; flood 5, 3), and a miss inside a stall the witness saw is the machine's. A bridge that
+/// blocked the daemon (its request queue, a shared-memory port) makes misses no witness sees.
+/// The witness runs above the kernel's softirq threads but not above softirqs run on the way
+/// out of an interrupt: loopback network work of the flood that stalls a whole core counts as
+/// the machine's too, which is this kernel's (not PREEMPT_RT) and not the bridge process's.
 #[test]
-#[ignore = "NOT PASSING on the loaded shared VM (load ~10): misses come as often with the bridge idle as flooded, stopped or killed (two runs: idle 8, 9 in 5 s; 10 kHz flood 5, 3 in 5.8 s; SIGSTOP 2 s + 0.75 s 1, 0; kill 1, 1), each a skipped state beside HAL missed commands/overruns (the machine stalls, not the bridge); the 5 misses under SIGSTOP seen before were not reproduced; needs a quiet machine; run with --ignored (prints a timeline)"]
 fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
     // alone: the other tests' robots would load the machine this test measures
     let _alone = ISOLATION.write().unwrap_or_else(|p| p.into_inner());
+    let witness = StallWitness::start(Duration::from_millis(1));
+    assert!(
+        witness.real_time,
+        "the stall witness needs SCHED_FIFO (root)"
+    );
     let prefix = unique_prefix("bridge_flood");
     let dir = Scratch::new("bridge_flood");
     let router = Router::start(&dir);
@@ -803,7 +840,7 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
     let idle0 = misses(&mut mon);
     std::thread::sleep(5 * SECOND);
     let before = misses(&mut mon);
-    let idle_misses = before.deadline_misses - idle0.deadline_misses;
+    let idle_misses = before.0.deadline_misses - idle0.0.deadline_misses;
 
     // 10 kHz of Twists whose value changes every message, for 5 s.
     let key = format!("0/robot1/cmd_vel/{TWIST_KEY_TAIL}");
@@ -864,18 +901,27 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
 
     eprintln!(
         "deadline misses: {idle_misses} in 5 s with the bridge idle; before {} after flood {} after stall {} after kill {}",
-        before.deadline_misses,
-        after_flood.deadline_misses,
-        after_stall.deadline_misses,
-        after_kill.deadline_misses
+        before.0.deadline_misses,
+        after_flood.0.deadline_misses,
+        after_stall.0.deadline_misses,
+        after_kill.0.deadline_misses
     );
-    assert_eq!(
-        after_kill.deadline_misses, before.deadline_misses,
-        "the daemon's deadline misses changed while the bridge was flooded, stalled and killed \
-         (with the bridge idle for 5 s before: {idle_misses} misses)"
+    misses_explained(&witness, "bridge idle", &idle0, &before);
+    misses_explained(&witness, "10 kHz flood", &before, &after_flood);
+    misses_explained(
+        &witness,
+        "bridge stopped (SIGSTOP)",
+        &after_flood,
+        &after_stall,
     );
-    assert_eq!(after_kill.loop_state, LoopState::Running as u32);
-    assert_eq!(after_kill.hold_entries, before.hold_entries);
+    misses_explained(
+        &witness,
+        "bridge stopped and killed",
+        &after_stall,
+        &after_kill,
+    );
+    assert_eq!(after_kill.0.loop_state, LoopState::Running as u32);
+    assert_eq!(after_kill.0.hold_entries, before.0.hold_entries);
     // The requests into the daemon stay bounded: at most max_rate_hz (50) over the flood, +
     // the stop request and the startup slack.
     let twists = exit["twists_received"].as_u64().unwrap();
@@ -902,7 +948,7 @@ fn sim_robot(dir: &Scratch, prefix: &str) -> (Proc, Proc, Monitor) {
     let d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", &cfg],
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
         prefix,
         &[],
         &dir.0,
@@ -911,7 +957,7 @@ fn sim_robot(dir: &Scratch, prefix: &str) -> (Proc, Proc, Monitor) {
     let h = Proc::start(
         "sim-hal",
         &bin("chiron-sim-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         prefix,
         &[],
         &dir.0,

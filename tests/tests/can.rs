@@ -7,7 +7,9 @@
 const BUSES: usize = 10;
 
 use chiron_ipc_types::{HalMode, LoopState, joint_status, state_flags};
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, repo_root, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, bin, repo_root, unique_prefix, with_args,
+};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -124,7 +126,7 @@ fn rig_with(name: &str, drive_args: &[&str], tolerant: bool) -> (Rig, Proc) {
     let daemon = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", cfg.to_str().unwrap()],
+        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
         &prefix,
         &[],
         &dir.0,

@@ -3,7 +3,9 @@
 //! leading to the daemon's safe state.
 
 use chiron_ipc_types::{JointMode, LoopState, RobotState};
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, unique_prefix, with_args,
+};
 use std::time::Duration;
 
 const SECOND: Duration = Duration::from_secs(1);
@@ -58,7 +60,7 @@ fn plugins_start_stop_and_switch_while_the_loop_runs() {
     let mut d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", &cfg],
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -66,7 +68,7 @@ fn plugins_start_stop_and_switch_while_the_loop_runs() {
     let mut h = Proc::start(
         "dummy-hal",
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -152,7 +154,7 @@ fn a_scheduled_request_applies_at_its_hal_time_and_blocks_nobody() {
     let mut d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", &cfg],
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -160,7 +162,7 @@ fn a_scheduled_request_applies_at_its_hal_time_and_blocks_nobody() {
     let mut h = Proc::start(
         "dummy-hal",
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -237,7 +239,7 @@ fn invalid_gains_are_refused_with_a_reason_and_change_nothing() {
     let mut d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", &cfg],
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -245,7 +247,7 @@ fn invalid_gains_are_refused_with_a_reason_and_change_nothing() {
     let mut h = Proc::start(
         "dummy-hal",
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -314,7 +316,7 @@ fn the_attitude_safety_limit_leads_to_the_safe_state() {
     let mut d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", &cfg],
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -323,7 +325,10 @@ fn the_attitude_safety_limit_leads_to_the_safe_state() {
     let mut h = Proc::start(
         "dummy-hal",
         &bin("chiron-dummy-hal"),
-        &["--prio", "70", "--imu-roll-deg", "30"],
+        &with_args(
+            &["--prio", "70", "--imu-roll-deg", "30"],
+            &TOLERANT_HAL_ARGS,
+        ),
         &prefix,
         &[],
         &dir.0,

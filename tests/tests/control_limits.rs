@@ -5,7 +5,9 @@
 
 use chiron_ipc_types::service;
 use chiron_ipc_types::{LoopState, ServiceNames, Telemetry};
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, unique_prefix, with_args,
+};
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
@@ -54,7 +56,7 @@ fn a_robot_lifted_off_the_ground_gets_no_weight_support_push_while_held() {
     let mut d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", cfg.to_str().unwrap()],
+        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -74,13 +76,16 @@ fn a_robot_lifted_off_the_ground_gets_no_weight_support_push_while_held() {
     let mut h = Proc::start(
         "sim-hal",
         &bin("chiron-sim-hal"),
-        &[
-            "--lockstep",
-            "--max-cycles",
-            &max,
-            "--telemetry",
-            csv.to_str().unwrap(),
-        ],
+        &with_args(
+            &[
+                "--lockstep",
+                "--max-cycles",
+                &max,
+                "--telemetry",
+                csv.to_str().unwrap(),
+            ],
+            &TOLERANT_HAL_ARGS,
+        ),
         &prefix,
         &[],
         &dir.0,
@@ -254,7 +259,7 @@ fn requests_outside_the_robots_operator_bounds_are_refused_naming_the_bound() {
     let mut d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", cfg.to_str().unwrap()],
+        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -262,7 +267,7 @@ fn requests_outside_the_robots_operator_bounds_are_refused_naming_the_bound() {
     let mut h = Proc::start(
         "dummy-hal",
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         &prefix,
         &[],
         &dir.0,

@@ -14,8 +14,10 @@
 //! it these tests fail and say so.
 
 use chiron_ipc_types::LoopState;
+use chiron_system_tests::witness::{StallWitness, monotonic_ns};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, bin, cleanup_dead_nodes, repo_root, unique_prefix,
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, cleanup_dead_nodes,
+    repo_root, unique_prefix, with_args,
 };
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -93,7 +95,7 @@ fn rig(name: &str) -> Rig {
     let daemon = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", cfg.to_str().unwrap()],
+        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -119,7 +121,7 @@ fn start_sim(r: &Rig, max_cycles: Option<u64>) -> Proc {
     Proc::start(
         "sim-hal",
         &bin("chiron-sim-hal"),
-        &args,
+        &with_args(&args, &TOLERANT_HAL_ARGS),
         &r.prefix,
         &[],
         &r.dir.0,
@@ -583,11 +585,12 @@ fn a_foxglove_client_receives_states_at_the_daemon_rate_and_sets_stiffness() {
 /// publisher, exhaust its sample pool) does not depend on the period.
 #[test]
 fn a_stalled_or_killed_monitor_does_not_change_the_daemons_deadline_misses() {
+    let witness = StallWitness::start(Duration::from_millis(2));
     let r = rig("monitor_stall");
     let mut sim = Proc::start(
         "dummy-hal",
         &bin("chiron-dummy-hal"),
-        &["--prio", "70", "--period", "0.005"],
+        &with_args(&["--prio", "70", "--period", "0.005"], &TOLERANT_HAL_ARGS),
         &r.prefix,
         &[],
         &r.dir.0,
@@ -616,11 +619,17 @@ fn a_stalled_or_killed_monitor_does_not_change_the_daemons_deadline_misses() {
     );
     wait_ready(&monitor);
     std::thread::sleep(SECOND);
+    // (cycles, deadline misses, HAL missed commands, when read (CLOCK_MONOTONIC ns))
     let counters = |m: &mut Monitor| {
         std::thread::sleep(Duration::from_millis(250)); // a fresh ~10 Hz status
         let d = m.daemon().expect("daemon status");
         let h = m.hal().expect("HAL status");
-        (d.cycles, d.deadline_misses, h.missed_commands)
+        (
+            d.cycles,
+            d.deadline_misses,
+            h.missed_commands,
+            monotonic_ns(),
+        )
     };
     let before = counters(&mut r.mon);
     std::thread::sleep(2 * SECOND);
@@ -636,7 +645,7 @@ fn a_stalled_or_killed_monitor_does_not_change_the_daemons_deadline_misses() {
     sim.stop(5 * SECOND);
     r.daemon.stop(5 * SECOND);
     cleanup_dead_nodes();
-    eprintln!("(cycles, deadline misses, HAL missed commands):");
+    eprintln!("(cycles, deadline misses, HAL missed commands, read at ns):");
     eprintln!("  monitor running, start of window: {before:?}");
     eprintln!("  after 2 s with the monitor running: {running:?}");
     eprintln!("  after 2 s with the monitor stopped (SIGSTOP): {stalled:?}");
@@ -650,11 +659,32 @@ fn a_stalled_or_killed_monitor_does_not_change_the_daemons_deadline_misses() {
         killed.0 > stalled.0 + 350,
         "the loop kept cycling: {killed:?}"
     );
-    assert_eq!(
-        (running.1, running.2),
-        (before.1, before.2),
-        "misses with the monitor merely running (the rig itself is too loaded)"
+    // No misses in a window but those a machine stall the witness saw explains (this shared
+    // VM freezes a virtual CPU for 20 ms and more now and then; a monitor that blocked the
+    // daemon's publisher or exhausted its samples would miss with no stall seen). A status
+    // read can be up to 350 ms old (10 Hz, plus the 250 ms wait): the window starts that
+    // much before the earlier read.
+    let witness = &witness;
+    let check = |what: &str, a: (u64, u64, u64, u64), b: (u64, u64, u64, u64)| {
+        let (from, to) = (a.3.saturating_sub(350_000_000), b.3);
+        let explained = witness.explainable_misses(from, to, 5_000_000);
+        let (misses, hal_missed) = (b.1 - a.1, b.2 - a.2);
+        eprintln!(
+            "  {what}: {misses} misses, {hal_missed} HAL missed commands; stalls seen {:?} explain {explained}",
+            witness.stalls_between(from, to)
+        );
+        assert!(
+            misses <= explained && hal_missed <= explained,
+            "{what}: {misses} deadline misses and {hal_missed} HAL missed commands, of which \
+             the stalls the witness saw explain {explained}: {:?}",
+            witness.stalls_between(from, to)
+        );
+    };
+    assert!(
+        witness.real_time,
+        "the stall witness needs SCHED_FIFO (root)"
     );
-    assert_eq!((stalled.1, stalled.2), (running.1, running.2), "SIGSTOP");
-    assert_eq!((killed.1, killed.2), (stalled.1, stalled.2), "SIGKILL");
+    check("monitor merely running", before, running);
+    check("monitor stopped (SIGSTOP)", running, stalled);
+    check("monitor killed (SIGKILL)", stalled, killed);
 }

@@ -23,7 +23,10 @@ use chiron_ipc_types::{
     HalMode, JointCommand, JointMode, JointSetpoint, LoopState, SCHEMA_VERSION, ServiceNames,
     Zeroed,
 };
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, cleanup_dead_nodes, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, cleanup_dead_nodes,
+    unique_prefix, with_args,
+};
 use iceoryx2::port::subscriber::Subscriber;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -64,7 +67,7 @@ fn dummy_hal(prefix: &str, dir: &Scratch) -> Proc {
     Proc::start(
         "dummy-hal",
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         prefix,
         &[],
         &dir.0,
@@ -82,7 +85,10 @@ fn daemon(prefix: &str, dir: &Scratch) -> Proc {
     Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", cfg.to_str().expect("utf-8 path")],
+        &with_args(
+            &["--config", cfg.to_str().expect("utf-8 path")],
+            &TOLERANT_DAEMON_ARGS,
+        ),
         prefix,
         &[],
         &dir.0,

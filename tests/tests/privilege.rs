@@ -26,7 +26,9 @@
 //!
 //! Needs root (useradd, setpriv); otherwise each test prints that it did NOT run, and why.
 
-use chiron_system_tests::{Proc, Scratch, bin, unique_prefix};
+use chiron_system_tests::{
+    Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, unique_prefix, with_args,
+};
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -462,7 +464,7 @@ fn one_user_runs_the_loop_group_members_control_it_and_nobody_else_gets_in() {
         &acc.service,
         true,
         &bin("chirond"),
-        &["--config", &inst.config],
+        &with_args(&["--config", &inst.config], &TOLERANT_DAEMON_ARGS),
         &socket_env,
     );
     let mut h = inst.start(
@@ -470,7 +472,7 @@ fn one_user_runs_the_loop_group_members_control_it_and_nobody_else_gets_in() {
         &acc.service,
         true,
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         &[],
     );
 
@@ -614,7 +616,10 @@ fn without_the_rt_capabilities_the_daemon_says_so_once_and_runs() {
         &acc.service,
         false,
         &bin("chirond"),
-        &["--config", tolerant.to_str().unwrap()],
+        &with_args(
+            &["--config", tolerant.to_str().unwrap()],
+            &TOLERANT_DAEMON_ARGS,
+        ),
         &[],
     );
     let mut h = inst.start(
@@ -622,7 +627,7 @@ fn without_the_rt_capabilities_the_daemon_says_so_once_and_runs() {
         &acc.service,
         true,
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         &[],
     );
     // The daemon's own user talks to it over iceoryx2 (no socket in this installation).
@@ -671,7 +676,7 @@ fn in_the_units_namespaces_daemon_and_hal_still_meet_and_obey_the_operator() {
         &acc.service,
         true,
         &bin("chirond"),
-        &["--config", &inst.config],
+        &with_args(&["--config", &inst.config], &TOLERANT_DAEMON_ARGS),
         &socket_env,
     );
     let mut h = inst.start_in(
@@ -680,7 +685,7 @@ fn in_the_units_namespaces_daemon_and_hal_still_meet_and_obey_the_operator() {
         &acc.service,
         true,
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         &[],
     );
     let status = inst.wait_running(&acc.operator, true, &d);
@@ -980,6 +985,10 @@ fn syscalls_within_filters(
             &chirond,
             "--config",
             cfg.to_str().unwrap(),
+            TOLERANT_DAEMON_ARGS[0],
+            TOLERANT_DAEMON_ARGS[1],
+            TOLERANT_DAEMON_ARGS[2],
+            TOLERANT_DAEMON_ARGS[3],
         ],
         &prefix,
         &env,
@@ -1005,6 +1014,7 @@ fn syscalls_within_filters(
         ]
         .into_iter()
         .chain(hal_args.iter().copied())
+        .chain(TOLERANT_HAL_ARGS)
         .collect::<Vec<&str>>(),
         &prefix,
         &env,

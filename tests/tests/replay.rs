@@ -5,18 +5,23 @@
 //! deleted first: the recording must carry them):
 //! * the replay through the daemon's own RT loop reproduces every recorded command byte for
 //!   byte, and compares (nearly) all of them;
-//! * a copy with one state value changed (knee_pitch_1's position at sequence 3000, +1 mrad)
-//!   diverges exactly at that cycle, and the replay exits 1;
+//! * a copy with one state value changed (knee_pitch_1's position at the first sequence from
+//!   3000 on that the daemon answered, +1 mrad) diverges exactly at that cycle, and the replay
+//!   exits 1;
 //! * `--override` with the high-stiffness stack writes the new commands next to the recorded
 //!   ones (CSV), and they differ.
 
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, repo_root, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, TOLERANT_HAL_ARGS, bin, repo_root, unique_prefix,
+};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 const SECOND: Duration = Duration::from_secs(1);
 const CYCLES: u64 = 5000;
-const ALTERED_SEQUENCE: u64 = 3000;
+/// The state to alter: the first one from this sequence on that the daemon answered (a state
+/// the daemon skipped, a newer one having arrived while it was late, changes nothing).
+const ALTER_FROM_SEQUENCE: u64 = 3000;
 
 fn wait_json(p: &Proc, event: &str, timeout: Duration) -> serde_json::Value {
     let end = Instant::now() + timeout;
@@ -93,12 +98,13 @@ fn write_config(dir: &Path) -> std::path::PathBuf {
     let cfg = dir.join("chirond.yaml");
     std::fs::write(
         &cfg,
-        // The HAL counts as lost after 50 silent periods (100 ms) rather than the shipped 10, and
-        // the daemon counts itself stalled after 50 missed states rather than 8: a 20 ms stall
-        // of this shared VM (CI) otherwise ends the run in daemon hold, whose commands do not
-        // depend on the measured state, and the altered state below changes nothing. The
-        // shipped limits are tested in foundation.rs and safety.rs; this test is about replay.
-        "watchdog: {hal_lost_periods: 50}\nsafety: {stall_cycles: 50}\nplugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, autostart: true, params: {config: controllers/suspension.yaml}}\n",
+        // The tolerant limits of chiron_system_tests::TOLERANT_DAEMON_ARGS, written into the
+        // file rather than given with --set: the recording carries this file, and the replay
+        // must run the limits the daemon ran (a stall of 50 states is a hold to one, not the
+        // other). A 20 ms stall of this shared VM (CI) otherwise ends the run in daemon hold,
+        // whose commands do not depend on the measured state, and the altered state below
+        // changes nothing. The shipped limits are tested in foundation.rs and safety.rs.
+        "watchdog: {hal_lost_periods: 250}\nsafety: {stall_cycles: 250}\nplugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, autostart: true, params: {config: controllers/suspension.yaml}}\n",
     )
     .unwrap();
     cfg
@@ -150,10 +156,10 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
             "7",
             "--prio",
             "70",
-            // and holds the last command for 50 cycles (100 ms) before its own hold, which the
+            // and holds the last command for 250 cycles (0.5 s) before its own hold, which the
             // daemon answers with daemon hold: as for `hal_lost_periods` above
-            "--hold-cycles",
-            "50",
+            TOLERANT_HAL_ARGS[0],
+            TOLERANT_HAL_ARGS[1],
             "--max-cycles",
             &max,
         ],
@@ -239,10 +245,19 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
     );
 
     // 2. One state value changed: the divergence is at that cycle.
+    let skipped: Vec<u64> = r["daemon_skipped_states"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_u64().unwrap())
+        .collect();
+    let altered_sequence = (ALTER_FROM_SEQUENCE..)
+        .find(|q| !skipped.contains(q))
+        .unwrap();
     let altered = dir.0.join("altered.mcap");
     let out = std::process::Command::new(bin("chiron-replay"))
         .args(["alter", f, altered.to_str().unwrap()])
-        .args(["--sequence", &ALTERED_SEQUENCE.to_string()])
+        .args(["--sequence", &altered_sequence.to_string()])
         .args([
             "--joint",
             "knee_pitch_1",
@@ -264,7 +279,7 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
     assert_eq!(code, 1, "a divergence exits 1: {r}");
     assert_eq!(r["ok"], false);
     let first = &r["first_divergence"];
-    assert_eq!(first["cycle"], ALTERED_SEQUENCE, "{r}");
+    assert_eq!(first["cycle"], altered_sequence, "{r}");
     assert!(
         first["field"].is_string() && first["recorded"] != first["replayed"],
         "{r}"
@@ -275,11 +290,11 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
         .as_array()
         .unwrap()
         .iter()
-        .filter(|s| s.as_u64().unwrap() < ALTERED_SEQUENCE)
+        .filter(|s| s.as_u64().unwrap() < altered_sequence)
         .count() as u64;
     assert_eq!(
         r["identical_before_first_divergence"].as_u64().unwrap(),
-        ALTERED_SEQUENCE - first_compared - skipped_before,
+        altered_sequence - first_compared - skipped_before,
         "{r}"
     );
 

@@ -10,7 +10,9 @@
 //! and ptrace rights over the daemon (root here); otherwise the test prints that it did NOT
 //! run, and why.
 
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, unique_prefix, with_args,
+};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -116,7 +118,10 @@ fn the_rt_thread_makes_only_wait_and_notify_syscalls_in_steady_state() {
     let d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", &cfg.display().to_string()],
+        &with_args(
+            &["--config", &cfg.display().to_string()],
+            &TOLERANT_DAEMON_ARGS,
+        ),
         &prefix,
         &[],
         &dir.0,
@@ -124,7 +129,7 @@ fn the_rt_thread_makes_only_wait_and_notify_syscalls_in_steady_state() {
     let _h = Proc::start(
         "dummy-hal",
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         &prefix,
         &[],
         &dir.0,

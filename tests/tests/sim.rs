@@ -2,7 +2,10 @@
 //! suspension holding the base, lockstep determinism, swapping HALs, bad input.
 
 use chiron_ipc_types::LoopState;
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, shared_dir, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, shared_dir,
+    unique_prefix, with_args,
+};
 use std::collections::HashMap;
 use std::time::Duration;
 
@@ -59,7 +62,7 @@ fn lockstep_run(
     let mut d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", &cfg],
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -78,7 +81,7 @@ fn lockstep_run(
     let mut h = Proc::start(
         "sim-hal",
         &bin("chiron-sim-hal"),
-        &args,
+        &with_args(&args, &TOLERANT_HAL_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -229,11 +232,18 @@ fn swapping_the_dummy_hal_for_the_simulator_under_one_running_daemon() {
     let prefix = unique_prefix("swap");
     let dir = Scratch::new("swap");
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start("chirond", &bin("chirond"), &[], &prefix, &[], &dir.0);
+    let mut d = Proc::start(
+        "chirond",
+        &bin("chirond"),
+        &with_args(&[], &TOLERANT_DAEMON_ARGS),
+        &prefix,
+        &[],
+        &dir.0,
+    );
     let mut dummy = Proc::start(
         "dummy-hal",
         &bin("chiron-dummy-hal"),
-        &["--prio", "70"],
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -246,7 +256,7 @@ fn swapping_the_dummy_hal_for_the_simulator_under_one_running_daemon() {
     let mut sim = Proc::start(
         "sim-hal",
         &bin("chiron-sim-hal"),
-        &["--lockstep"],
+        &with_args(&["--lockstep"], &TOLERANT_HAL_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -304,7 +314,7 @@ fn a_model_joint_the_simulated_robot_lacks_is_named_and_answered_safely() {
     let mut d = Proc::start(
         "chirond",
         &bin("chirond"),
-        &["--config", path.to_str().unwrap()],
+        &with_args(&["--config", path.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
         &prefix,
         &[],
         &dir.0,
@@ -312,7 +322,7 @@ fn a_model_joint_the_simulated_robot_lacks_is_named_and_answered_safely() {
     let mut sim = Proc::start(
         "sim-hal",
         &bin("chiron-sim-hal"),
-        &["--lockstep", "--max-cycles", "300"],
+        &with_args(&["--lockstep", "--max-cycles", "300"], &TOLERANT_HAL_ARGS),
         &prefix,
         &[],
         &dir.0,

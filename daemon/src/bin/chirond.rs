@@ -15,6 +15,12 @@ struct Cli {
     /// Top-level configuration (YAML, shaped like XBot2's); omitted: built-in defaults.
     #[arg(long, short, global = true)]
     config: Option<PathBuf>,
+    /// Override one field of the configuration: `--set watchdog.hal_lost_periods=50`
+    /// (dotted key, YAML value; repeatable; applied over --config or the built-in defaults).
+    /// A recorder given the file (`chiron-monitor --config`) does not see these: for a run
+    /// to be replayed, write the values into the file.
+    #[arg(long = "set", global = true, value_name = "KEY=VALUE")]
+    set: Vec<String>,
     /// iceoryx2 service prefix (also CHIRON_SERVICE_PREFIX).
     #[arg(long, global = true, env = PREFIX_ENV, default_value = DEFAULT_PREFIX)]
     service_prefix: String,
@@ -200,17 +206,14 @@ fn main() -> ExitCode {
     }
 }
 
-fn load_config(path: &Option<PathBuf>) -> anyhow::Result<DaemonConfig> {
-    Ok(match path {
-        Some(p) => DaemonConfig::load(p)?,
-        None => DaemonConfig::default(),
-    })
+fn load_config(path: &Option<PathBuf>, sets: &[String]) -> anyhow::Result<DaemonConfig> {
+    Ok(DaemonConfig::load_with_overrides(path.as_deref(), sets)?)
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command.unwrap_or(Command::Run) {
         Command::Run => {
-            let cfg = load_config(&cli.config)?;
+            let cfg = load_config(&cli.config, &cli.set)?;
             let names = ServiceNames::new(&cli.service_prefix);
             // Operators of other users (group chiron) reach the control service through this
             // socket; iceoryx2's own files are owner-only (see `operator`).
@@ -244,7 +247,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             anyhow::bail!("cannot run {}: {e}", exe.display());
         }
         Command::CheckConfig => {
-            let cfg = load_config(&cli.config)?;
+            let cfg = load_config(&cli.config, &cli.set)?;
             let robot = chiron_daemon::robot::RobotDescription::load(&cfg)?;
             chiron_daemon::daemon::build_plugins(&cfg, &robot)?;
             println!(
