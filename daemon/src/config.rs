@@ -367,7 +367,12 @@ impl DaemonConfig {
         };
         let merged = apply_overrides(&text, &file, sets)?;
         let source = format!("{file} with --set");
-        let mut cfg = Self::parse(&merged, &source)?;
+        // Lines of the merged text are not lines of the file: errors say line 0 (unknown).
+        let unlocated = |mut e: ConfigError| {
+            e.line = 0;
+            e
+        };
+        let mut cfg = Self::parse(&merged, &source).map_err(unlocated)?;
         if let Some(base) = path.map(|p| p.parent().unwrap_or(Path::new("."))) {
             for p in [&mut cfg.robot.urdf_path, &mut cfg.robot.robot_config_path]
                 .into_iter()
@@ -378,7 +383,7 @@ impl DaemonConfig {
                 }
             }
         }
-        cfg.validate()?;
+        cfg.validate().map_err(unlocated)?;
         Ok(cfg)
     }
 
@@ -534,6 +539,16 @@ fn apply_overrides(text: &str, file: &str, sets: &[String]) -> Result<String, Co
                 .or_insert_with(|| Value::Mapping(Mapping::new()));
         }
     }
+    // A key written without a value (`robot:` followed by comments only, as in the shipped
+    // file) reads as its defaults from the file, but as `null` once written out again: drop
+    // such keys so they read as omitted, which is what they meant.
+    fn drop_nulls(v: &mut Value) {
+        if let Value::Mapping(m) = v {
+            m.retain(|_, v| !v.is_null());
+            m.values_mut().for_each(drop_nulls);
+        }
+    }
+    drop_nulls(&mut doc);
     serde_yaml::to_string(&doc).map_err(|e| ConfigError::at(file, 0, "(document)", e.to_string()))
 }
 
@@ -692,6 +707,16 @@ mod tests {
         assert_eq!(c.safety.stall_cycles, 250);
         assert_eq!(c.threads.rt_main.period, 0.004);
         assert!(c.plugins.contains_key("homing"));
+        // the shipped file (keys with only comments under them) takes a --set too
+        let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../config/chirond/chirond.yaml");
+        let c = DaemonConfig::load_with_overrides(Some(&shipped), &sets[..2]).unwrap();
+        let plain = DaemonConfig::load(&shipped).unwrap();
+        assert_eq!(c.watchdog.hal_lost_periods, 250);
+        assert_eq!(c.safety.stall_cycles, 250);
+        assert_eq!(c.robot.urdf_path, plain.robot.urdf_path);
+        assert_eq!(c.plugins.len(), plain.plugins.len());
+        assert_eq!(c.watchdog.spin_margin_us, plain.watchdog.spin_margin_us);
         // without a file: over the built-in defaults
         let c = DaemonConfig::load_with_overrides(None, &sets[..1]).unwrap();
         assert_eq!(c.watchdog.hal_lost_periods, 250);
