@@ -708,8 +708,8 @@ mod tests {
         assert_eq!(c.threads.rt_main.period, 0.004);
         assert!(c.plugins.contains_key("homing"));
         // the shipped file (keys with only comments under them) takes a --set too
-        let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../config/chirond/chirond.yaml");
+        let shipped =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/chirond/chirond.yaml");
         let c = DaemonConfig::load_with_overrides(Some(&shipped), &sets[..2]).unwrap();
         let plain = DaemonConfig::load(&shipped).unwrap();
         assert_eq!(c.watchdog.hal_lost_periods, 250);
