@@ -1037,7 +1037,11 @@ fn syscalls_within_filters(
             .unwrap();
         (
             out.status.code(),
-            String::from_utf8_lossy(&out.stdout).to_string(),
+            format!(
+                "{}{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            ),
         )
     };
     let end = Instant::now() + 30 * SECOND;
@@ -1054,17 +1058,19 @@ fn syscalls_within_filters(
         std::thread::sleep(Duration::from_millis(200));
     }
     // A start is refused while the last sample has no valid IMU reading or a stale joint (the
-    // traced CAN HAL, several-fold slower, misses one now and then): ask again, bounded.
-    let end = Instant::now() + 10 * SECOND;
+    // traced CAN HAL, several-fold slower, misses one now and then): ask again, bounded. 30 s:
+    // a clean-clone CI run saw 10 s of refusals (reason not printed then; it is now, with the
+    // daemon's status). This wait is the test's precondition; what it checks is the calls.
+    let end = Instant::now() + 30 * SECOND;
     loop {
         let (code, out) = ctl(&["start", "impedance_control"]);
         if code == Some(0) {
             break;
         }
-        assert!(
-            Instant::now() < end,
-            "start impedance_control refused for 10 s: {out}"
-        );
+        if Instant::now() >= end {
+            let (_, status) = ctl(&["status", "--timeout", "1"]);
+            panic!("start impedance_control refused for 30 s: {out}\nstatus: {status}");
+        }
         std::thread::sleep(Duration::from_millis(200));
     }
     assert_eq!(
