@@ -79,7 +79,7 @@ static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 /// (stale) and 5 (lost) cycles to 25 (50 ms), written into `dir`. For tests whose subject is
 /// not staleness: on this shared 2-core VM the emulated drives' process stalls for 6-10 ms now
 /// and then (CI: a joint flagged stale during homing put the daemon in hold before the test
-/// looked). The shipped limits are exercised by the stale-TxPDO and drive-fault tests.
+/// looked). The shipped limits are exercised by the stale-TxPDO test.
 fn tolerant_hal_config(dir: &Path) -> PathBuf {
     let shipped = std::fs::read_to_string(repo_root().join("config/hal/can.yaml"))
         .expect("config/hal/can.yaml");
@@ -269,9 +269,13 @@ fn the_can_hal_homes_the_robot_and_recovers_when_the_drives_return() {
 fn a_drive_fault_disables_that_joint_puts_the_hal_in_safe_mode_and_garbage_is_counted() {
     // Node 13 is knee_pitch_1 (config/hal/can.yaml); over-current 7 s after start, once every
     // drive of the 10 buses is enabled.
-    let (mut r, mut drives) = rig(
+    // The tolerant mapping: this test is about a drive's own fault report, and a clean-clone
+    // CI run here saw a whole bus (joints 7-10) flagged lost when the machine stalled the
+    // emulated drives past the shipped 5 cycles, before node 13's over-current.
+    let (mut r, mut drives) = rig_with(
         "canfault",
         &["--over-current", "13@7000", "--garbage-per-s", "200"],
+        true,
     );
     wait_all_enabled(&mut r.mon, 7 * SECOND);
     let st = r.mon.wait_hal("fault reported", 10 * SECOND, |s| {
