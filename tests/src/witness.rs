@@ -32,32 +32,9 @@ pub struct StallWitness {
     pub real_time: bool,
 }
 
-/// CLOCK_MONOTONIC now, ns.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: a valid timespec out-pointer.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
-fn sleep_until(ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (ns % 1_000_000_000) as libc::c_long,
-    };
-    // SAFETY: a valid timespec; an interruption only wakes early, which the loop tolerates.
-    unsafe {
-        libc::clock_nanosleep(
-            libc::CLOCK_MONOTONIC,
-            libc::TIMER_ABSTIME,
-            &ts,
-            std::ptr::null_mut(),
-        )
-    };
-}
+/// CLOCK_MONOTONIC now, ns (the clock of the state and command stamps).
+pub use chiron_rt::clock::monotonic_ns;
+use chiron_rt::clock::sleep_until;
 
 /// Pins the calling thread to `core` at SCHED_FIFO `prio`; false if not allowed.
 fn pin_fifo(core: usize, prio: i32) -> bool {
