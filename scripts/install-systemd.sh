@@ -37,6 +37,13 @@ create_user
 install -d /etc/chiron
 [[ -f /etc/chiron/chirond.yaml ]] || install -m 0644 config/chirond/chirond.yaml /etc/chiron/chirond.yaml
 install -m 0644 config/systemd/*.service config/systemd/*.target /etc/systemd/system/
+# Group chiron may write /dev/cpu_dma_latency (the daemon's PM QoS request).
+install -d /etc/udev/rules.d
+install -m 0644 config/udev/90-chiron-cpu-dma-latency.rules /etc/udev/rules.d/
+if [[ -e /dev/cpu_dma_latency ]] && getent group "${CHIRON_USER:-chiron}" >/dev/null; then
+    udevadm trigger --action=change /dev/cpu_dma_latency 2>/dev/null ||
+        { chgrp "${CHIRON_USER:-chiron}" /dev/cpu_dma_latency && chmod 0660 /dev/cpu_dma_latency; }
+fi
 # chironctl finds the daemon's control socket through this variable (login shells).
 install -d /etc/profile.d
 printf 'export CHIRON_CONTROL_SOCKET=/run/chiron/control.sock\n' >/etc/profile.d/chiron.sh

@@ -154,6 +154,13 @@ pub struct WatchdogConfig {
     /// Spin-then-wait: how long before the expected sample to start polling, µs.
     #[serde(default = "default_spin_margin")]
     pub spin_margin_us: u32,
+    /// Wake-up latency the daemon asks of every CPU while it runs (PM QoS,
+    /// `/dev/cpu_dma_latency`), µs: 0 keeps idle cores polling instead of sleeping, so the
+    /// cycle does not start on cold caches after the ~1.9 ms the RT thread sleeps; `null`:
+    /// no request. A device it cannot open is a warning (the unit's udev rule gives it to
+    /// group `chiron`).
+    #[serde(default = "default_cpu_dma_latency")]
+    pub cpu_dma_latency_us: Option<u32>,
     /// Damping of the safe command the daemon sends (NaN state, no plugin, fault), N·m·s/rad.
     #[serde(default = "default_safe_damping")]
     pub safe_damping: f64,
@@ -189,6 +196,12 @@ fn default_spin_margin() -> u32 {
     // (6.3 % at 60 µs, whose p99 was 148 µs against 111 µs)
     100
 }
+/// `chirond bench cycle --pace-us 2000` (the real loop's idle between cycles) on this 2-core
+/// VM: cycle p50/p99 33–41 / 87–98 µs with the cores free to halt, 16 / 39 µs with this
+/// request at 0 (14 / 19–26 µs back to back).
+fn default_cpu_dma_latency() -> Option<u32> {
+    Some(0)
+}
 fn default_safe_damping() -> f64 {
     20.0
 }
@@ -202,6 +215,7 @@ impl Default for WatchdogConfig {
             overrun_window: default_overrun_window(),
             wait: default_wait(),
             spin_margin_us: default_spin_margin(),
+            cpu_dma_latency_us: default_cpu_dma_latency(),
             safe_damping: default_safe_damping(),
         }
     }
@@ -539,16 +553,13 @@ fn apply_overrides(text: &str, file: &str, sets: &[String]) -> Result<String, Co
                 .or_insert_with(|| Value::Mapping(Mapping::new()));
         }
     }
-    // A key written without a value (`robot:` followed by comments only, as in the shipped
+    // A section written without a value (`robot:` followed by comments only, as in the shipped
     // file) reads as its defaults from the file, but as `null` once written out again: drop
-    // such keys so they read as omitted, which is what they meant.
-    fn drop_nulls(v: &mut Value) {
-        if let Value::Mapping(m) = v {
-            m.retain(|_, v| !v.is_null());
-            m.values_mut().for_each(drop_nulls);
-        }
+    // such top-level sections so they read as omitted, which is what they meant. A null
+    // inside a section is a value (`watchdog.cpu_dma_latency_us: null`: no request) and stays.
+    if let Value::Mapping(m) = &mut doc {
+        m.retain(|_, v| !v.is_null());
     }
-    drop_nulls(&mut doc);
     serde_yaml::to_string(&doc).map_err(|e| ConfigError::at(file, 0, "(document)", e.to_string()))
 }
 
@@ -717,8 +728,14 @@ mod tests {
         assert_eq!(c.robot.urdf_path, plain.robot.urdf_path);
         assert_eq!(c.plugins.len(), plain.plugins.len());
         assert_eq!(c.watchdog.spin_margin_us, plain.watchdog.spin_margin_us);
+        // a null inside a section is a value, not an omission
+        assert_eq!(plain.watchdog.cpu_dma_latency_us, Some(0));
+        let off = ["watchdog.cpu_dma_latency_us=null".to_string()];
+        let c = DaemonConfig::load_with_overrides(Some(&shipped), &off).unwrap();
+        assert_eq!(c.watchdog.cpu_dma_latency_us, None);
         // without a file: over the built-in defaults
         let c = DaemonConfig::load_with_overrides(None, &sets[..1]).unwrap();
+        assert_eq!(c.watchdog.cpu_dma_latency_us, Some(0));
         assert_eq!(c.watchdog.hal_lost_periods, 250);
         assert!(
             c.plugins.contains_key("homing"),

@@ -155,6 +155,7 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
     };
     warn_about_robot(&robot, safety);
     let signals = Signals::register()?;
+    let _cpu_latency = hold_cpu_latency(cfg.watchdog.cpu_dma_latency_us);
 
     let shared = Arc::new(Shared::default());
     let (channels, rings) = rt_channels();
@@ -201,6 +202,25 @@ pub fn run(cfg: DaemonConfig, names: ServiceNames) -> anyhow::Result<DaemonSumma
         anyhow::bail!("{e}");
     }
     Ok(supervisor.finish(rt_thread))
+}
+
+/// The PM QoS request `watchdog.cpu_dma_latency_us` (kept until `run` returns; the kernel
+/// drops it if the process dies). One that cannot be made is a warning: the loop runs, its
+/// cycles start colder.
+fn hold_cpu_latency(latency_us: Option<u32>) -> Option<chiron_rt::cpu_latency::CpuLatencyRequest> {
+    let us = latency_us?;
+    match chiron_rt::cpu_latency::CpuLatencyRequest::hold(us) {
+        Ok(r) => {
+            tracing::info!(latency_us = us, "CPU wake-up latency request held");
+            Some(r)
+        }
+        Err(e) => {
+            tracing::warn!(
+                "cannot request a CPU wake-up latency of {us} µs ({e}); idle cores may sleep deeply and cycles start colder"
+            );
+            None
+        }
+    }
 }
 
 /// Whether the test-only fault-injection request is enabled ([`FAULT_INJECTION_ENV`]`=1`);

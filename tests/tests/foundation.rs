@@ -249,6 +249,61 @@ fn daemon_killed_puts_the_hal_in_safe_mode_and_a_restarted_daemon_takes_over() {
     h.stop(5 * SECOND);
 }
 
+/// Whether process `pid` has `/dev/cpu_dma_latency` open.
+fn holds_cpu_latency_request(pid: u32) -> bool {
+    std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .map(|fds| {
+            fds.filter_map(|e| std::fs::read_link(e.ok()?.path()).ok())
+                .any(|l| l == std::path::Path::new("/dev/cpu_dma_latency"))
+        })
+        .unwrap_or(false)
+}
+
+#[test]
+fn the_daemon_holds_the_cpu_latency_request_while_it_runs_unless_told_not_to() {
+    assert!(
+        std::path::Path::new("/dev/cpu_dma_latency").exists(),
+        "this test needs the kernel's PM QoS device /dev/cpu_dma_latency"
+    );
+    let prefix = unique_prefix("cpulatency");
+    let dir = Scratch::new("cpulatency");
+    let mut mon = Monitor::new(&prefix);
+    let mut d = daemon(&prefix, &dir, &[], &[]);
+    let first = mon
+        .wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0)
+        .commander_id;
+    assert!(
+        holds_cpu_latency_request(d.pid()),
+        "the built-in default (watchdog.cpu_dma_latency_us: 0) holds the request:\n{}",
+        d.stderr()
+    );
+    assert!(
+        d.stderr().contains("CPU wake-up latency request held"),
+        "{}",
+        d.stderr()
+    );
+    // While someone holds 0 µs, the device reads the aggregate request: 0.
+    let value = std::fs::read("/dev/cpu_dma_latency").unwrap();
+    assert_eq!(i32::from_ne_bytes(value[..4].try_into().unwrap()), 0);
+    assert_eq!(d.stop(5 * SECOND), Some(0), "{}", d.stderr());
+
+    let mut off = daemon(
+        &prefix,
+        &dir,
+        &["--set", "watchdog.cpu_dma_latency_us=null"],
+        &[],
+    );
+    mon.wait_daemon("daemon up without the request", 10 * SECOND, |s| {
+        s.commander_id != 0 && s.commander_id != first
+    });
+    assert!(
+        !holds_cpu_latency_request(off.pid()),
+        "`null` makes no request:\n{}",
+        off.stderr()
+    );
+    assert_eq!(off.stop(5 * SECOND), Some(0), "{}", off.stderr());
+}
+
 #[test]
 fn a_second_commander_is_refused() {
     let prefix = unique_prefix("twocommanders");

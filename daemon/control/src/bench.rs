@@ -2,7 +2,7 @@
 //! torque assembly), for `chirond bench cycle` and the criterion bench.
 
 use std::path::Path;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use chiron_model::{Data, LoadOptions, Model};
 use nalgebra::{DVector, UnitQuaternion, Vector3};
@@ -176,15 +176,35 @@ impl BenchProbe for StageTimer {
 /// `Data::update` + [`SuspensionController::cycle`] (4 legs, contact estimate, attitude,
 /// joint impedance, omnisteering, torque assembly and effort clamp).
 pub fn bench_cycle(urdf_path: impl AsRef<Path>, iterations: usize) -> Result<Vec<f64>, BenchError> {
+    bench_cycle_paced(urdf_path, iterations, Duration::ZERO)
+}
+
+/// [`bench_cycle`] with the thread asleep for `pace` before each cycle, as the daemon's thread
+/// is between two states (2 ms at 500 Hz): the core goes idle, and caches, TLB and branch
+/// predictors start each cycle as they do in the real loop, not warm from the cycle before.
+/// `Duration::ZERO`: back to back.
+pub fn bench_cycle_paced(
+    urdf_path: impl AsRef<Path>,
+    iterations: usize,
+    pace: Duration,
+) -> Result<Vec<f64>, BenchError> {
     let mut rig = Rig::new(urdf_path.as_ref())?;
     let mut out = Vec::with_capacity(iterations);
     for k in 0..iterations {
         let imu = rig.set_state(k);
+        pause(pace);
         let t0 = Instant::now();
         rig.cycle(imu, &mut NoProbe)?;
         out.push(t0.elapsed().as_secs_f64() * 1e6);
     }
     Ok(out)
+}
+
+/// Sleeps `pace` (nothing for zero).
+fn pause(pace: Duration) {
+    if !pace.is_zero() {
+        std::thread::sleep(pace);
+    }
 }
 
 /// [`bench_cycle`] twice in one process, interleaved cycle by cycle so that both see the same
@@ -233,6 +253,15 @@ pub fn bench_cycle_stages(
     urdf_path: impl AsRef<Path>,
     iterations: usize,
 ) -> Result<StageSamples, BenchError> {
+    bench_cycle_stages_paced(urdf_path, iterations, Duration::ZERO)
+}
+
+/// [`bench_cycle_stages`] with `pace` asleep before each cycle (see [`bench_cycle_paced`]).
+pub fn bench_cycle_stages_paced(
+    urdf_path: impl AsRef<Path>,
+    iterations: usize,
+    pace: Duration,
+) -> Result<StageSamples, BenchError> {
     let mut rig = Rig::new(urdf_path.as_ref())?;
     let mut out = StageSamples {
         model: Vec::with_capacity(iterations),
@@ -241,6 +270,7 @@ pub fn bench_cycle_stages(
     };
     for k in 0..iterations {
         let imu = rig.set_state(k);
+        pause(pace);
         let t0 = Instant::now();
         let mut timer = StageTimer {
             last: t0,

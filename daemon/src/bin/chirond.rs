@@ -91,6 +91,14 @@ struct CycleArgs {
     /// damping, leg wrench, contact estimate, command assembly) and print p50/p99 per stage.
     #[arg(long)]
     stages: bool,
+    /// Sleep this long between two cycles (µs), as the daemon does between two states
+    /// (2000 at 500 Hz), so the caches start as cold as in the real loop; 0: back to back.
+    #[arg(long, default_value_t = 0)]
+    pace_us: u64,
+    /// Do not hold the CPU wake-up latency request (`/dev/cpu_dma_latency` at 0 µs) that the
+    /// daemon holds by default (`watchdog.cpu_dma_latency_us`) during the bench.
+    #[arg(long)]
+    no_latency_request: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -134,6 +142,18 @@ mod tempfile_path {
             let _ = std::fs::remove_file(&self.path);
         }
     }
+}
+
+/// The daemon's default PM QoS request (0 µs) for the bench's duration, unless `off`; one
+/// that cannot be made is said on stderr (the bench then measures cycles on cores that may
+/// sleep deeply).
+fn bench_latency_request(off: bool) -> Option<chiron_rt::cpu_latency::CpuLatencyRequest> {
+    if off {
+        return None;
+    }
+    chiron_rt::cpu_latency::CpuLatencyRequest::hold(0)
+        .map_err(|e| eprintln!("chirond bench: no CPU wake-up latency request ({e})"))
+        .ok()
 }
 
 /// The robot's name for the bench output.
@@ -285,9 +305,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Bench(BenchCmd::Cycle(CycleArgs {
             common: args,
             stages: false,
+            pace_us,
+            no_latency_request,
         })) => {
             let (urdf, _tmp) = bench_urdf(&args)?;
-            let samples = chiron_control::bench::bench_cycle(&urdf, args.iterations)?;
+            let _latency = bench_latency_request(no_latency_request);
+            let pace = std::time::Duration::from_micros(pace_us);
+            let samples = chiron_control::bench::bench_cycle_paced(&urdf, args.iterations, pace)?;
             print_bench(
                 "full control cycle",
                 &label(&args, &urdf),
@@ -299,9 +323,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Bench(BenchCmd::Cycle(CycleArgs {
             common: args,
             stages: true,
+            pace_us,
+            no_latency_request,
         })) => {
             let (urdf, _tmp) = bench_urdf(&args)?;
-            let s = chiron_control::bench::bench_cycle_stages(&urdf, args.iterations)?;
+            let _latency = bench_latency_request(no_latency_request);
+            let pace = std::time::Duration::from_micros(pace_us);
+            let s = chiron_control::bench::bench_cycle_stages_paced(&urdf, args.iterations, pace)?;
             print_stages(&label(&args, &urdf), &s, args.json);
             Ok(ExitCode::SUCCESS)
         }

@@ -2,9 +2,11 @@
 //! MuJoCo sim, CAN) — and nothing else: no ports, no control, no HAL runtime.
 //!
 //! Modules: [`clock`] (CLOCK_MONOTONIC in ns, absolute sleeps), [`thread`] (SCHED_FIFO
-//! priority, CPU affinity, locked memory, prefaulted stack of the calling thread) and
+//! priority, CPU affinity, locked memory, prefaulted stack of the calling thread),
+//! [`cpu_latency`] (the PM QoS request that keeps idle cores from sleeping deeply) and
 //! [`logging`] (the `tracing` subscriber every binary installs).
 
 pub mod clock;
+pub mod cpu_latency;
 pub mod logging;
 pub mod thread;
