@@ -26,7 +26,7 @@ watchdog:
   overrun_window: 500      # cycles
   wait: sleep_then_spin    # sleep_then_spin | event | spin_then_wait (scripts/bench-wake)
   spin_margin_us: 100      # start polling this long before the state is due
-  cpu_dma_latency_us: 0    # CPU wake-up latency asked of the kernel while running (null: none)
+  cpu_dma_latency_us: null # µs asked of every CPU's wake-up (0: idle cores poll; dedicated computers only, README)
   safe_damping: 20.0       # N·m·s/rad, damping of the daemon's safe commands
 
 safety:

@@ -155,10 +155,12 @@ pub struct WatchdogConfig {
     #[serde(default = "default_spin_margin")]
     pub spin_margin_us: u32,
     /// Wake-up latency the daemon asks of every CPU while it runs (PM QoS,
-    /// `/dev/cpu_dma_latency`), µs: 0 keeps idle cores polling instead of sleeping, so the
-    /// cycle does not start on cold caches after the ~1.9 ms the RT thread sleeps; `null`:
-    /// no request. A device it cannot open is a warning (the unit's udev rule gives it to
-    /// group `chiron`).
+    /// `/dev/cpu_dma_latency`), µs; `null` (the default): no request. 0 keeps idle cores
+    /// polling instead of sleeping, so the cycle does not start on cold caches after the
+    /// ~1.9 ms the RT thread sleeps — for a dedicated computer: on a shared virtual machine
+    /// the host preempts vCPUs that never halt, and the HAL's silences grow (README
+    /// "Configuration"). A device it cannot open is a warning (the unit's udev rule gives it
+    /// to group `chiron`).
     #[serde(default = "default_cpu_dma_latency")]
     pub cpu_dma_latency_us: Option<u32>,
     /// Damping of the safe command the daemon sends (NaN state, no plugin, fault), N·m·s/rad.
@@ -196,11 +198,13 @@ fn default_spin_margin() -> u32 {
     // (6.3 % at 60 µs, whose p99 was 148 µs against 111 µs)
     100
 }
-/// `chirond bench cycle --pace-us 2000` (the real loop's idle between cycles) on this 2-core
-/// VM: cycle p50/p99 33–41 / 87–98 µs with the cores free to halt, 16 / 39 µs with this
-/// request at 0 (14 / 19–26 µs back to back).
+/// No request. On this 2-core VM a request of 0 makes the cycle paced at 2 ms 2× faster
+/// (`chirond bench cycle --pace-us 2000 --latency-request`: p50 16 µs against 28–41) but the
+/// host then preempts the polling vCPUs for milliseconds: daemon + dummy HAL at
+/// `hal_lost_periods: 3`, 30 s, 6–10 HAL-lost events and 28–33 deadline misses with it against
+/// 0–1 and 8–21 without, and five system tests failed with it as the default.
 fn default_cpu_dma_latency() -> Option<u32> {
-    Some(0)
+    None
 }
 fn default_safe_damping() -> f64 {
     20.0
@@ -729,13 +733,23 @@ mod tests {
         assert_eq!(c.plugins.len(), plain.plugins.len());
         assert_eq!(c.watchdog.spin_margin_us, plain.watchdog.spin_margin_us);
         // a null inside a section is a value, not an omission
-        assert_eq!(plain.watchdog.cpu_dma_latency_us, Some(0));
+        let on = ["watchdog.cpu_dma_latency_us=0".to_string()];
+        let c = DaemonConfig::load_with_overrides(Some(&shipped), &on).unwrap();
+        assert_eq!(c.watchdog.cpu_dma_latency_us, Some(0));
+        assert_eq!(plain.watchdog.cpu_dma_latency_us, None);
+        let text = std::fs::read_to_string(&shipped).unwrap();
+        let with_zero = dir.join("zero.yaml");
+        std::fs::write(
+            &with_zero,
+            text.replace("cpu_dma_latency_us: null", "cpu_dma_latency_us: 0"),
+        )
+        .unwrap();
         let off = ["watchdog.cpu_dma_latency_us=null".to_string()];
-        let c = DaemonConfig::load_with_overrides(Some(&shipped), &off).unwrap();
+        let c = DaemonConfig::load_with_overrides(Some(&with_zero), &off).unwrap();
         assert_eq!(c.watchdog.cpu_dma_latency_us, None);
         // without a file: over the built-in defaults
         let c = DaemonConfig::load_with_overrides(None, &sets[..1]).unwrap();
-        assert_eq!(c.watchdog.cpu_dma_latency_us, Some(0));
+        assert_eq!(c.watchdog.cpu_dma_latency_us, None);
         assert_eq!(c.watchdog.hal_lost_periods, 250);
         assert!(
             c.plugins.contains_key("homing"),

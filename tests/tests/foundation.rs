@@ -260,7 +260,7 @@ fn holds_cpu_latency_request(pid: u32) -> bool {
 }
 
 #[test]
-fn the_daemon_holds_the_cpu_latency_request_while_it_runs_unless_told_not_to() {
+fn the_daemon_holds_a_cpu_latency_request_only_when_configured() {
     assert!(
         std::path::Path::new("/dev/cpu_dma_latency").exists(),
         "this test needs the kernel's PM QoS device /dev/cpu_dma_latency"
@@ -268,13 +268,18 @@ fn the_daemon_holds_the_cpu_latency_request_while_it_runs_unless_told_not_to() {
     let prefix = unique_prefix("cpulatency");
     let dir = Scratch::new("cpulatency");
     let mut mon = Monitor::new(&prefix);
-    let mut d = daemon(&prefix, &dir, &[], &[]);
+    let mut d = daemon(
+        &prefix,
+        &dir,
+        &["--set", "watchdog.cpu_dma_latency_us=0"],
+        &[],
+    );
     let first = mon
         .wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0)
         .commander_id;
     assert!(
         holds_cpu_latency_request(d.pid()),
-        "the built-in default (watchdog.cpu_dma_latency_us: 0) holds the request:\n{}",
+        "watchdog.cpu_dma_latency_us: 0 holds the request:\n{}",
         d.stderr()
     );
     assert!(
@@ -287,18 +292,13 @@ fn the_daemon_holds_the_cpu_latency_request_while_it_runs_unless_told_not_to() {
     assert_eq!(i32::from_ne_bytes(value[..4].try_into().unwrap()), 0);
     assert_eq!(d.stop(5 * SECOND), Some(0), "{}", d.stderr());
 
-    let mut off = daemon(
-        &prefix,
-        &dir,
-        &["--set", "watchdog.cpu_dma_latency_us=null"],
-        &[],
-    );
+    let mut off = daemon(&prefix, &dir, &[], &[]);
     mon.wait_daemon("daemon up without the request", 10 * SECOND, |s| {
         s.commander_id != 0 && s.commander_id != first
     });
     assert!(
         !holds_cpu_latency_request(off.pid()),
-        "`null` makes no request:\n{}",
+        "the built-in default (`null`) makes no request:\n{}",
         off.stderr()
     );
     assert_eq!(off.stop(5 * SECOND), Some(0), "{}", off.stderr());

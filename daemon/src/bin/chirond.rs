@@ -95,10 +95,10 @@ struct CycleArgs {
     /// (2000 at 500 Hz), so the caches start as cold as in the real loop; 0: back to back.
     #[arg(long, default_value_t = 0)]
     pace_us: u64,
-    /// Do not hold the CPU wake-up latency request (`/dev/cpu_dma_latency` at 0 µs) that the
-    /// daemon holds by default (`watchdog.cpu_dma_latency_us`) during the bench.
+    /// Hold a CPU wake-up latency request of 0 µs (`/dev/cpu_dma_latency`) during the bench,
+    /// as the daemon does with `watchdog.cpu_dma_latency_us: 0`: idle cores poll.
     #[arg(long)]
-    no_latency_request: bool,
+    latency_request: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -144,11 +144,10 @@ mod tempfile_path {
     }
 }
 
-/// The daemon's default PM QoS request (0 µs) for the bench's duration, unless `off`; one
-/// that cannot be made is said on stderr (the bench then measures cycles on cores that may
-/// sleep deeply).
-fn bench_latency_request(off: bool) -> Option<chiron_rt::cpu_latency::CpuLatencyRequest> {
-    if off {
+/// With `on`, a PM QoS request of 0 µs for the bench's duration; one that cannot be made is
+/// said on stderr (the bench then measures cycles on cores that may sleep).
+fn bench_latency_request(on: bool) -> Option<chiron_rt::cpu_latency::CpuLatencyRequest> {
+    if !on {
         return None;
     }
     chiron_rt::cpu_latency::CpuLatencyRequest::hold(0)
@@ -306,10 +305,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             common: args,
             stages: false,
             pace_us,
-            no_latency_request,
+            latency_request,
         })) => {
             let (urdf, _tmp) = bench_urdf(&args)?;
-            let _latency = bench_latency_request(no_latency_request);
+            let _latency = bench_latency_request(latency_request);
             let pace = std::time::Duration::from_micros(pace_us);
             let samples = chiron_control::bench::bench_cycle_paced(&urdf, args.iterations, pace)?;
             print_bench(
@@ -324,10 +323,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             common: args,
             stages: true,
             pace_us,
-            no_latency_request,
+            latency_request,
         })) => {
             let (urdf, _tmp) = bench_urdf(&args)?;
-            let _latency = bench_latency_request(no_latency_request);
+            let _latency = bench_latency_request(latency_request);
             let pace = std::time::Duration::from_micros(pace_us);
             let s = chiron_control::bench::bench_cycle_stages_paced(&urdf, args.iterations, pace)?;
             print_stages(&label(&args, &urdf), &s, args.json);

@@ -8,7 +8,9 @@
 //! p50 33–41 µs against 14 µs back to back, and 16 µs with this request at 0 µs. A latency
 //! request of 0 µs keeps every core in the polling idle state instead (the setting `cyclictest`
 //! itself takes unless run with `--laptop`, and that of RT tuning guides); the cost is a core
-//! that never sleeps: power on a real computer, a busy vCPU on a virtual one.
+//! that never sleeps: power on a real computer, a busy vCPU on a virtual one — which a shared
+//! host preempts for milliseconds at a time, so the daemon makes the request only when
+//! configured to (`watchdog.cpu_dma_latency_us`).
 //!
 //! The kernel keeps the request while the file is open and drops it when it is closed,
 //! including when the process dies: a crashed daemon leaves no setting behind.
