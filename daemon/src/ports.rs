@@ -245,6 +245,7 @@ impl RtPorts {
         let node = service::create_node("chirond-rt")?;
         let state = service::state(&node, names)?
             .subscriber_builder()
+            .buffer_size(service::LOOP_BUFFER)
             .create()
             .map_err(|e| port_err(&names.state, e))?;
         let state_event = service::event(&node, &names.state_event)?

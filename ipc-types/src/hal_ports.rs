@@ -72,6 +72,7 @@ impl HalPorts {
             .map_err(|e| port_err(&names.state_event, e))?;
         let command = service::command(&node, names)?
             .subscriber_builder()
+            .buffer_size(service::LOOP_BUFFER)
             .create()
             .map_err(|e| port_err(&names.command, e))?;
         let command_event = service::event(&node, &names.command_event)?

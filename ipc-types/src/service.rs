@@ -201,8 +201,19 @@ fn pubsub<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
         .map_err(|e| fail(name, e))
 }
 
-/// Robot state, HAL → daemon: one publisher (one HAL), small buffer, safe overflow so a slow
-/// reader never blocks the HAL and always finds the newest samples.
+/// Buffer of the control loop's own readers of states and commands (the daemon's RT thread,
+/// the HAL), samples: small, with safe overflow, so that after a stall they find the newest
+/// sample at once (`subscriber_builder().buffer_size(LOOP_BUFFER)`).
+pub const LOOP_BUFFER: usize = 4;
+
+/// Buffer of every other reader of states and commands (recorder, bridge, tests), samples:
+/// 256 ms at 2 ms, so that a recorder stalled by the machine for tens of ms loses nothing
+/// (with 4, a monitor stalled 8 ms lost states). The default of a subscriber that asks for
+/// no size.
+pub const RECORDER_BUFFER: usize = 128;
+
+/// Robot state, HAL → daemon: one publisher (one HAL), safe overflow so a slow reader never
+/// blocks the HAL; the daemon reads with [`LOOP_BUFFER`], others with [`RECORDER_BUFFER`].
 pub fn state(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<RobotState>, OpenError> {
     pubsub(
         node,
@@ -211,13 +222,14 @@ pub fn state(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<RobotState
             publishers: 1,
             subscribers: 8,
             history: 0,
-            buffer: 4,
+            buffer: RECORDER_BUFFER,
             borrowed: 2,
         },
     )
 }
 
-/// Joint commands, daemon → HAL: exactly one publisher (one commander).
+/// Joint commands, daemon → HAL: exactly one publisher (one commander); the HAL reads with
+/// [`LOOP_BUFFER`], others with [`RECORDER_BUFFER`].
 pub fn command(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<JointCommand>, OpenError> {
     pubsub(
         node,
@@ -226,7 +238,7 @@ pub fn command(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<JointCom
             publishers: 1,
             subscribers: 4,
             history: 0,
-            buffer: 4,
+            buffer: RECORDER_BUFFER,
             borrowed: 2,
         },
     )
