@@ -415,6 +415,7 @@ pub fn status_json(
         "safety_trips": shared.safety_trips.load(Ordering::Relaxed),
         "drive_expiries": shared.drive_expiries.load(Ordering::Relaxed),
         "plugins": plugins,
+        "hal": hal_report_json(&shared.hal_report),
         "timing_us": {
             "wake": {"p50": w.p50, "p99": w.p99, "max": w.max},
             "compute": {"p50": c.p50, "p99": c.p99, "max": c.max},
@@ -422,6 +423,27 @@ pub fn status_json(
         },
     })
     .to_string()
+}
+
+/// The HAL's side of the status (its last status message), `null` before the first one.
+fn hal_report_json(r: &crate::shared::HalReport) -> serde_json::Value {
+    use chiron_ipc_types::HalCause;
+    if r.messages.load(Ordering::Relaxed) == 0 {
+        return serde_json::Value::Null;
+    }
+    let cause =
+        |a: &std::sync::atomic::AtomicU32| HalCause::from_u32(a.load(Ordering::Relaxed)).as_str();
+    serde_json::json!({
+        "hal_epoch": format!("{:016x}", r.hal_epoch.load(Ordering::Relaxed)),
+        "mode": HalMode::from_u32(r.mode.load(Ordering::Relaxed)).as_str(),
+        "cause": cause(&r.cause),
+        "last_cause": cause(&r.last_cause),
+        "cycles": r.cycles.load(Ordering::Relaxed),
+        "missed_commands": r.missed_commands.load(Ordering::Relaxed),
+        "safe_mode_entries": r.safe_mode_entries.load(Ordering::Relaxed),
+        "damp_entries": r.damp_entries.load(Ordering::Relaxed),
+        "overruns": r.overruns.load(Ordering::Relaxed),
+    })
 }
 
 #[cfg(test)]
@@ -441,6 +463,34 @@ mod tests {
         r.leg = leg;
         r.values[..values.len()].copy_from_slice(values);
         r
+    }
+
+    #[test]
+    fn the_status_carries_the_hals_own_counters_once_it_has_reported() {
+        let shared = Shared::default();
+        let hist = crate::stats::TimingHistograms::new();
+        let v: serde_json::Value =
+            serde_json::from_str(&status_json(&shared, &hist, "[]", 0)).unwrap();
+        assert!(v["hal"].is_null(), "no HAL status yet: {v}");
+        use chiron_ipc_types::Zeroed;
+        let mut hal = chiron_ipc_types::HalStatus::zeroed();
+        hal.mode = HalMode::Safe as u32;
+        hal.cause = chiron_ipc_types::HalCause::DaemonSilent as u32;
+        hal.last_cause = chiron_ipc_types::HalCause::DaemonSilent as u32;
+        hal.safe_mode_entries = 3;
+        hal.missed_commands = 17;
+        hal.overruns = 2;
+        shared.hal_report.store(&hal);
+        let v: serde_json::Value =
+            serde_json::from_str(&status_json(&shared, &hist, "[]", 0)).unwrap();
+        assert_eq!(v["hal"]["mode"], HalMode::Safe.as_str());
+        assert_eq!(
+            v["hal"]["last_cause"],
+            chiron_ipc_types::HalCause::DaemonSilent.as_str()
+        );
+        assert_eq!(v["hal"]["safe_mode_entries"], 3);
+        assert_eq!(v["hal"]["missed_commands"], 17);
+        assert_eq!(v["hal"]["overruns"], 2);
     }
 
     #[test]

@@ -9,7 +9,7 @@ use crate::plugin::PluginState;
 use crate::plugins::{self, BuildContext};
 use crate::ports::{NrtPorts, RtPorts};
 use crate::robot::{MapError, RobotDescription};
-use crate::rt_loop::{LoopConfig, PluginSlot, RtChannels, RtLoop};
+use crate::rt_loop::{LoopConfig, PluginSlot, RtChannelEnds, RtChannels, RtLoop};
 use crate::safety::SafetySettings;
 use crate::shared::Shared;
 use crate::stats::TimingHistograms;
@@ -270,36 +270,10 @@ impl Signals {
     }
 }
 
-/// The non-RT ends of the rings between the two threads.
-struct NrtRings {
-    timing: rtrb::Consumer<crate::stats::CycleTiming>,
-    telemetry: rtrb::Consumer<chiron_ipc_types::Telemetry>,
-    commands: rtrb::Producer<crate::rt_loop::ControlItem>,
-    acks: rtrb::Consumer<crate::rt_loop::RtAck>,
-}
-
 /// The lock-free rings between the RT thread (timing, telemetry, acknowledgements out;
 /// control commands in) and the non-RT thread, allocated before the RT loop starts.
-fn rt_channels() -> (RtChannels, NrtRings) {
-    let (timing_tx, timing) = rtrb::RingBuffer::new(8192);
-    let (telemetry_tx, telemetry) = rtrb::RingBuffer::new(2048);
-    let (commands, command_rx) = rtrb::RingBuffer::new(512);
-    let (ack_tx, acks) = rtrb::RingBuffer::new(512);
-    let channels = RtChannels {
-        timing: timing_tx,
-        telemetry: telemetry_tx,
-        commands: command_rx,
-        acks: ack_tx,
-    };
-    (
-        channels,
-        NrtRings {
-            timing,
-            telemetry,
-            commands,
-            acks,
-        },
-    )
+fn rt_channels() -> (RtChannels, RtChannelEnds) {
+    RtChannels::with_capacities(8192, 2048, 512)
 }
 
 /// The RT loop's settings from the configuration's `threads.rt_main`, `watchdog` and
@@ -488,6 +462,7 @@ impl Supervisor {
                 return Some(e);
             }
             self.drain_rings();
+            self.read_hal_status();
             self.control.poll(&self.shared, &self.hist);
             let cycles = self.shared.cycles.load(Ordering::Relaxed);
             let state = self.shared.loop_state();
@@ -598,6 +573,13 @@ impl Supervisor {
                 "HAL lost: plugins stopped, waiting for a HAL"
             );
             self.seen.last_lost = lost;
+        }
+    }
+
+    /// Keeps the HAL's last status message for `chironctl status`.
+    fn read_hal_status(&mut self) {
+        while let Ok(Some(sample)) = self.nrt_ports.hal_status.receive() {
+            self.shared.hal_report.store(sample.payload());
         }
     }
 

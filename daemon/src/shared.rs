@@ -1,5 +1,5 @@
 //! State the RT thread shares with the non-RT threads: plain atomics (no locks). The RT thread
-//! is the only writer of every field except `stop`.
+//! is the only writer of every field except `stop` and `hal_report` (the non-RT thread's).
 
 use chiron_ipc_types::{LoopState, MAX_PLUGINS};
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
@@ -53,6 +53,53 @@ pub struct Shared {
     pub hold_since_s: AtomicU64,
     /// Set by the main thread when the RT thread died or stopped cycling.
     pub rt_dead: AtomicBool,
+    /// The HAL's own counters, from its last status message (written by the non-RT thread).
+    pub hal_report: HalReport,
+}
+
+/// What the HAL's last [`chiron_ipc_types::HalStatus`] said (10 Hz), so that `chironctl
+/// status` shows the HAL's side too: its hold/safe entries and missed commands are the
+/// daemon's faults as the robot felt them.
+#[derive(Debug, Default)]
+pub struct HalReport {
+    /// Status messages received (0: none yet, the fields below mean nothing).
+    pub messages: AtomicU64,
+    /// HAL epoch of the last message.
+    pub hal_epoch: AtomicU64,
+    /// [`chiron_ipc_types::HalMode`] as u32.
+    pub mode: AtomicU32,
+    /// [`chiron_ipc_types::HalCause`] as u32 (now).
+    pub cause: AtomicU32,
+    /// [`chiron_ipc_types::HalCause`] as u32 of the last departure from normal operation.
+    pub last_cause: AtomicU32,
+    /// State samples the HAL published.
+    pub cycles: AtomicU64,
+    /// Cycles without a fresh command (the HAL's count of the daemon's misses).
+    pub missed_commands: AtomicU64,
+    /// HAL hold/safe entries.
+    pub safe_mode_entries: AtomicU64,
+    /// Damping-only entries.
+    pub damp_entries: AtomicU64,
+    /// The HAL's own overruns (its cycle later than its period).
+    pub overruns: AtomicU64,
+}
+
+impl HalReport {
+    /// Stores one status message.
+    pub fn store(&self, s: &chiron_ipc_types::HalStatus) {
+        self.hal_epoch.store(s.hal_epoch, Ordering::Relaxed);
+        self.mode.store(s.mode, Ordering::Relaxed);
+        self.cause.store(s.cause, Ordering::Relaxed);
+        self.last_cause.store(s.last_cause, Ordering::Relaxed);
+        self.cycles.store(s.cycles, Ordering::Relaxed);
+        self.missed_commands
+            .store(s.missed_commands, Ordering::Relaxed);
+        self.safe_mode_entries
+            .store(s.safe_mode_entries, Ordering::Relaxed);
+        self.damp_entries.store(s.damp_entries, Ordering::Relaxed);
+        self.overruns.store(s.overruns, Ordering::Relaxed);
+        self.messages.fetch_add(1, Ordering::Relaxed);
+    }
 }
 
 impl Shared {
