@@ -201,7 +201,15 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
             fz,
             torque,
             duration,
-        } => return push(&names, [*fx, *fy, *fz], torque, *duration),
+        } => {
+            // The disturbance goes straight to the simulator, not through the daemon's
+            // schedule: refuse what would otherwise be silently ignored.
+            anyhow::ensure!(
+                cli.at == 0.0,
+                "--at is not supported by push: the push starts when the simulator receives it"
+            );
+            return push(&names, [*fx, *fy, *fz], torque, *duration);
+        }
         Cmd::Status | Cmd::Stats => Request::Status,
         Cmd::Plugins => Request::ListPlugins,
         Cmd::Reset => Request::Reset,
@@ -354,6 +362,18 @@ fn print_answer(cli: &Cli, text: &str, applied_at_s: f64) {
                 v["safety_trips"],
                 v["drive_expiries"]
             );
+            let hal = &v["hal"];
+            if !hal.is_null() {
+                println!(
+                    "HAL (its own status): mode {}  cause {} (last {})  safe entries {}  missed commands {}  overruns {}",
+                    hal["mode"],
+                    hal["cause"],
+                    hal["last_cause"],
+                    hal["safe_mode_entries"],
+                    hal["missed_commands"],
+                    hal["overruns"]
+                );
+            }
             for p in v["plugins"].as_array().into_iter().flatten() {
                 println!(
                     "  plugin {:<20} {:<18} {}",
