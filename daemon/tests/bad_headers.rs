@@ -32,24 +32,14 @@ fn nan_hal_time_and_counters_near_u64_max_are_handled() {
     let plugins = build_plugins(&cfg, &robot).unwrap();
     let hal = HalPorts::open(&names, "bad-headers-hal").unwrap();
     let rt_ports = RtPorts::open(&names).unwrap();
-    let (timing, mut timing_rx) = rtrb::RingBuffer::new(64);
-    let (telemetry, mut telemetry_rx) = rtrb::RingBuffer::new(64);
-    let (_command_tx, commands) = rtrb::RingBuffer::new(8);
-    let (acks, _ack_rx) = rtrb::RingBuffer::new(8);
+    let (channels, ends) = RtChannels::with_capacities(64, 64, 8);
+    let (mut timing_rx, mut telemetry_rx, _command_tx, _ack_rx) =
+        (ends.timing, ends.telemetry, ends.commands, ends.acks);
     let shared = Arc::new(Shared::default());
     let loop_cfg = LoopConfig {
-        period_ns: 2_000_000,
         hal_lost_periods: 1000,
-        lockstep_hal_lost_ns: 500_000_000,
-        wait: chiron_daemon::config::WaitStrategy::Event,
-        spin_margin_ns: 0,
-        safe_damping: 20.0,
         overrun_limit: 5,
-        overrun_window: 500,
-        commander_id: 1,
-        safety: chiron_daemon::safety::SafetySettings::defaults(),
-        stall_cycles: 8,
-        fault_injection: false,
+        ..LoopConfig::default()
     };
     let joints = robot.joints.clone();
     let homing: Vec<f64> = robot.homing.iter().map(|h| h.unwrap_or(0.0)).collect();
@@ -58,12 +48,7 @@ fn nan_hal_time_and_counters_near_u64_max_are_handled() {
         robot,
         plugins,
         Arc::clone(&shared),
-        RtChannels {
-            timing,
-            telemetry,
-            commands,
-            acks,
-        },
+        channels,
         loop_cfg,
     );
     let n = joints.len();
@@ -160,23 +145,12 @@ fn joint_fault_stale_and_imu_loss_put_the_daemon_in_hold_until_a_start() {
     let plugins = build_plugins(&cfg, &robot).unwrap();
     let hal = HalPorts::open(&names, "state-faults-hal").unwrap();
     let rt_ports = RtPorts::open(&names).unwrap();
-    let (timing, mut timing_rx) = rtrb::RingBuffer::new(64);
-    let (telemetry, mut telemetry_rx) = rtrb::RingBuffer::new(64);
-    let (mut command_tx, commands) = rtrb::RingBuffer::new(8);
-    let (acks, mut ack_rx) = rtrb::RingBuffer::new(8);
+    let (channels, ends) = RtChannels::with_capacities(64, 64, 8);
+    let (mut timing_rx, mut telemetry_rx, mut command_tx, mut ack_rx) =
+        (ends.timing, ends.telemetry, ends.commands, ends.acks);
     let loop_cfg = LoopConfig {
-        period_ns: 2_000_000,
         hal_lost_periods: 1000,
-        lockstep_hal_lost_ns: 500_000_000,
-        wait: chiron_daemon::config::WaitStrategy::Event,
-        spin_margin_ns: 0,
-        safe_damping: 20.0,
-        overrun_limit: 0,
-        overrun_window: 500,
-        commander_id: 1,
-        safety: chiron_daemon::safety::SafetySettings::defaults(),
-        stall_cycles: 8,
-        fault_injection: false,
+        ..LoopConfig::default()
     };
     let joints = robot.joints.clone();
     let homing: Vec<f64> = robot.homing.iter().map(|h| h.unwrap_or(0.0)).collect();
@@ -185,12 +159,7 @@ fn joint_fault_stale_and_imu_loss_put_the_daemon_in_hold_until_a_start() {
         robot,
         plugins,
         Arc::new(Shared::default()),
-        RtChannels {
-            timing,
-            telemetry,
-            commands,
-            acks,
-        },
+        channels,
         loop_cfg,
     );
     let n = joints.len();

@@ -69,26 +69,16 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     let plugins = build_plugins(&cfg, &robot).unwrap();
     let hal = HalPorts::open(&names, "alloc-test-hal").unwrap();
     let rt_ports = RtPorts::open(&names).unwrap();
-    let (timing, mut timing_rx) = rtrb::RingBuffer::new(8192);
-    let (telemetry, mut telemetry_rx) = rtrb::RingBuffer::new(2048);
-    let (mut command_tx, commands) = rtrb::RingBuffer::new(64);
-    let (acks, mut ack_rx) = rtrb::RingBuffer::new(64);
+    let (channels, ends) = RtChannels::with_capacities(8192, 2048, 64);
+    let (mut timing_rx, mut telemetry_rx, mut command_tx, mut ack_rx) =
+        (ends.timing, ends.telemetry, ends.commands, ends.acks);
     let shared = Arc::new(Shared::default());
     let loop_cfg = LoopConfig {
-        period_ns: 2_000_000,
         // 50 ms: the HAL-loss path below waits that long (every other cycle finds its sample
         // already published, so the bound never fires there)
         hal_lost_periods: 25,
-        lockstep_hal_lost_ns: 500_000_000,
-        wait: chiron_daemon::config::WaitStrategy::Event,
-        spin_margin_ns: 0,
-        safe_damping: 20.0,
-        overrun_limit: 0,
-        overrun_window: 500,
-        commander_id: 1,
-        safety: chiron_daemon::safety::SafetySettings::defaults(),
-        stall_cycles: 8,
         fault_injection: true,
+        ..LoopConfig::default()
     };
     let joints = robot.joints.clone();
     let homing: Vec<f64> = robot.homing.iter().map(|h| h.unwrap_or(0.0)).collect();
@@ -97,12 +87,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         robot,
         plugins,
         Arc::clone(&shared),
-        RtChannels {
-            timing,
-            telemetry,
-            commands,
-            acks,
-        },
+        channels,
         loop_cfg,
     );
 

@@ -377,3 +377,93 @@ pub const TOLERANT_HAL_ARGS: [&str; 2] = ["--hold-cycles", "250"];
 pub fn with_args<'a>(args: &[&'a str], extra: &[&'a str]) -> Vec<&'a str> {
     args.iter().chain(extra).copied().collect()
 }
+
+/// Starts `chirond ARGS` under `prefix`, its output in `dir` (no extra environment).
+pub fn start_daemon(prefix: &str, dir: &Scratch, args: &[&str]) -> Proc {
+    Proc::start("chirond", &bin("chirond"), args, prefix, &[], &dir.0)
+}
+
+/// Starts `chiron-dummy-hal ARGS` under `prefix`, its output in `dir`.
+pub fn start_dummy_hal(prefix: &str, dir: &Scratch, args: &[&str]) -> Proc {
+    Proc::start(
+        "dummy-hal",
+        &bin("chiron-dummy-hal"),
+        args,
+        prefix,
+        &[],
+        &dir.0,
+    )
+}
+
+/// Starts `chiron-sim-hal ARGS` (the MuJoCo robot) under `prefix`, its output in `dir`.
+pub fn start_sim_hal(prefix: &str, dir: &Scratch, args: &[&str]) -> Proc {
+    Proc::start("sim-hal", &bin("chiron-sim-hal"), args, prefix, &[], &dir.0)
+}
+
+/// What one `chironctl --json ARGS` run gave.
+#[derive(Debug, Clone)]
+pub struct CtlOutput {
+    /// Exit code (-1: killed by a signal).
+    pub code: i32,
+    /// Its stdout as JSON (`Null` when it printed none).
+    pub json: serde_json::Value,
+    /// Its stderr (the reason of a refusal).
+    pub stderr: String,
+}
+
+impl CtlOutput {
+    /// Exit code 0.
+    pub fn ok(&self) -> bool {
+        self.code == 0
+    }
+}
+
+/// Runs `chironctl --json ARGS` against the daemon under `prefix`, over iceoryx2 (an
+/// installation's control socket and IPC root, if set in the environment, are not used).
+pub fn chironctl(prefix: &str, args: &[&str]) -> CtlOutput {
+    let out = Command::new(bin("chironctl"))
+        .arg("--json")
+        .args(args)
+        .env("CHIRON_SERVICE_PREFIX", prefix)
+        .env_remove("CHIRON_CONTROL_SOCKET")
+        .env_remove("CHIRON_IPC_ROOT")
+        .output()
+        .expect("run chironctl");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    CtlOutput {
+        code: out.status.code().unwrap_or(-1),
+        json: serde_json::from_str(stdout.trim()).unwrap_or(serde_json::Value::Null),
+        stderr: String::from_utf8_lossy(&out.stderr).to_string(),
+    }
+}
+
+/// [`chironctl`], which must succeed; its JSON.
+pub fn chironctl_ok(prefix: &str, args: &[&str]) -> serde_json::Value {
+    let o = chironctl(prefix, args);
+    assert!(o.ok(), "chironctl {args:?}: {}{}", o.json, o.stderr);
+    o.json
+}
+
+/// `chironctl --json --at AT --timeout 120 ARGS` in the background: a request scheduled at
+/// HAL time `at`, answered once applied (`wait_with_output` for the answer).
+pub fn chironctl_at(prefix: &str, at: f64, args: &[&str]) -> Child {
+    Command::new(bin("chironctl"))
+        .args(["--json", "--at", &at.to_string(), "--timeout", "120"])
+        .args(args)
+        .env("CHIRON_SERVICE_PREFIX", prefix)
+        .env_remove("CHIRON_CONTROL_SOCKET")
+        .env_remove("CHIRON_IPC_ROOT")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run chironctl")
+}
+
+/// The state (`running`, `stopped`, `failed`) of plugin `name` in a `chironctl status` JSON.
+pub fn plugin_state<'a>(status: &'a serde_json::Value, name: &str) -> &'a str {
+    status["plugins"]
+        .as_array()
+        .and_then(|ps| ps.iter().find(|p| p["name"] == name))
+        .and_then(|p| p["state"].as_str())
+        .unwrap_or_else(|| panic!("no plugin {name} in {status}"))
+}

@@ -9,7 +9,8 @@
 use chiron_ipc_types::control::request_kind;
 use chiron_ipc_types::{AppliedRequest, JointCommand, JointMode, RobotState};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, unique_prefix, with_args,
+    Monitor, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, start_daemon, start_dummy_hal,
+    unique_prefix, with_args,
 };
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -117,24 +118,18 @@ fn applied_requests_carry_the_sequence_of_the_state_they_applied_at() {
         requests: Vec::new(),
         _node: node,
     };
-    let _d = Proc::start(
-        "chirond",
-        &bin("chirond"),
+    let _d = start_daemon(
+        &prefix,
+        &dir,
         &with_args(
             &["--config", &cfg.display().to_string()],
             &TOLERANT_DAEMON_ARGS,
         ),
-        &prefix,
-        &[],
-        &dir.0,
     );
-    let _h = Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
+    let _h = start_dummy_hal(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
     );
     st.mon
         .wait_daemon("homing running", 10 * SECOND, |s| s.plugins[0].state == 1);

@@ -9,8 +9,8 @@
 use chiron_ipc_types::{DaemonStatus, LoopState, RobotState};
 use chiron_system_tests::witness::{StallWitness, monotonic_ns};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, repo_root, unique_prefix,
-    with_args,
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, repo_root, start_daemon,
+    start_dummy_hal, start_sim_hal, unique_prefix, with_args,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -170,21 +170,15 @@ fn daemon_config(dir: &Scratch) -> String {
 fn dummy_robot(dir: &Scratch, prefix: &str) -> (Proc, Proc, Monitor) {
     let cfg = daemon_config(dir);
     let mut mon = Monitor::new(prefix);
-    let d = Proc::start(
-        "chirond",
-        &bin("chirond"),
+    let d = start_daemon(
+        prefix,
+        dir,
         &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
-        prefix,
-        &[],
-        &dir.0,
     );
-    let h = Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
+    let h = start_dummy_hal(
         prefix,
-        &[],
-        &dir.0,
+        dir,
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
     );
     mon.wait_daemon("homing running", 15 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
@@ -524,22 +518,16 @@ fn a_twist_drives_the_simulated_robot_and_the_deadman_stops_it() {
     let router = Router::start(&dir);
     let cfg = daemon_config(&dir);
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start(
-        "chirond",
-        &bin("chirond"),
-        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
+    let mut d = start_daemon(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
     );
     mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
-    let mut h = Proc::start(
-        "sim-hal",
-        &bin("chiron-sim-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
+    let mut h = start_sim_hal(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
     );
     mon.wait_daemon("running on the simulator", 30 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.cycles > 500
@@ -945,22 +933,16 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
 fn sim_robot(dir: &Scratch, prefix: &str) -> (Proc, Proc, Monitor) {
     let cfg = daemon_config(dir);
     let mut mon = Monitor::new(prefix);
-    let d = Proc::start(
-        "chirond",
-        &bin("chirond"),
-        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
+    let d = start_daemon(
         prefix,
-        &[],
-        &dir.0,
+        dir,
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
     );
     mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
-    let h = Proc::start(
-        "sim-hal",
-        &bin("chiron-sim-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
+    let h = start_sim_hal(
         prefix,
-        &[],
-        &dir.0,
+        dir,
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
     );
     mon.wait_daemon("running on the simulator", 30 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.cycles > 500

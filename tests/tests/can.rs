@@ -8,7 +8,8 @@ const BUSES: usize = 10;
 
 use chiron_ipc_types::{HalMode, LoopState, joint_status, state_flags};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, bin, repo_root, unique_prefix, with_args,
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, bin, chironctl, repo_root, start_daemon,
+    unique_prefix, with_args,
 };
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -123,13 +124,10 @@ fn rig_with(name: &str, drive_args: &[&str], tolerant: bool) -> (Rig, Proc) {
         &[],
         &dir.0,
     );
-    let daemon = Proc::start(
-        "chirond",
-        &bin("chirond"),
-        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
+    let daemon = start_daemon(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
     );
     let mut hal_args = bus_args(&bus);
     hal_args.extend_from_slice(&["--prio", "70"]);
@@ -402,19 +400,8 @@ fn a_drive_whose_txpdos_stop_is_flagged_stale_and_the_hal_goes_safe() {
 }
 
 fn ctl(prefix: &str, args: &[&str]) -> (i32, String) {
-    let out = std::process::Command::new(bin("chironctl"))
-        .args(args)
-        .env("CHIRON_SERVICE_PREFIX", prefix)
-        .output()
-        .expect("run chironctl");
-    (
-        out.status.code().unwrap_or(-1),
-        format!(
-            "{}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        ),
-    )
+    let o = chironctl(prefix, args);
+    (o.code, format!("{}{}", o.json, o.stderr))
 }
 
 #[test]

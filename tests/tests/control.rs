@@ -4,38 +4,16 @@
 
 use chiron_ipc_types::{JointMode, LoopState, RobotState};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, unique_prefix, with_args,
+    Monitor, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, chironctl, plugin_state,
+    start_daemon, start_dummy_hal, unique_prefix, with_args,
 };
 use std::time::Duration;
 
 const SECOND: Duration = Duration::from_secs(1);
 
 fn ctl(prefix: &str, args: &[&str]) -> (i32, serde_json::Value, String) {
-    let out = std::process::Command::new(bin("chironctl"))
-        .args(args)
-        .arg("--json")
-        .env("CHIRON_SERVICE_PREFIX", prefix)
-        .output()
-        .expect("run chironctl");
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    let v = serde_json::from_str(stdout.trim()).unwrap_or(serde_json::Value::Null);
-    (
-        out.status.code().unwrap_or(-1),
-        v,
-        String::from_utf8_lossy(&out.stderr).to_string(),
-    )
-}
-
-fn plugin_state(status: &serde_json::Value, name: &str) -> String {
-    status["plugins"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == name)
-        .unwrap()["state"]
-        .as_str()
-        .unwrap()
-        .to_string()
+    let o = chironctl(prefix, args);
+    (o.code, o.json, o.stderr)
 }
 
 fn config(dir: &Scratch, attitude: bool) -> String {
@@ -57,21 +35,15 @@ fn plugins_start_stop_and_switch_while_the_loop_runs() {
     let dir = Scratch::new("lifecycle");
     let cfg = config(&dir, false);
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start(
-        "chirond",
-        &bin("chirond"),
+    let mut d = start_daemon(
+        &prefix,
+        &dir,
         &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
-        &prefix,
-        &[],
-        &dir.0,
     );
-    let mut h = Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
+    let mut h = start_dummy_hal(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
     );
     mon.wait_daemon("homing running", 10 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
@@ -151,21 +123,15 @@ fn a_scheduled_request_applies_at_its_hal_time_and_blocks_nobody() {
     let dir = Scratch::new("scheduled");
     let cfg = config(&dir, false);
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start(
-        "chirond",
-        &bin("chirond"),
+    let mut d = start_daemon(
+        &prefix,
+        &dir,
         &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
-        &prefix,
-        &[],
-        &dir.0,
     );
-    let mut h = Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
+    let mut h = start_dummy_hal(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
     );
     mon.wait_daemon("homing running", 10 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
@@ -236,21 +202,15 @@ fn invalid_gains_are_refused_with_a_reason_and_change_nothing() {
     let dir = Scratch::new("badgains");
     let cfg = config(&dir, false);
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start(
-        "chirond",
-        &bin("chirond"),
+    let mut d = start_daemon(
+        &prefix,
+        &dir,
         &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
-        &prefix,
-        &[],
-        &dir.0,
     );
-    let mut h = Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
+    let mut h = start_dummy_hal(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
     );
     mon.wait_daemon("running", 10 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32
@@ -313,25 +273,19 @@ fn the_attitude_safety_limit_leads_to_the_safe_state() {
     let dir = Scratch::new("attitudetrip");
     let cfg = config(&dir, true);
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start(
-        "chirond",
-        &bin("chirond"),
-        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
+    let mut d = start_daemon(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
     );
     // The base rolled 30° (the thesis's files limit it to 20°).
-    let mut h = Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
+    let mut h = start_dummy_hal(
+        &prefix,
+        &dir,
         &with_args(
             &["--prio", "70", "--imu-roll-deg", "30"],
             &TOLERANT_HAL_ARGS,
         ),
-        &prefix,
-        &[],
-        &dir.0,
     );
     mon.wait_daemon("running", 10 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32

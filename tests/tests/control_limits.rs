@@ -6,7 +6,8 @@
 use chiron_ipc_types::service;
 use chiron_ipc_types::{LoopState, ServiceNames, Telemetry};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, unique_prefix, with_args,
+    Monitor, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, chironctl, chironctl_ok,
+    start_daemon, start_dummy_hal, start_sim_hal, unique_prefix, with_args,
 };
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -28,19 +29,6 @@ fn read_csv(path: &std::path::Path) -> Vec<HashMap<String, f64>> {
         .collect()
 }
 
-fn ctl(prefix: &str, args: &[&str]) {
-    let out = std::process::Command::new(bin("chironctl"))
-        .args(args)
-        .env("CHIRON_SERVICE_PREFIX", prefix)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "chironctl {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 #[test]
 fn a_robot_lifted_off_the_ground_gets_no_weight_support_push_while_held() {
     let name = "lifted";
@@ -53,13 +41,10 @@ fn a_robot_lifted_off_the_ground_gets_no_weight_support_push_while_held() {
     )
     .unwrap();
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start(
-        "chirond",
-        &bin("chirond"),
-        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
+    let mut d = start_daemon(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
     );
     mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
     // telemetry of the daemon (its contact-force estimate per leg), recorded by this test
@@ -73,9 +58,9 @@ fn a_robot_lifted_off_the_ground_gets_no_weight_support_push_while_held() {
     let csv = dir.0.join("sim.csv");
     let cycles = 5000u64; // 10 s
     let max = cycles.to_string();
-    let mut h = Proc::start(
-        "sim-hal",
-        &bin("chiron-sim-hal"),
+    let mut h = start_sim_hal(
+        &prefix,
+        &dir,
         &with_args(
             &[
                 "--lockstep",
@@ -86,9 +71,6 @@ fn a_robot_lifted_off_the_ground_gets_no_weight_support_push_while_held() {
             ],
             &TOLERANT_HAL_ARGS,
         ),
-        &prefix,
-        &[],
-        &dir.0,
     );
     mon.wait_daemon("running on the simulator", 20 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.cycles > 10
@@ -112,7 +94,7 @@ fn a_robot_lifted_off_the_ground_gets_no_weight_support_push_while_held() {
             let (_, fz, du) = PUSHES[next_push];
             push_sent_at = t;
             let (f, ty, d) = (fz.to_string(), (-0.08 * fz).to_string(), du.to_string());
-            ctl(
+            chironctl_ok(
                 &prefix,
                 &[
                     "push",
@@ -228,17 +210,8 @@ fn a_robot_lifted_off_the_ground_gets_no_weight_support_push_while_held() {
 }
 
 fn ctl_json(prefix: &str, args: &[&str]) -> (i32, serde_json::Value) {
-    let out = std::process::Command::new(bin("chironctl"))
-        .args(args)
-        .arg("--json")
-        .env("CHIRON_SERVICE_PREFIX", prefix)
-        .output()
-        .expect("run chironctl");
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    (
-        out.status.code().unwrap_or(-1),
-        serde_json::from_str(stdout.trim()).unwrap_or(serde_json::Value::Null),
-    )
+    let o = chironctl(prefix, args);
+    (o.code, o.json)
 }
 
 /// Requests inside the control service's own sanity ranges but outside the robot's
@@ -256,21 +229,15 @@ fn requests_outside_the_robots_operator_bounds_are_refused_naming_the_bound() {
     )
     .unwrap();
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start(
-        "chirond",
-        &bin("chirond"),
+    let mut d = start_daemon(
+        &prefix,
+        &dir,
         &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
-        &prefix,
-        &[],
-        &dir.0,
     );
-    let mut h = Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
+    let mut h = start_dummy_hal(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
     );
     mon.wait_daemon("running", 10 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32

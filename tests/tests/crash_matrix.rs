@@ -26,10 +26,11 @@
 //! table printed at the end: fault × phase bucket (runs, safe within bound, worst time to safe).
 
 use chiron_ipc_types::{HalMode, JointCommand, LoopState, RobotState};
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, cleanup_dead_nodes, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, bin, chironctl, cleanup_dead_nodes, unique_prefix,
+};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::process::Command;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 const SECOND: Duration = Duration::from_secs(1);
@@ -245,16 +246,8 @@ fn parse_rfc3339(s: &str) -> Option<f64> {
 }
 
 fn ctl_json(prefix: &str, args: &[&str]) -> (bool, serde_json::Value) {
-    let out = Command::new(bin("chironctl"))
-        .args(["--json", "--timeout", "2"])
-        .args(args)
-        .env("CHIRON_SERVICE_PREFIX", prefix)
-        .env_remove("CHIRON_CONTROL_SOCKET")
-        .env_remove("CHIRON_IPC_ROOT")
-        .output()
-        .expect("run chironctl");
-    let v = serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
-    (out.status.success(), v)
+    let o = chironctl(prefix, args);
+    (o.ok(), o.json)
 }
 
 fn plugin_running(status: &serde_json::Value, name: &str) -> bool {
@@ -379,13 +372,10 @@ impl Rig {
 }
 
 fn start_daemon(prefix: &str, dir: &Scratch, cfg: &std::path::Path) -> Proc {
-    Proc::start(
-        "chirond",
-        &bin("chirond"),
-        &["--config", cfg.to_str().expect("utf-8 path")],
+    chiron_system_tests::start_daemon(
         prefix,
-        &[],
-        &dir.0,
+        dir,
+        &["--config", cfg.to_str().expect("utf-8 path")],
     )
 }
 

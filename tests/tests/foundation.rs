@@ -3,7 +3,7 @@
 
 use chiron_ipc_types::{HalMode, LoopState, joint_status};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, bin, cleanup_dead_nodes, repo_root, unique_prefix,
+    Monitor, Proc, Scratch, bin, cleanup_dead_nodes, repo_root, start_dummy_hal, unique_prefix,
 };
 use std::time::{Duration, Instant};
 
@@ -14,14 +14,7 @@ fn daemon(prefix: &str, dir: &Scratch, extra: &[&str], env: &[(&str, &str)]) -> 
 }
 
 fn dummy_hal(prefix: &str, dir: &Scratch, extra: &[&str]) -> Proc {
-    Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
-        extra,
-        prefix,
-        &[],
-        &dir.0,
-    )
+    start_dummy_hal(prefix, dir, extra)
 }
 
 #[test]

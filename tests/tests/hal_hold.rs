@@ -9,7 +9,9 @@
 //! The figures (heights, largest per-cycle torque step, the joint it happened on) are printed.
 
 use chiron_ipc_types::{HalCause, HalDampReason, HalMode, LoopState};
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, cleanup_dead_nodes, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Scratch, cleanup_dead_nodes, start_daemon, start_sim_hal, unique_prefix,
+};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -108,15 +110,8 @@ fn run(name: &str, fault: Fault, hal_extra: &[&str], hold_s: f64) -> Outcome {
     let csv = dir.0.join("sim.csv");
     let mut args = vec!["--prio", "70", "--telemetry", csv.to_str().unwrap()];
     args.extend_from_slice(hal_extra);
-    let mut hal = Proc::start(
-        "sim-hal",
-        &bin("chiron-sim-hal"),
-        &args,
-        &prefix,
-        &[],
-        &dir.0,
-    );
-    let mut d = Proc::start("chirond", &bin("chirond"), &[], &prefix, &[], &dir.0);
+    let mut hal = start_sim_hal(&prefix, &dir, &args);
+    let mut d = start_daemon(&prefix, &dir, &[]);
     mon.wait_daemon("homing running on the simulator", 30 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
     });

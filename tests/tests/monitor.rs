@@ -17,7 +17,7 @@ use chiron_ipc_types::LoopState;
 use chiron_system_tests::witness::{StallWitness, monotonic_ns};
 use chiron_system_tests::{
     Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, cleanup_dead_nodes,
-    repo_root, unique_prefix, with_args,
+    repo_root, start_daemon, start_dummy_hal, start_sim_hal, unique_prefix, with_args,
 };
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -92,13 +92,10 @@ fn rig(name: &str) -> Rig {
     let cfg = dir.0.join("chirond.yaml");
     std::fs::write(&cfg, PLUGINS).unwrap();
     let mut mon = Monitor::new(&prefix);
-    let daemon = Proc::start(
-        "chirond",
-        &bin("chirond"),
-        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
+    let daemon = start_daemon(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
     );
     mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
     Rig {
@@ -118,14 +115,7 @@ fn start_sim(r: &Rig, max_cycles: Option<u64>) -> Proc {
     if let Some(m) = &max {
         args.extend(["--max-cycles", m.as_str()]);
     }
-    Proc::start(
-        "sim-hal",
-        &bin("chiron-sim-hal"),
-        &with_args(&args, &TOLERANT_HAL_ARGS),
-        &r.prefix,
-        &[],
-        &r.dir.0,
-    )
+    start_sim_hal(&r.prefix, &r.dir, &with_args(&args, &TOLERANT_HAL_ARGS))
 }
 
 const MCAP_CHECK: &str = r#"
@@ -587,13 +577,10 @@ fn a_foxglove_client_receives_states_at_the_daemon_rate_and_sets_stiffness() {
 fn a_stalled_or_killed_monitor_does_not_change_the_daemons_deadline_misses() {
     let witness = StallWitness::start(Duration::from_millis(2));
     let r = rig("monitor_stall");
-    let mut sim = Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70", "--period", "0.005"], &TOLERANT_HAL_ARGS),
+    let mut sim = start_dummy_hal(
         &r.prefix,
-        &[],
-        &r.dir.0,
+        &r.dir,
+        &with_args(&["--prio", "70", "--period", "0.005"], &TOLERANT_HAL_ARGS),
     );
     let mut r = r;
     r.mon

@@ -24,8 +24,8 @@ use chiron_ipc_types::{
     Zeroed,
 };
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, cleanup_dead_nodes,
-    unique_prefix, with_args,
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, chironctl,
+    cleanup_dead_nodes, start_daemon, start_dummy_hal, unique_prefix, with_args,
 };
 use iceoryx2::port::subscriber::Subscriber;
 use std::process::Command;
@@ -64,13 +64,10 @@ fn mono_ns() -> u64 {
 }
 
 fn dummy_hal(prefix: &str, dir: &Scratch) -> Proc {
-    Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
+    start_dummy_hal(
         prefix,
-        &[],
-        &dir.0,
+        dir,
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
     )
 }
 
@@ -82,16 +79,13 @@ fn daemon(prefix: &str, dir: &Scratch) -> Proc {
         "plugins:\n  homing: {type: homing, autostart: true, params: {min_duration: 0.3}}\n  impedance_control: {type: impedance_control, params: {stiffness: low}}\n",
     )
     .expect("write chirond.yaml");
-    Proc::start(
-        "chirond",
-        &bin("chirond"),
+    start_daemon(
+        prefix,
+        dir,
         &with_args(
             &["--config", cfg.to_str().expect("utf-8 path")],
             &TOLERANT_DAEMON_ARGS,
         ),
-        prefix,
-        &[],
-        &dir.0,
     )
 }
 
@@ -325,16 +319,8 @@ impl Drop for Outsider {
 }
 
 fn ctl_json(prefix: &str, args: &[&str]) -> (bool, serde_json::Value) {
-    let out = Command::new(bin("chironctl"))
-        .args(["--json", "--timeout", "2"])
-        .args(args)
-        .env("CHIRON_SERVICE_PREFIX", prefix)
-        .env_remove("CHIRON_CONTROL_SOCKET")
-        .env_remove("CHIRON_IPC_ROOT")
-        .output()
-        .expect("run chironctl");
-    let v = serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
-    (out.status.success(), v)
+    let o = chironctl(prefix, args);
+    (o.ok(), o.json)
 }
 
 #[test]

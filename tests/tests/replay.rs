@@ -12,7 +12,8 @@
 //!   ones (CSV), and they differ.
 
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_HAL_ARGS, bin, repo_root, unique_prefix,
+    Monitor, Proc, Scratch, TOLERANT_HAL_ARGS, bin, repo_root, start_daemon, start_sim_hal,
+    unique_prefix,
 };
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -117,14 +118,7 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
     let cfg = write_config(&dir.0);
     let file = dir.0.join("run.mcap");
     let mut mon = Monitor::new(&prefix);
-    let mut daemon = Proc::start(
-        "chirond",
-        &bin("chirond"),
-        &["--config", cfg.to_str().unwrap()],
-        &prefix,
-        &[],
-        &dir.0,
-    );
+    let mut daemon = start_daemon(&prefix, &dir, &["--config", cfg.to_str().unwrap()]);
     mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
     // The recorder starts before the HAL: the replay needs the epoch from its first state.
     // Its subscriber thread at SCHED_FIFO 20 (below the daemon and the HAL) so a loaded
@@ -146,9 +140,9 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
     );
     wait_json(&monitor, "monitor_ready", 20 * SECOND);
     let max = CYCLES.to_string();
-    let mut sim = Proc::start(
-        "sim-hal",
-        &bin("chiron-sim-hal"),
+    let mut sim = start_sim_hal(
+        &prefix,
+        &dir,
         &[
             "--scenario",
             "rough",
@@ -163,9 +157,6 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
             "--max-cycles",
             &max,
         ],
-        &prefix,
-        &[],
-        &dir.0,
     );
     // Requests during the run: a scheduled one (applied inside the cycle of the state at HAL
     // time 6 s) and an immediate one (applied between two cycles).

@@ -11,7 +11,8 @@
 //! run, and why.
 
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, unique_prefix, with_args,
+    Monitor, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, start_daemon, start_dummy_hal,
+    unique_prefix, with_args,
 };
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -115,24 +116,18 @@ fn the_rt_thread_makes_only_wait_and_notify_syscalls_in_steady_state() {
     )
     .unwrap();
     let mut mon = Monitor::new(&prefix);
-    let d = Proc::start(
-        "chirond",
-        &bin("chirond"),
+    let d = start_daemon(
+        &prefix,
+        &dir,
         &with_args(
             &["--config", &cfg.display().to_string()],
             &TOLERANT_DAEMON_ARGS,
         ),
-        &prefix,
-        &[],
-        &dir.0,
     );
-    let _h = Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
+    let _h = start_dummy_hal(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
     );
     let before = mon.wait_daemon("both plugins running", 15 * SECOND, |s| {
         s.plugins[0].state == 1 && s.plugins[1].state == 1 && s.cycles > 500

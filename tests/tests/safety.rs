@@ -10,9 +10,12 @@
 //! deterministic; daemon SIGSTOP and `kill -9` need real time.
 
 use chiron_ipc_types::LoopState;
-use chiron_system_tests::{Monitor, Proc, Scratch, bin, cleanup_dead_nodes, unique_prefix};
+use chiron_system_tests::{
+    Monitor, Proc, Scratch, bin, chironctl, chironctl_at, chironctl_ok, cleanup_dead_nodes,
+    start_sim_hal, unique_prefix,
+};
 use std::collections::HashMap;
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::time::{Duration, Instant};
 
 const SECOND: Duration = Duration::from_secs(1);
@@ -52,31 +55,17 @@ fn read_csv(path: &std::path::Path) -> Vec<HashMap<String, f64>> {
 }
 
 fn ctl_json(prefix: &str, args: &[&str]) -> (bool, serde_json::Value) {
-    let out = Command::new(bin("chironctl"))
-        .arg("--json")
-        .args(args)
-        .env("CHIRON_SERVICE_PREFIX", prefix)
-        .output()
-        .unwrap();
-    let v = serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
-    (out.status.success(), v)
+    let o = chironctl(prefix, args);
+    (o.ok(), o.json)
 }
 
 fn ctl(prefix: &str, args: &[&str]) {
-    let (ok, v) = ctl_json(prefix, args);
-    assert!(ok, "chironctl {args:?}: {v}");
+    chironctl_ok(prefix, args);
 }
 
 /// A request scheduled at HAL time `at` (answered when applied: runs in the background).
 fn ctl_at(prefix: &str, at: f64, args: &[&str]) -> Child {
-    Command::new(bin("chironctl"))
-        .args(["--at", &format!("{at}"), "--timeout", "120"])
-        .args(args)
-        .env("CHIRON_SERVICE_PREFIX", prefix)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
+    chironctl_at(prefix, at, args)
 }
 
 fn status(prefix: &str) -> serde_json::Value {
@@ -243,14 +232,7 @@ fn sim(prefix: &str, dir: &Scratch, csv: &std::path::Path, cycles: u64, lockstep
     } else {
         args.extend_from_slice(&["--prio", "70"]);
     }
-    Proc::start(
-        "sim-hal",
-        &bin("chiron-sim-hal"),
-        &args,
-        prefix,
-        &[],
-        &dir.0,
-    )
+    start_sim_hal(prefix, dir, &args)
 }
 
 /// Runs one cell: the controller from `T_CONTROLLER`, the fault at `T_FAULT`, the figures

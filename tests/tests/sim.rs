@@ -3,8 +3,8 @@
 
 use chiron_ipc_types::LoopState;
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, shared_dir,
-    unique_prefix, with_args,
+    Monitor, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, chironctl_ok, shared_dir,
+    start_daemon, start_dummy_hal, start_sim_hal, unique_prefix, with_args,
 };
 use std::collections::HashMap;
 use std::time::Duration;
@@ -35,16 +35,7 @@ fn read_csv(path: &std::path::Path) -> Vec<HashMap<String, f64>> {
 }
 
 fn ctl(prefix: &str, args: &[&str]) {
-    let out = std::process::Command::new(bin("chironctl"))
-        .args(args)
-        .env("CHIRON_SERVICE_PREFIX", prefix)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "chironctl {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    chironctl_ok(prefix, args);
 }
 
 /// Runs chirond + a lockstep sim for `cycles`; `before` runs once the daemon serves the sim.
@@ -59,13 +50,10 @@ fn lockstep_run(
     let dir = Scratch::new(name);
     let cfg = write_config(&dir, plugins);
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start(
-        "chirond",
-        &bin("chirond"),
-        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
+    let mut d = start_daemon(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
     );
     mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
     let csv = dir.0.join("sim.csv");
@@ -78,14 +66,7 @@ fn lockstep_run(
         csv.to_str().unwrap(),
     ];
     args.extend_from_slice(sim_args);
-    let mut h = Proc::start(
-        "sim-hal",
-        &bin("chiron-sim-hal"),
-        &with_args(&args, &TOLERANT_HAL_ARGS),
-        &prefix,
-        &[],
-        &dir.0,
-    );
+    let mut h = start_sim_hal(&prefix, &dir, &with_args(&args, &TOLERANT_HAL_ARGS));
     mon.wait_daemon("running on the simulator", 20 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.cycles > 10
     });
@@ -232,34 +213,21 @@ fn swapping_the_dummy_hal_for_the_simulator_under_one_running_daemon() {
     let prefix = unique_prefix("swap");
     let dir = Scratch::new("swap");
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start(
-        "chirond",
-        &bin("chirond"),
-        &with_args(&[], &TOLERANT_DAEMON_ARGS),
+    let mut d = start_daemon(&prefix, &dir, &with_args(&[], &TOLERANT_DAEMON_ARGS));
+    let mut dummy = start_dummy_hal(
         &prefix,
-        &[],
-        &dir.0,
-    );
-    let mut dummy = Proc::start(
-        "dummy-hal",
-        &bin("chiron-dummy-hal"),
+        &dir,
         &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-        &prefix,
-        &[],
-        &dir.0,
     );
     let s1 = mon.wait_daemon("running on the dummy", 10 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
     });
     assert_eq!(dummy.stop(5 * SECOND), Some(0));
     mon.wait_daemon("HAL lost", 5 * SECOND, |s| s.hal_lost_events >= 1);
-    let mut sim = Proc::start(
-        "sim-hal",
-        &bin("chiron-sim-hal"),
-        &with_args(&["--lockstep"], &TOLERANT_HAL_ARGS),
+    let mut sim = start_sim_hal(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--lockstep"], &TOLERANT_HAL_ARGS),
     );
     let s2 = mon.wait_daemon("running on the simulator", 20 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32
@@ -311,21 +279,15 @@ fn a_model_joint_the_simulated_robot_lacks_is_named_and_answered_safely() {
     )
     .unwrap();
     let mut mon = Monitor::new(&prefix);
-    let mut d = Proc::start(
-        "chirond",
-        &bin("chirond"),
+    let mut d = start_daemon(
+        &prefix,
+        &dir,
         &with_args(&["--config", path.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
-        &prefix,
-        &[],
-        &dir.0,
     );
-    let mut sim = Proc::start(
-        "sim-hal",
-        &bin("chiron-sim-hal"),
-        &with_args(&["--lockstep", "--max-cycles", "300"], &TOLERANT_HAL_ARGS),
+    let mut sim = start_sim_hal(
         &prefix,
-        &[],
-        &dir.0,
+        &dir,
+        &with_args(&["--lockstep", "--max-cycles", "300"], &TOLERANT_HAL_ARGS),
     );
     let s = mon.wait_daemon("fault on the mismatch", 20 * SECOND, |s| {
         s.loop_state == LoopState::Fault as u32

@@ -83,6 +83,30 @@ pub struct LoopConfig {
     pub fault_injection: bool,
 }
 
+impl Default for LoopConfig {
+    /// A loop as tests, the fuzzer and the replay run it over their own ports: 2 ms, event
+    /// wait without spin, HAL lost after 10 periods (0.5 s lockstep), safe damping 20
+    /// N·m·s/rad, no overrun escalation (window 500), commander 1, the default safety
+    /// settings, stall after 8 states, no fault injection. `chirond` builds its own from the
+    /// configuration (`daemon::loop_config`).
+    fn default() -> Self {
+        LoopConfig {
+            period_ns: 2_000_000,
+            hal_lost_periods: 10,
+            lockstep_hal_lost_ns: 500_000_000,
+            wait: WaitStrategy::Event,
+            spin_margin_ns: 0,
+            safe_damping: 20.0,
+            overrun_limit: 0,
+            overrun_window: 500,
+            commander_id: 1,
+            safety: SafetySettings::defaults(),
+            stall_cycles: 8,
+            fault_injection: false,
+        }
+    }
+}
+
 /// The lock-free queues between the RT thread and the non-RT threads.
 pub struct RtChannels {
     /// Timing samples out.
@@ -93,6 +117,47 @@ pub struct RtChannels {
     pub commands: rtrb::Consumer<ControlItem>,
     /// Acknowledgements out.
     pub acks: rtrb::Producer<RtAck>,
+}
+
+/// The non-RT ends of [`RtChannels`].
+pub struct RtChannelEnds {
+    /// Timing samples from the RT thread.
+    pub timing: rtrb::Consumer<CycleTiming>,
+    /// Telemetry samples from the RT thread.
+    pub telemetry: rtrb::Consumer<Telemetry>,
+    /// Control commands to the RT thread.
+    pub commands: rtrb::Producer<ControlItem>,
+    /// Acknowledgements from the RT thread.
+    pub acks: rtrb::Consumer<RtAck>,
+}
+
+impl RtChannels {
+    /// The four rings, allocated now (before the loop runs): `timing` and `telemetry`
+    /// samples, and `requests` slots each for commands in and acknowledgements out.
+    pub fn with_capacities(
+        timing: usize,
+        telemetry: usize,
+        requests: usize,
+    ) -> (RtChannels, RtChannelEnds) {
+        let (timing_tx, timing_rx) = rtrb::RingBuffer::new(timing);
+        let (telemetry_tx, telemetry_rx) = rtrb::RingBuffer::new(telemetry);
+        let (command_tx, command_rx) = rtrb::RingBuffer::new(requests);
+        let (ack_tx, ack_rx) = rtrb::RingBuffer::new(requests);
+        (
+            RtChannels {
+                timing: timing_tx,
+                telemetry: telemetry_tx,
+                commands: command_rx,
+                acks: ack_tx,
+            },
+            RtChannelEnds {
+                timing: timing_rx,
+                telemetry: telemetry_rx,
+                commands: command_tx,
+                acks: ack_rx,
+            },
+        )
+    }
 }
 
 /// The RT loop and all its preallocated buffers.

@@ -76,16 +76,8 @@ fn loop_config() -> LoopConfig {
     LoopConfig {
         period_ns: PERIOD,
         hal_lost_periods: 5,
-        lockstep_hal_lost_ns: 500_000_000,
-        wait: WaitStrategy::Event,
-        spin_margin_ns: 0,
-        safe_damping: 20.0,
-        overrun_limit: 0,
-        overrun_window: 500,
         commander_id: 99,
-        safety: SafetySettings::defaults(),
-        stall_cycles: 8,
-        fault_injection: false,
+        ..LoopConfig::default()
     }
 }
 
@@ -96,10 +88,9 @@ fn rig(cfg: LoopConfig, plugins: &[(&str, bool)]) -> Rig {
     let robot = RobotDescription::load(&dc).unwrap();
     let joints = robot.joints.clone();
     let (slots, probes): (Vec<_>, Vec<_>) = plugins.iter().map(|&(n, a)| probe(n, a)).unzip();
-    let (timing, _timing_rx) = rtrb::RingBuffer::new(1 << 16);
-    let (telemetry, _telemetry_rx) = rtrb::RingBuffer::new(1 << 16);
-    let (requests, commands) = rtrb::RingBuffer::new(64);
-    let (acks_tx, acks) = rtrb::RingBuffer::new(64);
+    let (channels, ends) = RtChannels::with_capacities(1 << 16, 1 << 16, 64);
+    let (_timing_rx, _telemetry_rx, requests, acks) =
+        (ends.timing, ends.telemetry, ends.commands, ends.acks);
     let shared = Arc::new(Shared::default());
     let ports = FakePorts {
         now: 1_000_000_000,
@@ -109,19 +100,7 @@ fn rig(cfg: LoopConfig, plugins: &[(&str, bool)]) -> Rig {
         oversleep_ns: 0,
         publish_delay_ns: 0,
     };
-    let rt = RtLoop::new(
-        ports,
-        robot,
-        slots,
-        Arc::clone(&shared),
-        RtChannels {
-            timing,
-            telemetry,
-            commands,
-            acks: acks_tx,
-        },
-        cfg,
-    );
+    let rt = RtLoop::new(ports, robot, slots, Arc::clone(&shared), channels, cfg);
     let mut rig = Rig {
         rt,
         shared,

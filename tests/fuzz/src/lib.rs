@@ -252,35 +252,20 @@ fn run_daemon(rig: &mut DaemonRig, data: &[u8]) {
     // answered 50 µs after its arrival
     let mut now = 1_000_000_000u64;
     let rt_ports = MemoryPorts::new(now);
-    let (timing, mut timing_rx) = rtrb::RingBuffer::new(64);
-    let (telemetry, mut telemetry_rx) = rtrb::RingBuffer::new(64);
-    let (mut command_tx, commands) = rtrb::RingBuffer::new(8);
-    let (acks, mut ack_rx) = rtrb::RingBuffer::new(8);
+    let (channels, ends) = RtChannels::with_capacities(64, 64, 8);
+    let (mut timing_rx, mut telemetry_rx, mut command_tx, mut ack_rx) =
+        (ends.timing, ends.telemetry, ends.commands, ends.acks);
     let loop_cfg = LoopConfig {
-        period_ns: 2_000_000,
         hal_lost_periods: 1000,
-        lockstep_hal_lost_ns: 500_000_000,
-        wait: chiron_daemon::config::WaitStrategy::Event,
-        spin_margin_ns: 0,
-        safe_damping: 20.0,
         overrun_limit: 5,
-        overrun_window: 500,
-        commander_id: 1,
-        safety: chiron_daemon::safety::SafetySettings::defaults(),
-        stall_cycles: 8,
-        fault_injection: false,
+        ..LoopConfig::default()
     };
     let mut rt = RtLoop::new(
         rt_ports,
         rig.robot.clone(),
         plugins,
         Arc::new(Shared::default()),
-        RtChannels {
-            timing,
-            telemetry,
-            commands,
-            acks,
-        },
+        channels,
         loop_cfg,
     );
     // the epoch is fresh per input so that the RT loop meets "a new HAL" first

@@ -324,10 +324,9 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
         return Ok(report);
     };
 
-    let (timing, _timing_rx) = rtrb::RingBuffer::new(8192);
-    let (telemetry, _telemetry_rx) = rtrb::RingBuffer::new(8192);
-    let (mut ring, commands) = rtrb::RingBuffer::new(4096);
-    let (acks, mut acks_rx) = rtrb::RingBuffer::new(4096);
+    let (channels, ends) = RtChannels::with_capacities(8192, 8192, 4096);
+    let (_timing_rx, _telemetry_rx, mut ring, mut acks_rx) =
+        (ends.timing, ends.telemetry, ends.commands, ends.acks);
     let shared = Arc::new(Shared::default());
     let ports = MemoryPorts::new(rec.states[start].header.stamp_ns);
     let mut rt = RtLoop::new(
@@ -335,12 +334,7 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
         robot,
         plugins,
         Arc::clone(&shared),
-        RtChannels {
-            timing,
-            telemetry,
-            commands,
-            acks,
-        },
+        channels,
         loop_cfg,
     );
     let names_of = |epoch: u64| -> Vec<String> {
@@ -627,18 +621,10 @@ mod tests {
         let robot = RobotDescription::load(&cfg).unwrap();
         let plugins = build_plugins(&cfg, &robot).unwrap();
         let lc = loop_config(&cfg, &robot, 77, false).unwrap();
-        let (timing, _t) = rtrb::RingBuffer::new(1024);
-        let (telemetry, _te) = rtrb::RingBuffer::new(1024);
-        let (_ring, commands) = rtrb::RingBuffer::new(16);
-        let (acks, _a) = rtrb::RingBuffer::new(16);
+        let (channels, ends) = RtChannels::with_capacities(1024, 1024, 16);
+        let (_t, _te, _ring, _a) = (ends.timing, ends.telemetry, ends.commands, ends.acks);
         let mut ports = MemoryPorts::new(states[0].header.stamp_ns);
         ports.set_joint_list(Some(list));
-        let channels = RtChannels {
-            timing,
-            telemetry,
-            commands,
-            acks,
-        };
         let mut rt = RtLoop::new(
             ports,
             robot,
