@@ -59,15 +59,6 @@ fn ctl_json(prefix: &str, args: &[&str]) -> (bool, serde_json::Value) {
     (o.ok(), o.json)
 }
 
-fn ctl(prefix: &str, args: &[&str]) {
-    chironctl_ok(prefix, args);
-}
-
-/// A request scheduled at HAL time `at` (answered when applied: runs in the background).
-fn ctl_at(prefix: &str, at: f64, args: &[&str]) -> Child {
-    chironctl_at(prefix, at, args)
-}
-
 fn status(prefix: &str) -> serde_json::Value {
     let (ok, v) = ctl_json(prefix, &["status"]);
     assert!(ok, "status: {v}");
@@ -140,10 +131,18 @@ impl Controller {
         if self == Controller::Homing {
             return 0;
         }
-        kids.push(ctl_at(prefix, T_CONTROLLER, &["start", self.plugin()]));
-        kids.push(ctl_at(prefix, T_CONTROLLER + 0.01, &["stop", "homing"]));
+        kids.push(chironctl_at(
+            prefix,
+            T_CONTROLLER,
+            &["start", self.plugin()],
+        ));
+        kids.push(chironctl_at(
+            prefix,
+            T_CONTROLLER + 0.01,
+            &["stop", "homing"],
+        ));
         if self == Controller::Omnisteering {
-            kids.push(ctl_at(
+            kids.push(chironctl_at(
                 prefix,
                 T_CONTROLLER + 0.02,
                 &["drive", "0.5", "0", "0"],
@@ -255,7 +254,7 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
         _ => None,
     };
     if let Some(args) = &fault_req {
-        kids.push(ctl_at(&prefix, T_FAULT, args));
+        kids.push(chironctl_at(&prefix, T_FAULT, args));
         pending += 1;
     }
     wait_pending(&prefix, pending);
@@ -520,8 +519,8 @@ fn a_nan_in_the_torque_path_ends_in_daemon_hold_until_a_start() {
     mon.wait_daemon("homing runs", 20 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
     });
-    ctl(&prefix, &["start", "impedance_control"]);
-    ctl(&prefix, &["inject-fault", "nan", "--cycles", "1"]);
+    chironctl_ok(&prefix, &["start", "impedance_control"]);
+    chironctl_ok(&prefix, &["inject-fault", "nan", "--cycles", "1"]);
     let s = mon.wait_daemon("daemon hold", 10 * SECOND, |s| {
         s.loop_state == LoopState::Hold as u32
     });
@@ -545,7 +544,7 @@ fn a_nan_in_the_torque_path_ends_in_daemon_hold_until_a_start() {
     let hal = h.json_event("hal_exit");
     assert!(hal.is_none(), "the simulator still runs");
     // the HAL never saw a non-finite command
-    ctl(&prefix, &["start", "impedance_control"]);
+    chironctl_ok(&prefix, &["start", "impedance_control"]);
     mon.wait_daemon("running again after the start", 10 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.hold_cause == 0
     });
@@ -564,12 +563,12 @@ fn a_plugin_switch_while_standing_is_bumpless() {
     let mut d = daemon(&prefix, &dir, &cfg);
     mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
     let mut kids = vec![
-        ctl_at(&prefix, 1.0, &["start", "impedance_control"]),
-        ctl_at(&prefix, 1.01, &["stop", "homing"]),
-        ctl_at(&prefix, 3.0, &["start", "omnisteering"]),
-        ctl_at(&prefix, 3.01, &["stop", "impedance_control"]),
-        ctl_at(&prefix, 5.0, &["start", "impedance_control"]),
-        ctl_at(&prefix, 5.01, &["stop", "omnisteering"]),
+        chironctl_at(&prefix, 1.0, &["start", "impedance_control"]),
+        chironctl_at(&prefix, 1.01, &["stop", "homing"]),
+        chironctl_at(&prefix, 3.0, &["start", "omnisteering"]),
+        chironctl_at(&prefix, 3.01, &["stop", "impedance_control"]),
+        chironctl_at(&prefix, 5.0, &["start", "impedance_control"]),
+        chironctl_at(&prefix, 5.01, &["stop", "omnisteering"]),
     ];
     wait_pending(&prefix, 6);
     let csv = dir.0.join("sim.csv");

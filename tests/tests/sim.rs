@@ -34,10 +34,6 @@ fn read_csv(path: &std::path::Path) -> Vec<HashMap<String, f64>> {
         .collect()
 }
 
-fn ctl(prefix: &str, args: &[&str]) {
-    chironctl_ok(prefix, args);
-}
-
 /// Runs chirond + a lockstep sim for `cycles`; `before` runs once the daemon serves the sim.
 fn lockstep_run(
     name: &str,
@@ -127,8 +123,8 @@ fn omnisteering_drives_five_metres_straight_at_half_a_metre_per_second() {
     let plugins =
         "  homing: {type: homing, autostart: true}\n  omnisteering: {type: omnisteering}\n";
     let (_d, rows, _) = lockstep_run("drive", plugins, &[], 7000, |p| {
-        ctl(p, &["start", "omnisteering"]);
-        ctl(p, &["drive", "0.5", "0", "0"]);
+        chironctl_ok(p, &["start", "omnisteering"]);
+        chironctl_ok(p, &["drive", "0.5", "0", "0"]);
     });
     let last = rows.last().unwrap();
     assert!(
@@ -310,7 +306,7 @@ fn a_push_requested_at_run_time_moves_the_simulated_robot() {
     let (_d, quiet, _) = lockstep_run("nopush", plugins, &[], 2500, |_| {});
     // 2000 N down on the base for 1 s (simulated): the joint-impedance legs give way.
     let (_d2, pushed, _) = lockstep_run("push", plugins, &[], 8000, |p| {
-        ctl(p, &["push", "0", "0", "-2000", "--duration", "1.0"])
+        chironctl_ok(p, &["push", "0", "0", "-2000", "--duration", "1.0"]);
     });
     let zmin = |rows: &[HashMap<String, f64>]| {
         rows.iter()

@@ -5,7 +5,7 @@
 //! put into an idle state by the kernel, and on a virtual machine into a halted vCPU the host
 //! may run something else on. The next cycle then starts with cold caches, TLB and branch
 //! predictors: `chirond bench cycle --pace-us 2000` on this 2-core VM runs the control cycle at
-//! p50 33–41 µs against 14 µs back to back, and 16 µs with this request at 0 µs. A latency
+//! p50 28–41 µs against 14 µs back to back, and 16 µs with this request at 0 µs. A latency
 //! request of 0 µs keeps every core in the polling idle state instead (the setting `cyclictest`
 //! itself takes unless run with `--laptop`, and that of RT tuning guides); the cost is a core
 //! that never sleeps: power on a real computer, a busy vCPU on a virtual one — which a shared
