@@ -6,7 +6,7 @@ nothing from the bridge's Rust code. Payloads are decoded/encoded by rosbags' CD
 ROS 2 Jazzy, the attachment by zenoh-ext's serializer; every command prints one JSON object.
 
   ros_client.py echo   --connect EP --key KEY --type pkg/msg/T --seconds S
-  ros_client.py tokens --connect EP --domain 0 [--wait S]
+  ros_client.py tokens --connect EP --domain 0 [--wait S] [--min N]
   ros_client.py twist  --connect EP --key KEY --rate HZ --seconds S --vx .. --vy .. --wz ..
   ros_client.py query  --connect EP --key KEY --body JSON
   ros_client.py hash   --type pkg/msg/T
@@ -204,28 +204,25 @@ def cmd_hash(a):
 def main():
     p = argparse.ArgumentParser()
     sub = p.add_subparsers(dest="cmd", required=True)
-    e = sub.add_parser("echo")
-    e.add_argument("--connect", required=True)
-    e.add_argument("--key", required=True)
+    # The options every client command shares: the router to connect to and the key to use.
+    connect = argparse.ArgumentParser(add_help=False)
+    connect.add_argument("--connect", required=True)
+    keyed = argparse.ArgumentParser(add_help=False, parents=[connect])
+    keyed.add_argument("--key", required=True)
+    e = sub.add_parser("echo", parents=[keyed])
     e.add_argument("--type", required=True)
     e.add_argument("--seconds", type=float, default=2.0)
-    t = sub.add_parser("tokens")
-    t.add_argument("--connect", required=True)
+    t = sub.add_parser("tokens", parents=[connect])
     t.add_argument("--domain", type=int, default=0)
     t.add_argument("--wait", type=float, default=5.0)
     t.add_argument("--min", type=int, default=1)
-    w = sub.add_parser("twist")
-    w.add_argument("--connect", required=True)
-    w.add_argument("--key", required=True)
+    w = sub.add_parser("twist", parents=[keyed])
     w.add_argument("--rate", type=float, default=20.0)
     w.add_argument("--seconds", type=float, default=2.0)
-    w.add_argument("--vx", type=float, default=0.0)
-    w.add_argument("--vy", type=float, default=0.0)
-    w.add_argument("--wz", type=float, default=0.0)
+    for axis in ("--vx", "--vy", "--wz"):
+        w.add_argument(axis, type=float, default=0.0)
     w.add_argument("--vary", action="store_true")
-    q = sub.add_parser("query")
-    q.add_argument("--connect", required=True)
-    q.add_argument("--key", required=True)
+    q = sub.add_parser("query", parents=[keyed])
     q.add_argument("--body", required=True)
     q.add_argument("--timeout", type=float, default=5.0)
     h = sub.add_parser("hash")

@@ -18,13 +18,15 @@ use crate::config::BridgeConfig;
 use crate::msgs::{self, DiagnosticStatus, level};
 use crate::ros::{self, EntityKind, Graph};
 use chiron_ipc_types::control::{ControlRequest, ControlResponse};
-use chiron_ipc_types::service::{self, Ipc};
+use chiron_ipc_types::service::{self, Ipc, PubSub};
 use chiron_ipc_types::{
     DaemonStatus, HalCause, HalMode, HalStatus, HoldCause, JointList, LoopState, MAX_LEGS,
     RobotState, ServiceNames, Telemetry, decode_name,
 };
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ZeroCopySend;
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
@@ -232,6 +234,18 @@ pub struct Bridge {
     graph: Graph,
 }
 
+/// A subscriber to one of the daemon's publish-subscribe services; `what` names it in the
+/// error.
+fn subscriber<T: ZeroCopySend + std::fmt::Debug>(
+    service: PubSub<T>,
+    what: &str,
+) -> anyhow::Result<Subscriber<Ipc, T, ()>> {
+    service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{what} subscriber: {e:?}"))
+}
+
 impl Bridge {
     /// Opens the zenoh session for `cfg`; the daemon's services are opened by [`Bridge::run`].
     pub fn open(cfg: BridgeConfig, service_prefix: &str) -> anyhow::Result<Self> {
@@ -309,26 +323,12 @@ impl Bridge {
     pub fn run(self, stop: Arc<AtomicBool>) -> anyhow::Result<Counters> {
         let cfg = self.cfg.clone();
         let node = service::create_node("chiron-bridge")?;
-        let state_sub = service::state(&node, &self.names)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("state subscriber: {e:?}"))?;
-        let joints_sub = service::joints(&node, &self.names)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("joints subscriber: {e:?}"))?;
-        let telem_sub = service::telemetry(&node, &self.names)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("telemetry subscriber: {e:?}"))?;
-        let dstat_sub = service::daemon_status(&node, &self.names)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("daemon status subscriber: {e:?}"))?;
-        let hstat_sub = service::hal_status(&node, &self.names)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("HAL status subscriber: {e:?}"))?;
+        let names = &self.names;
+        let state_sub = subscriber(service::state(&node, names)?, "state")?;
+        let joints_sub = subscriber(service::joints(&node, names)?, "joints")?;
+        let telem_sub = subscriber(service::telemetry(&node, names)?, "telemetry")?;
+        let dstat_sub = subscriber(service::daemon_status(&node, names)?, "daemon status")?;
+        let hstat_sub = subscriber(service::hal_status(&node, names)?, "HAL status")?;
         let client: Client<Ipc, ControlRequest, (), ControlResponse, ()> =
             service::control(&node, &self.names)?
                 .client_builder()
@@ -733,17 +733,22 @@ fn kv(k: &str, v: impl ToString) -> (String, String) {
     (k.to_string(), v.to_string())
 }
 
+/// The STALE DiagnosticStatus of component `name` while no status of it arrives.
+fn stale(name: &str, message: &str) -> DiagnosticStatus {
+    DiagnosticStatus {
+        level: level::STALE,
+        name: name.into(),
+        message: message.into(),
+        hardware_id: String::new(),
+        values: vec![],
+    }
+}
+
 /// The daemon's DiagnosticStatus: ERROR in fault/hold for a fault, WARN while not running,
 /// STALE when no status arrived for 2 s.
 fn daemon_diag(s: Option<&DaemonStatus>) -> DiagnosticStatus {
     let Some(s) = s else {
-        return DiagnosticStatus {
-            level: level::STALE,
-            name: "chirond".into(),
-            message: "no daemon status for 2 s".into(),
-            hardware_id: String::new(),
-            values: vec![],
-        };
+        return stale("chirond", "no daemon status for 2 s");
     };
     let loop_state = LoopState::from_u32(s.loop_state);
     let cause = HoldCause::from_u32(s.hold_cause);
@@ -786,13 +791,7 @@ fn daemon_diag(s: Option<&DaemonStatus>) -> DiagnosticStatus {
 /// The HAL's DiagnosticStatus: OK in normal mode, WARN in hold, ERROR in HAL hold/damp.
 fn hal_diag(s: Option<&HalStatus>) -> DiagnosticStatus {
     let Some(s) = s else {
-        return DiagnosticStatus {
-            level: level::STALE,
-            name: "hal".into(),
-            message: "no HAL status".into(),
-            hardware_id: String::new(),
-            values: vec![],
-        };
+        return stale("hal", "no HAL status");
     };
     let mode = HalMode::from_u32(s.mode);
     let lvl = match mode {

@@ -151,24 +151,24 @@ impl<'a> Reader<'a> {
         Ok(&self.body[start..end])
     }
 
+    /// The next `N` bytes (aligned to `N`) of a number, in little-endian order: reversed when
+    /// the payload is big-endian.
+    fn number<const N: usize>(&mut self) -> Result<[u8; N], DecodeError> {
+        let mut b: [u8; N] = self.take(N, N)?.try_into().expect("N bytes");
+        if !self.little {
+            b.reverse();
+        }
+        Ok(b)
+    }
+
     /// `uint32`.
     pub fn u32(&mut self) -> Result<u32, DecodeError> {
-        let b: [u8; 4] = self.take(4, 4)?.try_into().expect("4 bytes");
-        Ok(if self.little {
-            u32::from_le_bytes(b)
-        } else {
-            u32::from_be_bytes(b)
-        })
+        Ok(u32::from_le_bytes(self.number()?))
     }
 
     /// `float64`.
     pub fn f64(&mut self) -> Result<f64, DecodeError> {
-        let b: [u8; 8] = self.take(8, 8)?.try_into().expect("8 bytes");
-        Ok(if self.little {
-            f64::from_le_bytes(b)
-        } else {
-            f64::from_be_bytes(b)
-        })
+        Ok(f64::from_le_bytes(self.number()?))
     }
 
     /// `string`.

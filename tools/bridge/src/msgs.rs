@@ -20,36 +20,34 @@ pub struct RosType {
     pub hash: &'static str,
 }
 
-/// `sensor_msgs/msg/JointState`.
-pub const JOINT_STATE: RosType = RosType {
-    ros_name: "sensor_msgs/msg/JointState",
-    dds_name: "sensor_msgs::msg::dds_::JointState_",
-    hash: "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e",
-};
-/// `sensor_msgs/msg/Imu`.
-pub const IMU: RosType = RosType {
-    ros_name: "sensor_msgs/msg/Imu",
-    dds_name: "sensor_msgs::msg::dds_::Imu_",
-    hash: "RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b",
-};
-/// `geometry_msgs/msg/WrenchStamped`.
-pub const WRENCH_STAMPED: RosType = RosType {
-    ros_name: "geometry_msgs/msg/WrenchStamped",
-    dds_name: "geometry_msgs::msg::dds_::WrenchStamped_",
-    hash: "RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77",
-};
-/// `geometry_msgs/msg/Twist`.
-pub const TWIST: RosType = RosType {
-    ros_name: "geometry_msgs/msg/Twist",
-    dds_name: "geometry_msgs::msg::dds_::Twist_",
-    hash: "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a",
-};
-/// `diagnostic_msgs/msg/DiagnosticArray`.
-pub const DIAGNOSTIC_ARRAY: RosType = RosType {
-    ros_name: "diagnostic_msgs/msg/DiagnosticArray",
-    dds_name: "diagnostic_msgs::msg::dds_::DiagnosticArray_",
-    hash: "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e",
-};
+/// Declares one [`RosType`] constant per line from its package, message name and RIHS01 hash:
+/// the ROS name `pkg/msg/Name` and the DDS name `pkg::msg::dds_::Name_` follow from the first
+/// two, so they cannot disagree.
+macro_rules! ros_types {
+    ($($(#[$doc:meta])* $konst:ident = $pkg:literal / $name:literal, $hash:literal;)*) => {
+        $(
+            $(#[$doc])*
+            pub const $konst: RosType = RosType {
+                ros_name: concat!($pkg, "/msg/", $name),
+                dds_name: concat!($pkg, "::msg::dds_::", $name, "_"),
+                hash: $hash,
+            };
+        )*
+    };
+}
+
+ros_types! {
+    /// `sensor_msgs/msg/JointState`.
+    JOINT_STATE = "sensor_msgs" / "JointState", "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e";
+    /// `sensor_msgs/msg/Imu`.
+    IMU = "sensor_msgs" / "Imu", "RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b";
+    /// `geometry_msgs/msg/WrenchStamped`.
+    WRENCH_STAMPED = "geometry_msgs" / "WrenchStamped", "RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77";
+    /// `geometry_msgs/msg/Twist`.
+    TWIST = "geometry_msgs" / "Twist", "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a";
+    /// `diagnostic_msgs/msg/DiagnosticArray`.
+    DIAGNOSTIC_ARRAY = "diagnostic_msgs" / "DiagnosticArray", "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e";
+}
 
 /// `builtin_interfaces/msg/Time` from a Unix time in ns (system clock).
 fn time(w: &mut Writer, unix_ns: u64) {
@@ -66,6 +64,13 @@ fn header(w: &mut Writer, unix_ns: u64, frame_id: &str) {
 fn vector3(w: &mut Writer, v: [f64; 3]) {
     for x in v {
         w.f64(x);
+    }
+}
+
+/// A 3×3 covariance (row-major `float64[9]`) of all zeros: "unknown" by the message convention.
+fn unknown_covariance(w: &mut Writer) {
+    for _ in 0..9 {
+        w.f64(0.0);
     }
 }
 
@@ -104,17 +109,11 @@ pub fn imu(
     for x in orientation_xyzw {
         w.f64(x);
     }
-    for _ in 0..9 {
-        w.f64(0.0);
-    }
+    unknown_covariance(&mut w);
     vector3(&mut w, angular_velocity);
-    for _ in 0..9 {
-        w.f64(0.0);
-    }
+    unknown_covariance(&mut w);
     vector3(&mut w, linear_acceleration);
-    for _ in 0..9 {
-        w.f64(0.0);
-    }
+    unknown_covariance(&mut w);
     w.finish()
 }
 
@@ -206,6 +205,20 @@ pub fn twist(t: &Twist) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ros_and_dds_names_follow_the_package_and_message_name() {
+        assert_eq!(JOINT_STATE.ros_name, "sensor_msgs/msg/JointState");
+        assert_eq!(JOINT_STATE.dds_name, "sensor_msgs::msg::dds_::JointState_");
+        assert_eq!(
+            DIAGNOSTIC_ARRAY.ros_name,
+            "diagnostic_msgs/msg/DiagnosticArray"
+        );
+        assert_eq!(
+            DIAGNOSTIC_ARRAY.dds_name,
+            "diagnostic_msgs::msg::dds_::DiagnosticArray_"
+        );
+    }
 
     #[test]
     fn a_two_joint_joint_state_is_byte_for_byte_what_rosbags_makes() {

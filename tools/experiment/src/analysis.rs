@@ -192,12 +192,7 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
             let mut w = sim;
             // The trip's own state sample is kept: an attitude trip on the 20° limit is the
             // sample whose tilt is beyond it (a fall), and the analysis must see it.
-            let n = w
-                .time_s
-                .iter()
-                .position(|&x| x > t.time_s + 1e-9)
-                .unwrap_or(w.len());
-            w.truncate(n);
+            w.keep_until(t.time_s);
             w
         }
         None => sim,

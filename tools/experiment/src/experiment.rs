@@ -218,6 +218,21 @@ fn run(
     }
 }
 
+/// A run on the moving blocks or slopes (`config/experiments/scenarios`): homing for
+/// [`BLOCKS_SETTLE_S`], then the blocks start to move as the controller starts, which runs for
+/// `duration_s` (s).
+fn blocks_run(
+    config: impl Into<String>,
+    controller: Controller,
+    scenario: &str,
+    duration_s: f64,
+) -> RunSpec {
+    let mut r = run(config, controller, scenario, ScenarioDir::Experiments);
+    r.settle_s = BLOCKS_SETTLE_S;
+    r.duration_s = duration_s;
+    r
+}
+
 fn imp(stiffness: Stiffness) -> Controller {
     Controller::Impedance {
         stiffness,
@@ -344,16 +359,12 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                         .map(|&s| (s.as_str().to_string(), imp(s))),
                 );
                 for (c, ctrl) in configs {
-                    let mut r = run(
+                    runs.push(blocks_run(
                         format!("{c}-{tag}"),
                         ctrl,
                         scenario,
-                        ScenarioDir::Experiments,
-                    );
-                    // The blocks start to move when the controller starts.
-                    r.settle_s = BLOCKS_SETTLE_S;
-                    r.duration_s = scale(20.0, 3.0);
-                    runs.push(r);
+                        scale(20.0, 3.0),
+                    ));
                 }
             }
             Experiment {
@@ -401,20 +412,8 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
                 zeta: 0.7,
             };
             let groups = [
-                (
-                    "group1-low",
-                    Controller::Impedance {
-                        stiffness: Stiffness::Low,
-                        attitude: None,
-                    },
-                ),
-                (
-                    "group2-medium",
-                    Controller::Impedance {
-                        stiffness: Stiffness::Medium,
-                        attitude: None,
-                    },
-                ),
+                ("group1-low", imp(Stiffness::Low)),
+                ("group2-medium", imp(Stiffness::Medium)),
                 (
                     "group3-medium-att",
                     Controller::Impedance {
@@ -436,34 +435,13 @@ pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
             // describe, all four groups on slow (0.05 Hz) slopes.
             let mut runs: Vec<RunSpec> = groups
                 .iter()
-                .map(|(c, ctrl)| {
-                    let mut r = run(*c, *ctrl, "blocks_10hz", ScenarioDir::Experiments);
-                    r.settle_s = BLOCKS_SETTLE_S;
-                    r.duration_s = scale(20.0, 3.0);
-                    r
-                })
+                .map(|(c, ctrl)| blocks_run(*c, *ctrl, "blocks_10hz", scale(20.0, 3.0)))
                 .collect();
             runs.extend(groups[2..].iter().map(|(c, ctrl)| {
-                let mut r = run(
-                    format!("{c}-fast"),
-                    *ctrl,
-                    "blocks_20hz",
-                    ScenarioDir::Experiments,
-                );
-                r.settle_s = BLOCKS_SETTLE_S;
-                r.duration_s = scale(10.0, 3.0);
-                r
+                blocks_run(format!("{c}-fast"), *ctrl, "blocks_20hz", scale(10.0, 3.0))
             }));
             runs.extend(groups.iter().map(|(c, ctrl)| {
-                let mut r = run(
-                    format!("{c}-slow"),
-                    *ctrl,
-                    "slopes",
-                    ScenarioDir::Experiments,
-                );
-                r.settle_s = BLOCKS_SETTLE_S;
-                r.duration_s = scale(40.0, 3.0);
-                r
+                blocks_run(format!("{c}-slow"), *ctrl, "slopes", scale(40.0, 3.0))
             }));
             Experiment {
                 name: "attitude-slopes",

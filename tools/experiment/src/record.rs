@@ -104,6 +104,26 @@ impl SimTrace {
         Self::parse(path, &text)
     }
 
+    /// A new trace with `f` applied to every column.
+    fn map_columns(&self, f: impl Fn(&Vec<f64>) -> Vec<f64>) -> SimTrace {
+        SimTrace {
+            time_s: f(&self.time_s),
+            base_x: f(&self.base_x),
+            base_y: f(&self.base_y),
+            base_z: f(&self.base_z),
+            roll: f(&self.roll),
+            pitch: f(&self.pitch),
+            roll_rate: f(&self.roll_rate),
+            pitch_rate: f(&self.pitch_rate),
+            fz: [
+                f(&self.fz[0]),
+                f(&self.fz[1]),
+                f(&self.fz[2]),
+                f(&self.fz[3]),
+            ],
+        }
+    }
+
     /// The samples at and after simulation time `t0` (s), as a new trace.
     pub fn after(&self, t0: f64) -> SimTrace {
         let k = self
@@ -111,23 +131,7 @@ impl SimTrace {
             .iter()
             .position(|&t| t >= t0)
             .unwrap_or(self.time_s.len());
-        let cut = |v: &Vec<f64>| v[k.min(v.len())..].to_vec();
-        SimTrace {
-            time_s: cut(&self.time_s),
-            base_x: cut(&self.base_x),
-            base_y: cut(&self.base_y),
-            base_z: cut(&self.base_z),
-            roll: cut(&self.roll),
-            pitch: cut(&self.pitch),
-            roll_rate: cut(&self.roll_rate),
-            pitch_rate: cut(&self.pitch_rate),
-            fz: [
-                cut(&self.fz[0]),
-                cut(&self.fz[1]),
-                cut(&self.fz[2]),
-                cut(&self.fz[3]),
-            ],
-        }
+        self.map_columns(|v| v[k.min(v.len())..].to_vec())
     }
 
     /// Keeps the first `n` samples.
@@ -149,26 +153,21 @@ impl SimTrace {
         }
     }
 
+    /// Keeps the samples up to simulation time `t_s` (s), the one at `t_s` included (1 ns of
+    /// slack): a trip's own state sample stays in the trace.
+    pub fn keep_until(&mut self, t_s: f64) {
+        let n = self
+            .time_s
+            .iter()
+            .position(|&x| x > t_s + 1e-9)
+            .unwrap_or(self.len());
+        self.truncate(n);
+    }
+
     /// The samples whose base x (m, world) satisfies `keep`, as a new trace.
     pub fn select(&self, keep: impl Fn(f64) -> bool) -> SimTrace {
         let idx: Vec<usize> = (0..self.len()).filter(|&i| keep(self.base_x[i])).collect();
-        let pick = |v: &Vec<f64>| idx.iter().map(|&i| v[i]).collect::<Vec<f64>>();
-        SimTrace {
-            time_s: pick(&self.time_s),
-            base_x: pick(&self.base_x),
-            base_y: pick(&self.base_y),
-            base_z: pick(&self.base_z),
-            roll: pick(&self.roll),
-            pitch: pick(&self.pitch),
-            roll_rate: pick(&self.roll_rate),
-            pitch_rate: pick(&self.pitch_rate),
-            fz: [
-                pick(&self.fz[0]),
-                pick(&self.fz[1]),
-                pick(&self.fz[2]),
-                pick(&self.fz[3]),
-            ],
-        }
+        self.map_columns(|v| idx.iter().map(|&i| v[i]).collect())
     }
 
     /// Number of samples.

@@ -548,12 +548,7 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
         }
         // … and up to the first safety trip.
         if let Some(t) = r.trips.iter().find(|t| t.time_s >= r.t_ctrl_s - 1e-9) {
-            let n = a
-                .time_s
-                .iter()
-                .position(|&x| x > t.time_s + 1e-9)
-                .unwrap_or(a.len());
-            a.truncate(n);
+            a.keep_until(t.time_s);
         }
         match &r.spec.drive {
             Some(dr) => a.select(|x| (analysis::TERRAIN_X_START_M..=dr.goal_x_m).contains(&x)),
@@ -665,22 +660,16 @@ fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut 
                     let t: Vec<f64> = d.iter().map(|x| x.time_s - r.t_ctrl_s).collect();
                     let mut series = Vec::new();
                     for l in 0..4 {
-                        series.push((
-                            format!("leg {} ref", l + 1),
-                            plot::decimate(
-                                &t,
-                                &d.iter().map(|x| x.z_reference[l]).collect::<Vec<_>>(),
-                                1500,
-                            ),
-                        ));
-                        series.push((
-                            format!("leg {} actual", l + 1),
-                            plot::decimate(
-                                &t,
-                                &d.iter().map(|x| x.z_actual[l]).collect::<Vec<_>>(),
-                                1500,
-                            ),
-                        ));
+                        for (k, what) in ["ref", "actual"].into_iter().enumerate() {
+                            let z: Vec<f64> = d
+                                .iter()
+                                .map(|x| [x.z_reference[l], x.z_actual[l]][k])
+                                .collect();
+                            series.push((
+                                format!("leg {} {what}", l + 1),
+                                plot::decimate(&t, &z, 1500),
+                            ));
+                        }
                     }
                     out.push(plot::line_plot(
                         &dir.join(format!("z_tracking_{cfg}")),

@@ -650,6 +650,7 @@ fn drive(
     let mut sim = Proc::spawn(s, &dir.join("sim-hal.log"), &dir.join("sim-hal.stdout"))?;
 
     let result = control_loop(setup, spec, &mut link, &mut daemon, &mut sim, rec, progress);
+    let result = blame_daemon_death(result, &mut daemon, &link);
     let _ = link.request(
         "SET_DRIVE",
         ControlRequest::drive(0.0, 0.0, 0.0),
@@ -666,18 +667,14 @@ fn drive(
     result
 }
 
-/// [`control_loop_inner`], but a failure while `chirond` is gone is reported as its death
-/// (a request to a dead daemon times out before the loop sees the exit).
-fn control_loop(
-    setup: &Setup,
-    spec: &RunSpec,
-    link: &mut Link,
+/// `r`, the result of [`control_loop`], but a failure while `chirond` is gone is reported as
+/// its death (a request to a dead daemon times out before the loop sees the exit): waits up to
+/// 0.5 s for the daemon to exit.
+fn blame_daemon_death(
+    r: Result<(), RunError>,
     daemon: &mut Proc,
-    sim: &mut Proc,
-    rec: &mut RunRecord,
-    progress: &mut dyn FnMut(f64),
+    link: &Link,
 ) -> Result<(), RunError> {
-    let r = control_loop_inner(setup, spec, link, daemon, sim, rec, progress);
     if let Err(e) = &r
         && !matches!(e, RunError::DaemonDied { .. })
     {
@@ -688,11 +685,7 @@ fn control_loop(
                 return Err(RunError::DaemonDied {
                     status,
                     time_s,
-                    log: format!(
-                        "{}
-(while: {e})",
-                        daemon.log_tail()
-                    ),
+                    log: format!("{}\n(while: {e})", daemon.log_tail()),
                 });
             }
             std::thread::sleep(Duration::from_millis(20));
@@ -701,7 +694,7 @@ fn control_loop(
     r
 }
 
-fn control_loop_inner(
+fn control_loop(
     setup: &Setup,
     spec: &RunSpec,
     link: &mut Link,

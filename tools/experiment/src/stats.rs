@@ -154,6 +154,41 @@ pub struct Paired {
     pub test: String,
 }
 
+/// The finite paired differences a − b, their median and its 95 % bootstrap interval: what
+/// every paired test reports besides its verdict.
+struct Diffs {
+    values: Vec<f64>,
+    median: Option<f64>,
+    ci95: Option<(f64, f64)>,
+}
+
+impl Diffs {
+    fn of(pairs: &[(f64, f64)]) -> Diffs {
+        let values: Vec<f64> = pairs
+            .iter()
+            .map(|(a, b)| a - b)
+            .filter(|d| d.is_finite())
+            .collect();
+        Diffs {
+            median: median(&values),
+            ci95: bootstrap_median_ci(&values),
+            values,
+        }
+    }
+
+    /// The test's outcome: `verdict` over `n` pairs, with these differences.
+    fn outcome(self, verdict: Verdict, n: usize, p: Option<f64>, test: String) -> Paired {
+        Paired {
+            verdict,
+            n,
+            median_diff: self.median,
+            diff_ci95: self.ci95,
+            p,
+            test,
+        }
+    }
+}
+
 /// Name of the test of a single run of a seed-independent (deterministic) scenario.
 pub const DIRECT_TEST: &str = "direct comparison of one run (the scenario has no random part and the lockstep simulation is deterministic: more seeds repeat the same run)";
 
@@ -171,13 +206,7 @@ pub fn paired_less(pairs: &[(f64, f64)], deterministic: bool) -> Paired {
         .filter(|(a, b)| !(a.is_nan() || b.is_nan()))
         .collect();
     let n = pairs.len();
-    let diffs: Vec<f64> = pairs
-        .iter()
-        .map(|(a, b)| a - b)
-        .filter(|d| d.is_finite())
-        .collect();
-    let median_diff = median(&diffs);
-    let diff_ci95 = bootstrap_median_ci(&diffs);
+    let d = Diffs::of(&pairs);
     let neg = pairs.iter().filter(|(a, b)| a < b).count();
     let pos = pairs.iter().filter(|(a, b)| a > b).count();
     if deterministic && n == 1 {
@@ -188,14 +217,7 @@ pub fn paired_less(pairs: &[(f64, f64)], deterministic: bool) -> Paired {
         } else {
             Verdict::NotDistinguishable
         };
-        return Paired {
-            verdict,
-            n,
-            median_diff,
-            diff_ci95,
-            p: None,
-            test: DIRECT_TEST.into(),
-        };
+        return d.outcome(verdict, n, None, DIRECT_TEST.into());
     }
     let p = sign_test_p(pos, neg);
     let verdict = if n == 0 || p >= ALPHA {
@@ -205,14 +227,8 @@ pub fn paired_less(pairs: &[(f64, f64)], deterministic: bool) -> Paired {
     } else {
         Verdict::Disagrees
     };
-    Paired {
-        verdict,
-        n,
-        median_diff,
-        diff_ci95,
-        p: Some(p),
-        test: format!("two-sided exact sign test on {n} paired seeds (ties left out), 95 %"),
-    }
+    let test = format!("two-sided exact sign test on {n} paired seeds (ties left out), 95 %");
+    d.outcome(verdict, n, Some(p), test)
 }
 
 /// Tests "|a − b| ≤ margin" (a claim that two settings stay close) on paired values: agrees
@@ -220,45 +236,25 @@ pub fn paired_less(pairs: &[(f64, f64)], deterministic: bool) -> Paired {
 /// disagrees when it lies entirely outside, otherwise not distinguishable. For one run of a
 /// deterministic scenario the difference itself is compared with the margin.
 pub fn paired_within(pairs: &[(f64, f64)], margin: f64, deterministic: bool) -> Paired {
-    let diffs: Vec<f64> = pairs
-        .iter()
-        .map(|(a, b)| a - b)
-        .filter(|d| d.is_finite())
-        .collect();
-    let n = diffs.len();
-    let median_diff = median(&diffs);
-    let diff_ci95 = bootstrap_median_ci(&diffs);
+    let d = Diffs::of(pairs);
+    let n = d.values.len();
     if deterministic && n == 1 {
-        let d = diffs[0].abs();
-        let verdict = if d <= margin {
+        let verdict = if d.values[0].abs() <= margin {
             Verdict::Agrees
         } else {
             Verdict::Disagrees
         };
-        return Paired {
-            verdict,
-            n,
-            median_diff,
-            diff_ci95,
-            p: None,
-            test: DIRECT_TEST.into(),
-        };
+        return d.outcome(verdict, n, None, DIRECT_TEST.into());
     }
-    let verdict = match diff_ci95 {
+    let verdict = match d.ci95 {
         Some((lo, hi)) if n >= 2 && lo >= -margin && hi <= margin => Verdict::Agrees,
         Some((lo, hi)) if n >= 2 && (lo > margin || hi < -margin) => Verdict::Disagrees,
         _ => Verdict::NotDistinguishable,
     };
-    Paired {
-        verdict,
-        n,
-        median_diff,
-        diff_ci95,
-        p: None,
-        test: format!(
-            "equivalence: 95 % bootstrap interval of the median paired difference over {n} seeds inside ±{margin}"
-        ),
-    }
+    let test = format!(
+        "equivalence: 95 % bootstrap interval of the median paired difference over {n} seeds inside ±{margin}"
+    );
+    d.outcome(verdict, n, None, test)
 }
 
 /// Tests a yes/no claim ("the robot falls") observed in `k` of `n` runs. Deterministic single

@@ -57,15 +57,7 @@ fn list_shows_every_experiment() {
     let out = exe().arg("--list").output().unwrap();
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    for n in [
-        "step-lifted",
-        "step-ground",
-        "rough-terrain",
-        "moving-blocks",
-        "attitude-step",
-        "attitude-slopes",
-        "demo",
-    ] {
+    for n in chiron_experiment::experiment::NAMES {
         assert!(
             text.lines().any(|l| l.starts_with(n)),
             "{n} not listed:\n{text}"

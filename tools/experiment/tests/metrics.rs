@@ -62,15 +62,21 @@ fn first_order(tau: f64, t_step: f64, y0: f64, dy: f64) -> (Vec<f64>, Vec<f64>) 
     (t, y)
 }
 
+/// The rise, settling and overshoot of a first-order response with τ = 1 s: 10–90 % rise
+/// τ ln 9 = 2.1972 s, 2 % settling τ ln 50 = 3.912 s, no overshoot.
+fn assert_first_order_unit_tau(m: &StepMetrics) {
+    assert!(close(m.rise_time_s.unwrap(), 9f64.ln(), 2e-3), "{m:?}");
+    assert!(close(m.settling_time_s.unwrap(), 50f64.ln(), 2e-3), "{m:?}");
+    assert!(m.overshoot_pct < 0.01, "{m:?}");
+}
+
 #[test]
 fn first_order_step_rise_and_settling() {
     // y = 1 − e^(−t/τ), τ = 1 s: 10–90 % rise τ ln 9 = 2.1972 s, 2 % settling τ ln 50 = 3.912 s.
     let (t, y) = first_order(1.0, 1.0, 0.5, 0.1);
     let m = step_response(&t, &y, 1.0, 0.5, 0.6, 0.02).unwrap();
-    assert!(close(m.rise_time_s.unwrap(), 9f64.ln(), 2e-3), "{m:?}");
-    assert!(close(m.settling_time_s.unwrap(), 50f64.ln(), 2e-3), "{m:?}");
-    // The final value is the tail's mean, a hair under the tail's last samples.
-    assert!(m.overshoot_pct < 0.01, "{m:?}");
+    // The final value is the tail's mean, a hair under the tail's last samples: no overshoot.
+    assert_first_order_unit_tau(&m);
     // Last 10 % of the window (t ≥ 9.9 s after... about 9.9–11 s): error ≈ 0.1 e^(−10) ≈ 5e-6 m.
     assert!(m.steady_error < 1e-4, "{m:?}");
 }
@@ -101,9 +107,7 @@ fn a_step_that_stops_short_is_measured_against_its_final_value() {
     // are those of the first-order response toward where it ends, the error is the other half.
     let (t, y) = first_order(1.0, 0.0, 0.0, 0.5);
     let m = step_response(&t, &y, 0.0, 0.0, 1.0, 0.02).unwrap();
-    assert!(close(m.rise_time_s.unwrap(), 9f64.ln(), 2e-3), "{m:?}");
-    assert!(close(m.settling_time_s.unwrap(), 50f64.ln(), 2e-3), "{m:?}");
-    assert!(m.overshoot_pct < 0.01, "{m:?}");
+    assert_first_order_unit_tau(&m);
     assert!(close(m.steady_error, 0.5, 1e-3));
     assert!(
         step_response(&t, &y, 0.0, 1.0, 1.0, 0.02).is_none(),

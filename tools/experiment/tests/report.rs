@@ -14,6 +14,26 @@ fn temp_dir(tag: &str) -> PathBuf {
     d
 }
 
+/// Writes the report of `recs` into a fresh temporary folder named after `tag`; returns the
+/// folder and the report.
+fn write_report_in(
+    tag: &str,
+    exp: &experiment::Experiment,
+    seeds: &[u64],
+    recs: &[RunRecord],
+    error: Option<&str>,
+) -> (PathBuf, report::Report) {
+    let dir = temp_dir(tag);
+    report::prepare_out_dir(&dir).unwrap();
+    let r = report::write_report(&dir, exp, seeds, recs, error).unwrap();
+    (dir, r)
+}
+
+/// The `summary.json` a report wrote into `dir`.
+fn summary_json(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
 /// A synthetic rough-terrain run: roll amplitude `amp` rad, `drops` contact losses on leg 1,
 /// driving at 1 m/s from t = 1 s.
 fn record(spec: &experiment::RunSpec, amp: f64, drops: usize) -> RunRecord {
@@ -51,9 +71,20 @@ fn record(spec: &experiment::RunSpec, amp: f64, drops: usize) -> RunRecord {
             ..Default::default()
         });
     }
+    complete_run(&spec, 7, sim, daemon)
+}
+
+/// A complete run of `spec` on `seed` with these recordings, the controller started at 0.5 s,
+/// no telemetry lost, no late request, no trip.
+fn complete_run(
+    spec: &experiment::RunSpec,
+    seed: u64,
+    sim: SimTrace,
+    daemon: Vec<DaemonSample>,
+) -> RunRecord {
     RunRecord {
         spec: spec.clone(),
-        seed: 7,
+        seed,
         t_ctrl_s: 0.5,
         sim,
         daemon,
@@ -62,6 +93,24 @@ fn record(spec: &experiment::RunSpec, amp: f64, drops: usize) -> RunRecord {
         trips: Vec::new(),
         complete: true,
     }
+}
+
+/// Roll amplitude (rad) and contact losses of the synthetic run of each rough-terrain
+/// configuration, in run order (rigid, low, medium, high): low has the narrowest spread and no
+/// losses.
+const ROUGH_AMPS_DROPS: [(f64, usize); 4] = [(0.10, 6), (0.02, 0), (0.05, 2), (0.095, 4)];
+
+/// One synthetic run per configuration of `exp` (rough-terrain), made by `make` from the run,
+/// its [`ROUGH_AMPS_DROPS`] amplitude and its contact losses.
+fn rough_runs(
+    exp: &experiment::Experiment,
+    make: impl Fn(&experiment::RunSpec, f64, usize) -> RunRecord,
+) -> Vec<RunRecord> {
+    exp.runs
+        .iter()
+        .zip(ROUGH_AMPS_DROPS)
+        .map(|(s, (a, d))| make(s, a, d))
+        .collect()
 }
 
 /// `record` on seed `seed`, the roll amplitude scaled by a seed-dependent factor (0.9..1.1)
@@ -76,22 +125,12 @@ fn record_seed(spec: &experiment::RunSpec, amp: f64, drops: usize, seed: u64) ->
 #[test]
 fn rough_terrain_report_files_shape_and_findings() {
     let exp = experiment::by_name("rough-terrain", true).unwrap();
-    let amps = [0.10, 0.02, 0.05, 0.095];
-    let drops = [6, 0, 2, 4];
     let seeds: Vec<u64> = (1..=8).collect();
     let recs: Vec<RunRecord> = seeds
         .iter()
-        .flat_map(|&seed| {
-            exp.runs
-                .iter()
-                .zip(amps)
-                .zip(drops)
-                .map(move |((s, a), d)| record_seed(s, a, d, seed))
-        })
+        .flat_map(|&seed| rough_runs(&exp, |s, a, d| record_seed(s, a, d, seed)))
         .collect();
-    let dir = temp_dir("rough");
-    report::prepare_out_dir(&dir).unwrap();
-    let r = report::write_report(&dir, &exp, &seeds, &recs, None).unwrap();
+    let (dir, r) = write_report_in("rough", &exp, &seeds, &recs, None);
     assert!(r.complete, "{:?}", r.error);
     for f in [
         "summary.json",
@@ -110,8 +149,7 @@ fn rough_terrain_report_files_shape_and_findings() {
             r.plot_errors
         );
     }
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let json = summary_json(&dir);
     assert_eq!(json["experiment"], "rough-terrain");
     assert_eq!(json["seed"], 1);
     assert_eq!(json["seeds"].as_array().unwrap().len(), 8);
@@ -188,16 +226,8 @@ fn rough_terrain_report_files_shape_and_findings() {
 fn one_terrain_cannot_give_confidence() {
     // One seed of the random field: every comparison is "not distinguishable", however clear.
     let exp = experiment::by_name("rough-terrain", true).unwrap();
-    let recs: Vec<RunRecord> = exp
-        .runs
-        .iter()
-        .zip([0.10, 0.02, 0.05, 0.095])
-        .zip([6, 0, 2, 4])
-        .map(|((s, a), d)| record(s, a, d))
-        .collect();
-    let dir = temp_dir("one-seed");
-    report::prepare_out_dir(&dir).unwrap();
-    let r = report::write_report(&dir, &exp, &[7], &recs, None).unwrap();
+    let recs = rough_runs(&exp, record);
+    let (dir, r) = write_report_in("one-seed", &exp, &[7], &recs, None);
     for f in r.findings.iter().filter(|f| f.comparative) {
         assert_eq!(f.verdict, Verdict::NotDistinguishable, "{f:?}");
     }
@@ -251,19 +281,15 @@ fn partial_report_is_marked_incomplete() {
     let exp = experiment::by_name("rough-terrain", true).unwrap();
     let mut first = record(&exp.runs[0], 0.05, 1);
     first.complete = false;
-    let dir = temp_dir("partial");
-    report::prepare_out_dir(&dir).unwrap();
-    let r = report::write_report(
-        &dir,
+    let (dir, r) = write_report_in(
+        "partial",
         &exp,
         &[1],
         &[first],
         Some("chirond died mid-run (signal 9)"),
-    )
-    .unwrap();
+    );
     assert!(!r.complete);
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let json = summary_json(&dir);
     assert_eq!(json["complete"], false);
     assert!(json["error"].as_str().unwrap().contains("chirond died"));
     assert_eq!(json["runs"].as_array().unwrap().len(), 1);
@@ -316,17 +342,7 @@ fn step_metrics_from_daemon_telemetry() {
             sim.fz[l].push(500.0);
         }
     }
-    let rec = RunRecord {
-        spec: spec.clone(),
-        seed: 1,
-        t_ctrl_s: 0.5,
-        sim,
-        daemon,
-        telemetry_lost: 0,
-        late_requests: 0,
-        trips: Vec::new(),
-        complete: true,
-    };
+    let rec = complete_run(spec, 1, sim, daemon);
     let m = analysis::run_metrics("step-ground", &rec);
     let g = |k: &str| m.get(k).map(|v| v.as_f64());
     assert!((g("steady_error_m").unwrap() - 0.01).abs() < 1e-4, "{m:?}");

@@ -15,7 +15,7 @@ mod record;
 
 use anyhow::Context;
 use channels::{CHANNEL_COUNT, Ch, channel_defs};
-use chiron_ipc_types::service;
+use chiron_ipc_types::service::{self, Ipc, PubSub};
 use chiron_ipc_types::{
     AppliedRequest, DEFAULT_PREFIX, DaemonStatus, HalMode, HalStatus, HoldCause, JointCommand,
     JointList, LoopState, PREFIX_ENV, RobotState, SCHEMA_VERSION, ServiceNames, Telemetry,
@@ -23,8 +23,11 @@ use chiron_ipc_types::{
 };
 use clap::Parser;
 use convert::{Joints, level};
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ZeroCopySend;
 use record::{AttachedFile, Recorder};
 use std::collections::BTreeMap;
+use std::fmt::Debug;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -242,6 +245,41 @@ fn controller_files(v: &serde_yaml::Value, rel: &dyn Fn(&str) -> PathBuf) -> Vec
     out
 }
 
+/// A subscriber to one of the daemon's or the HAL's publish-subscribe services.
+fn subscriber<T: ZeroCopySend + Debug>(
+    service: PubSub<T>,
+) -> anyhow::Result<Subscriber<Ipc, T, ()>> {
+    service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe: {e:?}"))
+}
+
+/// What [`receive_all`] did.
+struct Received {
+    /// At least one sample was waiting.
+    any: bool,
+    /// The queue took every sample (false: the main thread is gone; receiving stopped there).
+    queued: bool,
+}
+
+/// Queues every sample waiting on `sub` as `wrap(sample, receive time)` with `push`, which
+/// returns false when the queue is gone.
+fn receive_all<T: ZeroCopySend + Debug + Copy>(
+    sub: &Subscriber<Ipc, T, ()>,
+    wrap: fn(Box<T>, u64) -> Sample,
+    push: &dyn Fn(Sample) -> bool,
+) -> Received {
+    let mut any = false;
+    while let Ok(Some(s)) = sub.receive() {
+        any = true;
+        if !push(wrap(Box::new(*s.payload()), monotonic_ns())) {
+            return Received { any, queued: false };
+        }
+    }
+    Received { any, queued: true }
+}
+
 /// Drains every subscriber into `tx` until `stop`; `ready` is set once all are open.
 fn drain(
     names: ServiceNames,
@@ -255,35 +293,13 @@ fn drain(
         set_fifo(p)?;
     }
     let node = service::create_node("chiron-monitor")?;
-    let e = |e: &dyn std::fmt::Debug| anyhow::anyhow!("cannot subscribe: {e:?}");
-    let state = service::state(&node, &names)?
-        .subscriber_builder()
-        .create()
-        .map_err(|x| e(&x))?;
-    let command = service::command(&node, &names)?
-        .subscriber_builder()
-        .create()
-        .map_err(|x| e(&x))?;
-    let joints = service::joints(&node, &names)?
-        .subscriber_builder()
-        .create()
-        .map_err(|x| e(&x))?;
-    let telemetry = service::telemetry(&node, &names)?
-        .subscriber_builder()
-        .create()
-        .map_err(|x| e(&x))?;
-    let daemon = service::daemon_status(&node, &names)?
-        .subscriber_builder()
-        .create()
-        .map_err(|x| e(&x))?;
-    let hal = service::hal_status(&node, &names)?
-        .subscriber_builder()
-        .create()
-        .map_err(|x| e(&x))?;
-    let applied = service::applied_requests(&node, &names)?
-        .subscriber_builder()
-        .create()
-        .map_err(|x| e(&x))?;
+    let state = subscriber(service::state(&node, &names)?)?;
+    let command = subscriber(service::command(&node, &names)?)?;
+    let joints = subscriber(service::joints(&node, &names)?)?;
+    let telemetry = subscriber(service::telemetry(&node, &names)?)?;
+    let daemon = subscriber(service::daemon_status(&node, &names)?)?;
+    let hal = subscriber(service::hal_status(&node, &names)?)?;
+    let applied = subscriber(service::applied_requests(&node, &names)?)?;
     ready.store(true, Ordering::Release);
     let push = |s: Sample| match tx.try_send(s) {
         Ok(()) => true,
@@ -294,33 +310,17 @@ fn drain(
         Err(TrySendError::Disconnected(_)) => false,
     };
     while !stop.load(Ordering::Relaxed) {
+        // Samples of the per-cycle services keep the loop polling; the joint list and the
+        // statuses are slow.
         let mut got = false;
-        while let Ok(Some(s)) = state.receive() {
-            got = true;
-            push(Sample::State(Box::new(*s.payload()), monotonic_ns()));
-        }
-        while let Ok(Some(s)) = command.receive() {
-            got = true;
-            push(Sample::Command(Box::new(*s.payload()), monotonic_ns()));
-        }
-        while let Ok(Some(s)) = telemetry.receive() {
-            got = true;
-            push(Sample::Telemetry(Box::new(*s.payload()), monotonic_ns()));
-        }
-        while let Ok(Some(s)) = applied.receive() {
-            got = true;
-            push(Sample::Applied(Box::new(*s.payload()), monotonic_ns()));
-        }
-        while let Ok(Some(s)) = joints.receive() {
-            push(Sample::Joints(Box::new(*s.payload()), monotonic_ns()));
-        }
-        while let Ok(Some(s)) = daemon.receive() {
-            push(Sample::Daemon(Box::new(*s.payload()), monotonic_ns()));
-        }
-        while let Ok(Some(s)) = hal.receive() {
-            if !push(Sample::Hal(Box::new(*s.payload()), monotonic_ns())) {
-                return Ok(());
-            }
+        got |= receive_all(&state, Sample::State, &push).any;
+        got |= receive_all(&command, Sample::Command, &push).any;
+        got |= receive_all(&telemetry, Sample::Telemetry, &push).any;
+        got |= receive_all(&applied, Sample::Applied, &push).any;
+        receive_all(&joints, Sample::Joints, &push);
+        receive_all(&daemon, Sample::Daemon, &push);
+        if !receive_all(&hal, Sample::Hal, &push).queued {
+            return Ok(());
         }
         if !got {
             // The state service buffers 4 samples (8 ms at 2 ms): poll well inside that.

@@ -275,18 +275,8 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
             .collect(),
         ..Report::default()
     };
-    let recorded: HashMap<(u64, u64), usize> = rec
-        .commands
-        .iter()
-        .enumerate()
-        .map(|(i, c)| ((c.header.hal_epoch, c.header.sequence), i))
-        .collect();
-    let state_index: HashMap<(u64, u64), usize> = rec
-        .states
-        .iter()
-        .enumerate()
-        .map(|(i, s)| ((s.header.hal_epoch, s.header.sequence), i))
-        .collect();
+    let recorded = index_by_cycle(&rec.commands, |c| (c.header.hal_epoch, c.header.sequence));
+    let state_index = index_by_cycle(&rec.states, |s| (s.header.hal_epoch, s.header.sequence));
     // the state index before whose iteration each request goes into the ring
     let mut push_at = Vec::with_capacity(rec.applied.len());
     for a in &rec.applied {
@@ -552,6 +542,15 @@ pub fn replay(rec: &Recording, cfg: &DaemonConfig, keep_pairs: bool) -> anyhow::
 
 fn rt_ports(rt: &mut RtLoop<MemoryPorts>) -> &mut MemoryPorts {
     rt.ports_mut()
+}
+
+/// The position of each of `items` by its cycle, `cycle(item)` = (HAL epoch, sequence).
+fn index_by_cycle<T>(items: &[T], cycle: impl Fn(&T) -> (u64, u64)) -> HashMap<(u64, u64), usize> {
+    items
+        .iter()
+        .enumerate()
+        .map(|(i, x)| (cycle(x), i))
+        .collect()
 }
 
 #[cfg(test)]
