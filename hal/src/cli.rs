@@ -6,7 +6,9 @@ use crate::robot::hold_gains_from_yaml;
 use crate::runtime::{self, HalOptions};
 use crate::timeout::{HoldFeedforward, HoldGains, TimeoutConfig};
 use chiron_ipc_types::{DEFAULT_PREFIX, HalSafePolicy, JointInfo, PREFIX_ENV, ServiceNames};
+use chiron_rt::logging::init_logging;
 use chiron_rt::thread::RtRequest;
+use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
@@ -145,6 +147,21 @@ pub fn load_hold_gains(
             let text = std::fs::read_to_string(path)
                 .map_err(|e| anyhow::anyhow!("--hold-gains {path}: {e}"))?;
             Ok(hold_gains_from_yaml(&text, path, joints)?)
+        }
+    }
+}
+
+/// The `main` of a HAL binary (and of the virtual drives): logging to stderr, the command line
+/// parsed into `C`, then `run`; an error is printed as `NAME: error: …` (`NAME` the command's
+/// name) and the process exits with 1.
+pub fn main_with<C: clap::Parser>(run: impl FnOnce(&C) -> anyhow::Result<()>) -> ExitCode {
+    init_logging();
+    let cli = C::parse();
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{}: error: {e:#}", C::command().get_name());
+            ExitCode::FAILURE
         }
     }
 }

@@ -143,9 +143,23 @@ mod tests {
     use super::*;
     use chiron_ipc_types::{JointMode, Zeroed};
 
-    fn robot() -> DummyRobot {
+    /// One joint `a`: ±1 rad, 10 rad/s, 100 N·m.
+    fn robot_with(config: DummyConfig) -> DummyRobot {
         let j = vec![JointInfo::new("a", -1.0, 1.0, 10.0, 100.0).unwrap()];
-        DummyRobot::new(j, DummyConfig::default())
+        DummyRobot::new(j, config)
+    }
+
+    fn robot() -> DummyRobot {
+        robot_with(DummyConfig::default())
+    }
+
+    /// A pure torque set-point, N·m.
+    fn torque(tau_ff: f64) -> JointSetpoint {
+        JointSetpoint {
+            mode: JointMode::Torque as u32,
+            tau_ff,
+            ..JointSetpoint::OFF
+        }
     }
 
     #[test]
@@ -171,13 +185,8 @@ mod tests {
     #[test]
     fn position_limits_are_hard_stops() {
         let mut r = robot();
-        let sp = JointSetpoint {
-            mode: JointMode::Torque as u32,
-            tau_ff: 100.0,
-            ..JointSetpoint::OFF
-        };
         for _ in 0..500 {
-            r.advance(&[sp], 0.002);
+            r.advance(&[torque(100.0)], 0.002);
         }
         assert_eq!(r.positions()[0], 1.0);
     }
@@ -185,12 +194,7 @@ mod tests {
     #[test]
     fn applied_effort_is_the_clamped_torque_of_the_last_period() {
         let mut r = robot();
-        let sp = JointSetpoint {
-            mode: JointMode::Torque as u32,
-            tau_ff: 250.0,
-            ..JointSetpoint::OFF
-        };
-        r.advance(&[sp], 0.002);
+        r.advance(&[torque(250.0)], 0.002);
         let mut s = RobotState::zeroed();
         r.read_state(&mut s);
         assert_eq!(
@@ -201,13 +205,10 @@ mod tests {
 
     #[test]
     fn nan_injection_hits_the_requested_cycle_only() {
-        let mut r = DummyRobot::new(
-            vec![JointInfo::new("a", -1.0, 1.0, 10.0, 100.0).unwrap()],
-            DummyConfig {
-                nan_state_cycles: vec![2],
-                ..Default::default()
-            },
-        );
+        let mut r = robot_with(DummyConfig {
+            nan_state_cycles: vec![2],
+            ..Default::default()
+        });
         let mut s = RobotState::zeroed();
         r.read_state(&mut s);
         assert!(s.joints[0].position.is_finite());

@@ -156,6 +156,16 @@ pub fn joints_from_urdf_file(path: &Path) -> Result<Vec<JointInfo>, RobotError> 
     joints_from_urdf_str(&text, &path.display().to_string())
 }
 
+/// The joints of the URDF file `path`, or of the built-in robot ([`crate::defaults`]) when
+/// there is none: what a HAL's `--urdf` flag selects.
+pub fn joints_from_urdf(path: Option<&Path>) -> Result<Vec<JointInfo>, RobotError> {
+    use crate::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
+    match path {
+        Some(p) => joints_from_urdf_file(p),
+        None => joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN),
+    }
+}
+
 /// Position-hold gains per joint (joint order) from the `motor_pd` table of a robot file
 /// (`joint-name-or-glob: [kp N·m/rad, kd N·m·s/rad]`, CENTAURO's `centauro.yaml` format).
 /// An exact joint name wins, else the first matching pattern in file order (the rule the
@@ -333,7 +343,9 @@ mod tests {
         assert!(!glob_match("j_arm*_1", "j_arm2_2"));
         assert!(glob_match("hip_yaw_*", "hip_yaw_4"));
         assert!(glob_match("*", ""));
+        assert!(glob_match("*", "anything"));
         assert!(glob_match("a*b*c", "aXbYbc"));
+        assert!(glob_match("torso_yaw", "torso_yaw"));
         assert!(!glob_match("torso_yaw", "torso_yaw2"));
         assert!(glob_match("j?", "j1"));
     }

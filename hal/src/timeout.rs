@@ -623,11 +623,52 @@ mod tests {
         }
     }
 
+    /// HAL hold keeping feed-forward `ff`.
+    fn feedforward(ff: HoldFeedforward) -> TimeoutConfig {
+        TimeoutConfig {
+            hold_feedforward: ff,
+            ..TimeoutConfig::default()
+        }
+    }
+
+    /// HAL hold keeping feed-forward `ff`, then `policy` after 1 s of it (`safe_hold_s`).
+    fn hold_1_s(ff: HoldFeedforward, policy: HalSafePolicy) -> TimeoutConfig {
+        TimeoutConfig {
+            safe_hold_s: 1.0,
+            safe_policy: policy,
+            ..feedforward(ff)
+        }
+    }
+
+    /// The policy at 2 ms for one joint per entry of `gains`, and its set-point output.
+    fn policy(
+        config: TimeoutConfig,
+        gains: &[Option<HoldGains>],
+    ) -> (CommandTimeout, [JointSetpoint; MAX_JOINTS]) {
+        (
+            CommandTimeout::new(config, 0.002, gains),
+            [JointSetpoint::OFF; MAX_JOINTS],
+        )
+    }
+
+    /// The default policy for one joint at rest (the returned states), after a command of
+    /// `tau` N·m that arrived in time for cycle 1 (stamp 50 ns, deadline 100 ns).
+    fn commanded_once(tau: f64) -> (CommandTimeout, [JointSetpoint; MAX_JOINTS], Vec<JointState>) {
+        let (mut p, mut out) = policy(TimeoutConfig::default(), &[G]);
+        let m = js(1, 0.0, 0.0);
+        p.on_cycle(1, 100, Some(&cmd(1, 50, 1, tau)), &m, false, &mut out);
+        (p, out, m)
+    }
+
+    /// The policy at 2 ms for one joint with the gains [`G`].
+    fn one_joint(config: TimeoutConfig) -> CommandTimeout {
+        CommandTimeout::new(config, 0.002, &[G])
+    }
+
     #[test]
     fn hold_then_safe_then_resume() {
-        let mut p = CommandTimeout::new(cfg(2, 5.0), 0.002, &[G; 3]);
+        let (mut p, mut out) = policy(cfg(2, 5.0), &[G; 3]);
         let m = js(3, 0.1, 7.0);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         assert_eq!(
             p.on_cycle(1, 100, Some(&cmd(1, 50, 3, 7.0)), &m, false, &mut out),
             HalMode::Normal
@@ -659,8 +700,7 @@ mod tests {
 
     #[test]
     fn starts_in_hold_without_any_command() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G; 2]);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let (mut p, mut out) = policy(TimeoutConfig::default(), &[G; 2]);
         assert_eq!(
             p.on_cycle(1, 100, None, &js(2, 0.3, 0.0), false, &mut out),
             HalMode::Safe
@@ -672,9 +712,8 @@ mod tests {
 
     #[test]
     fn cycles_before_the_first_command_are_accounted_for_but_not_missed() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G; 2]);
+        let (mut p, mut out) = policy(TimeoutConfig::default(), &[G; 2]);
         let m = js(2, 0.3, 0.0);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         for k in 1..=3 {
             p.on_cycle(k, k * 100, None, &m, false, &mut out);
         }
@@ -688,10 +727,9 @@ mod tests {
 
     #[test]
     fn no_hold_gains_means_damping_only() {
-        let mut p = CommandTimeout::new(cfg(2, 4.0), 0.002, &[]);
+        let (mut p, mut out) = policy(cfg(2, 4.0), &[]);
         assert_eq!(p.mode(), HalMode::Damp);
         assert_eq!(p.damp_reason(), HalDampReason::NoHoldGains);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
         let m = js(1, 0.5, 10.0);
         p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 10.0)), &m, false, &mut out);
         for k in 2..400 {
@@ -759,11 +797,7 @@ mod tests {
     #[test]
     fn hold_entry_is_continuous_and_holds_the_posture() {
         // Load 150 N·m (gravity on a knee): the daemon carried it; then it goes silent.
-        let applied = TimeoutConfig {
-            hold_feedforward: HoldFeedforward::Applied,
-            ..TimeoutConfig::default()
-        };
-        let mut p = CommandTimeout::new(applied, 0.002, &[G]);
+        let mut p = one_joint(feedforward(HoldFeedforward::Applied));
         let (t, modes, q) = run_joint(&mut p, 500, 3000, 150.0, 2.0);
         assert_eq!(modes[499], HalMode::Normal);
         assert_eq!(modes[2999], HalMode::Safe);
@@ -774,14 +808,7 @@ mod tests {
 
     #[test]
     fn hold_without_feedforward_ramps_continuously_and_sags_by_load_over_kp() {
-        let mut p = CommandTimeout::new(
-            TimeoutConfig {
-                hold_feedforward: HoldFeedforward::None,
-                ..TimeoutConfig::default()
-            },
-            0.002,
-            &[G],
-        );
+        let mut p = one_joint(feedforward(HoldFeedforward::None));
         let (_, _, q) = run_joint(&mut p, 500, 3000, 150.0, 2.0);
         // Steady state: kp (q_hold - q) = load → q = 0.2 - 150/3000. (The closed-loop torque
         // steps of this toy joint, lightly damped at kp 3000 / 2 kg·m², include its own
@@ -815,13 +842,7 @@ mod tests {
         // tau_ff - kd qd, the damp target -safe_damping qd.
         let (q, qd, tau0) = (0.2, 0.5, 150.0);
         for ff in [HoldFeedforward::Applied, HoldFeedforward::None] {
-            let config = TimeoutConfig {
-                hold_feedforward: ff,
-                safe_hold_s: 1.0,
-                safe_policy: HalSafePolicy::Damp,
-                ..TimeoutConfig::default()
-            };
-            let mut p = CommandTimeout::new(config, 0.002, &[G]);
+            let mut p = one_joint(hold_1_s(ff, HalSafePolicy::Damp));
             let t = frozen_torques(&mut p, q, qd, tau0, 2000);
             let hold_target = if ff == HoldFeedforward::Applied {
                 tau0
@@ -850,15 +871,7 @@ mod tests {
 
     #[test]
     fn policy_damp_ramps_down_to_damping_after_safe_hold_s() {
-        let mut p = CommandTimeout::new(
-            TimeoutConfig {
-                safe_hold_s: 1.0,
-                safe_policy: HalSafePolicy::Damp,
-                ..TimeoutConfig::default()
-            },
-            0.002,
-            &[G],
-        );
+        let mut p = one_joint(hold_1_s(HoldFeedforward::None, HalSafePolicy::Damp));
         // Commanded 1 s, silent 3 s (hold for 1 s, then the ramp down, then damping).
         let (t, modes, _) = run_joint(&mut p, 500, 2500, 0.0, 2.0);
         let hold_start = modes.iter().position(|m| *m == HalMode::Safe).unwrap();
@@ -874,16 +887,7 @@ mod tests {
 
     #[test]
     fn policy_damp_with_a_load_gives_way_after_the_hold() {
-        let mut p = CommandTimeout::new(
-            TimeoutConfig {
-                hold_feedforward: HoldFeedforward::Applied,
-                safe_hold_s: 1.0,
-                safe_policy: HalSafePolicy::Damp,
-                ..TimeoutConfig::default()
-            },
-            0.002,
-            &[G],
-        );
+        let mut p = one_joint(hold_1_s(HoldFeedforward::Applied, HalSafePolicy::Damp));
         let (t, modes, q) = run_joint(&mut p, 500, 2500, 150.0, 20.0);
         // The hold itself (before the ramp down) stays continuous: the joint does not move.
         let damp_start = modes.iter().position(|m| *m == HalMode::Damp).unwrap();
@@ -895,16 +899,7 @@ mod tests {
 
     #[test]
     fn policy_hold_keeps_holding_past_safe_hold_s() {
-        let mut p = CommandTimeout::new(
-            TimeoutConfig {
-                hold_feedforward: HoldFeedforward::Applied,
-                safe_hold_s: 1.0,
-                safe_policy: HalSafePolicy::Hold,
-                ..TimeoutConfig::default()
-            },
-            0.002,
-            &[G],
-        );
+        let mut p = one_joint(hold_1_s(HoldFeedforward::Applied, HalSafePolicy::Hold));
         let (_, modes, q) = run_joint(&mut p, 500, 3000, 150.0, 2.0);
         assert!(modes[600..].iter().all(|m| *m == HalMode::Safe));
         assert!((q - 0.2).abs() < 0.005, "q {q}");
@@ -914,10 +909,7 @@ mod tests {
 
     #[test]
     fn stale_sequence_is_not_fresh() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        let m = js(1, 0.0, 0.0);
-        p.on_cycle(1, 100, Some(&cmd(1, 50, 1, 1.0)), &m, false, &mut out);
+        let (mut p, mut out, m) = commanded_once(1.0);
         assert_eq!(
             p.on_cycle(2, 200, Some(&cmd(1, 50, 1, 1.0)), &m, false, &mut out),
             HalMode::Hold
@@ -928,10 +920,7 @@ mod tests {
     fn a_stall_of_both_processes_counts_what_the_daemon_counts() {
         // The daemon's rule (daemon/src/rt_loop): a miss per state it never answered (the gap
         // before its next answer) and per answer stamped past its state's deadline.
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        let m = js(1, 0.0, 0.0);
-        p.on_cycle(1, 100, Some(&cmd(1, 50, 1, 0.0)), &m, false, &mut out);
+        let (mut p, mut out, m) = commanded_once(0.0);
         // the daemon stalls: states 2-5 go out unanswered, the HAL holds the last command
         for k in 2..=5 {
             p.published(k, k * 100);
@@ -958,10 +947,7 @@ mod tests {
 
     #[test]
     fn a_silent_daemon_is_counted_once_its_window_is_full() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        let m = js(1, 0.0, 0.0);
-        p.on_cycle(1, 100, Some(&cmd(1, 50, 1, 0.0)), &m, false, &mut out);
+        let (mut p, mut out, m) = commanded_once(0.0);
         let w = UNANSWERED_WINDOW as u64;
         for k in 2..=w + 11 {
             p.on_cycle(k, k * 100, None, &m, false, &mut out);
@@ -972,17 +958,10 @@ mod tests {
 
     #[test]
     fn late_stamp_is_a_miss_but_applied() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let (mut p, mut out) = policy(TimeoutConfig::default(), &[G]);
+        let (c, m) = (cmd(1, 150, 1, 2.0), js(1, 0.0, 0.0));
         assert_eq!(
-            p.on_cycle(
-                1,
-                100,
-                Some(&cmd(1, 150, 1, 2.0)),
-                &js(1, 0.0, 0.0),
-                false,
-                &mut out
-            ),
+            p.on_cycle(1, 100, Some(&c), &m, false, &mut out),
             HalMode::Normal
         );
         assert_eq!(p.counters().missed, 1);
@@ -991,8 +970,7 @@ mod tests {
 
     #[test]
     fn in_time_command_seen_one_check_late_is_not_a_miss() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let (mut p, mut out) = policy(TimeoutConfig::default(), &[G]);
         let m = js(1, 0.0, 0.0);
         p.on_cycle(1, 100, None, &m, false, &mut out);
         // the runtime's order: state 2 published, then the drain sees cycle 1's answer
@@ -1009,8 +987,7 @@ mod tests {
 
     #[test]
     fn non_finite_command_enters_hold_at_once_and_a_fresh_one_returns_to_normal() {
-        let mut p = CommandTimeout::new(cfg(2, 3.0), 0.002, &[G; 2]);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let (mut p, mut out) = policy(cfg(2, 3.0), &[G; 2]);
         let m = js(2, 0.4, 4.0);
         p.on_cycle(1, 100, Some(&cmd(1, 0, 2, 4.0)), &m, false, &mut out);
         let mut c = cmd(2, 0, 2, 4.0);
@@ -1043,17 +1020,10 @@ mod tests {
 
     #[test]
     fn wrong_joint_count_is_rejected_whole() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G; 3]);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let (mut p, mut out) = policy(TimeoutConfig::default(), &[G; 3]);
+        let (five, m) = (cmd(1, 0, 5, 1.0), js(3, 0.0, 0.0));
         assert_eq!(
-            p.on_cycle(
-                1,
-                100,
-                Some(&cmd(1, 0, 5, 1.0)),
-                &js(3, 0.0, 0.0),
-                false,
-                &mut out
-            ),
+            p.on_cycle(1, 100, Some(&five), &m, false, &mut out),
             HalMode::Safe
         );
         assert_eq!(p.cause(), HalCause::WrongJointCount);
@@ -1062,19 +1032,12 @@ mod tests {
 
     #[test]
     fn force_safe_overrides_a_fresh_command() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let (mut p, mut out) = policy(TimeoutConfig::default(), &[G]);
         let m = js(1, 0.0, 0.0);
         p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 9.0)), &m, false, &mut out);
+        let (c, m9) = (cmd(2, 0, 1, 9.0), js(1, 0.0, 9.0));
         assert_eq!(
-            p.on_cycle(
-                2,
-                200,
-                Some(&cmd(2, 0, 1, 9.0)),
-                &js(1, 0.0, 9.0),
-                true,
-                &mut out
-            ),
+            p.on_cycle(2, 200, Some(&c), &m9, true, &mut out),
             HalMode::Safe
         );
         assert_eq!(p.cause(), HalCause::DriveFault);
@@ -1084,16 +1047,9 @@ mod tests {
 
     #[test]
     fn a_drive_fault_under_a_fresh_command_stream_is_one_hold_episode() {
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[G]);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
-        p.on_cycle(
-            1,
-            100,
-            Some(&cmd(1, 0, 1, 9.0)),
-            &js(1, 0.1, 9.0),
-            false,
-            &mut out,
-        );
+        let (mut p, mut out) = policy(TimeoutConfig::default(), &[G]);
+        let m0 = js(1, 0.1, 9.0);
+        p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 9.0)), &m0, false, &mut out);
         for k in 2..50 {
             let m = js(1, 0.1 + 0.001 * k as f64, 9.0);
             assert_eq!(
@@ -1107,14 +1063,7 @@ mod tests {
         assert_eq!(p.counters().applied, 1);
         // The drive recovers: the next fresh command is applied.
         assert_eq!(
-            p.on_cycle(
-                50,
-                0,
-                Some(&cmd(50, 0, 1, 1.0)),
-                &js(1, 0.1, 9.0),
-                false,
-                &mut out
-            ),
+            p.on_cycle(50, 0, Some(&cmd(50, 0, 1, 1.0)), &m0, false, &mut out),
             HalMode::Normal
         );
         assert_eq!(out[0].tau_ff, 1.0);
@@ -1123,8 +1072,7 @@ mod tests {
     #[test]
     fn wheels_without_stiffness_ramp_their_torque_out() {
         let wheel = Some(HoldGains { kp: 0.0, kd: 30.0 });
-        let mut p = CommandTimeout::new(TimeoutConfig::default(), 0.002, &[wheel]);
-        let mut out = [JointSetpoint::OFF; MAX_JOINTS];
+        let (mut p, mut out) = policy(TimeoutConfig::default(), &[wheel]);
         let m = js(1, 0.0, 12.0);
         p.on_cycle(1, 100, Some(&cmd(1, 0, 1, 12.0)), &m, false, &mut out);
         for k in 2..400 {

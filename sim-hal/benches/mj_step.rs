@@ -18,19 +18,12 @@ fn bench(c: &mut Criterion) {
     for name in ["flat", "rough"] {
         let scenario = Scenario::load(&dir, name).expect("scenario");
         let mut sim = Simulation::new(&cfg, &scenario, 1).expect("model");
-        let mut sp = sim.homing_setpoints().to_vec();
-        if name == "rough" {
-            // Roll forward into the boxes (wheel axes of legs 2/3 are mirrored).
-            for (i, j) in sim.joints().iter().enumerate() {
-                if j.name().starts_with("j_wheel") {
-                    sp[i].qd_ref = if j.name().ends_with('2') || j.name().ends_with('3') {
-                        -4.0
-                    } else {
-                        4.0
-                    };
-                }
-            }
-        }
+        let sp = if name == "rough" {
+            // Roll forward into the boxes.
+            sim.rolling_setpoints(4.0)
+        } else {
+            sim.homing_setpoints().to_vec()
+        };
         // Settle first so the measurement sees steady contacts.
         for _ in 0..250 {
             sim.step_period(&sp);

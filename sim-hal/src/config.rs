@@ -2,6 +2,8 @@
 //! own YAML (`motor_pd` gains and `q_init` homing posture, the format of CENTAURO's
 //! `centauro.yaml`). Built-in defaults let the simulator run with no file at all.
 
+// the HAL's matcher: the simulator and HAL hold read a robot file's `motor_pd` patterns alike
+use chiron_hal::robot::glob_match;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -161,39 +163,9 @@ impl RobotYaml {
     }
 }
 
-/// Matches `name` against `pattern` where `*` stands for any (possibly empty) substring.
-pub fn glob_match(pattern: &str, name: &str) -> bool {
-    let parts: Vec<&str> = pattern.split('*').collect();
-    if parts.len() == 1 {
-        return pattern == name;
-    }
-    let (first, last) = (parts[0], parts[parts.len() - 1]);
-    if !name.starts_with(first) || name.len() < first.len() + last.len() || !name.ends_with(last) {
-        return false;
-    }
-    let mut rest = &name[first.len()..name.len() - last.len()];
-    for mid in &parts[1..parts.len() - 1] {
-        match rest.find(mid) {
-            Some(i) => rest = &rest[i + mid.len()..],
-            None => return false,
-        }
-    }
-    true
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn glob_patterns() {
-        assert!(glob_match("j_arm*_1", "j_arm2_1"));
-        assert!(!glob_match("j_arm*_1", "j_arm2_2"));
-        assert!(glob_match("hip_yaw_*", "hip_yaw_4"));
-        assert!(glob_match("torso_yaw", "torso_yaw"));
-        assert!(!glob_match("torso_yaw", "torso_yaw2"));
-        assert!(glob_match("*", "anything"));
-    }
 
     #[test]
     fn most_specific_gain_wins() {

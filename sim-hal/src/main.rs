@@ -6,8 +6,7 @@
 //! factor line on stderr.
 
 use anyhow::Context;
-use chiron_hal::cli::{HalArgs, run_backend};
-use chiron_rt::logging::init_logging;
+use chiron_hal::cli::{HalArgs, main_with, run_backend};
 use chiron_sim_hal::backend::SimRobot;
 use chiron_sim_hal::config::SimConfig;
 use chiron_sim_hal::find_repo_root;
@@ -56,15 +55,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    init_logging();
-    let cli = Cli::parse();
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("chiron-sim-hal: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    main_with(run)
 }
 
 /// The repository root: from the working directory, else from where this crate was built.

@@ -342,6 +342,24 @@ impl Simulation {
         &self.homing
     }
 
+    /// The homing set-points with the wheels (joints named `j_wheel*`, CENTAURO's) turning at
+    /// `speed` rad/s so that the robot rolls forward along +x: the wheel axes of legs 2 and 3
+    /// are mirrored, so those turn at `-speed`. For tests and benchmarks that drive the robot
+    /// into the terrain.
+    pub fn rolling_setpoints(&self, speed: f64) -> Vec<JointSetpoint> {
+        let mut sp = self.homing.clone();
+        for (i, j) in self.infos.iter().enumerate() {
+            if j.name().starts_with("j_wheel") {
+                sp[i].qd_ref = if j.name().ends_with('2') || j.name().ends_with('3') {
+                    -speed
+                } else {
+                    speed
+                };
+            }
+        }
+        sp
+    }
+
     /// Total robot mass, kg.
     pub fn robot_mass(&self) -> f64 {
         self.robot_mass

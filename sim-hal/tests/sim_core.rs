@@ -132,17 +132,8 @@ fn lockstep_core_is_deterministic() {
     *x_start = -1.0;
     let run = |seed: u64| {
         let mut sim = Simulation::new(&cfg, &scenario, seed).unwrap();
-        let mut sp = sim.homing_setpoints().to_vec();
         // Drive the wheels forward so the robot meets the boxes.
-        for (i, j) in sim.joints().iter().enumerate() {
-            if j.name().starts_with("j_wheel") {
-                sp[i].qd_ref = if j.name().ends_with('2') || j.name().ends_with('3') {
-                    -4.0
-                } else {
-                    4.0
-                };
-            }
-        }
+        let sp = sim.rolling_setpoints(4.0);
         let mut trace = Vec::new();
         for _ in 0..500 {
             sim.step_period(&sp);

@@ -375,29 +375,24 @@ mod tests {
         assert!(dev.apply_controlword(CW_FAULT_RESET, true));
         assert_eq!(dev.state(), State::SwitchOnDisabled);
 
+        // a requested reset goes out as bit 7 low, then high
+        let low_then_high = |host: &mut HostStateMachine| {
+            host.request_fault_reset();
+            assert_eq!(
+                host.controlword(Some(State::Fault), Target::Enabled),
+                CW_DISABLE_VOLTAGE
+            );
+            assert!(host.fault_reset_pending());
+            assert_eq!(
+                host.controlword(Some(State::Fault), Target::Enabled),
+                CW_FAULT_RESET
+            );
+        };
         // a fresh host does not know the drive's last word: low first, then the reset
         let mut host = HostStateMachine::new();
-        host.request_fault_reset();
-        assert_eq!(
-            host.controlword(Some(State::Fault), Target::Enabled),
-            CW_DISABLE_VOLTAGE
-        );
-        assert!(host.fault_reset_pending());
-        assert_eq!(
-            host.controlword(Some(State::Fault), Target::Enabled),
-            CW_FAULT_RESET
-        );
+        low_then_high(&mut host);
         // the host produces low-then-high when its last word had bit 7 set
-        host.request_fault_reset();
-        assert_eq!(
-            host.controlword(Some(State::Fault), Target::Enabled),
-            CW_DISABLE_VOLTAGE
-        );
-        assert!(host.fault_reset_pending());
-        assert_eq!(
-            host.controlword(Some(State::Fault), Target::Enabled),
-            CW_FAULT_RESET
-        );
+        low_then_high(&mut host);
         assert!(!host.fault_reset_pending());
         // without a request, a faulted drive only gets "disable voltage"
         assert_eq!(

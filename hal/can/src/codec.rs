@@ -397,62 +397,14 @@ pub fn decode(frame: &CanFrame) -> Result<Message, DecodeError> {
                 target_velocity: u32_at(d, 0) as i32,
             })
         }
-        (COB_SDO_TX, _) => {
-            let d = expect_len(frame, 8)?;
-            let (cmd, index, sub, value) = (d[0], u16_at(d, 1), d[3], u32_at(d, 4));
-            let response = match cmd {
-                0x60 => SdoResponse::Downloaded { index, sub },
-                0x80 => SdoResponse::Abort {
-                    index,
-                    sub,
-                    code: value,
-                },
-                c if c & 0xE3 == 0x43 => {
-                    let size = expedited_size(c);
-                    SdoResponse::Uploaded {
-                        index,
-                        sub,
-                        value: masked(value, size),
-                        size,
-                    }
-                }
-                _ => {
-                    return Err(DecodeError::BadContent {
-                        id,
-                        what: "SDO response command (only expedited)",
-                    });
-                }
-            };
-            Ok(Message::SdoResponse { node, response })
-        }
-        (COB_SDO_RX, _) => {
-            let d = expect_len(frame, 8)?;
-            let (cmd, index, sub, value) = (d[0], u16_at(d, 1), d[3], u32_at(d, 4));
-            let request = match cmd {
-                0x40 => SdoRequest::Upload { index, sub },
-                0x80 => SdoRequest::Abort {
-                    index,
-                    sub,
-                    code: value,
-                },
-                c if c & 0xE3 == 0x23 => {
-                    let size = expedited_size(c);
-                    SdoRequest::Download {
-                        index,
-                        sub,
-                        value: masked(value, size),
-                        size,
-                    }
-                }
-                _ => {
-                    return Err(DecodeError::BadContent {
-                        id,
-                        what: "SDO request command (only expedited)",
-                    });
-                }
-            };
-            Ok(Message::SdoRequest { node, request })
-        }
+        (COB_SDO_TX, _) => Ok(Message::SdoResponse {
+            node,
+            response: SdoResponse::decode(expect_len(frame, 8)?, id)?,
+        }),
+        (COB_SDO_RX, _) => Ok(Message::SdoRequest {
+            node,
+            request: SdoRequest::decode(expect_len(frame, 8)?, id)?,
+        }),
         (COB_HEARTBEAT, _) => {
             let d = expect_len(frame, 1)?;
             let state = NmtState::from_u8(d[0]).ok_or(DecodeError::BadContent {
@@ -476,6 +428,18 @@ fn frame(id: u16, data: &[u8]) -> CanFrame {
     f
 }
 
+/// The frame `id` whose data are `fields` back to back (little-endian fields, at most 8 bytes
+/// in all: the layouts of the module table).
+fn frame_of(id: u16, fields: &[&[u8]]) -> CanFrame {
+    let mut data = [0u8; 8];
+    let mut n = 0;
+    for f in fields {
+        data[n..n + f.len()].copy_from_slice(f);
+        n += f.len();
+    }
+    frame(id, &data[..n])
+}
+
 fn node_id(base: u16, node: u8) -> u16 {
     base + (node & 0x7F) as u16
 }
@@ -491,6 +455,70 @@ fn size_bits(size: u8) -> u8 {
     (4 - size) << 2
 }
 
+/// The expedited SDO codec of `$ty`, whose variants `$no_data { index, sub }`,
+/// `$data { index, sub, value, size }` and `Abort { index, sub, code }` travel as command
+/// bytes `$no_data_cmd`, `$data_cmd` with the size bits, and 0x80. Requests and responses
+/// share this frame layout (CiA 301 §7.2.4.3) and differ only in those bytes and names.
+macro_rules! expedited_sdo {
+    ($ty:ident, $no_data:ident = $no_data_cmd:literal, $data:ident = $data_cmd:literal, $what:literal) => {
+        impl $ty {
+            /// Decodes the 8 data bytes `d` of a frame with COB-ID `id` (named in errors).
+            fn decode(d: &[u8], id: u16) -> Result<Self, DecodeError> {
+                let (cmd, index, sub, value) = (d[0], u16_at(d, 1), d[3], u32_at(d, 4));
+                Ok(match cmd {
+                    $no_data_cmd => $ty::$no_data { index, sub },
+                    0x80 => $ty::Abort {
+                        index,
+                        sub,
+                        code: value,
+                    },
+                    c if c & 0xE3 == $data_cmd => {
+                        let size = expedited_size(c);
+                        let value = masked(value, size);
+                        $ty::$data {
+                            index,
+                            sub,
+                            value,
+                            size,
+                        }
+                    }
+                    _ => return Err(DecodeError::BadContent { id, what: $what }),
+                })
+            }
+
+            /// The 8 data bytes of the frame; sizes are clamped to 1..=4.
+            fn payload(self) -> [u8; 8] {
+                match self {
+                    $ty::$no_data { index, sub } => sdo_bytes($no_data_cmd, index, sub, 0),
+                    $ty::$data {
+                        index,
+                        sub,
+                        value,
+                        size,
+                    } => {
+                        let value = masked(value, size.clamp(1, 4));
+                        sdo_bytes($data_cmd | size_bits(size), index, sub, value)
+                    }
+                    $ty::Abort { index, sub, code } => sdo_bytes(0x80, index, sub, code),
+                }
+            }
+        }
+    };
+}
+
+expedited_sdo!(
+    SdoRequest,
+    Upload = 0x40,
+    Download = 0x23,
+    "SDO request command (only expedited)"
+);
+expedited_sdo!(
+    SdoResponse,
+    Downloaded = 0x60,
+    Uploaded = 0x43,
+    "SDO response command (only expedited)"
+);
+
 impl Message {
     /// Encodes the message as a frame. Node ids are taken modulo 128 (callers pass validated
     /// ids 1..=127); SDO sizes are clamped to 1..=4.
@@ -503,95 +531,58 @@ impl Message {
                 code,
                 register,
                 vendor,
-            } => {
-                let c = code.to_le_bytes();
-                frame(
-                    node_id(COB_EMCY, node),
-                    &[
-                        c[0], c[1], register, vendor[0], vendor[1], vendor[2], vendor[3], vendor[4],
-                    ],
-                )
-            }
+            } => frame_of(
+                node_id(COB_EMCY, node),
+                &[&code.to_le_bytes(), &[register], &vendor],
+            ),
             Message::TxPdo1 {
                 node,
                 statusword,
                 position,
                 torque,
-            } => {
-                let s = statusword.to_le_bytes();
-                let p = position.to_le_bytes();
-                let t = torque.to_le_bytes();
-                frame(
-                    node_id(COB_TPDO1, node),
-                    &[s[0], s[1], p[0], p[1], p[2], p[3], t[0], t[1]],
-                )
-            }
+            } => frame_of(
+                node_id(COB_TPDO1, node),
+                &[
+                    &statusword.to_le_bytes(),
+                    &position.to_le_bytes(),
+                    &torque.to_le_bytes(),
+                ],
+            ),
             Message::RxPdo1 {
                 node,
                 controlword,
                 target_torque,
                 target_position,
-            } => {
-                let c = controlword.to_le_bytes();
-                let t = target_torque.to_le_bytes();
-                let p = target_position.to_le_bytes();
-                frame(
-                    node_id(COB_RPDO1, node),
-                    &[c[0], c[1], t[0], t[1], p[0], p[1], p[2], p[3]],
-                )
-            }
+            } => frame_of(
+                node_id(COB_RPDO1, node),
+                &[
+                    &controlword.to_le_bytes(),
+                    &target_torque.to_le_bytes(),
+                    &target_position.to_le_bytes(),
+                ],
+            ),
             Message::TxPdo2 {
                 node,
                 velocity,
                 error_code,
                 mode_display,
-            } => {
-                let v = velocity.to_le_bytes();
-                let e = error_code.to_le_bytes();
-                frame(
-                    node_id(COB_TPDO2, node),
-                    &[v[0], v[1], v[2], v[3], e[0], e[1], mode_display as u8],
-                )
-            }
+            } => frame_of(
+                node_id(COB_TPDO2, node),
+                &[
+                    &velocity.to_le_bytes(),
+                    &error_code.to_le_bytes(),
+                    &[mode_display as u8],
+                ],
+            ),
             Message::RxPdo2 {
                 node,
                 target_velocity,
             } => frame(node_id(COB_RPDO2, node), &target_velocity.to_le_bytes()),
             Message::SdoRequest { node, request } => {
-                let d = match request {
-                    SdoRequest::Download {
-                        index,
-                        sub,
-                        value,
-                        size,
-                    } => sdo_bytes(
-                        0x23 | size_bits(size),
-                        index,
-                        sub,
-                        masked(value, size.clamp(1, 4)),
-                    ),
-                    SdoRequest::Upload { index, sub } => sdo_bytes(0x40, index, sub, 0),
-                    SdoRequest::Abort { index, sub, code } => sdo_bytes(0x80, index, sub, code),
-                };
-                frame(node_id(COB_SDO_RX, node), &d)
+                frame(node_id(COB_SDO_RX, node), &request.payload())
             }
             Message::SdoResponse { node, response } => {
-                let d = match response {
-                    SdoResponse::Downloaded { index, sub } => sdo_bytes(0x60, index, sub, 0),
-                    SdoResponse::Uploaded {
-                        index,
-                        sub,
-                        value,
-                        size,
-                    } => sdo_bytes(
-                        0x43 | size_bits(size),
-                        index,
-                        sub,
-                        masked(value, size.clamp(1, 4)),
-                    ),
-                    SdoResponse::Abort { index, sub, code } => sdo_bytes(0x80, index, sub, code),
-                };
-                frame(node_id(COB_SDO_TX, node), &d)
+                frame(node_id(COB_SDO_TX, node), &response.payload())
             }
             Message::Heartbeat { node, state } => {
                 frame(node_id(COB_HEARTBEAT, node), &[state as u8])

@@ -17,6 +17,9 @@ use crate::transport::BusSpec;
 /// The default configuration for CENTAURO, embedded so the binary runs with no file.
 pub const DEFAULT_CONFIG_YAML: &str = include_str!("../../../config/hal/can.yaml");
 
+/// How errors name the built-in mapping [`DEFAULT_CONFIG_YAML`].
+const BUILTIN_CONFIG_NAME: &str = "<built-in config/hal/can.yaml>";
+
 /// Cyclic synchronous mode of operation (object 0x6060).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -83,6 +86,36 @@ pub struct JointMapping {
     /// Name of the bus (in `buses`) the drive is on; may be left out when there is one bus.
     #[serde(default)]
     pub bus: Option<String>,
+}
+
+/// The flags that choose the mapping, shared by `chiron-can-hal` and `chiron-virtual-drives`
+/// (`#[command(flatten)]`) so that both read the same file the same way.
+#[derive(Debug, Clone, clap::Args)]
+pub struct MappingArgs {
+    /// HAL configuration and joint mapping (default: the built-in config/hal/can.yaml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Bus interface, overriding the file's: a SocketCAN interface (can0) or
+    /// udp://127.0.0.1:PORT; repeat it for each bus of a multi-bus mapping, in order, or give
+    /// NAME=INTERFACE.
+    #[arg(long)]
+    pub bus: Vec<String>,
+}
+
+impl MappingArgs {
+    /// The mapping `--config` names (the built-in one without it) with the `--bus` overrides
+    /// applied ([`CanConfig::set_interfaces`]), and the name errors give it (the path, or the
+    /// built-in file's name).
+    pub fn load(&self) -> anyhow::Result<(CanConfig, String)> {
+        let (mut config, origin) = match &self.config {
+            Some(p) => (CanConfig::from_file(p)?, p.display().to_string()),
+            None => (CanConfig::builtin(), BUILTIN_CONFIG_NAME.to_string()),
+        };
+        config
+            .set_interfaces(&self.bus)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok((config, origin))
+    }
 }
 
 /// One CAN bus of the HAL: its own bus thread, its own SYNC.
@@ -254,74 +287,40 @@ pub struct CanConfig {
     pub joints: Vec<JointMapping>,
 }
 
-fn default_period_us() -> u32 {
-    2000
+/// The serde defaults of [`CanConfig`]'s fields (`#[serde(default = "NAME")]` names a
+/// function): one `NAME: TYPE = VALUE` line per field, the value in the field's unit.
+macro_rules! serde_defaults {
+    ($($name:ident: $ty:ty = $value:expr;)*) => {
+        $(fn $name() -> $ty {
+            $value
+        })*
+    };
 }
-fn default_stale() -> u32 {
-    3
-}
-fn default_master_node() -> u8 {
-    127
-}
-fn default_master_hb() -> u16 {
-    20
-}
-fn default_consumer() -> u16 {
-    60
-}
-fn default_sync_window() -> u32 {
-    1500
-}
-fn default_abort_option() -> i16 {
-    3
-}
-fn default_quick_stop_option() -> i16 {
-    2
-}
-fn default_max_load() -> f64 {
-    0.9
-}
-fn default_bus_prio() -> i32 {
-    80
-}
-fn default_mode() -> OperationMode {
-    OperationMode::Torque
-}
-fn default_missed() -> u32 {
-    5
-}
-fn default_gather() -> u64 {
-    1000
-}
-fn default_transition() -> u64 {
-    1000
-}
-fn default_mode_switch() -> u64 {
-    2000
-}
-fn default_sdo_timeout() -> u64 {
-    50
-}
-fn default_sdo_retries() -> u32 {
-    3
-}
-fn default_hb() -> u16 {
-    100
-}
-fn default_hb_timeout() -> u64 {
-    350
-}
-fn default_backoff_min() -> u64 {
-    10
-}
-fn default_backoff_max() -> u64 {
-    1000
-}
-fn default_reset() -> FaultResetPolicy {
-    FaultResetPolicy::Manual
-}
-fn default_reset_delay() -> u64 {
-    500
+
+serde_defaults! {
+    default_period_us: u32 = 2000;
+    default_stale: u32 = 3;
+    default_master_node: u8 = 127;
+    default_master_hb: u16 = 20;
+    default_consumer: u16 = 60;
+    default_sync_window: u32 = 1500;
+    default_abort_option: i16 = 3;
+    default_quick_stop_option: i16 = 2;
+    default_max_load: f64 = 0.9;
+    default_bus_prio: i32 = 80;
+    default_mode: OperationMode = OperationMode::Torque;
+    default_missed: u32 = 5;
+    default_gather: u64 = 1000;
+    default_transition: u64 = 1000;
+    default_mode_switch: u64 = 2000;
+    default_sdo_timeout: u64 = 50;
+    default_sdo_retries: u32 = 3;
+    default_hb: u16 = 100;
+    default_hb_timeout: u64 = 350;
+    default_backoff_min: u64 = 10;
+    default_backoff_max: u64 = 1000;
+    default_reset: FaultResetPolicy = FaultResetPolicy::Manual;
+    default_reset_delay: u64 = 500;
 }
 
 /// A configuration error; the message names the file and the field or joint.
@@ -359,6 +358,13 @@ impl From<&chiron_ipc_types::JointInfo> for ModelJoint {
             effort_max: j.effort_max,
         }
     }
+}
+
+/// The joints of the robot model a binary checks the mapping against: the URDF file `urdf`,
+/// or the built-in robot (`None`).
+pub fn model_joints(urdf: Option<&Path>) -> anyhow::Result<Vec<ModelJoint>> {
+    let joints = chiron_hal::robot::joints_from_urdf(urdf)?;
+    Ok(joints.iter().map(ModelJoint::from).collect())
 }
 
 /// Reads the actuated (revolute, continuous, prismatic) joints of a URDF file.
@@ -473,7 +479,7 @@ impl CanConfig {
 
     /// The built-in CENTAURO configuration.
     pub fn builtin() -> Self {
-        Self::from_yaml(DEFAULT_CONFIG_YAML, "<built-in config/hal/can.yaml>")
+        Self::from_yaml(DEFAULT_CONFIG_YAML, BUILTIN_CONFIG_NAME)
             .expect("the embedded config parses (tested)")
     }
 
@@ -879,37 +885,32 @@ mod tests {
         );
     }
 
+    /// The error `resolve` gives for the mapping `text`, parsed as file `file`.
+    fn resolve_err(text: &str, file: &str) -> String {
+        CanConfig::from_yaml(text, file)
+            .unwrap()
+            .resolve(None, file)
+            .unwrap_err()
+            .to_string()
+    }
+
+    /// A second joint for [`tiny`]'s mapping.
+    fn joint(name: &str, node_id: u32) -> String {
+        format!(
+            "  - {{ name: {name}, node_id: {node_id}, counts_per_rad: 1000, rated_torque_nm: 10, effort_max: 1, velocity_max: 1, position_min: 0, position_max: 1 }}"
+        )
+    }
+
     #[test]
     fn duplicated_and_invalid_ids_are_named() {
-        let text = tiny(
-            "  - { name: b, node_id: 1, counts_per_rad: 1000, rated_torque_nm: 10, effort_max: 1, velocity_max: 1, position_min: 0, position_max: 1 }",
-        );
-        let e = CanConfig::from_yaml(&text, "x.yaml")
-            .unwrap()
-            .resolve(None, "x.yaml")
-            .unwrap_err()
-            .to_string();
+        let e = resolve_err(&tiny(&joint("b", 1)), "x.yaml");
         assert!(
             e.contains("x.yaml") && e.contains("`b`") && e.contains("already used by joint `a`"),
             "{e}"
         );
-        let text = tiny(
-            "  - { name: b, node_id: 128, counts_per_rad: 1000, rated_torque_nm: 10, effort_max: 1, velocity_max: 1, position_min: 0, position_max: 1 }",
-        );
-        let e = CanConfig::from_yaml(&text, "x.yaml")
-            .unwrap()
-            .resolve(None, "x.yaml")
-            .unwrap_err()
-            .to_string();
+        let e = resolve_err(&tiny(&joint("b", 128)), "x.yaml");
         assert!(e.contains("node_id 128"), "{e}");
-        let text = tiny(
-            "  - { name: a, node_id: 2, counts_per_rad: 1000, rated_torque_nm: 10, effort_max: 1, velocity_max: 1, position_min: 0, position_max: 1 }",
-        );
-        let e = CanConfig::from_yaml(&text, "x.yaml")
-            .unwrap()
-            .resolve(None, "x.yaml")
-            .unwrap_err()
-            .to_string();
+        let e = resolve_err(&tiny(&joint("a", 2)), "x.yaml");
         assert!(e.contains("mapped twice"), "{e}");
     }
 
@@ -920,39 +921,23 @@ mod tests {
             .to_string();
         assert!(e.contains("y.yaml") && e.contains("bogus"), "{e}");
         let text = tiny("").replace("counts_per_rad: 1000", "counts_per_rad: -5");
-        let e = CanConfig::from_yaml(&text, "y.yaml")
-            .unwrap()
-            .resolve(None, "y.yaml")
-            .unwrap_err()
-            .to_string();
+        let e = resolve_err(&text, "y.yaml");
         assert!(e.contains("counts_per_rad"), "{e}");
         let text = tiny("").replace("udp://127.0.0.1:1", "tcp://x");
-        let e = CanConfig::from_yaml(&text, "y.yaml")
-            .unwrap()
-            .resolve(None, "y.yaml")
-            .unwrap_err()
-            .to_string();
+        let e = resolve_err(&text, "y.yaml");
         assert!(e.contains("bus"), "{e}");
     }
 
     #[test]
     fn unmapped_and_unknown_model_joints_are_named() {
-        let model = vec![
-            ModelJoint {
-                name: "a".into(),
-                position_min: -1.0,
-                position_max: 1.0,
-                velocity_max: 1.0,
-                effort_max: 5.0,
-            },
-            ModelJoint {
-                name: "c".into(),
-                position_min: -1.0,
-                position_max: 1.0,
-                velocity_max: 1.0,
-                effort_max: 5.0,
-            },
-        ];
+        let model_joint = |name: &str| ModelJoint {
+            name: name.into(),
+            position_min: -1.0,
+            position_max: 1.0,
+            velocity_max: 1.0,
+            effort_max: 5.0,
+        };
+        let model = vec![model_joint("a"), model_joint("c")];
         let cfg = CanConfig::from_yaml(&tiny(""), "z.yaml").unwrap();
         let e = cfg.resolve(Some(&model), "z.yaml").unwrap_err().to_string();
         assert!(e.contains("not mapped") && e.contains('c'), "{e}");

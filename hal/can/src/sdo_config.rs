@@ -229,16 +229,16 @@ mod tests {
             );
         }
         // torque mode: RxPDO1 of 2 entries, RxPDO2 disabled and left so
-        let r2: Vec<_> = w
-            .iter()
-            .filter(|x| x.index == 0x1401 || x.index == 0x1601)
-            .collect();
+        // the writes to one PDO's communication and mapping objects
+        let pdo = |comm: u16, map: u16| -> Vec<_> {
+            w.iter()
+                .filter(|x| x.index == comm || x.index == map)
+                .collect()
+        };
+        let r2 = pdo(0x1401, 0x1601);
         assert_eq!(r2.len(), 1);
         assert_eq!(r2[0].value, 0x8000_0305);
-        let t1: Vec<_> = w
-            .iter()
-            .filter(|x| x.index == 0x1800 || x.index == 0x1A00)
-            .collect();
+        let t1 = pdo(0x1800, 0x1A00);
         assert_eq!(t1.len(), 8);
         assert_eq!(t1[0].value, 0x8000_0185);
         assert_eq!(t1[7].value, 0x185);

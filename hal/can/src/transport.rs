@@ -353,6 +353,14 @@ pub fn wait_readable(fd: std::os::fd::RawFd, timeout: Duration) -> io::Result<bo
     Ok(r > 0)
 }
 
+/// Whether a failed receive only means that nothing has arrived (yet): not an error.
+fn nothing_yet(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+    )
+}
+
 fn classify(e: io::Error) -> TransportError {
     match e.kind() {
         io::ErrorKind::ConnectionRefused
@@ -392,16 +400,7 @@ impl Transport for UdpTransport {
                 }
                 Ok(decode_datagram(&self.rx[..n], out))
             }
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::WouldBlock
-                        | io::ErrorKind::TimedOut
-                        | io::ErrorKind::Interrupted
-                ) =>
-            {
-                Ok(RecvStats::default())
-            }
+            Err(e) if nothing_yet(&e) => Ok(RecvStats::default()),
             Err(e) => Err(classify(e)),
         }
     }
@@ -550,13 +549,7 @@ impl Transport for SocketCanTransport {
                     }
                 }
             },
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::WouldBlock
-                        | io::ErrorKind::TimedOut
-                        | io::ErrorKind::Interrupted
-                ) => {}
+            Err(e) if nothing_yet(&e) => {}
             Err(e) => return Err(TransportError::Lost(e)),
         }
         Ok(stats)

@@ -136,6 +136,17 @@ impl DriveParams {
             csv_gain: 5.0,
         }
     }
+
+    /// The default drives ([`DriveParams::for_joint`]) of the joints of `joints` on bus `bus`,
+    /// in mapping order: what one [`VirtualBus`] of a multi-bus mapping emulates.
+    pub fn for_bus(joints: &[ResolvedJoint], bus: usize) -> Vec<Self> {
+        joints
+            .iter()
+            .filter(|j| j.bus == bus)
+            .cloned()
+            .map(Self::for_joint)
+            .collect()
+    }
 }
 
 /// A fault or event injected into the virtual bus.
@@ -697,19 +708,11 @@ impl VirtualDrive {
                 Ok(())
             }
             (OD_ABORT_CONNECTION, 0) => {
-                let v = value as u16 as i16;
-                if !(0..=3).contains(&v) {
-                    return Err(codec::SDO_ABORT_BAD_VALUE);
-                }
-                self.abort_option = v;
+                self.abort_option = i16_within(value, 0..=3)?;
                 Ok(())
             }
             (OD_QUICK_STOP_OPTION, 0) => {
-                let v = value as u16 as i16;
-                if !(0..=8).contains(&v) {
-                    return Err(codec::SDO_ABORT_BAD_VALUE);
-                }
-                self.quick_stop_option = v;
+                self.quick_stop_option = i16_within(value, 0..=8)?;
                 Ok(())
             }
             _ => {
@@ -1018,6 +1021,17 @@ impl VirtualBus {
 impl Drop for VirtualBus {
     fn drop(&mut self) {
         self.shutdown();
+    }
+}
+
+/// The signed 16-bit object value an SDO download carries in `value`, if within `range`; else
+/// the abort "invalid value for parameter".
+fn i16_within(value: u32, range: std::ops::RangeInclusive<i16>) -> Result<i16, u32> {
+    let v = value as u16 as i16;
+    if range.contains(&v) {
+        Ok(v)
+    } else {
+        Err(codec::SDO_ABORT_BAD_VALUE)
     }
 }
 

@@ -3,51 +3,18 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use chiron_can_hal::master::{BusCounters, BusTargets, DrivePhase, Master, MasterSettings};
 use chiron_can_hal::transport::{BusSpec, Role};
 use chiron_can_hal::virtual_drive::{DriveParams, VirtualBus};
+use chiron_rt::alloc_count::{CountingAlloc, Scope};
 use common::*;
 
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new: usize) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new) }
-    }
-}
-
+// only the allocations and frees of the thread that switched counting on count
 #[global_allocator]
-static A: Counting = Counting;
+static ALLOC: CountingAlloc = CountingAlloc::new(Scope::Thread).counting_frees();
 
 #[test]
 fn a_steady_state_bus_cycle_allocates_nothing() {
@@ -81,12 +48,12 @@ fn a_steady_state_bus_cycle_allocates_nothing() {
         std::thread::sleep(Duration::from_millis(2));
     }
     // the counter counts: one allocation and one free on this thread
-    COUNTING.with(|c| c.set(true));
+    ALLOC.start();
     drop(std::hint::black_box(Vec::<u8>::with_capacity(8)));
-    COUNTING.with(|c| c.set(false));
-    assert_eq!(ALLOCATIONS.swap(0, Ordering::Relaxed), 2);
+    ALLOC.stop();
+    assert_eq!(ALLOC.take(), 2);
     // the event ring is never drained here: pushing into it must not allocate either
-    COUNTING.with(|c| c.set(true));
+    ALLOC.start();
     for _ in 0..500 {
         t.seq += 1;
         for j in t.joints.iter_mut() {
@@ -95,16 +62,12 @@ fn a_steady_state_bus_cycle_allocates_nothing() {
         m.cycle(&t, 0);
         std::thread::sleep(Duration::from_millis(1));
     }
-    COUNTING.with(|c| c.set(false));
+    ALLOC.stop();
     let fb = m.feedback();
     assert!(
         fb.drives()
             .iter()
             .all(|d| d.phase == DrivePhase::Enabled && d.rx_seq + 3 >= t.seq)
     );
-    assert_eq!(
-        ALLOCATIONS.load(Ordering::Relaxed),
-        0,
-        "allocations in 500 bus cycles"
-    );
+    assert_eq!(ALLOC.count(), 0, "allocations in 500 bus cycles");
 }

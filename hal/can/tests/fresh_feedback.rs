@@ -22,36 +22,14 @@ fn hold(_: usize) -> chiron_ipc_types::JointSetpoint {
     impedance(0.1, 60.0, 6.0)
 }
 
-fn all_enabled(b: &mut CanBackend) -> bool {
-    !b.requires_safe_mode()
-        && (0..b.bus_count()).all(|k| {
-            b.bus_feedback(k)
-                .drives()
-                .iter()
-                .all(|d| d.phase == DrivePhase::Enabled)
-        })
-}
-
 const IMU: &str = "imu: { node_id: 100 }\n";
 
 #[test]
 fn a_drive_whose_txpdos_stop_is_stale_and_the_hal_safe_while_the_others_stay_fresh() {
-    let dev = device_transport("127.0.0.1:0");
     // K large: staleness (3 cycles) must act long before the drive counts as lost
-    let (cfg, joints) = config(
-        N,
-        dev.local_addr(),
-        "missed_cycles_limit: 200\nstale_cycles: 3\n",
-    );
-    let vbus = drives(dev, &joints);
-    let mut b = backend(&cfg, joints);
-    let mut l = Loop::new();
-    assert!(
-        l.until(&mut b, &hold, Duration::from_secs(5), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some()
-    );
+    let Rig {
+        vbus, mut b, mut l, ..
+    } = enabled_rig(N, "missed_cycles_limit: 200\nstale_cycles: 3\n", &hold);
     for i in 0..N {
         assert!(!b.is_stale(i));
         assert_eq!(l.state.joints[i].status & joint_status::STALE, 0);
@@ -182,14 +160,7 @@ fn two_buses_each_with_its_sync_are_gathered_into_one_state() {
     let imu = cfg.resolve_imu("two.yaml").unwrap();
     let loads = chiron_can_hal::bandwidth::check(&cfg, &joints, imu.as_ref()).unwrap();
     assert_eq!(loads.len(), 2);
-    let params = |b: usize| -> Vec<DriveParams> {
-        joints
-            .iter()
-            .filter(|j| j.bus == b)
-            .cloned()
-            .map(DriveParams::for_joint)
-            .collect()
-    };
+    let params = |b: usize| DriveParams::for_bus(&joints, b);
     let v0 = VirtualBus::spawn_rt(Box::new(d0), params(0), None, DRIVES_FIFO);
     let v1 = VirtualBus::spawn_rt(Box::new(d1), params(1), imu.clone(), DRIVES_FIFO);
     let connectors = cfg
@@ -202,24 +173,14 @@ fn two_buses_each_with_its_sync_are_gathered_into_one_state() {
     let targets = [0.3, -0.2, 0.5, -0.4, 0.2, 0.6];
     let home = |i: usize| impedance(targets[i], 300.0, 30.0);
     assert!(
-        l.until(&mut b, &home, Duration::from_secs(6), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some(),
+        l.until_enabled(&mut b, &home, Duration::from_secs(6))
+            .is_some(),
         "not all enabled"
     );
     let reached = l.until(&mut b, &home, Duration::from_secs(5), &mut |_, s| {
-        (0..6).all(|i| (s.joints[i].position - targets[i]).abs() < 0.01)
-            && s.header.flags & state_flags::IMU_VALID != 0
+        at_targets(s, &targets) && s.header.flags & state_flags::IMU_VALID != 0
     });
-    assert!(
-        reached.is_some(),
-        "{:?}",
-        &l.state.joints[..6]
-            .iter()
-            .map(|j| j.position)
-            .collect::<Vec<_>>()
-    );
+    assert!(reached.is_some(), "{:?}", l.positions(6));
     let (s0, s1) = (
         v0.stats().syncs.load(Ordering::Relaxed),
         v1.stats().syncs.load(Ordering::Relaxed),
@@ -232,17 +193,9 @@ fn two_buses_each_with_its_sync_are_gathered_into_one_state() {
 
 #[test]
 fn bus_off_is_detected_and_the_bus_recovers() {
-    let dev = device_transport("127.0.0.1:0");
-    let (cfg, joints) = config(N, dev.local_addr(), "");
-    let vbus = drives(dev, &joints);
-    let mut b = backend(&cfg, joints);
-    let mut l = Loop::new();
-    assert!(
-        l.until(&mut b, &hold, Duration::from_secs(5), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some()
-    );
+    let Rig {
+        vbus, mut b, mut l, ..
+    } = enabled_rig(N, "", &hold);
     vbus.inject(Injection::BusOff);
     assert!(
         l.until(&mut b, &hold, Duration::from_secs(1), &mut |b, _| b
@@ -262,10 +215,8 @@ fn bus_off_is_detected_and_the_bus_recovers() {
     );
     assert!(b.counters().error_frames.load(Ordering::Relaxed) >= 1);
     assert!(
-        l.until(&mut b, &hold, Duration::from_secs(5), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some(),
+        l.until_enabled(&mut b, &hold, Duration::from_secs(5))
+            .is_some(),
         "no recovery after bus-off: {:?}",
         b.feedback().drives()
     );
@@ -274,19 +225,14 @@ fn bus_off_is_detected_and_the_bus_recovers() {
 
 #[test]
 fn position_mode_targets_are_clamped_to_the_joint_limits() {
-    let dev = device_transport("127.0.0.1:0");
-    let (cfg, joints) = config(N, dev.local_addr(), "mode: position\n");
-    let _d = drives(dev, &joints);
-    let mut b = backend(&cfg, joints);
-    let mut l = Loop::new();
     // beyond the ±3 rad limits of the test mapping
     let far = |i: usize| impedance(if i.is_multiple_of(2) { 5.0 } else { -7.0 }, 1.0, 0.0);
-    assert!(
-        l.until(&mut b, &far, Duration::from_secs(5), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some()
-    );
+    let Rig {
+        vbus: _d,
+        mut b,
+        mut l,
+        ..
+    } = enabled_rig(N, "mode: position\n", &far);
     l.until(&mut b, &far, Duration::from_secs(3), &mut |_, _| false);
     for i in 0..N {
         let q = l.state.joints[i].position;

@@ -10,7 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use chiron_can_hal::cia402::State;
-use chiron_can_hal::mapping::{CanConfig, ModelJoint};
+use chiron_can_hal::mapping::{CanConfig, model_joints};
 use chiron_can_hal::transport::UdpTransport;
 use chiron_can_hal::virtual_drive::{DriveEventKind, DriveParams, VirtualBus};
 
@@ -30,14 +30,6 @@ impl Drop for Rig {
     }
 }
 
-fn model() -> Vec<ModelJoint> {
-    chiron_hal::robot::joints_from_urdf_str(chiron_hal::defaults::DEFAULT_URDF, "built-in")
-        .unwrap()
-        .iter()
-        .map(ModelJoint::from)
-        .collect()
-}
-
 fn states(r: &Rig) -> Vec<(u8, State, f64)> {
     r.buses.iter().flat_map(|b| b.states()).collect()
 }
@@ -46,7 +38,9 @@ fn states(r: &Rig) -> Vec<(u8, State, f64)> {
 fn start(name: &str, edit: &dyn Fn(String) -> String) -> Rig {
     let text = edit(chiron_can_hal::mapping::DEFAULT_CONFIG_YAML.to_string());
     let cfg = CanConfig::from_yaml(&text, "test").unwrap();
-    let joints = cfg.resolve(Some(&model()), "test").unwrap();
+    let joints = cfg
+        .resolve(Some(&model_joints(None).unwrap()), "test")
+        .unwrap();
     let imu = cfg.resolve_imu("test").unwrap();
     let file = std::env::temp_dir().join(format!("chiron-can-{name}-{}.yaml", std::process::id()));
     std::fs::write(&file, &text).unwrap();
@@ -56,20 +50,14 @@ fn start(name: &str, edit: &dyn Fn(String) -> String) -> Rig {
         let dev = UdpTransport::bind("127.0.0.1:0".parse().unwrap()).unwrap();
         args.push("--bus".into());
         args.push(format!("udp://{}", dev.local_addr()));
-        let params: Vec<DriveParams> = joints
-            .iter()
-            .filter(|j| j.bus == b)
-            .cloned()
-            .map(|j| {
-                let mut p = DriveParams::for_joint(j);
-                p.load_torque_nm = LOAD_NM;
-                assert!(
-                    p.sync_watchdog.is_none(),
-                    "the drives' own SYNC watchdog is off"
-                );
-                p
-            })
-            .collect();
+        let mut params = DriveParams::for_bus(&joints, b);
+        for p in &mut params {
+            p.load_torque_nm = LOAD_NM;
+            assert!(
+                p.sync_watchdog.is_none(),
+                "the drives' own SYNC watchdog is off"
+            );
+        }
         // the emulated drives at SCHED_FIFO 60 (below the HAL's bus threads at 80): real
         // drives have their own controllers, and a starved emulator would time out by itself
         buses.push(VirtualBus::spawn_rt(

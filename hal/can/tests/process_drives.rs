@@ -8,9 +8,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use chiron_can_hal::CanConfig;
-use chiron_can_hal::backend::{CanBackend, master_connector};
-use chiron_can_hal::master::DrivePhase;
-use chiron_can_hal::transport::BusSpec;
+use chiron_can_hal::backend::CanBackend;
 use chiron_hal::RobotBackend;
 use common::*;
 
@@ -59,21 +57,8 @@ fn backend_for(port: u16, k: u32) -> (CanConfig, CanBackend) {
     let addr = format!("127.0.0.1:{port}").parse().unwrap();
     let (mut cfg, joints) = config(N, addr, "");
     cfg.missed_cycles_limit = k;
-    let b = CanBackend::start(
-        &cfg,
-        joints,
-        master_connector(BusSpec::parse(&cfg.bus).unwrap()),
-    )
-    .unwrap();
+    let b = backend(&cfg, joints);
     (cfg, b)
-}
-
-fn enabled(b: &mut CanBackend) -> bool {
-    !b.requires_safe_mode()
-        && b.feedback()
-            .drives()
-            .iter()
-            .all(|d| d.phase == DrivePhase::Enabled)
 }
 
 #[test]
@@ -86,23 +71,15 @@ fn killed_drive_process_makes_the_hal_safe_and_a_new_one_brings_it_back() {
     let home = |i: usize| impedance(targets[i], 300.0, 30.0);
     let mut l = Loop::new();
     assert!(
-        l.until(&mut b, &home, Duration::from_secs(10), &mut |b, _| enabled(
-            b
-        ))
-        .is_some(),
+        l.until_enabled(&mut b, &home, Duration::from_secs(10))
+            .is_some(),
         "{:?}",
         b.feedback().drives()
     );
     let reached = l.until(&mut b, &home, Duration::from_secs(5), &mut |_, s| {
-        (0..N).all(|i| (s.joints[i].position - targets[i]).abs() < 0.01)
+        at_targets(s, &targets)
     });
-    assert!(
-        reached.is_some(),
-        "not homed: {:?}",
-        (0..N)
-            .map(|i| l.state.joints[i].position)
-            .collect::<Vec<_>>()
-    );
+    assert!(reached.is_some(), "not homed: {:?}", l.positions(N));
 
     child.0.kill().unwrap();
     child.0.wait().unwrap();
@@ -117,10 +94,8 @@ fn killed_drive_process_makes_the_hal_safe_and_a_new_one_brings_it_back() {
 
     let _child2 = Kill(spawn_drives(port, &[]));
     assert!(
-        l.until(&mut b, &home, Duration::from_secs(10), &mut |b, _| enabled(
-            b
-        ))
-        .is_some(),
+        l.until_enabled(&mut b, &home, Duration::from_secs(10))
+            .is_some(),
         "{:?}",
         b.feedback().drives()
     );
@@ -135,10 +110,8 @@ fn garbage_from_the_drive_process_is_counted_without_faults() {
     let hold = |_: usize| impedance(0.0, 100.0, 10.0);
     let mut l = Loop::new();
     assert!(
-        l.until(&mut b, &hold, Duration::from_secs(10), &mut |b, _| enabled(
-            b
-        ))
-        .is_some()
+        l.until_enabled(&mut b, &hold, Duration::from_secs(10))
+            .is_some()
     );
     let before = b
         .counters()
@@ -155,7 +128,7 @@ fn garbage_from_the_drive_process_is_counted_without_faults() {
         after - before
     );
     assert!(
-        enabled(&mut b),
+        all_enabled(&mut b),
         "garbage disturbed the drives: {:?}",
         b.feedback().drives()
     );

@@ -19,14 +19,6 @@ fn home(i: usize) -> chiron_ipc_types::JointSetpoint {
     impedance(Q_REF[i], 60.0, 6.0)
 }
 
-fn all_enabled(b: &mut chiron_can_hal::CanBackend) -> bool {
-    !b.requires_safe_mode()
-        && b.feedback()
-            .drives()
-            .iter()
-            .all(|d| d.phase == DrivePhase::Enabled)
-}
-
 fn status(b: &chiron_can_hal::CanBackend) -> HalStatus {
     // SAFETY: HalStatus is plain old data; all-zero is valid.
     let mut s: HalStatus = unsafe { std::mem::zeroed() };
@@ -36,15 +28,14 @@ fn status(b: &chiron_can_hal::CanBackend) -> HalStatus {
 
 #[test]
 fn drives_are_configured_enabled_and_homed() {
-    let dev = device_transport("127.0.0.1:0");
-    let (cfg, joints) = config(N, dev.local_addr(), "");
-    let _drives = drives(dev, &joints);
-    let mut b = backend(&cfg, joints);
-    let mut l = Loop::new();
+    let Rig {
+        vbus: _drives,
+        mut b,
+        mut l,
+        ..
+    } = rig(N, "");
     assert!(b.requires_safe_mode(), "safe until every drive is enabled");
-    let took = l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
-        all_enabled(b)
-    });
+    let took = l.until_enabled(&mut b, &home, Duration::from_secs(5));
     assert!(
         took.is_some(),
         "drives not enabled in 5 s: {:?}",
@@ -52,16 +43,12 @@ fn drives_are_configured_enabled_and_homed() {
     );
     // homing: every joint reaches its target
     let reached = l.until(&mut b, &home, Duration::from_secs(5), &mut |_, s| {
-        (0..N).all(|i| {
-            (s.joints[i].position - Q_REF[i]).abs() < 0.01 && s.joints[i].velocity.abs() < 0.05
-        })
+        at_targets(s, &Q_REF) && (0..N).all(|i| s.joints[i].velocity.abs() < 0.05)
     });
     assert!(
         reached.is_some(),
         "targets not reached: {:?}",
-        (0..N)
-            .map(|i| l.state.joints[i].position)
-            .collect::<Vec<_>>()
+        l.positions(N)
     );
     for i in 0..N {
         assert_eq!(
@@ -75,19 +62,15 @@ fn drives_are_configured_enabled_and_homed() {
 
 #[test]
 fn vanished_drives_make_the_hal_safe_within_k_cycles_and_it_recovers() {
-    let dev = device_transport("127.0.0.1:0");
-    let addr = dev.local_addr();
-    let (cfg, joints) = config(N, addr, "");
+    let Rig {
+        addr,
+        cfg,
+        joints,
+        vbus,
+        mut b,
+        mut l,
+    } = enabled_rig(N, "", &home);
     let k = cfg.missed_cycles_limit as u64;
-    let vbus = drives(dev, &joints);
-    let mut b = backend(&cfg, joints.clone());
-    let mut l = Loop::new();
-    assert!(
-        l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some()
-    );
     l.until(&mut b, &home, Duration::from_millis(200), &mut |_, _| false);
 
     vbus.stop(); // like killing the process: no goodbye
@@ -147,26 +130,16 @@ fn vanished_drives_make_the_hal_safe_within_k_cycles_and_it_recovers() {
     // they come back on the same port: boot-up → reconfiguration → enabled again
     let dev = device_transport(&addr.to_string());
     let _vbus = drives(dev, &joints);
-    let back = l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
-        all_enabled(b)
-    });
+    let back = l.until_enabled(&mut b, &home, Duration::from_secs(5));
     assert!(back.is_some(), "no recovery: {:?}", b.feedback().drives());
     assert_eq!(status(&b).drive_faults, 0);
 }
 
 #[test]
 fn an_injected_drive_fault_disables_that_joint_and_is_reported() {
-    let dev = device_transport("127.0.0.1:0");
-    let (cfg, joints) = config(N, dev.local_addr(), "");
-    let vbus = drives(dev, &joints);
-    let mut b = backend(&cfg, joints);
-    let mut l = Loop::new();
-    assert!(
-        l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some()
-    );
+    let Rig {
+        vbus, mut b, mut l, ..
+    } = enabled_rig(N, "", &home);
 
     vbus.inject(Injection::OverCurrent(2)); // joint index 1
     let took = l.until(&mut b, &home, Duration::from_secs(1), &mut |b, _| {
@@ -197,9 +170,7 @@ fn an_injected_drive_fault_disables_that_joint_and_is_reported() {
     l.until(&mut b, &home, Duration::from_millis(300), &mut |_, _| false);
     assert!(b.requires_safe_mode());
     b.reset_faults();
-    let back = l.until(&mut b, &home, Duration::from_secs(3), &mut |b, _| {
-        all_enabled(b)
-    });
+    let back = l.until_enabled(&mut b, &home, Duration::from_secs(3));
     assert!(
         back.is_some(),
         "fault reset did not recover: {:?}",
@@ -209,18 +180,10 @@ fn an_injected_drive_fault_disables_that_joint_and_is_reported() {
 
 #[test]
 fn garbage_frames_are_counted_and_dropped() {
-    let dev = device_transport("127.0.0.1:0");
     // a generous K: this test is about garbage, not about CPU starvation on a loaded machine
-    let (cfg, joints) = config(N, dev.local_addr(), "missed_cycles_limit: 50\n");
-    let vbus = drives(dev, &joints);
-    let mut b = backend(&cfg, joints);
-    let mut l = Loop::new();
-    assert!(
-        l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some()
-    );
+    let Rig {
+        vbus, mut b, mut l, ..
+    } = enabled_rig(N, "missed_cycles_limit: 50\n", &home);
     for _ in 0..4 {
         vbus.inject(Injection::Garbage(50));
         l.until(&mut b, &home, Duration::from_millis(40), &mut |_, _| false);
@@ -244,17 +207,9 @@ fn garbage_frames_are_counted_and_dropped() {
 
 #[test]
 fn lost_heartbeat_and_lost_sync_are_detected() {
-    let dev = device_transport("127.0.0.1:0");
-    let (cfg, joints) = config(N, dev.local_addr(), "");
-    let vbus = drives(dev, &joints);
-    let mut b = backend(&cfg, joints);
-    let mut l = Loop::new();
-    assert!(
-        l.until(&mut b, &home, Duration::from_secs(5), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some()
-    );
+    let Rig {
+        vbus, mut b, mut l, ..
+    } = enabled_rig(N, "", &home);
     vbus.inject(Injection::StopHeartbeat(3));
     let t = l.until(&mut b, &home, Duration::from_secs(2), &mut |b, _| {
         b.feedback().drives()[2].phase == DrivePhase::Lost
@@ -263,10 +218,8 @@ fn lost_heartbeat_and_lost_sync_are_detected() {
     assert_eq!(b.feedback().drives()[2].issue, DriveIssue::HeartbeatLost);
     vbus.inject(Injection::ResumeHeartbeat(3));
     assert!(
-        l.until(&mut b, &home, Duration::from_secs(3), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some(),
+        l.until_enabled(&mut b, &home, Duration::from_secs(3))
+            .is_some(),
         "no recovery after heartbeat"
     );
 
@@ -277,10 +230,8 @@ fn lost_heartbeat_and_lost_sync_are_detected() {
     assert!(t.is_some_and(|c| c <= 6), "{t:?}");
     // the HAL reconfigures and re-enables the drive once its TxPDOs are back
     assert!(
-        l.until(&mut b, &home, Duration::from_secs(4), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some(),
+        l.until_enabled(&mut b, &home, Duration::from_secs(4))
+            .is_some(),
         "{:?}",
         b.feedback().drives()[3]
     );
@@ -288,28 +239,17 @@ fn lost_heartbeat_and_lost_sync_are_detected() {
 
 #[test]
 fn position_mode_drives_track_q_ref_with_their_own_loop() {
-    let dev = device_transport("127.0.0.1:0");
-    let (cfg, joints) = config(N, dev.local_addr(), "mode: position\n");
-    let _drives = drives(dev, &joints);
-    let mut b = backend(&cfg, joints);
-    let mut l = Loop::new();
     // kp/kd of the command are not sent in position mode (the drive's own gains act); a
     // positive kp only says "track q_ref"
     let target = |i: usize| impedance(Q_REF[i], 1.0, 0.0);
-    assert!(
-        l.until(&mut b, &target, Duration::from_secs(5), &mut |b, _| {
-            all_enabled(b)
-        })
-        .is_some()
-    );
+    let Rig {
+        vbus: _drives,
+        mut b,
+        mut l,
+        ..
+    } = enabled_rig(N, "mode: position\n", &target);
     let reached = l.until(&mut b, &target, Duration::from_secs(5), &mut |_, s| {
-        (0..N).all(|i| (s.joints[i].position - Q_REF[i]).abs() < 0.01)
+        at_targets(s, &Q_REF)
     });
-    assert!(
-        reached.is_some(),
-        "{:?}",
-        (0..N)
-            .map(|i| l.state.joints[i].position)
-            .collect::<Vec<_>>()
-    );
+    assert!(reached.is_some(), "{:?}", l.positions(N));
 }

@@ -1,11 +1,9 @@
 //! `chiron-dummy-hal`: a robot without physics (joints as inertia + friction, level IMU), for
 //! system tests and for trying `chirond` without a simulator or hardware.
 
-use chiron_hal::cli::{HalArgs, run_backend};
-use chiron_hal::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
+use chiron_hal::cli::{HalArgs, main_with, run_backend};
 use chiron_hal::dummy::{DummyConfig, DummyRobot};
-use chiron_hal::robot::{joints_from_urdf_file, joints_from_urdf_str};
-use chiron_rt::logging::init_logging;
+use chiron_hal::robot::joints_from_urdf;
 use clap::Parser;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -34,15 +32,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    init_logging();
-    let cli = Cli::parse();
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("chiron-dummy-hal: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    main_with(run)
 }
 
 fn run(cli: &Cli) -> anyhow::Result<()> {
@@ -58,10 +48,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     if !(cli.friction.is_finite() && cli.friction >= 0.0) {
         anyhow::bail!("--friction must be >= 0 N·m·s/rad, got {}", cli.friction);
     }
-    let joints = match &cli.urdf {
-        Some(p) => joints_from_urdf_file(p)?,
-        None => joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)?,
-    };
+    let joints = joints_from_urdf(cli.urdf.as_deref())?;
     let config = DummyConfig {
         inertia: cli.inertia,
         friction: cli.friction,

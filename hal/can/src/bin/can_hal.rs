@@ -9,66 +9,34 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use chiron_can_hal::backend::{CanBackend, master_connector};
 use chiron_can_hal::bandwidth;
-use chiron_can_hal::mapping::{CanConfig, ModelJoint};
+use chiron_can_hal::mapping::{MappingArgs, model_joints};
 use chiron_can_hal::transport::{BusSpec, Role};
 use chiron_hal::RobotBackend;
-use chiron_hal::cli::{HalArgs, run_backend};
-use chiron_hal::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
-use chiron_hal::robot::{joints_from_urdf_file, joints_from_urdf_str};
+use chiron_hal::cli::{HalArgs, main_with, run_backend};
 use chiron_ipc_types::{HalStatus, JointInfo, JointSetpoint, RobotState};
-use chiron_rt::logging::init_logging;
 use clap::Parser;
 
 /// CAN HAL: CiA 402 drives, one SYNC per control period.
 #[derive(Debug, Parser)]
 #[command(name = "chiron-can-hal", version)]
 struct Cli {
-    /// HAL configuration and joint mapping (default: the built-in config/hal/can.yaml).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Bus interface, overriding the file's: a SocketCAN interface (can0) or
-    /// udp://127.0.0.1:PORT; repeat it for each bus of a multi-bus mapping, in order, or give
-    /// NAME=INTERFACE.
-    #[arg(long)]
-    bus: Vec<String>,
     /// Robot URDF whose joints the mapping must cover (default: the built-in robot).
     #[arg(long)]
     urdf: Option<PathBuf>,
+    #[command(flatten)]
+    mapping: MappingArgs,
     #[command(flatten)]
     hal: HalArgs,
 }
 
 fn main() -> ExitCode {
-    init_logging();
-    let cli = Cli::parse();
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("chiron-can-hal: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    main_with(run)
 }
 
 fn run(cli: &Cli) -> anyhow::Result<()> {
-    let (mut config, origin) = match &cli.config {
-        Some(p) => (CanConfig::from_file(p)?, p.display().to_string()),
-        None => (
-            CanConfig::builtin(),
-            "<built-in config/hal/can.yaml>".to_string(),
-        ),
-    };
-    config
-        .set_interfaces(&cli.bus)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (mut config, origin) = cli.mapping.load()?;
     config.period_us = (cli.hal.period * 1e6).round() as u32;
-    let model: Vec<ModelJoint> = match &cli.urdf {
-        Some(p) => joints_from_urdf_file(p)?,
-        None => joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)?,
-    }
-    .iter()
-    .map(ModelJoint::from)
-    .collect();
+    let model = model_joints(cli.urdf.as_deref())?;
     let joints = config.resolve(Some(&model), &origin)?;
     let imu = config.resolve_imu(&origin)?;
     if config.gather_deadline_us as f64 * 1e-6 >= cli.hal.period {

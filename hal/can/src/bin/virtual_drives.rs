@@ -5,29 +5,23 @@
 //! The drives are the joints of the HAL mapping (`--config`, default the built-in
 //! config/hal/can.yaml), so units and node ids match the HAL's.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use chiron_can_hal::mapping::{CanConfig, ModelJoint};
+use chiron_can_hal::mapping::{MappingArgs, model_joints};
 use chiron_can_hal::transport::{BusSpec, Role};
 use chiron_can_hal::virtual_drive::{DriveParams, Injection, VirtualBus};
-use chiron_hal::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
-use chiron_hal::robot::joints_from_urdf_str;
+use chiron_hal::cli::{main_with, stop_flag};
 use clap::Parser;
 
 /// Virtual CiA 402 drives on a SocketCAN interface or the UDP frame bus.
 #[derive(Debug, Parser)]
 #[command(name = "chiron-virtual-drives", version)]
 struct Cli {
-    /// Joint mapping whose drives to emulate (default: the built-in config/hal/can.yaml).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Bus interface, overriding the file's (repeat per bus, in order, or NAME=INTERFACE).
-    #[arg(long)]
-    bus: Vec<String>,
+    // the mapping whose drives to emulate
+    #[command(flatten)]
+    mapping: MappingArgs,
     /// Emulate only the first N drives of the mapping.
     #[arg(long)]
     drives: Option<usize>,
@@ -103,33 +97,11 @@ fn parse_lose_sync(s: &str) -> Result<(u8, u64, u64), String> {
 }
 
 fn main() -> ExitCode {
-    let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    let _ = tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(filter)
-        .try_init();
-    let cli = Cli::parse();
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("chiron-virtual-drives: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    main_with(run)
 }
 
 fn run(cli: &Cli) -> anyhow::Result<()> {
-    let (mut config, origin) = match &cli.config {
-        Some(p) => (CanConfig::from_file(p)?, p.display().to_string()),
-        None => (
-            CanConfig::builtin(),
-            "<built-in config/hal/can.yaml>".to_string(),
-        ),
-    };
-    config
-        .set_interfaces(&cli.bus)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (config, origin) = cli.mapping.load()?;
     let model_ok = cli.inertia.is_finite()
         && cli.inertia > 0.0
         && cli.damping.is_finite()
@@ -139,10 +111,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         anyhow::bail!("--inertia must be > 0, --damping >= 0 and --load-torque finite");
     }
     // limits missing from the mapping come from the built-in robot
-    let model: Vec<ModelJoint> = joints_from_urdf_str(DEFAULT_URDF, DEFAULT_URDF_ORIGIN)?
-        .iter()
-        .map(ModelJoint::from)
-        .collect();
+    let model = model_joints(None)?;
     let mut joints = config
         .resolve(None, &origin)
         .or_else(|_| config.resolve(Some(&model), &origin))?;
@@ -169,22 +138,16 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         let transport = spec
             .open(Role::Device)
             .map_err(|e| anyhow::anyhow!("bus `{}` {spec}: {e}", bus.name))?;
-        let params: Vec<DriveParams> = joints
-            .iter()
-            .filter(|j| j.bus == b)
-            .cloned()
-            .map(|j| {
-                let mut p = DriveParams::for_joint(j);
-                p.inertia = cli.inertia;
-                p.damping = cli.damping;
-                p.load_torque_nm = cli.load_torque;
-                p.transition_delay = Duration::from_millis(cli.transition_delay_ms);
-                p.mode_switch_delay = Duration::from_millis(cli.mode_switch_delay_ms);
-                p.sync_watchdog =
-                    (cli.sync_watchdog_ms > 0).then(|| Duration::from_millis(cli.sync_watchdog_ms));
-                p
-            })
-            .collect();
+        let mut params = DriveParams::for_bus(&joints, b);
+        for p in &mut params {
+            p.inertia = cli.inertia;
+            p.damping = cli.damping;
+            p.load_torque_nm = cli.load_torque;
+            p.transition_delay = Duration::from_millis(cli.transition_delay_ms);
+            p.mode_switch_delay = Duration::from_millis(cli.mode_switch_delay_ms);
+            p.sync_watchdog =
+                (cli.sync_watchdog_ms > 0).then(|| Duration::from_millis(cli.sync_watchdog_ms));
+        }
         let bus_imu = imu.clone().filter(|i| i.bus == b);
         tracing::info!(
             "bus `{}`: {} virtual drives{} on {}",
@@ -201,10 +164,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     }
     let imu_bus = imu.as_ref().map(|i| i.bus);
 
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))?;
-    }
+    let stop = stop_flag()?;
     let mut schedule: Vec<(u64, Injection)> = Vec::new();
     for &(n, t) in &cli.over_current {
         schedule.push((t, Injection::OverCurrent(n)));

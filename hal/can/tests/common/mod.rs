@@ -1,5 +1,5 @@
 //! Shared helpers: a small in-process bus (virtual drives on a UDP port, the CAN backend as
-//! master) and a runtime-like loop that paces cycles at 2 ms.
+//! master, [`rig`]) and a runtime-like loop that paces cycles at 2 ms.
 
 #![allow(dead_code)]
 
@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use chiron_can_hal::backend::{CanBackend, master_connector};
 use chiron_can_hal::mapping::{CanConfig, ResolvedJoint};
+use chiron_can_hal::master::DrivePhase;
 use chiron_can_hal::transport::{BusSpec, UdpTransport};
 use chiron_can_hal::virtual_drive::{DriveParams, VirtualBus};
 use chiron_hal::RobotBackend;
@@ -70,6 +71,71 @@ pub fn drives(transport: UdpTransport, joints: &[ResolvedJoint]) -> VirtualBus {
 pub fn backend(cfg: &CanConfig, joints: Vec<ResolvedJoint>) -> CanBackend {
     let spec = BusSpec::parse(&cfg.bus).unwrap();
     CanBackend::start(cfg, joints, master_connector(spec)).expect("start the bus thread")
+}
+
+/// One bus on a free loopback port: virtual drives ([`drives`]) for the joints of [`config`],
+/// the backend as master ([`backend`]) and a [`Loop`] to drive it.
+pub struct Rig {
+    /// The drives' UDP address (they may be started again on it).
+    pub addr: SocketAddr,
+    /// The mapping.
+    pub cfg: CanConfig,
+    /// Its resolved joints.
+    pub joints: Vec<ResolvedJoint>,
+    /// The virtual drives.
+    pub vbus: VirtualBus,
+    /// The backend under test.
+    pub b: CanBackend,
+    /// The cycle loop.
+    pub l: Loop,
+}
+
+/// Starts a [`Rig`] of `n` drives; `extra` is added to the mapping's YAML (see [`config`]).
+pub fn rig(n: usize, extra: &str) -> Rig {
+    let dev = device_transport("127.0.0.1:0");
+    let addr = dev.local_addr();
+    let (cfg, joints) = config(n, addr, extra);
+    let vbus = drives(dev, &joints);
+    let b = backend(&cfg, joints.clone());
+    Rig {
+        addr,
+        cfg,
+        joints,
+        vbus,
+        b,
+        l: Loop::new(),
+    }
+}
+
+/// [`rig`], then cycles under `targets` until every drive is enabled (at most 5 s).
+pub fn enabled_rig(n: usize, extra: &str, targets: &dyn Fn(usize) -> JointSetpoint) -> Rig {
+    let mut r = rig(n, extra);
+    assert!(
+        r.l.until_enabled(&mut r.b, targets, Duration::from_secs(5))
+            .is_some(),
+        "drives not enabled in 5 s: {:?}",
+        r.b.feedback().drives()
+    );
+    r
+}
+
+/// Whether the backend is out of safe mode with every drive of every bus enabled.
+pub fn all_enabled(b: &mut CanBackend) -> bool {
+    !b.requires_safe_mode()
+        && (0..b.bus_count()).all(|k| {
+            b.bus_feedback(k)
+                .drives()
+                .iter()
+                .all(|d| d.phase == DrivePhase::Enabled)
+        })
+}
+
+/// Whether every joint `i` of `s` is within 0.01 rad of `targets[i]`.
+pub fn at_targets(s: &RobotState, targets: &[f64]) -> bool {
+    targets
+        .iter()
+        .enumerate()
+        .all(|(i, q)| (s.joints[i].position - q).abs() < 0.01)
 }
 
 /// A runtime-like loop: read → set-points → advance, paced at 2 ms.
@@ -136,6 +202,21 @@ impl Loop {
             }
         }
         None
+    }
+
+    /// Runs until [`all_enabled`] holds or `timeout`; returns the cycles taken.
+    pub fn until_enabled(
+        &mut self,
+        b: &mut CanBackend,
+        targets: &dyn Fn(usize) -> JointSetpoint,
+        timeout: Duration,
+    ) -> Option<u64> {
+        self.until(b, targets, timeout, &mut |b, _| all_enabled(b))
+    }
+
+    /// The positions of the first `n` joints of the last state, rad (for failure messages).
+    pub fn positions(&self, n: usize) -> Vec<f64> {
+        self.state.joints[..n].iter().map(|j| j.position).collect()
     }
 }
 
