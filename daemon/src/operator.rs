@@ -352,15 +352,51 @@ fn serve_connection(mut s: UnixStream, names: &ServiceNames) {
     }
 }
 
+/// A client of the daemon's control service (iceoryx2 request-response).
+pub type ControlClient = iceoryx2::port::client::Client<
+    service::Ipc,
+    ControlRequest,
+    (),
+    chiron_ipc_types::control::ControlResponse,
+    (),
+>;
+
+/// Sends `req` through `client` and waits up to `timeout` for the daemon's answer: `Ok(None)`
+/// when none came, `Err` (the iceoryx2 error) when the request could not be sent. The first
+/// request may be sent before the server's connection is seen, so it is sent again every
+/// 0.7 s until answered; a scheduled request (`apply_at_s > 0`) is answered only at its
+/// time, so it is sent once. Used by `chironctl` and by the socket relay.
+pub fn ask_daemon(
+    client: &ControlClient,
+    req: &ControlRequest,
+    timeout: Duration,
+) -> Result<Option<Answer>, String> {
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        let pending = client.send_copy(*req).map_err(|e| format!("{e:?}"))?;
+        let attempt_end = if req.apply_at_s > 0.0 {
+            end
+        } else {
+            (Instant::now() + Duration::from_millis(700)).min(end)
+        };
+        while Instant::now() < attempt_end {
+            if let Ok(Some(resp)) = pending.receive() {
+                let r = resp.payload();
+                return Ok(Some(Answer {
+                    ok: r.ok == 1,
+                    text: r.text().to_string(),
+                    applied_at_s: r.applied_at_s,
+                }));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    Ok(None)
+}
+
 /// One client of the daemon's own control service.
 struct Relay {
-    client: iceoryx2::port::client::Client<
-        service::Ipc,
-        ControlRequest,
-        (),
-        chiron_ipc_types::control::ControlResponse,
-        (),
-    >,
+    client: ControlClient,
     _node: iceoryx2::node::Node<service::Ipc>,
 }
 
@@ -377,42 +413,21 @@ impl Relay {
         })
     }
 
-    /// Sends `req` and waits for the answer (retrying while the server's connection is not yet
-    /// seen, as `chironctl` does; a scheduled request is sent once).
+    /// Sends `req` through [`ask_daemon`] (as `chironctl` does) and passes on its answer, or
+    /// a refusal naming why none came.
     fn ask(&self, req: &ControlRequest, timeout: Duration) -> Answer {
-        let end = Instant::now() + timeout;
-        while Instant::now() < end {
-            let pending = match self.client.send_copy(*req) {
-                Ok(p) => p,
-                Err(e) => {
-                    return Answer {
-                        ok: false,
-                        text: format!("cannot pass the request on: {e:?}"),
-                        applied_at_s: 0.0,
-                    };
-                }
-            };
-            let attempt_end = if req.apply_at_s > 0.0 {
-                end
-            } else {
-                (Instant::now() + Duration::from_millis(700)).min(end)
-            };
-            while Instant::now() < attempt_end {
-                if let Ok(Some(resp)) = pending.receive() {
-                    let r = resp.payload();
-                    return Answer {
-                        ok: r.ok == 1,
-                        text: r.text().to_string(),
-                        applied_at_s: r.applied_at_s,
-                    };
-                }
-                std::thread::sleep(Duration::from_millis(1));
-            }
-        }
-        Answer {
-            ok: false,
-            text: format!("the daemon did not answer within {timeout:?}"),
-            applied_at_s: 0.0,
+        match ask_daemon(&self.client, req, timeout) {
+            Ok(Some(answer)) => answer,
+            Ok(None) => Answer {
+                ok: false,
+                text: format!("the daemon did not answer within {timeout:?}"),
+                applied_at_s: 0.0,
+            },
+            Err(e) => Answer {
+                ok: false,
+                text: format!("cannot pass the request on: {e}"),
+                applied_at_s: 0.0,
+            },
         }
     }
 }

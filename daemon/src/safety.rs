@@ -428,6 +428,26 @@ pub const LIMITER_SHARE: f64 = 0.8;
 mod tests {
     use super::*;
 
+    /// An IMU level and at rest (measuring gravity, 9.81 m/s² up).
+    static LEVEL_IMU: chiron_ipc_types::Imu = chiron_ipc_types::Imu {
+        orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+        angular_velocity: [0.0; 3],
+        linear_acceleration: [0.0, 0.0, 9.81],
+    };
+
+    /// The input of a 2 ms cycle at HAL time `time_s` (s): joint positions `q` (rad or m),
+    /// velocities `qd` and applied torques `tau` (N·m or N), the IMU level and at rest.
+    fn level_input<'a>(time_s: f64, q: &'a [f64], qd: &'a [f64], tau: &'a [f64]) -> CycleInput<'a> {
+        CycleInput {
+            time_s,
+            period_s: 0.002,
+            q,
+            qd,
+            tau,
+            imu: &LEVEL_IMU,
+        }
+    }
+
     fn imp(tau_ff: f64, q_ref: f64, kp: f64, kd: f64) -> JointSetpoint {
         JointSetpoint {
             mode: JointMode::Impedance as u32,
@@ -497,19 +517,7 @@ mod tests {
         let q: Vec<f64> = robot.homing.iter().map(|h| h.unwrap_or(0.0)).collect();
         let qd = vec![2.0; n];
         let applied: Vec<f64> = (0..n).map(|m| m as f64).collect();
-        let imu = chiron_ipc_types::Imu {
-            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
-            angular_velocity: [0.0; 3],
-            linear_acceleration: [0.0, 0.0, 9.81],
-        };
-        let input = CycleInput {
-            time_s: 1.0,
-            period_s: 0.002,
-            q: &q,
-            qd: &qd,
-            tau: &applied,
-            imu: &imu,
-        };
+        let input = level_input(1.0, &q, &qd, &applied);
         let mut dy = Dynamics::new(robot.model.clone());
         assert!(dy.update(&input));
         hold.enter(
@@ -578,19 +586,7 @@ mod tests {
         let n = robot.joints.len();
         let q: Vec<f64> = robot.homing.iter().map(|h| h.unwrap_or(0.0)).collect();
         let z = vec![0.0; n];
-        let imu = chiron_ipc_types::Imu {
-            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
-            angular_velocity: [0.0; 3],
-            linear_acceleration: [0.0, 0.0, 9.81],
-        };
-        let input = CycleInput {
-            time_s: 0.0,
-            period_s: 0.002,
-            q: &q,
-            qd: &z,
-            tau: &z,
-            imu: &imu,
-        };
+        let input = level_input(0.0, &q, &z, &z);
         let mut dy = Dynamics::new(robot.model.clone());
         assert!(dy.update(&input));
         with.enter(HoldCause::Idle, u32::MAX, &input, &z, Some(&dy));

@@ -10,68 +10,24 @@
 //! measures that cost on a bare publish in the same process and asserts that the RT loop
 //! allocates exactly that much per cycle and not one allocation more.
 
-use chiron_daemon::config::DaemonConfig;
-use chiron_daemon::daemon::build_plugins;
+mod common;
+
 use chiron_daemon::plugin::PluginRequest;
-use chiron_daemon::ports::RtPorts;
-use chiron_daemon::robot::RobotDescription;
-use chiron_daemon::rt_loop::{ControlItem, LoopConfig, RtAck, RtChannels, RtCommand, RtLoop};
+use chiron_daemon::rt_loop::{ControlItem, LoopConfig, RtAck, RtCommand, RtLoop};
 use chiron_daemon::shared::Shared;
-use chiron_ipc_types::hal_ports::HalPorts;
-use chiron_ipc_types::{
-    HoldCause, JointList, JointMode, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed, encode_name,
-    state_flags,
-};
-use chiron_rt::clock::monotonic_ns;
-use std::alloc::{GlobalAlloc, Layout, System};
+use chiron_ipc_types::{HoldCause, JointMode, state_flags};
+use chiron_rt::alloc_count::{CountingAlloc, Scope};
+use common::{Rig, joint_list, resting_state, state_header, test_names};
 use std::cell::{Cell, RefCell};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::Ordering;
 
-struct Counting;
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: forwarding to the system allocator with the caller's layout.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarding.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: forwarding.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+// every thread's allocations count (iceoryx2's and the loop's own alike)
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOC: CountingAlloc = CountingAlloc::new(Scope::Process);
 
 #[test]
 fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
-    let prefix = format!("chiron_test_rtalloc_{}", std::process::id());
-    let names = ServiceNames::new(&prefix);
-    let cfg = DaemonConfig::parse(
-        "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, autostart: true, params: {stiffness: low, stab_control_enable: 0}}\n",
-        "test.yaml",
-    )
-    .unwrap();
-    let robot = RobotDescription::load(&cfg).unwrap();
-    let plugins = build_plugins(&cfg, &robot).unwrap();
-    let hal = HalPorts::open(&names, "alloc-test-hal").unwrap();
-    let rt_ports = RtPorts::open(&names).unwrap();
-    let (channels, ends) = RtChannels::with_capacities(8192, 2048, 64);
-    let (mut timing_rx, mut telemetry_rx, mut command_tx, mut ack_rx) =
-        (ends.timing, ends.telemetry, ends.commands, ends.acks);
     let shared = Arc::new(Shared::default());
     let loop_cfg = LoopConfig {
         // 50 ms: the HAL-loss path below waits that long (every other cycle finds its sample
@@ -80,35 +36,31 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         fault_injection: true,
         ..LoopConfig::default()
     };
-    let joints = robot.joints.clone();
-    let homing: Vec<f64> = robot.homing.iter().map(|h| h.unwrap_or(0.0)).collect();
-    let mut rt = RtLoop::new(
-        rt_ports,
-        robot,
-        plugins,
-        Arc::clone(&shared),
-        channels,
+    let names = test_names("rtalloc");
+    let Rig {
+        hal,
+        mut rt,
+        ends,
+        joints,
+        homing,
+    } = Rig::new(
+        &names,
+        "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, autostart: true, params: {stiffness: low, stab_control_enable: 0}}\n",
+        (8192, 2048, 64),
         loop_cfg,
+        Arc::clone(&shared),
     );
+    let (mut timing_rx, mut telemetry_rx, mut command_tx, mut ack_rx) =
+        (ends.timing, ends.telemetry, ends.commands, ends.acks);
 
     // The HAL side: joint list (in reverse order, so the mapping is exercised) and states.
     let epoch = Cell::new(42u64);
     // a non-finite joint position in every state while set
     let nan_state = Cell::new(false);
     let n = joints.len();
-    let mut list = JointList::zeroed();
-    list.schema_version = SCHEMA_VERSION;
-    list.joint_count = n as u32;
-    list.hal_epoch = epoch.get();
-    list.period_ns = 2_000_000;
-    list.hal_kind = encode_name("test").unwrap();
-    for (h, j) in joints.iter().rev().enumerate() {
-        list.joints[h] = *j;
-    }
+    let mut list = joint_list(joints.iter().rev(), epoch.get());
     hal.publish_joints(&list);
-    let mut state = RobotState::zeroed();
-    state.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
-    state.imu.linear_acceleration = [0.0, 0.0, 9.81];
+    let mut state = resting_state();
     let answered = Cell::new(0usize);
     let acks: RefCell<Vec<RtAck>> = RefCell::new(Vec::new());
     let mut cycle = |rt: &mut RtLoop, seq: u64, count: bool| -> usize {
@@ -120,24 +72,17 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         if nan_state.get() {
             state.joints[0].position = f64::NAN;
         }
-        let now = monotonic_ns();
-        state.header = chiron_ipc_types::StateHeader {
-            schema_version: SCHEMA_VERSION,
-            joint_count: n as u32,
-            hal_epoch: epoch.get(),
-            sequence: seq,
-            stamp_ns: now,
-            period_ns: 2_000_000,
-            deadline_ns: now + 2_000_000,
-            flags: state_flags::IMU_VALID,
-            hal_mode: 0,
-            missed_commands: 0,
-            hal_time_s: seq as f64 * 0.002,
-        };
+        state.header = state_header(
+            n,
+            epoch.get(),
+            seq,
+            state_flags::IMU_VALID,
+            seq as f64 * 0.002,
+        );
         hal.publish_state(&state);
-        COUNTING.store(count, Ordering::SeqCst);
+        ALLOC.set_counting(count);
         rt.step();
-        COUNTING.store(false, Ordering::SeqCst);
+        ALLOC.stop();
         hal.drain_commands(|c| {
             if c.header.sequence == seq {
                 answered.set(answered.get() + 1);
@@ -151,7 +96,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         while timing_rx.pop().is_ok() {}
         while telemetry_rx.pop().is_ok() {}
         while let Ok(a) = ack_rx.pop() {
-            acks.borrow_mut().push(a); // not counted: COUNTING is off here
+            acks.borrow_mut().push(a); // not counted: counting is off here
         }
         held_legs
     };
@@ -168,7 +113,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
             .all(|(_, s)| *s == chiron_daemon::plugin::PluginState::Running),
         "{plugin_states:?}"
     );
-    ALLOCATIONS.store(0, Ordering::SeqCst);
+    ALLOC.reset();
     for seq in 301..=1300 {
         if seq == 700 {
             // Requests applied by the RT thread are part of the counted path too.
@@ -214,11 +159,11 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         }
         cycle(&mut rt, seq, true);
     }
-    let allocations = ALLOCATIONS.load(Ordering::SeqCst);
+    let allocations = ALLOC.count();
     assert_eq!(rt.hold_cause(), HoldCause::None, "the plugins command");
 
     // Entering and leaving the daemon hold, counted too.
-    ALLOCATIONS.store(0, Ordering::SeqCst);
+    ALLOC.reset();
     let inject = RtCommand::InjectFault {
         kind: chiron_ipc_types::control::fault_kind::NAN_TORQUE,
         cycles: 10,
@@ -241,7 +186,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
             causes.push((seq, rt.hold_cause(), held_legs));
         }
     }
-    let hold_allocations = ALLOCATIONS.load(Ordering::SeqCst);
+    let hold_allocations = ALLOC.count();
     let running = causes[0].2;
     assert_eq!(
         causes.iter().map(|&(s, c, _)| (s, c)).collect::<Vec<_>>(),
@@ -312,7 +257,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
     };
     macro_rules! begin {
         () => {{
-            ALLOCATIONS.store(0, Ordering::SeqCst);
+            ALLOC.reset();
             shared.cycles.load(Ordering::SeqCst)
         }};
     }
@@ -320,7 +265,7 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         ($name:expr, $c0:expr) => {
             paths.push((
                 $name,
-                ALLOCATIONS.load(Ordering::SeqCst),
+                ALLOC.count(),
                 shared.cycles.load(Ordering::SeqCst) - $c0,
             ))
         };
@@ -484,9 +429,9 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         if shared.hal_lost_events.load(Ordering::Relaxed) > 0 {
             break;
         }
-        COUNTING.store(true, Ordering::SeqCst);
+        ALLOC.start();
         rt.step();
-        COUNTING.store(false, Ordering::SeqCst);
+        ALLOC.stop();
     }
     assert_eq!(shared.hal_lost_events.load(Ordering::Relaxed), 1);
     for seq in 201..=300 {
@@ -591,9 +536,9 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
         let c0 = begin!();
         for a in per_cycle.iter_mut() {
             seq += 1;
-            let before = ALLOCATIONS.load(Ordering::SeqCst);
+            let before = ALLOC.count();
             cycle(&mut rt, seq, true);
-            *a = ALLOCATIONS.load(Ordering::SeqCst) - before;
+            *a = ALLOC.count() - before;
         }
         let connect_name = match group {
             "state/status/telemetry subscribers" => "connect: state/status/telemetry subs",
@@ -612,13 +557,13 @@ fn a_thousand_full_control_cycles_allocate_nothing_beyond_iceoryx2s_own_loan() {
 
     // iceoryx2's own cost of publishing one sample (loan + send), measured on the HAL's state
     // publisher: the only allocation the RT loop is allowed.
-    ALLOCATIONS.store(0, Ordering::SeqCst);
-    COUNTING.store(true, Ordering::SeqCst);
+    ALLOC.reset();
+    ALLOC.start();
     for _ in 0..1000 {
         hal.publish_state(&state);
     }
-    COUNTING.store(false, Ordering::SeqCst);
-    let per_publish = ALLOCATIONS.load(Ordering::SeqCst);
+    ALLOC.stop();
+    let per_publish = ALLOC.count();
     assert!(
         per_publish <= 1000,
         "a bare iceoryx2 publish allocated {per_publish} times in 1000"

@@ -184,6 +184,30 @@ struct Qos {
     borrowed: usize,
 }
 
+impl Qos {
+    /// A status: one publisher, up to 8 readers, the newest sample kept for a late reader
+    /// (history 1).
+    const STATUS: Qos = Qos {
+        publishers: 1,
+        subscribers: 8,
+        history: 1,
+        buffer: 2,
+        borrowed: 1,
+    };
+
+    /// A stream from one publisher to up to `subscribers` readers: no history, `buffer`
+    /// samples waiting per reader, 2 loaned at a time.
+    const fn stream(subscribers: usize, buffer: usize) -> Qos {
+        Qos {
+            publishers: 1,
+            subscribers,
+            history: 0,
+            buffer,
+            borrowed: 2,
+        }
+    }
+}
+
 fn pubsub<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
     node: &Node<Ipc>,
     name: &str,
@@ -201,6 +225,17 @@ fn pubsub<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
         .map_err(|e| fail(name, e))
 }
 
+/// A subscriber of `service` with the service's buffer; `what` names it in the error.
+pub fn subscribe<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+    service: &PubSub<T>,
+    what: &str,
+) -> Result<iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>, OpenError> {
+    service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| fail(&format!("{what} (subscriber)"), e))
+}
+
 /// Buffer of the control loop's own readers of states and commands (the daemon's RT thread,
 /// the HAL), samples: small, with safe overflow, so that after a stall they find the newest
 /// sample at once (`subscriber_builder().buffer_size(LOOP_BUFFER)`).
@@ -215,63 +250,23 @@ pub const RECORDER_BUFFER: usize = 128;
 /// Robot state, HAL → daemon: one publisher (one HAL), safe overflow so a slow reader never
 /// blocks the HAL; the daemon reads with [`LOOP_BUFFER`], others with [`RECORDER_BUFFER`].
 pub fn state(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<RobotState>, OpenError> {
-    pubsub(
-        node,
-        &names.state,
-        Qos {
-            publishers: 1,
-            subscribers: 8,
-            history: 0,
-            buffer: RECORDER_BUFFER,
-            borrowed: 2,
-        },
-    )
+    pubsub(node, &names.state, Qos::stream(8, RECORDER_BUFFER))
 }
 
 /// Joint commands, daemon → HAL: exactly one publisher (one commander); the HAL reads with
 /// [`LOOP_BUFFER`], others with [`RECORDER_BUFFER`].
 pub fn command(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<JointCommand>, OpenError> {
-    pubsub(
-        node,
-        &names.command,
-        Qos {
-            publishers: 1,
-            subscribers: 4,
-            history: 0,
-            buffer: RECORDER_BUFFER,
-            borrowed: 2,
-        },
-    )
+    pubsub(node, &names.command, Qos::stream(4, RECORDER_BUFFER))
 }
 
 /// The HAL's joint list, with history 1 so a reader that starts later still gets it.
 pub fn joints(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<JointList>, OpenError> {
-    pubsub(
-        node,
-        &names.joints,
-        Qos {
-            publishers: 1,
-            subscribers: 8,
-            history: 1,
-            buffer: 2,
-            borrowed: 1,
-        },
-    )
+    pubsub(node, &names.joints, Qos::STATUS)
 }
 
 /// HAL counters, with history 1.
 pub fn hal_status(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<HalStatus>, OpenError> {
-    pubsub(
-        node,
-        &names.hal_status,
-        Qos {
-            publishers: 1,
-            subscribers: 8,
-            history: 1,
-            buffer: 2,
-            borrowed: 1,
-        },
-    )
+    pubsub(node, &names.hal_status, Qos::STATUS)
 }
 
 /// Daemon status, with history 1.
@@ -279,32 +274,12 @@ pub fn daemon_status(
     node: &Node<Ipc>,
     names: &ServiceNames,
 ) -> Result<PubSub<DaemonStatus>, OpenError> {
-    pubsub(
-        node,
-        &names.daemon_status,
-        Qos {
-            publishers: 1,
-            subscribers: 8,
-            history: 1,
-            buffer: 2,
-            borrowed: 1,
-        },
-    )
+    pubsub(node, &names.daemon_status, Qos::STATUS)
 }
 
 /// Control telemetry, one sample per cycle; a recorder that falls behind loses the oldest.
 pub fn telemetry(node: &Node<Ipc>, names: &ServiceNames) -> Result<PubSub<Telemetry>, OpenError> {
-    pubsub(
-        node,
-        &names.telemetry,
-        Qos {
-            publishers: 1,
-            subscribers: 4,
-            history: 0,
-            buffer: 1024,
-            borrowed: 2,
-        },
-    )
+    pubsub(node, &names.telemetry, Qos::stream(4, 1024))
 }
 
 /// Control requests the daemon applied (one sample per applied request); a recorder that
@@ -313,17 +288,7 @@ pub fn applied_requests(
     node: &Node<Ipc>,
     names: &ServiceNames,
 ) -> Result<PubSub<crate::AppliedRequest>, OpenError> {
-    pubsub(
-        node,
-        &names.applied_requests,
-        Qos {
-            publishers: 1,
-            subscribers: 4,
-            history: 0,
-            buffer: 256,
-            borrowed: 2,
-        },
-    )
+    pubsub(node, &names.applied_requests, Qos::stream(4, 256))
 }
 
 /// An event service (state_event or command_event).
@@ -334,6 +299,35 @@ pub fn event(node: &Node<Ipc>, name: &str) -> Result<Event, OpenError> {
         .max_listeners(8)
         .open_or_create()
         .map_err(|e| fail(name, e))
+}
+
+/// Waits until `fd` is readable or `timeout` passes (`ppoll`, whose timeout is a
+/// high-resolution timer); true if readable, false on timeout or an interrupting signal.
+pub fn wait_readable(
+    fd: std::os::fd::RawFd,
+    timeout: std::time::Duration,
+) -> std::io::Result<bool> {
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: `pfd` and `ts` are valid for the duration of the call; one descriptor is passed;
+    // a null signal mask leaves the mask unchanged.
+    let r = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+    if r < 0 {
+        let e = std::io::Error::last_os_error();
+        return if e.kind() == std::io::ErrorKind::Interrupted {
+            Ok(false)
+        } else {
+            Err(e)
+        };
+    }
+    Ok(r > 0)
 }
 
 /// Waits until `listener` has an event or `timeout` passes, then drains its events; returns
@@ -350,18 +344,7 @@ pub fn wait_event(
     use iceoryx2::prelude::FileDescriptorBased;
     // SAFETY: the descriptor belongs to `listener`, which outlives this call; we only poll it.
     let fd = unsafe { listener.file_descriptor().native_handle() };
-    let mut pfd = libc::pollfd {
-        fd,
-        events: libc::POLLIN,
-        revents: 0,
-    };
-    let ts = libc::timespec {
-        tv_sec: timeout.as_secs() as libc::time_t,
-        tv_nsec: timeout.subsec_nanos() as libc::c_long,
-    };
-    // SAFETY: one valid pollfd, a valid timespec, no signal mask.
-    let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
-    if rc <= 0 {
+    if !matches!(wait_readable(fd, timeout), Ok(true)) {
         return false;
     }
     matches!(listener.try_wait(|_| {}), Ok(n) if n > 0)

@@ -67,9 +67,23 @@ impl ConfigError {
     }
 }
 
+/// `Ok` for a finite value > 0, else the reason (without the field's name).
+pub(crate) fn finite_positive(v: f64) -> Result<(), String> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("must be finite and > 0, got {v}"))
+    }
+}
+
 fn read(path: &Path) -> Result<String, ConfigError> {
     std::fs::read_to_string(path)
         .map_err(|e| ConfigError::new(path, "<document>", format!("cannot read: {e}")))
+}
+
+/// The whole of `text` (read from `path`) as YAML of type `T`; an error names the document.
+fn document<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result<T, ConfigError> {
+    serde_yaml::from_str(text).map_err(|e| yaml_err(path, "<document>", e))
 }
 
 fn yaml_err(path: &Path, field: &str, e: serde_yaml::Error) -> ConfigError {
@@ -140,8 +154,7 @@ impl StackProblem {
 
     /// Parses stack-file text; `path` is used in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let doc: Mapping =
-            serde_yaml::from_str(text).map_err(|e| yaml_err(path, "<document>", e))?;
+        let doc: Mapping = document(text, path)?;
         let get = |k: &str| doc.get(Value::String(k.into()));
         let stack: Vec<Vec<String>> = match get("stack") {
             Some(v) => serde_yaml::from_value(v.clone()).map_err(|e| yaml_err(path, "stack", e))?,
@@ -288,8 +301,7 @@ impl AttitudeFile {
 
     /// Parses attitude-file text; `path` is used in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let legs: BTreeMap<String, AttitudeLegEntry> =
-            serde_yaml::from_str(text).map_err(|e| yaml_err(path, "<document>", e))?;
+        let legs: BTreeMap<String, AttitudeLegEntry> = document(text, path)?;
         Ok(Self {
             path: path.to_path_buf(),
             legs,
@@ -538,15 +550,8 @@ impl Default for AttitudeLimitsEntry {
 impl AttitudeLimitsEntry {
     /// Checks finite positive values; the error names the field.
     pub fn validate(&self) -> Result<(), String> {
-        let pos = |v: f64, n: &str| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(format!(
-                    "attitude_limits.{n}: must be finite and > 0, got {v}"
-                ))
-            }
-        };
+        let pos =
+            |v: f64, n: &str| finite_positive(v).map_err(|e| format!("attitude_limits.{n}: {e}"));
         if let Some(v) = self.max_offset {
             pos(v, "max_offset")?;
         }
@@ -587,19 +592,9 @@ impl SuspensionFile {
 
     /// Parses top-level text; `path` is used in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let f: SuspensionFile =
-            serde_yaml::from_str(text).map_err(|e| yaml_err(path, "<document>", e))?;
-        let pos = |name: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(ConfigError::new(
-                    path,
-                    name,
-                    format!("must be finite and > 0, got {v}"),
-                ))
-            }
-        };
+        let f: SuspensionFile = document(text, path)?;
+        let pos =
+            |name: &str, v: f64| finite_positive(v).map_err(|e| ConfigError::new(path, name, e));
         pos("period", f.period)?;
         pos("gain_filter_rate", f.gain_filter_rate)?;
         pos("reference_filter_rate", f.reference_filter_rate)?;
@@ -697,8 +692,7 @@ impl OperatorBounds {
     /// missing: the defaults. Unknown keys, non-finite or negative values and inverted
     /// ranges are errors naming the field.
     pub fn from_robot_yaml(text: &str, origin: &Path) -> Result<Self, ConfigError> {
-        let doc: Value =
-            serde_yaml::from_str(text).map_err(|e| yaml_err(origin, "<document>", e))?;
+        let doc: Value = document(text, origin)?;
         let b = match doc.get("operator_bounds") {
             None | Some(Value::Null) => Self::default(),
             Some(v) => serde_yaml::from_value(v.clone())
@@ -828,7 +822,7 @@ pub fn gain_table(map: &Mapping, path: &Path, field: &str) -> Result<JointGainTa
 /// (other top-level sections are ignored).
 pub fn load_motor_pd(path: &Path) -> Result<JointGainTable, ConfigError> {
     let text = read(path)?;
-    let doc: Mapping = serde_yaml::from_str(&text).map_err(|e| yaml_err(path, "<document>", e))?;
+    let doc: Mapping = document(&text, path)?;
     match doc.get(Value::String("motor_pd".into())) {
         Some(Value::Mapping(m)) => gain_table(m, path, "motor_pd"),
         Some(_) => Err(ConfigError::new(path, "motor_pd", "must be a mapping")),

@@ -28,6 +28,7 @@ use nalgebra::{DMatrix, DVector, Matrix6x4, Vector4, Vector6};
 use serde::Deserialize;
 
 use crate::ControlError;
+use crate::config::finite_positive;
 use crate::eigen::{WarmEigen, pinv_solve};
 
 const SVD_MAX_ITER: usize = 200;
@@ -100,13 +101,7 @@ impl Default for ContactParams {
 impl ContactParams {
     /// Checks finite, positive and ordered values; the error names the field.
     pub fn validate(&self) -> Result<(), String> {
-        let pos = |v: f64, n: &str| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(format!("contact.{n}: must be finite and > 0, got {v}"))
-            }
-        };
+        let pos = |v: f64, n: &str| finite_positive(v).map_err(|e| format!("contact.{n}: {e}"));
         pos(self.lift_ratio, "lift_ratio")?;
         pos(self.lift_error_min, "lift_error_min")?;
         pos(self.lift_error_max, "lift_error_max")?;
@@ -286,19 +281,12 @@ impl ContactEstimator {
             f = match pinv_solve(&self.a, g_fb, PINV_RELATIVE_EPS, &mut self.eig) {
                 Some(f) => f,
                 None => {
-                    let svd = self
-                        .a
-                        .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
-                        .ok_or(ControlError::NonFinite("contact Jacobian"))?;
-                    let smax = svd.singular_values.max();
+                    let (f_svd, smax) = self.svd_solve(g_fb)?;
                     if smax.is_nan() || smax <= 0.0 {
                         f = Vector4::zeros();
                         break;
                     }
-                    let pinv = svd
-                        .pseudo_inverse(smax * PINV_RELATIVE_EPS)
-                        .map_err(|_| ControlError::NonFinite("contact Jacobian"))?;
-                    pinv * g_fb
+                    f_svd
                 }
             };
             if !f.iter().all(|v| v.is_finite()) {
@@ -356,22 +344,26 @@ impl ContactEstimator {
         // A is nearly rank-deficient (see `pinv_solve`)
         self.fz = match pinv_solve(&self.a, g_fb, PINV_RELATIVE_EPS, &mut self.eig) {
             Some(f) => f,
-            None => {
-                let svd = self
-                    .a
-                    .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
-                    .ok_or(ControlError::NonFinite("contact Jacobian"))?;
-                let smax = svd.singular_values.max();
-                let pinv = svd
-                    .pseudo_inverse(smax * PINV_RELATIVE_EPS)
-                    .map_err(|_| ControlError::NonFinite("contact Jacobian"))?;
-                pinv * g_fb
-            }
+            None => self.svd_solve(g_fb)?.0,
         };
         if !self.fz.iter().all(|v| v.is_finite()) {
             return Err(ControlError::NonFinite("contact forces"));
         }
         Ok(&self.fz)
+    }
+
+    /// F = A† g_fb by the SVD of A (the fallback of eq. 3.28 when A is nearly rank-deficient),
+    /// and A's largest singular value (NaN or 0 when A has no usable direction).
+    fn svd_solve(&self, g_fb: &Vector6<f64>) -> Result<(Vector4<f64>, f64), ControlError> {
+        let svd = self
+            .a
+            .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
+            .ok_or(ControlError::NonFinite("contact Jacobian"))?;
+        let smax = svd.singular_values.max();
+        let pinv = svd
+            .pseudo_inverse(smax * PINV_RELATIVE_EPS)
+            .map_err(|_| ControlError::NonFinite("contact Jacobian"))?;
+        Ok((pinv * g_fb, smax))
     }
 
     /// Adds the contact term of eq. 3.21, τ −= Σ_i J_ci,zᵀ F_z,i, to `tau` (n_v; only the

@@ -169,8 +169,8 @@ pub struct LegKinematics<'a> {
     pub jdot_qdot: &'a Vector6<f64>,
 }
 
-/// What one leg computed in its last cycle (for telemetry and tests).
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// What one leg computed in its last cycle (for telemetry and tests); all zeros by default.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct LegOutput {
     /// Task errors x̃, dx̃/dt (eq. 3.32–3.36).
     pub error: TaskError,
@@ -184,19 +184,6 @@ pub struct LegOutput {
     pub wrench: Vector6<f64>,
     /// Twist of the contact frame ẋ = J q̇ (m/s; rad/s, base frame).
     pub twist: Vector6<f64>,
-}
-
-impl Default for LegOutput {
-    fn default() -> Self {
-        Self {
-            error: TaskError::default(),
-            lambda: Matrix6::zeros(),
-            k_omega: Vector6::zeros(),
-            damping: Matrix6::zeros(),
-            wrench: Vector6::zeros(),
-            twist: Vector6::zeros(),
-        }
-    }
 }
 
 /// Cartesian impedance controller of one leg (eq. 3.20) with its preallocated workspace.
@@ -262,56 +249,36 @@ impl CartesianImpedance {
         if j.ncols() != nv || qdot.len() != nv || coriolis.len() != nv {
             return Err(ControlError::Dimension("leg task"));
         }
-        // M⁻¹ Jᵀ (n_v × 6)
-        j.transpose_to(&mut self.minv_jt);
-        mass.solve_mut(&mut self.minv_jt)?;
-        // L = J M⁻¹ Jᵀ (eq. 3.11 before inversion)
-        let mut l = Matrix6::zeros();
-        l.gemm(1.0, j, &self.minv_jt, 0.0);
-        // J M⁻¹ C q̇ = (M⁻¹ Jᵀ)ᵀ C q̇ (M symmetric)
-        let mut jminv_c = Vector6::zeros();
-        jminv_c.gemv_tr(1.0, &self.minv_jt, coriolis, 0.0);
-        // ẋ = J q̇ (eq. 3.5)
-        let mut twist = Vector6::zeros();
-        twist.gemv(1.0, j, qdot, 0.0);
-        self.compute_with(leg, reference, &l, &jminv_c, &twist, tau.as_mut_slice())
+        let terms = TaskTerms::new(j, mass, qdot, coriolis, &mut self.minv_jt)?;
+        self.compute_with(leg, reference, &terms, tau.as_mut_slice())
     }
 
-    /// The law itself (eq. 3.11–3.20), given this cycle's
-    /// * `l` = J M⁻¹ Jᵀ (6×6, e.g. from the model's sparse factorisation),
-    /// * `jminv_c` = J M⁻¹ C(q, q̇) q̇ (6),
-    /// * `twist` = ẋ = J q̇ (m/s; rad/s, base frame);
-    ///
-    /// adds `y_i = J_iᵀ F` to `tau` (length n_v). Allocation-free.
+    /// The law itself (eq. 3.11–3.20), given this cycle's [`TaskTerms`] (e.g. from the model's
+    /// sparse factorisation): adds `y_i = J_iᵀ F` to `tau` (length n_v). Allocation-free.
     pub fn compute_with(
         &mut self,
         leg: &LegKinematics<'_>,
         reference: &LegReference,
-        l: &Matrix6<f64>,
-        jminv_c: &Vector6<f64>,
-        twist: &Vector6<f64>,
+        terms: &TaskTerms,
         tau: &mut [f64],
     ) -> Result<(), ControlError> {
-        self.compute_with_probe(leg, reference, l, jminv_c, twist, tau, &mut NoProbe)
+        self.compute_with_probe(leg, reference, terms, tau, &mut NoProbe)
     }
 
     /// [`compute_with`](Self::compute_with) with a mark after Λ ([`Stage::Lambda`]), after
     /// the damping design ([`Stage::Damping`]) and at the end ([`Stage::LegWrench`]).
-    #[allow(clippy::too_many_arguments)]
     pub fn compute_with_probe<P: StageProbe>(
         &mut self,
         leg: &LegKinematics<'_>,
         reference: &LegReference,
-        l: &Matrix6<f64>,
-        jminv_c: &Vector6<f64>,
-        twist: &Vector6<f64>,
+        terms: &TaskTerms,
         tau: &mut [f64],
         probe: &mut P,
     ) -> Result<(), ControlError> {
         if leg.jacobian.ncols() != tau.len() {
             return Err(ControlError::Dimension("leg task torque"));
         }
-        self.law(leg, None, reference, l, jminv_c, twist, tau, probe)
+        self.law(leg, None, reference, terms, tau, probe)
     }
 
     /// [`compute_with_probe`](Self::compute_with_probe) for a *compact* leg Jacobian: only
@@ -319,22 +286,19 @@ impl CartesianImpedance {
     /// generalised velocity `dofs[k]`, e.g. from `Data::relative_jacobian_compact`); `tau`
     /// has length n_v and receives `y_i = J_iᵀ F` in the chain's entries. The same numbers as
     /// with the full 6×n_v Jacobian, without its zero columns.
-    #[allow(clippy::too_many_arguments)]
     pub fn compute_compact_probe<P: StageProbe>(
         &mut self,
         leg: &LegKinematics<'_>,
         dofs: &[usize],
         reference: &LegReference,
-        l: &Matrix6<f64>,
-        jminv_c: &Vector6<f64>,
-        twist: &Vector6<f64>,
+        terms: &TaskTerms,
         tau: &mut [f64],
         probe: &mut P,
     ) -> Result<(), ControlError> {
         if leg.jacobian.ncols() != dofs.len() || dofs.iter().any(|&d| d >= tau.len()) {
             return Err(ControlError::Dimension("leg task torque"));
         }
-        self.law(leg, Some(dofs), reference, l, jminv_c, twist, tau, probe)
+        self.law(leg, Some(dofs), reference, terms, tau, probe)
     }
 
     /// Uses the general-purpose nalgebra eigensolvers for Λ and the damping design instead
@@ -344,19 +308,17 @@ impl CartesianImpedance {
         self.reference_solvers = on;
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn law<P: StageProbe>(
         &mut self,
         leg: &LegKinematics<'_>,
         dofs: Option<&[usize]>,
         reference: &LegReference,
-        l: &Matrix6<f64>,
-        jminv_c: &Vector6<f64>,
-        twist: &Vector6<f64>,
+        terms: &TaskTerms,
         tau: &mut [f64],
         probe: &mut P,
     ) -> Result<(), ControlError> {
         let j = leg.jacobian;
+        let TaskTerms { l, jminv_c, twist } = terms;
         let l = 0.5 * (l + l.transpose());
         let k = Matrix6::from_diagonal(&self.gains.stiffness);
         let (lambda, modal) = if self.reference_solvers {
@@ -428,25 +390,16 @@ impl CartesianImpedance {
             return Err(ControlError::NonFinite("leg wrench"));
         }
         // y_i = J_iᵀ F (eq. 3.18/3.20), summed over legs (eq. 3.21); only non-zero columns
+        // column k of J drives entry d of tau: tau[d] += J_kᵀ F
+        let mut add_column = |k: usize, d: usize| {
+            let col = j.column(k);
+            if col.iter().any(|v| *v != 0.0) {
+                tau[d] += col.dot(&wrench);
+            }
+        };
         match dofs {
-            Some(dofs) => {
-                for (k, &d) in dofs.iter().enumerate() {
-                    let col = j.column(k);
-                    if col.iter().all(|v| *v == 0.0) {
-                        continue;
-                    }
-                    tau[d] += col.dot(&wrench);
-                }
-            }
-            None => {
-                for (c, t) in tau.iter_mut().enumerate() {
-                    let col = j.column(c);
-                    if col.iter().all(|v| *v == 0.0) {
-                        continue;
-                    }
-                    *t += col.dot(&wrench);
-                }
-            }
+            Some(dofs) => dofs.iter().enumerate().for_each(|(k, &d)| add_column(k, d)),
+            None => (0..j.ncols()).for_each(|c| add_column(c, c)),
         }
         self.out = LegOutput {
             error: err,
@@ -461,18 +414,87 @@ impl CartesianImpedance {
     }
 }
 
+/// This cycle's terms of eq. 3.11–3.13 for one leg, the input of
+/// [`CartesianImpedance::compute_with`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TaskTerms {
+    /// L = J M⁻¹ Jᵀ (6×6; 1/kg, 1/(kg·m²)), eq. 3.11 before inversion.
+    pub l: Matrix6<f64>,
+    /// J M⁻¹ C(q, q̇) q̇ (6; m/s², rad/s²).
+    pub jminv_c: Vector6<f64>,
+    /// The twist ẋ = J q̇ (m/s; rad/s, base frame), eq. 3.5.
+    pub twist: Vector6<f64>,
+}
+
+impl TaskTerms {
+    /// The terms for a leg of Jacobian `j` (6 × n_v), with `mass` the factorised M, `qdot` = q̇
+    /// and `coriolis` = C(q, q̇) q̇ without gravity (n_v each); `minv_jt` is the n_v × 6
+    /// workspace receiving M⁻¹ Jᵀ.
+    pub fn new(
+        j: &Matrix6xX<f64>,
+        mass: &MassSolver,
+        qdot: &DVector<f64>,
+        coriolis: &DVector<f64>,
+        minv_jt: &mut DMatrix<f64>,
+    ) -> Result<Self, ControlError> {
+        // M⁻¹ Jᵀ (n_v × 6)
+        j.transpose_to(minv_jt);
+        mass.solve_mut(minv_jt)?;
+        let mut l = Matrix6::zeros();
+        l.gemm(1.0, j, minv_jt, 0.0);
+        // J M⁻¹ C q̇ = (M⁻¹ Jᵀ)ᵀ C q̇ (M symmetric)
+        let mut jminv_c = Vector6::zeros();
+        jminv_c.gemv_tr(1.0, minv_jt, coriolis, 0.0);
+        let mut twist = Vector6::zeros();
+        twist.gemv(1.0, j, qdot, 0.0);
+        Ok(Self { l, jminv_c, twist })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// A 3-joint "leg" whose Jacobian rows are unit vectors: joint k moves contact along axis k.
-    fn toy(nv: usize) -> (Matrix6xX<f64>, DMatrix<f64>) {
-        let mut j = Matrix6xX::zeros(nv);
+    /// One cycle of a 3-joint "leg" whose Jacobian rows are unit vectors (joint k moves the
+    /// contact along axis k; M = diag(2, 2, 4)), with k = (1000, 1000, 500, 0, 0, 0) N/m and
+    /// ζ = 0.7, its contact at `position` (m) moving at `qdot` (m/s), no Coriolis term: the
+    /// torque and the controller.
+    fn toy_cycle(
+        position: Vector3<f64>,
+        reference: Vector3<f64>,
+        qdot: [f64; 3],
+        use_bias: bool,
+    ) -> (DVector<f64>, CartesianImpedance) {
+        let mut j = Matrix6xX::zeros(3);
         j[(0, 0)] = 1.0;
         j[(1, 1)] = 1.0;
         j[(2, 2)] = 1.0;
         let m = DMatrix::from_diagonal(&DVector::from_vec(vec![2.0, 2.0, 4.0]));
-        (j, m)
+        let mut s = MassSolver::new(3);
+        s.factorize(&m).unwrap();
+        let gains = ImpedanceGains {
+            stiffness: Vector6::new(1000.0, 1000.0, 500.0, 0.0, 0.0, 0.0),
+            damping_ratio: Vector6::repeat(0.7),
+        };
+        let mut leg = CartesianImpedance::new(3, gains, Regularisation::default());
+        leg.use_bias = use_bias;
+        let r = Matrix3::identity();
+        let jd = Vector6::zeros();
+        let kin = LegKinematics {
+            position: &position,
+            rotation: &r,
+            jacobian: &j,
+            jdot_qdot: &jd,
+        };
+        let reference = LegReference {
+            position: reference,
+            ..Default::default()
+        };
+        let mut tau = DVector::zeros(3);
+        let qd = DVector::from_row_slice(&qdot);
+        leg.compute(&kin, &reference, &s, &qd, &DVector::zeros(3), &mut tau)
+            .unwrap();
+        (tau, leg)
     }
 
     #[test]
@@ -492,30 +514,12 @@ mod tests {
     #[test]
     fn spring_pulls_towards_reference() {
         // static, decoupled: z error 0.1 m with k_z = 500 N/m → F_z = +50 N, τ_2 = 50 N·m
-        let (j, m) = toy(3);
-        let mut s = MassSolver::new(3);
-        s.factorize(&m).unwrap();
-        let gains = ImpedanceGains {
-            stiffness: Vector6::new(1000.0, 1000.0, 500.0, 0.0, 0.0, 0.0),
-            damping_ratio: Vector6::repeat(0.7),
-        };
-        let mut leg = CartesianImpedance::new(3, gains, Regularisation::default());
-        let p = Vector3::new(0.0, 0.0, -0.6);
-        let r = Matrix3::identity();
-        let jd = Vector6::zeros();
-        let kin = LegKinematics {
-            position: &p,
-            rotation: &r,
-            jacobian: &j,
-            jdot_qdot: &jd,
-        };
-        let reference = LegReference {
-            position: Vector3::new(0.0, 0.0, -0.5),
-            ..Default::default()
-        };
-        let mut tau = DVector::zeros(3);
-        let z = DVector::zeros(3);
-        leg.compute(&kin, &reference, &s, &z, &z, &mut tau).unwrap();
+        let (tau, leg) = toy_cycle(
+            Vector3::new(0.0, 0.0, -0.6),
+            Vector3::new(0.0, 0.0, -0.5),
+            [0.0; 3],
+            true,
+        );
         assert!((tau[2] - 50.0).abs() < 1e-9, "{tau}");
         assert!(tau[0].abs() < 1e-12 && tau[1].abs() < 1e-12);
         // Λ on the moving axes: L = J M⁻¹ Jᵀ has σ = 1/2, 1/2, 1/4 there → f(0.5), f(0.25)
@@ -530,32 +534,8 @@ mod tests {
     fn damping_opposes_velocity_with_ratio_zeta() {
         // moving at +0.2 m/s in z, reference at rest and at the current position:
         // F_z = −d·0.2 with d = 2ζ√(k Λ_zz)
-        let (j, m) = toy(3);
-        let mut s = MassSolver::new(3);
-        s.factorize(&m).unwrap();
-        let gains = ImpedanceGains {
-            stiffness: Vector6::new(1000.0, 1000.0, 500.0, 0.0, 0.0, 0.0),
-            damping_ratio: Vector6::repeat(0.7),
-        };
-        let mut leg = CartesianImpedance::new(3, gains, Regularisation::default());
-        leg.use_bias = false;
         let p = Vector3::new(0.0, 0.0, -0.5);
-        let r = Matrix3::identity();
-        let jd = Vector6::zeros();
-        let kin = LegKinematics {
-            position: &p,
-            rotation: &r,
-            jacobian: &j,
-            jdot_qdot: &jd,
-        };
-        let reference = LegReference {
-            position: p,
-            ..Default::default()
-        };
-        let qd = DVector::from_vec(vec![0.0, 0.0, 0.2]);
-        let mut tau = DVector::zeros(3);
-        leg.compute(&kin, &reference, &s, &qd, &DVector::zeros(3), &mut tau)
-            .unwrap();
+        let (tau, _) = toy_cycle(p, p, [0.0, 0.0, 0.2], false);
         let lam = Regularisation::default().f(0.25);
         let d = 2.0 * 0.7 * (500.0 * lam).sqrt();
         assert!(
@@ -622,33 +602,18 @@ mod tests {
         for (k, &d) in dofs.iter().enumerate() {
             jc.set_column(k, &j.column(d));
         }
-        let mut minv_jt = DMatrix::from_fn(nv, 6, |r, c| j[(c, r)]);
-        s.solve_mut(&mut minv_jt).unwrap();
-        let mut l = Matrix6::zeros();
-        l.gemm(1.0, &j, &minv_jt, 0.0);
-        let mut jminv_c = Vector6::zeros();
-        jminv_c.gemv_tr(1.0, &minv_jt, &cq, 0.0);
-        let mut twist = Vector6::zeros();
-        twist.gemv(1.0, &j, &qd, 0.0);
+        let mut minv_jt = DMatrix::zeros(nv, 6);
+        let terms = TaskTerms::new(&j, &s, &qd, &cq, &mut minv_jt).unwrap();
         let kc = LegKinematics {
             jacobian: &jc,
             ..kin
         };
         let mut t_full = vec![0.0; nv];
         let mut t_compact = vec![0.0; nv];
-        fast.compute_with(&kin, &reference, &l, &jminv_c, &twist, &mut t_full)
+        fast.compute_with(&kin, &reference, &terms, &mut t_full)
             .unwrap();
-        fast.compute_compact_probe(
-            &kc,
-            &dofs,
-            &reference,
-            &l,
-            &jminv_c,
-            &twist,
-            &mut t_compact,
-            &mut NoProbe,
-        )
-        .unwrap();
+        fast.compute_compact_probe(&kc, &dofs, &reference, &terms, &mut t_compact, &mut NoProbe)
+            .unwrap();
         for (a, b) in t_full.iter().zip(&t_compact) {
             assert!((a - b).abs() <= 1e-12 * a.abs().max(1.0));
         }
@@ -658,9 +623,7 @@ mod tests {
                 &kc,
                 &dofs[..3],
                 &reference,
-                &l,
-                &jminv_c,
-                &twist,
+                &terms,
                 &mut t_compact,
                 &mut NoProbe
             )

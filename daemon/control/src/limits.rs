@@ -234,39 +234,53 @@ mod tests {
         }
     }
 
+    /// The guard of one [`knee`] with the default parameters, its position limits on or off
+    /// (velocity limits on).
+    fn knee_guard(position_limits: bool) -> JointLimitGuard {
+        JointLimitGuard::new(
+            &[knee()],
+            JointLimitParams::default(),
+            position_limits,
+            true,
+        )
+        .unwrap()
+    }
+
+    /// The torque (N·m) `g` makes of `tau` for its one joint at `q` (rad) moving at `qd`
+    /// (rad/s).
+    fn applied(g: &mut JointLimitGuard, q: f64, qd: f64, tau: f64) -> f64 {
+        let mut t = [tau];
+        g.apply(&[q], &[qd], &mut t);
+        t[0]
+    }
+
     #[test]
     fn no_effect_away_from_the_limits() {
-        let mut g =
-            JointLimitGuard::new(&[knee()], JointLimitParams::default(), true, true).unwrap();
-        let mut tau = [123.0];
-        g.apply(&[1.0], &[2.0], &mut tau);
-        assert_eq!(tau[0], 123.0);
+        let mut g = knee_guard(true);
+        let tau = applied(&mut g, 1.0, 2.0, 123.0);
+        assert_eq!(tau, 123.0);
         assert!(!g.active(0));
     }
 
     #[test]
     fn inside_the_zone_the_push_fades_and_a_spring_repels() {
-        let mut g =
-            JointLimitGuard::new(&[knee()], JointLimitParams::default(), true, true).unwrap();
+        let mut g = knee_guard(true);
         // halfway into the 0.1 rad zone below 2.4 rad, pushed up with 200 N·m, at rest:
         // 200·0.5 − (304/0.1)·0.05 = 100 − 152 = −52 N·m
-        let mut tau = [200.0];
-        g.apply(&[2.35], &[0.0], &mut tau);
-        assert!((tau[0] + 52.0).abs() < 1e-9, "{}", tau[0]);
+        let tau = applied(&mut g, 2.35, 0.0, 200.0);
+        assert!((tau + 52.0).abs() < 1e-9, "{}", tau);
         assert!(g.active(0));
         // a torque pulling away from the limit is kept, and moving in is damped
-        let mut tau = [-50.0];
-        g.apply(&[2.35], &[1.0], &mut tau);
+        let tau = applied(&mut g, 2.35, 1.0, -50.0);
         let k = 3040.0;
         assert!(
-            (tau[0] - (-50.0 - k * 0.05 - k * 0.05)).abs() < 1e-9,
+            (tau - (-50.0 - k * 0.05 - k * 0.05)).abs() < 1e-9,
             "{}",
-            tau[0]
+            tau
         );
         // lower limit mirrors
-        let mut tau = [-200.0];
-        g.apply(&[-2.35], &[0.0], &mut tau);
-        assert!((tau[0] - 52.0).abs() < 1e-9);
+        let tau = applied(&mut g, -2.35, 0.0, -200.0);
+        assert!((tau - 52.0).abs() < 1e-9);
     }
 
     #[test]
@@ -280,9 +294,8 @@ mod tests {
         let mut qmax: f64 = q;
         let mut vmax: f64 = 0.0;
         for _ in 0..20_000 {
-            let mut tau = [b.effort];
-            g.apply(&[q], &[v], &mut tau);
-            let t = tau[0].clamp(-b.effort, b.effort);
+            let tau = applied(&mut g, q, v, b.effort);
+            let t = tau.clamp(-b.effort, b.effort);
             v += t / inertia * dt;
             q += v * dt;
             qmax = qmax.max(q);
@@ -301,15 +314,12 @@ mod tests {
     #[test]
     fn switches_and_bad_limits() {
         // JointLimits off: nothing near the position limit
-        let mut g =
-            JointLimitGuard::new(&[knee()], JointLimitParams::default(), false, true).unwrap();
-        let mut tau = [200.0];
-        g.apply(&[2.39], &[0.0], &mut tau);
-        assert_eq!(tau[0], 200.0);
+        let mut g = knee_guard(false);
+        let tau = applied(&mut g, 2.39, 0.0, 200.0);
+        assert_eq!(tau, 200.0);
         // VelocityLimits on: above 0.9·8.8 rad/s the motion is damped
-        let mut tau = [0.0];
-        g.apply(&[0.0], &[8.8], &mut tau);
-        assert!(tau[0] < 0.0);
+        let tau = applied(&mut g, 0.0, 8.8, 0.0);
+        assert!(tau < 0.0);
         let inv = JointBounds {
             lower: 1.0,
             upper: -1.0,
@@ -327,8 +337,7 @@ mod tests {
         };
         let mut g =
             JointLimitGuard::new(&[wheel], JointLimitParams::default(), true, true).unwrap();
-        let mut tau = [5.0];
-        g.apply(&[1e6], &[100.0], &mut tau);
-        assert_eq!(tau[0], 5.0);
+        let tau = applied(&mut g, 1e6, 100.0, 5.0);
+        assert_eq!(tau, 5.0);
     }
 }

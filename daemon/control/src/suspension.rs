@@ -26,7 +26,9 @@ use crate::ControlError;
 use crate::attitude::{AttitudeController, AttitudeLimits, AttitudeTrip, AxisGains, LegOffset};
 use crate::config::{AttitudeLimitsEntry, SuspensionConfig};
 use crate::contact::{ContactDetector, ContactEstimator};
-use crate::impedance::{CartesianImpedance, ImpedanceGains, LegKinematics, LegReference};
+use crate::impedance::{
+    CartesianImpedance, ImpedanceGains, LegKinematics, LegReference, TaskTerms,
+};
 use crate::joint_impedance::JointImpedance;
 use crate::limits::{JointBounds, JointLimitGuard};
 use crate::omnisteering::{Omnisteering, WheelGeometry};
@@ -862,9 +864,7 @@ impl SuspensionController {
                 &kin,
                 leg.chain.dofs(),
                 &reference,
-                &l,
-                &jminv_c,
-                &twist,
+                &TaskTerms { l, jminv_c, twist },
                 self.y.as_mut_slice(),
                 probe,
             )?;

@@ -2,55 +2,16 @@
 
 mod common;
 
+use common::{Rig, rig};
+
 use chiron_control::bench::{bench_cycle, builtin_homing, homing_configuration, percentile};
-use chiron_control::config::SuspensionConfig;
-use chiron_control::suspension::{CycleInput, SuspensionController, relative_jdot_v};
+use chiron_control::suspension::relative_jdot_v;
 use chiron_model::{Data, LoadOptions, Model};
 use nalgebra::{DVector, UnitQuaternion, Vector3};
 
-struct Rig {
-    model: Model,
-    data: Data,
-    ctrl: SuspensionController,
-    q: DVector<f64>,
-    v: DVector<f64>,
-    tau: Vec<f64>,
-}
-
-fn rig() -> Rig {
-    let model = Model::from_urdf_file(common::project_urdf(), &LoadOptions::default()).unwrap();
-    let cfg = SuspensionConfig::builtin().unwrap();
-    let ctrl = SuspensionController::new(&model, &cfg).unwrap();
-    let mut data = Data::new(&model);
-    let q = homing_configuration(&model, &builtin_homing());
-    let v = DVector::zeros(model.nv());
-    data.update(&model, q.as_slice(), v.as_slice()).unwrap();
-    let tau = vec![0.0; ctrl.n_actuated()];
-    let mut r = Rig {
-        model,
-        data,
-        ctrl,
-        q,
-        v,
-        tau,
-    };
-    r.ctrl.start(&r.model, &r.data, r.q.as_slice()).unwrap();
-    r
-}
-
+/// One control cycle, the IMU reading `imu` and no angular velocity.
 fn cycle(r: &mut Rig, imu: UnitQuaternion<f64>) {
-    r.data
-        .update(&r.model, r.q.as_slice(), r.v.as_slice())
-        .unwrap();
-    let input = CycleInput {
-        q: r.q.as_slice(),
-        v: r.v.as_slice(),
-        imu_orientation: imu,
-        imu_angular_velocity: Vector3::zeros(),
-    };
-    r.ctrl
-        .cycle(&r.model, &mut r.data, &input, &mut r.tau)
-        .unwrap();
+    common::cycle(r, imu, Vector3::zeros());
 }
 
 #[test]

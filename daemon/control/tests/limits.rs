@@ -8,61 +8,12 @@
 
 mod common;
 
-use chiron_control::bench::{builtin_homing, homing_configuration};
-use chiron_control::config::SuspensionConfig;
-use chiron_control::suspension::{CycleInput, SuspensionController};
-use chiron_model::{Data, LoadOptions, Model};
-use nalgebra::{DVector, UnitQuaternion, Vector3};
+use common::{Rig, cycle, rig};
+
+use chiron_model::Data;
+use nalgebra::{UnitQuaternion, Vector3};
 
 const DT: f64 = 0.002;
-
-struct Rig {
-    model: Model,
-    data: Data,
-    ctrl: SuspensionController,
-    q: DVector<f64>,
-    v: DVector<f64>,
-    tau: Vec<f64>,
-}
-
-fn rig_with(cfg: SuspensionConfig) -> Rig {
-    let model = Model::from_urdf_file(common::project_urdf(), &LoadOptions::default()).unwrap();
-    let ctrl = SuspensionController::new(&model, &cfg).unwrap();
-    let mut data = Data::new(&model);
-    let q = homing_configuration(&model, &builtin_homing());
-    let v = DVector::zeros(model.nv());
-    data.update(&model, q.as_slice(), v.as_slice()).unwrap();
-    let tau = vec![0.0; ctrl.n_actuated()];
-    let mut r = Rig {
-        model,
-        data,
-        ctrl,
-        q,
-        v,
-        tau,
-    };
-    r.ctrl.start(&r.model, &r.data, r.q.as_slice()).unwrap();
-    r
-}
-
-fn rig() -> Rig {
-    rig_with(SuspensionConfig::builtin().unwrap())
-}
-
-fn cycle(r: &mut Rig, imu: UnitQuaternion<f64>, omega: Vector3<f64>) {
-    r.data
-        .update(&r.model, r.q.as_slice(), r.v.as_slice())
-        .unwrap();
-    let input = CycleInput {
-        q: r.q.as_slice(),
-        v: r.v.as_slice(),
-        imu_orientation: imu,
-        imu_angular_velocity: omega,
-    };
-    r.ctrl
-        .cycle(&r.model, &mut r.data, &input, &mut r.tau)
-        .unwrap();
-}
 
 fn actuated(r: &Rig, name: &str) -> usize {
     r.model.joints()[r.model.joint_index(name).unwrap()].idx_v - 6

@@ -5,66 +5,40 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use common::{Rig, rig_with_attitude};
 
 use chiron_control::ControlError;
 use chiron_control::attitude::AxisGains;
-use chiron_control::bench::{builtin_homing, homing_configuration};
-use chiron_control::config::SuspensionConfig;
-use chiron_control::suspension::{CycleInput, SuspensionController};
-use chiron_model::{Data, LoadOptions, Model};
-use nalgebra::{DVector, UnitQuaternion, Vector3};
+use chiron_control::suspension::CycleInput;
+use chiron_model::Data;
+use chiron_rt::alloc_count::{CountingAlloc, Scope};
+use nalgebra::{UnitQuaternion, Vector3};
 
-struct Counting;
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+// every thread's allocations count
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOC: CountingAlloc = CountingAlloc::new(Scope::Process);
 
 #[test]
 fn thousand_full_cycles_allocate_nothing() {
-    let model = Model::from_urdf_file(common::project_urdf(), &LoadOptions::default()).unwrap();
-    let cfg = SuspensionConfig::builtin().unwrap();
-    let mut ctrl = SuspensionController::new(&model, &cfg).unwrap();
-    ctrl.set_attitude_enabled(true);
-    let mut data = Data::new(&model);
-    let q0 = homing_configuration(&model, &builtin_homing());
+    let Rig {
+        model,
+        mut data,
+        mut ctrl,
+        q: q0,
+        mut v,
+        mut tau,
+    } = rig_with_attitude(true);
     let mut q = q0.clone();
-    let mut v = DVector::zeros(model.nv());
-    data.update(&model, q.as_slice(), v.as_slice()).unwrap();
-    ctrl.start(&model, &data, q.as_slice()).unwrap();
     ctrl.set_leg_offset(0, Vector3::new(0.0, 0.0, 0.05))
         .unwrap();
     ctrl.set_drive_velocity(0.2, 0.1, 0.1).unwrap();
-    let mut tau = vec![0.0; ctrl.n_actuated()];
     // sanity: the counter counts
-    COUNTING.store(true, Ordering::SeqCst);
+    ALLOC.start();
     let probe = vec![1u8; 16];
-    COUNTING.store(false, Ordering::SeqCst);
-    assert!(ALLOCS.load(Ordering::SeqCst) >= 1);
+    ALLOC.stop();
+    assert!(ALLOC.count() >= 1);
     drop(probe);
-    ALLOCS.store(0, Ordering::SeqCst);
+    ALLOC.reset();
 
     let leg2: Vec<(usize, usize)> = ["hip_yaw_2", "hip_pitch_2", "knee_pitch_2", "ankle_pitch_2"]
         .iter()
@@ -80,7 +54,7 @@ fn thousand_full_cycles_allocate_nothing() {
     let mut ok = 0usize;
     let mut lifted = false;
     let mut ramped = false;
-    COUNTING.store(true, Ordering::SeqCst);
+    ALLOC.start();
     for k in 0..1000 {
         // issue 11 paths: a leg found lifted (its wheel dropping away below the base) and the
         // attitude ramp-out after switching it off
@@ -129,7 +103,7 @@ fn thousand_full_cycles_allocate_nothing() {
     let bad_drive = ctrl.set_drive_velocity(f64::NAN, 0.0, 0.0);
     let axis = |kp| AxisGains { kp, zeta: 0.7 };
     let bad_attitude = ctrl.set_attitude_gains(axis(-1.0), axis(1.0));
-    COUNTING.store(false, Ordering::SeqCst);
+    ALLOC.stop();
     assert!(
         matches!(
             refused_gains,
@@ -145,7 +119,7 @@ fn thousand_full_cycles_allocate_nothing() {
         bad_attitude,
         Err(ControlError::OutOfRange { value: -1.0, .. })
     ));
-    let n = ALLOCS.load(Ordering::SeqCst);
+    let n = ALLOC.count();
     assert_eq!(ok, 1000, "every cycle must succeed");
     assert_eq!(
         n, 0,

@@ -21,15 +21,14 @@
 
 mod common;
 
+use common::rig_with_attitude;
+
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use chiron_control::bench::{builtin_homing, homing_configuration};
-use chiron_control::config::SuspensionConfig;
 use chiron_control::impedance::ImpedanceGains;
-use chiron_control::suspension::{CycleInput, SuspensionController};
-use chiron_model::{Data, LoadOptions, Model};
-use nalgebra::{DVector, UnitQuaternion, Vector3, Vector6};
+use chiron_control::suspension::CycleInput;
+use nalgebra::{UnitQuaternion, Vector3, Vector6};
 
 /// Cycles run; every `RECORD_EVERY`-th is recorded (the warm-started solvers carry state from
 /// cycle to cycle, so every cycle runs).
@@ -52,38 +51,33 @@ type Record = Vec<(String, Vec<f64>)>;
 /// joint (different frequencies), the base orientation and velocity, changes gains (one leg
 /// with unequal damping ratios), steps a reference, drives, with the attitude controller on.
 fn run() -> Vec<Record> {
-    let model = Model::from_urdf_file(common::project_urdf(), &LoadOptions::default()).unwrap();
-    let cfg = SuspensionConfig::builtin().unwrap();
-    let mut ctrl = SuspensionController::new(&model, &cfg).unwrap();
-    ctrl.set_attitude_enabled(true);
-    let mut data = Data::new(&model);
-    let q0 = homing_configuration(&model, &builtin_homing());
+    let mut r = rig_with_attitude(true);
+    let (q0, mut v) = (r.q.clone(), r.v.clone());
     let mut q = q0.clone();
-    let mut v = DVector::zeros(model.nv());
-    data.update(&model, q.as_slice(), v.as_slice()).unwrap();
-    ctrl.start(&model, &data, q.as_slice()).unwrap();
-    ctrl.set_drive_velocity(0.3, 0.1, 0.2).unwrap();
-    let mut tau = vec![0.0; ctrl.n_actuated()];
+    r.ctrl.set_drive_velocity(0.3, 0.1, 0.2).unwrap();
     let mut out = Vec::new();
     let dt = 0.002;
     for k in 0..CYCLES {
         let t = k as f64 * dt;
         if k == 50 {
-            ctrl.set_leg_offset(0, Vector3::new(0.0, 0.0, 0.05))
+            r.ctrl
+                .set_leg_offset(0, Vector3::new(0.0, 0.0, 0.05))
                 .unwrap();
         }
         if k == 120 {
-            ctrl.set_leg_gains(
-                2,
-                ImpedanceGains {
-                    stiffness: Vector6::new(4000.0, 6000.0, 1500.0, 500.0, 800.0, 300.0),
-                    damping_ratio: Vector6::new(0.5, 0.6, 0.7, 0.8, 0.9, 1.0),
-                },
-            )
-            .unwrap();
+            r.ctrl
+                .set_leg_gains(
+                    2,
+                    ImpedanceGains {
+                        stiffness: Vector6::new(4000.0, 6000.0, 1500.0, 500.0, 800.0, 300.0),
+                        damping_ratio: Vector6::new(0.5, 0.6, 0.7, 0.8, 0.9, 1.0),
+                    },
+                )
+                .unwrap();
         }
         if k == 200 {
-            ctrl.step_leg_offset(1, Vector3::new(0.02, -0.01, -0.03))
+            r.ctrl
+                .step_leg_offset(1, Vector3::new(0.02, -0.01, -0.03))
                 .unwrap();
         }
         for i in 7..q.len() {
@@ -108,10 +102,13 @@ fn run() -> Vec<Record> {
             imu_orientation: quat,
             imu_angular_velocity: Vector3::new(v[3], v[4], v[5]),
         };
-        data.update(&model, q.as_slice(), v.as_slice()).unwrap();
-        let tel = *ctrl.cycle(&model, &mut data, &input, &mut tau).unwrap();
+        r.data.update(&r.model, q.as_slice(), v.as_slice()).unwrap();
+        let tel = *r
+            .ctrl
+            .cycle(&r.model, &mut r.data, &input, &mut r.tau)
+            .unwrap();
         if k % RECORD_EVERY == RECORD_EVERY - 1 {
-            let mut rec: Record = vec![("tau".into(), tau.clone())];
+            let mut rec: Record = vec![("tau".into(), r.tau.clone())];
             for (i, l) in tel.legs.iter().enumerate() {
                 rec.push((format!("wrench{i}"), l.wrench.iter().copied().collect()));
                 rec.push((

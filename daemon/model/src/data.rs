@@ -88,6 +88,30 @@ pub struct Data {
     scratch_v6: OMatrix<f64, Dyn, U6>,
 }
 
+/// The spatial force one body needs in the RNEA (Newton–Euler): f = I a + v ×* (I v) (N;
+/// N·m, world frame), with `inertia` its spatial inertia, `v` its velocity and `a` its
+/// acceleration (gravity included).
+fn body_force(inertia: &SpatialInertia, v: &Motion, a: &Motion) -> Force {
+    let mut f = inertia.mul_motion(a);
+    f.add(&v.cross_force(&inertia.mul_motion(v)));
+    f
+}
+
+/// The RNEA's backward pass: from the leaves to the root, each body's force projected on its
+/// joint's motion subspace into `out` (N·m or N, one per velocity), then added to its
+/// parent's.
+fn backward_pass(model: &Model, subspace: &[Motion], force: &mut [Force], out: &mut [f64]) {
+    for (i, body) in model.bodies.iter().enumerate().rev() {
+        let f = force[i];
+        for d in body.idx_v..body.idx_v + body.nv {
+            out[d] = subspace[d].dot(&f);
+        }
+        if let Some(p) = body.parent {
+            force[p].add(&f);
+        }
+    }
+}
+
 impl Data {
     /// Allocates the workspace for `model`.
     pub fn new(model: &Model) -> Data {
@@ -287,23 +311,15 @@ impl Data {
         self.com = self.composite[0].com();
         // RNEA with q̈ = 0: f_i = I_i (a_i + a_g) + v_i ×* I_i v_i, then sum towards the root.
         for i in 0..nb {
-            let iw = &self.inertia_world[i];
-            let v = &self.vel[i];
             let a = self.acc_bias[i].plus(&a_g);
-            let mut f = iw.mul_motion(&a);
-            f.add(&v.cross_force(&iw.mul_motion(v)));
-            self.force[i] = f;
+            self.force[i] = body_force(&self.inertia_world[i], &self.vel[i], &a);
         }
-        for i in (0..nb).rev() {
-            let body = &model.bodies[i];
-            let f = self.force[i];
-            for d in body.idx_v..body.idx_v + body.nv {
-                self.bias[d] = self.subspace[d].dot(&f);
-            }
-            if let Some(p) = body.parent {
-                self.force[p].add(&f);
-            }
-        }
+        backward_pass(
+            model,
+            &self.subspace,
+            &mut self.force,
+            self.bias.as_mut_slice(),
+        );
     }
 
     /// Factorises the mass matrix as `M = Lᵀ D L` (Featherstone's LTDL), exploiting the tree:
@@ -512,7 +528,6 @@ impl Data {
             }
         }
         let a_g = Motion::new(-model.gravity, Vector3::zeros());
-        let nb = model.bodies.len();
         for (i, body) in model.bodies.iter().enumerate() {
             let mut w = match body.parent {
                 Some(p) => self.acc_scratch[p],
@@ -522,23 +537,10 @@ impl Data {
                 w.add_scaled(&self.subspace[d], qdd[d]);
             }
             self.acc_scratch[i] = w;
-            let iw = &self.inertia_world[i];
-            let v = &self.vel[i];
             let a = w.plus(&self.acc_bias[i]).plus(&a_g);
-            let mut f = iw.mul_motion(&a);
-            f.add(&v.cross_force(&iw.mul_motion(v)));
-            self.force[i] = f;
+            self.force[i] = body_force(&self.inertia_world[i], &self.vel[i], &a);
         }
-        for i in (0..nb).rev() {
-            let body = &model.bodies[i];
-            let f = self.force[i];
-            for d in body.idx_v..body.idx_v + body.nv {
-                tau[d] = self.subspace[d].dot(&f);
-            }
-            if let Some(p) = body.parent {
-                self.force[p].add(&f);
-            }
-        }
+        backward_pass(model, &self.subspace, &mut self.force, tau);
         Ok(())
     }
 

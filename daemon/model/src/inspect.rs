@@ -314,16 +314,7 @@ pub fn random_state(model: &Model, seed: u64) -> (DVector<f64>, DVector<f64>) {
         }
     }
     for j in model.joints() {
-        let lo = if j.lower.is_finite() {
-            j.lower
-        } else {
-            -std::f64::consts::PI
-        };
-        let hi = if j.upper.is_finite() {
-            j.upper
-        } else {
-            std::f64::consts::PI
-        };
+        let (lo, hi) = j.sampling_range();
         q[j.idx_q] = lo + (hi - lo) * next();
     }
     for k in 0..model.nv() {

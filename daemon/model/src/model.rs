@@ -89,6 +89,24 @@ pub struct Joint {
     pub child_link: String,
 }
 
+impl Joint {
+    /// The range random states are drawn from (rad or m): the position limits, each
+    /// infinite one (a continuous joint's) replaced by ±π.
+    pub fn sampling_range(&self) -> (f64, f64) {
+        let lo = if self.lower.is_finite() {
+            self.lower
+        } else {
+            -std::f64::consts::PI
+        };
+        let hi = if self.upper.is_finite() {
+            self.upper
+        } else {
+            std::f64::consts::PI
+        };
+        (lo, hi)
+    }
+}
+
 /// Handle of a frame, from [`Model::frame_id`]. Frames are the URDF links (including
 /// links merged into their parent body by a fixed joint, such as `contact_1`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]

@@ -27,6 +27,21 @@ fn robot(parts: &[String]) -> String {
     format!("<robot name=\"bad\">{}</robot>", parts.join("\n"))
 }
 
+/// A robot of link "a" and, below it through the revolute joint "j", link `name` of `mass`
+/// (kg) and `inertia` (kg·m²: ixx ixy ixz iyy iyz izz).
+fn with_child(name: &str, mass: f64, inertia: [f64; 6]) -> String {
+    robot(&[
+        ok_link("a"),
+        link(name, mass, inertia),
+        joint("j", "revolute", "a", name),
+    ])
+}
+
+/// A robot of the links "a" and "b" and the one joint `joint`.
+fn a_and_b(joint: String) -> String {
+    robot(&[ok_link("a"), ok_link("b"), joint])
+}
+
 fn load(text: &str) -> Result<Model, chiron_model::ModelError> {
     Model::from_urdf_str(text, "test.urdf", &LoadOptions::default())
 }
@@ -72,11 +87,7 @@ fn cycle_is_rejected_naming_its_links() {
 
 #[test]
 fn missing_parent_is_rejected_naming_joint_and_link() {
-    let text = robot(&[
-        ok_link("a"),
-        ok_link("b"),
-        joint("j_ghost", "revolute", "ghost", "b"),
-    ]);
+    let text = a_and_b(joint("j_ghost", "revolute", "ghost", "b"));
     let (kind, msg) = err_of(&text);
     assert_eq!(
         kind,
@@ -96,11 +107,7 @@ fn missing_parent_is_rejected_naming_joint_and_link() {
 
 #[test]
 fn negative_mass_is_rejected_naming_the_link() {
-    let text = robot(&[
-        ok_link("a"),
-        link("heavy", -2.0, [0.1, 0.0, 0.0, 0.1, 0.0, 0.1]),
-        joint("j", "revolute", "a", "heavy"),
-    ]);
+    let text = with_child("heavy", -2.0, [0.1, 0.0, 0.0, 0.1, 0.0, 0.1]);
     let (kind, msg) = err_of(&text);
     assert_eq!(
         kind,
@@ -115,22 +122,14 @@ fn negative_mass_is_rejected_naming_the_link() {
 #[test]
 fn non_psd_inertia_is_rejected_naming_the_link() {
     // Negative principal moment.
-    let text = robot(&[
-        ok_link("a"),
-        link("bad_i", 1.0, [0.1, 0.0, 0.0, -0.1, 0.0, 0.1]),
-        joint("j", "revolute", "a", "bad_i"),
-    ]);
+    let text = with_child("bad_i", 1.0, [0.1, 0.0, 0.0, -0.1, 0.0, 0.1]);
     let (kind, msg) = err_of(&text);
     assert!(
         matches!(kind, ModelErrorKind::BadInertia { ref link, ref reason } if link == "bad_i" && reason.contains("semi-definite")),
         "{msg}"
     );
     // Large products of inertia make a symmetric tensor indefinite with a positive diagonal.
-    let text = robot(&[
-        ok_link("a"),
-        link("bad_p", 1.0, [0.1, 0.5, 0.0, 0.1, 0.0, 0.1]),
-        joint("j", "revolute", "a", "bad_p"),
-    ]);
+    let text = with_child("bad_p", 1.0, [0.1, 0.5, 0.0, 0.1, 0.0, 0.1]);
     assert!(
         matches!(err_of(&text).0, ModelErrorKind::BadInertia { ref link, .. } if link == "bad_p")
     );
@@ -139,32 +138,20 @@ fn non_psd_inertia_is_rejected_naming_the_link() {
 #[test]
 fn triangle_inequality_is_enforced_on_links_with_mass() {
     // Principal moments 0.1, 0.1, 0.5: 0.1 + 0.1 < 0.5 — no rigid body has them.
-    let text = robot(&[
-        ok_link("a"),
-        link("flat", 1.0, [0.1, 0.0, 0.0, 0.1, 0.0, 0.5]),
-        joint("j", "revolute", "a", "flat"),
-    ]);
+    let text = with_child("flat", 1.0, [0.1, 0.0, 0.0, 0.1, 0.0, 0.5]);
     let (kind, msg) = err_of(&text);
     assert!(
         matches!(kind, ModelErrorKind::BadInertia { ref link, ref reason } if link == "flat" && reason.contains("triangle")),
         "{msg}"
     );
     // A thin rod (0, I, I) is the limit case and is fine.
-    let text = robot(&[
-        ok_link("a"),
-        link("rod", 1.0, [0.0, 0.0, 0.0, 0.2, 0.0, 0.2]),
-        joint("j", "revolute", "a", "rod"),
-    ]);
+    let text = with_child("rod", 1.0, [0.0, 0.0, 0.0, 0.2, 0.0, 0.2]);
     assert!(load(&text).is_ok());
 }
 
 #[test]
 fn unknown_joint_type_is_rejected_naming_the_joint() {
-    let text = robot(&[
-        ok_link("a"),
-        ok_link("b"),
-        joint("j_ball", "ball", "a", "b"),
-    ]);
+    let text = a_and_b(joint("j_ball", "ball", "a", "b"));
     let (kind, msg) = err_of(&text);
     assert_eq!(
         kind,
@@ -175,7 +162,7 @@ fn unknown_joint_type_is_rejected_naming_the_joint() {
     );
     assert!(msg.contains("j_ball"), "{msg}");
     for t in ["planar", "spherical"] {
-        let text = robot(&[ok_link("a"), ok_link("b"), joint("j_x", t, "a", "b")]);
+        let text = a_and_b(joint("j_x", t, "a", "b"));
         assert_eq!(
             err_of(&text).0,
             ModelErrorKind::UnsupportedJointType {
@@ -209,11 +196,7 @@ fn massless_links_are_fine() {
 
 #[test]
 fn massless_moving_leaf_gives_a_factorisation_error_not_a_panic() {
-    let text = robot(&[
-        ok_link("a"),
-        link("ghost", 0.0, [0.0; 6]),
-        joint("j", "revolute", "a", "ghost"),
-    ]);
+    let text = with_child("ghost", 0.0, [0.0; 6]);
     let model = load(&text).unwrap();
     let mut data = chiron_model::Data::new(&model);
     let q = model.neutral_configuration();
@@ -261,11 +244,7 @@ fn other_structural_errors_name_what_is_wrong() {
         err_of(&floating).0,
         ModelErrorKind::MisplacedFloatingJoint("free".into())
     );
-    let axis = robot(&[
-        ok_link("a"),
-        ok_link("b"),
-        joint("j0", "revolute", "a", "b").replace("0 0 1", "0 0 0"),
-    ]);
+    let axis = a_and_b(joint("j0", "revolute", "a", "b").replace("0 0 1", "0 0 0"));
     assert!(matches!(err_of(&axis).0, ModelErrorKind::BadAxis { ref joint, .. } if joint == "j0"));
     assert!(matches!(
         err_of("<robot name=\"x\"><link name=\"a\">").0,
@@ -284,11 +263,7 @@ fn other_structural_errors_name_what_is_wrong() {
 
 #[test]
 fn root_without_floating_joint_gets_a_floating_base() {
-    let text = robot(&[
-        ok_link("a"),
-        ok_link("b"),
-        joint("j", "prismatic", "a", "b"),
-    ]);
+    let text = a_and_b(joint("j", "prismatic", "a", "b"));
     let model = load(&text).unwrap();
     assert!(model.is_floating_base());
     assert_eq!(model.nv(), 7);

@@ -3,39 +3,13 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
-
 use chiron_model::nalgebra::Matrix6;
 use chiron_model::{FullUpdate, LoadOptions, Model, random_state};
+use chiron_rt::alloc_count::{CountingAlloc, Scope};
 
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-thread_local! {
-    static WATCH: Cell<bool> = const { Cell::new(false) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if WATCH.with(|w| w.get()) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if WATCH.with(|w| w.get()) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
+// only the allocations of the thread that switched counting on count
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOC: CountingAlloc = CountingAlloc::new(Scope::Thread);
 
 #[test]
 fn full_update_and_queries_do_not_allocate() {
@@ -51,8 +25,8 @@ fn full_update_and_queries_do_not_allocate() {
         let base = model.base_frame();
         let chain = model.chain(base, fu.contacts[2]);
         let mut jc = nalgebra::Matrix6xX::zeros(chain.len());
-        WATCH.with(|w| w.set(true));
-        let before = ALLOCS.load(Ordering::Relaxed);
+        ALLOC.start();
+        let before = ALLOC.count();
         for (q, v) in &states {
             fu.run(&model, q.as_slice(), v.as_slice()).unwrap();
             fu.data.inverse_dynamics(&model, &qdd, &mut tau).unwrap();
@@ -70,8 +44,8 @@ fn full_update_and_queries_do_not_allocate() {
             std::hint::black_box(fu.data.kinetic_energy());
             std::hint::black_box(fu.data.com());
         }
-        let after = ALLOCS.load(Ordering::Relaxed);
-        WATCH.with(|w| w.set(false));
+        let after = ALLOC.count();
+        ALLOC.stop();
         assert_eq!(
             after - before,
             0,

@@ -57,16 +57,7 @@ fn state_from(model: &Model, u: &[f64]) -> (DVector<f64>, DVector<f64>) {
         }
     }
     for j in model.joints() {
-        let lo = if j.lower.is_finite() {
-            j.lower
-        } else {
-            -std::f64::consts::PI
-        };
-        let hi = if j.upper.is_finite() {
-            j.upper
-        } else {
-            std::f64::consts::PI
-        };
+        let (lo, hi) = j.sampling_range();
         q[j.idx_q] = lo + (hi - lo) * 0.5 * (next() + 1.0);
     }
     for i in 0..model.nv() {
@@ -89,6 +80,22 @@ fn moved(model: &Model, q: &DVector<f64>, dir: &DVector<f64>, eps: f64) -> DVect
     let mut out = q.clone();
     assert!(model.integrate(q.as_slice(), dir.as_slice(), eps, out.as_mut_slice()));
     out
+}
+
+/// The data at `q` and at q ⊕ `eps`·`dir`, q ⊕ −`eps`·`dir` (for central differences along
+/// `dir`), all three at velocity `v`.
+fn updated_around(
+    model: &Model,
+    q: &DVector<f64>,
+    dir: &DVector<f64>,
+    v: &DVector<f64>,
+    eps: f64,
+) -> (Data, Data, Data) {
+    (
+        updated(model, q, v),
+        updated(model, &moved(model, q, dir, eps), v),
+        updated(model, &moved(model, q, dir, -eps), v),
+    )
 }
 
 /// Rotation vector of a small rotation: the skew part `(R − Rᵀ)/2 = sin θ [u]×`, exact to
@@ -190,9 +197,7 @@ proptest! {
         for model in models() {
             let (q, dir) = state_from(model, &u);
             let zero = DVector::zeros(model.nv());
-            let d = updated(model, &q, &zero);
-            let dp = updated(model, &moved(model, &q, &dir, eps), &zero);
-            let dm = updated(model, &moved(model, &q, &dir, -eps), &zero);
+            let (d, dp, dm) = updated_around(model, &q, &dir, &zero, eps);
             let mut jac = Data::new_jacobian(model);
             for f in frames_of(model) {
                 d.frame_jacobian(model, f, &mut jac);
@@ -219,10 +224,8 @@ proptest! {
         let eps = 1e-6;
         for model in models() {
             let (q, v) = state_from(model, &u);
-            let d = updated(model, &q, &v);
             // With q̈ = 0 the state moves along q(t) = q ⊕ t v.
-            let dp = updated(model, &moved(model, &q, &v, eps), &v);
-            let dm = updated(model, &moved(model, &q, &v, -eps), &v);
+            let (d, dp, dm) = updated_around(model, &q, &v, &v, eps);
             let (mut jp, mut jm) = (Data::new_jacobian(model), Data::new_jacobian(model));
             for f in frames_of(model) {
                 dp.frame_jacobian(model, f, &mut jp);
@@ -249,9 +252,7 @@ proptest! {
         let eps = 1e-6;
         for model in models() {
             let (q, v) = state_from(model, &u);
-            let d = updated(model, &q, &v);
-            let dp = updated(model, &moved(model, &q, &v, eps), &v);
-            let dm = updated(model, &moved(model, &q, &v, -eps), &v);
+            let (d, dp, dm) = updated_around(model, &q, &v, &v, eps);
             let base = model.frame_id("base_link").unwrap();
             let mut jr = Data::new_jacobian(model);
             for c in ["contact_1", "contact_2", "contact_3", "contact_4", "ball2_tip"] {

@@ -66,17 +66,22 @@ fn check_homing_contacts(model: &Model, yaml: &std::path::Path) {
     assert!(com.y.abs() < 0.01, "com y {}", com.y);
 }
 
-#[test]
-fn reference_centauro_sizes_mass_and_homing() {
-    let model = Model::from_urdf_file(common::reference_urdf(), &LoadOptions::default()).unwrap();
-    assert_eq!(model.nv(), 45);
-    assert_eq!(model.nq(), 46);
+/// CENTAURO weighs 117.118 kg (within 1 g) and its floating base is `base_link`.
+fn check_centauro_mass_and_base(model: &Model) {
     assert!(
         (model.total_mass() - 117.118).abs() < 1e-3,
         "mass {}",
         model.total_mass()
     );
     assert_eq!(model.frame_name(model.base_frame()), "base_link");
+}
+
+#[test]
+fn reference_centauro_sizes_mass_and_homing() {
+    let model = Model::from_urdf_file(common::reference_urdf(), &LoadOptions::default()).unwrap();
+    assert_eq!(model.nv(), 45);
+    assert_eq!(model.nq(), 46);
+    check_centauro_mass_and_base(&model);
     check_homing_contacts(
         &model,
         &common::find_up("shared/reference/centauro/centauro.yaml"),
@@ -107,12 +112,7 @@ fn reference_centauro_commented_duplicates_are_not_links() {
 fn chiron_centauro_sizes_mass_and_homing() {
     let model = Model::from_urdf_file(common::chiron_urdf(), &LoadOptions::default()).unwrap();
     assert_eq!(model.nv(), 43);
-    assert!(
-        (model.total_mass() - 117.118).abs() < 1e-3,
-        "mass {}",
-        model.total_mass()
-    );
-    assert_eq!(model.frame_name(model.base_frame()), "base_link");
+    check_centauro_mass_and_base(&model);
     for leg in 1..=4 {
         for j in [
             "hip_yaw",

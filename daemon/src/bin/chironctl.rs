@@ -4,7 +4,7 @@
 use chiron_ipc_types::control::{AxisGains, ControlRequest, FaultKind as Fault, Request};
 use chiron_ipc_types::service;
 use chiron_ipc_types::{DEFAULT_PREFIX, MAX_LEGS, PREFIX_ENV, ServiceNames};
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -38,6 +38,25 @@ struct Cli {
     command: Cmd,
 }
 
+/// The arguments of `stiffness` and `damping`: a leg (1..4) and one value per task axis.
+#[derive(Debug, Args)]
+struct LegAxes {
+    leg: u32,
+    x: f64,
+    y: f64,
+    z: f64,
+    roll: f64,
+    pitch: f64,
+    yaw: f64,
+}
+
+impl LegAxes {
+    /// The six values in the task's axis order: x y z roll pitch yaw.
+    fn values(&self) -> [f64; 6] {
+        [self.x, self.y, self.z, self.roll, self.pitch, self.yaw]
+    }
+}
+
 #[derive(Debug, Subcommand)]
 enum Cmd {
     /// HAL epoch and mode, loop state, counters, plugins, timing.
@@ -61,26 +80,10 @@ enum Cmd {
     },
     /// Set a leg's Cartesian stiffness (legs 1..4): x y z (N/m) roll pitch yaw (N·m/rad).
     #[command(allow_negative_numbers = true)]
-    Stiffness {
-        leg: u32,
-        x: f64,
-        y: f64,
-        z: f64,
-        roll: f64,
-        pitch: f64,
-        yaw: f64,
-    },
+    Stiffness(LegAxes),
     /// Set a leg's damping ratios ζ for x y z roll pitch yaw.
     #[command(allow_negative_numbers = true)]
-    Damping {
-        leg: u32,
-        x: f64,
-        y: f64,
-        z: f64,
-        roll: f64,
-        pitch: f64,
-        yaw: f64,
-    },
+    Damping(LegAxes),
     /// Offset a leg's position reference from its start pose: dx dy dz (m, base frame).
     #[command(allow_negative_numbers = true)]
     Reference {
@@ -225,29 +228,13 @@ fn run(cli: &Cli) -> anyhow::Result<ExitCode> {
         },
         Cmd::Start { name } => Request::StartPlugin { name: name.clone() },
         Cmd::Stop { name } => Request::StopPlugin { name: name.clone() },
-        Cmd::Stiffness {
-            leg,
-            x,
-            y,
-            z,
-            roll,
-            pitch,
-            yaw,
-        } => Request::SetStiffness {
-            leg: leg_index(*leg)?,
-            stiffness: [*x, *y, *z, *roll, *pitch, *yaw],
+        Cmd::Stiffness(a) => Request::SetStiffness {
+            leg: leg_index(a.leg)?,
+            stiffness: a.values(),
         },
-        Cmd::Damping {
-            leg,
-            x,
-            y,
-            z,
-            roll,
-            pitch,
-            yaw,
-        } => Request::SetDamping {
-            leg: leg_index(*leg)?,
-            zeta: [*x, *y, *z, *roll, *pitch, *yaw],
+        Cmd::Damping(a) => Request::SetDamping {
+            leg: leg_index(a.leg)?,
+            zeta: a.values(),
         },
         Cmd::Reference {
             leg,
@@ -375,22 +362,12 @@ fn print_answer(cli: &Cli, text: &str, applied_at_s: f64) {
                 );
             }
             for p in v["plugins"].as_array().into_iter().flatten() {
-                println!(
-                    "  plugin {:<20} {:<18} {}",
-                    p["name"].as_str().unwrap_or(""),
-                    p["type"].as_str().unwrap_or(""),
-                    p["state"].as_str().unwrap_or("")
-                );
+                println!("  plugin {}", plugin_line(p));
             }
         }
         Cmd::Plugins => {
             for p in v.as_array().into_iter().flatten() {
-                println!(
-                    "{:<20} {:<18} {}",
-                    p["name"].as_str().unwrap_or(""),
-                    p["type"].as_str().unwrap_or(""),
-                    p["state"].as_str().unwrap_or("")
-                );
+                println!("{}", plugin_line(p));
             }
         }
         Cmd::Stats => {
@@ -408,6 +385,16 @@ fn print_answer(cli: &Cli, text: &str, applied_at_s: f64) {
     }
 }
 
+/// One plugin of the daemon's JSON as a line: name, type and state in columns.
+fn plugin_line(p: &serde_json::Value) -> String {
+    format!(
+        "{:<20} {:<18} {}",
+        p["name"].as_str().unwrap_or(""),
+        p["type"].as_str().unwrap_or(""),
+        p["state"].as_str().unwrap_or("")
+    )
+}
+
 fn request(
     names: &ServiceNames,
     req: &ControlRequest,
@@ -418,31 +405,15 @@ fn request(
         .client_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("cannot create a client: {e:?}"))?;
-    let end = Instant::now() + timeout;
-    // The first request may be sent before the server's connection is seen: retry until
-    // answered. A scheduled request is answered only at its time, so it is sent once.
-    while Instant::now() < end {
-        let pending = client
-            .send_copy(*req)
-            .map_err(|e| anyhow::anyhow!("cannot send the request: {e:?}"))?;
-        let attempt_end = if req.apply_at_s > 0.0 {
-            end
-        } else {
-            (Instant::now() + Duration::from_millis(700)).min(end)
-        };
-        while Instant::now() < attempt_end {
-            if let Ok(Some(resp)) = pending.receive() {
-                let r = resp.payload();
-                return Ok((r.ok == 1, r.text().to_string(), r.applied_at_s));
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        }
+    match chiron_daemon::operator::ask_daemon(&client, req, timeout) {
+        Ok(Some(a)) => Ok((a.ok, a.text, a.applied_at_s)),
+        Ok(None) => anyhow::bail!(
+            "no answer from chirond on '{}' within {:?} (is it running with this service prefix?)",
+            names.control,
+            timeout
+        ),
+        Err(e) => anyhow::bail!("cannot send the request: {e}"),
     }
-    anyhow::bail!(
-        "no answer from chirond on '{}' within {:?} (is it running with this service prefix?)",
-        names.control,
-        timeout
-    )
 }
 
 fn push(

@@ -303,33 +303,27 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Bench(BenchCmd::Cycle(CycleArgs {
             common: args,
-            stages: false,
+            stages,
             pace_us,
             latency_request,
         })) => {
             let (urdf, _tmp) = bench_urdf(&args)?;
             let _latency = bench_latency_request(latency_request);
             let pace = std::time::Duration::from_micros(pace_us);
-            let samples = chiron_control::bench::bench_cycle_paced(&urdf, args.iterations, pace)?;
-            print_bench(
-                "full control cycle",
-                &label(&args, &urdf),
-                &samples,
-                args.json,
-            );
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Bench(BenchCmd::Cycle(CycleArgs {
-            common: args,
-            stages: true,
-            pace_us,
-            latency_request,
-        })) => {
-            let (urdf, _tmp) = bench_urdf(&args)?;
-            let _latency = bench_latency_request(latency_request);
-            let pace = std::time::Duration::from_micros(pace_us);
-            let s = chiron_control::bench::bench_cycle_stages_paced(&urdf, args.iterations, pace)?;
-            print_stages(&label(&args, &urdf), &s, args.json);
+            if stages {
+                let s =
+                    chiron_control::bench::bench_cycle_stages_paced(&urdf, args.iterations, pace)?;
+                print_stages(&label(&args, &urdf), &s, args.json);
+            } else {
+                let samples =
+                    chiron_control::bench::bench_cycle_paced(&urdf, args.iterations, pace)?;
+                print_bench(
+                    "full control cycle",
+                    &label(&args, &urdf),
+                    &samples,
+                    args.json,
+                );
+            }
             Ok(ExitCode::SUCCESS)
         }
     }

@@ -145,6 +145,37 @@ mod tests {
         (map, header)
     }
 
+    /// The command [`assemble`] makes of `out` with the joints at rest at q = 0 and `applied`
+    /// the torques applied last cycle (N·m), safe damping 20 N·m·s/rad, a 2 ms period.
+    fn assemble_at_rest(
+        robot: &RobotDescription,
+        (map, header): (&JointMap, &StateHeader),
+        limiter: &mut RateLimiter,
+        out: &[JointSetpoint],
+        applied: &[f64],
+    ) -> JointCommand {
+        let zeros = vec![0.0; robot.joints.len()];
+        let mut command = JointCommand::zeroed();
+        assemble(
+            &mut command,
+            header,
+            map,
+            robot,
+            limiter,
+            Settings {
+                safe_damping: 20.0,
+                period_ns: 2_000_000,
+            },
+            CycleSetpoints {
+                out,
+                q: &zeros,
+                qd: &zeros,
+                applied,
+            },
+        );
+        command
+    }
+
     #[test]
     fn limits_apply_and_model_order_becomes_hal_order() {
         let robot = robot();
@@ -173,27 +204,9 @@ mod tests {
         };
         let nan_joint = (bounded + 2) % n;
         out[nan_joint].kd = f64::NAN;
-        let zeros = vec![0.0; n];
-        let mut command = JointCommand::zeroed();
-        let mut applied = zeros.clone();
+        let mut applied = vec![0.0; n];
         applied[torque_joint] = robot.joints[torque_joint].effort_max;
-        assemble(
-            &mut command,
-            &header,
-            &map,
-            &robot,
-            &mut limiter,
-            Settings {
-                safe_damping: 20.0,
-                period_ns: 2_000_000,
-            },
-            CycleSetpoints {
-                out: &out,
-                q: &zeros,
-                qd: &zeros,
-                applied: &applied,
-            },
-        );
+        let command = assemble_at_rest(&robot, (&map, &header), &mut limiter, &out, &applied);
         assert_eq!(command.header.joint_count, n as u32);
         let hal = |m: usize| command.joints[n - 1 - m];
         assert_eq!(hal(bounded).q_ref, robot.joints[bounded].position_max);
@@ -224,25 +237,7 @@ mod tests {
             tau_ff: 10.0,
             ..JointSetpoint::OFF
         };
-        let zeros = vec![0.0; n];
-        let mut command = JointCommand::zeroed();
-        assemble(
-            &mut command,
-            &header,
-            &map,
-            &robot,
-            &mut limiter,
-            Settings {
-                safe_damping: 20.0,
-                period_ns: 2_000_000,
-            },
-            CycleSetpoints {
-                out: &out,
-                q: &zeros,
-                qd: &zeros,
-                applied: &zeros,
-            },
-        );
+        let command = assemble_at_rest(&robot, (&map, &header), &mut limiter, &out, &vec![0.0; n]);
         let step = limiter.rate(m) * 2e-3 * crate::safety::LIMITER_SHARE;
         let tau = command.joints[n - 1 - m].tau_ff;
         assert!(step < 10.0, "the default rate limits a 10 N·m step");

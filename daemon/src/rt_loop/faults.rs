@@ -2,7 +2,6 @@
 //! posture (nothing resumes by itself); the loop state and hold cause the non-RT side reports.
 
 use super::RtLoop;
-use crate::plugin::CycleInput;
 use crate::ports::LoopPorts;
 use crate::robot::JointMap;
 use chiron_ipc_types::{HoldCause, LoopState, state_flags};
@@ -39,6 +38,20 @@ impl<P: LoopPorts> RtLoop<P> {
     /// Whether a fault is pending or held (the daemon stays in hold until a request).
     pub(super) fn faulted(&self) -> bool {
         self.hold.cause().is_fault() || self.next_cause.is_fault()
+    }
+
+    /// The operator's decision (a start or a reset request) to leave any fault: the hold, if
+    /// active, becomes an idle one (left once a plugin runs), and the loop reports itself
+    /// running, or waiting for a HAL when there is none.
+    pub(super) fn leave_fault_hold(&mut self) {
+        self.next_cause = HoldCause::Idle;
+        self.next_joint = u32::MAX;
+        self.hold.clear_fault();
+        self.set_state(if self.link.present {
+            LoopState::Running
+        } else {
+            LoopState::WaitingForHal
+        });
     }
 
     /// Publishes `state` unless a fault overrides it, and the hold's cause.
@@ -86,14 +99,7 @@ impl<P: LoopPorts> RtLoop<P> {
     /// Enters the hold at the current state (`q`, `qd`, `applied` of the first `n` joints),
     /// with `next_cause`; the model feed-forward is computed when `use_model`.
     pub(super) fn enter_hold(&mut self, n: usize, use_model: bool) {
-        let input = CycleInput {
-            time_s: self.state.header.hal_time_s,
-            period_s: self.link.period_ns as f64 * 1e-9,
-            q: &self.q[..n],
-            qd: &self.qd[..n],
-            tau: &self.tau[..n],
-            imu: &self.state.imu,
-        };
+        let input = cycle_input!(self, n);
         let model_ok = use_model && self.dynamics.update(&input);
         let cause = self.next_cause;
         self.hold.enter(

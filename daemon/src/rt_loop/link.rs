@@ -181,6 +181,16 @@ mod tests {
         kind
     }
 
+    /// A 2 ms link that got state 1 at 1 µs, lost after 5 periods: the link, its loss bound
+    /// (ns of silence) and the end of its next wait (ns).
+    fn waiting_after_one_state() -> (HalLink, u64, u64) {
+        let mut link = HalLink::new(2_000_000);
+        feed(&mut link, 1, 1, 1_000);
+        let lost_after = link.lost_after_ns(5, 500_000_000, 0);
+        let end = link.wait_until(1_000, lost_after);
+        (link, lost_after, end)
+    }
+
     #[test]
     fn sequences_are_classified_new_epoch_next_gapped_and_old() {
         let mut link = HalLink::new(1_000_000);
@@ -222,11 +232,8 @@ mod tests {
 
     #[test]
     fn hal_lost_exactly_one_ns_past_the_configured_periods() {
-        let mut link = HalLink::new(2_000_000);
-        feed(&mut link, 1, 1, 1_000);
-        let lost_after = link.lost_after_ns(5, 500_000_000, 0);
+        let (mut link, lost_after, end) = waiting_after_one_state();
         assert_eq!(lost_after, 10_000_000, "5 periods of 2 ms");
-        let end = link.wait_until(1_000, lost_after);
         assert_eq!(end, 1_000 + 10_000_001);
         assert_eq!(
             link.check_silence(1_000 + 10_000_000, lost_after, end),
@@ -282,10 +289,7 @@ mod tests {
 
     #[test]
     fn a_daemon_that_woke_late_gives_the_hal_one_more_period_once() {
-        let mut link = HalLink::new(2_000_000);
-        feed(&mut link, 1, 1, 1_000);
-        let lost_after = link.lost_after_ns(5, 500_000_000, 0);
-        let end = link.wait_until(1_000, lost_after);
+        let (mut link, lost_after, end) = waiting_after_one_state();
         // the whole machine froze: the wait ended 25 ms late
         let woke = end + 25_000_000;
         assert_eq!(link.check_silence(woke, lost_after, end), None);
@@ -306,10 +310,7 @@ mod tests {
 
     #[test]
     fn a_sample_within_the_grace_period_keeps_the_hal_and_ends_the_grace() {
-        let mut link = HalLink::new(2_000_000);
-        feed(&mut link, 1, 1, 1_000);
-        let lost_after = link.lost_after_ns(5, 500_000_000, 0);
-        let end = link.wait_until(1_000, lost_after);
+        let (mut link, lost_after, end) = waiting_after_one_state();
         assert_eq!(link.check_silence(end + 5_000_000, lost_after, end), None);
         assert_eq!(
             feed(&mut link, 1, 2, end + 5_100_000),

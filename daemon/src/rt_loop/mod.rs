@@ -21,6 +21,22 @@
 //! [`RtLoop::step`]). The loop runs over
 //! any [`LoopPorts`]: iceoryx2 ([`RtPorts`]) in the daemon, fakes in the unit tests.
 
+/// The plugins' [`CycleInput`](crate::plugin::CycleInput) of the loop's current state, its first `n` joints: a macro
+/// rather than a method so that the input borrows only the fields it reads (and
+/// `self.dynamics` can be updated with it).
+macro_rules! cycle_input {
+    ($rt:expr, $n:expr) => {
+        crate::plugin::CycleInput {
+            time_s: $rt.state.header.hal_time_s,
+            period_s: $rt.link.period_ns as f64 * 1e-9,
+            q: &$rt.q[..$n],
+            qd: &$rt.qd[..$n],
+            tau: &$rt.tau[..$n],
+            imu: &$rt.state.imu,
+        }
+    };
+}
+
 pub mod command;
 mod faults;
 pub mod link;
@@ -35,7 +51,7 @@ pub use plugins::{PluginHost, PluginSlot};
 pub use requests::{ControlItem, MAX_SCHEDULED, RtAck, RtCommand};
 
 use crate::config::WaitStrategy;
-use crate::plugin::{CycleInput, Dynamics, PluginState};
+use crate::plugin::{Dynamics, PluginState};
 use crate::ports::{LoopPorts, RtPorts};
 use crate::robot::{JointMap, RobotDescription};
 use crate::safety::{DaemonHold, RateLimiter, SafetySettings};
@@ -597,14 +613,7 @@ impl<P: LoopPorts> RtLoop<P> {
         if self.map_fault || !self.plugins.any_active() {
             return;
         }
-        let input = CycleInput {
-            time_s: self.state.header.hal_time_s,
-            period_s: self.link.period_ns as f64 * 1e-9,
-            q: &self.q[..n],
-            qd: &self.qd[..n],
-            tau: &self.tau[..n],
-            imu: &self.state.imu,
-        };
+        let input = cycle_input!(self, n);
         if self.plugins.wants_dynamics() && !self.dynamics.update(&input) {
             // The model cannot be evaluated at this state: a controller error.
             self.shared.rejected_states.fetch_add(1, Ordering::Relaxed);

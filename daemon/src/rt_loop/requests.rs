@@ -15,8 +15,8 @@
 use super::RtLoop;
 use crate::plugin::{PluginRequest, PluginState};
 use crate::ports::LoopPorts;
+use chiron_ipc_types::HoldCause;
 use chiron_ipc_types::control::{MAX_DRIVE_VALIDITY_S, fault_kind};
-use chiron_ipc_types::{HoldCause, LoopState};
 use std::sync::atomic::Ordering;
 
 /// A request from the non-RT control service to the RT thread.
@@ -277,14 +277,7 @@ impl<P: LoopPorts> RtLoop<P> {
                     // the operator's decision: leaves any hold (the plugin starts from the
                     // current posture, the rate limiter from the applied torque)
                     slot.want_running = true;
-                    self.next_cause = HoldCause::Idle;
-                    self.next_joint = u32::MAX;
-                    self.hold.clear_fault();
-                    self.set_state(if self.link.present {
-                        LoopState::Running
-                    } else {
-                        LoopState::WaitingForHal
-                    });
+                    self.leave_fault_hold();
                     Ok(())
                 }
                 None => Err("no such plugin"),
@@ -306,15 +299,8 @@ impl<P: LoopPorts> RtLoop<P> {
                 None => Err("no such plugin"),
             },
             RtCommand::Reset => {
-                self.next_cause = HoldCause::Idle;
-                self.next_joint = u32::MAX;
-                self.hold.clear_fault();
                 self.plugins.want_autostart();
-                self.set_state(if self.link.present {
-                    LoopState::Running
-                } else {
-                    LoopState::WaitingForHal
-                });
+                self.leave_fault_hold();
                 Ok(())
             }
             RtCommand::InjectFault { kind, cycles } => {

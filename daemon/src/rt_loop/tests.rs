@@ -5,6 +5,7 @@
 use super::plugins::tests::{ProbeCtl, probe};
 use super::*;
 use crate::config::DaemonConfig;
+use crate::plugin::CycleInput;
 use chiron_ipc_types::{JointInfo, JointMode};
 use std::sync::atomic::Ordering::Relaxed;
 
@@ -382,16 +383,21 @@ fn a_command_stamped_in_time_but_published_late_is_no_miss_only_a_late_stamp_is(
     assert_eq!(r.shared.deadline_misses.load(Relaxed), 1);
 }
 
-#[test]
-fn a_machine_stall_that_froze_the_daemon_too_does_not_lose_a_live_hal() {
+/// A rig that served state 1 and then froze with the whole machine: its next wait ended
+/// 25 ms late, before the HAL (frozen too) could publish. Returns the rig, the time state 1
+/// was due at and the time the daemon woke at (ns).
+fn frozen_after_one_state() -> (Rig, u64, u64) {
     let mut r = rig(loop_config(), &[("a", true)]);
     r.send(1).unwrap();
     let last = r.rt.ports.now - PERIOD;
-    // the whole machine freezes: the daemon's wait ends 25 ms late, before the HAL (frozen
-    // too) could publish
     r.rt.ports.oversleep_ns = 25_000_000;
     r.rt.step();
-    let woke = last + 5 * PERIOD + 1 + 25_000_000;
+    (r, last, last + 5 * PERIOD + 1 + 25_000_000)
+}
+
+#[test]
+fn a_machine_stall_that_froze_the_daemon_too_does_not_lose_a_live_hal() {
+    let (mut r, _, woke) = frozen_after_one_state();
     assert_eq!(r.rt.ports.now, woke);
     assert_eq!(r.shared.hal_lost_events.load(Relaxed), 0, "one more period");
     // the HAL publishes right after the stall: served as usual
@@ -407,12 +413,7 @@ fn a_machine_stall_that_froze_the_daemon_too_does_not_lose_a_live_hal() {
 
 #[test]
 fn a_dead_hal_seen_by_a_late_daemon_is_lost_one_period_after_it_woke() {
-    let mut r = rig(loop_config(), &[("a", true)]);
-    r.send(1).unwrap();
-    let last = r.rt.ports.now - PERIOD;
-    r.rt.ports.oversleep_ns = 25_000_000;
-    r.rt.step();
-    let woke = last + 5 * PERIOD + 1 + 25_000_000;
+    let (mut r, last, woke) = frozen_after_one_state();
     assert_eq!(r.shared.hal_lost_events.load(Relaxed), 0);
     // still late, but the grace is given once: lost at the end of it
     r.rt.step();
@@ -425,13 +426,8 @@ fn a_dead_hal_seen_by_a_late_daemon_is_lost_one_period_after_it_woke() {
     );
     assert_eq!(r.rt.hold_cause(), HoldCause::HalLost);
     // on time, the grace period's end is exactly 1 ns past it
-    let mut r = rig(loop_config(), &[("a", true)]);
-    r.send(1).unwrap();
-    let last = r.rt.ports.now - PERIOD;
-    r.rt.ports.oversleep_ns = 25_000_000;
-    r.rt.step();
+    let (mut r, _, woke) = frozen_after_one_state();
     r.rt.ports.oversleep_ns = 0;
-    let woke = last + 5 * PERIOD + 1 + 25_000_000;
     r.rt.step();
     assert_eq!(r.rt.ports.now, woke + PERIOD + 1);
     assert_eq!(r.shared.hal_lost_events.load(Relaxed), 1);
@@ -850,18 +846,19 @@ fn drive_at(seen: &std::sync::Mutex<DriveSeen>, seq: u64) -> [f64; 3] {
 
 const GO: [f64; 3] = [0.3, 0.0, 0.1];
 
+/// A drive request at [`GO`] valid for `valid_for_s` (s of HAL time).
+fn drive_for(valid_for_s: f64) -> RtCommand {
+    RtCommand::DriveFor {
+        values: GO,
+        valid_for_s,
+    }
+}
+
 #[test]
 fn an_expiring_drive_becomes_zero_exactly_at_the_hal_time_it_applied_at_plus_its_validity() {
     let (mut r, seen) = drive_rig();
     // applied between cycles, after state 10 (HAL time 0.020 s), valid for 0.1 s
-    r.request(
-        1,
-        RtCommand::DriveFor {
-            values: GO,
-            valid_for_s: 0.1,
-        },
-        0.0,
-    );
+    r.request(1, drive_for(0.1), 0.0);
     for seq in 11..=70 {
         r.send(seq).unwrap();
     }
@@ -880,14 +877,7 @@ fn an_expiring_drive_becomes_zero_exactly_at_the_hal_time_it_applied_at_plus_its
 
     // scheduled: applied in the cycle of its HAL time (state 80, 0.160 s), so it ends at
     // state 80 + 0.05 s / 2 ms = 105
-    r.request(
-        2,
-        RtCommand::DriveFor {
-            values: GO,
-            valid_for_s: 0.05,
-        },
-        0.160,
-    );
+    r.request(2, drive_for(0.05), 0.160);
     for seq in 71..=110 {
         r.send(seq).unwrap();
     }
@@ -901,10 +891,6 @@ fn an_expiring_drive_becomes_zero_exactly_at_the_hal_time_it_applied_at_plus_its
 #[test]
 fn a_refresh_extends_an_expiring_drive_and_a_plain_drive_request_ends_the_expiry() {
     let (mut r, seen) = drive_rig();
-    let drive_for = |valid_for_s| RtCommand::DriveFor {
-        values: GO,
-        valid_for_s,
-    };
     r.request(1, drive_for(0.1), 0.0); // at 0.020 s: would end at state 60
     for seq in 11..=40 {
         r.send(seq).unwrap();
@@ -964,14 +950,7 @@ fn a_zero_negative_non_finite_or_too_long_validity_is_refused_with_its_reason() 
         chiron_ipc_types::control::MAX_DRIVE_VALIDITY_S * 1.0001,
     ];
     for (id, &v) in bad.iter().enumerate() {
-        r.request(
-            id as u64,
-            RtCommand::DriveFor {
-                values: GO,
-                valid_for_s: v,
-            },
-            0.0,
-        );
+        r.request(id as u64, drive_for(v), 0.0);
     }
     for seq in 11..=20 {
         r.send(seq).unwrap();
@@ -993,14 +972,7 @@ fn a_zero_negative_non_finite_or_too_long_validity_is_refused_with_its_reason() 
 #[test]
 fn a_new_hal_epoch_ends_an_expiring_drive_at_once() {
     let (mut r, seen) = drive_rig();
-    r.request(
-        1,
-        RtCommand::DriveFor {
-            values: GO,
-            valid_for_s: 5.0,
-        },
-        0.0,
-    );
+    r.request(1, drive_for(5.0), 0.0);
     r.send(11).unwrap();
     assert_eq!(drive_at(&seen, 11), GO);
     // a new HAL restarts its clock (sequence and HAL time from 1): the old clock's expiry

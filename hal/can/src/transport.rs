@@ -28,6 +28,8 @@ use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
+pub use chiron_ipc_types::service::wait_readable;
+
 use crate::frame::CanFrame;
 
 /// Most frames one UDP datagram carries.
@@ -326,31 +328,6 @@ impl UdpTransport {
                 .map(|(n, a)| (n, Some(a)))
         }
     }
-}
-
-/// Waits until `fd` is readable or `timeout` passes (ns-resolution `ppoll`); true if readable.
-pub fn wait_readable(fd: std::os::fd::RawFd, timeout: Duration) -> io::Result<bool> {
-    let mut pfd = libc::pollfd {
-        fd,
-        events: libc::POLLIN,
-        revents: 0,
-    };
-    let ts = libc::timespec {
-        tv_sec: timeout.as_secs() as libc::time_t,
-        tv_nsec: timeout.subsec_nanos() as libc::c_long,
-    };
-    // SAFETY: `pfd` and `ts` are valid for the duration of the call; one descriptor is passed;
-    // a null signal mask leaves the mask unchanged.
-    let r = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
-    if r < 0 {
-        let e = io::Error::last_os_error();
-        return if e.kind() == io::ErrorKind::Interrupted {
-            Ok(false)
-        } else {
-            Err(e)
-        };
-    }
-    Ok(r > 0)
 }
 
 /// Whether a failed receive only means that nothing has arrived (yet): not an error.
