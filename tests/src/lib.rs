@@ -7,8 +7,11 @@
 pub mod witness;
 
 use chiron_ipc_types::service::{self, Ipc};
-use chiron_ipc_types::{DaemonStatus, HalStatus, JointCommand, RobotState, ServiceNames};
+use chiron_ipc_types::{
+    DaemonStatus, HalStatus, JointCommand, LoopState, RobotState, ServiceNames,
+};
 use iceoryx2::port::subscriber::Subscriber;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -202,6 +205,24 @@ impl Proc {
             .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
             .find(|v| v["event"] == event)
     }
+
+    /// Waits (`timeout` at most) until stdout has a JSON line whose `event` is `event`;
+    /// returns it, or panics with the process's stderr.
+    pub fn wait_event(&self, event: &str, timeout: Duration) -> serde_json::Value {
+        let end = Instant::now() + timeout;
+        loop {
+            if let Some(v) = self.json_event(event) {
+                return v;
+            }
+            assert!(
+                Instant::now() < end,
+                "{}: no {event} after {timeout:?}: {}",
+                self.name,
+                self.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
 }
 
 impl Drop for Proc {
@@ -300,6 +321,21 @@ impl Monitor {
         cmds.last().copied()
     }
 
+    /// Waits (10 s at most) until the daemon serves: its status names a commander.
+    pub fn wait_daemon_up(&mut self) -> DaemonStatus {
+        self.wait_daemon("daemon up", Duration::from_secs(10), |s| {
+            s.commander_id != 0
+        })
+    }
+
+    /// Waits (`timeout` at most) until the daemon's loop runs and has made 500 cycles (a HAL
+    /// serves it), `what` naming the HAL in a failure.
+    pub fn wait_running(&mut self, what: &str, timeout: Duration) -> DaemonStatus {
+        self.wait_daemon(what, timeout, |s| {
+            s.loop_state == LoopState::Running as u32 && s.cycles > 500
+        })
+    }
+
     /// Polls the daemon status until `pred` holds; returns it, or panics naming `what`.
     pub fn wait_daemon(
         &mut self,
@@ -307,20 +343,8 @@ impl Monitor {
         timeout: Duration,
         pred: impl Fn(&DaemonStatus) -> bool,
     ) -> DaemonStatus {
-        let end = Instant::now() + timeout;
-        loop {
-            if let Some(s) = self.daemon()
-                && pred(&s)
-            {
-                return s;
-            }
-            assert!(
-                Instant::now() < end,
-                "timed out after {timeout:?} waiting for daemon: {what}; last status: {:?}",
-                self.last_daemon
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        let what = format!("daemon: {what}");
+        poll_until(&what, timeout, || self.daemon(), pred)
     }
 
     /// Polls the HAL status until `pred` holds.
@@ -330,20 +354,33 @@ impl Monitor {
         timeout: Duration,
         pred: impl Fn(&HalStatus) -> bool,
     ) -> HalStatus {
-        let end = Instant::now() + timeout;
-        loop {
-            if let Some(s) = self.hal()
-                && pred(&s)
-            {
+        let what = format!("HAL: {what}");
+        poll_until(&what, timeout, || self.hal(), pred)
+    }
+}
+
+/// Calls `read` every 10 ms until it gives a status for which `pred` holds; panics after
+/// `timeout` naming `what` and the last status seen.
+fn poll_until<T: Copy + std::fmt::Debug>(
+    what: &str,
+    timeout: Duration,
+    mut read: impl FnMut() -> Option<T>,
+    pred: impl Fn(&T) -> bool,
+) -> T {
+    let end = Instant::now() + timeout;
+    let mut last = None;
+    loop {
+        if let Some(s) = read() {
+            if pred(&s) {
                 return s;
             }
-            assert!(
-                Instant::now() < end,
-                "timed out after {timeout:?} waiting for HAL: {what}; last status: {:?}",
-                self.last_hal
-            );
-            std::thread::sleep(Duration::from_millis(10));
+            last = Some(s);
         }
+        assert!(
+            Instant::now() < end,
+            "timed out after {timeout:?} waiting for {what}; last status: {last:?}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
     }
 }
 
@@ -400,6 +437,126 @@ pub fn start_sim_hal(prefix: &str, dir: &Scratch, args: &[&str]) -> Proc {
     Proc::start("sim-hal", &bin("chiron-sim-hal"), args, prefix, &[], &dir.0)
 }
 
+/// A telemetry CSV (`chiron-sim-hal --telemetry FILE`, a header row of names) as one
+/// name → value map per row; a cell that is not a number reads as NaN.
+pub fn read_csv(path: &Path) -> Vec<HashMap<String, f64>> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header row").split(',').collect();
+    lines
+        .map(|l| {
+            header
+                .iter()
+                .zip(l.split(','))
+                .map(|(h, v)| (h.to_string(), v.parse().unwrap_or(f64::NAN)))
+                .collect()
+        })
+        .collect()
+}
+
+/// Starts `chiron-monitor ARGS --rt-prio 20` under `prefix` and waits (20 s at most) for its
+/// `monitor_ready` line. Its subscriber thread at SCHED_FIFO 20 (below the daemon and the HAL)
+/// so that a loaded machine does not make it lose samples.
+pub fn start_monitor(prefix: &str, dir: &Scratch, args: &[&str]) -> Proc {
+    let args = with_args(args, &["--rt-prio", "20"]);
+    let p = Proc::start(
+        "monitor",
+        &bin("chiron-monitor"),
+        &args,
+        prefix,
+        &[],
+        &dir.0,
+    );
+    p.wait_event("monitor_ready", Duration::from_secs(20));
+    p
+}
+
+/// Writes `yaml` as `chirond.yaml` in `dir`; returns its path.
+pub fn write_config(dir: &Scratch, yaml: &str) -> String {
+    let path = dir.0.join("chirond.yaml");
+    std::fs::write(&path, yaml).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    path.display().to_string()
+}
+
+/// `chirond --config CONFIG` with [`TOLERANT_DAEMON_ARGS`] (a test whose subject is not the
+/// watchdog) under `prefix`.
+pub fn start_tolerant_daemon(
+    prefix: &str,
+    dir: &Scratch,
+    config: &(impl AsRef<Path> + ?Sized),
+) -> Proc {
+    let config = config.as_ref().to_str().expect("UTF-8 config path");
+    start_daemon(
+        prefix,
+        dir,
+        &with_args(&["--config", config], &TOLERANT_DAEMON_ARGS),
+    )
+}
+
+/// `chiron-dummy-hal ARGS` with [`TOLERANT_HAL_ARGS`] under `prefix`.
+pub fn start_tolerant_dummy_hal(prefix: &str, dir: &Scratch, args: &[&str]) -> Proc {
+    start_dummy_hal(prefix, dir, &with_args(args, &TOLERANT_HAL_ARGS))
+}
+
+/// `chiron-sim-hal ARGS` with [`TOLERANT_HAL_ARGS`] under `prefix`.
+pub fn start_tolerant_sim_hal(prefix: &str, dir: &Scratch, args: &[&str]) -> Proc {
+    start_sim_hal(prefix, dir, &with_args(args, &TOLERANT_HAL_ARGS))
+}
+
+/// chirond and the dummy HAL under a fresh prefix (a test whose subject is not the watchdog:
+/// both with the tolerant limits), and a monitor that has seen homing (plugin 0) run.
+pub struct DummyRig {
+    /// The service prefix of this robot.
+    pub prefix: String,
+    /// `chirond --config chirond.yaml` with [`TOLERANT_DAEMON_ARGS`].
+    pub daemon: Proc,
+    /// `chiron-dummy-hal --prio 70` with [`TOLERANT_HAL_ARGS`].
+    pub hal: Proc,
+    /// A monitor of the daemon and the HAL.
+    pub mon: Monitor,
+    /// The scratch directory (the configuration, the processes' output).
+    pub dir: Scratch,
+}
+
+impl DummyRig {
+    /// Writes `config` (YAML) as the daemon's configuration, starts both processes, waits
+    /// (10 s at most) until homing runs.
+    pub fn start(name: &str, config: &str) -> DummyRig {
+        let prefix = unique_prefix(name);
+        let dir = Scratch::new(name);
+        let cfg = write_config(&dir, config);
+        let mut mon = Monitor::new(&prefix);
+        let daemon = start_tolerant_daemon(&prefix, &dir, &cfg);
+        let hal = start_tolerant_dummy_hal(&prefix, &dir, &["--prio", "70"]);
+        mon.wait_daemon("homing running", Duration::from_secs(10), |s| {
+            s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
+        });
+        DummyRig {
+            prefix,
+            daemon,
+            hal,
+            mon,
+            dir,
+        }
+    }
+
+    /// `chironctl start NAME`, which must succeed, then waits (5 s at most) until the plugin
+    /// at `index` in the daemon's status runs.
+    pub fn start_plugin(&mut self, name: &str, index: usize) {
+        chironctl_ok(&self.prefix, &["start", name]);
+        self.mon
+            .wait_daemon(&format!("{name} running"), Duration::from_secs(5), |s| {
+                s.plugins[index].state == 1
+            });
+    }
+
+    /// Stops the HAL, then the daemon, which must exit 0.
+    pub fn stop(mut self) {
+        self.hal.stop(Duration::from_secs(5));
+        assert_eq!(self.daemon.stop(Duration::from_secs(5)), Some(0));
+    }
+}
+
 /// What one `chironctl --json ARGS` run gave.
 #[derive(Debug, Clone)]
 pub struct CtlOutput {
@@ -441,6 +598,25 @@ pub fn chironctl(prefix: &str, args: &[&str]) -> CtlOutput {
 pub fn chironctl_ok(prefix: &str, args: &[&str]) -> serde_json::Value {
     let o = chironctl(prefix, args);
     assert!(o.ok(), "chironctl {args:?}: {}{}", o.json, o.stderr);
+    o.json
+}
+
+/// [`chironctl`], which must be refused: exit code 1, `ok: false` and a reason that contains
+/// `reason`; its JSON.
+pub fn chironctl_refused(prefix: &str, args: &[&str], reason: &str) -> serde_json::Value {
+    let o = chironctl(prefix, args);
+    eprintln!("{args:?} -> {}", o.json["reason"]);
+    assert_eq!(
+        o.code, 1,
+        "{args:?} must be refused: {}{}",
+        o.json, o.stderr
+    );
+    assert_eq!(o.json["ok"], false, "{args:?}: {}", o.json);
+    assert!(
+        o.json["reason"].as_str().unwrap_or("").contains(reason),
+        "{args:?}: the reason should name {reason:?}: {}",
+        o.json
+    );
     o.json
 }
 

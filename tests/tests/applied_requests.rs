@@ -9,8 +9,8 @@
 use chiron_ipc_types::control::request_kind;
 use chiron_ipc_types::{AppliedRequest, JointCommand, JointMode, RobotState};
 use chiron_system_tests::{
-    Monitor, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, start_daemon, start_dummy_hal,
-    unique_prefix, with_args,
+    Monitor, Scratch, bin, start_tolerant_daemon, start_tolerant_dummy_hal, unique_prefix,
+    write_config,
 };
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -96,12 +96,10 @@ fn chironctl(prefix: &str, args: &[&str]) -> std::process::Child {
 fn applied_requests_carry_the_sequence_of_the_state_they_applied_at() {
     let prefix = unique_prefix("applied");
     let dir = Scratch::new("applied");
-    let cfg = dir.0.join("chirond.yaml");
-    std::fs::write(
-        &cfg,
+    let cfg = write_config(
+        &dir,
         "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, params: {stiffness: low, stab_control_enable: 0}}\n",
-    )
-    .unwrap();
+    );
     let mon = Monitor::new(&prefix);
     let names = chiron_ipc_types::ServiceNames::new(&prefix);
     let node = chiron_ipc_types::service::create_node("applied-test").unwrap();
@@ -118,19 +116,8 @@ fn applied_requests_carry_the_sequence_of_the_state_they_applied_at() {
         requests: Vec::new(),
         _node: node,
     };
-    let _d = start_daemon(
-        &prefix,
-        &dir,
-        &with_args(
-            &["--config", &cfg.display().to_string()],
-            &TOLERANT_DAEMON_ARGS,
-        ),
-    );
-    let _h = start_dummy_hal(
-        &prefix,
-        &dir,
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-    );
+    let _d = start_tolerant_daemon(&prefix, &dir, &cfg);
+    let _h = start_tolerant_dummy_hal(&prefix, &dir, &["--prio", "70"]);
     st.mon
         .wait_daemon("homing running", 10 * SECOND, |s| s.plugins[0].state == 1);
     st.drain();

@@ -9,8 +9,8 @@
 use chiron_ipc_types::{DaemonStatus, LoopState, RobotState};
 use chiron_system_tests::witness::{StallWitness, monotonic_ns};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, repo_root, start_daemon,
-    start_dummy_hal, start_sim_hal, unique_prefix, with_args,
+    Monitor, Proc, Scratch, bin, chironctl_ok, repo_root, start_tolerant_daemon,
+    start_tolerant_dummy_hal, start_tolerant_sim_hal, unique_prefix, write_config,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -38,10 +38,10 @@ fn client_script() -> String {
 }
 
 /// Runs the Python client; returns its JSON output (panics with stderr on failure).
-fn client(args: &[&str]) -> serde_json::Value {
+fn client<S: AsRef<str> + std::fmt::Debug>(args: &[S]) -> serde_json::Value {
     let out = std::process::Command::new(python())
         .arg(client_script())
-        .args(args)
+        .args(args.iter().map(AsRef::as_ref))
         .output()
         .expect("run the python client");
     assert!(
@@ -56,10 +56,45 @@ fn client(args: &[&str]) -> serde_json::Value {
 
 /// Runs the client in a thread (several listeners at once).
 fn client_bg(args: Vec<String>) -> std::thread::JoinHandle<serde_json::Value> {
-    std::thread::spawn(move || {
-        let a: Vec<&str> = args.iter().map(String::as_str).collect();
-        client(&a)
-    })
+    std::thread::spawn(move || client(&args))
+}
+
+/// The client's `echo` arguments: listen on `key` (a message of ROS type `ty`) for `seconds`.
+fn echo_args(router: &Router, key: &str, ty: &str, seconds: &str) -> Vec<String> {
+    [
+        "echo",
+        "--connect",
+        &router.endpoint,
+        "--key",
+        key,
+        "--type",
+        ty,
+        "--seconds",
+        seconds,
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+/// The client's `twist` arguments: `vx` m/s forward on `/robot1/cmd_vel` at `rate` Hz for
+/// `seconds`.
+fn twist_args(router: &Router, rate: &str, seconds: &str, vx: &str) -> Vec<String> {
+    let key = format!("0/robot1/cmd_vel/{TWIST_KEY_TAIL}");
+    [
+        "twist",
+        "--connect",
+        &router.endpoint,
+        "--key",
+        &key,
+        "--rate",
+        rate,
+        "--seconds",
+        seconds,
+        "--vx",
+        vx,
+    ]
+    .map(String::from)
+    .to_vec()
 }
 
 fn free_port() -> u16 {
@@ -116,6 +151,17 @@ struct BridgeOpts<'a> {
     joint_states_hz: f64,
 }
 
+impl BridgeOpts<'static> {
+    /// The bridge of `/robot1`: remote commands on or off, joint states at `joint_states_hz`.
+    fn robot1(commands: bool, joint_states_hz: f64) -> Self {
+        BridgeOpts {
+            namespace: "/robot1",
+            commands,
+            joint_states_hz,
+        }
+    }
+}
+
 fn start_bridge(dir: &Scratch, prefix: &str, router: &Router, o: &BridgeOpts) -> Proc {
     let cfg = dir
         .0
@@ -157,33 +203,78 @@ static ISOLATION: std::sync::RwLock<()> = std::sync::RwLock::new(());
 /// The daemon as deployed (its RT thread SCHED_FIFO, config/chirond/chirond.yaml), with homing,
 /// impedance_control and omnisteering.
 fn daemon_config(dir: &Scratch) -> String {
-    let path = dir.0.join("chirond.yaml");
-    std::fs::write(
-        &path,
+    write_config(
+        dir,
         "threads:\n  rt_main: {sched: fifo, prio: 60, period: 0.002}\nplugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, params: {stiffness: low}}\n  omnisteering: {type: omnisteering}\n",
     )
-    .unwrap();
-    path.display().to_string()
+}
+
+/// One robot (chirond and a HAL under its own prefix) and a zenoh router, for one test.
+struct Rig {
+    prefix: String,
+    router: Router,
+    d: Proc,
+    h: Proc,
+    mon: Monitor,
+    dir: Scratch,
+}
+
+impl Rig {
+    /// Starts the router and `robot` ([`dummy_robot`] or [`sim_robot`]) under a prefix and
+    /// scratch directory named after `name`.
+    fn start(name: &str, robot: fn(&Scratch, &str) -> (Proc, Proc, Monitor)) -> Rig {
+        let prefix = unique_prefix(name);
+        let dir = Scratch::new(name);
+        let router = Router::start(&dir);
+        let (d, h, mon) = robot(&dir, &prefix);
+        Rig {
+            prefix,
+            router,
+            d,
+            h,
+            mon,
+            dir,
+        }
+    }
+
+    /// A bridge of `/robot1` for this robot ([`BridgeOpts::robot1`]).
+    fn bridge(&self, commands: bool, joint_states_hz: f64) -> Proc {
+        start_bridge(
+            &self.dir,
+            &self.prefix,
+            &self.router,
+            &BridgeOpts::robot1(commands, joint_states_hz),
+        )
+    }
+
+    /// Stops the HAL, then the daemon, which must exit 0.
+    fn stop(mut self) {
+        self.h.stop(5 * SECOND);
+        assert_eq!(self.d.stop(5 * SECOND), Some(0));
+    }
 }
 
 /// chirond + the dummy HAL (light: no physics) under `prefix`, running homing.
 fn dummy_robot(dir: &Scratch, prefix: &str) -> (Proc, Proc, Monitor) {
     let cfg = daemon_config(dir);
     let mut mon = Monitor::new(prefix);
-    let d = start_daemon(
-        prefix,
-        dir,
-        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
-    );
-    let h = start_dummy_hal(
-        prefix,
-        dir,
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-    );
+    let d = start_tolerant_daemon(prefix, dir, &cfg);
+    let h = start_tolerant_dummy_hal(prefix, dir, &["--prio", "70"]);
     mon.wait_daemon("homing running", 15 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
     });
     (d, h, mon)
+}
+
+/// Starts plugin `name` through `/robot1`'s `start_plugin` queryable, which must answer ok.
+fn start_plugin(router: &Router, name: &str) {
+    let r = query(
+        router,
+        "robot1",
+        "start_plugin",
+        &format!(r#"{{"name": "{name}"}}"#),
+    );
+    assert_eq!(r["ok"], true, "{r}");
 }
 
 fn query(router: &Router, namespace: &str, service: &str, body: &str) -> serde_json::Value {
@@ -205,52 +296,17 @@ fn query(router: &Router, namespace: &str, service: &str, body: &str) -> serde_j
 #[test]
 fn joint_states_imu_contact_and_diagnostics_reach_a_ros_client_and_tokens_announce_them() {
     let _shared = ISOLATION.read().unwrap_or_else(|p| p.into_inner());
-    let prefix = unique_prefix("bridge_out");
-    let dir = Scratch::new("bridge_out");
-    let router = Router::start(&dir);
-    let (mut d, mut h, _mon) = dummy_robot(&dir, &prefix);
-    let mut b = start_bridge(
-        &dir,
-        &prefix,
-        &router,
-        &BridgeOpts {
-            namespace: "/robot1",
-            commands: true,
-            joint_states_hz: 50.0,
-        },
-    );
+    let rig = Rig::start("bridge_out", dummy_robot);
+    let mut b = rig.bridge(true, 50.0);
     // The hash the test expects is the one rosbags computes (the client's own typestore).
     let hash = client(&["hash", "--type", "sensor_msgs/msg/JointState"]);
     assert!(JOINT_STATE_KEY_TAIL.ends_with(hash["hash"].as_str().unwrap()));
     // The telemetry (contact forces) flows while a controller runs: start impedance_control
     // through the bridge's queryable.
-    let r = query(
-        &router,
-        "robot1",
-        "start_plugin",
-        r#"{"name": "impedance_control"}"#,
-    );
-    assert_eq!(r["ok"], true, "{r}");
+    start_plugin(&rig.router, "impedance_control");
 
-    let ep = router.endpoint.clone();
-    let listen = |key: String, ty: &str, secs: &str| {
-        client_bg(
-            [
-                "echo",
-                "--connect",
-                &ep,
-                "--key",
-                &key,
-                "--type",
-                ty,
-                "--seconds",
-                secs,
-            ]
-            .iter()
-            .map(|s| s.to_string())
-            .collect(),
-        )
-    };
+    let listen =
+        |key: String, ty: &str, secs: &str| client_bg(echo_args(&rig.router, &key, ty, secs));
     let js = listen(
         format!("0/robot1/joint_states/{JOINT_STATE_KEY_TAIL}"),
         "sensor_msgs/msg/JointState",
@@ -349,7 +405,7 @@ fn joint_states_imu_contact_and_diagnostics_reach_a_ros_client_and_tokens_announ
     let t = client(&[
         "tokens",
         "--connect",
-        &router.endpoint,
+        &rig.router.endpoint,
         "--min",
         "9",
         "--wait",
@@ -388,104 +444,66 @@ fn joint_states_imu_contact_and_diagnostics_reach_a_ros_client_and_tokens_announ
     assert_eq!(b.stop(5 * SECOND), Some(0), "{}", b.stderr());
     let exit = b.json_event("bridge_exit").expect("bridge summary");
     eprintln!("bridge: {exit}");
-    h.stop(5 * SECOND);
-    assert_eq!(d.stop(5 * SECOND), Some(0));
+    rig.stop();
 }
 
 #[test]
 fn queryables_answer_with_the_daemons_reason_and_commands_are_off_unless_enabled() {
     let _shared = ISOLATION.read().unwrap_or_else(|p| p.into_inner());
-    let prefix = unique_prefix("bridge_query");
-    let dir = Scratch::new("bridge_query");
-    let router = Router::start(&dir);
-    let (mut d, mut h, mut mon) = dummy_robot(&dir, &prefix);
-    let mut b = start_bridge(
-        &dir,
-        &prefix,
-        &router,
-        &BridgeOpts {
-            namespace: "/robot1",
-            commands: true,
-            joint_states_hz: 10.0,
-        },
-    );
-    let r = query(
-        &router,
-        "robot1",
-        "start_plugin",
-        r#"{"name": "impedance_control"}"#,
-    );
-    assert_eq!(r["ok"], true, "{r}");
-    mon.wait_daemon("impedance running", 5 * SECOND, |s| s.plugins[1].state == 1);
-    // The daemon refuses a negative stiffness: the answer carries its reason (the same text
-    // chironctl prints, tests/tests/control.rs).
-    let r = query(
-        &router,
-        "robot1",
-        "set_stiffness",
-        r#"{"leg": 2, "stiffness": [-5, 1e4, 500, 2e3, 2e3, 0]}"#,
-    );
-    assert_eq!(r["ok"], false, "{r}");
-    assert!(
-        r["reason"].as_str().unwrap().contains("stiffness[0]"),
-        "{r}"
-    );
-    let r = query(
-        &router,
-        "robot1",
-        "set_stiffness",
-        r#"{"leg": 1, "stiffness": [1e4, 1e4, 800, 2e3, 2e3, 0]}"#,
-    );
-    assert_eq!(r["ok"], true, "{r}");
-    // Validated by the bridge like chironctl validates: legs 1..4, plugin names.
-    let r = query(
-        &router,
-        "robot1",
-        "set_stiffness",
-        r#"{"leg": 5, "stiffness": [1, 1, 1, 1, 1, 1]}"#,
-    );
-    assert!(
-        r["reason"].as_str().unwrap().contains("leg must be 1..4"),
-        "{r}"
-    );
-    let r = query(
-        &router,
-        "robot1",
-        "start_plugin",
-        r#"{"name": "no_such_plugin"}"#,
-    );
-    assert!(
-        r["reason"]
-            .as_str()
-            .unwrap()
-            .contains("unknown plugin 'no_such_plugin'"),
-        "{r}"
-    );
-    let r = query(&router, "robot1", "set_attitude", r#"{"enabled": true}"#);
-    assert_eq!(r["ok"], true, "{r}");
-    let r = query(
-        &router,
-        "robot1",
-        "stop_plugin",
-        r#"{"name": "impedance_control"}"#,
-    );
-    assert_eq!(r["ok"], true, "{r}");
-    mon.wait_daemon("impedance stopped", 5 * SECOND, |s| s.plugins[1].state == 0);
+    let mut rig = Rig::start("bridge_query", dummy_robot);
+    let mut b = rig.bridge(true, 10.0);
+    start_plugin(&rig.router, "impedance_control");
+    rig.mon
+        .wait_daemon("impedance running", 5 * SECOND, |s| s.plugins[1].state == 1);
+    // (service, body, None: answered ok | Some(part of the refusal's reason))
+    let cases = [
+        // the daemon refuses a negative stiffness: the answer carries its reason (the same
+        // text chironctl prints, tests/tests/control.rs)
+        (
+            "set_stiffness",
+            r#"{"leg": 2, "stiffness": [-5, 1e4, 500, 2e3, 2e3, 0]}"#,
+            Some("stiffness[0]"),
+        ),
+        (
+            "set_stiffness",
+            r#"{"leg": 1, "stiffness": [1e4, 1e4, 800, 2e3, 2e3, 0]}"#,
+            None,
+        ),
+        // validated by the bridge like chironctl validates: legs 1..4, plugin names
+        (
+            "set_stiffness",
+            r#"{"leg": 5, "stiffness": [1, 1, 1, 1, 1, 1]}"#,
+            Some("leg must be 1..4"),
+        ),
+        (
+            "start_plugin",
+            r#"{"name": "no_such_plugin"}"#,
+            Some("unknown plugin 'no_such_plugin'"),
+        ),
+        ("set_attitude", r#"{"enabled": true}"#, None),
+        ("stop_plugin", r#"{"name": "impedance_control"}"#, None),
+    ];
+    for (service, body, refusal) in cases {
+        let r = query(&rig.router, "robot1", service, body);
+        match refusal {
+            None => assert_eq!(r["ok"], true, "{service} {body}: {r}"),
+            Some(reason) => {
+                assert_eq!(r["ok"], false, "{service} {body}: {r}");
+                assert!(
+                    r["reason"].as_str().unwrap().contains(reason),
+                    "{service} {body}: {r}"
+                );
+            }
+        }
+    }
+    rig.mon
+        .wait_daemon("impedance stopped", 5 * SECOND, |s| s.plugins[1].state == 0);
     assert_eq!(b.stop(5 * SECOND), Some(0), "{}", b.stderr());
 
     // The same robot behind a bridge whose config leaves remote commands off.
-    let mut b = start_bridge(
-        &dir,
-        &prefix,
-        &router,
-        &BridgeOpts {
-            namespace: "/robot1",
-            commands: false,
-            joint_states_hz: 10.0,
-        },
-    );
+    let mut b = rig.bridge(false, 10.0);
     let r = query(
-        &router,
+        &rig.router,
         "robot1",
         "start_plugin",
         r#"{"name": "impedance_control"}"#,
@@ -493,12 +511,15 @@ fn queryables_answer_with_the_daemons_reason_and_commands_are_off_unless_enabled
     assert_eq!(r["ok"], false, "{r}");
     assert!(r["reason"].as_str().unwrap().contains("disabled"), "{r}");
     std::thread::sleep(SECOND);
-    assert_eq!(mon.daemon().unwrap().plugins[1].state, 0, "nothing started");
+    assert_eq!(
+        rig.mon.daemon().unwrap().plugins[1].state,
+        0,
+        "nothing started"
+    );
     assert_eq!(b.stop(5 * SECOND), Some(0));
     let exit = b.json_event("bridge_exit").unwrap();
     assert_eq!(exit["requests_sent"], 0, "{exit}");
-    h.stop(5 * SECOND);
-    assert_eq!(d.stop(5 * SECOND), Some(0));
+    rig.stop();
 }
 
 /// Forward speed of the simulated base (base frame, m/s) and the HAL time, from the newest
@@ -513,65 +534,19 @@ fn base_speed(mon: &mut Monitor, buf: &mut Vec<RobotState>) -> Option<(f64, f64)
 #[test]
 fn a_twist_drives_the_simulated_robot_and_the_deadman_stops_it() {
     let _shared = ISOLATION.read().unwrap_or_else(|p| p.into_inner());
-    let prefix = unique_prefix("bridge_twist");
-    let dir = Scratch::new("bridge_twist");
-    let router = Router::start(&dir);
-    let cfg = daemon_config(&dir);
-    let mut mon = Monitor::new(&prefix);
-    let mut d = start_daemon(
-        &prefix,
-        &dir,
-        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
-    );
-    mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
-    let mut h = start_sim_hal(
-        &prefix,
-        &dir,
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-    );
-    mon.wait_daemon("running on the simulator", 30 * SECOND, |s| {
-        s.loop_state == LoopState::Running as u32 && s.cycles > 500
-    });
-    let mut b = start_bridge(
-        &dir,
-        &prefix,
-        &router,
-        &BridgeOpts {
-            namespace: "/robot1",
-            commands: true,
-            joint_states_hz: 10.0,
-        },
-    );
-    let r = query(
-        &router,
-        "robot1",
-        "start_plugin",
-        r#"{"name": "omnisteering"}"#,
-    );
-    assert_eq!(r["ok"], true, "{r}");
+    let mut rig = Rig::start("bridge_twist", sim_robot);
+    let mut b = rig.bridge(true, 10.0);
+    start_plugin(&rig.router, "omnisteering");
     let mut buf = Vec::new();
     std::thread::sleep(SECOND);
-    let (v0, t0) = base_speed(&mut mon, &mut buf).expect("states flow");
+    let (v0, t0) = base_speed(&mut rig.mon, &mut buf).expect("states flow");
     assert!(v0.abs() < 0.05, "standing still before the Twist: {v0} m/s");
     let wall0 = Instant::now();
 
     // 0.3 m/s forward at 20 Hz for 4 s.
-    let key = format!("0/robot1/cmd_vel/{TWIST_KEY_TAIL}");
-    let tw = client(&[
-        "twist",
-        "--connect",
-        &router.endpoint,
-        "--key",
-        &key,
-        "--rate",
-        "20",
-        "--seconds",
-        "4",
-        "--vx",
-        "0.3",
-    ]);
+    let tw = client(&twist_args(&rig.router, "20", "4", "0.3"));
     let last_put_ns = tw["last_put_unix_ns"].as_u64().unwrap();
-    let (v_drive, t_drive) = base_speed(&mut mon, &mut buf).unwrap();
+    let (v_drive, t_drive) = base_speed(&mut rig.mon, &mut buf).unwrap();
     eprintln!("twist: {tw}; base speed at its end {v_drive:.3} m/s");
     assert!(
         v_drive > 0.2,
@@ -584,7 +559,7 @@ fn a_twist_drives_the_simulated_robot_and_the_deadman_stops_it() {
     let bound = 0.5 + (0.6 + 0.4) / rtf.min(1.0);
     let stopped_after = loop {
         let since = (chiron_bridge_unix_ns() - last_put_ns) as f64 * 1e-9;
-        let (v, _) = base_speed(&mut mon, &mut buf).unwrap_or((f64::NAN, 0.0));
+        let (v, _) = base_speed(&mut rig.mon, &mut buf).unwrap_or((f64::NAN, 0.0));
         if v.abs() < 0.05 {
             break since;
         }
@@ -606,8 +581,7 @@ fn a_twist_drives_the_simulated_robot_and_the_deadman_stops_it() {
     eprintln!("bridge: {exit}");
     assert_eq!(exit["deadman_stops"], 1, "{exit}");
     assert_eq!(exit["drive_refused"], 0, "{exit}");
-    h.stop(5 * SECOND);
-    assert_eq!(d.stop(5 * SECOND), Some(0));
+    rig.stop();
 }
 
 fn chiron_bridge_unix_ns() -> u64 {
@@ -635,17 +609,12 @@ fn two_robots_under_two_namespaces_through_one_router() {
     };
     let mut b1 = start_bridge(&dir, &p1, &router, &opts("/robot1"));
     let mut b2 = start_bridge(&dir, &p2, &router, &opts("/robot2"));
-    let js = client(&[
-        "echo",
-        "--connect",
-        &router.endpoint,
-        "--key",
+    let js = client(&echo_args(
+        &router,
         &format!("0/*/joint_states/{JOINT_STATE_KEY_TAIL}"),
-        "--type",
         "sensor_msgs/msg/JointState",
-        "--seconds",
         "3",
-    ]);
+    ));
     assert_eq!(js["decode_error_count"], 0, "{js}");
     assert_eq!(
         js["keys"],
@@ -800,58 +769,28 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
         witness.real_time,
         "the stall witness needs SCHED_FIFO (root)"
     );
-    let prefix = unique_prefix("bridge_flood");
-    let dir = Scratch::new("bridge_flood");
-    let router = Router::start(&dir);
-    let (mut d, mut h, mut mon) = dummy_robot(&dir, &prefix);
-    let mut b = start_bridge(
-        &dir,
-        &prefix,
-        &router,
-        &BridgeOpts {
-            namespace: "/robot1",
-            commands: true,
-            joint_states_hz: 50.0,
-        },
-    );
-    let mut timeline = MissTimeline::start(&prefix);
-    let r = query(
-        &router,
-        "robot1",
-        "start_plugin",
-        r#"{"name": "omnisteering"}"#,
-    );
-    assert_eq!(r["ok"], true, "{r}");
+    let mut rig = Rig::start("bridge_flood", dummy_robot);
+    let mut b = rig.bridge(true, 50.0);
+    let mut timeline = MissTimeline::start(&rig.prefix);
+    start_plugin(&rig.router, "omnisteering");
     timeline.mark("omnisteering started");
     // A baseline of the same length with the bridge idle: misses the machine's load causes
     // without any help from the bridge (printed with a failure, never subtracted).
-    let idle0 = misses(&mut mon);
+    let idle0 = misses(&mut rig.mon);
     std::thread::sleep(5 * SECOND);
-    let before = misses(&mut mon);
+    let before = misses(&mut rig.mon);
     let idle_misses = before.0.deadline_misses - idle0.0.deadline_misses;
 
     // 10 kHz of Twists whose value changes every message, for 5 s.
-    let key = format!("0/robot1/cmd_vel/{TWIST_KEY_TAIL}");
     let t_flood = Instant::now();
     timeline.mark("flood client starts");
-    let tw = client(&[
-        "twist",
-        "--connect",
-        &router.endpoint,
-        "--key",
-        &key,
-        "--rate",
-        "10000",
-        "--seconds",
-        "5",
-        "--vx",
-        "0.2",
-        "--vary",
-    ]);
+    let mut flood = twist_args(&rig.router, "10000", "5", "0.2");
+    flood.push("--vary".into());
+    let tw = client(&flood);
     let flood_s = t_flood.elapsed().as_secs_f64();
     timeline.mark("flood client ended");
     eprintln!("flood: {tw}");
-    let after_flood = misses(&mut mon);
+    let after_flood = misses(&mut rig.mon);
     assert!(
         tw["rate_hz"].as_f64().unwrap() >= 9000.0,
         "the client reached only {} Hz of the 10 kHz flood",
@@ -865,26 +804,17 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
     timeline.mark("SIGCONT");
     b.signal(libc::SIGCONT);
     std::thread::sleep(Duration::from_millis(500));
-    let after_stall = misses(&mut mon);
+    let after_stall = misses(&mut rig.mon);
     timeline.mark("SIGINT");
     b.signal(libc::SIGINT);
     let code = b.wait_exit(5 * SECOND);
     let exit = b.json_event("bridge_exit").expect("bridge summary");
     eprintln!("bridge after flood: {exit} (exit {code:?})");
-    let mut b2 = start_bridge(
-        &dir,
-        &prefix,
-        &router,
-        &BridgeOpts {
-            namespace: "/robot1",
-            commands: true,
-            joint_states_hz: 50.0,
-        },
-    );
+    let mut b2 = rig.bridge(true, 50.0);
     timeline.mark("second bridge up, SIGKILL");
     b2.kill9();
     std::thread::sleep(SECOND);
-    let after_kill = misses(&mut mon);
+    let after_kill = misses(&mut rig.mon);
     timeline.print();
 
     eprintln!(
@@ -924,29 +854,17 @@ fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
         requests >= 50,
         "the changing values were forwarded, rate-limited: {exit}"
     );
-    h.stop(5 * SECOND);
-    assert_eq!(d.stop(5 * SECOND), Some(0));
+    rig.stop();
 }
 
 /// chirond (SCHED_FIFO, omnisteering configured) + `chiron-sim-hal` under `prefix`, running
 /// on the simulator.
 fn sim_robot(dir: &Scratch, prefix: &str) -> (Proc, Proc, Monitor) {
-    let cfg = daemon_config(dir);
     let mut mon = Monitor::new(prefix);
-    let d = start_daemon(
-        prefix,
-        dir,
-        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
-    );
-    mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
-    let h = start_sim_hal(
-        prefix,
-        dir,
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-    );
-    mon.wait_daemon("running on the simulator", 30 * SECOND, |s| {
-        s.loop_state == LoopState::Running as u32 && s.cycles > 500
-    });
+    let d = start_tolerant_daemon(prefix, dir, &daemon_config(dir));
+    mon.wait_daemon_up();
+    let h = start_tolerant_sim_hal(prefix, dir, &["--prio", "70"]);
+    mon.wait_running("running on the simulator", 30 * SECOND);
     (d, h, mon)
 }
 
@@ -1120,27 +1038,9 @@ fn drive_then_cut(
 #[test]
 fn a_stopped_or_killed_bridge_cannot_leave_the_robot_driving_the_daemon_expires_its_drive() {
     let _shared = ISOLATION.read().unwrap_or_else(|p| p.into_inner());
-    let prefix = unique_prefix("bridge_kill");
-    let dir = Scratch::new("bridge_kill");
-    let router = Router::start(&dir);
-    let (mut d, mut h, mut mon) = sim_robot(&dir, &prefix);
-    let mut b = start_bridge(
-        &dir,
-        &prefix,
-        &router,
-        &BridgeOpts {
-            namespace: "/robot1",
-            commands: true,
-            joint_states_hz: 10.0,
-        },
-    );
-    let r = query(
-        &router,
-        "robot1",
-        "start_plugin",
-        r#"{"name": "omnisteering"}"#,
-    );
-    assert_eq!(r["ok"], true, "{r}");
+    let mut rig = Rig::start("bridge_kill", sim_robot);
+    let mut b = rig.bridge(true, 10.0);
+    start_plugin(&rig.router, "omnisteering");
     // The configured numbers the bound comes from: the bridge's deadman (start_bridge's
     // config: the validity of every drive request it sends is at most this), the Twist's
     // speed, omnisteering's acceleration limit, the daemon's period.
@@ -1151,38 +1051,20 @@ fn a_stopped_or_killed_bridge_cannot_leave_the_robot_driving_the_daemon_expires_
 
     // Twists at 20 Hz for 16 s: they keep coming while the bridge is stopped and after it is gone, so only the daemon
     // can stop the robot.
-    let key = format!("0/robot1/cmd_vel/{TWIST_KEY_TAIL}");
-    let twist = client_bg(
-        [
-            "twist",
-            "--connect",
-            &router.endpoint,
-            "--key",
-            &key,
-            "--rate",
-            "20",
-            "--seconds",
-            "16",
-            "--vx",
-            &vx.to_string(),
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect(),
-    );
+    let twist = client_bg(twist_args(&rig.router, "20", "16", &vx.to_string()));
     let mut trace = Trace::default();
     let numbers = (deadman_s, vx, acc, period_s);
     // Stopped (SIGSTOP): the daemon stops the robot; continued, the bridge drives it again.
     let stopped = drive_then_cut(
         &mut trace,
-        &mut mon,
+        &mut rig.mon,
         "SIGSTOPped",
         || b.signal(libc::SIGSTOP),
         numbers,
     );
     b.signal(libc::SIGCONT);
     // Killed (SIGKILL).
-    let killed = drive_then_cut(&mut trace, &mut mon, "SIGKILLed", || b.kill9(), numbers);
+    let killed = drive_then_cut(&mut trace, &mut rig.mon, "SIGKILLed", || b.kill9(), numbers);
     let stop_wall_unix_ns = chiron_bridge_unix_ns();
     eprintln!(
         "stop times after SIGSTOP {stopped:.3?}, after SIGKILL {killed:.3?} (wheel command 0, base at rest; s of HAL time)"
@@ -1194,18 +1076,11 @@ fn a_stopped_or_killed_bridge_cannot_leave_the_robot_driving_the_daemon_expires_
         tw["last_put_unix_ns"].as_u64().unwrap() > stop_wall_unix_ns,
         "the Twists were still coming when the robot stopped: {tw}"
     );
-    let status = std::process::Command::new(bin("chironctl"))
-        .args(["--json", "--timeout", "10", "status"])
-        .env("CHIRON_SERVICE_PREFIX", &prefix)
-        .output()
-        .expect("run chironctl");
-    let status: serde_json::Value =
-        serde_json::from_slice(&status.stdout).expect("chironctl status JSON");
+    let status = chironctl_ok(&rig.prefix, &["--timeout", "10", "status"]);
     assert_eq!(
         status["drive_expiries"], 2,
         "the daemon's expiry stopped it, after the SIGSTOP and after the SIGKILL: {status}"
     );
     assert_eq!(status["state"], "running", "{status}");
-    h.stop(5 * SECOND);
-    assert_eq!(d.stop(5 * SECOND), Some(0));
+    rig.stop();
 }

@@ -8,8 +8,8 @@ const BUSES: usize = 10;
 
 use chiron_ipc_types::{HalMode, LoopState, joint_status, state_flags};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, bin, chironctl, repo_root, start_daemon,
-    unique_prefix, with_args,
+    Monitor, Proc, Scratch, bin, chironctl, repo_root, start_tolerant_daemon, unique_prefix,
+    write_config,
 };
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -105,12 +105,10 @@ fn rig_with(name: &str, drive_args: &[&str], tolerant: bool) -> (Rig, Proc) {
     let bus: Vec<String> = (0..BUSES)
         .map(|_| format!("udp://127.0.0.1:{}", free_udp_port()))
         .collect();
-    let cfg = dir.0.join("chirond.yaml");
-    std::fs::write(
-        &cfg,
+    let cfg = write_config(
+        &dir,
         "plugins:\n  homing: {type: homing, autostart: true, params: {duration: 2.0}}\n  impedance_control: {type: impedance_control, params: {stiffness: low}}\n",
-    )
-    .unwrap();
+    );
     let mon = Monitor::new(&prefix);
     let mut args = bus_args(&bus);
     // the emulated drives below the HAL's bus threads (SCHED_FIFO 80), above everything else
@@ -124,11 +122,7 @@ fn rig_with(name: &str, drive_args: &[&str], tolerant: bool) -> (Rig, Proc) {
         &[],
         &dir.0,
     );
-    let daemon = start_daemon(
-        &prefix,
-        &dir,
-        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
-    );
+    let daemon = start_tolerant_daemon(&prefix, &dir, &cfg);
     let mut hal_args = bus_args(&bus);
     hal_args.extend_from_slice(&["--prio", "70"]);
     let tolerant_config = tolerant.then(|| tolerant_hal_config(&dir.0));

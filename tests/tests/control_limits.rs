@@ -6,47 +6,26 @@
 use chiron_ipc_types::service;
 use chiron_ipc_types::{LoopState, ServiceNames, Telemetry};
 use chiron_system_tests::{
-    Monitor, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, chironctl, chironctl_ok,
-    start_daemon, start_dummy_hal, start_sim_hal, unique_prefix, with_args,
+    DummyRig, Monitor, Scratch, TOLERANT_HAL_ARGS, chironctl, chironctl_ok, chironctl_refused,
+    read_csv, start_sim_hal, start_tolerant_daemon, unique_prefix, with_args, write_config,
 };
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 const SECOND: Duration = Duration::from_secs(1);
 
-fn read_csv(path: &std::path::Path) -> Vec<HashMap<String, f64>> {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("header row").split(',').collect();
-    lines
-        .map(|l| {
-            header
-                .iter()
-                .zip(l.split(','))
-                .map(|(h, v)| (h.to_string(), v.parse().unwrap_or(f64::NAN)))
-                .collect()
-        })
-        .collect()
-}
-
 #[test]
 fn a_robot_lifted_off_the_ground_gets_no_weight_support_push_while_held() {
     let name = "lifted";
     let prefix = unique_prefix(name);
     let dir = Scratch::new(name);
-    let cfg = dir.0.join("chirond.yaml");
-    std::fs::write(
-        &cfg,
-        "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, autostart: true, params: {stiffness: low}}\n",
-    )
-    .unwrap();
-    let mut mon = Monitor::new(&prefix);
-    let mut d = start_daemon(
-        &prefix,
+    let cfg = write_config(
         &dir,
-        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
+        "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, autostart: true, params: {stiffness: low}}\n",
     );
-    mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
+    let mut mon = Monitor::new(&prefix);
+    let mut d = start_tolerant_daemon(&prefix, &dir, &cfg);
+    mon.wait_daemon_up();
     // telemetry of the daemon (its contact-force estimate per leg), recorded by this test
     let node = service::create_node("chiron-test-lifted").unwrap();
     let names = ServiceNames::new(&prefix);
@@ -219,31 +198,11 @@ fn ctl_json(prefix: &str, args: &[&str]) -> (i32, serde_json::Value) {
 /// the bound; requests inside are accepted (the dummy HAL, impedance_control running).
 #[test]
 fn requests_outside_the_robots_operator_bounds_are_refused_naming_the_bound() {
-    let name = "opbounds";
-    let prefix = unique_prefix(name);
-    let dir = Scratch::new(name);
-    let cfg = dir.0.join("chirond.yaml");
-    std::fs::write(
-        &cfg,
+    let mut rig = DummyRig::start(
+        "opbounds",
         "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, params: {stiffness: low}}\n",
-    )
-    .unwrap();
-    let mut mon = Monitor::new(&prefix);
-    let mut d = start_daemon(
-        &prefix,
-        &dir,
-        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
     );
-    let mut h = start_dummy_hal(
-        &prefix,
-        &dir,
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-    );
-    mon.wait_daemon("running", 10 * SECOND, |s| {
-        s.loop_state == LoopState::Running as u32
-    });
-    assert_eq!(ctl_json(&prefix, &["start", "impedance_control"]).0, 0);
-    mon.wait_daemon("impedance running", 5 * SECOND, |s| s.plugins[1].state == 1);
+    rig.start_plugin("impedance_control", 1);
     for (args, bound) in [
         (
             vec!["stiffness", "1", "1e4", "1e4", "500", "2e3", "2e3", "8000"],
@@ -278,13 +237,7 @@ fn requests_outside_the_robots_operator_bounds_are_refused_naming_the_bound() {
             "operator_bounds.reference_step",
         ),
     ] {
-        let (code, v) = ctl_json(&prefix, &args);
-        eprintln!("{args:?} -> {}", v["reason"]);
-        assert_eq!(code, 1, "{args:?} must be refused: {v}");
-        assert!(
-            v["reason"].as_str().unwrap_or("").contains(bound),
-            "{args:?}: {v}"
-        );
+        chironctl_refused(&rig.prefix, &args, bound);
     }
     // inside the bounds: accepted; the plugin still runs
     for args in [
@@ -293,9 +246,8 @@ fn requests_outside_the_robots_operator_bounds_are_refused_naming_the_bound() {
         vec!["drive", "1.0", "0", "-0.5"],
         vec!["attitude-gains", "0.8", "0.7", "0.8", "1.0"],
     ] {
-        let (code, v) = ctl_json(&prefix, &args);
+        let (code, v) = ctl_json(&rig.prefix, &args);
         assert_eq!(code, 0, "{args:?} must be accepted: {v}");
     }
-    h.stop(5 * SECOND);
-    assert_eq!(d.stop(5 * SECOND), Some(0));
+    rig.stop();
 }

@@ -26,6 +26,7 @@
 //! table printed at the end: fault × phase bucket (runs, safe within bound, worst time to safe).
 
 use chiron_ipc_types::{HalMode, JointCommand, LoopState, RobotState};
+use chiron_system_tests::witness::monotonic_ns;
 use chiron_system_tests::{
     Monitor, Proc, Scratch, bin, chironctl, cleanup_dead_nodes, unique_prefix,
 };
@@ -192,16 +193,6 @@ impl Rng {
     fn below(&mut self, n: u64) -> u64 {
         self.next() % n
     }
-}
-
-fn mono_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into a valid timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// The calling thread to SCHED_FIFO `prio` (None: back to SCHED_OTHER); false if refused.
@@ -580,9 +571,9 @@ fn run_one(rig: &mut Rig, f: Fault, rng: &mut Rng) -> RunResult {
         Sig::Stop => libc::SIGSTOP,
     };
     let t_fault_wall = wall_s();
-    let t_fault = mono_ns();
+    let t_fault = monotonic_ns();
     rig.proc_mut(f.target).signal(sig);
-    let signal_us = (mono_ns() - t_fault) / 1000;
+    let signal_us = (monotonic_ns() - t_fault) / 1000;
 
     let (to_safe_ms, within_bound, mut detail) = match (f.rig, f.target) {
         (_, Target::Daemon) | (RigKind::Can, Target::Drives) => {
@@ -635,7 +626,7 @@ fn run_one(rig: &mut Rig, f: Fault, rng: &mut Rng) -> RunResult {
                     && (s.loop_state == LoopState::HalLost as u32
                         || s.hal_lost_events > lost_before)
                 {
-                    seen = Some((mono_ns() - t_fault) as f64 / 1e6);
+                    seen = Some((monotonic_ns() - t_fault) as f64 / 1e6);
                     break;
                 }
                 std::thread::sleep(Duration::from_millis(1));
@@ -759,7 +750,7 @@ fn every_crash_at_any_phase_ends_safe_within_its_bound_without_re_engagement() {
     let seed: u64 = std::env::var("CHIRON_CRASH_SEED")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| mono_ns() | 1);
+        .unwrap_or_else(|| monotonic_ns() | 1);
     eprintln!(
         "crash matrix: {runs} runs, seed {seed} (CHIRON_CRASH_SEED={seed} repeats the delays)"
     );

@@ -4,6 +4,7 @@
 use chiron_ipc_types::{HalMode, LoopState, joint_status};
 use chiron_system_tests::{
     Monitor, Proc, Scratch, bin, cleanup_dead_nodes, repo_root, start_dummy_hal, unique_prefix,
+    write_config,
 };
 use std::time::{Duration, Instant};
 
@@ -114,9 +115,7 @@ fn hal_killed_is_reported_lost_within_three_periods_and_a_new_hal_is_picked_up()
     let dir = Scratch::new("halkill");
     let mut mon = Monitor::new(&prefix);
     // three periods, configured (the default is 10): the bound asserted below
-    let cfg = dir.0.join("chirond.yaml");
-    std::fs::write(&cfg, "watchdog:\n  hal_lost_periods: 3\n").unwrap();
-    let cfg = cfg.display().to_string();
+    let cfg = write_config(&dir, "watchdog:\n  hal_lost_periods: 3\n");
     let mut d = daemon(&prefix, &dir, &["--config", &cfg], &[]);
     let mut h1 = dummy_hal(&prefix, &dir, &["--prio", "70"]);
     let s1 = mon.wait_daemon("running on the first HAL", 10 * SECOND, |s| {

@@ -16,11 +16,11 @@
 use chiron_ipc_types::LoopState;
 use chiron_system_tests::witness::{StallWitness, monotonic_ns};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, cleanup_dead_nodes,
-    repo_root, start_daemon, start_dummy_hal, start_sim_hal, unique_prefix, with_args,
+    Monitor, Proc, Scratch, bin, cleanup_dead_nodes, repo_root, start_monitor,
+    start_tolerant_daemon, start_tolerant_dummy_hal, start_tolerant_sim_hal, unique_prefix,
 };
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const SECOND: Duration = Duration::from_secs(1);
 
@@ -62,22 +62,6 @@ fn run_python(script: &str, args: &[&str], dir: &Path) -> serde_json::Value {
         .unwrap_or_else(|e| panic!("python printed no JSON ({e}): {text}"))
 }
 
-/// Waits until `p` printed its `monitor_ready` line; returns it.
-fn wait_ready(p: &Proc) -> serde_json::Value {
-    let end = Instant::now() + 20 * SECOND;
-    loop {
-        if let Some(v) = p.json_event("monitor_ready") {
-            return v;
-        }
-        assert!(
-            Instant::now() < end,
-            "chiron-monitor not ready: {}",
-            p.stderr()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 struct Rig {
     prefix: String,
     dir: Scratch,
@@ -92,12 +76,8 @@ fn rig(name: &str) -> Rig {
     let cfg = dir.0.join("chirond.yaml");
     std::fs::write(&cfg, PLUGINS).unwrap();
     let mut mon = Monitor::new(&prefix);
-    let daemon = start_daemon(
-        &prefix,
-        &dir,
-        &with_args(&["--config", cfg.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
-    );
-    mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
+    let daemon = start_tolerant_daemon(&prefix, &dir, &cfg);
+    mon.wait_daemon_up();
     Rig {
         prefix,
         dir,
@@ -115,7 +95,7 @@ fn start_sim(r: &Rig, max_cycles: Option<u64>) -> Proc {
     if let Some(m) = &max {
         args.extend(["--max-cycles", m.as_str()]);
     }
-    start_sim_hal(&r.prefix, &r.dir, &with_args(&args, &TOLERANT_HAL_ARGS))
+    start_tolerant_sim_hal(&r.prefix, &r.dir, &args)
 }
 
 const MCAP_CHECK: &str = r#"
@@ -174,15 +154,29 @@ with open(sys.argv[1], "rb") as f:
 print(json.dumps(out))
 "#;
 
+/// Asserts that the JSON array of strings `list` (topics, parameter names) holds every one
+/// of `expected`.
+fn assert_contains_all(list: &serde_json::Value, expected: &[&str]) {
+    let have: Vec<&str> = list
+        .as_array()
+        .unwrap_or_else(|| panic!("not an array: {list}"))
+        .iter()
+        .map(|t| t.as_str().unwrap())
+        .collect();
+    for e in expected {
+        assert!(have.contains(e), "{e} missing: {have:?}");
+    }
+}
+
 #[test]
 fn a_ten_second_rough_terrain_recording_opens_with_the_mcap_python_reader() {
     python();
     let mut r = rig("mcap");
     let file = r.dir.0.join("run.mcap");
     let controller = repo_root().join("config/controllers/stack_problem_low.yaml");
-    let mut monitor = Proc::start(
-        "monitor",
-        &bin("chiron-monitor"),
+    let mut monitor = start_monitor(
+        &r.prefix,
+        &r.dir,
         &[
             "--record",
             file.to_str().unwrap(),
@@ -190,14 +184,9 @@ fn a_ten_second_rough_terrain_recording_opens_with_the_mcap_python_reader() {
             r.cfg.to_str().unwrap(),
             "--controller",
             controller.to_str().unwrap(),
-            "--rt-prio",
-            "20",
         ],
-        &r.prefix,
-        &[],
-        &r.dir.0,
     );
-    wait_ready(&monitor);
+
     // 5000 cycles of 2 ms: 10 s of simulated rough terrain.
     let mut sim = start_sim(&r, Some(5000));
     let code = sim.wait_exit(120 * SECOND).expect("sim finishes");
@@ -434,24 +423,16 @@ fn a_foxglove_client_receives_states_at_the_daemon_rate_and_sets_stiffness() {
             s.loop_state == LoopState::Running as u32 && s.cycles > 500
         });
     let d = decim.to_string();
-    let mut monitor = Proc::start(
-        "monitor",
-        &bin("chiron-monitor"),
-        &[
-            "--foxglove",
-            "--port",
-            "0",
-            "--decimation",
-            &d,
-            "--rt-prio",
-            "20",
-        ],
+    let mut monitor = start_monitor(
         &r.prefix,
-        &[],
-        &r.dir.0,
+        &r.dir,
+        &["--foxglove", "--port", "0", "--decimation", &d],
     );
-    let ready = wait_ready(&monitor);
-    let port = ready["foxglove_port"].as_u64().expect("port").to_string();
+
+    let port = monitor.json_event("monitor_ready").expect("ready")["foxglove_port"]
+        .as_u64()
+        .expect("port")
+        .to_string();
     let valid = "10000,10000,800,2000,2000,0";
     let bad = "1e9,10000,500,2000,2000,0";
     let v = run_python(WS_CLIENT, &[&port, &d, "2.0", valid, bad], &r.dir.0);
@@ -497,24 +478,16 @@ fn a_foxglove_client_receives_states_at_the_daemon_rate_and_sets_stiffness() {
     assert_eq!(v["server_info"]["op"], "serverInfo");
     assert_eq!(v["server_info"]["name"], "chiron-monitor");
     assert_eq!(v["schemas_present"], true);
-    let advertised: Vec<&str> = v["advertised"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|t| t.as_str().unwrap())
-        .collect();
-    for t in [
-        "/chiron/raw/state",
-        "/joint_states",
-        "/tf",
-        "/chiron/telemetry",
-        "/chiron/log",
-    ] {
-        assert!(
-            advertised.contains(&t),
-            "{t} not advertised: {advertised:?}"
-        );
-    }
+    assert_contains_all(
+        &v["advertised"],
+        &[
+            "/chiron/raw/state",
+            "/joint_states",
+            "/tf",
+            "/chiron/telemetry",
+            "/chiron/log",
+        ],
+    );
     // Every decimation-th state, none lost: the sequence advances by exactly the decimation.
     let states = v["states"].as_u64().unwrap();
     let span = v["last"].as_u64().unwrap() - v["first"].as_u64().unwrap();
@@ -531,20 +504,15 @@ fn a_foxglove_client_receives_states_at_the_daemon_rate_and_sets_stiffness() {
     // The same decimated samples on the JSON channel (matched by log time).
     assert_eq!(v["joint_states_missing"], 0, "{v}");
     // Parameters: the robot description for the 3D panel, the plugins, the stiffness.
-    let params: Vec<&str> = v["parameters"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|t| t.as_str().unwrap())
-        .collect();
-    for p in [
-        "/robot_description",
-        "/chiron/leg1/stiffness",
-        "/chiron/plugins/impedance_control/running",
-        "/chiron/monitor/decimation",
-    ] {
-        assert!(params.contains(&p), "{p} missing: {params:?}");
-    }
+    assert_contains_all(
+        &v["parameters"],
+        &[
+            "/robot_description",
+            "/chiron/leg1/stiffness",
+            "/chiron/plugins/impedance_control/running",
+            "/chiron/monitor/decimation",
+        ],
+    );
     assert!(v["robot_description_len"].as_u64().unwrap() > 1000);
     // A valid stiffness: applied (the daemon answered ok), the new value comes back.
     assert_eq!(
@@ -577,34 +545,26 @@ fn a_foxglove_client_receives_states_at_the_daemon_rate_and_sets_stiffness() {
 fn a_stalled_or_killed_monitor_does_not_change_the_daemons_deadline_misses() {
     let witness = StallWitness::start(Duration::from_millis(2));
     let r = rig("monitor_stall");
-    let mut sim = start_dummy_hal(
-        &r.prefix,
-        &r.dir,
-        &with_args(&["--prio", "70", "--period", "0.005"], &TOLERANT_HAL_ARGS),
-    );
+    let mut sim =
+        start_tolerant_dummy_hal(&r.prefix, &r.dir, &["--prio", "70", "--period", "0.005"]);
     let mut r = r;
     r.mon
         .wait_daemon("running on the dummy HAL", 20 * SECOND, |s| {
             s.loop_state == LoopState::Running as u32 && s.cycles > 200
         });
     let file = r.dir.0.join("stall.mcap");
-    let mut monitor = Proc::start(
-        "monitor",
-        &bin("chiron-monitor"),
+    let mut monitor = start_monitor(
+        &r.prefix,
+        &r.dir,
         &[
             "--record",
             file.to_str().unwrap(),
             "--foxglove",
             "--port",
             "0",
-            "--rt-prio",
-            "20",
         ],
-        &r.prefix,
-        &[],
-        &r.dir.0,
     );
-    wait_ready(&monitor);
+
     std::thread::sleep(SECOND);
     // (cycles, deadline misses, HAL missed commands, when read (CLOCK_MONOTONIC ns))
     let counters = |m: &mut Monitor| {

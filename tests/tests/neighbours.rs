@@ -23,9 +23,10 @@ use chiron_ipc_types::{
     HalMode, JointCommand, JointMode, JointSetpoint, LoopState, SCHEMA_VERSION, ServiceNames,
     Zeroed,
 };
+use chiron_system_tests::witness::monotonic_ns;
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, chironctl,
-    cleanup_dead_nodes, start_daemon, start_dummy_hal, unique_prefix, with_args,
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, bin, chironctl, cleanup_dead_nodes, start_daemon,
+    start_tolerant_dummy_hal, unique_prefix, with_args,
 };
 use iceoryx2::port::subscriber::Subscriber;
 use std::process::Command;
@@ -53,22 +54,8 @@ fn is_root() -> bool {
     unsafe { libc::geteuid() == 0 }
 }
 
-fn mono_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into a valid timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
 fn dummy_hal(prefix: &str, dir: &Scratch) -> Proc {
-    start_dummy_hal(
-        prefix,
-        dir,
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-    )
+    start_tolerant_dummy_hal(prefix, dir, &["--prio", "70"])
 }
 
 /// chirond with homing (autostart) and impedance_control.
@@ -172,7 +159,7 @@ fn commands_with_a_wrong_commander_id_are_refused_by_the_hal() {
                 c.header.hal_epoch = s.header.hal_epoch;
                 c.header.sequence = s.header.sequence;
                 c.header.state_stamp_ns = s.header.stamp_ns;
-                c.header.stamp_ns = mono_ns();
+                c.header.stamp_ns = monotonic_ns();
                 publisher.send_copy(c).map(|_| ())
             };
             fill(torque_command(OURS, SCHEMA_VERSION, TAU_OURS))

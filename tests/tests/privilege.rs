@@ -28,6 +28,7 @@
 
 use chiron_system_tests::{
     Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, unique_prefix, with_args,
+    write_config,
 };
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
@@ -221,18 +222,16 @@ impl Install {
             ],
         );
         std::fs::set_permissions(&run, std::fs::Permissions::from_mode(0o750)).unwrap();
-        let config = dir.0.join("chirond.yaml");
-        std::fs::write(
-            &config,
+        let config = write_config(
+            &dir,
             "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, params: {stiffness: low, stab_control_enable: 0}}\n",
-        )
-        .unwrap();
+        );
         std::fs::set_permissions(&config, std::fs::Permissions::from_mode(0o644)).unwrap();
         Install {
             dir,
             run,
             prefix: unique_prefix(name),
-            config: config.display().to_string(),
+            config,
         }
     }
 
@@ -252,21 +251,37 @@ impl Install {
         ]
     }
 
-    /// Starts `binary args` as `user` through setpriv, with no RT rlimits (prlimit) so that only
-    /// the capabilities can give SCHED_FIFO and mlockall.
-    fn start(
+    /// `chirond --config CONFIG` with [`TOLERANT_DAEMON_ARGS`] as `user` ([`Install::start_in`]).
+    fn start_daemon(
         &self,
-        name: &str,
+        sandbox: bool,
         user: &str,
         caps: bool,
-        binary: &Path,
-        args: &[&str],
+        config: &str,
         extra_env: &[(&str, String)],
     ) -> Proc {
-        self.start_in(false, name, user, caps, binary, args, extra_env)
+        let args = with_args(&["--config", config], &TOLERANT_DAEMON_ARGS);
+        self.start_in(
+            sandbox,
+            "chirond",
+            user,
+            caps,
+            &bin("chirond"),
+            &args,
+            extra_env,
+        )
     }
 
-    /// [`Install::start`], optionally inside the namespaces the units give each process:
+    /// `chiron-dummy-hal --prio 70` with [`TOLERANT_HAL_ARGS`] as `user`, with its
+    /// capabilities ([`Install::start_in`]).
+    fn start_dummy_hal(&self, sandbox: bool, user: &str) -> Proc {
+        let args = with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS);
+        let hal = bin("chiron-dummy-hal");
+        self.start_in(sandbox, "dummy-hal", user, true, &hal, &args, &[])
+    }
+
+    /// Starts `binary args` as `user` through setpriv, with no RT rlimits (prlimit) so that only
+    /// the capabilities can give SCHED_FIFO and mlockall; with `sandbox`, inside the namespaces the units give each process:
     /// its own network namespace (`PrivateNetwork=yes`), IPC namespace (`PrivateIPC=yes`),
     /// `/tmp` (`PrivateTmp=yes`) and a read-only root file system with the runtime directory
     /// left writable (`ProtectSystem=strict`, `RuntimeDirectory=`).
@@ -459,22 +474,8 @@ fn one_user_runs_the_loop_group_members_control_it_and_nobody_else_gets_in() {
     let acc = Accounts::create();
     let inst = Install::new("privilege", &acc);
     let socket_env = [("CHIRON_CONTROL_SOCKET", inst.socket())];
-    let mut d = inst.start(
-        "chirond",
-        &acc.service,
-        true,
-        &bin("chirond"),
-        &with_args(&["--config", &inst.config], &TOLERANT_DAEMON_ARGS),
-        &socket_env,
-    );
-    let mut h = inst.start(
-        "dummy-hal",
-        &acc.service,
-        true,
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-        &[],
-    );
+    let mut d = inst.start_daemon(false, &acc.service, true, &inst.config, &socket_env);
+    let mut h = inst.start_dummy_hal(false, &acc.service);
 
     // The operator (group member) reads the status through the socket.
     let status = inst.wait_running(&acc.operator, true, &d);
@@ -611,25 +612,8 @@ fn without_the_rt_capabilities_the_daemon_says_so_once_and_runs() {
     )
     .unwrap();
     std::fs::set_permissions(&tolerant, std::fs::Permissions::from_mode(0o644)).unwrap();
-    let mut d = inst.start(
-        "chirond",
-        &acc.service,
-        false,
-        &bin("chirond"),
-        &with_args(
-            &["--config", tolerant.to_str().unwrap()],
-            &TOLERANT_DAEMON_ARGS,
-        ),
-        &[],
-    );
-    let mut h = inst.start(
-        "dummy-hal",
-        &acc.service,
-        true,
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-        &[],
-    );
+    let mut d = inst.start_daemon(false, &acc.service, false, tolerant.to_str().unwrap(), &[]);
+    let mut h = inst.start_dummy_hal(false, &acc.service);
     // The daemon's own user talks to it over iceoryx2 (no socket in this installation).
     let first = inst.wait_running(&acc.service, false, &d);
     std::thread::sleep(SECOND);
@@ -670,24 +654,8 @@ fn in_the_units_namespaces_daemon_and_hal_still_meet_and_obey_the_operator() {
     std::fs::create_dir_all(&base).unwrap();
     let inst = Install::new_in(Scratch(base), "sandbox", &acc);
     let socket_env = [("CHIRON_CONTROL_SOCKET", inst.socket())];
-    let mut d = inst.start_in(
-        true,
-        "chirond",
-        &acc.service,
-        true,
-        &bin("chirond"),
-        &with_args(&["--config", &inst.config], &TOLERANT_DAEMON_ARGS),
-        &socket_env,
-    );
-    let mut h = inst.start_in(
-        true,
-        "dummy-hal",
-        &acc.service,
-        true,
-        &bin("chiron-dummy-hal"),
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-        &[],
-    );
+    let mut d = inst.start_daemon(true, &acc.service, true, &inst.config, &socket_env);
+    let mut h = inst.start_dummy_hal(true, &acc.service);
     let status = inst.wait_running(&acc.operator, true, &d);
     assert!(status["cycles"].as_u64().unwrap() > 0, "{status}");
     // Each really is in namespaces of its own.
@@ -803,6 +771,34 @@ fn tail(p: &Path) -> String {
     let t = std::fs::read_to_string(p).unwrap_or_default();
     let lines: Vec<&str> = t.lines().collect();
     lines[lines.len().saturating_sub(40)..].join("\n")
+}
+
+/// Starts `command` (program and arguments) under `strace -f`, its trace written to `log`,
+/// the tracer at SCHED_FIFO 90: above the traced RT threads, which otherwise starve it; its
+/// children (the traced programs) start on normal scheduling as usual (`--reset-on-fork`).
+fn start_traced(
+    name: &str,
+    log: &Path,
+    command: &[&str],
+    prefix: &str,
+    env: &[(&str, &str)],
+    dir: &Scratch,
+) -> Proc {
+    let log = log.to_str().unwrap();
+    let args: Vec<&str> = [
+        "--reset-on-fork",
+        "-f",
+        "90",
+        "/usr/bin/strace",
+        "-f",
+        "-qq",
+        "-o",
+        log,
+    ]
+    .into_iter()
+    .chain(command.iter().copied())
+    .collect();
+    Proc::start(name, Path::new("/usr/bin/chrt"), &args, prefix, env, &dir.0)
 }
 
 /// The pid of the program `strace -f -o log` runs: the first line of its log is that
@@ -948,12 +944,10 @@ fn syscalls_within_filters(
         ("CHIRON_IPC_ROOT", root.as_str()),
         ("CHIRON_CONTROL_SOCKET", sock.as_str()),
     ];
-    let cfg = dir.0.join("chirond.yaml");
-    std::fs::write(
-        &cfg,
+    let cfg = write_config(
+        &dir,
         "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, params: {stiffness: low, stab_control_enable: 1}}\n",
-    )
-    .unwrap();
+    );
     let dlog = dir.0.join("chirond.strace");
     let hlog = dir.0.join("hal.strace");
     let chirond = bin("chirond").display().to_string();
@@ -968,23 +962,13 @@ fn syscalls_within_filters(
             &dir.0,
         )
     });
-    let mut d = Proc::start(
+    let mut d = start_traced(
         "strace-chirond",
-        Path::new("/usr/bin/chrt"),
+        &dlog,
         &[
-            // The tracer above the traced RT threads, which otherwise starve it; its
-            // children (the traced programs) start on normal scheduling as usual.
-            "--reset-on-fork",
-            "-f",
-            "90",
-            "/usr/bin/strace",
-            "-f",
-            "-qq",
-            "-o",
-            dlog.to_str().unwrap(),
             &chirond,
             "--config",
-            cfg.to_str().unwrap(),
+            &cfg,
             TOLERANT_DAEMON_ARGS[0],
             TOLERANT_DAEMON_ARGS[1],
             TOLERANT_DAEMON_ARGS[2],
@@ -992,34 +976,14 @@ fn syscalls_within_filters(
         ],
         &prefix,
         &env,
-        &dir.0,
+        &dir,
     );
-    let mut h = Proc::start(
-        "strace-hal",
-        Path::new("/usr/bin/chrt"),
-        &[
-            // The tracer above the traced RT threads, which otherwise starve it; its
-            // children (the traced programs) start on normal scheduling as usual.
-            "--reset-on-fork",
-            "-f",
-            "90",
-            "/usr/bin/strace",
-            "-f",
-            "-qq",
-            "-o",
-            hlog.to_str().unwrap(),
-            &hal,
-            "--prio",
-            "70",
-        ]
+    let hal_cmd: Vec<&str> = [hal.as_str(), "--prio", "70"]
         .into_iter()
         .chain(hal_args.iter().copied())
         .chain(TOLERANT_HAL_ARGS)
-        .collect::<Vec<&str>>(),
-        &prefix,
-        &env,
-        &dir.0,
-    );
+        .collect();
+    let mut h = start_traced("strace-hal", &hlog, &hal_cmd, &prefix, &env, &dir);
     let daemon_pid = traced_pid(&dlog).expect("strace starts chirond");
     let hal_pid = traced_pid(&hlog).expect("strace starts the HAL");
     // Killing strace (what dropping its `Proc` does) leaves its tracee running: a failed

@@ -12,8 +12,8 @@
 //!   ones (CSV), and they differ.
 
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_HAL_ARGS, bin, repo_root, start_daemon, start_sim_hal,
-    unique_prefix,
+    Monitor, Scratch, TOLERANT_HAL_ARGS, bin, repo_root, start_daemon, start_monitor,
+    start_sim_hal, unique_prefix,
 };
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -23,22 +23,6 @@ const CYCLES: u64 = 5000;
 /// The state to alter: the first one from this sequence on that the daemon answered (a state
 /// the daemon skipped, a newer one having arrived while it was late, changes nothing).
 const ALTER_FROM_SEQUENCE: u64 = 3000;
-
-fn wait_json(p: &Proc, event: &str, timeout: Duration) -> serde_json::Value {
-    let end = Instant::now() + timeout;
-    loop {
-        if let Some(v) = p.json_event(event) {
-            return v;
-        }
-        assert!(
-            Instant::now() < end,
-            "{}: no {event}: {}",
-            p.name,
-            p.stderr()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
 
 fn chironctl(prefix: &str, args: &[&str]) -> std::process::Child {
     std::process::Command::new(bin("chironctl"))
@@ -119,26 +103,20 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
     let file = dir.0.join("run.mcap");
     let mut mon = Monitor::new(&prefix);
     let mut daemon = start_daemon(&prefix, &dir, &["--config", cfg.to_str().unwrap()]);
-    mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
+    mon.wait_daemon_up();
     // The recorder starts before the HAL: the replay needs the epoch from its first state.
     // Its subscriber thread at SCHED_FIFO 20 (below the daemon and the HAL) so a loaded
     // machine does not make it lose samples.
-    let mut monitor = Proc::start(
-        "monitor",
-        &bin("chiron-monitor"),
+    let mut monitor = start_monitor(
+        &prefix,
+        &dir,
         &[
             "--record",
             file.to_str().unwrap(),
             "--config",
             cfg.to_str().unwrap(),
-            "--rt-prio",
-            "20",
         ],
-        &prefix,
-        &[],
-        &dir.0,
     );
-    wait_json(&monitor, "monitor_ready", 20 * SECOND);
     let max = CYCLES.to_string();
     let mut sim = start_sim_hal(
         &prefix,

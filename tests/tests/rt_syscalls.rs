@@ -11,8 +11,7 @@
 //! run, and why.
 
 use chiron_system_tests::{
-    Monitor, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, start_daemon, start_dummy_hal,
-    unique_prefix, with_args,
+    Monitor, Scratch, start_tolerant_daemon, start_tolerant_dummy_hal, unique_prefix, write_config,
 };
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -109,26 +108,13 @@ fn the_rt_thread_makes_only_wait_and_notify_syscalls_in_steady_state() {
 
     let prefix = unique_prefix("rtsyscalls");
     let dir = Scratch::new("rtsyscalls");
-    let cfg = dir.0.join("chirond.yaml");
-    std::fs::write(
-        &cfg,
+    let cfg = write_config(
+        &dir,
         "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, autostart: true, params: {stiffness: low, stab_control_enable: 0}}\n",
-    )
-    .unwrap();
+    );
     let mut mon = Monitor::new(&prefix);
-    let d = start_daemon(
-        &prefix,
-        &dir,
-        &with_args(
-            &["--config", &cfg.display().to_string()],
-            &TOLERANT_DAEMON_ARGS,
-        ),
-    );
-    let _h = start_dummy_hal(
-        &prefix,
-        &dir,
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-    );
+    let d = start_tolerant_daemon(&prefix, &dir, &cfg);
+    let _h = start_tolerant_dummy_hal(&prefix, &dir, &["--prio", "70"]);
     let before = mon.wait_daemon("both plugins running", 15 * SECOND, |s| {
         s.plugins[0].state == 1 && s.plugins[1].state == 1 && s.cycles > 500
     });

@@ -12,7 +12,7 @@
 use chiron_ipc_types::LoopState;
 use chiron_system_tests::{
     Monitor, Proc, Scratch, bin, chironctl, chironctl_at, chironctl_ok, cleanup_dead_nodes,
-    start_sim_hal, unique_prefix,
+    read_csv, start_sim_hal, unique_prefix,
 };
 use std::collections::HashMap;
 use std::process::Child;
@@ -37,21 +37,6 @@ fn config(dir: &Scratch, stiffness: &str) -> String {
     )
     .unwrap();
     path.display().to_string()
-}
-
-fn read_csv(path: &std::path::Path) -> Vec<HashMap<String, f64>> {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("header row").split(',').collect();
-    lines
-        .map(|l| {
-            header
-                .iter()
-                .zip(l.split(','))
-                .map(|(h, v)| (h.to_string(), v.parse().unwrap_or(f64::NAN)))
-                .collect()
-        })
-        .collect()
 }
 
 fn ctl_json(prefix: &str, args: &[&str]) -> (bool, serde_json::Value) {
@@ -243,7 +228,7 @@ fn run_cell(c: Controller, f: Fault) -> CellResult {
     let cfg = config(&dir, c.stiffness());
     let mut mon = Monitor::new(&prefix);
     let mut d = daemon(&prefix, &dir, &cfg);
-    mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
+    mon.wait_daemon_up();
     let mut kids = Vec::new();
     let mut pending = c.schedule(&prefix, &mut kids);
     let fault_req: Option<Vec<&str>> = match f {
@@ -513,7 +498,7 @@ fn a_nan_in_the_torque_path_ends_in_daemon_hold_until_a_start() {
     let cfg = config(&dir, "low");
     let mut mon = Monitor::new(&prefix);
     let mut d = daemon(&prefix, &dir, &cfg);
-    mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
+    mon.wait_daemon_up();
     let csv = dir.0.join("sim.csv");
     let mut h = sim(&prefix, &dir, &csv, 100_000, true);
     mon.wait_daemon("homing runs", 20 * SECOND, |s| {
@@ -561,7 +546,7 @@ fn a_plugin_switch_while_standing_is_bumpless() {
     let cfg = config(&dir, "low");
     let mut mon = Monitor::new(&prefix);
     let mut d = daemon(&prefix, &dir, &cfg);
-    mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
+    mon.wait_daemon_up();
     let mut kids = vec![
         chironctl_at(&prefix, 1.0, &["start", "impedance_control"]),
         chironctl_at(&prefix, 1.01, &["stop", "homing"]),

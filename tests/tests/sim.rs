@@ -3,8 +3,9 @@
 
 use chiron_ipc_types::LoopState;
 use chiron_system_tests::{
-    Monitor, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, chironctl_ok, shared_dir,
-    start_daemon, start_dummy_hal, start_sim_hal, unique_prefix, with_args,
+    Monitor, Scratch, TOLERANT_DAEMON_ARGS, bin, chironctl_ok, read_csv, shared_dir, start_daemon,
+    start_tolerant_daemon, start_tolerant_dummy_hal, start_tolerant_sim_hal, unique_prefix,
+    with_args,
 };
 use std::collections::HashMap;
 use std::time::Duration;
@@ -16,22 +17,6 @@ fn write_config(dir: &Scratch, plugins: &str) -> String {
     let path = dir.0.join("chirond.yaml");
     std::fs::write(&path, format!("plugins:\n{plugins}")).unwrap();
     path.display().to_string()
-}
-
-/// Telemetry CSV rows as name → value maps.
-fn read_csv(path: &std::path::Path) -> Vec<HashMap<String, f64>> {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("header row").split(',').collect();
-    lines
-        .map(|l| {
-            header
-                .iter()
-                .zip(l.split(','))
-                .map(|(h, v)| (h.to_string(), v.parse().unwrap_or(f64::NAN)))
-                .collect()
-        })
-        .collect()
 }
 
 /// Runs chirond + a lockstep sim for `cycles`; `before` runs once the daemon serves the sim.
@@ -46,12 +31,8 @@ fn lockstep_run(
     let dir = Scratch::new(name);
     let cfg = write_config(&dir, plugins);
     let mut mon = Monitor::new(&prefix);
-    let mut d = start_daemon(
-        &prefix,
-        &dir,
-        &with_args(&["--config", &cfg], &TOLERANT_DAEMON_ARGS),
-    );
-    mon.wait_daemon("daemon up", 10 * SECOND, |s| s.commander_id != 0);
+    let mut d = start_tolerant_daemon(&prefix, &dir, &cfg);
+    mon.wait_daemon_up();
     let csv = dir.0.join("sim.csv");
     let max = cycles.to_string();
     let mut args = vec![
@@ -62,7 +43,7 @@ fn lockstep_run(
         csv.to_str().unwrap(),
     ];
     args.extend_from_slice(sim_args);
-    let mut h = start_sim_hal(&prefix, &dir, &with_args(&args, &TOLERANT_HAL_ARGS));
+    let mut h = start_tolerant_sim_hal(&prefix, &dir, &args);
     mon.wait_daemon("running on the simulator", 20 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.cycles > 10
     });
@@ -210,21 +191,13 @@ fn swapping_the_dummy_hal_for_the_simulator_under_one_running_daemon() {
     let dir = Scratch::new("swap");
     let mut mon = Monitor::new(&prefix);
     let mut d = start_daemon(&prefix, &dir, &with_args(&[], &TOLERANT_DAEMON_ARGS));
-    let mut dummy = start_dummy_hal(
-        &prefix,
-        &dir,
-        &with_args(&["--prio", "70"], &TOLERANT_HAL_ARGS),
-    );
+    let mut dummy = start_tolerant_dummy_hal(&prefix, &dir, &["--prio", "70"]);
     let s1 = mon.wait_daemon("running on the dummy", 10 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32 && s.plugins[0].state == 1
     });
     assert_eq!(dummy.stop(5 * SECOND), Some(0));
     mon.wait_daemon("HAL lost", 5 * SECOND, |s| s.hal_lost_events >= 1);
-    let mut sim = start_sim_hal(
-        &prefix,
-        &dir,
-        &with_args(&["--lockstep"], &TOLERANT_HAL_ARGS),
-    );
+    let mut sim = start_tolerant_sim_hal(&prefix, &dir, &["--lockstep"]);
     let s2 = mon.wait_daemon("running on the simulator", 20 * SECOND, |s| {
         s.loop_state == LoopState::Running as u32
             && s.hal_epoch != s1.hal_epoch
@@ -275,16 +248,8 @@ fn a_model_joint_the_simulated_robot_lacks_is_named_and_answered_safely() {
     )
     .unwrap();
     let mut mon = Monitor::new(&prefix);
-    let mut d = start_daemon(
-        &prefix,
-        &dir,
-        &with_args(&["--config", path.to_str().unwrap()], &TOLERANT_DAEMON_ARGS),
-    );
-    let mut sim = start_sim_hal(
-        &prefix,
-        &dir,
-        &with_args(&["--lockstep", "--max-cycles", "300"], &TOLERANT_HAL_ARGS),
-    );
+    let mut d = start_tolerant_daemon(&prefix, &dir, &path);
+    let mut sim = start_tolerant_sim_hal(&prefix, &dir, &["--lockstep", "--max-cycles", "300"]);
     let s = mon.wait_daemon("fault on the mismatch", 20 * SECOND, |s| {
         s.loop_state == LoopState::Fault as u32
     });

@@ -18,15 +18,13 @@ use crate::config::BridgeConfig;
 use crate::msgs::{self, DiagnosticStatus, level};
 use crate::ros::{self, EntityKind, Graph};
 use chiron_ipc_types::control::{ControlRequest, ControlResponse};
-use chiron_ipc_types::service::{self, Ipc, PubSub};
+use chiron_ipc_types::service::{self, Ipc};
 use chiron_ipc_types::{
     DaemonStatus, HalCause, HalMode, HalStatus, HoldCause, JointList, LoopState, MAX_LEGS,
     RobotState, ServiceNames, Telemetry, decode_name,
 };
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::ZeroCopySend;
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
@@ -234,18 +232,6 @@ pub struct Bridge {
     graph: Graph,
 }
 
-/// A subscriber to one of the daemon's publish-subscribe services; `what` names it in the
-/// error.
-fn subscriber<T: ZeroCopySend + std::fmt::Debug>(
-    service: PubSub<T>,
-    what: &str,
-) -> anyhow::Result<Subscriber<Ipc, T, ()>> {
-    service
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("{what} subscriber: {e:?}"))
-}
-
 impl Bridge {
     /// Opens the zenoh session for `cfg`; the daemon's services are opened by [`Bridge::run`].
     pub fn open(cfg: BridgeConfig, service_prefix: &str) -> anyhow::Result<Self> {
@@ -324,11 +310,12 @@ impl Bridge {
         let cfg = self.cfg.clone();
         let node = service::create_node("chiron-bridge")?;
         let names = &self.names;
-        let state_sub = subscriber(service::state(&node, names)?, "state")?;
-        let joints_sub = subscriber(service::joints(&node, names)?, "joints")?;
-        let telem_sub = subscriber(service::telemetry(&node, names)?, "telemetry")?;
-        let dstat_sub = subscriber(service::daemon_status(&node, names)?, "daemon status")?;
-        let hstat_sub = subscriber(service::hal_status(&node, names)?, "HAL status")?;
+        let state_sub = service::subscribe(&service::state(&node, names)?, "state")?;
+        let joints_sub = service::subscribe(&service::joints(&node, names)?, "joints")?;
+        let telem_sub = service::subscribe(&service::telemetry(&node, names)?, "telemetry")?;
+        let dstat_sub =
+            service::subscribe(&service::daemon_status(&node, names)?, "daemon status")?;
+        let hstat_sub = service::subscribe(&service::hal_status(&node, names)?, "HAL status")?;
         let client: Client<Ipc, ControlRequest, (), ControlResponse, ()> =
             service::control(&node, &self.names)?
                 .client_builder()

@@ -15,7 +15,7 @@ mod record;
 
 use anyhow::Context;
 use channels::{CHANNEL_COUNT, Ch, channel_defs};
-use chiron_ipc_types::service::{self, Ipc, PubSub};
+use chiron_ipc_types::service::{self, Ipc};
 use chiron_ipc_types::{
     AppliedRequest, DEFAULT_PREFIX, DaemonStatus, HalMode, HalStatus, HoldCause, JointCommand,
     JointList, LoopState, PREFIX_ENV, RobotState, SCHEMA_VERSION, ServiceNames, Telemetry,
@@ -245,16 +245,6 @@ fn controller_files(v: &serde_yaml::Value, rel: &dyn Fn(&str) -> PathBuf) -> Vec
     out
 }
 
-/// A subscriber to one of the daemon's or the HAL's publish-subscribe services.
-fn subscriber<T: ZeroCopySend + Debug>(
-    service: PubSub<T>,
-) -> anyhow::Result<Subscriber<Ipc, T, ()>> {
-    service
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot subscribe: {e:?}"))
-}
-
 /// What [`receive_all`] did.
 struct Received {
     /// At least one sample was waiting.
@@ -293,13 +283,16 @@ fn drain(
         set_fifo(p)?;
     }
     let node = service::create_node("chiron-monitor")?;
-    let state = subscriber(service::state(&node, &names)?)?;
-    let command = subscriber(service::command(&node, &names)?)?;
-    let joints = subscriber(service::joints(&node, &names)?)?;
-    let telemetry = subscriber(service::telemetry(&node, &names)?)?;
-    let daemon = subscriber(service::daemon_status(&node, &names)?)?;
-    let hal = subscriber(service::hal_status(&node, &names)?)?;
-    let applied = subscriber(service::applied_requests(&node, &names)?)?;
+    let state = service::subscribe(&service::state(&node, &names)?, "state")?;
+    let command = service::subscribe(&service::command(&node, &names)?, "command")?;
+    let joints = service::subscribe(&service::joints(&node, &names)?, "joints")?;
+    let telemetry = service::subscribe(&service::telemetry(&node, &names)?, "telemetry")?;
+    let daemon = service::subscribe(&service::daemon_status(&node, &names)?, "daemon status")?;
+    let hal = service::subscribe(&service::hal_status(&node, &names)?, "hal status")?;
+    let applied = service::subscribe(
+        &service::applied_requests(&node, &names)?,
+        "applied requests",
+    )?;
     ready.store(true, Ordering::Release);
     let push = |s: Sample| match tx.try_send(s) {
         Ok(()) => true,
