@@ -16,7 +16,7 @@ use chiron_ipc_types::defaults::{DEFAULT_URDF, DEFAULT_URDF_ORIGIN};
 use chiron_ipc_types::hal_ports::HalPorts;
 use chiron_ipc_types::{
     JointCommand, JointList, MAX_JOINTS, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed,
-    encode_name, random_id,
+    random_id,
 };
 use chiron_rt::clock::{monotonic_ns, sleep_until};
 use chiron_rt::thread::{RtRequest, apply};
@@ -201,13 +201,7 @@ fn run_iceoryx2(count: usize, paced: bool) -> Histogram<u64> {
         .expect("spawn chirond");
     let joints = builtin_joints();
     let epoch = random_id();
-    let mut list = JointList::zeroed();
-    list.schema_version = SCHEMA_VERSION;
-    list.joint_count = joints.len() as u32;
-    list.hal_epoch = epoch;
-    list.period_ns = 2_000_000;
-    list.hal_kind = encode_name("bench").unwrap();
-    list.joints[..joints.len()].copy_from_slice(&joints);
+    let list = JointList::new("bench", epoch, 2_000_000, &joints);
     let mut state = RobotState::zeroed();
     state.header.schema_version = SCHEMA_VERSION;
     state.header.joint_count = joints.len() as u32;

@@ -157,13 +157,8 @@ pub fn load_hold_gains(
 pub fn main_with<C: clap::Parser>(run: impl FnOnce(&C) -> anyhow::Result<()>) -> ExitCode {
     init_logging();
     let cli = C::parse();
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("{}: error: {e:#}", C::command().get_name());
-            ExitCode::FAILURE
-        }
-    }
+    let name = C::command().get_name().to_string();
+    chiron_rt::exit::exit_code(&name, run(&cli).map(|()| ExitCode::SUCCESS), 1)
 }
 
 /// A flag set by SIGINT or SIGTERM.

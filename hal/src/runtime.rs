@@ -7,8 +7,7 @@ use crate::ports::{HalPorts, PortsError};
 use crate::timeout::{CommandTimeout, HoldGains, TimeoutConfig, TimeoutCounters};
 use chiron_ipc_types::{
     HalCause, HalDampReason, HalMode, HalStatus, JointCommand, JointList, JointSetpoint,
-    MAX_JOINTS, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed, encode_name, random_id,
-    state_flags,
+    MAX_JOINTS, RobotState, SCHEMA_VERSION, ServiceNames, Zeroed, random_id, state_flags,
 };
 use chiron_rt::clock::{monotonic_ns, sleep_until};
 use chiron_rt::thread::{self as rt, RtRequest};
@@ -134,13 +133,7 @@ pub fn run<B: RobotBackend>(
     let period_ns = (opts.period_s * 1e9).round().max(1.0) as u64;
     let joint_count = backend.joints().len().min(MAX_JOINTS);
 
-    let mut list = JointList::zeroed();
-    list.schema_version = SCHEMA_VERSION;
-    list.joint_count = joint_count as u32;
-    list.hal_epoch = epoch;
-    list.period_ns = period_ns;
-    list.hal_kind = encode_name(backend.kind()).unwrap_or([0; 16]);
-    list.joints[..joint_count].copy_from_slice(&backend.joints()[..joint_count]);
+    let list = JointList::new(backend.kind(), epoch, period_ns, backend.joints());
     ports.publish_joints(&list);
 
     let mut policy = CommandTimeout::new(opts.timeout, opts.period_s, &opts.hold_gains);

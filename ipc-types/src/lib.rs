@@ -237,6 +237,34 @@ pub struct StateHeader {
     pub hal_time_s: f64,
 }
 
+impl StateHeader {
+    /// The header of sample `sequence` of a HAL in normal operation (commands on time, none
+    /// missed, a valid IMU reading): `joint_count` joints, published at `stamp_ns`
+    /// (CLOCK_MONOTONIC, ns), period `period_ns`, the answer due one period later; HAL time
+    /// `sequence` periods (s).
+    pub fn healthy(
+        joint_count: usize,
+        hal_epoch: u64,
+        sequence: u64,
+        stamp_ns: u64,
+        period_ns: u64,
+    ) -> StateHeader {
+        StateHeader {
+            schema_version: SCHEMA_VERSION,
+            joint_count: joint_count as u32,
+            hal_epoch,
+            sequence,
+            stamp_ns,
+            period_ns,
+            deadline_ns: stamp_ns + period_ns,
+            flags: state_flags::IMU_VALID,
+            hal_mode: HalMode::Normal as u32,
+            missed_commands: 0,
+            hal_time_s: sequence as f64 * period_ns as f64 * 1e-9,
+        }
+    }
+}
+
 /// One joint's measured state.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
@@ -471,6 +499,21 @@ pub struct JointList {
 }
 
 impl JointList {
+    /// The list a HAL of kind `hal_kind` publishes for `hal_epoch`: `joints` in state/command
+    /// order (the first [`MAX_JOINTS`] of them), its control period `period_ns` (ns). A kind
+    /// that does not fit the 16-byte field (or holds a NUL) is left empty.
+    pub fn new(hal_kind: &str, hal_epoch: u64, period_ns: u64, joints: &[JointInfo]) -> JointList {
+        let n = joints.len().min(MAX_JOINTS);
+        let mut list = JointList::zeroed();
+        list.schema_version = SCHEMA_VERSION;
+        list.joint_count = n as u32;
+        list.hal_epoch = hal_epoch;
+        list.period_ns = period_ns;
+        list.hal_kind = encode_name(hal_kind).unwrap_or([0; 16]);
+        list.joints[..n].copy_from_slice(&joints[..n]);
+        list
+    }
+
     /// HAL kind as text.
     pub fn hal_kind(&self) -> &str {
         decode_name(&self.hal_kind)

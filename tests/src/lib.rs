@@ -71,6 +71,12 @@ pub fn unique_prefix(test: &str) -> String {
     )
 }
 
+/// A unique service prefix ([`unique_prefix`]) and a fresh scratch directory for test `name`:
+/// the two things every system test starts from.
+pub fn prefix_and_dir(name: &str) -> (String, Scratch) {
+    (unique_prefix(name), Scratch::new(name))
+}
+
 /// A scratch folder for one test, removed on drop.
 pub struct Scratch(pub PathBuf);
 
@@ -471,6 +477,46 @@ pub fn start_monitor(prefix: &str, dir: &Scratch, args: &[&str]) -> Proc {
     p
 }
 
+/// Runs `cmd` to its end; it must exit 0 (a panic names `what` and shows its stdout and
+/// stderr otherwise). Returns its output.
+pub fn run_ok(cmd: &mut Command, what: &str) -> std::process::Output {
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("{what}: cannot run {cmd:?}: {e}"));
+    assert!(
+        out.status.success(),
+        "{what} ({}): {}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// A UDP port on loopback that is free now (the OS's pick; released for the test to bind).
+pub fn free_udp_port() -> u16 {
+    let socket = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind a UDP port");
+    socket.local_addr().expect("its address").port()
+}
+
+/// A TCP port on loopback that is free now (the OS's pick; released for the test to listen on).
+pub fn free_tcp_port() -> u16 {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a TCP port");
+    listener.local_addr().expect("its address").port()
+}
+
+/// A datagram socket standing in for systemd's `NOTIFY_SOCKET`, bound at `notify.sock` in
+/// `dir`, reads timing out after `timeout`; returns its path (for the environment) and it.
+pub fn notify_socket(
+    dir: &Scratch,
+    timeout: Duration,
+) -> (String, std::os::unix::net::UnixDatagram) {
+    let path = dir.0.join("notify.sock");
+    let sock = std::os::unix::net::UnixDatagram::bind(&path).expect("bind notify socket");
+    sock.set_read_timeout(Some(timeout)).unwrap();
+    (path.display().to_string(), sock)
+}
+
 /// Writes `yaml` as `chirond.yaml` in `dir`; returns its path.
 pub fn write_config(dir: &Scratch, yaml: &str) -> String {
     let path = dir.0.join("chirond.yaml");
@@ -522,8 +568,7 @@ impl DummyRig {
     /// Writes `config` (YAML) as the daemon's configuration, starts both processes, waits
     /// (10 s at most) until homing runs.
     pub fn start(name: &str, config: &str) -> DummyRig {
-        let prefix = unique_prefix(name);
-        let dir = Scratch::new(name);
+        let (prefix, dir) = prefix_and_dir(name);
         let cfg = write_config(&dir, config);
         let mut mon = Monitor::new(&prefix);
         let daemon = start_tolerant_daemon(&prefix, &dir, &cfg);
@@ -620,11 +665,11 @@ pub fn chironctl_refused(prefix: &str, args: &[&str], reason: &str) -> serde_jso
     o.json
 }
 
-/// `chironctl --json --at AT --timeout 120 ARGS` in the background: a request scheduled at
-/// HAL time `at`, answered once applied (`wait_with_output` for the answer).
-pub fn chironctl_at(prefix: &str, at: f64, args: &[&str]) -> Child {
+/// `chironctl --json ARGS` in the background against the daemon under `prefix`, over
+/// iceoryx2 (as [`chironctl`]); stdout and stderr piped (`wait_with_output` for the answer).
+pub fn spawn_chironctl(prefix: &str, args: &[&str]) -> Child {
     Command::new(bin("chironctl"))
-        .args(["--json", "--at", &at.to_string(), "--timeout", "120"])
+        .arg("--json")
         .args(args)
         .env("CHIRON_SERVICE_PREFIX", prefix)
         .env_remove("CHIRON_CONTROL_SOCKET")
@@ -633,6 +678,13 @@ pub fn chironctl_at(prefix: &str, at: f64, args: &[&str]) -> Child {
         .stderr(Stdio::piped())
         .spawn()
         .expect("run chironctl")
+}
+
+/// `chironctl --json --at AT --timeout 120 ARGS` in the background: a request scheduled at
+/// HAL time `at`, answered once applied (`wait_with_output` for the answer).
+pub fn chironctl_at(prefix: &str, at: f64, args: &[&str]) -> Child {
+    let at = at.to_string();
+    spawn_chironctl(prefix, &with_args(&["--at", &at, "--timeout", "120"], args))
 }
 
 /// The state (`running`, `stopped`, `failed`) of plugin `name` in a `chironctl status` JSON.

@@ -9,8 +9,8 @@
 use chiron_ipc_types::control::request_kind;
 use chiron_ipc_types::{AppliedRequest, JointCommand, JointMode, RobotState};
 use chiron_system_tests::{
-    Monitor, Scratch, bin, start_tolerant_daemon, start_tolerant_dummy_hal, unique_prefix,
-    write_config,
+    Monitor, prefix_and_dir, spawn_chironctl, start_tolerant_daemon, start_tolerant_dummy_hal,
+    with_args, write_config,
 };
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -81,21 +81,14 @@ impl Streams {
     }
 }
 
+/// `chironctl --json --timeout 10 ARGS` in the background.
 fn chironctl(prefix: &str, args: &[&str]) -> std::process::Child {
-    std::process::Command::new(bin("chironctl"))
-        .args(["--json", "--timeout", "10"])
-        .args(args)
-        .env("CHIRON_SERVICE_PREFIX", prefix)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("run chironctl")
+    spawn_chironctl(prefix, &with_args(&["--timeout", "10"], args))
 }
 
 #[test]
 fn applied_requests_carry_the_sequence_of_the_state_they_applied_at() {
-    let prefix = unique_prefix("applied");
-    let dir = Scratch::new("applied");
+    let (prefix, dir) = prefix_and_dir("applied");
     let cfg = write_config(
         &dir,
         "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, params: {stiffness: low, stab_control_enable: 0}}\n",

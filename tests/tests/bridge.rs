@@ -9,8 +9,9 @@
 use chiron_ipc_types::{DaemonStatus, LoopState, RobotState};
 use chiron_system_tests::witness::{StallWitness, monotonic_ns};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, bin, chironctl_ok, repo_root, start_tolerant_daemon,
-    start_tolerant_dummy_hal, start_tolerant_sim_hal, unique_prefix, write_config,
+    Monitor, Proc, Scratch, bin, chironctl_ok, free_tcp_port, prefix_and_dir, repo_root, run_ok,
+    start_tolerant_daemon, start_tolerant_dummy_hal, start_tolerant_sim_hal, unique_prefix,
+    write_config,
 };
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -39,15 +40,11 @@ fn client_script() -> String {
 
 /// Runs the Python client; returns its JSON output (panics with stderr on failure).
 fn client<S: AsRef<str> + std::fmt::Debug>(args: &[S]) -> serde_json::Value {
-    let out = std::process::Command::new(python())
-        .arg(client_script())
-        .args(args.iter().map(AsRef::as_ref))
-        .output()
-        .expect("run the python client");
-    assert!(
-        out.status.success(),
-        "ros_client.py {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = run_ok(
+        std::process::Command::new(python())
+            .arg(client_script())
+            .args(args.iter().map(AsRef::as_ref)),
+        &format!("ros_client.py {args:?} failed"),
     );
     let text = String::from_utf8_lossy(&out.stdout);
     serde_json::from_str(text.trim())
@@ -97,14 +94,6 @@ fn twist_args(router: &Router, rate: &str, seconds: &str, vx: &str) -> Vec<Strin
     .to_vec()
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
     let end = Instant::now() + timeout;
     while !f() {
@@ -121,7 +110,7 @@ struct Router {
 
 impl Router {
     fn start(dir: &Scratch) -> Router {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port());
         let script = client_script();
         let proc = Proc::start(
             "router",
@@ -217,14 +206,38 @@ struct Rig {
     h: Proc,
     mon: Monitor,
     dir: Scratch,
+    /// Held for the whole test, dropped last: shared with the other tests, or alone.
+    _isolation: Isolation,
+}
+
+/// How a test holds [`ISOLATION`].
+enum Isolation {
+    /// Beside the other tests.
+    Shared(#[allow(dead_code)] std::sync::RwLockReadGuard<'static, ()>),
+    /// With no other bridge test running.
+    Alone(#[allow(dead_code)] std::sync::RwLockWriteGuard<'static, ()>),
 }
 
 impl Rig {
     /// Starts the router and `robot` ([`dummy_robot`] or [`sim_robot`]) under a prefix and
-    /// scratch directory named after `name`.
+    /// scratch directory named after `name`, beside the other tests.
     fn start(name: &str, robot: fn(&Scratch, &str) -> (Proc, Proc, Monitor)) -> Rig {
-        let prefix = unique_prefix(name);
-        let dir = Scratch::new(name);
+        let shared = ISOLATION.read().unwrap_or_else(|p| p.into_inner());
+        Rig::start_with(name, robot, Isolation::Shared(shared))
+    }
+
+    /// [`Rig::start`] once no other test of this file runs (and none starts until it ends).
+    fn start_alone(name: &str, robot: fn(&Scratch, &str) -> (Proc, Proc, Monitor)) -> Rig {
+        let alone = ISOLATION.write().unwrap_or_else(|p| p.into_inner());
+        Rig::start_with(name, robot, Isolation::Alone(alone))
+    }
+
+    fn start_with(
+        name: &str,
+        robot: fn(&Scratch, &str) -> (Proc, Proc, Monitor),
+        isolation: Isolation,
+    ) -> Rig {
+        let (prefix, dir) = prefix_and_dir(name);
         let router = Router::start(&dir);
         let (d, h, mon) = robot(&dir, &prefix);
         Rig {
@@ -234,6 +247,7 @@ impl Rig {
             h,
             mon,
             dir,
+            _isolation: isolation,
         }
     }
 
@@ -295,7 +309,6 @@ fn query(router: &Router, namespace: &str, service: &str, body: &str) -> serde_j
 
 #[test]
 fn joint_states_imu_contact_and_diagnostics_reach_a_ros_client_and_tokens_announce_them() {
-    let _shared = ISOLATION.read().unwrap_or_else(|p| p.into_inner());
     let rig = Rig::start("bridge_out", dummy_robot);
     let mut b = rig.bridge(true, 50.0);
     // The hash the test expects is the one rosbags computes (the client's own typestore).
@@ -449,7 +462,6 @@ fn joint_states_imu_contact_and_diagnostics_reach_a_ros_client_and_tokens_announ
 
 #[test]
 fn queryables_answer_with_the_daemons_reason_and_commands_are_off_unless_enabled() {
-    let _shared = ISOLATION.read().unwrap_or_else(|p| p.into_inner());
     let mut rig = Rig::start("bridge_query", dummy_robot);
     let mut b = rig.bridge(true, 10.0);
     start_plugin(&rig.router, "impedance_control");
@@ -533,7 +545,6 @@ fn base_speed(mon: &mut Monitor, buf: &mut Vec<RobotState>) -> Option<(f64, f64)
 
 #[test]
 fn a_twist_drives_the_simulated_robot_and_the_deadman_stops_it() {
-    let _shared = ISOLATION.read().unwrap_or_else(|p| p.into_inner());
     let mut rig = Rig::start("bridge_twist", sim_robot);
     let mut b = rig.bridge(true, 10.0);
     start_plugin(&rig.router, "omnisteering");
@@ -763,13 +774,12 @@ fn misses_explained(
 #[test]
 fn a_flooded_stalled_or_killed_bridge_changes_nothing_in_the_daemon() {
     // alone: the other tests' robots would load the machine this test measures
-    let _alone = ISOLATION.write().unwrap_or_else(|p| p.into_inner());
+    let mut rig = Rig::start_alone("bridge_flood", dummy_robot);
     let witness = StallWitness::start(Duration::from_millis(1));
     assert!(
         witness.real_time,
         "the stall witness needs SCHED_FIFO (root)"
     );
-    let mut rig = Rig::start("bridge_flood", dummy_robot);
     let mut b = rig.bridge(true, 50.0);
     let mut timeline = MissTimeline::start(&rig.prefix);
     start_plugin(&rig.router, "omnisteering");
@@ -1037,7 +1047,6 @@ fn drive_then_cut(
 
 #[test]
 fn a_stopped_or_killed_bridge_cannot_leave_the_robot_driving_the_daemon_expires_its_drive() {
-    let _shared = ISOLATION.read().unwrap_or_else(|p| p.into_inner());
     let mut rig = Rig::start("bridge_kill", sim_robot);
     let mut b = rig.bridge(true, 10.0);
     start_plugin(&rig.router, "omnisteering");

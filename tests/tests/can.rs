@@ -8,21 +8,13 @@ const BUSES: usize = 10;
 
 use chiron_ipc_types::{HalMode, LoopState, joint_status, state_flags};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, bin, chironctl, repo_root, start_tolerant_daemon, unique_prefix,
-    write_config,
+    Monitor, Proc, Scratch, bin, chironctl, free_udp_port, prefix_and_dir, repo_root,
+    start_tolerant_daemon, write_config,
 };
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 const SECOND: Duration = Duration::from_secs(1);
-
-fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 struct Rig {
     prefix: String,
@@ -100,8 +92,7 @@ fn rig(name: &str, drive_args: &[&str]) -> (Rig, Proc) {
 /// The rig; `tolerant`: the HAL runs [`tolerant_hal_config`].
 fn rig_with(name: &str, drive_args: &[&str], tolerant: bool) -> (Rig, Proc) {
     let serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    let prefix = unique_prefix(name);
-    let dir = Scratch::new(name);
+    let (prefix, dir) = prefix_and_dir(name);
     let bus: Vec<String> = (0..BUSES)
         .map(|_| format!("udp://127.0.0.1:{}", free_udp_port()))
         .collect();

@@ -4,8 +4,8 @@
 
 use chiron_ipc_types::{JointMode, LoopState, RobotState};
 use chiron_system_tests::{
-    DummyRig, Monitor, Scratch, TOLERANT_HAL_ARGS, bin, chironctl, chironctl_refused, plugin_state,
-    start_dummy_hal, start_tolerant_daemon, unique_prefix, with_args, write_config,
+    DummyRig, Monitor, TOLERANT_HAL_ARGS, bin, chironctl, chironctl_refused, plugin_state,
+    prefix_and_dir, start_dummy_hal, start_tolerant_daemon, with_args, write_config,
 };
 use std::time::Duration;
 
@@ -210,8 +210,7 @@ fn invalid_gains_are_refused_with_a_reason_and_change_nothing() {
 
 #[test]
 fn the_attitude_safety_limit_leads_to_the_safe_state() {
-    let prefix = unique_prefix("attitudetrip");
-    let dir = Scratch::new("attitudetrip");
+    let (prefix, dir) = prefix_and_dir("attitudetrip");
     let cfg = write_config(&dir, &config(true));
     let mut mon = Monitor::new(&prefix);
     let mut d = start_tolerant_daemon(&prefix, &dir, &cfg);

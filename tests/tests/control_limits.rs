@@ -6,8 +6,8 @@
 use chiron_ipc_types::service;
 use chiron_ipc_types::{LoopState, ServiceNames, Telemetry};
 use chiron_system_tests::{
-    DummyRig, Monitor, Scratch, TOLERANT_HAL_ARGS, chironctl, chironctl_ok, chironctl_refused,
-    read_csv, start_sim_hal, start_tolerant_daemon, unique_prefix, with_args, write_config,
+    DummyRig, Monitor, TOLERANT_HAL_ARGS, chironctl, chironctl_ok, chironctl_refused,
+    prefix_and_dir, read_csv, start_sim_hal, start_tolerant_daemon, with_args, write_config,
 };
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -17,8 +17,7 @@ const SECOND: Duration = Duration::from_secs(1);
 #[test]
 fn a_robot_lifted_off_the_ground_gets_no_weight_support_push_while_held() {
     let name = "lifted";
-    let prefix = unique_prefix(name);
-    let dir = Scratch::new(name);
+    let (prefix, dir) = prefix_and_dir(name);
     let cfg = write_config(
         &dir,
         "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, autostart: true, params: {stiffness: low}}\n",

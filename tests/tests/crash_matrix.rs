@@ -28,7 +28,7 @@
 use chiron_ipc_types::{HalMode, JointCommand, LoopState, RobotState};
 use chiron_system_tests::witness::monotonic_ns;
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, bin, chironctl, cleanup_dead_nodes, unique_prefix,
+    Monitor, Proc, Scratch, bin, chironctl, cleanup_dead_nodes, free_udp_port, unique_prefix,
 };
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -247,13 +247,6 @@ fn plugin_running(status: &serde_json::Value, name: &str) -> bool {
         .into_iter()
         .flatten()
         .any(|p| p["name"] == name && p["state"] == "running")
-}
-
-fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0")
-        .and_then(|s| s.local_addr())
-        .map(|a| a.port())
-        .expect("a free UDP port on loopback")
 }
 
 /// Daemon + HAL (+ drives) of one kind, restarted piecewise by the faults.

@@ -3,8 +3,8 @@
 
 use chiron_ipc_types::{HalMode, LoopState, joint_status};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, bin, cleanup_dead_nodes, repo_root, start_dummy_hal, unique_prefix,
-    write_config,
+    Monitor, Proc, Scratch, bin, cleanup_dead_nodes, notify_socket, prefix_and_dir, repo_root,
+    start_dummy_hal, unique_prefix, write_config,
 };
 use std::time::{Duration, Instant};
 
@@ -20,8 +20,7 @@ fn dummy_hal(prefix: &str, dir: &Scratch, extra: &[&str]) -> Proc {
 
 #[test]
 fn ten_seconds_at_2ms_commands_echo_states_and_both_sides_count_the_same_misses() {
-    let prefix = unique_prefix("tenseconds");
-    let dir = Scratch::new("tenseconds");
+    let (prefix, dir) = prefix_and_dir("tenseconds");
     let mut mon = Monitor::new(&prefix);
     let mut d = daemon(&prefix, &dir, &[], &[]);
     let mut h = dummy_hal(&prefix, &dir, &["--prio", "70", "--max-cycles", "5000"]);
@@ -111,8 +110,7 @@ fn ten_seconds_at_2ms_commands_echo_states_and_both_sides_count_the_same_misses(
 
 #[test]
 fn hal_killed_is_reported_lost_within_three_periods_and_a_new_hal_is_picked_up() {
-    let prefix = unique_prefix("halkill");
-    let dir = Scratch::new("halkill");
+    let (prefix, dir) = prefix_and_dir("halkill");
     let mut mon = Monitor::new(&prefix);
     // three periods, configured (the default is 10): the bound asserted below
     let cfg = write_config(&dir, "watchdog:\n  hal_lost_periods: 3\n");
@@ -162,8 +160,7 @@ fn hal_killed_is_reported_lost_within_three_periods_and_a_new_hal_is_picked_up()
 
 #[test]
 fn daemon_killed_puts_the_hal_in_safe_mode_and_a_restarted_daemon_takes_over() {
-    let prefix = unique_prefix("daemonkill");
-    let dir = Scratch::new("daemonkill");
+    let (prefix, dir) = prefix_and_dir("daemonkill");
     let mut mon = Monitor::new(&prefix);
     let mut h = dummy_hal(&prefix, &dir, &["--prio", "70", "--hold-cycles", "2"]);
     let mut d1 = daemon(&prefix, &dir, &[], &[]);
@@ -257,8 +254,7 @@ fn the_daemon_holds_a_cpu_latency_request_only_when_configured() {
         std::path::Path::new("/dev/cpu_dma_latency").exists(),
         "this test needs the kernel's PM QoS device /dev/cpu_dma_latency"
     );
-    let prefix = unique_prefix("cpulatency");
-    let dir = Scratch::new("cpulatency");
+    let (prefix, dir) = prefix_and_dir("cpulatency");
     let mut mon = Monitor::new(&prefix);
     let mut d = daemon(
         &prefix,
@@ -298,8 +294,7 @@ fn the_daemon_holds_a_cpu_latency_request_only_when_configured() {
 
 #[test]
 fn a_second_commander_is_refused() {
-    let prefix = unique_prefix("twocommanders");
-    let dir = Scratch::new("twocommanders");
+    let (prefix, dir) = prefix_and_dir("twocommanders");
     let mut mon = Monitor::new(&prefix);
     let mut d1 = daemon(&prefix, &dir, &[], &[]);
     mon.wait_daemon("first daemon up", 10 * SECOND, |s| s.commander_id != 0);
@@ -312,8 +307,7 @@ fn a_second_commander_is_refused() {
 
 #[test]
 fn nan_state_samples_never_produce_a_nan_torque() {
-    let prefix = unique_prefix("nanstate");
-    let dir = Scratch::new("nanstate");
+    let (prefix, dir) = prefix_and_dir("nanstate");
     let mut mon = Monitor::new(&prefix);
     let mut d = daemon(&prefix, &dir, &[], &[]);
     let mut h = dummy_hal(
@@ -371,18 +365,14 @@ fn nan_state_samples_never_produce_a_nan_torque() {
 
 #[test]
 fn under_systemd_notify_socket_the_daemon_sends_ready_and_watchdog() {
-    let prefix = unique_prefix("sdnotify");
-    let dir = Scratch::new("sdnotify");
-    let sock_path = dir.0.join("notify.sock");
-    let sock = std::os::unix::net::UnixDatagram::bind(&sock_path).expect("bind notify socket");
-    sock.set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
+    let (prefix, dir) = prefix_and_dir("sdnotify");
+    let (sock_path, sock) = notify_socket(&dir, Duration::from_millis(200));
     let mut d = daemon(
         &prefix,
         &dir,
         &[],
         &[
-            ("NOTIFY_SOCKET", sock_path.to_str().unwrap()),
+            ("NOTIFY_SOCKET", sock_path.as_str()),
             ("WATCHDOG_USEC", "200000"),
         ],
     );

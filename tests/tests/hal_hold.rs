@@ -10,7 +10,7 @@
 
 use chiron_ipc_types::{HalCause, HalDampReason, HalMode, LoopState};
 use chiron_system_tests::{
-    Monitor, Scratch, cleanup_dead_nodes, start_daemon, start_sim_hal, unique_prefix,
+    Monitor, cleanup_dead_nodes, prefix_and_dir, start_daemon, start_sim_hal,
 };
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -65,6 +65,22 @@ struct Outcome {
 }
 
 impl Outcome {
+    /// Asserts the hold: the base sank at most [`MAX_SINK_M`] in the 2 s after the fault and
+    /// no applied torque stepped more than [`MAX_STEP_NM`] in one cycle from the fault until
+    /// `until` (HAL time, s); `what` names the case.
+    fn assert_held(&self, what: &str, until: f64) {
+        let (z0, z2) = (self.z(self.fault_t), self.z(self.fault_t + 2.0));
+        assert!(
+            (z2 - z0).abs() <= MAX_SINK_M,
+            "{what}: base z {z0} → {z2} m"
+        );
+        let (step, joint) = self.max_step(self.fault_t, until);
+        assert!(
+            step <= MAX_STEP_NM,
+            "{what}: applied torque stepped {step} N·m in one cycle ({joint})"
+        );
+    }
+
     /// Index of the last row at or before `time` (rows are stamped after their period).
     fn at(&self, time: f64) -> usize {
         self.rows
@@ -104,8 +120,7 @@ impl<T> Pipe for T {}
 /// records. `hal_extra`: extra HAL flags. `hold_s`: how long after the fault to keep the HAL.
 fn run(name: &str, fault: Fault, hal_extra: &[&str], hold_s: f64) -> Outcome {
     let _one = ONE_SIM.lock().unwrap_or_else(|e| e.into_inner());
-    let prefix = unique_prefix(name);
-    let dir = Scratch::new(name);
+    let (prefix, dir) = prefix_and_dir(name);
     let mut mon = Monitor::new(&prefix);
     let csv = dir.0.join("sim.csv");
     let mut args = vec!["--prio", "70", "--telemetry", csv.to_str().unwrap()];
@@ -229,16 +244,7 @@ fn the_hal_holds_the_robot_up_when_the_daemon_dies_or_stalls() {
     report("kill -9", &o, o.end_t());
     assert_eq!(o.hal_exit["final_mode"], "safe", "{}", o.hal_exit);
     assert_eq!(o.hal_exit["final_cause"], "daemon_silent", "{}", o.hal_exit);
-    let (z0, z2) = (o.z(o.fault_t), o.z(o.fault_t + 2.0));
-    assert!(
-        (z2 - z0).abs() <= MAX_SINK_M,
-        "kill -9: base z {z0} → {z2} m"
-    );
-    let (step, joint) = o.max_step(o.fault_t, o.end_t());
-    assert!(
-        step <= MAX_STEP_NM,
-        "kill -9: applied torque stepped {step} N·m in one cycle ({joint})"
-    );
+    o.assert_held("kill -9", o.end_t());
 
     // (a') kill -9 with the torque applied at entry kept as feed-forward.
     let o = run(
@@ -249,16 +255,7 @@ fn the_hal_holds_the_robot_up_when_the_daemon_dies_or_stalls() {
     );
     report("kill -9, feed-forward applied", &o, o.end_t());
     assert_eq!(o.hal_exit["hold_feedforward"], "applied", "{}", o.hal_exit);
-    let (z0, z2) = (o.z(o.fault_t), o.z(o.fault_t + 2.0));
-    assert!(
-        (z2 - z0).abs() <= MAX_SINK_M,
-        "kill -9 (ff): base z {z0} → {z2} m"
-    );
-    let (step, joint) = o.max_step(o.fault_t, o.end_t());
-    assert!(
-        step <= MAX_STEP_NM,
-        "kill -9 (ff): applied torque stepped {step} N·m in one cycle ({joint})"
-    );
+    o.assert_held("kill -9 (ff)", o.end_t());
 
     // (b) SIGSTOP for 2 s, then SIGCONT: hold, then the daemon's commands return the HAL to
     // normal.
@@ -268,16 +265,7 @@ fn the_hal_holds_the_robot_up_when_the_daemon_dies_or_stalls() {
     assert_eq!(o.hal_exit["last_cause"], "daemon_silent", "{}", o.hal_exit);
     assert_eq!(o.hal_exit["final_mode"], "normal", "{}", o.hal_exit);
     assert!(o.hal_exit["safe_mode_entries"].as_u64().unwrap() >= 1);
-    let (z0, z2) = (o.z(o.fault_t), o.z(o.fault_t + 2.0));
-    assert!(
-        (z2 - z0).abs() <= MAX_SINK_M,
-        "SIGSTOP: base z {z0} → {z2} m"
-    );
-    let (step, joint) = o.max_step(o.fault_t, resume);
-    assert!(
-        step <= MAX_STEP_NM,
-        "SIGSTOP: applied torque stepped {step} N·m in one cycle ({joint})"
-    );
+    o.assert_held("SIGSTOP", resume);
 }
 
 #[test]

@@ -16,8 +16,8 @@
 use chiron_ipc_types::LoopState;
 use chiron_system_tests::witness::{StallWitness, monotonic_ns};
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, bin, cleanup_dead_nodes, repo_root, start_monitor,
-    start_tolerant_daemon, start_tolerant_dummy_hal, start_tolerant_sim_hal, unique_prefix,
+    Monitor, Proc, Scratch, bin, cleanup_dead_nodes, prefix_and_dir, repo_root, run_ok,
+    start_monitor, start_tolerant_daemon, start_tolerant_dummy_hal, start_tolerant_sim_hal,
 };
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -46,16 +46,9 @@ fn python() -> PathBuf {
 fn run_python(script: &str, args: &[&str], dir: &Path) -> serde_json::Value {
     let path = dir.join("check.py");
     std::fs::write(&path, script).unwrap();
-    let out = std::process::Command::new(python())
-        .arg(&path)
-        .args(args)
-        .output()
-        .expect("python runs");
-    assert!(
-        out.status.success(),
-        "python {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+    let out = run_ok(
+        std::process::Command::new(python()).arg(&path).args(args),
+        &format!("python {args:?} failed"),
     );
     let text = String::from_utf8_lossy(&out.stdout);
     serde_json::from_str(text.lines().last().unwrap_or(""))
@@ -71,8 +64,7 @@ struct Rig {
 }
 
 fn rig(name: &str) -> Rig {
-    let prefix = unique_prefix(name);
-    let dir = Scratch::new(name);
+    let (prefix, dir) = prefix_and_dir(name);
     let cfg = dir.0.join("chirond.yaml");
     std::fs::write(&cfg, PLUGINS).unwrap();
     let mut mon = Monitor::new(&prefix);
@@ -440,15 +432,11 @@ fn a_foxglove_client_receives_states_at_the_daemon_rate_and_sets_stiffness() {
     assert_eq!(monitor.stop(5 * SECOND), Some(0), "{}", monitor.stderr());
     // `chironctl record FILE.mcap` hands the recording to chiron-monitor.
     let ctl_file = r.dir.0.join("ctl.mcap");
-    let out = std::process::Command::new(bin("chironctl"))
-        .args(["record", ctl_file.to_str().unwrap(), "--seconds", "1"])
-        .env("CHIRON_SERVICE_PREFIX", &r.prefix)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "chironctl record .mcap: {}",
-        String::from_utf8_lossy(&out.stderr)
+    let _out = run_ok(
+        std::process::Command::new(bin("chironctl"))
+            .args(["record", ctl_file.to_str().unwrap(), "--seconds", "1"])
+            .env("CHIRON_SERVICE_PREFIX", &r.prefix),
+        "chironctl record .mcap",
     );
     let ctl = run_python(MCAP_CHECK, &[ctl_file.to_str().unwrap()], &r.dir.0);
     eprintln!(

@@ -25,8 +25,8 @@ use chiron_ipc_types::{
 };
 use chiron_system_tests::witness::monotonic_ns;
 use chiron_system_tests::{
-    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, bin, chironctl, cleanup_dead_nodes, start_daemon,
-    start_tolerant_dummy_hal, unique_prefix, with_args,
+    Monitor, Proc, Scratch, TOLERANT_DAEMON_ARGS, bin, chironctl, cleanup_dead_nodes,
+    prefix_and_dir, start_daemon, start_tolerant_dummy_hal, with_args,
 };
 use iceoryx2::port::subscriber::Subscriber;
 use std::process::Command;
@@ -108,8 +108,7 @@ fn commands_with_a_wrong_commander_id_are_refused_by_the_hal() {
         );
         return;
     }
-    let prefix = unique_prefix("nbgate");
-    let dir = Scratch::new("nbgate");
+    let (prefix, dir) = prefix_and_dir("nbgate");
     let names = ServiceNames::new(&prefix);
     let mut mon = Monitor::new(&prefix);
     let mut hal = dummy_hal(&prefix, &dir);
@@ -332,8 +331,7 @@ fn a_foreign_uid_cannot_publish_commands_or_send_requests() {
         }
     }
     let outsider = Outsider::create().unwrap_or_else(|e| panic!("{e}"));
-    let prefix = unique_prefix("nbuid");
-    let dir = Scratch::new("nbuid");
+    let (prefix, dir) = prefix_and_dir("nbuid");
     let mut mon = Monitor::new(&prefix);
     let mut d = daemon(&prefix, &dir);
     let mut h = dummy_hal(&prefix, &dir);
@@ -520,8 +518,7 @@ fn subscriber_slots_of_a_killed_squatter_do_not_keep_the_daemon_or_hal_from_star
         std::thread::sleep(Duration::from_secs(120));
         return;
     }
-    let prefix = unique_prefix("nbsquatdead");
-    let dir = Scratch::new("nbsquatdead");
+    let (prefix, dir) = prefix_and_dir("nbsquatdead");
     let exe = std::env::current_exe().expect("test binary");
     let mut child = Proc::start(
         "squatter",
@@ -565,8 +562,7 @@ fn subscriber_slots_of_a_killed_squatter_do_not_keep_the_daemon_or_hal_from_star
 #[test]
 fn a_live_squatter_on_every_subscriber_slot_gets_a_clear_refusal_naming_the_service() {
     let _serial = serial();
-    let prefix = unique_prefix("nbsquatlive");
-    let dir = Scratch::new("nbsquatlive");
+    let (prefix, dir) = prefix_and_dir("nbsquatlive");
     let s = squat(&prefix);
     eprintln!("squatter (this process) holds subscribers: {:?}", s.counts);
     let r = loop_runs(&prefix, &dir);
@@ -605,8 +601,7 @@ fn a_live_squatter_on_every_subscriber_slot_gets_a_clear_refusal_naming_the_serv
 #[ignore = "NOT FIXED: a live process of the service user can hold every subscriber slot (iceoryx2 0.10 has no port reservation); run with --ignored to see it fail"]
 fn the_loop_starts_with_every_subscriber_slot_held_by_a_live_squatter() {
     let _serial = serial();
-    let prefix = unique_prefix("nbsquatlive2");
-    let dir = Scratch::new("nbsquatlive2");
+    let (prefix, dir) = prefix_and_dir("nbsquatlive2");
     let s = squat(&prefix);
     let r = loop_runs(&prefix, &dir);
     drop(s);

@@ -27,8 +27,8 @@
 //! Needs root (useradd, setpriv); otherwise each test prints that it did NOT run, and why.
 
 use chiron_system_tests::{
-    Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, unique_prefix, with_args,
-    write_config,
+    Proc, Scratch, TOLERANT_DAEMON_ARGS, TOLERANT_HAL_ARGS, bin, free_udp_port, run_ok,
+    unique_prefix, with_args, write_config,
 };
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
@@ -81,13 +81,9 @@ struct Accounts {
     outsider: String,
 }
 
-fn run_ok(cmd: &str, args: &[&str]) {
-    let out = Command::new(cmd).args(args).output().expect(cmd);
-    assert!(
-        out.status.success(),
-        "{cmd} {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+/// Runs `cmd args`, which must succeed.
+fn run_cmd(cmd: &str, args: &[&str]) {
+    run_ok(Command::new(cmd).args(args), &format!("{cmd} {args:?}"));
 }
 
 fn uid_of(user: &str) -> u32 {
@@ -109,7 +105,7 @@ impl Accounts {
             outsider: format!("chxx{tag}"),
         };
         // Created one by one so that Drop removes whatever exists if a later step fails.
-        run_ok("groupadd", &["--system", &a.group]);
+        run_cmd("groupadd", &["--system", &a.group]);
         let nologin = "/usr/sbin/nologin";
         for (user, extra) in [
             (&a.service, vec!["-g", a.group.as_str()]),
@@ -119,7 +115,7 @@ impl Accounts {
             let mut args = vec!["--system", "-M", "-N", "-d", "/nonexistent", "-s", nologin];
             args.extend(extra);
             args.push(user);
-            run_ok("useradd", &args);
+            run_cmd("useradd", &args);
         }
         a
     }
@@ -214,7 +210,7 @@ impl Install {
         std::fs::set_permissions(&dir.0, std::fs::Permissions::from_mode(0o755)).unwrap();
         let run = dir.0.join("run");
         std::fs::create_dir(&run).unwrap();
-        run_ok(
+        run_cmd(
             "chown",
             &[
                 &format!("{}:{}", acc.service, acc.group),
@@ -837,14 +833,7 @@ fn the_system_calls_of_the_simulator_pass_its_units_filter() {
 fn the_system_calls_of_the_can_hal_pass_its_units_filter() {
     // the shipped mapping's ten buses (config/hal/can.yaml), one UDP frame bus each
     let buses: Vec<String> = (0..10)
-        .map(|_| {
-            let port = std::net::UdpSocket::bind("127.0.0.1:0")
-                .unwrap()
-                .local_addr()
-                .unwrap()
-                .port();
-            format!("udp://127.0.0.1:{port}")
-        })
+        .map(|_| format!("udp://127.0.0.1:{}", free_udp_port()))
         .collect();
     // strace slows the traced HAL several-fold: the shipped mapping with feedback allowed to
     // be 50 cycles old (instead of 3 and 5), so that what is traced is the loop, not a stale-
@@ -1152,15 +1141,11 @@ fn the_install_script_creates_the_system_user_and_group_once() {
     };
     let mut first = String::new();
     for run in 0..2 {
-        let out = Command::new(&script)
-            .arg("--users-only")
-            .env("CHIRON_USER", &name)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "run {run}: {}",
-            String::from_utf8_lossy(&out.stderr)
+        let _out = run_ok(
+            Command::new(&script)
+                .arg("--users-only")
+                .env("CHIRON_USER", &name),
+            &format!("run {run}"),
         );
         let e = entry();
         if run == 0 {

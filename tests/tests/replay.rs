@@ -12,8 +12,8 @@
 //!   ones (CSV), and they differ.
 
 use chiron_system_tests::{
-    Monitor, Scratch, TOLERANT_HAL_ARGS, bin, repo_root, start_daemon, start_monitor,
-    start_sim_hal, unique_prefix,
+    Monitor, TOLERANT_HAL_ARGS, bin, prefix_and_dir, repo_root, run_ok, spawn_chironctl,
+    start_daemon, start_monitor, start_sim_hal, with_args,
 };
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -24,15 +24,9 @@ const CYCLES: u64 = 5000;
 /// the daemon skipped, a newer one having arrived while it was late, changes nothing).
 const ALTER_FROM_SEQUENCE: u64 = 3000;
 
+/// `chironctl --json --timeout 30 ARGS` in the background.
 fn chironctl(prefix: &str, args: &[&str]) -> std::process::Child {
-    std::process::Command::new(bin("chironctl"))
-        .args(["--json", "--timeout", "30"])
-        .args(args)
-        .env("CHIRON_SERVICE_PREFIX", prefix)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("run chironctl")
+    spawn_chironctl(prefix, &with_args(&["--timeout", "30"], args))
 }
 
 fn finish(child: std::process::Child, what: &str) {
@@ -97,8 +91,7 @@ fn write_config(dir: &Path) -> std::path::PathBuf {
 
 #[test]
 fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges_at_its_cycle() {
-    let prefix = unique_prefix("replay");
-    let dir = Scratch::new("replay");
+    let (prefix, dir) = prefix_and_dir("replay");
     let cfg = write_config(&dir.0);
     let file = dir.0.join("run.mcap");
     let mut mon = Monitor::new(&prefix);
@@ -224,23 +217,19 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
         .find(|q| !skipped.contains(q))
         .unwrap();
     let altered = dir.0.join("altered.mcap");
-    let out = std::process::Command::new(bin("chiron-replay"))
-        .args(["alter", f, altered.to_str().unwrap()])
-        .args(["--sequence", &altered_sequence.to_string()])
-        .args([
-            "--joint",
-            "knee_pitch_1",
-            "--field",
-            "position",
-            "--delta",
-            "1e-3",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "alter: {}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = run_ok(
+        std::process::Command::new(bin("chiron-replay"))
+            .args(["alter", f, altered.to_str().unwrap()])
+            .args(["--sequence", &altered_sequence.to_string()])
+            .args([
+                "--joint",
+                "knee_pitch_1",
+                "--field",
+                "position",
+                "--delta",
+                "1e-3",
+            ]),
+        "alter",
     );
     eprintln!("{}", String::from_utf8_lossy(&out.stdout).trim());
     let (code, r, secs) = replay(&[altered.to_str().unwrap(), "--json"]);
@@ -281,14 +270,13 @@ fn a_recorded_rough_terrain_run_replays_bit_for_bit_and_a_changed_state_diverges
         .min()
         .unwrap();
     let stripped = dir.0.join("stripped.mcap");
-    let out = std::process::Command::new(bin("chiron-replay"))
-        .args(["strip-requests", f, stripped.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let _out = run_ok(
+        std::process::Command::new(bin("chiron-replay")).args([
+            "strip-requests",
+            f,
+            stripped.to_str().unwrap(),
+        ]),
+        "strip-requests",
     );
     let (code, s, secs) = replay(&[stripped.to_str().unwrap(), "--json"]);
     eprintln!(

@@ -11,7 +11,7 @@
 //! run, and why.
 
 use chiron_system_tests::{
-    Monitor, Scratch, start_tolerant_daemon, start_tolerant_dummy_hal, unique_prefix, write_config,
+    Monitor, prefix_and_dir, start_tolerant_daemon, start_tolerant_dummy_hal, write_config,
 };
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -106,8 +106,7 @@ fn the_rt_thread_makes_only_wait_and_notify_syscalls_in_steady_state() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(20);
 
-    let prefix = unique_prefix("rtsyscalls");
-    let dir = Scratch::new("rtsyscalls");
+    let (prefix, dir) = prefix_and_dir("rtsyscalls");
     let cfg = write_config(
         &dir,
         "plugins:\n  homing: {type: homing, autostart: true}\n  impedance_control: {type: impedance_control, autostart: true, params: {stiffness: low, stab_control_enable: 0}}\n",

@@ -12,7 +12,7 @@
 use chiron_ipc_types::LoopState;
 use chiron_system_tests::{
     Monitor, Proc, Scratch, bin, chironctl, chironctl_at, chironctl_ok, cleanup_dead_nodes,
-    read_csv, start_sim_hal, unique_prefix,
+    notify_socket, prefix_and_dir, read_csv, start_sim_hal,
 };
 use std::collections::HashMap;
 use std::process::Child;
@@ -208,6 +208,17 @@ fn daemon(prefix: &str, dir: &Scratch, cfg: &str) -> Proc {
     )
 }
 
+/// A fresh prefix and scratch directory for test `name`, and `chirond` with fault injection
+/// and [`config`]'s plugins at `stiffness`, serving (its commander id seen by the monitor).
+fn serving_daemon(name: &str, stiffness: &str) -> (String, Scratch, Proc, Monitor) {
+    let (prefix, dir) = prefix_and_dir(name);
+    let cfg = config(&dir, stiffness);
+    let mut mon = Monitor::new(&prefix);
+    let d = daemon(&prefix, &dir, &cfg);
+    mon.wait_daemon_up();
+    (prefix, dir, d, mon)
+}
+
 fn sim(prefix: &str, dir: &Scratch, csv: &std::path::Path, cycles: u64, lockstep: bool) -> Proc {
     let max = cycles.to_string();
     let mut args = vec!["--max-cycles", &max, "--telemetry", csv.to_str().unwrap()];
@@ -223,8 +234,7 @@ fn sim(prefix: &str, dir: &Scratch, csv: &std::path::Path, cycles: u64, lockstep
 /// until `T_AFTER`.
 fn run_cell(c: Controller, f: Fault) -> CellResult {
     let tag = format!("cell_{:?}_{}", c, f.name().replace([' ', '+', '-'], "_"));
-    let prefix = unique_prefix("safety");
-    let dir = Scratch::new("safety");
+    let (prefix, dir) = prefix_and_dir("safety");
     let cfg = config(&dir, c.stiffness());
     let mut mon = Monitor::new(&prefix);
     let mut d = daemon(&prefix, &dir, &cfg);
@@ -493,12 +503,7 @@ fn fault_matrix_real_time_daemon_kill_and_restart() {
 
 #[test]
 fn a_nan_in_the_torque_path_ends_in_daemon_hold_until_a_start() {
-    let prefix = unique_prefix("nanhold");
-    let dir = Scratch::new("nanhold");
-    let cfg = config(&dir, "low");
-    let mut mon = Monitor::new(&prefix);
-    let mut d = daemon(&prefix, &dir, &cfg);
-    mon.wait_daemon_up();
+    let (prefix, dir, mut d, mut mon) = serving_daemon("nanhold", "low");
     let csv = dir.0.join("sim.csv");
     let mut h = sim(&prefix, &dir, &csv, 100_000, true);
     mon.wait_daemon("homing runs", 20 * SECOND, |s| {
@@ -541,12 +546,7 @@ fn a_nan_in_the_torque_path_ends_in_daemon_hold_until_a_start() {
 
 #[test]
 fn a_plugin_switch_while_standing_is_bumpless() {
-    let prefix = unique_prefix("switch");
-    let dir = Scratch::new("switch");
-    let cfg = config(&dir, "low");
-    let mut mon = Monitor::new(&prefix);
-    let mut d = daemon(&prefix, &dir, &cfg);
-    mon.wait_daemon_up();
+    let (prefix, dir, mut d, _mon) = serving_daemon("switch", "low");
     let mut kids = vec![
         chironctl_at(&prefix, 1.0, &["start", "impedance_control"]),
         chironctl_at(&prefix, 1.01, &["stop", "homing"]),
@@ -584,12 +584,8 @@ fn a_plugin_switch_while_standing_is_bumpless() {
 
 #[test]
 fn an_rt_thread_panic_exits_non_zero_and_stops_the_watchdog() {
-    let prefix = unique_prefix("rtpanic");
-    let dir = Scratch::new("rtpanic");
-    let sock_path = dir.0.join("notify.sock");
-    let sock = std::os::unix::net::UnixDatagram::bind(&sock_path).expect("bind notify socket");
-    sock.set_read_timeout(Some(Duration::from_millis(100)))
-        .unwrap();
+    let (prefix, dir) = prefix_and_dir("rtpanic");
+    let (sock_path, sock) = notify_socket(&dir, Duration::from_millis(100));
     let cfg = config(&dir, "low");
     let mut mon = Monitor::new(&prefix);
     let mut d = Proc::start(
@@ -599,7 +595,7 @@ fn an_rt_thread_panic_exits_non_zero_and_stops_the_watchdog() {
         &prefix,
         &[
             ("CHIRON_FAULT_INJECTION", "1"),
-            ("NOTIFY_SOCKET", sock_path.to_str().unwrap()),
+            ("NOTIFY_SOCKET", sock_path.as_str()),
             ("WATCHDOG_USEC", "200000"),
         ],
         &dir.0,
@@ -649,8 +645,7 @@ fn an_rt_thread_panic_exits_non_zero_and_stops_the_watchdog() {
 
 #[test]
 fn an_rt_thread_that_stops_cycling_is_a_fault_and_a_non_zero_exit() {
-    let prefix = unique_prefix("rtstall");
-    let dir = Scratch::new("rtstall");
+    let (prefix, dir) = prefix_and_dir("rtstall");
     let cfg = config(&dir, "low");
     let mut mon = Monitor::new(&prefix);
     let mut d = daemon(&prefix, &dir, &cfg);

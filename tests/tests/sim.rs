@@ -3,9 +3,9 @@
 
 use chiron_ipc_types::LoopState;
 use chiron_system_tests::{
-    Monitor, Scratch, TOLERANT_DAEMON_ARGS, bin, chironctl_ok, read_csv, shared_dir, start_daemon,
-    start_tolerant_daemon, start_tolerant_dummy_hal, start_tolerant_sim_hal, unique_prefix,
-    with_args,
+    Monitor, Scratch, TOLERANT_DAEMON_ARGS, bin, chironctl_ok, prefix_and_dir, read_csv,
+    shared_dir, start_daemon, start_tolerant_daemon, start_tolerant_dummy_hal,
+    start_tolerant_sim_hal, with_args,
 };
 use std::collections::HashMap;
 use std::time::Duration;
@@ -27,8 +27,7 @@ fn lockstep_run(
     cycles: u64,
     before: impl FnOnce(&str),
 ) -> (Scratch, Vec<HashMap<String, f64>>, serde_json::Value) {
-    let prefix = unique_prefix(name);
-    let dir = Scratch::new(name);
+    let (prefix, dir) = prefix_and_dir(name);
     let cfg = write_config(&dir, plugins);
     let mut mon = Monitor::new(&prefix);
     let mut d = start_tolerant_daemon(&prefix, &dir, &cfg);
@@ -187,8 +186,7 @@ fn lockstep_runs_with_the_same_seed_are_identical() {
 
 #[test]
 fn swapping_the_dummy_hal_for_the_simulator_under_one_running_daemon() {
-    let prefix = unique_prefix("swap");
-    let dir = Scratch::new("swap");
+    let (prefix, dir) = prefix_and_dir("swap");
     let mut mon = Monitor::new(&prefix);
     let mut d = start_daemon(&prefix, &dir, &with_args(&[], &TOLERANT_DAEMON_ARGS));
     let mut dummy = start_tolerant_dummy_hal(&prefix, &dir, &["--prio", "70"]);
@@ -237,8 +235,7 @@ fn bad_simulator_input_is_a_clear_error() {
 fn a_model_joint_the_simulated_robot_lacks_is_named_and_answered_safely() {
     let shared = shared_dir()
         .expect("../shared/reference is needed for this test (CI copies it beside the clone)");
-    let prefix = unique_prefix("mismatch");
-    let dir = Scratch::new("mismatch");
+    let (prefix, dir) = prefix_and_dir("mismatch");
     // The daemon controls the real CENTAURO (with neck joints); the simulator runs our robot.
     let urdf = shared.join("reference/centauro/centauro.urdf");
     let path = dir.0.join("chirond.yaml");

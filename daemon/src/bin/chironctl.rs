@@ -163,14 +163,7 @@ enum OnOff {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    match run(&cli) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("chironctl: error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    chiron_rt::exit::exit_code("chironctl", run(&Cli::parse()), 2)
 }
 
 fn leg_index(leg: u32) -> anyhow::Result<usize> {

@@ -215,14 +215,7 @@ fn print_stages(urdf: &str, s: &chiron_control::bench::StageSamples, json: bool)
 
 fn main() -> ExitCode {
     chiron_rt::logging::init_logging();
-    let cli = Cli::parse();
-    match run(cli) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("chirond: error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    chiron_rt::exit::exit_code("chirond", run(Cli::parse()), 2)
 }
 
 fn load_config(path: &Option<PathBuf>, sets: &[String]) -> anyhow::Result<DaemonConfig> {

@@ -118,12 +118,7 @@ fn rig(cfg: LoopConfig, plugins: &[(&str, bool)]) -> Rig {
 impl Rig {
     /// Publishes the joint list of `epoch`, with HAL joint `rename` (if any) renamed.
     fn publish_list(&mut self, epoch: u64, rename: Option<usize>) {
-        let mut list = JointList::zeroed();
-        list.schema_version = SCHEMA_VERSION;
-        list.joint_count = self.joints.len() as u32;
-        list.hal_epoch = epoch;
-        list.period_ns = PERIOD;
-        list.joints[..self.joints.len()].copy_from_slice(&self.joints);
+        let mut list = JointList::new("", epoch, PERIOD, &self.joints);
         if let Some(h) = rename {
             let j = &self.joints[h];
             list.joints[h] =
@@ -138,19 +133,8 @@ impl Rig {
         s.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
         s.imu.linear_acceleration = [0.0, 0.0, 9.81];
         let now = self.rt.ports.now;
-        s.header = chiron_ipc_types::StateHeader {
-            schema_version: SCHEMA_VERSION,
-            joint_count: self.joints.len() as u32,
-            hal_epoch: self.epoch,
-            sequence: seq,
-            stamp_ns: now,
-            period_ns: PERIOD,
-            deadline_ns: now + PERIOD,
-            flags: state_flags::IMU_VALID,
-            hal_mode: HalMode::Normal as u32,
-            missed_commands: 0,
-            hal_time_s: seq as f64 * 0.002,
-        };
+        s.header =
+            chiron_ipc_types::StateHeader::healthy(self.joints.len(), self.epoch, seq, now, PERIOD);
         s
     }
 
@@ -629,12 +613,8 @@ fn a_joint_map_fault_answers_with_safe_commands_until_a_matching_hal() {
 #[test]
 fn a_missing_model_joint_is_a_map_fault_with_its_model_index() {
     let mut r = rig(loop_config(), &[]);
-    let mut list = JointList::zeroed();
-    list.schema_version = SCHEMA_VERSION;
     let n = r.joints.len() - 1;
-    list.joint_count = n as u32;
-    list.hal_epoch = 7;
-    list.joints[..n].copy_from_slice(&r.joints[..n]);
+    let list = JointList::new("", 7, 0, &r.joints[..n]);
     r.rt.ports.list = Some(list);
     let mut s = r.state(1);
     s.header.joint_count = n as u32;

@@ -12,7 +12,6 @@ use chiron_daemon::shared::Shared;
 use chiron_ipc_types::hal_ports::HalPorts;
 use chiron_ipc_types::{
     JointInfo, JointList, RobotState, SCHEMA_VERSION, ServiceNames, StateHeader, Zeroed,
-    encode_name,
 };
 use chiron_rt::clock::monotonic_ns;
 use std::sync::Arc;
@@ -84,12 +83,8 @@ pub fn joint_list<'a>(
     joints: impl ExactSizeIterator<Item = &'a JointInfo>,
     hal_epoch: u64,
 ) -> JointList {
-    let mut list = JointList::zeroed();
-    list.schema_version = SCHEMA_VERSION;
+    let mut list = JointList::new("test", hal_epoch, PERIOD_NS, &[]);
     list.joint_count = joints.len() as u32;
-    list.hal_epoch = hal_epoch;
-    list.period_ns = PERIOD_NS;
-    list.hal_kind = encode_name("test").unwrap();
     for (slot, j) in list.joints.iter_mut().zip(joints) {
         *slot = *j;
     }

@@ -25,8 +25,7 @@ use chiron_daemon::shared::Shared;
 use chiron_hal::timeout::{CommandTimeout, HoldFeedforward, HoldGains, TimeoutConfig};
 use chiron_ipc_types::{
     CommandHeader, HalSafePolicy, JointCommand, JointList, JointMode, JointSetpoint, JointState,
-    MAX_JOINTS, RobotState, SCHEMA_VERSION, StateHeader, Zeroed, decode_name, encode_name,
-    state_flags,
+    MAX_JOINTS, RobotState, SCHEMA_VERSION, StateHeader, Zeroed, decode_name,
 };
 use std::cell::RefCell;
 use std::path::Path;
@@ -273,13 +272,7 @@ fn run_daemon(rig: &mut DaemonRig, data: &[u8]) {
     let mut epoch = EPOCH.fetch_add(1 << 20, std::sync::atomic::Ordering::Relaxed);
     let joints = &rig.robot.joints;
     let n = joints.len();
-    let mut list = JointList::zeroed();
-    list.schema_version = SCHEMA_VERSION;
-    list.joint_count = n as u32;
-    list.hal_epoch = epoch;
-    list.period_ns = 2_000_000;
-    list.hal_kind = encode_name("fuzz").expect("name");
-    list.joints[..n].copy_from_slice(joints);
+    let mut list = JointList::new("fuzz", epoch, 2_000_000, joints);
     rt.ports_mut().set_joint_list(Some(list));
     let mut template = RobotState::zeroed();
     template.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
@@ -295,19 +288,7 @@ fn run_daemon(rig: &mut DaemonRig, data: &[u8]) {
         seq += 1;
         now += 2_000_000;
         let mut state = template;
-        state.header = StateHeader {
-            schema_version: SCHEMA_VERSION,
-            joint_count: list.joint_count,
-            hal_epoch: epoch,
-            sequence: seq,
-            stamp_ns: now,
-            period_ns: 2_000_000,
-            deadline_ns: now + 2_000_000,
-            flags: state_flags::IMU_VALID,
-            hal_mode: 0,
-            missed_commands: 0,
-            hal_time_s: seq as f64 * 0.002,
-        };
+        state.header = StateHeader::healthy(list.joint_count as usize, epoch, seq, now, 2_000_000);
         match tag % 4 {
             0 => {
                 let offset = input.u16().unwrap_or(0) as usize;

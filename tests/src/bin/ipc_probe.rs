@@ -60,11 +60,8 @@ fn ms(a: Option<&String>) -> Duration {
 
 fn state(names: &ServiceNames, timeout: Duration) -> Result<serde_json::Value, String> {
     let node = service::create_node("chiron-probe").map_err(|e| e.to_string())?;
-    let sub = service::state(&node, names)
-        .map_err(|e| e.to_string())?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| format!("cannot subscribe to '{}': {e:?}", names.state))?;
+    let svc = service::state(&node, names).map_err(|e| e.to_string())?;
+    let sub = service::subscribe(&svc, "state").map_err(|e| e.to_string())?;
     let end = Instant::now() + timeout;
     while Instant::now() < end {
         if let Ok(Some(s)) = sub.receive() {
@@ -98,11 +95,8 @@ fn telemetry(
     timeout: Duration,
 ) -> Result<serde_json::Value, String> {
     let node = service::create_node("chiron-probe").map_err(|e| e.to_string())?;
-    let sub = service::telemetry(&node, names)
-        .map_err(|e| e.to_string())?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| format!("cannot subscribe to '{}': {e:?}", names.telemetry))?;
+    let svc = service::telemetry(&node, names).map_err(|e| e.to_string())?;
+    let sub = service::subscribe(&svc, "telemetry").map_err(|e| e.to_string())?;
     let end = Instant::now() + timeout;
     let mut last = None;
     while Instant::now() < end {

@@ -99,12 +99,9 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("chiron-bridge: error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    chiron_rt::exit::exit_code(
+        "chiron-bridge",
+        run(&Cli::parse()).map(|()| ExitCode::SUCCESS),
+        2,
+    )
 }

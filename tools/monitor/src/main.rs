@@ -119,14 +119,11 @@ enum Sample {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("chiron-monitor: error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    chiron_rt::exit::exit_code(
+        "chiron-monitor",
+        run(&Cli::parse()).map(|()| ExitCode::SUCCESS),
+        2,
+    )
 }
 
 fn read_file(path: &std::path::Path, media_type: &str) -> anyhow::Result<AttachedFile> {

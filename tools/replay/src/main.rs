@@ -69,14 +69,7 @@ enum Cmd {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    match run(&cli) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("chiron-replay: error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    chiron_rt::exit::exit_code("chiron-replay", run(&Cli::parse()), 2)
 }
 
 fn run(cli: &Cli) -> anyhow::Result<ExitCode> {

@@ -557,9 +557,7 @@ fn index_by_cycle<T>(items: &[T], cycle: impl Fn(&T) -> (u64, u64)) -> HashMap<(
 mod tests {
     use super::*;
     use crate::recording::StatusCounters;
-    use chiron_ipc_types::{
-        HalMode, JointList, RobotState, SCHEMA_VERSION, StateHeader, Zeroed, state_flags,
-    };
+    use chiron_ipc_types::{JointList, RobotState, StateHeader, Zeroed};
 
     const PERIOD: u64 = 2_000_000;
     const EPOCH: u64 = 5;
@@ -574,13 +572,7 @@ mod tests {
     }
 
     fn joint_list(robot: &RobotDescription) -> JointList {
-        let mut l = JointList::zeroed();
-        l.schema_version = SCHEMA_VERSION;
-        l.joint_count = robot.joints.len() as u32;
-        l.hal_epoch = EPOCH;
-        l.period_ns = PERIOD;
-        l.joints[..robot.joints.len()].copy_from_slice(&robot.joints);
-        l
+        JointList::new("", EPOCH, PERIOD, &robot.joints)
     }
 
     /// States 1..=n of a robot standing still, a little motion on every joint.
@@ -591,19 +583,7 @@ mod tests {
                 s.imu.orientation_xyzw = [0.0, 0.0, 0.0, 1.0];
                 s.imu.linear_acceleration = [0.0, 0.0, 9.81];
                 let stamp = T0 + seq * PERIOD;
-                s.header = StateHeader {
-                    schema_version: SCHEMA_VERSION,
-                    joint_count: joints as u32,
-                    hal_epoch: EPOCH,
-                    sequence: seq,
-                    stamp_ns: stamp,
-                    period_ns: PERIOD,
-                    deadline_ns: stamp + PERIOD,
-                    flags: state_flags::IMU_VALID,
-                    hal_mode: HalMode::Normal as u32,
-                    missed_commands: 0,
-                    hal_time_s: seq as f64 * 0.002,
-                };
+                s.header = StateHeader::healthy(joints, EPOCH, seq, stamp, PERIOD);
                 for (j, js) in s.joints[..joints].iter_mut().enumerate() {
                     js.position = 0.01 * (seq as f64 * 0.01 + j as f64).sin();
                     js.velocity = 0.001 * j as f64;
