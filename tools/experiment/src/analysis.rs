@@ -125,7 +125,8 @@ pub fn has_leg(x: &DaemonSample, leg: usize) -> bool {
     x.z_reference[leg] != 0.0 || x.z_actual[leg] != 0.0
 }
 
-fn put(m: &mut Metrics, name: &str, v: Option<f64>) {
+/// Inserts `v` under `name` when it is a finite number (a metric not measured is absent).
+pub(crate) fn put(m: &mut Metrics, name: &str, v: Option<f64>) {
     if let Some(v) = v
         && v.is_finite()
     {
@@ -289,11 +290,9 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
     let mut loss_time = 0.0;
     let mut peak_fz = 0.0f64;
     let mut all_fz: Vec<f64> = Vec::new();
-    let mut outside_jumps = 0usize;
     for leg in 0..4 {
         all_fz.extend(win.fz[leg].iter().copied().filter(|v| v.is_finite()));
-        let mut ev = metrics::contact_losses(&win.time_s, &win.fz[leg], CONTACT_THRESHOLD_N);
-        ev.retain(|e| e.duration_s >= MIN_CONTACT_LOSS_S);
+        let ev = leg_contact_losses(&win, leg);
         let lt: f64 = ev.iter().map(|e| e.duration_s).sum();
         put(
             &mut m,
@@ -302,16 +301,6 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         );
         losses += ev.len();
         loss_time += lt;
-        if s.scenario == "lab_course" {
-            let (j0, j1) = lab_jump_window();
-            outside_jumps += ev
-                .iter()
-                .filter(|e| {
-                    let i = win.time_s.iter().position(|&t| t >= e.start_s).unwrap_or(0);
-                    !(j0..=j1).contains(&win.base_x[i])
-                })
-                .count();
-        }
         peak_fz = win.fz[leg]
             .iter()
             .copied()
@@ -333,13 +322,6 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         put(&mut m, "contact_loss_time_s", Some(loss_time));
         put(&mut m, "peak_fz_n", Some(peak_fz));
         put(&mut m, "fz_p99_n", metrics::quantile(&all_fz, 0.99));
-        if s.scenario == "lab_course" {
-            put(
-                &mut m,
-                "contact_losses_outside_jumps",
-                Some(outside_jumps as f64),
-            );
-        }
     }
 
     // A fall before the controller started (during homing) says nothing about the controller.
@@ -377,104 +359,102 @@ pub fn run_metrics(exp: &str, rec: &RunRecord) -> Metrics {
         "telemetry_lost".into(),
         Metric::Num(rec.telemetry_lost as f64),
     );
-    if fell_early {
-        // Nothing after this point would describe the controller.
-        return m;
-    }
-
-    // Leg z tracking (reference vs actual, every leg).
-    let err: Vec<f64> = d
-        .iter()
-        .flat_map(|x| {
-            (0..4)
-                .filter(|&l| has_leg(x, l))
-                .map(move |l| x.z_reference[l] - x.z_actual[l])
-        })
-        .collect();
-    put(&mut m, "z_track_rms_m", metrics::rms(&err));
-
-    if let Some(step) = &s.step {
-        let leg = step.leg as usize;
-        let d: Vec<&DaemonSample> = d.iter().copied().filter(|x| has_leg(x, leg)).collect();
-        let t: Vec<f64> = d.iter().map(|x| x.time_s).collect();
-        let z: Vec<f64> = d.iter().map(|x| x.z_actual[leg]).collect();
-        let t_step = rec.t_ctrl_s + step.at_s;
-        let before: Vec<f64> = d
+    // Nothing after a fall during homing would describe the controller.
+    if !fell_early {
+        // Leg z tracking (reference vs actual, every leg).
+        let err: Vec<f64> = d
             .iter()
-            .filter(|x| x.time_s < t_step)
-            .map(|x| x.z_actual[leg])
+            .flat_map(|x| {
+                (0..4)
+                    .filter(|&l| has_leg(x, l))
+                    .map(move |l| x.z_reference[l] - x.z_actual[l])
+            })
             .collect();
-        let initial = before.last().copied().or(z.first().copied());
-        if let Some(initial) = initial
-            && let Some(r) = metrics::step_response(
-                &t,
-                &z,
-                t_step,
-                initial,
-                initial + step.offset_m[2],
-                STEP_BAND,
-            )
-        {
-            put(&mut m, "rise_time_s", r.rise_time_s);
-            put(&mut m, "overshoot_pct", Some(r.overshoot_pct));
-            put(&mut m, "settling_time_s", r.settling_time_s);
-            m.insert("settled".into(), Metric::Bool(r.settling_time_s.is_some()));
-            put(&mut m, "steady_error_m", Some(r.steady_error));
-            put(&mut m, "oscillation_decay_ratio", r.oscillation_decay_ratio);
-        }
+        put(&mut m, "z_track_rms_m", metrics::rms(&err));
     }
-    if matches!(exp, "rough-terrain" | "demo" | "lab-course")
-        && let Some(dr) = s.drive.as_ref()
-    {
-        let t0 = rec.t_ctrl_s + dr.start_s;
-        let ct = metrics::cross_time(&sim.time_s[..upto], &sim.base_x[..upto], t0, dr.goal_x_m);
-        // Crossing means over the field to its far end: a robot that veered out of the 4 m
-        // wide field on the way drove around part of it.
-        let reached = match ct {
-            Some(c) => sim.time_s[..upto]
-                .iter()
-                .position(|&t| t >= t0 + c)
-                .unwrap_or(upto),
-            None => upto,
-        };
-        let y0 = sim.base_y.first().copied().unwrap_or(0.0);
-        let max_side = sim.base_y[..reached]
-            .iter()
-            .map(|y| (y - y0).abs())
-            .fold(0.0, f64::max);
-        put(&mut m, "max_lateral_offset_m", Some(max_side));
-        let left_field = max_side > FIELD_HALF_WIDTH_M;
-        m.insert("left_field".into(), Metric::Bool(left_field));
-        let ct = ct.filter(|_| !left_field);
-        m.insert("crossed".into(), Metric::Bool(ct.is_some()));
-        put(&mut m, "cross_time_s", ct);
-        put(
-            &mut m,
-            "distance_m",
-            sim.base_x[..upto]
-                .last()
-                .map(|x| x - sim.base_x.first().copied().unwrap_or(0.0)),
-        );
-    }
-    if let Some(on) = s.attitude_on_at_s {
-        let use_roll = s.scenario.contains("roll");
-        let sig = if use_roll { &sim.roll } else { &sim.pitch };
-        if let Some(r) = metrics::regulation(&sim.time_s, sig, rec.t_ctrl_s + on, ATTITUDE_BAND) {
-            put(&mut m, "initial_error_rad", Some(r.initial_error));
-            put(&mut m, "settling_time_s", r.settling_time_s);
-            m.insert("settled".into(), Metric::Bool(r.settling_time_s.is_some()));
-            put(&mut m, "overshoot_pct", Some(r.overshoot_pct));
-            put(&mut m, "final_peak_rad", Some(r.final_peak));
-            // A trip of the attitude limit (20°) during the regulation is the divergence the
-            // safety layer stopped.
-            let att_trip = trip.as_ref().is_some_and(|t| t.cause == "attitude_trip");
-            m.insert(
-                "diverged".into(),
-                Metric::Bool(r.diverged || fall.is_some() || att_trip),
-            );
-        }
+    let w = RunWindow {
+        fell_early,
+        rec,
+        sim,
+        upto,
+        win,
+        daemon: d,
+        trip,
+        fall,
+    };
+    if let Some(kind) = crate::experiments::kind(exp) {
+        kind.extra_metrics(&w, &mut m);
     }
     m
+}
+
+/// What an experiment's own metrics are computed on (see
+/// [`crate::experiments::ExperimentKind::extra_metrics`]): a run's windows as
+/// [`run_metrics`] cut them.
+pub struct RunWindow<'a> {
+    /// The run.
+    pub rec: &'a RunRecord,
+    /// Ground truth from the controller's start to the planned end or the first trip (the
+    /// trip's own sample included).
+    pub sim: SimTrace,
+    /// Samples of `sim` before a fall or leaving the moving blocks.
+    pub upto: usize,
+    /// The distributions' window: `sim` up to `upto`, only over the terrain when driving.
+    pub win: SimTrace,
+    /// Daemon telemetry of the run's window before the first trip.
+    pub daemon: Vec<&'a DaemonSample>,
+    /// The first fault hold after the controller started.
+    pub trip: Option<crate::runner::TripEvent>,
+    /// Index in `sim` of the first fall sample (tilt beyond the limit or base down).
+    pub fall: Option<usize>,
+    /// The robot fell during homing: nothing measured after the controller's start
+    /// describes the controller (its response metrics are left out).
+    pub fell_early: bool,
+}
+
+/// Contact-loss events of leg `leg` (0..3) in `win` at least [`MIN_CONTACT_LOSS_S`] long.
+pub fn leg_contact_losses(win: &SimTrace, leg: usize) -> Vec<metrics::ContactLoss> {
+    let mut ev = metrics::contact_losses(&win.time_s, &win.fz[leg], CONTACT_THRESHOLD_N);
+    ev.retain(|e| e.duration_s >= MIN_CONTACT_LOSS_S);
+    ev
+}
+
+/// The crossing of a driven run (the rough field, the lab course): time to the goal, the
+/// distance driven and whether the robot left the field sideways; nothing without a drive.
+pub fn crossing_metrics(w: &RunWindow, m: &mut Metrics) {
+    let (rec, sim, upto) = (w.rec, &w.sim, w.upto);
+    let Some(dr) = rec.spec.drive.as_ref().filter(|_| !w.fell_early) else {
+        return;
+    };
+    let t0 = rec.t_ctrl_s + dr.start_s;
+    let ct = metrics::cross_time(&sim.time_s[..upto], &sim.base_x[..upto], t0, dr.goal_x_m);
+    // Crossing means over the field to its far end: a robot that veered out of the 4 m
+    // wide field on the way drove around part of it.
+    let reached = match ct {
+        Some(c) => sim.time_s[..upto]
+            .iter()
+            .position(|&t| t >= t0 + c)
+            .unwrap_or(upto),
+        None => upto,
+    };
+    let y0 = sim.base_y.first().copied().unwrap_or(0.0);
+    let max_side = sim.base_y[..reached]
+        .iter()
+        .map(|y| (y - y0).abs())
+        .fold(0.0, f64::max);
+    put(m, "max_lateral_offset_m", Some(max_side));
+    let left_field = max_side > FIELD_HALF_WIDTH_M;
+    m.insert("left_field".into(), Metric::Bool(left_field));
+    let ct = ct.filter(|_| !left_field);
+    m.insert("crossed".into(), Metric::Bool(ct.is_some()));
+    put(m, "cross_time_s", ct);
+    put(
+        m,
+        "distance_m",
+        sim.base_x[..upto]
+            .last()
+            .map(|x| x - sim.base_x.first().copied().unwrap_or(0.0)),
+    );
 }
 
 /// The runs of one configuration across seeds: `(seed, metrics)` in seed order.
@@ -497,8 +477,8 @@ pub struct Finding {
     pub verdict: Verdict,
     /// The test the verdict rests on.
     pub test: String,
-    /// The numbers the verdict rests on.
-    pub evidence: String,
+    /// The numbers the verdict rests on (rendered to text by the report).
+    pub evidence: Evidence,
     /// A comparison between configurations (an ordering claim): two identical distributions
     /// must make it "not distinguishable".
     pub comparative: bool,
@@ -507,7 +487,13 @@ pub struct Finding {
 }
 
 impl Finding {
-    fn new(claim: impl Into<String>, verdict: Verdict, test: String, evidence: String) -> Self {
+    /// A comparative finding on the thesis's own runs.
+    pub fn new(
+        claim: impl Into<String>,
+        verdict: Verdict,
+        test: String,
+        evidence: Evidence,
+    ) -> Self {
         Finding {
             claim: claim.into(),
             agrees: verdict == Verdict::Agrees,
@@ -519,75 +505,110 @@ impl Finding {
         }
     }
 
-    fn non_comparative(mut self) -> Self {
+    /// The same finding as a claim about outcomes, not a comparison between configurations.
+    pub fn non_comparative(mut self) -> Self {
         self.comparative = false;
         self
     }
 
-    fn extra(mut self) -> Self {
+    /// The same finding about an extra run the thesis did not describe (its claim marked so).
+    pub fn extra(mut self) -> Self {
         self.extra = true;
         self.claim = format!("[extra run, not in the thesis] {}", self.claim);
         self
     }
 }
 
-/// A metric of one run as a number, `None` when not measured.
-type Extract<'a> = &'a dyn Fn(&Metrics) -> Option<f64>;
+/// One configuration's values of one metric: `(seed, value)` in seed order (+∞ for "never").
+#[derive(Debug, Clone, PartialEq)]
+pub struct Values {
+    /// Configuration label.
+    pub config: String,
+    /// The metric's name as the finding shows it.
+    pub metric: String,
+    /// Every seed where the metric was measured.
+    pub per_seed: Vec<(u64, f64)>,
+}
 
-fn num(name: &'static str) -> impl Fn(&Metrics) -> Option<f64> {
+/// The claim "a's metric is smaller than b's" on the seeds both measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Comparison {
+    /// The configuration claimed smaller.
+    pub a: String,
+    /// The configuration claimed larger.
+    pub b: String,
+    /// The paired test of a − b.
+    pub paired: stats::Paired,
+}
+
+/// A yes/no event of one configuration: `(seed, happened)` per seed measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outcome {
+    /// Configuration label.
+    pub config: String,
+    /// The event's name as the finding shows it (`fell`, `settled`…).
+    pub event: String,
+    /// Every seed where the event could be judged.
+    pub per_seed: Vec<(u64, bool)>,
+}
+
+/// The claim "|a − b| ≤ margin" on one metric: both configurations' values and the paired test.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Closeness {
+    /// The first configuration's values.
+    pub a: Values,
+    /// The second configuration's values.
+    pub b: Values,
+    /// The paired equivalence test of a − b.
+    pub paired: stats::Paired,
+}
+
+/// The data a finding is judged on, typed; the report renders it (`Display`).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Evidence {
+    /// An ordering: the values of every configuration named and each "a < b" test.
+    Ordering {
+        /// The configurations' values, in the order the claim names them.
+        values: Vec<Values>,
+        /// One test per claimed pair.
+        comparisons: Vec<Comparison>,
+    },
+    /// Outcomes per configuration.
+    Outcomes(Vec<Outcome>),
+    /// "Stays close" tests.
+    Close(Vec<Closeness>),
+    /// Another finding's evidence with further values shown beside it.
+    WithValues(Box<Evidence>, Vec<Values>),
+}
+
+/// A metric of one run as a number, `None` when not measured.
+pub type Extract<'a> = &'a dyn Fn(&Metrics) -> Option<f64>;
+
+/// The extractor of the numeric metric `name` (flags as 0/1; NaN as not measured).
+pub fn num(name: &'static str) -> impl Fn(&Metrics) -> Option<f64> {
     move |m: &Metrics| m.get(name).map(Metric::as_f64).filter(|v| !v.is_nan())
 }
 
-fn flag_of(m: &Metrics, name: &str) -> Option<bool> {
+/// The flag `name` of a run, `None` when not measured.
+pub fn flag_of(m: &Metrics, name: &str) -> Option<bool> {
     m.get(name).map(|v| v.as_f64() != 0.0)
 }
 
 /// Settling time with "never settled" as +∞ (s).
-fn settle(m: &Metrics) -> Option<f64> {
+pub fn settle(m: &Metrics) -> Option<f64> {
     match flag_of(m, "settled")? {
         true => m.get("settling_time_s").map(Metric::as_f64),
         false => Some(f64::INFINITY),
     }
 }
 
-/// The overshoot of a response that settled without diverging; +∞ for one that did not
-/// (it is less stable than any that settled), %.
-fn settled_overshoot(m: &Metrics) -> Option<f64> {
-    let settled = flag_of(m, "settled")?;
-    let diverged = flag_of(m, "diverged").unwrap_or(false);
-    if settled && !diverged {
-        m.get("overshoot_pct").map(Metric::as_f64)
-    } else {
-        Some(f64::INFINITY)
-    }
-}
-
-/// Instability on the moving blocks: a run that fell ranks below every run that stood (the
-/// earlier the fall, the worse: 1000 − time to fall); one that stood ranks by its 95th
-/// percentile tilt (rad, < π).
-fn instability(m: &Metrics) -> Option<f64> {
-    if flag_of(m, "fell")? {
-        Some(1000.0 - m.get("time_to_fall_s").map(Metric::as_f64).unwrap_or(0.0))
-    } else {
-        m.get("tilt_p95_rad").map(Metric::as_f64)
-    }
-}
-
-/// The experiment's runs and whether its scenario depends on the seed.
-struct Ctx<'a> {
-    groups: &'a [Group],
+/// The experiment's runs and whether its scenario depends on the seed: what the findings
+/// are computed from.
+pub struct Ctx<'a> {
+    /// The run groups, in run order.
+    pub groups: &'a [Group],
     /// The scenario has no random part: one run per configuration is the whole population.
-    deterministic: bool,
-}
-
-fn fmt(v: f64) -> String {
-    if v.is_infinite() {
-        "never".into()
-    } else if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e5) {
-        format!("{v:.3e}")
-    } else {
-        format!("{v:.4}")
-    }
+    pub deterministic: bool,
 }
 
 impl Ctx<'_> {
@@ -595,8 +616,14 @@ impl Ctx<'_> {
         self.groups.iter().find(|g| g.config == config)
     }
 
-    fn has(&self, config: &str) -> bool {
+    /// Whether configuration `config` ran.
+    pub fn has(&self, config: &str) -> bool {
         self.group(config).is_some()
+    }
+
+    /// The configurations that ran, in run order.
+    pub fn configs(&self) -> Vec<&str> {
+        self.groups.iter().map(|g| g.config.as_str()).collect()
     }
 
     fn values(&self, config: &str, f: Extract) -> Vec<(u64, f64)> {
@@ -610,31 +637,13 @@ impl Ctx<'_> {
             .unwrap_or_default()
     }
 
-    /// "median [ci95] (n)" of a configuration's metric.
-    fn describe(&self, config: &str, name: &str, f: Extract) -> String {
-        let v: Vec<f64> = self.values(config, f).into_iter().map(|x| x.1).collect();
-        if v.is_empty() {
-            return format!("{config} {name}=n/a");
+    /// A configuration's values of metric `name` (read by `f`).
+    pub fn measured(&self, config: &str, name: &str, f: Extract) -> Values {
+        Values {
+            config: config.to_string(),
+            metric: name.to_string(),
+            per_seed: self.values(config, f),
         }
-        if v.len() == 1 {
-            return format!("{config} {name}={}", fmt(v[0]));
-        }
-        let finite: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-        let med =
-            crate::metrics::quantile(&v.iter().map(|x| x.min(f64::MAX)).collect::<Vec<_>>(), 0.5);
-        let ci = stats::bootstrap_median_ci(&v.iter().map(|x| x.min(1e300)).collect::<Vec<_>>());
-        format!(
-            "{config} {name} median {} [{}, {}] (n {}{})",
-            med.map(fmt).unwrap_or_else(|| "n/a".into()),
-            ci.map(|c| fmt(c.0)).unwrap_or_default(),
-            ci.map(|c| fmt(c.1)).unwrap_or_default(),
-            v.len(),
-            if finite.len() < v.len() {
-                format!(", {} never", v.len() - finite.len())
-            } else {
-                String::new()
-            }
-        )
     }
 
     /// Values of two configurations on the same seeds.
@@ -646,29 +655,8 @@ impl Ctx<'_> {
             .collect()
     }
 
-    /// The claim "a's `name` is smaller than b's".
-    fn less(&self, a: &str, b: &str, name: &str, f: Extract) -> (stats::Paired, String) {
-        let p = stats::paired_less(&self.pairs(a, b, f), self.deterministic);
-        let detail = if p.n == 0 {
-            format!("{a} < {b}: not measured")
-        } else if p.p.is_none() {
-            format!("{a} < {b}: {}", p.verdict.as_str())
-        } else {
-            format!(
-                "{a} − {b} median {} [{}, {}], sign-test p {:.3}: {}",
-                p.median_diff.map(fmt).unwrap_or_else(|| "n/a".into()),
-                p.diff_ci95.map(|c| fmt(c.0)).unwrap_or_default(),
-                p.diff_ci95.map(|c| fmt(c.1)).unwrap_or_default(),
-                p.p.unwrap_or(1.0),
-                p.verdict.as_str()
-            )
-        };
-        let _ = name;
-        (p, detail)
-    }
-
     /// A conjunction of "a < b" claims on one metric, as a finding.
-    fn ordering(
+    pub fn ordering(
         &self,
         claim: &str,
         pairs: &[(&str, &str)],
@@ -683,39 +671,38 @@ impl Ctx<'_> {
                 }
             }
         }
-        let results: Vec<(stats::Paired, String)> = pairs
+        let comparisons: Vec<Comparison> = pairs
             .iter()
-            .map(|(a, b)| self.less(a, b, name, f))
+            .map(|(a, b)| Comparison {
+                a: a.to_string(),
+                b: b.to_string(),
+                paired: stats::paired_less(&self.pairs(a, b, f), self.deterministic),
+            })
             .collect();
-        let verdict = Verdict::all(&results.iter().map(|r| r.0.verdict).collect::<Vec<_>>());
-        let test = results
-            .first()
-            .map(|r| r.0.test.clone())
-            .unwrap_or_default();
-        let measured = results.iter().all(|r| r.0.n > 0);
-        let evidence = format!(
-            "{}{}; {}",
-            if measured {
-                ""
-            } else {
-                "NOT MEASURED (no data for part of this claim): "
-            },
-            configs
+        let verdict = Verdict::all(
+            &comparisons
                 .iter()
-                .map(|c| self.describe(c, name, f))
-                .collect::<Vec<_>>()
-                .join(", "),
-            results
-                .iter()
-                .map(|r| r.1.clone())
-                .collect::<Vec<_>>()
-                .join("; ")
+                .map(|c| c.paired.verdict)
+                .collect::<Vec<_>>(),
         );
-        Finding::new(claim, verdict, test, evidence)
+        let test = comparisons
+            .first()
+            .map(|c| c.paired.test.clone())
+            .unwrap_or_default();
+        let values = configs.iter().map(|c| self.measured(c, name, f)).collect();
+        Finding::new(
+            claim,
+            verdict,
+            test,
+            Evidence::Ordering {
+                values,
+                comparisons,
+            },
+        )
     }
 
     /// "`best` has the smallest `name` of `configs`".
-    fn smallest(
+    pub fn smallest(
         &self,
         claim: &str,
         best: &str,
@@ -733,7 +720,7 @@ impl Ctx<'_> {
 
     /// A yes/no outcome per run (`flag` true = the claim's event happened) for each of
     /// `configs`; the claim is that it happens in every one of them.
-    fn outcome(
+    pub fn outcome(
         &self,
         claim: &str,
         configs: &[&str],
@@ -741,362 +728,70 @@ impl Ctx<'_> {
         f: &dyn Fn(&Metrics) -> Option<bool>,
     ) -> Finding {
         let mut verdicts = Vec::new();
-        let mut ev = Vec::new();
+        let mut outcomes = Vec::new();
         let mut test = String::new();
         for c in configs {
-            let v: Vec<bool> = self
+            let per_seed: Vec<(u64, bool)> = self
                 .group(c)
-                .map(|g| g.runs.iter().filter_map(|(_, m)| f(m)).collect())
+                .map(|g| {
+                    g.runs
+                        .iter()
+                        .filter_map(|(seed, m)| f(m).map(|v| (*seed, v)))
+                        .collect()
+                })
                 .unwrap_or_default();
-            let k = v.iter().filter(|x| **x).count();
-            let (verdict, t) = stats::proportion(k, v.len(), self.deterministic);
+            let k = per_seed.iter().filter(|x| x.1).count();
+            let (verdict, t) = stats::proportion(k, per_seed.len(), self.deterministic);
             test = t;
             verdicts.push(verdict);
-            ev.push(match stats::wilson(k, v.len()) {
-                Some((lo, hi)) if v.len() > 1 => {
-                    format!(
-                        "{c} {name} {k}/{} (95 % Wilson [{lo:.2}, {hi:.2}])",
-                        v.len()
-                    )
-                }
-                Some(_) => format!("{c} {name}={}", k == 1),
-                None => format!("{c} {name}=n/a (NOT MEASURED)"),
+            outcomes.push(Outcome {
+                config: c.to_string(),
+                event: name.to_string(),
+                per_seed,
             });
         }
-        Finding::new(claim, Verdict::all(&verdicts), test, ev.join(", ")).non_comparative()
+        Finding::new(
+            claim,
+            Verdict::all(&verdicts),
+            test,
+            Evidence::Outcomes(outcomes),
+        )
+        .non_comparative()
     }
 
     /// "|a − b| ≤ margin" on one metric (two settings stay close).
-    fn close(
+    pub fn close(
         &self,
         a: &str,
         b: &str,
         name: &'static str,
         f: Extract,
         margin: f64,
-    ) -> (stats::Paired, String) {
-        let p = stats::paired_within(&self.pairs(a, b, f), margin, self.deterministic);
-        let detail = format!(
-            "{}, {}; {a} − {b} median {} [{}, {}]",
-            self.describe(a, name, f),
-            self.describe(b, name, f),
-            p.median_diff.map(fmt).unwrap_or_else(|| "n/a".into()),
-            p.diff_ci95.map(|c| fmt(c.0)).unwrap_or_default(),
-            p.diff_ci95.map(|c| fmt(c.1)).unwrap_or_default(),
-        );
-        (p, detail)
+    ) -> Closeness {
+        Closeness {
+            a: self.measured(a, name, f),
+            b: self.measured(b, name, f),
+            paired: stats::paired_within(&self.pairs(a, b, f), margin, self.deterministic),
+        }
     }
 }
 
 /// Whether experiment `exp`'s scenarios depend on the seed (only the rough field is random).
 pub fn seeded_experiment(exp: &str) -> bool {
-    // lab-course: a fixed course
-    matches!(exp, "rough-terrain" | "demo")
+    crate::experiments::kind(exp).is_some_and(|k| k.seeded())
 }
 
 /// The thesis's claims for experiment `exp`, tested on its runs (`groups` in run order, each
-/// with its seeds).
+/// with its seeds); none for an unknown name.
 pub fn findings(exp: &str, groups: &[Group]) -> Vec<Finding> {
+    let Some(kind) = crate::experiments::kind(exp) else {
+        return Vec::new();
+    };
     let cx = Ctx {
         groups,
-        deterministic: !seeded_experiment(exp),
+        deterministic: !kind.seeded(),
     };
-    let mut out = Vec::new();
-    let lmh = ["low", "medium", "high"];
-    match exp {
-        "step-lifted" => {
-            out.push(cx.ordering(
-                "§4.1, Fig. 4.1b: \"a higher gain on the position error results in a quicker settling time\" (2 % band settling time: high < medium < low)",
-                &[("high", "medium"), ("medium", "low")],
-                "settling_time_s",
-                &settle,
-            ));
-            out.push(cx.ordering(
-                "§4.1, A.2: a higher Z stiffness gives a quicker rise (10-90 % rise time: high < medium < low)",
-                &[("high", "medium"), ("medium", "low")],
-                "rise_time_s",
-                &num("rise_time_s"),
-            ));
-            out.push(cx.outcome(
-                "§4.1, Fig. 4.1b: \"the non-critical damping cause some oscillation before reaching the steady state\" (overshoot > 0 in every setting)",
-                &lmh,
-                "overshoot>0",
-                &|m| num("overshoot_pct")(m).map(|o| o > 0.0),
-            ));
-        }
-        "step-ground" => {
-            out.push(cx.ordering(
-                "§4.1, Fig. 4.2b: \"a steady state error which increases when the set stiffness values get lower, as expected from the Eq. 3.6\" (high < medium < low)",
-                &[("high", "medium"), ("medium", "low")],
-                "steady_error_m",
-                &num("steady_error_m"),
-            ));
-            out.push(cx.outcome(
-                "§4.1, Fig. 4.2b: \"these tests demonstrate the stability of the complete system\" (every response settles into the 2 % band within the run, no fall, no safety trip)",
-                &lmh,
-                "settled",
-                &|m| {
-                    Some(
-                        flag_of(m, "settled")?
-                            && !flag_of(m, "fell")?
-                            && !flag_of(m, "tripped").unwrap_or(false),
-                    )
-                },
-            ));
-            let pairs: Vec<(String, String)> = lmh
-                .iter()
-                .filter(|c| cx.has(&format!("lifted-{c}")))
-                .map(|c| (format!("lifted-{c}"), c.to_string()))
-                .collect();
-            let pr: Vec<(&str, &str)> = pairs
-                .iter()
-                .map(|(a, b)| (a.as_str(), b.as_str()))
-                .collect();
-            out.push(cx.ordering(
-                "§4.1, Fig. 4.1b vs 4.2b: on the ground the base's inertia, which the per-leg controller neglects, makes the responses differ in the settling phase: \"the controller takes additional time to counteract these dynamics\" (read: each stiffness settles later on the ground than lifted; never settling counts as latest)",
-                &pr,
-                "settling_time_s",
-                &settle,
-            ));
-        }
-        "rough-terrain" | "demo" => {
-            let all: Vec<&str> = groups.iter().map(|g| g.config.as_str()).collect();
-            out.push(cx.smallest(
-                "§4.2, Fig. 4.5b: the roll-rate spread (box plot) \"reaches its minimum in the most compliant configuration\" (IQR of roll rate on the field: low smallest)",
-                "low",
-                &all,
-                "roll_rate_iqr_rad_s",
-                &num("roll_rate_iqr_rad_s"),
-            ));
-            let mut pairs = vec![("low", "rigid")];
-            if cx.has("medium") && cx.has("high") {
-                pairs = vec![("low", "medium"), ("medium", "high"), ("low", "rigid")];
-            }
-            out.push(cx.ordering(
-                "§4.2, Fig. 4.5a: \"a trend towards reducing both the maximum and minimum roll angle values, as depicted by the decreased variability of the data points, excluding outliers\" (whisker span of roll: low < medium < high, and low < rigid)",
-                &pairs,
-                "roll_whisker_span_rad",
-                &num("roll_whisker_span_rad"),
-            ));
-            if cx.has("high") {
-                // The thesis's own numbers: 100th and 0th percentiles differ by 0.02 and 0.03 rad.
-                let margin = 0.03;
-                let (a, ea) = cx.close(
-                    "high",
-                    "rigid",
-                    "roll_p100_rad",
-                    &num("roll_p100_rad"),
-                    margin,
-                );
-                let (b, eb) = cx.close("high", "rigid", "roll_p0_rad", &num("roll_p0_rad"), margin);
-                out.push(
-                    Finding::new(
-                        "§4.2, Fig. 4.5a: \"with high stiffness, the response in terms of roll angle remains similar to the scenario without the controller … the 100th and 0th percentiles … differ by only 0.02 radians and 0.03 radians\" (read: both percentiles of high within ±0.03 rad of rigid's)",
-                        Verdict::all(&[a.verdict, b.verdict]),
-                        a.test.clone(),
-                        format!("{ea}; {eb}"),
-                    )
-                    .non_comparative(),
-                );
-            }
-            let ctrl: Vec<&str> = all.iter().copied().filter(|c| *c != "rigid").collect();
-            let pr: Vec<(&str, &str)> = ctrl.iter().map(|c| (*c, "rigid")).collect();
-            out.push(cx.ordering(
-                "§4.2, Fig. 4.5a: \"a centred distribution of roll angle deviations around zero in the scenario where the controller is active\" (|median roll| of every impedance setting smaller than rigid's)",
-                &pr,
-                "roll_abs_median_rad",
-                &num("roll_abs_median_rad"),
-            ));
-            let mr: Vec<(&str, &str)> = ["medium", "high"]
-                .iter()
-                .copied()
-                .filter(|c| cx.has(c))
-                .map(|c| (c, "rigid"))
-                .collect();
-            if !mr.is_empty() {
-                out.push(cx.ordering(
-                    "§4.2, Fig. 4.4: \"both the high and medium stiffness configurations show reduced instances of contact loss during terrain traversal compared to the non-compliant scenario\" (contact-loss events per second on the field)",
-                    &mr,
-                    "contact_losses_per_s",
-                    &num("contact_losses_per_s"),
-                ));
-            }
-            out.push(cx.smallest(
-                "§4.2, Fig. 4.4: the 500 N/m setting \"showcases the most substantial enhancement … maintaining continuous contact\" (low has the fewest contact-loss events per second of all settings)",
-                "low",
-                &all,
-                "contact_losses_per_s",
-                &num("contact_losses_per_s"),
-            ));
-            out.push(cx.ordering(
-                "§4.2, Fig. 4.4: \"the rigid structure of the robot, coupled with its elevated weight, amplifies impact forces\" — the elevated magnitude of the vertical contact forces of rigid (blue) against low (orange) (peak vertical contact force on the field: low < rigid)",
-                &[("low", "rigid")],
-                "peak_fz_n",
-                &num("peak_fz_n"),
-            ));
-        }
-        "moving-blocks" => {
-            out.push(cx.outcome(
-                "§4.3: \"without any controller … the robot … fell and tumbled over\" (rigid falls on the 10 Hz blocks: tilt beyond 20° or base on the floor)",
-                &["rigid-10hz"],
-                "fell",
-                &|m| flag_of(m, "fell"),
-            ));
-            let slow: Vec<String> = ["1hz", "0.25hz"]
-                .iter()
-                .flat_map(|tag| lmh.iter().map(move |c| format!("{c}-{tag}")))
-                .filter(|c| cx.has(c))
-                .collect();
-            if !slow.is_empty() {
-                let sr: Vec<&str> = slow.iter().map(String::as_str).collect();
-                out.push(cx.outcome(
-                    "§4.3: \"testing the controller with different settings of Eq. 4.1 demonstrated that despite initial adaptability, the robot eventually diverged and fell as the disturbances persisted\" (read: every impedance setting falls or trips at 1 and 0.25 Hz)",
-                    &sr,
-                    "fell_or_tripped",
-                    &|m| Some(flag_of(m, "fell")? || flag_of(m, "tripped").unwrap_or(false)),
-                ));
-            }
-            for tag in ["10hz", "1hz", "0.25hz"] {
-                let low = format!("low-{tag}");
-                let others: Vec<String> = ["rigid", "high"]
-                    .iter()
-                    .map(|c| format!("{c}-{tag}"))
-                    .collect();
-                let pr: Vec<(&str, &str)> =
-                    others.iter().map(|o| (low.as_str(), o.as_str())).collect();
-                let f = cx.ordering(
-                    &format!("§4.3 ({tag}): \"with the controller set to lower stiffness … the robot demonstrated better adaptability to the changing terrain compared to the other cases\"; high \"still exhibited a rigid response … lose stability\" (read: low is more stable than high and rigid: a fall ranks below standing, an earlier fall lower; standing runs by 95th-percentile tilt)"),
-                    &pr,
-                    "instability",
-                    &instability,
-                );
-                out.push(if tag == "10hz" { f } else { f.extra() });
-            }
-        }
-        "attitude-step" => {
-            for axis in ["roll", "pitch"] {
-                let low = [format!("low-zeta0.7-{axis}"), format!("low-zeta1.0-{axis}")];
-                let lr: Vec<&str> = low.iter().map(String::as_str).collect();
-                out.push(cx.outcome(
-                    &format!("§5.4.1, Fig. 5.4: \"when the Cartesian Impedance Controller is set with low stiffness … the Attitude Controller tend to diverge, exhibiting increasing oscillations\" ({axis} step; diverged = growing oscillation, a fall or the 20° attitude trip; both dampings)"),
-                    &lr,
-                    "diverged",
-                    &|m| flag_of(m, "diverged"),
-                ));
-                let best = format!("high-zeta0.7-{axis}");
-                let cs: Vec<String> = groups
-                    .iter()
-                    .map(|g| g.config.clone())
-                    .filter(|c| c.ends_with(&format!("-{axis}")))
-                    .collect();
-                let csr: Vec<&str> = cs.iter().map(String::as_str).collect();
-                let mut f = cx.smallest(
-                    &format!("§5.4.1: \"the best results in terms of stability of the response are achieved through a higher stiffness setting … coupled with non-critical damping\" ({axis}; read: high ζ 0.7 settles into the 5 % band and has the least overshoot of all settings; a setting that does not settle or diverges ranks last)"),
-                    &best,
-                    &csr,
-                    "overshoot_pct (settled)",
-                    &settled_overshoot,
-                );
-                f.evidence = format!(
-                    "{}; {}",
-                    f.evidence,
-                    csr.iter()
-                        .map(|c| cx.describe(c, "settling_time_s", &settle))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                );
-                out.push(f);
-                out.push(cx.ordering(
-                    &format!("§5.4.1, Fig. 5.5: with low stiffness the leg lags its z reference (higher errors between real and desired values); high stiffness tracks \"with minimal errors\" ({axis}, ζ 0.7: RMS z tracking error high < low)"),
-                    &[(best.as_str(), low[0].as_str())],
-                    "z_track_rms_m",
-                    &num("z_track_rms_m"),
-                ));
-            }
-        }
-        "attitude-slopes" => {
-            let with = ["group3-medium-att", "group4-high-att"];
-            let without = ["group1-low", "group2-medium"];
-            for (suffix, extra) in [("", false), ("-slow", true)] {
-                if !with.iter().all(|c| cx.has(&format!("{c}{suffix}"))) {
-                    continue;
-                }
-                for name in ["roll_iqr_rad", "pitch_iqr_rad"] {
-                    let w: Vec<String> = with.iter().map(|c| format!("{c}{suffix}")).collect();
-                    let o: Vec<String> = without.iter().map(|c| format!("{c}{suffix}")).collect();
-                    let pr: Vec<(&str, &str)> = w
-                        .iter()
-                        .flat_map(|a| o.iter().map(move |b| (a.as_str(), b.as_str())))
-                        .collect();
-                    let f = cx.ordering(
-                        &format!(
-                            "§5.4.2, Fig. 5.6: \"a smaller variability of the Roll and Pitch angles compared to the cases without the Attitude Controller\" ({}; IQR, groups 3 and 4 each below groups 1 and 2){}",
-                            if name.starts_with("roll") { "roll" } else { "pitch" },
-                            if extra { ", on 0.05 Hz slopes" } else { ", on §4.3's 10 Hz blocks" }
-                        ),
-                        &pr,
-                        if name.starts_with("roll") { "roll_iqr_rad" } else { "pitch_iqr_rad" },
-                        &num(if name.starts_with("roll") { "roll_iqr_rad" } else { "pitch_iqr_rad" }),
-                    );
-                    out.push(if extra { f.extra() } else { f });
-                }
-            }
-            // A trip is the safety layer stopping the controller, not the controller keeping
-            // the robot up: standing means no fall and no trip.
-            let stood = |m: &Metrics| Some(!flag_of(m, "fell")? && !flag_of(m, "tripped")?);
-            out.push(cx.outcome(
-                "§5.4.2: with the attitude controller the robot does not tumble on §4.3's scenario (groups 3 and 4: no fall and no safety trip)",
-                &with,
-                "stood",
-                &stood,
-            ));
-            let fast: Vec<String> = with.iter().map(|c| format!("{c}-fast")).collect();
-            if fast.iter().all(|c| cx.has(c)) {
-                let fr: Vec<&str> = fast.iter().map(String::as_str).collect();
-                out.push(cx.outcome(
-                    "§5.4.2: \"additional simulations with higher frequencies on Eq. 4.1 … the Attitude controller remains effective in preventing the robot from tumbling\" (20 Hz, groups 3 and 4: no fall and no safety trip)",
-                    &fr,
-                    "stood",
-                    &stood,
-                ));
-            }
-        }
-        "lab-course" => {
-            out.push(cx.outcome(
-                "§6.2, Fig. 6.5: \"the four legs remain always in contact with the ground, except for one spike on the rear right leg during the in-air phase of the jump following the brick section\" (low: no contact-loss event while the base is outside the jumps' stretch)",
-                &["low"],
-                "no loss outside the jumps",
-                &|m| num("contact_losses_outside_jumps")(m).map(|v| v == 0.0),
-            ));
-            for (name, what) in [
-                ("roll_iqr_rad", "roll"),
-                ("roll_rate_iqr_rad_s", "roll rate"),
-            ] {
-                out.push(cx.ordering(
-                    &format!("§6.2, Fig. 6.4: \"the compliant behaviour facilitated by the lower stiffness setting effectively reduces oscillations about the base, obtaining results consistent with the simulation\" ({what} IQR on the course: low < rigid)"),
-                    &[("low", "rigid")],
-                    name,
-                    &num(name),
-                ));
-            }
-            for (name, what) in [("roll_iqr_rad", "roll"), ("pitch_iqr_rad", "pitch")] {
-                out.push(cx.ordering(
-                    &format!("§6.3, Fig. 6.6: \"the rotations of the base during the experiment remain limited thanks to the control action\" ({what} IQR on the course at 0.5 m/s, low stiffness: with the attitude controller < without)"),
-                    &[("low-att", "low")],
-                    name,
-                    &num(name),
-                ));
-            }
-            out.push(cx.outcome(
-                "§6.3: with Table 4.3 and the attitude controller (K_p 0.8, ζ 0.7) at a lower speed the robot crosses the course (reaches its end with no fall and no safety trip)",
-                &["high-att"],
-                "crossed",
-                &|m| Some(flag_of(m, "crossed")? && !flag_of(m, "fell")? && !flag_of(m, "tripped")?),
-            ));
-        }
-        _ => {}
-    }
-    out
+    kind.findings(&cx)
 }
 
 /// Label of a controller for tables.
@@ -1109,7 +804,7 @@ pub fn controller_label(c: &Controller) -> String {
         } => format!(
             "impedance {} (Table 4.{})",
             stiffness.as_str(),
-            *stiffness as u8 + 1
+            stiffness.table()
         ),
         Controller::Impedance {
             stiffness,
@@ -1117,7 +812,7 @@ pub fn controller_label(c: &Controller) -> String {
         } => format!(
             "impedance {} (Table 4.{}) + attitude K_p {} ζ {}",
             stiffness.as_str(),
-            *stiffness as u8 + 1,
+            stiffness.table(),
             g.kp,
             g.zeta
         ),

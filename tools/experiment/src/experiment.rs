@@ -26,18 +26,65 @@ impl Stiffness {
         }
     }
 
-    /// Diagonal stiffness [x, y, z N/m, roll, pitch, yaw N·m/rad] of Tables 4.1–4.3.
-    pub fn values(self) -> [f64; 6] {
-        let z = match self {
-            Stiffness::Low => 500.0,
-            Stiffness::Medium => 3000.0,
-            Stiffness::High => 7000.0,
-        };
-        [10000.0, 10000.0, z, 2000.0, 2000.0, 2000.0]
+    /// The number of its table in the thesis (4.1, 4.2 or 4.3 → 1, 2 or 3).
+    pub fn table(self) -> u8 {
+        self as u8 + 1
     }
 
-    /// Damping ratio of every direction in Tables 4.1–4.3 (dimensionless).
-    pub const DAMPING_RATIO: f64 = 0.7;
+    /// The controller file the daemon loads for this set (`stiffness: low|medium|high`),
+    /// relative to the repository: `config/controllers/stack_problem_<set>.yaml`.
+    pub fn file(self) -> String {
+        format!("config/controllers/stack_problem_{}.yaml", self.as_str())
+    }
+
+    /// The per-leg stiffness and damping of this set, read from [`Stiffness::file`] under
+    /// `repo` (the one place Tables 4.1–4.3 are written down).
+    pub fn gains(self, repo: &std::path::Path) -> anyhow::Result<[LegGains; 4]> {
+        let path = repo.join(self.file());
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
+        let doc: serde_yaml::Value =
+            serde_yaml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let row = |leg: usize, key: &str| -> anyhow::Result<[f64; 6]> {
+            let v: Vec<f64> = doc
+                .get(format!("Leg{}", leg + 1))
+                .and_then(|t| t.get(key))
+                .and_then(|v| serde_yaml::from_value(v.clone()).ok())
+                .ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "{}: Leg{}.{key}: missing or not numbers",
+                        path.display(),
+                        leg + 1
+                    )
+                })?;
+            v.try_into().map_err(|v: Vec<f64>| {
+                anyhow::anyhow!(
+                    "{}: Leg{}.{key}: {} values, not 6",
+                    path.display(),
+                    leg + 1,
+                    v.len()
+                )
+            })
+        };
+        let mut out = [LegGains::default(); 4];
+        for (leg, g) in out.iter_mut().enumerate() {
+            *g = LegGains {
+                stiffness: row(leg, "stiffness")?,
+                damping: row(leg, "damping")?,
+            };
+        }
+        Ok(out)
+    }
+}
+
+/// One leg's Cartesian impedance of a stiffness set (base frame), as its controller file
+/// states it.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LegGains {
+    /// Diagonal stiffness [x, y, z N/m, roll, pitch, yaw N·m/rad].
+    pub stiffness: [f64; 6],
+    /// Damping ratio per direction (dimensionless).
+    pub damping: [f64; 6],
 }
 
 /// Attitude controller gains (eq. 5.1–5.2): K_p (1/s²) and ζ for roll and pitch alike.
@@ -139,7 +186,8 @@ pub struct RunSpec {
     pub heading_hold_gain: f64,
 }
 
-/// One experiment: its thesis section, its runs.
+/// One experiment as the runner and the report use it: its thesis section, its runs (made by
+/// its [`crate::experiments::ExperimentKind`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Experiment {
     /// Name on the command line.
@@ -151,18 +199,6 @@ pub struct Experiment {
     /// The runs, in order.
     pub runs: Vec<RunSpec>,
 }
-
-/// Names of every experiment, in the thesis's order, plus `demo`.
-pub const NAMES: [&str; 8] = [
-    "step-lifted",
-    "step-ground",
-    "rough-terrain",
-    "moving-blocks",
-    "attitude-step",
-    "attitude-slopes",
-    "lab-course",
-    "demo",
-];
 
 /// Top speed on the lab course with the Cartesian impedance controller alone (§6.1: "the
 /// robot velocity was limited to a max of 0.5 m/s"), m/s.
@@ -196,313 +232,45 @@ pub const OPERATOR_HEADING_GAIN: f64 = 2.0;
 /// The thesis's attitude gains of §5.4: K_p 0.8.
 pub const ATTITUDE_KP: f64 = 0.8;
 
-fn run(
-    config: impl Into<String>,
-    controller: Controller,
-    scenario: &str,
-    dir: ScenarioDir,
-) -> RunSpec {
-    RunSpec {
-        config: config.into(),
-        controller,
-        scenario: scenario.to_string(),
-        scenario_dir: dir,
-        settle_s: 3.0,
-        duration_s: 10.0,
-        drive: None,
-        step: None,
-        attitude_on_at_s: None,
-        fall_limit_rad: FALL_LIMIT_RAD,
-        contact_estimate: true,
-        heading_hold_gain: 0.0,
-    }
-}
-
-/// A run on the moving blocks or slopes (`config/experiments/scenarios`): homing for
-/// [`BLOCKS_SETTLE_S`], then the blocks start to move as the controller starts, which runs for
-/// `duration_s` (s).
-fn blocks_run(
-    config: impl Into<String>,
-    controller: Controller,
-    scenario: &str,
-    duration_s: f64,
-) -> RunSpec {
-    let mut r = run(config, controller, scenario, ScenarioDir::Experiments);
-    r.settle_s = BLOCKS_SETTLE_S;
-    r.duration_s = duration_s;
-    r
-}
-
-fn imp(stiffness: Stiffness) -> Controller {
-    Controller::Impedance {
-        stiffness,
-        attitude: None,
-    }
+/// Names of every experiment, in the thesis's order, plus `demo` (from
+/// [`crate::experiments::REGISTRY`]).
+pub fn names() -> Vec<&'static str> {
+    crate::experiments::REGISTRY
+        .iter()
+        .map(|k| k.name())
+        .collect()
 }
 
 /// The experiment called `name`, full length or shortened for tests (`short`); `None` for an
 /// unknown name.
 pub fn by_name(name: &str, short: bool) -> Option<Experiment> {
-    let scale = |full: f64, s: f64| if short { s } else { full };
-    let exp = match name {
-        "step-lifted" | "step-ground" => {
-            let lifted = name == "step-lifted";
-            let runs = Stiffness::ALL
-                .iter()
-                .map(|&s| {
-                    let mut r = run(
-                        s.as_str(),
-                        imp(s),
-                        if lifted { "lifted" } else { "flat" },
-                        // flat ground is the simulator's own `config/scenarios/flat.yaml`
-                        if lifted {
-                            ScenarioDir::Experiments
-                        } else {
-                            ScenarioDir::Sim
-                        },
-                    );
-                    r.settle_s = scale(3.0, 1.5);
-                    r.duration_s = scale(6.0, 3.0);
-                    // In the air no ground carries the weight (§4.1, Fig. 4.1a).
-                    r.contact_estimate = !lifted;
-                    // §4.1: a Z reference change of about 10 cm on the front-left leg.
-                    r.step = Some(ReferenceStep {
-                        leg: 0,
-                        offset_m: [0.0, 0.0, 0.10],
-                        at_s: 0.5,
-                    });
-                    r
-                })
-                .collect::<Vec<RunSpec>>();
-            let mut runs = runs;
-            if !lifted {
-                // §4.1 compares the two cases: the lifted responses, the reference of the
-                // ground-vs-lifted claim, run here again (configs `lifted-<stiffness>`).
-                let reference: Vec<RunSpec> = by_name("step-lifted", short)?
-                    .runs
-                    .into_iter()
-                    .map(|mut r| {
-                        r.config = format!("lifted-{}", r.config);
-                        r
-                    })
-                    .collect();
-                runs.extend(reference);
-            }
-            Experiment {
-                name: if lifted { "step-lifted" } else { "step-ground" },
-                thesis: if lifted {
-                    "§4.1, Fig. 4.1"
-                } else {
-                    "§4.1, Fig. 4.2"
-                },
-                description: if lifted {
-                    "Fixed base, +10 cm Z reference step on the front-left leg, Tables 4.1-4.3"
-                } else {
-                    "On the ground, +10 cm Z reference step on the front-left leg, Tables 4.1-4.3 (and the lifted runs again, for the ground-vs-lifted comparison)"
-                },
-                runs,
-            }
-        }
-        "rough-terrain" | "demo" => {
-            let mut configs = vec![("rigid".to_string(), Controller::Rigid)];
-            let sets: &[Stiffness] = if name == "demo" {
-                &[Stiffness::Low]
-            } else {
-                &Stiffness::ALL
-            };
-            configs.extend(sets.iter().map(|&s| (s.as_str().to_string(), imp(s))));
-            let runs = configs
-                .into_iter()
-                .map(|(c, ctrl)| {
-                    let mut r = run(c, ctrl, "rough", ScenarioDir::Sim);
-                    r.settle_s = scale(3.0, 1.5);
-                    // §4.2: 10 m field starting 1 m ahead; ramp to the 1 m/s maximum; 35 s leaves time
-                    // for a crossing slowed by the terrain.
-                    r.duration_s = scale(35.0, 5.0);
-                    r.heading_hold_gain = OPERATOR_HEADING_GAIN;
-                    r.drive = Some(DriveRamp {
-                        start_s: 0.5,
-                        ramp_s: scale(3.0, 1.0),
-                        speed_m_s: 1.0,
-                        goal_x_m: scale(11.5, 2.0),
-                    });
-                    r
-                })
-                .collect();
-            Experiment {
-                name: if name == "demo" {
-                    "demo"
-                } else {
-                    "rough-terrain"
-                },
-                thesis: "§4.2, Fig. 4.4-4.5",
-                description: if name == "demo" {
-                    "Rough-terrain crossing: default low stiffness (Table 4.1) against the rigid baseline"
-                } else {
-                    "Rough-terrain crossing, velocity ramp to 1 m/s: rigid baseline, low/medium/high stiffness"
-                },
-                runs,
-            }
-        }
-        "moving-blocks" => {
-            let mut runs = Vec::new();
-            // §4.3 eq. 4.1: A = 0.125 m, 0..0.25 m; the thesis's 10 Hz, then lower frequencies.
-            for (scenario, tag) in [
-                ("blocks_10hz", "10hz"),
-                ("blocks_1hz", "1hz"),
-                ("blocks_0_25hz", "0.25hz"),
-            ] {
-                let mut configs = vec![("rigid".to_string(), Controller::Rigid)];
-                configs.extend(
-                    Stiffness::ALL
-                        .iter()
-                        .map(|&s| (s.as_str().to_string(), imp(s))),
-                );
-                for (c, ctrl) in configs {
-                    runs.push(blocks_run(
-                        format!("{c}-{tag}"),
-                        ctrl,
-                        scenario,
-                        scale(20.0, 3.0),
-                    ));
-                }
-            }
-            Experiment {
-                name: "moving-blocks",
-                thesis: "§4.3, eq. 4.1, Fig. 4.6",
-                description: "Sinusoidal blocks under the wheels (A 0.125 m) at 10, 1 and 0.25 Hz, every configuration",
-                runs,
-            }
-        }
-        "attitude-step" => {
-            let mut runs = Vec::new();
-            for (scenario, axis) in [("step_roll", "roll"), ("step_pitch", "pitch")] {
-                for zeta in [0.7, 1.0] {
-                    for s in Stiffness::ALL {
-                        let g = AttitudeGains {
-                            kp: ATTITUDE_KP,
-                            zeta,
-                        };
-                        let mut r = run(
-                            format!("{}-zeta{zeta:.1}-{axis}", s.as_str()),
-                            Controller::Impedance {
-                                stiffness: s,
-                                attitude: Some(g),
-                            },
-                            scenario,
-                            ScenarioDir::Sim,
-                        );
-                        r.settle_s = scale(3.0, 1.5);
-                        r.duration_s = scale(15.0, 3.0);
-                        r.attitude_on_at_s = Some(0.5);
-                        runs.push(r);
-                    }
-                }
-            }
-            Experiment {
-                name: "attitude-step",
-                thesis: "§5.4.1, Fig. 5.3-5.5",
-                description: "One side (roll), then the front (pitch) on a 0.125 m platform; K_p 0.8, zeta 0.7 and 1.0, Tables 4.1-4.3",
-                runs,
-            }
-        }
-        "attitude-slopes" => {
-            let g = AttitudeGains {
-                kp: ATTITUDE_KP,
-                zeta: 0.7,
-            };
-            let groups = [
-                ("group1-low", imp(Stiffness::Low)),
-                ("group2-medium", imp(Stiffness::Medium)),
-                (
-                    "group3-medium-att",
-                    Controller::Impedance {
-                        stiffness: Stiffness::Medium,
-                        attitude: Some(g),
-                    },
-                ),
-                (
-                    "group4-high-att",
-                    Controller::Impedance {
-                        stiffness: Stiffness::High,
-                        attitude: Some(g),
-                    },
-                ),
-            ];
-            // §5.4.2: "the scenario described in Section 4.3 is replicated": the 10 Hz blocks of
-            // eq. 4.1. Then groups 3 and 4 at a higher frequency (20 Hz, "additional
-            // simulations with higher frequencies"), and, as extra runs the thesis does not
-            // describe, all four groups on slow (0.05 Hz) slopes.
-            let mut runs: Vec<RunSpec> = groups
-                .iter()
-                .map(|(c, ctrl)| blocks_run(*c, *ctrl, "blocks_10hz", scale(20.0, 3.0)))
-                .collect();
-            runs.extend(groups[2..].iter().map(|(c, ctrl)| {
-                blocks_run(format!("{c}-fast"), *ctrl, "blocks_20hz", scale(10.0, 3.0))
-            }));
-            runs.extend(groups.iter().map(|(c, ctrl)| {
-                blocks_run(format!("{c}-slow"), *ctrl, "slopes", scale(40.0, 3.0))
-            }));
-            Experiment {
-                name: "attitude-slopes",
-                thesis: "§5.4.2, Fig. 5.6",
-                description: "Groups 1-4 of Fig. 5.6 on §4.3's 10 Hz blocks, groups 3-4 at 20 Hz; extra: groups 1-4 on 0.05 Hz slopes (K_p 0.8, zeta 0.7)",
-                runs,
-            }
-        }
-        "lab-course" => {
-            let g = AttitudeGains {
-                kp: ATTITUDE_KP,
-                zeta: 0.7,
-            };
-            let configs = [
-                ("rigid", Controller::Rigid, LAB_SPEED_M_S),
-                ("low", imp(Stiffness::Low), LAB_SPEED_M_S),
-                (
-                    "low-att",
-                    Controller::Impedance {
-                        stiffness: Stiffness::Low,
-                        attitude: Some(g),
-                    },
-                    LAB_SPEED_M_S,
-                ),
-                // §6.3's configuration: Table 4.3 with the attitude controller, slower.
-                (
-                    "high-att",
-                    Controller::Impedance {
-                        stiffness: Stiffness::High,
-                        attitude: Some(g),
-                    },
-                    LAB_ATTITUDE_SPEED_M_S,
-                ),
-            ];
-            let runs = configs
-                .into_iter()
-                .map(|(c, ctrl, v)| {
-                    let mut r = run(c, ctrl, "lab_course", ScenarioDir::Sim);
-                    r.settle_s = scale(3.0, 1.5);
-                    // Ramp to the top speed (§6.2, Fig. 6.3), then the course at that speed,
-                    // with time to spare for a slowed crossing.
-                    let ramp = scale(3.0, 1.0);
-                    r.duration_s = scale(0.5 + ramp + 1.5 * LAB_GOAL_X_M / v, 5.0);
-                    r.heading_hold_gain = OPERATOR_HEADING_GAIN;
-                    r.drive = Some(DriveRamp {
-                        start_s: 0.5,
-                        ramp_s: ramp,
-                        speed_m_s: v,
-                        goal_x_m: scale(LAB_GOAL_X_M, 2.0),
-                    });
-                    r
-                })
-                .collect();
-            Experiment {
-                name: "lab-course",
-                thesis: "§6.1-6.3, Fig. 6.1, 6.4-6.6",
-                description: "The laboratory's two-lane course (dimensions chosen from §6.1's description) at 0.5 m/s: rigid, low, low + attitude; §6.3's high + attitude at 0.25 m/s",
-                runs,
-            }
-        }
-        _ => return None,
-    };
-    Some(exp)
+    let kind = crate::experiments::kind(name)?;
+    let info = kind.info();
+    Some(Experiment {
+        name: info.name,
+        thesis: info.thesis,
+        description: info.description,
+        runs: kind.runs(short),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stiffness_sets_are_read_from_the_controller_files() {
+        let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let z: Vec<f64> = Stiffness::ALL
+            .iter()
+            .map(|s| {
+                let legs = s.gains(&repo).unwrap();
+                // One set is the same on every leg.
+                assert!(legs.iter().all(|g| *g == legs[0]), "{s:?}: {legs:?}");
+                legs[0].stiffness[2]
+            })
+            .collect();
+        // Tables 4.1-4.3 differ in Z only, low < medium < high.
+        assert!(z[0] < z[1] && z[1] < z[2], "{z:?}");
+    }
 }

@@ -2,7 +2,9 @@
 //! against `chiron-sim-hal` and `chirond` as real processes, with metrics, plots and a report
 //! that says which of the thesis's findings this run reproduces.
 //!
-//! * [`experiment`]: the experiments and their runs, with the thesis's parameters.
+//! * [`experiment`]: what a run is (controller, scenario, drive, step), the thesis's parameters.
+//! * [`experiments`]: one module per experiment (runs, own metrics, findings, plots) behind
+//!   one trait, and the registry of them.
 //! * [`runner`]: starts the processes, drives the control service, records telemetry.
 //! * [`metrics`]: quantiles, IQR, contact losses, step and regulation figures.
 //! * [`analysis`]: a run's named metrics (windows end at the first safety trip or fall) and
@@ -14,6 +16,7 @@
 
 pub mod analysis;
 pub mod experiment;
+pub mod experiments;
 pub mod metrics;
 pub mod plot;
 pub mod record;

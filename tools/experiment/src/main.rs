@@ -5,7 +5,7 @@
 //! six experiments one after the other into `DIR/<name>` and writes `DIR/summary.md` with
 //! every run group's key metrics, every finding and the safety trips.
 
-use chiron_experiment::experiment::{self, NAMES};
+use chiron_experiment::experiment;
 use chiron_experiment::{report, runner};
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -58,7 +58,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     if cli.list {
-        for n in NAMES {
+        for n in experiment::names() {
             let e = experiment::by_name(n, false)
                 .ok_or_else(|| anyhow::anyhow!("internal: {n} has no definition"))?;
             println!(
@@ -74,7 +74,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     let name = cli.name.clone().ok_or_else(|| {
         anyhow::anyhow!(
             "no experiment named; one of: {} (or --list)",
-            NAMES.join(", ")
+            experiment::names().join(", ")
         )
     })?;
     if name == "all" {
@@ -83,7 +83,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     let exp = experiment::by_name(&name, cli.short).ok_or_else(|| {
         anyhow::anyhow!(
             "unknown experiment '{name}'; known: {}, all",
-            NAMES.join(", ")
+            experiment::names().join(", ")
         )
     })?;
     let out = cli
@@ -116,12 +116,12 @@ fn run_all(cli: &Cli) -> anyhow::Result<ExitCode> {
     report::prepare_out_dir(&out)?;
     let mut reports = Vec::new();
     let mut failed = Vec::new();
-    for name in NAMES.iter().filter(|n| **n != "demo") {
+    for name in experiment::names().into_iter().filter(|n| *n != "demo") {
         let exp = experiment::by_name(name, cli.short)
             .ok_or_else(|| anyhow::anyhow!("internal: {name} has no definition"))?;
         let (report, f) = run_one(cli, &exp, &out.join(name))?;
         if f {
-            failed.push(*name);
+            failed.push(name);
         }
         reports.push(report);
     }

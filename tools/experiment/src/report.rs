@@ -6,9 +6,10 @@
 //! finding `verdict` and `test`), and `summary.md` with the same content for people. With
 //! several seeds a group's `metrics` are the medians across seeds.
 
-use crate::analysis::{self, Finding, Group, Metric, Metrics, RunRecord};
+use crate::analysis::{
+    self, Comparison, Evidence, Finding, Group, Metric, Metrics, Outcome, RunRecord, Values,
+};
 use crate::experiment::Experiment;
-use crate::metrics::BoxStats;
 use crate::plot;
 use crate::runner::TripEvent;
 use crate::stats;
@@ -187,7 +188,7 @@ impl Report {
             .findings
             .iter()
             .map(|f| serde_json::json!({"claim": f.claim, "agrees": f.agrees, "verdict": f.verdict.as_str(),
-                "test": f.test, "comparative": f.comparative, "extra": f.extra, "evidence": f.evidence}))
+                "test": f.test, "comparative": f.comparative, "extra": f.extra, "evidence": f.evidence.to_string()}))
             .collect();
         serde_json::json!({
             "experiment": self.experiment,
@@ -537,152 +538,9 @@ fn trips_md(r: &Report) -> String {
 }
 
 fn draw_plots(dir: &Path, exp: &Experiment, records: &[RunRecord], report: &mut Report) {
-    let mut out: Vec<Result<Vec<PathBuf>, String>> = Vec::new();
-    let after = |r: &RunRecord| r.sim.after(r.t_ctrl_s);
-    // Box plots cover what the metrics cover: up to a fall, the terrain crossing when driving.
-    let window = |r: &RunRecord| {
-        let mut a = r.sim.after(r.t_ctrl_s);
-        // Up to a fall, like the metrics.
-        if let Some(i) = crate::metrics::fall_index(&a.roll, &a.pitch, r.spec.fall_limit_rad) {
-            a.truncate(i);
-        }
-        // … and up to the first safety trip.
-        if let Some(t) = r.trips.iter().find(|t| t.time_s >= r.t_ctrl_s - 1e-9) {
-            a.keep_until(t.time_s);
-        }
-        match &r.spec.drive {
-            Some(dr) => a.select(|x| (analysis::TERRAIN_X_START_M..=dr.goal_x_m).contains(&x)),
-            None => a,
-        }
-    };
-    let boxes = |f: &dyn Fn(&crate::record::SimTrace) -> Vec<f64>| -> Vec<(String, BoxStats)> {
-        records
-            .iter()
-            .filter_map(|r| BoxStats::of(&f(&window(r))).map(|b| (r.spec.config.clone(), b)))
-            .collect()
-    };
-    let rel_t = |r: &RunRecord, t: &[f64]| t.iter().map(|x| x - r.t_ctrl_s).collect::<Vec<f64>>();
-    match exp.name {
-        "step-lifted" | "step-ground" => {
-            let mut series: Vec<plot::Series> = Vec::new();
-            for r in records {
-                let d: Vec<_> = r
-                    .daemon
-                    .iter()
-                    .filter(|x| x.time_s >= r.t_ctrl_s && analysis::has_leg(x, 0))
-                    .collect();
-                let t: Vec<f64> = d.iter().map(|x| x.time_s - r.t_ctrl_s).collect();
-                let at = r.spec.step.map(|s| s.at_s).unwrap_or(0.0);
-                let z0 = d
-                    .iter()
-                    .rev()
-                    .find(|x| x.time_s - r.t_ctrl_s < at)
-                    .or(d.first())
-                    .map(|x| x.z_actual[0])
-                    .unwrap_or(0.0);
-                let z: Vec<f64> = d.iter().map(|x| x.z_actual[0] - z0).collect();
-                let zr: Vec<f64> = d.iter().map(|x| x.z_reference[0] - z0).collect();
-                series.push((r.spec.config.clone(), plot::decimate(&t, &z, 2000)));
-                series.push((
-                    format!("{} reference", r.spec.config),
-                    plot::decimate(&t, &zr, 2000),
-                ));
-            }
-            out.push(plot::line_plot(
-                &dir.join("step_response"),
-                &format!("{}: front-left leg Z step", exp.name),
-                "time since controller start (s)",
-                "z - z(step) (m, base frame)",
-                &series,
-            ));
-        }
-        "rough-terrain" | "demo" | "moving-blocks" | "attitude-slopes" | "lab-course" => {
-            out.push(plot::box_plot(
-                &dir.join("roll_box"),
-                &format!("{}: roll angle", exp.name),
-                "roll (rad)",
-                &boxes(&|s| s.roll.clone()),
-            ));
-            out.push(plot::box_plot(
-                &dir.join("roll_rate_box"),
-                &format!("{}: roll rate", exp.name),
-                "roll rate (rad/s)",
-                &boxes(&|s| s.roll_rate.clone()),
-            ));
-            out.push(plot::box_plot(
-                &dir.join("pitch_box"),
-                &format!("{}: pitch angle", exp.name),
-                "pitch (rad)",
-                &boxes(&|s| s.pitch.clone()),
-            ));
-            // Fig. 4.4: vertical contact forces, first and second configuration (rigid vs low).
-            for r in records.iter().take(2) {
-                let a = after(r);
-                let t = rel_t(r, &a.time_s);
-                let series: Vec<plot::Series> = (0..4)
-                    .map(|l| (format!("leg {}", l + 1), plot::decimate(&t, &a.fz[l], 3000)))
-                    .collect();
-                out.push(plot::line_plot(
-                    &dir.join(format!("fz_{}", r.spec.config)),
-                    &format!("{}: contact Fz ({})", exp.name, r.spec.config),
-                    "time (s)",
-                    "Fz (N)",
-                    &series,
-                ));
-            }
-        }
-        "attitude-step" => {
-            for axis in ["roll", "pitch"] {
-                let series: Vec<plot::Series> = records
-                    .iter()
-                    .filter(|r| r.spec.config.ends_with(axis))
-                    .map(|r| {
-                        let a = after(r);
-                        let y = if axis == "roll" { &a.roll } else { &a.pitch };
-                        (
-                            r.spec.config.clone(),
-                            plot::decimate(&rel_t(r, &a.time_s), y, 2000),
-                        )
-                    })
-                    .collect();
-                out.push(plot::line_plot(
-                    &dir.join(format!("attitude_{axis}")),
-                    &format!("attitude step: {axis}"),
-                    "time (s)",
-                    &format!("{axis} (rad)"),
-                    &series,
-                ));
-            }
-            // Fig. 5.5: leg z reference vs actual, low and high stiffness (ζ 0.7, roll).
-            for cfg in ["low-zeta0.7-roll", "high-zeta0.7-roll"] {
-                if let Some(r) = records.iter().find(|r| r.spec.config == cfg) {
-                    let d: Vec<_> = r.daemon.iter().filter(|x| x.time_s >= r.t_ctrl_s).collect();
-                    let t: Vec<f64> = d.iter().map(|x| x.time_s - r.t_ctrl_s).collect();
-                    let mut series = Vec::new();
-                    for l in 0..4 {
-                        for (k, what) in ["ref", "actual"].into_iter().enumerate() {
-                            let z: Vec<f64> = d
-                                .iter()
-                                .map(|x| [x.z_reference[l], x.z_actual[l]][k])
-                                .collect();
-                            series.push((
-                                format!("leg {} {what}", l + 1),
-                                plot::decimate(&t, &z, 1500),
-                            ));
-                        }
-                    }
-                    out.push(plot::line_plot(
-                        &dir.join(format!("z_tracking_{cfg}")),
-                        &format!("leg z reference vs actual ({cfg})"),
-                        "time (s)",
-                        "z (m, base frame)",
-                        &series,
-                    ));
-                }
-            }
-        }
-        _ => {}
-    }
+    let out = crate::experiments::kind(exp.name)
+        .map(|k| k.plots(dir, records))
+        .unwrap_or_default();
     for r in out {
         match r {
             Ok(p) => report.plots.extend(p),
@@ -799,4 +657,138 @@ pub fn combined_markdown(reports: &[Report]) -> String {
         md.push('\n');
     }
     md
+}
+
+/// A number as findings show it: "never" for +∞, else like [`Metric::display`].
+fn fmt(v: f64) -> String {
+    if v.is_infinite() {
+        "never".into()
+    } else {
+        Metric::Num(v).display()
+    }
+}
+
+/// "cfg name=v" for one seed, "cfg name median m [lo, hi] (n N[, k never])" for several.
+impl std::fmt::Display for Values {
+    fn fmt(&self, out: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (config, name) = (&self.config, &self.metric);
+        let v: Vec<f64> = self.per_seed.iter().map(|x| x.1).collect();
+        if v.is_empty() {
+            return write!(out, "{config} {name}=n/a");
+        }
+        if v.len() == 1 {
+            return write!(out, "{config} {name}={}", fmt(v[0]));
+        }
+        let never = v.iter().filter(|x| !x.is_finite()).count();
+        let med =
+            crate::metrics::quantile(&v.iter().map(|x| x.min(f64::MAX)).collect::<Vec<_>>(), 0.5);
+        let ci = stats::bootstrap_median_ci(&v.iter().map(|x| x.min(1e300)).collect::<Vec<_>>());
+        write!(
+            out,
+            "{config} {name} median {} [{}, {}] (n {}{})",
+            med.map(fmt).unwrap_or_else(|| "n/a".into()),
+            ci.map(|c| fmt(c.0)).unwrap_or_default(),
+            ci.map(|c| fmt(c.1)).unwrap_or_default(),
+            v.len(),
+            if never > 0 {
+                format!(", {never} never")
+            } else {
+                String::new()
+            }
+        )
+    }
+}
+
+/// "median d [lo, hi]" of a paired difference.
+fn diff_text(p: &stats::Paired) -> String {
+    format!(
+        "median {} [{}, {}]",
+        p.median_diff.map(fmt).unwrap_or_else(|| "n/a".into()),
+        p.diff_ci95.map(|c| fmt(c.0)).unwrap_or_default(),
+        p.diff_ci95.map(|c| fmt(c.1)).unwrap_or_default(),
+    )
+}
+
+/// "a < b: not measured", "a < b: verdict" (one run each) or the paired test's numbers.
+impl std::fmt::Display for Comparison {
+    fn fmt(&self, out: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (a, b, p) = (&self.a, &self.b, &self.paired);
+        if p.n == 0 {
+            write!(out, "{a} < {b}: not measured")
+        } else if p.p.is_none() {
+            write!(out, "{a} < {b}: {}", p.verdict.as_str())
+        } else {
+            write!(
+                out,
+                "{a} − {b} {}, sign-test p {:.3}: {}",
+                diff_text(p),
+                p.p.unwrap_or(1.0),
+                p.verdict.as_str()
+            )
+        }
+    }
+}
+
+/// "cfg event k/n (95 % Wilson [lo, hi])", "cfg event=true" for one run, or not measured.
+impl std::fmt::Display for Outcome {
+    fn fmt(&self, out: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (c, name, n) = (&self.config, &self.event, self.per_seed.len());
+        let k = self.per_seed.iter().filter(|x| x.1).count();
+        match stats::wilson(k, n) {
+            Some((lo, hi)) if n > 1 => {
+                write!(out, "{c} {name} {k}/{n} (95 % Wilson [{lo:.2}, {hi:.2}])")
+            }
+            Some(_) => write!(out, "{c} {name}={}", k == 1),
+            None => write!(out, "{c} {name}=n/a (NOT MEASURED)"),
+        }
+    }
+}
+
+/// Joins the rendered items with `sep`.
+fn joined<T: std::fmt::Display>(items: &[T], sep: &str) -> String {
+    items
+        .iter()
+        .map(|x| x.to_string())
+        .collect::<Vec<_>>()
+        .join(sep)
+}
+
+/// The text of a finding's evidence in `summary.md`, `summary.json` and on the console.
+impl std::fmt::Display for Evidence {
+    fn fmt(&self, out: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Evidence::Ordering {
+                values,
+                comparisons,
+            } => write!(
+                out,
+                "{}{}; {}",
+                if comparisons.iter().all(|c| c.paired.n > 0) {
+                    ""
+                } else {
+                    "NOT MEASURED (no data for part of this claim): "
+                },
+                joined(values, ", "),
+                joined(comparisons, "; ")
+            ),
+            Evidence::Outcomes(o) => write!(out, "{}", joined(o, ", ")),
+            Evidence::Close(c) => {
+                let parts: Vec<String> = c
+                    .iter()
+                    .map(|c| {
+                        format!(
+                            "{}, {}; {} − {} {}",
+                            c.a,
+                            c.b,
+                            c.a.config,
+                            c.b.config,
+                            diff_text(&c.paired)
+                        )
+                    })
+                    .collect();
+                write!(out, "{}", parts.join("; "))
+            }
+            Evidence::WithValues(base, more) => write!(out, "{base}; {}", joined(more, ", ")),
+        }
+    }
 }

@@ -9,8 +9,9 @@ use crate::record::{DaemonSample, SimTrace};
 use chiron_ipc_types::control::{AxisGains, ControlRequest, ControlResponse, Request};
 use chiron_ipc_types::service::{self, Ipc};
 use chiron_ipc_types::{DaemonStatus, HoldCause, ServiceNames, Telemetry};
+use chiron_rt::child;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 /// Control period of the simulated HAL, s.
@@ -56,43 +57,22 @@ pub fn find_binary(name: &str, env: &str, repo: &Path) -> anyhow::Result<PathBuf
         && !p.is_empty()
     {
         let p = PathBuf::from(p);
-        return if p.is_file() {
-            Ok(p)
-        } else {
-            anyhow::bail!("{env}={} is not a file", p.display())
-        };
+        anyhow::ensure!(p.is_file(), "{env}={} is not a file", p.display());
+        return Ok(p);
     }
-    let mut tried = Vec::new();
-    let mut candidates = Vec::new();
-    if let Ok(exe) = std::env::current_exe()
-        && let Some(dir) = exe.parent()
-    {
-        candidates.push(dir.join(name));
-        if let Some(up) = dir.parent() {
-            candidates.push(up.join(name)); // tests run from target/<profile>/deps
-        }
-    }
-    for profile in ["release", "debug"] {
-        candidates.push(repo.join("target").join(profile).join(name));
-    }
+    let mut dirs = child::exe_dirs();
+    dirs.extend(["release", "debug"].map(|profile| repo.join("target").join(profile)));
     if let Some(path) = std::env::var_os("PATH") {
-        candidates.extend(std::env::split_paths(&path).map(|d| d.join(name)));
+        dirs.extend(std::env::split_paths(&path));
     }
-    for c in candidates {
-        if c.is_file() {
-            return Ok(c);
-        }
-        tried.push(c.display().to_string());
-    }
-    anyhow::bail!(
-        "cannot find the '{name}' binary (build it with `cargo build --release -p {}` or set {env}); looked at: {}",
-        if name == "chirond" {
+    child::find_binary(name, &dirs).map_err(|e| {
+        let package = if name == "chirond" {
             "chiron-daemon"
         } else {
             "chiron-sim-hal"
-        },
-        tried.join(", ")
-    )
+        };
+        anyhow::anyhow!("{e} (build it with `cargo build --release -p {package}` or set {env})")
+    })
 }
 
 /// Why a run stopped short.
@@ -135,61 +115,32 @@ pub enum RunError {
     Other(#[from] anyhow::Error),
 }
 
-/// A running child process, killed (SIGTERM, then SIGKILL) when dropped.
-struct Proc {
-    child: Child,
-    log: PathBuf,
-}
+/// A running child process ([`child::Supervised`]: stdout to one file, stderr to its log),
+/// stopped (SIGTERM, up to 3 s, then SIGKILL) when dropped.
+struct Proc(child::Supervised);
 
 impl Proc {
     fn spawn(mut cmd: Command, log: &Path, stdout: &Path) -> anyhow::Result<Proc> {
-        let err = std::fs::File::create(log)
-            .map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", log.display()))?;
-        let out = std::fs::File::create(stdout)
-            .map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", stdout.display()))?;
-        let prog = cmd.get_program().to_string_lossy().to_string();
-        let child = cmd
-            .stdin(Stdio::null())
-            .stdout(out)
-            .stderr(err)
-            .spawn()
-            .map_err(|e| anyhow::anyhow!("cannot start {prog}: {e}"))?;
-        Ok(Proc {
-            child,
-            log: log.to_path_buf(),
-        })
+        Ok(Proc(child::Supervised::spawn(&mut cmd, stdout, log)?))
     }
 
+    /// The exit status as text once it has exited.
     fn exited(&mut self) -> Option<String> {
-        match self.child.try_wait() {
+        match self.0.exited() {
             Ok(Some(s)) => Some(s.to_string()),
             Ok(None) => None,
             Err(e) => Some(format!("wait failed: {e}")),
         }
     }
 
+    /// The last lines of its log (stderr).
     fn log_tail(&self) -> String {
-        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
-        let lines: Vec<&str> = text.lines().collect();
-        lines[lines.len().saturating_sub(12)..].join("\n")
+        self.0.stderr_tail(12)
     }
 
     /// SIGTERM, wait up to `grace`, then SIGKILL.
     fn stop(&mut self, grace: Duration) {
-        if self.child.try_wait().ok().flatten().is_some() {
-            return;
-        }
-        // SAFETY: kill(2) on our own child's pid with SIGTERM; no memory is touched.
-        unsafe { libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM) };
-        let t0 = Instant::now();
-        while t0.elapsed() < grace {
-            if self.child.try_wait().ok().flatten().is_some() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.0.stop(libc::SIGTERM, grace);
     }
 }
 
@@ -709,7 +660,7 @@ fn control_loop(
     // Every request of the run, at its simulation time: sent ahead, applied by the daemon at
     // exactly that time, so two runs with the same seed command the same thing on the same
     // cycle.
-    let plan = run_plan(spec);
+    let plan = run_plan(&setup.repo, spec)?;
     let mut next = 0usize;
     rec.t_ctrl_s = spec.settle_s;
     let end = spec.settle_s + spec.duration_s;
@@ -747,7 +698,7 @@ fn control_loop(
         if let Some(k) = setup.kill_daemon_at_s
             && now >= k
         {
-            let _ = daemon.child.kill();
+            daemon.0.kill();
         }
         while next < plan.len()
             && plan[next].at_s <= now + SCHEDULE_LEAD_S
@@ -788,9 +739,10 @@ fn control_loop(
 /// Every control request of a run with its simulation time, in time order (equal times in
 /// the order they must apply): the controller's start and gains at the end of homing, the
 /// reference step, the attitude switch and the drive ramp's velocity updates.
-pub fn run_plan(spec: &RunSpec) -> Vec<PlannedRequest> {
+/// The stiffness tables are read from the controller files under `repo`.
+pub fn run_plan(repo: &Path, spec: &RunSpec) -> anyhow::Result<Vec<PlannedRequest>> {
     let t_ctrl = spec.settle_s;
-    let mut plan: Vec<PlannedRequest> = controller_requests(spec)
+    let mut plan: Vec<PlannedRequest> = controller_requests(repo, spec)?
         .into_iter()
         .map(|(what, req, may_refuse)| PlannedRequest {
             what,
@@ -836,12 +788,16 @@ pub fn run_plan(spec: &RunSpec) -> Vec<PlannedRequest> {
     }
     // Stable: requests of equal time keep the order above.
     plan.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
-    plan
+    Ok(plan)
 }
 
 /// The requests that start a run's controller: stop homing, start the plugin, set the
-/// stiffness and damping of Tables 4.1–4.3 on every leg and the attitude gains and switch.
-fn controller_requests(spec: &RunSpec) -> Vec<(String, ControlRequest, bool)> {
+/// stiffness and damping of Tables 4.1–4.3 (from the set's controller file under `repo`) on
+/// every leg and the attitude gains and switch.
+fn controller_requests(
+    repo: &Path,
+    spec: &RunSpec,
+) -> anyhow::Result<Vec<(String, ControlRequest, bool)>> {
     let mut out = vec![(
         "STOP_PLUGIN homing".to_string(),
         plugin_req(Request::StopPlugin {
@@ -863,15 +819,15 @@ fn controller_requests(spec: &RunSpec) -> Vec<(String, ControlRequest, bool)> {
         attitude,
     } = spec.controller
     {
-        for leg in 0..4 {
+        for (leg, g) in stiffness.gains(repo)?.into_iter().enumerate() {
             out.push((
                 format!("SET_STIFFNESS leg {leg}"),
-                ControlRequest::stiffness(leg, stiffness.values()),
+                ControlRequest::stiffness(leg, g.stiffness),
                 false,
             ));
             out.push((
                 format!("SET_DAMPING leg {leg}"),
-                ControlRequest::damping(leg, [Stiffness::DAMPING_RATIO; 6]),
+                ControlRequest::damping(leg, g.damping),
                 false,
             ));
         }
@@ -898,5 +854,5 @@ fn controller_requests(spec: &RunSpec) -> Vec<(String, ControlRequest, bool)> {
             false,
         ));
     }
-    out
+    Ok(out)
 }

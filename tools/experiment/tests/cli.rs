@@ -57,7 +57,7 @@ fn list_shows_every_experiment() {
     let out = exe().arg("--list").output().unwrap();
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    for n in chiron_experiment::experiment::NAMES {
+    for n in chiron_experiment::experiment::names() {
         assert!(
             text.lines().any(|l| l.starts_with(n)),
             "{n} not listed:\n{text}"

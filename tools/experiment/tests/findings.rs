@@ -3,7 +3,7 @@
 //! deterministic scenario and on many seeds alike; clearly separated ones do not.
 
 use chiron_experiment::analysis::{self, Group, Metric, Metrics};
-use chiron_experiment::experiment::{self, NAMES};
+use chiron_experiment::experiment;
 use chiron_experiment::stats::{Rng, Verdict};
 
 /// Every metric a finding reads, with seeded random values (flags random too).
@@ -53,7 +53,7 @@ fn identical(exp: &experiment::Experiment, seeds: u64) -> Vec<Group> {
 #[test]
 fn identical_distributions_are_not_distinguishable() {
     let mut checked = 0;
-    for name in NAMES {
+    for name in experiment::names() {
         let exp = experiment::by_name(name, false).unwrap();
         for seeds in [1, 10] {
             let f = analysis::findings(name, &identical(&exp, seeds));

@@ -268,11 +268,10 @@ fn disagreement_is_reported() {
         "{}",
         rate.test
     );
+    let evidence = rate.evidence.to_string();
     assert!(
-        rate.evidence.contains("rigid roll_rate_iqr_rad_s median")
-            && rate.evidence.contains("(n 10)"),
-        "{}",
-        rate.evidence
+        evidence.contains("rigid roll_rate_iqr_rad_s median") && evidence.contains("(n 10)"),
+        "{evidence}"
     );
 }
 
