@@ -3,7 +3,7 @@
 //! systemd notification, signal handling, event logging.
 
 use crate::config::{DaemonConfig, Sched};
-use crate::control::ControlServer;
+use crate::control_service::ControlServer;
 use crate::notify::Notifier;
 use crate::plugin::PluginState;
 use crate::plugins::{self, BuildContext};

@@ -10,7 +10,7 @@
 //! other users: [`operator`].
 
 pub mod config;
-pub mod control;
+pub mod control_service;
 pub mod daemon;
 pub mod notify;
 pub mod operator;

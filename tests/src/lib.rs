@@ -10,6 +10,7 @@ use chiron_ipc_types::service::{self, Ipc};
 use chiron_ipc_types::{
     DaemonStatus, HalStatus, JointCommand, LoopState, RobotState, ServiceNames,
 };
+use chiron_rt::child::{Supervised, find_binary};
 use iceoryx2::port::subscriber::Subscriber;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -27,15 +28,12 @@ pub fn bin_dir() -> PathBuf {
         .to_path_buf()
 }
 
-/// Path of a workspace binary; panics with the command to run if it was not built.
+/// Path of a workspace binary of the tests' own build ([`bin_dir`]); panics with the command
+/// to run if it was not built.
 pub fn bin(name: &str) -> PathBuf {
-    let p = bin_dir().join(name);
-    assert!(
-        p.is_file(),
-        "{} is missing: run `cargo build --workspace --bins` before the system tests",
-        p.display()
-    );
-    p
+    find_binary(name, &[bin_dir()]).unwrap_or_else(|e| {
+        panic!("{e}: run `cargo build --workspace --bins` before the system tests")
+    })
 }
 
 /// The repository root.
@@ -99,17 +97,17 @@ impl Drop for Scratch {
     }
 }
 
-/// A child process whose stdout/stderr go to files; killed (SIGKILL) on drop.
+/// A child process whose stdout/stderr go to files ([`chiron_rt::child::Supervised`]);
+/// killed (SIGKILL) on drop.
 pub struct Proc {
     /// Name for messages.
     pub name: String,
-    child: Child,
-    stdout: PathBuf,
-    stderr: PathBuf,
+    child: Supervised,
 }
 
 impl Proc {
-    /// Starts `program args` with `CHIRON_SERVICE_PREFIX=prefix` and extra `env`.
+    /// Starts `program args` with `CHIRON_SERVICE_PREFIX=prefix` and extra `env`, its output
+    /// in `dir`.
     pub fn start(
         name: &str,
         program: &Path,
@@ -119,88 +117,61 @@ impl Proc {
         dir: &Path,
     ) -> Proc {
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let stdout = dir.join(format!("{name}-{n}.out"));
-        let stderr = dir.join(format!("{name}-{n}.err"));
         let mut cmd = Command::new(program);
         cmd.args(args)
             .env("CHIRON_SERVICE_PREFIX", prefix)
             .env("RUST_LOG", "info")
-            .env_remove("NOTIFY_SOCKET")
             // An installation's settings (README "Users and permissions") must not leak in.
             .env_remove("CHIRON_CONTROL_SOCKET")
-            .env_remove("CHIRON_IPC_ROOT")
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(&stdout).expect("stdout file"))
-            .stderr(std::fs::File::create(&stderr).expect("stderr file"));
+            .env_remove("CHIRON_IPC_ROOT");
         for (k, v) in env {
             cmd.env(k, v);
         }
-        let child = cmd
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {}: {e}", program.display()));
+        let stdout = dir.join(format!("{name}-{n}.out"));
+        let stderr = dir.join(format!("{name}-{n}.err"));
+        let child = Supervised::spawn(&mut cmd, &stdout, &stderr).unwrap_or_else(|e| panic!("{e}"));
         Proc {
             name: name.to_string(),
             child,
-            stdout,
-            stderr,
         }
     }
 
     /// Process id.
     pub fn pid(&self) -> u32 {
-        self.child.id()
+        self.child.pid()
     }
 
     /// Sends a signal.
     pub fn signal(&self, sig: i32) {
-        // SAFETY: plain kill(2) on our own child.
-        unsafe { libc::kill(self.child.id() as i32, sig) };
+        self.child.signal(sig);
     }
 
     /// Waits up to `timeout` for the exit; returns the exit code (None: still running or killed
     /// by a signal).
     pub fn wait_exit(&mut self, timeout: Duration) -> Option<Option<i32>> {
-        let end = Instant::now() + timeout;
-        loop {
-            if let Ok(Some(status)) = self.child.try_wait() {
-                return Some(status.code());
-            }
-            let now = Instant::now();
-            if now >= end {
-                return None;
-            }
-            // Never sleep past `timeout`: callers poll a stream between short waits (a 4-sample
-            // buffer at 2 ms holds 8 ms), so a fixed 10 ms sleep here lost every fifth sample.
-            std::thread::sleep((end - now).min(Duration::from_millis(10)));
-        }
+        self.child.wait_exit(timeout).map(|s| s.code())
     }
 
     /// SIGINT, then wait (SIGKILL after `timeout`). Returns the exit code.
     pub fn stop(&mut self, timeout: Duration) -> Option<i32> {
-        self.signal(libc::SIGINT);
-        match self.wait_exit(timeout) {
-            Some(code) => code,
-            None => {
-                self.kill9();
-                None
-            }
-        }
+        self.child
+            .stop(libc::SIGINT, timeout)
+            .and_then(|s| s.code())
     }
 
     /// SIGKILL and reap.
     pub fn kill9(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.child.kill();
     }
 
     /// Captured stdout so far.
     pub fn stdout(&self) -> String {
-        std::fs::read_to_string(&self.stdout).unwrap_or_default()
+        self.child.stdout()
     }
 
     /// Captured stderr so far.
     pub fn stderr(&self) -> String {
-        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+        self.child.stderr()
     }
 
     /// The last JSON line on stdout whose `event` is `event`.
@@ -233,7 +204,7 @@ impl Proc {
 
 impl Drop for Proc {
     fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
+        if let Ok(None) = self.child.exited() {
             self.kill9();
         }
     }

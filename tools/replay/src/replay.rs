@@ -39,7 +39,7 @@
 use crate::compare::{Difference, first_difference, identical};
 use crate::recording::Recording;
 use chiron_daemon::config::DaemonConfig;
-use chiron_daemon::control::{RequestBounds, validate};
+use chiron_daemon::control_service::{RequestBounds, validate};
 use chiron_daemon::daemon::{build_plugins, safety_settings};
 use chiron_daemon::ports::{LoopPorts, MemoryPorts};
 use chiron_daemon::robot::RobotDescription;
