@@ -90,7 +90,10 @@ pub struct Data {
 
 /// The spatial force one body needs in the RNEA (Newton–Euler): f = I a + v ×* (I v) (N;
 /// N·m, world frame), with `inertia` its spatial inertia, `v` its velocity and `a` its
-/// acceleration (gravity included).
+/// acceleration (gravity included). Always inlined, as `backward_pass`: as calls, the two
+/// cost the model update 3.2 k instructions (`scripts/bench-instructions`: 114.4 k against
+/// 111.2 k written out in place).
+#[inline(always)]
 fn body_force(inertia: &SpatialInertia, v: &Motion, a: &Motion) -> Force {
     let mut f = inertia.mul_motion(a);
     f.add(&v.cross_force(&inertia.mul_motion(v)));
@@ -100,6 +103,7 @@ fn body_force(inertia: &SpatialInertia, v: &Motion, a: &Motion) -> Force {
 /// The RNEA's backward pass: from the leaves to the root, each body's force projected on its
 /// joint's motion subspace into `out` (N·m or N, one per velocity), then added to its
 /// parent's.
+#[inline(always)]
 fn backward_pass(model: &Model, subspace: &[Motion], force: &mut [Force], out: &mut [f64]) {
     for (i, body) in model.bodies.iter().enumerate().rev() {
         let f = force[i];
