@@ -168,10 +168,20 @@ fn the_can_hal_homes_the_robot_and_recovers_when_the_drives_return() {
                 .all(|j| j.status & joint_status::ENABLED != 0)
         })
         .count();
+    // on a failure: which joints were not enabled in the last sample (HAL order, status
+    // bits), and what the HAL says
+    let not_enabled: Vec<(usize, u32)> = s.joints[..n]
+        .iter()
+        .enumerate()
+        .filter(|(_, j)| j.status & joint_status::ENABLED == 0)
+        .map(|(i, j)| (i, j.status))
+        .collect();
     assert!(
         all_enabled * 2 > states.len(),
-        "every drive enabled in only {all_enabled} of {} samples",
-        states.len()
+        "every drive enabled in only {all_enabled} of {} samples; not enabled in the last \
+         (joint, status): {not_enabled:?}; HAL status {:?}",
+        states.len(),
+        r.mon.hal()
     );
     // the IMU node's readings arrive (most cycles: on this loaded machine a bus cycle may miss)
     let states = collect_states(&mut r.mon, Duration::from_millis(200));
