@@ -10,9 +10,7 @@ use chiron_daemon::robot::RobotDescription;
 use chiron_daemon::rt_loop::{LoopConfig, RtChannelEnds, RtChannels, RtLoop};
 use chiron_daemon::shared::Shared;
 use chiron_ipc_types::hal_ports::HalPorts;
-use chiron_ipc_types::{
-    JointInfo, JointList, RobotState, SCHEMA_VERSION, ServiceNames, StateHeader, Zeroed,
-};
+use chiron_ipc_types::{JointInfo, JointList, RobotState, ServiceNames, StateHeader, Zeroed};
 use chiron_rt::clock::monotonic_ns;
 use std::sync::Arc;
 
@@ -99,7 +97,9 @@ pub fn resting_state() -> RobotState {
     state
 }
 
-/// The header of state `sequence` of `joint_count` joints, stamped now, due one period later.
+/// The header of state `sequence` of `joint_count` joints, stamped now, due one period later
+/// ([`StateHeader::healthy`]), with state `flags` and HAL time `hal_time_s` (s) of the test's
+/// own.
 pub fn state_header(
     joint_count: usize,
     hal_epoch: u64,
@@ -107,18 +107,9 @@ pub fn state_header(
     flags: u32,
     hal_time_s: f64,
 ) -> StateHeader {
-    let now = monotonic_ns();
-    StateHeader {
-        schema_version: SCHEMA_VERSION,
-        joint_count: joint_count as u32,
-        hal_epoch,
-        sequence,
-        stamp_ns: now,
-        period_ns: PERIOD_NS,
-        deadline_ns: now + PERIOD_NS,
-        flags,
-        hal_mode: 0,
-        missed_commands: 0,
-        hal_time_s,
-    }
+    let mut header =
+        StateHeader::healthy(joint_count, hal_epoch, sequence, monotonic_ns(), PERIOD_NS);
+    header.flags = flags;
+    header.hal_time_s = hal_time_s;
+    header
 }
